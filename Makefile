@@ -1,0 +1,34 @@
+PYTHON ?= python3
+TORCH ?= torch==2.13.0
+VENV := .venv
+PY := $(VENV)/bin/python
+EXTRAS := dev,kinematics,train,lasa
+
+.PHONY: env test test-fast run bench lint clean
+
+$(VENV)/.installed: pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --upgrade pip
+	$(PY) -m pip install --quiet "$(TORCH)"
+	$(PY) -m pip install --quiet -e ".[$(EXTRAS)]"
+	touch $@
+
+env: $(VENV)/.installed
+
+test: env
+	$(PY) -m pytest -q -p no:cacheprovider
+
+test-fast: env
+	$(PY) -m pytest -q -m "not slow"
+
+run: env
+	$(PY) train.py
+
+bench: env
+	$(PY) bench/bench_core.py
+
+lint: env
+	$(PY) -m ruff check torchpromp tests bench
+
+clean:
+	rm -rf $(VENV) outputs multirun

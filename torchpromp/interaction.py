@@ -1,0 +1,478 @@
+"""InteractionProMP: a mixture of Interaction ProMPs as a torch module (Sect. 3.2-3.3).
+
+``n_components=1`` is the single Interaction ProMP of Sect. 3.2. Fitted state lives in
+buffers, so ``.to(device, dtype)`` and ``state_dict()`` work; ``save``/``load`` write tensors
+and JSON metadata only.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import tempfile
+import warnings
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from .basis import RBFBasis, check_phase
+from .demos import Demonstrations, resolve_dofs
+from .linalg import cholesky
+from .mixture import fit_em
+from .posterior import Posterior, TrajectoryDistribution, condition_gaussians, trajectory_moments
+from .projection import project_trajectories
+
+_FORMAT = "torchpromp.InteractionProMP"
+_VERSION = 1
+_BUFFERS = ("weights_", "means_", "covariances_", "reg_", "obs_noise_", "velocity_noise_",
+            "duration_", "lower_bounds_")
+
+
+def _variance_scale(x: torch.Tensor) -> torch.Tensor:
+    """Per-column variance of ``x`` ``(n, c)``, falling back to the mean square, then 1."""
+    v = x.var(0, unbiased=False) if x.shape[0] > 1 else torch.zeros_like(x[0])
+    ms = x.pow(2).mean(0)
+    v = torch.where(v > 0, v, ms)
+    return torch.where(v > 0, v, torch.ones_like(v))
+
+
+class InteractionProMP(nn.Module):
+    """Mixture of Interaction ProMPs fitted by EM on per-demo weight vectors.
+
+    Args:
+        n_components: K; 1 is the single Interaction ProMP.
+        n_basis: N basis functions per DoF; weight vectors have D*N entries (eq. 8).
+        reg_covar: added to every covariance diagonal in EM (scikit-learn's ``reg_covar``).
+            With ``scaling="dof"`` (default) it is a *fraction of each DoF's weight
+            variance* across the training demos, so DoFs in metres and in radians, or data
+            at 1e6 scale, are regularized alike; with ``scaling="none"`` it is absolute.
+        obs_noise: default observation noise variance ``Sigma_y*`` for conditioning; with
+            ``scaling="dof"`` a fraction of each DoF's variance over all training samples.
+        scaling: ``"dof"`` or ``"none"`` (see above).
+        n_init: k-means++ restarts of EM; the fit with the largest lower bound is kept.
+        max_iter, tol: EM stops when the change of the mean log-likelihood is below ``tol``.
+        random_state: seed of the ``torch.Generator`` used by the k-means++ seeding.
+        ridge: regularizer of the per-demo ridge regression (see :mod:`.projection`).
+        basis_width: RBF variance in phase units (default: overlap 0.7, see :mod:`.basis`).
+        weights_init, means_init, covariances_init: optional initial parameters
+            ``(K,)``, ``(K, D*N)``, ``(K, D*N, D*N)`` (as scikit-learn's ``*_init``).
+
+    Fitted attributes (after :meth:`fit`): ``weights_`` (K,), ``means_`` (K, D*N),
+    ``covariances_`` (K, D*N, D*N), ``converged_``, ``n_iter_``, ``lower_bound_`` (mean
+    log-likelihood of the training weights), ``lower_bounds_`` (n_iter_,), ``obs_noise_``
+    (D,) absolute noise variances, ``reg_`` (D*N,) the absolute diagonal regularizer,
+    ``duration_`` mean demo duration in seconds (converts phase to time derivatives).
+    """
+
+    def __init__(self, n_components: int = 1, n_basis: int = 20, reg_covar: float = 1e-4,
+                 obs_noise: float = 1e-3, scaling: str = "dof", n_init: int = 5,
+                 max_iter: int = 100, tol: float = 1e-6, random_state: int | None = 0,
+                 ridge: float = 1e-8, basis_width: float | None = None, weights_init=None,
+                 means_init=None, covariances_init=None, dtype=torch.float64):
+        super().__init__()
+        if int(n_components) < 1:
+            raise ValueError(f"n_components must be >= 1, got {n_components}")
+        if scaling not in ("dof", "none"):
+            raise ValueError(f"scaling must be 'dof' or 'none', got {scaling!r}")
+        for name, v in (("reg_covar", reg_covar), ("obs_noise", obs_noise), ("ridge", ridge)):
+            if not float(v) >= 0:
+                raise ValueError(f"{name} must be >= 0, got {v}")
+        self.n_components = int(n_components)
+        self.reg_covar = float(reg_covar)
+        self.obs_noise = float(obs_noise)
+        self.scaling = scaling
+        self.n_init = int(n_init)
+        self.max_iter = int(max_iter)
+        self.tol = float(tol)
+        self.random_state = random_state
+        self.ridge = float(ridge)
+        self.init = (weights_init, means_init, covariances_init)
+        self.basis_module = RBFBasis(n_basis, width=basis_width)
+        self.dof_names: list[str] = []
+        self.observed: list[int] = []
+        self.converged_ = False
+        self.n_iter_ = 0
+        self.lower_bound_ = float("-inf")
+        for b in _BUFFERS:
+            self.register_buffer(b, torch.empty(0, dtype=dtype))
+        self.basis_module.to(dtype)
+
+    # ------------------------------------------------------------------ properties
+    @property
+    def n_basis(self) -> int:
+        """N, basis functions per DoF."""
+        return self.basis_module.n_basis
+
+    @property
+    def n_dofs(self) -> int:
+        """D, the number of DoFs (after fit)."""
+        return len(self.dof_names)
+
+    @property
+    def inferred(self) -> list[int]:
+        """Indices of the DoFs that are not observed (the robot's)."""
+        return [d for d in range(self.n_dofs) if d not in self.observed]
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.basis_module.centers.dtype
+
+    @property
+    def device(self) -> torch.device:
+        return self.basis_module.centers.device
+
+    def _check_fitted(self):
+        if self.means_.numel() == 0:
+            raise RuntimeError("this InteractionProMP is not fitted yet: call fit(demos) first")
+
+    def extra_repr(self) -> str:
+        s = f"n_components={self.n_components}, n_basis={self.n_basis}"
+        if self.dof_names:
+            s += f", D={self.n_dofs}, observed={[self.dof_names[i] for i in self.observed]}"
+        return s
+
+    # ------------------------------------------------------------------ basis / weights
+    def basis(self, phase) -> torch.Tensor:
+        """Basis values ``psi(z)`` (eq. 1): phase ``(..., T)`` -> ``(..., T, N)``.
+
+        Weight vectors are DoF-major (eq. 8): DoF d's weights are entries
+        ``d*N .. (d+1)*N - 1``.
+        """
+        z = torch.as_tensor(phase, dtype=self.dtype, device=self.device)
+        check_phase(z)
+        return self.basis_module(z)
+
+    def _as_demos(self, demos, observed=None, dof_names=None, times=None) -> Demonstrations:
+        if isinstance(demos, Demonstrations):
+            if observed is not None:
+                demos = Demonstrations(demos.trajectories, demos.times, demos.dof_names,
+                                       observed=observed, labels=demos.labels)
+            return demos
+        return Demonstrations(demos, times=times, dof_names=dof_names, observed=observed)
+
+    def project(self, demos, observed=None) -> torch.Tensor:
+        """Per-demo weights by ridge regression: ``(M, D*N)`` in the layout of eq. (8).
+
+        Args:
+            demos: :class:`Demonstrations` or a list of ``(T_i, D)`` tensors (phase from
+                uniform sampling).
+        """
+        demos = self._as_demos(demos, observed)
+        if self.dof_names and demos.n_dofs != self.n_dofs:
+            raise ValueError(f"demos have {demos.n_dofs} DoFs, the model has {self.n_dofs}")
+        return project_trajectories(self.basis_module, demos.trajectories, demos.phases(),
+                                    self.ridge, dtype=self.dtype, device=self.device)
+
+    # ------------------------------------------------------------------ fit
+    def fit(self, demos, observed=None, dof_names=None, times=None) -> InteractionProMP:
+        """Fit the mixture (eq. 11-15) to unlabeled demonstrations; returns ``self``.
+
+        Args:
+            demos: :class:`Demonstrations`, or a list of ``(T_i, D)`` tensors/arrays (then
+                ``observed``, ``dof_names``, ``times`` as in :class:`Demonstrations`).
+        """
+        demos = self._as_demos(demos, observed, dof_names, times)
+        if len(demos) < self.n_components:
+            raise ValueError(f"fewer demonstrations ({len(demos)}) than mixture components "
+                             f"({self.n_components})")
+        self.dof_names = list(demos.dof_names)
+        self.observed = list(demos.observed)
+        D, N = demos.n_dofs, self.n_basis
+        dt, dev = self.dtype, self.device
+        W = project_trajectories(self.basis_module, demos.trajectories, demos.phases(),
+                                 self.ridge, dtype=dt, device=dev)
+        samples = torch.cat(demos.trajectories).to(dt)
+        vel = torch.cat([torch.diff(y, dim=0) / torch.diff(t)[:, None]
+                         for y, t in zip(demos.trajectories, demos.times)]).to(dt)
+        if self.scaling == "dof":
+            w_scale = _variance_scale(W.reshape(-1, D, N).transpose(1, 2).reshape(-1, D))
+            reg = (self.reg_covar * w_scale).repeat_interleave(N)
+            noise = self.obs_noise * _variance_scale(samples)
+            vnoise = self.obs_noise * _variance_scale(vel)
+        else:
+            reg = torch.full((D * N,), self.reg_covar, dtype=dt)
+            noise = torch.full((D,), self.obs_noise, dtype=dt)
+            vnoise = noise.clone()
+        init = None
+        if any(x is not None for x in self.init):
+            if not all(x is not None for x in self.init):
+                raise ValueError("weights_init, means_init and covariances_init go together")
+            init = tuple(torch.as_tensor(np.asarray(x), dtype=dt, device=dev) for x in self.init)
+        gen = torch.Generator()
+        if self.random_state is not None:
+            gen.manual_seed(int(self.random_state))
+        else:
+            gen.seed()
+        res = fit_em(W, self.n_components, reg=reg.to(dev), max_iter=self.max_iter,
+                     tol=self.tol, n_init=self.n_init, generator=gen, init=init)
+        self._set_fitted(res.weights[0], res.means[0], res.covariances[0], reg, noise, vnoise,
+                         demos.durations.mean(), res.lower_bounds[0, :int(res.n_iter[0])],
+                         bool(res.converged[0]), int(res.n_iter[0]), float(res.lower_bound[0]))
+        if not self.converged_ and self.max_iter > 0:
+            warnings.warn(f"EM did not converge in max_iter={self.max_iter} iterations "
+                          f"(tol={self.tol}); increase max_iter or tol", RuntimeWarning,
+                          stacklevel=2)
+        return self
+
+    def _set_fitted(self, weights, means, covs, reg, noise, vnoise, duration, history,
+                    converged, n_iter, lower_bound):
+        dt, dev = self.dtype, self.device
+        for name, v in zip(_BUFFERS, (weights, means, covs, reg, noise, vnoise, duration,
+                                       history)):
+            setattr(self, name, torch.as_tensor(v).to(dtype=dt, device=dev).clone())
+        self.converged_, self.n_iter_, self.lower_bound_ = converged, n_iter, lower_bound
+
+    # ------------------------------------------------------------------ observations
+    def _resolve(self, dofs, default):
+        self._check_fitted()
+        if dofs is None:
+            return list(default)
+        out = resolve_dofs(dofs, self.dof_names)
+        if len(out) == 0:
+            raise ValueError("observations for no DoF: dofs is empty")
+        return out
+
+    def _noise_matrix(self, noise, dof_list, n, default, what):
+        """Noise covariance of one time step's P entries, or of all n*P entries."""
+        P = len(dof_list)
+        dt, dev = self.dtype, self.device
+        if noise is None:
+            return torch.diag(default[dof_list]), False
+        nz = torch.as_tensor(noise, dtype=dt, device=dev)
+        if not bool(torch.isfinite(nz).all()) or (nz.ndim <= 1 and bool((nz < 0).any())):
+            raise ValueError(f"{what}: must be finite and non-negative")
+        if nz.ndim == 0:
+            return nz * torch.eye(P, dtype=dt, device=dev), False
+        if nz.ndim == 1 and nz.shape[0] == P:
+            return torch.diag(nz), False
+        if nz.ndim == 2 and nz.shape == (P, P):
+            return nz, False
+        if nz.ndim >= 2 and nz.shape[-2:] == (n * P, n * P):
+            return nz, True
+        raise ValueError(f"{what}: expected a scalar, ({P},) per DoF, ({P}, {P}) per time step "
+                         f"or ({n * P}, {n * P}) for the whole sequence; got {tuple(nz.shape)}")
+
+    def _observations(self, phase, values, dof_list, noise, velocities, velocity_noise,
+                      duration):
+        """Entries of y* as basis rows, DoF indices, values, mask and noise (see posterior)."""
+        dt, dev = self.dtype, self.device
+        P = len(dof_list)
+        z = torch.as_tensor(phase, dtype=dt, device=dev)
+        if z.ndim == 0:
+            z = z[None]
+        if bool(torch.isnan(z).any()):
+            raise ValueError("phase: contains NaN (mark missing observations with NaN in "
+                             "values, not in phase)")
+        check_phase(z)
+        blocks = []
+        for kind, vals, nse in (("values", values, noise), ("velocities", velocities,
+                                                              velocity_noise)):
+            if vals is None:
+                continue
+            v = torch.as_tensor(vals, dtype=dt, device=dev)
+            if v.ndim == 1 and P == 1 and z.shape[-1] == v.shape[0]:
+                v = v[:, None]
+            if v.ndim == 1 and z.shape[-1] == 1 and v.shape[0] == P:
+                v = v[None]
+            if v.ndim < 2 or v.shape[-1] != P:
+                raise ValueError(f"{kind}: expected shape (..., n, {P}) for DoFs "
+                                 f"{[self.dof_names[d] for d in dof_list]}, got {tuple(v.shape)}")
+            if v.shape[-2] != z.shape[-1]:
+                raise ValueError(f"{kind}: {v.shape[-2]} time steps but phase has {z.shape[-1]}")
+            if bool(torch.isinf(v).any()):
+                idx = torch.isinf(v).nonzero()[0].tolist()
+                raise ValueError(f"{kind}: inf at index {idx} (query..., time step, DoF "
+                                 f"{self.dof_names[dof_list[idx[-1]]]!r})")
+            if kind == "values":
+                phi = self.basis_module(z)
+                default = self.obs_noise_
+            else:
+                dur = float(duration) if duration is not None else float(self.duration_)
+                phi = self.basis_module.derivative(z) / dur
+                default = self.velocity_noise_
+            n = z.shape[-1]
+            R, full = self._noise_matrix(nse, dof_list, n, default, kind + " noise")
+            if not full:
+                R = torch.block_diag(*([R] * n)) if n > 1 else R
+            blocks.append((phi, v, R))
+        if not blocks:
+            raise ValueError("no observations: give values (and/or velocities)")
+        batch = torch.broadcast_shapes(z.shape[:-1], *[b[1].shape[:-2] for b in blocks])
+        phis, ys, Rs = [], [], []
+        for phi, v, R in blocks:
+            n = phi.shape[-2]
+            phi = phi.expand(*batch, n, self.n_basis)
+            phis.append(phi.unsqueeze(-2).expand(*batch, n, P, self.n_basis)
+                        .reshape(*batch, n * P, self.n_basis))
+            ys.append(v.expand(*batch, n, P).reshape(*batch, n * P))
+            Rs.append(R)
+        phi = torch.cat(phis, -2)
+        y = torch.cat(ys, -1)
+        R = torch.block_diag(*Rs) if len(Rs) > 1 and all(r.ndim == 2 for r in Rs) else Rs[0]
+        if len(Rs) > 1 and R.shape[-1] != y.shape[-1]:
+            raise ValueError("a full sequence noise matrix cannot be combined with velocities")
+        dof_idx = torch.as_tensor(dof_list * (y.shape[-1] // P), dtype=torch.long, device=dev)
+        mask = ~torch.isnan(y)
+        return phi, dof_idx, y, mask, R
+
+    # ------------------------------------------------------------------ conditioning
+    def condition(self, phase, values, dofs=None, noise=None, velocities=None,
+                  velocity_noise=None, duration=None) -> Posterior:
+        """Condition every component on observations y* (eq. 5, 9) and recognize (16-18).
+
+        Args:
+            phase: ``(..., n)`` phases of the observations (each row its own phase, so
+                observations may be sparse and asynchronous).
+            values: ``(..., n, P)`` observed positions of the P DoFs ``dofs``; NaN marks a
+                missing entry. Leading dims are independent queries.
+            dofs: indices or names of the P observed DoFs; default the model's ``observed``.
+            noise: observation noise variance: scalar, ``(P,)`` per DoF, ``(P, P)`` per time
+                step, or ``(n*P, n*P)`` (time-major) for the whole sequence; default
+                ``obs_noise_``.
+            velocities: optional ``(..., n, P)`` observed velocities (d/dt, in units per
+                second) at the same phases; ``velocity_noise`` as ``noise``.
+            duration: seconds per unit phase for velocities (default ``duration_``).
+
+        Returns:
+            :class:`Posterior` with ``log_likelihood``, ``probs``, ``component`` ``(..., K)``.
+        """
+        self._check_fitted()
+        zero = torch.zeros(self.n_components, dtype=self.dtype, device=self.device)
+        return self._condition_prior(self.means_, self.covariances_, zero, phase, values, dofs,
+                                     noise, velocities, velocity_noise, duration)
+
+    def _condition_prior(self, mean, cov, ll_prev, phase, values, dofs=None, noise=None,
+                         velocities=None, velocity_noise=None, duration=None) -> Posterior:
+        dof_list = self._resolve(dofs, self.observed)
+        phi, dof_idx, y, mask, R = self._observations(phase, values, dof_list, noise,
+                                                      velocities, velocity_noise, duration)
+        cond = condition_gaussians(mean, cov, phi, dof_idx, y, mask, R, self.n_dofs,
+                                   self.n_basis)
+        return Posterior(self, mean, cov, cond, ll_prev + cond.log_likelihood)
+
+    def recognize(self, phase, values, dofs=None, **kw) -> torch.Tensor:
+        """``p(k | y*)`` ``(..., K)``; the same as ``condition(...).probs``."""
+        return self.condition(phase, values, dofs, **kw).probs
+
+    def predict(self, phase, values, phase_out, dofs=None, out_dofs=None, mode: str = "map",
+                **kw) -> torch.Tensor:
+        """Mean trajectory of the inferred DoFs given observations: ``(..., T, Q)``.
+
+        ``out_dofs`` defaults to the DoFs that are not observed (the robot's).
+        """
+        post = self.condition(phase, values, dofs, **kw)
+        out = self._resolve(out_dofs, self.inferred or range(self.n_dofs))
+        return post.trajectory(phase_out, out, mode=mode).mean
+
+    # ------------------------------------------------------------------ prior trajectories
+    def _output_basis(self, phase_out, dofs, derivative):
+        dof_list = self._resolve(dofs, range(self.n_dofs))
+        z = torch.as_tensor(phase_out, dtype=self.dtype, device=self.device)
+        if z.ndim == 0:
+            z = z[None]
+        check_phase(z, "phase_out")
+        phi = (self.basis_module.derivative(z) / self.duration_ if derivative
+               else self.basis_module(z))
+        return dof_list, phi, z
+
+    def trajectory(self, phase_out, dofs=None, derivative: bool = False) -> TrajectoryDistribution:
+        """Prior trajectory distribution of every component (eq. 4, 10).
+
+        Returns:
+            :class:`TrajectoryDistribution` with mean/std ``(K, T, Q)``.
+        """
+        dof_list, phi, z = self._output_basis(phase_out, dofs, derivative)
+        mu, var = trajectory_moments(self.means_, self.covariances_, None, phi,
+                                     torch.as_tensor(dof_list, device=self.device),
+                                     self.n_dofs, self.n_basis)
+        return TrajectoryDistribution(z, mu, var.clamp_min(0), [self.dof_names[d] for d in dof_list])
+
+    def sample(self, n: int, phase_out, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Sample ``n`` trajectories of all D DoFs from the mixture: ``(n, T, D)``.
+
+        Components are drawn with probabilities ``weights_``, weights from
+        ``N(mu_k, Sigma_k)`` via Cholesky factors; ``generator`` is a CPU generator.
+        """
+        self._check_fitted()
+        _, phi, _ = self._output_basis(phase_out, None, False)
+        k = torch.multinomial(self.weights_.cpu().double(), int(n), replacement=True,
+                              generator=generator).to(self.device)
+        eps = torch.randn(int(n), self.means_.shape[-1], generator=generator,
+                          dtype=torch.float64).to(dtype=self.dtype, device=self.device)
+        L = cholesky(self.covariances_, what="component covariance")
+        w = self.means_[k] + torch.einsum("sde,se->sd", L[k], eps)
+        return torch.einsum("tn,sdn->std", phi, w.reshape(int(n), self.n_dofs, self.n_basis))
+
+    # ------------------------------------------------------------------ files
+    def _metadata(self) -> dict:
+        return {"format": _FORMAT, "version": _VERSION,
+                "config": {"n_components": self.n_components, "n_basis": self.n_basis,
+                           "reg_covar": self.reg_covar, "obs_noise": self.obs_noise,
+                           "scaling": self.scaling, "n_init": self.n_init,
+                           "max_iter": self.max_iter, "tol": self.tol,
+                           "random_state": self.random_state, "ridge": self.ridge,
+                           "basis_width": self.basis_module.width},
+                "basis": self.basis_module.config(), "dof_names": self.dof_names,
+                "observed": self.observed, "converged_": self.converged_,
+                "n_iter_": self.n_iter_, "lower_bound_": self.lower_bound_,
+                "dtype": str(self.dtype).replace("torch.", "")}
+
+    def save(self, path) -> None:
+        """Write tensors and JSON metadata (no pickled objects); atomic (temp file + rename)."""
+        path = Path(path)
+        payload = {"format": _FORMAT, "metadata": json.dumps(self._metadata()),
+                   "state": {b: getattr(self, b).detach().cpu() for b in _BUFFERS}}
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
+        os.close(fd)
+        try:
+            torch.save(payload, tmp)
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+
+    @classmethod
+    def load(cls, path, map_location="cpu") -> InteractionProMP:
+        """Read a file written by :meth:`save` with ``torch.load(weights_only=True)``.
+
+        A file that is not ours, truncated, or a pickle carrying code raises ``ValueError``
+        and executes nothing.
+        """
+        path = Path(path)
+        if not path.exists():
+            raise FileNotFoundError(f"InteractionProMP.load: no such file {str(path)!r}")
+        try:
+            payload = torch.load(path, map_location=map_location, weights_only=True)
+        except pickle.UnpicklingError as err:
+            raise ValueError(f"InteractionProMP.load: {str(path)!r} is not a torchpromp model "
+                             f"file; refused to unpickle it ({str(err).splitlines()[0]})") from None
+        except (RuntimeError, EOFError, OSError, ValueError) as err:
+            raise ValueError(f"InteractionProMP.load: {str(path)!r} is truncated or not a "
+                             f"torchpromp model file ({str(err).splitlines()[0]})") from None
+        if not isinstance(payload, dict) or payload.get("format") != _FORMAT:
+            raise ValueError(f"InteractionProMP.load: {str(path)!r} is not a torchpromp model "
+                             "file (no torchpromp format marker)")
+        try:
+            meta = json.loads(payload["metadata"])
+            state = payload["state"]
+            cfg = meta["config"]
+            dtype = getattr(torch, meta.get("dtype", "float64"))
+            model = cls(**cfg, dtype=dtype)
+            model.basis_module = RBFBasis(**meta["basis"]).to(dtype)
+            model.dof_names, model.observed = meta["dof_names"], meta["observed"]
+            for b in _BUFFERS:
+                t = state[b]
+                if not isinstance(t, torch.Tensor):
+                    raise TypeError(f"entry {b!r} is not a tensor")
+                setattr(model, b, t.to(dtype))
+        except (KeyError, TypeError, json.JSONDecodeError) as err:
+            raise ValueError(f"InteractionProMP.load: {str(path)!r} is damaged ({err})") from None
+        model.converged_ = bool(meta["converged_"])
+        model.n_iter_ = int(meta["n_iter_"])
+        model.lower_bound_ = float(meta["lower_bound_"])
+        return model.to(map_location)

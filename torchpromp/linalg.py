@@ -1,0 +1,83 @@
+"""Cholesky helpers: jittered factorization with a clear error, solves, Gaussian log-densities.
+
+Covariances are never inverted: every density and every solve goes through a Cholesky factor
+(the numerics rules of the design notes).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+LOG_2PI = math.log(2.0 * math.pi)
+
+
+class NotPositiveDefiniteError(torch.linalg.LinAlgError):
+    """A covariance that should be positive definite is not, even after jitter."""
+
+
+def symmetrize(a: torch.Tensor) -> torch.Tensor:
+    """``(a + a^T) / 2`` over the last two dims, ``(..., n, n)``."""
+    return 0.5 * (a + a.transpose(-1, -2))
+
+
+def cholesky(a: torch.Tensor, what: str = "covariance", max_tries: int = 6) -> torch.Tensor:
+    """Lower Cholesky factor of ``a`` ``(..., n, n)``, adding jitter only where needed.
+
+    A factorization that fails is retried with ``eps * 10^k * mean(diag)`` added to the
+    diagonal (k = 0..max_tries-1, eps the dtype's machine epsilon) on the failing matrices
+    only; if it still fails, :class:`NotPositiveDefiniteError` names ``what`` and the batch
+    index. Returns ``(..., n, n)``.
+    """
+    L, info = torch.linalg.cholesky_ex(a)
+    if not bool((info > 0).any()):
+        return L
+    eps = torch.finfo(a.dtype).eps
+    scale = a.diagonal(dim1=-2, dim2=-1).abs().mean(-1).clamp_min(torch.finfo(a.dtype).tiny)
+    eye = torch.eye(a.shape[-1], dtype=a.dtype, device=a.device)
+    for k in range(max_tries):
+        bad = (info > 0)[..., None, None]
+        jitter = (eps * 10.0 ** (k + 1)) * scale[..., None, None] * eye
+        L2, info2 = torch.linalg.cholesky_ex(a + jitter)
+        L = torch.where(bad, L2, L)
+        info = torch.where(info > 0, info2, info)
+        if not bool((info > 0).any()):
+            return L
+    idx = (info > 0).nonzero()[0].tolist() if info.ndim else []
+    finite = bool(torch.isfinite(a).all())
+    raise NotPositiveDefiniteError(
+        f"{what} is not positive definite (batch index {idx}); "
+        + ("it contains NaN/inf" if not finite else
+           "increase the regularization (reg_covar) or the observation noise"))
+
+
+def solve_lower(L: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``L^{-1} b`` for lower-triangular ``L`` ``(..., n, n)`` and ``b`` ``(..., n, k)``."""
+    return torch.linalg.solve_triangular(L, b, upper=False)
+
+
+def cho_solve(L: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
+    """``(L L^T)^{-1} b`` with ``L`` ``(..., n, n)``, ``b`` ``(..., n, k)``."""
+    return torch.cholesky_solve(b, L, upper=False)
+
+
+def log_det_from_cholesky(L: torch.Tensor) -> torch.Tensor:
+    """``log det(L L^T)`` from the diagonal of the factor, ``(..., n, n)`` -> ``(...)``."""
+    return 2.0 * torch.log(L.diagonal(dim1=-2, dim2=-1)).sum(-1)
+
+
+def gaussian_log_prob(x: torch.Tensor, mean: torch.Tensor, L: torch.Tensor) -> torch.Tensor:
+    """Log-density of ``N(x; mean, L L^T)``.
+
+    Args:
+        x: ``(..., n)`` points; mean ``(..., n)``; L ``(..., n, n)`` lower Cholesky factor
+            (all broadcast).
+
+    Returns:
+        ``(...)`` log-densities.
+    """
+    diff = (x - mean).unsqueeze(-1)
+    z = solve_lower(L, diff).squeeze(-1)
+    n = x.shape[-1]
+    return -0.5 * (z.pow(2).sum(-1) + log_det_from_cholesky(L) + n * LOG_2PI)
