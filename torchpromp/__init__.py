@@ -13,6 +13,7 @@ from .demos import Demonstrations
 from .interaction import InteractionProMP
 from .linalg import NotPositiveDefiniteError
 from .mixture import ComponentCollapseError
+from .online import OnlineConditioner
 from .posterior import Posterior, TrajectoryDistribution
 
 __version__ = "0.1.0"
@@ -34,5 +35,5 @@ def __getattr__(name):
 
 
 __all__ = ["RBFBasis", "Demonstrations", "InteractionProMP", "Posterior",
-           "TrajectoryDistribution", "ComponentCollapseError", "NotPositiveDefiniteError",
+           "TrajectoryDistribution", "OnlineConditioner", "ComponentCollapseError", "NotPositiveDefiniteError",
            "align", "__version__"]

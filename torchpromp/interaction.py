@@ -22,7 +22,8 @@ from .basis import RBFBasis, check_phase
 from .demos import Demonstrations, resolve_dofs
 from .linalg import cholesky
 from .mixture import fit_em
-from .posterior import Posterior, TrajectoryDistribution, condition_gaussians, trajectory_moments
+from .posterior import (Posterior, TrajectoryDistribution, condition_gaussians, trajectory_mean,
+                        trajectory_var)
 from .projection import project_trajectories
 
 _FORMAT = "torchpromp.InteractionProMP"
@@ -31,11 +32,21 @@ _BUFFERS = ("weights_", "means_", "covariances_", "reg_", "obs_noise_", "velocit
             "duration_", "lower_bounds_")
 
 
-def _variance_scale(x: torch.Tensor) -> torch.Tensor:
-    """Per-column variance of ``x`` ``(n, c)``, falling back to the mean square, then 1."""
-    v = x.var(0, unbiased=False) if x.shape[0] > 1 else torch.zeros_like(x[0])
-    ms = x.pow(2).mean(0)
-    v = torch.where(v > 0, v, ms)
+def moment_sums(x: torch.Tensor) -> torch.Tensor:
+    """Per-column ``[count, sum, sum of squares]`` of ``x`` ``(n, c)`` -> ``(3, c)``.
+
+    Sums, so that shards of the data on several processes can be all-reduced.
+    """
+    n = torch.full_like(x[0], float(x.shape[0]))
+    return torch.stack([n, x.sum(0), x.pow(2).sum(0)])
+
+
+def variance_scale(sums: torch.Tensor) -> torch.Tensor:
+    """Per-column variance from :func:`moment_sums`, falling back to the mean square, then 1."""
+    n = sums[0].clamp_min(1)
+    ms = sums[2] / n
+    v = (ms - (sums[1] / n).pow(2)).clamp_min(0)
+    v = torch.where(v > 1e-12 * ms, v, ms)
     return torch.where(v > 0, v, torch.ones_like(v))
 
 
@@ -167,12 +178,15 @@ class InteractionProMP(nn.Module):
                                     self.ridge, dtype=self.dtype, device=self.device)
 
     # ------------------------------------------------------------------ fit
-    def fit(self, demos, observed=None, dof_names=None, times=None) -> InteractionProMP:
+    def fit(self, demos, observed=None, dof_names=None, times=None,
+            callback=None) -> InteractionProMP:
         """Fit the mixture (eq. 11-15) to unlabeled demonstrations; returns ``self``.
 
         Args:
             demos: :class:`Demonstrations`, or a list of ``(T_i, D)`` tensors/arrays (then
                 ``observed``, ``dof_names``, ``times`` as in :class:`Demonstrations`).
+            callback: optional ``callback(iteration, lower_bound (B,), weights (B, K),
+                log_resp (B, M, K))`` called after every EM iteration (logging).
         """
         demos = self._as_demos(demos, observed, dof_names, times)
         if len(demos) < self.n_components:
@@ -180,42 +194,70 @@ class InteractionProMP(nn.Module):
                              f"({self.n_components})")
         self.dof_names = list(demos.dof_names)
         self.observed = list(demos.observed)
+        W = self.project(demos)
+        reg, noise, vnoise = self._regularizers(self.data_sums(demos, W))
+        res = fit_em(W, self.n_components, reg=reg, max_iter=self.max_iter, tol=self.tol,
+                     n_init=self.n_init, generator=self._generator(), init=self._init_params(),
+                     callback=callback)
+        self._set_result(res, reg, noise, vnoise, demos.durations.mean())
+        return self
+
+    def data_sums(self, demos: Demonstrations, W: torch.Tensor) -> torch.Tensor:
+        """Moment sums ``(3, 3*D)`` of the weights, samples and velocities of each DoF
+        (all-reducible over data shards); see :meth:`_regularizers`."""
         D, N = demos.n_dofs, self.n_basis
         dt, dev = self.dtype, self.device
-        W = project_trajectories(self.basis_module, demos.trajectories, demos.phases(),
-                                 self.ridge, dtype=dt, device=dev)
-        samples = torch.cat(demos.trajectories).to(dt)
+        samples = torch.cat(demos.trajectories).to(dtype=dt, device=dev)
         vel = torch.cat([torch.diff(y, dim=0) / torch.diff(t)[:, None]
-                         for y, t in zip(demos.trajectories, demos.times)]).to(dt)
+                         for y, t in zip(demos.trajectories, demos.times)]).to(dtype=dt, device=dev)
+        w_cols = W.reshape(-1, D, N).transpose(1, 2).reshape(-1, D)
+        return torch.cat([moment_sums(w_cols), moment_sums(samples), moment_sums(vel)], -1)
+
+    def _regularizers(self, sums: torch.Tensor):
+        """Absolute diagonal regularizer ``(D*N,)`` and noise variances ``(D,)``, ``(D,)``.
+
+        With ``scaling="dof"``: ``reg_covar`` times the variance of each DoF's weights, and
+        ``obs_noise`` times the variance of each DoF's positions (velocities) over all
+        training samples; with ``scaling="none"`` the values themselves.
+        """
+        D, N = sums.shape[-1] // 3, self.n_basis
+        dt, dev = self.dtype, self.device
         if self.scaling == "dof":
-            w_scale = _variance_scale(W.reshape(-1, D, N).transpose(1, 2).reshape(-1, D))
-            reg = (self.reg_covar * w_scale).repeat_interleave(N)
-            noise = self.obs_noise * _variance_scale(samples)
-            vnoise = self.obs_noise * _variance_scale(vel)
+            reg = (self.reg_covar * variance_scale(sums[:, :D])).repeat_interleave(N)
+            noise = self.obs_noise * variance_scale(sums[:, D:2 * D])
+            vnoise = self.obs_noise * variance_scale(sums[:, 2 * D:])
         else:
-            reg = torch.full((D * N,), self.reg_covar, dtype=dt)
-            noise = torch.full((D,), self.obs_noise, dtype=dt)
+            reg = torch.full((D * N,), self.reg_covar, dtype=dt, device=dev)
+            noise = torch.full((D,), self.obs_noise, dtype=dt, device=dev)
             vnoise = noise.clone()
-        init = None
-        if any(x is not None for x in self.init):
-            if not all(x is not None for x in self.init):
-                raise ValueError("weights_init, means_init and covariances_init go together")
-            init = tuple(torch.as_tensor(np.asarray(x), dtype=dt, device=dev) for x in self.init)
+        return reg, noise, vnoise
+
+    def _init_params(self):
+        if all(x is None for x in self.init):
+            return None
+        if not all(x is not None for x in self.init):
+            raise ValueError("weights_init, means_init and covariances_init go together")
+        return tuple(torch.as_tensor(np.asarray(x), dtype=self.dtype, device=self.device)
+                     for x in self.init)
+
+    def _generator(self) -> torch.Generator:
         gen = torch.Generator()
         if self.random_state is not None:
             gen.manual_seed(int(self.random_state))
         else:
             gen.seed()
-        res = fit_em(W, self.n_components, reg=reg.to(dev), max_iter=self.max_iter,
-                     tol=self.tol, n_init=self.n_init, generator=gen, init=init)
+        return gen
+
+    def _set_result(self, res, reg, noise, vnoise, duration):
+        """Store problem 0 of an :class:`~torchpromp.mixture.EMResult` as the fitted state."""
+        n = int(res.n_iter[0])
         self._set_fitted(res.weights[0], res.means[0], res.covariances[0], reg, noise, vnoise,
-                         demos.durations.mean(), res.lower_bounds[0, :int(res.n_iter[0])],
-                         bool(res.converged[0]), int(res.n_iter[0]), float(res.lower_bound[0]))
+                         duration, res.lower_bounds[0, :n], bool(res.converged[0]), n,
+                         float(res.lower_bound[0]))
         if not self.converged_ and self.max_iter > 0:
             warnings.warn(f"EM did not converge in max_iter={self.max_iter} iterations "
                           f"(tol={self.tol}); increase max_iter or tol", RuntimeWarning,
-                          stacklevel=2)
-        return self
+                          stacklevel=3)
 
     def _set_fitted(self, weights, means, covs, reg, noise, vnoise, duration, history,
                     converged, n_iter, lower_bound):
@@ -385,10 +427,11 @@ class InteractionProMP(nn.Module):
             :class:`TrajectoryDistribution` with mean/std ``(K, T, Q)``.
         """
         dof_list, phi, z = self._output_basis(phase_out, dofs, derivative)
-        mu, var = trajectory_moments(self.means_, self.covariances_, None, phi,
-                                     torch.as_tensor(dof_list, device=self.device),
-                                     self.n_dofs, self.n_basis)
-        return TrajectoryDistribution(z, mu, var.clamp_min(0), [self.dof_names[d] for d in dof_list])
+        idx = torch.as_tensor(dof_list, device=self.device)
+        D, N = self.n_dofs, self.n_basis
+        mu = trajectory_mean(self.means_, phi, idx, D, N)
+        var = trajectory_var(self.covariances_, None, phi, idx, D, N)
+        return TrajectoryDistribution(z, mu, var, [self.dof_names[d] for d in dof_list])
 
     def sample(self, n: int, phase_out, generator: torch.Generator | None = None) -> torch.Tensor:
         """Sample ``n`` trajectories of all D DoFs from the mixture: ``(n, T, D)``.

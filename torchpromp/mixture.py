@@ -167,7 +167,7 @@ class EMResult:
 
 
 def run_em(X, weights, means, cov, mask, reg, max_iter: int, tol: float,
-           reduce: Reduce = _identity) -> EMResult:
+           reduce: Reduce = _identity, callback=None) -> EMResult:
     """EM iterations from given initial parameters, the loop of scikit-learn's ``fit``.
 
     Each iteration: E-step (eq. 12) with the current parameters, M-step (eq. 13-15), and
@@ -177,6 +177,8 @@ def run_em(X, weights, means, cov, mask, reg, max_iter: int, tol: float,
     Args:
         X ``(B, M, d)``; weights ``(B, K)``; means ``(B, K, d)``; cov ``(B, K, d, d)``;
         mask ``(B, M)``; reg ``(B, d)``.
+        callback: optional ``callback(iteration, lower_bound (B,), weights (B, K),
+            log_resp (B, M, K))`` after each iteration.
     """
     B = X.shape[0]
     chol = covariance_cholesky(cov)
@@ -215,6 +217,8 @@ def run_em(X, weights, means, cov, mask, reg, max_iter: int, tol: float,
         done = active & ((lb - prev).abs() < tol)
         converged = converged | done
         active = active & ~done
+        if callback is not None:
+            callback(it + 1, lb, weights, log_resp)
         if not bool(active.any()):
             break
     return EMResult(weights, means, cov, chol, converged, n_iter, lb, history)
@@ -248,7 +252,7 @@ def initial_parameters(X, mask, n_components: int, reg, generator: torch.Generat
 
 def fit_em(X, n_components: int, *, mask=None, reg=1e-6, max_iter: int = 100,
            tol: float = 1e-6, n_init: int = 1, generator: torch.Generator | None = None,
-           init=None, reduce: Reduce = _identity) -> EMResult:
+           init=None, reduce: Reduce = _identity, callback=None) -> EMResult:
     """Fit B Gaussian mixtures, keeping the best of ``n_init`` restarts for each.
 
     Args:
@@ -285,10 +289,14 @@ def fit_em(X, n_components: int, *, mask=None, reg=1e-6, max_iter: int = 100,
             generator = torch.Generator().manual_seed(0)
         w0, m0, c0 = initial_parameters(X, mask, n_components, reg, generator, n_init)
     rep = (lambda t: t.repeat_interleave(n_init, 0))
-    res = run_em(rep(X), w0, m0, c0, rep(mask), rep(reg), max_iter, tol, reduce)
+    res = run_em(rep(X), w0, m0, c0, rep(mask), rep(reg), max_iter, tol, reduce, callback)
+    return best_restart(res, B, n_init)
+
+
+def best_restart(res: EMResult, B: int, n_init: int) -> EMResult:
+    """Keep, per problem, the restart with the largest lower bound (the first on ties)."""
     if n_init == 1:
         return res
-    # keep, per problem, the restart with the largest lower bound (first on ties)
     lbs = res.lower_bound.reshape(B, n_init)
-    best = torch.arange(B, device=X.device) * n_init + lbs.argmax(-1)
+    best = torch.arange(B, device=lbs.device) * n_init + lbs.argmax(-1)
     return EMResult(*(getattr(res, f)[best] for f in EMResult.__dataclass_fields__))

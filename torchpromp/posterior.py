@@ -27,7 +27,15 @@ def _rows(cov: torch.Tensor, dof_idx: torch.Tensor, D: int, N: int) -> torch.Ten
 
 def h_times(phi: torch.Tensor, mat: torch.Tensor, dof_idx, D: int, N: int) -> torch.Tensor:
     """``H mat``: phi ``(..., m, N)``, mat ``(..., K, d, d)`` -> ``(..., K, m, d)``."""
-    return torch.einsum("...mn,...kmnf->...kmf", phi, _rows(mat, dof_idx, D, N))
+    rows = _rows(mat, dof_idx, D, N)                                     # (..., K, m, N, d)
+    if rows.ndim != 4:
+        return torch.einsum("...mn,...kmnf->...kmf", phi, rows)
+    # a prior shared by all queries: one batched matmul per entry, (m, B, N) @ (m, N, K*d)
+    K, m, _, d = rows.shape
+    batch = phi.shape[:-2]
+    ph = phi.reshape(-1, m, N).transpose(0, 1)
+    out = torch.bmm(ph, rows.permute(1, 2, 0, 3).reshape(m, N, K * d))
+    return out.reshape(m, -1, K, d).permute(1, 2, 0, 3).reshape(*batch, K, m, d)
 
 
 def h_vec(phi: torch.Tensor, vec: torch.Tensor, dof_idx, D: int, N: int) -> torch.Tensor:
@@ -97,50 +105,63 @@ def mixture_probs(log_weights: torch.Tensor, log_likelihood: torch.Tensor) -> to
 
 
 # --------------------------------------------------------------------------- trajectories
-@dataclass
 class TrajectoryDistribution:
     """Gaussian marginals of a trajectory distribution (eq. 10, 19) at given phases.
 
     Attributes:
-        phase: ``(T,)`` or ``(..., T)`` phases.
+        phase: ``(T,)`` phases.
         mean: ``(..., T, Q)`` means of the Q DoFs.
-        var: ``(..., T, Q)`` marginal variances.
+        var: ``(..., T, Q)`` marginal variances (computed on first access).
+        std: ``(..., T, Q)`` marginal standard deviations.
         dof_names: the Q DoF names.
     """
 
-    phase: torch.Tensor
-    mean: torch.Tensor
-    var: torch.Tensor
-    dof_names: list
+    def __init__(self, phase, mean, var, dof_names):
+        self.phase = phase
+        self.mean = mean
+        self._var = var
+        self.dof_names = list(dof_names)
+
+    @property
+    def var(self) -> torch.Tensor:
+        if callable(self._var):
+            self._var = self._var().clamp_min(0)
+        return self._var
 
     @property
     def std(self) -> torch.Tensor:
-        """``(..., T, Q)`` marginal standard deviations."""
-        return self.var.clamp_min(0).sqrt()
+        return self.var.sqrt()
+
+    def __repr__(self) -> str:
+        return f"TrajectoryDistribution(mean={tuple(self.mean.shape)}, dofs={self.dof_names})"
 
 
-def trajectory_moments(mean, cov, factor, phi_out, dofs, D: int, N: int):
-    """Mean and marginal variance of ``psi(z)^T w_q`` for every phase and DoF.
+def trajectory_mean(mean, phi_out, dofs, D: int, N: int) -> torch.Tensor:
+    """``psi(z)^T w_q`` means: mean ``(..., d)``, phi_out ``(T, N)``, dofs ``(Q,)`` -> ``(..., T, Q)``."""
+    mq = mean.reshape(*mean.shape[:-1], D, N).index_select(-2, dofs)   # (..., Q, N)
+    return torch.einsum("tn,...qn->...tq", phi_out, mq)
+
+
+def trajectory_var(cov, factor, phi_out, dofs, D: int, N: int) -> torch.Tensor:
+    """Marginal variances of ``psi(z)^T w_q`` under ``cov - V^T V``.
 
     Args:
-        mean: ``(..., K, d)``; cov ``(..., K, d, d)`` (the prior); factor ``(..., K, m, d)``
-            or None, the low-rank update so that the covariance is ``cov - V^T V``.
-        phi_out: ``(..., T, N)``; dofs ``(Q,)`` long.
+        cov: ``(..., d, d)`` prior covariance or None (then only ``- diag(V^T V)`` terms);
+            factor ``(..., m, d)`` or None (the low-rank update).
+        phi_out: ``(T, N)``; dofs ``(Q,)`` long.
 
     Returns:
-        ``(mean (..., K, T, Q), var (..., K, T, Q))``.
+        ``(..., T, Q)``.
     """
-    mq = mean.reshape(*mean.shape[:-1], D, N).index_select(-2, dofs)   # (..., K, Q, N)
-    mu = torch.einsum("...tn,...kqn->...ktq", phi_out, mq)
-    c = cov.reshape(*cov.shape[:-2], D, N, D, N)
-    c = c.index_select(-4, dofs)                                        # (..., K, Q, N, D, N)
-    cqq = torch.diagonal(c.index_select(-2, dofs), dim1=-4, dim2=-2)    # (..., K, N, N, Q)
-    var = torch.einsum("...tn,...knpq,...tp->...ktq", phi_out, cqq, phi_out)
+    var = 0.0
+    if cov is not None:
+        c = cov.reshape(*cov.shape[:-2], D, N, D, N).index_select(-4, dofs)
+        cqq = torch.diagonal(c.index_select(-2, dofs), dim1=-4, dim2=-2)    # (..., N, N, Q)
+        var = torch.einsum("tn,...npq,tp->...tq", phi_out, cqq, phi_out)
     if factor is not None:
-        vq = factor.reshape(*factor.shape[:-1], D, N).index_select(-2, dofs)  # (...,K,m,Q,N)
-        proj = torch.einsum("...kmqn,...tn->...kmtq", vq, phi_out)
-        var = var - proj.pow(2).sum(-3)
-    return mu, var
+        vq = factor.reshape(*factor.shape[:-1], D, N).index_select(-2, dofs)  # (..., m, Q, N)
+        var = var - torch.einsum("...mqn,tn->...mtq", vq, phi_out).pow(2).sum(-3)
+    return var
 
 
 def moment_match(probs, mean, var):
@@ -216,18 +237,30 @@ class Posterior:
             :class:`TrajectoryDistribution` with mean and std ``(..., T, Q)``.
         """
         m = self._model
-        dof_list, phi_out, phase_out = m._output_basis(phase_out, dofs, derivative)
-        mu, var = trajectory_moments(self.means, self._prior_cov, self._factor, phi_out,
-                                     torch.as_tensor(dof_list, device=phi_out.device),
-                                     m.n_dofs, m.n_basis)
-        if mode == "map":
-            mean, var = select_component(self.component, mu), select_component(self.component, var)
-        elif mode == "mixture":
-            mean, var = moment_match(self.probs, mu, var)
-        else:
+        if mode not in ("map", "mixture"):
             raise ValueError(f"mode must be 'map' or 'mixture', got {mode!r}")
-        return TrajectoryDistribution(phase_out, mean, var.clamp_min(0),
-                                      [m.dof_names[d] for d in dof_list])
+        dof_list, phi_out, phase_out = m._output_basis(phase_out, dofs, derivative)
+        idx = torch.as_tensor(dof_list, device=phi_out.device)
+        D, N = m.n_dofs, m.n_basis
+        names = [m.dof_names[d] for d in dof_list]
+        cov, factor, means = self._prior_cov, self._factor, self.means
+        if mode == "map":
+            C = self.component
+            fac_c = select_component(C, factor)
+            mean = trajectory_mean(select_component(C, means), phi_out, idx, D, N)
+
+            def var_c():
+                if cov.ndim == 3:   # prior shared by all queries: (K, T, Q), then pick C
+                    prior = trajectory_var(cov, None, phi_out, idx, D, N)[C]
+                else:
+                    prior = trajectory_var(select_component(C, cov), None, phi_out, idx, D, N)
+                return prior + trajectory_var(None, fac_c, phi_out, idx, D, N)  # adds -diag(V^T V)
+
+            return TrajectoryDistribution(phase_out, mean, var_c, names)
+        mu = trajectory_mean(means, phi_out, idx, D, N)
+        var = trajectory_var(cov, factor, phi_out, idx, D, N)
+        mean, var = moment_match(self.probs, mu, var)
+        return TrajectoryDistribution(phase_out, mean, var, names)
 
     def condition(self, phase, values, dofs=None, noise=None, **kw) -> Posterior:
         """Condition again (recursive form of eq. 5): this posterior becomes the prior.
