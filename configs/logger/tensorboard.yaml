@@ -1,0 +1,4 @@
+_target_: lightning_fabric.loggers.TensorBoardLogger
+root_dir: ${paths.output_dir}/tensorboard
+name: ""
+version: ""

@@ -1,0 +1,6 @@
+# Lightning Fabric settings for the EM loop.
+accelerator: cpu      # cpu | cuda | auto
+devices: 1            # >1: DDP, each process takes a shard of the demos
+strategy: auto        # auto picks ddp_spawn (gloo on CPU) when devices > 1
+log_every: 1          # log lower bound, mixture weights, responsibility entropy every n iterations
+progress: true

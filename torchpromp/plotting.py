@@ -1,0 +1,137 @@
+"""Figures in the style of the paper: mean +- 2 std patches per DoF (Fig. 7, 10) and error
+bars over cross-validation folds (Fig. 11, 13c, 16, 17b). matplotlib is imported lazily
+with the non-interactive Agg backend.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import torch
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg", force=False)
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _grid(n: int, plt, size=2.6):
+    cols = min(n, 4)
+    rows = -(-n // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(size * cols, size * 0.8 * rows), squeeze=False)
+    for ax in axes.flat[n:]:
+        ax.axis("off")
+    return fig, list(axes.flat[:n])
+
+
+def plot_prior(model, components=None, dofs=None, demos=None, n_points: int = 100):
+    """Prior trajectory distribution of components (mean +- 2 std per DoF, Fig. 10).
+
+    Args:
+        model: fitted InteractionProMP. components: indices (default all K).
+        dofs: DoFs to draw (default all). demos: optional Demonstrations drawn in grey.
+
+    Returns:
+        a matplotlib Figure.
+    """
+    plt = _plt()
+    z = torch.linspace(0, 1, n_points, dtype=model.dtype)
+    dist = model.trajectory(z, dofs)
+    comps = range(model.n_components) if components is None else components
+    fig, axes = _grid(len(dist.dof_names), plt)
+    zc = z.cpu().numpy()
+    for q, (ax, name) in enumerate(zip(axes, dist.dof_names)):
+        if demos is not None:
+            j = demos.dof_names.index(name)
+            for y, ph in zip(demos.trajectories, demos.phases()):
+                ax.plot(ph.numpy(), y[:, j].numpy(), color="0.75", lw=0.6)
+        for k in comps:
+            m = dist.mean[k, :, q].detach().cpu().numpy()
+            s = dist.std[k, :, q].detach().cpu().numpy()
+            line, = ax.plot(zc, m, lw=1.5, label=f"component {k}")
+            ax.fill_between(zc, m - 2 * s, m + 2 * s, color=line.get_color(), alpha=0.25)
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel("phase z", fontsize=8)
+    axes[0].legend(fontsize=7)
+    fig.tight_layout()
+    return fig
+
+
+def plot_posterior(model, post, dofs=None, truth=None, observed=None, n_points: int = 100,
+                   query: int | None = None):
+    """Prior of the recognized component and the posterior (mean +- 2 std, Fig. 7).
+
+    Args:
+        post: a Posterior of one query (or pass ``query`` to pick one of a batch).
+        truth: optional ``(phase (T,), values (T, Q))`` ground truth of the drawn DoFs.
+        observed: optional ``(phase (n,), values (n, Q'), dof_names)`` observations to mark.
+    """
+    plt = _plt()
+    z = torch.linspace(0, 1, n_points, dtype=model.dtype)
+    dist = post.trajectory(z, dofs)
+    prior = model.trajectory(z, dofs)
+    mean, std = dist.mean, dist.std
+    comp = post.component
+    if query is not None:
+        mean, std, comp = mean[query], std[query], comp[query]
+    k = int(comp)
+    fig, axes = _grid(len(dist.dof_names), plt)
+    zc = z.cpu().numpy()
+    for q, (ax, name) in enumerate(zip(axes, dist.dof_names)):
+        pm, ps = prior.mean[k, :, q].cpu().numpy(), prior.std[k, :, q].cpu().numpy()
+        ax.fill_between(zc, pm - 2 * ps, pm + 2 * ps, color="0.6", alpha=0.3, label="prior")
+        m, s = mean[:, q].detach().cpu().numpy(), std[:, q].detach().cpu().numpy()
+        ax.plot(zc, m, color="C3", lw=1.5, label="posterior")
+        ax.fill_between(zc, m - 2 * s, m + 2 * s, color="C3", alpha=0.25)
+        if truth is not None:
+            ax.plot(truth[0].numpy(), truth[1][:, q].numpy(), "k--", lw=1, label="truth")
+        if observed is not None and name in observed[2]:
+            j = list(observed[2]).index(name)
+            ax.plot(observed[0].numpy(), observed[1][:, j].numpy(), "k.", ms=4, label="observed")
+        ax.set_title(name, fontsize=9)
+        ax.set_xlabel("phase z", fontsize=8)
+    axes[0].legend(fontsize=7)
+    fig.suptitle(f"recognized component {k}", fontsize=9)
+    fig.tight_layout()
+    return fig
+
+
+def plot_error_bars(x, mean, std, labels=None, xlabel="", ylabel="", title="", paper=None):
+    """Bars of ``mean +- std`` over folds (Fig. 11, 13c, 16). ``mean``/``std``: a list per
+    series (``labels``) of values per ``x``; ``paper``: optional reference values drawn as
+    black markers."""
+    import numpy as np
+
+    plt = _plt()
+    series_m = [list(mean)] if np.ndim(mean) == 1 else [list(m) for m in mean]
+    series_s = [list(std)] if np.ndim(std) == 1 else [list(s) for s in std]
+    labels = labels or [None] * len(series_m)
+    fig, ax = plt.subplots(figsize=(5, 3.2))
+    w = 0.8 / len(series_m)
+    xs = np.arange(len(x))
+    for i, (m, s, lab) in enumerate(zip(series_m, series_s, labels)):
+        ax.bar(xs + (i - (len(series_m) - 1) / 2) * w, m, w, yerr=s, capsize=3, label=lab)
+    if paper is not None:
+        ax.plot(xs, paper, "k*", ms=8, label="paper")
+    ax.set_xticks(xs, [str(v) for v in x])
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.set_title(title, fontsize=10)
+    if any(lab for lab in labels) or paper is not None:
+        ax.legend(fontsize=8)
+    fig.tight_layout()
+    return fig
+
+
+def save_figure(fig, path) -> Path:
+    """Save as PNG (parent directories created) and close the figure."""
+    plt = _plt()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,252 @@
+"""EM training under Lightning Fabric: devices, DDP sharding, TensorBoard logging, checkpoints.
+
+EM is not gradient descent, so the loop stays ours (:func:`torchpromp.mixture.run_em`);
+Fabric supplies the device, the processes and their ``all_reduce``, the loggers and the
+seeding. With ``W`` processes each takes a contiguous shard of the demos, projects it to
+weights, and the EM sufficient statistics (counts, first moments, then the *centred*
+scatter about the iteration's final means) are summed across processes, so the fitted
+parameters equal the single-process fit up to floating-point summation order.
+
+The k-means++ initialization runs identically on every process on the all-gathered weight
+vectors (M x D*N numbers, small), so all processes start from the same parameters.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+from .demos import Demonstrations
+from .interaction import InteractionProMP
+from .mixture import best_restart, initial_parameters, run_em
+
+
+class ProgressBar:
+    """A minimal text progress bar on stderr (only on long runs, only on rank 0)."""
+
+    def __init__(self, total: int, enabled: bool = True, min_seconds: float = 1.0):
+        self.total, self.enabled, self.min_seconds = total, enabled, min_seconds
+        self.start = time.perf_counter()
+        self.shown = False
+
+    def update(self, i: int, text: str = "") -> None:
+        if not self.enabled or time.perf_counter() - self.start < self.min_seconds:
+            return
+        self.shown = True
+        n = int(30 * i / max(self.total, 1))
+        sys.stderr.write(f"\rEM [{'#' * n}{'.' * (30 - n)}] {i}/{self.total} {text}")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.shown:
+            sys.stderr.write("\n")
+
+
+def shard_bounds(n: int, world: int, rank: int) -> tuple[int, int]:
+    """Contiguous shard ``[start, stop)`` of ``n`` demos for ``rank`` of ``world``."""
+    per = -(-n // world)
+    return min(rank * per, n), min((rank + 1) * per, n)
+
+
+def _gather_weights(fabric, W_local: torch.Tensor, n_total: int, world: int) -> torch.Tensor:
+    """All-gather the contiguous shards ``(M_r, d)`` into ``(M, d)`` in demo order."""
+    per = -(-n_total // world)
+    pad = torch.zeros(per, W_local.shape[1], dtype=W_local.dtype, device=W_local.device)
+    pad[:W_local.shape[0]] = W_local
+    gathered = fabric.all_gather(pad).reshape(world * per, -1)
+    return gathered[:n_total]
+
+
+def fit(model: InteractionProMP, demos: Demonstrations, fabric=None, log_every: int = 1,
+        progress: bool = True) -> InteractionProMP:
+    """Fit ``model`` on ``demos`` with EM, sharded over the processes of ``fabric``.
+
+    Args:
+        model: an unfitted :class:`InteractionProMP` (its hyper-parameters are used).
+        demos: all demonstrations (every process passes the same set; each uses its shard).
+        fabric: a launched ``lightning_fabric.Fabric`` or None (one process, no logging).
+        log_every: log lower bound, mixture weights and responsibility entropy to the
+            Fabric loggers every this many EM iterations.
+
+    Returns:
+        ``model``, fitted, on ``fabric.device``.
+    """
+    world = fabric.world_size if fabric is not None else 1
+    rank = fabric.global_rank if fabric is not None else 0
+    M = len(demos)
+    if M < model.n_components:
+        raise ValueError(f"fewer demonstrations ({M}) than mixture components "
+                         f"({model.n_components})")
+    if M < world:
+        raise ValueError(f"{M} demonstrations cannot be sharded over {world} processes")
+    if fabric is not None:
+        model = model.to(fabric.device)
+
+    def reduce(x):
+        return fabric.all_reduce(x, reduce_op="sum") if world > 1 else x
+
+    lo, hi = shard_bounds(M, world, rank)
+    shard = demos[list(range(lo, hi))]
+    model.dof_names, model.observed = list(demos.dof_names), list(demos.observed)
+    W = model.project(shard)
+    reg, noise, vnoise = model._regularizers(reduce(model.data_sums(shard, W)))
+    W_all = _gather_weights(fabric, W, M, world) if world > 1 else W
+    duration = reduce(shard.durations.sum().to(W)) / M
+    init = model._init_params()
+    n_init = 1 if init is not None else model.n_init
+    if init is None:
+        ones = torch.ones(1, M, dtype=W.dtype, device=W.device)
+        w0, m0, c0 = initial_parameters(W_all[None], ones, model.n_components, reg[None],
+                                        model._generator(), n_init)
+    else:
+        w0, m0, c0 = (t[None] for t in init)
+    bar = ProgressBar(model.max_iter, enabled=progress and rank == 0)
+
+    def callback(it, lb, weights, log_resp):
+        best = int(lb.argmax())
+        bar.update(it, f"lower bound {float(lb[best]):.6g}")
+        if fabric is None or it % log_every:
+            return
+        r = log_resp.exp()
+        ent = reduce(-(r * log_resp).nan_to_num().sum((-1, -2)))[best] / M
+        metrics = {"em/lower_bound": float(lb[best]), "em/responsibility_entropy": float(ent)}
+        metrics.update({f"em/weight_{k}": float(w) for k, w in enumerate(weights[best])})
+        fabric.log_dict(metrics, step=it)
+
+    mask = torch.ones(n_init, W.shape[0], dtype=W.dtype, device=W.device)
+    res = run_em(W[None].expand(n_init, -1, -1), w0, m0, c0, mask, reg.expand(n_init, -1),
+                 model.max_iter, model.tol, reduce, callback)
+    bar.close()
+    model._set_result(best_restart(res, 1, n_init), reg, noise, vnoise, duration)
+    return model
+
+
+def log_prior_figures(model: InteractionProMP, fabric, step: int = 0) -> None:
+    """Log the prior trajectory distribution of every component (mean +- 2 std per DoF) as
+    a TensorBoard figure ``prior/component_k`` (rank 0, TensorBoard loggers only)."""
+    if fabric is None or not fabric.is_global_zero:
+        return
+    from .plotting import plot_prior
+
+    for logger in fabric.loggers:
+        writer = getattr(logger, "experiment", None)
+        if writer is None or not hasattr(writer, "add_figure"):
+            continue
+        for k in range(model.n_components):
+            writer.add_figure(f"prior/component_{k}", plot_prior(model, components=[k]),
+                              global_step=step)
+
+
+def load_demonstrations(path) -> Demonstrations:
+    """``Demonstrations.load`` with a clear error for a missing file (used by configs)."""
+    p = Path(path)
+    if not p.exists():
+        raise FileNotFoundError(f"data file {str(p)!r} does not exist (data.path in the config)")
+    return Demonstrations.load(p)
+
+
+# --------------------------------------------------------------------------- config runner
+def _fit_worker(fabric, model, train, val, cfg_values):
+    """Runs in every process: fit (sharded), then on rank 0 save, evaluate and log.
+
+    Returns plain Python values (tensors do not cross the process boundary of spawn).
+    """
+    fabric.seed_everything(int(cfg_values["seed"]), verbose=False)
+    model = fit(model, train, fabric, log_every=cfg_values["log_every"],
+                progress=cfg_values["progress"])
+    out = {"ckpt_path": cfg_values["ckpt_path"], "log_dir": None, "val_rms": None,
+           "lower_bound": model.lower_bound_, "n_iter": model.n_iter_,
+           "converged": model.converged_}
+    if not fabric.is_global_zero:
+        return out
+    model.save(cfg_values["ckpt_path"])
+    if val is not None:
+        out["val_rms"] = validation_rms(model, val, cfg_values["val_observed_fraction"])
+    if fabric.loggers:
+        final = {"final/lower_bound": model.lower_bound_, "final/n_iter": model.n_iter_}
+        if out["val_rms"] is not None:
+            final["val/rms"] = out["val_rms"]
+        fabric.log_dict(final, step=model.n_iter_)
+        log_prior_figures(model, fabric, step=model.n_iter_)
+        for lg in fabric.loggers:
+            lg.finalize("success")
+        out["log_dir"] = fabric.loggers[0].log_dir
+    return out
+
+
+def _check_devices(accelerator: str, devices) -> None:
+    import os
+
+    if isinstance(devices, str) or devices is None:
+        return
+    n = len(devices) if isinstance(devices, (list, tuple)) else int(devices)
+    if accelerator in ("cuda", "gpu"):
+        avail = torch.cuda.device_count()
+        if n > avail:
+            raise ValueError(f"trainer.devices={n} but only {avail} CUDA device(s) are available")
+    elif accelerator == "cpu":
+        avail = os.cpu_count() or 1
+        if n > avail:
+            raise ValueError(f"trainer.devices={n} processes but this machine has only {avail} "
+                             "CPU core(s); use trainer.devices<=" + str(avail))
+
+
+def split_demos(demos: Demonstrations, val_fraction: float, seed: int):
+    """Seeded split into ``(train, val)``; ``val`` is None when ``val_fraction`` is 0."""
+    M = len(demos)
+    n_val = int(round(val_fraction * M))
+    if n_val == 0:
+        return demos, None
+    perm = torch.randperm(M, generator=torch.Generator().manual_seed(seed)).tolist()
+    return demos[sorted(perm[n_val:])], demos[sorted(perm[:n_val])]
+
+
+def validation_rms(model: InteractionProMP, val: Demonstrations, fraction: float = 1.0) -> float:
+    """RMS error of the inferred DoFs of each validation demo, predicted from the first
+    ``fraction`` of its observed DoFs (at its own phases); mean over demos."""
+    errs = []
+    for y, z in zip(val.trajectories, val.phases()):
+        n = max(1, int(round(fraction * len(z))))
+        obs = y[:n][:, model.observed]
+        pred = model.predict(z[:n], obs, z)
+        errs.append(float((pred.cpu() - y[:, model.inferred]).pow(2).mean().sqrt()))
+    return sum(errs) / len(errs)
+
+
+def run_training(cfg) -> dict:
+    """What ``train.py`` does with a composed Hydra config: seed, instantiate data and model,
+    fit under Fabric, save the checkpoint, log, and compute the validation metric.
+
+    Returns:
+        dict with ``ckpt_path``, ``log_dir``, ``val_rms`` (or None), ``lower_bound``,
+        ``n_iter``, ``converged``.
+    """
+    from hydra.utils import instantiate
+    from lightning_fabric import Fabric, seed_everything
+
+    seed_everything(int(cfg.seed), verbose=False)
+    out_dir = Path(cfg.paths.output_dir)
+    demos = instantiate(cfg.data)
+    if not isinstance(demos, Demonstrations):
+        raise TypeError(f"data config must produce Demonstrations, got {type(demos).__name__}")
+    train, val = split_demos(demos, float(cfg.val_fraction), int(cfg.seed))
+    model = instantiate(cfg.model)
+    tr = cfg.trainer
+    _check_devices(str(tr.accelerator), tr.devices)
+    loggers = [instantiate(cfg.logger)] if cfg.get("logger") else []
+    strategy = tr.strategy
+    n_dev = tr.devices if isinstance(tr.devices, int) else None
+    if strategy == "auto" and n_dev is not None and n_dev > 1:
+        strategy = "ddp_spawn"
+    fabric = Fabric(accelerator=tr.accelerator, devices=tr.devices, strategy=strategy,
+                    loggers=loggers)
+    values = {"seed": int(cfg.seed), "log_every": int(tr.log_every),
+              "progress": bool(tr.progress), "ckpt_path": str(out_dir / cfg.ckpt_name),
+              "val_observed_fraction": float(cfg.val_observed_fraction)}
+    if n_dev is not None and n_dev > 1:
+        return fabric.launch(_fit_worker, model, train, val, values)
+    fabric.launch()
+    return _fit_worker(fabric, model, train, val, values)
