@@ -93,6 +93,9 @@ def bench_online(repeat):
 
     fast = tp.OnlineConditioner(model, dofs=model.observed, out_dofs=robot, phase_out=phase_out)
 
+    # a controller thread: one intra-op thread (tiny ops; extra threads only add sync cost)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
     stream_z = demos.phases()[1]
     stream_y = demos.trajectories[1][:, :3]
     fast_times = []
@@ -151,12 +154,14 @@ def bench_online(repeat):
     t_ours, (p_ours, m_ours) = timeit(ours, n)
     t_np, (p_np, m_np) = timeit(numpy_version, n)
     t_mp, _ = timeit(mp_version, n)
+    torch.set_num_threads(threads)
     assert np.allclose(p_ours.numpy(), p_np, atol=1e-8), (p_ours, p_np)
     assert np.allclose(m_ours.numpy(), m_np, atol=1e-8)
     assert np.allclose(m_fast.numpy(), m_np, atol=1e-8)
     assert np.allclose(p_fast.numpy(), p_np, atol=1e-8)
     print("\n(b) one online update: a 3-D human observation, recognition over K=3, robot mean "
           "at 100 phases (D=10, N=20: 200-dim weights)\n")
+    print("(torch with 1 intra-op thread, as a controller thread would run it)\n")
     print("| impl | median [us] | ratio (impl / OnlineConditioner) |")
     print("|---|---|---|")
     for name, t in (("torchpromp OnlineConditioner.update", t_fast),

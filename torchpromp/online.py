@@ -38,7 +38,7 @@ class OnlineConditioner:
             phase_out = torch.linspace(0, 1, 100)
         _, phi_out, self.phase_out = model._output_basis(phase_out, self.out_dofs, False)
         self._phi_out = phi_out
-        P, N, D, K = len(self.dofs), model.n_basis, model.n_dofs, model.n_components
+        P = len(self.dofs)
         dt, dev = model.dtype, model.device
         if noise is None:
             r = model.obs_noise_[self.dofs]
@@ -48,7 +48,6 @@ class OnlineConditioner:
         self._logw = torch.log(model.weights_)
         self._lconst = P * LOG_2PI
         self.reset()
-        del D, K
 
     def reset(self) -> None:
         """Back to the prior (no observations)."""
@@ -59,57 +58,67 @@ class OnlineConditioner:
         out = torch.as_tensor(self.out_dofs, device=m.device)
         mu = m.means_.reshape(K, D, N)
         cov = m.covariances_.reshape(K, D, N, D, N)
-        self._m_o = mu[:, obs].reshape(K, P * N).clone()
-        self._S_oo = cov[:, obs][:, :, :, obs].reshape(K, P * N, P * N).clone()
-        # outputs y_out = Phi_out w_q for the Q output DoFs, flattened (T*Q) time-major
-        self._y = torch.einsum("tn,kqn->ktq", self._phi_out, mu[:, out]).reshape(K, T * Q)
+        # state u = [w_o (P*N); y_out (T*Q, time-major)] per component: its mean, and its
+        # covariance with w_o (all an observation of the P DoFs needs), G = Cov(u, w_o)
+        m_o = mu[:, obs].reshape(K, P * N)
+        y = torch.einsum("tn,kqn->ktq", self._phi_out, mu[:, out]).reshape(K, T * Q)
+        s_oo = cov[:, obs][:, :, :, obs].reshape(K, P * N, P * N)
         c_oq = cov[:, out][:, :, :, obs].reshape(K, Q, N, P * N)
-        self._C = torch.einsum("tn,kqnf->ktqf", self._phi_out, c_oq).reshape(K, T * Q, P * N)
+        c = torch.einsum("tn,kqnf->ktqf", self._phi_out, c_oq).reshape(K, T * Q, P * N)
+        self._mean = torch.cat([m_o, y], -1)                     # (K, P*N + T*Q)
+        self._G = torch.cat([s_oo, c], -2).contiguous()          # (K, P*N + T*Q, P*N)
         self.log_likelihood = torch.zeros(K, dtype=m.dtype, device=m.device)
         self.probs = m.weights_.clone()
         self.component = int(self.probs.argmax())
         self._shape = (T, Q)
+        self._c = m.basis_module.centers
+        self._inv2h = -0.5 / m.basis_module.width
+        self._normalize = m.basis_module.normalize
 
     def update(self, phase: float, value):
-        """Condition on one observation of the P DoFs at ``phase``.
+        """Condition on one observation of the P DoFs at ``phase`` (a rank-P Kalman step).
 
         Args:
             phase: a float in [0, 1]. value: ``(P,)`` observed positions (no NaN).
 
         Returns:
-            ``(probs (K,), mean (T, Q))``: ``p(k | all observations so far)`` and the mean
-            trajectory of the output DoFs under the most probable component (eq. 19-20).
+            ``(probs (K,), mean (T, Q))``: ``p(k | all observations so far)`` (eq. 16) and
+            the mean trajectory of the output DoFs under the most probable component C
+            (eq. 19-20).
         """
         m = self.model
         N, K = m.n_basis, m.n_components
         P = len(self.dofs)
+        PN = P * N
         y = torch.as_tensor(value, dtype=m.dtype, device=m.device).reshape(P)
         z = float(phase)
         if not 0.0 <= z <= 1.0 or not bool(torch.isfinite(y).all()):
             raise ValueError(f"update: phase must be in [0, 1] and value finite; got phase {z}, "
                              f"value {y.tolist()} (use model.condition for missing entries)")
-        psi = m.basis_module(torch.tensor([z], dtype=m.dtype, device=m.device))[0]   # (N,)
-        hs = torch.einsum("n,kpnf->kpf", psi, self._S_oo.view(K, P, N, P * N))     # H S_oo
-        S = torch.einsum("kpqn,n->kpq", hs.view(K, P, P, N), psi) + self._R
-        r = y - self._m_o.view(K, P, N) @ psi
+        d2 = (self._c - z).square_()
+        if self._normalize:                                       # eq. (1), normalized RBFs
+            e = torch.exp((d2 - d2.min()) * self._inv2h)
+            psi = e / e.sum()
+        else:
+            psi = torch.exp(d2 * self._inv2h)
+        gh = self._G.view(K, -1, P, N) @ psi                      # (K, R, P) = Cov(u, H w)
+        S = gh[:, :PN].reshape(K, P, N, P).transpose(-1, -2) @ psi + self._R   # H S_oo H^T + R
+        r = y - self._mean[:, :PN].reshape(K, P, N) @ psi         # innovation (K, P)
         L = torch.linalg.cholesky(S)
-        ch = torch.einsum("kfpn,n->kpf", self._C.view(K, -1, P, N), psi)         # H C^T
-        V = torch.linalg.solve_triangular(L, torch.cat([hs, ch], -1), upper=False)
-        zz = torch.linalg.solve_triangular(L, r.unsqueeze(-1), upper=False)        # (K, P, 1)
-        PN = P * N
-        Vo, Vy = V[..., :PN], V[..., PN:]
-        self._m_o = self._m_o + (Vo.transpose(1, 2) @ zz).squeeze(-1)
-        self._S_oo = self._S_oo - Vo.transpose(1, 2) @ Vo
-        self._y = self._y + (Vy.transpose(1, 2) @ zz).squeeze(-1)
-        self._C = self._C - Vy.transpose(1, 2) @ Vo
-        logdet = 2.0 * torch.log(torch.diagonal(L, dim1=-2, dim2=-1)).sum(-1)
-        self.log_likelihood = self.log_likelihood - 0.5 * (zz.squeeze(-1).pow(2).sum(-1)
-                                                           + logdet + self._lconst)
+        V = torch.linalg.solve_triangular(L, gh.transpose(-1, -2), upper=False)   # (K, P, R)
+        zz = torch.linalg.solve_triangular(L, r.unsqueeze(-1), upper=False)      # (K, P, 1)
+        Vt = V.transpose(-1, -2)
+        self._mean = self._mean + (Vt @ zz).squeeze(-1)           # eq. (5), mean
+        self._G = torch.baddbmm(self._G, Vt, V[..., :PN], alpha=-1.0)   # eq. (5), covariance
+        self.log_likelihood = self.log_likelihood - 0.5 * (
+            zz.square().sum((-1, -2)) + 2.0 * L.diagonal(dim1=-2, dim2=-1).log().sum(-1)
+            + self._lconst)                                       # eq. (18), chain rule
         self.probs = mixture_probs(self._logw, self.log_likelihood)
         self.component = int(self.probs.argmax())
-        return self.probs, self._y[self.component].view(self._shape)
+        return self.probs, self._mean[self.component, PN:].view(self._shape)
 
     @property
     def mean(self) -> torch.Tensor:
         """``(K, T, Q)`` current mean trajectories of the output DoFs, every component."""
-        return self._y.view(-1, *self._shape)
+        PN = len(self.dofs) * self.model.n_basis
+        return self._mean[:, PN:].reshape(-1, *self._shape)
