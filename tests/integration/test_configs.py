@@ -72,6 +72,8 @@ def test_data_configs_instantiate_demonstrations():
         data = OmegaConf.to_container(cfg.data, resolve=False)
         if "path" in data:
             data["path"] = str(ROOT / "data" / "toolbox.npz")
+        if "seed" in data:
+            data["seed"] = int(cfg.seed)
         demos = instantiate(data)
         assert isinstance(demos, tp.Demonstrations) and len(demos) > 10
 
