@@ -55,7 +55,8 @@ def run_evaluation(cfg) -> dict:
     from .evaluation import evaluate_model
 
     res = evaluate_model(model, demos, evaluations=list(cfg.eval.evaluations),
-                         out_dir=out_dir, fractions=tuple(cfg.eval.fractions))
+                         out_dir=out_dir, fractions=tuple(cfg.eval.fractions),
+                         threads=cfg.eval.get("threads", 1))
     summary = {k: v for k, v in res.items() if not isinstance(v, (list, dict))}
     _log_tensorboard(out_dir, summary)
     return {"out_dir": str(out_dir), "summary": summary,

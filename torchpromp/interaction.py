@@ -42,12 +42,15 @@ def moment_sums(x: torch.Tensor) -> torch.Tensor:
 
 
 def variance_scale(sums: torch.Tensor) -> torch.Tensor:
-    """Per-column variance from :func:`moment_sums`, falling back to the mean square, then 1."""
+    """Per-column variance from :func:`moment_sums`, falling back to the mean square, then 1,
+    and floored at ``1e-10`` times the largest column's."""
     n = sums[0].clamp_min(1)
     ms = sums[2] / n
     v = (ms - (sums[1] / n).pow(2)).clamp_min(0)
     v = torch.where(v > 1e-12 * ms, v, ms)
-    return torch.where(v > 0, v, torch.ones_like(v))
+    v = torch.where(v > 0, v, torch.ones_like(v))
+    # a (nearly) constant column gets a floor relative to the largest one, not 1e-38
+    return torch.maximum(v, 1e-10 * v.max())
 
 
 class InteractionProMP(nn.Module):
@@ -493,10 +496,12 @@ class InteractionProMP(nn.Module):
             payload = torch.load(path, map_location=map_location, weights_only=True)
         except pickle.UnpicklingError as err:
             raise ValueError(f"InteractionProMP.load: {str(path)!r} is not a torchpromp model "
-                             f"file; refused to unpickle it ({str(err).splitlines()[0]})") from None
+                             "file; refused to unpickle it "
+                             f"({(str(err) or repr(err)).splitlines()[0]})") from None
         except (RuntimeError, EOFError, OSError, ValueError) as err:
             raise ValueError(f"InteractionProMP.load: {str(path)!r} is truncated or not a "
-                             f"torchpromp model file ({str(err).splitlines()[0]})") from None
+                             "torchpromp model file "
+                             f"({(str(err) or repr(err)).splitlines()[0]})") from None
         if not isinstance(payload, dict) or payload.get("format") != _FORMAT:
             raise ValueError(f"InteractionProMP.load: {str(path)!r} is not a torchpromp model "
                              "file (no torchpromp format marker)")

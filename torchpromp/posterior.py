@@ -45,9 +45,14 @@ def h_vec(phi: torch.Tensor, vec: torch.Tensor, dof_idx, D: int, N: int) -> torc
 
 
 def h_times_t(phi: torch.Tensor, a: torch.Tensor, dof_idx, D: int, N: int) -> torch.Tensor:
-    """``A H^T``: a ``(..., K, r, d)`` -> ``(..., K, r, m)``."""
-    ar = a.reshape(*a.shape[:-1], D, N).index_select(-2, dof_idx)     # (..., K, r, m, N)
-    return torch.einsum("...krmn,...mn->...krm", ar, phi)
+    """``A H^T``: a ``(..., K, r, d)`` -> ``(..., K, r, m)``.
+
+    Uses the m rows of ``H`` for the observed entries only, ``(..., m, D*N)`` (each row is
+    ``psi`` in its DoF's block), never the rows of all time steps.
+    """
+    onehot = torch.nn.functional.one_hot(dof_idx, D).to(phi.dtype)          # (m, D)
+    h = (phi.unsqueeze(-2) * onehot.unsqueeze(-1)).flatten(-2)               # (..., m, d)
+    return a @ h.unsqueeze(-3).transpose(-1, -2)
 
 
 # --------------------------------------------------------------------------- conditioning

@@ -1,3 +1,5 @@
 # Evaluations of a checkpoint (torchpromp.evaluation.evaluate_model).
 evaluations: [reconstruction, recognition, figures]
 fractions: [1.0, 0.4]
+# torch intra-op threads while evaluating (many small ops: 1 is fastest on small machines)
+threads: 1

@@ -1,0 +1,87 @@
+"""The paper's experiments (torchpromp.experiments) in quick mode: each runs, returns its
+keys (JSON-serializable) and writes non-empty PNG figures; run_all writes paper.md/json."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+import torch
+
+from torchpromp import experiments as ex
+
+KEYS = {
+    "E1": ["max_error_m", "mean_error_m", "errors_m", "paper_max_error_m"],
+    "E2": ["rms_by_n_components", "rms_std_by_n_components", "selected_n_components",
+           "recognition_rate"],
+    "E3": ["n_demos", "promp_error_m", "nn_error_m", "promp_error_std_m", "nn_error_std_m"],
+    "E4": ["rms_by_n_components", "rms_std_by_n_components"],
+    "E5": ["speed_factors", "error_m", "correct_task_prob", "end_traj_error_m"],
+}
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+def _check_figures(res, out_dir):
+    assert res["figures"], "no figure listed"
+    for name in res["figures"]:
+        path = out_dir / name
+        assert path.suffix == ".png" and path.stat().st_size > 1000, name
+
+
+@pytest.mark.parametrize("name", ["E1", "E2", "E3", "E4", "E5"])
+def test_experiment_quick(name, tmp_path):
+    res = ex.run_experiment(name, tmp_path, quick=True)
+    for key in KEYS[name]:
+        assert key in res, key
+    json.dumps(res)
+    _check_figures(res, tmp_path)
+    if name == "E5":
+        assert res["speed_factors"] == [0.75, 1.0, 1.25, 1.5]
+        assert len(res["error_m"]) == len(res["correct_task_prob"]) == 4
+        assert all(0.0 <= p <= 1.0 + 1e-9 for p in res["correct_task_prob"])
+    if name == "E3":
+        assert len(res["promp_error_m"]) == len(res["nn_error_m"]) == len(res["n_demos"])
+
+
+def test_run_experiment_names():
+    assert ex._name("e2") == "E2"
+    assert ex._name("e2_toolbox") == "E2"
+    assert ex._name("E5_SPEED") == "E5"
+    with pytest.raises(ValueError, match="unknown experiment"):
+        ex._name("E9")
+
+
+def test_select_n_components_rule():
+    assert ex.select_n_components([1, 2, 3, 4], [1.0, 0.5, 0.42, 0.41]) == 3
+    assert ex.select_n_components([1, 2, 3], [1.0, 0.5, 0.6]) == 2
+
+
+def test_e1_full_size_accuracy(tmp_path):
+    # the full E1 is cheap: 9 training demos, 11 test reaches
+    res = ex.e1_reaching(tmp_path)
+    assert len(res["errors_m"]) == 11
+    assert res["max_error_m"] < 0.05
+
+
+@pytest.mark.slow
+def test_run_all_quick_writes_paper_files(tmp_path):
+    res = ex.run_all(tmp_path, quick=True)
+    paper = json.loads((tmp_path / "paper.json").read_text())
+    for key, fields in KEYS.items():
+        for f in fields:
+            if f in ("mean_error_m", "errors_m", "paper_max_error_m", "promp_error_std_m",
+                     "nn_error_std_m", "rms_std_by_n_components"):
+                continue
+            assert f in paper[key], (key, f)
+    md = (tmp_path / "paper.md").read_text()
+    for key in KEYS:
+        assert f"| {key} |" in md
+    assert "![E1](e1_posterior.png)" in md
+    assert res["total_seconds"] > 0

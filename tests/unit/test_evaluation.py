@@ -1,0 +1,279 @@
+"""torchpromp.evaluation: metrics on known inputs, batched predictions and LOOCV against
+plain loops of separate fits, and the checkpoint report of evaluate_model."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import torchpromp as tp
+from torchpromp.evaluation import (
+    cartesian_metrics,
+    component_labels,
+    evaluate_model,
+    fit_subsets,
+    joint_rms,
+    loocv,
+    observation_indices,
+    predict_inferred,
+    rms,
+)
+
+
+def two_task_demos(seed=0, n_per_task=(5, 5), T=(40, 55)):
+    """Two tasks, D = 3 (1 observed "human" DoF, 2 "robot" DoFs), ragged lengths, labels."""
+    rng = np.random.default_rng(seed)
+    trajs, times, labels = [], [], []
+    for k, n in enumerate(n_per_task):
+        for _ in range(n):
+            Ti = int(rng.integers(*T))
+            z = np.linspace(0, 1, Ti)
+            a = rng.normal(1.0, 0.2)
+            h = a * np.sin(np.pi * z) if k == 0 else a * z ** 2
+            r1 = 0.5 * a * np.cos(np.pi * z) + (k * 0.8)
+            r2 = (-1) ** k * a * z + 0.05 * rng.normal(size=Ti)
+            y = np.stack([h + 0.01 * rng.normal(size=Ti), r1, r2], 1)
+            trajs.append(y)
+            times.append(np.arange(Ti) * 0.02)
+            labels.append(k)
+    return tp.Demonstrations(trajs, times, dof_names=["h", "r1", "r2"], observed=["h"],
+                             labels=labels)
+
+
+KW = {"n_basis": 6, "n_init": 2, "max_iter": 50, "random_state": 3}
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    """Many tiny torch ops: 1 thread is much faster than 2 on a small, loaded machine."""
+    old = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(old)
+
+
+# --------------------------------------------------------------------------- metrics
+def test_rms_known_values():
+    assert float(rms(torch.tensor([1.0, -1.0, 1.0, -1.0]), 0.0)) == pytest.approx(1.0)
+    assert float(rms([[3.0, 4.0]], [[0.0, 0.0]])) == pytest.approx(math.sqrt(12.5))
+    # NaN entries are ignored
+    assert float(rms([2.0, math.nan], [0.0, 0.0])) == pytest.approx(2.0)
+    per_row = rms(torch.tensor([[1.0, 1.0], [2.0, 2.0]]), 0.0, dim=-1)
+    assert torch.allclose(per_row, torch.tensor([1.0, 2.0], dtype=torch.float64))
+    jr = joint_rms([torch.ones(3, 2), torch.zeros(5, 2)], [torch.zeros(3, 2), torch.zeros(5, 2)])
+    assert jr.tolist() == pytest.approx([1.0, 0.0])
+
+
+class ShiftRobot:
+    """A fake 'robot': the end effector is the first three joints."""
+
+    dtype = torch.float64
+
+    def __call__(self, q):
+        return q[..., :3]
+
+
+def test_cartesian_metrics_known_values():
+    truth = [torch.zeros(4, 7), torch.zeros(2, 7)]
+    pred = [torch.zeros(4, 7), torch.zeros(2, 7)]
+    pred[0][:, 0] = torch.tensor([0.0, 0.0, 3.0, 4.0])   # distances 0, 0, 3, 4
+    pred[1][:, 1] = torch.tensor([1.0, 2.0])
+    cm = cartesian_metrics(ShiftRobot(), pred, truth)
+    assert cm["mean"].tolist() == pytest.approx([7 / 4, 1.5])
+    assert cm["rms"].tolist() == pytest.approx([math.sqrt(25 / 4), math.sqrt(2.5)])
+    assert cm["final"].tolist() == pytest.approx([4.0, 2.0])
+
+
+def test_cartesian_metrics_lwr4_zero_for_identical():
+    robot = tp.kinematics.load_robot("kuka_lwr4")
+    q = [0.3 * torch.randn(5, 7, generator=torch.Generator().manual_seed(0))]
+    cm = cartesian_metrics(robot, q, q)
+    assert float(cm["mean"][0]) == 0.0
+
+
+def test_observation_indices():
+    assert observation_indices(10, 1.0).tolist() == list(range(10))
+    assert observation_indices(10, 0.4).tolist() == [0, 1, 2, 3]
+    assert observation_indices(10, 0.01).tolist() == [0]
+    assert observation_indices(10, samples="last").tolist() == [9]
+    assert observation_indices(10, samples=[2, 5]).tolist() == [2, 5]
+    thin = observation_indices(101, 1.0, n_obs=5).tolist()
+    assert thin == [0, 25, 50, 75, 100]
+    with pytest.raises(ValueError):
+        observation_indices(10, 0.0)
+
+
+def test_component_labels_majority():
+    # 4 demos, 2 components: demos 0,1 (label 1) -> component 0; demos 2,3 (label 0) -> 1
+    resp = torch.tensor([[[0.9, 0.1], [0.8, 0.2], [0.1, 0.9], [0.3, 0.7]]],
+                        dtype=torch.float64)
+    mask = torch.ones(1, 4, dtype=torch.float64)
+    lab = component_labels(resp.log(), mask, [1, 1, 0, 0])
+    assert lab.tolist() == [[1, 0]]
+    # masked-out demos do not vote
+    mask2 = torch.tensor([[1.0, 0.0, 0.0, 1.0]], dtype=torch.float64)
+    assert component_labels(resp.log(), mask2, [1, 0, 0, 1]).tolist() == [[1, 1]]
+
+
+# --------------------------------------------------------------------------- prediction
+def test_predict_inferred_batched_equals_single_queries():
+    demos = two_task_demos()
+    model = tp.InteractionProMP(n_components=2, **KW).fit(demos)
+    for fraction in (1.0, 0.4):
+        p = predict_inferred(model, demos, fraction, max_bytes=2e5)   # forces several chunks
+        for i, (y, z) in enumerate(zip(demos.trajectories, demos.phases())):
+            n = max(1, round(fraction * len(z)))
+            ref = model.predict(z[:n], y[:n, :1], z)
+            assert torch.allclose(p.mean[i], ref, atol=1e-10, rtol=0)
+            assert torch.allclose(p.probs[i], model.recognize(z[:n], y[:n, :1]), atol=1e-10)
+    # mixture mode = mean of the moment-matched mixture
+    pm = predict_inferred(model, demos[3], 0.3, mode="mixture")
+    y, z = demos.trajectories[3], demos.phases()[3]
+    n = round(0.3 * len(z))
+    ref = model.condition(z[:n], y[:n, :1]).trajectory(z, model.inferred, mode="mixture").mean
+    assert pm.mean.shape == (len(z), 2)
+    assert torch.allclose(pm.mean, ref, atol=1e-10)
+
+
+def test_predict_inferred_observed_phases_and_samples():
+    demos = two_task_demos()
+    model = tp.InteractionProMP(n_components=1, **KW).fit(demos)
+    y, z = demos.trajectories[0], demos.phases()[0]
+    wrong = (1.3 * z).clamp(0, 1)
+    idx = torch.tensor([1, 4, 7])
+    p = predict_inferred(model, demos[0], observed_phases=[1.3 * z], samples=[idx])
+    ref = model.predict(wrong[idx], y[idx, :1], z)
+    assert torch.allclose(p.mean, ref, atol=1e-10)
+    last = predict_inferred(model, demos[0], samples="last")
+    assert torch.allclose(last.mean, model.predict(z[-1:], y[-1:, :1], z), atol=1e-10)
+
+
+# --------------------------------------------------------------------------- batched fits
+def _loop_fit(demos, keep, K, kw=KW):
+    return tp.InteractionProMP(n_components=K, **kw).fit(demos[keep])
+
+
+def test_fit_subsets_equals_separate_fits():
+    demos = two_task_demos()
+    M = len(demos)
+    rng = np.random.default_rng(1)
+    masks = torch.zeros(4, M, dtype=torch.float64)
+    for b in range(4):
+        masks[b, rng.choice(M, size=6 + b, replace=False)] = 1.0
+    fits = fit_subsets(demos, masks, 2, KW, max_bytes=1)          # one subset per EM chunk
+    fits_one = fit_subsets(demos, masks, 2, KW)                    # all subsets in one EM
+    for b in range(4):
+        keep = masks[b].nonzero().reshape(-1).tolist()
+        ref = _loop_fit(demos, keep, 2)
+        for f in (fits, fits_one):
+            got = f.models[b]
+            assert got.n_iter_ == ref.n_iter_
+            for name in ("weights_", "means_", "covariances_", "reg_", "obs_noise_",
+                         "velocity_noise_", "duration_"):
+                assert torch.allclose(getattr(got, name), getattr(ref, name), atol=1e-8,
+                                      rtol=0), name
+            assert got.lower_bound_ == pytest.approx(ref.lower_bound_, abs=1e-8)
+
+
+def test_fit_subsets_reports_too_small_subsets():
+    demos = two_task_demos()
+    masks = torch.ones(2, len(demos), dtype=torch.float64)
+    masks[1, 1:] = 0.0                                              # one demo, K = 2
+    fits = fit_subsets(demos, masks, 2, KW)
+    assert fits.models[0] is not None and fits.errors[0] == ""
+    assert fits.models[1] is None and "fewer than the 2" in fits.errors[1]
+    assert torch.isnan(fits.log_resp[1]).all()
+
+
+def test_loocv_batched_equals_python_loop():
+    demos = two_task_demos(n_per_task=(4, 4))
+    M = len(demos)
+    res = loocv(demos, [1, 2], KW, fraction=0.6)
+    for j, K in enumerate([1, 2]):
+        rms_loop, acc_loop, prob_loop = [], [], []
+        for b in range(M):
+            keep = [i for i in range(M) if i != b]
+            model = _loop_fit(demos, keep, K)
+            y, z = demos.trajectories[b], demos.phases()[b]
+            n = max(1, round(0.6 * len(z)))
+            pred = model.predict(z[:n], y[:n, :1], z)
+            rms_loop.append(float((pred - y[:, 1:]).pow(2).mean().sqrt()))
+            # component -> majority label of its training demos (soft responsibilities)
+            W = model.project(demos[keep])
+            logp = torch.stack([torch.distributions.MultivariateNormal(
+                model.means_[k], model.covariances_[k]).log_prob(W)
+                for k in range(K)], -1) + model.weights_.log()
+            r = (logp - logp.logsumexp(-1, keepdim=True)).exp()
+            votes = r.T @ torch.nn.functional.one_hot(demos.labels[keep], 2).double()
+            lab = votes.argmax(-1)
+            pr = model.recognize(z[:n], y[:n, :1])
+            acc_loop.append(float(lab[pr.argmax()] == demos.labels[b]))
+            prob_loop.append(float(pr[lab == demos.labels[b]].sum()))
+        assert res["rms_per_fold"][j] == pytest.approx(rms_loop, abs=1e-8)
+        assert res["rms"][j] == pytest.approx(np.mean(rms_loop), abs=1e-8)
+        assert res["rms_std"][j] == pytest.approx(np.std(rms_loop), abs=1e-8)
+        assert res["recognition_accuracy_per_fold"][j] == acc_loop
+        assert res["correct_prob_per_fold"][j] == pytest.approx(prob_loop, abs=1e-8)
+    assert res["n_failed"] == [0, 0]
+    json.dumps(res)
+
+
+def test_loocv_recognizes_two_tasks():
+    demos = two_task_demos()
+    res = loocv(demos, [2], KW)
+    assert res["recognition_accuracy"][0] == 1.0
+    assert res["rms"][0] < 0.1
+
+
+# --------------------------------------------------------------------------- report
+@pytest.fixture(scope="module")
+def toolbox_small():
+    return tp.sim.toolbox(seed=0, n_demos=(3, 3, 3))
+
+
+def test_evaluate_model_writes_reports(tmp_path):
+    demos = two_task_demos()
+    model = tp.InteractionProMP(n_components=2, **KW).fit(demos)
+    res = evaluate_model(model, demos, out_dir=tmp_path, fractions=(1.0, 0.4))
+    for name in ("results.json", "results.md", "prior_component0.png", "prior_component1.png",
+                 "posterior_example.png"):
+        assert (tmp_path / name).stat().st_size > 0, name
+    loaded = json.loads((tmp_path / "results.json").read_text())
+    assert loaded["reconstruction"]["1.0"]["joint_rms"] == pytest.approx(
+        res["reconstruction"]["1.0"]["joint_rms"])
+    assert loaded["recognition"]["1.0"]["accuracy"] == 1.0
+    assert res["rms"] == loaded["reconstruction"]["1.0"]["joint_rms"]
+    assert res["recognition_accuracy"] == 1.0
+    assert sorted(loaded["recognition"]["component_labels"]) == [0, 1]
+    md = (tmp_path / "results.md").read_text()
+    assert "| observed fraction | metric | value |" in md and "joint_rms" in md
+    assert "![posterior_example](posterior_example.png)" in md
+
+
+def test_evaluate_model_cartesian_error_on_kuka(tmp_path, toolbox_small):
+    demos = toolbox_small
+    model = tp.InteractionProMP(n_components=3, n_basis=8, n_init=1).fit(demos)
+    res = evaluate_model(model, demos, evaluations=("reconstruction", "recognition"),
+                         out_dir=tmp_path, fractions=(0.4,), n_obs=30)
+    rec = res["reconstruction"]["0.4"]
+    assert rec["cartesian_mean_m"] > 0 and rec["cartesian_final_m"] >= 0   # LWR 4+ FK (auto)
+    assert res["cartesian_error_m"] == rec["cartesian_mean_m"]
+    assert 0.0 <= res["recognition"]["0.4"]["accuracy"] <= 1.0
+    assert json.loads((tmp_path / "results.json").read_text())["n_demos"] == 9
+
+
+def test_evaluate_model_without_labels_or_robot(tmp_path):
+    demos = two_task_demos()
+    demos.labels = None
+    model = tp.InteractionProMP(n_components=2, **KW).fit(demos)
+    res = evaluate_model(model, demos, evaluations=("reconstruction", "recognition"),
+                         out_dir=tmp_path)
+    assert res["recognition"] is None
+    assert "cartesian_mean_m" not in res["reconstruction"]["1.0"]
+    assert (tmp_path / "results.md").read_text().count("no labels") == 1
+    with pytest.raises(ValueError):
+        evaluate_model(model, demos, evaluations=("nope",), out_dir=tmp_path)
