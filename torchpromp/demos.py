@@ -21,6 +21,14 @@ _FORMAT = "torchpromp.Demonstrations"
 _VERSION = 1
 
 
+def _default_mode() -> int:
+    """The permissions ``open()`` would give a new file (0666 minus the umask); mkstemp's
+    temporary files are 0600."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
 def _as_float_tensor(x, what: str) -> torch.Tensor:
     if isinstance(x, torch.Tensor):
         t = x.detach().to(dtype=torch.float64, device="cpu").clone()
@@ -226,6 +234,7 @@ class Demonstrations:
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz.tmp")
         try:
+            os.chmod(tmp, _default_mode())
             with os.fdopen(fd, "wb") as f:
                 np.savez_compressed(f, **arrays)
             os.replace(tmp, path)

@@ -291,9 +291,10 @@ def _slice_result(res: EMResult, sl) -> EMResult:
     return EMResult(*(getattr(res, f)[sl] for f in EMResult.__dataclass_fields__))
 
 
-def _per_demo_sums(proto: InteractionProMP, demos: Demonstrations, W: torch.Tensor):
-    """Moment sums ``(M, 3, 3*D)`` of each demo (sums over a subset = the subset's sums)."""
-    return torch.stack([proto.data_sums(demos[i], W[i:i + 1]) for i in range(len(demos))])
+def _per_demo_sums(proto: InteractionProMP, demos: Demonstrations, W: torch.Tensor, shift):
+    """Moment sums ``(M, 3, 3*D)`` of each demo about a common ``shift`` (sums over a
+    subset = the subset's sums)."""
+    return torch.stack([proto.data_sums(demos[i], W[i:i + 1], shift) for i in range(len(demos))])
 
 
 def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=None,
@@ -329,10 +330,11 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
     K = n_components
     W = proto.project(demos)                                             # (M, d)
     d = W.shape[-1]
-    sums = _per_demo_sums(proto, demos, W)                               # (M, 3, 3D)
+    shift = proto.data_shift(demos, W)
+    sums = _per_demo_sums(proto, demos, W, shift)                        # (M, 3, 3D)
     fold_sums = torch.einsum("bm,msc->bsc", masks, sums)
     durations = demos.durations.to(dtype=proto.dtype, device=proto.device)
-    regs, noises, vnoises = zip(*(proto._regularizers(fold_sums[b]) for b in range(B)))
+    regs, noises, vnoises = zip(*(proto._regularizers(fold_sums[b], shift) for b in range(B)))
     reg = torch.stack(regs)                                              # (B, d)
     dur = (masks @ durations) / masks.sum(-1)
     init = proto._init_params()

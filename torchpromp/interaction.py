@@ -19,7 +19,7 @@ import torch
 from torch import nn
 
 from .basis import RBFBasis, check_phase
-from .demos import Demonstrations, resolve_dofs
+from .demos import Demonstrations, _default_mode, resolve_dofs
 from .linalg import cholesky
 from .mixture import fit_em
 from .posterior import (Posterior, TrajectoryDistribution, condition_gaussians, trajectory_mean,
@@ -32,22 +32,26 @@ _BUFFERS = ("weights_", "means_", "covariances_", "reg_", "obs_noise_", "velocit
             "duration_", "lower_bounds_")
 
 
-def moment_sums(x: torch.Tensor) -> torch.Tensor:
-    """Per-column ``[count, sum, sum of squares]`` of ``x`` ``(n, c)`` -> ``(3, c)``.
+def moment_sums(x: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
+    """Per-column ``[count, sum, sum of squares]`` of ``x - shift``: ``(n, c)`` -> ``(3, c)``.
 
-    Sums, so that shards of the data on several processes can be all-reduced.
+    Sums, so that shards of the data on several processes (or subsets of demos) add up;
+    the common ``shift`` (a value near the data) avoids the cancellation of
+    ``E[x^2] - E[x]^2`` for data far from 0.
     """
+    y = x - shift
     n = torch.full_like(x[0], float(x.shape[0]))
-    return torch.stack([n, x.sum(0), x.pow(2).sum(0)])
+    return torch.stack([n, y.sum(0), y.pow(2).sum(0)])
 
 
-def variance_scale(sums: torch.Tensor) -> torch.Tensor:
-    """Per-column variance from :func:`moment_sums`, falling back to the mean square, then 1,
-    and floored at ``1e-10`` times the largest column's."""
+def variance_scale(sums: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
+    """Per-column variance from :func:`moment_sums` about ``shift``, falling back to the
+    mean square, then 1, and floored at ``1e-10`` times the largest column's."""
     n = sums[0].clamp_min(1)
-    ms = sums[2] / n
-    v = (ms - (sums[1] / n).pow(2)).clamp_min(0)
-    v = torch.where(v > 1e-12 * ms, v, ms)
+    mean_y = sums[1] / n
+    v = (sums[2] / n - mean_y.pow(2)).clamp_min(0)
+    ms = v + (shift + mean_y).pow(2)
+    v = torch.where(v > 0, v, ms)                  # an exactly constant column: its scale
     v = torch.where(v > 0, v, torch.ones_like(v))
     # a (nearly) constant column gets a floor relative to the largest one, not 1e-38
     return torch.maximum(v, 1e-10 * v.max())
@@ -81,7 +85,7 @@ class InteractionProMP(nn.Module):
     ``duration_`` mean demo duration in seconds (converts phase to time derivatives).
     """
 
-    def __init__(self, n_components: int = 1, n_basis: int = 20, reg_covar: float = 1e-4,
+    def __init__(self, n_components: int = 1, n_basis: int = 20, reg_covar: float = 1e-2,
                  obs_noise: float = 1e-3, scaling: str = "dof", n_init: int = 5,
                  max_iter: int = 100, tol: float = 1e-6, random_state: int | None = 0,
                  ridge: float = 1e-8, basis_width: float | None = None, weights_init=None,
@@ -198,25 +202,38 @@ class InteractionProMP(nn.Module):
         self.dof_names = list(demos.dof_names)
         self.observed = list(demos.observed)
         W = self.project(demos)
-        reg, noise, vnoise = self._regularizers(self.data_sums(demos, W))
+        shift = self.data_shift(demos, W)
+        reg, noise, vnoise = self._regularizers(self.data_sums(demos, W, shift), shift)
         res = fit_em(W, self.n_components, reg=reg, max_iter=self.max_iter, tol=self.tol,
                      n_init=self.n_init, generator=self._generator(), init=self._init_params(),
                      callback=callback)
         self._set_result(res, reg, noise, vnoise, demos.durations.mean())
         return self
 
-    def data_sums(self, demos: Demonstrations, W: torch.Tensor) -> torch.Tensor:
-        """Moment sums ``(3, 3*D)`` of the weights, samples and velocities of each DoF
-        (all-reducible over data shards); see :meth:`_regularizers`."""
-        D, N = demos.n_dofs, self.n_basis
-        dt, dev = self.dtype, self.device
+    @staticmethod
+    def _columns(demos: Demonstrations, W: torch.Tensor, N: int):
+        D = demos.n_dofs
+        dt, dev = W.dtype, W.device
         samples = torch.cat(demos.trajectories).to(dtype=dt, device=dev)
         vel = torch.cat([torch.diff(y, dim=0) / torch.diff(t)[:, None]
                          for y, t in zip(demos.trajectories, demos.times)]).to(dtype=dt, device=dev)
         w_cols = W.reshape(-1, D, N).transpose(1, 2).reshape(-1, D)
-        return torch.cat([moment_sums(w_cols), moment_sums(samples), moment_sums(vel)], -1)
+        return w_cols, samples, vel
 
-    def _regularizers(self, sums: torch.Tensor):
+    def data_shift(self, demos: Demonstrations, W: torch.Tensor) -> torch.Tensor:
+        """``(3*D,)`` a common shift for :meth:`data_sums`: the first weight, sample and
+        velocity of each DoF of the first demo (pass the same for every shard or subset)."""
+        return torch.cat([c[0] for c in self._columns(demos[[0]], W[:1], self.n_basis)])
+
+    def data_sums(self, demos: Demonstrations, W: torch.Tensor, shift: torch.Tensor):
+        """Moment sums ``(3, 3*D)`` of the weights, samples and velocities of each DoF about
+        ``shift`` (additive over data shards and subsets); see :meth:`_regularizers`."""
+        D = demos.n_dofs
+        cols = self._columns(demos, W, self.n_basis)
+        return torch.cat([moment_sums(c, shift[i * D:(i + 1) * D]) for i, c in enumerate(cols)],
+                         -1)
+
+    def _regularizers(self, sums: torch.Tensor, shift: torch.Tensor):
         """Absolute diagonal regularizer ``(D*N,)`` and noise variances ``(D,)``, ``(D,)``.
 
         With ``scaling="dof"``: ``reg_covar`` times the variance of each DoF's weights, and
@@ -226,9 +243,11 @@ class InteractionProMP(nn.Module):
         D, N = sums.shape[-1] // 3, self.n_basis
         dt, dev = self.dtype, self.device
         if self.scaling == "dof":
-            reg = (self.reg_covar * variance_scale(sums[:, :D])).repeat_interleave(N)
-            noise = self.obs_noise * variance_scale(sums[:, D:2 * D])
-            vnoise = self.obs_noise * variance_scale(sums[:, 2 * D:])
+            var = [variance_scale(sums[:, i * D:(i + 1) * D], shift[i * D:(i + 1) * D])
+                   for i in range(3)]
+            reg = (self.reg_covar * var[0]).repeat_interleave(N)
+            noise = self.obs_noise * var[1]
+            vnoise = self.obs_noise * var[2]
         else:
             reg = torch.full((D * N,), self.reg_covar, dtype=dt, device=dev)
             noise = torch.full((D,), self.obs_noise, dtype=dt, device=dev)
@@ -474,6 +493,7 @@ class InteractionProMP(nn.Module):
         path.parent.mkdir(parents=True, exist_ok=True)
         fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
         os.close(fd)
+        os.chmod(tmp, _default_mode())
         try:
             torch.save(payload, tmp)
             os.replace(tmp, path)

@@ -117,6 +117,7 @@ def kmeans_labels(X: torch.Tensor, n_clusters: int, generator: torch.Generator,
     """
     M = X.shape[0]
     n_local = 2 + int(math.log(n_clusters))
+    X = X - X.mean(0)  # labels are translation invariant; d2 below cancels badly far from 0
     sq = X.pow(2).sum(-1)
 
     def d2(c):  # squared distances from all points to rows c: (len(c), M)
@@ -239,8 +240,12 @@ def initial_parameters(X, mask, n_components: int, reg, generator: torch.Generat
     resps = []
     for b in range(B):
         keep = mask[b] > 0
+        # k-means in the metric of reg (per-DoF relative under scaling="dof"), so that the
+        # init, like the rest of EM, does not depend on the units of a DoF
+        s = reg[b].sqrt()
+        s = torch.where(s > 0, s, torch.ones_like(s))
         for _ in range(n_init):
-            labels = kmeans_labels(X[b][keep], n_components, generator)
+            labels = kmeans_labels(X[b][keep] / s, n_components, generator)
             r = torch.zeros(M, n_components, dtype=X.dtype, device=X.device)
             r[keep] = torch.nn.functional.one_hot(labels, n_components).to(X.dtype)
             resps.append(r)

@@ -17,7 +17,8 @@ def project_trajectories(basis: RBFBasis, trajectories, phases, ridge: float = 1
                          dtype=torch.float64, device=None) -> torch.Tensor:
     """Ridge-regression weights of M demos.
 
-    Solves ``(Phi_i^T Phi_i / T_i + ridge I) W_i = Phi_i^T Y_i / T_i`` per demo.
+    Solves ``(Phi_i^T Phi_i / T_i + ridge I) (W_i - c_i) = Phi_i^T (Y_i - c_i) / T_i`` per
+    demo, ``c_i`` the demo's mean per DoF (for a normalized basis; else ``c_i = 0``).
 
     Args:
         basis: the N-function basis.
@@ -44,9 +45,14 @@ def project_trajectories(basis: RBFBasis, trajectories, phases, ridge: float = 1
         valid[i, :n] = 1.0
     phi = basis(Z).to(dtype) * valid[..., None]                          # (M, Tmax, N)
     counts = valid.sum(-1)[:, None, None]
+    # Normalized bases sum to 1, so a constant c is represented exactly by w = c * 1: the
+    # ridge then shrinks towards each demo's mean instead of towards 0, which keeps the
+    # weights equivariant to offsets (data at 1e6 is regressed like data at 0).
+    offset = (Y.sum(1, keepdim=True) / counts) if basis.normalize else torch.zeros_like(Y[:, :1])
+    Y = (Y - offset) * valid[..., None]
     gram = phi.transpose(-1, -2) @ phi / counts
     gram = gram + ridge * torch.eye(N, dtype=dtype, device=device)
     rhs = phi.transpose(-1, -2) @ Y / counts                             # (M, N, D)
     L = cholesky(gram, what="basis Gram matrix (increase ridge)")
-    W = torch.cholesky_solve(rhs, L)                                     # (M, N, D)
+    W = torch.cholesky_solve(rhs, L) + offset                            # (M, N, D)
     return W.transpose(-1, -2).reshape(M, D * N)
