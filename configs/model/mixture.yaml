@@ -3,7 +3,7 @@
 _target_: torchpromp.InteractionProMP
 n_components: 3
 n_basis: 20
-reg_covar: 1.0e-4
+reg_covar: 1.0e-2
 obs_noise: 1.0e-3
 scaling: dof
 n_init: 5
