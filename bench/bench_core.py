@@ -185,7 +185,7 @@ def bench_batched(repeat):
         post = model.condition(z, y)
         return post.trajectory(phase_out, model.inferred).mean
 
-    t, out = timeit(ours, repeat)
+    t, _ = timeit(ours, repeat)
     print(f"\n(c) {B} independent queries (5 observations of 3 DoFs each), recognition + robot "
           "mean at 100 phases, one batched call\n")
     print("| impl | time per call [ms] | queries/s |")

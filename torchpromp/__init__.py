@@ -34,6 +34,15 @@ def __getattr__(name):
     raise AttributeError(f"module 'torchpromp' has no attribute {name!r}")
 
 
-__all__ = ["RBFBasis", "Demonstrations", "InteractionProMP", "Posterior",
-           "TrajectoryDistribution", "OnlineConditioner", "ComponentCollapseError", "NotPositiveDefiniteError",
-           "align", "__version__"]
+__all__ = [
+    "ComponentCollapseError",
+    "Demonstrations",
+    "InteractionProMP",
+    "NotPositiveDefiniteError",
+    "OnlineConditioner",
+    "Posterior",
+    "RBFBasis",
+    "TrajectoryDistribution",
+    "__version__",
+    "align",
+]

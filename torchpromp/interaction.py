@@ -22,8 +22,13 @@ from .basis import RBFBasis, check_phase
 from .demos import Demonstrations, _default_mode, resolve_dofs
 from .linalg import cholesky
 from .mixture import fit_em
-from .posterior import (Posterior, TrajectoryDistribution, condition_gaussians, trajectory_mean,
-                        trajectory_var)
+from .posterior import (
+    Posterior,
+    TrajectoryDistribution,
+    condition_gaussians,
+    trajectory_mean,
+    trajectory_var,
+)
 from .projection import project_trajectories
 
 _FORMAT = "torchpromp.InteractionProMP"

@@ -99,7 +99,7 @@ def covariance_cholesky(cov: torch.Tensor, nk: torch.Tensor | None = None) -> to
     try:
         return cholesky(cov, what="component covariance", max_tries=0)
     except NotPositiveDefiniteError:
-        L, info = torch.linalg.cholesky_ex(cov)
+        _, info = torch.linalg.cholesky_ex(cov)
         b, k = (info > 0).nonzero()[0].tolist()
         n = "" if nk is None else f" (effective number of demos {nk[b, k].item():.3g})"
         raise ComponentCollapseError(
@@ -236,7 +236,7 @@ def initial_parameters(X, mask, n_components: int, reg, generator: torch.Generat
         ``(weights (B*n_init, K), means (B*n_init, K, d), cov (B*n_init, K, d, d))``, problem
         b's restarts at rows ``b*n_init .. b*n_init + n_init - 1``.
     """
-    B, M, d = X.shape
+    B, M, _ = X.shape
     resps = []
     for b in range(B):
         keep = mask[b] > 0
@@ -274,7 +274,7 @@ def fit_em(X, n_components: int, *, mask=None, reg=1e-6, max_iter: int = 100,
     """
     if X.ndim == 2:
         X = X[None]
-    B, M, d = X.shape
+    B, M, _ = X.shape
     mask = torch.ones(B, M, dtype=X.dtype, device=X.device) if mask is None else \
         torch.as_tensor(mask, dtype=X.dtype, device=X.device).reshape(B, M)
     n_eff = mask.sum(-1)

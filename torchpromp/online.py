@@ -1,18 +1,17 @@
 """Streaming recognition and prediction: one observation at a time (recursive eq. 5, 16-20).
 
-:class:`OnlineConditioner` keeps, per component, only what an online robot controller
-needs: the Gaussian of the observed DoFs' weights ``(P*N)`` and its cross-covariance with
-the robot's trajectory at fixed output phases ``(T*Q)``. Each update is a rank-P Kalman
-step on that reduced state, which is exactly the recursive form of the full conditioning
-(the posterior of the full weight vector, projected), at a fraction of its cost.
+:class:`OnlineConditioner` keeps, per component, only the Gaussian of the observed DoFs'
+weights ``(P*N)``: observations depend on nothing else, and the robot's mean trajectory at
+fixed output phases follows from it through a regression matrix precomputed once. Each
+update is a rank-P Kalman step on that small state; the result equals the full
+conditioning of :meth:`InteractionProMP.condition` (tested), at a fraction of its cost.
 """
 
 from __future__ import annotations
 
 import torch
 
-from .linalg import LOG_2PI
-from .posterior import mixture_probs
+from .linalg import LOG_2PI, cholesky
 
 
 class OnlineConditioner:
@@ -58,15 +57,18 @@ class OnlineConditioner:
         out = torch.as_tensor(self.out_dofs, device=m.device)
         mu = m.means_.reshape(K, D, N)
         cov = m.covariances_.reshape(K, D, N, D, N)
-        # state u = [w_o (P*N); y_out (T*Q, time-major)] per component: its mean, and its
-        # covariance with w_o (all an observation of the P DoFs needs), G = Cov(u, w_o)
-        m_o = mu[:, obs].reshape(K, P * N)
-        y = torch.einsum("tn,kqn->ktq", self._phi_out, mu[:, out]).reshape(K, T * Q)
+        # Observations see only the observed weights w_o, so the posterior mean of the
+        # outputs is E[y_out | w_o] averaged over p(w_o | y*): y0 + B (m_o - mu_o) with
+        # B = Phi_out Sigma_{q,o} Sigma_oo^{-1}. The state is then just N(m_o, S_oo).
+        self._mu_o = mu[:, obs].reshape(K, P * N)
         s_oo = cov[:, obs][:, :, :, obs].reshape(K, P * N, P * N)
-        c_oq = cov[:, out][:, :, :, obs].reshape(K, Q, N, P * N)
-        c = torch.einsum("tn,kqnf->ktqf", self._phi_out, c_oq).reshape(K, T * Q, P * N)
-        self._mean = torch.cat([m_o, y], -1)                     # (K, P*N + T*Q)
-        self._G = torch.cat([s_oo, c], -2).contiguous()          # (K, P*N + T*Q, P*N)
+        c_qo = cov[:, out][:, :, :, obs].reshape(K, Q, N, P * N)
+        c = torch.einsum("tn,kqnf->ktqf", self._phi_out, c_qo).reshape(K, T * Q, P * N)
+        L = cholesky(s_oo, what="observed-DoF weight covariance")
+        self._B = torch.cholesky_solve(c.transpose(-1, -2), L).transpose(-1, -2).contiguous()
+        self._y0 = torch.einsum("tn,kqn->ktq", self._phi_out, mu[:, out]).reshape(K, T * Q)
+        self._m_o = self._mu_o.clone()
+        self._S_oo = s_oo.clone()
         self.log_likelihood = torch.zeros(K, dtype=m.dtype, device=m.device)
         self.probs = m.weights_.clone()
         self.component = int(self.probs.argmax())
@@ -89,7 +91,6 @@ class OnlineConditioner:
         m = self.model
         N, K = m.n_basis, m.n_components
         P = len(self.dofs)
-        PN = P * N
         y = torch.as_tensor(value, dtype=m.dtype, device=m.device).reshape(P)
         z = float(phase)
         if not 0.0 <= z <= 1.0 or not bool(torch.isfinite(y).all()):
@@ -101,24 +102,26 @@ class OnlineConditioner:
             psi = e / e.sum()
         else:
             psi = torch.exp(d2 * self._inv2h)
-        gh = self._G.view(K, -1, P, N) @ psi                      # (K, R, P) = Cov(u, H w)
-        S = gh[:, :PN].reshape(K, P, N, P).transpose(-1, -2) @ psi + self._R   # H S_oo H^T + R
-        r = y - self._mean[:, :PN].reshape(K, P, N) @ psi         # innovation (K, P)
+        hs = torch.matmul(psi, self._S_oo.view(K, P, N, -1))     # (K, P, P*N) = H S_oo
+        S = torch.matmul(hs.view(K, P, P, N), psi) + self._R      # H S_oo H^T + R
+        r = y - torch.matmul(self._m_o.view(K, P, N), psi)        # innovation (K, P)
         L = torch.linalg.cholesky(S)
-        V = torch.linalg.solve_triangular(L, gh.transpose(-1, -2), upper=False)   # (K, P, R)
-        zz = torch.linalg.solve_triangular(L, r.unsqueeze(-1), upper=False)      # (K, P, 1)
+        Vz = torch.linalg.solve_triangular(L, torch.cat([hs, r.unsqueeze(-1)], -1), upper=False)
+        V, zz = Vz[..., :-1], Vz[..., -1:]                        # (K, P, P*N), (K, P, 1)
         Vt = V.transpose(-1, -2)
-        self._mean = self._mean + (Vt @ zz).squeeze(-1)           # eq. (5), mean
-        self._G = torch.baddbmm(self._G, Vt, V[..., :PN], alpha=-1.0)   # eq. (5), covariance
+        self._m_o = torch.baddbmm(self._m_o.unsqueeze(-1), Vt, zz).squeeze(-1)   # eq. (5)
+        self._S_oo.baddbmm_(Vt, V, alpha=-1.0)                    # eq. (5), covariance
         self.log_likelihood = self.log_likelihood - 0.5 * (
             zz.square().sum((-1, -2)) + 2.0 * L.diagonal(dim1=-2, dim2=-1).log().sum(-1)
             + self._lconst)                                       # eq. (18), chain rule
-        self.probs = mixture_probs(self._logw, self.log_likelihood)
-        self.component = int(self.probs.argmax())
-        return self.probs, self._mean[self.component, PN:].view(self._shape)
+        self.probs = torch.softmax(self._logw + self.log_likelihood, -1)   # eq. (16)
+        C = int(self.probs.argmax())
+        self.component = C
+        mean = torch.addmv(self._y0[C], self._B[C], self._m_o[C] - self._mu_o[C])
+        return self.probs, mean.view(self._shape)
 
     @property
     def mean(self) -> torch.Tensor:
         """``(K, T, Q)`` current mean trajectories of the output DoFs, every component."""
-        PN = len(self.dofs) * self.model.n_basis
-        return self._mean[:, PN:].reshape(-1, *self._shape)
+        y = self._y0 + (self._B @ (self._m_o - self._mu_o).unsqueeze(-1)).squeeze(-1)
+        return y.reshape(-1, *self._shape)

@@ -211,7 +211,7 @@ def validation_rms(model: InteractionProMP, val: Demonstrations, fraction: float
     ``fraction`` of its observed DoFs (at its own phases); mean over demos."""
     errs = []
     for y, z in zip(val.trajectories, val.phases()):
-        n = max(1, int(round(fraction * len(z))))
+        n = max(1, round(fraction * len(z)))
         obs = y[:n][:, model.observed]
         pred = model.predict(z[:n], obs, z)
         errs.append(float((pred.cpu() - y[:, model.inferred]).pow(2).mean().sqrt()))
