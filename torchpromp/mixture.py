@@ -274,7 +274,7 @@ def fit_em(X, n_components: int, *, mask=None, reg=1e-6, max_iter: int = 100,
     """
     if X.ndim == 2:
         X = X[None]
-    B, M, _ = X.shape
+    B, M, d = X.shape
     mask = torch.ones(B, M, dtype=X.dtype, device=X.device) if mask is None else \
         torch.as_tensor(mask, dtype=X.dtype, device=X.device).reshape(B, M)
     n_eff = mask.sum(-1)
