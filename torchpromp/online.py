@@ -9,6 +9,9 @@ conditioning of :meth:`InteractionProMP.condition` (tested), at a fraction of it
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
 import torch
 
 from .linalg import LOG_2PI, cholesky
@@ -34,7 +37,7 @@ class OnlineConditioner:
         self.dofs = model._resolve(dofs, model.observed)
         self.out_dofs = model._resolve(out_dofs, model.inferred or range(model.n_dofs))
         if phase_out is None:
-            phase_out = torch.linspace(0, 1, 100)
+            phase_out = torch.linspace(0, 1, 100, dtype=torch.float64)
         _, phi_out, self.phase_out = model._output_basis(phase_out, self.out_dofs, False)
         self._phi_out = phi_out
         P = len(self.dofs)
@@ -67,15 +70,35 @@ class OnlineConditioner:
         L = cholesky(s_oo, what="observed-DoF weight covariance")
         self._B = torch.cholesky_solve(c.transpose(-1, -2), L).transpose(-1, -2).contiguous()
         self._y0 = torch.einsum("tn,kqn->ktq", self._phi_out, mu[:, out]).reshape(K, T * Q)
-        self._m_o = self._mu_o.clone()
-        self._S_oo = s_oo.clone()
+        # the state: Z = [S_oo | m_o], (K, P*N, P*N + 1); one contraction with psi gives
+        # both H S_oo and H m_o, one batched product updates both (eq. 5)
+        self._Z = torch.cat([s_oo, self._mu_o.unsqueeze(-1)], -1).contiguous()
+        sign = torch.ones(P * N + 1, dtype=m.dtype, device=m.device)
+        sign[-1] = -1.0
+        self._sign = sign
         self.log_likelihood = torch.zeros(K, dtype=m.dtype, device=m.device)
         self.probs = m.weights_.clone()
         self.component = int(self.probs.argmax())
         self._shape = (T, Q)
-        self._c = m.basis_module.centers
-        self._inv2h = -0.5 / m.basis_module.width
-        self._normalize = m.basis_module.normalize
+        basis = m.basis_module
+        self._c = basis.centers.detach().cpu().double().numpy()
+        self._inv2h = -0.5 / basis.width
+        self._normalize = basis.normalize
+        # plain attributes: nn.Module attribute lookups cost microseconds on the hot path
+        self._KPN = (K, P, N)
+        self._dtype, self._device = m.dtype, m.device
+        self._cpu64 = m.dtype == torch.float64 and m.device.type == "cpu"
+
+    def _psi(self, z: float) -> torch.Tensor:
+        """Basis row ``psi(z)`` (eq. 1), computed with numpy: N numbers, no kernel launches."""
+        d2 = (self._c - z) ** 2
+        if self._normalize:
+            e = np.exp((d2 - d2.min()) * self._inv2h)
+            e /= e.sum()
+        else:
+            e = np.exp(d2 * self._inv2h)
+        psi = torch.from_numpy(e)
+        return psi if self._cpu64 else psi.to(dtype=self._dtype, device=self._device)
 
     def update(self, phase: float, value):
         """Condition on one observation of the P DoFs at ``phase`` (a rank-P Kalman step).
@@ -86,42 +109,43 @@ class OnlineConditioner:
         Returns:
             ``(probs (K,), mean (T, Q))``: ``p(k | all observations so far)`` (eq. 16) and
             the mean trajectory of the output DoFs under the most probable component C
-            (eq. 19-20).
+            (eq. 19-20). On bad input nothing of the state changes.
         """
-        m = self.model
-        N, K = m.n_basis, m.n_components
-        P = len(self.dofs)
-        y = torch.as_tensor(value, dtype=m.dtype, device=m.device).reshape(P)
+        K, P, N = self._KPN
+        PN = P * N
+        y = value if (isinstance(value, torch.Tensor) and value.dtype == self._dtype
+                      and value.device == self._device) else \
+            torch.as_tensor(value, dtype=self._dtype, device=self._device)
+        y = y.reshape(P)
         z = float(phase)
-        if not 0.0 <= z <= 1.0 or not bool(torch.isfinite(y).all()):
+        if not 0.0 <= z <= 1.0 or not math.isfinite(float(y.sum())):
             raise ValueError(f"update: phase must be in [0, 1] and value finite; got phase {z}, "
                              f"value {y.tolist()} (use model.condition for missing entries)")
-        d2 = (self._c - z).square_()
-        if self._normalize:                                       # eq. (1), normalized RBFs
-            e = torch.exp((d2 - d2.min()) * self._inv2h)
-            psi = e / e.sum()
-        else:
-            psi = torch.exp(d2 * self._inv2h)
-        hs = torch.matmul(psi, self._S_oo.view(K, P, N, -1))     # (K, P, P*N) = H S_oo
-        S = torch.matmul(hs.view(K, P, P, N), psi) + self._R      # H S_oo H^T + R
-        r = y - torch.matmul(self._m_o.view(K, P, N), psi)        # innovation (K, P)
-        L = torch.linalg.cholesky(S)
-        Vz = torch.linalg.solve_triangular(L, torch.cat([hs, r.unsqueeze(-1)], -1), upper=False)
-        V, zz = Vz[..., :-1], Vz[..., -1:]                        # (K, P, P*N), (K, P, 1)
-        Vt = V.transpose(-1, -2)
-        self._m_o = torch.baddbmm(self._m_o.unsqueeze(-1), Vt, zz).squeeze(-1)   # eq. (5)
-        self._S_oo.baddbmm_(Vt, V, alpha=-1.0)                    # eq. (5), covariance
-        self.log_likelihood = self.log_likelihood - 0.5 * (
-            zz.square().sum((-1, -2)) + 2.0 * L.diagonal(dim1=-2, dim2=-1).log().sum(-1)
-            + self._lconst)                                       # eq. (18), chain rule
-        self.probs = torch.softmax(self._logw + self.log_likelihood, -1)   # eq. (16)
-        C = int(self.probs.argmax())
-        self.component = C
-        mean = torch.addmv(self._y0[C], self._B[C], self._m_o[C] - self._mu_o[C])
-        return self.probs, mean.view(self._shape)
+        psi = self._psi(z)
+        Z = self._Z
+        hz = torch.matmul(psi, Z.view(K, P, N, PN + 1))           # (K, P, PN+1): [H S_oo, H m]
+        S = torch.matmul(hz[..., :PN].reshape(K, P, P, N), psi) + self._R   # H S_oo H^T + R
+        r = y - hz[..., PN]                                       # innovation (K, P)
+        L, _ = torch.linalg.cholesky_ex(S)
+        Vz = torch.linalg.solve_triangular(L, torch.cat([hz[..., :PN], r.unsqueeze(-1)], -1),
+                                           upper=False)           # [L^-1 H S_oo, L^-1 r]
+        # S_oo -= V^T V and m_o += V^T z in one product (eq. 5)
+        Z_new = torch.baddbmm(Z, Vz[..., :PN].transpose(-1, -2), Vz * self._sign, alpha=-1.0)
+        inc = Vz[..., PN].square().sum(-1) + L.diagonal(dim1=-2, dim2=-1).prod(-1).log().mul(2)
+        ll = torch.add(self.log_likelihood, inc + self._lconst, alpha=-0.5)  # eq. (18)
+        probs = torch.softmax(self._logw + ll, -1)                # eq. (16)
+        C = int(probs.argmax())
+        if not math.isfinite(float(ll[C])):
+            raise ValueError(f"update: non-finite log-likelihood at phase {z} (is the "
+                             "observation noise 0 on a degenerate model?); state unchanged")
+        self._Z, self.log_likelihood, self.probs, self.component = Z_new, ll, probs, C
+        # y_out = y0 + B (m_o - mu_o): the deviation is small, so no cancellation (eq. 19-20)
+        mean = torch.addmv(self._y0[C], self._B[C], Z_new[C, :, PN] - self._mu_o[C])
+        return probs, mean.view(self._shape)
 
     @property
     def mean(self) -> torch.Tensor:
         """``(K, T, Q)`` current mean trajectories of the output DoFs, every component."""
-        y = self._y0 + (self._B @ (self._m_o - self._mu_o).unsqueeze(-1)).squeeze(-1)
+        dev = self._Z[..., -1] - self._mu_o
+        y = self._y0 + (self._B @ dev.unsqueeze(-1)).squeeze(-1)
         return y.reshape(-1, *self._shape)

@@ -1,0 +1,82 @@
+"""OnlineConditioner: streaming updates equal the batch conditioning of the full model."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+import torchpromp as tp
+
+F64 = torch.float64
+
+
+@pytest.fixture(scope="module")
+def fitted():
+    rng = np.random.default_rng(7)
+    trajs = []
+    for task in range(3):
+        for _ in range(10):
+            T = int(rng.integers(60, 90))
+            t = np.linspace(0, 1, T)
+            a = 1 + 0.1 * rng.normal(size=5)
+            h = np.stack([np.sin((task + 1) * np.pi * t) * a[0], np.cos(np.pi * t + task) * a[1]], 1)
+            r = np.stack([a[2] * t ** (task + 1), -a[3] * t, a[4] * np.sin(2 * np.pi * t + task)], 1)
+            trajs.append(np.concatenate([h, r], 1) + 0.01 * rng.normal(size=(T, 5)))
+    demos = tp.Demonstrations(trajs, observed=[0, 1], dof_names=["hx", "hy", "r1", "r2", "r3"])
+    return tp.InteractionProMP(n_components=3, n_basis=10).fit(demos), demos
+
+
+def test_stream_equals_batch_conditioning(fitted):
+    model, demos = fitted
+    z, y = demos.phases()[4], demos.trajectories[4][:, :2]
+    phase_out = torch.linspace(0, 1, 30, dtype=F64)
+    online = tp.OnlineConditioner(model, phase_out=phase_out)
+    steps = [2, 9, 15, 31, 40]
+    for i in steps:
+        probs, mean = online.update(float(z[i]), y[i])
+    post = model.condition(z[steps], y[steps])
+    torch.testing.assert_close(online.log_likelihood, post.log_likelihood, rtol=1e-10, atol=1e-8)
+    torch.testing.assert_close(probs, post.probs, rtol=1e-10, atol=1e-12)
+    assert online.component == int(post.component)
+    ref = post.trajectory(phase_out, dofs=model.inferred)
+    torch.testing.assert_close(mean, ref.mean, rtol=1e-10, atol=1e-10)
+    # all components' means, against the full posterior weight means
+    phi = model.basis(phase_out)
+    full = torch.einsum("tn,kqn->ktq", phi,
+                        post.means.reshape(3, 5, 10)[:, model.inferred])
+    torch.testing.assert_close(online.mean, full, rtol=1e-10, atol=1e-10)
+
+
+def test_reset_returns_to_prior(fitted):
+    model, demos = fitted
+    online = tp.OnlineConditioner(model)
+    online.update(0.5, demos.trajectories[0][40, :2])
+    online.reset()
+    torch.testing.assert_close(online.probs, model.weights_)
+    prior = model.trajectory(torch.linspace(0, 1, 100, dtype=F64), dofs=model.inferred).mean
+    torch.testing.assert_close(online.mean, prior, rtol=1e-10, atol=1e-10)
+
+
+def test_bad_input_leaves_state_unchanged(fitted):
+    model, demos = fitted
+    online = tp.OnlineConditioner(model)
+    online.update(0.2, demos.trajectories[0][10, :2])
+    before = (online.log_likelihood.clone(), online.mean.clone())
+    with pytest.raises(ValueError, match="phase must be in"):
+        online.update(1.5, demos.trajectories[0][10, :2])
+    with pytest.raises(ValueError, match="value finite"):
+        online.update(0.3, torch.tensor([float("nan"), 0.0], dtype=F64))
+    torch.testing.assert_close(online.log_likelihood, before[0])
+    torch.testing.assert_close(online.mean, before[1])
+
+
+def test_dofs_by_name_and_custom_noise(fitted):
+    model, demos = fitted
+    online = tp.OnlineConditioner(model, dofs=["hy"], out_dofs=["r2"], noise=1e-3)
+    z, y = demos.phases()[3], demos.trajectories[3]
+    for i in (5, 20):
+        probs, mean = online.update(float(z[i]), y[i, 1:2])
+    post = model.condition(z[[5, 20]], y[[5, 20]][:, 1:2], dofs=["hy"], noise=1e-3)
+    torch.testing.assert_close(probs, post.probs, rtol=1e-10, atol=1e-12)
+    assert mean.shape == (100, 1)
