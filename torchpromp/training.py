@@ -209,13 +209,11 @@ def split_demos(demos: Demonstrations, val_fraction: float, seed: int):
 def validation_rms(model: InteractionProMP, val: Demonstrations, fraction: float = 1.0) -> float:
     """RMS error of the inferred DoFs of each validation demo, predicted from the first
     ``fraction`` of its observed DoFs (at its own phases); mean over demos."""
-    errs = []
-    for y, z in zip(val.trajectories, val.phases()):
-        n = max(1, round(fraction * len(z)))
-        obs = y[:n][:, model.observed]
-        pred = model.predict(z[:n], obs, z)
-        errs.append(float((pred.cpu() - y[:, model.inferred]).pow(2).mean().sqrt()))
-    return sum(errs) / len(errs)
+    from .evaluation import joint_rms, predict_inferred
+
+    pred = predict_inferred(model, val, fraction=fraction)
+    truth = [y[:, model.inferred] for y in val.trajectories]
+    return float(joint_rms([p.cpu() for p in pred.mean], truth).mean())
 
 
 def run_training(cfg) -> dict:
