@@ -26,7 +26,7 @@ def check_overrides(config_dir: str | Path, config_name: str, argv=None) -> None
     try:
         with initialize_config_dir(str(Path(config_dir).resolve()), version_base="1.3"):
             compose(config_name, overrides=overrides)
-    except Exception as err:  # Hydra's composition errors have several types
+    except Exception as err:  # noqa: BLE001 -- Hydra raises several unrelated error types
         msg = str(err).strip()
         print(f"error composing the '{config_name}' config: {msg}", file=sys.stderr)
         print(HINT.format(script=Path(sys.argv[0]).name), file=sys.stderr)

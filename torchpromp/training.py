@@ -199,7 +199,7 @@ def _check_devices(accelerator: str, devices) -> None:
 def split_demos(demos: Demonstrations, val_fraction: float, seed: int):
     """Seeded split into ``(train, val)``; ``val`` is None when ``val_fraction`` is 0."""
     M = len(demos)
-    n_val = int(round(val_fraction * M))
+    n_val = round(val_fraction * M)
     if n_val == 0:
         return demos, None
     perm = torch.randperm(M, generator=torch.Generator().manual_seed(seed)).tolist()

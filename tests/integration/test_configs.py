@@ -21,7 +21,7 @@ GROUPS = ["data", "model", "trainer", "logger", "experiment", "eval", "paths", "
 
 def run(script, *args, cwd=ROOT, timeout=600):
     env = dict(os.environ, HYDRA_FULL_ERROR="0", PYTHONWARNINGS="ignore")
-    return subprocess.run([sys.executable, str(ROOT / script), *args], cwd=cwd, env=env,
+    return subprocess.run([sys.executable, str(ROOT / script), *args], cwd=cwd, env=env, check=False,
                           capture_output=True, text=True, timeout=timeout)
 
 
