@@ -8,12 +8,12 @@
 import hydra
 from omegaconf import DictConfig
 
-from torchpromp.cli import check_overrides
+from torchpromp.pipeline.cli import check_overrides
 
 
 @hydra.main(version_base="1.3", config_path="configs", config_name="evaluate")
 def main(cfg: DictConfig):
-    from torchpromp.evaluation_runner import run_evaluation
+    from torchpromp.pipeline.evaluation_runner import run_evaluation
 
     out = run_evaluation(cfg)
     for key, value in out["summary"].items():

@@ -8,12 +8,12 @@
 import hydra
 from omegaconf import DictConfig
 
-from torchpromp.cli import check_overrides
+from torchpromp.pipeline.cli import check_overrides
 
 
 @hydra.main(version_base="1.3", config_path="configs", config_name="train")
 def main(cfg: DictConfig) -> float | None:
-    from torchpromp.training import run_training
+    from torchpromp.pipeline.training import run_training
 
     out = run_training(cfg)
     print(f"checkpoint: {out['ckpt_path']}")

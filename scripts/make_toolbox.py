@@ -19,7 +19,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from torchpromp.demos import Demonstrations
+from torchpromp.data.demonstrations import Demonstrations
 from torchpromp.sim import toolbox
 
 DEFAULT_OUT = [ROOT / "data" / "toolbox.npz", ROOT / "torchpromp" / "data" / "toolbox.npz"]

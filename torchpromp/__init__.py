@@ -1,36 +1,47 @@
 """torchpromp: mixtures of Interaction Probabilistic Movement Primitives in PyTorch.
 
 Implements Maeda et al., "Probabilistic movement primitives for coordination of multiple
-human-robot collaborative tasks", Autonomous Robots 41 (2017). Optional parts
-(``torchpromp.kinematics``, ``torchpromp.sim``, training and evaluation) import their heavy
-dependencies lazily.
+human-robot collaborative tasks", Autonomous Robots 41 (2017).
+
+Layers (dependencies point one way): :mod:`torchpromp.core` (the math) <-
+:mod:`torchpromp.model` <- :mod:`torchpromp.data`, :mod:`torchpromp.robotics`,
+:mod:`torchpromp.alignment`, :mod:`torchpromp.baselines`, :mod:`torchpromp.sim` <-
+:mod:`torchpromp.pipeline`. Optional parts import their heavy dependencies lazily.
 """
 
 from importlib import import_module
 
-from .basis import RBFBasis
-from .demos import Demonstrations
-from .interaction import InteractionProMP
-from .linalg import NotPositiveDefiniteError
-from .mixture import ComponentCollapseError
-from .online import OnlineConditioner
-from .posterior import Posterior, TrajectoryDistribution
+from .core.basis import RBFBasis
+from .core.linalg import NotPositiveDefiniteError
+from .core.mixture import ComponentCollapseError
+from .data.demonstrations import Demonstrations
+from .model.interaction import InteractionProMP
+from .model.online import OnlineConditioner
+from .model.posterior import Posterior, TrajectoryDistribution
 
 __version__ = "0.1.0"
 
-_LAZY_MODULES = ("kinematics", "sim", "baselines", "alignment", "io", "training", "evaluation")
+# subpackages, and the module names of the flat layout before 0.2 (kept as aliases)
+_LAZY_MODULES = {
+    "core": ".core", "model": ".model", "data": ".data", "robotics": ".robotics",
+    "alignment": ".alignment", "baselines": ".baselines", "sim": ".sim",
+    "pipeline": ".pipeline",
+    "kinematics": ".robotics.kinematics", "io": ".data.formats",
+    "training": ".pipeline.training", "evaluation": ".pipeline.evaluation",
+    "experiments": ".pipeline.experiments.runner",
+}
 
 
 def align(trajectories, reference=0, method="smooth", **kwargs):
     """Time-align demos to a reference (Appendix); see :func:`torchpromp.alignment.align`."""
-    from .alignment import align as _align
+    from .alignment import align as align_
 
-    return _align(trajectories, reference=reference, method=method, **kwargs)
+    return align_(trajectories, reference=reference, method=method, **kwargs)
 
 
 def __getattr__(name):
     if name in _LAZY_MODULES:
-        return import_module(f".{name}", __name__)
+        return import_module(_LAZY_MODULES[name], __name__)
     raise AttributeError(f"module 'torchpromp' has no attribute {name!r}")
 
 

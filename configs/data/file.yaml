@@ -1,3 +1,3 @@
 # Your own recordings: an .npz written by Demonstrations.save (data.path=...).
-_target_: torchpromp.training.load_demonstrations
+_target_: torchpromp.pipeline.training.load_demonstrations
 path: ???

@@ -1,3 +1,3 @@
 # The bundled toolbox data set (Sect. 4.3): 48 unlabeled human-robot demos, 3 tasks.
-_target_: torchpromp.training.load_demonstrations
+_target_: torchpromp.pipeline.training.load_demonstrations
 path: ${paths.data_dir}/toolbox.npz

@@ -138,7 +138,7 @@ def test_ddp_two_processes_equals_single_process(tmp_path):
     assert abs(a.lower_bound_ - b.lower_bound_) < 1e-10 * abs(a.lower_bound_)
     # and the Fabric loop equals the plain library fit
     demos = tp.Demonstrations.load(ROOT / "data" / "toolbox.npz")
-    from torchpromp.training import split_demos
+    from torchpromp.pipeline.training import split_demos
 
     train, _ = split_demos(demos, 0.2, 0)
     c = tp.InteractionProMP(n_components=3, n_basis=8, n_init=2, max_iter=30).fit(train)

@@ -8,7 +8,7 @@ import json
 import pytest
 import torch
 
-from torchpromp import experiments as ex
+from torchpromp.pipeline.experiments import runner as ex
 
 KEYS = {
     "E1": ["max_error_m", "mean_error_m", "errors_m", "paper_max_error_m"],

@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from torchpromp.alignment import align, dtw_path, dtw_warps, smooth_warps, warp_trajectory
-from torchpromp.demos import Demonstrations
+from torchpromp.data.demonstrations import Demonstrations
 
 
 def signal(s):

@@ -9,7 +9,7 @@ import pytest
 import torch
 
 import torchpromp as tp
-from torchpromp.projection import project_trajectories
+from torchpromp.core.projection import project_trajectories
 
 F64 = torch.float64
 

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 import torchpromp as tp
-from torchpromp.evaluation import (
+from torchpromp.pipeline.evaluation import (
     cartesian_metrics,
     component_labels,
     evaluate_model,

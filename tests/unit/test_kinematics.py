@@ -11,8 +11,8 @@ import torch
 
 pytest.importorskip("pytorch_kinematics")
 
-from torchpromp import kinematics as K
-from torchpromp.kinematics import (
+from torchpromp.robotics import kinematics as K
+from torchpromp.robotics.kinematics import (
     ROBOT_NAMES,
     cartesian_error,
     inverse_kinematics,
@@ -116,7 +116,7 @@ def test_robot_attributes(arm):
 
 @pytest.mark.parametrize("fname", ["kuka_lwr4.urdf", "kuka_iiwa14.urdf"])
 def test_packaged_urdfs_match_repo_copies(fname):
-    packaged = REPO / "torchpromp" / "data" / "robots" / fname
+    packaged = REPO / "torchpromp" / "robotics" / "urdf" / fname
     repo_copy = REPO / "data" / "robots" / fname
     assert packaged.is_file() and repo_copy.is_file()
     assert packaged.read_bytes() == repo_copy.read_bytes()

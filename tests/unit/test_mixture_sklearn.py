@@ -15,7 +15,7 @@ from sklearn.exceptions import ConvergenceWarning
 from sklearn.mixture import GaussianMixture
 
 import torchpromp as tp
-from torchpromp.mixture import fit_em
+from torchpromp.core.mixture import fit_em
 
 RTOL = 1e-8
 
@@ -244,7 +244,7 @@ def test_mask_zero_equals_dropping_and_full_fit_differs():
 
 
 def test_kmeans_labels_translation_and_scale_invariant():
-    from torchpromp.mixture import kmeans_labels
+    from torchpromp.core.mixture import kmeans_labels
 
     X, _, _ = overlapping_data(5, 90, 3, sep=3.0, seed=8)
     Xt = torch.tensor(X)

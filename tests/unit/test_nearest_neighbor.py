@@ -5,7 +5,7 @@ import pytest
 import torch
 
 from torchpromp.baselines import NearestNeighbor
-from torchpromp.demos import Demonstrations
+from torchpromp.data.demonstrations import Demonstrations
 
 G = 101
 

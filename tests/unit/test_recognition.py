@@ -17,8 +17,8 @@ import pytest
 import torch
 
 import torchpromp as tp
-from torchpromp.linalg import cholesky
-from torchpromp.mixture import estimate_log_gaussian_prob
+from torchpromp.core.linalg import cholesky
+from torchpromp.core.mixture import estimate_log_gaussian_prob
 
 F64 = torch.float64
 

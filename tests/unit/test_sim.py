@@ -10,8 +10,8 @@ import pytest
 import torch
 
 from torchpromp import sim
-from torchpromp.demos import Demonstrations
-from torchpromp.kinematics import load_robot
+from torchpromp.data.demonstrations import Demonstrations
+from torchpromp.robotics.kinematics import load_robot
 from torchpromp.sim._human import dropout_mask, jitter_knots, min_jerk, min_jerk_profile
 from torchpromp.sim.planar_arm import PLANAR_START, PLANAR_TARGETS, PlanarArm
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ..demos import Demonstrations, resolve_dofs
+from ..data.demonstrations import Demonstrations, resolve_dofs
 
 __all__ = ["NearestNeighbor"]
 

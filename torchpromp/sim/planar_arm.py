@@ -32,7 +32,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ..demos import Demonstrations
+from ..data.demonstrations import Demonstrations
 from ._human import as_generator, min_jerk_profile
 
 __all__ = ["PLANAR_START", "PLANAR_TARGETS", "PlanarArm", "planar_arm"]

@@ -29,7 +29,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ..demos import Demonstrations
+from ..data.demonstrations import Demonstrations
 from ._human import (
     as_generator,
     dropout_mask,

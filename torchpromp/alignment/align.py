@@ -21,7 +21,7 @@ import math
 import numpy as np
 import torch
 
-from .demos import Demonstrations, resolve_dofs
+from ..data.demonstrations import Demonstrations, resolve_dofs
 
 __all__ = ["align", "dtw_path", "dtw_warps", "smooth_warps", "warp_trajectory"]
 

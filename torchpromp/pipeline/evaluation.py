@@ -30,9 +30,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from .demos import Demonstrations
-from .interaction import InteractionProMP
-from .mixture import (
+from torchpromp.data.demonstrations import Demonstrations
+from torchpromp.model.interaction import InteractionProMP
+from torchpromp.core.mixture import (
     ComponentCollapseError,
     EMResult,
     best_restart,
@@ -40,7 +40,7 @@ from .mixture import (
     initial_parameters,
     run_em,
 )
-from .posterior import select_component
+from torchpromp.model.posterior import select_component
 
 __all__ = [
     "InferredPrediction",
@@ -495,7 +495,7 @@ def _auto_robot(model, robot):
         return None
     if robot != "auto":
         if isinstance(robot, str):
-            from .kinematics import load_robot
+            from torchpromp.robotics.kinematics import load_robot
 
             return load_robot(robot)
         return robot
@@ -503,7 +503,7 @@ def _auto_robot(model, robot):
     if len(names) != 7 or not all(n.startswith("robot_q") for n in names):
         return None
     try:
-        from .kinematics import load_robot
+        from torchpromp.robotics.kinematics import load_robot
 
         return load_robot("kuka_lwr4")
     except ImportError:
@@ -557,7 +557,7 @@ def evaluate_model(model: InteractionProMP, demos: Demonstrations,
 
 
 def _evaluate_model(model, demos, evaluations, out_dir, fractions, robot, n_obs) -> dict:
-    from .plotting import plot_posterior, plot_prior, save_figure
+    from torchpromp.pipeline.plotting import plot_posterior, plot_prior, save_figure
 
     unknown = set(evaluations) - {"reconstruction", "recognition", "figures"}
     if unknown:
@@ -594,7 +594,7 @@ def _evaluate_model(model, demos, evaluations, out_dir, fractions, robot, n_obs)
             res["recognition"] = None
         else:
             W = model.project(demos)
-            from .linalg import cholesky
+            from torchpromp.core.linalg import cholesky
 
             chol = cholesky(model.covariances_, what="component covariance")
             ones = torch.ones(1, len(demos), dtype=W.dtype, device=W.device)

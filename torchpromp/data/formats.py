@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .demos import Demonstrations
+from .demonstrations import Demonstrations
 
 __all__ = ["demonstrations_from_csv_dir", "load_lasa", "save_csv_dir"]
 

@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import torch
 
-from .linalg import LOG_2PI, cholesky, symmetrize
+from ..core.linalg import LOG_2PI, cholesky, symmetrize
 
 
 # --------------------------------------------------------------------------- H products

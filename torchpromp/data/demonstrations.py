@@ -271,7 +271,7 @@ class Demonstrations:
     def from_csv_dir(cls, path, time_column: str = "time", observed=None, pattern: str = "*.csv",
                      labels=None) -> Demonstrations:
         """One CSV file per demo (header row of column names); see :mod:`torchpromp.io`."""
-        from .io import demonstrations_from_csv_dir
+        from .formats import demonstrations_from_csv_dir
 
         return demonstrations_from_csv_dir(path, time_column=time_column, observed=observed,
                                            pattern=pattern, labels=labels)

@@ -30,10 +30,10 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from . import sim
-from .baselines import NearestNeighbor
-from .demos import Demonstrations
-from .evaluation import (
+from torchpromp import sim
+from torchpromp.baselines import NearestNeighbor
+from torchpromp.data.demonstrations import Demonstrations
+from torchpromp.pipeline.evaluation import (
     component_labels,
     fit_subsets,
     loocv,
@@ -41,8 +41,8 @@ from .evaluation import (
     observation_indices,
     predict_inferred,
 )
-from .interaction import InteractionProMP
-from .plotting import plot_error_bars, plot_posterior, plot_prior, save_figure
+from torchpromp.model.interaction import InteractionProMP
+from torchpromp.pipeline.plotting import plot_error_bars, plot_posterior, plot_prior, save_figure
 
 __all__ = [
     "EXPERIMENTS",
@@ -70,7 +70,7 @@ def _toolbox(seed: int, n_demos: tuple) -> Demonstrations:
 
 @lru_cache(maxsize=2)
 def _robot():
-    from .kinematics import load_robot
+    from torchpromp.robotics.kinematics import load_robot
 
     return load_robot("kuka_lwr4")
 
@@ -158,7 +158,7 @@ def _with_targets(demos, idx):
 
 
 def _e1_error_figure(train_targets, test_targets, err):
-    from .plotting import _plt
+    from torchpromp.pipeline.plotting import _plt
 
     plt = _plt()
     fig, ax = plt.subplots(figsize=(4.2, 3.6))
@@ -378,7 +378,7 @@ def e4_pole(out_dir="reports", quick: bool = False, seed: int = 0, n_components=
 
 
 def _e4_figure(demos, preds_by_k):
-    from .plotting import _plt
+    from torchpromp.pipeline.plotting import _plt
 
     plt = _plt()
     geo = sim.pole_geometry()
@@ -540,7 +540,7 @@ def first_idx(demo: Demonstrations, fraction: float) -> int:
 
 
 def _e5_observation_figure(example, rates, demos):
-    from .plotting import _plt
+    from torchpromp.pipeline.plotting import _plt
 
     plt = _plt()
     fig, axes = plt.subplots(1, 3, figsize=(10, 3), squeeze=False)

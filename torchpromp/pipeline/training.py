@@ -19,9 +19,9 @@ from pathlib import Path
 
 import torch
 
-from .demos import Demonstrations
-from .interaction import InteractionProMP
-from .mixture import best_restart, initial_parameters, run_em
+from torchpromp.data.demonstrations import Demonstrations
+from torchpromp.model.interaction import InteractionProMP
+from torchpromp.core.mixture import best_restart, initial_parameters, run_em
 
 
 class ProgressBar:
@@ -131,7 +131,7 @@ def log_prior_figures(model: InteractionProMP, fabric, step: int = 0) -> None:
     a TensorBoard figure ``prior/component_k`` (rank 0, TensorBoard loggers only)."""
     if fabric is None or not fabric.is_global_zero:
         return
-    from .plotting import plot_prior
+    from torchpromp.pipeline.plotting import plot_prior
 
     for logger in fabric.loggers:
         writer = getattr(logger, "experiment", None)
@@ -209,7 +209,7 @@ def split_demos(demos: Demonstrations, val_fraction: float, seed: int):
 def validation_rms(model: InteractionProMP, val: Demonstrations, fraction: float = 1.0) -> float:
     """RMS error of the inferred DoFs of each validation demo, predicted from the first
     ``fraction`` of its observed DoFs (at its own phases); mean over demos."""
-    from .evaluation import joint_rms, predict_inferred
+    from torchpromp.pipeline.evaluation import joint_rms, predict_inferred
 
     pred = predict_inferred(model, val, fraction=fraction)
     truth = [y[:, model.inferred] for y in val.trajectories]

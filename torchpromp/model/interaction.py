@@ -18,10 +18,10 @@ import numpy as np
 import torch
 from torch import nn
 
-from .basis import RBFBasis, check_phase
-from .demos import Demonstrations, _default_mode, resolve_dofs
-from .linalg import cholesky
-from .mixture import fit_em
+from ..core.basis import RBFBasis, check_phase
+from ..data.demonstrations import Demonstrations, _default_mode, resolve_dofs
+from ..core.linalg import cholesky
+from ..core.mixture import fit_em
 from .posterior import (
     Posterior,
     TrajectoryDistribution,
@@ -29,7 +29,7 @@ from .posterior import (
     trajectory_mean,
     trajectory_var,
 )
-from .projection import project_trajectories
+from ..core.projection import project_trajectories
 
 _FORMAT = "torchpromp.InteractionProMP"
 _VERSION = 1

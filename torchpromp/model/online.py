@@ -14,7 +14,7 @@ import math
 import numpy as np
 import torch
 
-from .linalg import LOG_2PI, cholesky
+from ..core.linalg import LOG_2PI, cholesky
 
 
 class OnlineConditioner:

@@ -5,7 +5,7 @@ A thin, batched, dtype/device-aware wrapper around a `pytorch_kinematics
 measure of the paper (Maeda et al. 2017, eq. 23: Euclidean distance between end-effector
 positions, averaged over time).
 
-Two arms ship with the package (kinematic models only, ``torchpromp/data/robots``):
+Two arms ship with the package (kinematic models only, ``torchpromp/robotics/urdf``):
 
 * ``"kuka_lwr4"``   -- KUKA LWR 4+, flange at (0, 0, 1.1785) m for q = 0;
 * ``"kuka_iiwa14"`` -- KUKA LBR iiwa 14 R820, flange at (0, 0, 1.306) m for q = 0.
@@ -70,9 +70,9 @@ def _import_pk():
 
 def robot_data_dirs() -> list[Path]:
     """Folders searched for the bundled URDFs, in order: the package's own
-    ``torchpromp/data/robots`` and, for a source checkout, the repository's ``data/robots``."""
+    ``torchpromp/robotics/urdf``."""
     here = Path(__file__).resolve().parent
-    return [here / "data" / "robots", here.parent / "data" / "robots"]
+    return [here / "urdf"]
 
 
 def _known_names_text() -> str:

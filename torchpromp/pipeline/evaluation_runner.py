@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .interaction import InteractionProMP
+from torchpromp.model.interaction import InteractionProMP
 
 
 def load_checkpoint(path) -> InteractionProMP:
@@ -36,7 +36,7 @@ def run_evaluation(cfg) -> dict:
     out_dir = Path(cfg.paths.output_dir)
     name = cfg.get("experiment_name")
     if name:
-        from . import experiments
+        from torchpromp.pipeline.experiments import runner as experiments
 
         params = dict(cfg.get("experiment_params") or {})
         quick = bool(cfg.get("quick", False))
@@ -52,7 +52,7 @@ def run_evaluation(cfg) -> dict:
     model = load_checkpoint(cfg.ckpt_path)
     demos = instantiate(cfg.data)
     check_compatible(model, demos)
-    from .evaluation import evaluate_model
+    from torchpromp.pipeline.evaluation import evaluate_model
 
     res = evaluate_model(model, demos, evaluations=list(cfg.eval.evaluations),
                          out_dir=out_dir, fractions=tuple(cfg.eval.fractions),
