@@ -15,7 +15,7 @@ import numpy as np
 import torch
 
 import torchpromp as tp
-from torchpromp.core.mixture import fit_em
+from torchpromp.core.em import fit_em
 
 
 def timeit(fn, repeat=7, number=1):

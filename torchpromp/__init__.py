@@ -13,7 +13,11 @@ from importlib import import_module
 
 from .core.basis import RBFBasis
 from .core.linalg import NotPositiveDefiniteError
-from .core.mixture import ComponentCollapseError
+from .core.exceptions import (
+    ComponentCollapseError,
+    ConvergenceWarning,
+    DegenerateComponentWarning,
+)
 from .data.demonstrations import Demonstrations
 from .model.interaction import InteractionProMP
 from .model.online import OnlineConditioner
@@ -47,6 +51,8 @@ def __getattr__(name):
 
 __all__ = [
     "ComponentCollapseError",
+    "ConvergenceWarning",
+    "DegenerateComponentWarning",
     "Demonstrations",
     "InteractionProMP",
     "NotPositiveDefiniteError",

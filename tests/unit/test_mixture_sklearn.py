@@ -15,7 +15,7 @@ from sklearn.exceptions import ConvergenceWarning
 from sklearn.mixture import GaussianMixture
 
 import torchpromp as tp
-from torchpromp.core.mixture import fit_em
+from torchpromp.core.em import fit_em
 
 RTOL = 1e-8
 
@@ -138,7 +138,7 @@ def test_interaction_promp_matches_sklearn_scaling_none():
     model = tp.InteractionProMP(n_components=K, n_basis=N, reg_covar=reg, scaling="none",
                                 max_iter=max_iter, tol=0.0, weights_init=w0, means_init=m0,
                                 covariances_init=c0)
-    with pytest.warns(RuntimeWarning, match="did not converge"):
+    with pytest.warns(tp.ConvergenceWarning, match="did not converge"):
         model.fit(dm)
     gm = sklearn_fit(W, K, w0, m0, c0, reg, max_iter)
     assert (gm.predict_proba(W).max(1) < 0.99).mean() > 0.1
@@ -244,7 +244,7 @@ def test_mask_zero_equals_dropping_and_full_fit_differs():
 
 
 def test_kmeans_labels_translation_and_scale_invariant():
-    from torchpromp.core.mixture import kmeans_labels
+    from torchpromp.core.kmeans import kmeans_labels
 
     X, _, _ = overlapping_data(5, 90, 3, sep=3.0, seed=8)
     Xt = torch.tensor(X)

@@ -16,7 +16,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 import torchpromp as tp
-from torchpromp.core.mixture import fit_em
+from torchpromp.core.em import fit_em
 
 SETTINGS = settings(max_examples=20, deadline=None,
                     suppress_health_check=[HealthCheck.too_slow])
@@ -48,7 +48,7 @@ def fitted(D, N, K, seed):
     model = tp.InteractionProMP(n_components=K, n_basis=N, n_init=1, max_iter=50,
                                 random_state=seed)
     with warnings.catch_warnings():
-        warnings.simplefilter("ignore", RuntimeWarning)
+        warnings.simplefilter("ignore", tp.ConvergenceWarning)
         model.fit(make_demos(D, K, seed))
     return model
 

@@ -106,7 +106,7 @@ def loo_accuracy(demos, make_model, fractions):
         train = demos[[j for j in range(M) if j != i]]
         model = make_model()
         with warnings.catch_warnings():
-            warnings.simplefilter("error", RuntimeWarning)   # EM must converge
+            warnings.simplefilter("error", tp.ConvergenceWarning)   # EM must converge
             model.fit(train)
         mapping = component_to_label(model, train)
         comps = training_components(model, train).tolist()

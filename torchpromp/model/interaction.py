@@ -21,7 +21,9 @@ from torch import nn
 from ..core.basis import RBFBasis, check_phase
 from ..data.demonstrations import Demonstrations, _default_mode, resolve_dofs
 from ..core.linalg import cholesky
-from ..core.mixture import fit_em
+from ..core.exceptions import ConvergenceWarning
+from ..core.em import EMResult, fit_from, initialize
+from ..core.regularization import Regularizers, data_shift, data_sums, scale_regularizers
 from .posterior import (
     Posterior,
     TrajectoryDistribution,
@@ -35,31 +37,6 @@ _FORMAT = "torchpromp.InteractionProMP"
 _VERSION = 1
 _BUFFERS = ("weights_", "means_", "covariances_", "reg_", "obs_noise_", "velocity_noise_",
             "duration_", "lower_bounds_")
-
-
-def moment_sums(x: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
-    """Per-column ``[count, sum, sum of squares]`` of ``x - shift``: ``(n, c)`` -> ``(3, c)``.
-
-    Sums, so that shards of the data on several processes (or subsets of demos) add up;
-    the common ``shift`` (a value near the data) avoids the cancellation of
-    ``E[x^2] - E[x]^2`` for data far from 0.
-    """
-    y = x - shift
-    n = torch.full_like(x[0], float(x.shape[0]))
-    return torch.stack([n, y.sum(0), y.pow(2).sum(0)])
-
-
-def variance_scale(sums: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
-    """Per-column variance from :func:`moment_sums` about ``shift``, falling back to the
-    mean square, then 1, and floored at ``1e-10`` times the largest column's."""
-    n = sums[0].clamp_min(1)
-    mean_y = sums[1] / n
-    v = (sums[2] / n - mean_y.pow(2)).clamp_min(0)
-    ms = v + (shift + mean_y).pow(2)
-    v = torch.where(v > 0, v, ms)                  # an exactly constant column: its scale
-    v = torch.where(v > 0, v, torch.ones_like(v))
-    # a (nearly) constant column gets a floor relative to the largest one, not 1e-38
-    return torch.maximum(v, 1e-10 * v.max())
 
 
 class InteractionProMP(nn.Module):
@@ -208,58 +185,33 @@ class InteractionProMP(nn.Module):
         self.observed = list(demos.observed)
         W = self.project(demos)
         shift = self.data_shift(demos, W)
-        reg, noise, vnoise = self._regularizers(self.data_sums(demos, W, shift), shift)
-        res = fit_em(W, self.n_components, reg=reg, max_iter=self.max_iter, tol=self.tol,
-                     n_init=self.n_init, generator=self._generator(), init=self._init_params(),
-                     callback=callback)
-        self._set_result(res, reg, noise, vnoise, demos.durations.mean())
+        regs = self.regularizers(self.data_sums(demos, W, shift), shift)
+        start = initialize(W, None, self.n_components, regs.reg, self.generator(),
+                           self.n_init, self.initial_guess())
+        res = fit_from(start, W, None, regs.reg, max_iter=self.max_iter, tol=self.tol,
+                       callback=callback)
+        self.set_em_result(res, regs, demos.durations.mean())
         return self
 
-    @staticmethod
-    def _columns(demos: Demonstrations, W: torch.Tensor, N: int):
-        D = demos.n_dofs
-        dt, dev = W.dtype, W.device
-        samples = torch.cat(demos.trajectories).to(dtype=dt, device=dev)
-        vel = torch.cat([torch.diff(y, dim=0) / torch.diff(t)[:, None]
-                         for y, t in zip(demos.trajectories, demos.times)]).to(dtype=dt, device=dev)
-        w_cols = W.reshape(-1, D, N).transpose(1, 2).reshape(-1, D)
-        return w_cols, samples, vel
-
     def data_shift(self, demos: Demonstrations, W: torch.Tensor) -> torch.Tensor:
-        """``(3*D,)`` a common shift for :meth:`data_sums`: the first weight, sample and
-        velocity of each DoF of the first demo (pass the same for every shard or subset)."""
-        return torch.cat([c[0] for c in self._columns(demos[[0]], W[:1], self.n_basis)])
+        """``(3*D,)`` common shift of :meth:`data_sums` (see
+        :func:`torchpromp.core.regularization.data_shift`)."""
+        return data_shift(demos.trajectories, demos.times, W, self.n_basis)
 
     def data_sums(self, demos: Demonstrations, W: torch.Tensor, shift: torch.Tensor):
         """Moment sums ``(3, 3*D)`` of the weights, samples and velocities of each DoF about
-        ``shift`` (additive over data shards and subsets); see :meth:`_regularizers`."""
-        D = demos.n_dofs
-        cols = self._columns(demos, W, self.n_basis)
-        return torch.cat([moment_sums(c, shift[i * D:(i + 1) * D]) for i, c in enumerate(cols)],
-                         -1)
+        ``shift`` (additive over data shards and subsets); see :meth:`regularizers`."""
+        return data_sums(demos.trajectories, demos.times, W, self.n_basis, shift)
 
-    def _regularizers(self, sums: torch.Tensor, shift: torch.Tensor):
-        """Absolute diagonal regularizer ``(D*N,)`` and noise variances ``(D,)``, ``(D,)``.
+    def regularizers(self, sums: torch.Tensor, shift: torch.Tensor) -> Regularizers:
+        """Absolute regularizer ``(D*N,)`` and noise variances ``(D,)``, ``(D,)`` of a fit
+        on data with moment sums ``sums`` ``(3, 3*D)`` (see
+        :func:`torchpromp.core.regularization.scale_regularizers`)."""
+        return scale_regularizers(sums.to(self.dtype), shift, self.n_basis, self.reg_covar,
+                                  self.obs_noise, self.scaling)
 
-        With ``scaling="dof"``: ``reg_covar`` times the variance of each DoF's weights, and
-        ``obs_noise`` times the variance of each DoF's positions (velocities) over all
-        training samples; with ``scaling="none"`` the values themselves.
-        """
-        D, N = sums.shape[-1] // 3, self.n_basis
-        dt, dev = self.dtype, self.device
-        if self.scaling == "dof":
-            var = [variance_scale(sums[:, i * D:(i + 1) * D], shift[i * D:(i + 1) * D])
-                   for i in range(3)]
-            reg = (self.reg_covar * var[0]).repeat_interleave(N)
-            noise = self.obs_noise * var[1]
-            vnoise = self.obs_noise * var[2]
-        else:
-            reg = torch.full((D * N,), self.reg_covar, dtype=dt, device=dev)
-            noise = torch.full((D,), self.obs_noise, dtype=dt, device=dev)
-            vnoise = noise.clone()
-        return reg, noise, vnoise
-
-    def _init_params(self):
+    def initial_guess(self):
+        """The user's ``(weights_init, means_init, covariances_init)`` as tensors, or None."""
         if all(x is None for x in self.init):
             return None
         if not all(x is not None for x in self.init):
@@ -267,7 +219,8 @@ class InteractionProMP(nn.Module):
         return tuple(torch.as_tensor(np.asarray(x), dtype=self.dtype, device=self.device)
                      for x in self.init)
 
-    def _generator(self) -> torch.Generator:
+    def generator(self) -> torch.Generator:
+        """A fresh CPU generator seeded with ``random_state`` (k-means++ seeding)."""
         gen = torch.Generator()
         if self.random_state is not None:
             gen.manual_seed(int(self.random_state))
@@ -275,24 +228,33 @@ class InteractionProMP(nn.Module):
             gen.seed()
         return gen
 
-    def _set_result(self, res, reg, noise, vnoise, duration):
-        """Store problem 0 of an :class:`~torchpromp.mixture.EMResult` as the fitted state."""
-        n = int(res.n_iter[0])
-        self._set_fitted(res.weights[0], res.means[0], res.covariances[0], reg, noise, vnoise,
-                         duration, res.lower_bounds[0, :n], bool(res.converged[0]), n,
-                         float(res.lower_bound[0]))
-        if not self.converged_ and self.max_iter > 0:
-            warnings.warn(f"EM did not converge in max_iter={self.max_iter} iterations "
-                          f"(tol={self.tol}); increase max_iter or tol", RuntimeWarning,
-                          stacklevel=3)
+    def set_em_result(self, res: EMResult, regs: Regularizers, duration,
+                      index: int = 0, warn: bool = True) -> InteractionProMP:
+        """Make problem ``index`` of an EM result the fitted state of this model.
 
-    def _set_fitted(self, weights, means, covs, reg, noise, vnoise, duration, history,
-                    converged, n_iter, lower_bound):
+        Args:
+            res: :class:`~torchpromp.core.em.EMResult` (batch dim B).
+            regs: the :class:`~torchpromp.core.regularization.Regularizers` of that fit.
+            duration: mean demo duration in seconds.
+            index: which of the B problems.
+            warn: warn (``ConvergenceWarning``) when EM did not converge.
+
+        Returns:
+            ``self``.
+        """
+        n = int(res.n_iter[index])
         dt, dev = self.dtype, self.device
-        for name, v in zip(_BUFFERS, (weights, means, covs, reg, noise, vnoise, duration,
-                                       history)):
+        values = (res.weights[index], res.means[index], res.covariances[index], regs.reg,
+                  regs.obs_noise, regs.velocity_noise, duration, res.lower_bounds[index, :n])
+        for name, v in zip(_BUFFERS, values):
             setattr(self, name, torch.as_tensor(v).to(dtype=dt, device=dev).clone())
-        self.converged_, self.n_iter_, self.lower_bound_ = converged, n_iter, lower_bound
+        self.converged_, self.n_iter_ = bool(res.converged[index]), n
+        self.lower_bound_ = float(res.lower_bound[index])
+        if warn and not self.converged_ and self.max_iter > 0:
+            warnings.warn(f"EM did not converge in max_iter={self.max_iter} iterations "
+                          f"(tol={self.tol}); increase max_iter or tol", ConvergenceWarning,
+                          stacklevel=3)
+        return self
 
     # ------------------------------------------------------------------ observations
     def _resolve(self, dofs, default):

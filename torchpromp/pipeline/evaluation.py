@@ -32,14 +32,9 @@ import torch
 
 from torchpromp.data.demonstrations import Demonstrations
 from torchpromp.model.interaction import InteractionProMP
-from torchpromp.core.mixture import (
-    ComponentCollapseError,
-    EMResult,
-    best_restart,
-    e_step,
-    initial_parameters,
-    run_em,
-)
+from torchpromp.core.em import fit_from, initialize
+from torchpromp.core.exceptions import ComponentCollapseError, ConvergenceWarning
+from torchpromp.core.mixture import e_step
 from torchpromp.model.posterior import select_component
 
 __all__ = [
@@ -287,10 +282,6 @@ class SubsetFits:
     errors: list
 
 
-def _slice_result(res: EMResult, sl) -> EMResult:
-    return EMResult(*(getattr(res, f)[sl] for f in EMResult.__dataclass_fields__))
-
-
 def _per_demo_sums(proto: InteractionProMP, demos: Demonstrations, W: torch.Tensor, shift):
     """Moment sums ``(M, 3, 3*D)`` of each demo about a common ``shift`` (sums over a
     subset = the subset's sums)."""
@@ -334,10 +325,10 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
     sums = _per_demo_sums(proto, demos, W, shift)                        # (M, 3, 3D)
     fold_sums = torch.einsum("bm,msc->bsc", masks, sums)
     durations = demos.durations.to(dtype=proto.dtype, device=proto.device)
-    regs, noises, vnoises = zip(*(proto._regularizers(fold_sums[b], shift) for b in range(B)))
-    reg = torch.stack(regs)                                              # (B, d)
+    regs = [proto.regularizers(fold_sums[b], shift) for b in range(B)]
+    reg = torch.stack([r.reg for r in regs])                             # (B, d)
     dur = (masks @ durations) / masks.sum(-1)
-    init = proto._init_params()
+    init = proto.initial_guess()
     n_init = 1 if init is not None else proto.n_init
     per = n_init * K * d * d * 8 * 6 + n_init * K * M * d * 8 * 4
     chunk = max(1, int(max_bytes // per))
@@ -345,25 +336,19 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
 
     def run(rows):
         R = len(rows)
-        X = W[None].expand(R * n_init, M, d)
-        mk = masks[rows].repeat_interleave(n_init, 0)
-        rg = reg[rows].repeat_interleave(n_init, 0)
-        if init is not None:
-            w0, m0, c0 = (t.expand(R, *t.shape) for t in init)
-        else:
-            parts = [initial_parameters(W[None], masks[b:b + 1], K, reg[b:b + 1],
-                                        proto._generator(), n_init) for b in rows]
-            w0, m0, c0 = (torch.cat(p) for p in zip(*parts))
-        res = run_em(X, w0, m0, c0, mk, rg, proto.max_iter, proto.tol)
-        res = best_restart(res, R, n_init)
+        X = W[None].expand(R, M, d)
+        # a fresh generator per subset: each starts exactly as a separate fit would
+        start = initialize(X, masks[rows], K, reg[rows], [proto.generator() for _ in rows],
+                           n_init, init)
+        res = fit_from(start, X, masks[rows], reg[rows], max_iter=proto.max_iter,
+                       tol=proto.tol)
         _, lr = e_step(W[None].expand(R, M, d), res.weights, res.means, res.chol, masks[rows])
         for j, b in enumerate(rows):
             mdl = InteractionProMP(n_components=K, **kw)
             mdl.dof_names, mdl.observed = list(demos.dof_names), list(demos.observed)
             with warnings.catch_warnings():
-                warnings.simplefilter("ignore", RuntimeWarning)
-                mdl._set_result(_slice_result(res, slice(j, j + 1)), reg[b], noises[b],
-                                vnoises[b], dur[b])
+                warnings.simplefilter("ignore", ConvergenceWarning)
+                mdl.set_em_result(res, regs[b], dur[b], index=j)
             models[b], resps[b] = mdl, lr[j]
 
     n_eff = masks.sum(-1)

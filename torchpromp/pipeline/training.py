@@ -21,7 +21,7 @@ import torch
 
 from torchpromp.data.demonstrations import Demonstrations
 from torchpromp.model.interaction import InteractionProMP
-from torchpromp.core.mixture import best_restart, initial_parameters, run_em
+from torchpromp.core.em import fit_from, initialize
 
 
 class ProgressBar:
@@ -94,17 +94,12 @@ def fit(model: InteractionProMP, demos: Demonstrations, fabric=None, log_every: 
     W = model.project(shard)
     first = demos[[0]]
     shift = model.data_shift(first, model.project(first))   # the same on every process
-    reg, noise, vnoise = model._regularizers(reduce(model.data_sums(shard, W, shift)), shift)
+    regs = model.regularizers(reduce(model.data_sums(shard, W, shift)), shift)
     W_all = _gather_weights(fabric, W, M, world) if world > 1 else W
     duration = reduce(shard.durations.sum().to(W)) / M
-    init = model._init_params()
-    n_init = 1 if init is not None else model.n_init
-    if init is None:
-        ones = torch.ones(1, M, dtype=W.dtype, device=W.device)
-        w0, m0, c0 = initial_parameters(W_all[None], ones, model.n_components, reg[None],
-                                        model._generator(), n_init)
-    else:
-        w0, m0, c0 = (t[None] for t in init)
+    # the k-means++ seeding runs identically on every process, on all the weights
+    start = initialize(W_all, None, model.n_components, regs.reg, model.generator(),
+                       model.n_init, model.initial_guess())
     bar = ProgressBar(model.max_iter, enabled=progress and rank == 0)
 
     def callback(it, lb, weights, log_resp):
@@ -118,11 +113,10 @@ def fit(model: InteractionProMP, demos: Demonstrations, fabric=None, log_every: 
         metrics.update({f"em/weight_{k}": float(w) for k, w in enumerate(weights[best])})
         fabric.log_dict(metrics, step=it)
 
-    mask = torch.ones(n_init, W.shape[0], dtype=W.dtype, device=W.device)
-    res = run_em(W[None].expand(n_init, -1, -1), w0, m0, c0, mask, reg.expand(n_init, -1),
-                 model.max_iter, model.tol, reduce, callback)
+    res = fit_from(start, W, None, regs.reg, max_iter=model.max_iter, tol=model.tol,
+                   reduce=reduce, callback=callback)
     bar.close()
-    model._set_result(best_restart(res, 1, n_init), reg, noise, vnoise, duration)
+    model.set_em_result(res, regs, duration)
     return model
 
 

@@ -1,0 +1,266 @@
+"""The one EM driver (Sect. 3.3.1): initial parameters -> iterations -> best restart.
+
+Every fit of the library goes through :func:`initialize` and :func:`fit_from`: the model's
+``fit``, Fabric training (whose ``reduce`` all-reduces the sufficient statistics across
+processes) and batched cross-validation (``mask`` selects a subset of the demos per
+problem). The E- and M-steps themselves are :mod:`torchpromp.core.mixture`.
+
+Shapes: ``B`` independent problems (folds, subsets), ``n_init`` restarts each, ``M`` demos,
+``K`` components, ``d = D * N`` weight dimensions.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, fields
+
+import torch
+
+from .kmeans import kmeans_labels
+from .mixture import (
+    ComponentCollapseError,
+    Reduce,
+    covariance_cholesky,
+    e_step,
+    estimate_gaussian_parameters,
+    identity,
+)
+
+
+@dataclass
+class EMResult:
+    """Fitted parameters of B independent mixtures (shapes with the batch dim B)."""
+
+    weights: torch.Tensor       # (B, K)
+    means: torch.Tensor         # (B, K, d)
+    covariances: torch.Tensor   # (B, K, d, d)
+    chol: torch.Tensor          # (B, K, d, d)
+    converged: torch.Tensor     # (B,) bool
+    n_iter: torch.Tensor        # (B,) long
+    lower_bound: torch.Tensor   # (B,) mean log-likelihood at the last iteration
+    lower_bounds: torch.Tensor  # (B, max_iter) history, NaN after convergence
+
+    def select(self, index) -> EMResult:
+        """The problems ``index`` (an int, slice or index tensor) of every field."""
+        if isinstance(index, int):
+            index = slice(index, index + 1)
+        return EMResult(*(getattr(self, f.name)[index] for f in fields(self)))
+
+
+@dataclass
+class EMInit:
+    """Initial parameters of ``B * n_init`` EM problems (problem b's restarts at rows
+    ``b*n_init .. b*n_init + n_init - 1``)."""
+
+    weights: torch.Tensor       # (B*n_init, K)
+    means: torch.Tensor         # (B*n_init, K, d)
+    covariances: torch.Tensor   # (B*n_init, K, d, d)
+    n_init: int
+
+
+def as_batch(X: torch.Tensor, mask=None, reg=None):
+    """Bring ``X`` ``(M, d)`` or ``(B, M, d)``, ``mask`` (None, ``(M,)`` or ``(B, M)``) and
+    ``reg`` (scalar, ``(d,)`` or ``(B, d)``) to ``(B, M, d)``, ``(B, M)``, ``(B, d)``."""
+    if X.ndim == 2:
+        X = X[None]
+    B, M, d = X.shape
+    if mask is None:
+        mask = torch.ones(B, M, dtype=X.dtype, device=X.device)
+    else:
+        mask = torch.as_tensor(mask, dtype=X.dtype, device=X.device).expand(B, M)
+    reg = torch.as_tensor(0.0 if reg is None else reg, dtype=X.dtype, device=X.device)
+    reg = reg.expand(B, d) if reg.ndim < 2 else reg.reshape(B, d)
+    return X, mask, reg
+
+
+def initialize(X: torch.Tensor, mask, n_components: int, reg,
+               generator: torch.Generator | Sequence[torch.Generator] | None = None,
+               n_init: int = 1, init=None) -> EMInit:
+    """Initial parameters for each of B problems and each of ``n_init`` restarts.
+
+    Without ``init``: k-means++ labels (one run per restart, on the masked demos, in the
+    metric of ``reg`` so that the initialization, like the rest of EM, does not depend on a
+    DoF's units), then one M-step (eq. 13-15) from the hard labels.
+
+    Args:
+        X: ``(M, d)`` or ``(B, M, d)`` weight vectors.
+        mask: ``(B, M)`` sample weights in {0, 1}, or None (all demos).
+        n_components: K.
+        reg: scalar, ``(d,)`` or ``(B, d)`` regularizer added to the covariance diagonals.
+        generator: one seeded CPU ``torch.Generator`` used in turn by all problems, or one
+            per problem (then problem b starts exactly as a separate fit with that seed).
+        n_init: restarts per problem.
+        init: optional ``(weights (K,), means (K, d), covariances (K, d, d))`` (or with a
+            leading B), scikit-learn's ``*_init``; then ``n_init`` is 1.
+
+    Returns:
+        :class:`EMInit` with ``B * n_init`` rows.
+    """
+    X, mask, reg = as_batch(X, mask, reg)
+    B, M, _ = X.shape
+    if init is not None:
+        w0, m0, c0 = (torch.as_tensor(t, dtype=X.dtype, device=X.device) for t in init)
+        w0, m0, c0 = (t.expand(B, *t.shape) if t.ndim < 2 + i else t
+                      for i, t in enumerate((w0, m0, c0)))
+        return EMInit(w0, m0, c0, 1)
+    if int(n_init) < 1:
+        raise ValueError(f"n_init must be >= 1, got {n_init}")
+    if generator is None:
+        generator = torch.Generator().manual_seed(0)
+    gens = list(generator) if isinstance(generator, Sequence) else [generator] * B
+    if len(gens) != B:
+        raise ValueError(f"{len(gens)} generators for {B} problems")
+    resps = []
+    for b in range(B):
+        keep = mask[b] > 0
+        s = reg[b].sqrt()
+        s = torch.where(s > 0, s, torch.ones_like(s))
+        for _ in range(n_init):
+            labels = kmeans_labels(X[b][keep] / s, n_components, gens[b])
+            r = torch.zeros(M, n_components, dtype=X.dtype, device=X.device)
+            r[keep] = torch.nn.functional.one_hot(labels, n_components).to(X.dtype)
+            resps.append(r)
+    resp = torch.stack(resps)
+    Xr, mr, rr = (t.repeat_interleave(n_init, 0) for t in (X, mask, reg))
+    nk, means, cov = estimate_gaussian_parameters(Xr, resp, mr, rr)
+    return EMInit(nk / mr.sum(-1, keepdim=True), means, cov, int(n_init))
+
+
+def run_em(X, weights, means, cov, mask, reg, max_iter: int, tol: float,
+           reduce: Reduce = identity, callback=None) -> EMResult:
+    """EM iterations from given initial parameters, the loop of scikit-learn's ``fit``.
+
+    Each iteration: E-step (eq. 12) with the current parameters, M-step (eq. 13-15), and
+    the lower bound is the E-step's mean log-likelihood; a problem stops when its change
+    is below ``tol`` (its parameters then freeze while others continue).
+
+    Args:
+        X: ``(B, M, d)`` weight vectors.
+        weights: ``(B, K)`` initial mixture weights.
+        means: ``(B, K, d)`` initial means.
+        cov: ``(B, K, d, d)`` initial covariances.
+        mask: ``(B, M)`` sample weights.
+        reg: ``(B, d)`` diagonal regularizer.
+        max_iter: the most iterations.
+        tol: convergence threshold on the change of the mean log-likelihood.
+        reduce: all-reduce of the sufficient statistics (identity on one process).
+        callback: optional ``callback(iteration, lower_bound (B,), weights (B, K),
+            log_resp (B, M, K))`` after each iteration.
+
+    Returns:
+        :class:`EMResult` of the B problems.
+    """
+    B = X.shape[0]
+    chol = covariance_cholesky(cov)
+    active = torch.ones(B, dtype=torch.bool, device=X.device)
+    converged = torch.zeros(B, dtype=torch.bool, device=X.device)
+    n_iter = torch.zeros(B, dtype=torch.long, device=X.device)
+    lb = torch.full((B,), -math.inf, dtype=X.dtype, device=X.device)
+    history = torch.full((B, max(max_iter, 1)), math.nan, dtype=X.dtype, device=X.device)
+    for it in range(max_iter):
+        prev = lb
+        lb_new, log_resp = e_step(X, weights, means, chol, mask, reduce)
+        if not bool(torch.isfinite(lb_new[active]).all()):
+            b = int((~torch.isfinite(lb_new) & active).nonzero()[0])
+            raise ComponentCollapseError(
+                f"EM (batch {b}, iteration {it + 1}): the log-likelihood is not finite; "
+                "check the data for NaN/inf or increase reg_covar")
+        nk, m_new, c_new = estimate_gaussian_parameters(X, log_resp.exp(), mask, reg, reduce)
+        raw_nk = nk - 10 * torch.finfo(X.dtype).eps
+        empty = (raw_nk < 1e-6) & active[:, None]
+        if bool(empty.any()):
+            b, k = empty.nonzero()[0].tolist()
+            raise ComponentCollapseError(
+                f"mixture component {k} (batch {b}) lost all its demonstrations at EM "
+                f"iteration {it + 1} (effective count {raw_nk[b, k].item():.2e}); use fewer "
+                "components or more demonstrations")
+        ch_new = covariance_cholesky(c_new, nk)
+        w_new = nk / nk.sum(-1, keepdim=True)
+        a1, a2, a3 = active[:, None], active[:, None, None], active[:, None, None, None]
+        weights = torch.where(a1, w_new, weights)
+        means = torch.where(a2, m_new, means)
+        cov = torch.where(a3, c_new, cov)
+        chol = torch.where(a3, ch_new, chol)
+        lb = torch.where(active, lb_new, lb)
+        history[:, it] = torch.where(active, lb_new, history[:, it])
+        n_iter = n_iter + active.long()
+        done = active & ((lb - prev).abs() < tol)
+        converged = converged | done
+        active = active & ~done
+        if callback is not None:
+            callback(it + 1, lb, weights, log_resp)
+        if not bool(active.any()):
+            break
+    return EMResult(weights, means, cov, chol, converged, n_iter, lb, history)
+
+
+def best_restart(res: EMResult, B: int, n_init: int) -> EMResult:
+    """Keep, per problem, the restart with the largest lower bound (the first on ties)."""
+    if n_init == 1:
+        return res
+    lbs = res.lower_bound.reshape(B, n_init)
+    best = torch.arange(B, device=lbs.device) * n_init + lbs.argmax(-1)
+    return res.select(best)
+
+
+def fit_from(init: EMInit, X: torch.Tensor, mask, reg, *, max_iter: int = 100,
+             tol: float = 1e-6, reduce: Reduce | None = None,
+             callback: Callable | None = None) -> EMResult:
+    """Run EM from :func:`initialize`'s parameters and keep the best restart per problem.
+
+    Args:
+        init: :class:`EMInit` with ``B * n_init`` rows.
+        X: ``(M, d)`` or ``(B, M, d)`` weight vectors (on this process: its shard).
+        mask: ``(B, M)`` or None.
+        reg: scalar, ``(d,)`` or ``(B, d)``.
+        max_iter: the most EM iterations.
+        tol: convergence threshold on the change of the mean log-likelihood.
+        reduce: all-reduce of sums across processes (Fabric); None on one process.
+        callback: see :func:`run_em`.
+
+    Returns:
+        :class:`EMResult` with batch dim B.
+    """
+    X, mask, reg = as_batch(X, mask, reg)
+    B = X.shape[0]
+    n = init.n_init
+    if init.weights.shape[0] != B * n:
+        raise ValueError(f"init has {init.weights.shape[0]} rows for {B} problems x {n} "
+                         "restarts")
+    rep = (lambda t: t.repeat_interleave(n, 0))
+    res = run_em(rep(X), init.weights, init.means, init.covariances, rep(mask), rep(reg),
+                 int(max_iter), float(tol), reduce or identity, callback)
+    return best_restart(res, B, n)
+
+
+def fit_em(X, n_components: int, *, mask=None, reg=1e-6, max_iter: int = 100,
+           tol: float = 1e-6, n_init: int = 1, generator=None, init=None,
+           reduce: Reduce | None = None, callback=None) -> EMResult:
+    """:func:`initialize` then :func:`fit_from`: B Gaussian mixtures in one call.
+
+    Args:
+        X: ``(M, d)`` or ``(B, M, d)`` weight vectors.
+        n_components: K.
+        mask: ``(B, M)`` sample weights in {0, 1} (LOOCV folds); default all ones.
+        reg: scalar, ``(d,)`` or ``(B, d)`` added to the covariance diagonals.
+        max_iter: the most EM iterations.
+        tol: convergence threshold.
+        n_init: k-means++ restarts per problem (ignored with ``init``).
+        generator: seeded ``torch.Generator`` (or one per problem) for the seeding.
+        init: optional ``(weights, means, covariances)`` initial parameters.
+        reduce: all-reduce across processes, or None.
+        callback: see :func:`run_em`.
+
+    Returns:
+        :class:`EMResult` with batch dim B (a leading 1 when X was 2-D).
+    """
+    X, mask, reg = as_batch(X, mask, reg)
+    n_eff = mask.sum(-1)
+    if bool((n_eff < n_components).any()):
+        raise ValueError(
+            f"fewer demonstrations ({int(n_eff.min())}) than mixture components "
+            f"({n_components})")
+    start = initialize(X, mask, n_components, reg, generator, n_init, init)
+    return fit_from(start, X, mask, reg, max_iter=max_iter, tol=tol, reduce=reduce,
+                    callback=callback)

@@ -1,0 +1,142 @@
+"""Regularizers scaled to the data: ``reg_covar`` and the observation noise per DoF.
+
+With ``scaling="dof"`` both are *fractions of each DoF's variance* (of its weights across
+demos, and of its samples / velocities), so a DoF in millimetres and one in radians, or data
+at 1e6 scale, are regularized alike. The variances come from moment *sums*, which add up
+over data shards (Fabric processes) and subsets of demos (cross-validation folds).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+
+def moment_sums(x: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
+    """Per-column ``[count, sum, sum of squares]`` of ``x - shift``.
+
+    Args:
+        x: ``(n, c)`` samples.
+        shift: ``(c,)`` a common value near the data (avoids the cancellation of
+            ``E[x^2] - E[x]^2`` far from 0).
+
+    Returns:
+        ``(3, c)``.
+    """
+    y = x - shift
+    n = torch.full_like(x[0], float(x.shape[0]))
+    return torch.stack([n, y.sum(0), y.pow(2).sum(0)])
+
+
+def variance_scale(sums: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
+    """Per-column variance from :func:`moment_sums`.
+
+    Falls back to the mean square, then 1, for a constant column, and is floored at
+    ``1e-10`` times the largest column's.
+
+    Args:
+        sums: ``(3, c)``.
+        shift: ``(c,)`` the shift the sums were taken about.
+
+    Returns:
+        ``(c,)``.
+    """
+    n = sums[0].clamp_min(1)
+    mean_y = sums[1] / n
+    v = (sums[2] / n - mean_y.pow(2)).clamp_min(0)
+    ms = v + (shift + mean_y).pow(2)
+    v = torch.where(v > 0, v, ms)                  # an exactly constant column: its scale
+    v = torch.where(v > 0, v, torch.ones_like(v))
+    return torch.maximum(v, 1e-10 * v.max())
+
+
+def data_columns(trajectories, times, W: torch.Tensor, n_basis: int):
+    """Per-DoF columns of the weights, samples and finite-difference velocities.
+
+    Args:
+        trajectories: M tensors ``(T_i, D)``.
+        times: M tensors ``(T_i,)`` in seconds.
+        W: ``(M, D*N)`` weights (DoF-major, eq. 8).
+        n_basis: N.
+
+    Returns:
+        ``(weights (M*N, D), samples (sum T_i, D), velocities (sum (T_i - 1), D))``.
+    """
+    D = trajectories[0].shape[1]
+    dt, dev = W.dtype, W.device
+    samples = torch.cat(list(trajectories)).to(dtype=dt, device=dev)
+    vel = torch.cat([torch.diff(y, dim=0) / torch.diff(t)[:, None]
+                     for y, t in zip(trajectories, times)]).to(dtype=dt, device=dev)
+    w_cols = W.reshape(-1, D, n_basis).transpose(1, 2).reshape(-1, D)
+    return w_cols, samples, vel
+
+
+def data_shift(trajectories, times, W: torch.Tensor, n_basis: int) -> torch.Tensor:
+    """``(3*D,)`` a common shift for :func:`data_sums`: the first weight, sample and
+    velocity of each DoF of the first demo (pass the same for every shard or subset)."""
+    cols = data_columns(trajectories[:1], times[:1], W[:1], n_basis)
+    return torch.cat([c[0] for c in cols])
+
+
+def data_sums(trajectories, times, W: torch.Tensor, n_basis: int,
+              shift: torch.Tensor) -> torch.Tensor:
+    """Moment sums ``(3, 3*D)`` of the weights, samples and velocities of each DoF about
+    ``shift``, additive over shards and subsets of the demos.
+
+    Args:
+        trajectories: M tensors ``(T_i, D)``.
+        times: M tensors ``(T_i,)``.
+        W: ``(M, D*N)``.
+        n_basis: N.
+        shift: ``(3*D,)`` from :func:`data_shift`.
+    """
+    D = trajectories[0].shape[1]
+    cols = data_columns(trajectories, times, W, n_basis)
+    return torch.cat([moment_sums(c, shift[i * D:(i + 1) * D]) for i, c in enumerate(cols)], -1)
+
+
+@dataclass
+class Regularizers:
+    """Absolute regularizers of one fit.
+
+    Attributes:
+        reg: ``(D*N,)`` added to every covariance diagonal in the M-step.
+        obs_noise: ``(D,)`` default position observation-noise variances.
+        velocity_noise: ``(D,)`` default velocity observation-noise variances.
+    """
+
+    reg: torch.Tensor
+    obs_noise: torch.Tensor
+    velocity_noise: torch.Tensor
+
+
+def scale_regularizers(sums: torch.Tensor, shift: torch.Tensor, n_basis: int,
+                       reg_covar: float, obs_noise: float, scaling: str = "dof") -> Regularizers:
+    """Absolute regularizers from the relative hyper-parameters.
+
+    Args:
+        sums: ``(3, 3*D)`` from :func:`data_sums` (possibly all-reduced).
+        shift: ``(3*D,)``.
+        n_basis: N.
+        reg_covar: with ``scaling="dof"`` a fraction of each DoF's weight variance;
+            else absolute.
+        obs_noise: with ``scaling="dof"`` a fraction of each DoF's sample (velocity)
+            variance; else absolute.
+        scaling: ``"dof"`` or ``"none"``.
+
+    Returns:
+        :class:`Regularizers`.
+    """
+    D = sums.shape[-1] // 3
+    dt, dev = sums.dtype, sums.device
+    if scaling == "dof":
+        var = [variance_scale(sums[:, i * D:(i + 1) * D], shift[i * D:(i + 1) * D])
+               for i in range(3)]
+        return Regularizers((reg_covar * var[0]).repeat_interleave(n_basis),
+                            obs_noise * var[1], obs_noise * var[2])
+    if scaling != "none":
+        raise ValueError(f"scaling must be 'dof' or 'none', got {scaling!r}")
+    noise = torch.full((D,), float(obs_noise), dtype=dt, device=dev)
+    return Regularizers(torch.full((D * n_basis,), float(reg_covar), dtype=dt, device=dev),
+                        noise, noise.clone())
