@@ -11,15 +11,15 @@ import torch
 
 pytest.importorskip("pytorch_kinematics")
 
-from torchpromp.robotics import kinematics as K
-from torchpromp.robotics.kinematics import (
-    ROBOT_NAMES,
+from torchpromp import robotics as K
+from torchpromp.robotics import (
     cartesian_error,
     inverse_kinematics,
     inverse_kinematics_trajectory,
     load_robot,
     mean_cartesian_error,
 )
+from torchpromp.robotics.robot import ROBOT_NAMES
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -115,16 +115,15 @@ def test_robot_attributes(arm):
 
 
 @pytest.mark.parametrize("fname", ["kuka_lwr4.urdf", "kuka_iiwa14.urdf"])
-def test_packaged_urdfs_match_repo_copies(fname):
+def test_urdfs_live_only_in_the_package(fname):
     packaged = REPO / "torchpromp" / "robotics" / "urdf" / fname
-    repo_copy = REPO / "data" / "robots" / fname
-    assert packaged.is_file() and repo_copy.is_file()
-    assert packaged.read_bytes() == repo_copy.read_bytes()
+    assert packaged.is_file()
+    assert not (REPO / "data" / "robots" / fname).exists()  # no duplicate copy
     assert K.robot_data_dirs()[0] == packaged.parent
 
 
 def test_load_robot_by_path_and_alias():
-    path = REPO / "data" / "robots" / "kuka_iiwa14.urdf"
+    path = REPO / "torchpromp" / "robotics" / "urdf" / "kuka_iiwa14.urdf"
     r = load_robot(str(path))
     assert r.end_link == "kuka_iiwa14_flange"  # the only leaf link
     assert r.urdf_path == path
@@ -387,3 +386,30 @@ def test_points_need_three_coordinates():
         cartesian_error(torch.zeros(4, 3), torch.zeros(4, 2))
     with pytest.raises(ValueError, match="expected 3 coordinates"):
         inverse_kinematics(load_robot("kuka_lwr4"), torch.zeros(5, 2))
+
+
+def test_kinematics_module_is_a_re_export():
+    import torchpromp as tp
+    from torchpromp.robotics import errors, inverse, kinematics, robot
+
+    assert tp.kinematics is kinematics
+    assert kinematics.load_robot is robot.load_robot and kinematics.Robot is robot.Robot
+    assert kinematics.inverse_kinematics is inverse.inverse_kinematics
+    assert kinematics.cartesian_error is errors.cartesian_error
+    assert set(K.__all__) <= set(kinematics.__all__)
+
+
+def test_robotics_uses_no_private_pytorch_kinematics_names():
+    src = "".join((REPO / "torchpromp" / "robotics" / f).read_text()
+                  for f in ("robot.py", "inverse.py", "errors.py"))
+    assert "._root" not in src and "robot._" not in src
+
+
+def test_position_and_jacobian_is_public_and_consistent(arm):
+    _, arm = arm
+    q = arm.sample_configurations(4, generator=torch.Generator().manual_seed(1), margin=0.1)
+    p, J = arm.position_and_jacobian(q)
+    torch.testing.assert_close(p, arm(q))
+    torch.testing.assert_close(J, arm.position_jacobian(q))
+    with pytest.raises(ValueError, match="expected shape"):
+        arm.position_and_jacobian(q[None])

@@ -46,7 +46,7 @@ _IK_ACCEPT = 1e-4    # largest residual accepted before raising [m]
 @functools.lru_cache(maxsize=1)
 def get_robot():
     """The KUKA LWR 4+ model (``torchpromp.kinematics.load_robot("kuka_lwr4")``), cached."""
-    from ..robotics.kinematics import load_robot
+    from ..robotics import load_robot
 
     return load_robot("kuka_lwr4")
 
@@ -72,7 +72,7 @@ def solve_waypoints(waypoints, q_start=HOME) -> np.ndarray:
     Raises:
         RuntimeError: a way-point could not be reached to within 0.1 mm.
     """
-    from ..robotics.kinematics import inverse_kinematics
+    from ..robotics import inverse_kinematics
 
     robot = get_robot()
     wp = torch.as_tensor(np.asarray(waypoints, dtype=np.float64))
