@@ -26,6 +26,7 @@ run: env
 
 bench: env
 	$(PY) bench/bench_core.py
+	$(PY) bench/bench_quality.py
 
 lint: env
 	$(PY) -m ruff check torchpromp tests bench

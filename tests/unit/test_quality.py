@@ -1,0 +1,172 @@
+"""Prediction-quality evaluation (torchpromp.pipeline.quality)."""
+
+from __future__ import annotations
+
+import itertools
+import statistics
+
+import numpy as np
+import pytest
+
+import torchpromp as tp
+from torchpromp.baselines.nearest_neighbor import NearestNeighbor
+from torchpromp.pipeline.quality import (
+    combine_quality,
+    evaluate_quality,
+    loo_quality,
+    z_values,
+)
+
+T = 50
+
+
+def _features(t):
+    return np.stack([np.sin(np.pi * t), np.cos(np.pi * t), t], -1)          # (T, 3)
+
+
+def _smooth(rng, n_dofs, t, scale=1.0):
+    """n_dofs random smooth curves (T, n_dofs): random weights on 3 smooth features."""
+    return _features(t) @ (scale * rng.normal(size=(3, n_dofs)))
+
+
+def linear_coupled(M, seed=0, noise=0.01, labels=False):
+    """2 observed DoFs; the 2 inferred ones are a fixed linear map of them plus noise."""
+    rng = np.random.default_rng(seed)
+    A = np.array([[1.0, -0.5], [0.3, 0.8]])
+    t = np.linspace(0.0, 1.0, T)
+    trajs, labs = [], []
+    for i in range(M):
+        o = _smooth(rng, 2, t)
+        lab = i % 2
+        if labels:
+            o = o + (4.0 if lab else -4.0)
+        inf = o @ A.T + noise * rng.normal(size=(T, 2))
+        trajs.append(np.concatenate([o, inf], 1))
+        labs.append(lab)
+    return tp.Demonstrations(trajs, observed=[0, 1], labels=labs if labels else None)
+
+
+def independent(M, seed=0):
+    """The inferred DoFs are drawn independently of the observed ones."""
+    rng = np.random.default_rng(seed)
+    t = np.linspace(0.0, 1.0, T)
+    trajs = [np.concatenate([_smooth(rng, 2, t), _smooth(rng, 2, t)], 1) for _ in range(M)]
+    return tp.Demonstrations(trajs, observed=[0, 1])
+
+
+def factory(K=1):
+    return lambda: tp.InteractionProMP(n_components=K, n_basis=8)
+
+
+def test_conditioning_beats_prior_when_coupled():
+    train, test = linear_coupled(30, seed=0), linear_coupled(10, seed=1)
+    res = evaluate_quality(train, test, factory())
+    assert res["n_train"] == 30 and res["n_test"] == 10
+    assert res["ratio_prior"] < 0.7
+    assert res["rms_conditioned"] < res["rms_nn"]
+    assert res["uncertainty"] in ("predictive", "latent")
+    for key in ("rms_conditioned_per_demo", "rms_prior_per_demo", "rms_nn_per_demo"):
+        assert res[key].shape == (10,) and np.isfinite(res[key]).all()
+    assert res["coverage_per_demo"].shape == (10, 3)
+    assert "recognition_accuracy" not in res
+
+
+def test_ratio_near_one_when_independent():
+    train, test = independent(100, seed=2), independent(30, seed=3)
+    res = evaluate_quality(train, test, factory())
+    assert abs(res["ratio_prior"] - 1.0) < 0.15
+
+
+def test_coverage_in_unit_interval_and_monotone():
+    train, test = linear_coupled(20, seed=4), linear_coupled(6, seed=5)
+    levels = (0.2, 0.5, 0.9, 0.95, 0.99)
+    res = evaluate_quality(train, test, factory(), levels=levels)
+    cov = [res["coverage"][a] for a in levels]
+    assert all(0.0 <= c <= 1.0 for c in cov)
+    assert all(a <= b for a, b in itertools.pairwise(cov))
+    per = res["coverage_per_demo"]
+    assert ((per >= 0) & (per <= 1)).all() and (np.diff(per, axis=1) >= 0).all()
+
+
+def test_z_values_match_normal_quantiles():
+    z = z_values((0.5, 0.9, 0.95))
+    ref = [statistics.NormalDist().inv_cdf((1 + a) / 2) for a in (0.5, 0.9, 0.95)]
+    np.testing.assert_allclose(z.numpy(), ref, rtol=1e-6)
+    with pytest.raises(ValueError):
+        z_values((0.5, 1.0))
+
+
+def test_rms_and_coverage_match_direct_numpy_computation():
+    train, test = linear_coupled(20, seed=6), linear_coupled(3, seed=7)
+    res = evaluate_quality(train, test, factory(), observed_fraction=0.4)
+    model = factory()().fit(train)
+    nn = NearestNeighbor().fit(train)
+    i = 1
+    z, y = test.phases()[i], test.trajectories[i]
+    n = round(0.4 * T)
+    post = model.condition(z[:n], y[:n, [0, 1]])
+    kw = {"predictive": True} if res["uncertainty"] == "predictive" else {}
+    dist = post.trajectory(z, dofs=[2, 3], **kw)
+    mean, std = dist.mean.numpy(), dist.std.numpy()
+    prior = model.trajectory(z, dofs=[2, 3]).mean[int(post.component)].numpy()
+    nn_pred = nn.predict(z[:n], y[:n, [0, 1]], z).numpy()
+    truth = y[:, [2, 3]].numpy()
+    np.testing.assert_allclose(res["rms_conditioned_per_demo"][i],
+                               np.sqrt(np.mean((mean - truth) ** 2)), rtol=1e-10)
+    np.testing.assert_allclose(res["rms_prior_per_demo"][i],
+                               np.sqrt(np.mean((prior - truth) ** 2)), rtol=1e-10)
+    np.testing.assert_allclose(res["rms_nn_per_demo"][i],
+                               np.sqrt(np.mean((nn_pred - truth) ** 2)), rtol=1e-10)
+    for j, a in enumerate((0.5, 0.9, 0.95)):
+        za = statistics.NormalDist().inv_cdf((1 + a) / 2)
+        frac = np.mean(np.abs(truth - mean) <= za * std)
+        np.testing.assert_allclose(res["coverage_per_demo"][i, j], frac, atol=1e-12)
+    np.testing.assert_allclose(res["rms_conditioned"], res["rms_conditioned_per_demo"].mean())
+    np.testing.assert_allclose(res["ratio_prior"], res["rms_conditioned"] / res["rms_prior"])
+    np.testing.assert_allclose(res["ratio_nn"], res["rms_conditioned"] / res["rms_nn"])
+
+
+def test_recognition_accuracy_with_labels():
+    train, test = linear_coupled(20, seed=8, labels=True), linear_coupled(6, seed=9, labels=True)
+    res = evaluate_quality(train, test, factory(K=2))
+    assert res["recognition_accuracy"] == 1.0
+    assert set(res["component_per_demo"].tolist()) == {0, 1}
+
+
+def test_loo_fits_one_model_per_demo():
+    demos = linear_coupled(6, seed=10)
+    calls = []
+
+    def counting():
+        calls.append(1)
+        return factory()()
+
+    res = loo_quality(demos, counting)
+    assert len(calls) == 6 and res["n_fits"] == 6
+    assert res["n_test"] == 6 and res["n_train"] == 5
+    assert res["rms_conditioned_per_demo"].shape == (6,)
+    # fold 2 is evaluate_quality on the other five demos
+    one = evaluate_quality(demos[[0, 1, 3, 4, 5]], demos[[2]], factory())
+    np.testing.assert_allclose(res["rms_conditioned_per_demo"][2],
+                               one["rms_conditioned_per_demo"][0], rtol=1e-10)
+    # pooled coverage = entry-weighted mean of the per-demo coverage (equal lengths here)
+    for j, a in enumerate(res["levels"]):
+        np.testing.assert_allclose(res["coverage"][a], res["coverage_per_demo"][:, j].mean())
+
+
+def test_combine_pools_demos():
+    train = linear_coupled(12, seed=11)
+    r1 = evaluate_quality(train, linear_coupled(3, seed=12), factory())
+    r2 = evaluate_quality(train, linear_coupled(5, seed=13), factory())
+    both = combine_quality([r1, r2])
+    assert both["n_test"] == 8 and both["n_fits"] == 2
+    np.testing.assert_allclose(
+        both["rms_nn"], np.concatenate([r1["rms_nn_per_demo"], r2["rms_nn_per_demo"]]).mean())
+
+
+def test_bad_input():
+    demos = linear_coupled(4, seed=14)
+    with pytest.raises(ValueError):
+        evaluate_quality(demos, demos, factory(), observed_fraction=0.0)
+    with pytest.raises(ValueError):
+        loo_quality(demos[[0]], factory())

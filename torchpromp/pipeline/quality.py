@@ -1,0 +1,228 @@
+"""Prediction quality: does conditioning help, and is the predicted uncertainty calibrated?
+
+For every test demo the model is conditioned on the demo's observed (human) DoFs at its
+first ``observed_fraction`` of samples, at the demo's own phases, and predicts the inferred
+(robot) DoFs at all of the demo's phases. Three predictors are compared on the same demo:
+
+* *conditioned*: the posterior mean of the recognized component C (eq. 19-20);
+* *prior*: the prior mean of that same component C (what conditioning adds is the difference);
+* *nearest neighbour*: :class:`torchpromp.baselines.NearestNeighbor`, the training demo whose
+  observed part is closest to the observations, replayed (the paper's database lookup).
+
+RMS is taken over all time steps and inferred DoFs of a demo and averaged over demos.
+Coverage of the central band at level ``a`` is the fraction of (time step, inferred DoF)
+entries of the truth inside ``mean +- z_a * std`` with ``z_a = Phi^-1((1 + a) / 2)``,
+pooled over the test demos. When :meth:`Posterior.trajectory` accepts ``predictive=True``
+(a distribution that includes the observation noise), that one is used for the coverage
+(``"predictive"`` in the result's ``uncertainty``), otherwise the distribution of the
+trajectory mean (``"latent"``).
+
+* :func:`evaluate_quality` -- fit on ``train``, evaluate on ``test``;
+* :func:`loo_quality` -- leave-one-out over one data set (M fits);
+* :func:`combine_quality` -- pool the per-demo results of several evaluations (e.g. the
+  LASA shapes) into one set of aggregates.
+"""
+
+from __future__ import annotations
+
+import inspect
+import math
+from collections.abc import Callable, Sequence
+
+import numpy as np
+import torch
+
+from torchpromp.baselines.nearest_neighbor import NearestNeighbor
+from torchpromp.data.demonstrations import Demonstrations
+
+__all__ = ["combine_quality", "evaluate_quality", "loo_quality", "z_values"]
+
+#: keys of the per-demo arrays (length n_test) of a result
+_PER_DEMO = ("rms_conditioned_per_demo", "rms_prior_per_demo", "rms_nn_per_demo",
+             "inside_per_demo", "entries_per_demo", "correct_per_demo", "component_per_demo")
+
+
+def z_values(levels: Sequence[float]) -> torch.Tensor:
+    """``(L,)`` half-widths, in standard deviations, of the central normal bands at ``levels``."""
+    lv = torch.as_tensor([float(a) for a in levels], dtype=torch.float64)
+    if not ((lv > 0) & (lv < 1)).all():
+        raise ValueError(f"levels must be in (0, 1), got {list(levels)}")
+    return torch.distributions.Normal(0.0, 1.0).icdf((1.0 + lv) / 2.0).to(torch.float64)
+
+
+def _supports_predictive(post) -> bool:
+    try:
+        return "predictive" in inspect.signature(post.trajectory).parameters
+    except (TypeError, ValueError):
+        return False
+
+
+def _component_labels(model, train: Demonstrations) -> torch.Tensor | None:
+    """``(K,)`` the majority train label of the demos each component is most responsible for.
+
+    Recognition on each train demo's full observed trajectory (``model.recognize``); a
+    component responsible for no train demo gets the label with the largest summed
+    probability ``p(k | y)`` (so every component maps to some label).
+    """
+    if train.labels is None:
+        return None
+    probs = torch.stack([model.recognize(z, y[:, train.observed]).reshape(-1)
+                         for z, y in zip(train.phases(), train.trajectories)])   # (M, K)
+    labels = train.labels
+    n_lab = int(labels.max()) + 1
+    onehot = torch.nn.functional.one_hot(labels, n_lab).to(probs.dtype)          # (M, L)
+    hard = torch.nn.functional.one_hot(probs.argmax(-1), probs.shape[-1]).to(probs.dtype)
+    counts = hard.T @ onehot                                                     # (K, L)
+    soft = probs.T @ onehot                                                      # (K, L)
+    # majority of hard counts; ties and empty components broken by the soft sums
+    score = counts * (soft.sum() + 1.0) + soft
+    return score.argmax(-1)
+
+
+def _rms(pred: torch.Tensor, truth: torch.Tensor) -> float:
+    return float(torch.sqrt(torch.mean((pred - truth) ** 2)))
+
+
+def _evaluate(train, test, model_factory, observed_fraction, levels) -> dict:
+    """Fit once, and the raw per-demo numbers of the test demos (before aggregation)."""
+    if not isinstance(train, Demonstrations) or not isinstance(test, Demonstrations):
+        raise TypeError("train and test must be torchpromp.Demonstrations")
+    if not 0 < float(observed_fraction) <= 1:
+        raise ValueError(f"observed_fraction must be in (0, 1], got {observed_fraction}")
+    if list(train.observed) != list(test.observed) or train.n_dofs != test.n_dofs:
+        raise ValueError("train and test must have the same DoFs and observed DoFs")
+    if not test.inferred:
+        raise ValueError("the data set has no inferred DoFs: every DoF is observed")
+    zs = z_values(levels)
+    model = model_factory()
+    model.fit(train)
+    nn = NearestNeighbor().fit(train)
+    comp_label = _component_labels(model, train)
+    obs, inf = list(test.observed), list(model.inferred)
+    rows = {k: [] for k in _PER_DEMO}
+    uncertainty = None
+    for i, (z, y) in enumerate(zip(test.phases(), test.trajectories)):
+        T = y.shape[0]
+        n = max(1, round(float(observed_fraction) * T))
+        post = model.condition(z[:n], y[:n, obs])
+        predictive = _supports_predictive(post)
+        uncertainty = "predictive" if predictive else "latent"
+        dist = (post.trajectory(z, dofs=inf, predictive=True) if predictive
+                else post.trajectory(z, dofs=inf))
+        truth = y[:, inf]                                                    # (T, Q)
+        mean, std = dist.mean, dist.std
+        C = int(post.component)
+        prior_mean = model.trajectory(z, dofs=inf).mean[C]                   # (T, Q)
+        nn_pred = nn.predict(z[:n], y[:n, obs], z)                           # (T, Q)
+        rows["rms_conditioned_per_demo"].append(_rms(mean, truth))
+        rows["rms_prior_per_demo"].append(_rms(prior_mean, truth))
+        rows["rms_nn_per_demo"].append(_rms(nn_pred, truth))
+        err = (truth - mean).abs()[None]                                     # (1, T, Q)
+        inside = (err <= zs[:, None, None] * std[None]).flatten(1).sum(-1)   # (L,)
+        rows["inside_per_demo"].append(inside.tolist())
+        rows["entries_per_demo"].append(int(truth.numel()))
+        rows["component_per_demo"].append(C)
+        if comp_label is not None and test.labels is not None:
+            rows["correct_per_demo"].append(float(int(comp_label[C]) == int(test.labels[i])))
+        else:
+            rows["correct_per_demo"].append(float("nan"))
+    rows["levels"] = [float(a) for a in levels]
+    rows["uncertainty"] = uncertainty
+    rows["n_train"] = len(train)
+    rows["n_test"] = len(test)
+    rows["n_fits"] = 1
+    return rows
+
+
+def _aggregate(rows: dict) -> dict:
+    """Per-demo numpy arrays and the aggregates of :func:`evaluate_quality`."""
+    out = {k: np.asarray(rows[k], dtype=np.float64) for k in _PER_DEMO}
+    out["component_per_demo"] = out["component_per_demo"].astype(np.int64)
+    levels = list(rows["levels"])
+    inside = out["inside_per_demo"].reshape(-1, len(levels))
+    out["inside_per_demo"] = inside
+    total = out["entries_per_demo"].sum()
+    out["coverage_per_demo"] = inside / out["entries_per_demo"][:, None]
+    rc = float(out["rms_conditioned_per_demo"].mean())
+    rp = float(out["rms_prior_per_demo"].mean())
+    rn = float(out["rms_nn_per_demo"].mean())
+    out.update(
+        rms_conditioned=rc, rms_prior=rp, rms_nn=rn,
+        ratio_prior=rc / rp if rp > 0 else math.inf,
+        ratio_nn=rc / rn if rn > 0 else math.inf,
+        coverage={a: float(inside[:, j].sum() / total) for j, a in enumerate(levels)},
+        levels=levels, uncertainty=rows["uncertainty"], n_train=rows["n_train"],
+        n_test=int(inside.shape[0]), n_fits=rows["n_fits"])
+    correct = out["correct_per_demo"]
+    if correct.size and not np.isnan(correct).any():
+        out["recognition_accuracy"] = float(correct.mean())
+    return out
+
+
+def evaluate_quality(train: Demonstrations, test: Demonstrations,
+                     model_factory: Callable[[], object], observed_fraction: float = 0.5,
+                     levels: Sequence[float] = (0.5, 0.9, 0.95)) -> dict:
+    """Fit ``model_factory()`` on ``train`` and measure its predictions on ``test``.
+
+    Args:
+        train, test: :class:`Demonstrations` with the same DoFs and observed DoFs.
+        model_factory: ``() -> InteractionProMP``, an unfitted model.
+        observed_fraction: each test demo is observed on its first
+            ``max(1, round(observed_fraction * T_i))`` samples.
+        levels: central band levels for the coverage.
+
+    Returns:
+        dict with per-demo arrays ``rms_conditioned_per_demo``, ``rms_prior_per_demo``,
+        ``rms_nn_per_demo``, ``coverage_per_demo`` ``(n_test, L)``, ``component_per_demo``
+        (plus the raw ``inside_per_demo``/``entries_per_demo`` counts and
+        ``correct_per_demo``), and the aggregates ``rms_conditioned``, ``rms_prior``,
+        ``rms_nn`` (means over the test demos), ``ratio_prior``, ``ratio_nn`` (ratios of
+        those means), ``coverage`` ``{level: fraction}`` pooled over all (demo, time
+        step, DoF) entries, ``uncertainty`` (``"predictive"`` or ``"latent"``),
+        ``n_train``, ``n_test``, ``n_fits`` and, when both sets have labels,
+        ``recognition_accuracy``.
+    """
+    return _aggregate(_evaluate(train, test, model_factory, observed_fraction, levels))
+
+
+def combine_quality(results: Sequence[dict]) -> dict:
+    """Pool several results (of :func:`evaluate_quality` / :func:`loo_quality`) into one.
+
+    RMS aggregates become means over all pooled demos; coverage is pooled over all
+    entries; ``n_train`` is the mean training-set size, ``n_fits`` the total.
+    """
+    results = list(results)
+    if not results:
+        raise ValueError("combine_quality: no results")
+    levels = results[0]["levels"]
+    if any(list(r["levels"]) != list(levels) for r in results):
+        raise ValueError("combine_quality: results with different levels")
+    rows = {k: [] for k in _PER_DEMO}
+    for r in results:
+        for k in _PER_DEMO:
+            rows[k].extend(np.asarray(r[k]).tolist())
+    kinds = {r["uncertainty"] for r in results}
+    rows.update(levels=levels, uncertainty=kinds.pop() if len(kinds) == 1 else "mixed",
+                n_fits=int(sum(r["n_fits"] for r in results)))
+    n_tr = [r["n_train"] for r in results]
+    rows["n_train"] = n_tr[0] if len(set(n_tr)) == 1 else float(np.mean(n_tr))
+    return _aggregate(rows)
+
+
+def loo_quality(demos: Demonstrations, model_factory: Callable[[], object],
+                observed_fraction: float = 0.5,
+                levels: Sequence[float] = (0.5, 0.9, 0.95)) -> dict:
+    """Leave-one-out: M fits on M-1 demos, each evaluated on the demo left out.
+
+    Same keys as :func:`evaluate_quality`; per-demo arrays are in the order of ``demos``,
+    ``n_train`` is M-1, ``n_test`` M, ``n_fits`` M.
+    """
+    M = len(demos)
+    if M < 2:
+        raise ValueError(f"loo_quality needs at least 2 demos, got {M}")
+    folds = []
+    for i in range(M):
+        train = demos[[j for j in range(M) if j != i]]
+        folds.append(_aggregate(_evaluate(train, demos[[i]], model_factory,
+                                          observed_fraction, levels)))
+    return combine_quality(folds)
