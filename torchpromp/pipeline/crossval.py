@@ -1,0 +1,263 @@
+"""Batched fits on subsets of a data set and leave-one-out cross-validation.
+
+* :func:`fit_subsets`: B models fitted on B subsets of one data set in *one* batched EM
+  (``mask`` ``(B, M)`` of :func:`torchpromp.core.em.fit_from`); identical, up to rounding,
+  to B separate :meth:`InteractionProMP.fit` calls on the subsets (tested to 1e-8);
+* :func:`component_labels`: the majority ground-truth label of each component;
+* :func:`loocv`: leave-one-out CV over the number of components (Fig. 11, 16): joint RMS,
+  Cartesian end-effector error (eq. 23, with a robot model) and task recognition.
+
+Recognition accuracy maps every mixture component to the majority ground-truth label of
+the training demos it is responsible for (soft responsibilities, eq. 12); a query is
+recognized correctly when its most probable component ``C`` (eq. 20) maps to its label, and
+the *correct-task probability* is ``sum_k p(k | y*) [label(k) = label]``.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import warnings
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from torchpromp.core.em import fit_from, initialize
+from torchpromp.core.exceptions import ComponentCollapseError, ConvergenceWarning
+from torchpromp.core.mixture import e_step
+from torchpromp.data.demonstrations import Demonstrations
+from torchpromp.model.interaction import InteractionProMP
+from torchpromp.pipeline.metrics import cartesian_metrics, mean_std, rms
+from torchpromp.pipeline.prediction import per_demo, predict_inferred
+from torchpromp.pipeline.progress import progress_bar
+from torchpromp.pipeline.resources import MAX_BYTES
+
+__all__ = ["SubsetFits", "component_labels", "fit_subsets", "loocv"]
+
+logger = logging.getLogger(__name__)
+
+
+@dataclass
+class SubsetFits:
+    """Output of :func:`fit_subsets`.
+
+    Attributes:
+        models: B fitted models (None where the fit failed, see ``errors``).
+        log_resp: ``(B, M, K)`` log-responsibilities of all M demos under each fitted model
+            (rows of demos outside a subset are meaningful but not used in its fit).
+        masks: ``(B, M)`` the subsets.
+        errors: B strings, empty where the fit succeeded.
+    """
+
+    models: list
+    log_resp: torch.Tensor
+    masks: torch.Tensor
+    errors: list
+
+
+def _per_demo_sums(proto: InteractionProMP, demos: Demonstrations, W: torch.Tensor, shift):
+    """Moment sums ``(M, 3, 3*D)`` of each demo about a common ``shift`` (sums over a
+    subset = the subset's sums)."""
+    return torch.stack([proto.data_sums(demos[i], W[i:i + 1], shift) for i in range(len(demos))])
+
+
+def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=None,
+                max_bytes: int = MAX_BYTES) -> SubsetFits:
+    """Fit one :class:`InteractionProMP` per subset of ``demos`` in one batched EM.
+
+    Each row ``b`` of ``masks`` selects a training subset; the result equals, up to
+    rounding, ``InteractionProMP(n_components, **model_kwargs).fit(demos[subset_b])``:
+    the same per-subset regularizers (``reg_covar``/``obs_noise`` scaled by the subset's
+    variances), the same k-means++ seeding (a fresh generator seeded with
+    ``random_state`` per subset) and restarts, then all ``B * n_init`` EM problems run
+    together in :func:`torchpromp.core.em.fit_from` (chunked to ``max_bytes``).
+
+    Args:
+        demos: M demonstrations.
+        masks: ``(B, M)`` in {0, 1} (bool or float).
+        n_components: K.
+        model_kwargs: other :class:`InteractionProMP` arguments.
+        max_bytes: memory budget of one batched EM call.
+
+    Returns:
+        :class:`SubsetFits`. A chunk whose EM fails (a collapsed component) is refitted
+        subset by subset; a subset that still fails gets ``models[b] = None`` and its error.
+    """
+    kw = dict(model_kwargs or {})
+    kw.pop("n_components", None)
+    proto = InteractionProMP(n_components=n_components, **kw)
+    proto.dof_names, proto.observed = list(demos.dof_names), list(demos.observed)
+    masks = torch.as_tensor(np.asarray(masks, dtype=np.float64) if not isinstance(
+        masks, torch.Tensor) else masks).to(dtype=proto.dtype, device=proto.device)
+    if masks.ndim != 2 or masks.shape[1] != len(demos):
+        raise ValueError(f"masks: expected (B, {len(demos)}), got {tuple(masks.shape)}")
+    B, M = masks.shape
+    K = n_components
+    W = proto.project(demos)                                             # (M, d)
+    d = W.shape[-1]
+    shift = proto.data_shift(demos, W)
+    sums = _per_demo_sums(proto, demos, W, shift)                        # (M, 3, 3D)
+    fold_sums = torch.einsum("bm,msc->bsc", masks, sums)
+    durations = demos.durations.to(dtype=proto.dtype, device=proto.device)
+    regs = [proto.regularizers(fold_sums[b], shift) for b in range(B)]
+    reg = torch.stack([r.reg for r in regs])                             # (B, d)
+    dur = (masks @ durations) / masks.sum(-1)
+    init = proto.initial_guess()
+    n_init = 1 if init is not None else proto.n_init
+    per = n_init * K * d * d * 8 * 6 + n_init * K * M * d * 8 * 4
+    chunk = max(1, int(max_bytes // per))
+    models, resps, errors = [None] * B, [None] * B, [""] * B
+
+    def run(rows):
+        R = len(rows)
+        X = W[None].expand(R, M, d)
+        # a fresh generator per subset: each starts exactly as a separate fit would
+        start = initialize(X, masks[rows], K, reg[rows], [proto.generator() for _ in rows],
+                           n_init, init)
+        res = fit_from(start, X, masks[rows], reg[rows], max_iter=proto.max_iter,
+                       tol=proto.tol)
+        _, lr = e_step(W[None].expand(R, M, d), res.weights, res.means, res.chol, masks[rows])
+        for j, b in enumerate(rows):
+            mdl = InteractionProMP(n_components=K, **kw)
+            mdl.dof_names, mdl.observed = list(demos.dof_names), list(demos.observed)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", ConvergenceWarning)
+                mdl.set_em_result(res, regs[b], dur[b], index=j)
+            models[b], resps[b] = mdl, lr[j]
+
+    n_eff = masks.sum(-1)
+    for b in range(B):
+        if n_eff[b] < K:
+            errors[b] = (f"subset {b} has {int(n_eff[b])} demonstrations, fewer than the "
+                         f"{K} mixture components")
+    todo = [b for b in range(B) if not errors[b]]
+    for s in range(0, len(todo), chunk):
+        rows = todo[s:s + chunk]
+        try:
+            run(rows)
+        except (ComponentCollapseError, torch.linalg.LinAlgError, ValueError) as err:
+            if len(rows) == 1:
+                errors[rows[0]] = str(err)
+                continue
+            for b in rows:
+                try:
+                    run([b])
+                except (ComponentCollapseError, torch.linalg.LinAlgError, ValueError) as e2:
+                    errors[b] = str(e2)
+    nan = torch.full((M, K), math.nan, dtype=proto.dtype, device=proto.device)
+    log_resp = torch.stack([r if r is not None else nan for r in resps])
+    return SubsetFits(models, log_resp, masks, errors)
+
+
+def component_labels(log_resp: torch.Tensor, masks: torch.Tensor, labels) -> torch.Tensor:
+    """Majority ground-truth label of each component's training demos (soft counts of the
+    responsibilities, eq. 12).
+
+    Args:
+        log_resp: ``(B, M, K)`` log-responsibilities.
+        masks: ``(B, M)`` the training subsets (demos outside a subset do not vote).
+        labels: ``(M,)`` integer labels.
+
+    Returns:
+        ``(B, K)`` long: label of each component of each fitted model.
+    """
+    lab = torch.as_tensor(labels).long().to(log_resp.device)
+    onehot = torch.nn.functional.one_hot(lab, int(lab.max()) + 1).to(log_resp.dtype)
+    r = torch.nan_to_num(log_resp.exp()) * masks[..., None].to(log_resp.dtype)
+    return torch.einsum("bmk,ml->bkl", r, onehot).argmax(-1)
+
+
+def loocv(demos: Demonstrations, n_components_list, model_kwargs=None, fraction: float = 1.0,
+          robot=None, n_obs: int | None = None, samples=None, mode: str = "map",
+          return_predictions: bool = False, max_bytes: int = MAX_BYTES,
+          progress: bool = True):
+    """Leave-one-out cross-validation over the number of mixture components (Fig. 11, 16).
+
+    For each K, the M folds (train on M - 1 demos, test on the left-out one) are fitted as
+    one batched EM (:func:`fit_subsets` with the ``(M, M)`` mask ``1 - I``); each fold's
+    model predicts its left-out demo's inferred DoFs from the observed ones
+    (:func:`predict_inferred` with ``fraction``, ``n_obs``, ``samples``, ``mode``).
+
+    Args:
+        demos: M demonstrations (``labels`` enable the recognition metrics).
+        n_components_list: the K values.
+        model_kwargs: other :class:`InteractionProMP` arguments.
+        fraction: observed fraction of the left-out demo's samples.
+        robot: optional :class:`~torchpromp.robotics.Robot` whose joints are the inferred
+            DoFs: adds the Cartesian end-effector metrics (eq. 23).
+        n_obs: condition on at most ``n_obs`` evenly spaced samples.
+        samples: ``"last"`` or M index arrays (see
+            :func:`~torchpromp.pipeline.prediction.observation_indices`).
+        mode: ``"map"`` (component C, eq. 20) or ``"mixture"``.
+        return_predictions: also return the predicted trajectories.
+        max_bytes: memory budget of one batched call.
+        progress: show a progress bar over the ``len(n_components_list) x M`` folds
+            (see :mod:`torchpromp.pipeline.progress`).
+
+    Returns:
+        JSON-serializable dict; lists aligned with ``n_components``:
+        ``rms``/``rms_std`` (mean/std over folds of the per-fold joint RMS, units of the
+        inferred DoFs, rad), ``rms_per_fold`` (lists); with ``robot``:
+        ``cartesian_error``/``_std`` (time-averaged eq. 23 [m]), ``cartesian_rms``/``_std``,
+        ``final_cartesian_error``/``_std``; with labels: ``recognition_accuracy`` and
+        ``correct_prob`` (mean p of the correct task); ``n_failed`` folds per K.
+        With ``return_predictions``: ``(dict, {K: M predicted (T_i, Q) trajectories})``
+        (None for a failed fold).
+    """
+    M = len(demos)
+    masks = 1.0 - torch.eye(M, dtype=torch.float64)
+    ks = [int(k) for k in n_components_list]
+    out: dict = {"n_components": ks, "n_folds": M, "fraction": fraction, "n_obs": n_obs,
+                 "mode": mode}
+    keys = ["rms"] + (["cartesian_error", "cartesian_rms", "final_cartesian_error"]
+                      if robot is not None else [])
+    if demos.labels is not None:
+        keys += ["recognition_accuracy", "correct_prob"]
+    for k in keys:
+        out[k], out[k + "_std"], out[k + "_per_fold"] = [], [], []
+    out["n_failed"] = []
+    truths = [y[:, demos.inferred] for y in demos.trajectories]
+    smp = None if samples is None else per_demo(samples, M)
+    all_preds = {}
+    bar = progress_bar(len(ks) * M, "LOOCV", enabled=progress, unit="fold")
+    for K in ks:
+        bar.set_postfix_str(f"K={K}")
+        fits = fit_subsets(demos, masks, K, model_kwargs, max_bytes)
+        per = {k: torch.full((M,), math.nan, dtype=torch.float64) for k in keys}
+        ok = [b for b in range(M) if fits.models[b] is not None]
+        preds = {}
+        for b in ok:
+            p = predict_inferred(fits.models[b], demos[b], fraction,
+                                 samples=None if samples is None else smp[b:b + 1],
+                                 n_obs=n_obs, mode=mode, max_bytes=max_bytes)
+            preds[b] = p
+            per["rms"][b] = float(rms(p.mean, truths[b]))
+            bar.update(1)
+        bar.update(M - len(ok))
+        if len(ok) < M:
+            logger.warning("LOOCV K=%d: %d of %d folds failed (%s)", K, M - len(ok), M,
+                           next(e for e in fits.errors if e))
+        if robot is not None and ok:
+            cm = cartesian_metrics(robot, [preds[b].mean for b in ok], [truths[b] for b in ok])
+            for name, key in (("mean", "cartesian_error"), ("rms", "cartesian_rms"),
+                              ("final", "final_cartesian_error")):
+                per[key][ok] = cm[name].cpu().double()
+        if demos.labels is not None and ok:
+            lab_map = component_labels(fits.log_resp, fits.masks, demos.labels).cpu()
+            for b in ok:
+                lm, pr = lab_map[b], preds[b].probs.cpu()
+                true = int(demos.labels[b])
+                per["recognition_accuracy"][b] = float(lm[int(pr.argmax())] == true)
+                per["correct_prob"][b] = float(pr[lm == true].sum())
+        for k in keys:
+            m, s = mean_std(per[k])
+            out[k].append(m)
+            out[k + "_std"].append(s)
+            out[k + "_per_fold"].append(per[k].tolist())
+        out["n_failed"].append(M - len(ok))
+        if return_predictions:
+            all_preds[K] = [preds[b].mean if b in preds else None for b in range(M)]
+        logger.debug("LOOCV K=%d: joint RMS %.4g", K, out["rms"][-1])
+    bar.close()
+    return (out, all_preds) if return_predictions else out

@@ -1,0 +1,85 @@
+"""Progress bars (``tqdm``) for the long loops of the pipeline: EM iterations, LOOCV folds,
+the paper's experiments.
+
+A bar is shown on process rank 0 only, immediately when stderr is a terminal and otherwise
+(logs, CI, pytest) only once the work has lasted :data:`DELAY_SECONDS`, with rare updates.
+``enabled=False`` turns it off; without ``tqdm`` installed (it is in the ``train`` extra) the
+bar is a silent no-op.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+
+__all__ = ["DELAY_SECONDS", "NullBar", "progress_bar", "process_rank"]
+
+#: Without a terminal, a bar appears only after this many seconds of work.
+DELAY_SECONDS = 5.0
+
+
+class NullBar:
+    """A do-nothing stand-in with the part of the ``tqdm`` interface used here."""
+
+    def __init__(self, total: int | None = None):
+        self.total, self.n = total, 0
+
+    def update(self, n: int = 1) -> None:
+        """Advance the counter by ``n`` (nothing is drawn)."""
+        self.n += n
+
+    def set_postfix_str(self, s: str = "", refresh: bool = True) -> None:
+        """Ignored."""
+
+    def refresh(self) -> None:
+        """Ignored."""
+
+    def close(self) -> None:
+        """Ignored."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def process_rank() -> int:
+    """Global rank of this process from the usual launcher variables (``RANK``,
+    ``GLOBAL_RANK``, ``LOCAL_RANK``); 0 when none is set."""
+    for var in ("RANK", "GLOBAL_RANK", "LOCAL_RANK"):
+        v = os.environ.get(var)
+        if v is not None and v.strip().lstrip("-").isdigit():
+            return int(v)
+    return 0
+
+
+def progress_bar(total: int | None, desc: str, enabled: bool = True, rank: int | None = None,
+                 unit: str = "it", delay: float | None = None):
+    """A ``tqdm`` bar on stderr, or a :class:`NullBar`.
+
+    Args:
+        total: number of steps (None: unknown).
+        desc: the bar's label.
+        enabled: False returns a :class:`NullBar`.
+        rank: process rank; only rank 0 draws (default :func:`process_rank`).
+        unit: the step's unit shown by ``tqdm``.
+        delay: seconds before the bar appears; default 0 on a terminal, else
+            :data:`DELAY_SECONDS`.
+
+    Returns:
+        an object with ``update(n)``, ``set_postfix_str(s)``, ``total``, ``n``, ``close()``
+        (a context manager).
+    """
+    rank = process_rank() if rank is None else int(rank)
+    if not enabled or rank != 0:
+        return NullBar(total)
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return NullBar(total)
+    tty = bool(getattr(sys.stderr, "isatty", lambda: False)())
+    if delay is None:
+        delay = 0.0 if tty else DELAY_SECONDS
+    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, delay=float(delay),
+                mininterval=0.1 if tty else 5.0, dynamic_ncols=tty, leave=True)

@@ -1,0 +1,192 @@
+"""The checkpoint report of ``evaluate.py ckpt_path=...``: :func:`evaluate_model` writes
+``results.json``, ``results.md`` (:func:`results_markdown`) and figures."""
+
+from __future__ import annotations
+
+import json
+import logging
+import math
+from pathlib import Path
+
+import torch
+
+from torchpromp.core.linalg import cholesky
+from torchpromp.core.mixture import e_step
+from torchpromp.data.demonstrations import Demonstrations
+from torchpromp.model.interaction import InteractionProMP
+from torchpromp.pipeline.crossval import component_labels
+from torchpromp.pipeline.metrics import cartesian_metrics, joint_rms
+from torchpromp.pipeline.prediction import observation_indices, predict_inferred
+from torchpromp.pipeline.resources import num_threads
+
+__all__ = ["evaluate_model", "results_markdown"]
+
+logger = logging.getLogger(__name__)
+
+
+def _auto_robot(model, robot):
+    if robot is None or robot is False:
+        return None
+    if robot != "auto":
+        if isinstance(robot, str):
+            from torchpromp.robotics import load_robot
+
+            return load_robot(robot)
+        return robot
+    names = [model.dof_names[d] for d in model.inferred]
+    if len(names) != 7 or not all(n.startswith("robot_q") for n in names):
+        return None
+    try:
+        from torchpromp.robotics import load_robot
+
+        return load_robot("kuka_lwr4")
+    except ImportError:
+        return None
+
+
+def _md_table(rows, header) -> str:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(str(c) for c in r) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def _fmt(x) -> str:
+    if isinstance(x, float):
+        return "nan" if math.isnan(x) else f"{x:.4g}"
+    return str(x)
+
+
+def evaluate_model(model: InteractionProMP, demos: Demonstrations,
+                   evaluations=("reconstruction", "recognition", "figures"), out_dir=".",
+                   fractions=(1.0, 0.4), robot="auto", n_obs: int | None = None,
+                   threads: int | None = None) -> dict:
+    """Evaluate a fitted model on demos; writes ``results.json``, ``results.md`` and PNGs.
+
+    Args:
+        model: fitted :class:`InteractionProMP` (e.g. ``InteractionProMP.load(ckpt_path)``).
+        demos: evaluation demos (with the model's DoFs).
+        evaluations: any of ``"reconstruction"`` (joint RMS of the inferred DoFs predicted
+            from the first ``fraction`` of the observed DoFs, and the Cartesian error of
+            eq. 23 with a robot), ``"recognition"`` (needs ``demos.labels``: accuracy and
+            correct-task probability, components mapped to labels by the majority label of
+            the responsibilities of ``demos`` under the model), ``"figures"``
+            (``prior_component{k}.png`` per component, ``posterior_example.png``).
+        out_dir: output folder (created).
+        fractions: observed fractions of each demo.
+        robot: ``"auto"`` (the KUKA LWR 4+ when the inferred DoFs are ``robot_q1..7``), a
+            robot name / :class:`~torchpromp.robotics.Robot`, or None.
+        n_obs: condition on at most ``n_obs`` evenly spaced samples per demo (default all;
+            the cost of conditioning grows with the square of the observed entries).
+        threads: ``torch.set_num_threads`` for the evaluation (restored after); None leaves
+            it (see :func:`num_threads`).
+
+    Returns:
+        dict (also in ``results.json``): ``{"reconstruction": {fraction: {...}},
+        "recognition": {fraction: {...}}, "figures": [paths], "n_demos", "n_components"}``
+        plus the headline scalars of the first fraction: ``rms`` (joint RMS),
+        ``cartesian_error_m`` (with a robot), ``recognition_accuracy`` (with labels).
+    """
+    with num_threads(threads):
+        return _evaluate_model(model, demos, evaluations, out_dir, fractions, robot, n_obs)
+
+
+def _evaluate_model(model, demos, evaluations, out_dir, fractions, robot, n_obs) -> dict:
+    from torchpromp.pipeline.plotting import plot_posterior, plot_prior, save_figure
+
+    unknown = set(evaluations) - {"reconstruction", "recognition", "figures"}
+    if unknown:
+        raise ValueError(f"unknown evaluations {sorted(unknown)}; choose from "
+                         "reconstruction, recognition, figures")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rob = _auto_robot(model, robot) if "reconstruction" in evaluations else None
+    res: dict = {"n_demos": len(demos), "n_components": model.n_components,
+                 "fractions": [float(f) for f in fractions]}
+    preds = {}
+    if "reconstruction" in evaluations or "recognition" in evaluations:
+        for f in fractions:
+            preds[float(f)] = predict_inferred(model, demos, f, n_obs=n_obs, squeeze=False)
+    truths = [y[:, model.inferred] for y in demos.trajectories]
+    if "reconstruction" in evaluations:
+        rec = {}
+        for f, p in preds.items():
+            r = joint_rms(p.mean, truths)
+            entry = {"joint_rms": float(r.mean()), "joint_rms_std": float(r.std(unbiased=False))}
+            if rob is not None:
+                cm = cartesian_metrics(rob, p.mean, truths)
+                for k, v in cm.items():
+                    entry[f"cartesian_{k}_m"] = float(v.mean())
+                    entry[f"cartesian_{k}_m_std"] = float(v.std(unbiased=False))
+            rec[str(f)] = entry
+        res["reconstruction"] = rec
+        first = rec[str(float(fractions[0]))]
+        res["rms"] = first["joint_rms"]
+        if "cartesian_mean_m" in first:
+            res["cartesian_error_m"] = first["cartesian_mean_m"]
+    if "recognition" in evaluations:
+        if demos.labels is None:
+            res["recognition"] = None
+        else:
+            W = model.project(demos)
+            chol = cholesky(model.covariances_, what="component covariance")
+            ones = torch.ones(1, len(demos), dtype=W.dtype, device=W.device)
+            _, lr = e_step(W[None], model.weights_[None], model.means_[None], chol[None], ones)
+            lab_map = component_labels(lr, ones, demos.labels)[0].cpu()
+            labels = demos.labels
+            rec = {"component_labels": lab_map.tolist()}
+            for f, p in preds.items():
+                pr = p.probs.cpu()
+                acc = (lab_map[pr.argmax(-1)] == labels).double().mean()
+                corr = torch.stack([pr[i, lab_map == labels[i]].sum() for i in range(len(demos))])
+                rec[str(f)] = {"accuracy": float(acc), "correct_prob": float(corr.mean())}
+            res["recognition"] = rec
+            res["recognition_accuracy"] = rec[str(float(fractions[0]))]["accuracy"]
+    if "figures" in evaluations:
+        figs = []
+        for k in range(model.n_components):
+            figs.append(str(save_figure(plot_prior(model, components=[k], demos=demos),
+                                        out_dir / f"prior_component{k}.png")))
+        f = min(fractions) if len(fractions) else 1.0
+        y, z = demos.trajectories[0], demos.phases()[0]
+        idx = observation_indices(y.shape[0], f, None, n_obs)
+        obs = y[idx][:, model.observed]
+        post = model.condition(z[idx], obs)
+        names = list(model.dof_names)
+        fig = plot_posterior(model, post, truth=(z, y), observed=(
+            z[idx], obs, [names[d] for d in model.observed]))
+        figs.append(str(save_figure(fig, out_dir / "posterior_example.png")))
+        res["figures"] = figs
+    (out_dir / "results.json").write_text(json.dumps(res, indent=2))
+    (out_dir / "results.md").write_text(results_markdown(res))
+    logger.info("evaluation of %d demos written to %s", len(demos), out_dir)
+    return res
+
+
+def results_markdown(res: dict) -> str:
+    """The ``results.md`` report of :func:`evaluate_model`.
+
+    Args:
+        res: the dict returned by :func:`evaluate_model`.
+
+    Returns:
+        markdown text: reconstruction and recognition tables, figure links.
+    """
+    parts = [f"# Evaluation ({res['n_demos']} demos, {res['n_components']} components)", ""]
+    if res.get("reconstruction"):
+        rows = [[f, k, _fmt(v)] for f, e in res["reconstruction"].items() for k, v in e.items()]
+        parts += ["## Reconstruction of the inferred DoFs", "",
+                  _md_table(rows, ["observed fraction", "metric", "value"]), ""]
+    if "recognition" in res:
+        if res["recognition"] is None:
+            parts += ["## Recognition", "", "no labels in the evaluation data", ""]
+        else:
+            rec = res["recognition"]
+            rows = [[f, k, _fmt(v)] for f, e in rec.items() if isinstance(e, dict)
+                    for k, v in e.items()]
+            parts += ["## Recognition", "",
+                      f"component -> label map: {rec['component_labels']}", "",
+                      _md_table(rows, ["observed fraction", "metric", "value"]), ""]
+    if res.get("figures"):
+        parts += ["## Figures", ""] + [f"![{Path(p).stem}]({Path(p).name})"
+                                       for p in res["figures"]] + [""]
+    return "\n".join(parts)

@@ -1,0 +1,35 @@
+"""Resource settings shared by the batched evaluations: the memory budget of one batched
+call and a scoped ``torch.set_num_threads``."""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+
+import torch
+
+__all__ = ["MAX_BYTES", "num_threads"]
+
+#: Memory budget [bytes] of the largest intermediate of one batched call (conditioning, EM).
+MAX_BYTES = 256 * 2 ** 20
+
+
+@contextmanager
+def num_threads(n: int | None):
+    """Run a block with ``torch.set_num_threads(n)`` (restored after).
+
+    These evaluations are many small tensor ops; on a small or loaded CPU one thread can be
+    several times faster than two.
+
+    Args:
+        n: the number of intra-op threads; None or 0 leaves the setting unchanged.
+
+    Yields:
+        None.
+    """
+    old = torch.get_num_threads()
+    if n:
+        torch.set_num_threads(int(n))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
