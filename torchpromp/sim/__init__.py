@@ -14,12 +14,17 @@ DoFs observed and ground-truth ``labels``:
   planar arm in gravity; :class:`PlanarArm` simulates it;
 * :func:`time_scale` (Sect. 5.1) -- replay demos faster or slower.
 
+Realistic scenarios (:mod:`torchpromp.sim.realistic`, ``REALISTIC_SCENARIOS``), with few
+demos, time warps, weak coupling, noise and dropped samples, and train / test splits:
+:func:`two_agent`, :func:`handover_realistic`, :func:`weak_coupling`.
+
 Units: metres, radians, seconds, newton-metres. See :mod:`torchpromp.sim.scenarios`.
 """
 
 from ._human import min_jerk, min_jerk_profile
 from ._robot import HOME, ROBOT_DOFS
 from .planar_arm import PLANAR_START, PLANAR_TARGETS, PlanarArm, planar_arm
+from .realistic import REALISTIC_SCENARIOS, handover_realistic, two_agent, weak_coupling
 from .scenarios import (
     HUMAN_DOFS,
     HUMAN_REST,
@@ -42,11 +47,13 @@ __all__ = [
     "HUMAN_REST",
     "PLANAR_START",
     "PLANAR_TARGETS",
+    "REALISTIC_SCENARIOS",
     "ROBOT_DOFS",
     "TABLE_Z",
     "TOOLBOX_TASKS",
     "PlanarArm",
     "handover",
+    "handover_realistic",
     "letter_a",
     "letter_a_obstacle",
     "min_jerk",
@@ -58,4 +65,6 @@ __all__ = [
     "reaching_targets",
     "time_scale",
     "toolbox",
+    "two_agent",
+    "weak_coupling",
 ]
