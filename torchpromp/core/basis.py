@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 from torch import nn
 
@@ -60,6 +61,7 @@ class RBFBasis(nn.Module):
             raise ValueError(f"width must be > 0, got {self.width}")
         self.normalize = bool(normalize)
         self.register_buffer("centers", c)
+        self._row_cache = None
 
     def config(self) -> dict:
         """JSON-serializable constructor arguments."""
@@ -75,6 +77,28 @@ class RBFBasis(nn.Module):
         if self.normalize:
             e = e - e.amax(-1, keepdim=True)
         return d, torch.exp(e)
+
+    def row(self, phase: float) -> torch.Tensor:
+        """``psi(z)`` (eq. 1) at one float phase: ``(N,)``, computed with numpy.
+
+        The streaming hot path calls this per observation: N numbers in numpy cost no
+        kernel launches. Equal to ``forward`` (tested to 1e-12).
+        """
+        if self._row_cache is None:
+            self._row_cache = (self.centers.detach().cpu().double().numpy(),
+                               -0.5 / self.width)
+        c, inv2h = self._row_cache
+        d2 = (c - float(phase)) ** 2
+        if self.normalize:
+            e = np.exp((d2 - d2.min()) * inv2h)
+            e /= e.sum()
+        else:
+            e = np.exp(d2 * inv2h)
+        out = torch.from_numpy(e)
+        cen = self.centers
+        if cen.dtype == torch.float64 and cen.device.type == "cpu":
+            return out
+        return out.to(dtype=cen.dtype, device=cen.device)
 
     def forward(self, phase) -> torch.Tensor:
         """Basis values ``psi(z)``: phase ``(..., T)`` -> ``(..., T, N)``."""

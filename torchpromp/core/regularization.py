@@ -12,6 +12,9 @@ from dataclasses import dataclass
 
 import torch
 
+#: floor of the residual variance, relative to each DoF's sample variance
+RESIDUAL_FLOOR = 1e-8
+
 
 def moment_sums(x: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
     """Per-column ``[count, sum, sum of squares]`` of ``x - shift``.
@@ -51,17 +54,19 @@ def variance_scale(sums: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
     return torch.maximum(v, 1e-10 * v.max())
 
 
-def data_columns(trajectories, times, W: torch.Tensor, n_basis: int):
-    """Per-DoF columns of the weights, samples and finite-difference velocities.
+def data_columns(trajectories, times, W: torch.Tensor, n_basis: int, fitted):
+    """Per-DoF columns of the weights, samples, finite-difference velocities and residuals.
 
     Args:
         trajectories: M tensors ``(T_i, D)``.
         times: M tensors ``(T_i,)`` in seconds.
         W: ``(M, D*N)`` weights (DoF-major, eq. 8).
         n_basis: N.
+        fitted: M tensors ``(T_i, D)``, each demo's own ProMP fit ``psi(z)^T w_i``.
 
     Returns:
-        ``(weights (M*N, D), samples (sum T_i, D), velocities (sum (T_i - 1), D))``.
+        ``(weights (M*N, D), samples (sum T_i, D), velocities (sum (T_i - 1), D),
+        residuals (sum T_i, D))``.
     """
     D = trajectories[0].shape[1]
     dt, dev = W.dtype, W.device
@@ -69,30 +74,33 @@ def data_columns(trajectories, times, W: torch.Tensor, n_basis: int):
     vel = torch.cat([torch.diff(y, dim=0) / torch.diff(t)[:, None]
                      for y, t in zip(trajectories, times)]).to(dtype=dt, device=dev)
     w_cols = W.reshape(-1, D, n_basis).transpose(1, 2).reshape(-1, D)
-    return w_cols, samples, vel
+    res = samples - torch.cat(list(fitted)).to(dtype=dt, device=dev)
+    return w_cols, samples, vel, res
 
 
-def data_shift(trajectories, times, W: torch.Tensor, n_basis: int) -> torch.Tensor:
-    """``(3*D,)`` a common shift for :func:`data_sums`: the first weight, sample and
-    velocity of each DoF of the first demo (pass the same for every shard or subset)."""
-    cols = data_columns(trajectories[:1], times[:1], W[:1], n_basis)
+def data_shift(trajectories, times, W: torch.Tensor, n_basis: int, fitted) -> torch.Tensor:
+    """``(4*D,)`` a common shift for :func:`data_sums`: the first weight, sample, velocity
+    and residual of each DoF of the first demo (pass the same for every shard or subset;
+    arguments as :func:`data_columns`)."""
+    cols = data_columns(trajectories[:1], times[:1], W[:1], n_basis, fitted[:1])
     return torch.cat([c[0] for c in cols])
 
 
-def data_sums(trajectories, times, W: torch.Tensor, n_basis: int,
+def data_sums(trajectories, times, W: torch.Tensor, n_basis: int, fitted,
               shift: torch.Tensor) -> torch.Tensor:
-    """Moment sums ``(3, 3*D)`` of the weights, samples and velocities of each DoF about
-    ``shift``, additive over shards and subsets of the demos.
+    """Moment sums ``(3, 4*D)`` of the weights, samples, velocities and residuals of each
+    DoF about ``shift``, additive over shards and subsets of the demos.
 
     Args:
         trajectories: M tensors ``(T_i, D)``.
         times: M tensors ``(T_i,)``.
         W: ``(M, D*N)``.
         n_basis: N.
-        shift: ``(3*D,)`` from :func:`data_shift`.
+        fitted: M tensors ``(T_i, D)`` (see :func:`data_columns`).
+        shift: ``(4*D,)`` from :func:`data_shift`.
     """
     D = trajectories[0].shape[1]
-    cols = data_columns(trajectories, times, W, n_basis)
+    cols = data_columns(trajectories, times, W, n_basis, fitted)
     return torch.cat([moment_sums(c, shift[i * D:(i + 1) * D]) for i, c in enumerate(cols)], -1)
 
 
@@ -104,11 +112,14 @@ class Regularizers:
         reg: ``(D*N,)`` added to every covariance diagonal in the M-step.
         obs_noise: ``(D,)`` default position observation-noise variances.
         velocity_noise: ``(D,)`` default velocity observation-noise variances.
+        residual_var: ``(D,)`` variance of the demos' samples about their own fitted
+            trajectories (the noise of a new recording around its ProMP trajectory).
     """
 
     reg: torch.Tensor
     obs_noise: torch.Tensor
     velocity_noise: torch.Tensor
+    residual_var: torch.Tensor
 
 
 def scale_regularizers(sums: torch.Tensor, shift: torch.Tensor, n_basis: int,
@@ -116,8 +127,8 @@ def scale_regularizers(sums: torch.Tensor, shift: torch.Tensor, n_basis: int,
     """Absolute regularizers from the relative hyper-parameters.
 
     Args:
-        sums: ``(3, 3*D)`` from :func:`data_sums` (possibly all-reduced).
-        shift: ``(3*D,)``.
+        sums: ``(3, 4*D)`` from :func:`data_sums` (possibly all-reduced).
+        shift: ``(4*D,)``.
         n_basis: N.
         reg_covar: with ``scaling="dof"`` a fraction of each DoF's weight variance;
             else absolute.
@@ -128,15 +139,18 @@ def scale_regularizers(sums: torch.Tensor, shift: torch.Tensor, n_basis: int,
     Returns:
         :class:`Regularizers`.
     """
-    D = sums.shape[-1] // 3
+    D = sums.shape[-1] // 4
     dt, dev = sums.dtype, sums.device
+    var = [variance_scale(sums[:, i * D:(i + 1) * D], shift[i * D:(i + 1) * D])
+           for i in range(4)]
+    # the residual variance, floored relative to the sample variance (a perfect fit would
+    # otherwise claim noise-free recordings)
+    residual = torch.maximum(var[3], RESIDUAL_FLOOR * var[1])
     if scaling == "dof":
-        var = [variance_scale(sums[:, i * D:(i + 1) * D], shift[i * D:(i + 1) * D])
-               for i in range(3)]
         return Regularizers((reg_covar * var[0]).repeat_interleave(n_basis),
-                            obs_noise * var[1], obs_noise * var[2])
+                            obs_noise * var[1], obs_noise * var[2], residual)
     if scaling != "none":
         raise ValueError(f"scaling must be 'dof' or 'none', got {scaling!r}")
     noise = torch.full((D,), float(obs_noise), dtype=dt, device=dev)
     return Regularizers(torch.full((D * n_basis,), float(reg_covar), dtype=dt, device=dev),
-                        noise, noise.clone())
+                        noise, noise.clone(), residual)

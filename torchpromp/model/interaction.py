@@ -24,19 +24,15 @@ from ..core.linalg import cholesky
 from ..core.exceptions import ConvergenceWarning
 from ..core.em import EMResult, fit_from, initialize
 from ..core.regularization import Regularizers, data_shift, data_sums, scale_regularizers
-from .posterior import (
-    Posterior,
-    TrajectoryDistribution,
-    condition_gaussians,
-    trajectory_mean,
-    trajectory_var,
-)
+from ..core.conditioning import trajectory_mean, trajectory_var
+from .layout import Layout
+from .posterior import Posterior, TrajectoryDistribution, condition_mixture
 from ..core.projection import project_trajectories
 
 _FORMAT = "torchpromp.InteractionProMP"
 _VERSION = 1
 _BUFFERS = ("weights_", "means_", "covariances_", "reg_", "obs_noise_", "velocity_noise_",
-            "duration_", "lower_bounds_")
+            "duration_", "lower_bounds_", "residual_var_")
 
 
 class InteractionProMP(nn.Module):
@@ -124,10 +120,6 @@ class InteractionProMP(nn.Module):
     def device(self) -> torch.device:
         return self.basis_module.centers.device
 
-    def _check_fitted(self):
-        if self.means_.numel() == 0:
-            raise RuntimeError("this InteractionProMP is not fitted yet: call fit(demos) first")
-
     def extra_repr(self) -> str:
         s = f"n_components={self.n_components}, n_basis={self.n_basis}"
         if self.dof_names:
@@ -193,19 +185,35 @@ class InteractionProMP(nn.Module):
         self.set_em_result(res, regs, demos.durations.mean())
         return self
 
+    def fitted_trajectories(self, demos: Demonstrations, W: torch.Tensor) -> list:
+        """Each demo's own ProMP fit ``psi(z_i)^T w_i`` (eq. 1, 8): M tensors ``(T_i, D)``.
+
+        Args:
+            demos: M demonstrations.
+            W: ``(M, D*N)`` their weights (:meth:`project`).
+        """
+        D, N = demos.n_dofs, self.n_basis
+        Wr = W.reshape(-1, D, N)
+        return [torch.einsum("tn,dn->td", self.basis_module(z.to(self.dtype)), Wr[i])
+                for i, z in enumerate(demos.phases())]
+
     def data_shift(self, demos: Demonstrations, W: torch.Tensor) -> torch.Tensor:
-        """``(3*D,)`` common shift of :meth:`data_sums` (see
+        """``(4*D,)`` common shift of :meth:`data_sums` (see
         :func:`torchpromp.core.regularization.data_shift`)."""
-        return data_shift(demos.trajectories, demos.times, W, self.n_basis)
+        first = demos[[0]]
+        return data_shift(first.trajectories, first.times, W[:1], self.n_basis,
+                          self.fitted_trajectories(first, W[:1]))
 
     def data_sums(self, demos: Demonstrations, W: torch.Tensor, shift: torch.Tensor):
-        """Moment sums ``(3, 3*D)`` of the weights, samples and velocities of each DoF about
-        ``shift`` (additive over data shards and subsets); see :meth:`regularizers`."""
-        return data_sums(demos.trajectories, demos.times, W, self.n_basis, shift)
+        """Moment sums ``(3, 4*D)`` of the weights, samples, velocities and fit residuals of
+        each DoF about ``shift`` (additive over data shards and subsets); see
+        :meth:`regularizers`."""
+        return data_sums(demos.trajectories, demos.times, W, self.n_basis,
+                         self.fitted_trajectories(demos, W), shift)
 
     def regularizers(self, sums: torch.Tensor, shift: torch.Tensor) -> Regularizers:
         """Absolute regularizer ``(D*N,)`` and noise variances ``(D,)``, ``(D,)`` of a fit
-        on data with moment sums ``sums`` ``(3, 3*D)`` (see
+        on data with moment sums ``sums`` ``(3, 4*D)`` (see
         :func:`torchpromp.core.regularization.scale_regularizers`)."""
         return scale_regularizers(sums.to(self.dtype), shift, self.n_basis, self.reg_covar,
                                   self.obs_noise, self.scaling)
@@ -245,7 +253,8 @@ class InteractionProMP(nn.Module):
         n = int(res.n_iter[index])
         dt, dev = self.dtype, self.device
         values = (res.weights[index], res.means[index], res.covariances[index], regs.reg,
-                  regs.obs_noise, regs.velocity_noise, duration, res.lower_bounds[index, :n])
+                  regs.obs_noise, regs.velocity_noise, duration, res.lower_bounds[index, :n],
+                  regs.residual_var)
         for name, v in zip(_BUFFERS, values):
             setattr(self, name, torch.as_tensor(v).to(dtype=dt, device=dev).clone())
         self.converged_, self.n_iter_ = bool(res.converged[index]), n
@@ -256,100 +265,20 @@ class InteractionProMP(nn.Module):
                           stacklevel=3)
         return self
 
-    # ------------------------------------------------------------------ observations
-    def _resolve(self, dofs, default):
-        self._check_fitted()
-        if dofs is None:
-            return list(default)
-        out = resolve_dofs(dofs, self.dof_names)
-        if len(out) == 0:
-            raise ValueError("observations for no DoF: dofs is empty")
-        return out
+    # ------------------------------------------------------------------ layout
+    def check_fitted(self) -> None:
+        """Raise ``RuntimeError`` unless :meth:`fit` (or :meth:`load`) has run."""
+        if self.means_.numel() == 0:
+            raise RuntimeError("this InteractionProMP is not fitted yet: call fit(demos) first")
 
-    def _noise_matrix(self, noise, dof_list, n, default, what):
-        """Noise covariance of one time step's P entries, or of all n*P entries."""
-        P = len(dof_list)
-        dt, dev = self.dtype, self.device
-        if noise is None:
-            return torch.diag(default[dof_list]), False
-        nz = torch.as_tensor(noise, dtype=dt, device=dev)
-        if not bool(torch.isfinite(nz).all()) or (nz.ndim <= 1 and bool((nz < 0).any())):
-            raise ValueError(f"{what}: must be finite and non-negative")
-        if nz.ndim == 0:
-            return nz * torch.eye(P, dtype=dt, device=dev), False
-        if nz.ndim == 1 and nz.shape[0] == P:
-            return torch.diag(nz), False
-        if nz.ndim == 2 and nz.shape == (P, P):
-            return nz, False
-        if nz.ndim >= 2 and nz.shape[-2:] == (n * P, n * P):
-            return nz, True
-        raise ValueError(f"{what}: expected a scalar, ({P},) per DoF, ({P}, {P}) per time step "
-                         f"or ({n * P}, {n * P}) for the whole sequence; got {tuple(nz.shape)}")
+    def layout(self) -> Layout:
+        """The :class:`~torchpromp.model.layout.Layout` (DoFs, basis, noise defaults) that
+        posteriors and the online conditioner use."""
+        self.check_fitted()
+        res = self.residual_var_ if self.residual_var_.numel() else None
+        return Layout(self.basis_module, list(self.dof_names), list(self.observed),
+                      self.obs_noise_, self.velocity_noise_, float(self.duration_), res)
 
-    def _observations(self, phase, values, dof_list, noise, velocities, velocity_noise,
-                      duration):
-        """Entries of y* as basis rows, DoF indices, values, mask and noise (see posterior)."""
-        dt, dev = self.dtype, self.device
-        P = len(dof_list)
-        z = torch.as_tensor(phase, dtype=dt, device=dev)
-        if z.ndim == 0:
-            z = z[None]
-        if bool(torch.isnan(z).any()):
-            raise ValueError("phase: contains NaN (mark missing observations with NaN in "
-                             "values, not in phase)")
-        check_phase(z)
-        blocks = []
-        for kind, vals, nse in (("values", values, noise), ("velocities", velocities,
-                                                              velocity_noise)):
-            if vals is None:
-                continue
-            v = torch.as_tensor(vals, dtype=dt, device=dev)
-            if v.ndim == 1 and P == 1 and z.shape[-1] == v.shape[0]:
-                v = v[:, None]
-            if v.ndim == 1 and z.shape[-1] == 1 and v.shape[0] == P:
-                v = v[None]
-            if v.ndim < 2 or v.shape[-1] != P:
-                raise ValueError(f"{kind}: expected shape (..., n, {P}) for DoFs "
-                                 f"{[self.dof_names[d] for d in dof_list]}, got {tuple(v.shape)}")
-            if v.shape[-2] != z.shape[-1]:
-                raise ValueError(f"{kind}: {v.shape[-2]} time steps but phase has {z.shape[-1]}")
-            if bool(torch.isinf(v).any()):
-                idx = torch.isinf(v).nonzero()[0].tolist()
-                raise ValueError(f"{kind}: inf at index {idx} (query..., time step, DoF "
-                                 f"{self.dof_names[dof_list[idx[-1]]]!r})")
-            if kind == "values":
-                phi = self.basis_module(z)
-                default = self.obs_noise_
-            else:
-                dur = float(duration) if duration is not None else float(self.duration_)
-                phi = self.basis_module.derivative(z) / dur
-                default = self.velocity_noise_
-            n = z.shape[-1]
-            R, full = self._noise_matrix(nse, dof_list, n, default, kind + " noise")
-            if not full:
-                R = torch.block_diag(*([R] * n)) if n > 1 else R
-            blocks.append((phi, v, R))
-        if not blocks:
-            raise ValueError("no observations: give values (and/or velocities)")
-        batch = torch.broadcast_shapes(z.shape[:-1], *[b[1].shape[:-2] for b in blocks])
-        phis, ys, Rs = [], [], []
-        for phi, v, R in blocks:
-            n = phi.shape[-2]
-            phi = phi.expand(*batch, n, self.n_basis)
-            phis.append(phi.unsqueeze(-2).expand(*batch, n, P, self.n_basis)
-                        .reshape(*batch, n * P, self.n_basis))
-            ys.append(v.expand(*batch, n, P).reshape(*batch, n * P))
-            Rs.append(R)
-        phi = torch.cat(phis, -2)
-        y = torch.cat(ys, -1)
-        R = torch.block_diag(*Rs) if len(Rs) > 1 and all(r.ndim == 2 for r in Rs) else Rs[0]
-        if len(Rs) > 1 and R.shape[-1] != y.shape[-1]:
-            raise ValueError("a full sequence noise matrix cannot be combined with velocities")
-        dof_idx = torch.as_tensor(dof_list * (y.shape[-1] // P), dtype=torch.long, device=dev)
-        mask = ~torch.isnan(y)
-        return phi, dof_idx, y, mask, R
-
-    # ------------------------------------------------------------------ conditioning
     def condition(self, phase, values, dofs=None, noise=None, velocities=None,
                   velocity_noise=None, duration=None) -> Posterior:
         """Condition every component on observations y* (eq. 5, 9) and recognize (16-18).
@@ -370,19 +299,11 @@ class InteractionProMP(nn.Module):
         Returns:
             :class:`Posterior` with ``log_likelihood``, ``probs``, ``component`` ``(..., K)``.
         """
-        self._check_fitted()
+        lay = self.layout()
         zero = torch.zeros(self.n_components, dtype=self.dtype, device=self.device)
-        return self._condition_prior(self.means_, self.covariances_, zero, phase, values, dofs,
-                                     noise, velocities, velocity_noise, duration)
-
-    def _condition_prior(self, mean, cov, ll_prev, phase, values, dofs=None, noise=None,
-                         velocities=None, velocity_noise=None, duration=None) -> Posterior:
-        dof_list = self._resolve(dofs, self.observed)
-        phi, dof_idx, y, mask, R = self._observations(phase, values, dof_list, noise,
-                                                      velocities, velocity_noise, duration)
-        cond = condition_gaussians(mean, cov, phi, dof_idx, y, mask, R, self.n_dofs,
-                                   self.n_basis)
-        return Posterior(self, mean, cov, cond, ll_prev + cond.log_likelihood)
+        return condition_mixture(lay, torch.log(self.weights_), self.means_, self.covariances_,
+                                 zero, phase, values, dofs, noise, velocities, velocity_noise,
+                                 duration)
 
     def recognize(self, phase, values, dofs=None, **kw) -> torch.Tensor:
         """``p(k | y*)`` ``(..., K)``; the same as ``condition(...).probs``."""
@@ -395,27 +316,17 @@ class InteractionProMP(nn.Module):
         ``out_dofs`` defaults to the DoFs that are not observed (the robot's).
         """
         post = self.condition(phase, values, dofs, **kw)
-        out = self._resolve(out_dofs, self.inferred or range(self.n_dofs))
+        out = post.layout.resolve(out_dofs, self.inferred or range(self.n_dofs))
         return post.trajectory(phase_out, out, mode=mode).mean
 
     # ------------------------------------------------------------------ prior trajectories
-    def _output_basis(self, phase_out, dofs, derivative):
-        dof_list = self._resolve(dofs, range(self.n_dofs))
-        z = torch.as_tensor(phase_out, dtype=self.dtype, device=self.device)
-        if z.ndim == 0:
-            z = z[None]
-        check_phase(z, "phase_out")
-        phi = (self.basis_module.derivative(z) / self.duration_ if derivative
-               else self.basis_module(z))
-        return dof_list, phi, z
-
     def trajectory(self, phase_out, dofs=None, derivative: bool = False) -> TrajectoryDistribution:
         """Prior trajectory distribution of every component (eq. 4, 10).
 
         Returns:
             :class:`TrajectoryDistribution` with mean/std ``(K, T, Q)``.
         """
-        dof_list, phi, z = self._output_basis(phase_out, dofs, derivative)
+        dof_list, phi, z = self.layout().output_basis(phase_out, dofs, derivative)
         idx = torch.as_tensor(dof_list, device=self.device)
         D, N = self.n_dofs, self.n_basis
         mu = trajectory_mean(self.means_, phi, idx, D, N)
@@ -428,8 +339,7 @@ class InteractionProMP(nn.Module):
         Components are drawn with probabilities ``weights_``, weights from
         ``N(mu_k, Sigma_k)`` via Cholesky factors; ``generator`` is a CPU generator.
         """
-        self._check_fitted()
-        _, phi, _ = self._output_basis(phase_out, None, False)
+        _, phi, _ = self.layout().output_basis(phase_out, None, False)
         k = torch.multinomial(self.weights_.cpu().double(), int(n), replacement=True,
                               generator=generator).to(self.device)
         eps = torch.randn(int(n), self.means_.shape[-1], generator=generator,

@@ -11,10 +11,10 @@ from __future__ import annotations
 
 import math
 
-import numpy as np
 import torch
 
-from ..core.linalg import LOG_2PI, cholesky
+from ..core.conditioning import innovation, mixture_probs
+from ..core.linalg import cholesky
 
 
 class OnlineConditioner:
@@ -32,23 +32,31 @@ class OnlineConditioner:
     """
 
     def __init__(self, model, dofs=None, out_dofs=None, phase_out=None, noise=None):
-        model._check_fitted()
+        lay = model.layout()
         self.model = model
-        self.dofs = model._resolve(dofs, model.observed)
-        self.out_dofs = model._resolve(out_dofs, model.inferred or range(model.n_dofs))
+        self.layout = lay
+        self.dofs = lay.resolve(dofs, lay.observed)
+        self.out_dofs = lay.resolve(out_dofs, lay.inferred or range(lay.n_dofs))
         if phase_out is None:
             phase_out = torch.linspace(0, 1, 100, dtype=torch.float64)
-        _, phi_out, self.phase_out = model._output_basis(phase_out, self.out_dofs, False)
+        _, phi_out, self.phase_out = lay.output_basis(phase_out, self.out_dofs, False)
+        if phi_out.ndim != 2:
+            raise ValueError(f"phase_out: expected (T,), got {tuple(self.phase_out.shape)}")
         self._phi_out = phi_out
         P = len(self.dofs)
         dt, dev = model.dtype, model.device
         if noise is None:
-            r = model.obs_noise_[self.dofs]
+            r = lay.obs_noise[self.dofs]
         else:
-            r = torch.as_tensor(noise, dtype=dt, device=dev).expand(P)
+            r = torch.as_tensor(noise, dtype=dt, device=dev)
+            if not bool(torch.isfinite(r).all()) or bool((r < 0).any()):
+                raise ValueError(f"noise: must be finite and non-negative, got {r.tolist()}")
+            if r.ndim > 1 or (r.ndim == 1 and r.shape[0] not in (1, P)):
+                raise ValueError(f"noise: expected a scalar or ({P},) per DoF, got shape "
+                                 f"{tuple(r.shape)}")
+            r = r.expand(P)
         self._R = torch.diag(r)
         self._logw = torch.log(model.weights_)
-        self._lconst = P * LOG_2PI
         self.reset()
 
     def reset(self) -> None:
@@ -80,25 +88,11 @@ class OnlineConditioner:
         self.probs = m.weights_.clone()
         self.component = int(self.probs.argmax())
         self._shape = (T, Q)
-        basis = m.basis_module
-        self._c = basis.centers.detach().cpu().double().numpy()
-        self._inv2h = -0.5 / basis.width
-        self._normalize = basis.normalize
+        self._basis = m.basis_module
         # plain attributes: nn.Module attribute lookups cost microseconds on the hot path
         self._KPN = (K, P, N)
         self._dtype, self._device = m.dtype, m.device
         self._cpu64 = m.dtype == torch.float64 and m.device.type == "cpu"
-
-    def _psi(self, z: float) -> torch.Tensor:
-        """Basis row ``psi(z)`` (eq. 1), computed with numpy: N numbers, no kernel launches."""
-        d2 = (self._c - z) ** 2
-        if self._normalize:
-            e = np.exp((d2 - d2.min()) * self._inv2h)
-            e /= e.sum()
-        else:
-            e = np.exp(d2 * self._inv2h)
-        psi = torch.from_numpy(e)
-        return psi if self._cpu64 else psi.to(dtype=self._dtype, device=self._device)
 
     def update(self, phase: float, value):
         """Condition on one observation of the P DoFs at ``phase`` (a rank-P Kalman step).
@@ -116,24 +110,27 @@ class OnlineConditioner:
         y = value if (isinstance(value, torch.Tensor) and value.dtype == self._dtype
                       and value.device == self._device) else \
             torch.as_tensor(value, dtype=self._dtype, device=self._device)
+        if y.numel() != P:
+            raise ValueError(f"update: value must hold {P} numbers (DoFs "
+                             f"{[self.layout.dof_names[d] for d in self.dofs]}), got shape "
+                             f"{tuple(y.shape)}")
         y = y.reshape(P)
         z = float(phase)
         if not 0.0 <= z <= 1.0 or not math.isfinite(float(y.sum())):
             raise ValueError(f"update: phase must be in [0, 1] and value finite; got phase {z}, "
                              f"value {y.tolist()} (use model.condition for missing entries)")
-        psi = self._psi(z)
+        psi = self._basis.row(z)
         Z = self._Z
         hz = torch.matmul(psi, Z.view(K, P, N, PN + 1))           # (K, P, PN+1): [H S_oo, H m]
         S = torch.matmul(hz[..., :PN].reshape(K, P, P, N), psi) + self._R   # H S_oo H^T + R
-        r = y - hz[..., PN]                                       # innovation (K, P)
-        L, _ = torch.linalg.cholesky_ex(S)
-        Vz = torch.linalg.solve_triangular(L, torch.cat([hz[..., :PN], r.unsqueeze(-1)], -1),
-                                           upper=False)           # [L^-1 H S_oo, L^-1 r]
+        # the kernel of eq. (18): factor, whiten the innovation, score it
+        L, zr, inc = innovation(S, y - hz[..., PN], checked=False)
+        V = torch.linalg.solve_triangular(L, hz[..., :PN], upper=False)   # L^-1 H S_oo
+        Vz = torch.cat([V, zr.unsqueeze(-1)], -1)
         # S_oo -= V^T V and m_o += V^T z in one product (eq. 5)
-        Z_new = torch.baddbmm(Z, Vz[..., :PN].transpose(-1, -2), Vz * self._sign, alpha=-1.0)
-        inc = Vz[..., PN].square().sum(-1) + L.diagonal(dim1=-2, dim2=-1).prod(-1).log().mul(2)
-        ll = torch.add(self.log_likelihood, inc + self._lconst, alpha=-0.5)  # eq. (18)
-        probs = torch.softmax(self._logw + ll, -1)                # eq. (16)
+        Z_new = torch.baddbmm(Z, V.transpose(-1, -2), Vz * self._sign, alpha=-1.0)
+        ll = self.log_likelihood + inc                            # eq. (18), chain rule
+        probs = mixture_probs(self._logw, ll)                     # eq. (16)
         C = int(probs.argmax())
         if not math.isfinite(float(ll[C])):
             raise ValueError(f"update: non-finite log-likelihood at phase {z} (is the "

@@ -1,0 +1,251 @@
+"""Conditioning of Gaussian weight distributions on partial observations (eq. 5, 16-19).
+
+The one Gaussian conditioning kernel of the library: the batch :class:`Posterior`, its
+recursive ``condition``, the :class:`OnlineConditioner` and evaluation all go through
+:func:`innovation` (the log-likelihood of eq. 18 from the innovation covariance) and the
+products below.
+
+The observation matrix ``H`` of eq. (9) is never built densely: an observation entry ``j``
+(a phase, a DoF ``d_j`` and a kind, position or velocity) is a basis row ``phi_j`` (N,)
+acting on the N weights of DoF ``d_j`` (the DoF-major layout of eq. 8), so every product
+with ``H`` is a gather over DoF blocks followed by an einsum over the N basis functions.
+
+All functions accept leading batch dimensions ``...`` (independent queries) and a component
+dimension ``K``; weight vectors have length ``d = D * N``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from .linalg import LOG_2PI, cholesky, symmetrize
+
+
+# --------------------------------------------------------------------------- H products
+def h_times(phi: torch.Tensor, cov: torch.Tensor, dof_idx, D: int, N: int,
+            cols=None) -> torch.Tensor:
+    """``H Sigma[:, cols]``: phi ``(..., m, N)``, cov ``(..., K, d, d)`` -> ``(..., K, m, C*N)``.
+
+    ``cols`` (``(C,)`` DoF indices, default all D) restricts the columns to those DoFs'
+    blocks. Only the DoF rows of the m entries are gathered; H itself is never built.
+    """
+    c = cov.reshape(*cov.shape[:-2], D, N, D, N).index_select(-4, dof_idx)  # (..., K, m, N, D, N)
+    if cols is not None:
+        c = c.index_select(-2, cols)
+    rows = c.flatten(-2)                                                 # (..., K, m, N, C*N)
+    if rows.ndim != 4:
+        return torch.einsum("...mn,...kmnf->...kmf", phi, rows)
+    # a prior shared by all queries: one batched matmul per entry, (m, B, N) @ (m, N, K*CN)
+    K, m, _, f = rows.shape
+    batch = phi.shape[:-2]
+    ph = phi.reshape(-1, m, N).transpose(0, 1)
+    out = torch.bmm(ph, rows.permute(1, 2, 0, 3).reshape(m, N, K * f))
+    return out.reshape(m, -1, K, f).permute(1, 2, 0, 3).reshape(*batch, K, m, f)
+
+
+def h_vec(phi: torch.Tensor, vec: torch.Tensor, dof_idx, D: int, N: int) -> torch.Tensor:
+    """``H v``: phi ``(..., m, N)``, vec ``(..., K, d)`` -> ``(..., K, m)``."""
+    v = vec.reshape(*vec.shape[:-1], D, N).index_select(-2, dof_idx)   # (..., K, m, N)
+    return torch.einsum("...mn,...kmn->...km", phi, v)
+
+
+def h_rows(phi: torch.Tensor, pos: torch.Tensor, n_blocks: int) -> torch.Tensor:
+    """The m rows of ``H`` restricted to ``n_blocks`` DoF blocks: ``(..., m, n_blocks*N)``;
+    entry j holds ``phi_j`` in block ``pos[j]`` (only observed entries, never all steps)."""
+    onehot = torch.nn.functional.one_hot(pos, n_blocks).to(phi.dtype)          # (m, C)
+    return (phi.unsqueeze(-2) * onehot.unsqueeze(-1)).flatten(-2)
+
+
+def observed_blocks(dof_idx: torch.Tensor):
+    """The distinct DoFs ``O`` of the entries and each entry's position in ``O``."""
+    blocks, pos = torch.unique(dof_idx, sorted=True, return_inverse=True)
+    return blocks, pos
+
+
+# --------------------------------------------------------------------------- conditioning
+@dataclass
+class Conditioned:
+    """Result of :func:`condition_gaussians`: the factors of eq. (5) and eq. (18).
+
+    With ``S = H Sigma H^T + Sigma_y = L L^T`` and ``alpha = S^{-1} (y* - H mu)``:
+    posterior mean ``mu + Sigma H^T alpha``, covariance ``Sigma - (L^{-1} H Sigma)^T
+    (L^{-1} H Sigma)``. Both are formed lazily, and only for the DoFs a caller asks for.
+    """
+
+    phi: torch.Tensor             # (..., m, N) basis rows (zero where missing)
+    dof_idx: torch.Tensor         # (m,) DoF of each entry
+    blocks: torch.Tensor          # (C,) the distinct observed DoFs
+    pos: torch.Tensor             # (m,) position of each entry's DoF in blocks
+    chol: torch.Tensor            # (..., K, m, m) L
+    alpha: torch.Tensor           # (..., K, m) S^{-1} r
+    log_likelihood: torch.Tensor  # (..., K) log p(y* | k), eq. (18)
+
+
+def condition_gaussians(mean, cov, phi, dof_idx, y, mask, noise, D: int, N: int) -> Conditioned:
+    """Condition K Gaussians over weights on observations ``y* = H w + eps`` (eq. 5, 9, 18).
+
+    Args:
+        mean: ``(..., K, d)`` prior means; cov ``(..., K, d, d)`` prior covariances.
+        phi: ``(..., m, N)`` basis row of each observation entry (``psi(z)`` for a
+            position, ``psi'(z) / duration`` for a velocity).
+        dof_idx: ``(m,)`` long, the DoF of each entry.
+        y: ``(..., m)`` observed values (anything where ``mask`` is False).
+        mask: ``(..., m)`` bool, True where an entry is observed.
+        noise: ``(..., m, m)`` observation noise covariance ``Sigma_y*``.
+
+    Missing entries get a zero row in ``H``, a zero residual and unit noise decoupled from
+    the rest, which leaves the posterior and the log-likelihood exactly as if the entry were
+    absent (its constant ``-log(2 pi)/2`` is removed). Only the covariance blocks between
+    observed DoFs are touched here.
+
+    Returns:
+        :class:`Conditioned`; ``log_likelihood`` is the joint Gaussian density of the whole
+        sequence, ``N(y*; H mu_k, H Sigma_k H^T + Sigma_y*)`` (eq. 18).
+    """
+    maskf = mask.to(mean.dtype)
+    phi = phi * maskf[..., None]
+    blocks, pos = observed_blocks(dof_idx)
+    A_o = h_times(phi, cov, dof_idx, D, N, blocks)                      # (..., K, m, C*N)
+    S = torch.einsum("...kif,...jf->...kij", A_o, h_rows(phi, pos, blocks.shape[0]))
+    R = noise * (maskf[..., :, None] * maskf[..., None, :]) + torch.diag_embed(1.0 - maskf)
+    S = symmetrize(S + R.unsqueeze(-3))
+    r = torch.where(mask.unsqueeze(-2), y.unsqueeze(-2) - h_vec(phi, mean, dof_idx, D, N),
+                    torch.zeros((), dtype=mean.dtype, device=mean.device))
+    L, z, ll = innovation(S, r, maskf.sum(-1, keepdim=True))
+    alpha = torch.linalg.solve_triangular(L.transpose(-1, -2), z.unsqueeze(-1),
+                                          upper=True).squeeze(-1)
+    return Conditioned(phi, dof_idx, blocks, pos, L, alpha, ll)
+
+
+def innovation(S: torch.Tensor, r: torch.Tensor, n_obs=None, checked: bool = True):
+    """Factor the innovation covariance and score the innovation (eq. 18).
+
+    Args:
+        S: ``(..., m, m)`` innovation covariance ``H Sigma H^T + Sigma_y``.
+        r: ``(..., m)`` innovation ``y* - H mu``.
+        n_obs: number of real (unmasked) entries, broadcastable to ``(...)``; default m.
+        checked: factor with jitter and a clear error (:func:`~.linalg.cholesky`); False
+            for the streaming hot path (its caller checks the result).
+
+    Returns:
+        ``(L (..., m, m), z = L^{-1} r (..., m), log N(r; 0, S) (...))``.
+    """
+    if checked:
+        L = cholesky(S, what="innovation covariance H Sigma H^T + Sigma_y")
+    else:
+        L = torch.linalg.cholesky_ex(S)[0]
+    z = torch.linalg.solve_triangular(L, r.unsqueeze(-1), upper=False).squeeze(-1)
+    m = r.shape[-1] if n_obs is None else n_obs
+    logdet = 2.0 * torch.log(L.diagonal(dim1=-2, dim2=-1)).sum(-1)
+    return L, z, -0.5 * (z.pow(2).sum(-1) + logdet + m * LOG_2PI)
+
+
+def mixture_probs(log_weights: torch.Tensor, log_likelihood: torch.Tensor) -> torch.Tensor:
+    """``p(k | y*)`` (eq. 16) by log-sum-exp: ``(K,)`` and ``(..., K)`` -> ``(..., K)``."""
+    a = log_likelihood + log_weights
+    return torch.exp(a - torch.logsumexp(a, -1, keepdim=True))
+
+
+def gain_vector(c: Conditioned, n_blocks: int) -> torch.Tensor:
+    """``H^T alpha`` restricted to the observed blocks: ``(..., K, C*N)``."""
+    h = h_rows(c.phi, c.pos, n_blocks)                                   # (..., m, C*N)
+    return torch.einsum("...km,...mf->...kf", c.alpha, h)
+
+
+def cov_block(cov, rows, cols, D: int, N: int) -> torch.Tensor:
+    """``Sigma[rows blocks, cols blocks]``: ``(..., K, R*N, C*N)``."""
+    c = cov.reshape(*cov.shape[:-2], D, N, D, N).index_select(-4, rows).index_select(-2, cols)
+    return c.reshape(*cov.shape[:-2], rows.shape[0] * N, cols.shape[0] * N)
+
+
+def posterior_mean(mean, cov, c: Conditioned, rows, D: int, N: int) -> torch.Tensor:
+    """Posterior mean (eq. 5) of the weights of DoFs ``rows``: ``(..., K, R*N)``."""
+    u = gain_vector(c, c.blocks.shape[0])
+    gain = torch.einsum("...kfg,...kg->...kf", cov_block(cov, rows, c.blocks, D, N), u)
+    mq = mean.reshape(*mean.shape[:-1], D, N).index_select(-2, rows).flatten(-2)
+    return mq + gain
+
+
+def update_factor(cov, c: Conditioned, cols, D: int, N: int) -> torch.Tensor:
+    """``V = L^{-1} H Sigma[:, cols]`` so that ``Sigma+ = Sigma - V^T V``: ``(..., K, m, C*N)``."""
+    A = h_times(c.phi, cov, c.dof_idx, D, N, cols)
+    return torch.linalg.solve_triangular(c.chol, A, upper=False)
+
+
+# --------------------------------------------------------------------------- trajectories
+def basis_product(phi_out: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """``psi(z)^T w_q`` for every output phase and DoF.
+
+    Args:
+        phi_out: ``(T, N)`` shared output basis, or ``(..., T, N)`` one per query (its
+            leading dims are those of ``w`` without the component dim, if any).
+        w: ``(..., [K,] Q, N)`` weights.
+
+    Returns:
+        ``(..., [K,] T, Q)``.
+    """
+    if phi_out.ndim > 2 and w.ndim - 1 > phi_out.ndim:               # a component dim
+        phi_out = phi_out.unsqueeze(-3)
+    return torch.einsum("...tn,...qn->...tq", phi_out, w)
+
+
+def trajectory_mean(mean, phi_out, dofs, D: int, N: int) -> torch.Tensor:
+    """``psi(z)^T w_q`` means (eq. 10).
+
+    Args:
+        mean: ``(..., [K,] d)`` weight means.
+        phi_out: ``(T, N)`` or ``(..., T, N)`` (see :func:`basis_product`).
+        dofs: ``(Q,)`` long DoF indices.
+        D: the number of DoFs.
+        N: basis functions per DoF.
+
+    Returns:
+        ``(..., [K,] T, Q)``.
+    """
+    mq = mean.reshape(*mean.shape[:-1], D, N).index_select(-2, dofs)   # (..., Q, N)
+    return basis_product(phi_out, mq)
+
+
+def trajectory_var(cov, factor, phi_out, dofs, D: int, N: int) -> torch.Tensor:
+    """Marginal variances of ``psi(z)^T w_q`` under ``cov - V^T V`` (eq. 10, 19).
+
+    Args:
+        cov: ``(..., K, d, d)`` prior covariance or None (then only ``- diag(V^T V)``).
+        factor: ``(..., K, m, Q*N)`` or None, the low-rank update ``V`` restricted to the
+            columns of DoFs ``dofs`` (``update_factor(..., cols=dofs)``).
+        phi_out: ``(T, N)`` or ``(..., T, N)`` one per query.
+        dofs: ``(Q,)`` long.
+        D: the number of DoFs.
+        N: basis functions per DoF.
+
+    Returns:
+        ``(..., K, T, Q)``.
+    """
+    ph = phi_out.unsqueeze(-3) if phi_out.ndim > 2 else phi_out      # (..., 1, T, N)
+    var = 0.0
+    if cov is not None:
+        c = cov.reshape(*cov.shape[:-2], D, N, D, N).index_select(-4, dofs)
+        cqq = torch.diagonal(c.index_select(-2, dofs), dim1=-4, dim2=-2)    # (..., N, N, Q)
+        var = torch.einsum("...tn,...npq,...tp->...tq", ph, cqq, ph)
+    if factor is not None:
+        vq = factor.reshape(*factor.shape[:-1], dofs.shape[0], N)        # (..., m, Q, N)
+        var = var - torch.einsum("...mqn,...tn->...mtq", vq, ph).pow(2).sum(-3)
+    return var
+
+
+def moment_match(probs, mean, var):
+    """Moment-matched mixture: probs ``(..., K)``, mean/var ``(..., K, T, Q)`` -> ``(..., T, Q)``."""
+    p = probs[..., None, None]
+    m = (p * mean).sum(-3)
+    v = (p * (var + mean.pow(2))).sum(-3) - m.pow(2)
+    return m, v.clamp_min(0)
+
+
+def select_component(component, x):
+    """Pick component ``C`` per query: component ``(...,)``, x ``(..., K, ...)``."""
+    lead = component.ndim
+    idx = component.reshape(*component.shape, *([1] * (x.ndim - lead)))
+    idx = idx.expand(*component.shape, 1, *x.shape[lead + 1:])
+    return x.gather(lead, idx).squeeze(lead)

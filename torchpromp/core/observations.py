@@ -1,0 +1,155 @@
+"""The observation model of eq. (9): which weights an observation sees, its value, its noise.
+
+An observed sequence ``y*`` of n time steps of P DoFs (positions and optionally velocities)
+becomes ``m`` entries, each a basis row ``phi_j`` (N,) acting on the weights of DoF
+``d_j`` (the DoF-major layout of eq. 8), its value, whether it is present (NaN = missing)
+and the noise covariance ``Sigma_y*`` of all entries. ``H`` itself is never built.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from .basis import RBFBasis, check_phase
+
+
+@dataclass
+class Observations:
+    """Entries of ``y*`` (``m = n * P`` per kind, time-major).
+
+    Attributes:
+        phi: ``(..., m, N)`` basis row of each entry.
+        dof_idx: ``(m,)`` long, the DoF of each entry.
+        y: ``(..., m)`` values (NaN where missing).
+        mask: ``(..., m)`` bool, True where present.
+        noise: ``(m, m)`` or ``(..., m, m)`` noise covariance ``Sigma_y*``.
+    """
+
+    phi: torch.Tensor
+    dof_idx: torch.Tensor
+    y: torch.Tensor
+    mask: torch.Tensor
+    noise: torch.Tensor
+
+
+def noise_matrix(noise, P: int, n: int, default: torch.Tensor, what: str = "noise"):
+    """Noise covariance of one time step's P entries, or of all n*P entries.
+
+    Args:
+        noise: None (then ``diag(default)``), a scalar, ``(P,)`` per DoF, ``(P, P)`` per
+            time step or ``(..., n*P, n*P)`` for the whole sequence (time-major).
+        P: DoFs per time step.
+        n: time steps.
+        default: ``(P,)`` default variances.
+        what: name used in error messages.
+
+    Returns:
+        ``(matrix, whole_sequence)``: ``(P, P)`` and False, or ``(..., n*P, n*P)`` and True.
+    """
+    dt, dev = default.dtype, default.device
+    if noise is None:
+        return torch.diag(default), False
+    nz = torch.as_tensor(noise, dtype=dt, device=dev)
+    if not bool(torch.isfinite(nz).all()) or (nz.ndim <= 1 and bool((nz < 0).any())):
+        raise ValueError(f"{what}: must be finite and non-negative")
+    if nz.ndim == 0:
+        return nz * torch.eye(P, dtype=dt, device=dev), False
+    if nz.ndim == 1 and nz.shape[0] == P:
+        return torch.diag(nz), False
+    if nz.ndim == 2 and nz.shape == (P, P):
+        return nz, False
+    if nz.ndim >= 2 and nz.shape[-2:] == (n * P, n * P):
+        return nz, True
+    raise ValueError(f"{what}: expected a scalar, ({P},) per DoF, ({P}, {P}) per time step "
+                     f"or ({n * P}, {n * P}) for the whole sequence; got {tuple(nz.shape)}")
+
+
+def as_phase(phase, dtype, device, what: str = "phase") -> torch.Tensor:
+    """Observation phases as a tensor ``(..., n)``, checked: finite, in [0, 1], no NaN."""
+    z = torch.as_tensor(phase, dtype=dtype, device=device)
+    if z.ndim == 0:
+        z = z[None]
+    if bool(torch.isnan(z).any()):
+        raise ValueError(f"{what}: contains NaN (mark missing observations with NaN in "
+                         "values, not in phase)")
+    check_phase(z, what)
+    return z
+
+
+def build_observations(basis: RBFBasis, phase, dof_list: list[int], dof_names: list[str],
+                       values=None, noise=None, default_noise=None, velocities=None,
+                       velocity_noise=None, default_velocity_noise=None,
+                       duration: float = 1.0) -> Observations:
+    """The entries of ``y*`` for eq. (9) from user arrays.
+
+    Args:
+        basis: the model's basis.
+        phase: ``(..., n)`` phases of the observations.
+        dof_list: the P observed DoF indices.
+        dof_names: all D DoF names (for error messages).
+        values: ``(..., n, P)`` positions; NaN = missing.
+        noise: see :func:`noise_matrix`.
+        default_noise: ``(P,)`` default position noise variances.
+        velocities: optional ``(..., n, P)`` velocities (units per second).
+        velocity_noise: as ``noise``, for velocities.
+        default_velocity_noise: ``(P,)``.
+        duration: seconds per unit phase (velocity = ``psi'(z)^T w / duration``).
+
+    Returns:
+        :class:`Observations`.
+    """
+    dt, dev = basis.centers.dtype, basis.centers.device
+    P = len(dof_list)
+    N = basis.n_basis
+    z = as_phase(phase, dt, dev)
+    blocks = []
+    for kind, vals, nse, default in (("values", values, noise, default_noise),
+                                     ("velocities", velocities, velocity_noise,
+                                      default_velocity_noise)):
+        if vals is None:
+            continue
+        v = torch.as_tensor(vals, dtype=dt, device=dev)
+        if v.ndim == 1 and P == 1 and z.shape[-1] == v.shape[0]:
+            v = v[:, None]
+        if v.ndim == 1 and z.shape[-1] == 1 and v.shape[0] == P:
+            v = v[None]
+        if v.ndim < 2 or v.shape[-1] != P:
+            raise ValueError(f"{kind}: expected shape (..., n, {P}) for DoFs "
+                             f"{[dof_names[d] for d in dof_list]}, got {tuple(v.shape)}")
+        if v.shape[-2] != z.shape[-1]:
+            raise ValueError(f"{kind}: {v.shape[-2]} time steps but phase has {z.shape[-1]}")
+        if bool(torch.isinf(v).any()):
+            idx = torch.isinf(v).nonzero()[0].tolist()
+            raise ValueError(f"{kind}: inf at index {idx} (query..., time step, DoF "
+                             f"{dof_names[dof_list[idx[-1]]]!r})")
+        if kind == "values":
+            phi = basis(z)
+        else:
+            if not (duration > 0 and duration < float("inf")):
+                raise ValueError(f"duration must be a positive finite number of seconds, "
+                                 f"got {duration}")
+            phi = basis.derivative(z) / duration
+        n = z.shape[-1]
+        R, full = noise_matrix(nse, P, n, default, kind + " noise")
+        if not full:
+            R = torch.block_diag(*([R] * n)) if n > 1 else R
+        blocks.append((phi, v, R))
+    if not blocks:
+        raise ValueError("no observations: give values (and/or velocities)")
+    batch = torch.broadcast_shapes(z.shape[:-1], *[b[1].shape[:-2] for b in blocks])
+    phis, ys, Rs = [], [], []
+    for phi, v, R in blocks:
+        n = phi.shape[-2]
+        phi = phi.expand(*batch, n, N)
+        phis.append(phi.unsqueeze(-2).expand(*batch, n, P, N).reshape(*batch, n * P, N))
+        ys.append(v.expand(*batch, n, P).reshape(*batch, n * P))
+        Rs.append(R)
+    phi = torch.cat(phis, -2)
+    y = torch.cat(ys, -1)
+    R = torch.block_diag(*Rs) if len(Rs) > 1 and all(r.ndim == 2 for r in Rs) else Rs[0]
+    if len(Rs) > 1 and R.shape[-1] != y.shape[-1]:
+        raise ValueError("a full sequence noise matrix cannot be combined with velocities")
+    dof_idx = torch.as_tensor(dof_list * (y.shape[-1] // P), dtype=torch.long, device=dev)
+    return Observations(phi, dof_idx, y, ~torch.isnan(y), R)

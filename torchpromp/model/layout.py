@@ -1,0 +1,110 @@
+"""The layout of a fitted model: its DoFs, basis and default noise, shared with posteriors.
+
+A :class:`Layout` is all a :class:`~torchpromp.model.posterior.Posterior` or an
+:class:`~torchpromp.model.online.OnlineConditioner` needs of the model: which DoF is
+which, how phases become basis rows, and the default observation noise. It holds no
+reference to the model itself.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from ..core.basis import RBFBasis, check_phase
+from ..core.observations import Observations, build_observations
+from ..data.demonstrations import resolve_dofs
+
+
+@dataclass
+class Layout:
+    """DoFs, basis and noise defaults of a fitted model.
+
+    Attributes:
+        basis: the N-function basis (eq. 1).
+        dof_names: the D DoF names; weights are DoF-major (eq. 8).
+        observed: indices of the observed (human) DoFs.
+        obs_noise: ``(D,)`` default position noise variances.
+        velocity_noise: ``(D,)`` default velocity noise variances.
+        duration: mean demo duration [s] (phase -> time derivatives).
+        residual_var: ``(D,)`` variance of the demos about their own fitted trajectories
+            (the noise a new observation of a DoF shows; see ``predictive``), or None.
+    """
+
+    basis: RBFBasis
+    dof_names: list
+    observed: list
+    obs_noise: torch.Tensor
+    velocity_noise: torch.Tensor
+    duration: float
+    residual_var: torch.Tensor | None = None
+
+    @property
+    def n_dofs(self) -> int:
+        """D."""
+        return len(self.dof_names)
+
+    @property
+    def n_basis(self) -> int:
+        """N."""
+        return self.basis.n_basis
+
+    @property
+    def inferred(self) -> list[int]:
+        """Indices of the DoFs that are not observed."""
+        return [d for d in range(self.n_dofs) if d not in self.observed]
+
+    def resolve(self, dofs, default) -> list[int]:
+        """DoF indices from names/indices ``dofs``, or ``list(default)`` when None."""
+        if dofs is None:
+            return list(default)
+        out = resolve_dofs(dofs, self.dof_names)
+        if len(out) == 0:
+            raise ValueError("observations for no DoF: dofs is empty")
+        return out
+
+    def output_basis(self, phase_out, dofs=None, derivative: bool = False):
+        """Basis rows at output phases.
+
+        Args:
+            phase_out: ``(T,)``, or ``(..., T)`` one row of phases per query.
+            dofs: output DoFs (names or indices); default all D.
+            derivative: ``psi'(z) / duration`` (velocities) instead of ``psi(z)``.
+
+        Returns:
+            ``(dof_list, phi (..., T, N), phase (..., T))``.
+        """
+        dof_list = self.resolve(dofs, range(self.n_dofs))
+        c = self.basis.centers
+        z = torch.as_tensor(phase_out, dtype=c.dtype, device=c.device)
+        if z.ndim == 0:
+            z = z[None]
+        if bool(torch.isnan(z).any()):
+            raise ValueError("phase_out: contains NaN")
+        check_phase(z, "phase_out")
+        phi = self.basis.derivative(z) / self.duration if derivative else self.basis(z)
+        return dof_list, phi, z
+
+    def observations(self, phase, values, dofs=None, noise=None, velocities=None,
+                     velocity_noise=None, duration=None) -> tuple[list[int], Observations]:
+        """The entries of ``y*`` (eq. 9) for observations of DoFs ``dofs``.
+
+        Args:
+            phase: ``(..., n)``.
+            values: ``(..., n, P)``, NaN = missing.
+            dofs: the P DoFs; default the observed ones.
+            noise: see :func:`torchpromp.core.observations.noise_matrix`.
+            velocities: optional ``(..., n, P)``.
+            velocity_noise: as ``noise``.
+            duration: seconds per unit phase (default the model's).
+
+        Returns:
+            ``(dof_list, Observations)``.
+        """
+        dof_list = self.resolve(dofs, self.observed)
+        dur = float(duration) if duration is not None else float(self.duration)
+        obs = build_observations(self.basis, phase, dof_list, self.dof_names, values, noise,
+                                 self.obs_noise[dof_list], velocities, velocity_noise,
+                                 self.velocity_noise[dof_list], dur)
+        return dof_list, obs
