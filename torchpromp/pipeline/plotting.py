@@ -10,7 +10,12 @@ from pathlib import Path
 import torch
 
 
-def _plt():
+def pyplot():
+    """matplotlib.pyplot with the non-interactive Agg backend (imported on first use).
+
+    Returns:
+        the ``matplotlib.pyplot`` module.
+    """
     import matplotlib
 
     matplotlib.use("Agg", force=False)
@@ -38,7 +43,7 @@ def plot_prior(model, components=None, dofs=None, demos=None, n_points: int = 10
     Returns:
         a matplotlib Figure.
     """
-    plt = _plt()
+    plt = pyplot()
     z = torch.linspace(0, 1, n_points, dtype=model.dtype)
     dist = model.trajectory(z, dofs)
     comps = range(model.n_components) if components is None else components
@@ -70,7 +75,7 @@ def plot_posterior(model, post, dofs=None, truth=None, observed=None, n_points: 
         truth: optional ``(phase (T,), values (T, Q))`` ground truth of the drawn DoFs.
         observed: optional ``(phase (n,), values (n, Q'), dof_names)`` observations to mark.
     """
-    plt = _plt()
+    plt = pyplot()
     z = torch.linspace(0, 1, n_points, dtype=model.dtype)
     dist = post.trajectory(z, dofs)
     prior = model.trajectory(z, dofs)
@@ -106,7 +111,7 @@ def plot_error_bars(x, mean, std, labels=None, xlabel="", ylabel="", title="", p
     black markers."""
     import numpy as np
 
-    plt = _plt()
+    plt = pyplot()
     series_m = [list(mean)] if np.ndim(mean) == 1 else [list(m) for m in mean]
     series_s = [list(std)] if np.ndim(std) == 1 else [list(s) for s in std]
     labels = labels or [None] * len(series_m)
@@ -129,7 +134,7 @@ def plot_error_bars(x, mean, std, labels=None, xlabel="", ylabel="", title="", p
 
 def save_figure(fig, path) -> Path:
     """Save as PNG (parent directories created) and close the figure."""
-    plt = _plt()
+    plt = pyplot()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)

@@ -12,7 +12,7 @@ from __future__ import annotations
 import os
 import sys
 
-__all__ = ["DELAY_SECONDS", "NullBar", "progress_bar", "process_rank"]
+__all__ = ["DELAY_SECONDS", "NullBar", "process_rank", "progress_bar"]
 
 #: Without a terminal, a bar appears only after this many seconds of work.
 DELAY_SECONDS = 5.0
