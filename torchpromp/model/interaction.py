@@ -7,32 +7,24 @@ and JSON metadata only.
 
 from __future__ import annotations
 
-import json
-import os
-import pickle
-import tempfile
 import warnings
-from pathlib import Path
 
 import numpy as np
 import torch
 from torch import nn
 
 from ..core.basis import RBFBasis, check_phase
-from ..data.demonstrations import Demonstrations, _default_mode, resolve_dofs
-from ..core.linalg import cholesky
-from ..core.exceptions import ConvergenceWarning
-from ..core.em import EMResult, fit_from, initialize
-from ..core.regularization import Regularizers, data_shift, data_sums, scale_regularizers
 from ..core.conditioning import trajectory_mean, trajectory_var
+from ..core.em import EMResult, fit_from, initialize
+from ..core.exceptions import ConvergenceWarning
+from ..core.linalg import cholesky
+from ..core.projection import project_trajectories
+from ..core.regularization import Regularizers, data_shift, data_sums, scale_regularizers
+from ..data.demonstrations import Demonstrations
 from .layout import Layout
 from .posterior import Posterior, TrajectoryDistribution, condition_mixture
-from ..core.projection import project_trajectories
-
-_FORMAT = "torchpromp.InteractionProMP"
-_VERSION = 1
-_BUFFERS = ("weights_", "means_", "covariances_", "reg_", "obs_noise_", "velocity_noise_",
-            "duration_", "lower_bounds_", "residual_var_")
+from .serialization import BUFFERS as _BUFFERS
+from .serialization import load_model, save_model
 
 
 class InteractionProMP(nn.Module):
@@ -349,75 +341,23 @@ class InteractionProMP(nn.Module):
         return torch.einsum("tn,sdn->std", phi, w.reshape(int(n), self.n_dofs, self.n_basis))
 
     # ------------------------------------------------------------------ files
-    def _metadata(self) -> dict:
-        return {"format": _FORMAT, "version": _VERSION,
-                "config": {"n_components": self.n_components, "n_basis": self.n_basis,
-                           "reg_covar": self.reg_covar, "obs_noise": self.obs_noise,
-                           "scaling": self.scaling, "n_init": self.n_init,
-                           "max_iter": self.max_iter, "tol": self.tol,
-                           "random_state": self.random_state, "ridge": self.ridge,
-                           "basis_width": self.basis_module.width},
-                "basis": self.basis_module.config(), "dof_names": self.dof_names,
-                "observed": self.observed, "converged_": self.converged_,
-                "n_iter_": self.n_iter_, "lower_bound_": self.lower_bound_,
-                "dtype": str(self.dtype).replace("torch.", "")}
+    def get_params(self, deep: bool = True) -> dict:
+        """Constructor arguments (scikit-learn's ``get_params``), JSON-serializable except
+        the ``*_init`` arrays (omitted)."""
+        return {"n_components": self.n_components, "n_basis": self.n_basis,
+                "reg_covar": self.reg_covar, "obs_noise": self.obs_noise,
+                "scaling": self.scaling, "n_init": self.n_init, "max_iter": self.max_iter,
+                "tol": self.tol, "random_state": self.random_state, "ridge": self.ridge,
+                "basis_width": self.basis_module.width}
 
     def save(self, path) -> None:
-        """Write tensors and JSON metadata (no pickled objects); atomic (temp file + rename)."""
-        path = Path(path)
-        payload = {"format": _FORMAT, "metadata": json.dumps(self._metadata()),
-                   "state": {b: getattr(self, b).detach().cpu() for b in _BUFFERS}}
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".tmp")
-        os.close(fd)
-        os.chmod(tmp, _default_mode())
-        try:
-            torch.save(payload, tmp)
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        """Write tensors, a SHA-256 checksum and JSON metadata (no pickled objects),
+        atomically; see :mod:`torchpromp.model.serialization`."""
+        save_model(self, path)
 
     @classmethod
     def load(cls, path, map_location="cpu") -> InteractionProMP:
-        """Read a file written by :meth:`save` with ``torch.load(weights_only=True)``.
-
-        A file that is not ours, truncated, or a pickle carrying code raises ``ValueError``
-        and executes nothing.
-        """
-        path = Path(path)
-        if not path.exists():
-            raise FileNotFoundError(f"InteractionProMP.load: no such file {str(path)!r}")
-        try:
-            payload = torch.load(path, map_location=map_location, weights_only=True)
-        except pickle.UnpicklingError as err:
-            raise ValueError(f"InteractionProMP.load: {str(path)!r} is not a torchpromp model "
-                             "file; refused to unpickle it "
-                             f"({(str(err) or repr(err)).splitlines()[0]})") from None
-        except (RuntimeError, EOFError, OSError, ValueError) as err:
-            raise ValueError(f"InteractionProMP.load: {str(path)!r} is truncated or not a "
-                             "torchpromp model file "
-                             f"({(str(err) or repr(err)).splitlines()[0]})") from None
-        if not isinstance(payload, dict) or payload.get("format") != _FORMAT:
-            raise ValueError(f"InteractionProMP.load: {str(path)!r} is not a torchpromp model "
-                             "file (no torchpromp format marker)")
-        try:
-            meta = json.loads(payload["metadata"])
-            state = payload["state"]
-            cfg = meta["config"]
-            dtype = getattr(torch, meta.get("dtype", "float64"))
-            model = cls(**cfg, dtype=dtype)
-            model.basis_module = RBFBasis(**meta["basis"]).to(dtype)
-            model.dof_names, model.observed = meta["dof_names"], meta["observed"]
-            for b in _BUFFERS:
-                t = state[b]
-                if not isinstance(t, torch.Tensor):
-                    raise TypeError(f"entry {b!r} is not a tensor")
-                setattr(model, b, t.to(dtype))
-        except (KeyError, TypeError, json.JSONDecodeError) as err:
-            raise ValueError(f"InteractionProMP.load: {str(path)!r} is damaged ({err})") from None
-        model.converged_ = bool(meta["converged_"])
-        model.n_iter_ = int(meta["n_iter_"])
-        model.lower_bound_ = float(meta["lower_bound_"])
-        return model.to(map_location)
+        """Read a file written by :meth:`save` (``torch.load(weights_only=True)``), verify
+        its checksum and the consistency of every field; a damaged or foreign file raises
+        ``ValueError`` naming the file and the field, and executes nothing."""
+        return load_model(cls, path, map_location)

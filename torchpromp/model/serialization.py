@@ -1,0 +1,198 @@
+"""Model files: tensors + JSON metadata + a SHA-256 checksum, verified on load.
+
+A file is a ``torch.save`` of a dict of plain tensors and strings, read back with
+``torch.load(weights_only=True)`` (no pickled objects, nothing executes). On load every
+field is checked: the checksum of the tensors and metadata, the metadata's types and
+shapes against the tensors, mixture weights positive and summing to 1, finite means,
+symmetric positive definite covariances (one Cholesky) and a known dtype. Any failure is a
+:class:`ModelFileError` (a ``ValueError``) naming the file and the field.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import pickle
+from pathlib import Path
+
+import torch
+
+from ..core.basis import RBFBasis
+from ..data.atomic import atomic_write
+
+FORMAT = "torchpromp.InteractionProMP"
+VERSION = 2
+BUFFERS = ("weights_", "means_", "covariances_", "reg_", "obs_noise_", "velocity_noise_",
+           "duration_", "lower_bounds_", "residual_var_")
+DTYPES = {"float64": torch.float64, "float32": torch.float32}
+
+
+class ModelFileError(ValueError):
+    """A model file that is foreign, truncated, tampered with or inconsistent."""
+
+
+def checksum(metadata: str, state: dict) -> str:
+    """SHA-256 over the metadata string and every tensor's dtype, shape and bytes.
+
+    Args:
+        metadata: the JSON metadata.
+        state: buffer name -> CPU tensor.
+
+    Returns:
+        the hex digest.
+    """
+    h = hashlib.sha256(metadata.encode())
+    for name in sorted(state):
+        t = state[name].detach().cpu().contiguous()
+        h.update(f"{name}:{t.dtype}:{tuple(t.shape)}".encode())
+        h.update(t.numpy().tobytes())
+    return h.hexdigest()
+
+
+def save_model(model, path) -> None:
+    """Write ``model`` to ``path`` atomically (temp file + rename, umask respected).
+
+    Args:
+        model: a (fitted or unfitted) :class:`~torchpromp.InteractionProMP`.
+        path: destination file.
+    """
+    meta = json.dumps({"format": FORMAT, "version": VERSION, "config": model.get_params(),
+                       "basis": model.basis_module.config(), "dof_names": model.dof_names,
+                       "observed": model.observed, "converged_": model.converged_,
+                       "n_iter_": model.n_iter_, "lower_bound_": model.lower_bound_,
+                       "dtype": str(model.dtype).replace("torch.", "")})
+    state = {b: getattr(model, b).detach().cpu().clone() for b in BUFFERS}
+    payload = {"format": FORMAT, "metadata": meta, "state": state,
+               "sha256": checksum(meta, state)}
+    atomic_write(path, lambda tmp: torch.save(payload, tmp))
+
+
+def _read(path: Path):
+    if not path.exists():
+        raise FileNotFoundError(f"InteractionProMP.load: no such file {str(path)!r}")
+    try:
+        payload = torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as err:
+        raise ModelFileError(f"InteractionProMP.load: {str(path)!r} is not a torchpromp model "
+                             "file; refused to unpickle it "
+                             f"({(str(err) or repr(err)).splitlines()[0]})") from None
+    except (RuntimeError, EOFError, OSError, ValueError, KeyError, AttributeError) as err:
+        raise ModelFileError(f"InteractionProMP.load: {str(path)!r} is truncated or not a "
+                             "torchpromp model file "
+                             f"({(str(err) or repr(err)).splitlines()[0]})") from None
+    if not isinstance(payload, dict) or payload.get("format") != FORMAT:
+        raise ModelFileError(f"InteractionProMP.load: {str(path)!r} is not a torchpromp model "
+                             "file (no torchpromp format marker)")
+    return payload
+
+
+def _check_state(fail, meta: dict, state: dict) -> None:
+    """Shapes against the metadata, and the values' invariants."""
+    K = meta["config"]["n_components"]
+    N = meta["basis"]["n_basis"]
+    D = len(meta["dof_names"])
+    fitted = state["means_"].numel() > 0
+    if not fitted:
+        return
+    d = D * N
+    shapes = {"weights_": (K,), "means_": (K, d), "covariances_": (K, d, d), "reg_": (d,),
+              "obs_noise_": (D,), "velocity_noise_": (D,), "duration_": ()}
+    for name, shape in shapes.items():
+        if tuple(state[name].shape) != shape:
+            fail(name, f"shape {tuple(state[name].shape)} does not match the metadata "
+                       f"(K={K}, D={D}, N={N}: expected {shape})")
+    if state["residual_var_"].numel() not in (0, D):
+        fail("residual_var_", f"has {state['residual_var_'].numel()} entries for {D} DoFs")
+    w = state["weights_"].double()
+    if not bool(torch.isfinite(w).all()) or bool((w <= 0).any()) or \
+            abs(float(w.sum()) - 1.0) > 1e-6:
+        fail("weights_", f"mixture weights must be positive and sum to 1, got {w.tolist()}")
+    for name in ("means_", "reg_", "obs_noise_", "velocity_noise_", "duration_",
+                 "residual_var_"):
+        if not bool(torch.isfinite(state[name]).all()):
+            fail(name, "contains NaN or inf")
+    for name in ("reg_", "obs_noise_", "velocity_noise_", "residual_var_"):
+        if bool((state[name] < 0).any()):
+            fail(name, "contains negative variances")
+    if not float(state["duration_"]) > 0:
+        fail("duration_", f"must be > 0, got {float(state['duration_'])}")
+    cov = state["covariances_"].double()
+    if not bool(torch.isfinite(cov).all()):
+        fail("covariances_", "contains NaN or inf")
+    asym = (cov - cov.transpose(-1, -2)).abs().amax()
+    if float(asym) > 1e-8 * float(cov.abs().amax().clamp_min(1e-300)):
+        fail("covariances_", f"not symmetric (largest asymmetry {float(asym):.3g})")
+    _, info = torch.linalg.cholesky_ex(cov)
+    if bool((info > 0).any()):
+        fail("covariances_", f"component {int((info > 0).nonzero()[0])} is not positive "
+                             "definite")
+    obs = meta["observed"]
+    if not all(isinstance(i, int) and not isinstance(i, bool) and 0 <= i < D for i in obs) \
+            or len(set(obs)) != len(obs):
+        fail("observed", f"must be distinct DoF indices in [0, {D}), got {obs}")
+
+
+def load_model(cls, path, map_location="cpu"):
+    """Read and verify a model file written by :func:`save_model`.
+
+    Args:
+        cls: the model class to build (:class:`~torchpromp.InteractionProMP`).
+        path: the file.
+        map_location: device of the loaded model.
+
+    Returns:
+        the model.
+    """
+    path = Path(path)
+    payload = _read(path)
+
+    def fail(field, why):
+        raise ModelFileError(f"InteractionProMP.load: {str(path)!r}, field {field!r}: {why}")
+
+    meta_str, state = payload.get("metadata"), payload.get("state")
+    if not isinstance(meta_str, str):
+        fail("metadata", "missing or not a string")
+    if not isinstance(state, dict):
+        fail("state", "missing or not a dict of tensors")
+    stored = payload.get("sha256")
+    if stored is not None and stored != checksum(meta_str, state):
+        fail("sha256", "checksum mismatch: the file was modified or damaged after saving")
+    try:
+        meta = json.loads(meta_str)
+    except json.JSONDecodeError as err:
+        fail("metadata", f"not valid JSON ({err})")
+    for key in ("config", "basis", "dof_names", "observed", "converged_", "n_iter_",
+                "lower_bound_", "dtype"):
+        if key not in meta:
+            fail(key, "missing from the metadata")
+    if meta["dtype"] not in DTYPES:
+        fail("dtype", f"unknown dtype {meta['dtype']!r}; expected one of {sorted(DTYPES)}")
+    dtype = DTYPES[meta["dtype"]]
+    if not isinstance(meta["dof_names"], list) or \
+            not all(isinstance(n, str) for n in meta["dof_names"]):
+        fail("dof_names", "must be a list of strings")
+    for b in BUFFERS:
+        t = state.get(b)
+        if t is None and b == "residual_var_":          # files of version 1
+            state[b] = torch.empty(0)
+            continue
+        if not isinstance(t, torch.Tensor):
+            fail(b, "missing or not a tensor")
+    try:
+        model = cls(**meta["config"], dtype=dtype)
+        model.basis_module = RBFBasis(**meta["basis"]).to(dtype)
+    except (TypeError, ValueError) as err:
+        fail("config", str(err))
+    if model.n_basis != meta["config"]["n_basis"]:
+        fail("basis", "n_basis differs from the config")
+    _check_state(fail, meta, state)
+    model.dof_names, model.observed = list(meta["dof_names"]), list(meta["observed"])
+    for b in BUFFERS:
+        setattr(model, b, state[b].to(dtype))
+    try:
+        model.converged_ = bool(meta["converged_"])
+        model.n_iter_ = int(meta["n_iter_"])
+        model.lower_bound_ = float(meta["lower_bound_"])
+    except (TypeError, ValueError) as err:
+        fail("converged_/n_iter_/lower_bound_", str(err))
+    return model.to(map_location)
