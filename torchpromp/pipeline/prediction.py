@@ -168,11 +168,12 @@ def predict_inferred(model: InteractionProMP, demos, fraction: float = 1.0,
 def _output_means(post, phases_out: list, dofs: list, mode: str) -> list:
     """Posterior trajectory means (eq. 19) of a batch of b queries, each at its own phases.
 
-    ``phases_out``: b ``(T_j,)``. Returns b ``(T_j, Q)``. (Until the Posterior accepts
-    per-query output phases ``(b, T)``, every query is evaluated at the concatenated phases
-    and its own segment kept.)
+    ``phases_out``: b ``(T_j,)``; ragged rows are padded with the valid phase 1.0 and the
+    result sliced. Returns b ``(T_j, Q)``.
     """
     lens = [int(z.numel()) for z in phases_out]
-    mean = post.trajectory(torch.cat(phases_out), dofs=dofs, mode=mode).mean   # (b, sum T, Q)
-    segs = [m.split(lens) for m in mean]
-    return [segs[j][j] for j in range(len(lens))]
+    Zout = torch.ones(len(lens), max(lens), dtype=torch.float64)
+    for j, z in enumerate(phases_out):
+        Zout[j, :lens[j]] = z
+    mean = post.trajectory(Zout, dofs=dofs, mode=mode).mean          # (b, T_max, Q)
+    return [mean[j, :n] for j, n in enumerate(lens)]
