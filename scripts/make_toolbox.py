@@ -2,16 +2,16 @@
 
 Writes ``tp.sim.toolbox(seed=0)`` -- 48 human-robot demos (15 plate handovers, label 0;
 20 screw handovers, label 1; 13 holding the screwdriver, label 2), DoFs human_x/y/z (m,
-observed) + robot_q1..7 (rad) -- to ``data/toolbox.npz`` and ``torchpromp/data/toolbox.npz``
-with :meth:`Demonstrations.save`; load it with ``tp.Demonstrations.load(path)``.
+observed) + robot_q1..7 (rad) -- to the packaged copy ``torchpromp/data/toolbox.npz``
+with :meth:`Demonstrations.save` (there is no other copy); load it by name with
+``tp.Demonstrations.load("toolbox")``.
 
-Usage: ``python scripts/make_toolbox.py [--seed 0] [--out data/toolbox.npz ...]``
+Usage: ``python scripts/make_toolbox.py [--seed 0] [--out PATH ...]``
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
@@ -22,7 +22,7 @@ sys.path.insert(0, str(ROOT))
 from torchpromp.data.demonstrations import Demonstrations
 from torchpromp.sim import toolbox
 
-DEFAULT_OUT = [ROOT / "data" / "toolbox.npz", ROOT / "torchpromp" / "data" / "toolbox.npz"]
+DEFAULT_OUT = [ROOT / "torchpromp" / "data" / "toolbox.npz"]
 
 
 def main(argv=None) -> int:
@@ -34,8 +34,7 @@ def main(argv=None) -> int:
     demos = toolbox(seed=args.seed)
     dt = time.perf_counter() - t0
     for path in args.out:
-        demos.save(path)
-        os.chmod(path, 0o644)  # the temporary file behind save() is private (0600)
+        demos.save(path)  # permissions: 0o666 minus the umask, like open()
         back = Demonstrations.load(path)
         assert len(back) == len(demos) and back.dof_names == demos.dof_names
         assert all((a == b).all() for a, b in zip(back.trajectories, demos.trajectories))

@@ -1,3 +1,4 @@
 # The bundled toolbox data set (Sect. 4.3): 48 unlabeled human-robot demos, 3 tasks.
-_target_: torchpromp.pipeline.training.load_demonstrations
-path: ${paths.data_dir}/toolbox.npz
+# Loaded by name from the package (torchpromp/data/toolbox.npz), from any directory.
+_target_: torchpromp.data.Demonstrations.load
+path: toolbox

@@ -71,7 +71,7 @@ def test_data_configs_instantiate_demonstrations():
         cfg = compose("train", [f"data={opt}"])
         data = OmegaConf.to_container(cfg.data, resolve=False)
         if "path" in data:
-            data["path"] = str(ROOT / "data" / "toolbox.npz")
+            data["path"] = str(ROOT / "torchpromp" / "data" / "toolbox.npz")
         if "seed" in data:
             data["seed"] = int(cfg.seed)
         demos = instantiate(data)
@@ -137,7 +137,7 @@ def test_ddp_two_processes_equals_single_process(tmp_path):
     assert a.n_iter_ == b.n_iter_
     assert abs(a.lower_bound_ - b.lower_bound_) < 1e-10 * abs(a.lower_bound_)
     # and the Fabric loop equals the plain library fit
-    demos = tp.Demonstrations.load(ROOT / "data" / "toolbox.npz")
+    demos = tp.Demonstrations.load("toolbox")
     from torchpromp.pipeline.training import split_demos
 
     train, _ = split_demos(demos, 0.2, 0)

@@ -123,7 +123,7 @@ def test_save_load_round_trip(tmp_path, data):
 
 
 def test_shipped_toolbox_file_is_current(data):
-    for path in (ROOT / "data" / "toolbox.npz", ROOT / "torchpromp" / "data" / "toolbox.npz"):
+    for path in (ROOT / "torchpromp" / "data" / "toolbox.npz",):
         shipped = Demonstrations.load(path)
         assert same(shipped, data["toolbox"]), f"{path} is stale: run scripts/make_toolbox.py"
         assert shipped.dof_names == HUMAN + ROBOT and shipped.observed == [0, 1, 2]

@@ -1,7 +1,19 @@
-"""Demonstrations, every file format, the one atomic writer and the bundled data sets."""
+"""Demonstrations, every file format, the one atomic writer and the bundled data sets.
 
-from .demonstrations import Demonstrations, resolve_dofs
-from .formats import demonstrations_from_csv_dir, load_lasa, save_csv_dir
+Modules: :mod:`.demonstrations` (the container and its loaders), :mod:`.npz` / :mod:`.csv`
+/ :mod:`.lasa` (file formats as plain arrays), :mod:`.atomic` (:func:`atomic_write`),
+:mod:`.bundled` (data sets shipped with the package, by name), :mod:`.validation`.
+"""
 
-__all__ = ["Demonstrations", "demonstrations_from_csv_dir", "load_lasa", "resolve_dofs",
-           "save_csv_dir"]
+from .atomic import atomic_write
+from .bundled import available_datasets, load_dataset
+from .demonstrations import (
+    Demonstrations,
+    demonstrations_from_csv_dir,
+    load_lasa,
+    resolve_dofs,
+    save_csv_dir,
+)
+
+__all__ = ["Demonstrations", "atomic_write", "available_datasets", "demonstrations_from_csv_dir",
+           "load_dataset", "load_lasa", "resolve_dofs", "save_csv_dir"]

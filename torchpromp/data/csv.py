@@ -1,0 +1,195 @@
+"""A directory of CSV files, one per demo, as plain arrays (no :class:`Demonstrations`).
+
+Layout: one file per demo, a header row of column names, one row per time step; one column
+holds the time in seconds, every other column is a DoF. Errors name the file, the line
+(1-based, the header is line 1) and the column. :mod:`torchpromp.data.demonstrations`
+builds :class:`~torchpromp.data.Demonstrations` from these arrays.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import itertools
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from .atomic import atomic_write
+
+__all__ = ["read_csv_dir", "write_csv_dir"]
+
+
+def _read_csv(file: Path, time_column: str, dof_columns: list[str] | None):
+    """Parse one demo file.
+
+    Returns:
+        ``(times (T,), values (T, D), dof_columns)``; dof_columns in the first file's order.
+    """
+    name = file.name
+    try:
+        with open(file, newline="", encoding="utf-8-sig") as f:
+            rows = list(csv.reader(f))
+    except UnicodeDecodeError as err:
+        raise ValueError(f"{name}: not UTF-8 text ({err.reason} at byte {err.start}); save "
+                         "the file as UTF-8 CSV") from None
+    except csv.Error as err:
+        raise ValueError(f"{name}: malformed CSV ({err})") from None
+    if not rows or not any(c.strip() for c in rows[0]):
+        raise ValueError(f"{name}: empty file or missing header row of column names")
+    header = [c.strip() for c in rows[0]]
+    for c, col in enumerate(header):
+        if col == "":
+            raise ValueError(f"{name}, line 1: column {c + 1} has an empty name")
+    dups = sorted({c for c in header if header.count(c) > 1})
+    if dups:
+        raise ValueError(f"{name}, line 1: duplicated column(s) {dups}")
+    if time_column not in header:
+        raise ValueError(f"{name}: missing time column {time_column!r}; columns: {header}")
+    here = [c for c in header if c != time_column]
+    if not here:
+        raise ValueError(f"{name}: no DoF columns besides the time column {time_column!r}")
+    if dof_columns is None:
+        dof_columns = here
+    else:
+        missing = [c for c in dof_columns if c not in here]
+        if missing:
+            raise ValueError(f"{name}: missing column {missing[0]!r} (expected DoF columns "
+                             f"{dof_columns}, as in the first file)")
+        extra = [c for c in here if c not in dof_columns]
+        if extra:
+            raise ValueError(f"{name}: unexpected column {extra[0]!r} (expected DoF columns "
+                             f"{dof_columns}, as in the first file)")
+    order = [header.index(time_column)] + [header.index(c) for c in dof_columns]
+    data = []
+    for ln, row in enumerate(rows[1:], start=2):
+        if not row or all(not c.strip() for c in row):
+            continue  # blank line
+        if len(row) != len(header):
+            raise ValueError(f"{name}, line {ln}: {len(row)} fields but the header has "
+                             f"{len(header)} columns")
+        vals = []
+        for k in order:
+            cell = row[k].strip()
+            col = header[k]
+            if cell == "":
+                raise ValueError(f"{name}, line {ln}, column {col!r}: empty cell")
+            try:
+                v = float(cell)
+            except ValueError:
+                raise ValueError(f"{name}, line {ln}, column {col!r}: non-numeric value "
+                                 f"{cell!r}") from None
+            if not math.isfinite(v):
+                raise ValueError(f"{name}, line {ln}, column {col!r}: non-finite value "
+                                 f"{cell!r} (NaN/inf cells are not allowed)")
+            vals.append(v)
+        data.append((ln, vals))
+    if len(data) < 2:
+        raise ValueError(f"{name}: {len(data)} data row(s); at least 2 needed")
+    for (ln0, a), (ln1, b) in itertools.pairwise(data):
+        if b[0] <= a[0]:
+            raise ValueError(f"{name}, line {ln1}, column {time_column!r}: time {b[0]!r} is not "
+                             f"greater than {a[0]!r} at line {ln0} (times must be strictly "
+                             "increasing)")
+    arr = np.array([v for _, v in data], dtype=np.float64)
+    return arr[:, 0], arr[:, 1:], dof_columns
+
+
+def read_csv_dir(path, time_column: str = "time", pattern: str = "*.csv"):
+    """Read one demo per CSV file of a directory (files in sorted name order).
+
+    Args:
+        path: the directory.
+        time_column: name of the time column (seconds, strictly increasing).
+        pattern: glob pattern of the files.
+
+    Returns:
+        ``(times, values, dof_columns, file_names)``: M arrays ``(T_i,)``, M arrays
+        ``(T_i, D)`` (float64, columns in the first file's DoF order), the D DoF column
+        names and the M file names.
+
+    Raises:
+        FileNotFoundError: no such directory, or no file matches ``pattern``.
+        ValueError: naming the file, line and column of a bad cell (empty, NaN,
+            non-numeric), a missing/unexpected column, a non-increasing time, or a file
+            that is not UTF-8 text.
+    """
+    root = Path(path)
+    if not root.is_dir():
+        raise FileNotFoundError(f"demonstrations_from_csv_dir: no such directory {str(root)!r}")
+    files = sorted(p for p in root.glob(pattern) if p.is_file())
+    if not files:
+        raise FileNotFoundError(f"demonstrations_from_csv_dir: no file matches {pattern!r} in "
+                                f"{str(root)!r}")
+    times, values, cols = [], [], None
+    for f in files:
+        t, y, cols = _read_csv(f, time_column, cols)
+        values.append(y)
+        times.append(t)
+    return times, values, cols, [f.name for f in files]
+
+
+def _csv_text(time_column: str, dof_names: Sequence[str], t: np.ndarray, y: np.ndarray) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow([time_column, *dof_names])
+    for tk, row in zip(t.tolist(), y.tolist()):
+        w.writerow([repr(tk), *(repr(v) for v in row)])
+    return buf.getvalue()
+
+
+def write_csv_dir(path, times, values, dof_names: Sequence[str], time_column: str = "time",
+                  prefix: str = "demo_") -> list[Path]:
+    """Write one CSV file per demo, ``{prefix}{i:0Nd}.csv``, each atomically.
+
+    Floats are written with ``repr`` so that :func:`read_csv_dir` reads them back exactly.
+    The directory must not already hold other CSV files (they would be read back as extra
+    demos): files of the same names as the ones written are replaced, any other ``*.csv``
+    makes the call fail before anything is written.
+
+    Args:
+        path: the directory (created if needed).
+        times: M arrays ``(T_i,)`` of times in seconds.
+        values: M arrays ``(T_i, D)``.
+        dof_names: the D column names of the DoFs.
+        time_column: name of the time column.
+        prefix: file name prefix.
+
+    Returns:
+        the M written paths, in demo order (= sorted name order).
+
+    Raises:
+        ValueError: a DoF is named like the time column, or ``path`` holds other CSV files.
+        OSError: a file could not be written (``"disk full"`` on ENOSPC).
+    """
+    if time_column in dof_names:
+        raise ValueError(f"save_csv_dir: a DoF is named like the time column {time_column!r}")
+    if len(times) != len(values):
+        raise ValueError(f"save_csv_dir: {len(times)} time arrays for {len(values)} demos")
+    root = Path(path)
+    width = max(3, len(str(len(values) - 1)))
+    names = [f"{prefix}{i:0{width}d}.csv" for i in range(len(values))]
+    if root.is_dir():
+        others = sorted(p.name for p in root.iterdir()
+                        if p.suffix.lower() == ".csv" and p.name not in names)
+        if others:
+            shown = ", ".join(repr(n) for n in others[:5]) + (" ..." if len(others) > 5 else "")
+            raise ValueError(
+                f"save_csv_dir: {str(root)!r} already holds {len(others)} other CSV file(s) "
+                f"({shown}); they would be loaded as extra demos. Save into an empty (or new) "
+                "directory, or remove them first")
+    root.mkdir(parents=True, exist_ok=True)
+    out = []
+    for name, t, y in zip(names, times, values):
+        text = _csv_text(time_column, dof_names, np.asarray(t), np.asarray(y))
+        file = root / name
+
+        def write(tmp: str, text: str = text) -> None:
+            with open(tmp, "w", encoding="utf-8", newline="") as f:
+                f.write(text)
+
+        atomic_write(file, write)
+        out.append(file)
+    return out

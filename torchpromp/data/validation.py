@@ -1,0 +1,144 @@
+"""Argument checks shared by :class:`~torchpromp.data.Demonstrations` and its loaders.
+
+Every function names the offending argument in its error message.
+"""
+
+from __future__ import annotations
+
+import numbers
+from collections.abc import Sequence
+
+import numpy as np
+import torch
+
+__all__ = ["as_float_tensor", "as_labels", "resolve_dofs"]
+
+
+def as_float_tensor(x, what: str) -> torch.Tensor:
+    """A float64 CPU copy of an array-like (the caller's data is never shared or modified).
+
+    Numpy views with negative strides (``a[::-1]``), non-contiguous views, integer arrays
+    and nested lists are accepted (copied).
+
+    Args:
+        x: tensor, ndarray or nested sequence of numbers, any shape.
+        what: the argument's name, used in the error message.
+
+    Returns:
+        float64 CPU tensor of the same shape, contiguous, not sharing memory with ``x``.
+
+    Raises:
+        TypeError: ``x`` cannot be converted to a float array.
+    """
+    if isinstance(x, torch.Tensor):
+        return x.detach().to(dtype=torch.float64, device="cpu").clone()
+    try:
+        arr = np.array(x, dtype=np.float64, copy=True, order="C")  # also fixes negative strides
+    except (TypeError, ValueError) as err:
+        raise TypeError(f"{what}: cannot convert to a float array ({err})") from None
+    return torch.from_numpy(arr)
+
+
+def as_labels(labels, n: int, what: str = "labels") -> torch.Tensor:
+    """Integer task labels as a long tensor.
+
+    Args:
+        labels: ``(n,)`` integers (ints, integer arrays/tensors, or floats with integral
+            values such as ``1.0``); views with negative strides are accepted.
+        n: the expected number of labels (one per demo).
+        what: the argument's name, used in error messages.
+
+    Returns:
+        ``(n,)`` long tensor.
+
+    Raises:
+        TypeError: labels are not numbers (e.g. strings) or are booleans.
+        ValueError: wrong count, non-finite values, or floats with a fractional part
+            (they are never truncated).
+    """
+    if isinstance(labels, torch.Tensor):
+        arr = labels.detach().cpu().numpy()
+    else:
+        arr = np.array(labels, copy=True)
+    arr = arr.reshape(-1)
+    if arr.dtype == np.bool_:
+        raise TypeError(f"{what}: expected integer labels, got booleans")
+    if arr.dtype.kind in "iu":
+        out = torch.from_numpy(arr.astype(np.int64, copy=True))
+    elif arr.dtype.kind == "f":
+        if not np.isfinite(arr).all():
+            i = int(np.flatnonzero(~np.isfinite(arr))[0])
+            raise ValueError(f"{what}: non-finite label {arr[i]!r} at position {i}")
+        frac = arr != np.round(arr)
+        if frac.any():
+            i = int(np.flatnonzero(frac)[0])
+            raise ValueError(f"{what}: label {arr[i]!r} at position {i} is not an integer "
+                             "(labels are task indices; they are not rounded or truncated)")
+        out = torch.from_numpy(arr.astype(np.int64))
+    else:
+        raise TypeError(f"{what}: expected integer labels, got dtype {arr.dtype}")
+    if out.shape[0] != n:
+        raise ValueError(f"Demonstrations: {out.shape[0]} labels for {n} demos")
+    return out
+
+
+def _as_index(d, what: str) -> int:
+    if isinstance(d, (bool, np.bool_)) or (isinstance(d, torch.Tensor) and d.dtype == torch.bool):
+        raise TypeError(f"{what}: expected DoF names or integer indices, got the boolean {d!r}")
+    if isinstance(d, torch.Tensor) and d.ndim == 0:
+        d = d.item()
+    if isinstance(d, numbers.Integral):
+        return int(d)
+    if isinstance(d, numbers.Real):
+        if float(d).is_integer():
+            return int(d)
+        raise ValueError(f"{what}: DoF index {d!r} is not an integer")
+    raise TypeError(f"{what}: expected DoF names or integer indices, got {type(d).__name__} "
+                    f"{d!r}")
+
+
+def resolve_dofs(dofs, dof_names: Sequence[str], what: str = "dofs") -> list[int]:
+    """Turn DoF names or indices into a list of indices.
+
+    Args:
+        dofs: an int, a str, or a sequence (list, tuple, array, tensor) of ints / names;
+            negative indices count from the end. Integral floats (``1.0``) are accepted.
+        dof_names: the D names of the model's or data set's DoFs.
+        what: the argument's name, used in error messages (e.g. ``"observed"``).
+
+    Returns:
+        list of indices in ``range(D)``.
+
+    Raises:
+        TypeError: a boolean (``observed=True``), ``None`` or another non-index entry.
+        ValueError: an unknown name, an index out of range, a fractional index
+            (``[1.7]``) or a repeated DoF.
+    """
+    if isinstance(dofs, (bool, np.bool_)):
+        raise TypeError(f"{what}: expected DoF names or integer indices, got the boolean "
+                        f"{dofs!r}")
+    if isinstance(dofs, (str, numbers.Number)):
+        dofs = [dofs]
+    elif isinstance(dofs, (torch.Tensor, np.ndarray)):
+        dofs = dofs.reshape(-1).tolist()
+    elif dofs is None or not isinstance(dofs, (Sequence, set, frozenset)) and \
+            not hasattr(dofs, "__iter__"):
+        raise TypeError(f"{what}: expected DoF names or integer indices, got "
+                        f"{type(dofs).__name__}")
+    dofs = list(dofs)
+    out = []
+    names = list(dof_names)
+    D = len(names)
+    for d in dofs:
+        if isinstance(d, str):
+            if d not in names:
+                raise ValueError(f"{what}: unknown DoF name {d!r}; known DoFs: {names}")
+            out.append(names.index(d))
+        else:
+            i = _as_index(d, what)
+            if not -D <= i < D:
+                raise ValueError(f"{what}: DoF index {i} out of range for {D} DoFs")
+            out.append(i % D)
+    if len(set(out)) != len(out):
+        raise ValueError(f"{what}: repeated DoF in {dofs}")
+    return out
