@@ -277,3 +277,73 @@ def test_evaluate_model_without_labels_or_robot(tmp_path):
     assert (tmp_path / "results.md").read_text().count("no labels") == 1
     with pytest.raises(ValueError):
         evaluate_model(model, demos, evaluations=("nope",), out_dir=tmp_path)
+
+
+# --------------------------------------------------------------------------- progress
+class _Recorder:
+    """Wraps progress_bar: a real tqdm bar shown at once, into a buffer, kept for checks."""
+
+    def __init__(self):
+        self.bars = []
+
+    def __call__(self, total, desc, enabled=True, rank=None, unit="it", delay=None):
+        import io
+
+        from torchpromp.pipeline.progress import progress_bar
+
+        bar = progress_bar(total, desc, enabled=enabled, rank=rank, unit=unit, delay=0.0)
+        if hasattr(bar, "fp"):
+            bar.fp = io.StringIO()
+        self.bars.append(bar)
+        return bar
+
+
+def test_progress_bar_off_rank_and_delay(monkeypatch):
+    pytest.importorskip("tqdm")
+    from torchpromp.pipeline.progress import DELAY_SECONDS, NullBar, progress_bar
+
+    assert isinstance(progress_bar(10, "x", enabled=False), NullBar)
+    assert isinstance(progress_bar(10, "x", rank=1), NullBar)
+    monkeypatch.setenv("RANK", "2")
+    assert isinstance(progress_bar(10, "x"), NullBar)
+    monkeypatch.delenv("RANK")
+    bar = progress_bar(10, "x")              # pytest's stderr is not a terminal: delayed
+    assert not isinstance(bar, NullBar) and bar.delay == DELAY_SECONDS
+    bar.close()
+
+
+def test_em_progress_bar_ends_at_iterations_run(monkeypatch):
+    from torchpromp.pipeline import training
+
+    rec = _Recorder()
+    monkeypatch.setattr(training, "progress_bar", rec)
+    demos = two_task_demos()
+    model = training.fit(tp.InteractionProMP(n_components=2, **{**KW, "max_iter": 100}), demos)
+    (bar,) = rec.bars
+    assert model.n_iter_ < 100
+    assert bar.n == bar.total == model.n_iter_
+    training.fit(tp.InteractionProMP(n_components=2, **KW), demos, progress=False)
+    assert len(rec.bars) == 2 and rec.bars[1].n == rec.bars[1].total
+
+
+def test_loocv_progress_counts_folds_times_k(monkeypatch):
+    from torchpromp.pipeline import crossval
+
+    rec = _Recorder()
+    monkeypatch.setattr(crossval, "progress_bar", rec)
+    demos = two_task_demos(n_per_task=(3, 3))
+    loocv(demos, [1, 2], KW)
+    (bar,) = rec.bars
+    assert bar.total == bar.n == 2 * len(demos)
+
+
+def test_fit_subsets_silences_only_convergence_warnings():
+    import warnings
+
+    demos = two_task_demos(n_per_task=(3, 3))
+    masks = torch.ones(1, len(demos), dtype=torch.float64)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        fits = fit_subsets(demos, masks, 2, {**KW, "max_iter": 1})   # stops unconverged
+    assert fits.models[0] is not None and not fits.models[0].converged_
+    assert not [w for w in caught if issubclass(w.category, tp.ConvergenceWarning)]

@@ -1,6 +1,6 @@
 """EM training under Lightning Fabric: devices, DDP sharding, TensorBoard logging, checkpoints.
 
-EM is not gradient descent, so the loop stays ours (:func:`torchpromp.mixture.run_em`);
+EM is not gradient descent, so the loop stays ours (:func:`torchpromp.core.em.fit_from`);
 Fabric supplies the device, the processes and their ``all_reduce``, the loggers and the
 seeding. With ``W`` processes each takes a contiguous shard of the demos, projects it to
 weights, and the EM sufficient statistics (counts, first moments, then the *centred*
@@ -13,40 +13,30 @@ vectors (M x D*N numbers, small), so all processes start from the same parameter
 
 from __future__ import annotations
 
-import sys
-import time
+import logging
 from pathlib import Path
 
 import torch
 
+from torchpromp.core.em import fit_from, initialize
 from torchpromp.data.demonstrations import Demonstrations
 from torchpromp.model.interaction import InteractionProMP
-from torchpromp.core.em import fit_from, initialize
+from torchpromp.pipeline.progress import progress_bar
 
-
-class ProgressBar:
-    """A minimal text progress bar on stderr (only on long runs, only on rank 0)."""
-
-    def __init__(self, total: int, enabled: bool = True, min_seconds: float = 1.0):
-        self.total, self.enabled, self.min_seconds = total, enabled, min_seconds
-        self.start = time.perf_counter()
-        self.shown = False
-
-    def update(self, i: int, text: str = "") -> None:
-        if not self.enabled or time.perf_counter() - self.start < self.min_seconds:
-            return
-        self.shown = True
-        n = int(30 * i / max(self.total, 1))
-        sys.stderr.write(f"\rEM [{'#' * n}{'.' * (30 - n)}] {i}/{self.total} {text}")
-        sys.stderr.flush()
-
-    def close(self) -> None:
-        if self.shown:
-            sys.stderr.write("\n")
+logger = logging.getLogger(__name__)
 
 
 def shard_bounds(n: int, world: int, rank: int) -> tuple[int, int]:
-    """Contiguous shard ``[start, stop)`` of ``n`` demos for ``rank`` of ``world``."""
+    """Contiguous shard of demos for one process.
+
+    Args:
+        n: number of demos.
+        world: number of processes.
+        rank: this process's rank.
+
+    Returns:
+        ``(start, stop)``: the demos ``[start, stop)`` of ``rank``.
+    """
     per = -(-n // world)
     return min(rank * per, n), min((rank + 1) * per, n)
 
@@ -70,6 +60,8 @@ def fit(model: InteractionProMP, demos: Demonstrations, fabric=None, log_every: 
         fabric: a launched ``lightning_fabric.Fabric`` or None (one process, no logging).
         log_every: log lower bound, mixture weights and responsibility entropy to the
             Fabric loggers every this many EM iterations.
+        progress: show a ``tqdm`` bar of the EM iterations on rank 0 (see
+            :mod:`torchpromp.pipeline.progress`); it ends at the number of iterations run.
 
     Returns:
         ``model``, fitted, on ``fabric.device``.
@@ -100,11 +92,12 @@ def fit(model: InteractionProMP, demos: Demonstrations, fabric=None, log_every: 
     # the k-means++ seeding runs identically on every process, on all the weights
     start = initialize(W_all, None, model.n_components, regs.reg, model.generator(),
                        model.n_init, model.initial_guess())
-    bar = ProgressBar(model.max_iter, enabled=progress and rank == 0)
+    bar = progress_bar(model.max_iter, "EM", enabled=progress, rank=rank, unit="iter")
 
     def callback(it, lb, weights, log_resp):
         best = int(lb.argmax())
-        bar.update(it, f"lower bound {float(lb[best]):.6g}")
+        bar.update(it - bar.n)
+        bar.set_postfix_str(f"lower bound {float(lb[best]):.6g}", refresh=False)
         if fabric is None or it % log_every:
             return
         r = log_resp.exp()
@@ -113,16 +106,28 @@ def fit(model: InteractionProMP, demos: Demonstrations, fabric=None, log_every: 
         metrics.update({f"em/weight_{k}": float(w) for k, w in enumerate(weights[best])})
         fabric.log_dict(metrics, step=it)
 
-    res = fit_from(start, W, None, regs.reg, max_iter=model.max_iter, tol=model.tol,
-                   reduce=reduce, callback=callback)
-    bar.close()
+    try:
+        res = fit_from(start, W, None, regs.reg, max_iter=model.max_iter, tol=model.tol,
+                       reduce=reduce, callback=callback)
+    finally:
+        bar.total = bar.n          # end the bar at the iterations actually run
+        bar.close()
     model.set_em_result(res, regs, duration)
+    if rank == 0:
+        logger.info("EM: %d iterations, lower bound %.6g, converged: %s", model.n_iter_,
+                    model.lower_bound_, model.converged_)
     return model
 
 
 def log_prior_figures(model: InteractionProMP, fabric, step: int = 0) -> None:
-    """Log the prior trajectory distribution of every component (mean +- 2 std per DoF) as
-    a TensorBoard figure ``prior/component_k`` (rank 0, TensorBoard loggers only)."""
+    """Log the prior trajectory distribution of every component (mean +- 2 std per DoF,
+    eq. 4) as a TensorBoard figure ``prior/component_k`` (rank 0, TensorBoard loggers only).
+
+    Args:
+        model: fitted :class:`InteractionProMP`.
+        fabric: a launched ``lightning_fabric.Fabric`` or None (nothing is logged).
+        step: the global step of the figures.
+    """
     if fabric is None or not fabric.is_global_zero:
         return
     from torchpromp.pipeline.plotting import plot_prior
@@ -137,7 +142,14 @@ def log_prior_figures(model: InteractionProMP, fabric, step: int = 0) -> None:
 
 
 def load_demonstrations(path) -> Demonstrations:
-    """``Demonstrations.load`` with a clear error for a missing file (used by configs)."""
+    """``Demonstrations.load`` with a clear error for a missing file (used by configs).
+
+    Args:
+        path: the data file.
+
+    Returns:
+        :class:`Demonstrations`.
+    """
     p = Path(path)
     if not p.exists():
         raise FileNotFoundError(f"data file {str(p)!r} does not exist (data.path in the config)")
@@ -191,7 +203,16 @@ def _check_devices(accelerator: str, devices) -> None:
 
 
 def split_demos(demos: Demonstrations, val_fraction: float, seed: int):
-    """Seeded split into ``(train, val)``; ``val`` is None when ``val_fraction`` is 0."""
+    """Seeded split into training and validation demos.
+
+    Args:
+        demos: M demonstrations.
+        val_fraction: fraction of the demos held out (rounded to a count).
+        seed: seed of the permutation.
+
+    Returns:
+        ``(train, val)``; ``val`` is None when no demo is held out.
+    """
     M = len(demos)
     n_val = round(val_fraction * M)
     if n_val == 0:
@@ -201,9 +222,19 @@ def split_demos(demos: Demonstrations, val_fraction: float, seed: int):
 
 
 def validation_rms(model: InteractionProMP, val: Demonstrations, fraction: float = 1.0) -> float:
-    """RMS error of the inferred DoFs of each validation demo, predicted from the first
-    ``fraction`` of its observed DoFs (at its own phases); mean over demos."""
-    from torchpromp.pipeline.evaluation import joint_rms, predict_inferred
+    """Validation metric: RMS error of the inferred DoFs of each validation demo, predicted
+    (eq. 19) from the first ``fraction`` of its observed DoFs, at its own phases.
+
+    Args:
+        model: fitted :class:`InteractionProMP`.
+        val: validation demonstrations.
+        fraction: observed fraction of each demo's samples.
+
+    Returns:
+        the mean over demos of the per-demo joint RMS.
+    """
+    from torchpromp.pipeline.metrics import joint_rms
+    from torchpromp.pipeline.prediction import predict_inferred
 
     pred = predict_inferred(model, val, fraction=fraction)
     truth = [y[:, model.inferred] for y in val.trajectories]
@@ -213,6 +244,9 @@ def validation_rms(model: InteractionProMP, val: Demonstrations, fraction: float
 def run_training(cfg) -> dict:
     """What ``train.py`` does with a composed Hydra config: seed, instantiate data and model,
     fit under Fabric, save the checkpoint, log, and compute the validation metric.
+
+    Args:
+        cfg: the composed ``train`` config (``DictConfig``).
 
     Returns:
         dict with ``ckpt_path``, ``log_dir``, ``val_rms`` (or None), ``lower_bound``,
