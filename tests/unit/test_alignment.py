@@ -180,3 +180,43 @@ def test_callers_arrays_unchanged(five):
         np.testing.assert_array_equal(y, y0)
     for y, y0 in zip(t_in, t_before):
         torch.testing.assert_close(y, y0, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("D", [1, 3])
+@pytest.mark.parametrize("pattern", ["symmetric1", "symmetric2", "symmetricP1", "asymmetric"])
+def test_dtw_matches_dtw_python(D, pattern):
+    """Differential test against Giorgino's dtw (dtw-python): same Euclidean local cost,
+    same accumulated cost (its ``distance``) and the same warping path."""
+    dtw = pytest.importorskip("dtw", reason="dtw-python (a dev dependency) is not installed")
+    from scipy.spatial.distance import cdist
+
+    rng = np.random.default_rng(100 * D + len(pattern))
+    for n in range(3):
+        x = rng.normal(size=(25 + 7 * n, D)).cumsum(0)                 # random walks
+        y = rng.normal(size=(40 - 3 * n, D)).cumsum(0)
+        theirs = dtw.dtw(cdist(x, y), step_pattern=getattr(dtw, pattern))
+        path, cost = dtw_path(x, y, step_pattern=pattern)
+        assert cost == pytest.approx(theirs.distance, rel=1e-12, abs=1e-12)
+        np.testing.assert_array_equal(path.numpy(), np.stack([theirs.index1, theirs.index2], 1))
+    # a Sakoe-Chiba band: for equal lengths our length-scaled band is theirs |i - j| <= w
+    x, y = rng.normal(size=(30, D)).cumsum(0), rng.normal(size=(30, D)).cumsum(0)
+    theirs = dtw.dtw(cdist(x, y), step_pattern=getattr(dtw, pattern),
+                     window_type="sakoechiba", window_args={"window_size": 4})
+    path, cost = dtw_path(x, y, window=4, step_pattern=pattern)
+    assert cost == pytest.approx(theirs.distance, rel=1e-12, abs=1e-12)
+    np.testing.assert_array_equal(path.numpy(), np.stack([theirs.index1, theirs.index2], 1))
+
+
+@pytest.mark.parametrize("pattern", ["symmetric1", "symmetricP1", "asymmetric"])
+def test_dtw_warps_batched_over_ragged_demos_equal_single_paths(five, pattern):
+    """dtw_warps runs all demos in one DP sweep; each warp equals the demo's own dtw_path."""
+    from torchpromp.alignment.dtw import path_to_warp
+    from torchpromp.alignment.warp import dof_scale
+
+    trajs, _ = five
+    ref = torch.tensor(trajs[0])
+    warps = dtw_warps(trajs, reference=0, step_pattern=pattern, window=40)
+    scale = dof_scale(ref, True)
+    for k in range(1, len(trajs)):
+        path, _ = dtw_path(ref, trajs[k], step_pattern=pattern, window=40, scale=scale)
+        torch.testing.assert_close(warps[k], path_to_warp(path, T_REF), rtol=0, atol=0)

@@ -13,29 +13,18 @@ import torch
 import torchpromp as tp
 
 F64 = torch.float64
-
-
-def demos_list(M=6, D=3, seed=0, scale=1.0):
-    rng = np.random.default_rng(seed)
-    out = []
-    for i in range(M):
-        T = 30 + 3 * i
-        z = np.linspace(0, 1, T)
-        y = np.stack([np.sin((d + 1) * z + 0.2 * rng.normal()) + 0.1 * i * z
-                      for d in range(D)], 1)
-        out.append(torch.tensor(y * scale))
-    return out
+pytestmark = pytest.mark.usefixtures("one_thread")  # many tiny fits
 
 
 @pytest.fixture(scope="module")
-def model():
-    return tp.InteractionProMP(n_components=2, n_basis=6).fit(demos_list(), observed=[0])
+def model(make_smooth_demos):
+    return tp.InteractionProMP(n_components=2, n_basis=6).fit(make_smooth_demos(), observed=[0])
 
 
 # --------------------------------------------------------------------------- demos
 @pytest.mark.parametrize("bad", [float("nan"), float("inf"), -float("inf")])
-def test_non_finite_in_demo_names_demo_and_step(bad):
-    demos = demos_list()
+def test_non_finite_in_demo_names_demo_and_step(bad, make_smooth_demos):
+    demos = make_smooth_demos()
     demos[2] = demos[2].clone()
     demos[2][5, 1] = bad
     with pytest.raises(ValueError, match=r"demo 2: non-finite value .* at time step 5, DoF 1"):
@@ -44,24 +33,24 @@ def test_non_finite_in_demo_names_demo_and_step(bad):
         tp.Demonstrations(demos)
 
 
-def test_demo_shorter_than_two_samples():
-    demos = demos_list()
+def test_demo_shorter_than_two_samples(make_smooth_demos):
+    demos = make_smooth_demos()
     demos[3] = demos[3][:1]
     with pytest.raises(ValueError, match=r"demo 3 has 1 sample\(s\); at least 2 needed"):
         tp.InteractionProMP().fit(demos)
 
 
-def test_demos_with_different_dof_counts():
-    demos = demos_list()
+def test_demos_with_different_dof_counts(make_smooth_demos):
+    demos = make_smooth_demos()
     demos[1] = demos[1][:, :2]
     with pytest.raises(ValueError, match=r"demo 1 has 2 DoFs but demo 0 has 3"):
         tp.InteractionProMP().fit(demos)
 
 
-def test_fewer_demos_than_components():
+def test_fewer_demos_than_components(make_smooth_demos):
     with pytest.raises(ValueError, match=r"fewer demonstrations \(2\) than mixture "
                                          r"components \(3\)"):
-        tp.InteractionProMP(n_components=3).fit(demos_list(M=2))
+        tp.InteractionProMP(n_components=3).fit(make_smooth_demos(M=2))
 
 
 # --------------------------------------------------------------------------- condition
@@ -119,8 +108,8 @@ def test_bad_noise_shape(model):
 
 
 # --------------------------------------------------------------------------- degenerate data
-def test_duplicated_demos():
-    base = demos_list(M=3, seed=4)
+def test_duplicated_demos(make_smooth_demos):
+    base = make_smooth_demos(M=3, seed=4)
     demos = [t.clone() for t in base for _ in range(10)]
     model = tp.InteractionProMP(n_components=3, n_basis=8)
     model.fit(demos, observed=[0])
@@ -149,14 +138,14 @@ def test_duplicated_demos():
     assert float((pred - base[1]).abs().max()) < 0.05
 
 
-def test_values_at_1e6_scale():
+def test_values_at_1e6_scale(make_smooth_demos):
     """Signals of 1e6 amplitude: fit and condition work and reproduce the observations."""
-    small = tp.InteractionProMP(n_components=2, n_basis=6).fit(demos_list(M=8), observed=[0])
-    big = tp.InteractionProMP(n_components=2, n_basis=6).fit(demos_list(M=8, scale=1e6),
+    small = tp.InteractionProMP(n_components=2, n_basis=6).fit(make_smooth_demos(M=8), observed=[0])
+    big = tp.InteractionProMP(n_components=2, n_basis=6).fit(make_smooth_demos(M=8, scale=1e6),
                                                            observed=[0])
     for name in ("weights_", "means_", "covariances_"):
         assert torch.isfinite(getattr(big, name)).all()
-    demo = demos_list(M=8, scale=1e6)[5]
+    demo = make_smooth_demos(M=8, scale=1e6)[5]
     z = torch.linspace(0, 1, demo.shape[0], dtype=F64)
     post = big.condition(z, demo[:, :1])
     assert torch.isfinite(post.means).all() and torch.isfinite(post.log_likelihood).all()
@@ -175,7 +164,7 @@ def test_values_at_1e6_scale():
                                rtol=1e-8, atol=1e-6)
 
 
-def test_values_with_large_offset():
+def test_values_with_large_offset(make_smooth_demos):
     """Values near 1e6 with O(1) motion (e.g. absolute coordinates in a far frame).
 
     Noise and regularizer are relative to each DoF's *variance*, so they must not see the
@@ -184,8 +173,8 @@ def test_values_with_large_offset():
     translation-equivariant: hence the looser tolerances on reg_ and the fit.)
     """
     offset = 1e6
-    ref = tp.InteractionProMP(n_components=2, n_basis=6).fit(demos_list(M=8), observed=[0])
-    demos = [d + offset for d in demos_list(M=8)]
+    ref = tp.InteractionProMP(n_components=2, n_basis=6).fit(make_smooth_demos(M=8), observed=[0])
+    demos = [d + offset for d in make_smooth_demos(M=8)]
     big = tp.InteractionProMP(n_components=2, n_basis=6).fit(demos, observed=[0])
     for name in ("weights_", "means_", "covariances_", "reg_", "obs_noise_"):
         assert torch.isfinite(getattr(big, name)).all()
@@ -204,9 +193,9 @@ def test_values_with_large_offset():
     assert float(post.probs.max()) > 0.99
 
 
-def test_values_with_huge_offset_fit_works():
+def test_values_with_huge_offset_fit_works(make_smooth_demos):
     """1e8 offset: no crash (k-means distances must not cancel), finite parameters."""
-    demos = [d + 1e8 for d in demos_list(M=8)]
+    demos = [d + 1e8 for d in make_smooth_demos(M=8)]
     big = tp.InteractionProMP(n_components=2, n_basis=6).fit(demos, observed=[0])
     for name in ("weights_", "means_", "covariances_", "reg_", "obs_noise_"):
         assert torch.isfinite(getattr(big, name)).all()
@@ -280,8 +269,8 @@ def test_not_fitted():
             call()
 
 
-def test_callers_tensors_not_mutated():
-    demos = demos_list(M=6)
+def test_callers_tensors_not_mutated(make_smooth_demos):
+    demos = make_smooth_demos(M=6)
     times = [torch.linspace(0.0, 2.0 + 0.1 * i, d.shape[0], dtype=F64)
              for i, d in enumerate(demos)]
     d_copy = [t.clone() for t in demos]

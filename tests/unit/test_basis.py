@@ -94,25 +94,11 @@ def test_model_basis_and_phase_check():
         m.basis(torch.tensor([1.5], dtype=F64))
 
 
-def make_from_weights(W, D, N, seed):
-    rng = np.random.default_rng(seed)
-    basis = tp.RBFBasis(N)
-    trajs, phases, times = [], [], []
-    for w in W:
-        T = int(rng.integers(25, 90))
-        t = np.sort(rng.uniform(0.0, 3.0, size=T))     # irregular sampling
-        z = torch.tensor((t - t[0]) / (t[-1] - t[0]))
-        trajs.append(basis(z) @ w.reshape(D, N).T)
-        phases.append(z)
-        times.append(torch.tensor(t))
-    return trajs, phases, times
-
-
 @pytest.mark.parametrize("ridge,tol", [(0.0, 1e-9), (1e-8, 1e-4)])
-def test_projection_recovers_known_weights(ridge, tol):
+def test_projection_recovers_known_weights(ridge, tol, make_demos_from_weights):
     M, D, N = 7, 3, 10
     W = torch.tensor(np.random.default_rng(1).normal(size=(M, D * N)))
-    trajs, phases, times = make_from_weights(W, D, N, seed=2)
+    trajs, phases, times = make_demos_from_weights(W, D, N, seed=2)
     assert len({t.shape[0] for t in trajs}) > 3                # ragged
     got = project_trajectories(tp.RBFBasis(N), trajs, phases, ridge=ridge)
     assert got.shape == (M, D * N)

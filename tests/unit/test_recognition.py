@@ -1,7 +1,8 @@
 """Unsupervised recognition of the task from the human's movement (Sect. 3.3.2).
 
-Synthetic multi-task interaction data built here: the human reaches to one of three
-targets (with person-to-person variability), the robot's joints move in correlation.
+Synthetic multi-task interaction data (``three_task_demos`` of tests/conftest.py): the
+human reaches to one of three targets (with person-to-person variability), the robot's
+joints move in correlation.
 Labels are never given to ``fit``; components are mapped to labels by a majority vote of
 the training demos' EM assignments, then every left-out demo is recognized from the human's
 trajectory only (its full trajectory, and its first 40 %).
@@ -21,53 +22,7 @@ from torchpromp.core.linalg import cholesky
 from torchpromp.core.mixture import estimate_log_gaussian_prob
 
 F64 = torch.float64
-
-
-def min_jerk(z):
-    return 10 * z ** 3 - 15 * z ** 4 + 6 * z ** 5
-
-
-def three_task_demos(seed=0, n_per_task=12, rate=40.0, robot_dofs=4, human_scale=(1.0, 1.0, 1.0),
-                     extra_robot=0):
-    """Three reaching tasks of a human (3 DoFs, metres) and a robot (``robot_dofs`` joints,
-    radians). Ragged lengths (durations 2-3 s at ``rate`` Hz), timing jitter, 2 mm noise.
-
-    ``human_scale`` multiplies the human DoFs (e.g. 1000: that DoF in millimetres);
-    ``extra_robot`` adds more robot joints (for the high-dimensional case).
-    """
-    rng = np.random.default_rng(seed)
-    rest = np.array([1.0, 0.25, 0.15])
-    targets = np.array([[0.62, 0.00, 0.30], [0.72, 0.40, 0.24], [0.50, -0.30, 0.36]])
-    Q = robot_dofs + extra_robot
-    home = rng.uniform(-1.0, 1.0, size=Q)
-    # the robot's joint motion per task and its (linear) dependence on the human target
-    motion = rng.uniform(-1.2, 1.2, size=(3, Q))
-    gain = rng.normal(size=(Q, 3)) * 2.0
-    trajs, times, labels = [], [], []
-    for task in range(3):
-        for _ in range(n_per_task):
-            dur = rng.uniform(2.0, 3.0)
-            T = round(dur * rate) + 1
-            t = np.linspace(0.0, dur, T)
-            z = t / dur
-            gamma = rng.uniform(0.9, 1.1)             # timing variability
-            s = min_jerk(z ** gamma)
-            start = rest + rng.normal(size=3) * 0.01
-            goal = targets[task] + rng.normal(size=3) * 0.03
-            height = 0.08 + 0.02 * rng.normal()
-            human = start + s[:, None] * (goal - start)
-            human[:, 2] += height * np.sin(np.pi * z ** gamma)
-            human += rng.normal(size=human.shape) * 0.002
-            q_goal = home + motion[task] + gain @ (goal - targets[task])
-            robot = home + s[:, None] * (q_goal - home)
-            robot += 0.05 * np.sin(2 * np.pi * z)[:, None] * rng.normal(size=Q) * 0.3
-            robot += rng.normal(size=robot.shape) * 0.002
-            trajs.append(np.concatenate([human * np.asarray(human_scale), robot], 1))
-            times.append(t)
-            labels.append(task)
-    names = ["human_x", "human_y", "human_z"] + [f"robot_q{i + 1}" for i in range(Q)]
-    return tp.Demonstrations(trajs, times=times, dof_names=names, observed=[0, 1, 2],
-                             labels=labels)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 def training_components(model, demos):
@@ -121,25 +76,26 @@ def loo_accuracy(demos, make_model, fractions):
     return out
 
 
-def test_synthetic_data_is_as_described():
-    demos = three_task_demos()
+def test_synthetic_data_is_as_described(make_three_task_demos):
+    demos = make_three_task_demos()
     assert len(demos) == 36 and demos.n_dofs == 7
     assert len(set(demos.lengths)) > 5                     # ragged
     assert demos.labels.tolist() == [0] * 12 + [1] * 12 + [2] * 12
 
 
-def test_loo_recognition_default_model():
+@pytest.mark.slow
+def test_loo_recognition_default_model(make_three_task_demos):
     """Defaults except n_components=3: 100 % from the full trajectory, >= 95 % from 40 %."""
-    demos = three_task_demos(seed=0)
+    demos = make_three_task_demos(seed=0)
     acc = loo_accuracy(demos, lambda: tp.InteractionProMP(n_components=3), (1.0, 0.4))
     assert acc["purity"] == 1.0, acc
     assert acc[1.0] == 1.0, acc
     assert acc[0.4] >= 0.95, acc
 
 
-def test_fit_invariant_to_units_of_a_dof():
+def test_fit_invariant_to_units_of_a_dof(make_three_task_demos):
     """scaling="dof": one DoF in mm instead of m gives the same model (rescaled)."""
-    demos = three_task_demos(seed=2, n_per_task=10)
+    demos = make_three_task_demos(seed=2, n_per_task=10)
     factor = torch.ones(demos.n_dofs, dtype=F64)
     factor[2] = 1000.0
     mm = tp.Demonstrations([t * factor for t in demos.trajectories], demos.times,
@@ -162,10 +118,10 @@ def test_fit_invariant_to_units_of_a_dof():
         torch.testing.assert_close(pa, pb, rtol=1e-6, atol=1e-9)
 
 
-def test_held_out_recognition_and_probs_sharpen():
+def test_held_out_recognition_and_probs_sharpen(make_three_task_demos):
     """50/50 split (6 training demos per task): every test demo is recognized from its full
     human trajectory, confidently, and more confidently than from its first 20 %."""
-    demos = three_task_demos(seed=1)
+    demos = make_three_task_demos(seed=1)
     train, test = demos[list(range(0, 36, 2))], demos[list(range(1, 36, 2))]
     model = tp.InteractionProMP(n_components=3).fit(train)
     mapping = component_to_label(model, train)
@@ -183,12 +139,13 @@ def test_held_out_recognition_and_probs_sharpen():
     assert np.median(p_full) >= np.median(p_early)
 
 
-def test_realistic_defaults_scales_and_dimensions():
+@pytest.mark.slow
+def test_realistic_defaults_scales_and_dimensions(make_three_task_demos):
     """DoFs in metres (~0.1 m motion), millimetres (x1000) and radians, 200 weight dims.
 
     Only n_components is given: relative reg_covar / obs_noise must handle the scales.
     """
-    demos = three_task_demos(seed=2, n_per_task=10, human_scale=(1.0, 1.0, 1000.0),
+    demos = make_three_task_demos(seed=2, n_per_task=10, human_scale=(1.0, 1.0, 1000.0),
                              robot_dofs=4, extra_robot=3)
     assert demos.n_dofs == 10
     spans = torch.stack([t.amax(0) - t.amin(0) for t in demos.trajectories]).mean(0)
@@ -202,9 +159,9 @@ def test_realistic_defaults_scales_and_dimensions():
 
 
 @pytest.mark.slow
-def test_loo_recognition_other_seeds():
+def test_loo_recognition_other_seeds(make_three_task_demos):
     for seed in (3, 4):
-        demos = three_task_demos(seed=seed)
+        demos = make_three_task_demos(seed=seed)
         acc = loo_accuracy(demos, lambda: tp.InteractionProMP(n_components=3), (1.0, 0.4))
         assert acc[1.0] == 1.0, (seed, acc)
         assert acc[0.4] >= 0.95, (seed, acc)
