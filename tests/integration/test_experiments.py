@@ -85,3 +85,47 @@ def test_run_all_quick_writes_paper_files(tmp_path):
         assert f"| {key} |" in md
     assert "![E1](e1_posterior.png)" in md
     assert res["total_seconds"] > 0
+
+
+def test_one_module_per_experiment_and_aliases():
+    import importlib
+
+    import torchpromp.pipeline.experiments as pkg
+
+    assert set(pkg.EXPERIMENTS) == {"E1", "E2", "E3", "E4", "E5"}
+    for key, mod in [("E1", "e1_reaching"), ("E2", "e2_toolbox"), ("E3", "e3_nearest_neighbor"),
+                     ("E4", "e4_pole"), ("E5", "e5_speed")]:
+        m = importlib.import_module(f"torchpromp.pipeline.experiments.{mod}")
+        assert pkg.EXPERIMENTS[key] is getattr(m, mod) is getattr(ex, mod)
+    import torchpromp as tp
+
+    old = tp.experiments                      # the flat-layout alias
+    for name in ("EXPERIMENTS", "run_all", "run_experiment", "select_n_components",
+                 "first_idx", "N_OBS"):
+        assert getattr(old, name) is getattr(ex, name), name
+    for name in ("rms", "joint_rms", "cartesian_metrics", "predict_inferred", "loocv",
+                 "fit_subsets", "component_labels", "evaluate_model", "observation_indices"):
+        assert callable(getattr(tp.evaluation, name)), name
+
+
+def test_run_all_logs_and_shows_progress(tmp_path, monkeypatch, caplog):
+    import io
+    import logging
+
+    from torchpromp.pipeline import progress
+
+    bars = []
+
+    def recording_bar(total, desc, enabled=True, rank=None, unit="it", delay=None):
+        bar = progress.progress_bar(total, desc, enabled, rank, unit, delay=0.0)
+        if hasattr(bar, "fp"):
+            bar.fp = io.StringIO()
+        bars.append(bar)
+        return bar
+
+    monkeypatch.setattr(ex, "progress_bar", recording_bar)
+    with caplog.at_level(logging.INFO, logger="torchpromp.pipeline.experiments"):
+        res = ex.run_all(tmp_path, quick=True, experiments=("E1",))
+    assert bars and bars[0].n == bars[0].total == 1
+    assert "E1 done" in caplog.text and "paper.md" in caplog.text
+    assert (tmp_path / "paper.md").exists() and res["E1"]["seconds"] > 0

@@ -15,6 +15,11 @@ def check_overrides(config_dir: str | Path, config_name: str, argv=None) -> None
     unknown key or group option fails fast with Hydra's message plus our hint (exit 2).
 
     Sweeps (``-m``) and Hydra's own flags are left to Hydra.
+
+    Args:
+        config_dir: the ``configs/`` folder.
+        config_name: ``"train"`` or ``"evaluate"``.
+        argv: the command-line arguments (default ``sys.argv[1:]``).
     """
     argv = sys.argv[1:] if argv is None else argv
     if any(a.startswith("-") for a in argv):

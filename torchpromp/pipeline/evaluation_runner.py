@@ -9,7 +9,14 @@ from torchpromp.model.interaction import InteractionProMP
 
 
 def load_checkpoint(path) -> InteractionProMP:
-    """Load a checkpoint with a clear error for a missing or damaged file."""
+    """Load a checkpoint with a clear error for a missing or damaged file.
+
+    Args:
+        path: the ``model.pt`` written by ``train.py`` (None: an error with a hint).
+
+    Returns:
+        the fitted :class:`InteractionProMP`.
+    """
     if path is None:
         raise ValueError("ckpt_path is not set: python evaluate.py ckpt_path=PATH/model.pt "
                          "(or experiment=all for the paper's experiments)")
@@ -20,7 +27,15 @@ def load_checkpoint(path) -> InteractionProMP:
 
 
 def check_compatible(model: InteractionProMP, demos) -> None:
-    """The data's DoFs must be the checkpoint's (names and order)."""
+    """Check that the data's DoFs are the checkpoint's (names and order).
+
+    Args:
+        model: the loaded model.
+        demos: the evaluation :class:`~torchpromp.Demonstrations`.
+
+    Raises:
+        ValueError: when the DoF names differ.
+    """
     if list(demos.dof_names) != list(model.dof_names):
         raise ValueError(
             f"the data's DoFs {list(demos.dof_names)} do not match the checkpoint's "
@@ -30,7 +45,15 @@ def check_compatible(model: InteractionProMP, demos) -> None:
 
 def run_evaluation(cfg) -> dict:
     """Run an experiment (``experiment_name`` set by ``experiment=...``) or evaluate
-    ``ckpt_path`` on ``data``. Returns ``{"out_dir", "summary", "metric"}``."""
+    ``ckpt_path`` on ``data``.
+
+    Args:
+        cfg: the composed ``evaluate`` config (``DictConfig``).
+
+    Returns:
+        ``{"out_dir", "summary", "metric"}`` (metric: the joint RMS of a checkpoint
+        evaluation, else None).
+    """
     from hydra.utils import instantiate
 
     out_dir = Path(cfg.paths.output_dir)
@@ -52,7 +75,7 @@ def run_evaluation(cfg) -> dict:
     model = load_checkpoint(cfg.ckpt_path)
     demos = instantiate(cfg.data)
     check_compatible(model, demos)
-    from torchpromp.pipeline.evaluation import evaluate_model
+    from torchpromp.pipeline.report import evaluate_model
 
     res = evaluate_model(model, demos, evaluations=list(cfg.eval.evaluations),
                          out_dir=out_dir, fractions=tuple(cfg.eval.fractions),

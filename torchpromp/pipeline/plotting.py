@@ -37,11 +37,14 @@ def plot_prior(model, components=None, dofs=None, demos=None, n_points: int = 10
     """Prior trajectory distribution of components (mean +- 2 std per DoF, Fig. 10).
 
     Args:
-        model: fitted InteractionProMP. components: indices (default all K).
-        dofs: DoFs to draw (default all). demos: optional Demonstrations drawn in grey.
+        model: fitted InteractionProMP.
+        components: component indices to draw (default all K).
+        dofs: DoFs to draw, indices or names (default all D).
+        demos: optional Demonstrations drawn in grey (trajectories ``(T_i, D)``).
+        n_points: number of phases in [0, 1] drawn.
 
     Returns:
-        a matplotlib Figure.
+        a matplotlib Figure, one panel per DoF.
     """
     plt = pyplot()
     z = torch.linspace(0, 1, n_points, dtype=model.dtype)
@@ -71,9 +74,16 @@ def plot_posterior(model, post, dofs=None, truth=None, observed=None, n_points: 
     """Prior of the recognized component and the posterior (mean +- 2 std, Fig. 7).
 
     Args:
+        model: the fitted InteractionProMP ``post`` was conditioned on.
         post: a Posterior of one query (or pass ``query`` to pick one of a batch).
+        dofs: DoFs to draw, indices or names (default all D).
         truth: optional ``(phase (T,), values (T, Q))`` ground truth of the drawn DoFs.
         observed: optional ``(phase (n,), values (n, Q'), dof_names)`` observations to mark.
+        n_points: number of phases in [0, 1] drawn.
+        query: index of the query of a batched ``post``.
+
+    Returns:
+        a matplotlib Figure, one panel per DoF.
     """
     plt = pyplot()
     z = torch.linspace(0, 1, n_points, dtype=model.dtype)
@@ -106,9 +116,21 @@ def plot_posterior(model, post, dofs=None, truth=None, observed=None, n_points: 
 
 
 def plot_error_bars(x, mean, std, labels=None, xlabel="", ylabel="", title="", paper=None):
-    """Bars of ``mean +- std`` over folds (Fig. 11, 13c, 16). ``mean``/``std``: a list per
-    series (``labels``) of values per ``x``; ``paper``: optional reference values drawn as
-    black markers."""
+    """Bars of ``mean +- std`` over folds (Fig. 11, 13c, 16, 17b).
+
+    Args:
+        x: the X values (tick labels), length P.
+        mean: P values, or one list of P values per series.
+        std: the same shape as ``mean``.
+        labels: optional series names.
+        xlabel: X axis label.
+        ylabel: Y axis label.
+        title: the title.
+        paper: optional P reference values drawn as black markers.
+
+    Returns:
+        a matplotlib Figure.
+    """
     import numpy as np
 
     plt = pyplot()
@@ -133,7 +155,15 @@ def plot_error_bars(x, mean, std, labels=None, xlabel="", ylabel="", title="", p
 
 
 def save_figure(fig, path) -> Path:
-    """Save as PNG (parent directories created) and close the figure."""
+    """Save as PNG (parent directories created) and close the figure.
+
+    Args:
+        fig: a matplotlib Figure.
+        path: the file.
+
+    Returns:
+        ``path`` as a :class:`~pathlib.Path`.
+    """
     plt = pyplot()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -27,6 +27,14 @@ def e1_reaching(out_dir="reports", quick: bool = False, seed: int = 0, test_seed
     compared with the target. As in Fig. 6b the error is measured on the plane of the table
     (x-y); the 3-D distance is reported too.
 
+    Args:
+        out_dir: folder of the figures (created).
+        quick: small data and model (seconds, for tests).
+        seed: seed of the training reaches.
+        test_seed: seed of the test reaches.
+        n_basis: basis functions per DoF.
+        **model_kwargs: other :class:`~torchpromp.InteractionProMP` arguments.
+
     Returns:
         ``max_error_m``, ``mean_error_m``, ``errors_m`` (per test target, table plane),
         ``errors_3d_m``, ``max_error_3d_m``, ``paper_max_error_m`` (0.03), ``targets``.

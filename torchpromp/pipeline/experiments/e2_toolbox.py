@@ -46,6 +46,13 @@ def e2_toolbox(out_dir="reports", quick: bool = False, seed: int = 0, n_componen
     rate is the LOOCV rate of the selected K (components mapped to the majority label of
     their training demos).
 
+    Args:
+        out_dir: folder of the figures (created).
+        quick: small data and model (seconds, for tests).
+        seed: data seed.
+        n_components: the K values (default 1..8; quick: 1..3).
+        **model_kwargs: other :class:`~torchpromp.InteractionProMP` arguments.
+
     Returns:
         ``rms_by_n_components`` (joint RMS [rad], K = 1..8), ``rms_std_by_n_components``,
         ``cartesian_error_by_n_components`` (eq. 23 averaged over time [m]) and its std,

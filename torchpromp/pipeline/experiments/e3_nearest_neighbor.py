@@ -30,6 +30,14 @@ def e3_nearest_neighbor(out_dir="reports", quick: bool = False, seed: int = 0,
     human wrist position; the error is the distance between the predicted and the true
     final flange positions (handover accuracy). Mean and std over the 15 x n_repeats tests.
 
+    Args:
+        out_dir: folder of the figures (created).
+        quick: small data and model (seconds, for tests).
+        seed: data seed and seed of the removal orders.
+        n_repeats: random removal orders per left-out demo.
+        sizes: training-set sizes (default 2..M-1).
+        **model_kwargs: other :class:`~torchpromp.InteractionProMP` arguments.
+
     Returns:
         ``n_demos``, ``promp_error_m``, ``promp_error_std_m``, ``nn_error_m``,
         ``nn_error_std_m`` (lists over ``n_demos``), paper values at 10 demos.

@@ -22,6 +22,13 @@ def e4_pole(out_dir="reports", quick: bool = False, seed: int = 0, n_components=
     the distance between the predicted and the true flange trajectories
     (``rms_by_n_components`` [m]); the joint RMS [rad] is reported as well.
 
+    Args:
+        out_dir: folder of the figures (created).
+        quick: small data and model (seconds, for tests).
+        seed: data seed.
+        n_components: the K values (default 1..10; quick: 1, 2).
+        **model_kwargs: other :class:`~torchpromp.InteractionProMP` arguments.
+
     Returns:
         ``rms_by_n_components`` (K = 1..10), ``rms_std_by_n_components``,
         ``joint_rms_by_n_components`` (+ std), ``side_accuracy_by_n_components``

@@ -37,6 +37,16 @@ def e5_speed(out_dir="reports", quick: bool = False, seed: int = 0, n_components
     ``end_traj_error_m`` conditions on the whole human trajectory ("at the end" of it,
     ``N_OBS`` samples); ``end_point_error_m`` on its final sample only.
 
+    Args:
+        out_dir: folder of the figures (created).
+        quick: small data and model (seconds, for tests).
+        seed: data seed and seed of the random observation samples.
+        n_components: K of the mixture.
+        speed_factors: the rates r (duration scale of the human motion).
+        n_observations: random samples observed per test demo.
+        observed_fraction: the observed initial fraction of the (re-timed) duration.
+        **model_kwargs: other :class:`~torchpromp.InteractionProMP` arguments.
+
     Returns:
         ``speed_factors``, ``error_m``, ``error_std_m``, ``correct_task_prob``,
         ``correct_task_prob_std``, ``recognition_rate`` (lists per rate),
