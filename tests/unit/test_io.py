@@ -4,8 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from torchpromp.data.demonstrations import Demonstrations
-from torchpromp.data.formats import demonstrations_from_csv_dir, load_lasa, save_csv_dir
+from torchpromp.data import Demonstrations, demonstrations_from_csv_dir, load_lasa, save_csv_dir
 
 
 @pytest.fixture

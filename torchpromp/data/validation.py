@@ -68,11 +68,11 @@ def as_labels(labels, n: int, what: str = "labels") -> torch.Tensor:
     elif arr.dtype.kind == "f":
         if not np.isfinite(arr).all():
             i = int(np.flatnonzero(~np.isfinite(arr))[0])
-            raise ValueError(f"{what}: non-finite label {arr[i]!r} at position {i}")
+            raise ValueError(f"{what}: non-finite label {float(arr[i])!r} at position {i}")
         frac = arr != np.round(arr)
         if frac.any():
             i = int(np.flatnonzero(frac)[0])
-            raise ValueError(f"{what}: label {arr[i]!r} at position {i} is not an integer "
+            raise ValueError(f"{what}: label {float(arr[i])!r} at position {i} is not an integer "
                              "(labels are task indices; they are not rounded or truncated)")
         out = torch.from_numpy(arr.astype(np.int64))
     else:
