@@ -29,20 +29,6 @@ __all__ = ["Demonstrations", "demonstrations_from_csv_dir", "load_lasa", "resolv
            "save_csv_dir"]
 
 
-def _default_mode() -> int:
-    """Deprecated, kept only until :mod:`torchpromp.model` saves with
-    :func:`torchpromp.data.atomic.atomic_write`: ``0o666`` minus the umask, read from
-    ``/proc/self/status`` (the umask is never changed); ``0o644`` where unreadable."""
-    try:
-        with open("/proc/self/status", encoding="ascii") as f:
-            for line in f:
-                if line.startswith("Umask:"):
-                    return 0o666 & ~int(line.split()[1], 8)
-    except (OSError, ValueError, IndexError):
-        pass
-    return 0o644
-
-
 class Demonstrations:
     """Ragged demonstrations of a human–robot interaction.
 
