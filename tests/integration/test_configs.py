@@ -1,6 +1,8 @@
-"""Hydra configs, train.py -> evaluate.py round trip, sweeps, DDP equality, bad input.
+"""Hydra configs: composition in-process; train.py -> evaluate.py end to end; bad input.
 
-The scripts run in subprocesses, as a user runs them.
+Composition of config groups, overrides and interpolation is checked in-process
+(``hydra.compose``); the scripts run in subprocesses, as a user runs them, where the
+subprocess is the point (the round trip, sweeps, DDP, the command-line error messages).
 """
 
 from __future__ import annotations
@@ -29,31 +31,99 @@ def options(group):
     return sorted(p.stem for p in (CONFIGS / group).glob("*.yaml"))
 
 
-def compose(name, overrides):
+def compose(name, overrides, run_dir):
+    """The config ``name`` composed in-process, with the Hydra node; runs into ``run_dir``."""
     from hydra import compose as hydra_compose
     from hydra import initialize_config_dir
 
-    with initialize_config_dir(str(CONFIGS), version_base="1.3"):
-        return hydra_compose(name, overrides=overrides, return_hydra_config=True)
+    with initialize_config_dir(str(CONFIGS), version_base="1.3", job_name="test"):
+        return hydra_compose(name, overrides=[*overrides, f"hydra.run.dir={run_dir}"],
+                             return_hydra_config=True)
+
+
+def own_values(group, opt):
+    """The values an option file sets itself (unresolved; without its ``defaults`` list)."""
+    from omegaconf import OmegaConf
+
+    raw = OmegaConf.to_container(OmegaConf.load(CONFIGS / group / f"{opt}.yaml"), resolve=False)
+    raw = raw or {}
+    raw.pop("defaults", None)
+    return raw
+
+
+def assert_subset(expected, actual, where):
+    """Every leaf of ``expected`` equals the same path in ``actual`` (plain containers)."""
+    if isinstance(expected, dict):
+        assert isinstance(actual, dict), (where, actual)
+        for k, v in expected.items():
+            assert k in actual, f"{where}.{k} missing"
+            assert_subset(v, actual[k], f"{where}.{k}")
+    else:
+        assert actual == expected, (where, actual, expected)
 
 
 @pytest.mark.parametrize("group", ["data", "model", "trainer", "logger", "experiment"])
-def test_every_option_of_every_group_composes_for_train(group):
+def test_every_option_of_every_group_composes_for_train(group, tmp_path):
+    """Selecting an option puts exactly that file's values into the composed config."""
+    from omegaconf import OmegaConf
+
     opts = options(group)
     assert opts, f"no options in configs/{group}"
     for opt in opts:
-        cfg = compose("train", [f"{group}={opt}"])
-        assert "model" in cfg and "trainer" in cfg
-        if group == "model":
-            assert cfg.model._target_ == "torchpromp.InteractionProMP"
+        cfg = compose("train", [f"{group}={opt}"], tmp_path)
+        full = OmegaConf.to_container(cfg, resolve=False)
+        own = own_values(group, opt)
+        if group == "experiment":           # "# @package _global_": values at the top level
+            assert_subset(own, full, f"experiment={opt}")
+        elif group == "logger" and not own:  # logger=none: no logger node content
+            assert not full.get("logger"), full.get("logger")
+        else:
+            assert_subset(own, full[group], f"{group}={opt}")
+        assert cfg.hydra.run.dir == str(tmp_path)
+        assert cfg.model._target_ == "torchpromp.InteractionProMP"
+    if group == "trainer":                  # ddp/gpu extend the default trainer
+        ddp = compose("train", ["trainer=ddp"], tmp_path).trainer
+        assert (ddp.devices, ddp.strategy, ddp.accelerator) == (2, "ddp_spawn", "cpu")
 
 
 @pytest.mark.parametrize("exp", options("experiment"))
-def test_every_experiment_composes_for_evaluate(exp):
-    cfg = compose("evaluate", [f"experiment={exp}"])
+def test_every_experiment_composes_for_evaluate(exp, tmp_path):
+    cfg = compose("evaluate", [f"experiment={exp}"], tmp_path)
+    own = own_values("experiment", exp)
+    assert cfg.task_name == own.get("task_name", "evaluate")
     if exp != "tiny":
-        assert cfg.experiment_name
-        assert cfg.task_name == exp if exp != "all" else cfg.task_name == "paper"
+        assert cfg.experiment_name == own["experiment_name"]
+        assert cfg.task_name == (exp if exp != "all" else "paper")
+    assert cfg.ckpt_path is None
+
+
+def test_overrides_and_interpolation_in_process(tmp_path):
+    """Command-line overrides land in the composed config; ``${seed}`` and the paths group
+    interpolate from them."""
+    cfg = compose("train", ["experiment=tiny", "model.n_components=5", "seed=7",
+                            "trainer.devices=2", "val_fraction=0.3", "data=pole"], tmp_path)
+    assert cfg.model.n_components == 5 and cfg.model.n_basis == 8      # override + tiny
+    assert cfg.model.max_iter == 20 and cfg.trainer.progress is False  # from experiment=tiny
+    assert cfg.trainer.devices == 2 and cfg.val_fraction == 0.3
+    assert cfg.model.random_state == 7 and cfg.data.seed == 7          # ${seed}
+    assert cfg.data._target_ == "torchpromp.sim.pole"
+    assert cfg.task_name == "tiny"
+    from hydra.core.hydra_config import HydraConfig
+    from omegaconf import OmegaConf
+
+    HydraConfig.instance().set_config(cfg)      # what @hydra.main does: ${hydra:...} resolves
+    paths = OmegaConf.to_container(cfg.paths, resolve=True)
+    assert paths["root_dir"] == os.getcwd()                  # ${hydra:runtime.cwd}
+    assert paths["data_dir"] == f"{os.getcwd()}/data"
+    assert paths["reports_dir"] == f"{os.getcwd()}/reports"
+    assert cfg.hydra.run.dir == str(tmp_path)
+    logger = OmegaConf.to_container(cfg.logger, resolve=False)
+    assert logger["root_dir"] == "${paths.output_dir}/tensorboard"  # output_dir: set at run
+    # an unknown key is a composition error, in-process too
+    from hydra.errors import ConfigCompositionException
+
+    with pytest.raises(ConfigCompositionException, match="no_such_key"):
+        compose("train", ["model.no_such_key=1"], tmp_path)
 
 
 def test_all_groups_exist():
@@ -61,14 +131,14 @@ def test_all_groups_exist():
         assert (CONFIGS / g).is_dir() and options(g), g
 
 
-def test_data_configs_instantiate_demonstrations():
+def test_data_configs_instantiate_demonstrations(tmp_path):
     from hydra.utils import instantiate
     from omegaconf import OmegaConf
 
     import torchpromp as tp
 
     for opt in ["toolbox", "pole"]:
-        cfg = compose("train", [f"data={opt}"])
+        cfg = compose("train", [f"data={opt}"], tmp_path)
         data = OmegaConf.to_container(cfg.data, resolve=False)
         if "path" in data:
             data["path"] = str(ROOT / "torchpromp" / "data" / "toolbox.npz")
@@ -86,27 +156,61 @@ def trained(tmp_path_factory):
     return out, r
 
 
-def test_train_writes_checkpoint_and_logs(trained):
-    out, r = trained
-    assert (out / "model.pt").stat().st_size > 1000
-    assert "checkpoint:" in r.stdout and "validation RMS" in r.stdout
-    events = list((out / "tensorboard").rglob("events.out.tfevents*"))
-    assert events and events[0].stat().st_size > 0
-    import torchpromp as tp
+def test_train_checkpoint_equals_in_process_fit(trained, tmp_path):
+    """train.py experiment=tiny saves the model that composing the same config and fitting
+    the library directly gives (same data split, same seed), and logs to TensorBoard."""
+    from hydra.utils import instantiate
 
+    import torchpromp as tp
+    from torchpromp.pipeline.training import split_demos
+
+    out, r = trained
     m = tp.InteractionProMP.load(out / "model.pt")
-    assert m.n_components == 3 and m.n_basis == 8
+    cfg = compose("train", ["experiment=tiny"], tmp_path)
+    demos = instantiate(cfg.data)
+    train, _ = split_demos(demos, float(cfg.val_fraction), int(cfg.seed))
+    ref = instantiate(cfg.model).fit(train)
+    assert (m.n_components, m.n_basis, m.max_iter) == (3, 8, 20)
+    assert m.n_iter_ == ref.n_iter_
+    assert m.lower_bound_ == pytest.approx(ref.lower_bound_, rel=1e-8, abs=1e-8)
+    for name in ("weights_", "means_", "covariances_"):
+        torch.testing.assert_close(getattr(m, name), getattr(ref, name), rtol=1e-8, atol=1e-10)
+    assert f"checkpoint: {out / 'model.pt'}" in r.stdout
+    assert f"after {ref.n_iter_} EM iterations" in r.stdout
+    assert "validation RMS" in r.stdout
+    events = list((out / "tensorboard").rglob("events.out.tfevents*"))
+    assert len(events) == 1
 
 
 def test_evaluate_round_trip(trained, tmp_path):
+    """evaluate.py on the trained checkpoint reports what evaluate_model computes in-process
+    on the same checkpoint and data."""
+    import torchpromp as tp
+    from torchpromp.pipeline.evaluation import evaluate_model
+
     out, _ = trained
     r = run("evaluate.py", f"ckpt_path={out / 'model.pt'}", f"hydra.run.dir={tmp_path}")
     assert r.returncode == 0, r.stderr[-3000:]
     res = json.loads((tmp_path / "results.json").read_text())
-    assert res
-    assert (tmp_path / "results.md").read_text().strip()
-    pngs = list(tmp_path.glob("*.png"))
-    assert pngs and all(p.stat().st_size > 1000 for p in pngs)
+    model = tp.InteractionProMP.load(out / "model.pt")
+    demos = tp.Demonstrations.load("toolbox")
+    ref = evaluate_model(model, demos, evaluations=["reconstruction", "recognition"],
+                         out_dir=tmp_path / "in_process", fractions=(1.0, 0.4))
+    assert (res["n_demos"], res["n_components"], res["fractions"]) == (len(demos), 3, [1.0, 0.4])
+    for key in ("reconstruction", "recognition"):
+        expected = json.loads(json.dumps(ref[key]))
+        assert expected.keys() == res[key].keys()
+        for k, v in expected.items():
+            assert res[key][k] == (pytest.approx(v, rel=1e-9, abs=1e-12)
+                                   if isinstance(v, dict) else v), (key, k)
+    assert res["rms"] == pytest.approx(ref["reconstruction"]["1.0"]["joint_rms"], rel=1e-9)
+    assert res["recognition_accuracy"] == ref["recognition_accuracy"]
+    md = (tmp_path / "results.md").read_text()
+    assert f"# Evaluation ({len(demos)} demos, 3 components)" in md
+    assert f"| 1.0 | joint_rms | {res['reconstruction']['1.0']['joint_rms']:.4g} |" in md
+    assert sorted(p.name for p in tmp_path.glob("*.png")) == [
+        "posterior_example.png", "prior_component0.png", "prior_component1.png",
+        "prior_component2.png"]
 
 
 def test_multirun_sweep_of_two_values(tmp_path):
