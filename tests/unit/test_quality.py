@@ -131,6 +131,8 @@ def test_recognition_accuracy_with_labels():
     res = evaluate_quality(train, test, factory(K=2))
     assert res["recognition_accuracy"] == 1.0
     assert set(res["component_per_demo"].tolist()) == {0, 1}
+    full = evaluate_quality(train, test, factory(K=2), label_samples=None)
+    assert full["recognition_accuracy"] == 1.0
 
 
 def test_loo_fits_one_model_per_demo():

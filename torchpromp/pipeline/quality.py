@@ -41,6 +41,9 @@ __all__ = ["combine_quality", "evaluate_quality", "loo_quality", "z_values"]
 _PER_DEMO = ("rms_conditioned_per_demo", "rms_prior_per_demo", "rms_nn_per_demo",
              "inside_per_demo", "entries_per_demo", "correct_per_demo", "component_per_demo")
 
+#: samples per train demo used to map components to labels (recognition accuracy)
+LABEL_SAMPLES = 25
+
 
 def z_values(levels: Sequence[float]) -> torch.Tensor:
     """``(L,)`` half-widths, in standard deviations, of the central normal bands at ``levels``."""
@@ -57,17 +60,30 @@ def _supports_predictive(post) -> bool:
         return False
 
 
-def _component_labels(model, train: Demonstrations) -> torch.Tensor | None:
+def _thin(T: int, n: int | None) -> torch.Tensor:
+    """At most ``n`` evenly spaced sample indices of ``0 .. T-1`` (first and last kept)."""
+    if n is None or T <= n:
+        return torch.arange(T)
+    return torch.linspace(0, T - 1, int(n), dtype=torch.float64).round().long()
+
+
+def _component_labels(model, train: Demonstrations,
+                      label_samples: int | None = LABEL_SAMPLES) -> torch.Tensor | None:
     """``(K,)`` the majority train label of the demos each component is most responsible for.
 
-    Recognition on each train demo's full observed trajectory (``model.recognize``); a
-    component responsible for no train demo gets the label with the largest summed
-    probability ``p(k | y)`` (so every component maps to some label).
+    Recognition (``model.recognize``) on each train demo's whole observed trajectory, thinned
+    to ``label_samples`` evenly spaced samples over the whole demo (None: every sample;
+    conditioning costs grow with the number of observation rows); a component responsible
+    for no train demo gets the label with the largest summed probability ``p(k | y)`` (so
+    every component maps to some label).
     """
     if train.labels is None:
         return None
-    probs = torch.stack([model.recognize(z, y[:, train.observed]).reshape(-1)
-                         for z, y in zip(train.phases(), train.trajectories)])   # (M, K)
+    probs = []
+    for z, y in zip(train.phases(), train.trajectories):
+        idx = _thin(y.shape[0], label_samples)
+        probs.append(model.recognize(z[idx], y[idx][:, train.observed]).reshape(-1))
+    probs = torch.stack(probs)                                                   # (M, K)
     labels = train.labels
     n_lab = int(labels.max()) + 1
     onehot = torch.nn.functional.one_hot(labels, n_lab).to(probs.dtype)          # (M, L)
@@ -83,7 +99,8 @@ def _rms(pred: torch.Tensor, truth: torch.Tensor) -> float:
     return float(torch.sqrt(torch.mean((pred - truth) ** 2)))
 
 
-def _evaluate(train, test, model_factory, observed_fraction, levels) -> dict:
+def _evaluate(train, test, model_factory, observed_fraction, levels,
+              label_samples=LABEL_SAMPLES) -> dict:
     """Fit once, and the raw per-demo numbers of the test demos (before aggregation)."""
     if not isinstance(train, Demonstrations) or not isinstance(test, Demonstrations):
         raise TypeError("train and test must be torchpromp.Demonstrations")
@@ -97,7 +114,8 @@ def _evaluate(train, test, model_factory, observed_fraction, levels) -> dict:
     model = model_factory()
     model.fit(train)
     nn = NearestNeighbor().fit(train)
-    comp_label = _component_labels(model, train)
+    comp_label = (_component_labels(model, train, label_samples) if test.labels is not None
+                  else None)
     obs, inf = list(test.observed), list(model.inferred)
     rows = {k: [] for k in _PER_DEMO}
     uncertainty = None
@@ -161,7 +179,8 @@ def _aggregate(rows: dict) -> dict:
 
 def evaluate_quality(train: Demonstrations, test: Demonstrations,
                      model_factory: Callable[[], object], observed_fraction: float = 0.5,
-                     levels: Sequence[float] = (0.5, 0.9, 0.95)) -> dict:
+                     levels: Sequence[float] = (0.5, 0.9, 0.95),
+                     label_samples: int | None = LABEL_SAMPLES) -> dict:
     """Fit ``model_factory()`` on ``train`` and measure its predictions on ``test``.
 
     Args:
@@ -170,6 +189,8 @@ def evaluate_quality(train: Demonstrations, test: Demonstrations,
         observed_fraction: each test demo is observed on its first
             ``max(1, round(observed_fraction * T_i))`` samples.
         levels: central band levels for the coverage.
+        label_samples: evenly spaced samples of each train demo's observed trajectory used
+            to map components to labels (recognition accuracy); None: all samples.
 
     Returns:
         dict with per-demo arrays ``rms_conditioned_per_demo``, ``rms_prior_per_demo``,
@@ -182,7 +203,8 @@ def evaluate_quality(train: Demonstrations, test: Demonstrations,
         ``n_train``, ``n_test``, ``n_fits`` and, when both sets have labels,
         ``recognition_accuracy``.
     """
-    return _aggregate(_evaluate(train, test, model_factory, observed_fraction, levels))
+    return _aggregate(_evaluate(train, test, model_factory, observed_fraction, levels,
+                                label_samples))
 
 
 def combine_quality(results: Sequence[dict]) -> dict:
@@ -211,7 +233,8 @@ def combine_quality(results: Sequence[dict]) -> dict:
 
 def loo_quality(demos: Demonstrations, model_factory: Callable[[], object],
                 observed_fraction: float = 0.5,
-                levels: Sequence[float] = (0.5, 0.9, 0.95)) -> dict:
+                levels: Sequence[float] = (0.5, 0.9, 0.95),
+                label_samples: int | None = LABEL_SAMPLES) -> dict:
     """Leave-one-out: M fits on M-1 demos, each evaluated on the demo left out.
 
     Same keys as :func:`evaluate_quality`; per-demo arrays are in the order of ``demos``,
@@ -224,5 +247,5 @@ def loo_quality(demos: Demonstrations, model_factory: Callable[[], object],
     for i in range(M):
         train = demos[[j for j in range(M) if j != i]]
         folds.append(_aggregate(_evaluate(train, demos[[i]], model_factory,
-                                          observed_fraction, levels)))
+                                          observed_fraction, levels, label_samples)))
     return combine_quality(folds)
