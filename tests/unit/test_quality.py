@@ -55,7 +55,8 @@ def independent(M, seed=0):
 
 
 def factory(K=1):
-    return lambda: tp.InteractionProMP(n_components=K, n_basis=8)
+    # a fixed reg_covar keeps the fits fast (the "auto" default selects it by held-out fits)
+    return lambda: tp.InteractionProMP(n_components=K, n_basis=8, reg_covar=1e-2)
 
 
 def test_conditioning_beats_prior_when_coupled():
