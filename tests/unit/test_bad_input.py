@@ -150,12 +150,12 @@ def test_values_at_1e6_scale(make_smooth_demos):
     post = big.condition(z, demo[:, :1])
     assert torch.isfinite(post.means).all() and torch.isfinite(post.log_likelihood).all()
     mean = post.trajectory(z, dofs=[0]).mean[:, 0]
-    # the observed DoF is reproduced within the (relative, default) observation noise
+    # the observed DoF is reproduced to the order of the (data-chosen) observation noise
     sd = float(big.obs_noise_[0].sqrt())
     span = float(demo[:, 0].max() - demo[:, 0].min())
     assert sd < 0.05 * span
     err = mean - demo[:, 0]
-    assert float(err.pow(2).mean().sqrt()) < sd and float(err.abs().max()) < 3 * sd
+    assert float(err.pow(2).mean().sqrt()) < 2 * sd and float(err.abs().max()) < 6 * sd
     # and the whole model is equivariant: exactly the unit-scale answer times 1e6
     ps = small.condition(z, demo[:, :1] / 1e6)
     torch.testing.assert_close(post.means / 1e6, ps.means, rtol=1e-6, atol=1e-9)

@@ -31,6 +31,22 @@ def h_times(phi: torch.Tensor, cov: torch.Tensor, dof_idx, D: int, N: int,
     ``cols`` (``(C,)`` DoF indices, default all D) restricts the columns to those DoFs'
     blocks. Only the DoF rows of the m entries are gathered; H itself is never built.
     """
+    m = dof_idx.shape[0]
+    P = int(torch.unique(dof_idx).numel())
+    first = dof_idx[:P]
+    if m % P == 0 and torch.equal(dof_idx.view(-1, P), first.expand(m // P, P)):
+        # entries are time-major over the same P DoFs (the usual case): gather P blocks,
+        # not one block per entry
+        c = cov.reshape(*cov.shape[:-2], D, N, D, N).index_select(-4, first)
+        if cols is not None:
+            c = c.index_select(-2, cols)
+        c = c.flatten(-2)                                                # (..., K, P, N, f)
+        ph = phi.reshape(*phi.shape[:-2], m // P, P, N)
+        if c.ndim == 4:                                                  # a shared prior
+            out = torch.einsum("...npa,kpaf->...knpf", ph, c)
+        else:
+            out = torch.einsum("...npa,...kpaf->...knpf", ph, c)
+        return out.reshape(*out.shape[:-3], m, out.shape[-1])
     c = cov.reshape(*cov.shape[:-2], D, N, D, N).index_select(-4, dof_idx)  # (..., K, m, N, D, N)
     if cols is not None:
         c = c.index_select(-2, cols)
@@ -186,7 +202,7 @@ def basis_product(phi_out: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     Returns:
         ``(..., [K,] T, Q)``.
     """
-    if phi_out.ndim > 2 and w.ndim - 1 > phi_out.ndim:               # a component dim
+    if phi_out.ndim > 2 and w.ndim > phi_out.ndim:                   # a component dim
         phi_out = phi_out.unsqueeze(-3)
     return torch.einsum("...tn,...qn->...tq", phi_out, w)
 

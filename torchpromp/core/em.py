@@ -76,7 +76,7 @@ def as_batch(X: torch.Tensor, mask=None, reg=None):
 
 def initialize(X: torch.Tensor, mask, n_components: int, reg,
                generator: torch.Generator | Sequence[torch.Generator] | None = None,
-               n_init: int = 1, init=None) -> EMInit:
+               n_init: int = 1, init=None, shrink=None) -> EMInit:
     """Initial parameters for each of B problems and each of ``n_init`` restarts.
 
     Without ``init``: k-means++ labels (one run per restart, on the masked demos, in the
@@ -93,6 +93,8 @@ def initialize(X: torch.Tensor, mask, n_components: int, reg,
         n_init: restarts per problem.
         init: optional ``(weights (K,), means (K, d), covariances (K, d, d))`` (or with a
             leading B), scikit-learn's ``*_init``; then ``n_init`` is 1.
+        shrink: optional ``(d, d)`` or ``(B, d, d)`` cross-DoF factor
+            (:func:`~torchpromp.core.mixture.coupling_factor`).
 
     Returns:
         :class:`EMInit` with ``B * n_init`` rows.
@@ -123,12 +125,14 @@ def initialize(X: torch.Tensor, mask, n_components: int, reg,
             resps.append(r)
     resp = torch.stack(resps)
     Xr, mr, rr = (t.repeat_interleave(n_init, 0) for t in (X, mask, reg))
-    nk, means, cov = estimate_gaussian_parameters(Xr, resp, mr, rr)
+    sh = shrink.repeat_interleave(n_init, 0) if shrink is not None and shrink.ndim == 3 \
+        else shrink
+    nk, means, cov = estimate_gaussian_parameters(Xr, resp, mr, rr, shrink=sh)
     return EMInit(nk / mr.sum(-1, keepdim=True), means, cov, int(n_init))
 
 
 def run_em(X, weights, means, cov, mask, reg, max_iter: int, tol: float,
-           reduce: Reduce = identity, callback=None) -> EMResult:
+           reduce: Reduce = identity, callback=None, shrink=None) -> EMResult:
     """EM iterations from given initial parameters, the loop of scikit-learn's ``fit``.
 
     Each iteration: E-step (eq. 12) with the current parameters, M-step (eq. 13-15), and
@@ -147,6 +151,7 @@ def run_em(X, weights, means, cov, mask, reg, max_iter: int, tol: float,
         reduce: all-reduce of the sufficient statistics (identity on one process).
         callback: optional ``callback(iteration, lower_bound (B,), weights (B, K),
             log_resp (B, M, K))`` after each iteration.
+        shrink: optional ``(d, d)`` or ``(B, d, d)`` cross-DoF factor of the M-step.
 
     Returns:
         :class:`EMResult` of the B problems.
@@ -166,7 +171,8 @@ def run_em(X, weights, means, cov, mask, reg, max_iter: int, tol: float,
             raise ComponentCollapseError(
                 f"EM (batch {b}, iteration {it + 1}): the log-likelihood is not finite; "
                 "check the data for NaN/inf or increase reg_covar")
-        nk, m_new, c_new = estimate_gaussian_parameters(X, log_resp.exp(), mask, reg, reduce)
+        nk, m_new, c_new = estimate_gaussian_parameters(X, log_resp.exp(), mask, reg, reduce,
+                                                        shrink)
         raw_nk = nk - 10 * torch.finfo(X.dtype).eps
         empty = (raw_nk < 1e-6) & active[:, None]
         if bool(empty.any()):
@@ -206,7 +212,7 @@ def best_restart(res: EMResult, B: int, n_init: int) -> EMResult:
 
 def fit_from(init: EMInit, X: torch.Tensor, mask, reg, *, max_iter: int = 100,
              tol: float = 1e-6, reduce: Reduce | None = None,
-             callback: Callable | None = None) -> EMResult:
+             callback: Callable | None = None, shrink=None) -> EMResult:
     """Run EM from :func:`initialize`'s parameters and keep the best restart per problem.
 
     Args:
@@ -218,6 +224,7 @@ def fit_from(init: EMInit, X: torch.Tensor, mask, reg, *, max_iter: int = 100,
         tol: convergence threshold on the change of the mean log-likelihood.
         reduce: all-reduce of sums across processes (Fabric); None on one process.
         callback: see :func:`run_em`.
+        shrink: optional ``(d, d)`` or ``(B, d, d)`` cross-DoF factor of the M-step.
 
     Returns:
         :class:`EMResult` with batch dim B.
@@ -229,8 +236,9 @@ def fit_from(init: EMInit, X: torch.Tensor, mask, reg, *, max_iter: int = 100,
         raise ValueError(f"init has {init.weights.shape[0]} rows for {B} problems x {n} "
                          "restarts")
     rep = (lambda t: t.repeat_interleave(n, 0))
+    sh = rep(shrink) if shrink is not None and shrink.ndim == 3 else shrink
     res = run_em(rep(X), init.weights, init.means, init.covariances, rep(mask), rep(reg),
-                 int(max_iter), float(tol), reduce or identity, callback)
+                 int(max_iter), float(tol), reduce or identity, callback, sh)
     return best_restart(res, B, n)
 
 

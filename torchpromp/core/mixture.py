@@ -69,12 +69,43 @@ def e_step(X, weights, means, chol, mask, reduce: Reduce = identity):
 
 
 # --------------------------------------------------------------------------- M-step
-def estimate_gaussian_parameters(X, resp, mask, reg, reduce: Reduce = identity):
+def coupling_factor(shrinkage, n_dofs: int, n_basis: int, dtype=torch.float64,
+                    device=None) -> torch.Tensor:
+    """Elementwise factor that shrinks the cross-DoF blocks of a covariance.
+
+    ``(1 - s) * Sigma + s * blockdiag(Sigma)``: entries within a DoF's N x N block keep
+    factor 1, entries coupling two different DoFs get ``1 - s`` (a convex combination of
+    PSD matrices, so PSD). ``s = 0`` is the full covariance, ``s = 1`` the per-DoF
+    ``"diag"`` type (no coupling between DoFs).
+
+    Args:
+        shrinkage: ``s`` in [0, 1], a float or ``(B,)``.
+        n_dofs: D.
+        n_basis: N.
+        dtype: dtype of the result.
+        device: device of the result.
+
+    Returns:
+        ``(d, d)`` or ``(B, d, d)``, ``d = D * N``.
+    """
+    s = torch.as_tensor(shrinkage, dtype=dtype, device=device)
+    dof = torch.arange(n_dofs * n_basis, device=device) // n_basis
+    same = (dof[:, None] == dof[None, :]).to(dtype)
+    return same + (1.0 - s[..., None, None]) * (1.0 - same)
+
+
+def estimate_gaussian_parameters(X, resp, mask, reg, reduce: Reduce = identity,
+                                 shrink: torch.Tensor | None = None):
     """M-step (eq. 13-15) with ``reg`` added to every covariance diagonal.
 
     Args:
-        X ``(B, M, d)``; resp ``(B, M, K)``; mask ``(B, M)``; reg ``(B, d)`` diagonal
-        regularizer (scikit-learn's ``reg_covar``, per dimension).
+        X: ``(B, M, d)`` weight vectors.
+        resp: ``(B, M, K)`` responsibilities.
+        mask: ``(B, M)`` sample weights.
+        reg: ``(B, d)`` diagonal regularizer (scikit-learn's ``reg_covar``, per dimension).
+        reduce: all-reduce of the sums across processes.
+        shrink: optional ``(d, d)`` or ``(B, d, d)`` elementwise factor of the scatter
+            (:func:`coupling_factor`); None keeps the full covariance.
 
     Returns:
         ``(nk (B, K), means (B, K, d), covariances (B, K, d, d))``. ``nk`` includes the
@@ -87,6 +118,8 @@ def estimate_gaussian_parameters(X, resp, mask, reg, reduce: Reduce = identity):
     diff = X[:, None, :, :] - means[:, :, None, :]                       # (B, K, M, d)
     scatter = reduce(torch.einsum("bmk,bkmd,bkme->bkde", r, diff, diff))
     cov = scatter / nk[..., None, None]
+    if shrink is not None:
+        cov = cov * (shrink if shrink.ndim == 2 else shrink[:, None])
     cov = symmetrize(cov) + torch.diag_embed(reg)[:, None]
     return nk, means, cov
 

@@ -7,6 +7,7 @@ and JSON metadata only.
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import numpy as np
@@ -18,13 +19,47 @@ from ..core.conditioning import trajectory_mean, trajectory_var
 from ..core.em import EMResult, fit_from, initialize
 from ..core.exceptions import ConvergenceWarning
 from ..core.linalg import cholesky
+from ..core.mixture import coupling_factor, e_step
 from ..core.projection import project_trajectories
 from ..core.regularization import Regularizers, data_shift, data_sums, scale_regularizers
 from ..data.demonstrations import Demonstrations
 from .layout import Layout
 from .posterior import Posterior, TrajectoryDistribution, condition_mixture
+from .selection import select_regularization
 from .serialization import BUFFERS as _BUFFERS
 from .serialization import load_model, save_model
+
+#: provisional "auto" values of the fit that yields the responsibilities for the selection
+PROVISIONAL_REG = 1e-2
+#: velocity noise as a fraction of each DoF's velocity variance when obs_noise="auto"
+VELOCITY_NOISE = 1e-3
+
+
+def _integer(name: str, value, lower: int) -> int:
+    """An int parameter: a float with a fraction, a bool or a string is an error."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        if isinstance(value, (float, np.floating)) and float(value).is_integer():
+            value = int(value)
+        else:
+            raise TypeError(f"{name} must be an integer, got {value!r}")
+    if int(value) < lower:
+        raise ValueError(f"{name} must be >= {lower}, got {value}")
+    return int(value)
+
+
+def _auto_or_number(name: str, value, upper: float = math.inf):
+    """``"auto"`` or a finite number in [0, upper]."""
+    if isinstance(value, str):
+        if value != "auto":
+            raise ValueError(f"{name} must be 'auto' or a number, got {value!r}")
+        return value
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating,
+                                                         np.integer)):
+        raise TypeError(f"{name} must be 'auto' or a number, got {value!r}")
+    v = float(value)
+    if not (math.isfinite(v) and 0 <= v <= upper):
+        raise ValueError(f"{name} must be a finite number in [0, {upper}], got {value!r}")
+    return v
 
 
 class InteractionProMP(nn.Module):
@@ -33,13 +68,27 @@ class InteractionProMP(nn.Module):
     Args:
         n_components: K; 1 is the single Interaction ProMP.
         n_basis: N basis functions per DoF; weight vectors have D*N entries (eq. 8).
-        reg_covar: added to every covariance diagonal in EM (scikit-learn's ``reg_covar``).
-            With ``scaling="dof"`` (default) it is a *fraction of each DoF's weight
-            variance* across the training demos, so DoFs in metres and in radians, or data
-            at 1e6 scale, are regularized alike; with ``scaling="none"`` it is absolute.
-        obs_noise: default observation noise variance ``Sigma_y*`` for conditioning; with
-            ``scaling="dof"`` a fraction of each DoF's variance over all training samples.
+        reg_covar: ``"auto"`` (default) or a number added to every covariance diagonal in
+            EM (scikit-learn's ``reg_covar``). A number is, with ``scaling="dof"``
+            (default), a *fraction of each DoF's weight variance* across the training
+            demos, so DoFs in metres and in radians, or data at 1e6 scale, are regularized
+            alike; with ``scaling="none"`` it is absolute. ``"auto"`` chooses the fraction,
+            and the cross-DoF shrinkage, by held-out predictive likelihood
+            (:mod:`torchpromp.model.selection`); the choice is ``reg_covar_``.
+        obs_noise: ``"auto"`` (default) or a number: the default observation noise variance
+            ``Sigma_y*`` of conditioning. A number is, with ``scaling="dof"``, a fraction of
+            each DoF's variance over all training samples. ``"auto"`` is a multiple (chosen
+            as above) of the variance of the demos about their own ProMP fits (the noise a
+            recording shows); the absolute values are ``obs_noise_``.
         scaling: ``"dof"`` or ``"none"`` (see above).
+        covariance_type: ``"full"`` (coupling between all DoFs, the paper) or ``"diag"``
+            (per-DoF N x N blocks only: no coupling between DoFs, the baseline that shows
+            what coupling buys).
+        coupling_shrinkage: ``"auto"`` or ``s`` in [0, 1]: the covariances are
+            ``(1 - s) Sigma + s blockdiag(Sigma)`` in every M-step (``"diag"`` is s = 1).
+            ``"auto"`` is chosen with ``reg_covar="auto"`` and is 0 when ``reg_covar`` is a
+            number (the plain EM of scikit-learn). The value used is
+            ``coupling_shrinkage_``.
         n_init: k-means++ restarts of EM; the fit with the largest lower bound is kept.
         max_iter, tol: EM stops when the change of the mean log-likelihood is below ``tol``.
         random_state: seed of the ``torch.Generator`` used by the k-means++ seeding.
@@ -52,28 +101,37 @@ class InteractionProMP(nn.Module):
     ``covariances_`` (K, D*N, D*N), ``converged_``, ``n_iter_``, ``lower_bound_`` (mean
     log-likelihood of the training weights), ``lower_bounds_`` (n_iter_,), ``obs_noise_``
     (D,) absolute noise variances, ``reg_`` (D*N,) the absolute diagonal regularizer,
-    ``duration_`` mean demo duration in seconds (converts phase to time derivatives).
+    ``reg_covar_`` and ``coupling_shrinkage_`` the values used, ``residual_var_`` (D,) the
+    noise of a recording about its ProMP trajectory (``trajectory(..., predictive=True)``),
+    ``selection_`` the score table of the ``"auto"`` choice (or None), ``duration_`` mean
+    demo duration in seconds (converts phase to time derivatives).
     """
 
-    def __init__(self, n_components: int = 1, n_basis: int = 20, reg_covar: float = 1e-2,
-                 obs_noise: float = 1e-3, scaling: str = "dof", n_init: int = 5,
+    def __init__(self, n_components: int = 1, n_basis: int = 20, reg_covar="auto",
+                 obs_noise="auto", scaling: str = "dof", n_init: int = 5,
                  max_iter: int = 100, tol: float = 1e-6, random_state: int | None = 0,
                  ridge: float = 1e-8, basis_width: float | None = None, weights_init=None,
-                 means_init=None, covariances_init=None, dtype=torch.float64):
+                 means_init=None, covariances_init=None, dtype=torch.float64,
+                 covariance_type: str = "full", coupling_shrinkage="auto"):
         super().__init__()
-        if int(n_components) < 1:
-            raise ValueError(f"n_components must be >= 1, got {n_components}")
+        self.n_components = _integer("n_components", n_components, 1)
         if scaling not in ("dof", "none"):
             raise ValueError(f"scaling must be 'dof' or 'none', got {scaling!r}")
-        for name, v in (("reg_covar", reg_covar), ("obs_noise", obs_noise), ("ridge", ridge)):
-            if not float(v) >= 0:
-                raise ValueError(f"{name} must be >= 0, got {v}")
-        self.n_components = int(n_components)
-        self.reg_covar = float(reg_covar)
-        self.obs_noise = float(obs_noise)
+        if covariance_type not in ("full", "diag"):
+            raise ValueError(f"covariance_type must be 'full' or 'diag', got "
+                             f"{covariance_type!r}")
+        self.reg_covar = _auto_or_number("reg_covar", reg_covar)
+        self.obs_noise = _auto_or_number("obs_noise", obs_noise)
+        self.coupling_shrinkage = _auto_or_number("coupling_shrinkage", coupling_shrinkage,
+                                                  upper=1.0)
+        self.covariance_type = covariance_type
+        if not (isinstance(ridge, (int, float)) and math.isfinite(ridge) and ridge >= 0):
+            raise ValueError(f"ridge must be a finite number >= 0, got {ridge!r}")
         self.scaling = scaling
-        self.n_init = int(n_init)
-        self.max_iter = int(max_iter)
+        self.n_init = _integer("n_init", n_init, 1)
+        self.max_iter = _integer("max_iter", max_iter, 1)
+        if not (isinstance(tol, (int, float)) and tol >= 0):
+            raise ValueError(f"tol must be a number >= 0, got {tol!r}")
         self.tol = float(tol)
         self.random_state = random_state
         self.ridge = float(ridge)
@@ -84,6 +142,10 @@ class InteractionProMP(nn.Module):
         self.converged_ = False
         self.n_iter_ = 0
         self.lower_bound_ = float("-inf")
+        self.reg_covar_ = None
+        self.coupling_shrinkage_ = None
+        self.selection_ = None
+        self._noise_scale = 1.0
         for b in _BUFFERS:
             self.register_buffer(b, torch.empty(0, dtype=dtype))
         self.basis_module.to(dtype)
@@ -167,15 +229,79 @@ class InteractionProMP(nn.Module):
                              f"({self.n_components})")
         self.dof_names = list(demos.dof_names)
         self.observed = list(demos.observed)
+        self.reg_covar_ = None if self.reg_covar == "auto" else self.reg_covar
+        self.coupling_shrinkage_, self._noise_scale, self.selection_ = None, 1.0, None
         W = self.project(demos)
         shift = self.data_shift(demos, W)
-        regs = self.regularizers(self.data_sums(demos, W, shift), shift)
-        start = initialize(W, None, self.n_components, regs.reg, self.generator(),
-                           self.n_init, self.initial_guess())
-        res = fit_from(start, W, None, regs.reg, max_iter=self.max_iter, tol=self.tol,
-                       callback=callback)
+        sums = self.data_sums(demos, W, shift)
+        regs, shrink = self.regularizers(sums, shift), self.shrinkage_factor()
+        if self.needs_selection():
+            # a provisional fit gives the responsibilities; the folds reuse them
+            res = self._em(W, regs, shrink, None)
+            resp = e_step(W[None], res.weights, res.means, res.chol,
+                          torch.ones(1, W.shape[0], dtype=W.dtype, device=W.device))[1][0]
+            self.set_em_result(res, regs, demos.durations.mean(), warn=False)
+            self.selection_ = self.select_regularization(demos, W, resp.exp(), sums, shift)
+            regs, shrink = self.regularizers(sums, shift), self.shrinkage_factor()
+        res = self._em(W, regs, shrink, callback)
         self.set_em_result(res, regs, demos.durations.mean())
         return self
+
+    def _em(self, W, regs, shrink, callback):
+        start = initialize(W, None, self.n_components, regs.reg, self.generator(),
+                           self.n_init, self.initial_guess(), shrink)
+        return fit_from(start, W, None, regs.reg, max_iter=self.max_iter, tol=self.tol,
+                        callback=callback, shrink=shrink)
+
+    def needs_selection(self) -> bool:
+        """Whether :meth:`fit` chooses regularization from the data (an ``"auto"``)."""
+        return self.reg_covar == "auto" or self.obs_noise == "auto"
+
+    def select_regularization(self, demos: Demonstrations, W: torch.Tensor,
+                              resp: torch.Tensor, sums: torch.Tensor, shift: torch.Tensor):
+        """Choose the ``"auto"`` values by k-fold held-out predictive likelihood and store
+        them in ``reg_covar_``, ``coupling_shrinkage_`` and the noise scale.
+
+        Args:
+            demos: the M training demos.
+            W: ``(M, D*N)`` their weights.
+            resp: ``(M, K)`` responsibilities of a provisional fit.
+            sums: ``(3, 4*D)`` moment sums (:meth:`data_sums`).
+            shift: ``(4*D,)``.
+
+        Returns:
+            the :class:`~torchpromp.model.selection.Selection`.
+        """
+        unit = scale_regularizers(sums.to(self.dtype), shift, self.n_basis, 1.0, 1.0, "dof")
+        fixed = {}
+        if self.reg_covar != "auto":
+            fixed["reg"] = self.reg_covar
+        if self.covariance_type == "diag":
+            fixed["shrinkage"] = 1.0
+        elif self.coupling_shrinkage != "auto":
+            fixed["shrinkage"] = self.coupling_shrinkage
+        elif self.reg_covar != "auto":
+            fixed["shrinkage"] = 0.0
+        if self.obs_noise != "auto":
+            fixed["noise"] = 1.0
+        gen = torch.Generator().manual_seed(0 if self.random_state is None
+                                            else int(self.random_state))
+        sel = select_regularization(self.layout(), demos, W, resp, unit.reg,
+                                    unit.residual_var, gen, fixed=fixed)
+        self.reg_covar_, self.coupling_shrinkage_ = sel.reg, sel.shrinkage
+        self._noise_scale = sel.noise
+        return sel
+
+    def shrinkage_factor(self):
+        """The elementwise cross-DoF factor of the M-step ``(D*N, D*N)``, or None (full)."""
+        s = self.coupling_shrinkage_
+        if s is None:
+            s = 1.0 if self.covariance_type == "diag" else (
+                self.coupling_shrinkage if self.coupling_shrinkage != "auto" else 0.0)
+        self.coupling_shrinkage_ = float(s)
+        if s == 0.0:
+            return None
+        return coupling_factor(s, self.n_dofs, self.n_basis, self.dtype, self.device)
 
     def fitted_trajectories(self, demos: Demonstrations, W: torch.Tensor) -> list:
         """Each demo's own ProMP fit ``psi(z_i)^T w_i`` (eq. 1, 8): M tensors ``(T_i, D)``.
@@ -206,9 +332,21 @@ class InteractionProMP(nn.Module):
     def regularizers(self, sums: torch.Tensor, shift: torch.Tensor) -> Regularizers:
         """Absolute regularizer ``(D*N,)`` and noise variances ``(D,)``, ``(D,)`` of a fit
         on data with moment sums ``sums`` ``(3, 4*D)`` (see
-        :func:`torchpromp.core.regularization.scale_regularizers`)."""
-        return scale_regularizers(sums.to(self.dtype), shift, self.n_basis, self.reg_covar,
-                                  self.obs_noise, self.scaling)
+        :func:`torchpromp.core.regularization.scale_regularizers`).
+
+        ``"auto"`` values not chosen yet (:meth:`select_regularization`) are provisional:
+        ``reg_covar`` 1e-2 of the weight variance, noise 1x the residual variance.
+        """
+        reg = self.reg_covar if self.reg_covar != "auto" else (
+            self.reg_covar_ if self.reg_covar_ is not None else PROVISIONAL_REG)
+        scaling = "dof" if self.reg_covar == "auto" else self.scaling
+        noise = self.obs_noise if self.obs_noise != "auto" else VELOCITY_NOISE
+        regs = scale_regularizers(sums.to(self.dtype), shift, self.n_basis, reg, noise,
+                                  scaling)
+        if self.obs_noise == "auto":
+            regs.obs_noise = self._noise_scale * regs.residual_var
+            regs.residual_var = self._noise_scale * regs.residual_var
+        return regs
 
     def initial_guess(self):
         """The user's ``(weights_init, means_init, covariances_init)`` as tensors, or None."""
@@ -348,7 +486,8 @@ class InteractionProMP(nn.Module):
                 "reg_covar": self.reg_covar, "obs_noise": self.obs_noise,
                 "scaling": self.scaling, "n_init": self.n_init, "max_iter": self.max_iter,
                 "tol": self.tol, "random_state": self.random_state, "ridge": self.ridge,
-                "basis_width": self.basis_module.width}
+                "basis_width": self.basis_module.width, "covariance_type": self.covariance_type,
+                "coupling_shrinkage": self.coupling_shrinkage}
 
     def save(self, path) -> None:
         """Write tensors, a SHA-256 checksum and JSON metadata (no pickled objects),

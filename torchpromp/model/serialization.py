@@ -60,6 +60,8 @@ def save_model(model, path) -> None:
                        "basis": model.basis_module.config(), "dof_names": model.dof_names,
                        "observed": model.observed, "converged_": model.converged_,
                        "n_iter_": model.n_iter_, "lower_bound_": model.lower_bound_,
+                       "reg_covar_": model.reg_covar_,
+                       "coupling_shrinkage_": model.coupling_shrinkage_,
                        "dtype": str(model.dtype).replace("torch.", "")})
     state = {b: getattr(model, b).detach().cpu().clone() for b in BUFFERS}
     payload = {"format": FORMAT, "metadata": meta, "state": state,
@@ -193,6 +195,8 @@ def load_model(cls, path, map_location="cpu"):
         model.converged_ = bool(meta["converged_"])
         model.n_iter_ = int(meta["n_iter_"])
         model.lower_bound_ = float(meta["lower_bound_"])
+        model.reg_covar_ = meta.get("reg_covar_")
+        model.coupling_shrinkage_ = meta.get("coupling_shrinkage_")
     except (TypeError, ValueError) as err:
         fail("converged_/n_iter_/lower_bound_", str(err))
     return model.to(map_location)
