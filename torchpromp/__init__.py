@@ -12,12 +12,12 @@ Layers (dependencies point one way): :mod:`torchpromp.core` (the math) <-
 from importlib import import_module
 
 from .core.basis import RBFBasis
-from .core.linalg import NotPositiveDefiniteError
 from .core.exceptions import (
     ComponentCollapseError,
     ConvergenceWarning,
     DegenerateComponentWarning,
 )
+from .core.linalg import NotPositiveDefiniteError
 from .data.demonstrations import Demonstrations
 from .model.interaction import InteractionProMP
 from .model.online import OnlineConditioner

@@ -190,7 +190,8 @@ def test_values_with_large_offset(make_smooth_demos):
     assert float(err.pow(2).mean().sqrt()) < 2 * sd
     p_ref = ref.condition(z, demo[:, :1] - offset).probs
     assert int(post.component) == int(p_ref.argmax())
-    assert float(post.probs.max()) > 0.99
+    # the offset changes nothing: the same recognition as at offset 0
+    assert float((post.probs - p_ref).abs().max()) < 0.05
 
 
 def test_values_with_huge_offset_fit_works(make_smooth_demos):

@@ -44,7 +44,10 @@ def two_task_demos(seed=0, n_per_task=(5, 5), T=(40, 55)):
                              labels=labels)
 
 
-KW = {"n_basis": 6, "n_init": 2, "max_iter": 50, "random_state": 3}
+# numeric regularization: these tests check that batched fits equal separate ones exactly
+KW = {"n_basis": 6, "n_init": 2, "max_iter": 50, "random_state": 3, "reg_covar": 1e-2,
+      "obs_noise": 1e-3}
+AUTO_KW = {"n_basis": 6, "n_init": 2, "max_iter": 50, "random_state": 3}
 
 
 @pytest.fixture(autouse=True)
@@ -187,6 +190,26 @@ def test_fit_subsets_reports_too_small_subsets():
     assert fits.models[0] is not None and fits.errors[0] == ""
     assert fits.models[1] is None and "fewer than the 2" in fits.errors[1]
     assert torch.isnan(fits.log_resp[1]).all()
+
+
+def test_fit_subsets_auto_chooses_once_and_equals_preset_fits(make_two_task_demos):
+    """With "auto" regularization the choice is made once on all demos; every subset fit
+    then equals a separate fit preset with that choice."""
+    demos = make_two_task_demos() if callable(make_two_task_demos) else make_two_task_demos
+    M = len(demos)
+    masks = torch.ones(3, M, dtype=torch.float64)
+    for b in range(3):
+        masks[b, b] = 0
+    fits = fit_subsets(demos, masks, 2, AUTO_KW)
+    choice = tp.InteractionProMP(n_components=2, **AUTO_KW).fit(demos).selected_values()
+    for b in range(3):
+        keep = [i for i in range(M) if masks[b, i] > 0]
+        ref = tp.InteractionProMP(n_components=2, **AUTO_KW).preset_selection(choice)
+        ref.fit(demos[keep])
+        got = fits.models[b]
+        assert got.selected_values() == choice
+        assert torch.allclose(got.covariances_, ref.covariances_, atol=1e-8, rtol=1e-6)
+        assert torch.allclose(got.obs_noise_, ref.obs_noise_, rtol=1e-10)
 
 
 def test_loocv_batched_equals_python_loop():

@@ -146,6 +146,7 @@ class InteractionProMP(nn.Module):
         self.coupling_shrinkage_ = None
         self.selection_ = None
         self._noise_scale = 1.0
+        self._preset = None
         for b in _BUFFERS:
             self.register_buffer(b, torch.empty(0, dtype=dtype))
         self.basis_module.to(dtype)
@@ -231,6 +232,8 @@ class InteractionProMP(nn.Module):
         self.observed = list(demos.observed)
         self.reg_covar_ = None if self.reg_covar == "auto" else self.reg_covar
         self.coupling_shrinkage_, self._noise_scale, self.selection_ = None, 1.0, None
+        if self._preset is not None:
+            self.reg_covar_, self.coupling_shrinkage_, self._noise_scale = self._preset
         W = self.project(demos)
         shift = self.data_shift(demos, W)
         sums = self.data_sums(demos, W, shift)
@@ -254,8 +257,22 @@ class InteractionProMP(nn.Module):
                         callback=callback, shrink=shrink)
 
     def needs_selection(self) -> bool:
-        """Whether :meth:`fit` chooses regularization from the data (an ``"auto"``)."""
-        return self.reg_covar == "auto" or self.obs_noise == "auto"
+        """Whether :meth:`fit` chooses regularization from the data (an ``"auto"`` that is
+        not preset with :meth:`preset_selection`)."""
+        return self._preset is None and (self.reg_covar == "auto" or self.obs_noise == "auto")
+
+    def selected_values(self) -> tuple:
+        """``(reg_covar_, coupling_shrinkage_, noise scale)`` of the last fit."""
+        return (self.reg_covar_, self.coupling_shrinkage_, self._noise_scale)
+
+    def preset_selection(self, values) -> InteractionProMP:
+        """Use ``values`` (:meth:`selected_values` of another fit) instead of choosing the
+        ``"auto"`` regularization in the next fits (batched cross-validation chooses once
+        on all demos); None restores the choice per fit. Returns ``self``."""
+        self._preset = None if values is None else tuple(values)
+        if self._preset is not None:
+            self.reg_covar_, self.coupling_shrinkage_, self._noise_scale = self._preset
+        return self
 
     def select_regularization(self, demos: Demonstrations, W: torch.Tensor,
                               resp: torch.Tensor, sums: torch.Tensor, shift: torch.Tensor):

@@ -55,11 +55,18 @@ class Selection:
     scores: dict
 
 
-def fold_ids(M: int, n_folds: int, generator: torch.Generator) -> torch.Tensor:
-    """``(M,)`` fold of each demo: a seeded permutation dealt round-robin."""
-    perm = torch.randperm(M, generator=generator)
+def fold_ids(W: torch.Tensor, n_folds: int, generator: torch.Generator) -> torch.Tensor:
+    """``(M,)`` fold of each demo, independent of the order the demos come in.
+
+    The demos are ranked by a seeded random projection of their weights ``W`` ``(M, d)``
+    and dealt round-robin, so a permutation of the demos permutes the folds with them
+    (the fit stays invariant to demo order).
+    """
+    M, d = W.shape
+    direction = torch.randn(d, generator=generator, dtype=torch.float64)
+    key = (W.detach().cpu().double() - W.detach().cpu().double().mean(0)) @ direction
     ids = torch.empty(M, dtype=torch.long)
-    ids[perm] = torch.arange(M) % n_folds
+    ids[torch.argsort(key)] = torch.arange(M) % n_folds
     return ids
 
 
@@ -147,7 +154,7 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
              "noise": [fixed["noise"]] if "noise" in fixed else list(noise_grid)}
     M, d = W.shape
     F = max(2, min(int(n_folds), M))
-    ids = fold_ids(M, F, generator).to(W.device)
+    ids = fold_ids(W, F, generator).to(W.device)
     masks = torch.stack([(ids != f).to(W.dtype) for f in range(F)])       # (F, M) train
     zero = torch.zeros(F, d, dtype=W.dtype, device=W.device)
     nk, means, scatter = estimate_gaussian_parameters(W[None].expand(F, M, d),

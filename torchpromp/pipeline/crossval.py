@@ -87,7 +87,17 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
     kw = dict(model_kwargs or {})
     kw.pop("n_components", None)
     proto = InteractionProMP(n_components=n_components, **kw)
+    choice = None
+    if proto.needs_selection():
+        # "auto" regularization is chosen once, on all the demos, and used by every subset
+        # (choosing it inside every fold would multiply the cost by the folds)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            choice = InteractionProMP(n_components=n_components, **kw).fit(
+                demos).selected_values()
+        proto.preset_selection(choice)
     proto.dof_names, proto.observed = list(demos.dof_names), list(demos.observed)
+    shrink = proto.shrinkage_factor()
     masks = torch.as_tensor(np.asarray(masks, dtype=np.float64) if not isinstance(
         masks, torch.Tensor) else masks).to(dtype=proto.dtype, device=proto.device)
     if masks.ndim != 2 or masks.shape[1] != len(demos):
@@ -114,13 +124,14 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
         X = W[None].expand(R, M, d)
         # a fresh generator per subset: each starts exactly as a separate fit would
         start = initialize(X, masks[rows], K, reg[rows], [proto.generator() for _ in rows],
-                           n_init, init)
+                           n_init, init, shrink)
         res = fit_from(start, X, masks[rows], reg[rows], max_iter=proto.max_iter,
-                       tol=proto.tol)
+                       tol=proto.tol, shrink=shrink)
         _, lr = e_step(W[None].expand(R, M, d), res.weights, res.means, res.chol, masks[rows])
         for j, b in enumerate(rows):
-            mdl = InteractionProMP(n_components=K, **kw)
+            mdl = InteractionProMP(n_components=K, **kw).preset_selection(choice)
             mdl.dof_names, mdl.observed = list(demos.dof_names), list(demos.observed)
+            mdl.shrinkage_factor()
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", ConvergenceWarning)
                 mdl.set_em_result(res, regs[b], dur[b], index=j)

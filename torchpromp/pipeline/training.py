@@ -14,11 +14,13 @@ vectors (M x D*N numbers, small), so all processes start from the same parameter
 from __future__ import annotations
 
 import logging
+import warnings
 from pathlib import Path
 
 import torch
 
 from torchpromp.core.em import fit_from, initialize
+from torchpromp.core.exceptions import ConvergenceWarning
 from torchpromp.data.demonstrations import Demonstrations
 from torchpromp.model.interaction import InteractionProMP
 from torchpromp.pipeline.progress import progress_bar
@@ -86,12 +88,20 @@ def fit(model: InteractionProMP, demos: Demonstrations, fabric=None, log_every: 
     W = model.project(shard)
     first = demos[[0]]
     shift = model.data_shift(first, model.project(first))   # the same on every process
+    if model.needs_selection():
+        # "auto" regularization: every process holds all demos, so each makes the same
+        # (deterministic) choice on all of them; the sharded EM below then uses it
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", ConvergenceWarning)
+            chooser = InteractionProMP(**model.get_params()).to(W.device).fit(demos)
+        model.preset_selection(chooser.selected_values())
+    shrink = model.shrinkage_factor()
     regs = model.regularizers(reduce(model.data_sums(shard, W, shift)), shift)
     W_all = _gather_weights(fabric, W, M, world) if world > 1 else W
     duration = reduce(shard.durations.sum().to(W)) / M
     # the k-means++ seeding runs identically on every process, on all the weights
     start = initialize(W_all, None, model.n_components, regs.reg, model.generator(),
-                       model.n_init, model.initial_guess())
+                       model.n_init, model.initial_guess(), shrink)
     bar = progress_bar(model.max_iter, "EM", enabled=progress, rank=rank, unit="iter")
 
     def callback(it, lb, weights, log_resp):
@@ -108,7 +118,7 @@ def fit(model: InteractionProMP, demos: Demonstrations, fabric=None, log_every: 
 
     try:
         res = fit_from(start, W, None, regs.reg, max_iter=model.max_iter, tol=model.tol,
-                       reduce=reduce, callback=callback)
+                       reduce=reduce, callback=callback, shrink=shrink)
     finally:
         bar.total = bar.n          # end the bar at the iterations actually run
         bar.close()

@@ -1,0 +1,99 @@
+"""The "auto" regularization (torchpromp.model.selection): known noise recovered, the prior
+recovered without coupling, coupling used when it is there, deterministic and reported."""
+
+import math
+
+import pytest
+import torch
+
+import torchpromp as tp
+from torchpromp.pipeline.quality import evaluate_quality
+
+F64 = torch.float64
+
+
+@pytest.fixture(autouse=True)
+def _one_thread(one_thread):
+    yield
+
+
+def noisy_demos(sigma, M=12, T=200, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    t = torch.linspace(0, 1, T, dtype=F64)
+    out = []
+    for _ in range(M):
+        a, b = torch.randn(2, generator=g, dtype=F64)
+        clean = torch.stack([torch.sin(2 * math.pi * t) * (1 + 0.2 * a),
+                             torch.cos(2 * math.pi * t) * (1 + 0.2 * b) + 0.5 * a], -1)
+        out.append(clean + sigma * torch.randn(T, 2, generator=g, dtype=F64))
+    return out
+
+
+def test_residual_variance_recovers_known_noise():
+    sigma = 0.01
+    m = tp.InteractionProMP(n_components=1, n_basis=20, reg_covar=1e-2, obs_noise="auto")
+    m.preset_selection((1e-2, 0.0, 1.0)).fit(noisy_demos(sigma), observed=[0])
+    ratio = m.residual_var_ / sigma ** 2
+    # ridge regression on N=20 bases from T=200 samples leaves (1 - N/T) of the noise
+    assert torch.all((ratio > 0.75) & (ratio < 1.1)), ratio
+    assert torch.allclose(m.obs_noise_, m.residual_var_)
+
+
+def test_no_coupling_returns_the_prior():
+    train = tp.sim.weak_coupling(seed=0, demos_per_task=(40, 40), coupling=0.0)
+    test = tp.sim.weak_coupling(seed=0, split="test", demos_per_task=(40, 40), coupling=0.0)
+    r = evaluate_quality(train, test, lambda: tp.InteractionProMP(n_components=1))
+    assert abs(r["ratio_prior"] - 1.0) < 0.05, r["ratio_prior"]
+
+
+def test_coupling_is_used_when_present():
+    train = tp.sim.weak_coupling(seed=0, demos_per_task=(20, 20), coupling=1.0)
+    test = tp.sim.weak_coupling(seed=0, split="test", demos_per_task=(20, 20), coupling=1.0)
+    r = evaluate_quality(train, test, lambda: tp.InteractionProMP(n_components=1))
+    assert r["ratio_prior"] < 0.85, r["ratio_prior"]     # 0.74 measured; 1.0 = prior
+    assert 0.85 < r["coverage"][0.95] <= 1.0
+
+
+def test_auto_is_deterministic_and_reported():
+    demos = tp.sim.handover_realistic(seed=1)
+    a = tp.InteractionProMP(n_components=3).fit(demos)
+    b = tp.InteractionProMP(n_components=3).fit(demos)
+    assert a.selected_values() == b.selected_values()
+    assert torch.equal(a.covariances_, b.covariances_)
+    assert a.reg_covar_ in (1e-3, 1e-2, 1e-1, 1.0)
+    assert a.coupling_shrinkage_ in (0.0, 0.5, 0.9, 1.0)
+    best = max(a.selection_.scores.values())
+    assert a.selection_.scores[a.selected_values()] == best
+    # the chosen values survive a save/load round trip
+    import pathlib
+    import tempfile
+    with tempfile.TemporaryDirectory() as d:
+        p = pathlib.Path(d) / "m.pt"
+        a.save(p)
+        c = tp.InteractionProMP.load(p)
+    assert (c.reg_covar_, c.coupling_shrinkage_) == (a.reg_covar_, a.coupling_shrinkage_)
+
+
+def test_diag_type_has_no_cross_dof_coupling():
+    demos = tp.sim.handover_realistic(seed=1)
+    m = tp.InteractionProMP(n_components=3, covariance_type="diag").fit(demos)
+    D, N = m.n_dofs, m.n_basis
+    c = m.covariances_.reshape(-1, D, N, D, N)
+    for i in range(D):
+        for j in range(D):
+            if i != j:
+                assert float(c[:, i, :, j].abs().max()) == 0.0
+    assert m.coupling_shrinkage_ == 1.0
+
+
+@pytest.mark.parametrize("bad", [2.5, True, "3", 0])
+def test_integer_parameters_are_not_coerced(bad):
+    with pytest.raises((TypeError, ValueError), match="n_components"):
+        tp.InteractionProMP(n_components=bad)
+
+
+@pytest.mark.parametrize("name,bad", [("reg_covar", "automatic"), ("obs_noise", float("inf")),
+                                      ("obs_noise", -1.0), ("coupling_shrinkage", 1.5)])
+def test_regularization_parameters_checked(name, bad):
+    with pytest.raises((TypeError, ValueError), match=name):
+        tp.InteractionProMP(**{name: bad})
