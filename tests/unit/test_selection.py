@@ -97,3 +97,9 @@ def test_integer_parameters_are_not_coerced(bad):
 def test_regularization_parameters_checked(name, bad):
     with pytest.raises((TypeError, ValueError), match=name):
         tp.InteractionProMP(**{name: bad})
+
+
+def test_degenerate_component_warning_on_planar_arm():
+    demos = tp.sim.planar_arm(seed=0)
+    with pytest.warns(tp.DegenerateComponentWarning, match=r"component \d is responsible"):
+        tp.InteractionProMP(n_components=3).fit(demos)

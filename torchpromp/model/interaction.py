@@ -17,7 +17,7 @@ from torch import nn
 from ..core.basis import RBFBasis, check_phase
 from ..core.conditioning import trajectory_mean, trajectory_var
 from ..core.em import EMResult, fit_from, initialize
-from ..core.exceptions import ConvergenceWarning
+from ..core.exceptions import ConvergenceWarning, DegenerateComponentWarning
 from ..core.linalg import cholesky
 from ..core.mixture import coupling_factor, e_step
 from ..core.projection import project_trajectories
@@ -31,6 +31,8 @@ from .serialization import load_model, save_model
 
 #: provisional "auto" values of the fit that yields the responsibilities for the selection
 PROVISIONAL_REG = 1e-2
+#: fewer effective demos than this make a component degenerate (no sample covariance)
+MIN_EFFECTIVE_DEMOS = 2.0
 #: velocity noise as a fraction of each DoF's velocity variance when obs_noise="auto"
 VELOCITY_NOISE = 1e-3
 
@@ -248,7 +250,20 @@ class InteractionProMP(nn.Module):
             regs, shrink = self.regularizers(sums, shift), self.shrinkage_factor()
         res = self._em(W, regs, shrink, callback)
         self.set_em_result(res, regs, demos.durations.mean())
+        self.warn_degenerate(len(demos))
         return self
+
+    def warn_degenerate(self, n_demos: int) -> None:
+        """Warn (:class:`~torchpromp.DegenerateComponentWarning`) for every component with
+        fewer than ``MIN_EFFECTIVE_DEMOS`` effective demos (``weights_ * n_demos``): its
+        covariance is then only the regularizer, not an estimate from data."""
+        counts = self.weights_ * int(n_demos)
+        for k, c in enumerate(counts.tolist()):
+            if c < MIN_EFFECTIVE_DEMOS:
+                warnings.warn(f"mixture component {k} is responsible for {c:.2g} effective "
+                              f"demonstrations (of {n_demos}); its covariance cannot be "
+                              "estimated from them: use fewer components or more demos",
+                              DegenerateComponentWarning, stacklevel=3)
 
     def _em(self, W, regs, shrink, callback):
         start = initialize(W, None, self.n_components, regs.reg, self.generator(),
