@@ -9,6 +9,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from conftest import two_task_demos
 
 import torchpromp as tp
 from torchpromp.pipeline.evaluation import (
@@ -22,27 +23,6 @@ from torchpromp.pipeline.evaluation import (
     predict_inferred,
     rms,
 )
-
-
-def two_task_demos(seed=0, n_per_task=(5, 5), T=(40, 55)):
-    """Two tasks, D = 3 (1 observed "human" DoF, 2 "robot" DoFs), ragged lengths, labels."""
-    rng = np.random.default_rng(seed)
-    trajs, times, labels = [], [], []
-    for k, n in enumerate(n_per_task):
-        for _ in range(n):
-            Ti = int(rng.integers(*T))
-            z = np.linspace(0, 1, Ti)
-            a = rng.normal(1.0, 0.2)
-            h = a * np.sin(np.pi * z) if k == 0 else a * z ** 2
-            r1 = 0.5 * a * np.cos(np.pi * z) + (k * 0.8)
-            r2 = (-1) ** k * a * z + 0.05 * rng.normal(size=Ti)
-            y = np.stack([h + 0.01 * rng.normal(size=Ti), r1, r2], 1)
-            trajs.append(y)
-            times.append(np.arange(Ti) * 0.02)
-            labels.append(k)
-    return tp.Demonstrations(trajs, times, dof_names=["h", "r1", "r2"], observed=["h"],
-                             labels=labels)
-
 
 # numeric regularization: these tests check that batched fits equal separate ones exactly
 KW = {"n_basis": 6, "n_init": 2, "max_iter": 50, "random_state": 3, "reg_covar": 1e-2,
@@ -195,7 +175,7 @@ def test_fit_subsets_reports_too_small_subsets():
 def test_fit_subsets_auto_chooses_once_and_equals_preset_fits(make_two_task_demos):
     """With "auto" regularization the choice is made once on all demos; every subset fit
     then equals a separate fit preset with that choice."""
-    demos = make_two_task_demos() if callable(make_two_task_demos) else make_two_task_demos
+    demos = make_two_task_demos()
     M = len(demos)
     masks = torch.ones(3, M, dtype=torch.float64)
     for b in range(3):
