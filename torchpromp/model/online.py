@@ -4,35 +4,80 @@
 weights ``(P*N)``: observations depend on nothing else, and the robot's mean trajectory at
 fixed output phases follows from it through a regression matrix precomputed once. Each
 update is a rank-P Kalman step on that small state; the result equals the full
-conditioning of :meth:`InteractionProMP.condition` (tested), at a fraction of its cost.
+conditioning of :meth:`InteractionProMP.condition` (tested to 1e-10), at a fraction of its
+cost.
+
+Performance: the state is set up with the torch kernels of :mod:`torchpromp.core` at
+:meth:`~OnlineConditioner.reset` and then held as float64 numpy arrays on the CPU, whatever
+the model's device: one update is about ten small array operations on a ``(K, P*N,
+P*N + 1)`` state, and each torch operator would cost several microseconds of dispatch on
+its own (a GPU launch even more). The streaming step below is the *only* implementation
+of the online update; it is tested equal to the batch torch kernel.
 """
 
 from __future__ import annotations
 
 import math
+import threading
 
+import numpy as np
 import torch
 
-from ..core.conditioning import innovation, mixture_probs
-from ..core.linalg import cholesky
+from ..core.basis import RBFBasis
+from ..core.linalg import LOG_2PI, cholesky
+
+__all__ = ["OnlineConditioner"]
+
+
+def _noise_vector(noise, P: int, default: torch.Tensor, dof_names: list) -> np.ndarray:
+    """Per-DoF observation noise variances ``(P,)`` as float64 numpy, checked."""
+    if noise is None:
+        r = default.detach().cpu().double().numpy().copy()
+    else:
+        if isinstance(noise, bool) or not isinstance(noise, (int, float, np.ndarray,
+                                                             torch.Tensor, list, tuple,
+                                                             np.floating, np.integer)):
+            raise TypeError(f"noise: expected a number or ({P},) numbers per DoF, got "
+                            f"{type(noise).__name__}")
+        t = noise.detach().cpu() if isinstance(noise, torch.Tensor) else noise
+        r = np.asarray(t, dtype=np.float64)
+        if r.ndim > 1 or (r.ndim == 1 and r.shape[0] not in (1, P)):
+            raise ValueError(f"noise: expected a scalar or ({P},) per DoF {dof_names}, got "
+                             f"shape {tuple(r.shape)}")
+        r = np.broadcast_to(r, (P,)).copy()
+    if not np.isfinite(r).all():
+        raise ValueError(f"noise: must be finite (no NaN or inf), got {r.tolist()}")
+    if (r < 0).any():
+        raise ValueError(f"noise: variances must be >= 0, got {r.tolist()}")
+    return r
 
 
 class OnlineConditioner:
     """Recursive conditioning of a fitted :class:`~torchpromp.InteractionProMP`.
 
+    Thread safety: :meth:`update` and :meth:`reset` hold an internal lock, so a
+    conditioner shared by several threads loses no update (the updates are applied one
+    after the other; conditioning is order-invariant up to rounding). For independent
+    streams use one conditioner per stream.
+
     Args:
         model: a fitted model.
         dofs: the P observed DoFs (indices or names); default ``model.observed``.
         out_dofs: the Q predicted DoFs; default ``model.inferred``.
-        phase_out: ``(T,)`` phases at which the predicted trajectory is kept.
-        noise: observation noise variance, scalar or ``(P,)``; default ``model.obs_noise_``.
+        phase_out: ``(T,)`` phases in [0, 1] at which the predicted trajectory is kept
+            (default 100 evenly spaced); NaN or a 2-D array raises ``ValueError``.
+        noise: observation noise variance, a number >= 0 or ``(P,)`` per DoF; default
+            ``model.obs_noise_``. NaN, inf or negative values raise ``ValueError``.
 
     Attributes (after each :meth:`update`):
-        log_likelihood: ``(K,)`` ``log p(y*_1..t | k)``; probs ``(K,)``; component (int).
+        log_likelihood: ``(K,)`` ``log p(y*_1..t | k)`` (eq. 18, chain rule).
+        probs: ``(K,)`` ``p(k | y*_1..t)`` (eq. 16).
+        component: int, the most probable component C (eq. 20).
     """
 
     def __init__(self, model, dofs=None, out_dofs=None, phase_out=None, noise=None):
         lay = model.layout()
+        self._lock = threading.Lock()
         self.model = model
         self.layout = lay
         self.dofs = lay.resolve(dofs, lay.observed)
@@ -43,24 +88,19 @@ class OnlineConditioner:
         if phi_out.ndim != 2:
             raise ValueError(f"phase_out: expected (T,), got {tuple(self.phase_out.shape)}")
         self._phi_out = phi_out
-        P = len(self.dofs)
-        dt, dev = model.dtype, model.device
-        if noise is None:
-            r = lay.obs_noise[self.dofs]
-        else:
-            r = torch.as_tensor(noise, dtype=dt, device=dev)
-            if not bool(torch.isfinite(r).all()) or bool((r < 0).any()):
-                raise ValueError(f"noise: must be finite and non-negative, got {r.tolist()}")
-            if r.ndim > 1 or (r.ndim == 1 and r.shape[0] not in (1, P)):
-                raise ValueError(f"noise: expected a scalar or ({P},) per DoF, got shape "
-                                 f"{tuple(r.shape)}")
-            r = r.expand(P)
-        self._R = torch.diag(r)
-        self._logw = torch.log(model.weights_)
+        self._dof_names = [lay.dof_names[d] for d in self.dofs]
+        self._r = _noise_vector(noise, len(self.dofs), lay.obs_noise[self.dofs],
+                                self._dof_names)
+        # a CPU float64 copy of the basis: its numpy row is the observation's H (eq. 9)
+        self._basis = RBFBasis(**lay.basis.config())
         self.reset()
 
     def reset(self) -> None:
         """Back to the prior (no observations)."""
+        with self._lock:
+            self._reset()
+
+    def _reset(self) -> None:
         m = self.model
         N, D, K = m.n_basis, m.n_dofs, m.n_components
         P, Q, T = len(self.dofs), len(self.out_dofs), self._phi_out.shape[0]
@@ -71,78 +111,137 @@ class OnlineConditioner:
         # Observations see only the observed weights w_o, so the posterior mean of the
         # outputs is E[y_out | w_o] averaged over p(w_o | y*): y0 + B (m_o - mu_o) with
         # B = Phi_out Sigma_{q,o} Sigma_oo^{-1}. The state is then just N(m_o, S_oo).
-        self._mu_o = mu[:, obs].reshape(K, P * N)
+        mu_o = mu[:, obs].reshape(K, P * N)
         s_oo = cov[:, obs][:, :, :, obs].reshape(K, P * N, P * N)
         c_qo = cov[:, out][:, :, :, obs].reshape(K, Q, N, P * N)
         c = torch.einsum("tn,kqnf->ktqf", self._phi_out, c_qo).reshape(K, T * Q, P * N)
         L = cholesky(s_oo, what="observed-DoF weight covariance")
-        self._B = torch.cholesky_solve(c.transpose(-1, -2), L).transpose(-1, -2).contiguous()
-        self._y0 = torch.einsum("tn,kqn->ktq", self._phi_out, mu[:, out]).reshape(K, T * Q)
-        # the state: Z = [S_oo | m_o], (K, P*N, P*N + 1); one contraction with psi gives
+        B = torch.cholesky_solve(c.transpose(-1, -2), L).transpose(-1, -2)
+        y0 = torch.einsum("tn,kqn->ktq", self._phi_out, mu[:, out]).reshape(K, T * Q)
+
+        def np64(t):
+            return np.ascontiguousarray(t.detach().cpu().double().numpy())
+
+        self._mu_o, self._B, self._y0 = np64(mu_o), np64(B), np64(y0)
+        # the state Z = [S_oo | m_o] (K, P*N, P*N + 1): one contraction with psi gives
         # both H S_oo and H m_o, one batched product updates both (eq. 5)
-        self._Z = torch.cat([s_oo, self._mu_o.unsqueeze(-1)], -1).contiguous()
-        sign = torch.ones(P * N + 1, dtype=m.dtype, device=m.device)
-        sign[-1] = -1.0
-        self._sign = sign
-        self.log_likelihood = torch.zeros(K, dtype=m.dtype, device=m.device)
-        self.probs = m.weights_.clone()
+        self._Z = np.concatenate([np64(s_oo), self._mu_o[..., None]], -1).reshape(
+            K * P * N, P * N + 1)
+        # block-diagonal work buffers and the positions of their K diagonal blocks
+        k, p, q = np.meshgrid(np.arange(K), np.arange(P), np.arange(P), indexing="ij")
+        self._rows, self._cols = (k * P + p).ravel(), (k * P + q).ravel()
+        self._Sbd = np.eye(K * P)
+        k, f, p = np.meshgrid(np.arange(K), np.arange(P * N), np.arange(P), indexing="ij")
+        self._vrows, self._vcols = (k * P * N + f).ravel(), (k * P + p).ravel()
+        self._Vt = np.zeros((K * P * N, K * P))
+        self._logw = np64(torch.log(m.weights_))
+        self._ll = np.zeros(K)
+        self._R = np.diag(self._r)
+        self._KPN, self._shape = (K, P, N), (T, Q)
+        self._out = (m.dtype, m.device, m.dtype == torch.float64 and m.device.type == "cpu")
+        self.log_likelihood = self._tensor(self._ll.copy())
+        self.probs = m.weights_.detach().clone()
         self.component = int(self.probs.argmax())
-        self._shape = (T, Q)
-        self._basis = m.basis_module
-        # plain attributes: nn.Module attribute lookups cost microseconds on the hot path
-        self._KPN = (K, P, N)
-        self._dtype, self._device = m.dtype, m.device
-        self._cpu64 = m.dtype == torch.float64 and m.device.type == "cpu"
+
+    def _tensor(self, a: np.ndarray) -> torch.Tensor:
+        dtype, device, native = self._out
+        t = torch.from_numpy(a)
+        return t if native else t.to(dtype=dtype, device=device)
+
+    def _value(self, value) -> np.ndarray:
+        """The observation as a float64 numpy ``(P,)``, checked."""
+        P = self._KPN[1]
+        if isinstance(value, torch.Tensor):
+            y = value.detach()
+            y = (y if y.dtype == torch.float64 and y.device.type == "cpu"
+                 else y.to("cpu", torch.float64)).numpy()
+        else:
+            try:
+                y = np.asarray(value, dtype=np.float64)
+            except (TypeError, ValueError) as err:
+                raise TypeError(f"update: value must be {P} numbers, got "
+                                f"{type(value).__name__} ({err})") from None
+        if y.shape not in ((P,), (1, P)) and not (P == 1 and y.ndim == 0):
+            raise ValueError(f"update: value must have shape ({P},), one position per "
+                             f"observed DoF {self._dof_names}; got shape {tuple(y.shape)}")
+        return y.reshape(P)
 
     def update(self, phase: float, value):
         """Condition on one observation of the P DoFs at ``phase`` (a rank-P Kalman step).
 
         Args:
-            phase: a float in [0, 1]. value: ``(P,)`` observed positions (no NaN).
+            phase: a float in [0, 1] (NaN or outside raises ``ValueError``).
+            value: ``(P,)`` observed positions of the DoFs ``dofs`` (finite; for missing
+                entries use :meth:`InteractionProMP.condition`).
 
         Returns:
             ``(probs (K,), mean (T, Q))``: ``p(k | all observations so far)`` (eq. 16) and
             the mean trajectory of the output DoFs under the most probable component C
-            (eq. 19-20). On bad input nothing of the state changes.
+            (eq. 19-20), in the model's dtype and device. On bad input nothing of the state
+            changes.
         """
+        y = self._value(value)
+        try:
+            z = float(phase)
+        except (TypeError, ValueError, RuntimeError):
+            raise TypeError(f"update: phase must be one float in [0, 1], got "
+                            f"{phase!r}") from None
+        if not 0.0 <= z <= 1.0:                                          # NaN fails too
+            raise ValueError(f"update: phase must be in [0, 1] and not NaN, got {z}")
+        if not math.isfinite(y.sum()):
+            raise ValueError(f"update: value finite expected; got {y.tolist()} (use "
+                             "model.condition for missing entries)")
+        psi = self._basis.row(z).numpy()                                 # (N,), eq. (1)
+        with self._lock:
+            return self._step(z, psi, y)
+
+    def _step(self, z: float, psi: np.ndarray, y: np.ndarray):
         K, P, N = self._KPN
         PN = P * N
-        y = value if (isinstance(value, torch.Tensor) and value.dtype == self._dtype
-                      and value.device == self._device) else \
-            torch.as_tensor(value, dtype=self._dtype, device=self._device)
-        if y.numel() != P:
-            raise ValueError(f"update: value must hold {P} numbers (DoFs "
-                             f"{[self.layout.dof_names[d] for d in self.dofs]}), got shape "
-                             f"{tuple(y.shape)}")
-        y = y.reshape(P)
-        z = float(phase)
-        if not 0.0 <= z <= 1.0 or not math.isfinite(float(y.sum())):
-            raise ValueError(f"update: phase must be in [0, 1] and value finite; got phase {z}, "
-                             f"value {y.tolist()} (use model.condition for missing entries)")
-        psi = self._basis.row(z)
-        Z = self._Z
-        hz = torch.matmul(psi, Z.view(K, P, N, PN + 1))           # (K, P, PN+1): [H S_oo, H m]
-        S = torch.matmul(hz[..., :PN].reshape(K, P, P, N), psi) + self._R   # H S_oo H^T + R
-        # the kernel of eq. (18): factor, whiten the innovation, score it
-        L, zr, inc = innovation(S, y - hz[..., PN], checked=False)
-        V = torch.linalg.solve_triangular(L, hz[..., :PN], upper=False)   # L^-1 H S_oo
-        Vz = torch.cat([V, zr.unsqueeze(-1)], -1)
-        # S_oo -= V^T V and m_o += V^T z in one product (eq. 5)
-        Z_new = torch.baddbmm(Z, V.transpose(-1, -2), Vz * self._sign, alpha=-1.0)
-        ll = self.log_likelihood + inc                            # eq. (18), chain rule
-        probs = mixture_probs(self._logw, ll)                     # eq. (16)
+        Zf = self._Z                                                     # (K*P*N, PN + 1)
+        hz = psi @ Zf.reshape(K * P, N, PN + 1)                          # [H S_oo | H m]
+        # the K innovation covariances H S_oo H^T + R as one block-diagonal (K*P, K*P)
+        # matrix: one Cholesky and one triangular solve for all components
+        S = hz[:, :PN].reshape(K, P, P, N) @ psi + self._R
+        Sbd = self._Sbd
+        Sbd[self._rows, self._cols] = S.ravel()
+        L, info = torch.linalg.cholesky_ex(torch.from_numpy(Sbd))
+        if int(info):
+            raise ValueError(f"update: the innovation covariance H Sigma H^T + R at phase "
+                             f"{z} is not positive definite (observation noise "
+                             f"{self._r.tolist()} too small for the state: use noise > 0); "
+                             "state unchanged")
+        # X = [H S_oo | r]; L^-1 X = [V | L^-1 r] (the innovation kernel of eq. 18)
+        hz[:, PN] = (y - hz[:, PN].reshape(K, P)).ravel()
+        X = torch.linalg.solve_triangular(L, torch.from_numpy(hz), upper=False).numpy()
+        zr = X[:, PN]
+        q = (zr * zr + 2.0 * np.log(L.numpy().diagonal())).reshape(K, P).sum(-1)
+        ll = self._ll - 0.5 * (q + P * LOG_2PI)                          # eq. (18), chain rule
+        a = ll + self._logw                                              # eq. (16)
+        e = np.exp(a - a.max())
+        probs = e / e.sum()
         C = int(probs.argmax())
-        if not math.isfinite(float(ll[C])):
+        if not (math.isfinite(ll[C]) and np.isfinite(probs).all()):
             raise ValueError(f"update: non-finite log-likelihood at phase {z} (is the "
                              "observation noise 0 on a degenerate model?); state unchanged")
-        self._Z, self.log_likelihood, self.probs, self.component = Z_new, ll, probs, C
+        X[:, PN] *= -1.0
+        # S_oo -= V^T V and m_o += V^T L^-1 r for all K in one product (eq. 5): V^T as a
+        # block-diagonal (K*P*N, K*P) matrix
+        Vt = self._Vt
+        Vt[self._vrows, self._vcols] = X[:, :PN].reshape(K, P, PN).transpose(0, 2, 1).ravel()
+        Zf -= Vt @ X
+        self._ll = ll
+        self.log_likelihood, self.probs, self.component = (self._tensor(ll),
+                                                           self._tensor(probs), C)
         # y_out = y0 + B (m_o - mu_o): the deviation is small, so no cancellation (eq. 19-20)
-        mean = torch.addmv(self._y0[C], self._B[C], Z_new[C, :, PN] - self._mu_o[C])
-        return probs, mean.view(self._shape)
+        mean = self._y0[C] + self._B[C] @ (Zf[C * PN:(C + 1) * PN, PN] - self._mu_o[C])
+        return self.probs, self._tensor(mean).view(self._shape)
 
     @property
     def mean(self) -> torch.Tensor:
         """``(K, T, Q)`` current mean trajectories of the output DoFs, every component."""
-        dev = self._Z[..., -1] - self._mu_o
-        y = self._y0 + (self._B @ dev.unsqueeze(-1)).squeeze(-1)
-        return y.reshape(-1, *self._shape)
+        with self._lock:
+            K = self._KPN[0]
+            dev = self._Z[:, -1].reshape(K, -1) - self._mu_o
+            y = self._y0 + np.einsum("kif,kf->ki", self._B, dev)
+        return self._tensor(y).reshape(-1, *self._shape)

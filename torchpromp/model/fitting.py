@@ -1,0 +1,278 @@
+"""Fitting an :class:`~torchpromp.InteractionProMP` (Sect. 3.3, eq. 11-15): projection of
+the demos to weights (eq. 8), data-scaled regularizers, the ``"auto"`` choice of
+regularization (:mod:`.selection`) and EM through the one entry point of
+:mod:`torchpromp.core.em`.
+
+:class:`FittingMixin` holds these methods of the model; it needs the model's buffers and
+constructor arguments and is not used on its own.
+"""
+
+from __future__ import annotations
+
+import warnings
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+
+from ..core.em import EMResult, fit_from, initialize
+from ..core.exceptions import ConvergenceWarning, DegenerateComponentWarning
+from ..core.mixture import coupling_factor, e_step
+from ..core.projection import project_trajectories
+from ..core.regularization import Regularizers, data_shift, data_sums, scale_regularizers
+from ..data.demonstrations import Demonstrations
+from .selection import select_regularization
+from .serialization import BUFFERS
+
+if TYPE_CHECKING:
+    from .interaction import InteractionProMP
+
+__all__ = ["MIN_EFFECTIVE_DEMOS", "PROVISIONAL_REG", "VELOCITY_NOISE", "FittingMixin"]
+
+#: provisional "auto" values of the fit that yields the responsibilities for the selection
+PROVISIONAL_REG = 1e-2
+#: fewer effective demos than this make a component degenerate (no sample covariance)
+MIN_EFFECTIVE_DEMOS = 2.0
+#: velocity noise as a fraction of each DoF's velocity variance when obs_noise="auto"
+VELOCITY_NOISE = 1e-3
+
+
+class FittingMixin:
+    """The fitting methods of :class:`~torchpromp.InteractionProMP` (see there)."""
+
+    #: the chosen multiple of ``residual_var_`` that is the default observation noise
+    noise_scale_: float = 1.0
+    #: values preset by :meth:`preset_selection` (None: choose per fit)
+    preset_ = None
+
+    def _as_demos(self, demos, observed=None, dof_names=None, times=None) -> Demonstrations:
+        if isinstance(demos, Demonstrations):
+            if observed is not None:
+                demos = Demonstrations(demos.trajectories, demos.times, demos.dof_names,
+                                       observed=observed, labels=demos.labels)
+            return demos
+        return Demonstrations(demos, times=times, dof_names=dof_names, observed=observed)
+
+    def project(self, demos, observed=None) -> torch.Tensor:
+        """Per-demo weights by ridge regression: ``(M, D*N)`` in the layout of eq. (8).
+
+        Args:
+            demos: :class:`Demonstrations` or a list of ``(T_i, D)`` tensors (phase from
+                uniform sampling).
+        """
+        demos = self._as_demos(demos, observed)
+        if self.dof_names and demos.n_dofs != self.n_dofs:
+            raise ValueError(f"demos have {demos.n_dofs} DoFs, the model has {self.n_dofs}")
+        return project_trajectories(self.basis_module, demos.trajectories, demos.phases(),
+                                    self.ridge, dtype=self.dtype, device=self.device)
+
+    def fit(self, demos, observed=None, dof_names=None, times=None,
+            callback=None) -> InteractionProMP:
+        """Fit the mixture (eq. 11-15) to unlabeled demonstrations; returns ``self``.
+
+        Args:
+            demos: :class:`Demonstrations`, or a list of ``(T_i, D)`` tensors/arrays (then
+                ``observed``, ``dof_names``, ``times`` as in :class:`Demonstrations`).
+            callback: optional ``callback(iteration, lower_bound (B,), weights (B, K),
+                log_resp (B, M, K))`` called after every EM iteration (logging).
+        """
+        demos = self._as_demos(demos, observed, dof_names, times)
+        if len(demos) < self.n_components:
+            raise ValueError(f"fewer demonstrations ({len(demos)}) than mixture components "
+                             f"({self.n_components})")
+        self.dof_names = list(demos.dof_names)
+        self.observed = list(demos.observed)
+        self.reg_covar_ = None if self.reg_covar == "auto" else self.reg_covar
+        self.coupling_shrinkage_, self.noise_scale_, self.selection_ = None, 1.0, None
+        if self.preset_ is not None:
+            self.reg_covar_, self.coupling_shrinkage_, self.noise_scale_ = self.preset_
+        W = self.project(demos)
+        shift = self.data_shift(demos, W)
+        sums = self.data_sums(demos, W, shift)
+        regs, shrink = self.regularizers(sums, shift), self.shrinkage_factor()
+        if self.needs_selection():
+            # a provisional fit gives the responsibilities; the folds reuse them
+            res = self._em(W, regs, shrink, None)
+            resp = e_step(W[None], res.weights, res.means, res.chol,
+                          torch.ones(1, W.shape[0], dtype=W.dtype, device=W.device))[1][0]
+            self.set_em_result(res, regs, demos.durations.mean(), warn=False)
+            self.selection_ = self.select_regularization(demos, W, resp.exp(), sums, shift)
+            regs, shrink = self.regularizers(sums, shift), self.shrinkage_factor()
+        res = self._em(W, regs, shrink, callback)
+        self.set_em_result(res, regs, demos.durations.mean())
+        self.warn_degenerate(len(demos))
+        return self
+
+    def warn_degenerate(self, n_demos: int) -> None:
+        """Warn (:class:`~torchpromp.DegenerateComponentWarning`) for every component with
+        fewer than ``MIN_EFFECTIVE_DEMOS`` effective demos (``weights_ * n_demos``): its
+        covariance is then only the regularizer, not an estimate from data."""
+        counts = self.weights_ * int(n_demos)
+        for k, c in enumerate(counts.tolist()):
+            if c < MIN_EFFECTIVE_DEMOS:
+                warnings.warn(f"mixture component {k} is responsible for {c:.2g} effective "
+                              f"demonstrations (of {n_demos}); its covariance cannot be "
+                              "estimated from them: use fewer components or more demos",
+                              DegenerateComponentWarning, stacklevel=3)
+
+    def _em(self, W, regs, shrink, callback):
+        start = initialize(W, None, self.n_components, regs.reg, self.generator(),
+                           self.n_init, self.initial_guess(), shrink)
+        return fit_from(start, W, None, regs.reg, max_iter=self.max_iter, tol=self.tol,
+                        callback=callback, shrink=shrink)
+
+    def needs_selection(self) -> bool:
+        """Whether :meth:`fit` chooses regularization from the data (an ``"auto"`` that is
+        not preset with :meth:`preset_selection`)."""
+        return self.preset_ is None and (self.reg_covar == "auto" or self.obs_noise == "auto")
+
+    def selected_values(self) -> tuple:
+        """``(reg_covar_, coupling_shrinkage_, noise scale)`` of the last fit."""
+        return (self.reg_covar_, self.coupling_shrinkage_, self.noise_scale_)
+
+    def preset_selection(self, values) -> InteractionProMP:
+        """Use ``values`` (:meth:`selected_values` of another fit) instead of choosing the
+        ``"auto"`` regularization in the next fits (batched cross-validation chooses once
+        on all demos); None restores the choice per fit. Returns ``self``."""
+        self.preset_ = None if values is None else tuple(values)
+        if self.preset_ is not None:
+            self.reg_covar_, self.coupling_shrinkage_, self.noise_scale_ = self.preset_
+        return self
+
+    def select_regularization(self, demos: Demonstrations, W: torch.Tensor,
+                              resp: torch.Tensor, sums: torch.Tensor, shift: torch.Tensor):
+        """Choose the ``"auto"`` values by k-fold held-out predictive likelihood and store
+        them in ``reg_covar_``, ``coupling_shrinkage_`` and the noise scale.
+
+        Args:
+            demos: the M training demos.
+            W: ``(M, D*N)`` their weights.
+            resp: ``(M, K)`` responsibilities of a provisional fit.
+            sums: ``(3, 4*D)`` moment sums (:meth:`data_sums`).
+            shift: ``(4*D,)``.
+
+        Returns:
+            the :class:`~torchpromp.model.selection.Selection`.
+        """
+        unit = scale_regularizers(sums.to(self.dtype), shift, self.n_basis, 1.0, 1.0, "dof")
+        fixed = {}
+        if self.reg_covar != "auto":
+            fixed["reg"] = self.reg_covar
+        if self.covariance_type == "diag":
+            fixed["shrinkage"] = 1.0
+        elif self.coupling_shrinkage != "auto":
+            fixed["shrinkage"] = self.coupling_shrinkage
+        elif self.reg_covar != "auto":
+            fixed["shrinkage"] = 0.0
+        if self.obs_noise != "auto":
+            fixed["noise"] = 1.0
+        gen = torch.Generator().manual_seed(0 if self.random_state is None
+                                            else int(self.random_state))
+        sel = select_regularization(self.layout(), demos, W, resp, unit.reg,
+                                    unit.residual_var, gen, fixed=fixed)
+        self.reg_covar_, self.coupling_shrinkage_ = sel.reg, sel.shrinkage
+        self.noise_scale_ = sel.noise
+        return sel
+
+    def shrinkage_factor(self):
+        """The elementwise cross-DoF factor of the M-step ``(D*N, D*N)``, or None (full)."""
+        s = self.coupling_shrinkage_
+        if s is None:
+            s = 1.0 if self.covariance_type == "diag" else (
+                self.coupling_shrinkage if self.coupling_shrinkage != "auto" else 0.0)
+        self.coupling_shrinkage_ = float(s)
+        if s == 0.0:
+            return None
+        return coupling_factor(s, self.n_dofs, self.n_basis, self.dtype, self.device)
+
+    def fitted_trajectories(self, demos: Demonstrations, W: torch.Tensor) -> list:
+        """Each demo's own ProMP fit ``psi(z_i)^T w_i`` (eq. 1, 8): M tensors ``(T_i, D)``.
+
+        Args:
+            demos: M demonstrations.
+            W: ``(M, D*N)`` their weights (:meth:`project`).
+        """
+        D, N = demos.n_dofs, self.n_basis
+        Wr = W.reshape(-1, D, N)
+        return [torch.einsum("tn,dn->td", self.basis_module(z.to(self.dtype)), Wr[i])
+                for i, z in enumerate(demos.phases())]
+
+    def data_shift(self, demos: Demonstrations, W: torch.Tensor) -> torch.Tensor:
+        """``(4*D,)`` common shift of :meth:`data_sums` (see
+        :func:`torchpromp.core.regularization.data_shift`)."""
+        first = demos[[0]]
+        return data_shift(first.trajectories, first.times, W[:1], self.n_basis,
+                          self.fitted_trajectories(first, W[:1]))
+
+    def data_sums(self, demos: Demonstrations, W: torch.Tensor, shift: torch.Tensor):
+        """Moment sums ``(3, 4*D)`` of the weights, samples, velocities and fit residuals of
+        each DoF about ``shift`` (additive over data shards and subsets); see
+        :meth:`regularizers`."""
+        return data_sums(demos.trajectories, demos.times, W, self.n_basis,
+                         self.fitted_trajectories(demos, W), shift)
+
+    def regularizers(self, sums: torch.Tensor, shift: torch.Tensor) -> Regularizers:
+        """Absolute regularizer ``(D*N,)`` and noise variances ``(D,)``, ``(D,)`` of a fit
+        on data with moment sums ``sums`` ``(3, 4*D)`` (see
+        :func:`torchpromp.core.regularization.scale_regularizers`).
+
+        ``"auto"`` values not chosen yet (:meth:`select_regularization`) are provisional:
+        ``reg_covar`` 1e-2 of the weight variance, noise 1x the residual variance.
+        """
+        reg = self.reg_covar if self.reg_covar != "auto" else (
+            self.reg_covar_ if self.reg_covar_ is not None else PROVISIONAL_REG)
+        scaling = "dof" if self.reg_covar == "auto" else self.scaling
+        noise = self.obs_noise if self.obs_noise != "auto" else VELOCITY_NOISE
+        regs = scale_regularizers(sums.to(self.dtype), shift, self.n_basis, reg, noise,
+                                  scaling)
+        if self.obs_noise == "auto":
+            regs.obs_noise = self.noise_scale_ * regs.residual_var
+            regs.residual_var = self.noise_scale_ * regs.residual_var
+        return regs
+
+    def initial_guess(self):
+        """The user's ``(weights_init, means_init, covariances_init)`` as tensors, or None."""
+        if all(x is None for x in self.init):
+            return None
+        if not all(x is not None for x in self.init):
+            raise ValueError("weights_init, means_init and covariances_init go together")
+        return tuple(torch.as_tensor(np.asarray(x), dtype=self.dtype, device=self.device)
+                     for x in self.init)
+
+    def generator(self) -> torch.Generator:
+        """A fresh CPU generator seeded with ``random_state`` (k-means++ seeding)."""
+        gen = torch.Generator()
+        if self.random_state is not None:
+            gen.manual_seed(int(self.random_state))
+        else:
+            gen.seed()
+        return gen
+
+    def set_em_result(self, res: EMResult, regs: Regularizers, duration,
+                      index: int = 0, warn: bool = True) -> InteractionProMP:
+        """Make problem ``index`` of an EM result the fitted state of this model.
+
+        Args:
+            res: :class:`~torchpromp.core.em.EMResult` (batch dim B).
+            regs: the :class:`~torchpromp.core.regularization.Regularizers` of that fit.
+            duration: mean demo duration in seconds.
+            index: which of the B problems.
+            warn: warn (``ConvergenceWarning``) when EM did not converge.
+
+        Returns:
+            ``self``.
+        """
+        n = int(res.n_iter[index])
+        dt, dev = self.dtype, self.device
+        values = (res.weights[index], res.means[index], res.covariances[index], regs.reg,
+                  regs.obs_noise, regs.velocity_noise, duration, res.lower_bounds[index, :n],
+                  regs.residual_var)
+        for name, v in zip(BUFFERS, values):
+            setattr(self, name, torch.as_tensor(v).to(dtype=dt, device=dev).clone())
+        self.converged_, self.n_iter_ = bool(res.converged[index]), n
+        self.lower_bound_ = float(res.lower_bound[index])
+        if warn and not self.converged_ and self.max_iter > 0:
+            warnings.warn(f"EM did not converge in max_iter={self.max_iter} iterations "
+                          f"(tol={self.tol}); increase max_iter or tol", ConvergenceWarning,
+                          stacklevel=3)
+        return self

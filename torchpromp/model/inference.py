@@ -1,0 +1,173 @@
+"""Inference with a fitted :class:`~torchpromp.InteractionProMP`: conditioning and
+recognition (eq. 5, 9, 16-18), the prior trajectory distribution (eq. 4, 10), sampling and
+the scikit-learn-style scores (``predict_proba``, ``score_samples``, ``score``, ``bic``,
+``aic``).
+
+:class:`InferenceMixin` holds these methods of the model; it is not used on its own.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from ..core.conditioning import trajectory_mean, trajectory_var
+from ..core.linalg import cholesky
+from ..core.mixture import estimate_log_gaussian_prob
+from .posterior import Posterior, TrajectoryDistribution, condition_mixture
+
+__all__ = ["InferenceMixin"]
+
+
+class InferenceMixin:
+    """The inference methods of :class:`~torchpromp.InteractionProMP` (see there)."""
+
+    def condition(self, phase, values, dofs=None, noise=None, velocities=None,
+                  velocity_noise=None, duration=None) -> Posterior:
+        """Condition every component on observations y* (eq. 5, 9) and recognize (16-18).
+
+        Args:
+            phase: ``(..., n)`` phases of the observations (each row its own phase, so
+                observations may be sparse and asynchronous).
+            values: ``(..., n, P)`` observed positions of the P DoFs ``dofs``; NaN marks a
+                missing entry. Leading dims are independent queries.
+            dofs: indices or names of the P observed DoFs; default the model's ``observed``.
+            noise: observation noise variance: scalar, ``(P,)`` per DoF, ``(P, P)`` per time
+                step, or ``(n*P, n*P)`` (time-major) for the whole sequence; default
+                ``obs_noise_``.
+            velocities: optional ``(..., n, P)`` observed velocities (d/dt, in units per
+                second) at the same phases; ``velocity_noise`` as ``noise``.
+            duration: seconds per unit phase for velocities (default ``duration_``).
+
+        Returns:
+            :class:`Posterior` with ``log_likelihood``, ``probs``, ``component`` ``(..., K)``.
+        """
+        lay = self.layout()
+        zero = torch.zeros(self.n_components, dtype=self.dtype, device=self.device)
+        return condition_mixture(lay, torch.log(self.weights_), self.means_, self.covariances_,
+                                 zero, phase, values, dofs, noise, velocities, velocity_noise,
+                                 duration)
+
+    def recognize(self, phase, values, dofs=None, **kw) -> torch.Tensor:
+        """``p(k | y*)`` ``(..., K)``; the same as ``condition(...).probs``."""
+        return self.condition(phase, values, dofs, **kw).probs
+
+    def predict(self, phase, values, phase_out, dofs=None, out_dofs=None, mode: str = "map",
+                **kw) -> torch.Tensor:
+        """Mean trajectory of the inferred DoFs given observations: ``(..., T, Q)``.
+
+        ``out_dofs`` defaults to the DoFs that are not observed (the robot's).
+        """
+        post = self.condition(phase, values, dofs, **kw)
+        out = post.layout.resolve(out_dofs, self.inferred or range(self.n_dofs))
+        return post.trajectory(phase_out, out, mode=mode).mean
+
+    def trajectory(self, phase_out, dofs=None, derivative: bool = False) -> TrajectoryDistribution:
+        """Prior trajectory distribution of every component (eq. 4, 10).
+
+        Returns:
+            :class:`TrajectoryDistribution` with mean/std ``(K, T, Q)``.
+        """
+        dof_list, phi, z = self.layout().output_basis(phase_out, dofs, derivative)
+        idx = torch.as_tensor(dof_list, device=self.device)
+        D, N = self.n_dofs, self.n_basis
+        mu = trajectory_mean(self.means_, phi, idx, D, N)
+        var = trajectory_var(self.covariances_, None, phi, idx, D, N)
+        return TrajectoryDistribution(z, mu, var, [self.dof_names[d] for d in dof_list])
+
+    def sample(self, n: int, phase_out, generator: torch.Generator | None = None) -> torch.Tensor:
+        """Sample ``n`` trajectories of all D DoFs from the mixture: ``(n, T, D)``.
+
+        Components are drawn with probabilities ``weights_``, weights from
+        ``N(mu_k, Sigma_k)`` via Cholesky factors; ``generator`` is a CPU generator.
+        """
+        _, phi, _ = self.layout().output_basis(phase_out, None, False)
+        k = torch.multinomial(self.weights_.cpu().double(), int(n), replacement=True,
+                              generator=generator).to(self.device)
+        eps = torch.randn(int(n), self.means_.shape[-1], generator=generator,
+                          dtype=torch.float64).to(dtype=self.dtype, device=self.device)
+        L = cholesky(self.covariances_, what="component covariance")
+        w = self.means_[k] + torch.einsum("sde,se->sd", L[k], eps)
+        return torch.einsum("tn,sdn->std", phi, w.reshape(int(n), self.n_dofs, self.n_basis))
+
+    # ------------------------------------------------------------------ scikit-learn style
+    def predict_proba(self, phase, values, dofs=None, **kw) -> torch.Tensor:
+        """scikit-learn's name for :meth:`recognize`: ``p(k | y*)`` (eq. 16-18).
+
+        Args:
+            phase: ``(..., n)`` phases of the observations.
+            values: ``(..., n, P)`` observed values of the DoFs ``dofs``.
+            dofs: observed DoFs (default the model's ``observed``).
+            **kw: further arguments of :meth:`condition` (``noise``, ...).
+
+        Returns:
+            ``(..., K)`` component probabilities.
+        """
+        return self.recognize(phase, values, dofs, **kw)
+
+    def score_samples(self, demos) -> torch.Tensor:
+        """Log-likelihood of each demo's weight vector under the mixture (eq. 11),
+        ``log sum_k alpha_k N(w_i; mu_k, Sigma_k)``.
+
+        The demos are projected with :meth:`project` (eq. 8); the density is that of the
+        ``D*N`` weights (scikit-learn's ``GaussianMixture.score_samples`` on them), not
+        of the raw samples.
+
+        Args:
+            demos: :class:`~torchpromp.Demonstrations` or a list of ``(T_i, D)`` arrays with
+                the model's D DoFs.
+
+        Returns:
+            ``(M,)`` log-densities.
+        """
+        self.check_fitted()
+        W = self.project(demos)
+        chol = cholesky(self.covariances_, what="component covariance")
+        logp = estimate_log_gaussian_prob(W[None], self.means_[None], chol[None])[0]
+        return torch.logsumexp(logp + torch.log(self.weights_), dim=-1)
+
+    def score(self, demos) -> float:
+        """Mean of :meth:`score_samples` over the demos (scikit-learn's ``score``).
+
+        Args:
+            demos: as in :meth:`score_samples`.
+
+        Returns:
+            the mean log-likelihood per demo.
+        """
+        return float(self.score_samples(demos).mean())
+
+    def n_parameters(self) -> int:
+        """Free parameters of the fitted mixture: ``K - 1`` weights, ``K*D*N`` mean entries
+        and the covariance entries (``D*N (D*N + 1) / 2`` per component for ``"full"``,
+        ``D * N (N + 1) / 2`` for ``"diag"``)."""
+        self.check_fitted()
+        K, D, N = self.n_components, self.n_dofs, self.n_basis
+        d = D * N
+        cov = d * (d + 1) // 2 if self.covariance_type == "full" else D * N * (N + 1) // 2
+        return K * (d + cov) + K - 1
+
+    def bic(self, demos) -> float:
+        """Bayesian information criterion of the demos' weights (lower is better):
+        ``-2 M score + n_parameters log M`` (scikit-learn's ``bic``).
+
+        Args:
+            demos: as in :meth:`score_samples`.
+
+        Returns:
+            the BIC.
+        """
+        ll = self.score_samples(demos)
+        return float(-2.0 * ll.sum() + self.n_parameters() * math.log(ll.shape[0]))
+
+    def aic(self, demos) -> float:
+        """Akaike information criterion (lower is better): ``-2 M score + 2 n_parameters``.
+
+        Args:
+            demos: as in :meth:`score_samples`.
+
+        Returns:
+            the AIC.
+        """
+        return float(-2.0 * self.score_samples(demos).sum() + 2 * self.n_parameters())
