@@ -22,84 +22,19 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["ROBOT_NAMES", "Robot", "load_robot", "robot_data_dirs"]
+from .resolve import (
+    ROBOT_NAMES,
+    import_pytorch_kinematics,
+    leaf_links,
+    resolve_urdf,
+    robot_data_dirs,
+)
 
-# name -> (URDF file name, default end link)
-_ROBOTS = {
-    "kuka_lwr4": ("kuka_lwr4.urdf", "kuka_lwr4_flange"),
-    "kuka_iiwa14": ("kuka_iiwa14.urdf", "kuka_iiwa14_flange"),
-}
-_ALIASES = {
-    "lwr4": "kuka_lwr4",
-    "lwr": "kuka_lwr4",
-    "kuka_lwr": "kuka_lwr4",
-    "kuka_lwr4+": "kuka_lwr4",
-    "iiwa14": "kuka_iiwa14",
-    "iiwa": "kuka_iiwa14",
-    "kuka_iiwa": "kuka_iiwa14",
-}
-#: Names accepted by :func:`load_robot` (besides a path to a URDF file).
-ROBOT_NAMES: tuple[str, ...] = tuple(_ROBOTS)
+__all__ = ["ROBOT_NAMES", "Robot", "load_robot", "robot_data_dirs"]
 
 # A bent, non-singular posture (elbow and wrist flexed) used as the default IK start for
 # 7-joint arms; signs are irrelevant for singularity, the joints 2/4/6 just must not be 0.
 _DEFAULT_POSTURE_7 = (0.0, 0.5, 0.0, -1.2, 0.0, 0.6, 0.0)
-
-
-def _import_pk():
-    try:
-        import pytorch_kinematics as pk
-    except ImportError as err:  # pragma: no cover - depends on the environment
-        raise ImportError(
-            "torchpromp.kinematics needs the optional dependency 'pytorch-kinematics' "
-            "(pip install 'torchpromp[kinematics]' or pip install pytorch-kinematics)"
-        ) from err
-    return pk
-
-
-def robot_data_dirs() -> list[Path]:
-    """Folders searched for the bundled URDFs, in order.
-
-    Returns:
-        list of folders: today only the package's own ``torchpromp/robotics/urdf``.
-    """
-    here = Path(__file__).resolve().parent
-    return [here / "urdf"]
-
-
-def _known_names_text() -> str:
-    return ", ".join(repr(n) for n in ROBOT_NAMES)
-
-
-def _resolve_urdf(name_or_path) -> tuple[Path, str | None, str]:
-    """Return (URDF path, default end link or None, robot name)."""
-    if isinstance(name_or_path, (str, os.PathLike)):
-        key = os.fspath(name_or_path)
-    else:
-        raise TypeError(
-            f"load_robot: expected a robot name ({_known_names_text()}) or a URDF path, "
-            f"got {type(name_or_path).__name__}"
-        )
-    canon = _ALIASES.get(key.lower(), key.lower())
-    if canon in _ROBOTS:
-        fname, end_link = _ROBOTS[canon]
-        tried = [d / fname for d in robot_data_dirs()]
-        for p in tried:
-            if p.is_file():
-                return p, end_link, canon
-        raise FileNotFoundError(
-            f"URDF for robot {canon!r} not found; looked at: "
-            + ", ".join(f"'{p}'" for p in tried)
-            + f". Known robot names: {_known_names_text()}"
-        )
-    p = Path(key).expanduser()
-    if not p.is_file():
-        raise FileNotFoundError(
-            f"URDF file not found: '{p}' (and {key!r} is not a known robot name). "
-            f"Known robot names: {_known_names_text()}; or pass the path to an existing "
-            f".urdf file"
-        )
-    return p, None, p.stem
 
 
 class Robot(torch.nn.Module):
@@ -141,7 +76,7 @@ class Robot(torch.nn.Module):
         urdf_path: str | os.PathLike | None = None,
     ):
         super().__init__()
-        pk = _import_pk()
+        pk = import_pytorch_kinematics()
         self.name = str(name)
         self.urdf_path = Path(urdf_path) if urdf_path is not None else None
         where = f" in '{self.urdf_path}'" if self.urdf_path is not None else ""
@@ -381,14 +316,14 @@ def load_robot(
             known robot names).
         ValueError: ``end_link`` is not a link of the URDF (the message lists the links).
     """
-    path, default_end, name = _resolve_urdf(name_or_path)
+    path, default_end, name = resolve_urdf(name_or_path)
     data = path.read_bytes()
     if end_link is None:
         end_link = default_end
     if end_link is None:
-        pk = _import_pk()
+        pk = import_pytorch_kinematics()
         full = pk.build_chain_from_urdf(data)
-        leaves = _leaf_links(full)
+        leaves = leaf_links(full)
         if len(leaves) != 1:
             raise ValueError(
                 f"'{path}' has {len(leaves)} leaf links {leaves}; pass end_link= "
@@ -396,16 +331,3 @@ def load_robot(
             )
         end_link = leaves[0]
     return Robot(data, end_link, name=name, dtype=dtype, device=device, urdf_path=path)
-
-
-def _leaf_links(chain) -> list[str]:
-    """Names of the links without a child, in the chain's frame order (public API only:
-    ``Chain.get_frame_names`` and ``Chain.find_frame(name).children``)."""
-    out = []
-    for name in chain.get_frame_names(exclude_fixed=False):
-        frame = chain.find_frame(name)
-        if frame is not None and not frame.children:
-            out.append(str(name).strip("\n"))
-    return out
-
-

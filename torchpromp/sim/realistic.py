@@ -47,6 +47,17 @@ import numpy as np
 
 from ..data.demonstrations import Demonstrations
 from ._human import min_jerk
+from .recording import (
+    check_options,
+    couple_latents,
+    demo_clock,
+    finish_recording,
+    knots,
+    n_demos,
+    random_rotation,
+    split_generators,
+    time_warp,
+)
 
 __all__ = [
     "REALISTIC_SCENARIOS",
@@ -55,135 +66,6 @@ __all__ = [
     "two_agent",
     "weak_coupling",
 ]
-
-_SPLITS = {"train": 1, "test": 2}
-
-
-# ============================================================================ helpers
-def _rngs(seed, split: str):
-    """``(task_rng, demo_rng)``: task parameters from ``seed`` only, demos from both."""
-    if split not in _SPLITS:
-        raise ValueError(f"split must be 'train' or 'test', got {split!r}")
-    if isinstance(seed, np.random.Generator):
-        base = int(seed.integers(0, 2 ** 63))
-    elif seed is None:
-        base = int(np.random.SeedSequence().entropy % (2 ** 63))
-    else:
-        base = int(seed)
-        if base < 0:
-            raise ValueError(f"seed must be a non-negative int, got {seed}")
-    task = np.random.default_rng(np.random.SeedSequence([base, 0]))
-    demo = np.random.default_rng(np.random.SeedSequence([base, _SPLITS[split]]))
-    return task, demo
-
-
-def _check(demos_per_task, coupling, noise, drop, duration, rate, timing):
-    lo, hi = (int(v) for v in demos_per_task)
-    if not 1 <= lo <= hi:
-        raise ValueError(f"demos_per_task must be (low, high) with 1 <= low <= high, "
-                         f"got {demos_per_task}")
-    if not 0.0 <= coupling <= 1.0:
-        raise ValueError(f"coupling must be in [0, 1], got {coupling}")
-    if noise < 0.0:
-        raise ValueError(f"noise must be >= 0, got {noise}")
-    if not 0.0 <= drop < 1.0:
-        raise ValueError(f"drop must be in [0, 1), got {drop}")
-    if duration <= 0.0 or rate <= 0.0:
-        raise ValueError(f"duration and rate must be > 0, got {duration}, {rate}")
-    if not 0.0 <= timing < 1.0:
-        raise ValueError(f"timing must be in [0, 1), got {timing}")
-    return lo, hi
-
-
-def _sigmoid(x):
-    return 0.5 * (1.0 + np.tanh(0.5 * x))
-
-
-def time_warp(rng: np.random.Generator, strength: float = 0.25, n_steps: int = 3):
-    """A random smooth, monotone time warp of the unit interval.
-
-    ``w(u) = (u + g * sum_k a_k S_k(u)) / (1 + g * sum_k a_k)`` with ``g = 4 * strength``,
-    ``a_k ~ U(0, 1)`` and ``S_k`` a sigmoid step centred at ``c_k ~ U(0.15, 0.85)`` with
-    width ``U(0.06, 0.2)``, rescaled to ``S_k(0) = 0, S_k(1) = 1``. Every term increases,
-    so ``w`` is strictly increasing, infinitely smooth, with ``w(0) = 0`` and ``w(1) = 1``;
-    ``strength = 0`` gives the identity.
-
-    Args:
-        rng: the random generator.
-        strength: warp strength (>= 0); the scenarios pass their ``timing``.
-        n_steps: number of sigmoid steps.
-
-    Returns:
-        A function mapping an array ``(T,)`` of phases in [0, 1] to ``(T,)`` warped phases.
-    """
-    g = 4.0 * float(strength)
-    a = rng.uniform(0.0, 1.0, n_steps)
-    c = rng.uniform(0.15, 0.85, n_steps)
-    s = rng.uniform(0.06, 0.2, n_steps)
-    s0, s1 = _sigmoid(-c / s), _sigmoid((1.0 - c) / s)
-
-    def w(u):
-        u = np.clip(np.asarray(u, dtype=np.float64), 0.0, 1.0)
-        steps = (_sigmoid((u[:, None] - c) / s) - s0) / (s1 - s0)
-        out = (u + g * steps @ a) / (1.0 + g * a.sum())
-        return np.clip(out, 0.0, 1.0)
-
-    return w
-
-
-def _random_rotation(rng: np.random.Generator, n: int = 3) -> np.ndarray:
-    """A random ``(n, n)`` orthogonal matrix (QR of a Gaussian matrix, signs fixed)."""
-    q, r = np.linalg.qr(rng.standard_normal((n, n)))
-    return q * np.sign(np.diag(r))
-
-
-def _couple(rng, u_a, coupling, R=None):
-    """The inferred agent's standard-normal latent: ``sqrt(c) u_a R^T + sqrt(1-c) e``."""
-    mapped = u_a if R is None else u_a @ R.T
-    e = rng.standard_normal(u_a.shape)
-    return np.sqrt(coupling) * mapped + np.sqrt(1.0 - coupling) * e
-
-
-def _demo_clock(rng, duration, rate, timing):
-    """Duration uniform in ``duration * [1 - timing, 1 + timing]`` and its sample times.
-
-    Returns ``(t (T,), phase (T,))``: ``T = round(d * rate) + 1`` equally spaced times
-    from 0 to exactly ``d`` and ``phase = t / d``.
-    """
-    d = duration * (1.0 + rng.uniform(-timing, timing))
-    n = max(round(d * rate) + 1, 3)
-    t = np.linspace(0.0, d, n)
-    return t, t / d
-
-
-def _drop_samples(rng, n: int, drop: float) -> np.ndarray:
-    """Sorted indices of the kept samples: ``round(drop * n)`` interior ones removed."""
-    k = min(round(drop * n), n - 2)
-    keep = np.ones(n, dtype=bool)
-    if k > 0:
-        keep[1 + rng.choice(n - 2, size=k, replace=False)] = False
-    return np.flatnonzero(keep)
-
-
-def _finish(rng, t, y, noise, drop):
-    """Sensor noise, then dropped samples; ``(t_kept, y_kept)``."""
-    if noise > 0.0:
-        y = y + noise * rng.standard_normal(y.shape)
-    keep = _drop_samples(rng, t.shape[0], drop)
-    return t[keep], y[keep]
-
-
-def _n_demos(rng, n_tasks, lo, hi):
-    return rng.integers(lo, hi + 1, size=n_tasks)
-
-
-def _knots(rng, K):
-    """Nominal phase fractions ``(K,)`` of K via points: 0, evenly spaced interior
-    fractions jittered by +-0.08, 1 (strictly increasing for K <= 5)."""
-    f = np.linspace(0.0, 1.0, K)
-    f[1:-1] += rng.uniform(-0.08, 0.08, K - 2)
-    return f
-
 
 # ============================================================================ two_agent
 #: Marker scales along the arm (1 = hand ... 0.25 = near the shoulder), cycled.
@@ -243,10 +125,10 @@ def two_agent(seed=0, split: str = "train", n_tasks: int = 4, demos_per_task=(5,
         ``0 .. n_dofs - 1``) then ``b_0 .. b_{n_dofs-1}`` (inferred), ``times`` ``(T_i,)``
         from 0 s, ``labels`` ``(M,)`` task indices; values in metres, O(0.1-1).
     """
-    lo, hi = _check(demos_per_task, coupling, noise, drop, duration, rate, timing)
+    lo, hi = check_options(demos_per_task, coupling, noise, drop, duration, rate, timing)
     if n_tasks < 1 or n_dofs < 1:
         raise ValueError(f"n_tasks and n_dofs must be >= 1, got {n_tasks}, {n_dofs}")
-    trng, rng = _rngs(seed, split)
+    trng, rng = split_generators(seed, split)
     n_markers = (n_dofs + 2) // 3
     # ---------------------------------------------------------------- task parameters
     rest_a, rest_b = np.array([0.15, -0.25, 1.0]), np.array([1.05, 0.25, 1.0])
@@ -266,27 +148,27 @@ def two_agent(seed=0, split: str = "train", n_tasks: int = 4, demos_per_task=(5,
             "K": K,
             "pa": np.stack([rest_a, *via_a, goal_a]),
             "pb": np.stack([rest_b, *via_b, goal_b]),
-            "fa": _knots(trng, K), "fb": _knots(trng, K),
+            "fa": knots(trng, K), "fb": knots(trng, K),
             "sigma": np.array([0.015] + [0.03] * n_via + [0.03])[:, None],
-            "R": _random_rotation(trng), "off_a": _marker_offsets(trng, n_markers),
+            "R": random_rotation(trng), "off_a": _marker_offsets(trng, n_markers),
             "off_b": _marker_offsets(trng, n_markers)})
     # ---------------------------------------------------------------- demos
-    counts = _n_demos(rng, n_tasks, lo, hi)
+    counts = n_demos(rng, n_tasks, lo, hi)
     trajs, times, labels = [], [], []
     for k, task in enumerate(tasks):
         for _ in range(counts[k]):
-            t, phase = _demo_clock(rng, duration, rate, timing)
+            t, phase = demo_clock(rng, duration, rate, timing)
             w_a = time_warp(rng, timing)(phase)
             w_b = coupling * w_a + (1.0 - coupling) * time_warp(rng, timing)(phase)
             u_a = rng.standard_normal((task["K"], 3))
-            u_b = _couple(rng, u_a, coupling, task["R"])
+            u_b = couple_latents(rng, u_a, coupling, task["R"])
             hand_a = min_jerk(task["pa"] + task["sigma"] * u_a, task["fa"], w_a)
             hand_b = min_jerk(task["pb"] + task["sigma"] * u_b, task["fb"], w_b)
             s_a = sh_a + 0.01 * rng.standard_normal(3)
             s_b = sh_b + 0.01 * rng.standard_normal(3)
             y = np.concatenate([_markers(hand_a, s_a, task["off_a"], n_dofs),
                                 _markers(hand_b, s_b, task["off_b"], n_dofs)], axis=1)
-            t, y = _finish(rng, t, y, noise, drop)
+            t, y = finish_recording(rng, t, y, noise, drop)
             trajs.append(y)
             times.append(t)
             labels.append(k)
@@ -339,10 +221,10 @@ def handover_realistic(seed=0, split: str = "train", n_tasks: int = 3,
         (observed) and ``robot_x, robot_y, robot_z`` (inferred) [m]; ``times`` ``(T_i,)``
         from 0 s; ``labels`` ``(M,)`` task indices.
     """
-    lo, hi = _check(demos_per_task, coupling, noise, drop, duration, rate, timing)
+    lo, hi = check_options(demos_per_task, coupling, noise, drop, duration, rate, timing)
     if n_tasks < 1:
         raise ValueError(f"n_tasks must be >= 1, got {n_tasks}")
-    trng, rng = _rngs(seed, split)
+    trng, rng = split_generators(seed, split)
     grasp = np.array([-0.06, 0.0, 0.0])
     tasks = []
     for k in range(n_tasks):
@@ -356,18 +238,18 @@ def handover_realistic(seed=0, split: str = "train", n_tasks: int = 3,
                       "fh": np.array([0.0, trng.uniform(0.4, 0.55), 1.0]),
                       "fr": np.array([0.0, trng.uniform(0.55, 0.75), 1.0])})
     sigma = np.array([0.015, 0.02, 0.04])[:, None]
-    counts = _n_demos(rng, n_tasks, lo, hi)
+    counts = n_demos(rng, n_tasks, lo, hi)
     trajs, times, labels = [], [], []
     for k, task in enumerate(tasks):
         for _ in range(counts[k]):
-            t, phase = _demo_clock(rng, duration, rate, timing)
+            t, phase = demo_clock(rng, duration, rate, timing)
             w_h = time_warp(rng, timing)(phase)
             w_r = coupling * w_h + (1.0 - coupling) * time_warp(rng, timing)(phase)
             u_h = rng.standard_normal((3, 3))
-            u_r = _couple(rng, u_h, coupling)
+            u_r = couple_latents(rng, u_h, coupling)
             h = min_jerk(task["ph"] + sigma * u_h, task["fh"], w_h)
             r = min_jerk(task["pr"] + sigma * u_r, task["fr"], w_r)
-            t, y = _finish(rng, t, np.concatenate([h, r], axis=1), noise, drop)
+            t, y = finish_recording(rng, t, np.concatenate([h, r], axis=1), noise, drop)
             trajs.append(y)
             times.append(t)
             labels.append(k)
@@ -412,24 +294,24 @@ def weak_coupling(seed=0, split: str = "train", demos_per_task=(5, 10),
         ``b_0, b_1`` (inferred) [m]; ``times`` ``(T_i,)`` from 0 s; ``labels`` ``(M,)``
         all 0.
     """
-    lo, hi = _check(demos_per_task, coupling, noise, drop, duration, rate, timing)
-    trng, rng = _rngs(seed, split)
+    lo, hi = check_options(demos_per_task, coupling, noise, drop, duration, rate, timing)
+    trng, rng = split_generators(seed, split)
     pa = np.array([[0.0, 0.0], [0.2 + trng.uniform(-0.05, 0.05), 0.3], [0.5, 0.2]])
     pb = np.array([[0.6, 0.5], [0.4, 0.2 + trng.uniform(-0.05, 0.05)], [0.1, 0.4]])
     fa = np.array([0.0, trng.uniform(0.4, 0.6), 1.0])
     fb = np.array([0.0, trng.uniform(0.4, 0.6), 1.0])
     sigma = np.array([0.01, 0.03, 0.04])[:, None]
-    n = int(_n_demos(rng, 1, lo, hi)[0])
+    n = int(n_demos(rng, 1, lo, hi)[0])
     trajs, times = [], []
     for _ in range(n):
-        t, phase = _demo_clock(rng, duration, rate, timing)
+        t, phase = demo_clock(rng, duration, rate, timing)
         w_a = time_warp(rng, timing)(phase)
         w_b = coupling * w_a + (1.0 - coupling) * time_warp(rng, timing)(phase)
         u_a = rng.standard_normal((3, 2))
-        u_b = _couple(rng, u_a, coupling)
+        u_b = couple_latents(rng, u_a, coupling)
         a = min_jerk(pa + sigma * u_a, fa, w_a)
         b = min_jerk(pb + sigma * u_b, fb, w_b)
-        t, y = _finish(rng, t, np.concatenate([a, b], axis=1), noise, drop)
+        t, y = finish_recording(rng, t, np.concatenate([a, b], axis=1), noise, drop)
         trajs.append(y)
         times.append(t)
     return Demonstrations(trajs, times, dof_names=["a_0", "a_1", "b_0", "b_1"],

@@ -23,24 +23,25 @@ ragged). Robot motions come from IK of a few flange way-points followed by minim
 interpolation in joint space (see :mod:`torchpromp.sim._robot`); human and robot share the
 time vector of a demo, sampled at ``rate`` Hz (default 50).
 """
-
 from __future__ import annotations
 
 import numpy as np
-import torch
 
 from ..data.demonstrations import Demonstrations
-from ._human import (
-    as_generator,
-    dropout_mask,
-    jitter_knots,
-    min_jerk,
-    mocap_noise,
-    perturb,
-    sample_duration,
-    sample_times,
+from ._assembly import (
+    HUMAN_DOFS,
+    HUMAN_REST,
+    TABLE_Z,
+    TOOLBOX_TASKS,
+    assemble,
+    human_motion,
+    raised_point,
+    robot_motions,
 )
-from ._robot import HOME, ROBOT_DOFS, joint_trajectory, solve_waypoints
+from ._human import as_generator, jitter_knots, perturb, sample_duration
+from ._robot import HOME, ROBOT_DOFS, solve_waypoints
+from .obstacles import letter_a, letter_a_obstacle, pole, pole_geometry
+from .timing import time_scale
 
 __all__ = [
     "HUMAN_DOFS",
@@ -58,78 +59,6 @@ __all__ = [
     "time_scale",
     "toolbox",
 ]
-
-#: Names of the human DoFs (wrist or wand marker, metres, robot base frame).
-HUMAN_DOFS = ["human_x", "human_y", "human_z"]
-#: Height of the table top in the robot base frame [m].
-TABLE_Z = 0.20
-#: Nominal rest position of the human's right wrist [m].
-HUMAN_REST = (1.00, 0.25, 0.15)
-#: Toolbox task names, by label.
-TOOLBOX_TASKS = ("plate handover", "screw handover", "hold screwdriver")
-
-
-# ============================================================================ helpers
-def _human_motion(rng, points, fractions, duration, rate, sigma, stops=None,
-                  timing=0.1):
-    """One human movement: perturbed via points, jittered timing.
-
-    Returns ``(t (T,), y (T, D) noise-free, knots (K,))``.
-    """
-    pts = perturb(rng, points, sigma)
-    knots = jitter_knots(rng, fractions, duration, timing)
-    t = sample_times(duration, rate)
-    return t, min_jerk(pts, knots, t, stops=stops), knots
-
-
-def _robot_motions(waypoints, knots, times, q_start=HOME, stops=None):
-    """Joint trajectories for B demos.
-
-    Args:
-        waypoints: ``(B, K, 3)`` flange way-points (after the start posture).
-        knots: B arrays ``(K + 1,)``: the start time and the K way-point times [s].
-        times: B sample-time arrays.
-        q_start: ``(7,)`` or ``(B, 7)`` start posture(s).
-    """
-    qw = solve_waypoints(waypoints, q_start)
-    B = qw.shape[0]
-    qs = np.broadcast_to(np.asarray(q_start, dtype=np.float64), (B, 7))
-    return [joint_trajectory(np.concatenate([qs[i:i + 1], qw[i]]), knots[i], times[i], stops)
-            for i in range(B)]
-
-
-def _assemble(rng, humans, robots, times, labels, noise, dropout, robot_noise=0.0,
-              order=None, targets=None, dof_names=None, observed=None):
-    """Add sensor effects and build the Demonstrations (optionally reordered)."""
-    M = len(humans)
-    order = np.arange(M) if order is None else np.asarray(order)
-    trajs, tms = [], []
-    for i in order:
-        h = mocap_noise(rng, humans[i], noise) if noise > 0 else humans[i]
-        parts = [h]
-        if robots is not None:
-            r = robots[i]
-            if robot_noise > 0:
-                r = r + robot_noise * rng.standard_normal(r.shape)
-            parts.append(r)
-        y = np.concatenate(parts, axis=1)
-        keep = dropout_mask(rng, y.shape[0], dropout)
-        trajs.append(y[keep])
-        tms.append(times[i][keep])
-    demos = Demonstrations(
-        trajs, tms,
-        dof_names=dof_names if dof_names is not None else HUMAN_DOFS + ROBOT_DOFS,
-        observed=observed if observed is not None else HUMAN_DOFS,
-        labels=np.asarray(labels)[order])
-    if targets is not None:
-        demos.targets = torch.as_tensor(np.asarray(targets, dtype=np.float64)[order])
-    return demos
-
-
-def _lift(a, b, height, frac=0.5):
-    """A point between ``a`` and ``b`` (at fraction ``frac``), raised by ``height`` [m]."""
-    a, b = np.asarray(a, dtype=np.float64), np.asarray(b, dtype=np.float64)
-    return a + frac * (b - a) + np.array([0.0, 0.0, height])
 
 
 # ============================================================================ reaching
@@ -195,15 +124,15 @@ def reaching(seed=0, split: str = "train", repeats: int = 1, duration: float = 2
     for target in targets:
         T = sample_duration(rng, duration)
         rest = np.asarray(HUMAN_REST)
-        pts = np.stack([rest, _lift(rest, target, 0.10, 0.45), target])
-        t, y, _ = _human_motion(rng, pts, [0.0, 0.45, 1.0], T, rate, [0.02, 0.02, 0.0])
+        pts = np.stack([rest, raised_point(rest, target, 0.10, 0.45), target])
+        t, y, _ = human_motion(rng, pts, [0.0, 0.45, 1.0], T, rate, [0.02, 0.02, 0.0])
         humans.append(y)
         times.append(t)
         approach = perturb(rng, target + np.array([-0.03, 0.0, 0.08]), 0.01)
         way.append(np.stack([approach, target]))
         knots_r.append(jitter_knots(rng, [0.0, 0.6, 1.0], T))
-    robots = _robot_motions(np.stack(way), knots_r, times)
-    return _assemble(rng, humans, robots, times, labels, noise, dropout, targets=targets)
+    robots = robot_motions(np.stack(way), knots_r, times)
+    return assemble(rng, humans, robots, times, labels, noise, dropout, targets=targets)
 
 
 # ============================================================================ handover
@@ -235,16 +164,16 @@ def handover(seed=0, n_demos: int = 20, duration: float = 2.5, rate: float = 50.
     for target in targets:
         T = sample_duration(rng, duration)
         rest = np.asarray(HUMAN_REST)
-        pts = np.stack([rest, _lift(rest, target, 0.06, 0.5), target])
-        t, y, _ = _human_motion(rng, pts, [0.0, 0.5, 1.0], T, rate, [0.02, 0.015, 0.0])
+        pts = np.stack([rest, raised_point(rest, target, 0.06, 0.5), target])
+        t, y, _ = human_motion(rng, pts, [0.0, 0.5, 1.0], T, rate, [0.02, 0.015, 0.0])
         humans.append(y)
         times.append(t)
         lift = perturb(rng, np.array([0.42, -0.32, 0.45]), 0.01)
         pre = perturb(rng, target + np.array([-0.10, 0.0, 0.03]), 0.01)
         way.append(np.stack([lift, pre, target]))
         knots_r.append(jitter_knots(rng, [0.0, 0.35, 0.75, 1.0], T))
-    robots = _robot_motions(np.stack(way), knots_r, times, q_start=q_pick)
-    return _assemble(rng, humans, robots, times, np.zeros(n_demos, dtype=int), noise,
+    robots = robot_motions(np.stack(way), knots_r, times, q_start=q_pick)
+    return assemble(rng, humans, robots, times, np.zeros(n_demos, dtype=int), noise,
                      dropout, targets=targets)
 
 
@@ -307,16 +236,17 @@ def toolbox(seed=0, n_demos=(15, 20, 13), duration: float = 3.0, rate: float = 5
         B = _TB_TOOLBOX + rng.uniform(-0.02, 0.02, 3)
         rest = rest0 + rng.uniform(-0.02, 0.02, 3)
         if k == 0:    # rest -> C
-            pts = np.stack([rest, _lift(rest, C, 0.08, 0.5), C])
+            pts = np.stack([rest, raised_point(rest, C, 0.08, 0.5), C])
             fr, stops, sig = [0.0, 0.5, 1.0], None, [0.0, 0.02, 0.0]
         elif k == 1:  # rest -> B (grasp) -> C
-            pts = np.stack([rest, B, B, _lift(B, C, 0.06, 0.5), C])
+            pts = np.stack([rest, B, B, raised_point(B, C, 0.06, 0.5), C])
             fr, stops, sig = [0.0, 0.38, 0.48, 0.74, 1.0], [1, 2], [0.0, 0.0, 0.0, 0.02, 0.0]
         else:         # rest -> C (hand over) -> B
-            pts = np.stack([rest, _lift(rest, C, 0.05, 0.5), C, C, _lift(C, B, 0.04, 0.5), B])
+            pts = np.stack([rest, raised_point(rest, C, 0.05, 0.5), C, C,
+                            raised_point(C, B, 0.04, 0.5), B])
             fr, stops = [0.0, 0.25, 0.45, 0.58, 0.78, 1.0], [2, 3]
             sig = [0.0, 0.015, 0.0, 0.0, 0.015, 0.0]
-        t, y, kn = _human_motion(rng, pts, fr, T, rate, sig, stops=stops)
+        t, y, kn = human_motion(rng, pts, fr, T, rate, sig, stops=stops)
         humans.append(y)
         times.append(t)
         targets.append(C)
@@ -340,173 +270,10 @@ def toolbox(seed=0, n_demos=(15, 20, 13), duration: float = 3.0, rate: float = 5
         if not wps:
             continue
         ii = idx[k]
-        qs = _robot_motions(np.stack(wps), [knots_r[i] for i in ii], [times[i] for i in ii],
+        qs = robot_motions(np.stack(wps), [knots_r[i] for i in ii], [times[i] for i in ii],
                             stops=[1, 2])
         for i, q in zip(ii, qs):
             robots[i] = q
     order = rng.permutation(M) if shuffle else None
-    return _assemble(rng, humans, robots, times, labels, noise, dropout, order=order,
+    return assemble(rng, humans, robots, times, labels, noise, dropout, order=order,
                      targets=np.stack(targets))
-
-
-# ============================================================================ pole
-_POLE = {"center": (0.55, 0.0), "radius": 0.03, "height": (TABLE_Z, 0.90)}
-
-
-def pole_geometry() -> dict:
-    """The pole of Sect. 4.5 (Fig. 14): a vertical cylinder between robot and human.
-
-    Returns:
-        ``dict(center=(x, y), radius=r, height=(z_low, z_high))`` in metres, base frame:
-        centre (0.55, 0.00), radius 3 cm, from the table top (0.20) to 0.90 m.
-    """
-    return {k: tuple(v) if isinstance(v, tuple) else v for k, v in _POLE.items()}
-
-
-def pole(seed=0, n_side_only: int = 11, n_both: int = 3, duration: float = 2.5,
-         rate: float = 50.0, noise: float = 0.002, dropout: float = 0.0,
-         shuffle: bool = True) -> Demonstrations:
-    """Reaching around a pole: a multi-modal human–robot correlation (Sect. 4.5, Fig. 14-15).
-
-    The human points with a wand (DoFs = wand tip) at a position behind the pole (seen from
-    the robot: x 0.70-0.80, z 0.28-0.40 m); the robot reaches the same position with its
-    flange by moving either to its left (+y, label 0) or to its right (-y, label 1) of the
-    pole (:func:`pole_geometry`), through two way-points wide of the pole (|y| >= 20 cm).
-    Positions far to one side (|y| 9-18 cm) are demonstrated only on that side
-    (``n_side_only`` each); central positions (|y| < 5 cm) are demonstrated both ways
-    (``n_both`` positions x 2, each with its own human motion): there the same human motion
-    maps to two very different robot motions, and across the pole the human-robot relation
-    switches, a correlation no single Gaussian captures. Default 11 + 11 + 2 x 3 = 28 demos,
-    14 per label.
-
-    Returns:
-        Demonstrations, ``M = 28``, ``D = 10`` (``human_x/y/z`` observed, ``robot_q1..7``),
-        ``labels`` 0 = left, 1 = right; ``targets`` ``(M, 3)``.
-    """
-    rng = as_generator(seed)
-
-    def draw(n, ylo, yhi):
-        return np.stack([rng.uniform(0.70, 0.80, n), rng.uniform(ylo, yhi, n),
-                         rng.uniform(0.28, 0.40, n)], axis=1)
-
-    left = draw(n_side_only, 0.09, 0.18)
-    right = draw(n_side_only, -0.18, -0.09)
-    both = draw(n_both, -0.05, 0.05)
-    targets = np.concatenate([left, both, right, both])
-    labels = np.concatenate([np.zeros(n_side_only + n_both, int),
-                             np.ones(n_side_only + n_both, int)])
-    humans, times, knots_r, way = [], [], [], []
-    for target, lab in zip(targets, labels):
-        T = sample_duration(rng, duration)
-        rest = np.asarray(HUMAN_REST)
-        pts = np.stack([rest, _lift(rest, target, 0.08, 0.5), target])
-        t, y, _ = _human_motion(rng, pts, [0.0, 0.5, 1.0], T, rate, [0.02, 0.02, 0.0])
-        humans.append(y)
-        times.append(t)
-        s = 1.0 if lab == 0 else -1.0
-        front = perturb(rng, np.array([0.42, 0.26 * s, 0.42]), 0.01)
-        side = perturb(rng, np.array([0.60, 0.20 * s, 0.37]), 0.01)
-        side[1] = s * max(abs(side[1]), abs(target[1]) + 0.04)
-        way.append(np.stack([front, side, target]))
-        knots_r.append(jitter_knots(rng, [0.0, 0.35, 0.7, 1.0], T))
-    robots = _robot_motions(np.stack(way), knots_r, times)
-    order = rng.permutation(len(labels)) if shuffle else None
-    return _assemble(rng, humans, robots, times, labels, noise, dropout, order=order,
-                     targets=targets)
-
-
-# ============================================================================ letter a
-# Via points of a single-stroke handwritten "a" [cm]: counter-clockwise around the bowl
-# from its top right, back up to the top of the stem (a cusp: the hand stops), down the
-# stem and out in a small hook.
-_LETTER_A = np.array([
-    [1.80, 1.70], [1.00, 2.00], [0.25, 1.35], [0.30, 0.35], [1.00, 0.00],
-    [1.70, 0.50], [1.95, 1.95], [1.95, 0.35], [2.35, 0.00]])
-_LETTER_A_STOP = 6
-_LETTER_A_OBSTACLE_POINT = 3
-
-
-def _letter_a_fractions(points) -> np.ndarray:
-    seg = np.linalg.norm(np.diff(points, axis=0), axis=1)
-    return np.concatenate([[0.0], np.cumsum(seg)]) / seg.sum()
-
-
-def letter_a_obstacle() -> dict:
-    """An obstacle for Sect. 5.2 (Fig. 18b-e): a disc on the lower left of the letter's bowl.
-
-    Returns:
-        ``dict(center=(x, y), radius=r)`` in the letter's units (cm); the centre lies on the
-        nominal (mean) letter, so the obstacle intersects the mean trajectory.
-    """
-    c = _LETTER_A[_LETTER_A_OBSTACLE_POINT]
-    return {"center": (float(c[0]), float(c[1])), "radius": 0.25}
-
-
-def letter_a(seed=0, n_demos: int = 12, duration: float = 2.0, rate: float = 50.0,
-             noise: float = 0.005, variability: float = 0.08,
-             dropout: float = 0.0) -> Demonstrations:
-    """Drawings of the letter "a" with a mouse (Sect. 5.2, Fig. 18a).
-
-    One stroke, ~2.4 cm wide and 2 cm high, drawn as a minimum-jerk movement through the
-    letter's via points (perturbed by ``variability`` cm each, timing +-10 %, duration
-    +-15 %), plus pointer noise ``noise`` [cm]. As in the paper the horizontal coordinate
-    ``x`` plays the observed agent and the vertical ``y`` the inferred robot.
-
-    Returns:
-        Demonstrations, ``M = n_demos``, ``T ~ 86..116`` (50 Hz), ``D = 2``: ``x``
-        (observed), ``y``; all ``labels`` 0. See :func:`letter_a_obstacle`.
-    """
-    rng = as_generator(seed)
-    fr = _letter_a_fractions(_LETTER_A)
-    sig = np.full(len(_LETTER_A), variability)
-    humans, times = [], []
-    for _ in range(n_demos):
-        T = sample_duration(rng, duration)
-        t, y, _ = _human_motion(rng, _LETTER_A, fr, T, rate, sig, stops=[_LETTER_A_STOP])
-        humans.append(y)
-        times.append(t)
-    return _assemble(rng, humans, None, times, np.zeros(n_demos, int), noise, dropout,
-                     dof_names=["x", "y"], observed=["x"])
-
-
-# ============================================================================ time scale
-def time_scale(demos: Demonstrations, factor: float, resample: bool = False) -> Demonstrations:
-    """Play every demo ``factor`` times as fast (Sect. 5.1, Fig. 17).
-
-    Times become ``t0 + (t - t0) / factor``: ``factor = 1.25`` is 25 % faster (duration
-    / 1.25), ``0.75`` slower, ``1.5``, ``2`` ... The paper evaluates the rates 0.75, 1, 1.25
-    and 1.5 (its footnote reads a *rate* of 1.25 as a human 25 % *slower* than the model,
-    i.e. ``factor = 1 / rate`` here). The input is never modified.
-
-    Args:
-        demos: Demonstrations.
-        factor: speed factor > 0.
-        resample: if True, linearly resample each scaled demo at its original sampling
-            period (so a faster demo has fewer samples); else keep the samples and scale
-            the time stamps.
-
-    Returns:
-        new Demonstrations (same DoF names, observed DoFs, labels; ``targets`` copied).
-    """
-    factor = float(factor)
-    if not factor > 0:
-        raise ValueError(f"time_scale: factor must be > 0, got {factor}")
-    trajs, tms = [], []
-    for y, t in zip(demos.trajectories, demos.times):
-        y = y.clone()
-        ts = t[0] + (t - t[0]) / factor
-        if resample:
-            dt = float((t[-1] - t[0]) / (t.shape[0] - 1))
-            n = max(2, int(np.floor(float(ts[-1] - ts[0]) / dt + 1e-9)) + 1)
-            tn = ts[0] + dt * torch.arange(n, dtype=torch.float64)
-            tn[-1] = min(float(tn[-1]), float(ts[-1]))
-            yn = np.stack([np.interp(tn.numpy(), ts.numpy(), y[:, d].numpy())
-                           for d in range(y.shape[1])], axis=1)
-            y, ts = torch.as_tensor(yn), tn
-        trajs.append(y)
-        tms.append(ts)
-    out = Demonstrations(trajs, tms, dof_names=demos.dof_names, observed=demos.observed,
-                         labels=demos.labels, sources=demos.sources)
-    if hasattr(demos, "targets"):
-        out.targets = demos.targets.clone()
-    return out
