@@ -30,13 +30,7 @@ KW = {"n_basis": 6, "n_init": 2, "max_iter": 50, "random_state": 3, "reg_covar":
 AUTO_KW = {"n_basis": 6, "n_init": 2, "max_iter": 50, "random_state": 3}
 
 
-@pytest.fixture(autouse=True)
-def one_thread():
-    """Many tiny torch ops: 1 thread is much faster than 2 on a small, loaded machine."""
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 # --------------------------------------------------------------------------- metrics

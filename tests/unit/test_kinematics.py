@@ -78,15 +78,7 @@ def random_q(name, n, seed):
     return rng.uniform(-lim, lim, size=(n, 7))
 
 
-@pytest.fixture(scope="module", autouse=True)
-def _single_thread():
-    """The kinematics work here is many tiny batched ops: intra-op threading only adds
-    overhead, and on a loaded 2-core machine OpenMP oversubscription made the IK tests ~10x
-    slower. Run this module single-threaded and restore the setting afterwards."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module", params=list(SPECS))
