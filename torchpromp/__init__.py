@@ -21,6 +21,8 @@ from .core.linalg import NotPositiveDefiniteError
 from .data.demonstrations import Demonstrations
 from .model.interaction import InteractionProMP
 from .model.online import OnlineConditioner
+from .model.online_phase import PhaseEstimatingOnlineConditioner
+from .model.phase_estimation import PhaseEstimate, condition_with_phase, estimate_phase
 from .model.posterior import Posterior, TrajectoryDistribution
 
 __version__ = "0.1.0"
@@ -57,9 +59,13 @@ __all__ = [
     "InteractionProMP",
     "NotPositiveDefiniteError",
     "OnlineConditioner",
+    "PhaseEstimate",
+    "PhaseEstimatingOnlineConditioner",
     "Posterior",
     "RBFBasis",
     "TrajectoryDistribution",
     "__version__",
     "align",
+    "condition_with_phase",
+    "estimate_phase",
 ]

@@ -49,7 +49,7 @@ def test_run_experiment_names():
     assert ex._name("e2_toolbox") == "E2"
     assert ex._name("E5_SPEED") == "E5"
     with pytest.raises(ValueError, match="unknown experiment"):
-        ex._name("E9")
+        ex._name("E99")
 
 
 def test_select_n_components_rule():
@@ -86,7 +86,7 @@ def test_one_module_per_experiment_and_aliases():
 
     import torchpromp.pipeline.experiments as pkg
 
-    assert set(pkg.EXPERIMENTS) == {"E1", "E2", "E3", "E4", "E5"}
+    assert {"E1", "E2", "E3", "E4", "E5"} <= set(pkg.EXPERIMENTS)
     for key, mod in [("E1", "e1_reaching"), ("E2", "e2_toolbox"), ("E3", "e3_nearest_neighbor"),
                      ("E4", "e4_pole"), ("E5", "e5_speed")]:
         m = importlib.import_module(f"torchpromp.pipeline.experiments.{mod}")

@@ -380,7 +380,7 @@ def dense_trajectory(mu, S, phase_out, dofs, D, derivative_rows=None):
 
 def test_prior_trajectory_vs_dense(model):
     z = np.linspace(0, 1, 11)
-    dist = model.trajectory(torch.tensor(z))
+    dist = model.trajectory(torch.tensor(z), predictive=False)       # eq. (10) only
     assert dist.mean.shape == (2, 11, len(NAMES))
     assert dist.dof_names == NAMES
     for k in range(2):
@@ -409,15 +409,18 @@ def test_posterior_trajectory_map_and_mixture_vs_dense(model):
     z = np.linspace(0, 1, 9)
     per = [dense_trajectory(means[k], covs[k], z, list(range(5)), 5) for k in range(2)]
     C = int(np.argmax(probs))
-    dmap = post.trajectory(torch.tensor(z), mode="map")
+    dmap = post.trajectory(torch.tensor(z), mode="map", predictive=False)     # eq. (19)
     assert rel_err(dmap.mean.numpy(), per[C][0]) < 1e-9
     assert rel_err(dmap.std.numpy(), np.sqrt(np.clip(per[C][1], 0, None))) < 1e-7
     mm = sum(probs[k] * per[k][0] for k in range(2))
     mv = sum(probs[k] * (per[k][1] + per[k][0] ** 2) for k in range(2)) - mm ** 2
-    dmix = post.trajectory(torch.tensor(z), mode="mixture")
+    dmix = post.trajectory(torch.tensor(z), mode="mixture", predictive=False)
     assert rel_err(dmix.mean.numpy(), mm) < 1e-9
     assert rel_err(dmix.var.numpy(), mv) < 1e-8
     assert probs.min() > 1e-2  # both components matter, so the two modes differ
+    # the default (predictive) adds the demos' residual variance to every marginal
+    pred = post.trajectory(torch.tensor(z), mode="map")
+    assert rel_err(pred.var.numpy(), dmap.var.numpy() + model.residual_var_.numpy()) < 1e-9
     assert rel_err(dmix.mean.numpy(), dmap.mean.numpy()) > 1e-4
     # predict == mean of the inferred DoFs of the map trajectory
     pred = model.predict(torch.tensor(phase), torch.tensor(values), torch.tensor(z))

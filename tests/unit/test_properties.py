@@ -88,8 +88,8 @@ def test_zero_noise_reproduces_observation(shape, z, seed):
         tol = 1e-6 * max(1.0, np.abs(values).max())
         assert np.abs(got - values).max() < tol, (mode, got, values)
     # the posterior std at that phase collapses (relative to the prior std)
-    std = post.trajectory(zt).std[0]
-    prior_std = model.trajectory(zt).std[int(post.component)][0]
+    std = post.trajectory(zt, predictive=False).std[0]
+    prior_std = model.trajectory(zt, predictive=False).std[int(post.component)][0]
     assert bool((std <= 1e-3 * prior_std + 1e-9).all())
 
 

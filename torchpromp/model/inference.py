@@ -15,6 +15,7 @@ import torch
 from ..core.conditioning import trajectory_mean, trajectory_var
 from ..core.linalg import cholesky
 from ..core.mixture import estimate_log_gaussian_prob
+from .params import check_integer, check_seed
 from .posterior import Posterior, TrajectoryDistribution, condition_mixture
 
 __all__ = ["InferenceMixin"]
@@ -63,25 +64,52 @@ class InferenceMixin:
         out = post.layout.resolve(out_dofs, self.inferred or range(self.n_dofs))
         return post.trajectory(phase_out, out, mode=mode).mean
 
-    def trajectory(self, phase_out, dofs=None, derivative: bool = False) -> TrajectoryDistribution:
+    def trajectory(self, phase_out, dofs=None, derivative: bool = False,
+                   predictive: bool | None = None) -> TrajectoryDistribution:
         """Prior trajectory distribution of every component (eq. 4, 10).
+
+        Args:
+            phase_out: ``(T,)`` phases in [0, 1].
+            dofs: indices or names of the Q DoFs to return; default all D.
+            derivative: velocities ``psi'(z)^T w / duration`` instead of positions.
+            predictive: as in :meth:`Posterior.trajectory`: ``True`` adds ``residual_var_``
+                (the distribution of a new recording), ``False`` is the weight
+                uncertainty of eq. (10) only; ``None`` (default) is ``True`` for positions
+                when ``residual_var_`` is known.
 
         Returns:
             :class:`TrajectoryDistribution` with mean/std ``(K, T, Q)``.
         """
-        dof_list, phi, z = self.layout().output_basis(phase_out, dofs, derivative)
+        lay = self.layout()
+        dof_list, phi, z = lay.output_basis(phase_out, dofs, derivative)
         idx = torch.as_tensor(dof_list, device=self.device)
         D, N = self.n_dofs, self.n_basis
         mu = trajectory_mean(self.means_, phi, idx, D, N)
         var = trajectory_var(self.covariances_, None, phi, idx, D, N)
+        if predictive is None:
+            predictive = lay.residual_var is not None and not derivative
+        if predictive:
+            if lay.residual_var is None or derivative:
+                raise ValueError("predictive=True needs residual_var_ (refit the model) and "
+                                 "positions (derivative=False)")
+            var = var + lay.residual_var[idx]
         return TrajectoryDistribution(z, mu, var, [self.dof_names[d] for d in dof_list])
 
     def sample(self, n: int, phase_out, generator: torch.Generator | None = None) -> torch.Tensor:
         """Sample ``n`` trajectories of all D DoFs from the mixture: ``(n, T, D)``.
 
         Components are drawn with probabilities ``weights_``, weights from
-        ``N(mu_k, Sigma_k)`` via Cholesky factors; ``generator`` is a CPU generator.
+        ``N(mu_k, Sigma_k)`` via Cholesky factors; ``generator`` is a CPU
+        ``torch.Generator``, an integer seed (a fresh generator seeded with it) or None.
         """
+        n = check_integer("sample: n", n, 1)
+        if generator is not None and not isinstance(generator, torch.Generator):
+            try:
+                seed = check_seed("sample: generator", generator)
+            except (TypeError, ValueError):
+                raise TypeError("sample: generator must be a torch.Generator, an integer seed "
+                                f">= 0 or None, got {generator!r}") from None
+            generator = torch.Generator().manual_seed(seed)
         _, phi, _ = self.layout().output_basis(phase_out, None, False)
         k = torch.multinomial(self.weights_.cpu().double(), int(n), replacement=True,
                               generator=generator).to(self.device)

@@ -76,8 +76,8 @@ def phase_grids(model, t_first: float, speed_factors=None, offsets=None):
 
 
 def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=None,
-                   offsets=None, refine: bool = True,
-                   max_bytes: int = DEFAULT_MAX_BYTES) -> PhaseEstimate:
+                   offsets=None, refine: bool = True, max_bytes: int = DEFAULT_MAX_BYTES,
+                   speed_prior_std: float | None = None) -> PhaseEstimate:
     """Estimate the speed factor and time offset of observations (eq. 18 over a grid).
 
     Args:
@@ -94,6 +94,8 @@ def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=No
             linspace(-0.5, 0.1, 31)``.
         refine: refine on an 11 x 11 grid between the neighbours of the coarse best.
         max_bytes: memory budget of one chunk of candidates.
+        speed_prior_std: None (flat prior over the grid) or ``s``: a log-normal prior
+            ``log p(alpha) = -(log alpha)^2 / (2 s^2)`` (see :mod:`torchpromp.core.phase`).
 
     Returns:
         :class:`~torchpromp.core.phase.PhaseEstimate` (MAP, posterior mean and std of
@@ -113,7 +115,7 @@ def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=No
     est = estimate_on_grid(lay.basis, torch.log(model.weights_), model.means_,
                            model.covariances_, t, v, dof_list, lay.dof_names,
                            lay.obs_noise[dof_list], lay.duration, a, o, noise, refine,
-                           max_bytes)
+                           max_bytes, speed_prior_std)
     logger.debug("phase estimate: alpha %.4g +- %.2g, t0 %.4g +- %.2g (%d x %d grid)",
                  est.alpha, est.alpha_std, est.t0, est.t0_std, a.shape[0], o.shape[0])
     return est
@@ -129,7 +131,8 @@ def condition_with_phase(model, times, values, dofs=None, noise=None,
         values: ``(n, P)`` observed positions; NaN = missing.
         dofs: the P observed DoFs; default ``model.observed``.
         noise: observation noise as in :meth:`~torchpromp.InteractionProMP.condition`.
-        **grid_kwargs: ``speed_factors``, ``offsets``, ``refine``, ``max_bytes`` of
+        **grid_kwargs: ``speed_factors``, ``offsets``, ``refine``, ``max_bytes``,
+            ``speed_prior_std`` of
             :func:`estimate_phase`.
 
     Returns:

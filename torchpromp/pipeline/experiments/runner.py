@@ -28,6 +28,11 @@ from torchpromp.pipeline.experiments.e2_toolbox import (
 from torchpromp.pipeline.experiments.e3_nearest_neighbor import e3_nearest_neighbor
 from torchpromp.pipeline.experiments.e4_pole import e4_pole
 from torchpromp.pipeline.experiments.e5_speed import e5_speed, first_idx
+from torchpromp.pipeline.experiments.e6_sparse import e6_sparse
+from torchpromp.pipeline.experiments.e7_pi2 import e7_pi2
+from torchpromp.pipeline.experiments.e8_inverse_dynamics import e8_inverse_dynamics
+from torchpromp.pipeline.experiments.e9_alignment import e9_alignment
+from torchpromp.pipeline.experiments.e10_phase import e10_phase
 from torchpromp.pipeline.progress import progress_bar
 from torchpromp.pipeline.resources import num_threads
 
@@ -40,6 +45,11 @@ __all__ = [
     "e3_nearest_neighbor",
     "e4_pole",
     "e5_speed",
+    "e6_sparse",
+    "e7_pi2",
+    "e8_inverse_dynamics",
+    "e9_alignment",
+    "e10_phase",
     "first_idx",
     "run_all",
     "run_experiment",
@@ -49,7 +59,8 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 EXPERIMENTS = {"E1": e1_reaching, "E2": e2_toolbox, "E3": e3_nearest_neighbor,
-               "E4": e4_pole, "E5": e5_speed}
+               "E4": e4_pole, "E5": e5_speed, "E6": e6_sparse, "E9": e9_alignment,
+               "E7": e7_pi2, "E8": e8_inverse_dynamics, "E10": e10_phase}
 
 _META = {
     "E1": ("Sect. 4.2, Fig. 6b/7", "accuracy of the inferred robot reach (single ProMP)",
@@ -62,6 +73,21 @@ _META = {
            "sharp drop up to 6 components, plateau beyond 7 at ~4 cm"),
     "E5": ("Sect. 5.1, Fig. 17", "partial (first 25 %) sparse observations, speed changes",
            "EndTraj 4.37 cm; rate 1: 7.39 cm; up to 13 cm and 60 % recognition at +-25 %"),
+    "E6": ("Sect. 3.4, Fig. 4/5",
+           "ProMP vs DMP: 4 sparse observations; joint RMS vs noise (first 40 % observed)",
+           "DMP impractical with sparse observations; ProMP error < half of DMP's"),
+    "E9": ("Appendix, Fig. 21", "smooth time alignment vs DTW on warped demos",
+           "DTW loses parts of the trajectory; the smooth warp is continuous"),
+    "E7": ("Sect. 5.2, Fig. 18/19",
+           "via-point avoidance; PI^2 cost vs iteration (prior mean, posterior, straight line)",
+           "the posterior halves the initial cost; 6 vs 13 iterations to converge"),
+    "E8": ("Sect. 5.3, Fig. 20",
+           "planar arm, unseen target: tracking error, PD alone vs PD + predicted torques",
+           "0.153 m -> 0.008 m"),
+    "E10": ("beyond Sect. 5.1, Fig. 17",
+            "E5 with phase (speed, start time) estimation from the time stamps",
+            ("none (the paper's stated limitation); target: error at x0.75 and x1.25 "
+             "within 1.5x of x1, p(correct) >= 90 %")),
 }
 
 
@@ -129,6 +155,38 @@ def _ours(key: str, r: dict) -> str:
                        zip(r["speed_factors"], r["error_m"], r["correct_task_prob"]))
         return (f"EndTraj {cm(r['end_traj_error_m'])} (final point only: "
                 f"{cm(r['end_point_error_m'])}); rate: error / p(correct): {es}")
+    if key == "E6":
+        rm = ", ".join(f"{s:g}: {p:.3f} / {d:.3f} / {g:.3f}" for s, p, d, g in zip(
+            r["noise_levels"], r["promp_rms"], r["dmp_rms"], r["dmp_diag_rms"]))
+        return (f"joint RMS [rad] ProMP / DMP / DMP (independent accelerations) by noise "
+                f"std [m]: {rm}; {r['n_sparse']} sparse observations: ProMP "
+                f"{r['sparse_promp_rms']:.3f}, DMP {r['sparse_dmp_rms']:.3f} (prior "
+                f"{r['prior_rms']:.3f})")
+    if key == "E9":
+        s, d = r["smooth"], r["dtw"]
+        return (f"cost (eq. 25) smooth {s['cost']:.4f} vs DTW {d['cost']:.4f}; max warp "
+                f"curvature {s['max_warp_curvature']:.3f} vs {d['max_warp_curvature']:.1f}; "
+                f"repeated steps {100 * s['repeated_fraction']:.1f} % vs "
+                f"{100 * d['repeated_fraction']:.1f} %; largest step / reference's "
+                f"{s['max_step_ratio']:.2f} vs {d['max_step_ratio']:.2f}; warp error "
+                f"{s['warp_error_samples']:.2f} vs {d['warp_error_samples']:.2f} samples")
+    if key == "E7":
+        c, it = r["initial_cost"], r["iterations_to_converge"]
+        return (f"initial cost prior {c['prior']:.2f}, posterior {c['posterior']:.2f} "
+                f"(ratio {r['posterior_to_prior_initial_ratio']:.2f}), straight line "
+                f"{c['straight_line']:.1f}; iterations to converge: prior {it['prior']}, "
+                f"posterior {it['posterior']}, straight line {it['straight_line']}")
+    if key == "E8":
+        return (f"PD alone {r['pd_error_m']:.3f} m -> PD + predicted torques "
+                f"{r['pd_torque_error_m']:.3f} m (ideal torques "
+                f"{r['ideal_torque_error_m']:.1e} m)")
+    if key == "E10":
+        es = ", ".join(f"{s:g}: {cm(e)} / p={p:.2f} (E5 {cm(e5)} / p={p5:.2f})"
+                       for s, e, p, e5, p5 in zip(r["speed_factors"], r["error_m"],
+                                                  r["correct_task_prob"], r["e5_error_m"],
+                                                  r["e5_correct_task_prob"]))
+        return (f"rate: error / p(correct) with estimation (without): {es}; target met: "
+                f"{r.get('target_met')}")
     return ""
 
 
@@ -145,6 +203,20 @@ def _paper_json(results: dict) -> dict:
         "E5": ["speed_factors", "error_m", "error_std_m", "correct_task_prob",
                "recognition_rate", "end_traj_error_m", "end_point_error_m",
                "error_m_all_tasks", "correct_task_prob_all_tasks"],
+        "E6": ["noise_levels", "promp_rms", "promp_rms_std", "dmp_rms", "dmp_rms_std",
+               "dmp_diag_rms", "dmp_diag_rms_std", "promp_over_dmp", "sparse_promp_rms",
+               "sparse_dmp_rms", "sparse_dmp_diag_rms", "prior_rms",
+               "paper_promp_over_dmp_max"],
+        "E9": ["methods", "smooth", "dtw", "true_max_warp_curvature"],
+        "E7": ["cost_by_iteration", "initial_cost", "final_cost", "iterations_to_converge",
+               "posterior_to_prior_initial_ratio", "paper_posterior_to_prior_initial_ratio",
+               "paper_iterations_to_converge"],
+        "E8": ["pd_error_m", "pd_torque_error_m", "ideal_torque_error_m", "paper_pd_error_m",
+               "paper_pd_torque_error_m"],
+        "E10": ["speed_factors", "error_m", "error_std_m", "correct_task_prob",
+                "recognition_rate", "e5_error_m", "e5_correct_task_prob",
+                "e5_recognition_rate", "alpha_rel_error", "error_ratio_to_rate_1",
+                "target_met"],
     }
     out = {}
     for k, r in results.items():
@@ -154,7 +226,8 @@ def _paper_json(results: dict) -> dict:
 
 
 def run_all(out_dir="reports", quick: bool = False, threads: int | None = 1,
-            experiments=("E1", "E2", "E3", "E4", "E5"), progress: bool = True) -> dict:
+            experiments=("E1", "E2", "E3", "E4", "E5", "E6", "E7", "E8", "E9", "E10"),
+            progress: bool = True) -> dict:
     """Run E1-E5 and write ``paper.md`` and ``paper.json`` (and every figure) to ``out_dir``.
 
     Args:

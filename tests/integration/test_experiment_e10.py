@@ -1,0 +1,40 @@
+"""E10 (E5 with phase estimation) in quick mode: keys, JSON, figures, registration, and
+the property it is about (the speed no longer changes the result much)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from torchpromp.pipeline.experiments import runner as ex
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+def test_e10_quick(tmp_path):
+    res = ex.run_experiment("e10_phase", tmp_path, quick=True)
+    json.dumps(res)
+    assert res["figures"] == ["e10_error.png", "e10_recognition.png"]
+    for name in res["figures"]:
+        assert (tmp_path / name).stat().st_size > 1000
+    assert not list(tmp_path.glob("e5_*.png"))          # E5's side run writes elsewhere
+    rates = res["speed_factors"]
+    assert rates == [0.75, 1.0, 1.25, 1.5]
+    for key in ("error_m", "error_std_m", "correct_task_prob", "recognition_rate",
+                "e5_error_m", "e5_correct_task_prob", "alpha_rel_error", "t0_abs_error_s",
+                "alpha_std", "error_ratio_to_rate_1"):
+        assert len(res[key]) == len(rates), key
+        assert all(np.isfinite(res[key])), key
+    assert all(0 <= p <= 1 + 1e-9 for p in res["correct_task_prob"])
+    assert res["error_ratio_to_rate_1"][1] == pytest.approx(1.0)
+    assert isinstance(res["target_met"], bool)
+    # the samples' values are the same at every rate, only their time stamps scale: with
+    # estimated phases the error depends much less on the speed than with nominal ones
+    spread = np.ptp(res["error_m"])
+    assert spread < np.ptp(res["e5_error_m"])
+    # registration: listed in EXPERIMENTS, the report row and the JSON keys
+    assert ex.EXPERIMENTS["E10"] is ex.e10_phase
+    assert f"target met: {res['target_met']}" in ex._ours("E10", res)
+    assert ex._paper_json({"E10": res})["E10"]["speed_factors"] == rates

@@ -1,0 +1,296 @@
+"""Phase (speed) estimation: batch (core.phase, model.phase_estimation) and online."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import torchpromp as tp
+from torchpromp import sim
+from torchpromp.core.phase import candidate_phases, check_grid, refine_grid
+from torchpromp.model.online_phase import PhaseEstimatingOnlineConditioner
+from torchpromp.model.phase_estimation import condition_with_phase, estimate_phase
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+OFFSET = 0.6        # the unknown start time of the replayed movements [s]
+
+
+def reach_demos(seed=0, n_per_task=6, rate=50.0):
+    """Two reaching tasks, a 2-DoF human (min-jerk, no timing warp: each demo's phase is
+    exactly t / duration) and a 2-DoF robot; durations 2-3 s. Returns Demonstrations."""
+    rng = np.random.default_rng(seed)
+    goals = np.array([[0.6, 0.3], [0.4, -0.35]])
+    trajs, times, labels = [], [], []
+    for task in range(2):
+        for _ in range(n_per_task):
+            dur = rng.uniform(2.0, 3.0)
+            t = np.linspace(0.0, dur, round(dur * rate) + 1)
+            z = t / dur
+            s = 10 * z ** 3 - 15 * z ** 4 + 6 * z ** 5
+            g = goals[task] + 0.03 * rng.normal(size=2)
+            human = s[:, None] * g + 0.1 * np.sin(np.pi * z)[:, None] * [1.0, -0.5]
+            robot = np.stack([s * (1.0 + g[0]), s * (g[1] - 0.5) + 0.2 * np.sin(np.pi * z)], 1)
+            y = np.concatenate([human, robot], 1) + 0.001 * rng.normal(size=(t.size, 4))
+            trajs.append(y)
+            times.append(t)
+            labels.append(task)
+    return tp.Demonstrations(trajs, times, dof_names=["hx", "hy", "r1", "r2"],
+                             observed=["hx", "hy"], labels=labels)
+
+
+@pytest.fixture(scope="module")
+def setup(one_thread):
+    demos = reach_demos()
+    test_ids = [0, 6]
+    train = demos[[i for i in range(len(demos)) if i not in test_ids]]
+    model = tp.InteractionProMP(n_components=2, n_basis=10, reg_covar=1e-2, obs_noise=1e-3,
+                                n_init=1).fit(train)
+    return model, demos, test_ids
+
+
+def replay(demos, i, rate, n_obs=25, fraction=1.0):
+    """Demo i played ``rate`` times as long, starting at OFFSET: (times, human values)."""
+    s = sim.time_scale(demos[[i]], 1.0 / rate)
+    t = s.times[0] + OFFSET
+    y = s.trajectories[0][:, demos.observed]
+    last = max(1, round(fraction * (t.shape[0] - 1)))
+    idx = torch.linspace(0, last, n_obs).round().long()
+    return t[idx], y[idx]
+
+
+@pytest.mark.parametrize("rate", [0.75, 1.0, 1.25])
+def test_recovers_known_speed_and_offset(setup, rate):
+    model, demos, test_ids = setup
+    for i in test_ids:
+        t, y = replay(demos, i, rate)
+        est = estimate_phase(model, t, y)
+        truth = rate * float(demos.durations[i]) / float(model.duration_)
+        assert abs(est.alpha / truth - 1) < 0.05, (i, est.alpha, truth)
+        assert abs(est.t0 - OFFSET) < 0.05 * float(model.duration_), (i, est.t0)
+        # the truth lies within 3 posterior standard deviations
+        assert abs(est.alpha_mean - truth) < 3 * est.alpha_std + 0.01
+        assert est.phases.shape == t.shape
+        z = ((t - est.t0) / (est.alpha * est.duration)).clamp(0, 1)
+        torch.testing.assert_close(est.phases, z, rtol=0, atol=1e-12)
+
+
+def test_batched_grid_equals_loop_over_candidates(setup):
+    model, demos, _ = setup
+    t, y = replay(demos, 0, 1.25, n_obs=8, fraction=0.6)
+    alphas, offsets = [0.8, 1.0, 1.3], [0.4, 0.6]
+    est = estimate_phase(model, t, y, speed_factors=alphas, offsets=offsets, refine=False)
+    logw = torch.log(model.weights_)
+    for a_i, a in enumerate(alphas):
+        for o_i, o in enumerate(offsets):
+            z = ((t - o) / (a * float(model.duration_))).clamp(0, 1)
+            ll = model.condition(z, y).log_likelihood
+            torch.testing.assert_close(est.component_log_likelihood[a_i, o_i], ll,
+                                       rtol=0, atol=1e-10)
+            assert abs(float(est.log_likelihood[a_i, o_i]) -
+                       float(torch.logsumexp(ll + logw, -1))) < 1e-10
+    i, j = divmod(int(est.log_likelihood.argmax()), 2)
+    assert (est.alpha, est.t0) == (alphas[i], offsets[j])
+
+
+def test_refinement_improves_on_the_coarse_grid(setup):
+    model, demos, test_ids = setup
+    t, y = replay(demos, test_ids[0], 1.1)
+    coarse = estimate_phase(model, t, y, refine=False)
+    fine = estimate_phase(model, t, y, refine=True)
+    assert float(fine.log_likelihood.max()) >= float(coarse.log_likelihood.max()) - 1e-9
+    assert fine.speed_factors.shape[0] == 11
+    assert fine.alpha_std >= coarse.alpha_std - 1e-12       # the max rule (module notes)
+    torch.testing.assert_close(fine.coarse_log_likelihood, coarse.log_likelihood)
+
+
+def test_more_observations_lower_the_uncertainty(setup):
+    model, demos, test_ids = setup
+    few = estimate_phase(model, *replay(demos, test_ids[1], 1.0, n_obs=3, fraction=0.3))
+    many = estimate_phase(model, *replay(demos, test_ids[1], 1.0, n_obs=30))
+    assert many.alpha_std < few.alpha_std
+    assert many.t0_std < few.t0_std
+
+
+def test_condition_with_phase_attaches_the_estimate(setup):
+    model, demos, test_ids = setup
+    t, y = replay(demos, test_ids[1], 0.75, n_obs=10, fraction=0.5)
+    post = condition_with_phase(model, t, y)
+    est = post.phase_estimate
+    ref = model.condition(est.phases, y)
+    torch.testing.assert_close(post.probs, ref.probs, rtol=0, atol=1e-12)
+    z = torch.linspace(0, 1, 20, dtype=torch.float64)
+    torch.testing.assert_close(post.trajectory(z).mean, ref.trajectory(z).mean,
+                               rtol=0, atol=1e-12)
+    assert int(post.component) == int(model.condition(
+        demos.phases()[test_ids[1]], demos.trajectories[test_ids[1]][:, :2]).component)
+
+
+def test_estimation_beats_the_nominal_phase_at_a_wrong_speed(setup):
+    """Observing the first half of a 25 % slower movement: the estimated phases give a
+    smaller robot prediction error than the nominal phases (t - t0) / T_mean."""
+    model, demos, test_ids = setup
+    z_out = torch.linspace(0, 1, 50, dtype=torch.float64)
+    errs_est, errs_nom = [], []
+    for i in test_ids:
+        t, y = replay(demos, i, 1.25, n_obs=10, fraction=0.5)
+        truth = demos.trajectories[i][-1, 2:]
+        post = condition_with_phase(model, t, y)
+        nominal = ((t - OFFSET) / float(model.duration_)).clamp(0, 1)
+        errs_est.append(float((post.trajectory(z_out, [2, 3]).mean[-1] - truth).norm()))
+        errs_nom.append(float((model.condition(nominal, y).trajectory(z_out, [2, 3]).mean[-1]
+                               - truth).norm()))
+    assert sum(errs_est) < sum(errs_nom)
+
+
+def test_online_converges_to_the_batch_estimate(setup):
+    model, demos, test_ids = setup
+    t, y = replay(demos, test_ids[0], 1.25, n_obs=12)
+    grid = {"speed_factors": torch.linspace(0.9, 1.7, 9), "offsets": [0.3, 0.45, 0.6, 0.75]}
+    on = PhaseEstimatingOnlineConditioner(model, **grid)
+    torch.testing.assert_close(on.probs, model.weights_)
+    for k in range(t.shape[0]):
+        on.update(float(t[k]), y[k])
+    batch = estimate_phase(model, t, y, refine=False, **grid)
+    torch.testing.assert_close(on.grid_log_likelihood, batch.component_log_likelihood,
+                               rtol=0, atol=1e-8)
+    est = on.phase_estimate
+    assert (est.alpha, est.t0) == (batch.alpha, batch.t0)
+    assert est.alpha_std == pytest.approx(batch.alpha_std, abs=1e-9)
+    post = condition_with_phase(model, t, y, refine=False, **grid)
+    torch.testing.assert_close(on.probs, post.probs, rtol=0, atol=1e-9)
+    torch.testing.assert_close(on.mean(), post.trajectory(on.phase_out, [2, 3]).mean,
+                               rtol=0, atol=1e-9)
+    assert on.n_observations == 12 and on.component == int(post.component)
+
+
+def test_online_default_offsets_follow_the_first_observation(setup):
+    model, demos, test_ids = setup
+    t, y = replay(demos, test_ids[1], 1.0, n_obs=6, fraction=0.4)
+    on = PhaseEstimatingOnlineConditioner(model, speed_factors=[0.9, 1.0, 1.1])
+    with pytest.raises(RuntimeError, match="no observations"):
+        _ = on.phase_estimate
+    for k in range(6):
+        on.update(float(t[k]), y[k])
+    batch = estimate_phase(model, t, y, speed_factors=[0.9, 1.0, 1.1], refine=False)
+    torch.testing.assert_close(on.offsets, batch.offsets)
+    on.reset()
+    assert on.offsets is None and on.n_observations == 0
+
+
+def test_online_bad_input_leaves_the_state(setup):
+    model = setup[0]
+    on = PhaseEstimatingOnlineConditioner(model, speed_factors=[1.0], offsets=[0.0])
+    on.update(0.5, [0.1, 0.0])
+    before = on.grid_log_likelihood.clone()
+    with pytest.raises(ValueError, match="2 numbers"):
+        on.update(0.6, [0.1, 0.2, 0.3])
+    with pytest.raises(ValueError, match="finite"):
+        on.update(math.nan, [0.1, 0.2])
+    with pytest.raises(ValueError, match="finite"):
+        on.update(0.6, [math.inf, 0.2])
+    assert torch.equal(on.grid_log_likelihood, before) and on.n_observations == 1
+    with pytest.raises(ValueError, match="non-negative"):
+        PhaseEstimatingOnlineConditioner(model, noise=-1.0)
+
+
+@pytest.mark.parametrize("grid, match", [([], "empty"), ([1.0, 0.0], "> 0"),
+                                         ([-0.5], "> 0"), ([1.0, math.nan], "finite"),
+                                         ([[1.0, 2.0]], "1-D")])
+def test_bad_speed_grid(setup, grid, match):
+    model, demos, _ = setup
+    t, y = replay(demos, 0, 1.0, n_obs=5)
+    with pytest.raises(ValueError, match=match):
+        estimate_phase(model, t, y, speed_factors=grid)
+    with pytest.raises(ValueError, match=match):
+        PhaseEstimatingOnlineConditioner(model, speed_factors=grid)
+
+
+def test_bad_observations(setup):
+    model, demos, _ = setup
+    t, y = replay(demos, 0, 1.0, n_obs=5)
+    with pytest.raises(ValueError, match="no observations"):
+        estimate_phase(model, [], y[:0])
+    with pytest.raises(ValueError, match="shape"):
+        estimate_phase(model, t, y[:3])
+    with pytest.raises(ValueError, match="finite"):
+        estimate_phase(model, torch.tensor([0.0, math.inf, 1, 2, 3]), y)
+    with pytest.raises(ValueError, match="empty"):
+        estimate_phase(model, t, y, offsets=[])
+    with pytest.raises(TypeError, match="speed_factors"):
+        estimate_phase(model, t, y, speed_factors="fast")
+
+
+def test_missing_values_are_ignored(setup):
+    """A NaN entry is missing: the grid equals conditioning with that entry absent."""
+    model, demos, test_ids = setup
+    t, y = replay(demos, test_ids[0], 1.0, n_obs=10)
+    y_nan = y.clone()
+    y_nan[3, 1] = math.nan
+    grid = {"speed_factors": [0.9, 1.1], "offsets": [0.5, 0.6], "refine": False}
+    a = estimate_phase(model, t, y_nan, **grid)
+    c = estimate_phase(model, t, y, **grid)
+    assert bool(torch.isfinite(a.log_likelihood).all())
+    assert not torch.allclose(a.log_likelihood, c.log_likelihood)
+    # the same entry dropped: observe DoF hy at the other 9 times only
+    keep = [k for k in range(10) if k != 3]
+    for ai, al in enumerate(grid["speed_factors"]):
+        for oi, o in enumerate(grid["offsets"]):
+            z = ((t - o) / (al * float(model.duration_))).clamp(0, 1)
+            post = model.condition(z, y[:, :1], dofs=["hx"]).condition(
+                z[keep], y[keep, 1:], dofs=["hy"])
+            torch.testing.assert_close(a.component_log_likelihood[ai, oi],
+                                       post.log_likelihood, rtol=0, atol=1e-8)
+
+
+def test_deterministic(setup):
+    model, demos, test_ids = setup
+    t, y = replay(demos, test_ids[1], 1.25, n_obs=10, fraction=0.5)
+    a, b = estimate_phase(model, t, y), estimate_phase(model, t, y)
+    assert (a.alpha, a.t0, a.alpha_std, a.t0_std) == (b.alpha, b.t0, b.alpha_std, b.t0_std)
+    assert torch.equal(a.log_likelihood, b.log_likelihood)
+    assert torch.equal(t, replay(demos, test_ids[1], 1.25, n_obs=10, fraction=0.5)[0])
+
+
+def test_refine_grid_spans_the_neighbours():
+    g = torch.tensor([0.5, 1.0, 2.0], dtype=torch.float64)
+    torch.testing.assert_close(refine_grid(g, 1, 5), torch.linspace(0.5, 2.0, 5,
+                                                                     dtype=torch.float64))
+    torch.testing.assert_close(refine_grid(g, 0, 3), torch.tensor([0.5, 0.75, 1.0],
+                                                                   dtype=torch.float64))
+    assert refine_grid(g[:1], 0).tolist() == [0.5]
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.lists(st.floats(-10, 10), min_size=1, max_size=6),
+       st.lists(st.floats(0.1, 5), min_size=1, max_size=4),
+       st.lists(st.floats(-3, 3), min_size=1, max_size=4))
+def test_candidate_phases_property(times, alphas, offsets):
+    t = torch.tensor(times, dtype=torch.float64)
+    a = check_grid(alphas, "speed_factors", True)
+    o = check_grid(offsets, "offsets", False)
+    z = candidate_phases(t, a, o, 2.0)
+    assert z.shape == (a.numel(), o.numel(), t.numel())
+    assert bool(((z >= 0) & (z <= 1)).all())
+    ref = np.clip((np.asarray(times)[None, None] - o.numpy()[None, :, None])
+                  / (2.0 * a.numpy()[:, None, None]), 0, 1)
+    np.testing.assert_allclose(z.numpy(), ref, rtol=0, atol=1e-12)
+    assert bool((a[1:] > a[:-1]).all())
+
+
+def test_speed_prior_pulls_towards_one_and_rejects_bad_values(setup):
+    model, demos, test_ids = setup
+    t, y = replay(demos, test_ids[0], 1.5, n_obs=4, fraction=0.3)
+    flat = estimate_phase(model, t, y, refine=False)
+    prior = estimate_phase(model, t, y, refine=False, speed_prior_std=0.05)
+    assert abs(math.log(prior.alpha)) <= abs(math.log(flat.alpha))
+    assert abs(math.log(prior.alpha)) < 0.15
+    torch.testing.assert_close(prior.log_likelihood, flat.log_likelihood)  # data term only
+    for bad in (0.0, -1.0, math.inf, "wide"):
+        with pytest.raises(ValueError, match="speed_prior_std"):
+            estimate_phase(model, t, y, speed_prior_std=bad)

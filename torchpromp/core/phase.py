@@ -1,0 +1,307 @@
+"""Phase (speed) estimation: the speed factor and time offset of an observed movement.
+
+The paper conditions on observations at known phases and names the human's speed as its
+limitation (Sect. 5.1, Fig. 17). Here the phase of an observation at time ``t`` (seconds)
+is, for a candidate speed factor ``alpha`` (a *duration* scale: ``alpha = 1.25`` is a
+movement lasting 1.25 times the mean demo duration, i.e. 25 % slower) and a candidate
+start time ``t0``::
+
+    z = (t - t0) / (alpha * T_mean)
+
+where ``T_mean`` is the mean duration of the training demos (``model.duration_``). The
+total duration of the observed movement is never needed, so this works online.
+
+The estimate maximizes the marginal likelihood of eq. (18) summed over the components,
+``p(y* | alpha, t0) = sum_k w_k N(y*; H(z) mu_k, H(z) Sigma_k H(z)^T + Sigma_y*)``, over a
+deterministic grid of candidates ``(alpha, t0)``: all candidates and components are scored
+in one batched call of :func:`~torchpromp.core.conditioning.condition_gaussians` (the
+candidates are a leading batch dimension of the basis rows; chunked to a memory budget).
+A second, finer grid around the best candidate refines it (optional).
+
+**Phases outside [0, 1]** are clipped: an observation before ``t0`` is attributed phase 0
+(the human has not started: at rest at the start pose), one after ``t0 + alpha T_mean``
+phase 1 (finished: at rest at the final pose). Every candidate is thus scored on *all*
+observations, which keeps the likelihoods of different candidates comparable (dropping
+out-of-range observations would compare densities of different data).
+
+**Prior**: flat over the grid by default; ``speed_prior_std = s`` adds the log-normal prior
+``log p(alpha) = -(log alpha)^2 / (2 s^2)`` (speeds near the demos' are more plausible),
+which breaks the scale ambiguity between a fast version of one task and a slow one of
+another when only the start of a movement is observed.
+
+**Uncertainty**: with the prior over the grid, the normalized marginal likelihoods are a
+posterior over the candidates; :class:`PhaseEstimate` reports the MAP candidate and the
+posterior mean and standard deviation of ``alpha`` and ``t0``. With refinement, the means
+come from the fine grid and each std is the larger of the fine- and coarse-grid stds (the
+fine grid spans only the neighbours of the coarse best, so it alone would truncate a broad
+posterior; the coarse grid alone cannot resolve one narrower than its spacing).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+
+from .basis import RBFBasis
+from .conditioning import condition_gaussians
+from .observations import build_observations
+
+__all__ = ["DEFAULT_MAX_BYTES", "PhaseEstimate", "candidate_phases", "check_grid",
+           "default_offsets", "default_speed_factors", "estimate_on_grid",
+           "grid_log_likelihood", "grid_posterior", "refine_grid"]
+
+#: memory budget of the largest intermediates of one chunk of candidates [bytes]
+DEFAULT_MAX_BYTES = 1 << 26
+#: default speed factors: geometric grid over [0.5, 2] (steps of ~5 %)
+SPEED_RANGE = (0.5, 2.0, 29)
+#: default offsets: ``t_first + T_mean * linspace(-0.5, 0.1, 31)`` (steps of 0.02 T_mean)
+OFFSET_RANGE = (-0.5, 0.1, 31)
+#: points per axis of the refinement grid
+REFINE_POINTS = 11
+
+
+@dataclass
+class PhaseEstimate:
+    """The estimated speed factor and time offset of an observed movement.
+
+    Attributes:
+        alpha: MAP speed factor (duration scale: the movement lasts ``alpha * T_mean``).
+        t0: MAP start time [s].
+        alpha_mean: posterior mean of alpha over the grid.
+        t0_mean: posterior mean of t0 [s].
+        alpha_std: posterior standard deviation of alpha (see the module notes).
+        t0_std: posterior standard deviation of t0 [s].
+        speed_factors: ``(A,)`` the (final) grid of speed factors.
+        offsets: ``(O,)`` the (final) grid of offsets [s].
+        log_likelihood: ``(A, O)`` ``log p(y* | alpha, t0)`` over that grid (eq. 18 summed
+            over the components with the mixture weights).
+        component_log_likelihood: ``(A, O, K)`` ``log p(y* | k, alpha, t0)``.
+        phases: ``(n,)`` phases of the observations under the MAP candidate (clipped).
+        duration: ``T_mean`` [s], the mean demo duration the phases refer to.
+        coarse_log_likelihood: ``(A0, O0)`` the first grid's log-likelihoods (equal to
+            ``log_likelihood`` without refinement).
+    """
+
+    alpha: float
+    t0: float
+    alpha_mean: float
+    t0_mean: float
+    alpha_std: float
+    t0_std: float
+    speed_factors: torch.Tensor
+    offsets: torch.Tensor
+    log_likelihood: torch.Tensor
+    component_log_likelihood: torch.Tensor
+    phases: torch.Tensor
+    duration: float
+    coarse_log_likelihood: torch.Tensor | None = None
+
+
+def check_grid(grid, name: str, positive: bool, dtype=torch.float64, device=None):
+    """A candidate grid as a sorted 1-D tensor of distinct finite values.
+
+    Args:
+        grid: sequence or tensor of candidate values.
+        name: its name in error messages (``"speed_factors"``, ``"offsets"``).
+        positive: require every value > 0 (speed factors).
+        dtype: dtype of the result.
+        device: device of the result.
+
+    Returns:
+        ``(G,)`` sorted, duplicates removed.
+    """
+    if isinstance(grid, (str, bytes)):
+        raise TypeError(f"{name} must be a sequence of numbers, got {grid!r}")
+    try:
+        g = torch.as_tensor(grid, dtype=dtype, device=device)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be a sequence of numbers, got {grid!r}") from exc
+    if g.ndim == 0:
+        g = g[None]
+    if g.ndim != 1:
+        raise ValueError(f"{name} must be 1-D, got shape {tuple(g.shape)}")
+    if g.numel() == 0:
+        raise ValueError(f"{name} is empty: give at least one candidate")
+    if not bool(torch.isfinite(g).all()):
+        raise ValueError(f"{name} must be finite, got {g.tolist()}")
+    if positive and bool((g <= 0).any()):
+        raise ValueError(f"{name} must be > 0 (a speed factor scales the duration), got "
+                         f"{g.tolist()}")
+    return torch.unique(g, sorted=True)
+
+
+def default_speed_factors(dtype=torch.float64, device=None) -> torch.Tensor:
+    """The default speed grid: ``SPEED_RANGE`` points geometric over [0.5, 2]: ``(29,)``."""
+    lo, hi, n = SPEED_RANGE
+    return torch.logspace(math.log10(lo), math.log10(hi), n, dtype=dtype, device=device)
+
+
+def default_offsets(t_first: float, duration: float, dtype=torch.float64,
+                    device=None) -> torch.Tensor:
+    """The default offset grid ``t_first + duration * linspace(-0.5, 0.1, 31)``: ``(31,)``.
+
+    Args:
+        t_first: time of the first observation [s].
+        duration: ``T_mean`` [s].
+        dtype: dtype of the result.
+        device: device of the result.
+    """
+    lo, hi, n = OFFSET_RANGE
+    return t_first + duration * torch.linspace(lo, hi, n, dtype=dtype, device=device)
+
+
+def candidate_phases(times: torch.Tensor, speed_factors: torch.Tensor,
+                     offsets: torch.Tensor, duration: float) -> torch.Tensor:
+    """Phases ``clip((t - t0) / (alpha * T_mean), 0, 1)`` of every observation per candidate.
+
+    Args:
+        times: ``(n,)`` observation times [s].
+        speed_factors: ``(A,)`` candidate alphas (> 0).
+        offsets: ``(O,)`` candidate start times t0 [s].
+        duration: ``T_mean`` [s].
+
+    Returns:
+        ``(A, O, n)``.
+    """
+    span = speed_factors[:, None, None] * float(duration)
+    return ((times - offsets[:, None]) / span).clamp(0.0, 1.0)
+
+
+def grid_log_likelihood(basis: RBFBasis, means: torch.Tensor, covariances: torch.Tensor,
+                        phases: torch.Tensor, values: torch.Tensor, dof_list: list,
+                        dof_names: list, default_noise: torch.Tensor, noise=None,
+                        max_bytes: int = DEFAULT_MAX_BYTES) -> torch.Tensor:
+    """``log p(y* | k, candidate)`` (eq. 18) for every candidate phase row, batched.
+
+    Args:
+        basis: the model's basis (eq. 1).
+        means: ``(K, D*N)`` component weight means.
+        covariances: ``(K, D*N, D*N)`` component weight covariances.
+        phases: ``(C, n)`` phases of the n observations under each of C candidates.
+        values: ``(n, P)`` observed positions of the DoFs ``dof_list`` (NaN = missing).
+        dof_list: the P observed DoF indices.
+        dof_names: the D DoF names (error messages).
+        default_noise: ``(P,)`` default noise variances.
+        noise: observation noise (see :func:`~torchpromp.core.observations.noise_matrix`).
+        max_bytes: memory budget of one chunk of candidates.
+
+    Returns:
+        ``(C, K)``.
+    """
+    K, d = means.shape
+    N = basis.n_basis
+    D = d // N
+    C, n = phases.shape
+    m = n * len(dof_list)
+    # largest intermediates per candidate: H Sigma (K, m, P*N), S and its factor (K, m, m)
+    per = 8 * K * m * (len(dof_list) * N + 3 * m + N) + 1
+    step = max(1, min(C, int(max_bytes) // per))
+    idx = torch.as_tensor(dof_list, dtype=torch.long, device=means.device)
+    out = []
+    for s in range(0, C, step):
+        obs = build_observations(basis, phases[s:s + step], dof_list, dof_names, values,
+                                 noise, default_noise)
+        cond = condition_gaussians(means, covariances, obs.phi, idx.repeat(n), obs.y,
+                                   obs.mask, obs.noise, D, N)
+        out.append(cond.log_likelihood)
+    return torch.cat(out, 0)
+
+
+def grid_posterior(log_marginal: torch.Tensor, speed_factors: torch.Tensor,
+                   offsets: torch.Tensor, speed_prior_std: float | None = None):
+    """Posterior over a grid of ``(alpha, t0)`` candidates (MAP, mean, std).
+
+    Args:
+        log_marginal: ``(A, O)`` ``log p(y* | alpha, t0)``.
+        speed_factors: ``(A,)``.
+        offsets: ``(O,)``.
+        speed_prior_std: None (flat prior) or ``s > 0``: the log-normal prior
+            ``-(log alpha)^2 / (2 s^2)`` on the speed factor.
+
+    Returns:
+        ``((i, j) MAP indices, (alpha_mean, t0_mean), (alpha_std, t0_std))`` as Python numbers.
+    """
+    if not bool(torch.isfinite(log_marginal).any()):
+        raise ValueError("phase estimation: no candidate has a finite likelihood (check the "
+                         "observations and the noise)")
+    lm = torch.nan_to_num(log_marginal, nan=-math.inf)
+    if speed_prior_std is not None:
+        lm = lm - 0.5 * (torch.log(speed_factors) / float(speed_prior_std)).pow(2)[:, None]
+    flat = int(lm.argmax())
+    i, j = divmod(flat, lm.shape[1])
+    p = torch.softmax(lm.reshape(-1), 0).reshape(lm.shape)
+    pa, po = p.sum(1), p.sum(0)
+    ma, mo = float((pa * speed_factors).sum()), float((po * offsets).sum())
+    sa = float((pa * (speed_factors - ma).pow(2)).sum().clamp_min(0).sqrt())
+    so = float((po * (offsets - mo).pow(2)).sum().clamp_min(0).sqrt())
+    return (i, j), (ma, mo), (sa, so)
+
+
+def refine_grid(grid: torch.Tensor, index: int, n_points: int = REFINE_POINTS) -> torch.Tensor:
+    """A finer grid between the neighbours of ``grid[index]``: ``(n_points,)`` (or ``(1,)``
+    for a one-point grid). At an edge of the grid, it spans the edge and its neighbour."""
+    G = grid.shape[0]
+    if G == 1:
+        return grid.clone()
+    lo, hi = grid[max(index - 1, 0)], grid[min(index + 1, G - 1)]
+    return torch.linspace(float(lo), float(hi), int(n_points), dtype=grid.dtype,
+                          device=grid.device)
+
+
+def estimate_on_grid(basis: RBFBasis, log_weights: torch.Tensor, means: torch.Tensor,
+                     covariances: torch.Tensor, times: torch.Tensor, values: torch.Tensor,
+                     dof_list: list, dof_names: list, default_noise: torch.Tensor,
+                     duration: float, speed_factors: torch.Tensor, offsets: torch.Tensor,
+                     noise=None, refine: bool = True, max_bytes: int = DEFAULT_MAX_BYTES,
+                     speed_prior_std: float | None = None) -> PhaseEstimate:
+    """Maximize ``p(y* | alpha, t0)`` (eq. 18, mixture) over a grid, optionally refined.
+
+    Args:
+        basis: the model's basis.
+        log_weights: ``(K,)`` log mixture weights.
+        means: ``(K, D*N)``.
+        covariances: ``(K, D*N, D*N)``.
+        times: ``(n,)`` observation times [s].
+        values: ``(n, P)`` observed positions (NaN = missing).
+        dof_list: the P observed DoF indices.
+        dof_names: the D DoF names.
+        default_noise: ``(P,)`` default noise variances.
+        duration: ``T_mean`` [s].
+        speed_factors: ``(A,)`` checked grid (:func:`check_grid`).
+        offsets: ``(O,)`` checked grid.
+        noise: observation noise, as in conditioning.
+        refine: evaluate a second, finer ``11 x 11`` grid between the neighbours of the
+            coarse best.
+        max_bytes: memory budget of one chunk of candidates.
+        speed_prior_std: None (flat prior) or the std ``s`` of the log-normal speed prior.
+
+    Returns:
+        :class:`PhaseEstimate`.
+    """
+    if speed_prior_std is not None and not (isinstance(speed_prior_std, (int, float))
+                                            and 0 < speed_prior_std < math.inf):
+        raise ValueError(f"speed_prior_std must be None or a number > 0, got "
+                         f"{speed_prior_std!r}")
+
+    def score(a, o):
+        z = candidate_phases(times, a, o, duration)                      # (A, O, n)
+        ll = grid_log_likelihood(basis, means, covariances, z.reshape(-1, z.shape[-1]),
+                                 values, dof_list, dof_names, default_noise, noise,
+                                 max_bytes).reshape(a.shape[0], o.shape[0], -1)
+        return ll, torch.logsumexp(ll + log_weights, -1)
+
+    ll, lm = score(speed_factors, offsets)
+    (i, j), mean, std = grid_posterior(lm, speed_factors, offsets, speed_prior_std)
+    coarse = lm
+    if refine:
+        a, o = refine_grid(speed_factors, i), refine_grid(offsets, j)
+        ll_f, lm_f = score(a, o)
+        (i, j), mean, std_f = grid_posterior(lm_f, a, o, speed_prior_std)
+        std = (max(std[0], std_f[0]), max(std[1], std_f[1]))
+        speed_factors, offsets, ll, lm = a, o, ll_f, lm_f
+    alpha, t0 = float(speed_factors[i]), float(offsets[j])
+    z = candidate_phases(times, speed_factors[i:i + 1], offsets[j:j + 1], duration)[0, 0]
+    return PhaseEstimate(alpha, t0, mean[0], mean[1], std[0], std[1], speed_factors, offsets,
+                         lm, ll, z, float(duration), coarse)

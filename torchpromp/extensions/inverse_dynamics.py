@@ -1,0 +1,218 @@
+"""An Interaction ProMP as a local inverse-dynamics model (Sect. 5.3, eq. 24, Fig. 20).
+
+The state of one agent, joint positions and torques ``y_t = [q_t, u_t]`` (eq. 24), is
+modelled by a single Interaction ProMP fitted to reaches whose ideal torques are known
+(:func:`torchpromp.sim.planar_arm`). For a new reach, conditioning on a few desired joint
+states (eq. 5, the joint positions playing the "observed" agent) infers the torques that
+go with them; rolled out as feed-forward on top of a low-gain PD controller they remove
+most of the tracking error the PD alone leaves (gravity sag).
+
+The arm is any object with the interface of :class:`torchpromp.sim.PlanarArm`:
+``rollout(q0, qd0, torques, dt, q_ref=..., substeps=...) -> q (T, n)`` and
+``forward_kinematics(q (..., n)) -> (..., 2)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+from ..model.interaction import InteractionProMP
+from ..model.posterior import Posterior
+
+__all__ = ["FeedforwardResult", "desired_state_indices", "feedforward_tracking",
+           "predict_torques", "track", "tracking_error"]
+
+
+def desired_state_indices(n_samples: int, n_states: int = 8) -> torch.Tensor:
+    """Indices of ``n_states`` evenly spaced samples (first and last included).
+
+    Parameters
+    ----------
+    n_samples : int
+        Length T of the desired trajectory.
+    n_states : int
+        How many desired joint states to condition on (the paper: 8); 1 picks the last.
+
+    Returns
+    -------
+    torch.Tensor, shape (n_states,)
+        Long indices into ``range(n_samples)``, strictly increasing.
+    """
+    if isinstance(n_states, bool) or not isinstance(n_states, int) or n_states < 1:
+        raise ValueError(f"n_states must be an int >= 1, got {n_states!r}")
+    if n_states > n_samples:
+        raise ValueError(f"n_states ({n_states}) exceeds the trajectory length ({n_samples})")
+    if n_states == 1:
+        return torch.tensor([n_samples - 1])
+    return torch.linspace(0, n_samples - 1, n_states, dtype=torch.float64).round().long()
+
+
+def predict_torques(model: InteractionProMP, phase, q, phase_out, position_dofs=None,
+                    torque_dofs=None, noise=None) -> tuple:
+    """Torques inferred from desired joint states (eq. 5, 19 with the state of eq. 24).
+
+    Parameters
+    ----------
+    model : InteractionProMP
+        Fitted on ``[q, u]`` trajectories (e.g. :func:`torchpromp.sim.planar_arm`).
+    phase : array-like, shape (n,)
+        Phases of the desired joint states, in [0, 1].
+    q : array-like, shape (n, J)
+        Desired joint positions at those phases.
+    phase_out : array-like, shape (T,)
+        Phases at which to return the torques.
+    position_dofs : list of int or str, optional
+        The J joint-position DoFs; default the model's observed DoFs.
+    torque_dofs : list of int or str, optional
+        The torque DoFs returned; default the model's inferred DoFs.
+    noise : optional
+        Observation noise of the desired states (as :meth:`InteractionProMP.condition`);
+        default the model's ``obs_noise_``.
+
+    Returns
+    -------
+    (TrajectoryDistribution, Posterior)
+        The torque distribution (mean/std ``(T, len(torque_dofs))``) and the posterior.
+    """
+    if not isinstance(model, InteractionProMP):
+        raise TypeError(f"model must be an InteractionProMP, got {type(model).__name__}")
+    model.check_fitted()
+    layout = model.layout()
+    pos = layout.resolve(position_dofs, layout.observed)
+    tor = layout.resolve(torque_dofs, layout.inferred)
+    if set(pos) & set(tor):
+        raise ValueError(f"position_dofs {pos} and torque_dofs {tor} overlap")
+    post: Posterior = model.condition(phase, q, dofs=pos, noise=noise)
+    return post.trajectory(phase_out, dofs=tor), post
+
+
+def track(arm, q_ref, dt: float, torques=None, qd0=None, substeps: int = 1) -> torch.Tensor:
+    """Simulate the arm's PD controller tracking ``q_ref``, with optional feed-forward.
+
+    ``u(t) = torques(t) + kp (q_ref(t) - q) + kd (qd_ref(t) - qd)`` with the arm's own
+    (low) gains; ``qd_ref`` from central differences of ``q_ref``.
+
+    Parameters
+    ----------
+    arm : PlanarArm-like
+        See the module docstring.
+    q_ref : torch.Tensor, shape (T, J)
+        Desired joint trajectory sampled every ``dt`` s; the arm starts at ``q_ref[0]``.
+    dt : float
+        Sample period [s] (> 0).
+    torques : torch.Tensor, shape (T, J), optional
+        Feed-forward torques; default zero (PD alone).
+    qd0 : torch.Tensor, shape (J,), optional
+        Initial joint velocities; default zero.
+    substeps : int
+        Integration steps per sample period.
+
+    Returns
+    -------
+    torch.Tensor, shape (T, J)
+        The simulated joint positions.
+    """
+    q_ref = torch.as_tensor(q_ref, dtype=torch.float64)
+    if q_ref.ndim != 2:
+        raise ValueError(f"q_ref must be (T, J), got shape {tuple(q_ref.shape)}")
+    if not (isinstance(dt, (int, float)) and dt > 0):
+        raise ValueError(f"dt must be a positive number, got {dt!r}")
+    ff = (torch.zeros_like(q_ref) if torques is None
+          else torch.as_tensor(torques, dtype=torch.float64))
+    if ff.shape != q_ref.shape:
+        raise ValueError(f"torques must have the shape of q_ref {tuple(q_ref.shape)}, got "
+                         f"{tuple(ff.shape)}")
+    qd0 = torch.zeros(q_ref.shape[1], dtype=torch.float64) if qd0 is None else qd0
+    return arm.rollout(q_ref[0], qd0, ff, float(dt), q_ref=q_ref, substeps=substeps)
+
+
+def tracking_error(arm, q, q_ref) -> torch.Tensor:
+    """Cartesian end-point tracking error at every sample (eq. 23 in the arm's plane).
+
+    Parameters
+    ----------
+    arm : PlanarArm-like
+        See the module docstring.
+    q, q_ref : torch.Tensor, shape (T, J)
+        Simulated and desired joint trajectories.
+
+    Returns
+    -------
+    torch.Tensor, shape (T,)
+        ``|FK(q_t) - FK(q_ref_t)|`` [m]; its mean is the paper's "average tracking error".
+    """
+    return (arm.forward_kinematics(q) - arm.forward_kinematics(q_ref)).norm(dim=-1)
+
+
+@dataclass
+class FeedforwardResult:
+    """Outcome of :func:`feedforward_tracking` for one desired reach.
+
+    Attributes
+    ----------
+    torques : torch.Tensor, shape (T, J)
+        Predicted feed-forward torques (posterior mean).
+    torques_std : torch.Tensor, shape (T, J)
+        Their posterior standard deviation.
+    q_pd, q_pd_torque : torch.Tensor, shape (T, J)
+        Joint trajectories under PD alone and under PD + predicted torques.
+    error_pd, error_pd_torque : torch.Tensor, shape (T,)
+        Cartesian tracking errors [m] of the two.
+    state_indices : torch.Tensor, shape (n_states,)
+        The samples of the desired trajectory conditioned on.
+    """
+
+    torques: torch.Tensor
+    torques_std: torch.Tensor
+    q_pd: torch.Tensor
+    q_pd_torque: torch.Tensor
+    error_pd: torch.Tensor
+    error_pd_torque: torch.Tensor
+    state_indices: torch.Tensor
+
+
+def feedforward_tracking(model: InteractionProMP, arm, times, q_ref, n_states: int = 8,
+                         noise=None, substeps: int = 1) -> FeedforwardResult:
+    """Track a desired reach with PD alone and with PD + torques from the ProMP (Fig. 20).
+
+    Parameters
+    ----------
+    model : InteractionProMP
+        Fitted on ``[q, u]`` (eq. 24), joint positions observed, torques inferred.
+    arm : PlanarArm-like
+        The simulated arm (see the module docstring).
+    times : torch.Tensor, shape (T,)
+        Evenly spaced time stamps [s] of the desired reach.
+    q_ref : torch.Tensor, shape (T, J)
+        The desired joint trajectory.
+    n_states : int
+        Desired joint states conditioned on, evenly spaced along the reach (the paper: 8).
+    noise : optional
+        Observation noise of those states (see :func:`predict_torques`).
+    substeps : int
+        Integration steps per sample period.
+
+    Returns
+    -------
+    FeedforwardResult
+    """
+    t = torch.as_tensor(times, dtype=torch.float64)
+    q_ref = torch.as_tensor(q_ref, dtype=torch.float64)
+    if t.ndim != 1 or t.shape[0] != q_ref.shape[0] or t.shape[0] < 2:
+        raise ValueError(f"times must be (T,) with T = len(q_ref) >= 2, got {tuple(t.shape)} "
+                         f"and q_ref {tuple(q_ref.shape)}")
+    dts = t.diff()
+    dt = float(dts.mean())
+    if not bool((dts > 0).all()) or float((dts - dt).abs().max()) > 1e-6 * dt:
+        raise ValueError("times must be increasing and evenly spaced")
+    z = (t - t[0]) / (t[-1] - t[0])
+    idx = desired_state_indices(t.shape[0], n_states)
+    dist, _ = predict_torques(model, z[idx], q_ref[idx], z, noise=noise)
+    tau = dist.mean.to(torch.float64)
+    q_pd = track(arm, q_ref, dt, None, substeps=substeps)
+    q_ff = track(arm, q_ref, dt, tau, substeps=substeps)
+    return FeedforwardResult(tau, dist.std.to(torch.float64), q_pd, q_ff,
+                             tracking_error(arm, q_pd, q_ref),
+                             tracking_error(arm, q_ff, q_ref), idx)

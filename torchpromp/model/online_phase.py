@@ -1,0 +1,213 @@
+"""Streaming recognition with phase (speed) estimation: observations arrive with *times*.
+
+:class:`PhaseEstimatingOnlineConditioner` is the online form of
+:func:`~torchpromp.model.phase_estimation.estimate_phase`: for every candidate
+``(alpha, t0)`` of a fixed grid it keeps the Gaussian of the observed DoFs' weights per
+component (the only weights observations see) and the running log-likelihood
+``log p(y*_1..t | k, alpha, t0)``. An observation's phase under a candidate,
+``clip((t - t0) / (alpha * T_mean), 0, 1)``, does not depend on later observations, so
+each update is one exact recursive step of eq. (5) and (18) for all candidates and
+components at once (one batched :func:`~torchpromp.core.conditioning.condition_gaussians`
+call); after n updates the grid log-likelihoods equal the batch estimator's (without
+refinement) on the same grid. The cost per update is constant in n: ``C * K`` rank-P
+updates of ``(P*N, P*N)`` covariances (C candidates); memory ``C * K * (P*N)^2`` numbers
+(default grid 29 x 31, K = 3, P = 3, N = 20: 78 MB; ~40 ms per update on one CPU thread).
+
+The trajectory prediction conditions the model at the MAP candidate's phases of all
+observations so far (:meth:`posterior`, cached until the next update).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from ..core.conditioning import (
+    condition_gaussians,
+    mixture_probs,
+    posterior_mean,
+    update_factor,
+)
+from ..core.linalg import symmetrize
+from ..core.observations import build_observations, noise_matrix
+from ..core.phase import PhaseEstimate, candidate_phases, grid_posterior
+from .phase_estimation import phase_grids
+from .posterior import Posterior, TrajectoryDistribution
+
+__all__ = ["PhaseEstimatingOnlineConditioner"]
+
+
+class PhaseEstimatingOnlineConditioner:
+    """Recursive conditioning of a fitted model on time-stamped observations.
+
+    Args:
+        model: a fitted :class:`~torchpromp.InteractionProMP`.
+        dofs: the P observed DoFs (indices or names); default ``model.observed``.
+        out_dofs: the Q predicted DoFs; default ``model.inferred``.
+        phase_out: ``(T,)`` output phases of :meth:`mean` (default 100 in [0, 1]).
+        noise: observation noise variance: scalar, ``(P,)`` or ``(P, P)``; default
+            ``model.obs_noise_``.
+        speed_factors: candidate alphas (> 0); default as
+            :func:`~torchpromp.model.phase_estimation.estimate_phase`.
+        offsets: candidate start times [s]; default, fixed at the first update,
+            ``t_first + duration_ * linspace(-0.5, 0.1, 31)``.
+
+    Attributes (after each :meth:`update`):
+        grid_log_likelihood: ``(A, O, K)`` ``log p(y* | k, alpha, t0)``.
+        n_observations: observations so far.
+    """
+
+    def __init__(self, model, dofs=None, out_dofs=None, phase_out=None, noise=None,
+                 speed_factors=None, offsets=None):
+        lay = model.layout()
+        self.model, self.layout = model, lay
+        self.dofs = lay.resolve(dofs, lay.observed)
+        self.out_dofs = lay.resolve(out_dofs, lay.inferred or range(lay.n_dofs))
+        if phase_out is None:
+            phase_out = torch.linspace(0, 1, 100, dtype=torch.float64)
+        _, _, self.phase_out = lay.output_basis(phase_out, self.out_dofs, False)
+        if self.phase_out.ndim != 1:
+            raise ValueError(f"phase_out: expected (T,), got {tuple(self.phase_out.shape)}")
+        P = len(self.dofs)
+        self._default_noise = lay.obs_noise[self.dofs]
+        noise_matrix(noise, P, 1, self._default_noise)            # checks it (scalar, (P,), (P, P))
+        self.noise = noise
+        self.speed_factors, grid = phase_grids(model, 0.0, speed_factors, offsets)
+        self._given_offsets = grid if offsets is not None else None
+        self.reset()
+
+    def reset(self) -> None:
+        """Back to the prior (no observations); default offsets are chosen again."""
+        m = self.model
+        K, D, N, P = m.n_components, m.n_dofs, m.n_basis, len(self.dofs)
+        obs = torch.as_tensor(self.dofs, device=m.device)
+        mu = m.means_.reshape(K, D, N)[:, obs].reshape(K, P * N)
+        cov = m.covariances_.reshape(K, D, N, D, N)[:, obs][:, :, :, obs]
+        self._mean, self._cov = mu, cov.reshape(K, P * N, P * N)   # shared until the 1st update
+        self._times, self._values = [], []
+        self._ll = None
+        self._post = None
+        self.offsets = self._given_offsets
+
+    @property
+    def n_observations(self) -> int:
+        """Observations conditioned on so far."""
+        return len(self._times)
+
+    def update(self, t: float, value) -> torch.Tensor:
+        """Condition every candidate on one observation of the P DoFs at time ``t``.
+
+        Args:
+            t: time stamp [s].
+            value: ``(P,)`` observed positions (NaN = that DoF missing).
+
+        Returns:
+            ``probs`` ``(K,)``: ``p(k | y*)`` at the current MAP candidate (eq. 16).
+            On bad input nothing of the state changes.
+        """
+        m, lay = self.model, self.layout
+        P, N = len(self.dofs), m.n_basis
+        t = float(t)
+        if not math.isfinite(t):
+            raise ValueError(f"update: time must be finite, got {t}")
+        y = torch.as_tensor(value, dtype=m.dtype, device=m.device)
+        if y.numel() != P:
+            raise ValueError(f"update: value must hold {P} numbers (DoFs "
+                             f"{[lay.dof_names[d] for d in self.dofs]}), got shape "
+                             f"{tuple(y.shape)}")
+        y = y.reshape(1, P)
+        if bool(torch.isinf(y).any()):
+            raise ValueError(f"update: value must be finite or NaN, got {y.tolist()}")
+        offsets = self.offsets
+        if offsets is None:
+            _, offsets = phase_grids(m, t, self.speed_factors, None)
+        a = self.speed_factors
+        tt = torch.tensor([t], dtype=m.dtype, device=m.device)
+        z = candidate_phases(tt, a, offsets, lay.duration).reshape(-1, 1)   # (C, 1)
+        ob = build_observations(lay.basis, z, self.dofs, lay.dof_names, y, self.noise,
+                                self._default_noise)
+        local = torch.arange(P, device=m.device)
+        cond = condition_gaussians(self._mean, self._cov, ob.phi, local, ob.y, ob.mask,
+                                   ob.noise, P, N)                         # eq. (5), (18)
+        ll = cond.log_likelihood if self._ll is None else self._ll + cond.log_likelihood
+        if not bool(torch.isfinite(ll).any()):
+            raise ValueError(f"update: non-finite log-likelihoods at time {t}; state "
+                             "unchanged")
+        mean = posterior_mean(self._mean, self._cov, cond, local, P, N)
+        V = update_factor(self._cov, cond, None, P, N)
+        self._cov = symmetrize(self._cov - V.transpose(-1, -2) @ V)
+        self._mean, self._ll, self.offsets = mean, ll, offsets
+        self._times.append(t)
+        self._values.append(y[0])
+        self._post = None
+        return self.probs
+
+    # ------------------------------------------------------------------ estimates
+    def _check_started(self) -> None:
+        if self._ll is None:
+            raise RuntimeError("no observations yet: call update(t, value) first")
+
+    @property
+    def grid_log_likelihood(self) -> torch.Tensor:
+        """``(A, O, K)`` ``log p(y*_1..t | k, alpha, t0)`` on the candidate grid."""
+        self._check_started()
+        return self._ll.reshape(self.speed_factors.shape[0], self.offsets.shape[0], -1)
+
+    @property
+    def phase_estimate(self) -> PhaseEstimate:
+        """The current :class:`~torchpromp.core.phase.PhaseEstimate` on the grid (no
+        refinement: equal to ``estimate_phase(..., refine=False)`` on the same grid)."""
+        ll = self.grid_log_likelihood
+        lm = torch.logsumexp(ll + torch.log(self.model.weights_), -1)
+        (i, j), mean, std = grid_posterior(lm, self.speed_factors, self.offsets)
+        times = torch.tensor(self._times, dtype=self.model.dtype, device=self.model.device)
+        z = candidate_phases(times, self.speed_factors[i:i + 1], self.offsets[j:j + 1],
+                             self.layout.duration)[0, 0]
+        return PhaseEstimate(float(self.speed_factors[i]), float(self.offsets[j]), mean[0],
+                             mean[1], std[0], std[1], self.speed_factors, self.offsets, lm,
+                             ll, z, float(self.layout.duration), lm)
+
+    @property
+    def probs(self) -> torch.Tensor:
+        """``(K,)`` ``p(k | y*)`` at the MAP candidate (eq. 16); the prior weights before
+        any observation."""
+        if self._ll is None:
+            return self.model.weights_.clone()
+        ll = self.grid_log_likelihood
+        lm = torch.logsumexp(ll + torch.log(self.model.weights_), -1)
+        i, j = divmod(int(torch.nan_to_num(lm, nan=-math.inf).argmax()), lm.shape[1])
+        return mixture_probs(torch.log(self.model.weights_), ll[i, j])
+
+    @property
+    def component(self) -> int:
+        """The most probable component C at the MAP candidate (eq. 20)."""
+        return int(self.probs.argmax())
+
+    def posterior(self) -> Posterior:
+        """The model conditioned at the MAP phases of all observations so far (eq. 5, 16),
+        with ``phase_estimate`` attached; cached until the next :meth:`update`."""
+        if self._post is None:
+            est = self.phase_estimate
+            post = self.model.condition(est.phases, torch.stack(self._values), self.dofs,
+                                        self.noise)
+            post.phase_estimate = est
+            self._post = post
+        return self._post
+
+    def trajectory(self, phase_out=None, mode: str = "map") -> TrajectoryDistribution:
+        """Posterior trajectory distribution (eq. 19) of the output DoFs.
+
+        Args:
+            phase_out: ``(T,)`` phases; default the constructor's ``phase_out``.
+            mode: ``"map"`` (component C) or ``"mixture"``.
+
+        Returns:
+            :class:`~torchpromp.TrajectoryDistribution`, mean/std ``(T, Q)``.
+        """
+        z = self.phase_out if phase_out is None else phase_out
+        return self.posterior().trajectory(z, self.out_dofs, mode=mode)
+
+    def mean(self) -> torch.Tensor:
+        """``(T, Q)`` predicted mean trajectory of the output DoFs under component C."""
+        return self.trajectory().mean

@@ -1,0 +1,168 @@
+"""E10 -- beyond Sect. 5.1, Fig. 17: E5's speed changes with phase (speed) estimation."""
+
+from __future__ import annotations
+
+import tempfile
+
+import numpy as np
+import torch
+
+from torchpromp import sim
+from torchpromp.core.phase import candidate_phases
+from torchpromp.model.phase_estimation import estimate_phase
+from torchpromp.pipeline.crossval import component_labels, fit_subsets
+from torchpromp.pipeline.experiments.common import kuka_lwr4, mean_std, output_dir, toolbox
+from torchpromp.pipeline.experiments.e5_speed import e5_speed, first_idx
+from torchpromp.pipeline.plotting import plot_error_bars, save_figure
+from torchpromp.pipeline.prediction import predict_inferred
+from torchpromp.robotics import cartesian_error
+
+__all__ = ["e10_phase"]
+
+#: E10's targets: error at rates 0.75 and 1.25 within this factor of the rate-1 error ...
+ERROR_RATIO_TARGET = 1.5
+#: ... and recognition (p(correct task)) at least this
+RECOGNITION_TARGET = 0.9
+
+
+def e10_phase(out_dir="reports", quick: bool = False, seed: int = 0, n_components: int = 3,
+              speed_factors=(0.75, 1.0, 1.25, 1.5), n_observations: int = 10,
+              observed_fraction: float = 0.25, estimate_offset: bool = True,
+              speed_prior_std: float | None = None, **model_kwargs) -> dict:
+    """E5 (Fig. 17) repeated with phase estimation: speed factor and start time unknown.
+
+    E5's protocol (:func:`~torchpromp.pipeline.experiments.e5_speed.e5_speed`: the same
+    LOOCV mixture, re-timed left-out demos, the same ``n_observations`` random samples in
+    the first ``observed_fraction`` of the re-timed human trajectory, errors of the final
+    flange position, correct-task probability over the plate handovers), except that the
+    phases are not attributed with the nominal duration and a known start: the speed factor
+    ``alpha`` and the start time ``t0`` are estimated from the samples' time stamps
+    (:func:`~torchpromp.model.phase_estimation.estimate_phase`, default grids: alpha in
+    [0.5, 2], t0 within ``[-0.5, 0.1] * duration_`` of the first sample, refined), and the
+    model is conditioned at ``clip((t - t0) / (alpha * duration_), 0, 1)``. E5 itself is
+    run on the same data for the side-by-side numbers (``e5_*`` fields).
+
+    Args:
+        out_dir: folder of the figures (created).
+        quick: small data and model (seconds, for tests).
+        seed: data seed and seed of the random observation samples (as E5).
+        n_components: K of the mixture.
+        speed_factors: the rates r (duration scale of the human motion).
+        n_observations: random samples observed per test demo.
+        observed_fraction: the observed initial fraction of the (re-timed) duration.
+        estimate_offset: estimate the start time (default); False: known, as in E5.
+        speed_prior_std: the log-normal speed prior of the estimator (None: flat).
+        **model_kwargs: other :class:`~torchpromp.InteractionProMP` arguments.
+
+    Returns:
+        E5's fields ``speed_factors``, ``error_m``, ``error_std_m``, ``correct_task_prob``,
+        ``correct_task_prob_std``, ``recognition_rate`` (per rate, plate handovers),
+        ``*_all_tasks``; the estimates ``alpha_rel_error`` (mean ``|alpha / true - 1|``,
+        true = ``r * duration_i / duration_``), ``t0_abs_error_s``, ``alpha_std``; E5's
+        numbers without estimation ``e5_error_m``, ``e5_correct_task_prob``,
+        ``e5_recognition_rate``; ``error_ratio_to_rate_1`` and ``target_met``. Figures
+        ``e10_error.png``, ``e10_recognition.png``.
+    """
+    out = output_dir(out_dir)
+    if quick:
+        demos = toolbox(seed, (4, 4, 4))
+        model_kwargs = {"n_basis": 8, "n_init": 1, **model_kwargs}
+    else:
+        demos = toolbox(seed, (15, 20, 13))
+    model_kwargs = {"random_state": 0, **model_kwargs}
+    M = len(demos)
+    rates = [float(r) for r in speed_factors]
+    fits = fit_subsets(demos, 1.0 - torch.eye(M, dtype=torch.float64), n_components,
+                       model_kwargs)
+    lab_map = component_labels(fits.log_resp, fits.masks, demos.labels).cpu()
+    q_end = [[] for _ in rates]
+    p_ok = [[] for _ in rates]
+    hit = [[] for _ in rates]
+    a_err = [[] for _ in rates]
+    t_err = [[] for _ in rates]
+    a_std = [[] for _ in rates]
+    for i in range(M):
+        model, test = fits.models[i], demos[i]
+        dur = float(model.duration_)
+        # E5's samples: the same seeded draw among the first observed_fraction of samples
+        rng = np.random.default_rng([seed, i])
+        n_first = first_idx(test, observed_fraction)
+        pick = torch.as_tensor(np.sort(rng.choice(n_first, size=min(n_observations, n_first),
+                                                  replace=False)))
+        scaled = [sim.time_scale(test, 1.0 / r) for r in rates]
+        att = []
+        for k, (r, s) in enumerate(zip(rates, scaled)):
+            t = s.times[0]
+            est = estimate_phase(model, t[pick], s.trajectories[0][pick][:, model.observed],
+                                 offsets=None if estimate_offset else [float(t[0])],
+                                 speed_prior_std=speed_prior_std)
+            att.append(candidate_phases(t, torch.tensor([est.alpha], dtype=t.dtype),
+                                        torch.tensor([est.t0], dtype=t.dtype), dur)[0, 0])
+            a_err[k].append(abs(est.alpha / (r * float(test.durations[0]) / dur) - 1))
+            t_err[k].append(abs(est.t0 - float(t[0])))
+            a_std[k].append(est.alpha_std)
+        batch = type(demos)([s.trajectories[0] for s in scaled], [s.times[0] for s in scaled],
+                            dof_names=test.dof_names, observed=test.observed)
+        pred = predict_inferred(model, batch, observed_phases=att,
+                                samples=[pick] * len(rates), squeeze=False)
+        true = int(demos.labels[i])
+        for k, (qm, pr) in enumerate(zip(pred.mean, pred.probs.cpu())):
+            q_end[k].append(qm[-1])
+            p_ok[k].append(float(pr[lab_map[i] == true].sum()))
+            hit[k].append(float(lab_map[i][int(pr.argmax())] == true))
+    robot = kuka_lwr4()
+    truth_end = robot(torch.stack([y[-1, demos.inferred] for y in demos.trajectories]))
+    err = [cartesian_error(robot(torch.stack(q)), truth_end).numpy() for q in q_end]  # eq. 23
+    plate = (demos.labels == 0).numpy()
+    every = np.ones(M, dtype=bool)
+
+    def stat(x, sel):
+        return [mean_std(np.asarray(v)[sel]) for v in x]
+
+    e, p = stat(err, plate), stat(p_ok, plate)
+    with tempfile.TemporaryDirectory() as tmp:      # E5's figures are not E10's
+        e5 = e5_speed(tmp, quick=quick, seed=seed, n_components=n_components,
+                      speed_factors=rates, n_observations=n_observations,
+                      observed_fraction=observed_fraction, **model_kwargs)
+    res = {"speed_factors": rates, "error_m": [v[0] for v in e],
+           "error_std_m": [v[1] for v in e], "correct_task_prob": [v[0] for v in p],
+           "correct_task_prob_std": [v[1] for v in p],
+           "recognition_rate": [float(np.mean(np.asarray(h)[plate])) for h in hit],
+           "error_m_all_tasks": [v[0] for v in stat(err, every)],
+           "correct_task_prob_all_tasks": [v[0] for v in stat(p_ok, every)],
+           "alpha_rel_error": [float(np.mean(v)) for v in a_err],
+           "alpha_rel_error_max": [float(np.max(v)) for v in a_err],
+           "t0_abs_error_s": [float(np.mean(v)) for v in t_err],
+           "alpha_std": [float(np.mean(v)) for v in a_std],
+           "e5_error_m": e5["error_m"], "e5_error_std_m": e5["error_std_m"],
+           "e5_correct_task_prob": e5["correct_task_prob"],
+           "e5_recognition_rate": e5["recognition_rate"],
+           "estimate_offset": bool(estimate_offset), "speed_prior_std": speed_prior_std,
+           "n_components": n_components, "n_test_demos": int(plate.sum()),
+           "n_observations": n_observations, "observed_fraction": observed_fraction,
+           "error_at": "end of the robot trajectory (final flange position)",
+           "target": f"error at 0.75 and 1.25 within {ERROR_RATIO_TARGET}x of rate 1, "
+                     f"p(correct) >= {RECOGNITION_TARGET}"}
+    if 1.0 in rates:
+        base = res["error_m"][rates.index(1.0)]
+        res["error_ratio_to_rate_1"] = [v / base for v in res["error_m"]]
+        checks = [rates.index(r) for r in (0.75, 1.25) if r in rates]
+        res["target_met"] = bool(all(res["error_ratio_to_rate_1"][j] <= ERROR_RATIO_TARGET
+                                     and res["correct_task_prob"][j] >= RECOGNITION_TARGET
+                                     for j in checks))
+    labels = [f"{r:g}" for r in rates]
+    fig = plot_error_bars(labels, [res["e5_error_m"], res["error_m"]],
+                          [res["e5_error_std_m"], res["error_std_m"]],
+                          labels=["E5: nominal phase", "E10: estimated phase"],
+                          xlabel="speed rate (duration scale)",
+                          ylabel="final end-effector error [m]",
+                          title="E10: plate handovers, first 25 % observed")
+    f1 = save_figure(fig, out / "e10_error.png")
+    fig = plot_error_bars(labels, [res["e5_correct_task_prob"], res["correct_task_prob"]],
+                          [e5["correct_task_prob_std"], res["correct_task_prob_std"]],
+                          labels=["E5: nominal phase", "E10: estimated phase"],
+                          xlabel="speed rate (duration scale)", ylabel="p(correct task)",
+                          title="E10: task recognition with phase estimation")
+    f2 = save_figure(fig, out / "e10_recognition.png")
+    res["figures"] = [f1.name, f2.name]
+    return res
