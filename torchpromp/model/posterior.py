@@ -7,6 +7,9 @@ trajectories only touch the covariance blocks of the DoFs they return.
 
 from __future__ import annotations
 
+import dataclasses
+import math
+
 import torch
 
 from ..core.conditioning import (
@@ -23,13 +26,18 @@ from ..core.conditioning import (
 from ..core.linalg import symmetrize
 from .layout import Layout
 
+#: largest intermediate of a trajectory-variance chunk, in bytes (the ``(b, K, m, T, Q)``
+#: products of :func:`posterior_trajectory_var`; queries are processed b at a time)
+VAR_CHUNK_BYTES = 64 * 2**20
+
 
 class TrajectoryDistribution:
     """Gaussian marginals of a trajectory distribution (eq. 10, 19) at given phases.
 
     ``var`` is what the caller asked for: the variance of the trajectory *function*
-    ``psi(z)^T w`` (weight uncertainty only), or with ``predictive=True`` that plus the
-    variance a new recording shows about it (see :meth:`Posterior.trajectory`).
+    ``psi(z)^T w`` (weight uncertainty only, ``predictive=False``), or that plus the
+    variance a new recording shows about it (``predictive=True``, the default of
+    :meth:`Posterior.trajectory` for positions).
 
     Attributes:
         phase: ``(T,)`` (or ``(..., T)``) phases.
@@ -86,6 +94,55 @@ def condition_mixture(layout: Layout, log_weights, mean, cov, ll_prev, phase, va
     cond = condition_gaussians(mean, cov, obs.phi, obs.dof_idx, obs.y, obs.mask, obs.noise,
                                layout.n_dofs, layout.n_basis)
     return Posterior(layout, log_weights, mean, cov, cond, ll_prev + cond.log_likelihood)
+
+
+def posterior_trajectory_var(cov, cond: Conditioned, phi_out, dofs, D: int, N: int,
+                             max_bytes: int = VAR_CHUNK_BYTES) -> torch.Tensor:
+    """Posterior marginal variances of ``psi(z)^T w_q`` (eq. 19) in chunks of queries.
+
+    ``trajectory_var(cov, update_factor(cov, cond, dofs), phi_out, ...)`` for all queries at
+    once would hold ``(..., K, m, T, Q)`` products (gigabytes for 10^4 queries); this does
+    the same computation ``b`` queries at a time so that no intermediate exceeds
+    ``max_bytes``. The result is the same.
+
+    Args:
+        cov: ``(K, d, d)`` prior covariances shared by all queries, or ``(..., K, d, d)``.
+        cond: the :class:`~torchpromp.core.conditioning.Conditioned` factors, batch ``...``.
+        phi_out: ``(T, N)`` shared output basis, or ``(..., T, N)`` one per query.
+        dofs: ``(Q,)`` long output DoFs.
+        D: the number of DoFs.
+        N: basis functions per DoF.
+        max_bytes: bound on the largest intermediate of a chunk.
+
+    Returns:
+        ``(..., K, T, Q)``.
+    """
+    K, m = cond.chol.shape[-3], cond.chol.shape[-1]
+    T, Q = phi_out.shape[-2], int(dofs.shape[0])
+    batch = torch.broadcast_shapes(cond.chol.shape[:-3], cond.phi.shape[:-2],
+                                   cov.shape[:-3], phi_out.shape[:-2])
+    B = math.prod(batch)
+    per_query = K * m * max(T * Q, 2 * Q * N) * cov.element_size()
+    step = max(1, int(max_bytes) // max(per_query, 1))
+    if B <= step:
+        return trajectory_var(cov, update_factor(cov, cond, dofs, D, N), phi_out, dofs, D, N)
+
+    def flat(x, tail: int):                       # (..., tail dims) -> (B, tail dims)
+        return x.expand(*batch, *x.shape[x.ndim - tail:]).reshape(B, *x.shape[x.ndim - tail:])
+
+    shared_cov, shared_phi = cov.ndim == 3, phi_out.ndim == 2
+    chol, phi = flat(cond.chol, 3), flat(cond.phi, 2)
+    covs = cov if shared_cov else flat(cov, 3)
+    phis = phi_out if shared_phi else flat(phi_out, 2)
+    out = torch.empty(B, K, T, Q, dtype=cov.dtype, device=cov.device)
+    for s in range(0, B, step):
+        e = min(s + step, B)
+        sub = dataclasses.replace(cond, phi=phi[s:e], chol=chol[s:e], alpha=None,
+                                  log_likelihood=None)
+        c = covs if shared_cov else covs[s:e]
+        p = phis if shared_phi else phis[s:e]
+        out[s:e] = trajectory_var(c, update_factor(c, sub, dofs, D, N), p, dofs, D, N)
+    return out.reshape(*batch, K, T, Q)
 
 
 class Posterior:
@@ -154,7 +211,7 @@ class Posterior:
         return symmetrize(self._prior_cov - V.transpose(-1, -2) @ V)
 
     def trajectory(self, phase_out, dofs=None, mode: str = "map", derivative: bool = False,
-                   predictive: bool = False) -> TrajectoryDistribution:
+                   predictive: bool | None = None) -> TrajectoryDistribution:
         """Posterior trajectory distribution (eq. 19) at phases ``phase_out``.
 
         Args:
@@ -165,9 +222,15 @@ class Posterior:
                 paper); ``"mixture"``: the moment-matched mixture of all K conditioned
                 components weighted by ``p(k | y*)``.
             derivative: return velocities ``dq/dt = psi'(z)^T w / duration`` instead.
-            predictive: add to the variance the variance of the demos about their own
-                fitted trajectories (``residual_var_``): the distribution of a *new
-                recording*, not only of the mean trajectory function.
+            predictive: ``True``: add to the variance the variance of the demos about
+                their own fitted trajectories (``residual_var_``): the distribution of a
+                *new recording* of the DoFs, whose nominal bands cover held-out recordings
+                (README, "Prediction quality"). ``False``: the variance of the mean
+                trajectory function ``psi(z)^T w`` only (eq. 19, weight uncertainty).
+                ``None`` (default): ``True`` for positions of a model that knows
+                ``residual_var_`` (every model fitted by this version), ``False`` for
+                velocities (``derivative=True``) and for models loaded from version-1
+                files, which lack it.
 
         Returns:
             :class:`TrajectoryDistribution` with mean and std ``(..., T, Q)``; the std is
@@ -186,6 +249,8 @@ class Posterior:
         cov, c = self._prior_cov, self._cond
         wq = posterior_mean(self._prior_mean, cov, c, idx, D, N)          # (..., K, Q*N)
         extra = 0.0
+        if predictive is None:
+            predictive = lay.residual_var is not None and not derivative
         if predictive:
             if lay.residual_var is None or derivative:
                 raise ValueError("predictive=True needs residual_var_ (refit the model) and "
@@ -196,8 +261,7 @@ class Posterior:
             return basis_product(phi_out, w.reshape(*w.shape[:-1], Q, N))
 
         def var_all():                                                    # (..., K, T, Q)
-            V = update_factor(cov, c, idx, D, N)                          # (..., K, m, Q*N)
-            return trajectory_var(cov, V, phi_out, idx, D, N) + extra
+            return posterior_trajectory_var(cov, c, phi_out, idx, D, N) + extra
 
         if mode == "map":
             C = self.component
