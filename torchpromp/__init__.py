@@ -45,6 +45,14 @@ def align(trajectories, reference=0, method="smooth", **kwargs):
     return align_(trajectories, reference=reference, method=method, **kwargs)
 
 
+def select_n_components(demos, candidates=range(1, 9), method="loocv", **kwargs):
+    """Choose the number of mixture components by LOOCV prediction error or BIC; see
+    :func:`torchpromp.pipeline.model_selection.select_n_components`."""
+    from .pipeline.model_selection import select_n_components as select
+
+    return select(demos, candidates, method, **kwargs)
+
+
 def __getattr__(name):
     if name in _LAZY_MODULES:
         return import_module(_LAZY_MODULES[name], __name__)
@@ -68,4 +76,5 @@ __all__ = [
     "align",
     "condition_with_phase",
     "estimate_phase",
+    "select_n_components",
 ]

@@ -53,8 +53,11 @@ def test_run_experiment_names():
 
 
 def test_select_n_components_rule():
-    assert ex.select_n_components([1, 2, 3, 4], [1.0, 0.5, 0.42, 0.41]) == 3
-    assert ex.select_n_components([1, 2, 3], [1.0, 0.5, 0.6]) == 2
+    from torchpromp.pipeline.model_selection import smallest_within_tolerance as rule
+
+    assert rule([1, 2, 3, 4], [1.0, 0.5, 0.42, 0.41]) == 3
+    assert rule([1, 2, 3], [1.0, 0.5, 0.6]) == 2
+    assert rule([1, 2, 3], [float("nan"), 0.5, 0.49]) == 2
 
 
 def test_e1_full_size_accuracy(tmp_path):
@@ -94,7 +97,7 @@ def test_one_module_per_experiment_and_aliases():
     import torchpromp as tp
 
     old = tp.experiments                      # the flat-layout alias
-    for name in ("EXPERIMENTS", "run_all", "run_experiment", "select_n_components",
+    for name in ("EXPERIMENTS", "run_all", "run_experiment",
                  "first_idx", "N_OBS"):
         assert getattr(old, name) is getattr(ex, name), name
     for name in ("rms", "joint_rms", "cartesian_metrics", "predict_inferred", "loocv",

@@ -7,31 +7,13 @@ import numpy as np
 from torchpromp.model.interaction import InteractionProMP
 from torchpromp.pipeline.crossval import loocv
 from torchpromp.pipeline.experiments.common import N_OBS, kuka_lwr4, output_dir, toolbox
+from torchpromp.pipeline.model_selection import smallest_within_tolerance
 from torchpromp.pipeline.plotting import plot_error_bars, plot_prior, save_figure
 
-__all__ = ["SELECTION_TOLERANCE", "e2_toolbox", "select_n_components"]
+__all__ = ["SELECTION_TOLERANCE", "e2_toolbox"]
 
 #: Tolerance of the model-selection rule of E2: smallest K within 5 % of the best RMS.
 SELECTION_TOLERANCE = 0.05
-
-
-def select_n_components(ks, rms_mean, tolerance: float = SELECTION_TOLERANCE) -> int:
-    """Model-selection rule of E2: the smallest K whose mean LOOCV RMS is within
-    ``tolerance`` (5 %) of the best one.
-
-    Args:
-        ks: the candidate numbers of components.
-        rms_mean: mean LOOCV RMS per K (NaN = failed).
-        tolerance: relative tolerance.
-
-    Returns:
-        the selected K.
-    """
-    best = np.nanmin(rms_mean)
-    for k, r in zip(ks, rms_mean):
-        if r <= (1.0 + tolerance) * best:
-            return int(k)
-    return int(ks[int(np.nanargmin(rms_mean))])
 
 
 def e2_toolbox(out_dir="reports", quick: bool = False, seed: int = 0, n_components=None,
@@ -69,7 +51,7 @@ def e2_toolbox(out_dir="reports", quick: bool = False, seed: int = 0, n_componen
         ks = list(n_components or range(1, 9))
     model_kwargs = {"random_state": 0, **model_kwargs}
     res = loocv(demos, ks, model_kwargs, robot=kuka_lwr4(), n_obs=N_OBS)
-    sel = select_n_components(ks, res["rms"])
+    sel = smallest_within_tolerance(ks, res["rms"])
     best = int(np.nanargmin(res["rms"]))
     sel_1std = next(int(k) for k, r in zip(ks, res["rms"])
                     if r <= res["rms"][best] + res["rms_std"][best])

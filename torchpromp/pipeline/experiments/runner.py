@@ -23,7 +23,6 @@ from torchpromp.pipeline.experiments.e1_reaching import e1_reaching
 from torchpromp.pipeline.experiments.e2_toolbox import (
     SELECTION_TOLERANCE,
     e2_toolbox,
-    select_n_components,
 )
 from torchpromp.pipeline.experiments.e3_nearest_neighbor import e3_nearest_neighbor
 from torchpromp.pipeline.experiments.e4_pole import e4_pole
@@ -53,7 +52,6 @@ __all__ = [
     "first_idx",
     "run_all",
     "run_experiment",
-    "select_n_components",
 ]
 
 logger = logging.getLogger(__name__)

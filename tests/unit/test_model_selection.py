@@ -1,0 +1,63 @@
+"""tp.select_n_components: LOOCV and BIC curves over K, the rule, and bad input."""
+
+import math
+
+import numpy as np
+import pytest
+
+import torchpromp as tp
+from torchpromp.pipeline.model_selection import smallest_within_tolerance
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+KW = {"n_basis": 6, "n_init": 2, "max_iter": 50, "reg_covar": 1e-2, "obs_noise": 1e-3}
+
+
+@pytest.fixture(scope="module")
+def demos(one_thread):
+    from tests.conftest import three_task_demos
+
+    return three_task_demos(seed=1, n_per_task=6)
+
+
+def test_loocv_finds_the_three_tasks(demos):
+    sel = tp.select_n_components(demos, [1, 2, 3, 4], model_kwargs=KW, progress=False)
+    assert sel.method == "loocv" and sel.candidates == [1, 2, 3, 4]
+    assert len(sel.scores) == 4 and all(math.isfinite(s) for s in sel.scores)
+    assert sel.n_components == 3
+    # one task model predicts clearly worse than the three-task one
+    assert sel.scores[0] > 1.5 * sel.scores[2]
+    assert "<- chosen" in sel.table().splitlines()[3]
+
+
+def test_bic_matches_the_model_bic(demos):
+    sel = tp.select_n_components(demos, [1, 3], method="bic", model_kwargs=KW)
+    m3 = tp.InteractionProMP(3, **KW).fit(demos)
+    assert sel.scores[1] == pytest.approx(m3.bic(demos), rel=1e-9)
+    assert sel.n_components == [1, 3][int(np.nanargmin(sel.scores))]
+    assert sel.scores_std is None
+
+
+def test_rule_prefers_fewer_components():
+    assert smallest_within_tolerance([1, 2, 3], [1.0, 0.52, 0.5]) == 2
+    assert smallest_within_tolerance([1, 2, 3], [1.0, 0.52, 0.5], tolerance=0.0) == 3
+    with pytest.raises(ValueError, match="every candidate failed"):
+        smallest_within_tolerance([1, 2], [math.nan, math.nan])
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"method": "aic"}, "method must be"),
+    ({"candidates": []}, "empty"),
+    ({"candidates": [2.5]}, "integer"),
+    ({"candidates": [40]}, "too large"),
+])
+def test_bad_input(demos, kwargs, match):
+    with pytest.raises((ValueError, TypeError), match=match):
+        tp.select_n_components(demos, **{"candidates": [1, 2], **kwargs})
+
+
+def test_nothing_to_infer(demos):
+    all_observed = tp.Demonstrations(demos.trajectories, demos.times, demos.dof_names,
+                                     observed=list(range(demos.n_dofs)))
+    with pytest.raises(ValueError, match="every DoF is observed"):
+        tp.select_n_components(all_observed, [1, 2])

@@ -1,0 +1,158 @@
+"""Choosing the number of mixture components K (Sect. 4.3, Fig. 11; Sect. 4.5, Fig. 16).
+
+Two criteria, both computed for every candidate K:
+
+* ``"loocv"`` (default): leave-one-out cross-validation of the *task the library is for* --
+  each fold's mixture predicts the left-out demo's inferred DoFs from its observed ones
+  (:func:`torchpromp.pipeline.crossval.loocv`); the score is the mean joint RMS over folds
+  (units of the inferred DoFs). The rule fixed in advance (E2): the smallest K whose mean
+  RMS is within ``tolerance`` (5 %) of the best -- fewer components when more do not
+  predict measurably better.
+* ``"bic"``: the Bayesian information criterion of the demos' weight vectors under a
+  mixture fitted on all demos (:meth:`InteractionProMP.bic`, scikit-learn's formula);
+  the smallest BIC wins. Fast (K fits instead of K x M), but it scores the density of the
+  weights, not the prediction, and in D*N dimensions with few demos it penalizes full
+  covariances so heavily that it tends to choose small K.
+
+The Hydra sweep ``-m model.n_components=...`` reports the same LOOCV metric.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+
+import numpy as np
+
+from ..data.demonstrations import Demonstrations
+from ..model.interaction import InteractionProMP
+from ..model.params import check_integer
+from .crossval import loocv
+
+__all__ = ["DEFAULT_TOLERANCE", "ComponentSelection", "select_n_components",
+           "smallest_within_tolerance"]
+
+logger = logging.getLogger(__name__)
+
+#: the LOOCV rule: the smallest K whose score is within 5 % of the best one
+DEFAULT_TOLERANCE = 0.05
+
+
+@dataclasses.dataclass
+class ComponentSelection:
+    """The chosen K and the whole curve.
+
+    Attributes:
+        n_components: the chosen K.
+        candidates: the K values tried, ``(C,)``.
+        scores: ``(C,)`` the criterion per K (LOOCV: mean joint RMS, lower is better; BIC:
+            lower is better); NaN where every fit of that K failed.
+        scores_std: ``(C,)`` standard deviation over folds (LOOCV) or None (BIC).
+        method: ``"loocv"`` or ``"bic"``.
+        details: the raw result of :func:`~torchpromp.pipeline.crossval.loocv` (or the
+            per-K log-likelihoods for BIC).
+    """
+
+    n_components: int
+    candidates: list
+    scores: list
+    scores_std: list | None
+    method: str
+    details: dict
+
+    def table(self) -> str:
+        """A plain-text table of the curve with the chosen K marked."""
+        rows = [f"{'K':>3}  {self.method:>10}" + ("  std" if self.scores_std else "")]
+        for i, k in enumerate(self.candidates):
+            s = f"{k:>3}  {self.scores[i]:>10.4g}"
+            if self.scores_std:
+                s += f"  {self.scores_std[i]:.3g}"
+            rows.append(s + ("  <- chosen" if k == self.n_components else ""))
+        return "\n".join(rows)
+
+
+def smallest_within_tolerance(candidates, scores, tolerance: float = DEFAULT_TOLERANCE) -> int:
+    """The smallest candidate whose score is within ``tolerance`` of the best (lowest).
+
+    Args:
+        candidates: ``(C,)`` the K values, increasing.
+        scores: ``(C,)`` lower-is-better scores (NaN = failed, never chosen).
+        tolerance: relative tolerance (>= 0).
+
+    Returns:
+        the chosen K.
+    """
+    s = np.asarray(scores, dtype=np.float64)
+    if not np.isfinite(s).any():
+        raise ValueError("every candidate failed: no score to choose from")
+    best = np.nanmin(s)
+    for k, r in zip(candidates, s):
+        if np.isfinite(r) and r <= best + tolerance * abs(best):
+            return int(k)
+    return int(candidates[int(np.nanargmin(s))])  # pragma: no cover - unreachable
+
+
+def select_n_components(demos: Demonstrations, candidates=range(1, 9), method: str = "loocv",
+                        model_kwargs: dict | None = None, fraction: float = 1.0,
+                        tolerance: float = DEFAULT_TOLERANCE, n_obs: int | None = None,
+                        progress: bool = True) -> ComponentSelection:
+    """Choose the number of mixture components K from unlabeled demos.
+
+    Args:
+        demos: M demonstrations with their ``observed`` DoFs set.
+        candidates: the K values to try (each an int >= 1, at most M - 1 for LOOCV).
+        method: ``"loocv"`` (predict the inferred DoFs of each left-out demo, smallest K
+            within ``tolerance`` of the best mean RMS) or ``"bic"`` (smallest BIC of a fit
+            on all demos).
+        model_kwargs: other :class:`~torchpromp.InteractionProMP` arguments (``n_basis``,
+            ...), the same for every K.
+        fraction: LOOCV: observed fraction of the left-out demo's samples.
+        tolerance: LOOCV: relative tolerance of the rule.
+        n_obs: LOOCV: condition on at most this many evenly spaced samples.
+        progress: show progress bars.
+
+    Returns:
+        :class:`ComponentSelection` (``.n_components``, the curve, ``.table()``).
+    """
+    if method not in ("loocv", "bic"):
+        raise ValueError(f"method must be 'loocv' or 'bic', got {method!r}")
+    if not isinstance(demos, Demonstrations):
+        raise TypeError(f"demos must be Demonstrations, got {type(demos).__name__}")
+    ks = sorted({check_integer("candidates", k, 1) for k in candidates})
+    if not ks:
+        raise ValueError("candidates is empty")
+    M = len(demos)
+    limit = M - 1 if method == "loocv" else M
+    if ks[-1] > limit:
+        raise ValueError(f"K={ks[-1]} is too large for {M} demos ({method} fits on "
+                         f"{limit} demos per model)")
+    if not demos.inferred:
+        raise ValueError("every DoF is observed: set demos.observed to the DoFs that are "
+                         "given at prediction time, so that there is something to infer")
+    kw = dict(model_kwargs or {})
+    if method == "loocv":
+        res = loocv(demos, ks, kw, fraction=fraction, n_obs=n_obs, progress=progress)
+        scores, std = list(res["rms"]), list(res["rms_std"])
+        chosen = smallest_within_tolerance(ks, scores, tolerance)
+        sel = ComponentSelection(chosen, ks, scores, std, "loocv", res)
+    else:
+        scores, lls = [], []
+        for K in ks:
+            try:
+                m = InteractionProMP(K, **kw).fit(demos)
+            except (ValueError, RuntimeError) as err:     # a collapsed / failed fit
+                logger.warning("BIC K=%d: fit failed (%s)", K, err)
+                scores.append(math.nan)
+                lls.append(math.nan)
+                continue
+            scores.append(m.bic(demos))
+            lls.append(m.score(demos))
+        s = np.asarray(scores)
+        if not np.isfinite(s).any():
+            raise ValueError("every candidate failed: no score to choose from")
+        chosen = int(ks[int(np.nanargmin(s))])
+        sel = ComponentSelection(chosen, ks, scores, None, "bic",
+                                 {"mean_log_likelihood": lls})
+    logger.info("select_n_components (%s): K=%d\n%s", method, sel.n_components, sel.table())
+    return sel
