@@ -10,6 +10,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
+from ..data.validation import check_number
 from .warp import as_trajectory, cost_dofs, dof_scale, prepare_trajectories
 
 __all__ = ["DTW_KEYWORDS", "STEP_PATTERNS", "dtw_batch", "dtw_path", "dtw_warps", "fit_dtw",
@@ -54,8 +55,8 @@ def dtw_batch(reference, demos, window=None, step_pattern: str = "symmetric1", s
         One ``(path, cost)`` per demo, as :func:`dtw_path` returns them.
     """
     moves = _check_pattern(step_pattern)
-    if window is not None and window < 0:
-        raise ValueError(f"dtw: window must be >= 0, got {window}")
+    if window is not None:
+        window = check_number("dtw: window", window, 0.0)
     r = as_trajectory(reference, "dtw reference").numpy()
     ys = [as_trajectory(y, f"dtw demo {b}").numpy() for b, y in enumerate(demos)]
     if not ys:

@@ -14,6 +14,7 @@ import math
 import torch
 
 from ..core.basis import RBFBasis
+from ..data.validation import check_integer, check_number
 from .warp import cost_dofs, dof_scale, interp_batch, prepare_trajectories
 
 __all__ = ["SLACK_SCALE", "SMOOTH_KEYWORDS", "fit_smooth", "phase_warp", "smooth_warps",
@@ -109,8 +110,10 @@ def fit_smooth(trajs, ref, names, n_basis=12, n_iter=500, lr=0.1, dofs=None, nor
     """:func:`smooth_warps` on already checked inputs (see :func:`prepare_trajectories`)."""
     if loss not in ("l1", "l2"):
         raise ValueError(f"align: unknown loss {loss!r}; use 'l1' or 'l2'")
-    if n_basis < 1 or n_iter < 0:
-        raise ValueError("align: n_basis must be >= 1 and n_iter >= 0")
+    n_basis = check_integer("align: n_basis", n_basis, 1)
+    n_iter = check_integer("align: n_iter", n_iter, 0)
+    lr = check_number("align: lr", lr, 0.0, lower_open=True)
+    init_shift = check_number("align: init_shift", init_shift, 0.0)
     yr = trajs[ref]
     K, D = yr.shape
     cols = cost_dofs(dofs, D, names)

@@ -13,6 +13,7 @@ import numpy as np
 import torch
 
 from ..data.demonstrations import Demonstrations, resolve_dofs
+from ..data.validation import check_bool
 
 __all__ = ["as_trajectory", "cost_dofs", "dof_scale", "interp_batch", "prepare_trajectories",
            "warp_trajectory"]
@@ -85,7 +86,7 @@ def cost_dofs(dofs, D: int, names) -> list[int]:
 
 def dof_scale(ref: torch.Tensor, normalize: bool) -> torch.Tensor:
     """``(D,)`` per-DoF weights 1/std of the reference, so DoFs in different units count alike."""
-    if not normalize:
+    if not check_bool("align: normalize", normalize):
         return torch.ones(ref.shape[1], dtype=torch.float64)
     std = ref.std(dim=0)
     return torch.where(std > 1e-12, 1.0 / std.clamp_min(1e-12), torch.ones_like(std))

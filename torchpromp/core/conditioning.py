@@ -129,10 +129,54 @@ def condition_gaussians(mean, cov, phi, dof_idx, y, mask, noise, D: int, N: int)
     S = symmetrize(S + R.unsqueeze(-3))
     r = torch.where(mask.unsqueeze(-2), y.unsqueeze(-2) - h_vec(phi, mean, dof_idx, D, N),
                     torch.zeros((), dtype=mean.dtype, device=mean.device))
+    check_exact_observations(S, R, mask)
     L, z, ll = innovation(S, r, maskf.sum(-1, keepdim=True))
     alpha = torch.linalg.solve_triangular(L.transpose(-1, -2), z.unsqueeze(-1),
                                           upper=True).squeeze(-1)
     return Conditioned(phi, dof_idx, blocks, pos, L, alpha, ll)
+
+
+#: noise variances at most this fraction (times the dtype's machine epsilon) of the mean
+#: predicted variance count as zero: it is the largest jitter :func:`~.linalg.cholesky` adds
+EXACT_NOISE_EPS = 1e6
+
+
+def check_exact_observations(S: torch.Tensor, noise: torch.Tensor, mask: torch.Tensor) -> None:
+    """Refuse exact (zero-noise) observations that make the innovation covariance singular.
+
+    With zero noise an observation is an exact constraint ``y* = H w`` (eq. 9). More exact
+    entries of a DoF than its N basis weights (e.g. 600 observations, N = 20), or a repeated
+    phase, make ``S = H Sigma H^T + Sigma_y`` singular; the Cholesky jitter would then decide
+    ``log p(y* | k)`` (eq. 18) and the component. Exact observations that keep ``S``
+    positive definite are conditioned on exactly. Noise variances up to
+    ``EXACT_NOISE_EPS * eps * mean(diag S)`` count as zero. Costs one factorization, and
+    only when such entries exist.
+
+    Args:
+        S: ``(..., K, m, m)`` innovation covariance.
+        noise: ``(..., m, m)`` (or ``(m, m)``) noise covariance of the entries.
+        mask: ``(..., m)`` bool, True where an entry is observed.
+
+    Raises:
+        ValueError: some query has (numerically) zero-noise entries and a singular ``S``.
+    """
+    scale = S.diagonal(dim1=-2, dim2=-1).abs().mean(-1, keepdim=True)         # (..., K, 1)
+    tol = EXACT_NOISE_EPS * torch.finfo(S.dtype).eps * scale
+    exact = mask.unsqueeze(-2) & (noise.diagonal(dim1=-2, dim2=-1).unsqueeze(-2) <= tol)
+    if not bool(exact.any()):
+        return
+    info = torch.linalg.cholesky_ex(S)[1]                                     # (..., K)
+    bad = (info > 0) & exact.any(-1)
+    if bool(bad.any()):
+        where = bad.nonzero()[0].tolist()
+        n_exact = int(exact[tuple(where)].sum())
+        raise ValueError(
+            f"noise: {n_exact} observed entries have zero noise (variance <= "
+            f"{EXACT_NOISE_EPS:g} eps of the predicted variance) and the innovation "
+            f"covariance H Sigma H^T + Sigma_y is then singular (query..., component "
+            f"{where}): exact observations cannot outnumber the basis weights of a DoF or "
+            "repeat a phase, and the Cholesky jitter would decide p(k | y*). Give a noise "
+            "variance > 0 (e.g. the model's obs_noise_, the default)")
 
 
 def innovation(S: torch.Tensor, r: torch.Tensor, n_obs=None, checked: bool = True):

@@ -18,6 +18,7 @@ from dataclasses import dataclass, fields
 import torch
 
 from .kmeans import kmeans_labels
+from .linalg import symmetrize
 from .mixture import (
     ComponentCollapseError,
     Reduce,
@@ -125,8 +126,8 @@ def initialize(X: torch.Tensor, mask, n_components: int, reg,
             resps.append(r)
     resp = torch.stack(resps)
     Xr, mr, rr = (t.repeat_interleave(n_init, 0) for t in (X, mask, reg))
-    sh = shrink.repeat_interleave(n_init, 0) if shrink is not None and shrink.ndim == 3 \
-        else shrink
+    sh = shrink.repeat_interleave(n_init, 0) if isinstance(shrink, torch.Tensor) and \
+        shrink.ndim == 3 else shrink
     nk, means, cov = estimate_gaussian_parameters(Xr, resp, mr, rr, shrink=sh)
     return EMInit(nk / mr.sum(-1, keepdim=True), means, cov, int(n_init))
 
@@ -172,7 +173,7 @@ def run_em(X, weights, means, cov, mask, reg, max_iter: int, tol: float,
                 f"EM (batch {b}, iteration {it + 1}): the log-likelihood is not finite; "
                 "check the data for NaN/inf or increase reg_covar")
         nk, m_new, c_new = estimate_gaussian_parameters(X, log_resp.exp(), mask, reg, reduce,
-                                                        shrink)
+                                                        shrink, symmetric=False)
         raw_nk = nk - 10 * torch.finfo(X.dtype).eps
         empty = (raw_nk < 1e-6) & active[:, None]
         if bool(empty.any()):
@@ -183,11 +184,14 @@ def run_em(X, weights, means, cov, mask, reg, max_iter: int, tol: float,
                 "components or more demonstrations")
         ch_new = covariance_cholesky(c_new, nk)
         w_new = nk / nk.sum(-1, keepdim=True)
-        a1, a2, a3 = active[:, None], active[:, None, None], active[:, None, None, None]
-        weights = torch.where(a1, w_new, weights)
-        means = torch.where(a2, m_new, means)
-        cov = torch.where(a3, c_new, cov)
-        chol = torch.where(a3, ch_new, chol)
+        if bool(active.all()):              # no copy of the (B, K, d, d) tensors
+            weights, means, cov, chol = w_new, m_new, c_new, ch_new
+        else:
+            a1, a2, a3 = active[:, None], active[:, None, None], active[:, None, None, None]
+            weights = torch.where(a1, w_new, weights)
+            means = torch.where(a2, m_new, means)
+            cov = torch.where(a3, c_new, cov)
+            chol = torch.where(a3, ch_new, chol)
         lb = torch.where(active, lb_new, lb)
         history[:, it] = torch.where(active, lb_new, history[:, it])
         n_iter = n_iter + active.long()
@@ -198,7 +202,7 @@ def run_em(X, weights, means, cov, mask, reg, max_iter: int, tol: float,
             callback(it + 1, lb, weights, log_resp)
         if not bool(active.any()):
             break
-    return EMResult(weights, means, cov, chol, converged, n_iter, lb, history)
+    return EMResult(weights, means, symmetrize(cov), chol, converged, n_iter, lb, history)
 
 
 def best_restart(res: EMResult, B: int, n_init: int) -> EMResult:
@@ -236,7 +240,7 @@ def fit_from(init: EMInit, X: torch.Tensor, mask, reg, *, max_iter: int = 100,
         raise ValueError(f"init has {init.weights.shape[0]} rows for {B} problems x {n} "
                          "restarts")
     rep = (lambda t: t.repeat_interleave(n, 0))
-    sh = rep(shrink) if shrink is not None and shrink.ndim == 3 else shrink
+    sh = rep(shrink) if isinstance(shrink, torch.Tensor) and shrink.ndim == 3 else shrink
     res = run_em(rep(X), init.weights, init.means, init.covariances, rep(mask), rep(reg),
                  int(max_iter), float(tol), reduce or identity, callback, sh)
     return best_restart(res, B, n)

@@ -30,6 +30,20 @@ def identity(x: torch.Tensor) -> torch.Tensor:
     return x
 
 
+#: memory budget [bytes] of one chunk of demos' ``(B, K, m, d)`` differences in the E- and
+#: M-steps: 48,000 demos stream through in bounded memory (sums are additive over chunks)
+CHUNK_BYTES = 32 * 2 ** 20
+
+
+def demo_chunks(row_numbers: int, M: int, max_bytes: int | None = None) -> list:
+    """Slices of ``range(M)`` with at most ``max_bytes`` (default :data:`CHUNK_BYTES`)
+    of float64 per chunk, a demo costing ``row_numbers`` numbers; one slice when all fit
+    (then the result is bit-identical to the unchunked computation)."""
+    budget = CHUNK_BYTES if max_bytes is None else max_bytes
+    m = max(1, int(budget // max(1, 8 * row_numbers)))
+    return [slice(i, min(M, i + m)) for i in range(0, M, m)]
+
+
 # --------------------------------------------------------------------------- E-step
 def estimate_log_gaussian_prob(X: torch.Tensor, means: torch.Tensor,
                                chol: torch.Tensor) -> torch.Tensor:
@@ -42,10 +56,13 @@ def estimate_log_gaussian_prob(X: torch.Tensor, means: torch.Tensor,
     Returns:
         ``(B, M, K)`` log-densities.
     """
-    d = X.shape[-1]
-    diff = X[:, None, :, :] - means[:, :, None, :]                     # (B, K, M, d)
-    z = torch.linalg.solve_triangular(chol, diff.transpose(-1, -2), upper=False)
-    maha = z.pow(2).sum(-2)                                              # (B, K, M)
+    B, M, d = X.shape
+    maha = []
+    for s in demo_chunks(B * means.shape[1] * d, M):                   # bounded memory
+        diff = X[:, None, s, :] - means[:, :, None, :]                 # (B, K, m, d)
+        z = torch.linalg.solve_triangular(chol, diff.transpose(-1, -2), upper=False)
+        maha.append(z.pow(2).sum(-2))                                    # (B, K, m)
+    maha = maha[0] if len(maha) == 1 else torch.cat(maha, -1)
     logdet = 2.0 * torch.log(chol.diagonal(dim1=-2, dim2=-1)).sum(-1)   # (B, K)
     return (-0.5 * (maha + logdet[..., None] + d * math.log(2 * math.pi))).transpose(-1, -2)
 
@@ -95,7 +112,7 @@ def coupling_factor(shrinkage, n_dofs: int, n_basis: int, dtype=torch.float64,
 
 
 def estimate_gaussian_parameters(X, resp, mask, reg, reduce: Reduce = identity,
-                                 shrink: torch.Tensor | None = None):
+                                 shrink: torch.Tensor | None = None, symmetric: bool = True):
     """M-step (eq. 13-15) with ``reg`` added to every covariance diagonal.
 
     Args:
@@ -105,7 +122,12 @@ def estimate_gaussian_parameters(X, resp, mask, reg, reduce: Reduce = identity,
         reg: ``(B, d)`` diagonal regularizer (scikit-learn's ``reg_covar``, per dimension).
         reduce: all-reduce of the sums across processes.
         shrink: optional ``(d, d)`` or ``(B, d, d)`` elementwise factor of the scatter
-            (:func:`coupling_factor`); None keeps the full covariance.
+            (:func:`coupling_factor`), or a callable ``(B, K, d, d) -> (B, K, d, d)`` that
+            structures the scatter (:class:`~torchpromp.core.factor.LowRankStructure`);
+            None keeps the full covariance.
+        symmetric: symmetrize the covariances (a pass over ``(B, K, d, d)``); the EM loop
+            passes False, as its Cholesky factors read only the lower triangle, and
+            symmetrizes once at the end.
 
     Returns:
         ``(nk (B, K), means (B, K, d), covariances (B, K, d, d))``. ``nk`` includes the
@@ -115,12 +137,21 @@ def estimate_gaussian_parameters(X, resp, mask, reg, reduce: Reduce = identity,
     first = reduce(torch.cat([r.sum(1)[..., None], torch.einsum("bmk,bmd->bkd", r, X)], -1))
     nk = first[..., 0] + 10 * torch.finfo(X.dtype).eps
     means = first[..., 1:] / nk[..., None]
-    diff = X[:, None, :, :] - means[:, :, None, :]                       # (B, K, M, d)
-    scatter = reduce(torch.einsum("bmk,bkmd,bkme->bkde", r, diff, diff))
+    scatter = None
+    for s in demo_chunks(X.shape[0] * means.shape[1] * X.shape[-1], X.shape[1]):
+        diff = X[:, None, s, :] - means[:, :, None, :]                   # (B, K, m, d)
+        part = torch.einsum("bmk,bkmd,bkme->bkde", r[:, s], diff, diff)
+        scatter = part if scatter is None else scatter.add_(part)
+    scatter = reduce(scatter)
     cov = scatter / nk[..., None, None]
-    if shrink is not None:
-        cov = cov * (shrink if shrink.ndim == 2 else shrink[:, None])
-    cov = symmetrize(cov) + torch.diag_embed(reg)[:, None]
+    # in place on the (B, K, d, d) temporaries: at 48 folds x 200 dims each pass is ~50 MB
+    if callable(shrink):              # a low-rank structure (torchpromp.core.factor)
+        cov = shrink(cov)
+    elif shrink is not None:
+        cov.mul_(shrink if shrink.ndim == 2 else shrink[:, None])
+    if symmetric:
+        cov = symmetrize(cov)
+    cov.diagonal(dim1=-2, dim2=-1).add_(reg[:, None])
     return nk, means, cov
 
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from .basis import RBFBasis, check_phase
@@ -34,6 +35,31 @@ class Observations:
     noise: torch.Tensor
 
 
+def as_tensor(x, dtype, device, what: str) -> torch.Tensor:
+    """``torch.as_tensor(x, dtype, device)`` that also takes numpy views with negative
+    strides (``a[::-1]``, copied) and names the argument when ``x`` is not numeric.
+
+    Args:
+        x: tensor, ndarray, number or nested sequence of numbers, any shape.
+        dtype: the tensor's dtype.
+        device: the tensor's device.
+        what: the argument's name, used in the error message.
+
+    Returns:
+        a tensor of ``x``'s shape (sharing memory with ``x`` where torch can).
+
+    Raises:
+        TypeError: ``x`` cannot be converted to a numeric tensor.
+    """
+    if isinstance(x, np.ndarray) and any(st < 0 for st in x.strides):
+        x = x.copy(order="C")
+    try:
+        return torch.as_tensor(x, dtype=dtype, device=device)
+    except (TypeError, ValueError, RuntimeError) as err:
+        raise TypeError(f"{what}: cannot convert {type(x).__name__} to a {dtype} tensor "
+                        f"({str(err).splitlines()[0]})") from None
+
+
 def noise_matrix(noise, P: int, n: int, default: torch.Tensor, what: str = "noise"):
     """Noise covariance of one time step's P entries, or of all n*P entries.
 
@@ -51,7 +77,7 @@ def noise_matrix(noise, P: int, n: int, default: torch.Tensor, what: str = "nois
     dt, dev = default.dtype, default.device
     if noise is None:
         return torch.diag(default), False
-    nz = torch.as_tensor(noise, dtype=dt, device=dev)
+    nz = as_tensor(noise, dt, dev, what)
     if not bool(torch.isfinite(nz).all()) or (nz.ndim <= 1 and bool((nz < 0).any())):
         raise ValueError(f"{what}: must be finite and non-negative")
     if nz.ndim == 0:
@@ -68,12 +94,13 @@ def noise_matrix(noise, P: int, n: int, default: torch.Tensor, what: str = "nois
 
 def as_phase(phase, dtype, device, what: str = "phase") -> torch.Tensor:
     """Observation phases as a tensor ``(..., n)``, checked: finite, in [0, 1], no NaN."""
-    z = torch.as_tensor(phase, dtype=dtype, device=device)
+    z = as_tensor(phase, dtype, device, what)
     if z.ndim == 0:
         z = z[None]
     if bool(torch.isnan(z).any()):
-        raise ValueError(f"{what}: contains NaN (mark missing observations with NaN in "
-                         "values, not in phase)")
+        idx = torch.isnan(z).nonzero()[0].tolist()
+        raise ValueError(f"{what}: contains NaN at index {idx} (phases are numbers in [0, 1]; "
+                         "mark a missing observation with NaN in values, not in phase)")
     check_phase(z, what)
     return z
 
@@ -104,13 +131,16 @@ def build_observations(basis: RBFBasis, phase, dof_list: list[int], dof_names: l
     P = len(dof_list)
     N = basis.n_basis
     z = as_phase(phase, dt, dev)
+    if z.shape[-1] == 0 or z.numel() == 0:
+        raise ValueError(f"phase: no observations (shape {tuple(z.shape)}); conditioning needs "
+                         "at least one observed time step (the prior is model.trajectory)")
     blocks = []
     for kind, vals, nse, default in (("values", values, noise, default_noise),
                                      ("velocities", velocities, velocity_noise,
                                       default_velocity_noise)):
         if vals is None:
             continue
-        v = torch.as_tensor(vals, dtype=dt, device=dev)
+        v = as_tensor(vals, dt, dev, kind)
         if v.ndim == 1 and P == 1 and z.shape[-1] == v.shape[0]:
             v = v[:, None]
         if v.ndim == 1 and z.shape[-1] == 1 and v.shape[0] == P:

@@ -1,11 +1,16 @@
 """The one atomic, umask-safe file writer used by every ``save`` of the package.
 
-:func:`atomic_write` lets a callback write a temporary file ``.<name>.<random>.tmp`` in
-the destination's folder and then renames it over the destination (``os.replace``), so a
-reader sees either the old file or the complete new one, never a half-written one. The
-temporary file is created with ``os.open(..., 0o666)``, so the kernel applies the process
-umask exactly as for ``open(path, "w")``; the umask itself is never read or changed (no
-``os.umask`` call: changing it is not thread-safe).
+:func:`atomic_write` lets a callback write a temporary file
+``.<name>.<host>-<pid>.<random>.tmp`` in the destination's folder and then renames it over
+the destination (``os.replace``), so a reader sees either the old file or the complete new
+one, never a half-written one. The temporary file is created with ``os.open(..., 0o666)``,
+so the kernel applies the process umask exactly as for ``open(path, "w")``; the umask itself
+is never read or changed (no ``os.umask`` call: changing it is not thread-safe).
+
+A save that is killed (``SIGKILL``, power loss) leaves its temporary file behind; the next
+save of the same destination removes it: at once when the name says it was made on this
+host by a process that no longer runs, otherwise once it is older than
+:data:`STALE_AFTER_S`.
 """
 
 from __future__ import annotations
@@ -13,8 +18,11 @@ from __future__ import annotations
 import contextlib
 import errno
 import glob
+import hashlib
 import os
+import re
 import secrets
+import socket
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -39,17 +47,40 @@ def temp_name_pattern(path) -> str:
     return os.path.join(glob.escape(str(p.parent)), "." + glob.escape(p.name) + ".*.tmp")
 
 
+_OWNER = re.compile(r"\.([0-9a-f]{8})-([0-9]+)\.[0-9a-f]+\.tmp$")
+
+
+def _host_tag() -> str:
+    return hashlib.sha256(socket.gethostname().encode()).hexdigest()[:8]
+
+
+def _process_gone(pid: int) -> bool:
+    if pid == os.getpid():
+        return False                     # another thread of this process is saving
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return True
+    except (PermissionError, OSError):
+        return False                     # exists (another user's) or cannot tell
+    return False
+
+
 def _sweep_stale(path: Path) -> None:
-    now = time.time()
+    now, host = time.time(), _host_tag()
     for tmp in glob.glob(temp_name_pattern(path)):
-        with contextlib.suppress(OSError):
-            if now - os.lstat(tmp).st_mtime > STALE_AFTER_S:
+        owner = _OWNER.search(tmp)
+        with contextlib.suppress(OSError, ValueError):
+            orphan = owner is not None and owner.group(1) == host and \
+                _process_gone(int(owner.group(2)))
+            if orphan or now - os.lstat(tmp).st_mtime > STALE_AFTER_S:
                 os.unlink(tmp)
 
 
 def _create_temp(path: Path) -> str:
     for _ in range(100):
-        tmp = str(path.parent / f".{path.name}.{secrets.token_hex(6)}.tmp")
+        tmp = str(path.parent / f".{path.name}.{_host_tag()}-{os.getpid()}."
+                                f"{secrets.token_hex(6)}.tmp")
         try:
             fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
         except FileExistsError:
@@ -76,8 +107,9 @@ def atomic_write(path, write: Callable[[str], None]) -> None:
     is created empty with mode ``0o666`` minus the process umask (as ``open()`` would), and
     ``write`` receives its path and must write the whole content to it (open it in
     ``"wb"``/``"w"`` mode, or pass it to ``torch.save``/``np.save`` with an open file).
-    Temporary files of this destination left behind by a killed process and older than
-    :data:`STALE_AFTER_S` are removed first.
+    Temporary files of this destination left behind by a killed process are removed first
+    (those of a process of this host that no longer runs at once, others once older than
+    :data:`STALE_AFTER_S`).
 
     Args:
         path: the destination file (``str`` or ``os.PathLike``).

@@ -5,13 +5,95 @@ Every function names the offending argument in its error message.
 
 from __future__ import annotations
 
+import math
 import numbers
 from collections.abc import Sequence
 
 import numpy as np
 import torch
 
-__all__ = ["as_float_tensor", "as_labels", "resolve_dofs"]
+__all__ = ["as_float_tensor", "as_labels", "check_bool", "check_integer", "check_number",
+           "resolve_dofs"]
+
+
+def check_integer(name: str, value, lower: int | None = None) -> int:
+    """An integer argument: never a bool, a string, or a float with a fraction.
+
+    Args:
+        name: the argument's name, used in the error message.
+        value: an int, numpy integer or integral float (``3.0``).
+        lower: smallest allowed value (None: no bound).
+
+    Returns:
+        ``int(value)``.
+
+    Raises:
+        TypeError: a bool, a string, a float with a fractional part or another type.
+        ValueError: below ``lower``.
+    """
+    if isinstance(value, torch.Tensor) and value.ndim == 0 and \
+            value.dtype != torch.bool:
+        value = value.item()
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be an integer, got {value!r}")
+    if not isinstance(value, numbers.Integral) and \
+            not (math.isfinite(float(value)) and float(value).is_integer()):
+        raise TypeError(f"{name} must be an integer, got {value!r} (it is never rounded)")
+    if lower is not None and int(value) < lower:
+        raise ValueError(f"{name} must be >= {lower}, got {int(value)}")
+    return int(value)
+
+
+def check_number(name: str, value, lower: float = -math.inf, upper: float = math.inf,
+                 lower_open: bool = False, upper_open: bool = False) -> float:
+    """A finite real argument in ``[lower, upper]`` (``(`` / ``)`` where open).
+
+    Args:
+        name: the argument's name, used in the error message.
+        value: an int, float or numpy number (never a bool or a string).
+        lower: smallest allowed value.
+        upper: largest allowed value.
+        lower_open: exclude ``lower`` itself.
+        upper_open: exclude ``upper`` itself.
+
+    Returns:
+        ``float(value)``.
+
+    Raises:
+        TypeError: a bool, a string or another non-number.
+        ValueError: NaN, inf or outside the interval.
+    """
+    if isinstance(value, torch.Tensor) and value.ndim == 0 and \
+            value.dtype != torch.bool:
+        value = value.item()
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a number, got {value!r}")
+    v = float(value)
+    lo_ok = v > lower if lower_open else v >= lower
+    hi_ok = v < upper if upper_open else v <= upper
+    if not (math.isfinite(v) and lo_ok and hi_ok):
+        interval = f"{'(' if lower_open else '['}{lower:g}, {upper:g}{')' if upper_open else ']'}"
+        raise ValueError(f"{name} must be a finite number in {interval}, got {value!r}")
+    return v
+
+
+def check_bool(name: str, value) -> bool:
+    """A boolean flag (``True``/``False``, numpy bools): a string such as ``"no"`` or a
+    number is an error, never truthiness.
+
+    Args:
+        name: the argument's name, used in the error message.
+        value: the flag.
+
+    Returns:
+        ``bool(value)``.
+
+    Raises:
+        TypeError: not a boolean.
+    """
+    if not isinstance(value, (bool, np.bool_)):
+        raise TypeError(f"{name} must be True or False, got {value!r}")
+    return bool(value)
 
 
 def as_float_tensor(x, what: str) -> torch.Tensor:

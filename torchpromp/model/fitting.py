@@ -12,17 +12,18 @@ from __future__ import annotations
 import warnings
 from typing import TYPE_CHECKING
 
-import numpy as np
 import torch
 
 from ..core.em import EMResult, fit_from, initialize
 from ..core.exceptions import ConvergenceWarning, DegenerateComponentWarning
+from ..core.factor import LOW_RANK_TYPES, LowRankStructure
 from ..core.mixture import coupling_factor, e_step
+from ..core.observations import as_tensor
 from ..core.projection import project_trajectories
 from ..core.regularization import Regularizers, data_shift, data_sums, scale_regularizers
 from ..data.demonstrations import Demonstrations
 from .selection import select_regularization
-from .serialization import BUFFERS
+from .serialization import BUFFERS, check_mixture_parameters
 
 if TYPE_CHECKING:
     from .interaction import InteractionProMP
@@ -160,6 +161,8 @@ class FittingMixin:
             fixed["reg"] = self.reg_covar
         if self.covariance_type == "diag":
             fixed["shrinkage"] = 1.0
+        elif self.covariance_type in LOW_RANK_TYPES:
+            fixed["shrinkage"] = 0.0
         elif self.coupling_shrinkage != "auto":
             fixed["shrinkage"] = self.coupling_shrinkage
         elif self.reg_covar != "auto":
@@ -168,14 +171,22 @@ class FittingMixin:
             fixed["noise"] = 1.0
         gen = torch.Generator().manual_seed(0 if self.random_state is None
                                             else int(self.random_state))
+        structure = self.shrinkage_factor() if self.covariance_type in LOW_RANK_TYPES \
+            else None
         sel = select_regularization(self.layout(), demos, W, resp, unit.reg,
-                                    unit.residual_var, gen, fixed=fixed)
+                                    unit.residual_var, gen, fixed=fixed, structure=structure)
         self.reg_covar_, self.coupling_shrinkage_ = sel.reg, sel.shrinkage
         self.noise_scale_ = sel.noise
         return sel
 
     def shrinkage_factor(self):
-        """The elementwise cross-DoF factor of the M-step ``(D*N, D*N)``, or None (full)."""
+        """The covariance structure of the M-step: the elementwise cross-DoF factor
+        ``(D*N, D*N)`` (``"diag"``, or a coupling shrinkage), a
+        :class:`~torchpromp.core.factor.LowRankStructure` (``"ppca"``, ``"factor"``), or
+        None (full)."""
+        if self.covariance_type in LOW_RANK_TYPES:
+            self.coupling_shrinkage_ = 0.0
+            return LowRankStructure(self.covariance_type, self.n_factors)
         s = self.coupling_shrinkage_
         if s is None:
             s = 1.0 if self.covariance_type == "diag" else (
@@ -231,13 +242,36 @@ class FittingMixin:
         return regs
 
     def initial_guess(self):
-        """The user's ``(weights_init, means_init, covariances_init)`` as tensors, or None."""
+        """The user's ``(weights_init, means_init, covariances_init)`` as tensors, or None.
+
+        Checked: shapes ``(K,)``, ``(K, D*N)``, ``(K, D*N, D*N)`` (``D*N`` of the data once
+        :meth:`fit` has seen it), weights positive and summing to 1, finite means,
+        symmetric positive definite covariances.
+
+        Raises:
+            ValueError: naming the argument and what is wrong with it.
+        """
         if all(x is None for x in self.init):
             return None
         if not all(x is not None for x in self.init):
             raise ValueError("weights_init, means_init and covariances_init go together")
-        return tuple(torch.as_tensor(np.asarray(x), dtype=self.dtype, device=self.device)
-                     for x in self.init)
+        names = ("weights_init", "means_init", "covariances_init")
+        w, m, c = (as_tensor(x, self.dtype, self.device, name)
+                   for x, name in zip(self.init, names))
+        K = self.n_components
+        d = self.n_dofs * self.n_basis if self.n_dofs else (m.shape[-1] if m.ndim else 0)
+        for t, name, shape in zip((w, m, c), names, ((K,), (K, d), (K, d, d))):
+            if tuple(t.shape) != shape:
+                what = f"K={K}" + (f", D*N={self.n_dofs}*{self.n_basis}={d}"
+                                   if self.n_dofs else "")
+                raise ValueError(f"{name}: expected shape {shape} ({what}), got "
+                                 f"{tuple(t.shape)}")
+
+        def fail(field, why):
+            raise ValueError(f"{field}: {why}")
+
+        check_mixture_parameters(fail, w, m, c, names)
+        return w, m, c
 
     def generator(self) -> torch.Generator:
         """A fresh CPU generator seeded with ``random_state`` (k-means++ seeding)."""

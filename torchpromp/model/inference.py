@@ -169,11 +169,18 @@ class InferenceMixin:
     def n_parameters(self) -> int:
         """Free parameters of the fitted mixture: ``K - 1`` weights, ``K*D*N`` mean entries
         and the covariance entries (``D*N (D*N + 1) / 2`` per component for ``"full"``,
-        ``D * N (N + 1) / 2`` for ``"diag"``)."""
+        ``D * N (N + 1) / 2`` for ``"diag"``, ``d q - q (q - 1) / 2`` loadings plus 1
+        (``"ppca"``) or ``d`` (``"factor"``) noise variances)."""
         self.check_fitted()
         K, D, N = self.n_components, self.n_dofs, self.n_basis
         d = D * N
-        cov = d * (d + 1) // 2 if self.covariance_type == "full" else D * N * (N + 1) // 2
+        if self.covariance_type == "full":
+            cov = d * (d + 1) // 2
+        elif self.covariance_type == "diag":
+            cov = D * N * (N + 1) // 2
+        else:                  # q loadings per dimension minus the rotation, plus the noise
+            q = self.n_factors
+            cov = d * q - q * (q - 1) // 2 + (1 if self.covariance_type == "ppca" else d)
         return K * (d + cov) + K - 1
 
     def bic(self, demos) -> float:

@@ -8,19 +8,31 @@ in :mod:`.inference`.
 
 from __future__ import annotations
 
-import math
-
+import numpy as np
 import torch
 from torch import nn
 
-from ..core.basis import RBFBasis, check_phase
+from ..core.basis import RBFBasis
+from ..core.factor import LOW_RANK_TYPES
+from ..core.observations import as_phase
 from .fitting import FittingMixin
 from .inference import InferenceMixin
 from .layout import Layout
-from .params import check_auto_or_number, check_integer
-from .serialization import BUFFERS, load_model, save_model
+from .params import check_auto_or_number, check_integer, check_number, check_seed
+from .serialization import (
+    BUFFERS,
+    load_model,
+    metadata_from_tensor,
+    metadata_tensor,
+    prepare_state_dict_load,
+    restore_metadata,
+    save_model,
+)
 
-__all__ = ["InteractionProMP"]
+__all__ = ["COVARIANCE_TYPES", "InteractionProMP"]
+
+#: the accepted ``covariance_type`` values
+COVARIANCE_TYPES = ("full", "diag", *LOW_RANK_TYPES)
 
 
 class InteractionProMP(FittingMixin, InferenceMixin, nn.Module):
@@ -44,7 +56,11 @@ class InteractionProMP(FittingMixin, InferenceMixin, nn.Module):
         scaling: ``"dof"`` or ``"none"`` (see above).
         covariance_type: ``"full"`` (coupling between all DoFs, the paper) or ``"diag"``
             (per-DoF N x N blocks only: no coupling between DoFs, the baseline that shows
-            what coupling buys).
+            what coupling buys), or a low-rank-plus-diagonal covariance per component:
+            ``"ppca"`` (``W W^T + sigma^2 I``, mixtures of probabilistic PCA) or
+            ``"factor"`` (``Lambda Lambda^T + Psi``, mixtures of factor analysers) with
+            ``n_factors`` directions (:mod:`torchpromp.core.factor`).
+        n_factors: rank ``q`` of the ``"ppca"`` / ``"factor"`` covariances (< D*N).
         coupling_shrinkage: ``"auto"`` or ``s`` in [0, 1]: the covariances are
             ``(1 - s) Sigma + s blockdiag(Sigma)`` in every M-step (``"diag"`` is s = 1).
             ``"auto"`` is chosen with ``reg_covar="auto"`` and is 0 when ``reg_covar`` is a
@@ -73,31 +89,38 @@ class InteractionProMP(FittingMixin, InferenceMixin, nn.Module):
                  max_iter: int = 100, tol: float = 1e-6, random_state: int | None = 0,
                  ridge: float = 1e-8, basis_width: float | None = None, weights_init=None,
                  means_init=None, covariances_init=None, dtype=torch.float64,
-                 covariance_type: str = "full", coupling_shrinkage="auto"):
+                 covariance_type: str = "full", coupling_shrinkage="auto",
+                 n_factors: int | None = None):
         super().__init__()
         self.n_components = check_integer("n_components", n_components, 1)
         if scaling not in ("dof", "none"):
             raise ValueError(f"scaling must be 'dof' or 'none', got {scaling!r}")
-        if covariance_type not in ("full", "diag"):
-            raise ValueError(f"covariance_type must be 'full' or 'diag', got "
+        if covariance_type not in COVARIANCE_TYPES:
+            raise ValueError(f"covariance_type must be one of {COVARIANCE_TYPES}, got "
                              f"{covariance_type!r}")
+        if covariance_type in LOW_RANK_TYPES:
+            if n_factors is None:
+                raise ValueError(f"covariance_type={covariance_type!r} needs n_factors (the "
+                                 "rank of each component's covariance), e.g. n_factors=5")
+            n_factors = check_integer("n_factors", n_factors, 1)
+        elif n_factors is not None:
+            raise ValueError(f"n_factors is for covariance_type 'ppca' or 'factor', not "
+                             f"{covariance_type!r}")
+        self.n_factors = n_factors
         self.reg_covar = check_auto_or_number("reg_covar", reg_covar)
         self.obs_noise = check_auto_or_number("obs_noise", obs_noise)
         self.coupling_shrinkage = check_auto_or_number("coupling_shrinkage", coupling_shrinkage,
                                                   upper=1.0)
         self.covariance_type = covariance_type
-        if not (isinstance(ridge, (int, float)) and math.isfinite(ridge) and ridge >= 0):
-            raise ValueError(f"ridge must be a finite number >= 0, got {ridge!r}")
+        ridge = check_number("ridge", ridge, 0.0)
         self.scaling = scaling
         self.n_init = check_integer("n_init", n_init, 1)
         self.max_iter = check_integer("max_iter", max_iter, 1)
-        if not (isinstance(tol, (int, float)) and tol >= 0):
-            raise ValueError(f"tol must be a number >= 0, got {tol!r}")
-        self.tol = float(tol)
-        self.random_state = random_state
+        self.tol = check_number("tol", tol, 0.0)
+        self.random_state = check_seed("random_state", random_state)
         self.ridge = float(ridge)
         self.init = (weights_init, means_init, covariances_init)
-        self.basis_module = RBFBasis(n_basis, width=basis_width)
+        self.basis_module = RBFBasis(check_integer("n_basis", n_basis, 1), width=basis_width)
         self.dof_names: list[str] = []
         self.observed: list[int] = []
         self.converged_ = False
@@ -111,6 +134,7 @@ class InteractionProMP(FittingMixin, InferenceMixin, nn.Module):
         for b in BUFFERS:
             self.register_buffer(b, torch.empty(0, dtype=dtype))
         self.basis_module.to(dtype)
+        self.register_load_state_dict_pre_hook(_state_dict_pre_hook)
 
     # ------------------------------------------------------------------ properties
     @property
@@ -164,9 +188,9 @@ class InteractionProMP(FittingMixin, InferenceMixin, nn.Module):
         Weight vectors are DoF-major (eq. 8): DoF d's weights are entries
         ``d*N .. (d+1)*N - 1``.
         """
-        z = torch.as_tensor(phase, dtype=self.dtype, device=self.device)
-        check_phase(z)
-        return self.basis_module(z)
+        z = as_phase(phase, self.dtype, self.device)
+        psi = self.basis_module(z)
+        return psi[0] if np.ndim(phase) == 0 else psi
 
     # ------------------------------------------------------------------ layout
     def check_fitted(self) -> None:
@@ -191,12 +215,26 @@ class InteractionProMP(FittingMixin, InferenceMixin, nn.Module):
                 "scaling": self.scaling, "n_init": self.n_init, "max_iter": self.max_iter,
                 "tol": self.tol, "random_state": self.random_state, "ridge": self.ridge,
                 "basis_width": self.basis_module.width, "covariance_type": self.covariance_type,
-                "coupling_shrinkage": self.coupling_shrinkage}
+                "coupling_shrinkage": self.coupling_shrinkage, "n_factors": self.n_factors}
 
     def save(self, path) -> None:
         """Write tensors, a SHA-256 checksum and JSON metadata (no pickled objects),
         atomically; see :mod:`torchpromp.model.serialization`."""
         save_model(self, path)
+
+    def get_extra_state(self) -> torch.Tensor:
+        """The metadata (configuration, DoFs, scalar fitted attributes) that ``state_dict()``
+        carries next to the buffers, as a uint8 tensor of JSON bytes; with it,
+        ``InteractionProMP(n_components=K, n_basis=N).load_state_dict(sd)`` restores a
+        fitted model (the state is checked as by :meth:`load`)."""
+        return metadata_tensor(self)
+
+    def set_extra_state(self, state) -> None:
+        """Restore the metadata of :meth:`get_extra_state` (called by ``load_state_dict``)."""
+        def fail(field, why):
+            raise ValueError(f"InteractionProMP.load_state_dict: field {field!r}: {why}")
+
+        restore_metadata(fail, self, metadata_from_tensor(fail, state))
 
     @classmethod
     def load(cls, path, map_location="cpu") -> InteractionProMP:
@@ -204,3 +242,8 @@ class InteractionProMP(FittingMixin, InferenceMixin, nn.Module):
         its checksum and the consistency of every field; a damaged or foreign file raises
         ``ValueError`` naming the file and the field, and executes nothing."""
         return load_model(cls, path, map_location)
+
+
+def _state_dict_pre_hook(module, state_dict, prefix, local_metadata, strict, missing_keys,
+                         unexpected_keys, error_msgs) -> None:
+    prepare_state_dict_load(module, state_dict, prefix)

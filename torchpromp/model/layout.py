@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import torch
 
 from ..core.basis import RBFBasis, check_phase
-from ..core.observations import Observations, build_observations
+from ..core.observations import Observations, as_tensor, build_observations
 from ..data.demonstrations import resolve_dofs
 
 
@@ -77,7 +77,7 @@ class Layout:
         """
         dof_list = self.resolve(dofs, range(self.n_dofs))
         c = self.basis.centers
-        z = torch.as_tensor(phase_out, dtype=c.dtype, device=c.device)
+        z = as_tensor(phase_out, c.dtype, c.device, "phase_out")
         if z.ndim == 0:
             z = z[None]
         if bool(torch.isnan(z).any()):

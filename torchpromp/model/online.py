@@ -109,20 +109,19 @@ class OnlineConditioner:
         mu = m.means_.reshape(K, D, N)
         cov = m.covariances_.reshape(K, D, N, D, N)
         # Observations see only the observed weights w_o, so the posterior mean of the
-        # outputs is E[y_out | w_o] averaged over p(w_o | y*): y0 + B (m_o - mu_o) with
-        # B = Phi_out Sigma_{q,o} Sigma_oo^{-1}. The state is then just N(m_o, S_oo).
+        # output weights is E[w_q | w_o] averaged over p(w_o | y*): mu_q + B (m_o - mu_o)
+        # with B = Sigma_{q,o} Sigma_oo^{-1}. The state is then just N(m_o, S_oo).
         mu_o = mu[:, obs].reshape(K, P * N)
         s_oo = cov[:, obs][:, :, :, obs].reshape(K, P * N, P * N)
-        c_qo = cov[:, out][:, :, :, obs].reshape(K, Q, N, P * N)
-        c = torch.einsum("tn,kqnf->ktqf", self._phi_out, c_qo).reshape(K, T * Q, P * N)
+        c_qo = cov[:, out][:, :, :, obs].reshape(K, Q * N, P * N)
         L = cholesky(s_oo, what="observed-DoF weight covariance")
-        B = torch.cholesky_solve(c.transpose(-1, -2), L).transpose(-1, -2)
-        y0 = torch.einsum("tn,kqn->ktq", self._phi_out, mu[:, out]).reshape(K, T * Q)
+        B = torch.cholesky_solve(c_qo.transpose(-1, -2), L).transpose(-1, -2)
 
         def np64(t):
             return np.ascontiguousarray(t.detach().cpu().double().numpy())
 
-        self._mu_o, self._B, self._y0 = np64(mu_o), np64(B), np64(y0)
+        self._mu_o, self._B, self._mu_q = np64(mu_o), np64(B), np64(mu[:, out].reshape(K, -1))
+        self._phi = np64(self._phi_out)
         # the state Z = [S_oo | m_o] (K, P*N, P*N + 1): one contraction with psi gives
         # both H S_oo and H m_o, one batched product updates both (eq. 5)
         self._Z = np.concatenate([np64(s_oo), self._mu_o[..., None]], -1).reshape(
@@ -130,16 +129,15 @@ class OnlineConditioner:
         # block-diagonal work buffers and the positions of their K diagonal blocks
         k, p, q = np.meshgrid(np.arange(K), np.arange(P), np.arange(P), indexing="ij")
         self._rows, self._cols = (k * P + p).ravel(), (k * P + q).ravel()
-        self._Sbd = np.eye(K * P)
-        k, f, p = np.meshgrid(np.arange(K), np.arange(P * N), np.arange(P), indexing="ij")
-        self._vrows, self._vcols = (k * P * N + f).ravel(), (k * P + p).ravel()
-        self._Vt = np.zeros((K * P * N, K * P))
-        self._logw = np64(torch.log(m.weights_))
-        self._ll = np.zeros(K)
-        self._R = np.diag(self._r)
+        self._Sbd = np.zeros((K * P, K * P))
+        self._Rbd = np.kron(np.eye(K), np.diag(self._r))
+        self._tile = np.tile(np.arange(P), K)
+        self._blocksum = np.kron(np.eye(K), np.ones(P))                  # (K, K*P)
+        self._Zt = torch.from_numpy(self._Z).view(K, P * N, P * N + 1)   # shares memory
+        self._logw = np64(torch.log(m.weights_)).tolist()
+        self._ll = [0.0] * K
         self._KPN, self._shape = (K, P, N), (T, Q)
         self._out = (m.dtype, m.device, m.dtype == torch.float64 and m.device.type == "cpu")
-        self.log_likelihood = self._tensor(self._ll.copy())
         self.probs = m.weights_.detach().clone()
         self.component = int(self.probs.argmax())
 
@@ -202,40 +200,41 @@ class OnlineConditioner:
         hz = psi @ Zf.reshape(K * P, N, PN + 1)                          # [H S_oo | H m]
         # the K innovation covariances H S_oo H^T + R as one block-diagonal (K*P, K*P)
         # matrix: one Cholesky and one triangular solve for all components
-        S = hz[:, :PN].reshape(K, P, P, N) @ psi + self._R
         Sbd = self._Sbd
-        Sbd[self._rows, self._cols] = S.ravel()
+        Sbd[self._rows, self._cols] = (hz[:, :PN].reshape(K, P, P, N) @ psi).ravel()
+        Sbd += self._Rbd
         L, info = torch.linalg.cholesky_ex(torch.from_numpy(Sbd))
-        if int(info):
+        if info.item():
             raise ValueError(f"update: the innovation covariance H Sigma H^T + R at phase "
                              f"{z} is not positive definite (observation noise "
                              f"{self._r.tolist()} too small for the state: use noise > 0); "
                              "state unchanged")
         # X = [H S_oo | r]; L^-1 X = [V | L^-1 r] (the innovation kernel of eq. 18)
-        hz[:, PN] = (y - hz[:, PN].reshape(K, P)).ravel()
+        hz[:, PN] = y[self._tile] - hz[:, PN]
         X = torch.linalg.solve_triangular(L, torch.from_numpy(hz), upper=False).numpy()
         zr = X[:, PN]
-        q = (zr * zr + 2.0 * np.log(L.numpy().diagonal())).reshape(K, P).sum(-1)
-        ll = self._ll - 0.5 * (q + P * LOG_2PI)                          # eq. (18), chain rule
-        a = ll + self._logw                                              # eq. (16)
-        e = np.exp(a - a.max())
-        probs = e / e.sum()
-        C = int(probs.argmax())
-        if not (math.isfinite(ll[C]) and np.isfinite(probs).all()):
+        # log N(r; 0, S) per component: the block sums of z^2 + 2 log diag(L), eq. (18)
+        q = (self._blocksum @ (zr * zr + 2.0 * np.log(L.numpy().diagonal()))).tolist()
+        ll = [l0 - 0.5 * (qk + P * LOG_2PI) for l0, qk in zip(self._ll, q)]
+        a = [lk + wk for lk, wk in zip(ll, self._logw)]                  # eq. (16)
+        amax = max(a)
+        e = [math.exp(ak - amax) for ak in a]
+        total = sum(e)
+        C = e.index(max(e))
+        if not (math.isfinite(ll[C]) and math.isfinite(total)):
             raise ValueError(f"update: non-finite log-likelihood at phase {z} (is the "
                              "observation noise 0 on a degenerate model?); state unchanged")
         X[:, PN] *= -1.0
-        # S_oo -= V^T V and m_o += V^T L^-1 r for all K in one product (eq. 5): V^T as a
-        # block-diagonal (K*P*N, K*P) matrix
-        Vt = self._Vt
-        Vt[self._vrows, self._vcols] = X[:, :PN].reshape(K, P, PN).transpose(0, 2, 1).ravel()
-        Zf -= Vt @ X
+        # S_oo -= V^T V and m_o += V^T L^-1 r for all K in one in-place product (eq. 5)
+        X3 = torch.from_numpy(X).view(K, P, PN + 1)
+        self._Zt.baddbmm_(X3[..., :PN].transpose(-1, -2), X3, alpha=-1.0)
         self._ll = ll
-        self.log_likelihood, self.probs, self.component = (self._tensor(ll),
-                                                           self._tensor(probs), C)
-        # y_out = y0 + B (m_o - mu_o): the deviation is small, so no cancellation (eq. 19-20)
-        mean = self._y0[C] + self._B[C] @ (Zf[C * PN:(C + 1) * PN, PN] - self._mu_o[C])
-        return self.probs, self._tensor(mean).view(self._shape)
+        self.probs = self._tensor(np.array(e) / total)
+        self.component = C
+        # w_q = mu_q + B (m_o - mu_o): the deviation is small, so no cancellation; then
+        # the trajectory psi(z)^T w_q at the output phases (eq. 19-20)
+        w = self._mu_q[C] + self._B[C] @ (Zf[C * PN:(C + 1) * PN, PN] - self._mu_o[C])
+        return self.probs, self._tensor(self._phi @ w.reshape(self._shape[1], N).T)
 
     @property
     def mean(self) -> torch.Tensor:
@@ -243,5 +242,11 @@ class OnlineConditioner:
         with self._lock:
             K = self._KPN[0]
             dev = self._Z[:, -1].reshape(K, -1) - self._mu_o
-            y = self._y0 + np.einsum("kif,kf->ki", self._B, dev)
-        return self._tensor(y).reshape(-1, *self._shape)
+            w = self._mu_q + np.einsum("kif,kf->ki", self._B, dev)
+            y = np.einsum("tn,kqn->ktq", self._phi, w.reshape(K, self._shape[1], -1))
+        return self._tensor(np.ascontiguousarray(y))
+
+    @property
+    def log_likelihood(self) -> torch.Tensor:
+        """``(K,)`` ``log p(y*_1..t | k)`` of the observations so far (eq. 18)."""
+        return self._tensor(np.array(self._ll, dtype=np.float64))

@@ -7,19 +7,14 @@ import math
 
 import numpy as np
 
-__all__ = ["check_auto_or_number", "check_integer"]
+from ..data.validation import check_integer, check_number
+
+__all__ = ["check_auto_or_number", "check_integer", "check_number", "check_seed"]
 
 
-def check_integer(name: str, value, lower: int) -> int:
-    """An int parameter: a float with a fraction, a bool or a string is an error."""
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        if isinstance(value, (float, np.floating)) and float(value).is_integer():
-            value = int(value)
-        else:
-            raise TypeError(f"{name} must be an integer, got {value!r}")
-    if int(value) < lower:
-        raise ValueError(f"{name} must be >= {lower}, got {value}")
-    return int(value)
+def check_seed(name: str, value) -> int | None:
+    """A seed: None or an integer >= 0 (never a bool or a float with a fraction)."""
+    return None if value is None else check_integer(name, value, 0)
 
 
 def check_auto_or_number(name: str, value, upper: float = math.inf):

@@ -126,7 +126,8 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
                           weight_var: torch.Tensor, residual_var: torch.Tensor,
                           generator: torch.Generator, n_folds: int = 4, n_points: int = 15,
                           reg_grid=REG_GRID, shrinkage_grid=SHRINKAGE_GRID,
-                          noise_grid=NOISE_GRID, fixed: dict | None = None) -> Selection:
+                          noise_grid=NOISE_GRID, fixed: dict | None = None,
+                          structure=None) -> Selection:
     """Choose ``reg``, ``shrinkage`` and ``noise`` by k-fold held-out predictive likelihood.
 
     Args:
@@ -143,6 +144,9 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
         shrinkage_grid: candidate cross-DoF shrinkages.
         noise_grid: candidate multiples of the residual variance.
         fixed: optional ``{"reg": v, "shrinkage": v, "noise": v}`` values not to select.
+        structure: optional low-rank structure of the covariances
+            (:class:`~torchpromp.core.factor.LowRankStructure`) applied to each fold's
+            scatter instead of the cross-DoF shrinkage.
 
     Returns:
         :class:`Selection`.
@@ -166,9 +170,10 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
     D, N = layout.n_dofs, layout.n_basis
     scores = {}
     for s in grids["shrinkage"]:
-        factor = coupling_factor(s, D, N, W.dtype, W.device)
+        base = structure(scatter) if structure is not None else \
+            scatter * coupling_factor(s, D, N, W.dtype, W.device)
         for r in grids["reg"]:
-            covs = scatter * factor + torch.diag_embed(r * weight_var)[None, None]
+            covs = base + torch.diag_embed(r * weight_var)[None, None]
             for v in grids["noise"]:
                 lay = Layout(layout.basis, layout.dof_names, layout.observed,
                              v * residual_var, layout.velocity_noise, layout.duration,

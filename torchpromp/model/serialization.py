@@ -49,6 +49,24 @@ def checksum(metadata: str, state: dict) -> str:
     return h.hexdigest()
 
 
+def model_metadata(model) -> dict:
+    """The JSON-serializable metadata of a model: format, configuration, basis, DoFs and
+    the scalar fitted attributes (stored in files and in ``state_dict()["_extra_state"]``).
+
+    Args:
+        model: a (fitted or unfitted) :class:`~torchpromp.InteractionProMP`.
+
+    Returns:
+        a dict of plain Python values.
+    """
+    return {"format": FORMAT, "version": VERSION, "config": model.get_params(),
+            "basis": model.basis_module.config(), "dof_names": list(model.dof_names),
+            "observed": list(model.observed), "converged_": bool(model.converged_),
+            "n_iter_": int(model.n_iter_), "lower_bound_": float(model.lower_bound_),
+            "reg_covar_": model.reg_covar_, "coupling_shrinkage_": model.coupling_shrinkage_,
+            "dtype": str(model.dtype).replace("torch.", "")}
+
+
 def save_model(model, path) -> None:
     """Write ``model`` to ``path`` atomically (temp file + rename, umask respected).
 
@@ -56,13 +74,7 @@ def save_model(model, path) -> None:
         model: a (fitted or unfitted) :class:`~torchpromp.InteractionProMP`.
         path: destination file.
     """
-    meta = json.dumps({"format": FORMAT, "version": VERSION, "config": model.get_params(),
-                       "basis": model.basis_module.config(), "dof_names": model.dof_names,
-                       "observed": model.observed, "converged_": model.converged_,
-                       "n_iter_": model.n_iter_, "lower_bound_": model.lower_bound_,
-                       "reg_covar_": model.reg_covar_,
-                       "coupling_shrinkage_": model.coupling_shrinkage_,
-                       "dtype": str(model.dtype).replace("torch.", "")})
+    meta = json.dumps(model_metadata(model))
     state = {b: getattr(model, b).detach().cpu().clone() for b in BUFFERS}
     payload = {"format": FORMAT, "metadata": meta, "state": state,
                "sha256": checksum(meta, state)}
@@ -78,7 +90,7 @@ def _read(path: Path):
         raise ModelFileError(f"InteractionProMP.load: {str(path)!r} is not a torchpromp model "
                              "file; refused to unpickle it "
                              f"({(str(err) or repr(err)).splitlines()[0]})") from None
-    except (RuntimeError, EOFError, OSError, ValueError, KeyError, AttributeError) as err:
+    except Exception as err:  # noqa: BLE001 - any failure of a damaged zip/pickle stream
         raise ModelFileError(f"InteractionProMP.load: {str(path)!r} is truncated or not a "
                              "torchpromp model file "
                              f"({(str(err) or repr(err)).splitlines()[0]})") from None
@@ -88,10 +100,47 @@ def _read(path: Path):
     return payload
 
 
-def _check_state(fail, meta: dict, state: dict) -> None:
-    """Shapes against the metadata, and the values' invariants."""
-    K = meta["config"]["n_components"]
-    N = meta["basis"]["n_basis"]
+def check_mixture_parameters(fail, weights, means, covariances,
+                             names=("weights_", "means_", "covariances_")) -> None:
+    """The invariants of mixture parameters: weights positive and summing to 1 (within
+    1e-6), finite means, finite symmetric positive definite covariances (one Cholesky).
+
+    Args:
+        fail: ``fail(field, why)`` raises the caller's error.
+        weights: ``(K,)``.
+        means: ``(K, d)``.
+        covariances: ``(K, d, d)``.
+        names: the three field names used in the messages.
+    """
+    w = weights.double()
+    if not bool(torch.isfinite(w).all()) or bool((w <= 0).any()) or \
+            abs(float(w.sum()) - 1.0) > 1e-6:
+        fail(names[0], f"mixture weights must be positive and sum to 1, got {w.tolist()}")
+    if not bool(torch.isfinite(means).all()):
+        fail(names[1], "contains NaN or inf")
+    cov = covariances.double()
+    if not bool(torch.isfinite(cov).all()):
+        fail(names[2], "contains NaN or inf")
+    asym = (cov - cov.transpose(-1, -2)).abs().amax()
+    if float(asym) > 1e-8 * float(cov.abs().amax().clamp_min(1e-300)):
+        fail(names[2], f"not symmetric (largest asymmetry {float(asym):.3g})")
+    _, info = torch.linalg.cholesky_ex(cov)
+    if bool((info > 0).any()):
+        fail(names[2], f"component {int((info > 0).nonzero()[0])} is not positive definite")
+
+
+def check_model_state(fail, meta: dict, state: dict) -> None:
+    """Shapes of the buffers against the metadata, and the values' invariants.
+
+    Args:
+        fail: ``fail(field, why)`` raises the caller's error.
+        meta: the metadata (:func:`model_metadata`).
+        state: buffer name -> tensor (every name of :data:`BUFFERS`).
+    """
+    K = meta["config"].get("n_components") if isinstance(meta["config"], dict) else None
+    N = meta["basis"].get("n_basis") if isinstance(meta["basis"], dict) else None
+    if not isinstance(K, int) or not isinstance(N, int):
+        fail("config", f"n_components ({K!r}) and n_basis ({N!r}) must be integers")
     D = len(meta["dof_names"])
     fitted = state["means_"].numel() > 0
     if not fitted:
@@ -105,11 +154,8 @@ def _check_state(fail, meta: dict, state: dict) -> None:
                        f"(K={K}, D={D}, N={N}: expected {shape})")
     if state["residual_var_"].numel() not in (0, D):
         fail("residual_var_", f"has {state['residual_var_'].numel()} entries for {D} DoFs")
-    w = state["weights_"].double()
-    if not bool(torch.isfinite(w).all()) or bool((w <= 0).any()) or \
-            abs(float(w.sum()) - 1.0) > 1e-6:
-        fail("weights_", f"mixture weights must be positive and sum to 1, got {w.tolist()}")
-    for name in ("means_", "reg_", "obs_noise_", "velocity_noise_", "duration_",
+    check_mixture_parameters(fail, state["weights_"], state["means_"], state["covariances_"])
+    for name in ("reg_", "obs_noise_", "velocity_noise_", "duration_",
                  "residual_var_"):
         if not bool(torch.isfinite(state[name]).all()):
             fail(name, "contains NaN or inf")
@@ -118,18 +164,8 @@ def _check_state(fail, meta: dict, state: dict) -> None:
             fail(name, "contains negative variances")
     if not float(state["duration_"]) > 0:
         fail("duration_", f"must be > 0, got {float(state['duration_'])}")
-    cov = state["covariances_"].double()
-    if not bool(torch.isfinite(cov).all()):
-        fail("covariances_", "contains NaN or inf")
-    asym = (cov - cov.transpose(-1, -2)).abs().amax()
-    if float(asym) > 1e-8 * float(cov.abs().amax().clamp_min(1e-300)):
-        fail("covariances_", f"not symmetric (largest asymmetry {float(asym):.3g})")
-    _, info = torch.linalg.cholesky_ex(cov)
-    if bool((info > 0).any()):
-        fail("covariances_", f"component {int((info > 0).nonzero()[0])} is not positive "
-                             "definite")
     obs = meta["observed"]
-    if not all(isinstance(i, int) and not isinstance(i, bool) and 0 <= i < D for i in obs) \
+    if not isinstance(obs, list) or not all(isinstance(i, int) and not isinstance(i, bool) and 0 <= i < D for i in obs) \
             or len(set(obs)) != len(obs):
         fail("observed", f"must be distinct DoF indices in [0, {D}), got {obs}")
 
@@ -163,6 +199,8 @@ def load_model(cls, path, map_location="cpu"):
         meta = json.loads(meta_str)
     except json.JSONDecodeError as err:
         fail("metadata", f"not valid JSON ({err})")
+    if not isinstance(meta, dict):
+        fail("metadata", "not a JSON object")
     for key in ("config", "basis", "dof_names", "observed", "converged_", "n_iter_",
                 "lower_bound_", "dtype"):
         if key not in meta:
@@ -187,10 +225,22 @@ def load_model(cls, path, map_location="cpu"):
         fail("config", str(err))
     if model.n_basis != meta["config"]["n_basis"]:
         fail("basis", "n_basis differs from the config")
-    _check_state(fail, meta, state)
-    model.dof_names, model.observed = list(meta["dof_names"]), list(meta["observed"])
+    check_model_state(fail, meta, state)
     for b in BUFFERS:
         setattr(model, b, state[b].to(dtype))
+    restore_metadata(fail, model, meta)
+    return model.to(map_location)
+
+
+def restore_metadata(fail, model, meta: dict) -> None:
+    """Set a model's DoFs and scalar fitted attributes from checked metadata.
+
+    Args:
+        fail: ``fail(field, why)`` raises the caller's error.
+        model: the :class:`~torchpromp.InteractionProMP` to update.
+        meta: the metadata (:func:`model_metadata`).
+    """
+    model.dof_names, model.observed = list(meta["dof_names"]), list(meta["observed"])
     try:
         model.converged_ = bool(meta["converged_"])
         model.n_iter_ = int(meta["n_iter_"])
@@ -199,4 +249,94 @@ def load_model(cls, path, map_location="cpu"):
         model.coupling_shrinkage_ = meta.get("coupling_shrinkage_")
     except (TypeError, ValueError) as err:
         fail("converged_/n_iter_/lower_bound_", str(err))
-    return model.to(map_location)
+
+
+#: the ``state_dict()`` key of the metadata (``nn.Module``'s extra-state key)
+EXTRA_STATE = "_extra_state"
+
+
+def metadata_tensor(model) -> torch.Tensor:
+    """:func:`model_metadata` as UTF-8 JSON bytes in a ``uint8`` tensor ``(n_bytes,)``: the
+    model's extra state in ``state_dict()``, so that every entry of the state dict is a
+    tensor (``torch.equal``, ``torch.load(weights_only=True)``, checkpoints) and a fresh
+    model can ``load_state_dict`` it.
+
+    Args:
+        model: a :class:`~torchpromp.InteractionProMP`.
+
+    Returns:
+        ``(n_bytes,)`` uint8 CPU tensor.
+    """
+    raw = json.dumps(model_metadata(model), sort_keys=True).encode()
+    return torch.frombuffer(bytearray(raw), dtype=torch.uint8).clone()
+
+
+def metadata_from_tensor(fail, data) -> dict:
+    """The metadata dict of :func:`metadata_tensor`, checked.
+
+    Args:
+        fail: ``fail(field, why)`` raises the caller's error.
+        data: the ``uint8`` tensor.
+
+    Returns:
+        the metadata dict.
+    """
+    if not isinstance(data, torch.Tensor) or data.dtype != torch.uint8 or data.ndim != 1:
+        fail(EXTRA_STATE, "not the metadata of a torchpromp InteractionProMP (expected a uint8 "
+                          "tensor of JSON bytes)")
+    try:
+        meta = json.loads(bytes(data.cpu().tolist()).decode())
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
+        fail(EXTRA_STATE, f"not valid JSON ({err})")
+    if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+        fail(EXTRA_STATE, "not the metadata of a torchpromp InteractionProMP")
+    for key in ("config", "basis", "dof_names", "observed", "converged_", "n_iter_",
+                "lower_bound_", "dtype"):
+        if key not in meta:
+            fail(key, "missing from the metadata")
+    return meta
+
+
+def prepare_state_dict_load(model, state_dict, prefix: str = "") -> None:
+    """Check a ``state_dict`` before ``load_state_dict`` copies it into ``model``, and give
+    the model's buffers the shapes of the state (a fresh model has empty ones).
+
+    Registered as the model's ``load_state_dict`` pre-hook. The state must come from a
+    model of the same ``n_components`` and ``n_basis`` (anything else is refused with the
+    configuration to build instead); the basis is rebuilt from the state's metadata and the
+    tensors pass the checks of :meth:`InteractionProMP.load`. A state dict without the
+    metadata entry is left to ``load_state_dict`` (a missing key when ``strict``).
+
+    Args:
+        model: the :class:`~torchpromp.InteractionProMP` being loaded into.
+        state_dict: the state dict.
+        prefix: the model's key prefix in ``state_dict``.
+
+    Raises:
+        ValueError: a state of another configuration, or tensors that fail the checks.
+    """
+    if prefix + EXTRA_STATE not in state_dict:
+        return
+
+    def fail(field, why):
+        raise ValueError(f"InteractionProMP.load_state_dict: field {field!r}: {why}")
+
+    meta = metadata_from_tensor(fail, state_dict[prefix + EXTRA_STATE])
+    cfg = meta["config"] if isinstance(meta["config"], dict) else {}
+    for key in ("n_components", "n_basis"):
+        if cfg.get(key) != getattr(model, key):
+            fail(key, f"the state is of a model with {key}={cfg.get(key)}, this one has "
+                      f"{getattr(model, key)}; build InteractionProMP(**config) with the "
+                      f"state's config {cfg} and load into that")
+    state = {b: state_dict.get(prefix + b) for b in BUFFERS}
+    if not all(isinstance(t, torch.Tensor) for t in state.values()):
+        return                                   # load_state_dict reports the missing keys
+    check_model_state(fail, meta, state)
+    try:
+        basis = RBFBasis(**meta["basis"])
+    except (TypeError, ValueError) as err:
+        fail("basis", str(err))
+    model.basis_module = basis.to(dtype=model.dtype, device=model.device)
+    for b, t in state.items():
+        if tuple(getattr(model, b).shape) != tuple(t.shape):
+            setattr(model, b, torch.empty(t.shape, dtype=model.dtype, device=model.device))
