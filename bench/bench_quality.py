@@ -38,6 +38,9 @@ from torchpromp.pipeline.quality import combine_quality, evaluate_quality, loo_q
 
 N_BASIS = 20
 FRACTION = 0.5
+#: rank of the "ppca" / "factor" covariances, fixed before measuring: a few directions,
+#: fewer than the 5-10 demos per task of the realistic scenarios can identify
+N_FACTORS = 3
 LEVELS = (0.5, 0.9, 0.95)
 QUICK_SHAPES = ("Angle", "GShape", "Sshape", "WShape")
 REALISTIC = ("two_agent", "handover_realistic", "weak_coupling")
@@ -50,17 +53,27 @@ def covariance_types() -> list[str | None]:
     if "covariance_type" not in inspect.signature(tp.InteractionProMP).parameters:
         return [None]
     ok = []
-    for ct in ("full", "diag", "lowrank"):
+    for ct in ("full", "diag", "ppca", "factor"):
         try:
-            tp.InteractionProMP(n_components=1, n_basis=N_BASIS, covariance_type=ct)
+            tp.InteractionProMP(n_components=1, n_basis=N_BASIS, **type_kwargs(ct))
         except (ValueError, TypeError):
             continue
         ok.append(ct)
     return ok
 
 
+def type_kwargs(cov_type) -> dict:
+    """Constructor arguments of a covariance type; the low-rank types get ``N_FACTORS``."""
+    if cov_type is None:
+        return {}
+    kw = {"covariance_type": cov_type}
+    if cov_type in ("ppca", "factor"):
+        kw["n_factors"] = N_FACTORS
+    return kw
+
+
 def factory(n_components: int, cov_type):
-    kw = {} if cov_type is None else {"covariance_type": cov_type}
+    kw = type_kwargs(cov_type)
     return lambda: tp.InteractionProMP(n_components=n_components, n_basis=N_BASIS, **kw)
 
 
