@@ -4,7 +4,7 @@ VENV := .venv
 PY := $(VENV)/bin/python
 EXTRAS := dev,kinematics,train,lasa
 
-.PHONY: env test test-fast run bench lint clean
+.PHONY: env test test-fast run bench reports lint clean
 
 $(VENV)/.installed: pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -27,6 +27,10 @@ run: env
 bench: env
 	$(PY) bench/bench_core.py
 	$(PY) bench/bench_quality.py
+	$(PY) bench/bench_scale.py
+
+reports: env
+	$(PY) evaluate.py experiment=all reports=true
 
 lint: env
 	$(PY) -m ruff check torchpromp tests bench

@@ -1,27 +1,15 @@
-"""Evaluate a checkpoint, or run the paper's experiments, from a Hydra config.
+"""Evaluate a checkpoint, or run the paper's experiments, from a Hydra config (same as
+``torchpromp-evaluate``).
 
-    python evaluate.py ckpt_path=outputs/train/<run>/model.pt      # results.json/.md, figures
+    python evaluate.py ckpt_path=outputs/train/<run>/model.pt      # on its held-out demos
+    python evaluate.py ckpt_path=... eval.split=all data=pole       # other demos
     python evaluate.py experiment=e2_toolbox                       # one paper experiment
-    python evaluate.py experiment=all                              # E1-E5 -> reports/paper.md
+    python evaluate.py experiment=all reports=true                 # E1-E5 -> reports/paper.md
+
+See :mod:`torchpromp.pipeline.cli`.
 """
 
-import hydra
-from omegaconf import DictConfig
-
-from torchpromp.pipeline.cli import check_overrides
-
-
-@hydra.main(version_base="1.3", config_path="configs", config_name="evaluate")
-def main(cfg: DictConfig):
-    from torchpromp.pipeline.evaluation_runner import run_evaluation
-
-    out = run_evaluation(cfg)
-    for key, value in out["summary"].items():
-        print(f"{key}: {value}")
-    print(f"results written to {out['out_dir']}")
-    return out["metric"]
-
+from torchpromp.pipeline.cli import evaluate
 
 if __name__ == "__main__":
-    check_overrides("configs", "evaluate")
-    main()
+    evaluate()

@@ -17,7 +17,7 @@ import pytest
 import torch
 
 ROOT = Path(__file__).resolve().parents[2]
-CONFIGS = ROOT / "configs"
+CONFIGS = ROOT / "torchpromp" / "configs"     # packaged; the repository's configs/ links here
 GROUPS = ["data", "model", "trainer", "logger", "experiment", "eval", "paths", "hydra"]
 
 
@@ -148,10 +148,21 @@ def test_data_configs_instantiate_demonstrations(tmp_path):
         assert isinstance(demos, tp.Demonstrations) and len(demos) > 10
 
 
+def test_root_configs_is_the_packaged_folder():
+    """One copy of each config: ``configs/`` at the repository root is the package's."""
+    from torchpromp.pipeline.cli import CONFIG_DIR
+
+    assert CONFIG_DIR == CONFIGS.resolve()
+    assert (ROOT / "configs").resolve() == CONFIG_DIR
+    assert (CONFIG_DIR / "train.yaml").is_file() and (CONFIG_DIR / "evaluate.yaml").is_file()
+
+
 @pytest.fixture(scope="module")
 def trained(tmp_path_factory):
+    """train.py experiment=tiny run from a directory outside the repository."""
     out = tmp_path_factory.mktemp("train")
-    r = run("train.py", "experiment=tiny", f"hydra.run.dir={out}")
+    elsewhere = tmp_path_factory.mktemp("cwd")
+    r = run("train.py", "experiment=tiny", f"hydra.run.dir={out}", cwd=elsewhere)
     assert r.returncode == 0, r.stderr[-3000:]
     return out, r
 
@@ -178,25 +189,63 @@ def test_train_checkpoint_equals_in_process_fit(trained, tmp_path):
     assert f"checkpoint: {out / 'model.pt'}" in r.stdout
     assert f"after {ref.n_iter_} EM iterations" in r.stdout
     assert "validation RMS" in r.stdout
+    log = (out / "train.log").read_text()          # the Hydra job log holds the summary
+    assert f"checkpoint: {out / 'model.pt'}" in log and "validation RMS" in log
     events = list((out / "tensorboard").rglob("events.out.tfevents*"))
     assert len(events) == 1
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    acc = EventAccumulator(str(events[0].parent)).Reload()
+    lb = acc.Scalars("em/lower_bound")
+    assert [e.step for e in lb] == list(range(1, m.n_iter_ + 1))     # one point per iteration
+    assert lb[-1].value == pytest.approx(m.lower_bound_, rel=1e-6)
+    assert all(e.value >= 0 and str(e.value) != "-0.0"
+               for e in acc.Scalars("em/responsibility_entropy"))
+    from tensorboard.plugins.hparams import plugin_data_pb2
+
+    hp = acc.PluginTagToContent("hparams")                  # add_hparams, in the run's folder
+    start = plugin_data_pb2.HParamsPluginData.FromString(hp["_hparams_/session_start_info"])
+    assert start.session_start_info.hparams["model/n_components"].number_value == 3
+    assert start.session_start_info.hparams["n_val"].number_value == 10
+    rec = json.loads((out / "model.run.json").read_text())
+    val_rms = float(r.stdout.split("validation RMS of the inferred DoFs: ")[1].split()[0])
+    assert acc.Scalars("val/rms")[-1].value == pytest.approx(val_rms, rel=1e-5)
+    assert rec["metrics"]["val_rms"] == pytest.approx(val_rms, rel=1e-5)
 
 
 def test_evaluate_round_trip(trained, tmp_path):
-    """evaluate.py on the trained checkpoint reports what evaluate_model computes in-process
-    on the same checkpoint and data."""
+    """evaluate.py on the trained checkpoint scores the demos train.py held out, and reports
+    what evaluate_model computes in-process on the same checkpoint and demos; the results
+    name the checkpoint (path, SHA-256), the data, the split, the fractions and the noise."""
+    import hashlib
+
     import torchpromp as tp
     from torchpromp.pipeline.evaluation import evaluate_model
+    from torchpromp.pipeline.training import split_demos
 
-    out, _ = trained
+    out, r_train = trained
     r = run("evaluate.py", f"ckpt_path={out / 'model.pt'}", f"hydra.run.dir={tmp_path}")
     assert r.returncode == 0, r.stderr[-3000:]
     res = json.loads((tmp_path / "results.json").read_text())
     model = tp.InteractionProMP.load(out / "model.pt")
-    demos = tp.Demonstrations.load("toolbox")
+    _, demos = split_demos(tp.Demonstrations.load("toolbox"), 0.2, 0)   # the held-out 10
     ref = evaluate_model(model, demos, evaluations=["reconstruction", "recognition"],
                          out_dir=tmp_path / "in_process", fractions=(1.0, 0.4))
-    assert (res["n_demos"], res["n_components"], res["fractions"]) == (len(demos), 3, [1.0, 0.4])
+    assert (res["n_demos"], res["n_components"], res["fractions"]) == (10, 3, [1.0, 0.4])
+    assert res["split"]["name"] == "val" and res["split"]["n_demos"] == 10
+    assert res["split"]["indices"] == json.loads(
+        (out / "model.run.json").read_text())["split"]["val"]
+    assert res["checkpoint"]["path"] == str((out / "model.pt").resolve())
+    assert res["checkpoint"]["sha256"] == hashlib.sha256(
+        (out / "model.pt").read_bytes()).hexdigest()
+    assert res["data"]["config"] == {"_target_": "torchpromp.data.Demonstrations.load",
+                                     "path": "toolbox"}
+    assert res["data"]["n_demos"] == 48
+    assert res["noise"]["obs_noise"] == pytest.approx(
+        [float(model.obs_noise_[d]) for d in model.observed])
+    # the validation RMS of train.py is the joint RMS of this evaluation at fraction 1
+    val_rms = float(r_train.stdout.split("validation RMS of the inferred DoFs: ")[1].split()[0])
+    assert res["rms"] == pytest.approx(val_rms, rel=1e-5)
     for key in ("reconstruction", "recognition"):
         expected = json.loads(json.dumps(ref[key]))
         assert expected.keys() == res[key].keys()
@@ -207,6 +256,8 @@ def test_evaluate_round_trip(trained, tmp_path):
     assert res["recognition_accuracy"] == ref["recognition_accuracy"]
     md = (tmp_path / "results.md").read_text()
     assert f"# Evaluation ({len(demos)} demos, 3 components)" in md
+    assert "## What these numbers are" in md and "held out" in md and "never saw" in md
+    assert res["checkpoint"]["sha256"][:16] in md
     assert f"| 1.0 | joint_rms | {res['reconstruction']['1.0']['joint_rms']:.4g} |" in md
     assert sorted(p.name for p in tmp_path.glob("*.png")) == [
         "posterior_example.png", "prior_component0.png", "prior_component1.png",
@@ -214,14 +265,27 @@ def test_evaluate_round_trip(trained, tmp_path):
 
 
 def test_multirun_sweep_of_two_values(tmp_path):
-    r = run("train.py", "-m", "experiment=tiny", "logger=none", "model.n_components=1,2",
+    """A sweep: run folders named by the swept values, a summary table at the end."""
+    r = run("train.py", "-m", "experiment=tiny", "model.n_components=1,2",
             f"hydra.sweep.dir={tmp_path}")
     assert r.returncode == 0, r.stderr[-3000:]
     ckpts = sorted(tmp_path.glob("*/model.pt"))
-    assert len(ckpts) == 2
+    assert [c.parent.name for c in ckpts] == ["0_experiment=tiny,model.n_components=1",
+                                              "1_experiment=tiny,model.n_components=2"]
     import torchpromp as tp
 
-    assert sorted(tp.InteractionProMP.load(c).n_components for c in ckpts) == [1, 2]
+    assert [tp.InteractionProMP.load(c).n_components for c in ckpts] == [1, 2]
+    vals = [json.loads(c.with_name("model.run.json").read_text())["metrics"]["val_rms"]
+            for c in ckpts]
+    table = r.stdout.split("sweep summary")[1]
+    assert "| model.n_components | val RMS |" in table
+    best = 1 + vals.index(min(vals))
+    rows = [ln for ln in table.splitlines() if ln.startswith(("| 1 |", "| 2 |"))]
+    assert len(rows) == 2 and [("<- best" in ln) for ln in rows] == [best == 1, best == 2]
+    assert f"{vals[0]:.6g}" in rows[0] and f"{vals[1]:.6g}" in rows[1]
+    assert (tmp_path / "sweep.md").read_text() in r.stdout
+    for c in ckpts:      # one TensorBoard run per job, in its named folder
+        assert len(list((c.parent / "tensorboard").rglob("events.out.tfevents*"))) == 1
 
 
 @pytest.mark.slow
@@ -263,12 +327,20 @@ def test_unknown_group_value_lists_options():
 
 def test_ckpt_path_missing(tmp_path):
     r = run("evaluate.py", f"ckpt_path={tmp_path / 'nope.pt'}", f"hydra.run.dir={tmp_path}")
-    assert r.returncode != 0 and "does not exist" in r.stderr
+    assert r.returncode == 2 and "does not exist" in r.stderr
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
-def test_ckpt_path_not_given(tmp_path):
-    r = run("evaluate.py", f"hydra.run.dir={tmp_path}")
-    assert r.returncode != 0 and "ckpt_path is not set" in r.stderr
+def test_ckpt_path_not_given_via_console_entry_point(tmp_path):
+    """The installed ``torchpromp-evaluate`` is the same app as evaluate.py."""
+    exe = Path(sys.executable).with_name("torchpromp-evaluate")
+    assert exe.exists(), "pip install -e . installs the console scripts"
+    r = subprocess.run([str(exe), f"hydra.run.dir={tmp_path}"], cwd=tmp_path, check=False,
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 2
+    assert r.stderr.strip() == ("error: ckpt_path: not set; fix: evaluate.py "
+                                "ckpt_path=PATH/model.pt (or experiment=all for the paper's "
+                                "experiments)")
 
 
 def test_truncated_checkpoint(trained, tmp_path):
@@ -276,13 +348,15 @@ def test_truncated_checkpoint(trained, tmp_path):
     data = (out / "model.pt").read_bytes()
     bad = tmp_path / "bad.pt"
     bad.write_bytes(data[: len(data) // 2])
-    r = run("evaluate.py", f"ckpt_path={bad}", f"hydra.run.dir={tmp_path / 'o'}")
-    assert r.returncode != 0 and "truncated or not a torchpromp model" in r.stderr
+    r = run("evaluate.py", f"ckpt_path={bad}", "data=toolbox", "eval.split=all",
+            f"hydra.run.dir={tmp_path / 'o'}")
+    assert r.returncode == 1 and "truncated or not a torchpromp model" in r.stderr
+    assert "Traceback" not in r.stderr
 
 
 def test_data_dofs_must_match_checkpoint(trained, tmp_path):
     out, _ = trained
-    r = run("evaluate.py", f"ckpt_path={out / 'model.pt'}", "data=letter_a",
+    r = run("evaluate.py", f"ckpt_path={out / 'model.pt'}", "data=letter_a", "eval.split=all",
             f"hydra.run.dir={tmp_path}")
     assert r.returncode != 0 and "do not match the checkpoint" in r.stderr
 
@@ -290,4 +364,4 @@ def test_data_dofs_must_match_checkpoint(trained, tmp_path):
 def test_too_many_devices(tmp_path):
     r = run("train.py", "experiment=tiny", "logger=none", "trainer.devices=4096",
             f"hydra.run.dir={tmp_path}")
-    assert r.returncode != 0 and "trainer.devices=4096" in r.stderr
+    assert r.returncode == 2 and "trainer.devices=4096" in r.stderr and "fix:" in r.stderr

@@ -1,40 +1,214 @@
-"""Helpers shared by ``train.py`` and ``evaluate.py``."""
+"""The command-line programs: ``torchpromp-train`` / ``python train.py`` and
+``torchpromp-evaluate`` / ``python evaluate.py`` (the same Hydra apps).
+
+The configs ship inside the package (:data:`CONFIG_DIR`, ``torchpromp/configs``) and are
+found by package path, so the programs run from any directory. Before Hydra runs anything,
+:func:`check_overrides` composes the config with the command-line overrides -- every job of
+a ``-m`` sweep -- and validates it against the typed schema
+(:mod:`torchpromp.pipeline.config_schema`): an unknown key or option, a wrong type or range,
+a device this machine lacks, or missing data fails with one message and exit code 2. What
+the programs report goes through ``logging``, so Hydra's ``train.log`` / ``evaluate.log``
+in the run folder hold it too.
+"""
 
 from __future__ import annotations
 
+import itertools
+import logging
+import os
 import sys
 from pathlib import Path
 
-HINT = ("hint: `python {script} --help` lists the config groups and their options; "
+__all__ = ["CONFIG_DIR", "HINT", "MAX_CHECKED_JOBS", "check_overrides", "evaluate",
+           "evaluate_task", "sweep_jobs", "train", "train_task"]
+
+logger = logging.getLogger(__name__)
+
+#: The packaged Hydra configs (``torchpromp/configs``; the repository's ``configs`` links here).
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
+
+#: A sweep with more jobs than this is checked one swept value at a time.
+MAX_CHECKED_JOBS = 64
+
+HINT = ("hint: `{script} --help` lists the config groups and their options; "
         "a key that is not in the config needs a leading '+' (e.g. +model.my_key=1); "
-        "see configs/ for every option")
+        "every option is in " + str(CONFIG_DIR))
+
+_MULTIRUN = ("-m", "--multirun")
+
+
+def sweep_jobs(overrides: list[str]) -> list[list[str]]:
+    """The override lists of the jobs of a ``-m`` sweep (Hydra's sweep syntax:
+    ``k=1,2,3``, ``range(...)``, ``choice(...)``).
+
+    Args:
+        overrides: the command-line overrides.
+
+    Returns:
+        the cartesian product of the swept values, or -- beyond :data:`MAX_CHECKED_JOBS`
+        jobs -- one job per swept value (the others at their first value), so that every
+        value is checked.
+    """
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    parsed = OverridesParser.create().parse_overrides(overrides)
+    dims = []
+    for text, o in zip(overrides, parsed):
+        if o.is_sweep_override():
+            key = o.get_key_element()
+            dims.append([f"{key}={v}" for v in o.sweep_string_iterator()])
+        else:
+            dims.append([text])
+    n_jobs = 1
+    for d in dims:
+        n_jobs *= max(len(d), 1)
+    if n_jobs <= MAX_CHECKED_JOBS:
+        return [list(job) for job in itertools.product(*dims)]
+    jobs = []
+    for i, d in enumerate(dims):
+        for v in d[1:] if i else d:
+            jobs.append([v if j == i else dj[0] for j, dj in enumerate(dims)])
+    return jobs
+
+
+def _fail(lines: list[str]) -> None:
+    for line in lines:
+        print(line, file=sys.stderr)
+    sys.exit(2)
 
 
 def check_overrides(config_dir: str | Path, config_name: str, argv=None) -> None:
-    """Compose the config once with the command-line overrides before Hydra runs, so an
-    unknown key or group option fails fast with Hydra's message plus our hint (exit 2).
+    """Compose and validate the config for the command line before Hydra runs; exit 2 with
+    one message on the first problem.
 
-    Sweeps (``-m``) and Hydra's own flags are left to Hydra.
+    An unknown key or group option gives Hydra's message plus a hint; a value of the wrong
+    type or range, a device this machine lacks or missing data gives the
+    :class:`~torchpromp.pipeline.config_schema.ConfigError` line (field and fix). With
+    ``-m`` every job of the sweep is checked (:func:`sweep_jobs`). Hydra's other flags
+    (``--help``, ``--cfg``, ...) are left to Hydra.
 
     Args:
-        config_dir: the ``configs/`` folder.
+        config_dir: the configs folder (:data:`CONFIG_DIR`).
         config_name: ``"train"`` or ``"evaluate"``.
         argv: the command-line arguments (default ``sys.argv[1:]``).
     """
-    argv = sys.argv[1:] if argv is None else argv
-    if any(a.startswith("-") for a in argv):
-        return
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
 
-    overrides = [a for a in argv if not a.startswith("hydra.") and not a.startswith("hydra/")]
+    from torchpromp.pipeline.config_schema import ConfigError, validate_config
+
+    argv = list(sys.argv[1:] if argv is None else argv)
+    multirun = any(a in _MULTIRUN for a in argv)
+    rest = [a for a in argv if a not in _MULTIRUN]
+    if any(a.startswith("-") for a in rest):
+        return
+    overrides = [a for a in rest if not a.lstrip("+~").startswith(("hydra.", "hydra/"))]
+    script = Path(sys.argv[0]).name or config_name
+    GlobalHydra.instance().clear()
     try:
         with initialize_config_dir(str(Path(config_dir).resolve()), version_base="1.3"):
-            compose(config_name, overrides=overrides)
-    except Exception as err:  # noqa: BLE001 -- Hydra raises several unrelated error types
-        msg = str(err).strip()
-        print(f"error composing the '{config_name}' config: {msg}", file=sys.stderr)
-        print(HINT.format(script=Path(sys.argv[0]).name), file=sys.stderr)
-        sys.exit(2)
+            jobs = sweep_jobs(overrides) if multirun else [overrides]
+            for job in jobs:
+                where = f" (sweep job {' '.join(job)})" if multirun else ""
+                try:
+                    cfg = compose(config_name, overrides=job)
+                except Exception as err:  # noqa: BLE001 -- Hydra raises several error types
+                    msg = f"error composing the '{config_name}' config{where}: {str(err).strip()}"
+                    _fail([msg, HINT.format(script=script)])
+                try:
+                    validate_config(cfg, config_name)
+                except ConfigError as err:
+                    _fail([f"error: {err}{where}"])
+    except Exception as err:  # noqa: BLE001 -- a sweep Hydra cannot parse
+        _fail([f"error reading the overrides of '{config_name}': {str(err).strip()}",
+               HINT.format(script=script)])
     finally:
         GlobalHydra.instance().clear()
+
+
+def _report_errors(task, cfg):
+    """Run ``task(cfg)``; a library error in a single run becomes one logged line and exit
+    code 1 (``HYDRA_FULL_ERROR=1`` and sweeps keep Hydra's handling)."""
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    try:
+        return task(cfg)
+    except (ValueError, TypeError, FileNotFoundError, OSError) as err:
+        if os.environ.get("HYDRA_FULL_ERROR") == "1" or HydraConfig.get().mode != RunMode.RUN:
+            raise
+        logger.error("%s: %s", type(err).__name__, err)
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(1)
+
+
+def train_task(cfg) -> float | None:
+    """The body of the training app: :func:`~torchpromp.pipeline.training.run_training`,
+    then a summary through ``logging``.
+
+    Args:
+        cfg: the composed ``train`` config.
+
+    Returns:
+        the validation RMS (what sweeps optimise), or None without validation demos.
+    """
+    from torchpromp.pipeline.progress import progress_switch
+    from torchpromp.pipeline.training import run_training
+
+    with progress_switch(bool(cfg.get("progress", True))):
+        out = run_training(cfg)
+    logger.info("checkpoint: %s", out["ckpt_path"])
+    if out.get("record_path"):
+        logger.info("training record (data, split, metrics): %s", out["record_path"])
+    if out["log_dir"]:
+        logger.info("tensorboard logs: %s  (tensorboard --logdir %s)", out["log_dir"],
+                    out["log_dir"])
+    logger.info("lower bound %.6g after %d EM iterations (converged: %s)",
+                out["lower_bound"], out["n_iter"], out["converged"])
+    if out["val_rms"] is not None:
+        logger.info("validation RMS of the inferred DoFs: %.6g", out["val_rms"])
+    return out["val_rms"]
+
+
+def evaluate_task(cfg):
+    """The body of the evaluation app:
+    :func:`~torchpromp.pipeline.evaluation_runner.run_evaluation`, then its summary through
+    ``logging``.
+
+    Args:
+        cfg: the composed ``evaluate`` config.
+
+    Returns:
+        the joint RMS of a checkpoint evaluation, else None.
+    """
+    from torchpromp.pipeline.evaluation_runner import run_evaluation
+
+    out = run_evaluation(cfg)
+    for key, value in out["summary"].items():
+        logger.info("%s: %s", key, value)
+    logger.info("results written to %s", out["out_dir"])
+    return out["metric"]
+
+
+def _app(name: str, task):
+    import hydra
+
+    def main(cfg):
+        return _report_errors(task, cfg)
+
+    main.__name__ = f"{name}_main"
+    return hydra.main(version_base="1.3", config_path=str(CONFIG_DIR), config_name=name)(main)
+
+
+def train() -> None:
+    """Console entry point ``torchpromp-train`` (and ``python train.py``): check the
+    command line, then run the Hydra training app."""
+    check_overrides(CONFIG_DIR, "train")
+    _app("train", train_task)()
+
+
+def evaluate() -> None:
+    """Console entry point ``torchpromp-evaluate`` (and ``python evaluate.py``): check the
+    command line, then run the Hydra evaluation app."""
+    check_overrides(CONFIG_DIR, "evaluate")
+    _app("evaluate", evaluate_task)()

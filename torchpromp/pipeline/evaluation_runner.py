@@ -1,11 +1,27 @@
 """What ``evaluate.py`` does with a composed Hydra config (kept out of the script so it can
-be imported and tested)."""
+be imported and tested).
+
+A checkpoint is scored, by default, on the demos that ``train.py`` held out (the split is in
+the training record beside the checkpoint, :mod:`torchpromp.pipeline.provenance`), on the
+same data the run trained on unless ``data=...`` says otherwise; ``eval.split=train|val|all``
+chooses. ``results.json`` and ``results.md`` record the checkpoint (path, SHA-256), the data
+(config, fingerprint), the split, the observed fractions and the observation noise, and say
+in words what the numbers mean.
+"""
 
 from __future__ import annotations
 
+import logging
 from pathlib import Path
 
 from torchpromp.model.interaction import InteractionProMP
+from torchpromp.pipeline.progress import progress_switch
+from torchpromp.pipeline.provenance import data_fingerprint, file_sha256, read_record, record_path
+
+__all__ = ["check_compatible", "describe_results", "load_checkpoint", "run_evaluation",
+           "select_split"]
+
+logger = logging.getLogger(__name__)
 
 
 def load_checkpoint(path) -> InteractionProMP:
@@ -43,45 +59,187 @@ def check_compatible(model: InteractionProMP, demos) -> None:
             "(data=...)")
 
 
-def run_evaluation(cfg) -> dict:
-    """Run an experiment (``experiment_name`` set by ``experiment=...``) or evaluate
-    ``ckpt_path`` on ``data``.
+def select_split(demos, record: dict | None, split: str, ckpt_path=None):
+    """The evaluation demos of ``split`` under a checkpoint's training record.
 
     Args:
-        cfg: the composed ``evaluate`` config (``DictConfig``).
+        demos: all demos of the data set (M).
+        record: the training record (:func:`~torchpromp.pipeline.provenance.read_record`)
+            or None.
+        split: ``"val"`` (the demos held out by ``train.py``), ``"train"`` (the demos it
+            fitted) or ``"all"``.
+        ckpt_path: the checkpoint, for the messages.
+
+    Returns:
+        ``(subset, indices)``: the selected :class:`~torchpromp.Demonstrations` and their
+        indices into ``demos``.
+
+    Raises:
+        ValueError: an unknown split; ``train``/``val`` without a record, on other data than
+            the record's (fingerprints differ), or an empty split.
+    """
+    if split not in ("val", "train", "all"):
+        raise ValueError(f"eval.split must be one of val, train, all; got {split!r}")
+    if split == "all":
+        return demos, list(range(len(demos)))
+    if record is None:
+        raise ValueError(f"eval.split={split} needs the training record "
+                         f"{str(record_path(ckpt_path)) if ckpt_path else '(*.run.json)'!r} "
+                         "that train.py writes next to the checkpoint, and there is none: "
+                         "evaluate with eval.split=all data=...")
+    if data_fingerprint(demos) != record["data"]["fingerprint"]:
+        raise ValueError(f"eval.split={split}: the evaluation data are not the data this "
+                         "checkpoint was trained on (their fingerprints differ), so the "
+                         "recorded split does not apply: drop data=... to use the training "
+                         "data, or evaluate with eval.split=all")
+    idx = [int(i) for i in record["split"][split]]
+    if not idx:
+        raise ValueError(f"eval.split={split}: the training run has no {split} demos "
+                         f"(val_fraction={record['split']['val_fraction']}): use "
+                         "eval.split=all or eval.split=train")
+    return demos[idx], idx
+
+
+def describe_results(res: dict) -> str:
+    """What the numbers of an evaluation mean, in words (the head of ``results.md``).
+
+    Args:
+        res: the results dict of :func:`run_evaluation` (with ``checkpoint``, ``data``,
+            ``split``, ``noise`` entries).
+
+    Returns:
+        markdown text.
+    """
+    sp, ck, data = res["split"], res["checkpoint"], res["data"]
+    n = sp["n_demos"]
+    if sp["name"] == "val":
+        which = (f"the {n} demos that train.py held out (seed {sp['seed']}, val_fraction "
+                 f"{sp['val_fraction']}): the model never saw them, so these are "
+                 "generalization errors")
+    elif sp["name"] == "train":
+        which = (f"the {n} demos the model was fitted on: training errors, optimistic for "
+                 "new recordings")
+    else:
+        n_tr = sp.get("n_train_in_data")
+        which = (f"all {n} demos of the data" + (
+            f", {n_tr} of which trained the model: optimistic for new recordings"
+            if n_tr else ""))
+    fr = ", ".join(f"{100 * f:g} %" for f in res["fractions"])
+    obs, inf = ", ".join(res["observed_dofs"]), ", ".join(res["inferred_dofs"])
+    noise = ", ".join(f"{d}: {v:.3g}" for d, v in zip(res["observed_dofs"],
+                                                      res["noise"]["obs_noise"]))
+    lines = [
+        "## What these numbers are", "",
+        f"- checkpoint: `{ck['path']}` (SHA-256 `{ck['sha256'][:16]}...`)",
+        f"- data: `{data['config'].get('_target_', '?')}`"
+        + (f" `{data['config']['path']}`" if "path" in data["config"] else "")
+        + f", {data['n_demos']} demos (fingerprint `{data['fingerprint'][:16]}...`)",
+        f"- demos scored: {which}.",
+        (f"- each demo's inferred DoFs ({inf}) are predicted as the posterior mean (eq. 19) "
+        f"after conditioning (eq. 5, 16) on the first {fr} of its samples of the observed "
+        f"DoFs ({obs}), with the model's fitted observation noise variances ({noise})."),
+        ("- `joint_rms`: the root-mean-square error of that prediction against the recorded "
+        "values at the demo's own time steps, averaged over the demos (units of the "
+        "inferred DoFs, e.g. rad for robot joints); `cartesian_*_m`: the end-effector "
+        "distance of eq. (23) in metres, when a robot model applies; `accuracy`: the "
+        "fraction of demos whose most probable component maps to their label (the map "
+        "comes from the responsibilities of the scored demos)."), ""]
+    return "\n".join(lines)
+
+
+def _experiment(cfg, out_dir: Path) -> dict:
+    from torchpromp.pipeline.experiments import runner as experiments
+
+    name = str(cfg.experiment_name)
+    params = dict(cfg.get("experiment_params") or {})
+    quick, reports = bool(cfg.get("quick", False)), bool(cfg.get("reports", False))
+    if quick and reports:
+        raise ValueError("reports=true with quick=true: quick-mode numbers never go into "
+                         "reports/; drop quick=true to regenerate reports/")
+    if name.lower() == "all":
+        target = Path(cfg.paths.reports_dir) if reports else out_dir
+        experiments.run_all(target, quick=quick, progress=bool(cfg.get("progress", True)))
+        if not reports:
+            logger.info("wrote the report to %s (reports/ is regenerated only with "
+                        "reports=true, or make reports)", target)
+        return {"out_dir": str(target), "summary": {"report": str(target / "paper.md")},
+                "metric": None}
+    res = experiments.run_experiment(name, out_dir, quick=quick, **params)
+    _write_json(out_dir / "results.json", res)
+    summary = {k: v for k, v in res.items() if not isinstance(v, (list, dict))}
+    return {"out_dir": str(out_dir), "summary": summary, "metric": None}
+
+
+def run_evaluation(cfg) -> dict:
+    """Run an experiment (``experiment_name`` set by ``experiment=...``) or evaluate
+    ``ckpt_path`` on the ``eval.split`` demos of the data.
+
+    Args:
+        cfg: the composed ``evaluate`` config (``DictConfig``): ``ckpt_path``, ``data``
+            (None: the data the checkpoint was trained on, from its training record),
+            ``eval.split``, ``eval.evaluations``, ``eval.fractions``, ``progress``,
+            ``quick``/``reports`` (experiments: ``experiment=all`` writes into
+            ``paths.reports_dir`` only with ``reports=true``, else into the run folder).
 
     Returns:
         ``{"out_dir", "summary", "metric"}`` (metric: the joint RMS of a checkpoint
         evaluation, else None).
     """
+    with progress_switch(bool(cfg.get("progress", True))):
+        return _run_evaluation(cfg)
+
+
+def _run_evaluation(cfg) -> dict:
     from hydra.utils import instantiate
+    from omegaconf import OmegaConf
 
     out_dir = Path(cfg.paths.output_dir)
-    name = cfg.get("experiment_name")
-    if name:
-        from torchpromp.pipeline.experiments import runner as experiments
+    if cfg.get("experiment_name"):
+        return _experiment(cfg, out_dir)
+    ckpt = cfg.ckpt_path
+    model = load_checkpoint(ckpt)
+    record = read_record(ckpt)
+    if cfg.get("data") is None:
+        if record is None:
+            raise ValueError(f"{str(ckpt)!r} has no training record "
+                             f"({str(record_path(ckpt))!r}), so its data are unknown: "
+                             "name them, e.g. data=toolbox eval.split=all")
+        data_cfg = record["data"]["config"]
+    else:
+        data_cfg = OmegaConf.to_container(cfg.data, resolve=True)
+    all_demos = instantiate(data_cfg)
+    check_compatible(model, all_demos)
+    split = str(cfg.eval.get("split", "val"))
+    demos, idx = select_split(all_demos, record, split, ckpt)
+    from torchpromp.pipeline.report import evaluate_model, results_markdown
 
-        params = dict(cfg.get("experiment_params") or {})
-        quick = bool(cfg.get("quick", False))
-        if str(name).lower() == "all":
-            reports = Path(cfg.paths.reports_dir)
-            res = experiments.run_all(reports, quick=quick)
-            return {"out_dir": str(reports), "summary": {"report": str(reports / "paper.md")},
-                    "metric": None}
-        res = experiments.run_experiment(name, out_dir, quick=quick, **params)
-        _write_json(out_dir / "results.json", res)
-        summary = {k: v for k, v in res.items() if not isinstance(v, (list, dict))}
-        return {"out_dir": str(out_dir), "summary": summary, "metric": None}
-    model = load_checkpoint(cfg.ckpt_path)
-    demos = instantiate(cfg.data)
-    check_compatible(model, demos)
-    from torchpromp.pipeline.report import evaluate_model
-
+    logger.info("evaluating %s on %d demos (eval.split=%s)", ckpt, len(demos), split)
     res = evaluate_model(model, demos, evaluations=list(cfg.eval.evaluations),
                          out_dir=out_dir, fractions=tuple(cfg.eval.fractions),
                          threads=cfg.eval.get("threads", 1))
-    summary = {k: v for k, v in res.items() if not isinstance(v, (list, dict))}
-    _log_tensorboard(out_dir, summary)
+    rsplit = {"name": split, "indices": idx, "n_demos": len(idx)}
+    if record is not None:
+        rsplit.update(seed=record["split"]["seed"], val_fraction=record["split"]["val_fraction"])
+        if split == "all" and data_fingerprint(all_demos) == record["data"]["fingerprint"]:
+            rsplit["n_train_in_data"] = len(record["split"]["train"])
+    res.update(
+        checkpoint={"path": str(Path(ckpt).resolve()), "sha256": file_sha256(ckpt),
+                    "record": str(record_path(ckpt)) if record is not None else None},
+        data={"config": data_cfg, "n_demos": len(all_demos),
+              "fingerprint": data_fingerprint(all_demos)},
+        split=rsplit,
+        observed_dofs=[model.dof_names[d] for d in model.observed],
+        inferred_dofs=[model.dof_names[d] for d in model.inferred],
+        noise={"obs_noise": [float(model.obs_noise_[d]) for d in model.observed],
+               "meaning": "the fitted observation noise variance of each observed DoF "
+                          "(conditioning's default, noise=None)"})
+    res["meaning"] = describe_results(res)
+    _write_json(out_dir / "results.json", res)
+    (out_dir / "results.md").write_text(res["meaning"] + "\n" + results_markdown(res))
+    summary = {k: v for k, v in res.items() if not isinstance(v, (list, dict))
+               and k != "meaning"}
+    summary["split"] = f"{split} ({len(idx)} demos)"
+    _log_tensorboard(out_dir, {k: v for k, v in summary.items() if k != "split"})
     return {"out_dir": str(out_dir), "summary": summary,
             "metric": summary.get("rms") if isinstance(summary.get("rms"), float) else None}
 
@@ -89,10 +247,10 @@ def run_evaluation(cfg) -> dict:
 def _write_json(path: Path, obj) -> None:
     import json
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(obj, indent=2, default=float))
-    tmp.replace(path)
+    from torchpromp.data import atomic_write
+
+    text = json.dumps(obj, indent=2, default=float)
+    atomic_write(path, lambda tmp: Path(tmp).write_text(text))
 
 
 def _log_tensorboard(out_dir: Path, summary: dict) -> None:

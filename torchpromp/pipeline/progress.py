@@ -3,19 +3,56 @@ the paper's experiments.
 
 A bar is shown on process rank 0 only, immediately when stderr is a terminal and otherwise
 (logs, CI, pytest) only once the work has lasted :data:`DELAY_SECONDS`, with rare updates.
-``enabled=False`` turns it off; without ``tqdm`` installed (it is in the ``train`` extra) the
-bar is a silent no-op.
+``enabled=False`` turns one bar off, :func:`set_progress` (``progress=false`` on the command
+line of ``train.py``/``evaluate.py``) every bar of the process; without ``tqdm`` installed
+(it is in the ``train`` extra) the bar is a silent no-op.
 """
 
 from __future__ import annotations
 
 import os
 import sys
+from contextlib import contextmanager
 
-__all__ = ["DELAY_SECONDS", "NullBar", "process_rank", "progress_bar"]
+__all__ = ["DELAY_SECONDS", "NullBar", "process_rank", "progress_bar", "progress_enabled",
+           "progress_switch", "set_progress"]
 
 #: Without a terminal, a bar appears only after this many seconds of work.
 DELAY_SECONDS = 5.0
+
+_ENABLED = {"on": True}
+
+
+def set_progress(enabled: bool) -> None:
+    """Switch every progress bar of this process on or off (the CLI's ``progress=``).
+
+    Args:
+        enabled: False: :func:`progress_bar` returns a :class:`NullBar` whatever its
+            ``enabled`` argument.
+    """
+    if not isinstance(enabled, bool):
+        raise TypeError(f"set_progress: enabled must be a bool, got {enabled!r}")
+    _ENABLED["on"] = enabled
+
+
+def progress_enabled() -> bool:
+    """Whether progress bars are switched on for this process (see :func:`set_progress`)."""
+    return _ENABLED["on"]
+
+
+@contextmanager
+def progress_switch(enabled: bool):
+    """:func:`set_progress` for the duration of a ``with`` block (restored after).
+
+    Args:
+        enabled: the switch inside the block.
+    """
+    previous = _ENABLED["on"]
+    set_progress(enabled)
+    try:
+        yield
+    finally:
+        _ENABLED["on"] = previous
 
 
 class NullBar:
@@ -61,7 +98,7 @@ def progress_bar(total: int | None, desc: str, enabled: bool = True, rank: int |
     Args:
         total: number of steps (None: unknown).
         desc: the bar's label.
-        enabled: False returns a :class:`NullBar`.
+        enabled: False returns a :class:`NullBar` (so does :func:`set_progress` (False)).
         rank: process rank; only rank 0 draws (default :func:`process_rank`).
         unit: the step's unit shown by ``tqdm``.
         delay: seconds before the bar appears; default 0 on a terminal, else
@@ -72,7 +109,7 @@ def progress_bar(total: int | None, desc: str, enabled: bool = True, rank: int |
         (a context manager).
     """
     rank = process_rank() if rank is None else int(rank)
-    if not enabled or rank != 0:
+    if not enabled or not _ENABLED["on"] or rank != 0:
         return NullBar(total)
     try:
         from tqdm import tqdm

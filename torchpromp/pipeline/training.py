@@ -22,8 +22,10 @@ import torch
 from torchpromp.core.em import fit_from, initialize
 from torchpromp.core.exceptions import ConvergenceWarning
 from torchpromp.data.demonstrations import Demonstrations
+from torchpromp.data.validation import check_number
 from torchpromp.model.interaction import InteractionProMP
 from torchpromp.pipeline.progress import progress_bar
+from torchpromp.pipeline.provenance import data_fingerprint, write_record
 
 logger = logging.getLogger(__name__)
 
@@ -112,7 +114,9 @@ def fit(model: InteractionProMP, demos: Demonstrations, fabric=None, log_every: 
             return
         r = log_resp.exp()
         ent = reduce(-(r * log_resp).nan_to_num().sum((-1, -2)))[best] / M
-        metrics = {"em/lower_bound": float(lb[best]), "em/responsibility_entropy": float(ent)}
+        # + 0.0: an entropy of exactly zero is shown as 0, not -0
+        metrics = {"em/lower_bound": float(lb[best]),
+                   "em/responsibility_entropy": float(ent) + 0.0}
         metrics.update({f"em/weight_{k}": float(w) for k, w in enumerate(weights[best])})
         fabric.log_dict(metrics, step=it)
 
@@ -175,7 +179,8 @@ def _fit_worker(fabric, model, train, val, cfg_values):
     fabric.seed_everything(int(cfg_values["seed"]), verbose=False)
     model = fit(model, train, fabric, log_every=cfg_values["log_every"],
                 progress=cfg_values["progress"])
-    out = {"ckpt_path": cfg_values["ckpt_path"], "log_dir": None, "val_rms": None,
+    out = {"ckpt_path": cfg_values["ckpt_path"], "record_path": None, "log_dir": None,
+           "val_rms": None,
            "lower_bound": model.lower_bound_, "n_iter": model.n_iter_,
            "converged": model.converged_}
     if not fabric.is_global_zero:
@@ -183,16 +188,68 @@ def _fit_worker(fabric, model, train, val, cfg_values):
     model.save(cfg_values["ckpt_path"])
     if val is not None:
         out["val_rms"] = validation_rms(model, val, cfg_values["val_observed_fraction"])
+    final = {"final/lower_bound": model.lower_bound_, "final/n_iter": model.n_iter_}
+    if out["val_rms"] is not None:
+        final["val/rms"] = out["val_rms"]
+    record = dict(cfg_values.get("record") or {})
+    record.update(metrics={"val_rms": out["val_rms"], "lower_bound": model.lower_bound_,
+                           "n_iter": model.n_iter_, "converged": model.converged_},
+                  ckpt_path=str(Path(cfg_values["ckpt_path"]).resolve()))
+    out["record_path"] = str(write_record(cfg_values["ckpt_path"], record))
     if fabric.loggers:
-        final = {"final/lower_bound": model.lower_bound_, "final/n_iter": model.n_iter_}
-        if out["val_rms"] is not None:
-            final["val/rms"] = out["val_rms"]
-        fabric.log_dict(final, step=model.n_iter_)
+        log_hyperparams(fabric.loggers, hparams(model, record), final, step=model.n_iter_)
         log_prior_figures(model, fabric, step=model.n_iter_)
         for lg in fabric.loggers:
             lg.finalize("success")
         out["log_dir"] = fabric.loggers[0].log_dir
     return out
+
+
+def hparams(model: InteractionProMP, record: dict) -> dict:
+    """The hyper-parameters of a training run, flat, for TensorBoard's HParams tab.
+
+    Args:
+        model: the fitted model (its :meth:`~InteractionProMP.get_params`).
+        record: the training record (see :mod:`torchpromp.pipeline.provenance`): its
+            ``data`` and ``split`` entries add the data set and the split sizes.
+
+    Returns:
+        ``{name: int | float | str | bool}`` (None becomes ``"None"``).
+    """
+    params = {f"model/{k}": v for k, v in model.get_params().items()}
+    data = (record.get("data") or {}).get("config") or {}
+    params["data/_target_"] = data.get("_target_", "")
+    if "path" in data:
+        params["data/path"] = data["path"]
+    split = record.get("split") or {}
+    for key in ("seed", "val_fraction"):
+        if key in split:
+            params[key] = split[key]
+    params["n_train"] = len(split.get("train", []))
+    params["n_val"] = len(split.get("val", []))
+    return {k: v if isinstance(v, (int, float, str, bool)) else str(v)
+            for k, v in params.items()}
+
+
+def log_hyperparams(loggers, params: dict, metrics: dict, step: int) -> None:
+    """Log a run's hyper-parameters with its final metrics (TensorBoard: ``add_hparams``
+    semantics, in the run's own folder, so the HParams tab compares the runs of a sweep);
+    loggers without metric support in ``log_hyperparams`` get the two separately.
+
+    Args:
+        loggers: the Fabric loggers.
+        params: flat hyper-parameters (see :func:`hparams`).
+        metrics: final metrics, ``{name: float}``.
+        step: the step of the metrics (the number of EM iterations).
+    """
+    import inspect
+
+    for lg in loggers:
+        if "metrics" in inspect.signature(lg.log_hyperparams).parameters:
+            lg.log_hyperparams(params, metrics=metrics, step=step)
+        else:
+            lg.log_hyperparams(params)
+            lg.log_metrics(metrics, step=step)
 
 
 def _check_devices(accelerator: str, devices) -> None:
@@ -223,12 +280,35 @@ def split_demos(demos: Demonstrations, val_fraction: float, seed: int):
     Returns:
         ``(train, val)``; ``val`` is None when no demo is held out.
     """
-    M = len(demos)
-    n_val = round(val_fraction * M)
-    if n_val == 0:
+    train_idx, val_idx = split_indices(len(demos), val_fraction, seed)
+    if not val_idx:
         return demos, None
-    perm = torch.randperm(M, generator=torch.Generator().manual_seed(seed)).tolist()
-    return demos[sorted(perm[n_val:])], demos[sorted(perm[:n_val])]
+    return demos[train_idx], demos[val_idx]
+
+
+def split_indices(n_demos: int, val_fraction: float, seed: int) -> tuple[list[int], list[int]]:
+    """The demo indices of :func:`split_demos` (recorded next to the checkpoint).
+
+    Args:
+        n_demos: M, the number of demos.
+        val_fraction: fraction of the demos held out (rounded to a count).
+        seed: seed of the permutation.
+
+    Returns:
+        ``(train, val)``: sorted index lists partitioning ``range(M)``.
+
+    Raises:
+        ValueError: ``val_fraction`` outside [0, 1), or holding out every demo.
+    """
+    val_fraction = check_number("val_fraction", val_fraction, 0.0, 1.0, upper_open=True)
+    n_val = round(val_fraction * n_demos)
+    if n_val >= n_demos:
+        raise ValueError(f"val_fraction={val_fraction} holds out all {n_demos} demos; "
+                         "lower it so that some demos remain for training")
+    if n_val == 0:
+        return list(range(n_demos)), []
+    perm = torch.randperm(n_demos, generator=torch.Generator().manual_seed(seed)).tolist()
+    return sorted(perm[n_val:]), sorted(perm[:n_val])
 
 
 def validation_rms(model: InteractionProMP, val: Demonstrations, fraction: float = 1.0) -> float:
@@ -251,6 +331,38 @@ def validation_rms(model: InteractionProMP, val: Demonstrations, fraction: float
     return float(joint_rms([p.cpu() for p in pred.mean], truth).mean())
 
 
+def _task_overrides() -> list[str]:
+    """The command-line overrides of the running Hydra job ([] outside Hydra)."""
+    try:
+        from hydra.core.hydra_config import HydraConfig
+    except ImportError:
+        return []
+    if not HydraConfig.initialized():
+        return []
+    return [str(o) for o in HydraConfig.get().overrides.task]
+
+
+def data_source(data_cfg) -> dict:
+    """The data config as plain values, with interpolations resolved and a relative
+    ``path`` made absolute, so that ``evaluate.py`` can rebuild the same demos later from
+    another directory.
+
+    Args:
+        data_cfg: the ``data`` node of a composed config (``DictConfig`` or dict).
+
+    Returns:
+        a JSON-serializable dict with ``_target_``.
+    """
+    from omegaconf import OmegaConf
+
+    data = (OmegaConf.to_container(data_cfg, resolve=True) if OmegaConf.is_config(data_cfg)
+            else dict(data_cfg))
+    path = data.get("path")
+    if isinstance(path, str) and Path(path).expanduser().exists():
+        data["path"] = str(Path(path).expanduser().resolve())
+    return data
+
+
 def run_training(cfg) -> dict:
     """What ``train.py`` does with a composed Hydra config: seed, instantiate data and model,
     fit under Fabric, save the checkpoint, log, and compute the validation metric.
@@ -259,8 +371,9 @@ def run_training(cfg) -> dict:
         cfg: the composed ``train`` config (``DictConfig``).
 
     Returns:
-        dict with ``ckpt_path``, ``log_dir``, ``val_rms`` (or None), ``lower_bound``,
-        ``n_iter``, ``converged``.
+        dict with ``ckpt_path``, ``record_path`` (the training record beside it, see
+        :mod:`torchpromp.pipeline.provenance`), ``log_dir``, ``val_rms`` (or None),
+        ``lower_bound``, ``n_iter``, ``converged``.
     """
     from hydra.utils import instantiate
     from lightning_fabric import Fabric, seed_everything
@@ -271,6 +384,14 @@ def run_training(cfg) -> dict:
     if not isinstance(demos, Demonstrations):
         raise TypeError(f"data config must produce Demonstrations, got {type(demos).__name__}")
     train, val = split_demos(demos, float(cfg.val_fraction), int(cfg.seed))
+    train_idx, val_idx = split_indices(len(demos), float(cfg.val_fraction), int(cfg.seed))
+    record = {"data": {"config": data_source(cfg.data), "n_demos": len(demos),
+                       "dof_names": list(demos.dof_names), "observed": list(demos.observed),
+                       "fingerprint": data_fingerprint(demos)},
+              "split": {"seed": int(cfg.seed), "val_fraction": float(cfg.val_fraction),
+                        "train": train_idx, "val": val_idx},
+              "val_observed_fraction": float(cfg.val_observed_fraction),
+              "overrides": _task_overrides()}
     model = instantiate(cfg.model)
     tr = cfg.trainer
     _check_devices(str(tr.accelerator), tr.devices)
@@ -283,7 +404,7 @@ def run_training(cfg) -> dict:
                     loggers=loggers)
     values = {"seed": int(cfg.seed), "log_every": int(tr.log_every),
               "progress": bool(tr.progress), "ckpt_path": str(out_dir / cfg.ckpt_name),
-              "val_observed_fraction": float(cfg.val_observed_fraction)}
+              "val_observed_fraction": float(cfg.val_observed_fraction), "record": record}
     if n_dev is not None and n_dev > 1:
         return fabric.launch(_fit_worker, model, train, val, values)
     fabric.launch()

@@ -3,5 +3,4 @@
 # python evaluate.py experiment=e4_pole   (quick=true for a seconds-long version)
 task_name: e4_pole
 experiment_name: E4
-quick: false
 experiment_params: {}

@@ -3,5 +3,4 @@
 # python evaluate.py experiment=e3_nearest_neighbor   (quick=true for a seconds-long version)
 task_name: e3_nearest_neighbor
 experiment_name: E3
-quick: false
 experiment_params: {}

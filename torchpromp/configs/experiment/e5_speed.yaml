@@ -3,5 +3,4 @@
 # python evaluate.py experiment=e5_speed   (quick=true for a seconds-long version)
 task_name: e5_speed
 experiment_name: E5
-quick: false
 experiment_params: {}

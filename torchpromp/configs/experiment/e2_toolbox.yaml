@@ -3,5 +3,4 @@
 # python evaluate.py experiment=e2_toolbox   (quick=true for a seconds-long version)
 task_name: e2_toolbox
 experiment_name: E2
-quick: false
 experiment_params: {}

@@ -3,5 +3,4 @@
 # python evaluate.py experiment=e1_reaching   (quick=true for a seconds-long version)
 task_name: e1_reaching
 experiment_name: E1
-quick: false
 experiment_params: {}

@@ -3,4 +3,4 @@ accelerator: cpu      # cpu | cuda | auto
 devices: 1            # >1: DDP, each process takes a shard of the demos
 strategy: auto        # auto picks ddp_spawn (gloo on CPU) when devices > 1
 log_every: 1          # log lower bound, mixture weights, responsibility entropy every n iterations
-progress: true
+progress: ${progress} # the EM progress bar (the top-level progress= switch)

@@ -1,0 +1,282 @@
+"""The command line before anything runs (in-process, no subprocess): typed-schema
+validation with the field named and exit code 2, sweeps checked job by job, the machine
+checks, data=csv_dir's observed columns; the training record and the split that evaluate.py
+uses; the sweep table; the progress switch; where experiment=all writes."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from torchpromp.pipeline.cli import CONFIG_DIR, check_overrides, sweep_jobs
+from torchpromp.pipeline.config_schema import ConfigError, register_configs, validate_config
+
+
+def compose(name, overrides):
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(str(CONFIG_DIR), version_base="1.3"):
+        return hydra_compose(name, overrides=overrides)
+
+
+def refused(capsys, name, argv):
+    """check_overrides exits with code 2; returns its stderr."""
+    with pytest.raises(SystemExit) as exc:
+        check_overrides(CONFIG_DIR, name, argv=argv)
+    assert exc.value.code == 2
+    return capsys.readouterr().err.strip()
+
+
+@pytest.fixture(scope="module")
+def csv_dir(tmp_path_factory):
+    import torchpromp as tp
+    from torchpromp.data import save_csv_dir
+
+    path = tmp_path_factory.mktemp("csv")
+    save_csv_dir(tp.Demonstrations.load("toolbox")[[0, 1, 2]], path)
+    return path
+
+
+@pytest.mark.parametrize(("argv", "field", "words"), [
+    (["model.n_components=abc"], "model.n_components", "could not be converted to Integer"),
+    (["model.n_components=2.5"], "model.n_components", "could not be converted to Integer"),
+    (["model.n_components=true"], "model.n_components", "could not be converted to Integer"),
+    (["model.n_components=0"], "model.n_components", "expected an integer >= 1"),
+    (["model.max_iter=-1"], "model.max_iter", "expected an integer >= 1"),
+    (["model.reg_covar=foo"], "model.reg_covar", "or 'auto'"),
+    (["model.obs_noise=0"], "model.obs_noise", "> 0"),
+    (["model.reg_covar=true"], "model.reg_covar", "of type 'bool' is incompatible"),
+    (["val_fraction=abc"], "val_fraction", "could not be converted to Float"),
+    (["val_fraction=-0.1"], "val_fraction", ">= 0 and < 1"),
+    (["val_fraction=1"], "val_fraction", ">= 0 and < 1"),
+    (["seed=abc"], "seed", "could not be converted to Integer"),
+    (["trainer.log_every=0"], "trainer.log_every", "expected an integer >= 1"),
+    (["trainer.accelerator=tpu"], "trainer.accelerator", "'tpu'"),
+    (["progress=maybe"], "progress", "not a valid bool"),
+    (["data=file"], "data.path", "not set"),
+    (["data=file", "data.path=/no/such/file.npz"], "data.path", "does not exist"),
+    (["+nope=1"], "nope", "not a field of the 'train' config"),
+    (["-m", "model.n_components=1,abc"], "model.n_components", "sweep job"),
+])
+def test_bad_train_values_are_one_line_naming_the_field(capsys, argv, field, words):
+    err = refused(capsys, "train", argv)
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith(f"error: {field}: ") and words in err and "; fix: " in err, err
+
+
+def test_typo_gets_the_hint_in_multirun_too(capsys):
+    single = refused(capsys, "train", ["model.no_such=1"])
+    multi = refused(capsys, "train", ["-m", "model.no_such=1,2"])
+    for err in (single, multi):
+        assert "model.no_such" in err and "hint:" in err and "+model.my_key=1" in err
+    assert "(sweep job model.no_such=1)" in multi
+
+
+@pytest.mark.parametrize(("argv", "field", "words"), [
+    ([], "ckpt_path", "not set"),
+    (["ckpt_path=/no/such/model.pt"], "ckpt_path", "does not exist"),
+    (["ckpt_path=FILE", "eval.split=test"], "eval.split", "one of val, train, all"),
+    (["ckpt_path=FILE", "eval.fractions=[0.0]"], "eval.fractions", "> 0"),
+    (["ckpt_path=FILE", "eval.evaluations=[speed]"], "eval.evaluations", "unknown"),
+    (["experiment=all", "quick=true", "reports=true"], "reports", "never go into reports/"),
+])
+def test_bad_evaluate_values(capsys, tmp_path, argv, field, words):
+    ckpt = tmp_path / "model.pt"
+    ckpt.write_bytes(b"x")
+    err = refused(capsys, "evaluate", [a.replace("FILE", str(ckpt)) for a in argv])
+    assert len(err.splitlines()) == 1 and err.startswith(f"error: {field}: "), err
+    assert words in err and "; fix: " in err, err
+
+
+@pytest.mark.parametrize(("name", "argv"), [
+    ("train", []), ("train", ["experiment=tiny"]), ("train", ["model=single", "data=pole"]),
+    ("train", ["model.reg_covar=auto", "model.obs_noise=1e-3", "model.covariance_type=diag"]),
+    ("train", ["model.reg_covar=0", "model.obs_noise=1", "model.coupling_shrinkage=0.5"]),
+    ("train", ["-m", "model.n_components=1,2,3", "seed=range(0,2)"]),
+    ("train", ["logger=none", "val_fraction=0"]), ("train", ["--cfg", "job"]),
+    ("evaluate", ["experiment=e2_toolbox", "quick=true"]),
+    ("evaluate", ["experiment=all", "reports=true"]),
+])
+def test_valid_command_lines_pass(name, argv):
+    check_overrides(CONFIG_DIR, name, argv=argv)       # no SystemExit
+
+
+def test_every_experiment_option_validates_for_evaluate():
+    names = sorted(p.stem for p in (CONFIG_DIR / "experiment").glob("*.yaml"))
+    assert len(names) >= 7
+    for name in names:
+        if name != "tiny":                      # tiny is a training experiment
+            check_overrides(CONFIG_DIR, "evaluate", argv=[f"experiment={name}", "quick=true"])
+
+
+def test_every_yaml_option_satisfies_its_schema():
+    """The YAML values and the typed schema agree for every option of every group."""
+    opts = {g: sorted(p.stem for p in (CONFIG_DIR / g).glob("*.yaml"))
+            for g in ("data", "model", "trainer", "logger")}
+    for group, names in opts.items():
+        for opt in names:
+            if (group, opt) in {("data", "file"), ("data", "csv_dir"), ("trainer", "gpu")}:
+                continue                              # need a path / a GPU: tested below
+            validate_config(compose("train", [f"{group}={opt}"]), "train",
+                            cuda_count=0, cpu_count=2)
+    validate_config(compose("train", ["trainer=gpu"]), "train", cuda_count=1, cpu_count=2)
+    register_configs()
+    from hydra.core.config_store import ConfigStore
+
+    node = ConfigStore.instance().load("schema/train.yaml").node
+    assert node.model.n_components == 3 and node.trainer.log_every == 1
+
+
+@pytest.mark.parametrize(("argv", "cuda", "cpus", "words"), [
+    (["trainer=gpu"], 0, 2, "'cuda' needs a CUDA GPU and none is available"),
+    (["trainer=gpu", "trainer.devices=2"], 1, 16, "only 1 CUDA device(s)"),
+    (["trainer.devices=4"], 0, 2, "trainer.devices=4 processes but this machine has only 2"),
+    (["trainer=ddp"], 0, 1, "trainer.devices=2 processes but this machine has only 1"),
+])
+def test_machine_checks(argv, cuda, cpus, words):
+    cfg = compose("train", argv)
+    with pytest.raises(ConfigError, match="fix: ") as exc:
+        validate_config(cfg, "train", cuda_count=cuda, cpu_count=cpus)
+    assert words in str(exc.value)
+    validate_config(cfg, "train", cuda_count=4, cpu_count=64)          # enough: passes
+
+
+def test_csv_dir_requires_observed_and_lists_the_columns(csv_dir):
+    cfg = compose("train", ["data=csv_dir", f"data.path={csv_dir}"])
+    with pytest.raises(ConfigError) as exc:
+        validate_config(cfg, "train", cuda_count=0, cpu_count=2)
+    msg = str(exc.value)
+    assert msg.startswith("data.observed: data=csv_dir needs the observed (human) columns")
+    assert "['time', 'human_x', 'human_y', 'human_z', 'robot_q1'" in msg
+    assert msg.endswith("fix: data.observed=[human_x,human_y,human_z]")
+    bad = compose("train", ["data=csv_dir", f"data.path={csv_dir}", "data.observed=[hand]"])
+    with pytest.raises(ConfigError, match=r"\['hand'\] are not DoF columns"):
+        validate_config(bad, "train", cuda_count=0, cpu_count=2)
+    ok = compose("train", ["data=csv_dir", f"data.path={csv_dir}",
+                           "data.observed=[human_x,human_y,human_z]"])
+    validate_config(ok, "train", cuda_count=0, cpu_count=2)
+
+
+def test_sweep_jobs_are_the_cartesian_product_or_each_value():
+    jobs = sweep_jobs(["a=1,2", "b=x", "c=range(0,3)"])
+    assert len(jobs) == 6 and ["a=1", "b=x", "c=0"] in jobs and ["a=2", "b=x", "c=2"] in jobs
+    big = sweep_jobs(["a=range(0,10)", "b=range(0,10)"])           # 100 > 64 jobs
+    assert len(big) == 19
+    assert {j[0] for j in big} == {f"a={i}" for i in range(10)}
+    assert {j[1] for j in big} == {f"b={i}" for i in range(10)}
+
+
+def test_sweep_table_marks_the_best(tmp_path):
+    from torchpromp.pipeline.sweep import collect_sweep, sweep_table
+
+    for num, (k, rms) in enumerate([(1, 0.3), (2, 0.1), (3, 0.2)]):
+        d = tmp_path / f"{num}_model.n_components={k}"
+        d.mkdir()
+        (d / "model.run.json").write_text(json.dumps({
+            "overrides": ["experiment=tiny", f"model.n_components={k}"],
+            "metrics": {"val_rms": rms, "lower_bound": -k, "n_iter": 5 + k}}))
+    rows = collect_sweep(tmp_path)
+    assert [r["overrides"]["model.n_components"] for r in rows] == ["1", "2", "3"]
+    lines = sweep_table(rows).splitlines()
+    assert lines[0] == "| model.n_components | val RMS | lower bound | EM iterations |  |"
+    assert lines[2:5] == ["| 1 | 0.3 | -1 | 6 |  |", "| 2 | 0.1 | -2 | 7 | <- best |",
+                          "| 3 | 0.2 | -3 | 8 |  |"]
+
+
+def test_training_record_and_split(tmp_path):
+    import torchpromp as tp
+    from torchpromp.pipeline.evaluation_runner import select_split
+    from torchpromp.pipeline.provenance import data_fingerprint, read_record, write_record
+    from torchpromp.pipeline.training import split_demos, split_indices
+
+    demos = tp.Demonstrations.load("toolbox")
+    tr, va = split_indices(len(demos), 0.2, 0)
+    assert sorted(tr + va) == list(range(48)) and len(va) == 10
+    ref_train, ref_val = split_demos(demos, 0.2, 0)
+    ckpt = tmp_path / "model.pt"
+    tp.InteractionProMP(n_components=2, n_basis=5, max_iter=3).fit(ref_train).save(ckpt)
+    rec = {"data": {"fingerprint": data_fingerprint(demos)},
+           "split": {"seed": 0, "val_fraction": 0.2, "train": tr, "val": va}}
+    write_record(ckpt, rec)
+    got = read_record(ckpt)
+    assert got["split"] == rec["split"]
+    val, idx = select_split(demos, got, "val", ckpt)
+    assert idx == va and data_fingerprint(val) == data_fingerprint(ref_val)
+    train, idx = select_split(demos, got, "train", ckpt)
+    assert idx == tr and data_fingerprint(train) == data_fingerprint(ref_train)
+    assert select_split(demos, got, "all")[1] == list(range(48))
+    with pytest.raises(ValueError, match="fingerprints differ"):
+        select_split(tp.sim.pole(seed=0), got, "val", ckpt)
+    with pytest.raises(ValueError, match="needs the training record"):
+        select_split(demos, None, "val", ckpt)
+    empty = {**got, "split": {**got["split"], "val": [], "val_fraction": 0.0}}
+    with pytest.raises(ValueError, match="has no val demos"):
+        select_split(demos, empty, "val", ckpt)
+    # a different demo (one value changed) has a different fingerprint
+    y = [t.clone() for t in demos.trajectories]
+    y[5][3, 4] += 1e-9
+    changed = tp.Demonstrations(y, demos.times, dof_names=demos.dof_names,
+                                observed=demos.observed)
+    assert data_fingerprint(changed) != data_fingerprint(demos)
+    # a record does not follow a replaced checkpoint
+    tp.InteractionProMP(n_components=1, n_basis=5, max_iter=3).fit(ref_train).save(ckpt)
+    with pytest.raises(ValueError, match="belongs to another checkpoint"):
+        read_record(ckpt)
+
+
+def test_progress_switch():
+    from torchpromp.pipeline.progress import (
+        NullBar,
+        progress_bar,
+        progress_enabled,
+        progress_switch,
+        set_progress,
+    )
+
+    with progress_switch(False):
+        assert not progress_enabled()
+        assert isinstance(progress_bar(10, "x", enabled=True, rank=0, delay=0), NullBar)
+    assert progress_enabled()                              # restored after the block
+    try:
+        set_progress(False)
+        assert isinstance(progress_bar(10, "x", enabled=True, rank=0, delay=0), NullBar)
+        set_progress(True)
+        bar = progress_bar(10, "x", enabled=True, rank=0, delay=0)
+        assert not isinstance(bar, NullBar)
+        bar.close()
+        with pytest.raises(TypeError, match="bool"):
+            set_progress("no")
+    finally:
+        set_progress(True)
+
+
+def test_experiment_all_writes_reports_only_when_asked(tmp_path, monkeypatch):
+    from omegaconf import OmegaConf
+
+    from torchpromp.pipeline.evaluation_runner import run_evaluation
+    from torchpromp.pipeline.experiments import runner
+
+    calls = []
+    monkeypatch.setattr(runner, "run_all",
+                        lambda out, quick=False, progress=True: calls.append((out, quick)))
+
+    def cfg(**kw):
+        return OmegaConf.create({"experiment_name": "all", "progress": False,
+                                 "paths": {"output_dir": str(tmp_path / "out"),
+                                           "reports_dir": str(tmp_path / "reports")}, **kw})
+
+    assert run_evaluation(cfg(quick=True))["out_dir"] == str(tmp_path / "out")
+    assert run_evaluation(cfg(quick=False))["out_dir"] == str(tmp_path / "out")
+    assert run_evaluation(cfg(reports=True))["out_dir"] == str(tmp_path / "reports")
+    assert [(str(o), q) for o, q in calls] == [(str(tmp_path / "out"), True),
+                                              (str(tmp_path / "out"), False),
+                                              (str(tmp_path / "reports"), False)]
+    with pytest.raises(ValueError, match="never go into reports/"):
+        run_evaluation(cfg(quick=True, reports=True))
+    from torchpromp.pipeline.progress import progress_enabled
+
+    assert progress_enabled()            # run_evaluation's progress=false did not leak

@@ -1,0 +1,79 @@
+"""The README's "Use your own data", end to end: a folder of CSVs (written with the
+library's CSV writer) -> ``train.py data=csv_dir`` (subprocess, from another directory) ->
+a prediction for a new recording through the API -> ``evaluate.py`` on the held-out demos."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+import torchpromp as tp
+from torchpromp.data import save_csv_dir
+
+ROOT = Path(__file__).resolve().parents[2]
+HUMAN = ["human_x", "human_y", "human_z"]
+MODEL = ["model.n_components=3", "model.n_basis=8", "model.n_init=1", "model.max_iter=20"]
+
+
+def cli(script, *args, cwd):
+    env = dict(os.environ, HYDRA_FULL_ERROR="0", PYTHONWARNINGS="ignore", OMP_NUM_THREADS="1")
+    return subprocess.run([sys.executable, str(ROOT / script), *args], cwd=cwd, env=env,
+                          check=False, capture_output=True, text=True, timeout=600)
+
+
+@pytest.mark.slow
+def test_csv_folder_to_trained_model_to_prediction(tmp_path):
+    demos = tp.Demonstrations.load("toolbox")
+    recordings, new = tmp_path / "recordings", tmp_path / "new_recording"
+    save_csv_dir(demos[list(range(47))], recordings)        # 47 demos to learn from
+    save_csv_dir(demos[[47]], new)                          # one the model never sees
+    run_dir = tmp_path / "run"
+
+    # the CLI refuses csv_dir without the observed columns, listing them
+    r = cli("train.py", "data=csv_dir", f"data.path={recordings}", cwd=tmp_path)
+    assert r.returncode == 2 and "the CSV columns are ['time', 'human_x'" in r.stderr
+
+    r = cli("train.py", "data=csv_dir", f"data.path={recordings}",
+            f"data.observed=[{','.join(HUMAN)}]", *MODEL, "logger=none", "progress=false",
+            f"hydra.run.dir={run_dir}", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    model = tp.InteractionProMP.load(run_dir / "model.pt")
+    assert model.dof_names == list(demos.dof_names) and model.observed == [0, 1, 2]
+
+    # the same model from Python: the same CSVs, the same seeded split, the same settings
+    from torchpromp.pipeline.training import split_demos
+
+    mine = tp.Demonstrations.from_csv_dir(recordings, observed=HUMAN)
+    train, _ = split_demos(mine, 0.2, 0)
+    ref = tp.InteractionProMP(n_components=3, n_basis=8, n_init=1, max_iter=20,
+                              reg_covar=1e-2, obs_noise=1e-3).fit(train)
+    torch.testing.assert_close(model.means_, ref.means_, rtol=1e-8, atol=1e-10)
+
+    # predict the robot for the new recording from the first half of the human's motion
+    rec = tp.Demonstrations.from_csv_dir(new, observed=HUMAN)
+    z, y = rec.phases()[0], rec.trajectories[0]
+    first = z <= 0.5
+    robot = model.predict(z[first], y[first][:, rec.observed], z)          # (T, 7)
+    assert robot.shape == (len(z), 7)
+    truth = y[:, model.inferred]
+    err = (robot - truth).pow(2).mean().sqrt()
+    # without the observations, the task is unknown: the prior mixture's mean is far off
+    prior = (model.weights_[:, None, None] * model.trajectory(z).mean).sum(0)
+    assert err < 0.25 * (prior[:, model.inferred] - truth).pow(2).mean().sqrt()
+    assert err < 0.05                                          # rad
+
+    # evaluate.py scores the held-out CSV demos, naming the data and the split
+    out = tmp_path / "eval"
+    r = cli("evaluate.py", f"ckpt_path={run_dir / 'model.pt'}", "eval.evaluations=[reconstruction]",
+            f"hydra.run.dir={out}", cwd=tmp_path)
+    assert r.returncode == 0, r.stderr[-3000:]
+    res = json.loads((out / "results.json").read_text())
+    assert res["data"]["config"]["path"] == str(recordings.resolve())
+    assert res["data"]["config"]["observed"] == HUMAN
+    assert res["split"]["name"] == "val" and res["n_demos"] == round(0.2 * 47)

@@ -1,0 +1,7 @@
+# Your own recordings: one CSV per demo. Both are required:
+#   data=csv_dir data.path=DIR data.observed=[human_x,human_y,human_z]
+# (the observed = human columns; every other non-time column is inferred).
+_target_: torchpromp.Demonstrations.from_csv_dir
+path: ???
+time_column: time
+observed: null
