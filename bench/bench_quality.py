@@ -38,9 +38,8 @@ from torchpromp.pipeline.quality import combine_quality, evaluate_quality, loo_q
 
 N_BASIS = 20
 FRACTION = 0.5
-#: rank of the "ppca" / "factor" covariances, fixed before measuring: a few directions,
-#: fewer than the 5-10 demos per task of the realistic scenarios can identify
-N_FACTORS = 3
+#: rank of the "ppca" / "factor" covariances: chosen per fit with the regularization
+N_FACTORS = "auto"
 LEVELS = (0.5, 0.9, 0.95)
 QUICK_SHAPES = ("Angle", "GShape", "Sshape", "WShape")
 REALISTIC = ("two_agent", "handover_realistic", "weak_coupling")

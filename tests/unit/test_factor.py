@@ -129,3 +129,32 @@ def test_too_many_factors(make_two_task_demos):
                             reg_covar=1e-3, obs_noise=1e-3).fit(demos)
     with pytest.raises(ValueError, match="kind must be"):
         LowRankStructure("pca", 2)
+
+
+def test_auto_rank_is_chosen_and_stored(tmp_path, make_two_task_demos):
+    demos = make_two_task_demos(seed=6, n_per_task=(8, 8))
+    model = tp.InteractionProMP(2, n_basis=6, covariance_type="ppca",
+                                n_factors="auto").fit(demos)
+    assert model.n_factors_ in (1, 2, 4, 8)
+    assert {key[3] for key in model.selection_.scores} == {1, 2, 4, 8}
+    # covariances_ = W W^T + sigma^2 I + diag(reg_): q eigenvalues above the noise floor
+    ev = torch.linalg.eigvalsh(model.covariances_ - torch.diag(model.reg_))
+    above = (ev > ev[:, :1] * (1 + 1e-8) + 1e-12).sum(-1)
+    assert int(above.max()) <= model.n_factors_
+    model.save(tmp_path / "m.pt")
+    assert tp.InteractionProMP.load(tmp_path / "m.pt").n_factors_ == model.n_factors_
+
+
+def test_low_rank_with_coupling_shrinkage_recovers_the_prior():
+    """Independent agents: the auto selection may shrink the low-rank coupling away."""
+    train = tp.sim.weak_coupling(seed=0, split="train", coupling=0.0)
+    model = tp.InteractionProMP(1, n_basis=8, covariance_type="ppca", n_factors=2).fit(train)
+    assert (1e-3, 1.0, 1.0, 2) in model.selection_.scores  # fully decoupled was a candidate
+    assert model.coupling_shrinkage_ == 1.0                  # and it is chosen here
+    test = tp.sim.weak_coupling(seed=0, split="test", coupling=0.0)[0]
+    z = test.phases()[0]
+    half = z <= 0.5
+    post = model.condition(z[half], test.trajectories[0][half][:, :2])
+    prior = model.trajectory(z, dofs=model.inferred).mean[0]
+    cond = post.trajectory(z, dofs=model.inferred).mean
+    assert float((cond - prior).abs().max()) < 1e-9          # decoupled: prior returned

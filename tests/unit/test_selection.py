@@ -63,7 +63,7 @@ def test_auto_is_deterministic_and_reported():
     assert a.reg_covar_ in (1e-3, 1e-2, 1e-1, 1.0)
     assert a.coupling_shrinkage_ in (0.0, 0.5, 0.9, 1.0)
     best = max(a.selection_.scores.values())
-    assert a.selection_.scores[a.selected_values()] == best
+    assert a.selection_.scores[a.selected_values()[:3]] == best
     # the chosen values survive a save/load round trip
     import pathlib
     import tempfile

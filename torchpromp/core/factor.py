@@ -28,11 +28,29 @@ import torch
 
 from .linalg import symmetrize
 
-__all__ = ["LOW_RANK_TYPES", "LowRankStructure", "factor_analysis_covariance",
-           "ppca_covariance"]
+__all__ = ["FACTOR_GRID", "LOW_RANK_TYPES", "PROVISIONAL_FACTORS", "LowRankStructure",
+           "factor_analysis_covariance", "factor_grid", "ppca_covariance"]
 
 #: the ``covariance_type`` names of the low-rank-plus-diagonal structures
 LOW_RANK_TYPES = ("ppca", "factor")
+#: candidate ranks of ``n_factors="auto"`` (powers of two, fixed by principle)
+FACTOR_GRID = (1, 2, 4, 8, 16)
+#: rank of the provisional fit that yields the responsibilities for the selection
+PROVISIONAL_FACTORS = 4
+
+
+def factor_grid(d: int, n_demos: int) -> list[int]:
+    """The ``FACTOR_GRID`` ranks a problem can identify: below the weight dimension ``d``
+    and below the number of demos (a scatter of M demos has rank at most M - 1).
+
+    Args:
+        d: weight dimension ``D*N``.
+        n_demos: number of training demos M.
+
+    Returns:
+        the candidate ranks (at least ``[1]``).
+    """
+    return [q for q in FACTOR_GRID if q < d and q < max(int(n_demos) - 1, 2)] or [1]
 
 
 def ppca_covariance(S: torch.Tensor, n_factors: int) -> torch.Tensor:
@@ -117,11 +135,15 @@ class LowRankStructure:
         kind: ``"ppca"`` or ``"factor"``.
         n_factors: ``q``.
         n_iter: FA iterations per M-step.
+        coupling: optional ``(d, d)`` cross-DoF shrinkage factor
+            (:func:`~torchpromp.core.mixture.coupling_factor`) applied elementwise to the
+            structured covariance: ``(1 - s) C + s blockdiag(C)``.
     """
 
     kind: str
     n_factors: int
     n_iter: int = 50
+    coupling: torch.Tensor | None = dataclasses.field(default=None, compare=False)
 
     def __post_init__(self):
         if self.kind not in LOW_RANK_TYPES:
@@ -135,5 +157,7 @@ class LowRankStructure:
             raise ValueError(f"n_factors={self.n_factors} must be smaller than the weight "
                              f"dimension D*N={d}")
         if self.kind == "ppca":
-            return ppca_covariance(S, self.n_factors)
-        return factor_analysis_covariance(S, self.n_factors, self.n_iter)
+            C = ppca_covariance(S, self.n_factors)
+        else:
+            C = factor_analysis_covariance(S, self.n_factors, self.n_iter)
+        return C if self.coupling is None else C * self.coupling

@@ -16,7 +16,7 @@ import torch
 
 from ..core.em import EMResult, fit_from, initialize
 from ..core.exceptions import ConvergenceWarning, DegenerateComponentWarning
-from ..core.factor import LOW_RANK_TYPES, LowRankStructure
+from ..core.factor import LOW_RANK_TYPES, PROVISIONAL_FACTORS, LowRankStructure, factor_grid
 from ..core.mixture import coupling_factor, e_step
 from ..core.observations import as_tensor
 from ..core.projection import project_trajectories
@@ -45,6 +45,8 @@ class FittingMixin:
     noise_scale_: float = 1.0
     #: values preset by :meth:`preset_selection` (None: choose per fit)
     preset_ = None
+    #: the rank of a low-rank covariance type used by the last fit (None: not low rank)
+    n_factors_ = None
 
     def _as_demos(self, demos, observed=None, dof_names=None, times=None) -> Demonstrations:
         if isinstance(demos, Demonstrations):
@@ -85,8 +87,10 @@ class FittingMixin:
         self.observed = list(demos.observed)
         self.reg_covar_ = None if self.reg_covar == "auto" else self.reg_covar
         self.coupling_shrinkage_, self.noise_scale_, self.selection_ = None, 1.0, None
+        self.n_factors_ = None if self.n_factors == "auto" else self.n_factors
         if self.preset_ is not None:
-            self.reg_covar_, self.coupling_shrinkage_, self.noise_scale_ = self.preset_
+            (self.reg_covar_, self.coupling_shrinkage_, self.noise_scale_,
+             self.n_factors_) = self.preset_
         W = self.project(demos)
         shift = self.data_shift(demos, W)
         sums = self.data_sums(demos, W, shift)
@@ -125,19 +129,21 @@ class FittingMixin:
     def needs_selection(self) -> bool:
         """Whether :meth:`fit` chooses regularization from the data (an ``"auto"`` that is
         not preset with :meth:`preset_selection`)."""
-        return self.preset_ is None and (self.reg_covar == "auto" or self.obs_noise == "auto")
+        return self.preset_ is None and (self.reg_covar == "auto" or self.obs_noise == "auto"
+                                         or self.n_factors == "auto")
 
     def selected_values(self) -> tuple:
-        """``(reg_covar_, coupling_shrinkage_, noise scale)`` of the last fit."""
-        return (self.reg_covar_, self.coupling_shrinkage_, self.noise_scale_)
+        """``(reg_covar_, coupling_shrinkage_, noise scale, n_factors_)`` of the last fit."""
+        return (self.reg_covar_, self.coupling_shrinkage_, self.noise_scale_, self.n_factors_)
 
     def preset_selection(self, values) -> InteractionProMP:
         """Use ``values`` (:meth:`selected_values` of another fit) instead of choosing the
         ``"auto"`` regularization in the next fits (batched cross-validation chooses once
         on all demos); None restores the choice per fit. Returns ``self``."""
-        self.preset_ = None if values is None else tuple(values)
+        self.preset_ = None if values is None else tuple(values) + (None,) * (4 - len(values))
         if self.preset_ is not None:
-            self.reg_covar_, self.coupling_shrinkage_, self.noise_scale_ = self.preset_
+            (self.reg_covar_, self.coupling_shrinkage_, self.noise_scale_,
+             self.n_factors_) = self.preset_
         return self
 
     def select_regularization(self, demos: Demonstrations, W: torch.Tensor,
@@ -161,8 +167,6 @@ class FittingMixin:
             fixed["reg"] = self.reg_covar
         if self.covariance_type == "diag":
             fixed["shrinkage"] = 1.0
-        elif self.covariance_type in LOW_RANK_TYPES:
-            fixed["shrinkage"] = 0.0
         elif self.coupling_shrinkage != "auto":
             fixed["shrinkage"] = self.coupling_shrinkage
         elif self.reg_covar != "auto":
@@ -171,12 +175,17 @@ class FittingMixin:
             fixed["noise"] = 1.0
         gen = torch.Generator().manual_seed(0 if self.random_state is None
                                             else int(self.random_state))
-        structure = self.shrinkage_factor() if self.covariance_type in LOW_RANK_TYPES \
-            else None
+        structures = None
+        if self.covariance_type in LOW_RANK_TYPES:
+            ranks = factor_grid(W.shape[-1], W.shape[0]) if self.n_factors == "auto" \
+                else [self.n_factors]
+            structures = {q: LowRankStructure(self.covariance_type, q) for q in ranks}
         sel = select_regularization(self.layout(), demos, W, resp, unit.reg,
-                                    unit.residual_var, gen, fixed=fixed, structure=structure)
+                                    unit.residual_var, gen, fixed=fixed, structures=structures)
         self.reg_covar_, self.coupling_shrinkage_ = sel.reg, sel.shrinkage
         self.noise_scale_ = sel.noise
+        if sel.n_factors is not None:
+            self.n_factors_ = sel.n_factors
         return sel
 
     def shrinkage_factor(self):
@@ -184,17 +193,19 @@ class FittingMixin:
         ``(D*N, D*N)`` (``"diag"``, or a coupling shrinkage), a
         :class:`~torchpromp.core.factor.LowRankStructure` (``"ppca"``, ``"factor"``), or
         None (full)."""
-        if self.covariance_type in LOW_RANK_TYPES:
-            self.coupling_shrinkage_ = 0.0
-            return LowRankStructure(self.covariance_type, self.n_factors)
         s = self.coupling_shrinkage_
         if s is None:
             s = 1.0 if self.covariance_type == "diag" else (
                 self.coupling_shrinkage if self.coupling_shrinkage != "auto" else 0.0)
         self.coupling_shrinkage_ = float(s)
-        if s == 0.0:
-            return None
-        return coupling_factor(s, self.n_dofs, self.n_basis, self.dtype, self.device)
+        factor = None if s == 0.0 else coupling_factor(s, self.n_dofs, self.n_basis,
+                                                         self.dtype, self.device)
+        if self.covariance_type in LOW_RANK_TYPES:
+            if self.n_factors_ is None:
+                self.n_factors_ = (min(PROVISIONAL_FACTORS, self.n_dofs * self.n_basis - 1)
+                                   if self.n_factors == "auto" else self.n_factors)
+            return LowRankStructure(self.covariance_type, self.n_factors_, coupling=factor)
+        return factor
 
     def fitted_trajectories(self, demos: Demonstrations, W: torch.Tensor) -> list:
         """Each demo's own ProMP fit ``psi(z_i)^T w_i`` (eq. 1, 8): M tensors ``(T_i, D)``.

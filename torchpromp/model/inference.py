@@ -15,6 +15,7 @@ import torch
 from ..core.conditioning import trajectory_mean, trajectory_var
 from ..core.linalg import cholesky
 from ..core.mixture import estimate_log_gaussian_prob
+from ..core.threads import numel, sized_threads
 from .params import check_integer, check_seed
 from .posterior import Posterior, TrajectoryDistribution, condition_mixture
 
@@ -24,6 +25,8 @@ __all__ = ["InferenceMixin"]
 class InferenceMixin:
     """The inference methods of :class:`~torchpromp.InteractionProMP` (see there)."""
 
+    @sized_threads(lambda self, phase, values=None, *a, **kw: numel(values)
+                   * self.n_components * self.means_.shape[-1] * self.n_basis)
     def condition(self, phase, values, dofs=None, noise=None, velocities=None,
                   velocity_noise=None, duration=None) -> Posterior:
         """Condition every component on observations y* (eq. 5, 9) and recognize (16-18).
@@ -179,7 +182,7 @@ class InferenceMixin:
         elif self.covariance_type == "diag":
             cov = D * N * (N + 1) // 2
         else:                  # q loadings per dimension minus the rotation, plus the noise
-            q = self.n_factors
+            q = self.n_factors_ if self.n_factors_ is not None else self.n_factors
             cov = d * q - q * (q - 1) // 2 + (1 if self.covariance_type == "ppca" else d)
         return K * (d + cov) + K - 1
 

@@ -60,7 +60,10 @@ class InteractionProMP(FittingMixin, InferenceMixin, nn.Module):
             ``"ppca"`` (``W W^T + sigma^2 I``, mixtures of probabilistic PCA) or
             ``"factor"`` (``Lambda Lambda^T + Psi``, mixtures of factor analysers) with
             ``n_factors`` directions (:mod:`torchpromp.core.factor`).
-        n_factors: rank ``q`` of the ``"ppca"`` / ``"factor"`` covariances (< D*N).
+        n_factors: rank ``q`` of the ``"ppca"`` / ``"factor"`` covariances (< D*N), or
+            ``"auto"``: chosen from 1, 2, 4, 8, 16 (below D*N and the number of demos) with
+            the regularization, by the same held-out predictive likelihood; the rank used
+            is ``n_factors_``.
         coupling_shrinkage: ``"auto"`` or ``s`` in [0, 1]: the covariances are
             ``(1 - s) Sigma + s blockdiag(Sigma)`` in every M-step (``"diag"`` is s = 1).
             ``"auto"`` is chosen with ``reg_covar="auto"`` and is 0 when ``reg_covar`` is a
@@ -102,7 +105,8 @@ class InteractionProMP(FittingMixin, InferenceMixin, nn.Module):
             if n_factors is None:
                 raise ValueError(f"covariance_type={covariance_type!r} needs n_factors (the "
                                  "rank of each component's covariance), e.g. n_factors=5")
-            n_factors = check_integer("n_factors", n_factors, 1)
+            if n_factors != "auto":
+                n_factors = check_integer("n_factors", n_factors, 1)
         elif n_factors is not None:
             raise ValueError(f"n_factors is for covariance_type 'ppca' or 'factor', not "
                              f"{covariance_type!r}")

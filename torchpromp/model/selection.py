@@ -46,13 +46,16 @@ class Selection:
         reg: chosen fraction of each DoF's weight variance.
         shrinkage: chosen cross-DoF shrinkage in [0, 1].
         noise: chosen multiple of the residual variance.
-        scores: ``{(reg, shrinkage, noise): mean held-out log-density per entry}``.
+        scores: ``{(reg, shrinkage, noise): mean held-out log-density per entry}`` (with
+            ``structures``: ``{(reg, shrinkage, noise, n_factors): ...}``).
+        n_factors: chosen rank of a low-rank covariance type (None: not low rank).
     """
 
     reg: float
     shrinkage: float
     noise: float
     scores: dict
+    n_factors: int | None = None
 
 
 def fold_ids(W: torch.Tensor, n_folds: int, generator: torch.Generator) -> torch.Tensor:
@@ -127,7 +130,7 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
                           generator: torch.Generator, n_folds: int = 4, n_points: int = 15,
                           reg_grid=REG_GRID, shrinkage_grid=SHRINKAGE_GRID,
                           noise_grid=NOISE_GRID, fixed: dict | None = None,
-                          structure=None) -> Selection:
+                          structures: dict | None = None) -> Selection:
     """Choose ``reg``, ``shrinkage`` and ``noise`` by k-fold held-out predictive likelihood.
 
     Args:
@@ -144,9 +147,10 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
         shrinkage_grid: candidate cross-DoF shrinkages.
         noise_grid: candidate multiples of the residual variance.
         fixed: optional ``{"reg": v, "shrinkage": v, "noise": v}`` values not to select.
-        structure: optional low-rank structure of the covariances
-            (:class:`~torchpromp.core.factor.LowRankStructure`) applied to each fold's
-            scatter instead of the cross-DoF shrinkage.
+        structures: optional ``{n_factors: structure}`` low-rank structures of the
+            covariances (:class:`~torchpromp.core.factor.LowRankStructure`, without
+            coupling) applied to each fold's scatter before the cross-DoF shrinkage; the
+            rank is chosen with the other values.
 
     Returns:
         :class:`Selection`.
@@ -169,17 +173,22 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
     n_entries = sum(int((~torch.isnan(q[2])).sum()) for q in queries)
     D, N = layout.n_dofs, layout.n_basis
     scores = {}
-    for s in grids["shrinkage"]:
-        base = structure(scatter) if structure is not None else \
-            scatter * coupling_factor(s, D, N, W.dtype, W.device)
-        for r in grids["reg"]:
-            covs = base + torch.diag_embed(r * weight_var)[None, None]
-            for v in grids["noise"]:
-                lay = Layout(layout.basis, layout.dof_names, layout.observed,
-                             v * residual_var, layout.velocity_noise, layout.duration,
-                             v * residual_var)
-                total = sum(predictive_score(lay, logw[f], means[f], covs[f], *queries[f])
-                            for f in range(F))
-                scores[(r, s, v)] = total / max(n_entries, 1)
-    best = max(scores, key=lambda key: (scores[key], key[1], key[0]))
-    return Selection(best[0], best[1], best[2], scores)
+    for q, structure in (structures or {None: None}).items():
+        structured = scatter if structure is None else structure(scatter)
+        for s in grids["shrinkage"]:
+            base = structured * coupling_factor(s, D, N, W.dtype, W.device)
+            for r in grids["reg"]:
+                covs = base + torch.diag_embed(r * weight_var)[None, None]
+                for v in grids["noise"]:
+                    lay = Layout(layout.basis, layout.dof_names, layout.observed,
+                                 v * residual_var, layout.velocity_noise, layout.duration,
+                                 v * residual_var)
+                    total = sum(predictive_score(lay, logw[f], means[f], covs[f],
+                                                 *queries[f]) for f in range(F))
+                    key = (r, s, v) if structures is None else (r, s, v, q)
+                    scores[key] = total / max(n_entries, 1)
+    # ties: the more shrunk, then the more regularized, then the lower rank
+    best = max(scores, key=lambda key: (scores[key], key[1], key[0],
+                                        -key[3] if len(key) > 3 else 0))
+    return Selection(best[0], best[1], best[2], scores,
+                     best[3] if len(best) > 3 else None)

@@ -64,6 +64,7 @@ def model_metadata(model) -> dict:
             "observed": list(model.observed), "converged_": bool(model.converged_),
             "n_iter_": int(model.n_iter_), "lower_bound_": float(model.lower_bound_),
             "reg_covar_": model.reg_covar_, "coupling_shrinkage_": model.coupling_shrinkage_,
+            "n_factors_": model.n_factors_,
             "dtype": str(model.dtype).replace("torch.", "")}
 
 
@@ -247,6 +248,8 @@ def restore_metadata(fail, model, meta: dict) -> None:
         model.lower_bound_ = float(meta["lower_bound_"])
         model.reg_covar_ = meta.get("reg_covar_")
         model.coupling_shrinkage_ = meta.get("coupling_shrinkage_")
+        q = meta.get("n_factors_")
+        model.n_factors_ = None if q is None else int(q)
     except (TypeError, ValueError) as err:
         fail("converged_/n_iter_/lower_bound_", str(err))
 
