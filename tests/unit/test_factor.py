@@ -1,6 +1,8 @@
 """Low-rank-plus-diagonal covariances (mixtures of PPCA / factor analysers) against
 scikit-learn's PCA and FactorAnalysis, EM monotonicity, and the model's handling."""
 
+import itertools
+
 import numpy as np
 import pytest
 import torch
@@ -52,7 +54,7 @@ def test_fa_iterations_increase_the_likelihood():
         return float(-0.5 * (torch.logdet(C) + torch.trace(torch.linalg.solve(C, S))))
 
     values = [ll(factor_analysis_covariance(S, 3, n_iter=n)) for n in (0, 1, 5, 25, 125)]
-    assert all(b >= a - 1e-12 for a, b in zip(values, values[1:])), values
+    assert all(b >= a - 1e-12 for a, b in itertools.pairwise(values)), values
     assert values[-1] > values[0]
 
 
