@@ -36,5 +36,5 @@ def test_e10_quick(tmp_path):
     assert spread < np.ptp(res["e5_error_m"])
     # registration: listed in EXPERIMENTS, the report row and the JSON keys
     assert ex.EXPERIMENTS["E10"] is ex.e10_phase
-    assert f"target met: {res['target_met']}" in ex._ours("E10", res)
-    assert ex._paper_json({"E10": res})["E10"]["speed_factors"] == rates
+    assert f"target met: {res['target_met']}" in ex.summary("E10", res)
+    assert ex.paper_json({"E10": res})["E10"]["speed_factors"] == rates

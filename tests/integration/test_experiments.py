@@ -45,11 +45,11 @@ def test_experiment_quick(name, tmp_path):
 
 
 def test_run_experiment_names():
-    assert ex._name("e2") == "E2"
-    assert ex._name("e2_toolbox") == "E2"
-    assert ex._name("E5_SPEED") == "E5"
+    assert ex.experiment_key("e2") == "E2"
+    assert ex.experiment_key("e2_toolbox") == "E2"
+    assert ex.experiment_key("E5_SPEED") == "E5"
     with pytest.raises(ValueError, match="unknown experiment"):
-        ex._name("E99")
+        ex.experiment_key("E99")
 
 
 def test_select_n_components_rule():

@@ -62,6 +62,6 @@ def test_registered_in_run_all():
 
     default = inspect.signature(ex.run_all).parameters["experiments"].default
     assert "E6" in default and "E9" in default
-    assert ex._name("e6_sparse") == "E6" and ex._name("E9") == "E9"
+    assert ex.experiment_key("e6_sparse") == "E6" and ex.experiment_key("E9") == "E9"
     for key in ("E6", "E9"):
         assert key in ex._META

@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 import torch
 from sklearn.mixture import GaussianMixture
-from sklearn.mixture._gaussian_mixture import _compute_precision_cholesky
 
 import torchpromp as tp
 
@@ -25,7 +24,9 @@ def _sklearn_twin(model):
     g.weights_ = model.weights_.numpy()
     g.means_ = model.means_.numpy()
     g.covariances_ = model.covariances_.numpy()
-    g.precisions_cholesky_ = _compute_precision_cholesky(g.covariances_, "full")
+    # scikit-learn's "full" precision factor: inv(cholesky(cov)).T
+    g.precisions_cholesky_ = np.stack([np.linalg.inv(np.linalg.cholesky(c)).T
+                                       for c in g.covariances_])
     return g
 
 

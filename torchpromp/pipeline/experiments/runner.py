@@ -1,15 +1,18 @@
-"""The paper's experiments (Maeda et al. 2017, Sects. 4.2-4.5 and 5.1) on the simulated
-KUKA LWR 4+ scenarios of :mod:`torchpromp.sim`, one module each:
+"""The paper's experiments (Maeda et al. 2017, Sects. 3.4-5.3 and the Appendix) on the
+simulated scenarios of :mod:`torchpromp.sim`, one module each:
 
 * :mod:`.e1_reaching` (Sect. 4.2, Fig. 6-7), :mod:`.e2_toolbox` (Sect. 4.3, Fig. 10-11),
   :mod:`.e3_nearest_neighbor` (Sect. 4.4, Fig. 13c), :mod:`.e4_pole` (Sect. 4.5,
-  Fig. 15-16), :mod:`.e5_speed` (Sect. 5.1, Fig. 17); shared helpers and the common
-  protocol in :mod:`.common`.
+  Fig. 15-16), :mod:`.e5_speed` (Sect. 5.1, Fig. 17);
+* :mod:`.e6_sparse` (Fig. 4-5, ProMP vs Interaction DMP), :mod:`.e7_pi2` (Sect. 5.2,
+  Fig. 18-19), :mod:`.e8_inverse_dynamics` (Sect. 5.3, Fig. 20), :mod:`.e9_alignment`
+  (Appendix, Fig. 21), :mod:`.e10_phase` (E5 with phase estimation);
+* shared helpers and the common protocol in :mod:`.common`.
 
 Each experiment ``eN_name(out_dir, quick=False, **kw) -> dict`` returns JSON-serializable
 results and writes its PNG figure(s) into ``out_dir``; ``quick=True`` shrinks the data and
-the model for tests (seconds). :func:`run_experiment` dispatches by name ("E1".."E5" or
-"e2_toolbox"), :func:`run_all` runs E1-E5 and writes ``paper.md`` / ``paper.json``.
+the model for tests (seconds). :func:`run_experiment` dispatches by name ("E1".."E10" or
+"e2_toolbox"), :func:`run_all` runs all of them and writes ``paper.md`` / ``paper.json``.
 """
 
 from __future__ import annotations
@@ -49,9 +52,13 @@ __all__ = [
     "e8_inverse_dynamics",
     "e9_alignment",
     "e10_phase",
+    "experiment_key",
     "first_idx",
+    "paper_json",
+    "paper_markdown",
     "run_all",
     "run_experiment",
+    "summary",
 ]
 
 logger = logging.getLogger(__name__)
@@ -89,7 +96,15 @@ _META = {
 }
 
 
-def _name(name: str) -> str:
+def experiment_key(name: str) -> str:
+    """The key ``"E1"``.. of an experiment given by key, function name or prefix.
+
+    Args:
+        name: ``"E2"``, ``"e2"``, ``"e2_toolbox"`` (case-insensitive).
+
+    Returns:
+        the key in :data:`EXPERIMENTS`; ``ValueError`` listing the choices otherwise.
+    """
     key = str(name).strip().upper()
     if key in EXPERIMENTS:
         return key
@@ -112,7 +127,7 @@ def run_experiment(name: str, out_dir="reports", quick: bool = False, **kw) -> d
     Returns:
         its result dict with ``seconds`` (wall time) added.
     """
-    key = _name(name)
+    key = experiment_key(name)
     t0 = time.perf_counter()
     logger.info("running %s (%s)%s", key, EXPERIMENTS[key].__name__, " quick" if quick else "")
     res = EXPERIMENTS[key](out_dir, quick=quick, **kw)
@@ -121,7 +136,16 @@ def run_experiment(name: str, out_dir="reports", quick: bool = False, **kw) -> d
     return res
 
 
-def _ours(key: str, r: dict) -> str:
+def summary(key: str, r: dict) -> str:
+    """One line of the "ours" column of ``paper.md`` for experiment ``key``.
+
+    Args:
+        key: the experiment key.
+        r: its result dict.
+
+    Returns:
+        the text ("" for an unknown key).
+    """
     cm = (lambda v: f"{100 * v:.2f} cm")
     if key == "E1":
         return (f"max {cm(r['max_error_m'])}, mean {cm(r['mean_error_m'])} (table plane); "
@@ -188,7 +212,16 @@ def _ours(key: str, r: dict) -> str:
     return ""
 
 
-def _paper_json(results: dict) -> dict:
+def paper_json(results: dict) -> dict:
+    """The ``paper.json`` content: each experiment's headline fields, the rest under
+    ``details``.
+
+    Args:
+        results: ``{key: result dict}``.
+
+    Returns:
+        a JSON-serializable dict.
+    """
     keep = {
         "E1": ["max_error_m", "mean_error_m", "errors_m", "max_error_3d_m", "paper_max_error_m"],
         "E2": ["n_components", "rms_by_n_components", "rms_std_by_n_components",
@@ -226,7 +259,7 @@ def _paper_json(results: dict) -> dict:
 def run_all(out_dir="reports", quick: bool = False, threads: int | None = 1,
             experiments=("E1", "E2", "E3", "E4", "E5", "E6", "E7", "E8", "E9", "E10"),
             progress: bool = True) -> dict:
-    """Run E1-E5 and write ``paper.md`` and ``paper.json`` (and every figure) to ``out_dir``.
+    """Run the experiments (default all, E1-E10) and write ``paper.md`` and ``paper.json`` (and every figure) to ``out_dir``.
 
     Args:
         out_dir: the report folder (created).
@@ -243,7 +276,7 @@ def run_all(out_dir="reports", quick: bool = False, threads: int | None = 1,
     out = output_dir(out_dir)
     t0 = time.perf_counter()
     results = {}
-    keys = [_name(name) for name in experiments]
+    keys = [experiment_key(name) for name in experiments]
     with num_threads(threads), progress_bar(len(keys), "experiments", enabled=progress,
                                             unit="exp") as bar:
         for key in keys:
@@ -252,17 +285,27 @@ def run_all(out_dir="reports", quick: bool = False, threads: int | None = 1,
             bar.update(1)
     total = time.perf_counter() - t0
     logger.info("paper experiments %s done in %.1f s", ", ".join(keys), total)
-    paper = _paper_json(results)
+    paper = paper_json(results)
     paper["total_seconds"] = total
     paper["quick"] = bool(quick)
     (out / "paper.json").write_text(json.dumps(paper, indent=2))
-    (out / "paper.md").write_text(_paper_markdown(results, total, quick))
+    (out / "paper.md").write_text(paper_markdown(results, total, quick))
     logger.info("wrote %s and %s", out / "paper.md", out / "paper.json")
     results["total_seconds"] = total
     return results
 
 
-def _paper_markdown(results: dict, total: float, quick: bool) -> str:
+def paper_markdown(results: dict, total: float, quick: bool) -> str:
+    """The ``paper.md`` table: paper's result beside ours, with the figures.
+
+    Args:
+        results: ``{key: result dict}``.
+        total: wall time in seconds.
+        quick: whether the results are of the quick mode.
+
+    Returns:
+        the markdown text.
+    """
     lines = ["# Paper experiments (simulated KUKA LWR 4+ scenarios)", "",
              ("Maeda et al., Autonomous Robots 2017. Our numbers come from the synthetic "
              "scenarios of `torchpromp.sim` (not the paper's recordings): compare trends, "
@@ -273,7 +316,7 @@ def _paper_markdown(results: dict, total: float, quick: bool) -> str:
     for key, r in results.items():
         sect, q, paper = _META[key]
         figs = " ".join(f"![{key}]({f})" for f in r.get("figures", []))
-        lines.append(f"| {key} | {sect} | {q} | {paper} | {_ours(key, r)} | {figs} |")
+        lines.append(f"| {key} | {sect} | {q} | {paper} | {summary(key, r)} | {figs} |")
     lines += ["", ("Protocols: see the docstrings of `torchpromp.experiments` (seeds fixed; "
               "model defaults; whole-trajectory conditioning on at most "
               f"{N_OBS} evenly spaced human samples)."), ""]
