@@ -17,6 +17,7 @@ from ..core.linalg import cholesky
 from ..core.mixture import estimate_log_gaussian_prob
 from ..core.threads import numel, sized_threads
 from .params import check_integer, check_seed
+from .phase_estimation import condition_with_phase
 from .posterior import Posterior, TrajectoryDistribution, condition_mixture
 
 __all__ = ["InferenceMixin"]
@@ -28,7 +29,8 @@ class InferenceMixin:
     @sized_threads(lambda self, phase, values=None, *a, **kw: numel(values)
                    * self.n_components * self.means_.shape[-1] * self.n_basis)
     def condition(self, phase, values, dofs=None, noise=None, velocities=None,
-                  velocity_noise=None, duration=None) -> Posterior:
+                  velocity_noise=None, duration=None, times=None, estimate_phase: bool = False,
+                  phase_options: dict | None = None) -> Posterior:
         """Condition every component on observations y* (eq. 5, 9) and recognize (16-18).
 
         Args:
@@ -43,10 +45,32 @@ class InferenceMixin:
             velocities: optional ``(..., n, P)`` observed velocities (d/dt, in units per
                 second) at the same phases; ``velocity_noise`` as ``noise``.
             duration: seconds per unit phase for velocities (default ``duration_``).
+            times: with ``estimate_phase=True``: ``(n,)`` time stamps [s] of one query's
+                observations (``phase`` must then be None).
+            estimate_phase: estimate the speed factor and start time from ``times``
+                (:func:`~torchpromp.model.phase_estimation.condition_with_phase`: eq. 18 on
+                a grid with the speed prior learned from the demos' durations) and condition
+                at the estimated phases; ``p(k | y*)`` marginalizes the timing and the
+                estimate is ``post.phase_estimate``. Positions only (no ``velocities``).
+            phase_options: keywords of
+                :func:`~torchpromp.model.phase_estimation.estimate_phase` (``speed_factors``,
+                ``offsets``, ``refine``, ``speed_prior_std``, ``speed_prior_floor``, ...).
 
         Returns:
             :class:`Posterior` with ``log_likelihood``, ``probs``, ``component`` ``(..., K)``.
         """
+        if estimate_phase or times is not None or phase_options is not None:
+            if not estimate_phase:
+                raise ValueError("condition: times/phase_options are used only with "
+                                 "estimate_phase=True (else give the phases)")
+            if times is None or phase is not None:
+                raise ValueError("condition: estimate_phase=True needs times=(n,) time stamps "
+                                 "and phase=None (the phases are estimated)")
+            if velocities is not None:
+                raise ValueError("condition: estimate_phase=True conditions on positions "
+                                 "only; velocities are not supported")
+            return condition_with_phase(self, times, values, dofs, noise,
+                                        **(phase_options or {}))
         lay = self.layout()
         zero = torch.zeros(self.n_components, dtype=self.dtype, device=self.device)
         return condition_mixture(lay, torch.log(self.weights_), self.means_, self.covariances_,
@@ -89,13 +113,7 @@ class InferenceMixin:
         D, N = self.n_dofs, self.n_basis
         mu = trajectory_mean(self.means_, phi, idx, D, N)
         var = trajectory_var(self.covariances_, None, phi, idx, D, N)
-        if predictive is None:
-            predictive = lay.residual_var is not None and not derivative
-        if predictive:
-            if lay.residual_var is None or derivative:
-                raise ValueError("predictive=True needs residual_var_ (refit the model) and "
-                                 "positions (derivative=False)")
-            var = var + lay.residual_var[idx]
+        var = var + lay.recording_var(idx, predictive, derivative)
         return TrajectoryDistribution(z, mu, var, [self.dof_names[d] for d in dof_list])
 
     def sample(self, n: int, phase_out, generator: torch.Generator | None = None) -> torch.Tensor:

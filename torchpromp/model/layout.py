@@ -86,6 +86,28 @@ class Layout:
         phi = self.basis.derivative(z) / self.duration if derivative else self.basis(z)
         return dof_list, phi, z
 
+    def recording_var(self, dofs: torch.Tensor, predictive, derivative: bool = False):
+        """The variance a new recording adds to the trajectory marginals of ``dofs``.
+
+        Args:
+            dofs: ``(Q,)`` long DoF indices.
+            predictive: ``True`` (``residual_var`` of those DoFs), ``False`` (0), or
+                ``None``: ``True`` for positions when ``residual_var`` is known.
+            derivative: whether the marginals are of velocities (no residual variance
+                known for them).
+
+        Returns:
+            ``(Q,)`` variances, or the float 0.0.
+        """
+        if predictive is None:
+            predictive = self.residual_var is not None and not derivative
+        if not predictive:
+            return 0.0
+        if self.residual_var is None or derivative:
+            raise ValueError("predictive=True needs residual_var_ (refit the model) and "
+                             "positions (derivative=False)")
+        return self.residual_var[dofs]
+
     def observations(self, phase, values, dofs=None, noise=None, velocities=None,
                      velocity_noise=None, duration=None) -> tuple[list[int], Observations]:
         """The entries of ``y*`` (eq. 9) for observations of DoFs ``dofs``.

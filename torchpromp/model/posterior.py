@@ -24,6 +24,7 @@ from ..core.conditioning import (
     update_factor,
 )
 from ..core.linalg import symmetrize
+from ..core.threads import sized_threads
 from .layout import Layout
 
 #: largest intermediate of a trajectory-variance chunk, in bytes (the ``(b, K, m, T, Q)``
@@ -210,6 +211,8 @@ class Posterior:
         V = update_factor(self._prior_cov, self._cond, None, lay.n_dofs, lay.n_basis)
         return symmetrize(self._prior_cov - V.transpose(-1, -2) @ V)
 
+    @sized_threads(lambda self, *a, **kw: self.log_likelihood.numel()
+                   * self._prior_mean.shape[-1] * self.layout.n_basis)
     def trajectory(self, phase_out, dofs=None, mode: str = "map", derivative: bool = False,
                    predictive: bool | None = None) -> TrajectoryDistribution:
         """Posterior trajectory distribution (eq. 19) at phases ``phase_out``.
@@ -248,14 +251,7 @@ class Posterior:
         names = [lay.dof_names[d] for d in dof_list]
         cov, c = self._prior_cov, self._cond
         wq = posterior_mean(self._prior_mean, cov, c, idx, D, N)          # (..., K, Q*N)
-        extra = 0.0
-        if predictive is None:
-            predictive = lay.residual_var is not None and not derivative
-        if predictive:
-            if lay.residual_var is None or derivative:
-                raise ValueError("predictive=True needs residual_var_ (refit the model) and "
-                                 "positions (derivative=False)")
-            extra = lay.residual_var[idx]
+        extra = lay.recording_var(idx, predictive, derivative)
 
         def traj(w):                                          # (..., [K,] Q*N) -> (..., [K,] T, Q)
             return basis_product(phi_out, w.reshape(*w.shape[:-1], Q, N))
