@@ -54,14 +54,19 @@ def bench_em(repeat):
             return GaussianMixture(3, covariance_type="full", reg_covar=reg, tol=tol,
                                    n_init=n_init, max_iter=200, random_state=0).fit(X)
 
-    t_ours, r = timeit(ours, repeat)
-    t_sk, g = timeit(theirs, repeat)
+    threads = torch.get_num_threads()
     print("\n(a) EM fit, 48 demos x 200-dim weights, K=3, n_init=5, float64\n")
-    print("| impl | median time [ms] | lower bound | ratio (sklearn / ours) |")
-    print("|---|---|---|---|")
-    print(f"| torchpromp fit_em | {t_ours * 1e3:.1f} | {float(r.lower_bound[0]):.6f} | "
-          f"{t_sk / t_ours:.2f}x |")
-    print(f"| sklearn GaussianMixture | {t_sk * 1e3:.1f} | {g.lower_bound_:.6f} | 1.00x |")
+    print("| impl | torch threads | median time [ms] | lower bound | ratio (sklearn / ours) |")
+    print("|---|---|---|---|---|")
+    for th in (1, 2):
+        torch.set_num_threads(th)
+        t_ours, r = timeit(ours, repeat)
+        t_sk, g = timeit(theirs, repeat)
+        print(f"| torchpromp fit_em | {th} | {t_ours * 1e3:.1f} | {float(r.lower_bound[0]):.6f} "
+              f"| {t_sk / t_ours:.2f}x |")
+        print(f"| sklearn GaussianMixture | {th} | {t_sk * 1e3:.1f} | {g.lower_bound_:.6f} "
+              "| 1.00x |")
+    torch.set_num_threads(threads)
 
 
 def make_model():
@@ -95,17 +100,24 @@ def bench_online(repeat):
 
     # a controller thread: one intra-op thread (tiny ops; extra threads only add sync cost)
     threads = torch.get_num_threads()
-    torch.set_num_threads(1)
     stream_z = demos.phases()[1]
     stream_y = demos.trajectories[1][:, :3]
-    fast_times = []
-    for _ in range(repeat):
-        fast.reset()
-        for i in range(0, 100, 2):
-            t0 = time.perf_counter()
-            fast.update(float(stream_z[i]), stream_y[i])
-            fast_times.append(time.perf_counter() - t0)
-    t_fast = statistics.median(fast_times)
+
+    def stream_median():
+        fast_times = []
+        for _ in range(repeat):
+            fast.reset()
+            for i in range(0, 100, 2):
+                t0 = time.perf_counter()
+                fast.update(float(stream_z[i]), stream_y[i])
+                fast_times.append(time.perf_counter() - t0)
+        return statistics.median(fast_times)
+
+    torch.set_num_threads(2)
+    t_fast2 = stream_median()
+    t_ours2, _ = timeit(ours, max(repeat * 50, 200))
+    torch.set_num_threads(1)
+    t_fast = stream_median()
     fast.reset()
     p_fast, m_fast = fast.update(z, y)
 
@@ -146,9 +158,13 @@ def bench_online(repeat):
     P1 = ProMP(n_dims=D, n_weights_per_dim=N)
     P1.from_weight_distribution(mu[0].copy(), S[0].copy())
 
+    t_out = phase_out.numpy()
+
     def mp_version():
-        # movement_primitives conditions on all DoFs of one Gaussian; one component only
-        return P1.condition_position(np.zeros(D), y_cov=np.eye(D) * 1e-4, t=z, t_max=1.0)
+        # movement_primitives conditions on all DoFs of one Gaussian (one component, no
+        # recognition), then evaluates the mean trajectory at the 100 output phases
+        c = P1.condition_position(np.zeros(D), y_cov=np.eye(D) * 1e-4, t=z, t_max=1.0)
+        return c.mean_trajectory(t_out)
 
     n = max(repeat * 50, 200)
     t_ours, (p_ours, m_ours) = timeit(ours, n)
@@ -165,9 +181,12 @@ def bench_online(repeat):
     print("| impl | median [us] | ratio (impl / OnlineConditioner) |")
     print("|---|---|---|")
     for name, t in (("torchpromp OnlineConditioner.update", t_fast),
+                    ("torchpromp OnlineConditioner.update, 2 torch threads", t_fast2),
                     ("torchpromp model.condition + trajectory", t_ours),
+                    ("torchpromp model.condition + trajectory, 2 torch threads", t_ours2),
                     ("plain numpy, same math (K=3)", t_np),
-                    ("movement_primitives condition_position (1 Gaussian, no recognition)", t_mp)):
+                    (("movement_primitives condition_position + mean_trajectory "
+                      "(1 Gaussian, no recognition)"), t_mp)):
         print(f"| {name} | {t * 1e6:.0f} | {t / t_fast:.2f}x |")
 
 
@@ -185,21 +204,24 @@ def bench_batched(repeat):
         post = model.condition(z, y)
         return post.trajectory(phase_out, model.inferred).mean
 
-    t, _ = timeit(ours, repeat)
     print(f"\n(c) {B} independent queries (5 observations of 3 DoFs each), recognition + robot "
           "mean at 100 phases, one batched call\n")
-    print("| impl | time per call [ms] | queries/s |")
-    print("|---|---|---|")
-    print(f"| torchpromp batched condition | {t * 1e3:.1f} | {B / t:,.0f} |")
+    print("| impl | torch threads | time per call [ms] | queries/s |")
+    print("|---|---|---|---|")
+    threads = torch.get_num_threads()
+    for th in (1, 2):
+        torch.set_num_threads(th)
+        t, _ = timeit(ours, repeat)
+        print(f"| torchpromp batched condition | {th} | {t * 1e3:.1f} | {B / t:,.0f} |")
+    torch.set_num_threads(threads)
 
 
 if __name__ == "__main__":
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
     a = ap.parse_args()
-    torch.set_num_threads(2)
     rep = 3 if a.quick else 7
-    print(f"torch {torch.__version__}, threads {torch.get_num_threads()}")
+    print(f"torch {torch.__version__}; each table at 1 and 2 intra-op threads")
     bench_em(rep)
     bench_online(rep)
     bench_batched(rep)

@@ -27,6 +27,7 @@ from .mixture import (
     estimate_gaussian_parameters,
     identity,
 )
+from .threads import sized_threads
 
 
 @dataclass
@@ -132,6 +133,7 @@ def initialize(X: torch.Tensor, mask, n_components: int, reg,
     return EMInit(nk / mr.sum(-1, keepdim=True), means, cov, int(n_init))
 
 
+@sized_threads(lambda X, weights, *a, **kw: X.numel() * weights.shape[-1] * X.shape[-1])
 def run_em(X, weights, means, cov, mask, reg, max_iter: int, tol: float,
            reduce: Reduce = identity, callback=None, shrink=None) -> EMResult:
     """EM iterations from given initial parameters, the loop of scikit-learn's ``fit``.

@@ -11,8 +11,10 @@ Performance: the state is set up with the torch kernels of :mod:`torchpromp.core
 :meth:`~OnlineConditioner.reset` and then held as float64 numpy arrays on the CPU, whatever
 the model's device: one update is about ten small array operations on a ``(K, P*N,
 P*N + 1)`` state, and each torch operator would cost several microseconds of dispatch on
-its own (a GPU launch even more). The streaming step below is the *only* implementation
-of the online update; it is tested equal to the batch torch kernel.
+its own (a GPU launch even more; and with 2 intra-op threads on a loaded CPU, milliseconds).
+An update runs no torch operator, so it is independent of ``torch.set_num_threads``. The
+streaming step below is the *only* implementation of the online update; it is tested
+equal to the batch torch kernel and to a dense numpy reference (1e-10).
 """
 
 from __future__ import annotations
@@ -124,16 +126,8 @@ class OnlineConditioner:
         self._phi = np64(self._phi_out)
         # the state Z = [S_oo | m_o] (K, P*N, P*N + 1): one contraction with psi gives
         # both H S_oo and H m_o, one batched product updates both (eq. 5)
-        self._Z = np.concatenate([np64(s_oo), self._mu_o[..., None]], -1).reshape(
-            K * P * N, P * N + 1)
-        # block-diagonal work buffers and the positions of their K diagonal blocks
-        k, p, q = np.meshgrid(np.arange(K), np.arange(P), np.arange(P), indexing="ij")
-        self._rows, self._cols = (k * P + p).ravel(), (k * P + q).ravel()
-        self._Sbd = np.zeros((K * P, K * P))
-        self._Rbd = np.kron(np.eye(K), np.diag(self._r))
-        self._tile = np.tile(np.arange(P), K)
-        self._blocksum = np.kron(np.eye(K), np.ones(P))                  # (K, K*P)
-        self._Zt = torch.from_numpy(self._Z).view(K, P * N, P * N + 1)   # shares memory
+        self._Z3 = np.concatenate([np64(s_oo), self._mu_o[..., None]], -1)
+        self._R = np.diag(self._r)
         self._logw = np64(torch.log(m.weights_)).tolist()
         self._ll = [0.0] * K
         self._KPN, self._shape = (K, P, N), (T, Q)
@@ -196,25 +190,27 @@ class OnlineConditioner:
     def _step(self, z: float, psi: np.ndarray, y: np.ndarray):
         K, P, N = self._KPN
         PN = P * N
-        Zf = self._Z                                                     # (K*P*N, PN + 1)
-        hz = psi @ Zf.reshape(K * P, N, PN + 1)                          # [H S_oo | H m]
-        # the K innovation covariances H S_oo H^T + R as one block-diagonal (K*P, K*P)
-        # matrix: one Cholesky and one triangular solve for all components
-        Sbd = self._Sbd
-        Sbd[self._rows, self._cols] = (hz[:, :PN].reshape(K, P, P, N) @ psi).ravel()
-        Sbd += self._Rbd
-        L, info = torch.linalg.cholesky_ex(torch.from_numpy(Sbd))
-        if info.item():
+        Z3 = self._Z3                                                    # (K, PN, PN + 1)
+        hz = psi @ Z3.reshape(K, P, N, PN + 1)                           # [H S_oo | H m]
+        S = hz[..., :PN].reshape(K, P, P, N) @ psi + self._R            # H S_oo H^T + R
+        try:
+            L = np.linalg.cholesky(S)                                    # (K, P, P)
+        except np.linalg.LinAlgError:
             raise ValueError(f"update: the innovation covariance H Sigma H^T + R at phase "
                              f"{z} is not positive definite (observation noise "
                              f"{self._r.tolist()} too small for the state: use noise > 0); "
-                             "state unchanged")
-        # X = [H S_oo | r]; L^-1 X = [V | L^-1 r] (the innovation kernel of eq. 18)
-        hz[:, PN] = y[self._tile] - hz[:, PN]
-        X = torch.linalg.solve_triangular(L, torch.from_numpy(hz), upper=False).numpy()
-        zr = X[:, PN]
-        # log N(r; 0, S) per component: the block sums of z^2 + 2 log diag(L), eq. (18)
-        q = (self._blocksum @ (zr * zr + 2.0 * np.log(L.numpy().diagonal()))).tolist()
+                             "state unchanged") from None
+        # X = [H S_oo | r] -> L^-1 X = [V | L^-1 r] by forward substitution over the P rows
+        # (the innovation kernel of eq. 18; numpy only: no intra-op threads involved)
+        X = hz
+        X[..., PN] = y - X[..., PN]
+        for i in range(P):
+            if i:
+                X[:, i] -= (L[:, i:i + 1, :i] @ X[:, :i])[:, 0]
+            X[:, i] /= L[:, i, i, None]
+        zr = X[..., PN]                                                  # (K, P)
+        # log N(r; 0, S) per component: sum z^2 + 2 log diag(L), eq. (18)
+        q = ((zr * zr).sum(-1) + 2.0 * np.log(L.diagonal(0, -2, -1)).sum(-1)).tolist()
         ll = [l0 - 0.5 * (qk + P * LOG_2PI) for l0, qk in zip(self._ll, q)]
         a = [lk + wk for lk, wk in zip(ll, self._logw)]                  # eq. (16)
         amax = max(a)
@@ -224,26 +220,24 @@ class OnlineConditioner:
         if not (math.isfinite(ll[C]) and math.isfinite(total)):
             raise ValueError(f"update: non-finite log-likelihood at phase {z} (is the "
                              "observation noise 0 on a degenerate model?); state unchanged")
-        X[:, PN] *= -1.0
-        # S_oo -= V^T V and m_o += V^T L^-1 r for all K in one in-place product (eq. 5)
-        X3 = torch.from_numpy(X).view(K, P, PN + 1)
-        self._Zt.baddbmm_(X3[..., :PN].transpose(-1, -2), X3, alpha=-1.0)
+        X[..., PN] *= -1.0
+        # S_oo -= V^T V and m_o += V^T L^-1 r for all K in one product (eq. 5)
+        Z3 -= np.swapaxes(X[..., :PN], -1, -2) @ X
         self._ll = ll
         self.probs = self._tensor(np.array(e) / total)
         self.component = C
         # w_q = mu_q + B (m_o - mu_o): the deviation is small, so no cancellation; then
         # the trajectory psi(z)^T w_q at the output phases (eq. 19-20)
-        w = self._mu_q[C] + self._B[C] @ (Zf[C * PN:(C + 1) * PN, PN] - self._mu_o[C])
+        w = self._mu_q[C] + self._B[C] @ (Z3[C, :, PN] - self._mu_o[C])
         return self.probs, self._tensor(self._phi @ w.reshape(self._shape[1], N).T)
 
     @property
     def mean(self) -> torch.Tensor:
         """``(K, T, Q)`` current mean trajectories of the output DoFs, every component."""
         with self._lock:
-            K = self._KPN[0]
-            dev = self._Z[:, -1].reshape(K, -1) - self._mu_o
+            dev = self._Z3[..., -1] - self._mu_o
             w = self._mu_q + np.einsum("kif,kf->ki", self._B, dev)
-            y = np.einsum("tn,kqn->ktq", self._phi, w.reshape(K, self._shape[1], -1))
+            y = np.einsum("tn,kqn->ktq", self._phi, w.reshape(w.shape[0], self._shape[1], -1))
         return self._tensor(np.ascontiguousarray(y))
 
     @property

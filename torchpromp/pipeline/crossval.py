@@ -63,7 +63,7 @@ def _per_demo_sums(proto: InteractionProMP, demos: Demonstrations, W: torch.Tens
 
 
 def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=None,
-                max_bytes: int = MAX_BYTES) -> SubsetFits:
+                max_bytes: int = MAX_BYTES, warm_start: bool = False) -> SubsetFits:
     """Fit one :class:`InteractionProMP` per subset of ``demos`` in one batched EM.
 
     Each row ``b`` of ``masks`` selects a training subset; the result equals, up to
@@ -73,12 +73,21 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
     ``random_state`` per subset) and restarts, then all ``B * n_init`` EM problems run
     together in :func:`torchpromp.core.em.fit_from` (chunked to ``max_bytes``).
 
+    With ``warm_start=True`` every subset instead starts from the fit on *all* the demos
+    (one fit, ``n_init`` restarts; with ``"auto"`` regularization it is the fit that
+    chooses it anyway) and runs EM from there to convergence: a leave-one-out fold differs
+    from the full data by one demo, so this takes a few iterations instead of ``n_init``
+    k-means++ restarts. The result is a local optimum of the same EM objective, the one in
+    the basin of the full-data solution (tested equal to a cold fit on a well-separated
+    problem); it is not bit-identical to separate cold fits.
+
     Args:
         demos: M demonstrations.
         masks: ``(B, M)`` in {0, 1} (bool or float).
         n_components: K.
         model_kwargs: other :class:`InteractionProMP` arguments.
         max_bytes: memory budget of one batched EM call.
+        warm_start: start every subset from the full-data fit (see above).
 
     Returns:
         :class:`SubsetFits`. A chunk whose EM fails (a collapsed component) is refitted
@@ -87,15 +96,18 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
     kw = dict(model_kwargs or {})
     kw.pop("n_components", None)
     proto = InteractionProMP(n_components=n_components, **kw)
-    choice = None
-    if proto.needs_selection():
+    choice, full = None, None
+    warm = bool(warm_start) and proto.initial_guess() is None
+    if proto.needs_selection() or warm:
         # "auto" regularization is chosen once, on all the demos, and used by every subset
-        # (choosing it inside every fold would multiply the cost by the folds)
+        # (choosing it inside every fold would multiply the cost by the folds); the same
+        # full-data fit is the warm start
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
-            choice = InteractionProMP(n_components=n_components, **kw).fit(
-                demos).selected_values()
-        proto.preset_selection(choice)
+            full = InteractionProMP(n_components=n_components, **kw).fit(demos)
+        if proto.needs_selection():
+            choice = full.selected_values()
+            proto.preset_selection(choice)
     proto.dof_names, proto.observed = list(demos.dof_names), list(demos.observed)
     shrink = proto.shrinkage_factor()
     masks = torch.as_tensor(np.asarray(masks, dtype=np.float64) if not isinstance(
@@ -114,6 +126,8 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
     reg = torch.stack([r.reg for r in regs])                             # (B, d)
     dur = (masks @ durations) / masks.sum(-1)
     init = proto.initial_guess()
+    if warm:
+        init = (full.weights_, full.means_, full.covariances_)
     n_init = 1 if init is not None else proto.n_init
     per = n_init * K * d * d * 8 * 6 + n_init * K * M * d * 8 * 4
     chunk = max(1, int(max_bytes // per))
@@ -182,7 +196,7 @@ def component_labels(log_resp: torch.Tensor, masks: torch.Tensor, labels) -> tor
 def loocv(demos: Demonstrations, n_components_list, model_kwargs=None, fraction: float = 1.0,
           robot=None, n_obs: int | None = None, samples=None, mode: str = "map",
           return_predictions: bool = False, max_bytes: int = MAX_BYTES,
-          progress: bool = True):
+          progress: bool = True, warm_start: bool = False):
     """Leave-one-out cross-validation over the number of mixture components (Fig. 11, 16).
 
     For each K, the M folds (train on M - 1 demos, test on the left-out one) are fitted as
@@ -205,6 +219,9 @@ def loocv(demos: Demonstrations, n_components_list, model_kwargs=None, fraction:
         max_bytes: memory budget of one batched call.
         progress: show a progress bar over the ``len(n_components_list) x M`` folds
             (see :mod:`torchpromp.pipeline.progress`).
+        warm_start: start every fold's EM from the full-data fit (:func:`fit_subsets`):
+            an order of magnitude faster, statistically equivalent, not bit-identical to
+            separate cold fits (the default).
 
     Returns:
         JSON-serializable dict; lists aligned with ``n_components``:
@@ -234,7 +251,7 @@ def loocv(demos: Demonstrations, n_components_list, model_kwargs=None, fraction:
     bar = progress_bar(len(ks) * M, "LOOCV", enabled=progress, unit="fold")
     for K in ks:
         bar.set_postfix_str(f"K={K}")
-        fits = fit_subsets(demos, masks, K, model_kwargs, max_bytes)
+        fits = fit_subsets(demos, masks, K, model_kwargs, max_bytes, warm_start)
         per = {k: torch.full((M,), math.nan, dtype=torch.float64) for k in keys}
         ok = [b for b in range(M) if fits.models[b] is not None]
         preds = {}

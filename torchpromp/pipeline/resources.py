@@ -1,5 +1,9 @@
 """Resource settings shared by the batched evaluations: the memory budget of one batched
-call and a scoped ``torch.set_num_threads``."""
+call and a scoped ``torch.set_num_threads``.
+
+The library's hot paths (EM, ``condition``, ``trajectory``) already run small problems on
+one intra-op thread (:mod:`torchpromp.core.threads`, setting ``SMALL_WORK``);
+:func:`num_threads` fixes the count for a whole block (e.g. 1 on a loaded machine)."""
 
 from __future__ import annotations
 
