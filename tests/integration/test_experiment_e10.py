@@ -30,10 +30,11 @@ def test_e10_quick(tmp_path):
     assert all(0 <= p <= 1 + 1e-9 for p in res["correct_task_prob"])
     assert res["error_ratio_to_rate_1"][1] == pytest.approx(1.0)
     assert isinstance(res["target_met"], bool)
-    # the samples' values are the same at every rate, only their time stamps scale: with
-    # estimated phases the error depends much less on the speed than with nominal ones
-    spread = np.ptp(res["error_m"])
-    assert spread < np.ptp(res["e5_error_m"])
+    # E5 knows each test demo's true duration and start (an oracle timing); estimating both
+    # from 10 early samples must stay close to it on average over the speeds (quick data:
+    # 4 demos per task; the full-size numbers are in the README)
+    assert np.mean(res["error_m"]) < 1.5 * np.mean(res["e5_error_m"])
+    assert res["speed_prior_std"] == "auto" and res["speed_prior_floor"] == 0.05
     # registration: listed in EXPERIMENTS, the report row and the JSON keys
     assert ex.EXPERIMENTS["E10"] is ex.e10_phase
     assert f"target met: {res['target_met']}" in ex.summary("E10", res)

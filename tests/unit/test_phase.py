@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 
 import numpy as np
@@ -12,9 +13,21 @@ from hypothesis import strategies as st
 
 import torchpromp as tp
 from torchpromp import sim
-from torchpromp.core.phase import candidate_phases, check_grid, refine_grid
+from torchpromp.core.phase import (
+    MIN_SPEED_LOG_STD,
+    candidate_phases,
+    check_grid,
+    default_speed_factors,
+    duration_log_std,
+    refine_grid,
+    speed_log_prior,
+)
 from torchpromp.model.online_phase import PhaseEstimatingOnlineConditioner
-from torchpromp.model.phase_estimation import condition_with_phase, estimate_phase
+from torchpromp.model.phase_estimation import (
+    condition_with_phase,
+    estimate_phase,
+    resolve_speed_prior,
+)
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -66,10 +79,15 @@ def replay(demos, i, rate, n_obs=25, fraction=1.0):
 
 @pytest.mark.parametrize("rate", [0.75, 1.0, 1.25])
 def test_recovers_known_speed_and_offset(setup, rate):
+    """The likelihood alone (flat prior) recovers the factor within 5 %; the default learned
+    prior within 6 % (it shrinks towards the demos' speeds; see the next test)."""
     model, demos, test_ids = setup
     for i in test_ids:
         t, y = replay(demos, i, rate)
-        est = estimate_phase(model, t, y)
+        truth = rate * float(demos.durations[i]) / float(model.duration_)
+        auto = estimate_phase(model, t, y)
+        assert abs(auto.alpha / truth - 1) < 0.06, (i, auto.alpha, truth)
+        est = estimate_phase(model, t, y, speed_prior_std=None)
         truth = rate * float(demos.durations[i]) / float(model.duration_)
         assert abs(est.alpha / truth - 1) < 0.05, (i, est.alpha, truth)
         assert abs(est.t0 - OFFSET) < 0.05 * float(model.duration_), (i, est.t0)
@@ -84,7 +102,8 @@ def test_batched_grid_equals_loop_over_candidates(setup):
     model, demos, _ = setup
     t, y = replay(demos, 0, 1.25, n_obs=8, fraction=0.6)
     alphas, offsets = [0.8, 1.0, 1.3], [0.4, 0.6]
-    est = estimate_phase(model, t, y, speed_factors=alphas, offsets=offsets, refine=False)
+    est = estimate_phase(model, t, y, speed_factors=alphas, offsets=offsets, refine=False,
+                         speed_prior_std=None)
     logw = torch.log(model.weights_)
     for a_i, a in enumerate(alphas):
         for o_i, o in enumerate(offsets):
@@ -94,8 +113,14 @@ def test_batched_grid_equals_loop_over_candidates(setup):
                                        rtol=0, atol=1e-10)
             assert abs(float(est.log_likelihood[a_i, o_i]) -
                        float(torch.logsumexp(ll + logw, -1))) < 1e-10
-    i, j = divmod(int(est.log_likelihood.argmax()), 2)
-    assert (est.alpha, est.t0) == (alphas[i], offsets[j])
+    # recognition marginalizes the (flat) timing; the timing is component C's best
+    lk = torch.logsumexp(est.component_log_likelihood.reshape(-1, 2), 0) - math.log(6)
+    torch.testing.assert_close(est.component_log_marginal, lk, rtol=0, atol=1e-10)
+    torch.testing.assert_close(est.component_probs, torch.softmax(lk + logw, 0), rtol=0,
+                               atol=1e-12)
+    C = int(est.component_probs.argmax())
+    i, j = divmod(int(est.component_log_likelihood[..., C].argmax()), 2)
+    assert (est.alpha, est.t0, est.component) == (alphas[i], offsets[j], C)
 
 
 def test_refinement_improves_on_the_coarse_grid(setup):
@@ -123,7 +148,9 @@ def test_condition_with_phase_attaches_the_estimate(setup):
     post = condition_with_phase(model, t, y)
     est = post.phase_estimate
     ref = model.condition(est.phases, y)
-    torch.testing.assert_close(post.probs, ref.probs, rtol=0, atol=1e-12)
+    torch.testing.assert_close(post.probs, est.component_probs, rtol=0, atol=0)
+    assert int(post.component) == est.component == int(ref.component)
+    torch.testing.assert_close(post.means, ref.means, rtol=0, atol=1e-12)
     z = torch.linspace(0, 1, 20, dtype=torch.float64)
     torch.testing.assert_close(post.trajectory(z).mean, ref.trajectory(z).mean,
                                rtol=0, atol=1e-12)
@@ -286,11 +313,97 @@ def test_candidate_phases_property(times, alphas, offsets):
 def test_speed_prior_pulls_towards_one_and_rejects_bad_values(setup):
     model, demos, test_ids = setup
     t, y = replay(demos, test_ids[0], 1.5, n_obs=4, fraction=0.3)
-    flat = estimate_phase(model, t, y, refine=False)
-    prior = estimate_phase(model, t, y, refine=False, speed_prior_std=0.05)
+    flat = estimate_phase(model, t, y, refine=False, speed_prior_std=None)
+    prior = estimate_phase(model, t, y, refine=False, speed_prior_std=0.05,
+                           speed_prior_floor=0.0)
     assert abs(math.log(prior.alpha)) <= abs(math.log(flat.alpha))
     assert abs(math.log(prior.alpha)) < 0.15
     torch.testing.assert_close(prior.log_likelihood, flat.log_likelihood)  # data term only
-    for bad in (0.0, -1.0, math.inf, "wide"):
+    for bad in (0.0, -1.0, math.inf, "wide", True):
         with pytest.raises(ValueError, match="speed_prior_std"):
             estimate_phase(model, t, y, speed_prior_std=bad)
+    for bad in (-0.1, 1.5, "x"):
+        with pytest.raises(ValueError, match="speed_prior_floor"):
+            estimate_phase(model, t, y, speed_prior_floor=bad)
+
+
+def test_learned_speed_prior_density_and_fitted_spread(setup):
+    """The prior is (1 - eps) N(log a; 0, s^2) + eps U(log a) (a numpy reference), s the
+    std of the training demos' log durations, stored by fit and kept by save/load."""
+    model, demos, test_ids = setup
+    train = [i for i in range(len(demos)) if i not in test_ids]
+    s = float(np.log(demos.durations[train].numpy()).std(ddof=1))
+    assert model.duration_log_std_ == pytest.approx(s, rel=1e-12)
+    a = default_speed_factors()
+    eps = 0.05
+    la = np.log(a.numpy())
+    ref = (1 - eps) * np.exp(-0.5 * (la / s) ** 2) / (s * np.sqrt(2 * np.pi)) \
+        + eps / np.log(4.0)
+    np.testing.assert_allclose(speed_log_prior(a, s, eps).exp().numpy(), ref, rtol=1e-12)
+    assert torch.equal(speed_log_prior(a, None), torch.zeros_like(a))
+    assert duration_log_std([3.0]) == MIN_SPEED_LOG_STD == duration_log_std([2.0, 2.0])
+
+
+def test_speed_spread_survives_save_and_old_files_load(setup, tmp_path):
+    model = setup[0]
+    model.save(tmp_path / "m.pt")
+    back = tp.InteractionProMP.load(tmp_path / "m.pt")
+    assert back.duration_log_std_ == model.duration_log_std_
+    fresh = tp.InteractionProMP(n_components=2, n_basis=10)
+    fresh.load_state_dict(model.state_dict())
+    assert fresh.duration_log_std_ == model.duration_log_std_
+    # a file without the field (older versions): loads, unknown spread -> flat prior
+    payload = torch.load(tmp_path / "m.pt", weights_only=True)
+    meta = json.loads(payload["metadata"])
+    del meta["duration_log_std_"]
+    payload["metadata"] = json.dumps(meta)
+    payload.pop("sha256")
+    torch.save(payload, tmp_path / "old.pt")
+    old = tp.InteractionProMP.load(tmp_path / "old.pt")
+    assert old.duration_log_std_ is None
+    assert resolve_speed_prior(old) is None and resolve_speed_prior(model) > 0
+
+
+def test_marginal_recognition_beats_the_best_candidate_on_an_ambiguous_start(setup):
+    """Recognition integrates the timing: with a flat prior over a wide grid, the
+    timing-marginalized p(k | y*) equals a brute-force sum over the candidates (numpy)."""
+    model, demos, test_ids = setup
+    t, y = replay(demos, test_ids[1], 1.0, n_obs=3, fraction=0.15)
+    est = estimate_phase(model, t, y, refine=False, speed_prior_std=None)
+    ll = est.component_log_likelihood.numpy().reshape(-1, 2)
+    w = model.weights_.numpy()
+    m = ll.max()
+    joint = w * np.exp(ll - m).sum(0)
+    np.testing.assert_allclose(est.component_probs.numpy(), joint / joint.sum(), rtol=1e-9)
+
+
+def test_condition_estimate_phase_keyword(setup):
+    model, demos, test_ids = setup
+    t, y = replay(demos, test_ids[1], 1.25, n_obs=10, fraction=0.5)
+    post = model.condition(None, y, times=t, estimate_phase=True,
+                           phase_options={"refine": False})
+    ref = condition_with_phase(model, t, y, refine=False)
+    torch.testing.assert_close(post.probs, ref.probs, rtol=0, atol=0)
+    assert post.phase_estimate.alpha == ref.phase_estimate.alpha
+    with pytest.raises(ValueError, match="estimate_phase=True"):
+        model.condition(None, y, times=t)
+    with pytest.raises(ValueError, match="phase=None"):
+        model.condition(post.phase_estimate.phases, y, times=t, estimate_phase=True)
+    with pytest.raises(ValueError, match="times"):
+        model.condition(None, y, estimate_phase=True)
+    with pytest.raises(ValueError, match="velocities"):
+        model.condition(None, y, times=t, estimate_phase=True, velocities=y)
+
+
+def test_fold_and_trained_models_know_the_duration_spread(make_two_task_demos):
+    """Batched cross-validation and Fabric training record the speed prior's spread as a
+    separate fit on the same demos does."""
+    from torchpromp.pipeline.crossval import fit_subsets
+
+    demos = make_two_task_demos(seed=1)
+    kw = {"n_basis": 6, "reg_covar": 1e-2, "obs_noise": 1e-3, "n_init": 1}
+    masks = torch.ones(1, len(demos), dtype=torch.float64)
+    masks[0, 0] = 0.0
+    fold = fit_subsets(demos, masks, 2, kw).models[0]
+    alone = tp.InteractionProMP(2, **kw).fit(demos[list(range(1, len(demos)))])
+    assert fold.duration_log_std_ == pytest.approx(alone.duration_log_std_, rel=1e-12)

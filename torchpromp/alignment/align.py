@@ -32,7 +32,9 @@ def align(trajectories, reference=0, method: str = "smooth", **kw):
             (eqs. 25–27), keywords of :func:`smooth_warps` (``n_basis=12, n_iter=500,
             lr=0.1, dofs=None, normalize=True, loss="l1", init_shift=1e-3``); or ``"dtw"`` —
             dynamic time warping, keywords of :func:`dtw_warps` (``window=None,
-            step_pattern="symmetric1", dofs=None, normalize=True``).
+            step_pattern="symmetric1", dofs=None, normalize=True``). Both take
+            ``progress=True``: a ``tqdm`` bar (rank 0 only; see :mod:`torchpromp.progress`);
+            ``progress=False`` turns it off.
 
     Returns:
         ``(aligned, warps)``. ``warps``: M float64 tensors ``(T_ref,)``, for each reference step

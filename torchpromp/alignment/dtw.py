@@ -11,12 +11,13 @@ import numpy as np
 import torch
 
 from ..data.validation import check_number
+from ..progress import progress_bar
 from .warp import as_trajectory, cost_dofs, dof_scale, prepare_trajectories
 
 __all__ = ["DTW_KEYWORDS", "STEP_PATTERNS", "dtw_batch", "dtw_path", "dtw_warps", "fit_dtw",
            "path_to_warp"]
 
-DTW_KEYWORDS = frozenset({"window", "step_pattern", "dofs", "normalize"})
+DTW_KEYWORDS = frozenset({"window", "step_pattern", "dofs", "normalize", "progress"})
 
 # A step pattern is a list of moves; a move is (predecessor offset (di, dj), [(cell offset,
 # weight), ...]): the local costs added along the move. i indexes the reference, j the demo.
@@ -47,9 +48,12 @@ def _check_pattern(step_pattern: str):
     return STEP_PATTERNS[step_pattern]
 
 
-def dtw_batch(reference, demos, window=None, step_pattern: str = "symmetric1", scale=None
-              ) -> list[tuple[torch.Tensor, float]]:
+def dtw_batch(reference, demos, window=None, step_pattern: str = "symmetric1", scale=None,
+              progress: bool = False) -> list[tuple[torch.Tensor, float]]:
     """:func:`dtw_path` of one reference against several (ragged) demos in one DP sweep.
+
+    ``progress``: show a ``tqdm`` bar over the anti-diagonals of the sweep (see
+    :mod:`torchpromp.progress`; off by default here, on in :func:`dtw_warps`).
 
     Returns:
         One ``(path, cost)`` per demo, as :func:`dtw_path` returns them.
@@ -83,6 +87,7 @@ def dtw_batch(reference, demos, window=None, step_pattern: str = "symmetric1", s
     acc = np.full((B, Tr + P, Tmax + P), np.inf)
     arg = np.full((B, Tr, Tmax), -1, dtype=np.int8)
     acc[:, P, P] = cp[:, P, P]
+    bar = progress_bar(Tr + Tmax - 2, "align (dtw)", enabled=bool(progress), unit="diag")
     for s in range(1, Tr + Tmax - 1):
         i = np.arange(max(0, s - Tmax + 1), min(s, Tr - 1) + 1)
         j = s - i
@@ -95,6 +100,8 @@ def dtw_batch(reference, demos, window=None, step_pattern: str = "symmetric1", s
         best = cand.argmin(axis=0)                                # (B, len(i))
         acc[:, P + i, P + j] = np.take_along_axis(cand, best[None], 0)[0]
         arg[:, i, j] = best
+        bar.update()
+    bar.close()
     out = []
     for b, Tw in enumerate(Tws.tolist()):
         total = acc[b, P + Tr - 1, P + Tw - 1]
@@ -143,7 +150,7 @@ def path_to_warp(path: torch.Tensor, Tr: int) -> torch.Tensor:
 
 
 def dtw_warps(trajectories, reference=0, window=None, step_pattern: str = "symmetric1",
-              dofs=None, normalize: bool = True) -> list[torch.Tensor]:
+              dofs=None, normalize: bool = True, progress: bool = True) -> list[torch.Tensor]:
     """DTW warps of every demo to the reference.
 
     Args:
@@ -151,6 +158,8 @@ def dtw_warps(trajectories, reference=0, window=None, step_pattern: str = "symme
         reference: index of the reference demo.
         window, step_pattern: see :func:`dtw_path`.
         dofs: DoFs used in the local cost (default: all); normalize: weight DoFs by 1/std.
+        progress: show a ``tqdm`` bar over the DP sweep (rank 0 only; at once on a
+            terminal, else after a few seconds; see :mod:`torchpromp.progress`).
 
     Returns:
         M float64 tensors ``(T_ref,)`` of integer-valued, non-decreasing demo indices (DTW
@@ -158,11 +167,11 @@ def dtw_warps(trajectories, reference=0, window=None, step_pattern: str = "symme
     """
     trajs, ref, names = prepare_trajectories(trajectories, reference)
     return fit_dtw(trajs, ref, names, window=window, step_pattern=step_pattern, dofs=dofs,
-                   normalize=normalize)
+                   normalize=normalize, progress=progress)
 
 
 def fit_dtw(trajs, ref, names, window=None, step_pattern="symmetric1", dofs=None,
-            normalize=True) -> list[torch.Tensor]:
+            normalize=True, progress=True) -> list[torch.Tensor]:
     """:func:`dtw_warps` on already checked inputs (see :func:`prepare_trajectories`)."""
     _check_pattern(step_pattern)
     yr = trajs[ref]
@@ -171,7 +180,7 @@ def fit_dtw(trajs, ref, names, window=None, step_pattern="symmetric1", dofs=None
     scale = dof_scale(yr, normalize)[cols]
     others = [i for i in range(len(trajs)) if i != ref]
     results = dtw_batch(yr[:, cols], [trajs[i][:, cols] for i in others], window=window,
-                        step_pattern=step_pattern, scale=scale)
+                        step_pattern=step_pattern, scale=scale, progress=progress)
     warps = [torch.arange(Tr, dtype=torch.float64) for _ in trajs]
     for i, (path, _) in zip(others, results):
         warps[i] = path_to_warp(path, Tr)

@@ -15,13 +15,14 @@ import torch
 
 from ..core.basis import RBFBasis
 from ..data.validation import check_integer, check_number
+from ..progress import progress_bar
 from .warp import cost_dofs, dof_scale, interp_batch, prepare_trajectories
 
 __all__ = ["SLACK_SCALE", "SMOOTH_KEYWORDS", "fit_smooth", "phase_warp", "smooth_warps",
            "warp_basis"]
 
 SMOOTH_KEYWORDS = frozenset({"n_basis", "n_iter", "lr", "dofs", "normalize", "loss",
-                             "init_shift"})
+                             "init_shift", "progress"})
 SLACK_SCALE = 0.05  # start/end slack = 0.05 |q|: an Adam step of lr moves the shift by 0.05 lr
 
 
@@ -75,7 +76,7 @@ def phase_warp(V: torch.Tensor, q: torch.Tensor, psi: torch.Tensor) -> torch.Ten
 
 def smooth_warps(trajectories, reference=0, n_basis: int = 12, n_iter: int = 500,
                  lr: float = 0.1, dofs=None, normalize: bool = True, loss: str = "l1",
-                 init_shift: float = 1e-3) -> list[torch.Tensor]:
+                 init_shift: float = 1e-3, progress: bool = True) -> list[torch.Tensor]:
     """Fit the paper's smooth warps of all demos to the reference in one batched optimization.
 
     Minimizes J = sum_k |y_r(k) - y_w(t_w(k))| (eq. 25) over the warp parameters of every
@@ -95,6 +96,9 @@ def smooth_warps(trajectories, reference=0, n_basis: int = 12, n_iter: int = 500
         init_shift: initial time shift v_0 (and end slack), as a fraction of the duration.
             The optimization starts from the identity warp t_w = t_r, as in the paper;
             very strong warps (local speed ratios beyond ~2x) may need more ``n_iter``.
+        progress: show a ``tqdm`` bar over the gradient steps (rank 0 only; at once on a
+            terminal, else after a few seconds; see :mod:`torchpromp.progress`). False, or
+            ``torchpromp.progress.set_progress(False)``, turns it off.
 
     Returns:
         M float64 tensors ``(T_ref,)``: strictly increasing fractional indices into each demo,
@@ -102,11 +106,12 @@ def smooth_warps(trajectories, reference=0, n_basis: int = 12, n_iter: int = 500
     """
     trajs, ref, names = prepare_trajectories(trajectories, reference)
     return fit_smooth(trajs, ref, names, n_basis=n_basis, n_iter=n_iter, lr=lr, dofs=dofs,
-                      normalize=normalize, loss=loss, init_shift=init_shift)
+                      normalize=normalize, loss=loss, init_shift=init_shift,
+                      progress=progress)
 
 
 def fit_smooth(trajs, ref, names, n_basis=12, n_iter=500, lr=0.1, dofs=None, normalize=True,
-               loss="l1", init_shift=1e-3) -> list[torch.Tensor]:
+               loss="l1", init_shift=1e-3, progress=True) -> list[torch.Tensor]:
     """:func:`smooth_warps` on already checked inputs (see :func:`prepare_trajectories`)."""
     if loss not in ("l1", "l2"):
         raise ValueError(f"align: unknown loss {loss!r}; use 'l1' or 'l2'")
@@ -141,7 +146,8 @@ def fit_smooth(trajs, ref, names, n_basis=12, n_iter=500, lr=0.1, dofs=None, nor
     opt = torch.optim.Adam([V, q], lr=lr)
     best_cost = torch.full((B,), float("inf"), dtype=torch.float64)
     best_u = torch.zeros((B, K), dtype=torch.float64)
-    with _few_threads(B * K * len(cols)):
+    bar = progress_bar(n_iter, "align (smooth)", enabled=bool(progress), unit="step")
+    with _few_threads(B * K * len(cols)), bar:
         for it in range(n_iter + 1):
             u = phase_warp(V, q, psi)
             diff = interp_batch(Y, lengths, u * span) - target
@@ -157,6 +163,7 @@ def fit_smooth(trajs, ref, names, n_basis=12, n_iter=500, lr=0.1, dofs=None, nor
             opt.param_groups[0]["lr"] = lr * (
                 0.01 + 0.99 * 0.5 * (1 + math.cos(math.pi * it / n_iter)))  # cosine decay
             opt.step()
+            bar.update()
     idx = (best_u * span).clamp(min=torch.zeros(()), max=span)
     for b, i in enumerate(others):
         warps[i] = idx[b].detach().clone()

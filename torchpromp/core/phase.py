@@ -24,17 +24,33 @@ phase 1 (finished: at rest at the final pose). Every candidate is thus scored on
 observations, which keeps the likelihoods of different candidates comparable (dropping
 out-of-range observations would compare densities of different data).
 
-**Prior**: flat over the grid by default; ``speed_prior_std = s`` adds the log-normal prior
-``log p(alpha) = -(log alpha)^2 / (2 s^2)`` (speeds near the demos' are more plausible),
-which breaks the scale ambiguity between a fast version of one task and a slow one of
-another when only the start of a movement is observed.
+**Prior** (the speed prior learned from the demos): the demos' own durations tell how
+much the demonstrators' speed varies. Over ``log alpha`` the prior is
 
-**Uncertainty**: with the prior over the grid, the normalized marginal likelihoods are a
-posterior over the candidates; :class:`PhaseEstimate` reports the MAP candidate and the
-posterior mean and standard deviation of ``alpha`` and ``t0``. With refinement, the means
+    p(log alpha) = (1 - eps) N(log alpha; 0, s^2) + eps U(log alpha; grid span)
+
+with ``s`` the standard deviation of the log demo durations (``model.duration_log_std_``,
+at least :data:`MIN_SPEED_LOG_STD`) and a broad floor of weight ``eps``
+(:data:`SPEED_PRIOR_FLOOR`, 5 %: one movement in twenty may have any speed of the grid), so
+that true speed changes beyond the demos' range stay reachable when the data say so. The
+prior is its density at the grid points, normalized over the grid; offsets are flat. It
+resolves the scale ambiguity of a partly observed movement: the start of one task played
+slowly can look like the start of another at its own speed (E10 of the paper report: a
+slow "hold" reach equals the start of a plate handover), and a flat prior leaves the choice
+to the edges of the grid. ``speed_prior_std=None`` gives the flat prior.
+
+**Recognition marginalizes the timing**: ``p(k | y*) ∝ w_k sum_c p(c) p(y* | k, c)`` over
+the grid candidates c (eq. 16 with the likelihood of eq. 18 integrated over the unknown
+phase), not the likelihood at one best candidate (overconfident for whichever task found a
+lucky timing). The reported timing is that of the most probable component C: the MAP
+candidate of ``p(c) p(y* | C, c)``, where the model is then conditioned.
+
+**Uncertainty**: :class:`PhaseEstimate` reports the MAP candidate and the posterior mean and
+standard deviation of ``alpha`` and ``t0`` given component C. With refinement, the means
 come from the fine grid and each std is the larger of the fine- and coarse-grid stds (the
 fine grid spans only the neighbours of the coarse best, so it alone would truncate a broad
-posterior; the coarse grid alone cannot resolve one narrower than its spacing).
+posterior; the coarse grid alone cannot resolve one narrower than its spacing); the
+recognition ``p(k | y*)`` always integrates over the coarse grid, which covers the prior.
 """
 
 from __future__ import annotations
@@ -47,10 +63,34 @@ import torch
 from .basis import RBFBasis
 from .conditioning import condition_gaussians
 from .observations import build_observations
+from .phase_prior import (
+    MIN_SPEED_LOG_STD,
+    SPEED_PRIOR_FLOOR,
+    check_speed_prior,
+    duration_log_std,
+    marginal_recognition,
+    speed_log_prior,
+)
 
-__all__ = ["DEFAULT_MAX_BYTES", "PhaseEstimate", "candidate_phases", "check_grid",
-           "default_offsets", "default_speed_factors", "estimate_on_grid",
-           "grid_log_likelihood", "grid_posterior", "refine_grid"]
+__all__ = [
+    "DEFAULT_MAX_BYTES",
+    "MIN_SPEED_LOG_STD",
+    "SPEED_PRIOR_FLOOR",
+    "PhaseEstimate",
+    "candidate_phases",
+    "check_grid",
+    "check_speed_prior",
+    "default_offsets",
+    "default_speed_factors",
+    "duration_log_std",
+    "estimate_from_grid",
+    "estimate_on_grid",
+    "grid_log_likelihood",
+    "grid_posterior",
+    "marginal_recognition",
+    "refine_grid",
+    "speed_log_prior",
+]
 
 #: memory budget of the largest intermediates of one chunk of candidates [bytes]
 DEFAULT_MAX_BYTES = 1 << 26
@@ -67,21 +107,28 @@ class PhaseEstimate:
     """The estimated speed factor and time offset of an observed movement.
 
     Attributes:
-        alpha: MAP speed factor (duration scale: the movement lasts ``alpha * T_mean``).
-        t0: MAP start time [s].
-        alpha_mean: posterior mean of alpha over the grid.
-        t0_mean: posterior mean of t0 [s].
+        alpha: MAP speed factor of component C (duration scale: the movement lasts
+            ``alpha * T_mean``).
+        t0: MAP start time of component C [s].
+        alpha_mean: posterior mean of alpha given component C.
+        t0_mean: posterior mean of t0 given component C [s].
         alpha_std: posterior standard deviation of alpha (see the module notes).
         t0_std: posterior standard deviation of t0 [s].
         speed_factors: ``(A,)`` the (final) grid of speed factors.
         offsets: ``(O,)`` the (final) grid of offsets [s].
         log_likelihood: ``(A, O)`` ``log p(y* | alpha, t0)`` over that grid (eq. 18 summed
-            over the components with the mixture weights).
+            over the components with the mixture weights; the data term, no prior).
         component_log_likelihood: ``(A, O, K)`` ``log p(y* | k, alpha, t0)``.
         phases: ``(n,)`` phases of the observations under the MAP candidate (clipped).
         duration: ``T_mean`` [s], the mean demo duration the phases refer to.
         coarse_log_likelihood: ``(A0, O0)`` the first grid's log-likelihoods (equal to
             ``log_likelihood`` without refinement).
+        component: C, the most probable component (argmax of ``component_probs``).
+        component_probs: ``(K,)`` ``p(k | y*)`` with the timing marginalized over the
+            coarse grid (eq. 16, 18).
+        component_log_marginal: ``(K,)`` ``log sum_c p(c) p(y* | k, c)`` (coarse grid).
+        log_prior: ``(A0,)`` the normalized log prior of the coarse speed grid (zeros minus
+            ``log A0`` for the flat prior).
     """
 
     alpha: float
@@ -97,6 +144,10 @@ class PhaseEstimate:
     phases: torch.Tensor
     duration: float
     coarse_log_likelihood: torch.Tensor | None = None
+    component: int = 0
+    component_probs: torch.Tensor | None = None
+    component_log_marginal: torch.Tensor | None = None
+    log_prior: torch.Tensor | None = None
 
 
 def check_grid(grid, name: str, positive: bool, dtype=torch.float64, device=None):
@@ -209,26 +260,27 @@ def grid_log_likelihood(basis: RBFBasis, means: torch.Tensor, covariances: torch
     return torch.cat(out, 0)
 
 
-def grid_posterior(log_marginal: torch.Tensor, speed_factors: torch.Tensor,
-                   offsets: torch.Tensor, speed_prior_std: float | None = None):
+def grid_posterior(log_likelihood: torch.Tensor, speed_factors: torch.Tensor,
+                   offsets: torch.Tensor, log_prior: torch.Tensor | None = None):
     """Posterior over a grid of ``(alpha, t0)`` candidates (MAP, mean, std).
 
     Args:
-        log_marginal: ``(A, O)`` ``log p(y* | alpha, t0)``.
+        log_likelihood: ``(A, O)`` ``log p(y* | alpha, t0)`` (of one component or of the
+            mixture).
         speed_factors: ``(A,)``.
         offsets: ``(O,)``.
-        speed_prior_std: None (flat prior) or ``s > 0``: the log-normal prior
-            ``-(log alpha)^2 / (2 s^2)`` on the speed factor.
+        log_prior: None (flat) or ``(A,)`` log prior of the speed candidates
+            (:func:`speed_log_prior`); flat over the offsets.
 
     Returns:
         ``((i, j) MAP indices, (alpha_mean, t0_mean), (alpha_std, t0_std))`` as Python numbers.
     """
-    if not bool(torch.isfinite(log_marginal).any()):
+    if not bool(torch.isfinite(log_likelihood).any()):
         raise ValueError("phase estimation: no candidate has a finite likelihood (check the "
                          "observations and the noise)")
-    lm = torch.nan_to_num(log_marginal, nan=-math.inf)
-    if speed_prior_std is not None:
-        lm = lm - 0.5 * (torch.log(speed_factors) / float(speed_prior_std)).pow(2)[:, None]
+    lm = torch.nan_to_num(log_likelihood, nan=-math.inf)
+    if log_prior is not None:
+        lm = lm + log_prior[:, None]
     flat = int(lm.argmax())
     i, j = divmod(flat, lm.shape[1])
     p = torch.softmax(lm.reshape(-1), 0).reshape(lm.shape)
@@ -250,13 +302,44 @@ def refine_grid(grid: torch.Tensor, index: int, n_points: int = REFINE_POINTS) -
                           device=grid.device)
 
 
+def estimate_from_grid(component_log_likelihood: torch.Tensor, log_weights: torch.Tensor,
+                       speed_factors: torch.Tensor, offsets: torch.Tensor,
+                       times: torch.Tensor, duration: float,
+                       log_prior: torch.Tensor) -> PhaseEstimate:
+    """The :class:`PhaseEstimate` of a scored grid, without refinement (the batch
+    estimator with ``refine=False`` and the online conditioner share it).
+
+    Args:
+        component_log_likelihood: ``(A, O, K)`` ``log p(y* | k, alpha, t0)``.
+        log_weights: ``(K,)`` log mixture weights.
+        speed_factors: ``(A,)``.
+        offsets: ``(O,)``.
+        times: ``(n,)`` observation times [s].
+        duration: ``T_mean`` [s].
+        log_prior: ``(A,)`` log prior of the speed candidates.
+
+    Returns:
+        :class:`PhaseEstimate` (recognition marginalized, timing of component C).
+    """
+    ll = component_log_likelihood
+    lk, probs = marginal_recognition(ll, log_weights, log_prior)
+    C = int(probs.argmax())
+    (i, j), mean, std = grid_posterior(ll[..., C], speed_factors, offsets, log_prior)
+    lm = torch.logsumexp(ll + log_weights, -1)
+    z = candidate_phases(times, speed_factors[i:i + 1], offsets[j:j + 1], duration)[0, 0]
+    return PhaseEstimate(float(speed_factors[i]), float(offsets[j]), mean[0], mean[1], std[0],
+                         std[1], speed_factors, offsets, lm, ll, z, float(duration), lm, C,
+                         probs, lk, log_prior - torch.logsumexp(log_prior, 0))
+
+
 def estimate_on_grid(basis: RBFBasis, log_weights: torch.Tensor, means: torch.Tensor,
                      covariances: torch.Tensor, times: torch.Tensor, values: torch.Tensor,
                      dof_list: list, dof_names: list, default_noise: torch.Tensor,
                      duration: float, speed_factors: torch.Tensor, offsets: torch.Tensor,
                      noise=None, refine: bool = True, max_bytes: int = DEFAULT_MAX_BYTES,
-                     speed_prior_std: float | None = None) -> PhaseEstimate:
-    """Maximize ``p(y* | alpha, t0)`` (eq. 18, mixture) over a grid, optionally refined.
+                     speed_prior_std: float | None = None,
+                     speed_prior_floor: float = SPEED_PRIOR_FLOOR) -> PhaseEstimate:
+    """Estimate ``(alpha, t0)`` on a grid (eq. 18 with the speed prior), optionally refined.
 
     Args:
         basis: the model's basis.
@@ -272,36 +355,40 @@ def estimate_on_grid(basis: RBFBasis, log_weights: torch.Tensor, means: torch.Te
         speed_factors: ``(A,)`` checked grid (:func:`check_grid`).
         offsets: ``(O,)`` checked grid.
         noise: observation noise, as in conditioning.
-        refine: evaluate a second, finer ``11 x 11`` grid between the neighbours of the
-            coarse best.
+        refine: evaluate a second, finer ``11 x 11`` grid between the neighbours of
+            component C's coarse best.
         max_bytes: memory budget of one chunk of candidates.
-        speed_prior_std: None (flat prior) or the std ``s`` of the log-normal speed prior.
+        speed_prior_std: None (flat prior) or the spread ``s`` of the speed prior.
+        speed_prior_floor: ``eps``, the weight of its broad part.
 
     Returns:
         :class:`PhaseEstimate`.
     """
-    if speed_prior_std is not None and not (isinstance(speed_prior_std, (int, float))
-                                            and 0 < speed_prior_std < math.inf):
-        raise ValueError(f"speed_prior_std must be None or a number > 0, got "
-                         f"{speed_prior_std!r}")
+    check_speed_prior(speed_prior_std, speed_prior_floor)
+    support = (float(speed_factors.min()), float(speed_factors.max()))
 
     def score(a, o):
         z = candidate_phases(times, a, o, duration)                      # (A, O, n)
-        ll = grid_log_likelihood(basis, means, covariances, z.reshape(-1, z.shape[-1]),
-                                 values, dof_list, dof_names, default_noise, noise,
-                                 max_bytes).reshape(a.shape[0], o.shape[0], -1)
-        return ll, torch.logsumexp(ll + log_weights, -1)
+        return grid_log_likelihood(basis, means, covariances, z.reshape(-1, z.shape[-1]),
+                                   values, dof_list, dof_names, default_noise, noise,
+                                   max_bytes).reshape(a.shape[0], o.shape[0], -1)
 
-    ll, lm = score(speed_factors, offsets)
-    (i, j), mean, std = grid_posterior(lm, speed_factors, offsets, speed_prior_std)
-    coarse = lm
-    if refine:
-        a, o = refine_grid(speed_factors, i), refine_grid(offsets, j)
-        ll_f, lm_f = score(a, o)
-        (i, j), mean, std_f = grid_posterior(lm_f, a, o, speed_prior_std)
-        std = (max(std[0], std_f[0]), max(std[1], std_f[1]))
-        speed_factors, offsets, ll, lm = a, o, ll_f, lm_f
-    alpha, t0 = float(speed_factors[i]), float(offsets[j])
-    z = candidate_phases(times, speed_factors[i:i + 1], offsets[j:j + 1], duration)[0, 0]
-    return PhaseEstimate(alpha, t0, mean[0], mean[1], std[0], std[1], speed_factors, offsets,
-                         lm, ll, z, float(duration), coarse)
+    prior = speed_log_prior(speed_factors, speed_prior_std, speed_prior_floor, support)
+    est = estimate_from_grid(score(speed_factors, offsets), log_weights, speed_factors,
+                             offsets, times, duration, prior)
+    if not refine:
+        return est
+    C = est.component
+    i = int((speed_factors == est.alpha).nonzero()[0, 0])
+    j = int((offsets == est.t0).nonzero()[0, 0])
+    a, o = refine_grid(speed_factors, i), refine_grid(offsets, j)
+    ll = score(a, o)
+    (i, j), mean, std = grid_posterior(ll[..., C], a, o,
+                                       speed_log_prior(a, speed_prior_std, speed_prior_floor,
+                                                       support))
+    z = candidate_phases(times, a[i:i + 1], o[j:j + 1], duration)[0, 0]
+    return PhaseEstimate(float(a[i]), float(o[j]), mean[0], mean[1],
+                         max(est.alpha_std, std[0]), max(est.t0_std, std[1]), a, o,
+                         torch.logsumexp(ll + log_weights, -1), ll, z, float(duration),
+                         est.coarse_log_likelihood, C, est.component_probs,
+                         est.component_log_marginal, est.log_prior)

@@ -19,6 +19,7 @@ from ..core.exceptions import ConvergenceWarning, DegenerateComponentWarning
 from ..core.factor import LOW_RANK_TYPES, PROVISIONAL_FACTORS, LowRankStructure, factor_grid
 from ..core.mixture import coupling_factor, e_step
 from ..core.observations import as_tensor
+from ..core.phase import duration_log_std
 from ..core.projection import project_trajectories
 from ..core.regularization import Regularizers, data_shift, data_sums, scale_regularizers
 from ..data.demonstrations import Demonstrations
@@ -47,6 +48,8 @@ class FittingMixin:
     preset_ = None
     #: the rank of a low-rank covariance type used by the last fit (None: not low rank)
     n_factors_ = None
+    #: std of the log demo durations (the speed prior of phase estimation); None: unknown
+    duration_log_std_ = None
 
     def _as_demos(self, demos, observed=None, dof_names=None, times=None) -> Demonstrations:
         if isinstance(demos, Demonstrations):
@@ -100,11 +103,13 @@ class FittingMixin:
             res = self._em(W, regs, shrink, None)
             resp = e_step(W[None], res.weights, res.means, res.chol,
                           torch.ones(1, W.shape[0], dtype=W.dtype, device=W.device))[1][0]
-            self.set_em_result(res, regs, demos.durations.mean(), warn=False)
+            self.set_em_result(res, regs, demos.durations.mean(), warn=False,
+                               duration_log_std=duration_log_std(demos.durations))
             self.selection_ = self.select_regularization(demos, W, resp.exp(), sums, shift)
             regs, shrink = self.regularizers(sums, shift), self.shrinkage_factor()
         res = self._em(W, regs, shrink, callback)
-        self.set_em_result(res, regs, demos.durations.mean())
+        self.set_em_result(res, regs, demos.durations.mean(),
+                           duration_log_std=duration_log_std(demos.durations))
         self.warn_degenerate(len(demos))
         return self
 
@@ -294,7 +299,8 @@ class FittingMixin:
         return gen
 
     def set_em_result(self, res: EMResult, regs: Regularizers, duration,
-                      index: int = 0, warn: bool = True) -> InteractionProMP:
+                      index: int = 0, warn: bool = True,
+                      duration_log_std: float | None = None) -> InteractionProMP:
         """Make problem ``index`` of an EM result the fitted state of this model.
 
         Args:
@@ -303,6 +309,9 @@ class FittingMixin:
             duration: mean demo duration in seconds.
             index: which of the B problems.
             warn: warn (``ConvergenceWarning``) when EM did not converge.
+            duration_log_std: std of the log demo durations
+                (:func:`~torchpromp.core.phase.duration_log_std`), the spread of the
+                learned speed prior of phase estimation; None: unknown (flat prior).
 
         Returns:
             ``self``.
@@ -315,6 +324,7 @@ class FittingMixin:
         for name, v in zip(BUFFERS, values):
             setattr(self, name, torch.as_tensor(v).to(dtype=dt, device=dev).clone())
         self.converged_, self.n_iter_ = bool(res.converged[index]), n
+        self.duration_log_std_ = None if duration_log_std is None else float(duration_log_std)
         self.lower_bound_ = float(res.lower_bound[index])
         if warn and not self.converged_ and self.max_iter > 0:
             warnings.warn(f"EM did not converge in max_iter={self.max_iter} iterations "

@@ -13,7 +13,9 @@ refinement) on the same grid. The cost per update is constant in n: ``C * K`` ra
 updates of ``(P*N, P*N)`` covariances (C candidates); memory ``C * K * (P*N)^2`` numbers
 (default grid 29 x 31, K = 3, P = 3, N = 20: 78 MB; ~40 ms per update on one CPU thread).
 
-The trajectory prediction conditions the model at the MAP candidate's phases of all
+Recognition ``p(k | y*)`` marginalizes the timing over the grid with the same speed prior as
+the batch estimator (learned from the demos' durations, with a broad floor); the trajectory
+prediction conditions the model at the most probable component's MAP phases of all
 observations so far (:meth:`posterior`, cached until the next update).
 """
 
@@ -23,16 +25,17 @@ import math
 
 import torch
 
-from ..core.conditioning import (
-    condition_gaussians,
-    mixture_probs,
-    posterior_mean,
-    update_factor,
-)
+from ..core.conditioning import condition_gaussians, posterior_mean, update_factor
 from ..core.linalg import symmetrize
 from ..core.observations import build_observations, noise_matrix
-from ..core.phase import PhaseEstimate, candidate_phases, grid_posterior
-from .phase_estimation import phase_grids
+from ..core.phase import (
+    SPEED_PRIOR_FLOOR,
+    PhaseEstimate,
+    candidate_phases,
+    estimate_from_grid,
+    speed_log_prior,
+)
+from .phase_estimation import phase_grids, posterior_at_estimate, resolve_speed_prior
 from .posterior import Posterior, TrajectoryDistribution
 
 __all__ = ["PhaseEstimatingOnlineConditioner"]
@@ -52,6 +55,9 @@ class PhaseEstimatingOnlineConditioner:
             :func:`~torchpromp.model.phase_estimation.estimate_phase`.
         offsets: candidate start times [s]; default, fixed at the first update,
             ``t_first + duration_ * linspace(-0.5, 0.1, 31)``.
+        speed_prior_std: the speed prior's spread, as
+            :func:`~torchpromp.model.phase_estimation.estimate_phase` (default ``"auto"``).
+        speed_prior_floor: the weight of its broad part (default 0.05).
 
     Attributes (after each :meth:`update`):
         grid_log_likelihood: ``(A, O, K)`` ``log p(y* | k, alpha, t0)``.
@@ -59,7 +65,8 @@ class PhaseEstimatingOnlineConditioner:
     """
 
     def __init__(self, model, dofs=None, out_dofs=None, phase_out=None, noise=None,
-                 speed_factors=None, offsets=None):
+                 speed_factors=None, offsets=None, speed_prior_std="auto",
+                 speed_prior_floor: float = SPEED_PRIOR_FLOOR):
         lay = model.layout()
         self.model, self.layout = model, lay
         self.dofs = lay.resolve(dofs, lay.observed)
@@ -75,6 +82,8 @@ class PhaseEstimatingOnlineConditioner:
         self.noise = noise
         self.speed_factors, grid = phase_grids(model, 0.0, speed_factors, offsets)
         self._given_offsets = grid if offsets is not None else None
+        s = resolve_speed_prior(model, speed_prior_std, speed_prior_floor)
+        self._log_prior = speed_log_prior(self.speed_factors, s, speed_prior_floor)
         self.reset()
 
     def reset(self) -> None:
@@ -158,41 +167,33 @@ class PhaseEstimatingOnlineConditioner:
     def phase_estimate(self) -> PhaseEstimate:
         """The current :class:`~torchpromp.core.phase.PhaseEstimate` on the grid (no
         refinement: equal to ``estimate_phase(..., refine=False)`` on the same grid)."""
-        ll = self.grid_log_likelihood
-        lm = torch.logsumexp(ll + torch.log(self.model.weights_), -1)
-        (i, j), mean, std = grid_posterior(lm, self.speed_factors, self.offsets)
         times = torch.tensor(self._times, dtype=self.model.dtype, device=self.model.device)
-        z = candidate_phases(times, self.speed_factors[i:i + 1], self.offsets[j:j + 1],
-                             self.layout.duration)[0, 0]
-        return PhaseEstimate(float(self.speed_factors[i]), float(self.offsets[j]), mean[0],
-                             mean[1], std[0], std[1], self.speed_factors, self.offsets, lm,
-                             ll, z, float(self.layout.duration), lm)
+        return estimate_from_grid(self.grid_log_likelihood, torch.log(self.model.weights_),
+                                  self.speed_factors, self.offsets, times,
+                                  float(self.layout.duration), self._log_prior)
 
     @property
     def probs(self) -> torch.Tensor:
-        """``(K,)`` ``p(k | y*)`` at the MAP candidate (eq. 16); the prior weights before
-        any observation."""
+        """``(K,)`` ``p(k | y*)`` with the timing marginalized over the grid (eq. 16, 18);
+        the prior weights before any observation."""
         if self._ll is None:
             return self.model.weights_.clone()
-        ll = self.grid_log_likelihood
-        lm = torch.logsumexp(ll + torch.log(self.model.weights_), -1)
-        i, j = divmod(int(torch.nan_to_num(lm, nan=-math.inf).argmax()), lm.shape[1])
-        return mixture_probs(torch.log(self.model.weights_), ll[i, j])
+        return self.phase_estimate.component_probs
 
     @property
     def component(self) -> int:
-        """The most probable component C at the MAP candidate (eq. 20)."""
+        """The most probable component C (eq. 20)."""
         return int(self.probs.argmax())
 
     def posterior(self) -> Posterior:
-        """The model conditioned at the MAP phases of all observations so far (eq. 5, 16),
-        with ``phase_estimate`` attached; cached until the next :meth:`update`."""
+        """The model conditioned at component C's MAP phases of all observations so far
+        (eq. 5, 16), with the marginalized recognition and ``phase_estimate`` attached (as
+        :func:`~torchpromp.model.phase_estimation.condition_with_phase`); cached until the
+        next :meth:`update`."""
         if self._post is None:
-            est = self.phase_estimate
-            post = self.model.condition(est.phases, torch.stack(self._values), self.dofs,
-                                        self.noise)
-            post.phase_estimate = est
-            self._post = post
+            self._post = posterior_at_estimate(self.model, self.phase_estimate,
+                                               torch.stack(self._values), self.dofs,
+                                               self.noise)
         return self._post
 
     def trajectory(self, phase_out=None, mode: str = "map") -> TrajectoryDistribution:

@@ -3,10 +3,12 @@
 The paper's own limitation (Sect. 5.1): conditioning assumes the observed human moves at
 the demos' speed. :func:`estimate_phase` estimates the speed factor ``alpha`` and the start
 time ``t0`` of the observations from their time stamps by maximizing the marginal
-likelihood of eq. (18) over a deterministic grid (see :mod:`torchpromp.core.phase`);
-:func:`condition_with_phase` then conditions (eq. 5, 16) at the phases
-``z = clip((t - t0) / (alpha * model.duration_), 0, 1)``. The total duration of the
-observed movement is never needed.
+likelihood of eq. (18) over a deterministic grid, with a speed prior learned from the
+demos' durations (``model.duration_log_std_``) and a broad floor (see
+:mod:`torchpromp.core.phase`); :func:`condition_with_phase` then conditions (eq. 5, 16) at
+the phases ``z = clip((t - t0) / (alpha * model.duration_), 0, 1)`` of the most probable
+component's timing, with ``p(k | y*)`` marginalized over the timing. The total duration of
+the observed movement is never needed.
 """
 
 from __future__ import annotations
@@ -17,8 +19,10 @@ import torch
 
 from ..core.phase import (
     DEFAULT_MAX_BYTES,
+    SPEED_PRIOR_FLOOR,
     PhaseEstimate,
     check_grid,
+    check_speed_prior,
     default_offsets,
     default_speed_factors,
     estimate_on_grid,
@@ -26,7 +30,7 @@ from ..core.phase import (
 from .posterior import Posterior
 
 __all__ = ["PhaseEstimate", "as_times", "condition_with_phase", "estimate_phase",
-           "phase_grids"]
+           "phase_grids", "posterior_at_estimate", "resolve_speed_prior"]
 
 logger = logging.getLogger(__name__)
 
@@ -75,9 +79,36 @@ def phase_grids(model, t_first: float, speed_factors=None, offsets=None):
     return a, o
 
 
+def resolve_speed_prior(model, speed_prior_std="auto", speed_prior_floor=SPEED_PRIOR_FLOOR):
+    """The spread of a model's speed prior.
+
+    Args:
+        model: a fitted :class:`~torchpromp.InteractionProMP`.
+        speed_prior_std: ``"auto"``: the model's ``duration_log_std_`` (std of the log
+            durations of its training demos), or the flat prior when the model does not
+            know it (files of older versions; models fitted by other routes); None: flat;
+            a number ``s > 0``: that spread.
+        speed_prior_floor: the weight of the prior's broad part, in [0, 1] (checked).
+
+    Returns:
+        ``s`` (float) or None (flat prior).
+    """
+    if isinstance(speed_prior_std, str):
+        if speed_prior_std != "auto":
+            raise ValueError(f"speed_prior_std must be None, 'auto' or a number > 0, got "
+                             f"{speed_prior_std!r}")
+        speed_prior_std = getattr(model, "duration_log_std_", None)
+        if speed_prior_std is None:
+            logger.info("phase estimation: the model does not know its demos' duration "
+                        "spread (duration_log_std_); flat speed prior")
+    check_speed_prior(speed_prior_std, speed_prior_floor)
+    return None if speed_prior_std is None else float(speed_prior_std)
+
+
 def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=None,
                    offsets=None, refine: bool = True, max_bytes: int = DEFAULT_MAX_BYTES,
-                   speed_prior_std: float | None = None) -> PhaseEstimate:
+                   speed_prior_std="auto",
+                   speed_prior_floor: float = SPEED_PRIOR_FLOOR) -> PhaseEstimate:
     """Estimate the speed factor and time offset of observations (eq. 18 over a grid).
 
     Args:
@@ -94,13 +125,18 @@ def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=No
             linspace(-0.5, 0.1, 31)``.
         refine: refine on an 11 x 11 grid between the neighbours of the coarse best.
         max_bytes: memory budget of one chunk of candidates.
-        speed_prior_std: None (flat prior over the grid) or ``s``: a log-normal prior
-            ``log p(alpha) = -(log alpha)^2 / (2 s^2)`` (see :mod:`torchpromp.core.phase`).
+        speed_prior_std: the spread ``s`` of the speed prior ``(1 - eps) N(log alpha; 0,
+            s^2) + eps U(log alpha)``: ``"auto"`` (default) the model's
+            ``duration_log_std_``, None the flat prior, or a number > 0 (see
+            :func:`resolve_speed_prior`, :mod:`torchpromp.core.phase`).
+        speed_prior_floor: ``eps``, the weight of the broad log-uniform part (default 0.05).
 
     Returns:
-        :class:`~torchpromp.core.phase.PhaseEstimate` (MAP, posterior mean and std of
-        alpha and t0, the likelihood grid, and the phases of the observations).
+        :class:`~torchpromp.core.phase.PhaseEstimate` (the most probable component C and
+        ``p(k | y*)`` marginalized over the timing; C's MAP timing, posterior mean and std
+        of alpha and t0, the likelihood grid, and the phases of the observations).
     """
+    s = resolve_speed_prior(model, speed_prior_std, speed_prior_floor)
     lay = model.layout()
     t = as_times(times, model.dtype, model.device)
     dof_list = lay.resolve(dofs, lay.observed)
@@ -115,9 +151,10 @@ def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=No
     est = estimate_on_grid(lay.basis, torch.log(model.weights_), model.means_,
                            model.covariances_, t, v, dof_list, lay.dof_names,
                            lay.obs_noise[dof_list], lay.duration, a, o, noise, refine,
-                           max_bytes, speed_prior_std)
-    logger.debug("phase estimate: alpha %.4g +- %.2g, t0 %.4g +- %.2g (%d x %d grid)",
-                 est.alpha, est.alpha_std, est.t0, est.t0_std, a.shape[0], o.shape[0])
+                           max_bytes, s, speed_prior_floor)
+    logger.debug("phase estimate: component %d, alpha %.4g +- %.2g, t0 %.4g +- %.2g "
+                 "(%d x %d grid)", est.component, est.alpha, est.alpha_std, est.t0,
+                 est.t0_std, a.shape[0], o.shape[0])
     return est
 
 
@@ -132,14 +169,36 @@ def condition_with_phase(model, times, values, dofs=None, noise=None,
         dofs: the P observed DoFs; default ``model.observed``.
         noise: observation noise as in :meth:`~torchpromp.InteractionProMP.condition`.
         **grid_kwargs: ``speed_factors``, ``offsets``, ``refine``, ``max_bytes``,
-            ``speed_prior_std`` of
-            :func:`estimate_phase`.
+            ``speed_prior_std``, ``speed_prior_floor`` of :func:`estimate_phase`.
 
     Returns:
-        the :class:`~torchpromp.Posterior` of ``model.condition(est.phases, values)``, with
-        the estimate attached as ``post.phase_estimate``.
+        the :class:`~torchpromp.Posterior` of ``model.condition(est.phases, values)`` at
+        the timing of the most probable component C, whose ``log_likelihood``, ``probs``
+        and ``component`` are replaced by the timing-marginalized ones
+        (``est.component_log_marginal``, ``est.component_probs``, C); the estimate is
+        attached as ``post.phase_estimate``. Every component is conditioned at C's timing,
+        so ``trajectory(mode="map")`` is C at its own timing.
     """
     est = estimate_phase(model, times, values, dofs, noise, **grid_kwargs)
+    return posterior_at_estimate(model, est, values, dofs, noise)
+
+
+def posterior_at_estimate(model, est: PhaseEstimate, values, dofs=None, noise=None) -> Posterior:
+    """Condition at an estimate's phases, with its timing-marginalized recognition.
+
+    Args:
+        model: a fitted :class:`~torchpromp.InteractionProMP`.
+        est: the :class:`~torchpromp.core.phase.PhaseEstimate` of these observations.
+        values: ``(n, P)`` observed positions; NaN = missing.
+        dofs: the P observed DoFs; default ``model.observed``.
+        noise: observation noise as in :meth:`~torchpromp.InteractionProMP.condition`.
+
+    Returns:
+        :class:`~torchpromp.Posterior` (see :func:`condition_with_phase`).
+    """
     post = model.condition(est.phases, values, dofs=dofs, noise=noise)
+    post.log_likelihood = est.component_log_marginal
+    post.probs = est.component_probs
+    post.component = torch.tensor(est.component, device=post.probs.device)
     post.phase_estimate = est
     return post

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import pickle
 from pathlib import Path
 
@@ -65,6 +66,7 @@ def model_metadata(model) -> dict:
             "n_iter_": int(model.n_iter_), "lower_bound_": float(model.lower_bound_),
             "reg_covar_": model.reg_covar_, "coupling_shrinkage_": model.coupling_shrinkage_,
             "n_factors_": model.n_factors_,
+            "duration_log_std_": getattr(model, "duration_log_std_", None),
             "dtype": str(model.dtype).replace("torch.", "")}
 
 
@@ -252,6 +254,11 @@ def restore_metadata(fail, model, meta: dict) -> None:
         model.n_factors_ = None if q is None else int(q)
     except (TypeError, ValueError) as err:
         fail("converged_/n_iter_/lower_bound_", str(err))
+    s = meta.get("duration_log_std_")                    # absent in older files: unknown
+    if s is not None and (isinstance(s, bool) or not isinstance(s, (int, float))
+                          or not math.isfinite(s) or s < 0):
+        fail("duration_log_std_", f"must be null or a finite number >= 0, got {s!r}")
+    model.duration_log_std_ = None if s is None else float(s)
 
 
 #: the ``state_dict()`` key of the metadata (``nn.Module``'s extra-state key)

@@ -26,6 +26,7 @@ import torch
 from torchpromp.core.em import fit_from, initialize
 from torchpromp.core.exceptions import ComponentCollapseError, ConvergenceWarning
 from torchpromp.core.mixture import e_step
+from torchpromp.core.phase import duration_log_std
 from torchpromp.data.demonstrations import Demonstrations
 from torchpromp.model.interaction import InteractionProMP
 from torchpromp.pipeline.metrics import cartesian_metrics, mean_std, rms
@@ -148,7 +149,9 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
             mdl.shrinkage_factor()
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore", ConvergenceWarning)
-                mdl.set_em_result(res, regs[b], dur[b], index=j)
+                train = masks[b].nonzero().flatten().tolist()
+                mdl.set_em_result(res, regs[b], dur[b], index=j,
+                                  duration_log_std=duration_log_std(demos.durations[train]))
             models[b], resps[b] = mdl, lr[j]
 
     n_eff = masks.sum(-1)

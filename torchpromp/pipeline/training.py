@@ -21,6 +21,7 @@ import torch
 
 from torchpromp.core.em import fit_from, initialize
 from torchpromp.core.exceptions import ConvergenceWarning
+from torchpromp.core.phase import duration_log_std
 from torchpromp.data.demonstrations import Demonstrations
 from torchpromp.data.validation import check_number
 from torchpromp.model.interaction import InteractionProMP
@@ -126,7 +127,8 @@ def fit(model: InteractionProMP, demos: Demonstrations, fabric=None, log_every: 
     finally:
         bar.total = bar.n          # end the bar at the iterations actually run
         bar.close()
-    model.set_em_result(res, regs, duration)
+    model.set_em_result(res, regs, duration,
+                        duration_log_std=duration_log_std(demos.durations))
     if rank == 0:
         logger.info("EM: %d iterations, lower bound %.6g, converged: %s", model.n_iter_,
                     model.lower_bound_, model.converged_)

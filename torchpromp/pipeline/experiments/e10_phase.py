@@ -8,13 +8,12 @@ import numpy as np
 import torch
 
 from torchpromp import sim
-from torchpromp.core.phase import candidate_phases
-from torchpromp.model.phase_estimation import estimate_phase
+from torchpromp.core.phase import SPEED_PRIOR_FLOOR, duration_log_std
+from torchpromp.model.phase_estimation import condition_with_phase
 from torchpromp.pipeline.crossval import component_labels, fit_subsets
 from torchpromp.pipeline.experiments.common import kuka_lwr4, mean_std, output_dir, toolbox
 from torchpromp.pipeline.experiments.e5_speed import e5_speed, first_idx
 from torchpromp.pipeline.plotting import plot_error_bars, save_figure
-from torchpromp.pipeline.prediction import predict_inferred
 from torchpromp.robotics import cartesian_error
 
 __all__ = ["e10_phase"]
@@ -28,7 +27,8 @@ RECOGNITION_TARGET = 0.9
 def e10_phase(out_dir="reports", quick: bool = False, seed: int = 0, n_components: int = 3,
               speed_factors=(0.75, 1.0, 1.25, 1.5), n_observations: int = 10,
               observed_fraction: float = 0.25, estimate_offset: bool = True,
-              speed_prior_std: float | None = None, **model_kwargs) -> dict:
+              speed_prior_std="auto", speed_prior_floor: float = SPEED_PRIOR_FLOOR,
+              **model_kwargs) -> dict:
     """E5 (Fig. 17) repeated with phase estimation: speed factor and start time unknown.
 
     E5's protocol (:func:`~torchpromp.pipeline.experiments.e5_speed.e5_speed`: the same
@@ -38,8 +38,11 @@ def e10_phase(out_dir="reports", quick: bool = False, seed: int = 0, n_component
     phases are not attributed with the nominal duration and a known start: the speed factor
     ``alpha`` and the start time ``t0`` are estimated from the samples' time stamps
     (:func:`~torchpromp.model.phase_estimation.estimate_phase`, default grids: alpha in
-    [0.5, 2], t0 within ``[-0.5, 0.1] * duration_`` of the first sample, refined), and the
-    model is conditioned at ``clip((t - t0) / (alpha * duration_), 0, 1)``. E5 itself is
+    [0.5, 2], t0 within ``[-0.5, 0.1] * duration_`` of the first sample, refined; the
+    speed prior learned from the fold's training durations with a 5 % broad floor;
+    ``p(k | y*)`` marginalized over the timing), and the model is conditioned at
+    ``clip((t - t0) / (alpha * duration_), 0, 1)`` of the most probable component's
+    timing (:func:`~torchpromp.model.phase_estimation.condition_with_phase`). E5 itself is
     run on the same data for the side-by-side numbers (``e5_*`` fields).
 
     Args:
@@ -51,7 +54,10 @@ def e10_phase(out_dir="reports", quick: bool = False, seed: int = 0, n_component
         n_observations: random samples observed per test demo.
         observed_fraction: the observed initial fraction of the (re-timed) duration.
         estimate_offset: estimate the start time (default); False: known, as in E5.
-        speed_prior_std: the log-normal speed prior of the estimator (None: flat).
+        speed_prior_std: the speed prior's spread: ``"auto"`` (the std of the fold's log
+            training durations), None (flat, the estimator before the learned prior) or a
+            number.
+        speed_prior_floor: the weight of the prior's broad part.
         **model_kwargs: other :class:`~torchpromp.InteractionProMP` arguments.
 
     Returns:
@@ -81,35 +87,33 @@ def e10_phase(out_dir="reports", quick: bool = False, seed: int = 0, n_component
     a_err = [[] for _ in rates]
     t_err = [[] for _ in rates]
     a_std = [[] for _ in rates]
+    one = torch.ones(1, dtype=torch.float64)
     for i in range(M):
         model, test = fits.models[i], demos[i]
+        if getattr(model, "duration_log_std_", None) is None:      # fit_subsets leaves it
+            model.duration_log_std_ = duration_log_std(demos.durations[fits.masks[i] > 0])
         dur = float(model.duration_)
         # E5's samples: the same seeded draw among the first observed_fraction of samples
         rng = np.random.default_rng([seed, i])
         n_first = first_idx(test, observed_fraction)
         pick = torch.as_tensor(np.sort(rng.choice(n_first, size=min(n_observations, n_first),
                                                   replace=False)))
-        scaled = [sim.time_scale(test, 1.0 / r) for r in rates]
-        att = []
-        for k, (r, s) in enumerate(zip(rates, scaled)):
+        true = int(demos.labels[i])
+        for k, r in enumerate(rates):
+            s = sim.time_scale(test, 1.0 / r)
             t = s.times[0]
-            est = estimate_phase(model, t[pick], s.trajectories[0][pick][:, model.observed],
-                                 offsets=None if estimate_offset else [float(t[0])],
-                                 speed_prior_std=speed_prior_std)
-            att.append(candidate_phases(t, torch.tensor([est.alpha], dtype=t.dtype),
-                                        torch.tensor([est.t0], dtype=t.dtype), dur)[0, 0])
+            post = condition_with_phase(
+                model, t[pick], s.trajectories[0][pick][:, model.observed],
+                offsets=None if estimate_offset else [float(t[0])],
+                speed_prior_std=speed_prior_std, speed_prior_floor=speed_prior_floor)
+            est = post.phase_estimate
             a_err[k].append(abs(est.alpha / (r * float(test.durations[0]) / dur) - 1))
             t_err[k].append(abs(est.t0 - float(t[0])))
             a_std[k].append(est.alpha_std)
-        batch = type(demos)([s.trajectories[0] for s in scaled], [s.times[0] for s in scaled],
-                            dof_names=test.dof_names, observed=test.observed)
-        pred = predict_inferred(model, batch, observed_phases=att,
-                                samples=[pick] * len(rates), squeeze=False)
-        true = int(demos.labels[i])
-        for k, (qm, pr) in enumerate(zip(pred.mean, pred.probs.cpu())):
-            q_end[k].append(qm[-1])
+            q_end[k].append(post.trajectory(one, model.inferred).mean[-1])   # component C
+            pr = post.probs.cpu()
             p_ok[k].append(float(pr[lab_map[i] == true].sum()))
-            hit[k].append(float(lab_map[i][int(pr.argmax())] == true))
+            hit[k].append(float(lab_map[i][est.component] == true))
     robot = kuka_lwr4()
     truth_end = robot(torch.stack([y[-1, demos.inferred] for y in demos.trajectories]))
     err = [cartesian_error(robot(torch.stack(q)), truth_end).numpy() for q in q_end]  # eq. 23
@@ -138,6 +142,7 @@ def e10_phase(out_dir="reports", quick: bool = False, seed: int = 0, n_component
            "e5_correct_task_prob": e5["correct_task_prob"],
            "e5_recognition_rate": e5["recognition_rate"],
            "estimate_offset": bool(estimate_offset), "speed_prior_std": speed_prior_std,
+           "speed_prior_floor": speed_prior_floor,
            "n_components": n_components, "n_test_demos": int(plate.sum()),
            "n_observations": n_observations, "observed_fraction": observed_fraction,
            "error_at": "end of the robot trajectory (final flange position)",

@@ -1,0 +1,116 @@
+"""The speed prior of phase estimation and recognition with the timing marginalized.
+
+See :mod:`torchpromp.core.phase` (module notes, "Prior" and "Recognition"): over the speed
+factor ``alpha`` (a duration scale), ``p(log alpha) = (1 - eps) N(log alpha; 0, s^2) + eps
+U(log alpha)`` with ``s`` the spread of the training demos' log durations and a broad floor
+``eps``; ``p(k | y*) ∝ w_k sum_c p(c) p(y* | k, c)`` over the candidates c (eq. 16, 18).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from .conditioning import mixture_probs
+
+__all__ = ["MIN_SPEED_LOG_STD", "SPEED_PRIOR_FLOOR", "check_speed_prior", "duration_log_std",
+           "marginal_recognition", "speed_log_prior"]
+
+#: weight of the broad (log-uniform over the grid) part of the speed prior
+SPEED_PRIOR_FLOOR = 0.05
+#: smallest spread (std of log alpha) of the learned speed prior: the default grid's
+#: spacing (~5 %), so that demos of equal durations still give a prior a grid cell wide
+MIN_SPEED_LOG_STD = 0.05
+
+
+def duration_log_std(durations) -> float:
+    """The spread of the learned speed prior: the std of the log demo durations.
+
+    Args:
+        durations: ``(M,)`` demo durations [s] (> 0).
+
+    Returns:
+        ``max(std(log durations), MIN_SPEED_LOG_STD)``; ``MIN_SPEED_LOG_STD`` for fewer
+        than two demos.
+    """
+    d = torch.as_tensor(durations, dtype=torch.float64).reshape(-1)
+    if d.numel() < 2:
+        return MIN_SPEED_LOG_STD
+    if not bool((d > 0).all()) or not bool(torch.isfinite(d).all()):
+        raise ValueError(f"durations must be finite and > 0, got {d.tolist()}")
+    return max(float(torch.log(d).std()), MIN_SPEED_LOG_STD)
+
+
+def check_speed_prior(log_std, floor) -> None:
+    """Check the speed prior's arguments (:func:`speed_log_prior`); ``ValueError`` if bad.
+
+    Args:
+        log_std: None (flat prior) or the spread ``s > 0``.
+        floor: the weight ``eps`` of the broad part, in [0, 1].
+    """
+    if log_std is not None and (isinstance(log_std, bool) or not isinstance(
+            log_std, (int, float)) or not 0 < log_std < math.inf):
+        raise ValueError(f"speed_prior_std must be None, 'auto' or a number > 0, got "
+                         f"{log_std!r}")
+    if isinstance(floor, bool) or not isinstance(floor, (int, float)) or \
+            not 0 <= floor <= 1:
+        raise ValueError(f"speed_prior_floor must be a number in [0, 1], got {floor!r}")
+
+
+def speed_log_prior(speed_factors: torch.Tensor, log_std: float | None,
+                    floor: float = SPEED_PRIOR_FLOOR, support=None) -> torch.Tensor:
+    """Log density of the speed prior ``(1 - eps) N(log a; 0, s^2) + eps U(log a)`` at the
+    candidates (module notes).
+
+    Args:
+        speed_factors: ``(A,)`` candidate alphas (> 0).
+        log_std: the spread ``s`` (std of log alpha), or None for the flat prior.
+        floor: ``eps``, the weight of the log-uniform part over ``support``.
+        support: ``(lo, hi)`` speed range of the uniform part; default the grid's range
+            (a one-point or degenerate range gives the uniform part unit density).
+
+    Returns:
+        ``(A,)`` log densities in ``log alpha`` (not normalized over the grid; zeros for
+        the flat prior).
+    """
+    check_speed_prior(log_std, floor)
+    la = torch.log(speed_factors)
+    if log_std is None:
+        return torch.zeros_like(la)
+    lo, hi = (float(speed_factors.min()), float(speed_factors.max())) if support is None \
+        else (float(support[0]), float(support[1]))
+    width = math.log(hi) - math.log(lo)
+    log_u = -math.log(width) if width > 0 else 0.0
+    s = float(log_std)
+    log_g = -0.5 * (la / s).pow(2) - math.log(s * math.sqrt(2 * math.pi))
+    parts = []
+    if floor < 1:
+        parts.append(math.log1p(-floor) + log_g)
+    if floor > 0:
+        parts.append(torch.full_like(la, math.log(floor) + log_u))
+    return torch.stack(parts).logsumexp(0)
+
+
+def marginal_recognition(component_log_likelihood: torch.Tensor, log_weights: torch.Tensor,
+                         log_prior: torch.Tensor):
+    """``p(k | y*)`` with the timing integrated out over a grid (eq. 16, 18).
+
+    Args:
+        component_log_likelihood: ``(A, O, K)`` ``log p(y* | k, alpha, t0)``.
+        log_weights: ``(K,)`` log mixture weights.
+        log_prior: ``(A,)`` log prior of the speed candidates (any normalization); flat
+            over the offsets.
+
+    Returns:
+        ``(log_marginal (K,), probs (K,))``: ``log sum_c p(c) p(y* | k, c)`` with the
+        prior normalized over the grid, and ``p(k | y*)``.
+    """
+    A, O, K = component_log_likelihood.shape
+    lp = log_prior - torch.logsumexp(log_prior, 0) - math.log(O)
+    ll = torch.nan_to_num(component_log_likelihood, nan=-math.inf)
+    lk = torch.logsumexp((ll + lp[:, None, None]).reshape(A * O, K), 0)
+    if not bool(torch.isfinite(lk).any()):
+        raise ValueError("phase estimation: no candidate has a finite likelihood (check the "
+                         "observations and the noise)")
+    return lk, mixture_probs(log_weights, lk)
