@@ -10,9 +10,8 @@ import torch
 from torchpromp import sim
 from torchpromp.core.phase import SPEED_PRIOR_FLOOR, duration_log_std
 from torchpromp.model.phase_estimation import condition_with_phase
-from torchpromp.pipeline.crossval import component_labels, fit_subsets
-from torchpromp.pipeline.experiments.common import kuka_lwr4, mean_std, output_dir, toolbox
-from torchpromp.pipeline.experiments.e5_speed import e5_speed, first_idx
+from torchpromp.pipeline.experiments.common import kuka_lwr4, mean_std, output_dir
+from torchpromp.pipeline.experiments.e5_speed import e5_speed, first_idx, loocv_fits
 from torchpromp.pipeline.plotting import plot_error_bars, save_figure
 from torchpromp.robotics import cartesian_error
 
@@ -70,17 +69,9 @@ def e10_phase(out_dir="reports", quick: bool = False, seed: int = 0, n_component
         ``e10_error.png``, ``e10_recognition.png``.
     """
     out = output_dir(out_dir)
-    if quick:
-        demos = toolbox(seed, (4, 4, 4))
-        model_kwargs = {"n_basis": 8, "n_init": 1, **model_kwargs}
-    else:
-        demos = toolbox(seed, (15, 20, 13))
-    model_kwargs = {"random_state": 0, **model_kwargs}
+    demos, fits, lab_map = loocv_fits(seed, quick, n_components, model_kwargs)
     M = len(demos)
     rates = [float(r) for r in speed_factors]
-    fits = fit_subsets(demos, 1.0 - torch.eye(M, dtype=torch.float64), n_components,
-                       model_kwargs)
-    lab_map = component_labels(fits.log_resp, fits.masks, demos.labels).cpu()
     q_end = [[] for _ in rates]
     p_ok = [[] for _ in rates]
     hit = [[] for _ in rates]

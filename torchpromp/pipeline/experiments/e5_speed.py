@@ -13,7 +13,33 @@ from torchpromp.pipeline.plotting import plot_error_bars, pyplot, save_figure
 from torchpromp.pipeline.prediction import observation_indices, predict_inferred
 from torchpromp.robotics import cartesian_error
 
-__all__ = ["e5_speed", "first_idx"]
+__all__ = ["e5_speed", "first_idx", "loocv_fits"]
+
+
+def loocv_fits(seed: int, quick: bool, n_components: int, model_kwargs: dict):
+    """The data and the leave-one-out fits of the speed protocol (E5, E10).
+
+    Args:
+        seed: toolbox data seed.
+        quick: 4 + 4 + 4 demos and a small model instead of 15 + 20 + 13.
+        n_components: K.
+        model_kwargs: other :class:`~torchpromp.InteractionProMP` arguments.
+
+    Returns:
+        ``(demos, fits, lab_map)``: the M toolbox demos, the
+        :func:`~torchpromp.pipeline.crossval.fit_subsets` result of the M folds, and
+        ``(M, K)`` the task label of each fold's components.
+    """
+    if quick:
+        demos = toolbox(seed, (4, 4, 4))
+        model_kwargs = {"n_basis": 8, "n_init": 1, **model_kwargs}
+    else:
+        demos = toolbox(seed, (15, 20, 13))
+    model_kwargs = {"random_state": 0, **model_kwargs}
+    M = len(demos)
+    fits = fit_subsets(demos, 1.0 - torch.eye(M, dtype=torch.float64), n_components,
+                       model_kwargs)
+    return demos, fits, component_labels(fits.log_resp, fits.masks, demos.labels).cpu()
 
 
 def e5_speed(out_dir="reports", quick: bool = False, seed: int = 0, n_components: int = 3,
@@ -55,17 +81,9 @@ def e5_speed(out_dir="reports", quick: bool = False, seed: int = 0, n_components
         (Fig. 17b), ``e5_recognition.png`` (Fig. 17c).
     """
     out = output_dir(out_dir)
-    if quick:
-        demos = toolbox(seed, (4, 4, 4))
-        model_kwargs = {"n_basis": 8, "n_init": 1, **model_kwargs}
-    else:
-        demos = toolbox(seed, (15, 20, 13))
-    model_kwargs = {"random_state": 0, **model_kwargs}
+    demos, fits, lab_map = loocv_fits(seed, quick, n_components, model_kwargs)
     M = len(demos)
     rates = [float(r) for r in speed_factors]
-    fits = fit_subsets(demos, 1.0 - torch.eye(M, dtype=torch.float64), n_components,
-                       model_kwargs)
-    lab_map = component_labels(fits.log_resp, fits.masks, demos.labels).cpu()
     robot = kuka_lwr4()
     conds = [f"rate {r:g}" for r in rates] + ["EndTraj", "EndPoint"]
     q_end = {c: [] for c in conds}
