@@ -8,12 +8,12 @@ shift (eq. 26).
 
 from __future__ import annotations
 
-import contextlib
 import math
 
 import torch
 
 from ..core.basis import RBFBasis
+from ..core.threads import threads_for
 from ..data.validation import check_integer, check_number
 from ..progress import progress_bar
 from .warp import cost_dofs, dof_scale, interp_batch, prepare_trajectories
@@ -24,22 +24,6 @@ __all__ = ["SLACK_SCALE", "SMOOTH_KEYWORDS", "fit_smooth", "phase_warp", "smooth
 SMOOTH_KEYWORDS = frozenset({"n_basis", "n_iter", "lr", "dofs", "normalize", "loss",
                              "init_shift", "progress"})
 SLACK_SCALE = 0.05  # start/end slack = 0.05 |q|: an Adam step of lr moves the shift by 0.05 lr
-
-
-@contextlib.contextmanager
-def _few_threads(numel: int):
-    """Run small-tensor loops on one intra-op thread (restored afterwards): for tensors of a
-    few thousand entries, thread hand-offs cost far more than the work, badly so when the
-    CPU is shared."""
-    n = torch.get_num_threads()
-    if numel >= 1 << 20 or n == 1:
-        yield
-        return
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(n)
 
 
 def warp_basis(K: int, n_basis: int) -> torch.Tensor:
@@ -147,7 +131,8 @@ def fit_smooth(trajs, ref, names, n_basis=12, n_iter=500, lr=0.1, dofs=None, nor
     best_cost = torch.full((B,), float("inf"), dtype=torch.float64)
     best_u = torch.zeros((B, K), dtype=torch.float64)
     bar = progress_bar(n_iter, "align (smooth)", enabled=bool(progress), unit="step")
-    with _few_threads(B * K * len(cols)), bar:
+    # thousands of tiny Adam steps: one intra-op thread below 2^20 entries per step
+    with threads_for(0 if B * K * len(cols) < 1 << 20 else math.inf), bar:
         for it in range(n_iter + 1):
             u = phase_warp(V, q, psi)
             diff = interp_batch(Y, lengths, u * span) - target
