@@ -33,9 +33,13 @@ from ..core.mixture import coupling_factor, estimate_gaussian_parameters
 from .layout import Layout
 from .posterior import condition_mixture
 
+#: candidate ``reg_covar`` fractions of each DoF's weight variance (decades)
 REG_GRID = (1e-3, 1e-2, 1e-1, 1.0)
+#: candidate cross-DoF shrinkages
 SHRINKAGE_GRID = (0.0, 0.5, 0.9, 1.0)
-NOISE_GRID = (1.0, 10.0, 100.0)
+#: candidate multiples of the demos' residual variance as observation noise (1-2-5 steps:
+#: the predictive band's width is chosen to within a factor ~1.6 in std)
+NOISE_GRID = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0)
 
 
 @dataclass
