@@ -78,7 +78,7 @@ def as_batch(X: torch.Tensor, mask=None, reg=None):
 
 def initialize(X: torch.Tensor, mask, n_components: int, reg,
                generator: torch.Generator | Sequence[torch.Generator] | None = None,
-               n_init: int = 1, init=None, shrink=None) -> EMInit:
+               n_init: int = 1, init=None, shrink=None, pooling: float = 0.0) -> EMInit:
     """Initial parameters for each of B problems and each of ``n_init`` restarts.
 
     Without ``init``: k-means++ labels (one run per restart, on the masked demos, in the
@@ -97,6 +97,7 @@ def initialize(X: torch.Tensor, mask, n_components: int, reg,
             leading B), scikit-learn's ``*_init``; then ``n_init`` is 1.
         shrink: optional ``(d, d)`` or ``(B, d, d)`` cross-DoF factor
             (:func:`~torchpromp.core.mixture.coupling_factor`).
+        pooling: strength of :func:`pool_covariances` (0: none, scikit-learn's M-step).
 
     Returns:
         :class:`EMInit` with ``B * n_init`` rows.
@@ -130,12 +131,47 @@ def initialize(X: torch.Tensor, mask, n_components: int, reg,
     sh = shrink.repeat_interleave(n_init, 0) if isinstance(shrink, torch.Tensor) and \
         shrink.ndim == 3 else shrink
     nk, means, cov = estimate_gaussian_parameters(Xr, resp, mr, rr, shrink=sh)
+    cov = pool_covariances(cov, nk, pooling)
     return EMInit(nk / mr.sum(-1, keepdim=True), means, cov, int(n_init))
+
+
+def pool_covariances(cov: torch.Tensor, nk: torch.Tensor, strength: float) -> torch.Tensor:
+    """Shrink each component's covariance toward the pooled within-component covariance.
+
+    ``Sigma_k <- (n_k Sigma_k + s Sigma_pool) / (n_k + s)`` with
+    ``Sigma_pool = sum_j n_j Sigma_j / sum_j n_j``: the pooled covariance acts as ``s``
+    pseudo-demos of a conjugate prior on each component (regularized discriminant
+    analysis, Friedman 1989; Fraley & Raftery 2007 for mixtures). A component fitted to
+    few demos (``n_k`` much below ``d``) has a sample covariance of rank ``n_k - 1``: in the
+    other directions only ``reg`` remains, so any new demo looks improbable under it and an
+    unrelated larger component wins recognition (eq. 20). Pooling gives those directions
+    the spread the other components show; a component with many demos keeps its own
+    estimate. Convex combinations keep the diagonal ``reg`` and any elementwise cross-DoF
+    factor of the M-step. ``s = 0`` returns ``cov`` unchanged (scikit-learn's M-step).
+
+    Args:
+        cov: ``(B, K, d, d)`` M-step covariances (eq. 15, ``reg`` included); only the lower
+            triangle needs to be valid.
+        nk: ``(B, K)`` effective demo counts.
+        strength: ``s >= 0``, the prior's weight in demos.
+
+    Returns:
+        ``(B, K, d, d)``.
+    """
+    s = float(strength)
+    if s < 0 or not math.isfinite(s):
+        raise ValueError(f"pooling strength must be a finite number >= 0, got {strength}")
+    if s == 0.0 or cov.shape[1] == 1:
+        return cov
+    pooled = torch.einsum("bk,bkde->bde", nk, cov) / nk.sum(-1)[:, None, None]
+    w = (nk / (nk + s))[..., None, None]
+    return w * cov + (1.0 - w) * pooled[:, None]
 
 
 @sized_threads(lambda X, weights, *a, **kw: X.numel() * weights.shape[-1] * X.shape[-1])
 def run_em(X, weights, means, cov, mask, reg, max_iter: int, tol: float,
-           reduce: Reduce = identity, callback=None, shrink=None) -> EMResult:
+           reduce: Reduce = identity, callback=None, shrink=None,
+           pooling: float = 0.0) -> EMResult:
     """EM iterations from given initial parameters, the loop of scikit-learn's ``fit``.
 
     Each iteration: E-step (eq. 12) with the current parameters, M-step (eq. 13-15), and
@@ -155,6 +191,7 @@ def run_em(X, weights, means, cov, mask, reg, max_iter: int, tol: float,
         callback: optional ``callback(iteration, lower_bound (B,), weights (B, K),
             log_resp (B, M, K))`` after each iteration.
         shrink: optional ``(d, d)`` or ``(B, d, d)`` cross-DoF factor of the M-step.
+        pooling: strength of :func:`pool_covariances` in every M-step (0: none).
 
     Returns:
         :class:`EMResult` of the B problems.
@@ -176,6 +213,7 @@ def run_em(X, weights, means, cov, mask, reg, max_iter: int, tol: float,
                 "check the data for NaN/inf or increase reg_covar")
         nk, m_new, c_new = estimate_gaussian_parameters(X, log_resp.exp(), mask, reg, reduce,
                                                         shrink, symmetric=False)
+        c_new = pool_covariances(c_new, nk, pooling)
         raw_nk = nk - 10 * torch.finfo(X.dtype).eps
         empty = (raw_nk < 1e-6) & active[:, None]
         if bool(empty.any()):
@@ -208,17 +246,25 @@ def run_em(X, weights, means, cov, mask, reg, max_iter: int, tol: float,
 
 
 def best_restart(res: EMResult, B: int, n_init: int) -> EMResult:
-    """Keep, per problem, the restart with the largest lower bound (the first on ties)."""
+    """Keep, per problem, the restart with the largest lower bound (the first on ties).
+
+    Lower bounds within ``1e-9`` (relative) of the largest are ties: restarts that found
+    the same solution with their components in another order differ only by rounding, and
+    the first of them is kept, so that rescaling a DoF does not permute the components."""
     if n_init == 1:
         return res
     lbs = res.lower_bound.reshape(B, n_init)
-    best = torch.arange(B, device=lbs.device) * n_init + lbs.argmax(-1)
+    top = lbs.max(-1, keepdim=True).values
+    tie = lbs >= top - 1e-9 * top.abs().clamp_min(1.0)
+    first = torch.arange(n_init, 0, -1, device=lbs.device)             # larger = earlier
+    best = torch.arange(B, device=lbs.device) * n_init + (tie * first).argmax(-1)
     return res.select(best)
 
 
 def fit_from(init: EMInit, X: torch.Tensor, mask, reg, *, max_iter: int = 100,
              tol: float = 1e-6, reduce: Reduce | None = None,
-             callback: Callable | None = None, shrink=None) -> EMResult:
+             callback: Callable | None = None, shrink=None,
+             pooling: float = 0.0) -> EMResult:
     """Run EM from :func:`initialize`'s parameters and keep the best restart per problem.
 
     Args:
@@ -231,6 +277,7 @@ def fit_from(init: EMInit, X: torch.Tensor, mask, reg, *, max_iter: int = 100,
         reduce: all-reduce of sums across processes (Fabric); None on one process.
         callback: see :func:`run_em`.
         shrink: optional ``(d, d)`` or ``(B, d, d)`` cross-DoF factor of the M-step.
+        pooling: strength of :func:`pool_covariances` (0: none).
 
     Returns:
         :class:`EMResult` with batch dim B.
@@ -244,7 +291,7 @@ def fit_from(init: EMInit, X: torch.Tensor, mask, reg, *, max_iter: int = 100,
     rep = (lambda t: t.repeat_interleave(n, 0))
     sh = rep(shrink) if isinstance(shrink, torch.Tensor) and shrink.ndim == 3 else shrink
     res = run_em(rep(X), init.weights, init.means, init.covariances, rep(mask), rep(reg),
-                 int(max_iter), float(tol), reduce or identity, callback, sh)
+                 int(max_iter), float(tol), reduce or identity, callback, sh, pooling)
     return best_restart(res, B, n)
 
 

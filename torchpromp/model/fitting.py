@@ -29,12 +29,19 @@ from .serialization import BUFFERS, check_mixture_parameters
 if TYPE_CHECKING:
     from .interaction import InteractionProMP
 
-__all__ = ["MIN_EFFECTIVE_DEMOS", "PROVISIONAL_REG", "VELOCITY_NOISE", "FittingMixin"]
+__all__ = ["MIN_EFFECTIVE_DEMOS", "POOLING_DEMOS", "PROVISIONAL_REG", "VELOCITY_NOISE",
+           "FittingMixin"]
 
 #: provisional "auto" values of the fit that yields the responsibilities for the selection
 PROVISIONAL_REG = 1e-2
 #: fewer effective demos than this make a component degenerate (no sample covariance)
 MIN_EFFECTIVE_DEMOS = 2.0
+#: weight, in demos, of the pooled within-component covariance in each component's M-step
+#: when reg_covar="auto" (:func:`torchpromp.core.em.pool_covariances`). Off (0) for now:
+#: 2 pseudo-demos fix wrong-side recognition with numeric reg_covar on E4 (K=3 one-sided
+#: 15.1 -> 1.9 cm) but, with the "auto" selection, let components empty in 3-10 of 28
+#: LOOCV folds at K >= 6 (ComponentCollapseError); see README "Defaults, and why"
+POOLING_DEMOS = 0.0
 #: velocity noise as a fraction of each DoF's velocity variance when obs_noise="auto"
 VELOCITY_NOISE = 1e-3
 
@@ -126,10 +133,20 @@ class FittingMixin:
                               DegenerateComponentWarning, stacklevel=3)
 
     def _em(self, W, regs, shrink, callback):
+        pool = self.pooling_strength()
         start = initialize(W, None, self.n_components, regs.reg, self.generator(),
-                           self.n_init, self.initial_guess(), shrink)
+                           self.n_init, self.initial_guess(), shrink, pool)
         return fit_from(start, W, None, regs.reg, max_iter=self.max_iter, tol=self.tol,
-                        callback=callback, shrink=shrink)
+                        callback=callback, shrink=shrink, pooling=pool)
+
+    def pooling_strength(self) -> float:
+        """Strength (pseudo-demos) of the pooled-covariance prior of the M-step
+        (:func:`torchpromp.core.em.pool_covariances`): ``POOLING_DEMOS`` with
+        ``reg_covar="auto"`` and a full or ``"diag"`` covariance, else 0 (a numeric
+        ``reg_covar`` keeps scikit-learn's M-step; low-rank types keep their structure)."""
+        if self.reg_covar != "auto" or self.covariance_type in LOW_RANK_TYPES:
+            return 0.0
+        return float(POOLING_DEMOS)
 
     def needs_selection(self) -> bool:
         """Whether :meth:`fit` chooses regularization from the data (an ``"auto"`` that is

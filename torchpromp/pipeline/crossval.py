@@ -138,10 +138,11 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
         R = len(rows)
         X = W[None].expand(R, M, d)
         # a fresh generator per subset: each starts exactly as a separate fit would
+        pool = proto.pooling_strength()
         start = initialize(X, masks[rows], K, reg[rows], [proto.generator() for _ in rows],
-                           n_init, init, shrink)
+                           n_init, init, shrink, pool)
         res = fit_from(start, X, masks[rows], reg[rows], max_iter=proto.max_iter,
-                       tol=proto.tol, shrink=shrink)
+                       tol=proto.tol, shrink=shrink, pooling=pool)
         _, lr = e_step(W[None].expand(R, M, d), res.weights, res.means, res.chol, masks[rows])
         for j, b in enumerate(rows):
             mdl = InteractionProMP(n_components=K, **kw).preset_selection(choice)
