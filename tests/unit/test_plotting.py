@@ -1,0 +1,45 @@
+"""plot_prior / plot_posterior draw what the model computes (line data checked)."""
+
+import numpy as np
+import pytest
+import torch
+
+import torchpromp as tp
+from torchpromp.pipeline.plotting import plot_posterior, plot_prior, pyplot
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+@pytest.fixture(scope="module")
+def fitted(one_thread):
+    from tests.conftest import two_task_demos
+
+    demos = two_task_demos(seed=3)
+    return tp.InteractionProMP(2, n_basis=6, reg_covar=1e-2, obs_noise=1e-3).fit(demos), demos
+
+
+def test_plot_prior_draws_the_component_means(fitted):
+    model, demos = fitted
+    fig = plot_prior(model, dofs=["r1", "r2"], demos=demos, n_points=50)
+    axes = [ax for ax in fig.axes if ax.get_title()]
+    assert [ax.get_title() for ax in axes] == ["r1", "r2"]
+    mean = model.trajectory(torch.linspace(0, 1, 50, dtype=torch.float64),
+                            dofs=["r1", "r2"]).mean
+    lines = [ln for ln in axes[1].get_lines() if ln.get_label().startswith("component")]
+    for k, ln in enumerate(lines):
+        np.testing.assert_allclose(ln.get_ydata(), mean[k, :, 1].numpy(), rtol=1e-12)
+    pyplot().close(fig)
+
+
+def test_plot_posterior_draws_the_posterior_mean(fitted):
+    model, demos = fitted
+    d = demos[0]
+    z, y = d.phases()[0], d.trajectories[0]
+    post = model.condition(z[:8], y[:8, :1])
+    fig = plot_posterior(model, post, dofs=["r1"], truth=(z, y[:, 1:2]), n_points=40)
+    ax = next(ax for ax in fig.axes if ax.get_title() == "r1")
+    line = next(ln for ln in ax.get_lines() if ln.get_label() == "posterior")
+    want = post.trajectory(torch.linspace(0, 1, 40, dtype=torch.float64), dofs=["r1"]).mean
+    np.testing.assert_allclose(line.get_ydata(), want[:, 0].numpy(), rtol=1e-12)
+    assert f"component {int(post.component)}" in fig.get_suptitle()
+    pyplot().close(fig)
