@@ -156,3 +156,16 @@ def make_two_task_demos():
 def make_demos_from_weights():
     """:func:`demos_from_weights`: exact ProMP trajectories from given weights."""
     return demos_from_weights
+
+
+def check_figures(res, out_dir):
+    """Every figure an experiment lists exists, is a PNG image and is not blank."""
+    import matplotlib.image
+
+    assert res["figures"], "no figure listed"
+    for name in res["figures"]:
+        path = out_dir / name
+        assert path.suffix == ".png", name
+        img = matplotlib.image.imread(path)
+        assert img.ndim == 3 and min(img.shape[:2]) >= 100, (name, img.shape)
+        assert float(img[..., :3].std()) > 0.01, f"{name} is blank"

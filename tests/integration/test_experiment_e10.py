@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 
+from tests.conftest import check_figures
 from torchpromp.pipeline.experiments import runner as ex
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -17,8 +18,7 @@ def test_e10_quick(tmp_path):
     res = ex.run_experiment("e10_phase", tmp_path, quick=True)
     json.dumps(res)
     assert res["figures"] == ["e10_error.png", "e10_recognition.png"]
-    for name in res["figures"]:
-        assert (tmp_path / name).stat().st_size > 1000
+    check_figures(res, tmp_path)
     assert not list(tmp_path.glob("e5_*.png"))          # E5's side run writes elsewhere
     rates = res["speed_factors"]
     assert rates == [0.75, 1.0, 1.25, 1.5]

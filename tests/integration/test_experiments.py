@@ -7,6 +7,7 @@ import json
 
 import pytest
 
+from tests.conftest import check_figures
 from torchpromp.pipeline.experiments import runner as ex
 
 KEYS = {
@@ -22,20 +23,13 @@ KEYS = {
 pytestmark = pytest.mark.usefixtures("one_thread")
 
 
-def _check_figures(res, out_dir):
-    assert res["figures"], "no figure listed"
-    for name in res["figures"]:
-        path = out_dir / name
-        assert path.suffix == ".png" and path.stat().st_size > 1000, name
-
-
 @pytest.mark.parametrize("name", ["E1", "E2", "E3", "E4", "E5"])
 def test_experiment_quick(name, tmp_path):
     res = ex.run_experiment(name, tmp_path, quick=True)
     for key in KEYS[name]:
         assert key in res, key
     json.dumps(res)
-    _check_figures(res, tmp_path)
+    check_figures(res, tmp_path)
     if name == "E5":
         assert res["speed_factors"] == [0.75, 1.0, 1.25, 1.5]
         assert len(res["error_m"]) == len(res["correct_task_prob"]) == 4

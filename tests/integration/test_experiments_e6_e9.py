@@ -8,22 +8,16 @@ import json
 
 import pytest
 
+from tests.conftest import check_figures
 from torchpromp.pipeline.experiments import runner as ex
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
 
-def _check_figures(res, out_dir):
-    assert res["figures"], "no figure listed"
-    for name in res["figures"]:
-        path = out_dir / name
-        assert path.suffix == ".png" and path.stat().st_size > 1000, name
-
-
 def test_e6_quick(tmp_path):
     res = ex.run_experiment("E6", tmp_path, quick=True)
     json.dumps(res)
-    _check_figures(res, tmp_path)
+    check_figures(res, tmp_path)
     n = len(res["noise_levels"])
     assert n >= 2 and res["noise_levels"][0] == 0.0
     for key in ("promp_rms", "dmp_rms", "dmp_diag_rms", "promp_rms_std", "dmp_rms_std",
@@ -44,7 +38,7 @@ def test_e6_quick(tmp_path):
 def test_e9_quick(tmp_path):
     res = ex.run_experiment("e9_alignment", tmp_path, quick=True)
     json.dumps(res)
-    _check_figures(res, tmp_path)
+    check_figures(res, tmp_path)
     s, d = res["smooth"], res["dtw"]
     for m in (s, d):
         assert len(m["cost_per_demo"]) == res["n_demos"]

@@ -8,21 +8,16 @@ import json
 
 import pytest
 
+from tests.conftest import check_figures
 from torchpromp.pipeline.experiments import runner as ex
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
 
-def _figures(res, out_dir):
-    assert res["figures"]
-    for name in res["figures"]:
-        assert (out_dir / name).stat().st_size > 1000, name
-
-
 def test_e7_quick(tmp_path):
     res = ex.run_experiment("E7", tmp_path, quick=True)
     json.dumps(res)
-    _figures(res, tmp_path)
+    check_figures(res, tmp_path)
     assert set(res["figures"]) == {"e7_letters.png", "e7_cost.png"}
     curves = res["cost_by_iteration"]
     assert set(curves) == {"prior", "posterior", "straight_line"}
@@ -50,7 +45,7 @@ def test_e7_is_deterministic(tmp_path):
 def test_e8_quick(tmp_path):
     res = ex.run_experiment("E8", tmp_path, quick=True)
     json.dumps(res)
-    _figures(res, tmp_path)
+    check_figures(res, tmp_path)
     assert res["figures"] == ["e8_inverse_dynamics.png"]
     assert res["n_states"] == 8 and len(res["state_phases"]) == 8
     assert res["pd_torque_error_m"] < res["pd_error_m"] / 3
