@@ -28,6 +28,7 @@ bench: env
 	$(PY) bench/bench_core.py
 	$(PY) bench/bench_quality.py
 	$(PY) bench/bench_scale.py
+	$(PY) bench/bench_ddp.py
 
 reports: env
 	$(PY) evaluate.py experiment=all reports=true

@@ -55,6 +55,8 @@ def csv_dir(tmp_path_factory):
     (["val_fraction=1"], "val_fraction", ">= 0 and < 1"),
     (["seed=abc"], "seed", "could not be converted to Integer"),
     (["trainer.log_every=0"], "trainer.log_every", "expected an integer >= 1"),
+    (["trainer.num_nodes=0"], "trainer.num_nodes", "expected an integer >= 1"),
+    (["trainer.num_nodes=abc"], "trainer.num_nodes", "could not be converted to Integer"),
     (["trainer.accelerator=tpu"], "trainer.accelerator", "'tpu'"),
     (["progress=maybe"], "progress", "not a valid bool"),
     (["data=file"], "data.path", "not set"),

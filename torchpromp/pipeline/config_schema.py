@@ -75,6 +75,7 @@ class TrainerConfig:
     accelerator: str = "cpu"
     devices: Any = 1            # an int >= 1, "auto", or a list of device indices
     strategy: str = "auto"
+    num_nodes: int = 1          # machines; each runs `devices` processes (torchrun/SLURM)
     log_every: int = 1
     progress: bool = True
 
@@ -223,6 +224,7 @@ def _check_trainer(tr: dict, cuda_count: int, cpu_count: int) -> None:
     if acc not in ACCELERATORS:
         _fail("trainer.accelerator", f"got {acc!r}", f"one of {', '.join(ACCELERATORS)}")
     _check_number("trainer.log_every", tr.get("log_every"), 1, integer=True)
+    _check_number("trainer.num_nodes", tr.get("num_nodes", 1), 1, integer=True)
     dev = tr.get("devices")
     if dev == "auto":
         n = None

@@ -402,12 +402,15 @@ def run_training(cfg) -> dict:
     n_dev = tr.devices if isinstance(tr.devices, int) else None
     if strategy == "auto" and n_dev is not None and n_dev > 1:
         strategy = "ddp_spawn"
+    num_nodes = int(tr.get("num_nodes", 1))
+    if strategy == "auto" and num_nodes > 1:
+        strategy = "ddp"            # several machines: processes started by the launcher
     fabric = Fabric(accelerator=tr.accelerator, devices=tr.devices, strategy=strategy,
-                    loggers=loggers)
+                    num_nodes=num_nodes, loggers=loggers)
     values = {"seed": int(cfg.seed), "log_every": int(tr.log_every),
               "progress": bool(tr.progress), "ckpt_path": str(out_dir / cfg.ckpt_name),
               "val_observed_fraction": float(cfg.val_observed_fraction), "record": record}
-    if n_dev is not None and n_dev > 1:
+    if n_dev is not None and n_dev > 1 and strategy == "ddp_spawn":
         return fabric.launch(_fit_worker, model, train, val, values)
     fabric.launch()
     return _fit_worker(fabric, model, train, val, values)
