@@ -105,18 +105,18 @@ class FittingMixin:
         shift = self.data_shift(demos, W)
         sums = self.data_sums(demos, W, shift)
         regs, shrink = self.regularizers(sums, shift), self.shrinkage_factor()
+        spread = duration_log_std(demos.durations)
         if self.needs_selection():
             # a provisional fit gives the responsibilities; the folds reuse them
             res = self._em(W, regs, shrink, None)
             resp = e_step(W[None], res.weights, res.means, res.chol,
                           torch.ones(1, W.shape[0], dtype=W.dtype, device=W.device))[1][0]
             self.set_em_result(res, regs, demos.durations.mean(), warn=False,
-                               duration_log_std=duration_log_std(demos.durations))
+                               duration_log_std=spread)
             self.selection_ = self.select_regularization(demos, W, resp.exp(), sums, shift)
             regs, shrink = self.regularizers(sums, shift), self.shrinkage_factor()
         res = self._em(W, regs, shrink, callback)
-        self.set_em_result(res, regs, demos.durations.mean(),
-                           duration_log_std=duration_log_std(demos.durations))
+        self.set_em_result(res, regs, demos.durations.mean(), duration_log_std=spread)
         self.warn_degenerate(len(demos))
         return self
 
