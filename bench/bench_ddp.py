@@ -49,7 +49,10 @@ def worker(fabric, M: int):
     t0 = time.perf_counter()
     fit(model, demos, fabric, progress=False)
     fabric.barrier()
-    return time.perf_counter() - t0, float(model.lower_bound_), int(model.n_iter_)
+    seconds = time.perf_counter() - t0
+    if fabric.world_size > 1:            # leave the gloo group together (clean exit)
+        torch.distributed.destroy_process_group()
+    return seconds, float(model.lower_bound_), int(model.n_iter_)
 
 
 def run(devices: int, M: int):

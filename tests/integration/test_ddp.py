@@ -23,6 +23,9 @@ def worker(fabric):
 
     torch.set_num_threads(1)
     model = fit(tp.InteractionProMP(**KW), demos(), fabric, progress=False)
+    if fabric.world_size > 1:            # leave the gloo group together (clean exit)
+        fabric.barrier()
+        torch.distributed.destroy_process_group()
     return (model.weights_.numpy(), model.means_.numpy(), model.covariances_.numpy(),
             float(model.lower_bound_))
 

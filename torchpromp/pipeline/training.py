@@ -27,6 +27,7 @@ from torchpromp.data.validation import check_number
 from torchpromp.model.interaction import InteractionProMP
 from torchpromp.pipeline.progress import progress_bar
 from torchpromp.pipeline.provenance import data_fingerprint, write_record
+from torchpromp.pipeline.run_logging import hparams, log_hyperparams, log_prior_figures
 
 logger = logging.getLogger(__name__)
 
@@ -135,28 +136,6 @@ def fit(model: InteractionProMP, demos: Demonstrations, fabric=None, log_every: 
     return model
 
 
-def log_prior_figures(model: InteractionProMP, fabric, step: int = 0) -> None:
-    """Log the prior trajectory distribution of every component (mean +- 2 std per DoF,
-    eq. 4) as a TensorBoard figure ``prior/component_k`` (rank 0, TensorBoard loggers only).
-
-    Args:
-        model: fitted :class:`InteractionProMP`.
-        fabric: a launched ``lightning_fabric.Fabric`` or None (nothing is logged).
-        step: the global step of the figures.
-    """
-    if fabric is None or not fabric.is_global_zero:
-        return
-    from torchpromp.pipeline.plotting import plot_prior
-
-    for logger in fabric.loggers:
-        writer = getattr(logger, "experiment", None)
-        if writer is None or not hasattr(writer, "add_figure"):
-            continue
-        for k in range(model.n_components):
-            writer.add_figure(f"prior/component_{k}", plot_prior(model, components=[k]),
-                              global_step=step)
-
-
 def load_demonstrations(path) -> Demonstrations:
     """``Demonstrations.load`` with a clear error for a missing file (used by configs).
 
@@ -176,8 +155,19 @@ def load_demonstrations(path) -> Demonstrations:
 def _fit_worker(fabric, model, train, val, cfg_values):
     """Runs in every process: fit (sharded), then on rank 0 save, evaluate and log.
 
-    Returns plain Python values (tensors do not cross the process boundary of spawn).
+    Returns plain Python values (tensors do not cross the process boundary of spawn). With
+    several processes, all of them wait for rank 0 and then leave the process group
+    together: a process that exits while its gloo peers still hold connections can abort.
     """
+    out = _fit_and_report(fabric, model, train, val, cfg_values)
+    if fabric.world_size > 1:
+        fabric.barrier()
+        if torch.distributed.is_initialized():
+            torch.distributed.destroy_process_group()
+    return out
+
+
+def _fit_and_report(fabric, model, train, val, cfg_values):
     fabric.seed_everything(int(cfg_values["seed"]), verbose=False)
     model = fit(model, train, fabric, log_every=cfg_values["log_every"],
                 progress=cfg_values["progress"])
@@ -205,53 +195,6 @@ def _fit_worker(fabric, model, train, val, cfg_values):
             lg.finalize("success")
         out["log_dir"] = fabric.loggers[0].log_dir
     return out
-
-
-def hparams(model: InteractionProMP, record: dict) -> dict:
-    """The hyper-parameters of a training run, flat, for TensorBoard's HParams tab.
-
-    Args:
-        model: the fitted model (its :meth:`~InteractionProMP.get_params`).
-        record: the training record (see :mod:`torchpromp.pipeline.provenance`): its
-            ``data`` and ``split`` entries add the data set and the split sizes.
-
-    Returns:
-        ``{name: int | float | str | bool}`` (None becomes ``"None"``).
-    """
-    params = {f"model/{k}": v for k, v in model.get_params().items()}
-    data = (record.get("data") or {}).get("config") or {}
-    params["data/_target_"] = data.get("_target_", "")
-    if "path" in data:
-        params["data/path"] = data["path"]
-    split = record.get("split") or {}
-    for key in ("seed", "val_fraction"):
-        if key in split:
-            params[key] = split[key]
-    params["n_train"] = len(split.get("train", []))
-    params["n_val"] = len(split.get("val", []))
-    return {k: v if isinstance(v, (int, float, str, bool)) else str(v)
-            for k, v in params.items()}
-
-
-def log_hyperparams(loggers, params: dict, metrics: dict, step: int) -> None:
-    """Log a run's hyper-parameters with its final metrics (TensorBoard: ``add_hparams``
-    semantics, in the run's own folder, so the HParams tab compares the runs of a sweep);
-    loggers without metric support in ``log_hyperparams`` get the two separately.
-
-    Args:
-        loggers: the Fabric loggers.
-        params: flat hyper-parameters (see :func:`hparams`).
-        metrics: final metrics, ``{name: float}``.
-        step: the step of the metrics (the number of EM iterations).
-    """
-    import inspect
-
-    for lg in loggers:
-        if "metrics" in inspect.signature(lg.log_hyperparams).parameters:
-            lg.log_hyperparams(params, metrics=metrics, step=step)
-        else:
-            lg.log_hyperparams(params)
-            lg.log_metrics(metrics, step=step)
 
 
 def _check_devices(accelerator: str, devices) -> None:
