@@ -28,8 +28,19 @@ from dataclasses import dataclass
 
 import torch
 
+from ..core.conditioning import (
+    h_rows,
+    h_times,
+    h_vec,
+    mixture_probs,
+    moment_match,
+    observed_blocks,
+    trajectory_mean,
+    trajectory_var,
+)
 from ..core.linalg import LOG_2PI
 from ..core.mixture import coupling_factor, estimate_gaussian_parameters
+from ..core.noise_grid import condition_noise_grid
 from .layout import Layout
 from .posterior import condition_mixture
 
@@ -129,6 +140,108 @@ def predictive_score(layout: Layout, log_weights, means, covs, Z, V, truth) -> f
     return val if math.isfinite(val) else -math.inf
 
 
+def stack_folds(queries: list) -> tuple:
+    """Pad the per-fold queries of :func:`_queries` to one ``(F, B, n, ...)`` batch.
+
+    Args:
+        queries: F tuples ``(Z (B_f, n_f), V (B_f, n_f, P), truth (B_f, n_f, Q))``.
+
+    Returns:
+        ``(Z (F, B, n), V (F, B, n, P), truth (F, B, n, Q))`` with ``B = max B_f`` and
+        ``n = max n_f``; padded entries are NaN (phase 1), so they are neither observed nor
+        scored.
+    """
+    F = len(queries)
+    B = max(q[0].shape[0] for q in queries)
+    n = max(q[0].shape[1] for q in queries)
+    Z0, V0, T0 = queries[0]
+    Z = torch.ones(F, B, n, dtype=Z0.dtype)
+    V = torch.full((F, B, n, V0.shape[-1]), math.nan, dtype=V0.dtype)
+    truth = torch.full((F, B, n, T0.shape[-1]), math.nan, dtype=T0.dtype)
+    for f, (z, v, t) in enumerate(queries):
+        b, k = z.shape
+        Z[f, :b, :k], V[f, :b, :k], truth[f, :b, :k] = z, v, t
+    return Z, V, truth
+
+
+def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, grid, Z, V,
+                   truth, noise_grid) -> torch.Tensor:
+    """:func:`predictive_score` of every candidate, all folds and held-out demos at once.
+
+    A candidate covariance is ``Sigma(s, r) = (1 - s) S_k + s blockdiag(S_k) + r
+    diag(weight_var)`` (:func:`~torchpromp.core.mixture.coupling_factor`), *linear* in
+    ``(1 - s, r)``: the products with the observation rows ``H`` are formed once per fold
+    and structure and combined per candidate, and every noise multiple comes from one
+    eigendecomposition per candidate (:func:`~torchpromp.core.noise_grid.
+    condition_noise_grid`). The result equals the loop of :func:`predictive_score`.
+
+    Args:
+        layout: the layout; ``residual_var`` is the unit noise (of ``y*`` and of a new
+            recording of the inferred DoFs).
+        log_weights: ``(F, K)`` per-fold log component weights.
+        means: ``(F, K, d)`` per-fold means.
+        scatters: ``(F, K, d, d)`` per-fold covariances before shrinkage and ``reg``.
+        weight_var: ``(d,)`` each weight's DoF variance.
+        grid: the C candidates ``(reg, shrinkage)``.
+        Z: ``(F, B, n)`` phases (:func:`stack_folds`).
+        V: ``(F, B, n, P)`` observed values, NaN = missing.
+        truth: ``(F, B, n, Q)`` inferred values, NaN = not scored.
+        noise_grid: the G noise multiples.
+
+    Returns:
+        ``(G, C)`` sums of held-out log-densities (``-inf`` where not finite).
+    """
+    dev, dt = scatters.device, scatters.dtype
+    D, N = layout.n_dofs, layout.n_basis
+    inf = torch.as_tensor(layout.inferred, device=dev)
+    Q = int(inf.shape[0])
+    _, obs = layout.observations(Z.to(dev), V.to(dev))
+    phi = obs.phi * obs.mask.to(dt)[..., None]                             # (F, B, m, N)
+    blocks, pos = observed_blocks(obs.dof_idx)
+    rows = h_rows(phi, pos, blocks.shape[0])
+    phi_out = layout.basis(Z.to(dev))                                      # (F, B, n, N)
+    n = phi_out.shape[-2]
+    cov = scatters[:, None]                                                # (F, 1, K, d, d)
+    within = cov * coupling_factor(1.0, D, N, dt, dev)
+    reg = torch.diag_embed(weight_var.to(dt))[None, None, None]          # (1, 1, 1, d, d)
+
+    def hsh(c):                                          # H c H^T: (F, B, K', m, m)
+        return torch.einsum("...kif,...jf->...kij",
+                            h_times(phi, c, obs.dof_idx, D, N, blocks), rows)
+
+    A_within, A_reg = hsh(within), hsh(reg)
+    A_cross = hsh(cov) - A_within
+    X = h_times(phi, cov, obs.dof_idx, D, N, inf)                         # (F, B, K, m, QN)
+    X = torch.einsum("...kmqn,...tn->...kmtq", X.reshape(*X.shape[:-1], Q, N),
+                     phi_out).flatten(-2)                                  # (F, B, K, m, nQ)
+    mean_0 = trajectory_mean(means[:, None], phi_out, inf, D, N)         # (F, B, K, n, Q)
+    var_within = trajectory_var(within, None, phi_out, inf, D, N)
+    var_reg = trajectory_var(reg, None, phi_out, inf, D, N)
+    r = torch.where(obs.mask[..., None, :], obs.y[..., None, :]
+                    - h_vec(phi, means[:, None], obs.dof_idx, D, N),
+                    torch.zeros((), dtype=dt, device=dev))                 # (F, B, K, m)
+    unit_noise = obs.noise.diagonal(dim1=-2, dim2=-1)[..., None, :]
+    mask = obs.mask[..., None, :].expand(r.shape)
+    v = torch.as_tensor(noise_grid, dtype=dt, device=dev)
+    recording = v[:, None, None, None, None] * layout.residual_var[inf]  # (G, 1, 1, 1, Q)
+    logw = log_weights[:, None]                                            # (F, 1, K)
+    target = torch.nan_to_num(truth.to(dev))
+    ok = ~torch.isnan(truth.to(dev))
+    out = torch.empty(v.numel(), len(grid), dtype=dt)
+    for c, (rg, sh) in enumerate(grid):
+        res = condition_noise_grid(A_within + (1.0 - sh) * A_cross + rg * A_reg,
+                                   (1.0 - sh) * X, r, unit_noise, mask, v)
+        probs = mixture_probs(logw, res.log_likelihood)                  # (G, F, B, K)
+        mean_k = mean_0 + res.gain.reshape(*res.gain.shape[:-1], n, Q)
+        var_k = (var_within + rg * var_reg) - res.reduction.reshape(mean_k.shape)
+        mean, var = moment_match(probs, mean_k, var_k)                     # (G, F, B, n, Q)
+        var = (var + recording).clamp_min(torch.finfo(dt).tiny)
+        ll = -0.5 * ((target - mean).pow(2) / var + var.log() + LOG_2PI)
+        tot = torch.where(ok, ll, torch.zeros((), dtype=dt, device=dev)).sum((1, 2, 3, 4))
+        out[:, c] = torch.where(torch.isfinite(tot), tot, torch.full_like(tot, -math.inf)).cpu()
+    return out
+
+
 def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Tensor,
                           weight_var: torch.Tensor, residual_var: torch.Tensor,
                           generator: torch.Generator, n_folds: int = 4, n_points: int = 15,
@@ -176,21 +289,31 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
                for f in range(F)]
     n_entries = sum(int((~torch.isnan(q[2])).sum()) for q in queries)
     D, N = layout.n_dofs, layout.n_basis
+    unit = Layout(layout.basis, layout.dof_names, layout.observed, residual_var,
+                  layout.velocity_noise, layout.duration, residual_var)
+    stacked = stack_folds(queries)
+    grid = [(r, s) for s in grids["shrinkage"] for r in grids["reg"]]
     scores = {}
     for q, structure in (structures or {None: None}).items():
         structured = scatter if structure is None else structure(scatter)
-        for s in grids["shrinkage"]:
-            base = structured * coupling_factor(s, D, N, W.dtype, W.device)
-            for r in grids["reg"]:
-                covs = base + torch.diag_embed(r * weight_var)[None, None]
-                for v in grids["noise"]:
+        try:
+            totals = batched_scores(unit, logw, means, structured, weight_var, grid,
+                                    *stacked, grids["noise"])
+        except torch.linalg.LinAlgError:         # one candidate at a time, -inf where none
+            totals = torch.empty(len(grids["noise"]), len(grid), dtype=W.dtype)
+            for c, (r, s) in enumerate(grid):
+                covs = (structured * coupling_factor(s, D, N, W.dtype, W.device)
+                        + torch.diag_embed(r * weight_var)[None, None])
+                for g, v in enumerate(grids["noise"]):
                     lay = Layout(layout.basis, layout.dof_names, layout.observed,
                                  v * residual_var, layout.velocity_noise, layout.duration,
                                  v * residual_var)
-                    total = sum(predictive_score(lay, logw[f], means[f], covs[f],
-                                                 *queries[f]) for f in range(F))
-                    key = (r, s, v) if structures is None else (r, s, v, q)
-                    scores[key] = total / max(n_entries, 1)
+                    totals[g, c] = sum(predictive_score(lay, logw[f], means[f], covs[f],
+                                                        *queries[f]) for f in range(F))
+        for c, (r, s) in enumerate(grid):
+            for g, v in enumerate(grids["noise"]):
+                key = (r, s, v) if structures is None else (r, s, v, q)
+                scores[key] = float(totals[g, c]) / max(n_entries, 1)
     # ties: the more shrunk, then the more regularized, then the lower rank
     best = max(scores, key=lambda key: (scores[key], key[1], key[0],
                                         -key[3] if len(key) > 3 else 0))

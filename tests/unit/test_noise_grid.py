@@ -1,0 +1,122 @@
+"""Conditioning at a grid of noise scales (core.noise_grid) equals one Cholesky
+conditioning per scale, and the batched auto-selection equals its per-candidate loop."""
+
+import math
+
+import pytest
+import torch
+
+import torchpromp as tp
+from torchpromp.core.basis import RBFBasis
+from torchpromp.core.conditioning import (
+    condition_gaussians,
+    h_rows,
+    h_times,
+    h_vec,
+    observed_blocks,
+    posterior_mean,
+    trajectory_mean,
+    trajectory_var,
+    update_factor,
+)
+from torchpromp.core.noise_grid import condition_noise_grid
+from torchpromp.model import selection
+
+F64 = torch.float64
+
+
+@pytest.fixture(autouse=True)
+def _one_thread(one_thread):
+    yield
+
+
+def random_gaussians(K, d, generator):
+    A = torch.randn(K, d, d + 3, generator=generator, dtype=F64)
+    return torch.randn(K, d, generator=generator, dtype=F64), A @ A.transpose(-1, -2) / d
+
+
+@pytest.mark.parametrize("K,P,Q,missing", [(1, 1, 1, False), (3, 2, 2, True), (2, 3, 1, True)])
+def test_noise_grid_equals_cholesky_per_scale(K, P, Q, missing):
+    g = torch.Generator().manual_seed(K * 10 + P)
+    N, n, T, B = 6, 7, 5, 4
+    D = P + Q
+    basis = RBFBasis(N).to(F64)
+    mean, cov = random_gaussians(K, D * N, g)
+    z = torch.rand(B, n, generator=g, dtype=F64)
+    phi = basis(z).unsqueeze(-2).expand(B, n, P, N).reshape(B, n * P, N)
+    dof_idx = torch.arange(P).repeat(n)
+    y = torch.randn(B, n * P, generator=g, dtype=F64)
+    mask = torch.ones(B, n * P, dtype=torch.bool)
+    if missing:
+        mask[0, :3] = False
+        mask[2, -P:] = False
+    w = 0.05 + torch.rand(P, generator=g, dtype=F64)
+    unit = w.repeat(n)
+    out_dofs = torch.arange(P, D)
+    phi_out = basis(torch.linspace(0, 1, T, dtype=F64))
+    scales = [0.5, 1.0, 7.0]
+    # the grid form, built from the public H products
+    ph = phi * mask.to(F64)[..., None]
+    blocks, pos = observed_blocks(dof_idx)
+    A = torch.einsum("...kif,...jf->...kij", h_times(ph, cov, dof_idx, D, N, blocks),
+                     h_rows(ph, pos, blocks.shape[0]))
+    X = h_times(ph, cov, dof_idx, D, N, out_dofs)
+    X = torch.einsum("bkmqn,tn->bkmtq", X.reshape(B, K, n * P, Q, N), phi_out).flatten(-2)
+    r = torch.where(mask[:, None], y[:, None] - h_vec(ph, mean, dof_idx, D, N),
+                    torch.zeros((), dtype=F64))
+    res = condition_noise_grid(A, X, r, unit, mask[:, None].expand(B, K, n * P), scales)
+    prior_mean = trajectory_mean(mean, phi_out, out_dofs, D, N)            # (K, T, Q)
+    prior_var = trajectory_var(cov, None, phi_out, out_dofs, D, N)
+    for i, v in enumerate(scales):
+        c = condition_gaussians(mean, cov, phi, dof_idx, y, mask, torch.diag(v * unit), D, N)
+        ref_mean = trajectory_mean(posterior_mean(mean, cov, c, out_dofs, D, N), phi_out,
+                                   torch.arange(Q), Q, N)
+        ref_var = trajectory_var(cov, update_factor(cov, c, out_dofs, D, N), phi_out,
+                                 out_dofs, D, N)
+        assert torch.allclose(res.log_likelihood[i], c.log_likelihood, rtol=1e-10, atol=1e-10)
+        got_mean = prior_mean + res.gain[i].reshape(B, K, T, Q)
+        got_var = prior_var - res.reduction[i].reshape(B, K, T, Q)
+        assert torch.allclose(got_mean, ref_mean, rtol=1e-10, atol=1e-10)
+        assert torch.allclose(got_var, ref_var, rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("bad", [[], [0.0], [-1.0], [math.inf], [math.nan]])
+def test_noise_grid_rejects_bad_scales(bad):
+    A = torch.eye(2, dtype=F64)[None]
+    with pytest.raises(ValueError, match="scales"):
+        condition_noise_grid(A, torch.zeros(1, 2, 1, dtype=F64), torch.zeros(1, 2, dtype=F64),
+                             torch.ones(2, dtype=F64), torch.ones(1, 2, dtype=torch.bool), bad)
+
+
+def ragged_demos():
+    """Two tasks, demos of different lengths (so the folds' queries are padded)."""
+    g = torch.Generator().manual_seed(3)
+    out = []
+    for i in range(11):
+        T = 60 + 9 * i
+        t = torch.linspace(0, 1, T, dtype=F64)
+        a = torch.randn(3, generator=g, dtype=F64)
+        task = i % 2
+        h = torch.stack([torch.sin(math.pi * t) * (1 + 0.3 * a[0]) + task,
+                         t * (1 + 0.2 * a[1])], -1)
+        r = torch.stack([h[:, 0] * 0.8 + 0.2 * a[2] * t, torch.cos(2 * t + task)], -1)
+        out.append(torch.cat([h, r], -1) + 0.01 * torch.randn(T, 4, generator=g, dtype=F64))
+    return out
+
+
+@pytest.mark.parametrize("kw", [{"n_components": 1}, {"n_components": 2},
+                                {"n_components": 2, "covariance_type": "ppca", "n_factors": "auto"}])
+def test_batched_selection_equals_the_per_candidate_loop(kw, monkeypatch):
+    demos = ragged_demos()
+    batched = tp.InteractionProMP(n_basis=8, random_state=0, **kw).fit(demos, observed=[0, 1])
+
+    def fail(*a, **k):
+        raise torch.linalg.LinAlgError("forced: score one candidate at a time")
+
+    monkeypatch.setattr(selection, "batched_scores", fail)
+    loop = tp.InteractionProMP(n_basis=8, random_state=0, **kw).fit(demos, observed=[0, 1])
+    a, b = batched.selection_.scores, loop.selection_.scores
+    assert a.keys() == b.keys() and len(a) >= 16 * 7
+    for key in a:
+        assert a[key] == pytest.approx(b[key], rel=1e-9, abs=1e-9), key
+    assert batched.selected_values() == loop.selected_values()
