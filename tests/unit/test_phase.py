@@ -407,3 +407,54 @@ def test_fold_and_trained_models_know_the_duration_spread(make_two_task_demos):
     fold = fit_subsets(demos, masks, 2, kw).models[0]
     alone = tp.InteractionProMP(2, **kw).fit(demos[list(range(1, len(demos)))])
     assert fold.duration_log_std_ == pytest.approx(alone.duration_log_std_, rel=1e-12)
+
+
+@pytest.mark.parametrize("rate", [0.75, 1.5])
+def test_speed_evidence_is_time_scale_equivariant(setup, rate):
+    """Why E10 fails at x0.75 but not at x1.5 (README, "Phase (speed) estimation"): the same
+    early samples replayed r times as long, scored on the grids scaled by r, give exactly
+    the same likelihoods (so the same flat-prior recognition, and every component's MAP speed
+    scaled by r). The data carry the same evidence at every rate; only the speed prior, fixed
+    around the demos' speed, and the grid's fixed bounds see the rate."""
+    model, demos, test_ids = setup
+    dur = float(model.duration_)
+    base = torch.linspace(0.6, 1.6, 9, dtype=torch.float64)
+    rel = dur * torch.linspace(-0.3, 0.1, 9, dtype=torch.float64)
+    for i in test_ids:
+        t1, y1 = replay(demos, i, 1.0, n_obs=6, fraction=0.25)
+        tr, yr = replay(demos, i, rate, n_obs=6, fraction=0.25)
+        torch.testing.assert_close(tr - OFFSET, rate * (t1 - OFFSET), rtol=1e-12, atol=1e-12)
+        one = estimate_phase(model, t1, y1, speed_factors=base, offsets=float(t1[0]) + rel,
+                             refine=False, speed_prior_std=None)
+        r = estimate_phase(model, tr, yr, speed_factors=rate * base,
+                           offsets=float(tr[0]) + rate * rel, refine=False,
+                           speed_prior_std=None)
+        torch.testing.assert_close(r.component_log_likelihood, one.component_log_likelihood,
+                                   rtol=1e-9, atol=1e-8)
+        torch.testing.assert_close(r.component_probs, one.component_probs, rtol=1e-9,
+                                   atol=1e-10)
+        torch.testing.assert_close(r.component_alpha, rate * one.component_alpha)
+        # the learned prior is what differs: it stays centred on the demos' speed
+        auto = estimate_phase(model, tr, yr, speed_factors=rate * base,
+                              offsets=float(tr[0]) + rate * rel, refine=False)
+        lp = speed_log_prior(rate * base, model.duration_log_std_)
+        torch.testing.assert_close(auto.log_prior, lp - torch.logsumexp(lp, 0))
+
+
+def test_component_timings_are_each_components_map(setup):
+    """``component_alpha`` / ``component_t0``: each component's own MAP candidate (prior
+    included; numpy argmax), entry C equal to the reported (refined) timing."""
+    model, demos, test_ids = setup
+    t, y = replay(demos, test_ids[1], 0.75, n_obs=5, fraction=0.2)
+    est = estimate_phase(model, t, y, refine=False)
+    score = est.component_log_likelihood.numpy() + est.log_prior.numpy()[:, None, None]
+    for k in range(model.n_components):
+        i, j = np.unravel_index(np.argmax(score[..., k]), score.shape[:2])
+        assert float(est.component_alpha[k]) == float(est.speed_factors[i])
+        assert float(est.component_t0[k]) == float(est.offsets[j])
+    fine = estimate_phase(model, t, y)
+    C = fine.component
+    assert (float(fine.component_alpha[C]), float(fine.component_t0[C])) == (fine.alpha,
+                                                                             fine.t0)
+    others = [k for k in range(model.n_components) if k != C]
+    torch.testing.assert_close(fine.component_alpha[others], est.component_alpha[others])

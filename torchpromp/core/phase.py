@@ -129,6 +129,11 @@ class PhaseEstimate:
         component_log_marginal: ``(K,)`` ``log sum_c p(c) p(y* | k, c)`` (coarse grid).
         log_prior: ``(A0,)`` the normalized log prior of the coarse speed grid (zeros minus
             ``log A0`` for the flat prior).
+        component_alpha: ``(K,)`` each component's own MAP speed factor (coarse grid, with
+            the prior; entry C is ``alpha``): a second task that explains the data at a
+            very different speed shows here (the speed/task ambiguity of a partly
+            observed movement).
+        component_t0: ``(K,)`` each component's MAP start time [s] (entry C is ``t0``).
     """
 
     alpha: float
@@ -148,6 +153,8 @@ class PhaseEstimate:
     component_probs: torch.Tensor | None = None
     component_log_marginal: torch.Tensor | None = None
     log_prior: torch.Tensor | None = None
+    component_alpha: torch.Tensor | None = None
+    component_t0: torch.Tensor | None = None
 
 
 def check_grid(grid, name: str, positive: bool, dtype=torch.float64, device=None):
@@ -327,9 +334,12 @@ def estimate_from_grid(component_log_likelihood: torch.Tensor, log_weights: torc
     (i, j), mean, std = grid_posterior(ll[..., C], speed_factors, offsets, log_prior)
     lm = torch.logsumexp(ll + log_weights, -1)
     z = candidate_phases(times, speed_factors[i:i + 1], offsets[j:j + 1], duration)[0, 0]
+    best = (torch.nan_to_num(ll, nan=-math.inf) + log_prior[:, None, None]).flatten(0, 1)
+    ij = best.argmax(0)                                                    # (K,) per component
     return PhaseEstimate(float(speed_factors[i]), float(offsets[j]), mean[0], mean[1], std[0],
                          std[1], speed_factors, offsets, lm, ll, z, float(duration), lm, C,
-                         probs, lk, log_prior - torch.logsumexp(log_prior, 0))
+                         probs, lk, log_prior - torch.logsumexp(log_prior, 0),
+                         speed_factors[ij // offsets.shape[0]], offsets[ij % offsets.shape[0]])
 
 
 def estimate_on_grid(basis: RBFBasis, log_weights: torch.Tensor, means: torch.Tensor,
@@ -387,8 +397,10 @@ def estimate_on_grid(basis: RBFBasis, log_weights: torch.Tensor, means: torch.Te
                                        speed_log_prior(a, speed_prior_std, speed_prior_floor,
                                                        support))
     z = candidate_phases(times, a[i:i + 1], o[j:j + 1], duration)[0, 0]
+    ca, ct = est.component_alpha.clone(), est.component_t0.clone()
+    ca[C], ct[C] = a[i], o[j]
     return PhaseEstimate(float(a[i]), float(o[j]), mean[0], mean[1],
                          max(est.alpha_std, std[0]), max(est.t0_std, std[1]), a, o,
                          torch.logsumexp(ll + log_weights, -1), ll, z, float(duration),
                          est.coarse_log_likelihood, C, est.component_probs,
-                         est.component_log_marginal, est.log_prior)
+                         est.component_log_marginal, est.log_prior, ca, ct)

@@ -9,13 +9,13 @@ import torch
 
 from torchpromp import sim
 from torchpromp.core.phase import SPEED_PRIOR_FLOOR, duration_log_std
-from torchpromp.model.phase_estimation import condition_with_phase
+from torchpromp.model.phase_estimation import condition_with_phase, estimate_phase
 from torchpromp.pipeline.experiments.common import kuka_lwr4, mean_std, output_dir
 from torchpromp.pipeline.experiments.e5_speed import e5_speed, first_idx, loocv_fits
 from torchpromp.pipeline.plotting import plot_error_bars, save_figure
 from torchpromp.robotics import cartesian_error
 
-__all__ = ["e10_phase"]
+__all__ = ["ambiguity", "e10_phase"]
 
 #: E10's targets: error at rates 0.75 and 1.25 within this factor of the rate-1 error ...
 ERROR_RATIO_TARGET = 1.5
@@ -63,7 +63,12 @@ def e10_phase(out_dir="reports", quick: bool = False, seed: int = 0, n_component
         E5's fields ``speed_factors``, ``error_m``, ``error_std_m``, ``correct_task_prob``,
         ``correct_task_prob_std``, ``recognition_rate`` (per rate, plate handovers),
         ``*_all_tasks``; the estimates ``alpha_rel_error`` (mean ``|alpha / true - 1|``,
-        true = ``r * duration_i / duration_``), ``t0_abs_error_s``, ``alpha_std``; E5's
+        true = ``r * duration_i / duration_``), ``alpha_bias`` (signed mean), ``t0_abs_error_s``,
+        ``alpha_std``; the speed/task ambiguity (plate handovers, :func:`ambiguity`):
+        ``true_timing_correct_task_prob`` (recognition at the true timing),
+        ``flat_prior_correct_task_prob`` (the data's evidence alone) and
+        ``flat_prior_rival_alpha_ratio`` (median speed of the best wrong-task explanation
+        over the true speed); E5's
         numbers without estimation ``e5_error_m``, ``e5_correct_task_prob``,
         ``e5_recognition_rate``; ``error_ratio_to_rate_1`` and ``target_met``. Figures
         ``e10_error.png``, ``e10_recognition.png``.
@@ -78,6 +83,10 @@ def e10_phase(out_dir="reports", quick: bool = False, seed: int = 0, n_component
     a_err = [[] for _ in rates]
     t_err = [[] for _ in rates]
     a_std = [[] for _ in rates]
+    a_bias = [[] for _ in rates]
+    p_true = [[] for _ in rates]        # recognition at the true timing (plate demos)
+    p_flat = [[] for _ in rates]        # recognition with a flat speed prior (plate demos)
+    rival = [[] for _ in rates]         # flat prior: best wrong task's MAP alpha / truth
     one = torch.ones(1, dtype=torch.float64)
     for i in range(M):
         model, test = fits.models[i], demos[i]
@@ -98,7 +107,12 @@ def e10_phase(out_dir="reports", quick: bool = False, seed: int = 0, n_component
                 offsets=None if estimate_offset else [float(t[0])],
                 speed_prior_std=speed_prior_std, speed_prior_floor=speed_prior_floor)
             est = post.phase_estimate
-            a_err[k].append(abs(est.alpha / (r * float(test.durations[0]) / dur) - 1))
+            truth = r * float(test.durations[0]) / dur
+            a_err[k].append(abs(est.alpha / truth - 1))
+            a_bias[k].append(est.alpha / truth - 1)
+            if true == 0:
+                ambiguity(model, t[pick], s.trajectories[0][pick][:, model.observed], truth,
+                          float(t[0]), lab_map[i] == true, p_true[k], p_flat[k], rival[k])
             t_err[k].append(abs(est.t0 - float(t[0])))
             a_std[k].append(est.alpha_std)
             q_end[k].append(post.trajectory(one, model.inferred).mean[-1])   # component C
@@ -129,6 +143,11 @@ def e10_phase(out_dir="reports", quick: bool = False, seed: int = 0, n_component
            "alpha_rel_error_max": [float(np.max(v)) for v in a_err],
            "t0_abs_error_s": [float(np.mean(v)) for v in t_err],
            "alpha_std": [float(np.mean(v)) for v in a_std],
+           "alpha_bias": [float(np.mean(v)) for v in a_bias],
+           "true_timing_correct_task_prob": [float(np.mean(v)) for v in p_true],
+           "flat_prior_correct_task_prob": [float(np.mean(v)) for v in p_flat],
+           "flat_prior_rival_alpha_ratio": [float(np.median(v)) if v else float("nan")
+                                            for v in rival],
            "e5_error_m": e5["error_m"], "e5_error_std_m": e5["error_std_m"],
            "e5_correct_task_prob": e5["correct_task_prob"],
            "e5_recognition_rate": e5["recognition_rate"],
@@ -162,3 +181,31 @@ def e10_phase(out_dir="reports", quick: bool = False, seed: int = 0, n_component
     f2 = save_figure(fig, out / "e10_recognition.png")
     res["figures"] = [f1.name, f2.name]
     return res
+
+
+def ambiguity(model, times, values, alpha, t0, correct, p_true, p_flat, rival) -> None:
+    """The speed/task ambiguity of one query (appends to the three lists).
+
+    Args:
+        model: the fold's fitted model.
+        times: ``(n,)`` observation times [s].
+        values: ``(n, P)`` observed positions.
+        alpha: the true speed factor (``rate * duration_i / duration_``).
+        t0: the true start time [s].
+        correct: ``(K,)`` bool, the components of the true task.
+        p_true: receives ``p(correct task | y*)`` at the true timing (a perfect timing
+            estimate: the upper bound of any estimator).
+        p_flat: receives ``p(correct task | y*)`` with a flat speed prior (the evidence of
+            the data alone, timing marginalized).
+        rival: receives (flat prior) the MAP speed of the most probable wrong-task
+            component divided by the true speed.
+    """
+    est = estimate_phase(model, times, values, speed_factors=[alpha], offsets=[t0],
+                         refine=False)
+    p_true.append(float(est.component_probs.cpu()[correct].sum()))
+    est = estimate_phase(model, times, values, refine=False, speed_prior_std=None)
+    pr = est.component_probs.cpu()
+    p_flat.append(float(pr[correct].sum()))
+    if bool((~correct).any()):
+        lk = est.component_log_marginal.cpu().masked_fill(correct, -np.inf)
+        rival.append(float(est.component_alpha[int(lk.argmax())]) / alpha)
