@@ -14,10 +14,11 @@ from typing import TYPE_CHECKING
 
 import torch
 
+from ..core.analytic_shrinkage import SHRINKAGE_METHODS, AnalyticShrinkage, shrinkage_intensity
 from ..core.em import EMResult, fit_from, initialize
 from ..core.exceptions import ConvergenceWarning, DegenerateComponentWarning
 from ..core.factor import LOW_RANK_TYPES, PROVISIONAL_FACTORS, LowRankStructure, factor_grid
-from ..core.mixture import coupling_factor, e_step
+from ..core.mixture import coupling_factor, e_step, estimate_gaussian_parameters
 from ..core.observations import as_tensor
 from ..core.phase import duration_log_std
 from ..core.projection import project_trajectories
@@ -29,7 +30,8 @@ from .serialization import BUFFERS, check_mixture_parameters
 if TYPE_CHECKING:
     from .interaction import InteractionProMP
 
-__all__ = ["MIN_EFFECTIVE_DEMOS", "POOLING_DEMOS", "PROVISIONAL_REG", "VELOCITY_NOISE",
+__all__ = ["ANALYTIC_FLOOR", "MIN_EFFECTIVE_DEMOS", "POOLING_DEMOS", "PROVISIONAL_REG",
+           "VELOCITY_NOISE",
            "FittingMixin"]
 
 #: provisional "auto" values of the fit that yields the responsibilities for the selection
@@ -44,6 +46,10 @@ MIN_EFFECTIVE_DEMOS = 2.0
 POOLING_DEMOS = 0.0
 #: velocity noise as a fraction of each DoF's velocity variance when obs_noise="auto"
 VELOCITY_NOISE = 1e-3
+#: with reg_covar="ledoit_wolf" / "oas": the diagonal floor (fraction of each DoF's weight
+#: variance) added after the analytic shrinkage, only so that a DoF without variance in a
+#: component keeps a positive definite covariance
+ANALYTIC_FLOOR = 1e-6
 
 
 class FittingMixin:
@@ -57,6 +63,8 @@ class FittingMixin:
     n_factors_ = None
     #: std of the log demo durations (the speed prior of phase estimation); None: unknown
     duration_log_std_ = None
+    #: per-component analytic shrinkage intensities (reg_covar="ledoit_wolf" / "oas")
+    shrinkage_ = None
 
     def _as_demos(self, demos, observed=None, dof_names=None, times=None) -> Demonstrations:
         if isinstance(demos, Demonstrations):
@@ -95,8 +103,10 @@ class FittingMixin:
                              f"({self.n_components})")
         self.dof_names = list(demos.dof_names)
         self.observed = list(demos.observed)
-        self.reg_covar_ = None if self.reg_covar == "auto" else self.reg_covar
+        analytic = self.reg_covar in SHRINKAGE_METHODS
+        self.reg_covar_ = None if self.reg_covar == "auto" or analytic else self.reg_covar
         self.coupling_shrinkage_, self.noise_scale_, self.selection_ = None, 1.0, None
+        self.shrinkage_ = None
         self.n_factors_ = None if self.n_factors == "auto" else self.n_factors
         if self.preset_ is not None:
             (self.reg_covar_, self.coupling_shrinkage_, self.noise_scale_,
@@ -104,9 +114,12 @@ class FittingMixin:
         W = self.project(demos)
         shift = self.data_shift(demos, W)
         sums = self.data_sums(demos, W, shift)
-        regs, shrink = self.regularizers(sums, shift), self.shrinkage_factor()
+        regs, shrink = self.regularizers(sums, shift), self.shrinkage_factor(analytic)
         spread = duration_log_std(demos.durations)
-        if self.needs_selection():
+        start = None
+        if analytic:
+            regs, shrink, start = self.analytic_shrinkage(demos, W, sums, shift, spread)
+        elif self.needs_selection():
             # a provisional fit gives the responsibilities; the folds reuse them
             res = self._em(W, regs, shrink, None)
             resp = e_step(W[None], res.weights, res.means, res.chol,
@@ -115,10 +128,59 @@ class FittingMixin:
                                duration_log_std=spread)
             self.selection_ = self.select_regularization(demos, W, resp.exp(), sums, shift)
             regs, shrink = self.regularizers(sums, shift), self.shrinkage_factor()
-        res = self._em(W, regs, shrink, callback)
+        res = self._em(W, regs, shrink, callback, start)
         self.set_em_result(res, regs, demos.durations.mean(), duration_log_std=spread)
         self.warn_degenerate(len(demos))
         return self
+
+    def analytic_shrinkage(self, demos: Demonstrations, W: torch.Tensor, sums: torch.Tensor,
+                           shift: torch.Tensor, spread: float):
+        """``reg_covar="ledoit_wolf"`` / ``"oas"``: each component's covariance is
+        ``(1 - rho_k) S_k + rho_k T_k`` (:mod:`torchpromp.core.analytic_shrinkage`, per-DoF
+        diagonal target) plus ``ANALYTIC_FLOOR``; ``rho_k`` comes from the
+        responsibilities of a provisional fit (``reg_covar`` ``PROVISIONAL_REG``) and is
+        stored in ``shrinkage_`` (K,). With ``obs_noise="auto"`` the noise multiple is then
+        chosen by the held-out selection with these covariances fixed.
+
+        Args:
+            demos: the M training demos.
+            W: ``(M, D*N)`` their weights.
+            sums: ``(3, 4*D)`` moment sums (:meth:`data_sums`).
+            shift: ``(4*D,)``.
+            spread: std of the log demo durations.
+
+        Returns:
+            ``(regularizers, M-step structure, EM start (weights, means, covariances))``:
+            EM starts from the provisional fit so that component k keeps ``rho_k``.
+        """
+        if self.covariance_type != "full" or self.coupling_shrinkage != "auto":
+            raise ValueError(f"reg_covar={self.reg_covar!r} shrinks toward a per-DoF diagonal "
+                             "target itself: use covariance_type='full' and "
+                             "coupling_shrinkage='auto' with it")
+        self.reg_covar_ = None                          # the provisional fit: PROVISIONAL_REG
+        regs = self.regularizers(sums, shift)
+        res = self._em(W, regs, None, None)
+        ones = torch.ones(1, W.shape[0], dtype=W.dtype, device=W.device)
+        resp = e_step(W[None], res.weights, res.means, res.chol, ones)[1][0].exp()  # (M, K)
+        rho = shrinkage_intensity(W, resp.T, self.n_basis, self.reg_covar)
+        structure = AnalyticShrinkage(rho, self.n_basis)
+        self.shrinkage_ = [float(r) for r in rho]
+        self.reg_covar_, self.coupling_shrinkage_ = ANALYTIC_FLOOR, 0.0
+        if self.obs_noise == "auto" and self.preset_ is None:
+            self.set_em_result(res, regs, demos.durations.mean(), warn=False,
+                               duration_log_std=spread)
+            unit = scale_regularizers(sums.to(self.dtype), shift, self.n_basis, 1.0, 1.0,
+                                      "dof")
+            gen = torch.Generator().manual_seed(0 if self.random_state is None
+                                                else int(self.random_state))
+            self.selection_ = select_regularization(
+                self.layout(), demos, W, resp, unit.reg, unit.residual_var, gen,
+                fixed={"reg": ANALYTIC_FLOOR, "shrinkage": 0.0}, structures={0: structure})
+            self.noise_scale_ = self.selection_.noise
+        regs = self.regularizers(sums, shift)
+        nk, means, covs = estimate_gaussian_parameters(W[None], resp[None], ones,
+                                                       regs.reg[None], shrink=structure)
+        return regs, structure, (nk[0] / nk[0].sum(), means[0], covs[0])
 
     def warn_degenerate(self, n_demos: int) -> None:
         """Warn (:class:`~torchpromp.DegenerateComponentWarning`) for every component with
@@ -132,10 +194,11 @@ class FittingMixin:
                               "estimated from them: use fewer components or more demos",
                               DegenerateComponentWarning, stacklevel=3)
 
-    def _em(self, W, regs, shrink, callback):
+    def _em(self, W, regs, shrink, callback, init=None):
         pool = self.pooling_strength()
         start = initialize(W, None, self.n_components, regs.reg, self.generator(),
-                           self.n_init, self.initial_guess(), shrink, pool)
+                           self.n_init, self.initial_guess() if init is None else init,
+                           shrink, pool)
         return fit_from(start, W, None, regs.reg, max_iter=self.max_iter, tol=self.tol,
                         callback=callback, shrink=shrink, pooling=pool)
 
@@ -210,11 +273,26 @@ class FittingMixin:
             self.n_factors_ = sel.n_factors
         return sel
 
-    def shrinkage_factor(self):
+    def shrinkage_factor(self, provisional: bool = False):
         """The covariance structure of the M-step: the elementwise cross-DoF factor
         ``(D*N, D*N)`` (``"diag"``, or a coupling shrinkage), a
-        :class:`~torchpromp.core.factor.LowRankStructure` (``"ppca"``, ``"factor"``), or
-        None (full)."""
+        :class:`~torchpromp.core.factor.LowRankStructure` (``"ppca"``, ``"factor"``), the
+        :class:`~torchpromp.core.analytic_shrinkage.AnalyticShrinkage` of ``shrinkage_``
+        (``reg_covar="ledoit_wolf"`` / ``"oas"``; ``provisional``: None, before its
+        intensities are known), or None (full).
+
+        Raises:
+            ValueError: for an analytic ``reg_covar`` whose intensities no :meth:`fit` has
+                computed (fitting paths that bypass :meth:`fit` do not support it).
+        """
+        if self.reg_covar in SHRINKAGE_METHODS and not provisional:
+            if self.shrinkage_ is None:
+                raise ValueError(f"reg_covar={self.reg_covar!r} computes its per-component "
+                                 "intensities inside fit(); this fitting path (batched "
+                                 "subset or multi-process fits) does not support it: use "
+                                 "fit(), or reg_covar='auto' or a number")
+            return AnalyticShrinkage(torch.tensor(self.shrinkage_, dtype=self.dtype,
+                                                  device=self.device), self.n_basis)
         s = self.coupling_shrinkage_
         if s is None:
             s = 1.0 if self.covariance_type == "diag" else (
@@ -263,9 +341,10 @@ class FittingMixin:
         ``"auto"`` values not chosen yet (:meth:`select_regularization`) are provisional:
         ``reg_covar`` 1e-2 of the weight variance, noise 1x the residual variance.
         """
-        reg = self.reg_covar if self.reg_covar != "auto" else (
+        chosen = self.reg_covar == "auto" or self.reg_covar in SHRINKAGE_METHODS
+        reg = self.reg_covar if not chosen else (
             self.reg_covar_ if self.reg_covar_ is not None else PROVISIONAL_REG)
-        scaling = "dof" if self.reg_covar == "auto" else self.scaling
+        scaling = "dof" if chosen else self.scaling
         noise = self.obs_noise if self.obs_noise != "auto" else VELOCITY_NOISE
         regs = scale_regularizers(sums.to(self.dtype), shift, self.n_basis, reg, noise,
                                   scaling)

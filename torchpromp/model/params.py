@@ -9,7 +9,7 @@ import numpy as np
 
 from ..data.validation import check_integer, check_number
 
-__all__ = ["check_auto_or_number", "check_integer", "check_number", "check_seed"]
+__all__ = ["STRING_OPTIONS", "check_auto_or_number", "check_integer", "check_number", "check_seed"]
 
 
 def check_seed(name: str, value) -> int | None:
@@ -17,15 +17,23 @@ def check_seed(name: str, value) -> int | None:
     return None if value is None else check_integer(name, value, 0)
 
 
+#: the strings each argument accepts besides a number (default: only ``"auto"``);
+#: ``reg_covar`` also takes the analytic shrinkage estimators
+#: (:mod:`torchpromp.core.analytic_shrinkage`)
+STRING_OPTIONS = {"reg_covar": ("auto", "ledoit_wolf", "oas")}
+
+
 def check_auto_or_number(name: str, value, upper: float = math.inf):
-    """``"auto"`` or a finite number in [0, upper]."""
+    """``"auto"`` (or another of ``STRING_OPTIONS[name]``) or a finite number in [0, upper]."""
+    options = STRING_OPTIONS.get(name, ("auto",))
+    what = " or ".join(repr(o) for o in options)
     if isinstance(value, str):
-        if value != "auto":
-            raise ValueError(f"{name} must be 'auto' or a number, got {value!r}")
+        if value not in options:
+            raise ValueError(f"{name} must be {what} or a number, got {value!r}")
         return value
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating,
                                                          np.integer)):
-        raise TypeError(f"{name} must be 'auto' or a number, got {value!r}")
+        raise TypeError(f"{name} must be {what} or a number, got {value!r}")
     v = float(value)
     if not (math.isfinite(v) and 0 <= v <= upper):
         raise ValueError(f"{name} must be a finite number in [0, {upper}], got {value!r}")

@@ -66,6 +66,7 @@ def model_metadata(model) -> dict:
             "n_iter_": int(model.n_iter_), "lower_bound_": float(model.lower_bound_),
             "reg_covar_": model.reg_covar_, "coupling_shrinkage_": model.coupling_shrinkage_,
             "n_factors_": model.n_factors_,
+            "shrinkage_": getattr(model, "shrinkage_", None),
             "duration_log_std_": getattr(model, "duration_log_std_", None),
             "dtype": str(model.dtype).replace("torch.", "")}
 
@@ -254,6 +255,12 @@ def restore_metadata(fail, model, meta: dict) -> None:
         model.n_factors_ = None if q is None else int(q)
     except (TypeError, ValueError) as err:
         fail("converged_/n_iter_/lower_bound_", str(err))
+    rho = meta.get("shrinkage_")                         # absent in older files: None
+    if rho is not None and (not isinstance(rho, list) or not all(
+            isinstance(r, (int, float)) and not isinstance(r, bool) and 0 <= r <= 1
+            for r in rho)):
+        fail("shrinkage_", f"must be null or a list of numbers in [0, 1], got {rho!r}")
+    model.shrinkage_ = None if rho is None else [float(r) for r in rho]
     s = meta.get("duration_log_std_")                    # absent in older files: unknown
     if s is not None and (isinstance(s, bool) or not isinstance(s, (int, float))
                           or not math.isfinite(s) or s < 0):
