@@ -114,26 +114,65 @@ def condition_gaussians(mean, cov, phi, dof_idx, y, mask, noise, D: int, N: int)
     Missing entries get a zero row in ``H``, a zero residual and unit noise decoupled from
     the rest, which leaves the posterior and the log-likelihood exactly as if the entry were
     absent (its constant ``-log(2 pi)/2`` is removed). Only the covariance blocks between
-    observed DoFs are touched here.
+    observed DoFs are touched here (:func:`condition_observed` on them).
 
     Returns:
         :class:`Conditioned`; ``log_likelihood`` is the joint Gaussian density of the whole
         sequence, ``N(y*; H mu_k, H Sigma_k H^T + Sigma_y*)`` (eq. 18).
     """
-    maskf = mask.to(mean.dtype)
+    blocks, _ = observed_blocks(dof_idx)
+    mean_o = mean.reshape(*mean.shape[:-1], D, N).index_select(-2, blocks).flatten(-2)
+    return condition_observed(mean_o, cov_block(cov, blocks, blocks, D, N), phi, dof_idx,
+                              y, mask, noise, N)
+
+
+def condition_observed(mean_o, cov_oo, phi, dof_idx, y, mask, noise, N: int) -> Conditioned:
+    """:func:`condition_gaussians` on the prior restricted to the observed DoFs (eq. 5, 18).
+
+    Observations see only the weights of the distinct observed DoFs ``O`` (sorted), so the
+    innovation and the log-likelihood need only their Gaussian; callers that condition
+    the same prior often pass these blocks cached (:class:`~torchpromp.model.posterior.
+    PriorBlocks`).
+
+    Args:
+        mean_o: ``(..., K, C*N)`` prior means of the C observed DoFs' weights.
+        cov_oo: ``(..., K, C*N, C*N)`` their prior covariances.
+        phi: ``(..., m, N)`` basis row of each entry.
+        dof_idx: ``(m,)`` long, the (model) DoF of each entry; its distinct values are O.
+        y: ``(..., m)`` values.
+        mask: ``(..., m)`` bool, True where observed.
+        noise: ``(..., m, m)`` noise covariance ``Sigma_y*``.
+        N: basis functions per DoF.
+
+    Returns:
+        :class:`Conditioned` (as :func:`condition_gaussians`).
+    """
+    maskf = mask.to(mean_o.dtype)
     phi = phi * maskf[..., None]
     blocks, pos = observed_blocks(dof_idx)
-    A_o = h_times(phi, cov, dof_idx, D, N, blocks)                      # (..., K, m, C*N)
-    S = torch.einsum("...kif,...jf->...kij", A_o, h_rows(phi, pos, blocks.shape[0]))
+    C = blocks.shape[0]
+    A_o = h_times(phi, cov_oo, pos, C, N)                               # (..., K, m, C*N)
+    S = innovation_cov(A_o, h_rows(phi, pos, C))
     R = noise * (maskf[..., :, None] * maskf[..., None, :]) + torch.diag_embed(1.0 - maskf)
     S = symmetrize(S + R.unsqueeze(-3))
-    r = torch.where(mask.unsqueeze(-2), y.unsqueeze(-2) - h_vec(phi, mean, dof_idx, D, N),
-                    torch.zeros((), dtype=mean.dtype, device=mean.device))
+    r = torch.where(mask.unsqueeze(-2), y.unsqueeze(-2) - h_vec(phi, mean_o, pos, C, N),
+                    torch.zeros((), dtype=mean_o.dtype, device=mean_o.device))
     check_exact_observations(S, R, mask)
     L, z, ll = innovation(S, r, maskf.sum(-1, keepdim=True))
     alpha = torch.linalg.solve_triangular(L.transpose(-1, -2), z.unsqueeze(-1),
                                           upper=True).squeeze(-1)
     return Conditioned(phi, dof_idx, blocks, pos, L, alpha, ll)
+
+
+def innovation_cov(A_o: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
+    """``H Sigma H^T`` from ``A_o = H Sigma[:, O]`` ``(..., K, m, C*N)`` and the rows of ``H``
+    on the observed blocks ``h`` ``(..., m, C*N)`` (:func:`h_rows`): ``(..., K, m, m)``."""
+    K, m, f = A_o.shape[-3:]
+    if h.ndim > 2 and A_o.shape[:-3] == h.shape[:-2]:
+        # one bmm per query over its K components: (B, K*m, f) @ (B, f, m)
+        out = torch.bmm(A_o.reshape(-1, K * m, f), h.reshape(-1, m, f).transpose(-1, -2))
+        return out.reshape(*A_o.shape[:-3], K, m, m)
+    return torch.einsum("...kif,...jf->...kij", A_o, h)
 
 
 #: noise variances at most this fraction (times the dtype's machine epsilon) of the mean
@@ -222,10 +261,31 @@ def cov_block(cov, rows, cols, D: int, N: int) -> torch.Tensor:
 
 def posterior_mean(mean, cov, c: Conditioned, rows, D: int, N: int) -> torch.Tensor:
     """Posterior mean (eq. 5) of the weights of DoFs ``rows``: ``(..., K, R*N)``."""
-    u = gain_vector(c, c.blocks.shape[0])
-    gain = torch.einsum("...kfg,...kg->...kf", cov_block(cov, rows, c.blocks, D, N), u)
     mq = mean.reshape(*mean.shape[:-1], D, N).index_select(-2, rows).flatten(-2)
-    return mq + gain
+    return posterior_mean_rows(mq, cov_block(cov, rows, c.blocks, D, N), c)
+
+
+def posterior_mean_rows(mean_rows, cov_rows_o, c: Conditioned) -> torch.Tensor:
+    """Posterior mean (eq. 5) ``mu_R + Sigma[R, O] H_O^T alpha`` from the prior blocks.
+
+    Args:
+        mean_rows: ``(..., K, R*N)`` prior means of the weights of R DoFs.
+        cov_rows_o: ``(..., K, R*N, C*N)`` their prior covariance with the observed DoFs
+            ``c.blocks``; ``(K, R*N, C*N)`` when shared by all queries.
+        c: the :class:`Conditioned` factors.
+
+    Returns:
+        ``(..., K, R*N)``.
+    """
+    u = gain_vector(c, c.blocks.shape[0])                                # (..., K, C*N)
+    if cov_rows_o.ndim == 3 and u.ndim > 2:
+        # a prior shared by all queries: K GEMMs, (K, B, C*N) @ (K, C*N, R*N)
+        K, f = u.shape[-2:]
+        gain = torch.bmm(u.reshape(-1, K, f).transpose(0, 1), cov_rows_o.transpose(-1, -2))
+        gain = gain.transpose(0, 1).reshape(*u.shape[:-2], K, cov_rows_o.shape[-2])
+    else:
+        gain = torch.einsum("...kfg,...kg->...kf", cov_rows_o, u)
+    return mean_rows + gain
 
 
 def update_factor(cov, c: Conditioned, cols, D: int, N: int) -> torch.Tensor:

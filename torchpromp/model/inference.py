@@ -18,7 +18,7 @@ from ..core.mixture import estimate_log_gaussian_prob
 from ..core.threads import numel, sized_threads
 from .params import check_integer, check_seed
 from .phase_estimation import condition_with_phase
-from .posterior import Posterior, TrajectoryDistribution, condition_mixture
+from .posterior import Posterior, PriorBlocks, TrajectoryDistribution, condition_mixture
 
 __all__ = ["InferenceMixin"]
 
@@ -75,7 +75,18 @@ class InferenceMixin:
         zero = torch.zeros(self.n_components, dtype=self.dtype, device=self.device)
         return condition_mixture(lay, torch.log(self.weights_), self.means_, self.covariances_,
                                  zero, phase, values, dofs, noise, velocities, velocity_noise,
-                                 duration)
+                                 duration, self.prior_blocks())
+
+    def prior_blocks(self) -> PriorBlocks:
+        """The cached per-DoF blocks of the fitted prior that conditioning reads
+        (:class:`~torchpromp.model.posterior.PriorBlocks`); rebuilt whenever ``means_`` or
+        ``covariances_`` is replaced or modified in place (refit, ``load_state_dict``,
+        ``.to(...)``)."""
+        cache = self.__dict__.get("_prior_blocks_cache")
+        if cache is None or not cache.matches(self.means_, self.covariances_):
+            cache = PriorBlocks(self.means_, self.covariances_, self.n_dofs, self.n_basis)
+            self.__dict__["_prior_blocks_cache"] = cache
+        return cache
 
     def recognize(self, phase, values, dofs=None, **kw) -> torch.Tensor:
         """``p(k | y*)`` ``(..., K)``; the same as ``condition(...).probs``."""

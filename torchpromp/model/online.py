@@ -9,12 +9,16 @@ cost.
 
 Performance: the state is set up with the torch kernels of :mod:`torchpromp.core` at
 :meth:`~OnlineConditioner.reset` and then held as float64 numpy arrays on the CPU, whatever
-the model's device: one update is about ten small array operations on a ``(K, P*N,
-P*N + 1)`` state, and each torch operator would cost several microseconds of dispatch on
-its own (a GPU launch even more; and with 2 intra-op threads on a loaded CPU, milliseconds).
-An update runs no torch operator, so it is independent of ``torch.set_num_threads``. The
-streaming step below is the *only* implementation of the online update; it is tested
-equal to the batch torch kernel and to a dense numpy reference (1e-10).
+the model's device: each torch operator would cost several microseconds of dispatch on its
+own (a GPU launch even more; and with 2 intra-op threads on a loaded CPU, milliseconds).
+An update is about 20 numpy / LAPACK calls on preallocated buffers: one contraction of the
+``(K, P*N, P*N + 1)`` state with ``psi(z)``, one Cholesky factorization (``potrf``) and one
+triangular solve (``trtrs``) of the block-diagonal ``(K*P, K*P)`` matrix of the K
+innovation covariances, one batched product updating the state, and one affine map
+``(T*Q, P*N)`` to the robot's mean trajectory (precomputed at reset). It runs no torch
+operator, so it is independent of ``torch.set_num_threads``. The streaming step below is
+the *only* implementation of the online update; it is tested equal to the batch torch
+kernel and to a dense numpy reference (1e-10).
 """
 
 from __future__ import annotations
@@ -24,6 +28,8 @@ import threading
 
 import numpy as np
 import torch
+from scipy.linalg.lapack import dpotrf as _potrf
+from scipy.linalg.lapack import dtrtrs as _trtrs
 
 from ..core.basis import RBFBasis
 from ..core.linalg import LOG_2PI, cholesky
@@ -124,9 +130,23 @@ class OnlineConditioner:
 
         self._mu_o, self._B, self._mu_q = np64(mu_o), np64(B), np64(mu[:, out].reshape(K, -1))
         self._phi = np64(self._phi_out)
+        # the robot's mean trajectory is affine in m_o (eq. 19): psi(z_out)^T (mu_q +
+        # B (m_o - mu_o)) = traj0_k + E_k (m_o - mu_o), E_k = (Psi_out (x) I_Q) B_k
+        self._traj0 = np.einsum("tn,kqn->ktq", self._phi, self._mu_q.reshape(K, Q, N))
+        self._E = np.ascontiguousarray(np.einsum(
+            "tn,kqnf->ktqf", self._phi, self._B.reshape(K, Q, N, P * N)).reshape(K, T * Q, -1))
         # the state Z = [S_oo | m_o] (K, P*N, P*N + 1): one contraction with psi gives
         # both H S_oo and H m_o, one batched product updates both (eq. 5)
         self._Z3 = np.concatenate([np64(s_oo), self._mu_o[..., None]], -1)
+        self._Z4 = self._Z3.reshape(K, P, N, P * N + 1)                 # a view, per DoF
+        # the K innovation covariances as the diagonal blocks of one (K P, K P) matrix:
+        # its Cholesky factor is the block diagonal of the K factors (zeros stay exactly
+        # zero), so one LAPACK potrf / trtrs call serves all components
+        self._Sbig = np.zeros((K * P, K * P), order="F")
+        r, c = self._Sbig.strides                        # element (i, j) at i r + j c
+        self._Sblocks = np.lib.stride_tricks.as_strided(self._Sbig, (K, P, P),
+                                                        (P * (r + c), r, c))
+        self._upd = np.empty_like(self._Z3)
         self._R = np.diag(self._r)
         self._logw = np64(torch.log(m.weights_)).tolist()
         self._ll = [0.0] * K
@@ -191,26 +211,23 @@ class OnlineConditioner:
         K, P, N = self._KPN
         PN = P * N
         Z3 = self._Z3                                                    # (K, PN, PN + 1)
-        hz = psi @ Z3.reshape(K, P, N, PN + 1)                           # [H S_oo | H m]
-        S = hz[..., :PN].reshape(K, P, P, N) @ psi + self._R            # H S_oo H^T + R
-        try:
-            L = np.linalg.cholesky(S)                                    # (K, P, P)
-        except np.linalg.LinAlgError:
+        W = psi @ self._Z4                               # [H S_oo | H m_o], (K, P, PN + 1)
+        S = self._Sblocks                                # the diagonal blocks of Sbig
+        np.matmul(W[..., :PN].reshape(K, P, P, N), psi, out=S)           # H S_oo H^T
+        S += self._R                                                     # + R (eq. 18)
+        W[..., PN] -= y                                                  # -r = H m_o - y
+        # S = L L^T and X = L^{-1} [H S_oo | -r] for all K at once (LAPACK on the block
+        # diagonal; no intra-op threads). The state is written only once both are valid.
+        L, info = _potrf(self._Sbig, lower=1, clean=0)
+        if info != 0:
             raise ValueError(f"update: the innovation covariance H Sigma H^T + R at phase "
-                             f"{z} is not positive definite (observation noise "
-                             f"{self._r.tolist()} too small for the state: use noise > 0); "
-                             "state unchanged") from None
-        # X = [H S_oo | r] -> L^-1 X = [V | L^-1 r] by forward substitution over the P rows
-        # (the innovation kernel of eq. 18; numpy only: no intra-op threads involved)
-        X = hz
-        X[..., PN] = y - X[..., PN]
-        for i in range(P):
-            if i:
-                X[:, i] -= (L[:, i:i + 1, :i] @ X[:, :i])[:, 0]
-            X[:, i] /= L[:, i, i, None]
-        zr = X[..., PN]                                                  # (K, P)
-        # log N(r; 0, S) per component: sum z^2 + 2 log diag(L), eq. (18)
-        q = ((zr * zr).sum(-1) + 2.0 * np.log(L.diagonal(0, -2, -1)).sum(-1)).tolist()
+                             f"{z} of component {(abs(info) - 1) // P} is not positive "
+                             f"definite (observation noise {self._r.tolist()} too small "
+                             "for the state: use noise > 0); state unchanged")
+        X = _trtrs(L, W.reshape(K * P, PN + 1), lower=1)[0]           # (K P, PN + 1), F
+        # log N(r; 0, S) per component: |L^-1 r|^2 + 2 sum log diag(L), eq. (18)
+        zr = X[:, PN]
+        q = (zr * zr + 2.0 * np.log(L.diagonal())).reshape(K, P).sum(1).tolist()
         ll = [l0 - 0.5 * (qk + P * LOG_2PI) for l0, qk in zip(self._ll, q)]
         a = [lk + wk for lk, wk in zip(ll, self._logw)]                  # eq. (16)
         amax = max(a)
@@ -220,16 +237,18 @@ class OnlineConditioner:
         if not (math.isfinite(ll[C]) and math.isfinite(total)):
             raise ValueError(f"update: non-finite log-likelihood at phase {z} (is the "
                              "observation noise 0 on a degenerate model?); state unchanged")
-        X[..., PN] *= -1.0
-        # S_oo -= V^T V and m_o += V^T L^-1 r for all K in one product (eq. 5)
-        Z3 -= np.swapaxes(X[..., :PN], -1, -2) @ X
+        # [S_oo | m_o] -= V^T [V | -L^-1 r] with V = L^-1 H S_oo, all K in one product
+        # (eq. 5): S_oo - V^T V and m_o + V^T L^-1 r
+        X3 = X.T.reshape(PN + 1, K, P).transpose(1, 2, 0)                # a view, (K, P, PN+1)
+        np.matmul(X3[..., :PN].swapaxes(-1, -2), X3, out=self._upd)
+        Z3 -= self._upd
         self._ll = ll
         self.probs = self._tensor(np.array(e) / total)
         self.component = C
-        # w_q = mu_q + B (m_o - mu_o): the deviation is small, so no cancellation; then
-        # the trajectory psi(z)^T w_q at the output phases (eq. 19-20)
-        w = self._mu_q[C] + self._B[C] @ (Z3[C, :, PN] - self._mu_o[C])
-        return self.probs, self._tensor(self._phi @ w.reshape(self._shape[1], N).T)
+        # the robot's mean psi(z)^T (mu_q + B (m_o - mu_o)) at the output phases, as one
+        # affine map of the (small) deviation m_o - mu_o (eq. 19-20)
+        traj = self._traj0[C] + (self._E[C] @ (Z3[C, :, PN] - self._mu_o[C])).reshape(self._shape)
+        return self.probs, self._tensor(traj)
 
     @property
     def mean(self) -> torch.Tensor:

@@ -17,8 +17,11 @@ from ..core.conditioning import (
     basis_product,
     condition_gaussians,
     mixture_probs,
+    condition_observed,
+    cov_block,
     moment_match,
     posterior_mean,
+    posterior_mean_rows,
     select_component,
     trajectory_var,
     update_factor,
@@ -68,9 +71,53 @@ class TrajectoryDistribution:
         return f"TrajectoryDistribution(mean={tuple(self.mean.shape)}, dofs={self.dof_names})"
 
 
+class PriorBlocks:
+    """The blocks of a prior ``N(mean_k, cov_k)`` that conditioning reads, gathered once.
+
+    Conditioning on the DoFs ``O`` reads only ``mean[O]`` and ``cov[O, O]`` (eq. 18), and
+    a posterior mean of DoFs ``R`` only ``mean[R]`` and ``cov[R, O]`` (eq. 5). A model
+    conditions the same prior over and over, so these gathers are cached per DoF tuple.
+    The cache belongs to one ``(mean, cov)`` pair and is stale as soon as either tensor
+    is replaced or modified in place (:meth:`matches`).
+
+    Args:
+        mean: ``(K, D*N)`` prior means.
+        cov: ``(K, D*N, D*N)`` prior covariances.
+        D: the number of DoFs.
+        N: basis functions per DoF.
+    """
+
+    def __init__(self, mean: torch.Tensor, cov: torch.Tensor, D: int, N: int):
+        self.mean, self.cov, self.D, self.N = mean, cov, int(D), int(N)
+        self._versions = (mean._version, cov._version)
+        self._means, self._covs = {}, {}
+
+    def matches(self, mean: torch.Tensor, cov: torch.Tensor) -> bool:
+        """Whether the cache holds blocks of exactly these (unmodified) tensors."""
+        return (mean is self.mean and cov is self.cov
+                and (mean._version, cov._version) == self._versions)
+
+    def mean_rows(self, rows: torch.Tensor) -> torch.Tensor:
+        """``mean[:, rows blocks]``: ``(K, R*N)`` for ``rows`` ``(R,)`` long."""
+        key = tuple(rows.tolist())
+        out = self._means.get(key)
+        if out is None:
+            m = self.mean.reshape(-1, self.D, self.N).index_select(-2, rows)
+            out = self._means[key] = m.flatten(-2)
+        return out
+
+    def cov_rows(self, rows: torch.Tensor, cols: torch.Tensor) -> torch.Tensor:
+        """``cov[:, rows blocks, cols blocks]``: ``(K, R*N, C*N)``."""
+        key = (tuple(rows.tolist()), tuple(cols.tolist()))
+        out = self._covs.get(key)
+        if out is None:
+            out = self._covs[key] = cov_block(self.cov, rows, cols, self.D, self.N)
+        return out
+
+
 def condition_mixture(layout: Layout, log_weights, mean, cov, ll_prev, phase, values,
                       dofs=None, noise=None, velocities=None, velocity_noise=None,
-                      duration=None) -> Posterior:
+                      duration=None, blocks: PriorBlocks | None = None) -> Posterior:
     """Condition the K components ``N(mean_k, cov_k)`` on observations (eq. 5, 9, 16-18).
 
     Args:
@@ -86,15 +133,24 @@ def condition_mixture(layout: Layout, log_weights, mean, cov, ll_prev, phase, va
         velocities: optional ``(..., n, P)``.
         velocity_noise: as ``noise``.
         duration: seconds per unit phase for velocities.
+        blocks: the cached :class:`PriorBlocks` of ``(mean, cov)`` (a ``(K, D*N)`` prior
+            shared by all queries), or None.
 
     Returns:
         :class:`Posterior`.
     """
     _, obs = layout.observations(phase, values, dofs, noise, velocities, velocity_noise,
                                  duration)
-    cond = condition_gaussians(mean, cov, obs.phi, obs.dof_idx, obs.y, obs.mask, obs.noise,
-                               layout.n_dofs, layout.n_basis)
-    return Posterior(layout, log_weights, mean, cov, cond, ll_prev + cond.log_likelihood)
+    if blocks is not None and blocks.matches(mean, cov):
+        o = torch.unique(obs.dof_idx)
+        cond = condition_observed(blocks.mean_rows(o), blocks.cov_rows(o, o), obs.phi,
+                                  obs.dof_idx, obs.y, obs.mask, obs.noise, layout.n_basis)
+    else:
+        blocks = None
+        cond = condition_gaussians(mean, cov, obs.phi, obs.dof_idx, obs.y, obs.mask,
+                                   obs.noise, layout.n_dofs, layout.n_basis)
+    return Posterior(layout, log_weights, mean, cov, cond, ll_prev + cond.log_likelihood,
+                     blocks)
 
 
 def posterior_trajectory_var(cov, cond: Conditioned, phi_out, dofs, D: int, N: int,
@@ -158,6 +214,7 @@ class Posterior:
         prior_cov: ``(..., K, D*N, D*N)``.
         cond: the :class:`~torchpromp.core.conditioning.Conditioned` factors.
         log_likelihood: ``(..., K)`` accumulated ``log p(y* | k)``.
+        blocks: the :class:`PriorBlocks` of ``(prior_mean, prior_cov)``, or None.
 
     Attributes:
         log_likelihood: ``(..., K)`` ``log p(y* | k)``, the joint density of the whole
@@ -169,8 +226,9 @@ class Posterior:
     """
 
     def __init__(self, layout: Layout, log_weights, prior_mean, prior_cov, cond: Conditioned,
-                 log_likelihood):
+                 log_likelihood, blocks: PriorBlocks | None = None):
         self.layout = layout
+        self._blocks = blocks
         self._log_weights = log_weights
         self._prior_mean = prior_mean
         self._prior_cov = prior_cov
@@ -250,7 +308,11 @@ class Posterior:
         D, N, Q = lay.n_dofs, lay.n_basis, len(dof_list)
         names = [lay.dof_names[d] for d in dof_list]
         cov, c = self._prior_cov, self._cond
-        wq = posterior_mean(self._prior_mean, cov, c, idx, D, N)          # (..., K, Q*N)
+        if self._blocks is not None:                                     # cached gathers
+            wq = posterior_mean_rows(self._blocks.mean_rows(idx),
+                                     self._blocks.cov_rows(idx, c.blocks), c)
+        else:
+            wq = posterior_mean(self._prior_mean, cov, c, idx, D, N)      # (..., K, Q*N)
         extra = lay.recording_var(idx, predictive, derivative)
 
         def traj(w):                                          # (..., [K,] Q*N) -> (..., [K,] T, Q)

@@ -1,0 +1,194 @@
+"""Fast paths of issue 12 equal their references (1e-10).
+
+* ``model.condition`` conditions on the cached observed blocks of the prior
+  (:class:`PriorBlocks` + :func:`condition_observed`); it must equal the generic
+  :func:`condition_gaussians` path and a dense numpy reference (explicit ``H``), with NaN
+  entries, K = 1 and several DoFs, and the cache must follow changes of the parameters.
+* :class:`OnlineConditioner` runs one block-diagonal LAPACK factorization for all K; it
+  must equal a dense numpy Kalman reference.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+import torchpromp as tp
+from torchpromp.core.conditioning import condition_gaussians, condition_observed, cov_block
+from torchpromp.model.posterior import PriorBlocks, condition_mixture
+
+F64 = torch.float64
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+def _demos(seed, D=5, observed=(0, 1)):
+    rng = np.random.default_rng(seed)
+    trajs = []
+    for task in range(3):
+        for _ in range(8):
+            T = int(rng.integers(40, 70))
+            t = np.linspace(0, 1, T)
+            a = 1 + 0.1 * rng.normal(size=D)
+            x = np.stack([a[j] * np.sin((task + 1) * np.pi * t + j) for j in range(D)], 1)
+            trajs.append(x + 0.01 * rng.normal(size=(T, D)))
+    return tp.Demonstrations(trajs, observed=list(observed))
+
+
+@pytest.fixture(scope="module", params=[1, 3], ids=["K1", "K3"])
+def fitted(request):
+    demos = _demos(3)
+    return tp.InteractionProMP(n_components=request.param, n_basis=8).fit(demos), demos
+
+
+def dense_reference(model, z, y, dofs, noise):
+    """numpy: explicit H over the observed entries, eq. (5) and (18), per query."""
+    mu = model.means_.numpy()
+    S = model.covariances_.numpy()
+    D, N, K = model.n_dofs, model.n_basis, model.n_components
+    phi = model.basis(torch.as_tensor(z)).numpy()                    # (..., n, N)
+    lls, means = [], []
+    for q in range(z.shape[0]):
+        rows, vals = [], []
+        for i in range(z.shape[1]):
+            for p, d in enumerate(dofs):
+                if np.isnan(y[q, i, p]):
+                    continue
+                h = np.zeros(D * N)
+                h[d * N:(d + 1) * N] = phi[q, i]
+                rows.append(h)
+                vals.append(y[q, i, p])
+        H, v = np.array(rows), np.array(vals)
+        ll_q, m_q = [], []
+        for k in range(K):
+            Sy = H @ S[k] @ H.T + noise * np.eye(len(v))
+            r = v - H @ mu[k]
+            sol = np.linalg.solve(Sy, r)
+            _, logdet = np.linalg.slogdet(Sy)
+            ll_q.append(-0.5 * (r @ sol + logdet + len(v) * np.log(2 * np.pi)))
+            m_q.append(mu[k] + S[k] @ H.T @ sol)
+        lls.append(ll_q)
+        means.append(m_q)
+    return np.array(lls), np.array(means)                            # (B, K), (B, K, D*N)
+
+
+@pytest.mark.parametrize("dofs", [None, [3, 0], [0, 1, 4]], ids=["default", "unsorted", "3dofs"])
+def test_model_condition_equals_generic_and_dense(fitted, dofs):
+    model, demos = fitted
+    lay = model.layout()
+    obs_dofs = lay.resolve(dofs, lay.observed)
+    rng = np.random.default_rng(0)
+    B, n = 4, 5
+    z = np.sort(rng.uniform(0, 1, size=(B, n)), -1)
+    y = np.stack([demos.trajectories[q].numpy()[(z[q] * (len(demos.trajectories[q]) - 1))
+                                                .astype(int)][:, obs_dofs] for q in range(B)])
+    y = y + 0.01 * rng.normal(size=y.shape)
+    y[0, 1, 0] = np.nan                                                # missing entries
+    y[2, :, -1] = np.nan
+    noise = 1e-3
+    zt, yt = torch.tensor(z), torch.tensor(y)
+    post = model.condition(zt, yt, dofs=dofs, noise=noise)
+    assert post._blocks is not None                                     # the cached path ran
+    ref = condition_mixture(lay, torch.log(model.weights_), model.means_, model.covariances_,
+                            torch.zeros(model.n_components, dtype=F64), zt, yt, dofs, noise)
+    assert ref._blocks is None                                          # the generic path
+    ll_d, means_d = dense_reference(model, z, y, obs_dofs, noise)
+    torch.testing.assert_close(post.log_likelihood, ref.log_likelihood, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(post.log_likelihood.numpy(), ll_d, rtol=1e-10, atol=1e-8)
+    torch.testing.assert_close(post.probs, ref.probs, rtol=1e-10, atol=1e-12)
+    np.testing.assert_allclose(post.means.numpy(), means_d, rtol=1e-10, atol=1e-10)
+    phase_out = torch.linspace(0, 1, 17, dtype=F64)
+    out = [d for d in range(model.n_dofs) if d not in obs_dofs]
+    for mode in ("map", "mixture"):
+        a, b = post.trajectory(phase_out, out, mode=mode), ref.trajectory(phase_out, out, mode=mode)
+        torch.testing.assert_close(a.mean, b.mean, rtol=1e-10, atol=1e-10)
+        torch.testing.assert_close(a.std, b.std, rtol=1e-10, atol=1e-10)
+    # dense: the MAP component's mean trajectory from the dense posterior weights
+    C = post.component.numpy()
+    phi = model.basis(phase_out).numpy()
+    w = means_d[np.arange(B), C].reshape(B, model.n_dofs, -1)[:, out]
+    np.testing.assert_allclose(post.trajectory(phase_out, out).mean.numpy(),
+                               np.einsum("tn,bqn->btq", phi, w), rtol=1e-10, atol=1e-10)
+
+
+def test_single_query_and_recursive_condition(fitted):
+    model, demos = fitted
+    z, y = demos.phases()[2], demos.trajectories[2][:, :2]
+    post = model.condition(z[[4]], y[[4]])                              # no batch dims
+    again = post.condition(z[[20, 30]], y[[20, 30]])                    # generic path
+    both = model.condition(z[[4, 20, 30]], y[[4, 20, 30]])
+    torch.testing.assert_close(again.log_likelihood, both.log_likelihood, rtol=1e-9, atol=1e-8)
+    torch.testing.assert_close(again.trajectory(z, [2, 3]).mean, both.trajectory(z, [2, 3]).mean,
+                               rtol=1e-8, atol=1e-9)
+
+
+def test_prior_blocks_follow_parameter_changes(fitted):
+    model, demos = fitted
+    z, y = demos.phases()[1][[10, 40]], demos.trajectories[1][[10, 40]][:, :2]
+    phase_out = torch.linspace(0, 1, 9, dtype=F64)
+    first = model.prior_blocks()
+    assert model.prior_blocks() is first                                 # cached
+    saved = model.means_.clone()
+    try:
+        with torch.no_grad():
+            model.means_.add_(0.05)                                      # in place
+        assert not first.matches(model.means_, model.covariances_)
+        post = model.condition(z, y)
+        lay = model.layout()
+        ref = condition_mixture(lay, torch.log(model.weights_), model.means_.clone(),
+                                model.covariances_, torch.zeros(model.n_components, dtype=F64),
+                                z, y)
+        torch.testing.assert_close(post.log_likelihood, ref.log_likelihood, rtol=1e-10,
+                                   atol=1e-10)
+        torch.testing.assert_close(post.trajectory(phase_out, [3]).mean,
+                                   ref.trajectory(phase_out, [3]).mean, rtol=1e-10, atol=1e-10)
+    finally:
+        with torch.no_grad():
+            model.means_.copy_(saved)
+    assert model.prior_blocks() is not first
+
+
+def test_condition_observed_equals_condition_gaussians_irregular_entries():
+    g = torch.Generator().manual_seed(0)
+    K, D, N, m = 2, 4, 6, 7
+    A = torch.randn(K, D * N, D * N, generator=g, dtype=F64)
+    cov = A @ A.mT / (D * N) + 1e-3 * torch.eye(D * N, dtype=F64)
+    mean = torch.randn(3, K, D * N, generator=g, dtype=F64)                 # batched means
+    dof_idx = torch.tensor([2, 0, 2, 3, 0, 0, 3])                            # not time-major
+    phi = torch.rand(3, m, N, generator=g, dtype=F64)
+    y = torch.randn(3, m, generator=g, dtype=F64)
+    mask = torch.rand(3, m, generator=g) > 0.2
+    noise = 1e-2 * torch.eye(m, dtype=F64)
+    ref = condition_gaussians(mean, cov, phi, dof_idx, y, mask, noise, D, N)
+    blocks = torch.tensor([0, 2, 3])
+    mo = mean.reshape(3, K, D, N)[:, :, blocks].flatten(-2)
+    got = condition_observed(mo, cov_block(cov, blocks, blocks, D, N), phi, dof_idx, y, mask,
+                             noise, N)
+    torch.testing.assert_close(got.log_likelihood, ref.log_likelihood, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(got.alpha, ref.alpha, rtol=1e-12, atol=1e-12)
+    pb = PriorBlocks(mean[0], cov, D, N)
+    torch.testing.assert_close(pb.cov_rows(torch.tensor([1]), blocks),
+                               cov.reshape(K, D, N, D, N)[:, 1][:, :, blocks].reshape(K, N, -1))
+
+
+def test_online_equals_dense_kalman(fitted):
+    model, demos = fitted
+    dofs, out = [0, 2, 4], [1, 3]
+    phase_out = torch.linspace(0, 1, 11, dtype=F64)
+    online = tp.OnlineConditioner(model, dofs=dofs, out_dofs=out, phase_out=phase_out, noise=2e-3)
+    z, y = demos.phases()[5], demos.trajectories[5][:, dofs]
+    steps = [3, 11, 12, 25, 33]
+    for i in steps:
+        probs, mean = online.update(float(z[i]), y[i])
+    ll_d, means_d = dense_reference(model, z[steps].numpy()[None], y[steps].numpy()[None], dofs,
+                                    2e-3)
+    np.testing.assert_allclose(online.log_likelihood.numpy(), ll_d[0], rtol=1e-10, atol=1e-8)
+    a = ll_d[0] + np.log(model.weights_.numpy())
+    np.testing.assert_allclose(probs.numpy(), np.exp(a - np.logaddexp.reduce(a)), rtol=1e-9,
+                               atol=1e-12)
+    phi = model.basis(phase_out).numpy()
+    w = means_d[0].reshape(model.n_components, model.n_dofs, -1)[:, out]
+    np.testing.assert_allclose(online.mean.numpy(), np.einsum("tn,kqn->ktq", phi, w),
+                               rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(mean.numpy(), np.einsum("tn,kqn->ktq", phi, w)[online.component],
+                               rtol=1e-10, atol=1e-10)
