@@ -15,9 +15,12 @@ log-likelihood of the inferred DoFs given the observed ones** (k-fold over the d
 For a fold, the component statistics are recomputed without its demos from the
 responsibilities of a provisional full-data EM fit (one masked M-step, eq. 13-15), so the
 selection costs one conditioning per (fold, candidate), not one EM per candidate. Each
-held-out demo is conditioned on its observed DoFs (at up to ``n_points`` samples) and its
-inferred DoFs are scored at up to ``n_points`` samples under the predictive Gaussian
-marginals (weight uncertainty plus noise): the score is the mean log-density per entry.
+held-out demo is conditioned on its observed DoFs in each of the prefixes ``PREFIXES``
+(the first 25, 50, 75 and 100 % of its samples, at up to ``n_points`` samples each: an
+interaction is observed in time order, so the choice must hold for an early partial
+observation too) and its inferred DoFs are scored over the *whole* demo at up to
+``n_points`` samples under the predictive Gaussian marginals (weight uncertainty plus
+noise): the score is the mean log-density per entry.
 When the coupling carries no signal, large ``shrinkage`` wins and the prior is recovered.
 """
 
@@ -51,6 +54,14 @@ SHRINKAGE_GRID = (0.0, 0.5, 0.9, 1.0)
 #: candidate multiples of the demos' residual variance as observation noise (1-2-5 steps:
 #: the predictive band's width is chosen to within a factor ~1.6 in std)
 NOISE_GRID = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0)
+#: relative difference of scores below which two candidates tie
+TIE_TOLERANCE = 1e-9
+#: prefixes of a held-out demo that are observed (its whole trajectory is scored): the
+#: observations of an interaction arrive in time order, so the choice must hold for an
+#: early partial observation as well as for a complete one
+PREFIXES = (0.25, 0.5, 0.75, 1.0)
+#: band levels whose held-out standardized-error quantiles a fit stores (1 % steps)
+CALIBRATION_LEVELS = tuple(round(0.01 * k, 2) for k in range(1, 100))
 
 
 @dataclass
@@ -64,6 +75,8 @@ class Selection:
         scores: ``{(reg, shrinkage, noise): mean held-out log-density per entry}`` (with
             ``structures``: ``{(reg, shrinkage, noise, n_factors): ...}``).
         n_factors: chosen rank of a low-rank covariance type (None: not low rank).
+        residual_quantiles: ``(L,)`` quantiles of the held-out standardized errors at
+            ``CALIBRATION_LEVELS`` (:func:`residual_quantiles`), or None.
     """
 
     reg: float
@@ -71,6 +84,7 @@ class Selection:
     noise: float
     scores: dict
     n_factors: int | None = None
+    residual_quantiles: torch.Tensor | None = None
 
 
 def fold_ids(W: torch.Tensor, n_folds: int, generator: torch.Generator) -> torch.Tensor:
@@ -88,29 +102,68 @@ def fold_ids(W: torch.Tensor, n_folds: int, generator: torch.Generator) -> torch
     return ids
 
 
-def _queries(layout: Layout, demos, idx, n_points: int):
-    """NaN-padded observations and truths of demos ``idx`` (evenly thinned)."""
+def _queries(layout: Layout, demos, idx, n_points: int, prefixes=PREFIXES):
+    """Held-out queries of demos ``idx``: observe a prefix, score the whole demo.
+
+    For each demo and each prefix fraction ``a``, the observed DoFs at up to ``n_points``
+    evenly spaced samples of its first ``a`` of samples, and the inferred DoFs at up to
+    ``n_points`` evenly spaced samples of the whole demo. Returns NaN-padded
+    ``(Zo (B, n), V (B, n, P), Zs (B, n), truth (B, n, Q))``, ``B = len(idx) *
+    len(prefixes)``.
+    """
     obs, inf = layout.observed, layout.inferred
     dt = layout.basis.centers.dtype
     phases = demos.phases()
     rows = []
     for i in idx:
         y, z = demos.trajectories[i], phases[i]
-        pick = torch.linspace(0, y.shape[0] - 1, min(n_points, y.shape[0])).round().long()
-        rows.append((z[pick].to(dt), y[pick].to(dt)))
-    n = max(r[0].shape[0] for r in rows)
+        T = y.shape[0]
+        score = torch.linspace(0, T - 1, min(n_points, T)).round().long()
+        for a in prefixes:
+            t = max(1, math.ceil(float(a) * T))
+            see = torch.linspace(0, t - 1, min(n_points, t)).round().long()
+            rows.append((z[see].to(dt), y[see][:, obs].to(dt), z[score].to(dt),
+                         y[score][:, inf].to(dt)))
+    n = max(max(r[0].shape[0], r[2].shape[0]) for r in rows)
     B = len(rows)
-    Z = torch.ones(B, n, dtype=dt)
+    Zo, Zs = torch.ones(B, n, dtype=dt), torch.ones(B, n, dtype=dt)
     V = torch.full((B, n, len(obs)), math.nan, dtype=dt)
     truth = torch.full((B, n, len(inf)), math.nan, dtype=dt)
-    for j, (z, y) in enumerate(rows):
-        Z[j, :z.shape[0]] = z
-        V[j, :z.shape[0]] = y[:, obs]
-        truth[j, :z.shape[0]] = y[:, inf]
-    return Z, V, truth
+    for j, (zo, v, zs, t) in enumerate(rows):
+        Zo[j, :zo.shape[0]], V[j, :zo.shape[0]] = zo, v
+        Zs[j, :zs.shape[0]], truth[j, :zs.shape[0]] = zs, t
+    return Zo, V, Zs, truth
 
 
-def predictive_score(layout: Layout, log_weights, means, covs, Z, V, truth) -> float:
+def held_out_prediction(layout: Layout, log_weights, means, covs, Z, V, Zs):
+    """Predictive Gaussian marginals of the inferred DoFs of held-out demos.
+
+    Conditions the mixture on the observed DoFs (eq. 5, 16-18) and returns the
+    moment-matched mixture of the conditioned components' predictive marginals (eq. 19 plus
+    the recording noise ``layout.residual_var``).
+
+    Args:
+        layout: the layout, with the noise to use in ``obs_noise`` / ``residual_var``.
+        log_weights: ``(K,)``.
+        means: ``(K, d)``.
+        covs: ``(K, d, d)``.
+        Z: ``(B, n)`` phases of the observations (padding holds valid phases).
+        V: ``(B, n, P)`` observed values, NaN = padding.
+        Zs: ``(B, n_s)`` phases of the predictions.
+
+    Returns:
+        ``(mean, var)``, each ``(B, n_s, Q)``.
+
+    Raises:
+        torch.linalg.LinAlgError, ValueError: the conditioning is numerically impossible.
+    """
+    post = condition_mixture(layout, log_weights, means, covs, torch.zeros_like(log_weights),
+                             Z, V)
+    dist = post.trajectory(Zs, dofs=layout.inferred, mode="mixture", predictive=True)
+    return dist.mean, dist.var.clamp_min(torch.finfo(means.dtype).tiny)
+
+
+def predictive_score(layout: Layout, log_weights, means, covs, Z, V, Zs, truth) -> float:
     """Sum of held-out predictive log-densities of the inferred DoFs.
 
     Args:
@@ -118,23 +171,21 @@ def predictive_score(layout: Layout, log_weights, means, covs, Z, V, truth) -> f
         log_weights: ``(K,)``.
         means: ``(K, d)``.
         covs: ``(K, d, d)``.
-        Z: ``(B, n)`` phases (padding rows hold valid phases).
+        Z: ``(B, n)`` phases of the observations (padding holds valid phases).
         V: ``(B, n, P)`` observed values, NaN = padding.
-        truth: ``(B, n, Q)`` inferred values, NaN = padding.
+        Zs: ``(B, n_s)`` phases of the scored entries.
+        truth: ``(B, n_s, Q)`` inferred values, NaN = padding.
 
     Returns:
         the sum over present entries of ``log N(truth; mean, var)``, or ``-inf`` when the
         conditioning is numerically impossible.
     """
     try:
-        post = condition_mixture(layout, log_weights, means, covs, torch.zeros_like(
-            log_weights), Z, V)
-        dist = post.trajectory(Z, dofs=layout.inferred, mode="mixture", predictive=True)
-        var = dist.var.clamp_min(torch.finfo(means.dtype).tiny)
+        mean, var = held_out_prediction(layout, log_weights, means, covs, Z, V, Zs)
     except (torch.linalg.LinAlgError, ValueError):
         return -math.inf
     ok = ~torch.isnan(truth)
-    r2 = (torch.nan_to_num(truth) - dist.mean).pow(2) / var
+    r2 = (torch.nan_to_num(truth) - mean).pow(2) / var
     ll = -0.5 * (r2 + var.log() + LOG_2PI)
     val = float(ll[ok].sum())
     return val if math.isfinite(val) else -math.inf
@@ -144,28 +195,29 @@ def stack_folds(queries: list) -> tuple:
     """Pad the per-fold queries of :func:`_queries` to one ``(F, B, n, ...)`` batch.
 
     Args:
-        queries: F tuples ``(Z (B_f, n_f), V (B_f, n_f, P), truth (B_f, n_f, Q))``.
+        queries: F tuples ``(Zo (B_f, n_f), V (B_f, n_f, P), Zs (B_f, n_f),
+            truth (B_f, n_f, Q))``.
 
     Returns:
-        ``(Z (F, B, n), V (F, B, n, P), truth (F, B, n, Q))`` with ``B = max B_f`` and
-        ``n = max n_f``; padded entries are NaN (phase 1), so they are neither observed nor
-        scored.
+        ``(Zo (F, B, n), V (F, B, n, P), Zs (F, B, n), truth (F, B, n, Q))`` with
+        ``B = max B_f`` and ``n = max n_f``; padded entries are NaN (phase 1), so they are
+        neither observed nor scored.
     """
     F = len(queries)
     B = max(q[0].shape[0] for q in queries)
     n = max(q[0].shape[1] for q in queries)
-    Z0, V0, T0 = queries[0]
-    Z = torch.ones(F, B, n, dtype=Z0.dtype)
+    Z0, V0, _, T0 = queries[0]
+    Zo, Zs = torch.ones(F, B, n, dtype=Z0.dtype), torch.ones(F, B, n, dtype=Z0.dtype)
     V = torch.full((F, B, n, V0.shape[-1]), math.nan, dtype=V0.dtype)
     truth = torch.full((F, B, n, T0.shape[-1]), math.nan, dtype=T0.dtype)
-    for f, (z, v, t) in enumerate(queries):
-        b, k = z.shape
-        Z[f, :b, :k], V[f, :b, :k], truth[f, :b, :k] = z, v, t
-    return Z, V, truth
+    for f, (zo, v, zs, t) in enumerate(queries):
+        b, k = zo.shape
+        Zo[f, :b, :k], V[f, :b, :k], Zs[f, :b, :k], truth[f, :b, :k] = zo, v, zs, t
+    return Zo, V, Zs, truth
 
 
 def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, grid, Z, V,
-                   truth, noise_grid) -> torch.Tensor:
+                   Zs, truth, noise_grid) -> torch.Tensor:
     """:func:`predictive_score` of every candidate, all folds and held-out demos at once.
 
     A candidate covariance is ``Sigma(s, r) = (1 - s) S_k + s blockdiag(S_k) + r
@@ -183,8 +235,9 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
         scatters: ``(F, K, d, d)`` per-fold covariances before shrinkage and ``reg``.
         weight_var: ``(d,)`` each weight's DoF variance.
         grid: the C candidates ``(reg, shrinkage)``.
-        Z: ``(F, B, n)`` phases (:func:`stack_folds`).
+        Z: ``(F, B, n)`` phases of the observations (:func:`stack_folds`).
         V: ``(F, B, n, P)`` observed values, NaN = missing.
+        Zs: ``(F, B, n)`` phases of the scored entries.
         truth: ``(F, B, n, Q)`` inferred values, NaN = not scored.
         noise_grid: the G noise multiples.
 
@@ -193,13 +246,13 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
     """
     dev, dt = scatters.device, scatters.dtype
     D, N = layout.n_dofs, layout.n_basis
-    inf = torch.as_tensor(layout.inferred, device=dev)
+    inf = torch.as_tensor(layout.inferred, dtype=torch.long, device=dev)
     Q = int(inf.shape[0])
     _, obs = layout.observations(Z.to(dev), V.to(dev))
     phi = obs.phi * obs.mask.to(dt)[..., None]                             # (F, B, m, N)
     blocks, pos = observed_blocks(obs.dof_idx)
     rows = h_rows(phi, pos, blocks.shape[0])
-    phi_out = layout.basis(Z.to(dev))                                      # (F, B, n, N)
+    phi_out = layout.basis(Zs.to(dev))                                     # (F, B, n, N)
     n = phi_out.shape[-2]
     cov = scatters[:, None]                                                # (F, 1, K, d, d)
     within = cov * coupling_factor(1.0, D, N, dt, dev)
@@ -289,33 +342,95 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
                for f in range(F)]
     n_entries = sum(int((~torch.isnan(q[2])).sum()) for q in queries)
     D, N = layout.n_dofs, layout.n_basis
-    unit = Layout(layout.basis, layout.dof_names, layout.observed, residual_var,
-                  layout.velocity_noise, layout.duration, residual_var)
+    unit = noise_layout(layout, 1.0, residual_var)
     stacked = stack_folds(queries)
     grid = [(r, s) for s in grids["shrinkage"] for r in grids["reg"]]
-    scores = {}
+    scores, structured = {}, {}
     for q, structure in (structures or {None: None}).items():
-        structured = scatter if structure is None else structure(scatter)
+        structured[q] = scatter if structure is None else structure(scatter)
         try:
-            totals = batched_scores(unit, logw, means, structured, weight_var, grid,
+            totals = batched_scores(unit, logw, means, structured[q], weight_var, grid,
                                     *stacked, grids["noise"])
         except torch.linalg.LinAlgError:         # one candidate at a time, -inf where none
             totals = torch.empty(len(grids["noise"]), len(grid), dtype=W.dtype)
             for c, (r, s) in enumerate(grid):
-                covs = (structured * coupling_factor(s, D, N, W.dtype, W.device)
-                        + torch.diag_embed(r * weight_var)[None, None])
+                covs = candidate_covariances(structured[q], s, r, weight_var, D, N)
                 for g, v in enumerate(grids["noise"]):
-                    lay = Layout(layout.basis, layout.dof_names, layout.observed,
-                                 v * residual_var, layout.velocity_noise, layout.duration,
-                                 v * residual_var)
+                    lay = noise_layout(layout, v, residual_var)
                     totals[g, c] = sum(predictive_score(lay, logw[f], means[f], covs[f],
                                                         *queries[f]) for f in range(F))
         for c, (r, s) in enumerate(grid):
             for g, v in enumerate(grids["noise"]):
                 key = (r, s, v) if structures is None else (r, s, v, q)
                 scores[key] = float(totals[g, c]) / max(n_entries, 1)
-    # ties: the more shrunk, then the more regularized, then the lower rank
-    best = max(scores, key=lambda key: (scores[key], key[1], key[0],
-                                        -key[3] if len(key) > 3 else 0))
-    return Selection(best[0], best[1], best[2], scores,
-                     best[3] if len(best) > 3 else None)
+    # ties (scores equal to rounding, e.g. ranks above the fold's demo count): the more
+    # shrunk, then the more regularized, then the lower rank
+    top = max(scores.values())
+    tied = [k for k, val in scores.items() if val >= top - TIE_TOLERANCE * max(1.0, abs(top))]
+    best = max(tied, key=lambda key: (key[1], key[0], -key[3] if len(key) > 3 else 0))
+    q = best[3] if len(best) > 3 else None
+    covs = candidate_covariances(structured[q], best[1], best[0], weight_var, D, N)
+    quantiles = residual_quantiles(noise_layout(layout, best[2], residual_var), logw, means,
+                                   covs, queries)
+    return Selection(best[0], best[1], best[2], scores, q, quantiles)
+
+
+def candidate_covariances(structured, shrinkage: float, reg: float, weight_var, D: int,
+                          N: int) -> torch.Tensor:
+    """A candidate's covariances ``(1 - s) S + s blockdiag(S) + r diag(weight_var)``.
+
+    Args:
+        structured: ``(..., K, d, d)`` covariances (after a low-rank structure, if any).
+        shrinkage: ``s``.
+        reg: ``r``.
+        weight_var: ``(d,)``.
+        D: the number of DoFs.
+        N: basis functions per DoF.
+
+    Returns:
+        ``(..., K, d, d)``.
+    """
+    return (structured * coupling_factor(shrinkage, D, N, structured.dtype, structured.device)
+            + torch.diag_embed(reg * weight_var))
+
+
+def noise_layout(layout: Layout, scale: float, residual_var: torch.Tensor) -> Layout:
+    """``layout`` with ``scale * residual_var`` as observation and recording noise."""
+    return Layout(layout.basis, layout.dof_names, layout.observed, scale * residual_var,
+                  layout.velocity_noise, layout.duration, scale * residual_var)
+
+
+def residual_quantiles(layout: Layout, log_weights, means, covs, queries,
+                       levels=CALIBRATION_LEVELS) -> torch.Tensor | None:
+    """Quantiles of the held-out standardized errors ``|truth - mean| / std``.
+
+    Under the Gaussian predictive the ``a`` quantile would be ``Phi^{-1}((1 + a) / 2)``
+    (1.96 for 95 %); with 5-20 demos the held-out errors have heavier tails, and these
+    empirical quantiles give bands that cover what they say on the held-out folds
+    (cross-conformal calibration; :meth:`TrajectoryDistribution.interval`).
+
+    Args:
+        layout: the layout with the chosen noise.
+        log_weights: ``(F, K)``.
+        means: ``(F, K, d)``.
+        covs: ``(F, K, d, d)`` the chosen candidate's covariances.
+        queries: F ``(Z, V, Zs, truth)`` of the held-out demos (:func:`_queries`).
+        levels: ``(L,)`` band levels in (0, 1).
+
+    Returns:
+        ``(L,)`` quantiles, or None when no entry could be scored.
+    """
+    errs = []
+    for f, (Z, V, Zs, truth) in enumerate(queries):
+        try:
+            mean, var = held_out_prediction(layout, log_weights[f], means[f], covs[f], Z, V,
+                                            Zs)
+        except (torch.linalg.LinAlgError, ValueError):
+            continue
+        ok = ~torch.isnan(truth)
+        errs.append(((truth - mean).abs() / var.sqrt())[ok])
+    e = torch.cat(errs) if errs else torch.empty(0)
+    e = e[torch.isfinite(e)]
+    if e.numel() == 0:
+        return None
+    return torch.quantile(e, torch.as_tensor(levels, dtype=e.dtype, device=e.device))
