@@ -22,7 +22,8 @@ from hypothesis import strategies as st
 import torchpromp as tp
 from torchpromp import sim
 from torchpromp.core.em import fit_em, fit_from, initialize, pool_covariances
-from torchpromp.model.fitting import POOLING_DEMOS, FittingMixin
+from torchpromp.model.fitting import POOLING_DEMOS
+from torchpromp.model.regularization_choice import RegularizationMixin
 from torchpromp.pipeline.crossval import loocv
 
 
@@ -103,7 +104,7 @@ def test_pooling_only_with_auto_regularization():
 def _one_sided_loocv(monkeypatch, strength):
     """LOOCV on E4's pole data with numeric (pre-"auto") regularization, K = 1 and 3;
     returns (joint RMS, side accuracy) per K over the positions seen on one side only."""
-    monkeypatch.setattr(FittingMixin, "pooling_strength", lambda self: float(strength))
+    monkeypatch.setattr(RegularizationMixin, "pooling_strength", lambda self: float(strength))
     demos = sim.pole(seed=0)
     one = ~(demos.targets[:, 1].abs() < 0.07).numpy()
     res = loocv(demos, [1, 3], {"reg_covar": 1e-2, "obs_noise": 1e-3, "n_init": 3},

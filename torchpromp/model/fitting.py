@@ -1,7 +1,7 @@
 """Fitting an :class:`~torchpromp.InteractionProMP` (Sect. 3.3, eq. 11-15): projection of
-the demos to weights (eq. 8), data-scaled regularizers, the ``"auto"`` choice of
-regularization (:mod:`.selection`) and EM through the one entry point of
-:mod:`torchpromp.core.em`.
+the demos to weights (eq. 8), data-scaled regularizers and EM through the one entry point of
+:mod:`torchpromp.core.em`; the amount of regularization is chosen by
+:mod:`.regularization_choice`.
 
 :class:`FittingMixin` holds these methods of the model; it needs the model's buffers and
 constructor arguments and is not used on its own.
@@ -14,17 +14,15 @@ from typing import TYPE_CHECKING
 
 import torch
 
-from ..core.analytic_shrinkage import SHRINKAGE_METHODS, AnalyticShrinkage, shrinkage_intensity
+from ..core.analytic_shrinkage import SHRINKAGE_METHODS
 from ..core.em import EMResult, fit_from, initialize
 from ..core.exceptions import ConvergenceWarning, DegenerateComponentWarning
-from ..core.factor import LOW_RANK_TYPES, PROVISIONAL_FACTORS, LowRankStructure, factor_grid
-from ..core.mixture import coupling_factor, e_step, estimate_gaussian_parameters
+from ..core.mixture import e_step
 from ..core.observations import as_tensor
 from ..core.phase import duration_log_std
 from ..core.projection import project_trajectories
 from ..core.regularization import Regularizers, data_shift, data_sums, scale_regularizers
 from ..data.demonstrations import Demonstrations
-from .selection import select_regularization
 from .serialization import BUFFERS, check_mixture_parameters
 
 if TYPE_CHECKING:
@@ -121,66 +119,17 @@ class FittingMixin:
             regs, shrink, start = self.analytic_shrinkage(demos, W, sums, shift, spread)
         elif self.needs_selection():
             # a provisional fit gives the responsibilities; the folds reuse them
-            res = self._em(W, regs, shrink, None)
+            res = self.fit_em(W, regs, shrink, None)
             resp = e_step(W[None], res.weights, res.means, res.chol,
                           torch.ones(1, W.shape[0], dtype=W.dtype, device=W.device))[1][0]
             self.set_em_result(res, regs, demos.durations.mean(), warn=False,
                                duration_log_std=spread)
             self.selection_ = self.select_regularization(demos, W, resp.exp(), sums, shift)
             regs, shrink = self.regularizers(sums, shift), self.shrinkage_factor()
-        res = self._em(W, regs, shrink, callback, start)
+        res = self.fit_em(W, regs, shrink, callback, start)
         self.set_em_result(res, regs, demos.durations.mean(), duration_log_std=spread)
         self.warn_degenerate(len(demos))
         return self
-
-    def analytic_shrinkage(self, demos: Demonstrations, W: torch.Tensor, sums: torch.Tensor,
-                           shift: torch.Tensor, spread: float):
-        """``reg_covar="ledoit_wolf"`` / ``"oas"``: each component's covariance is
-        ``(1 - rho_k) S_k + rho_k T_k`` (:mod:`torchpromp.core.analytic_shrinkage`, per-DoF
-        diagonal target) plus ``ANALYTIC_FLOOR``; ``rho_k`` comes from the
-        responsibilities of a provisional fit (``reg_covar`` ``PROVISIONAL_REG``) and is
-        stored in ``shrinkage_`` (K,). With ``obs_noise="auto"`` the noise multiple is then
-        chosen by the held-out selection with these covariances fixed.
-
-        Args:
-            demos: the M training demos.
-            W: ``(M, D*N)`` their weights.
-            sums: ``(3, 4*D)`` moment sums (:meth:`data_sums`).
-            shift: ``(4*D,)``.
-            spread: std of the log demo durations.
-
-        Returns:
-            ``(regularizers, M-step structure, EM start (weights, means, covariances))``:
-            EM starts from the provisional fit so that component k keeps ``rho_k``.
-        """
-        if self.covariance_type != "full" or self.coupling_shrinkage != "auto":
-            raise ValueError(f"reg_covar={self.reg_covar!r} shrinks toward a per-DoF diagonal "
-                             "target itself: use covariance_type='full' and "
-                             "coupling_shrinkage='auto' with it")
-        self.reg_covar_ = None                          # the provisional fit: PROVISIONAL_REG
-        regs = self.regularizers(sums, shift)
-        res = self._em(W, regs, None, None)
-        ones = torch.ones(1, W.shape[0], dtype=W.dtype, device=W.device)
-        resp = e_step(W[None], res.weights, res.means, res.chol, ones)[1][0].exp()  # (M, K)
-        rho = shrinkage_intensity(W, resp.T, self.n_basis, self.reg_covar)
-        structure = AnalyticShrinkage(rho, self.n_basis)
-        self.shrinkage_ = [float(r) for r in rho]
-        self.reg_covar_, self.coupling_shrinkage_ = ANALYTIC_FLOOR, 0.0
-        if self.obs_noise == "auto" and self.preset_ is None:
-            self.set_em_result(res, regs, demos.durations.mean(), warn=False,
-                               duration_log_std=spread)
-            unit = scale_regularizers(sums.to(self.dtype), shift, self.n_basis, 1.0, 1.0,
-                                      "dof")
-            gen = torch.Generator().manual_seed(0 if self.random_state is None
-                                                else int(self.random_state))
-            self.selection_ = select_regularization(
-                self.layout(), demos, W, resp, unit.reg, unit.residual_var, gen,
-                fixed={"reg": ANALYTIC_FLOOR, "shrinkage": 0.0}, structures={0: structure})
-            self.noise_scale_ = self.selection_.noise
-        regs = self.regularizers(sums, shift)
-        nk, means, covs = estimate_gaussian_parameters(W[None], resp[None], ones,
-                                                       regs.reg[None], shrink=structure)
-        return regs, structure, (nk[0] / nk[0].sum(), means[0], covs[0])
 
     def warn_degenerate(self, n_demos: int) -> None:
         """Warn (:class:`~torchpromp.DegenerateComponentWarning`) for every component with
@@ -194,118 +143,16 @@ class FittingMixin:
                               "estimated from them: use fewer components or more demos",
                               DegenerateComponentWarning, stacklevel=3)
 
-    def _em(self, W, regs, shrink, callback, init=None):
+    def fit_em(self, W, regs, shrink, callback, init=None):
+        """EM (:func:`torchpromp.core.em.initialize` + ``fit_from``) on weights ``W``
+        ``(M, D*N)`` with regularizers ``regs``, M-step structure ``shrink``, an optional
+        ``callback`` per iteration and start ``init`` (default :meth:`initial_guess`)."""
         pool = self.pooling_strength()
         start = initialize(W, None, self.n_components, regs.reg, self.generator(),
                            self.n_init, self.initial_guess() if init is None else init,
                            shrink, pool)
         return fit_from(start, W, None, regs.reg, max_iter=self.max_iter, tol=self.tol,
                         callback=callback, shrink=shrink, pooling=pool)
-
-    def pooling_strength(self) -> float:
-        """Strength (pseudo-demos) of the pooled-covariance prior of the M-step
-        (:func:`torchpromp.core.em.pool_covariances`): ``POOLING_DEMOS`` with
-        ``reg_covar="auto"`` and a full or ``"diag"`` covariance, else 0 (a numeric
-        ``reg_covar`` keeps scikit-learn's M-step; low-rank types keep their structure)."""
-        if self.reg_covar != "auto" or self.covariance_type in LOW_RANK_TYPES:
-            return 0.0
-        return float(POOLING_DEMOS)
-
-    def needs_selection(self) -> bool:
-        """Whether :meth:`fit` chooses regularization from the data (an ``"auto"`` that is
-        not preset with :meth:`preset_selection`)."""
-        return self.preset_ is None and (self.reg_covar == "auto" or self.obs_noise == "auto"
-                                         or self.n_factors == "auto")
-
-    def selected_values(self) -> tuple:
-        """``(reg_covar_, coupling_shrinkage_, noise scale, n_factors_)`` of the last fit."""
-        return (self.reg_covar_, self.coupling_shrinkage_, self.noise_scale_, self.n_factors_)
-
-    def preset_selection(self, values) -> InteractionProMP:
-        """Use ``values`` (:meth:`selected_values` of another fit) instead of choosing the
-        ``"auto"`` regularization in the next fits (batched cross-validation chooses once
-        on all demos); None restores the choice per fit. Returns ``self``."""
-        self.preset_ = None if values is None else tuple(values) + (None,) * (4 - len(values))
-        if self.preset_ is not None:
-            (self.reg_covar_, self.coupling_shrinkage_, self.noise_scale_,
-             self.n_factors_) = self.preset_
-        return self
-
-    def select_regularization(self, demos: Demonstrations, W: torch.Tensor,
-                              resp: torch.Tensor, sums: torch.Tensor, shift: torch.Tensor):
-        """Choose the ``"auto"`` values by k-fold held-out predictive likelihood and store
-        them in ``reg_covar_``, ``coupling_shrinkage_`` and the noise scale.
-
-        Args:
-            demos: the M training demos.
-            W: ``(M, D*N)`` their weights.
-            resp: ``(M, K)`` responsibilities of a provisional fit.
-            sums: ``(3, 4*D)`` moment sums (:meth:`data_sums`).
-            shift: ``(4*D,)``.
-
-        Returns:
-            the :class:`~torchpromp.model.selection.Selection`.
-        """
-        unit = scale_regularizers(sums.to(self.dtype), shift, self.n_basis, 1.0, 1.0, "dof")
-        fixed = {}
-        if self.reg_covar != "auto":
-            fixed["reg"] = self.reg_covar
-        if self.covariance_type == "diag":
-            fixed["shrinkage"] = 1.0
-        elif self.coupling_shrinkage != "auto":
-            fixed["shrinkage"] = self.coupling_shrinkage
-        elif self.reg_covar != "auto":
-            fixed["shrinkage"] = 0.0
-        if self.obs_noise != "auto":
-            fixed["noise"] = 1.0
-        gen = torch.Generator().manual_seed(0 if self.random_state is None
-                                            else int(self.random_state))
-        structures = None
-        if self.covariance_type in LOW_RANK_TYPES:
-            ranks = factor_grid(W.shape[-1], W.shape[0]) if self.n_factors == "auto" \
-                else [self.n_factors]
-            structures = {q: LowRankStructure(self.covariance_type, q) for q in ranks}
-        sel = select_regularization(self.layout(), demos, W, resp, unit.reg,
-                                    unit.residual_var, gen, fixed=fixed, structures=structures)
-        self.reg_covar_, self.coupling_shrinkage_ = sel.reg, sel.shrinkage
-        self.noise_scale_ = sel.noise
-        if sel.n_factors is not None:
-            self.n_factors_ = sel.n_factors
-        return sel
-
-    def shrinkage_factor(self, provisional: bool = False):
-        """The covariance structure of the M-step: the elementwise cross-DoF factor
-        ``(D*N, D*N)`` (``"diag"``, or a coupling shrinkage), a
-        :class:`~torchpromp.core.factor.LowRankStructure` (``"ppca"``, ``"factor"``), the
-        :class:`~torchpromp.core.analytic_shrinkage.AnalyticShrinkage` of ``shrinkage_``
-        (``reg_covar="ledoit_wolf"`` / ``"oas"``; ``provisional``: None, before its
-        intensities are known), or None (full).
-
-        Raises:
-            ValueError: for an analytic ``reg_covar`` whose intensities no :meth:`fit` has
-                computed (fitting paths that bypass :meth:`fit` do not support it).
-        """
-        if self.reg_covar in SHRINKAGE_METHODS and not provisional:
-            if self.shrinkage_ is None:
-                raise ValueError(f"reg_covar={self.reg_covar!r} computes its per-component "
-                                 "intensities inside fit(); this fitting path (batched "
-                                 "subset or multi-process fits) does not support it: use "
-                                 "fit(), or reg_covar='auto' or a number")
-            return AnalyticShrinkage(torch.tensor(self.shrinkage_, dtype=self.dtype,
-                                                  device=self.device), self.n_basis)
-        s = self.coupling_shrinkage_
-        if s is None:
-            s = 1.0 if self.covariance_type == "diag" else (
-                self.coupling_shrinkage if self.coupling_shrinkage != "auto" else 0.0)
-        self.coupling_shrinkage_ = float(s)
-        factor = None if s == 0.0 else coupling_factor(s, self.n_dofs, self.n_basis,
-                                                         self.dtype, self.device)
-        if self.covariance_type in LOW_RANK_TYPES:
-            if self.n_factors_ is None:
-                self.n_factors_ = (min(PROVISIONAL_FACTORS, self.n_dofs * self.n_basis - 1)
-                                   if self.n_factors == "auto" else self.n_factors)
-            return LowRankStructure(self.covariance_type, self.n_factors_, coupling=factor)
-        return factor
 
     def fitted_trajectories(self, demos: Demonstrations, W: torch.Tensor) -> list:
         """Each demo's own ProMP fit ``psi(z_i)^T w_i`` (eq. 1, 8): M tensors ``(T_i, D)``.

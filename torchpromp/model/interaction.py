@@ -19,6 +19,7 @@ from .fitting import FittingMixin
 from .inference import InferenceMixin
 from .layout import Layout
 from .params import check_auto_or_number, check_integer, check_number, check_seed
+from .regularization_choice import RegularizationMixin
 from .serialization import (
     BUFFERS,
     load_model,
@@ -35,7 +36,7 @@ __all__ = ["COVARIANCE_TYPES", "InteractionProMP"]
 COVARIANCE_TYPES = ("full", "diag", *LOW_RANK_TYPES)
 
 
-class InteractionProMP(FittingMixin, InferenceMixin, nn.Module):
+class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Module):
     """Mixture of Interaction ProMPs fitted by EM on per-demo weight vectors.
 
     Args:

@@ -16,9 +16,9 @@ For a fold, the component statistics are recomputed without its demos from the
 responsibilities of a provisional full-data EM fit (one masked M-step, eq. 13-15), so the
 selection costs one conditioning per (fold, candidate), not one EM per candidate. Each
 held-out demo is conditioned on its observed DoFs in each of the prefixes ``PREFIXES``
-(the first 25, 50, 75 and 100 % of its samples, at up to ``n_points`` samples each: an
-interaction is observed in time order, so the choice must hold for an early partial
-observation too) and its inferred DoFs are scored over the *whole* demo at up to
+(the first 25, 50, 75 and 100 % of its samples, at the density of ``n_points`` samples
+per demo: an interaction is observed in time order, so the choice must hold for an early
+partial observation too) and its inferred DoFs are scored over the *whole* demo at up to
 ``n_points`` samples under the predictive Gaussian marginals (weight uncertainty plus
 noise): the score is the mean log-density per entry.
 When the coupling carries no signal, large ``shrinkage`` wins and the prior is recovered.
@@ -60,8 +60,6 @@ TIE_TOLERANCE = 1e-9
 #: observations of an interaction arrive in time order, so the choice must hold for an
 #: early partial observation as well as for a complete one
 PREFIXES = (0.25, 0.5, 0.75, 1.0)
-#: band levels whose held-out standardized-error quantiles a fit stores (1 % steps)
-CALIBRATION_LEVELS = tuple(round(0.01 * k, 2) for k in range(1, 100))
 
 
 @dataclass
@@ -75,8 +73,6 @@ class Selection:
         scores: ``{(reg, shrinkage, noise): mean held-out log-density per entry}`` (with
             ``structures``: ``{(reg, shrinkage, noise, n_factors): ...}``).
         n_factors: chosen rank of a low-rank covariance type (None: not low rank).
-        residual_quantiles: ``(L,)`` quantiles of the held-out standardized errors at
-            ``CALIBRATION_LEVELS`` (:func:`residual_quantiles`), or None.
     """
 
     reg: float
@@ -84,7 +80,6 @@ class Selection:
     noise: float
     scores: dict
     n_factors: int | None = None
-    residual_quantiles: torch.Tensor | None = None
 
 
 def fold_ids(W: torch.Tensor, n_folds: int, generator: torch.Generator) -> torch.Tensor:
@@ -102,14 +97,13 @@ def fold_ids(W: torch.Tensor, n_folds: int, generator: torch.Generator) -> torch
     return ids
 
 
-def _queries(layout: Layout, demos, idx, n_points: int, prefixes=PREFIXES):
+def _queries(layout: Layout, demos, idx, n_points: int, prefix: float = 1.0):
     """Held-out queries of demos ``idx``: observe a prefix, score the whole demo.
 
-    For each demo and each prefix fraction ``a``, the observed DoFs at up to ``n_points``
-    evenly spaced samples of its first ``a`` of samples, and the inferred DoFs at up to
-    ``n_points`` evenly spaced samples of the whole demo. Returns NaN-padded
-    ``(Zo (B, n), V (B, n, P), Zs (B, n), truth (B, n, Q))``, ``B = len(idx) *
-    len(prefixes)``.
+    Each demo's observed DoFs at ``ceil(prefix * n_points)`` evenly spaced samples of its
+    first ``prefix`` of samples (the sampling density of a whole-demo query), its inferred
+    DoFs at ``n_points`` evenly spaced samples of the whole demo. Returns NaN-padded
+    ``(Zo (B, n_o), V (B, n_o, P), Zs (B, n_s), truth (B, n_s, Q))``, ``B = len(idx)``.
     """
     obs, inf = layout.observed, layout.inferred
     dt = layout.basis.centers.dtype
@@ -119,16 +113,16 @@ def _queries(layout: Layout, demos, idx, n_points: int, prefixes=PREFIXES):
         y, z = demos.trajectories[i], phases[i]
         T = y.shape[0]
         score = torch.linspace(0, T - 1, min(n_points, T)).round().long()
-        for a in prefixes:
-            t = max(1, math.ceil(float(a) * T))
-            see = torch.linspace(0, t - 1, min(n_points, t)).round().long()
-            rows.append((z[see].to(dt), y[see][:, obs].to(dt), z[score].to(dt),
-                         y[score][:, inf].to(dt)))
-    n = max(max(r[0].shape[0], r[2].shape[0]) for r in rows)
+        t = max(1, math.ceil(float(prefix) * T))
+        see = torch.linspace(0, t - 1, min(math.ceil(prefix * n_points), t)).round().long()
+        rows.append((z[see].to(dt), y[see][:, obs].to(dt), z[score].to(dt),
+                     y[score][:, inf].to(dt)))
+    no = max(r[0].shape[0] for r in rows)
+    ns = max(r[2].shape[0] for r in rows)
     B = len(rows)
-    Zo, Zs = torch.ones(B, n, dtype=dt), torch.ones(B, n, dtype=dt)
-    V = torch.full((B, n, len(obs)), math.nan, dtype=dt)
-    truth = torch.full((B, n, len(inf)), math.nan, dtype=dt)
+    Zo, Zs = torch.ones(B, no, dtype=dt), torch.ones(B, ns, dtype=dt)
+    V = torch.full((B, no, len(obs)), math.nan, dtype=dt)
+    truth = torch.full((B, ns, len(inf)), math.nan, dtype=dt)
     for j, (zo, v, zs, t) in enumerate(rows):
         Zo[j, :zo.shape[0]], V[j, :zo.shape[0]] = zo, v
         Zs[j, :zs.shape[0]], truth[j, :zs.shape[0]] = zs, t
@@ -195,24 +189,25 @@ def stack_folds(queries: list) -> tuple:
     """Pad the per-fold queries of :func:`_queries` to one ``(F, B, n, ...)`` batch.
 
     Args:
-        queries: F tuples ``(Zo (B_f, n_f), V (B_f, n_f, P), Zs (B_f, n_f),
-            truth (B_f, n_f, Q))``.
+        queries: F tuples ``(Zo (B_f, n_o), V (B_f, n_o, P), Zs (B_f, n_s),
+            truth (B_f, n_s, Q))``.
 
     Returns:
-        ``(Zo (F, B, n), V (F, B, n, P), Zs (F, B, n), truth (F, B, n, Q))`` with
-        ``B = max B_f`` and ``n = max n_f``; padded entries are NaN (phase 1), so they are
+        ``(Zo (F, B, n_o), V (F, B, n_o, P), Zs (F, B, n_s), truth (F, B, n_s, Q))``
+        with the largest ``B_f``, ``n_o`` and ``n_s`` of the folds; padded entries are NaN (phase 1), so they are
         neither observed nor scored.
     """
     F = len(queries)
     B = max(q[0].shape[0] for q in queries)
-    n = max(q[0].shape[1] for q in queries)
+    no = max(q[0].shape[1] for q in queries)
+    ns = max(q[2].shape[1] for q in queries)
     Z0, V0, _, T0 = queries[0]
-    Zo, Zs = torch.ones(F, B, n, dtype=Z0.dtype), torch.ones(F, B, n, dtype=Z0.dtype)
-    V = torch.full((F, B, n, V0.shape[-1]), math.nan, dtype=V0.dtype)
-    truth = torch.full((F, B, n, T0.shape[-1]), math.nan, dtype=T0.dtype)
+    Zo, Zs = torch.ones(F, B, no, dtype=Z0.dtype), torch.ones(F, B, ns, dtype=Z0.dtype)
+    V = torch.full((F, B, no, V0.shape[-1]), math.nan, dtype=V0.dtype)
+    truth = torch.full((F, B, ns, T0.shape[-1]), math.nan, dtype=T0.dtype)
     for f, (zo, v, zs, t) in enumerate(queries):
-        b, k = zo.shape
-        Zo[f, :b, :k], V[f, :b, :k], Zs[f, :b, :k], truth[f, :b, :k] = zo, v, zs, t
+        b, k, j = zo.shape[0], zo.shape[1], zs.shape[1]
+        Zo[f, :b, :k], V[f, :b, :k], Zs[f, :b, :j], truth[f, :b, :j] = zo, v, zs, t
     return Zo, V, Zs, truth
 
 
@@ -235,10 +230,10 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
         scatters: ``(F, K, d, d)`` per-fold covariances before shrinkage and ``reg``.
         weight_var: ``(d,)`` each weight's DoF variance.
         grid: the C candidates ``(reg, shrinkage)``.
-        Z: ``(F, B, n)`` phases of the observations (:func:`stack_folds`).
-        V: ``(F, B, n, P)`` observed values, NaN = missing.
-        Zs: ``(F, B, n)`` phases of the scored entries.
-        truth: ``(F, B, n, Q)`` inferred values, NaN = not scored.
+        Z: ``(F, B, n_o)`` phases of the observations (:func:`stack_folds`).
+        V: ``(F, B, n_o, P)`` observed values, NaN = missing.
+        Zs: ``(F, B, n_s)`` phases of the scored entries.
+        truth: ``(F, B, n_s, Q)`` inferred values, NaN = not scored.
         noise_grid: the G noise multiples.
 
     Returns:
@@ -338,27 +333,29 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
     nk, means, scatter = estimate_gaussian_parameters(W[None].expand(F, M, d),
                                                       resp[None].expand(F, -1, -1), masks, zero)
     logw = torch.log(nk / nk.sum(-1, keepdim=True))
-    queries = [_queries(layout, demos, (ids == f).nonzero().flatten().tolist(), n_points)
-               for f in range(F)]
-    n_entries = sum(int((~torch.isnan(q[2])).sum()) for q in queries)
+    held_out = [(ids == f).nonzero().flatten().tolist() for f in range(F)]
+    queries = {a: [_queries(layout, demos, held_out[f], n_points, a) for f in range(F)]
+               for a in PREFIXES}
+    n_entries = sum(int((~torch.isnan(q[3])).sum()) for qs in queries.values() for q in qs)
     D, N = layout.n_dofs, layout.n_basis
     unit = noise_layout(layout, 1.0, residual_var)
-    stacked = stack_folds(queries)
+    stacked = {a: stack_folds(qs) for a, qs in queries.items()}
     grid = [(r, s) for s in grids["shrinkage"] for r in grids["reg"]]
-    scores, structured = {}, {}
+    scores = {}
     for q, structure in (structures or {None: None}).items():
-        structured[q] = scatter if structure is None else structure(scatter)
+        structured = scatter if structure is None else structure(scatter)
         try:
-            totals = batched_scores(unit, logw, means, structured[q], weight_var, grid,
-                                    *stacked, grids["noise"])
+            totals = sum(batched_scores(unit, logw, means, structured, weight_var, grid,
+                                        *stacked[a], grids["noise"]) for a in PREFIXES)
         except torch.linalg.LinAlgError:         # one candidate at a time, -inf where none
             totals = torch.empty(len(grids["noise"]), len(grid), dtype=W.dtype)
             for c, (r, s) in enumerate(grid):
-                covs = candidate_covariances(structured[q], s, r, weight_var, D, N)
+                covs = candidate_covariances(structured, s, r, weight_var, D, N)
                 for g, v in enumerate(grids["noise"]):
                     lay = noise_layout(layout, v, residual_var)
                     totals[g, c] = sum(predictive_score(lay, logw[f], means[f], covs[f],
-                                                        *queries[f]) for f in range(F))
+                                                        *queries[a][f])
+                                       for a in PREFIXES for f in range(F))
         for c, (r, s) in enumerate(grid):
             for g, v in enumerate(grids["noise"]):
                 key = (r, s, v) if structures is None else (r, s, v, q)
@@ -368,11 +365,7 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
     top = max(scores.values())
     tied = [k for k, val in scores.items() if val >= top - TIE_TOLERANCE * max(1.0, abs(top))]
     best = max(tied, key=lambda key: (key[1], key[0], -key[3] if len(key) > 3 else 0))
-    q = best[3] if len(best) > 3 else None
-    covs = candidate_covariances(structured[q], best[1], best[0], weight_var, D, N)
-    quantiles = residual_quantiles(noise_layout(layout, best[2], residual_var), logw, means,
-                                   covs, queries)
-    return Selection(best[0], best[1], best[2], scores, q, quantiles)
+    return Selection(best[0], best[1], best[2], scores, best[3] if len(best) > 3 else None)
 
 
 def candidate_covariances(structured, shrinkage: float, reg: float, weight_var, D: int,
@@ -398,39 +391,3 @@ def noise_layout(layout: Layout, scale: float, residual_var: torch.Tensor) -> La
     """``layout`` with ``scale * residual_var`` as observation and recording noise."""
     return Layout(layout.basis, layout.dof_names, layout.observed, scale * residual_var,
                   layout.velocity_noise, layout.duration, scale * residual_var)
-
-
-def residual_quantiles(layout: Layout, log_weights, means, covs, queries,
-                       levels=CALIBRATION_LEVELS) -> torch.Tensor | None:
-    """Quantiles of the held-out standardized errors ``|truth - mean| / std``.
-
-    Under the Gaussian predictive the ``a`` quantile would be ``Phi^{-1}((1 + a) / 2)``
-    (1.96 for 95 %); with 5-20 demos the held-out errors have heavier tails, and these
-    empirical quantiles give bands that cover what they say on the held-out folds
-    (cross-conformal calibration; :meth:`TrajectoryDistribution.interval`).
-
-    Args:
-        layout: the layout with the chosen noise.
-        log_weights: ``(F, K)``.
-        means: ``(F, K, d)``.
-        covs: ``(F, K, d, d)`` the chosen candidate's covariances.
-        queries: F ``(Z, V, Zs, truth)`` of the held-out demos (:func:`_queries`).
-        levels: ``(L,)`` band levels in (0, 1).
-
-    Returns:
-        ``(L,)`` quantiles, or None when no entry could be scored.
-    """
-    errs = []
-    for f, (Z, V, Zs, truth) in enumerate(queries):
-        try:
-            mean, var = held_out_prediction(layout, log_weights[f], means[f], covs[f], Z, V,
-                                            Zs)
-        except (torch.linalg.LinAlgError, ValueError):
-            continue
-        ok = ~torch.isnan(truth)
-        errs.append(((truth - mean).abs() / var.sqrt())[ok])
-    e = torch.cat(errs) if errs else torch.empty(0)
-    e = e[torch.isfinite(e)]
-    if e.numel() == 0:
-        return None
-    return torch.quantile(e, torch.as_tensor(levels, dtype=e.dtype, device=e.device))
