@@ -22,6 +22,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..core.analytic_shrinkage import SHRINKAGE_METHODS
 from ..model.interaction import COVARIANCE_TYPES
 
 __all__ = [
@@ -58,7 +59,7 @@ class ModelConfig:
     obs_noise: float | int | str = "auto"
     coupling_shrinkage: float | int | str = "auto"
     covariance_type: str = "full"
-    n_factors: int | None = None
+    n_factors: int | str | None = None
     scaling: str = "dof"
     n_init: int = 5
     max_iter: int = 100
@@ -175,8 +176,8 @@ def _resolved(cfg, key: str, default=None):
 
 
 def _check_number(key, value, lo=None, hi=None, lo_open=False, hi_open=False, auto=False,
-                  integer=False):
-    if auto and value == "auto":
+                  integer=False, strings=()):
+    if (auto and value == "auto") or (isinstance(value, str) and value in strings):
         return
     ok = isinstance(value, (int, float)) and not isinstance(value, bool)
     if ok and integer:
@@ -194,17 +195,19 @@ def _check_number(key, value, lo=None, hi=None, lo_open=False, hi_open=False, au
         if hi is not None:
             rng.append(f"{'<' if hi_open else '<='} {hi}")
         kind = "an integer" if integer else "a number"
-        want = f"{kind} {' and '.join(rng)}".strip() + (" or 'auto'" if auto else "")
+        names = (["'auto'"] if auto else []) + [repr(x) for x in strings]
+        want = f"{kind} {' and '.join(rng)}".strip() + "".join(f" or {x}" for x in names)
         _fail(key, f"got {value!r}, expected {want}", f"set {key} to {want}")
 
 
 _MODEL_RANGES = {   # field: keyword arguments of _check_number
     "n_components": {"lo": 1, "integer": True}, "n_basis": {"lo": 1, "integer": True},
     "n_init": {"lo": 1, "integer": True}, "max_iter": {"lo": 1, "integer": True},
-    "tol": {"lo": 0}, "ridge": {"lo": 0}, "reg_covar": {"lo": 0, "auto": True},
+    "tol": {"lo": 0}, "ridge": {"lo": 0},
+    "reg_covar": {"lo": 0, "auto": True, "strings": SHRINKAGE_METHODS},
     "obs_noise": {"lo": 0, "lo_open": True, "auto": True},
     "coupling_shrinkage": {"lo": 0, "hi": 1, "auto": True},
-    "n_factors": {"lo": 1, "integer": True},
+    "n_factors": {"lo": 1, "integer": True, "auto": True},
 }
 
 

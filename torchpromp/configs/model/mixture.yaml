@@ -9,6 +9,7 @@ reg_covar: auto
 obs_noise: auto
 coupling_shrinkage: auto
 covariance_type: full
+n_factors: null              # rank of "ppca" / "factor" (an integer or auto)
 scaling: dof
 n_init: 5
 max_iter: 100
