@@ -86,6 +86,36 @@ def test_matches_movement_primitives(N):
     np.testing.assert_allclose(ours_y, Y, rtol=1e-11, atol=1e-12)
 
 
+@pytest.mark.parametrize("N,width,normalize", [(1, None, True), (2, None, True),
+                                                (20, None, True), (35, None, True),
+                                                (20, None, False), (30, 1e-5, True),
+                                                (4, 1e-5, True), (4, 1e-5, False)])
+def test_numpy_row_equals_forward(N, width, normalize):
+    """``row_numpy`` / ``row`` (the streaming hot path) equal ``forward`` at any phase in
+    [0, 1], incl. 0, 1, centres and midpoints; with a width so small that the unshifted
+    exponent would underflow (N=4, h=1e-5), the row-max shift keeps them finite."""
+    b = tp.RBFBasis(N, width=width, normalize=normalize)
+    z = np.concatenate([[0.0, 1.0, 1e-300, 1 - 1e-16], np.linspace(0, 1, 1001),
+                        np.random.default_rng(3).random(500)])
+    ref = b(torch.tensor(z, dtype=F64)).numpy()
+    rows = np.stack([b.row_numpy(float(zi)) for zi in z])
+    assert rows.dtype == np.float64 and rows.shape == (z.shape[0], N)
+    np.testing.assert_allclose(rows, ref, rtol=1e-12, atol=1e-12)
+    assert np.isfinite(rows).all()
+    np.testing.assert_array_equal(b.row(0.3).numpy(), b.row_numpy(0.3))
+    # each call returns a new array (callers may keep it)
+    r1 = b.row_numpy(0.25)
+    b.row_numpy(0.75)
+    np.testing.assert_allclose(r1, b(torch.tensor([0.25], dtype=F64))[0].numpy(), rtol=1e-12,
+                               atol=1e-12)
+    # outside [0, 1] (no check here: the callers check) it stays the shifted formula
+    np.testing.assert_allclose(b.row_numpy(1.2), b(torch.tensor([1.2], dtype=F64))[0].numpy(),
+                               rtol=1e-12, atol=1e-12)
+    assert np.isnan(b.row_numpy(float("nan"))).all()
+    with pytest.raises(TypeError):
+        b.row_numpy(None)
+
+
 def test_model_basis_and_phase_check():
     m = tp.InteractionProMP(n_basis=9)
     phi = m.basis(torch.tensor([0.0, 0.5, 1.0], dtype=F64))

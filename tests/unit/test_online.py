@@ -80,3 +80,30 @@ def test_dofs_by_name_and_custom_noise(fitted):
     post = model.condition(z[[5, 20]], y[[5, 20]][:, 1:2], dofs=["hy"], noise=1e-3)
     torch.testing.assert_close(probs, post.probs, rtol=1e-10, atol=1e-12)
     assert mean.shape == (100, 1)
+
+
+def test_value_forms_and_returned_arrays_are_fresh(fitted):
+    """The value as a float64 tensor, a (1, P) row, a list, a float32 tensor or a tensor
+    requiring grad gives the same update; returned means are C-ordered, new each time, and
+    unaffected by later updates; a bad value still names the expected shape or finiteness."""
+    model, demos = fitted
+    z, y = float(demos.phases()[2][20]), demos.trajectories[2][20, :2]
+    ref = tp.OnlineConditioner(model)
+    p0, m0 = ref.update(z, y)
+    assert m0.is_contiguous() and ref.mean.is_contiguous()
+    keep = m0.clone()
+    ref.update(0.6, demos.trajectories[2][50, :2])
+    torch.testing.assert_close(m0, keep, rtol=0, atol=0)
+    for v in (y[None], y.tolist(), y.numpy(), y.float(), y.clone().requires_grad_(True)):
+        online = tp.OnlineConditioner(model)
+        p, m = online.update(z, v)
+        tol = 1e-5 if isinstance(v, torch.Tensor) and v.dtype == torch.float32 else 1e-12
+        torch.testing.assert_close(p, p0, rtol=tol, atol=tol)
+        torch.testing.assert_close(m, m0, rtol=tol, atol=tol)
+    online = tp.OnlineConditioner(model)
+    with pytest.raises(ValueError, match=r"value must have shape \(2,\)"):
+        online.update(z, y[None, None])
+    for bad in ([float("inf"), 0.0], [float("-inf"), float("inf")]):
+        with pytest.raises(ValueError, match="value finite"):
+            online.update(z, bad)
+    torch.testing.assert_close(online.probs, model.weights_)

@@ -78,23 +78,59 @@ class RBFBasis(nn.Module):
             e = e - e.amax(-1, keepdim=True)
         return d, torch.exp(e)
 
-    def row(self, phase: float) -> torch.Tensor:
-        """``psi(z)`` (eq. 1) at one float phase: ``(N,)``, computed with numpy.
+    def row_numpy(self, phase: float) -> np.ndarray:
+        """``psi(z)`` (eq. 1) at one float phase as a new float64 numpy array ``(N,)``.
 
-        The streaming hot path calls this per observation: N numbers in numpy cost no
-        kernel launches. Equal to ``forward`` (tested to 1e-12).
+        The streaming hot path calls this per observation: a handful of numpy calls on N
+        numbers (``exp(-(z - c)^2 / (2 h))``, then one division by the sum), no torch
+        operator. For a phase in [0, 1] whose nearest centre is close enough that no
+        activation underflows (checked once per basis), the row-max shift of
+        :meth:`forward` is skipped: it cancels in the normalization. It does not check the
+        phase (a NaN phase gives a NaN row). Equal to :meth:`forward` (tested to 1e-12).
+
+        Args:
+            phase: z, a Python float (or anything ``float()`` accepts).
+
+        Returns:
+            ``(N,)`` float64 basis values (summing to 1 when ``normalize``).
         """
-        if self._row_cache is None:
-            self._row_cache = (self.centers.detach().cpu().double().numpy(),
-                               -0.5 / self.width)
-        c, inv2h = self._row_cache
-        d2 = (c - float(phase)) ** 2
-        if self.normalize:
-            e = np.exp((d2 - d2.min()) * inv2h)
-            e /= e.sum()
+        cache = self._row_cache
+        if cache is None:
+            cache = self._row_cache = self._numpy_row_setup()
+        c, inv2h, unshifted = cache
+        z = float(phase)
+        d2 = c - z
+        d2 *= d2
+        if not self.normalize:
+            d2 *= inv2h
+            return np.exp(d2, out=d2)
+        if unshifted and 0.0 <= z <= 1.0:
+            d2 *= inv2h
         else:
-            e = np.exp(d2 * inv2h)
-        out = torch.from_numpy(e)
+            d2 -= d2.min()
+            d2 *= inv2h
+        e = np.exp(d2, out=d2)
+        e /= e.sum()
+        return e
+
+    def _numpy_row_setup(self):
+        """``(centres (N,) float64 numpy, -1 / (2 h), unshifted ok on [0, 1])``."""
+        c = np.ascontiguousarray(self.centers.detach().cpu().double().numpy()).copy()
+        inv2h = -0.5 / self.width
+        # the farthest any phase in [0, 1] lies from its nearest centre: at 0, 1 or a
+        # midpoint of two neighbouring centres; within -600 the nearest activation stays a
+        # normal float64 (exp(-708) underflows), so the shift is not needed
+        s = np.sort(c)
+        cand = np.clip(np.concatenate([[0.0, 1.0], 0.5 * (s[1:] + s[:-1])]), 0.0, 1.0)
+        far = float(np.min((cand[:, None] - c) ** 2, axis=1).max())
+        return c, inv2h, far * inv2h > -600.0
+
+    def row(self, phase: float) -> torch.Tensor:
+        """``psi(z)`` (eq. 1) at one float phase: ``(N,)`` in the centres' dtype and device.
+
+        :meth:`row_numpy` as a tensor. Equal to ``forward`` (tested to 1e-12).
+        """
+        out = torch.from_numpy(self.row_numpy(phase))
         cen = self.centers
         if cen.dtype == torch.float64 and cen.device.type == "cpu":
             return out

@@ -14,8 +14,9 @@ own (a GPU launch even more; and with 2 intra-op threads on a loaded CPU, millis
 An update is about 20 numpy / LAPACK calls on preallocated buffers: one contraction of the
 ``(K, P*N, P*N + 1)`` state with ``psi(z)``, one Cholesky factorization (``potrf``) and one
 triangular solve (``trtrs``) of the block-diagonal ``(K*P, K*P)`` matrix of the K
-innovation covariances, one batched product updating the state, and one affine map
-``(T*Q, P*N)`` to the robot's mean trajectory (precomputed at reset). It runs no torch
+innovation covariances, one batched product updating the state, and two products to the
+robot's mean trajectory (``B_C`` ``(Q*N, P*N)``, then ``psi(z_out)`` ``(T, N)``; the basis
+row ``psi(z)`` comes from :meth:`RBFBasis.row_numpy`). It runs no torch
 operator, so it is independent of ``torch.set_num_threads``. The streaming step below is
 the *only* implementation of the online update; it is tested equal to the batch torch
 kernel and to a dense numpy reference (1e-10).
@@ -130,11 +131,6 @@ class OnlineConditioner:
 
         self._mu_o, self._B, self._mu_q = np64(mu_o), np64(B), np64(mu[:, out].reshape(K, -1))
         self._phi = np64(self._phi_out)
-        # the robot's mean trajectory is affine in m_o (eq. 19): psi(z_out)^T (mu_q +
-        # B (m_o - mu_o)) = traj0_k + E_k (m_o - mu_o), E_k = (Psi_out (x) I_Q) B_k
-        self._traj0 = np.einsum("tn,kqn->ktq", self._phi, self._mu_q.reshape(K, Q, N))
-        self._E = np.ascontiguousarray(np.einsum(
-            "tn,kqnf->ktqf", self._phi, self._B.reshape(K, Q, N, P * N)).reshape(K, T * Q, -1))
         # the state Z = [S_oo | m_o] (K, P*N, P*N + 1): one contraction with psi gives
         # both H S_oo and H m_o, one batched product updates both (eq. 5)
         self._Z3 = np.concatenate([np64(s_oo), self._mu_o[..., None]], -1)
@@ -151,6 +147,7 @@ class OnlineConditioner:
         self._logw = np64(torch.log(m.weights_)).tolist()
         self._ll = [0.0] * K
         self._KPN, self._shape = (K, P, N), (T, Q)
+        self._row = self._basis.row_numpy
         self._out = (m.dtype, m.device, m.dtype == torch.float64 and m.device.type == "cpu")
         self.probs = m.weights_.detach().clone()
         self.component = int(self.probs.argmax())
@@ -164,8 +161,8 @@ class OnlineConditioner:
         """The observation as a float64 numpy ``(P,)``, checked."""
         P = self._KPN[1]
         if isinstance(value, torch.Tensor):
-            y = value.detach()
-            y = (y if y.dtype == torch.float64 and y.device.type == "cpu"
+            y = value.detach() if value.requires_grad else value
+            y = (y if y.dtype == torch.float64 and y.is_cpu
                  else y.to("cpu", torch.float64)).numpy()
         else:
             try:
@@ -173,7 +170,9 @@ class OnlineConditioner:
             except (TypeError, ValueError) as err:
                 raise TypeError(f"update: value must be {P} numbers, got "
                                 f"{type(value).__name__} ({err})") from None
-        if y.shape not in ((P,), (1, P)) and not (P == 1 and y.ndim == 0):
+        if y.shape == (P,):
+            return y
+        if y.shape != (1, P) and not (P == 1 and y.ndim == 0):
             raise ValueError(f"update: value must have shape ({P},), one position per "
                              f"observed DoF {self._dof_names}; got shape {tuple(y.shape)}")
         return y.reshape(P)
@@ -200,10 +199,10 @@ class OnlineConditioner:
                             f"{phase!r}") from None
         if not 0.0 <= z <= 1.0:                                          # NaN fails too
             raise ValueError(f"update: phase must be in [0, 1] and not NaN, got {z}")
-        if not math.isfinite(y.sum()):
+        if not math.isfinite(sum(y.tolist())):                           # NaN, inf
             raise ValueError(f"update: value finite expected; got {y.tolist()} (use "
                              "model.condition for missing entries)")
-        psi = self._basis.row(z).numpy()                                 # (N,), eq. (1)
+        psi = self._row(z)                                               # (N,), eq. (1)
         with self._lock:
             return self._step(z, psi, y)
 
@@ -239,25 +238,29 @@ class OnlineConditioner:
                              "observation noise 0 on a degenerate model?); state unchanged")
         # [S_oo | m_o] -= V^T [V | -L^-1 r] with V = L^-1 H S_oo, all K in one product
         # (eq. 5): S_oo - V^T V and m_o + V^T L^-1 r
-        X3 = X.T.reshape(PN + 1, K, P).transpose(1, 2, 0)                # a view, (K, P, PN+1)
+        # (K, P, PN + 1), C-ordered: copying the K*P rows makes the product below faster
+        X3 = np.ascontiguousarray(X.T.reshape(PN + 1, K, P).transpose(1, 2, 0))
         np.matmul(X3[..., :PN].swapaxes(-1, -2), X3, out=self._upd)
         Z3 -= self._upd
         self._ll = ll
         self.probs = self._tensor(np.array(e) / total)
         self.component = C
-        # the robot's mean psi(z)^T (mu_q + B (m_o - mu_o)) at the output phases, as one
-        # affine map of the (small) deviation m_o - mu_o (eq. 19-20)
-        traj = self._traj0[C] + (self._E[C] @ (Z3[C, :, PN] - self._mu_o[C])).reshape(self._shape)
-        return self.probs, self._tensor(traj)
+        return self.probs, self._tensor(self._trajectory(C))             # eq. (19-20)
+
+    def _trajectory(self, k) -> np.ndarray:
+        """The output DoFs' mean ``psi(z_out)^T (mu_q + B (m_o - mu_o))`` (eq. 19) of
+        component ``k`` (an int): ``(T, Q)``; of all (``k = slice(None)``): ``(K, T, Q)``."""
+        dev = self._Z3[k, :, -1] - self._mu_o[k]                         # (..., PN)
+        w = self._mu_q[k] + (self._B[k] @ dev[..., None])[..., 0]        # (..., Q N)
+        w = w.reshape(*w.shape[:-1], self._shape[1], -1)                 # (..., Q, N)
+        return np.matmul(self._phi, w.swapaxes(-1, -2))                  # C-ordered
 
     @property
     def mean(self) -> torch.Tensor:
         """``(K, T, Q)`` current mean trajectories of the output DoFs, every component."""
         with self._lock:
-            dev = self._Z3[..., -1] - self._mu_o
-            w = self._mu_q + np.einsum("kif,kf->ki", self._B, dev)
-            y = np.einsum("tn,kqn->ktq", self._phi, w.reshape(w.shape[0], self._shape[1], -1))
-        return self._tensor(np.ascontiguousarray(y))
+            y = self._trajectory(slice(None))
+        return self._tensor(y)
 
     @property
     def log_likelihood(self) -> torch.Tensor:
