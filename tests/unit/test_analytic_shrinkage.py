@@ -131,7 +131,7 @@ def test_properties(M, D, N, seed, method, weighted):
     # shrinkage keeps each block's trace, so the target of the shrunk matrix is T)
     evals = torch.linalg.eigvalsh(cov)
     assert float(evals.min()) >= -1e-10 * float(evals.max())
-    if float(rho) > 0:
+    if float(rho) > 1e-12:                 # not a rounding residue of rho = 0
         target_min = float(per_dof_target(cov, N).min())
         assert target_min > 0
         assert float(evals.min()) >= float(rho) * target_min * (1 - 1e-8)

@@ -151,7 +151,7 @@ def test_low_rank_with_coupling_shrinkage_recovers_the_prior():
     """Independent agents: the auto selection may shrink the low-rank coupling away."""
     train = tp.sim.weak_coupling(seed=0, split="train", coupling=0.0)
     model = tp.InteractionProMP(1, n_basis=8, covariance_type="ppca", n_factors=2).fit(train)
-    assert (1e-3, 1.0, 1.0, 2) in model.selection_.scores  # fully decoupled was a candidate
+    assert (1e-3, 1.0, 1.0, 2, 1.0) in model.selection_.scores  # fully decoupled was a candidate
     assert model.coupling_shrinkage_ == 1.0                  # and it is chosen here
     test = tp.sim.weak_coupling(seed=0, split="test", coupling=0.0)[0]
     z = test.phases()[0]

@@ -63,7 +63,7 @@ def test_auto_is_deterministic_and_reported():
     assert a.reg_covar_ in (1e-3, 1e-2, 1e-1, 1.0)
     assert a.coupling_shrinkage_ in (0.0, 0.5, 0.9, 1.0)
     best = max(a.selection_.scores.values())
-    assert a.selection_.scores[a.selected_values()[:3]] == best
+    assert a.selection_.scores[a.selected_values()] == best
     # the chosen values survive a save/load round trip
     import pathlib
     import tempfile
@@ -103,3 +103,33 @@ def test_degenerate_component_warning_on_planar_arm():
     demos = tp.sim.planar_arm(seed=0)
     with pytest.warns(tp.DegenerateComponentWarning, match=r"component \d is responsible"):
         tp.InteractionProMP(n_components=3).fit(demos)
+
+
+def test_variance_scale_scales_every_variance_and_no_mean(tmp_path):
+    """covariances c Sigma with noise c v: the same posterior mean, variances times c."""
+    demos = tp.sim.handover_realistic(seed=2)
+    z = demos.phases()[0]
+    y = demos.trajectories[0][:, demos.observed]
+    out = {}
+    for c in (1.0, 2.0):
+        m = tp.InteractionProMP(n_components=3, n_basis=10)
+        m.preset_selection((0.1, 0.5, 5.0 * c, None, c)).fit(demos)
+        assert m.variance_scale_ == c and m.selected_values()[-1] == c
+        post = m.condition(z[:40], y[:40])
+        out[c] = (m, post.trajectory(z, dofs=m.inferred, mode="map"))
+    (m1, d1), (m2, d2) = out[1.0], out[2.0]
+    torch.testing.assert_close(m2.covariances_, 2.0 * m1.covariances_, rtol=1e-12, atol=0)
+    torch.testing.assert_close(m2.obs_noise_, 2.0 * m1.obs_noise_, rtol=1e-12, atol=0)
+    torch.testing.assert_close(d2.mean, d1.mean, rtol=1e-9, atol=1e-12)
+    torch.testing.assert_close(d2.var, 2.0 * d1.var, rtol=1e-9, atol=1e-15)
+    m2.save(tmp_path / "m.pt")
+    back = tp.InteractionProMP.load(tmp_path / "m.pt")
+    assert back.variance_scale_ == 2.0 and back.selected_values() == m2.selected_values()
+
+
+def test_variance_scale_is_chosen_only_for_auto():
+    demos = tp.sim.handover_realistic(seed=2)
+    auto = tp.InteractionProMP(n_components=3, n_basis=10).fit(demos)
+    assert {k[4] for k in auto.selection_.scores} == set(tp.model.selection.SCALE_GRID)
+    fixed = tp.InteractionProMP(n_components=3, n_basis=10, obs_noise=1e-4).fit(demos)
+    assert {k[4] for k in fixed.selection_.scores} == {1.0} and fixed.variance_scale_ == 1.0

@@ -32,11 +32,17 @@ class NoiseGridConditioned:
             ``X^T S(v)^{-1} (y* - H mu)`` (eq. 5 mapped to the outputs).
         reduction: ``(G, ..., f)`` prior minus posterior variance of the f outputs,
             ``diag(X^T S(v)^{-1} X)`` (eq. 5, 19).
+        quadratic: ``(G, ...)`` ``r^T S(v)^{-1} r``, the Mahalanobis term of
+            ``log_likelihood`` (for rescaled covariances ``c S(v)``:
+            ``log_likelihood + quadratic (1 - 1/c) / 2 - n_obs log(c) / 2``).
+        n_obs: ``(...)`` observed entries.
     """
 
     log_likelihood: torch.Tensor
     gain: torch.Tensor
     reduction: torch.Tensor
+    quadratic: torch.Tensor
+    n_obs: torch.Tensor
 
 
 def condition_noise_grid(A: torch.Tensor, X: torch.Tensor, r: torch.Tensor,
@@ -87,10 +93,11 @@ def condition_noise_grid(A: torch.Tensor, X: torch.Tensor, r: torch.Tensor,
     n_missing = mask.shape[-1] - n_obs
     logdet = ((lam + vv).log().sum(-1) + w.log().sum(-1)
               - n_missing * vv.squeeze(-1).log())
-    ll = -0.5 * ((rt.pow(2) * inv).sum(-1) + logdet + n_obs * LOG_2PI)
+    quad = (rt.pow(2) * inv).sum(-1)
+    ll = -0.5 * (quad + logdet + n_obs * LOG_2PI)
     gain = torch.einsum("g...m,...mf->g...f", inv * rt, Xt)
     reduction = torch.einsum("g...m,...mf->g...f", inv, Xt.pow(2))
-    return NoiseGridConditioned(ll, gain, reduction)
+    return NoiseGridConditioned(ll, gain, reduction, quad, n_obs)
 
 
 __all__ = ["NoiseGridConditioned", "condition_noise_grid"]

@@ -55,6 +55,8 @@ class FittingMixin:
 
     #: the chosen multiple of ``residual_var_`` that is the default observation noise
     noise_scale_: float = 1.0
+    #: the chosen variance scale c: ``covariances_`` are c times the EM covariances
+    variance_scale_: float = 1.0
     #: values preset by :meth:`preset_selection` (None: choose per fit)
     preset_ = None
     #: the rank of a low-rank covariance type used by the last fit (None: not low rank)
@@ -104,11 +106,10 @@ class FittingMixin:
         analytic = self.reg_covar in SHRINKAGE_METHODS
         self.reg_covar_ = None if self.reg_covar == "auto" or analytic else self.reg_covar
         self.coupling_shrinkage_, self.noise_scale_, self.selection_ = None, 1.0, None
-        self.shrinkage_ = None
+        self.shrinkage_, self.variance_scale_ = None, 1.0
         self.n_factors_ = None if self.n_factors == "auto" else self.n_factors
         if self.preset_ is not None:
-            (self.reg_covar_, self.coupling_shrinkage_, self.noise_scale_,
-             self.n_factors_) = self.preset_
+            self.preset_selection(self.preset_)
         W = self.project(demos)
         shift = self.data_shift(demos, W)
         sums = self.data_sums(demos, W, shift)
@@ -246,6 +247,9 @@ class FittingMixin:
                       duration_log_std: float | None = None) -> InteractionProMP:
         """Make problem ``index`` of an EM result the fitted state of this model.
 
+        The covariances become ``variance_scale_`` times EM's (1 unless the ``"auto"``
+        selection chose otherwise); the lower bound stays EM's.
+
         Args:
             res: :class:`~torchpromp.core.em.EMResult` (batch dim B).
             regs: the :class:`~torchpromp.core.regularization.Regularizers` of that fit.
@@ -261,7 +265,10 @@ class FittingMixin:
         """
         n = int(res.n_iter[index])
         dt, dev = self.dtype, self.device
-        values = (res.weights[index], res.means[index], res.covariances[index], regs.reg,
+        cov = res.covariances[index]
+        if self.variance_scale_ != 1.0:
+            cov = float(self.variance_scale_) * cov
+        values = (res.weights[index], res.means[index], cov, regs.reg,
                   regs.obs_noise, regs.velocity_noise, duration, res.lower_bounds[index, :n],
                   regs.residual_var)
         for name, v in zip(BUFFERS, values):

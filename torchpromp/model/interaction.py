@@ -47,8 +47,13 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
             (default), a *fraction of each DoF's weight variance* across the training
             demos, so DoFs in metres and in radians, or data at 1e6 scale, are regularized
             alike; with ``scaling="none"`` it is absolute. ``"auto"`` chooses the fraction,
-            and the cross-DoF shrinkage, by held-out predictive likelihood
-            (:mod:`torchpromp.model.selection`); the choice is ``reg_covar_``.
+            the cross-DoF shrinkage and a variance scale ``c`` (covariances ``c Sigma``
+            and noise ``c v``: the conditional variance of few demos is biased low) by
+            held-out predictive likelihood (:mod:`torchpromp.model.selection`); the
+            choices are ``reg_covar_``, ``coupling_shrinkage_``, ``variance_scale_``.
+            ``"ledoit_wolf"`` / ``"oas"``: analytic shrinkage of each component toward a
+            per-DoF diagonal target (:mod:`torchpromp.core.analytic_shrinkage`), the
+            intensities are ``shrinkage_`` (K,).
         obs_noise: ``"auto"`` (default) or a number: the default observation noise variance
             ``Sigma_y*`` of conditioning. A number is, with ``scaling="dof"``, a fraction of
             each DoF's variance over all training samples. ``"auto"`` is a multiple (chosen
@@ -82,7 +87,9 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
     ``covariances_`` (K, D*N, D*N), ``converged_``, ``n_iter_``, ``lower_bound_`` (mean
     log-likelihood of the training weights), ``lower_bounds_`` (n_iter_,), ``obs_noise_``
     (D,) absolute noise variances, ``reg_`` (D*N,) the absolute diagonal regularizer,
-    ``reg_covar_`` and ``coupling_shrinkage_`` the values used, ``residual_var_`` (D,) the
+    ``reg_covar_`` and ``coupling_shrinkage_`` the values used, ``variance_scale_`` the
+    factor of ``covariances_`` over EM's (1 unless ``"auto"`` chose more),
+    ``residual_var_`` (D,) the
     noise of a recording about its ProMP trajectory (``trajectory(..., predictive=True)``),
     ``selection_`` the score table of the ``"auto"`` choice (or None), ``duration_`` mean
     demo duration in seconds (converts phase to time derivatives).
@@ -135,6 +142,7 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
         self.coupling_shrinkage_ = None
         self.selection_ = None
         self.noise_scale_ = 1.0
+        self.variance_scale_ = 1.0
         self.preset_ = None
         for b in BUFFERS:
             self.register_buffer(b, torch.empty(0, dtype=dtype))

@@ -72,7 +72,8 @@ class RegularizationMixin:
                                                 else int(self.random_state))
             self.selection_ = select_regularization(
                 self.layout(), demos, W, resp, unit.reg, unit.residual_var, gen,
-                fixed={"reg": ANALYTIC_FLOOR, "shrinkage": 0.0}, structures={0: structure})
+                fixed={"reg": ANALYTIC_FLOOR, "shrinkage": 0.0, "scale": 1.0},
+                structures={0: structure})
             self.noise_scale_ = self.selection_.noise
         regs = self.regularizers(sums, shift)
         nk, means, covs = estimate_gaussian_parameters(W[None], resp[None], ones,
@@ -95,17 +96,20 @@ class RegularizationMixin:
                                          or self.n_factors == "auto")
 
     def selected_values(self) -> tuple:
-        """``(reg_covar_, coupling_shrinkage_, noise scale, n_factors_)`` of the last fit."""
-        return (self.reg_covar_, self.coupling_shrinkage_, self.noise_scale_, self.n_factors_)
+        """``(reg_covar_, coupling_shrinkage_, noise scale, n_factors_, variance_scale_)``
+        of the last fit."""
+        return (self.reg_covar_, self.coupling_shrinkage_, self.noise_scale_, self.n_factors_,
+                self.variance_scale_)
 
     def preset_selection(self, values) -> InteractionProMP:
         """Use ``values`` (:meth:`selected_values` of another fit) instead of choosing the
         ``"auto"`` regularization in the next fits (batched cross-validation chooses once
         on all demos); None restores the choice per fit. Returns ``self``."""
-        self.preset_ = None if values is None else tuple(values) + (None,) * (4 - len(values))
+        self.preset_ = None if values is None else tuple(values) + (None,) * (5 - len(values))
         if self.preset_ is not None:
             (self.reg_covar_, self.coupling_shrinkage_, self.noise_scale_,
-             self.n_factors_) = self.preset_
+             self.n_factors_, scale) = self.preset_
+            self.variance_scale_ = 1.0 if scale is None else float(scale)
         return self
 
     def select_regularization(self, demos: Demonstrations, W: torch.Tensor,
@@ -135,6 +139,8 @@ class RegularizationMixin:
             fixed["shrinkage"] = 0.0
         if self.obs_noise != "auto":
             fixed["noise"] = 1.0
+        if self.obs_noise != "auto" or self.reg_covar != "auto":
+            fixed["scale"] = 1.0                  # a numeric value keeps its meaning
         gen = torch.Generator().manual_seed(0 if self.random_state is None
                                             else int(self.random_state))
         structures = None
@@ -145,7 +151,7 @@ class RegularizationMixin:
         sel = select_regularization(self.layout(), demos, W, resp, unit.reg,
                                     unit.residual_var, gen, fixed=fixed, structures=structures)
         self.reg_covar_, self.coupling_shrinkage_ = sel.reg, sel.shrinkage
-        self.noise_scale_ = sel.noise
+        self.noise_scale_, self.variance_scale_ = sel.noise, sel.variance_scale
         if sel.n_factors is not None:
             self.n_factors_ = sel.n_factors
         return sel

@@ -54,6 +54,12 @@ SHRINKAGE_GRID = (0.0, 0.5, 0.9, 1.0)
 #: candidate multiples of the demos' residual variance as observation noise (1-2-5 steps:
 #: the predictive band's width is chosen to within a factor ~1.6 in std)
 NOISE_GRID = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0)
+#: candidate variance scales ``c``: covariances ``c Sigma`` and noise ``c v`` (1-2-5 steps,
+#: >= 1). A covariance estimated from few demos is unbiased for the marginal variance but
+#: its conditional variance (robot given human) is biased low -- the regression on the
+#: observed DoFs is fitted to the same demos -- so predictions of the unobserved future
+#: are overconfident by a factor the held-out score measures
+SCALE_GRID = (1.0, 2.0, 5.0)
 #: relative difference of scores below which two candidates tie
 TIE_TOLERANCE = 1e-9
 #: prefixes of a held-out demo that are observed (its whole trajectory is scored): the
@@ -69,10 +75,12 @@ class Selection:
     Attributes:
         reg: chosen fraction of each DoF's weight variance.
         shrinkage: chosen cross-DoF shrinkage in [0, 1].
-        noise: chosen multiple of the residual variance.
-        scores: ``{(reg, shrinkage, noise): mean held-out log-density per entry}`` (with
-            ``structures``: ``{(reg, shrinkage, noise, n_factors): ...}``).
+        noise: chosen multiple of the residual variance (observation noise of ``y*`` and
+            recording noise; includes the variance scale).
+        scores: ``{(reg, shrinkage, noise, n_factors, scale): mean held-out log-density
+            per entry}`` (``n_factors`` None without low-rank ``structures``).
         n_factors: chosen rank of a low-rank covariance type (None: not low rank).
+        variance_scale: chosen ``c``: the covariances are ``c Sigma`` (``SCALE_GRID``).
     """
 
     reg: float
@@ -80,6 +88,7 @@ class Selection:
     noise: float
     scores: dict
     n_factors: int | None = None
+    variance_scale: float = 1.0
 
 
 def fold_ids(W: torch.Tensor, n_folds: int, generator: torch.Generator) -> torch.Tensor:
@@ -212,7 +221,7 @@ def stack_folds(queries: list) -> tuple:
 
 
 def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, grid, Z, V,
-                   Zs, truth, noise_grid) -> torch.Tensor:
+                   Zs, truth, noise_grid, scale_grid=(1.0,)) -> torch.Tensor:
     """:func:`predictive_score` of every candidate, all folds and held-out demos at once.
 
     A candidate covariance is ``Sigma(s, r) = (1 - s) S_k + s blockdiag(S_k) + r
@@ -220,7 +229,10 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
     ``(1 - s, r)``: the products with the observation rows ``H`` are formed once per fold
     and structure and combined per candidate, and every noise multiple comes from one
     eigendecomposition per candidate (:func:`~torchpromp.core.noise_grid.
-    condition_noise_grid`). The result equals the loop of :func:`predictive_score`.
+    condition_noise_grid`). A variance scale ``c`` (covariances ``c Sigma``, noise
+    ``c v``) changes no posterior mean, scales every variance by ``c`` and tempers the
+    component log-likelihoods, so it costs no further factorization. The result equals
+    the loop of :func:`predictive_score`.
 
     Args:
         layout: the layout; ``residual_var`` is the unit noise (of ``y*`` and of a new
@@ -234,10 +246,11 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
         V: ``(F, B, n_o, P)`` observed values, NaN = missing.
         Zs: ``(F, B, n_s)`` phases of the scored entries.
         truth: ``(F, B, n_s, Q)`` inferred values, NaN = not scored.
-        noise_grid: the G noise multiples.
+        noise_grid: the G noise multiples ``v``.
+        scale_grid: the S variance scales ``c``.
 
     Returns:
-        ``(G, C)`` sums of held-out log-densities (``-inf`` where not finite).
+        ``(S, G, C)`` sums of held-out log-densities (``-inf`` where not finite).
     """
     dev, dt = scatters.device, scatters.dtype
     D, N = layout.n_dofs, layout.n_basis
@@ -275,18 +288,22 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
     logw = log_weights[:, None]                                            # (F, 1, K)
     target = torch.nan_to_num(truth.to(dev))
     ok = ~torch.isnan(truth.to(dev))
-    out = torch.empty(v.numel(), len(grid), dtype=dt)
+    out = torch.empty(len(scale_grid), v.numel(), len(grid), dtype=dt)
     for c, (rg, sh) in enumerate(grid):
         res = condition_noise_grid(A_within + (1.0 - sh) * A_cross + rg * A_reg,
                                    (1.0 - sh) * X, r, unit_noise, mask, v)
-        probs = mixture_probs(logw, res.log_likelihood)                  # (G, F, B, K)
         mean_k = mean_0 + res.gain.reshape(*res.gain.shape[:-1], n, Q)
         var_k = (var_within + rg * var_reg) - res.reduction.reshape(mean_k.shape)
-        mean, var = moment_match(probs, mean_k, var_k)                     # (G, F, B, n, Q)
-        var = (var + recording).clamp_min(torch.finfo(dt).tiny)
-        ll = -0.5 * ((target - mean).pow(2) / var + var.log() + LOG_2PI)
-        tot = torch.where(ok, ll, torch.zeros((), dtype=dt, device=dev)).sum((1, 2, 3, 4))
-        out[:, c] = torch.where(torch.isfinite(tot), tot, torch.full_like(tot, -math.inf)).cpu()
+        for i, scale in enumerate(scale_grid):
+            ll_k = (res.log_likelihood + 0.5 * (1.0 - 1.0 / scale) * res.quadratic
+                    - 0.5 * math.log(scale) * res.n_obs)
+            probs = mixture_probs(logw, ll_k)                              # (G, F, B, K)
+            mean, var = moment_match(probs, mean_k, scale * var_k)         # (G, F, B, n, Q)
+            var = (var + scale * recording).clamp_min(torch.finfo(dt).tiny)
+            ll = -0.5 * ((target - mean).pow(2) / var + var.log() + LOG_2PI)
+            tot = torch.where(ok, ll, torch.zeros((), dtype=dt, device=dev)).sum((1, 2, 3, 4))
+            out[i, :, c] = torch.where(torch.isfinite(tot), tot,
+                                       torch.full_like(tot, -math.inf)).cpu()
     return out
 
 
@@ -295,8 +312,9 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
                           generator: torch.Generator, n_folds: int = 4, n_points: int = 15,
                           reg_grid=REG_GRID, shrinkage_grid=SHRINKAGE_GRID,
                           noise_grid=NOISE_GRID, fixed: dict | None = None,
-                          structures: dict | None = None) -> Selection:
-    """Choose ``reg``, ``shrinkage`` and ``noise`` by k-fold held-out predictive likelihood.
+                          structures: dict | None = None, scale_grid=SCALE_GRID) -> Selection:
+    """Choose ``reg``, ``shrinkage``, ``noise`` and the variance scale by k-fold held-out
+    predictive likelihood.
 
     Args:
         layout: the model's layout (its noises are replaced per candidate).
@@ -310,12 +328,15 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
         n_points: samples per held-out demo that are observed / scored.
         reg_grid: candidate ``reg`` fractions.
         shrinkage_grid: candidate cross-DoF shrinkages.
-        noise_grid: candidate multiples of the residual variance.
-        fixed: optional ``{"reg": v, "shrinkage": v, "noise": v}`` values not to select.
+        noise_grid: candidate multiples ``v`` of the residual variance (the candidate's
+            noise is ``c v``).
+        fixed: optional ``{"reg": v, "shrinkage": v, "noise": v, "scale": c}`` values not
+            to select (a fixed noise is ``v``, then multiplied by ``c``).
         structures: optional ``{n_factors: structure}`` low-rank structures of the
             covariances (:class:`~torchpromp.core.factor.LowRankStructure`, without
             coupling) applied to each fold's scatter before the cross-DoF shrinkage; the
             rank is chosen with the other values.
+        scale_grid: candidate variance scales ``c``.
 
     Returns:
         :class:`Selection`.
@@ -324,7 +345,8 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
     grids = {"reg": [fixed["reg"]] if "reg" in fixed else list(reg_grid),
              "shrinkage": [fixed["shrinkage"]] if "shrinkage" in fixed else
              list(shrinkage_grid),
-             "noise": [fixed["noise"]] if "noise" in fixed else list(noise_grid)}
+             "noise": [fixed["noise"]] if "noise" in fixed else list(noise_grid),
+             "scale": [fixed["scale"]] if "scale" in fixed else list(scale_grid)}
     M, d = W.shape
     F = max(2, min(int(n_folds), M))
     ids = fold_ids(W, F, generator).to(W.device)
@@ -346,26 +368,31 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
         structured = scatter if structure is None else structure(scatter)
         try:
             totals = sum(batched_scores(unit, logw, means, structured, weight_var, grid,
-                                        *stacked[a], grids["noise"]) for a in PREFIXES)
+                                        *stacked[a], grids["noise"], grids["scale"])
+                         for a in PREFIXES)
         except torch.linalg.LinAlgError:         # one candidate at a time, -inf where none
-            totals = torch.empty(len(grids["noise"]), len(grid), dtype=W.dtype)
+            totals = torch.empty(len(grids["scale"]), len(grids["noise"]), len(grid),
+                                 dtype=W.dtype)
             for c, (r, s) in enumerate(grid):
                 covs = candidate_covariances(structured, s, r, weight_var, D, N)
-                for g, v in enumerate(grids["noise"]):
-                    lay = noise_layout(layout, v, residual_var)
-                    totals[g, c] = sum(predictive_score(lay, logw[f], means[f], covs[f],
-                                                        *queries[a][f])
-                                       for a in PREFIXES for f in range(F))
+                for i, scale in enumerate(grids["scale"]):
+                    for g, v in enumerate(grids["noise"]):
+                        lay = noise_layout(layout, scale * v, residual_var)
+                        totals[i, g, c] = sum(
+                            predictive_score(lay, logw[f], means[f], scale * covs[f],
+                                             *queries[a][f])
+                            for a in PREFIXES for f in range(F))
         for c, (r, s) in enumerate(grid):
-            for g, v in enumerate(grids["noise"]):
-                key = (r, s, v) if structures is None else (r, s, v, q)
-                scores[key] = float(totals[g, c]) / max(n_entries, 1)
+            for i, scale in enumerate(grids["scale"]):
+                for g, v in enumerate(grids["noise"]):
+                    key = (r, s, scale * v, q, scale)
+                    scores[key] = float(totals[i, g, c]) / max(n_entries, 1)
     # ties (scores equal to rounding, e.g. ranks above the fold's demo count): the more
-    # shrunk, then the more regularized, then the lower rank
+    # shrunk, then the more regularized, then the lower rank, then the smaller scale
     top = max(scores.values())
     tied = [k for k, val in scores.items() if val >= top - TIE_TOLERANCE * max(1.0, abs(top))]
-    best = max(tied, key=lambda key: (key[1], key[0], -key[3] if len(key) > 3 else 0))
-    return Selection(best[0], best[1], best[2], scores, best[3] if len(best) > 3 else None)
+    best = max(tied, key=lambda key: (key[1], key[0], -(key[3] or 0), -key[4]))
+    return Selection(best[0], best[1], best[2], scores, best[3], best[4])
 
 
 def candidate_covariances(structured, shrinkage: float, reg: float, weight_var, D: int,

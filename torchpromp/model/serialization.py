@@ -68,6 +68,8 @@ def model_metadata(model) -> dict:
             "n_factors_": model.n_factors_,
             "shrinkage_": getattr(model, "shrinkage_", None),
             "duration_log_std_": getattr(model, "duration_log_std_", None),
+            "variance_scale_": float(getattr(model, "variance_scale_", 1.0)),
+            "noise_scale_": float(getattr(model, "noise_scale_", 1.0)),
             "dtype": str(model.dtype).replace("torch.", "")}
 
 
@@ -266,6 +268,12 @@ def restore_metadata(fail, model, meta: dict) -> None:
                           or not math.isfinite(s) or s < 0):
         fail("duration_log_std_", f"must be null or a finite number >= 0, got {s!r}")
     model.duration_log_std_ = None if s is None else float(s)
+    for name in ("variance_scale_", "noise_scale_"):     # absent in older files: 1
+        c = meta.get(name, 1.0)
+        if isinstance(c, bool) or not isinstance(c, (int, float)) or not (
+                math.isfinite(c) and c > 0):
+            fail(name, f"must be a positive finite number, got {c!r}")
+        setattr(model, name, float(c))
 
 
 #: the ``state_dict()`` key of the metadata (``nn.Module``'s extra-state key)
