@@ -192,3 +192,124 @@ def test_online_equals_dense_kalman(fitted):
                                rtol=1e-10, atol=1e-10)
     np.testing.assert_allclose(mean.numpy(), np.einsum("tn,kqn->ktq", phi, w)[online.component],
                                rtol=1e-10, atol=1e-10)
+
+
+# --------------------------------------------------------------- issue 12, second round
+def _grid_queries(model, demos, dofs, B=80, n=4, seed=1, nan=True):
+    """B queries observed at phases of one shared 30-step grid (few distinct phases)."""
+    rng = np.random.default_rng(seed)
+    grid = np.linspace(0, 1, 30)
+    steps = np.sort(rng.choice(30, size=(B, n)), -1)
+    z = grid[steps]
+    y = np.stack([np.interp(z[q], np.linspace(0, 1, len(demos.trajectories[q % 24])),
+                            demos.trajectories[q % 24].numpy()[:, d])
+                  for q in range(B) for d in dofs]).reshape(B, len(dofs), n).transpose(0, 2, 1)
+    y = y + 0.01 * rng.normal(size=y.shape)
+    if nan:
+        y[0, 1, 0] = np.nan
+        y[5, :, -1] = np.nan
+        y[7, 2] = np.nan
+    return z, y
+
+
+@pytest.mark.parametrize("dofs", [None, [3, 0], [0, 1, 4]], ids=["default", "unsorted", "3dofs"])
+def test_shared_phase_table_equals_generic_and_dense(fitted, dofs):
+    model, demos = fitted
+    lay = model.layout()
+    obs_dofs = lay.resolve(dofs, lay.observed)
+    z, y = _grid_queries(model, demos, obs_dofs)
+    zt, yt = torch.tensor(z), torch.tensor(y)
+    _, obs = lay.observations(zt, yt, dofs)
+    assert obs.rows is not None and obs.rows.shape[0] <= 30            # the table path runs
+    torch.testing.assert_close(obs.phi, model.basis(zt).repeat_interleave(len(obs_dofs), -2),
+                               rtol=0, atol=1e-15)
+    noise = 1e-3
+    post = model.condition(zt, yt, dofs=dofs, noise=noise)
+    ref = condition_mixture(lay, torch.log(model.weights_), model.means_, model.covariances_,
+                            torch.zeros(model.n_components, dtype=F64), zt, yt, dofs, noise)
+    ll_d, means_d = dense_reference(model, z, y, obs_dofs, noise)
+    torch.testing.assert_close(post.log_likelihood, ref.log_likelihood, rtol=1e-10, atol=1e-10)
+    np.testing.assert_allclose(post.log_likelihood.numpy(), ll_d, rtol=1e-10, atol=1e-8)
+    np.testing.assert_allclose(post.means.numpy(), means_d, rtol=1e-10, atol=1e-10)
+    phase_out = torch.linspace(0, 1, 13, dtype=F64)
+    out = [d for d in range(model.n_dofs) if d not in obs_dofs]
+    for mode in ("map", "mixture"):
+        a, b = post.trajectory(phase_out, out, mode=mode), ref.trajectory(phase_out, out, mode=mode)
+        torch.testing.assert_close(a.mean, b.mean, rtol=1e-10, atol=1e-10)
+        torch.testing.assert_close(a.std, b.std, rtol=1e-10, atol=1e-10)
+
+
+def test_shared_phase_table_with_velocities(fitted):
+    model, demos = fitted
+    lay = model.layout()
+    z, y = _grid_queries(model, demos, [0, 1], nan=False)
+    v = 0.1 * np.random.default_rng(4).normal(size=y.shape)
+    zt, yt, vt = torch.tensor(z), torch.tensor(y), torch.tensor(v)
+    _, obs = lay.observations(zt, yt, velocities=vt)
+    assert obs.rows is not None
+    post = model.condition(zt, yt, velocities=vt)
+    ref = condition_mixture(lay, torch.log(model.weights_), model.means_, model.covariances_,
+                            torch.zeros(model.n_components, dtype=F64), zt, yt, velocities=vt)
+    torch.testing.assert_close(post.log_likelihood, ref.log_likelihood, rtol=1e-10, atol=1e-10)
+    torch.testing.assert_close(post.means, ref.means, rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("nan", [False, True])
+def test_one_observation_equals_dense(fitted, nan):
+    model, demos = fitted
+    z = np.array([[0.37]])
+    y = demos.trajectories[3].numpy()[[20], :2][None].copy()
+    if nan:
+        y[0, 0, 1] = np.nan
+    post = model.condition(torch.tensor(z[0]), torch.tensor(y[0]), noise=2e-3)
+    ll_d, means_d = dense_reference(model, z, y, [0, 1], 2e-3)
+    np.testing.assert_allclose(post.log_likelihood.numpy(), ll_d[0], rtol=1e-10, atol=1e-8)
+    np.testing.assert_allclose(post.means.numpy(), means_d[0], rtol=1e-10, atol=1e-10)
+    phase_out = torch.linspace(0, 1, 21, dtype=F64)
+    C = int(post.component)
+    w = means_d[0, C].reshape(model.n_dofs, -1)[[2, 3, 4]]
+    np.testing.assert_allclose(post.trajectory(phase_out, [2, 3, 4]).mean.numpy(),
+                               model.basis(phase_out).numpy() @ w.T, rtol=1e-10, atol=1e-10)
+
+
+def test_output_basis_cache_follows_changes_and_keeps_errors(fitted):
+    model, demos = fitted
+    post = model.condition(demos.phases()[0][[5]], demos.trajectories[0][[5], :2])
+    phase_out = torch.linspace(0, 1, 9, dtype=F64)
+    first = post.trajectory(phase_out, [2]).mean
+    again = post.trajectory(phase_out, [2]).mean
+    torch.testing.assert_close(first, again, rtol=0, atol=0)
+    with torch.no_grad():
+        phase_out.mul_(0.5)                                                # in place
+    moved = post.trajectory(phase_out, [2]).mean
+    fresh = post.trajectory(phase_out.clone(), [2]).mean
+    torch.testing.assert_close(moved, fresh, rtol=0, atol=0)
+    assert not torch.allclose(moved, first)
+    bad = phase_out.clone()
+    bad[3] = float("nan")
+    with pytest.raises(ValueError, match="phase_out: contains NaN"):
+        post.trajectory(bad, [2])
+    bad[3] = 1.5
+    with pytest.raises(ValueError, match=r"phase_out: phase must lie in \[0, 1\]"):
+        post.trajectory(bad, [2])
+    with torch.no_grad():
+        phase_out[0] = float("inf")                                        # cached tensor
+    with pytest.raises(ValueError, match="phase_out: contains inf"):
+        post.trajectory(phase_out, [2])
+
+
+@pytest.mark.parametrize("z,msg", [([0.2, float("nan")], "phase: contains NaN at index"),
+                                   ([0.2, 1.2], r"phase: phase must lie in \[0, 1\]"),
+                                   ([float("inf"), 0.1], "phase: contains inf"),
+                                   ([-0.1, 0.1], r"phase: phase must lie in \[0, 1\]")])
+def test_observation_phase_errors_unchanged(fitted, z, msg):
+    model, demos = fitted
+    y = demos.trajectories[0][[3, 9], :2]
+    with pytest.raises(ValueError, match=msg):
+        model.condition(torch.tensor(z, dtype=F64), y)
+    with pytest.raises(ValueError, match=msg):                            # batched
+        model.condition(torch.tensor([z] * 3, dtype=F64), y.expand(3, 2, 2))
+    y_inf = y.clone()
+    y_inf[1, 0] = float("inf")
+    with pytest.raises(ValueError, match="values: inf at index"):
+        model.condition(torch.tensor([0.2, 0.3], dtype=F64), y_inf)

@@ -24,6 +24,43 @@ from .linalg import LOG_2PI, cholesky, symmetrize
 
 
 # --------------------------------------------------------------------------- H products
+class _EntryInfo:
+    """What the H products need to know of a ``dof_idx`` (cached per distinct tuple)."""
+
+    def __init__(self, idx: torch.Tensor):
+        vals = idx.tolist()
+        uniq = sorted(set(vals))
+        P, m = len(uniq), len(vals)
+        where = {d: i for i, d in enumerate(uniq)}
+        dev = idx.device
+        self.blocks = torch.tensor(uniq, dtype=torch.long, device=dev)
+        self.pos = torch.tensor([where[d] for d in vals], dtype=torch.long, device=dev)
+        self.n_distinct = P
+        # entries time-major over the same P DoFs (the usual case)?
+        self.time_major = m % P == 0 and all(vals[i] == vals[i % P] for i in range(m))
+        self.first = idx[:P].clone()
+        self.identity = vals[:P] == list(range(P))
+        self.onehot = {}
+        self.tensors = (self.blocks, self.pos, self.first)
+        self.versions = tuple(t._version for t in self.tensors)
+
+    def valid(self) -> bool:
+        return tuple(t._version for t in self.tensors) == self.versions
+
+
+_ENTRY_CACHE: dict = {}
+
+
+def _entry_info(idx: torch.Tensor) -> _EntryInfo:
+    key = (tuple(idx.tolist()), str(idx.device))
+    info = _ENTRY_CACHE.get(key)
+    if info is None or not info.valid():
+        if len(_ENTRY_CACHE) > 256:
+            _ENTRY_CACHE.clear()
+        info = _ENTRY_CACHE[key] = _EntryInfo(idx)
+    return info
+
+
 def h_times(phi: torch.Tensor, cov: torch.Tensor, dof_idx, D: int, N: int,
             cols=None) -> torch.Tensor:
     """``H Sigma[:, cols]``: phi ``(..., m, N)``, cov ``(..., K, d, d)`` -> ``(..., K, m, C*N)``.
@@ -32,17 +69,21 @@ def h_times(phi: torch.Tensor, cov: torch.Tensor, dof_idx, D: int, N: int,
     blocks. Only the DoF rows of the m entries are gathered; H itself is never built.
     """
     m = dof_idx.shape[0]
-    P = int(torch.unique(dof_idx).numel())
-    first = dof_idx[:P]
-    if m % P == 0 and torch.equal(dof_idx.view(-1, P), first.expand(m // P, P)):
+    info = _entry_info(dof_idx)
+    P = info.n_distinct
+    if info.time_major:
         # entries are time-major over the same P DoFs (the usual case): gather P blocks,
         # not one block per entry
-        c = cov.reshape(*cov.shape[:-2], D, N, D, N).index_select(-4, first)
+        c = cov.reshape(*cov.shape[:-2], D, N, D, N)
+        if not (info.identity and P == D):
+            c = c.index_select(-4, info.first)
         if cols is not None:
             c = c.index_select(-2, cols)
         c = c.flatten(-2)                                                # (..., K, P, N, f)
         ph = phi.reshape(*phi.shape[:-2], m // P, P, N)
-        if c.ndim == 4:                                                  # a shared prior
+        if c.ndim == 4 and ph.ndim == 3:                        # one query: P matmuls
+            out = torch.matmul(ph.transpose(0, 1), c).transpose(-2, -3)  # (K, n, P, f)
+        elif c.ndim == 4:                                                # a shared prior
             out = torch.einsum("...npa,kpaf->...knpf", ph, c)
         else:
             out = torch.einsum("...npa,...kpaf->...knpf", ph, c)
@@ -64,20 +105,34 @@ def h_times(phi: torch.Tensor, cov: torch.Tensor, dof_idx, D: int, N: int,
 def h_vec(phi: torch.Tensor, vec: torch.Tensor, dof_idx, D: int, N: int) -> torch.Tensor:
     """``H v``: phi ``(..., m, N)``, vec ``(..., K, d)`` -> ``(..., K, m)``."""
     v = vec.reshape(*vec.shape[:-1], D, N).index_select(-2, dof_idx)   # (..., K, m, N)
+    if phi.ndim == 2:                                                   # one query
+        return (v * phi).sum(-1)
     return torch.einsum("...mn,...kmn->...km", phi, v)
 
 
 def h_rows(phi: torch.Tensor, pos: torch.Tensor, n_blocks: int) -> torch.Tensor:
     """The m rows of ``H`` restricted to ``n_blocks`` DoF blocks: ``(..., m, n_blocks*N)``;
     entry j holds ``phi_j`` in block ``pos[j]`` (only observed entries, never all steps)."""
-    onehot = torch.nn.functional.one_hot(pos, n_blocks).to(phi.dtype)          # (m, C)
+    cache = _entry_info(pos).onehot
+    key = (int(n_blocks), phi.dtype)
+    onehot = cache.get(key)
+    if onehot is None:
+        onehot = cache[key] = torch.nn.functional.one_hot(pos, n_blocks).to(phi.dtype)
     return (phi.unsqueeze(-2) * onehot.unsqueeze(-1)).flatten(-2)
 
 
 def observed_blocks(dof_idx: torch.Tensor):
-    """The distinct DoFs ``O`` of the entries and each entry's position in ``O``."""
-    blocks, pos = torch.unique(dof_idx, sorted=True, return_inverse=True)
-    return blocks, pos
+    """The distinct DoFs ``O`` of the entries and each entry's position in ``O``.
+
+    Args:
+        dof_idx: ``(m,)`` long DoF of each entry.
+
+    Returns:
+        ``(blocks (C,) sorted, pos (m,))`` with ``blocks[pos] == dof_idx``; cached per
+        distinct ``dof_idx`` (treat them as read-only).
+    """
+    info = _entry_info(dof_idx)
+    return info.blocks, info.pos
 
 
 # --------------------------------------------------------------------------- conditioning
@@ -147,18 +202,92 @@ def condition_observed(mean_o, cov_oo, phi, dof_idx, y, mask, noise, N: int) -> 
     Returns:
         :class:`Conditioned` (as :func:`condition_gaussians`).
     """
-    maskf = mask.to(mean_o.dtype)
-    phi = phi * maskf[..., None]
+    full = bool(mask.all())
+    maskf = None if full else mask.to(mean_o.dtype)
+    if not full:
+        phi = phi * maskf[..., None]
     blocks, pos = observed_blocks(dof_idx)
     C = blocks.shape[0]
     A_o = h_times(phi, cov_oo, pos, C, N)                               # (..., K, m, C*N)
     S = innovation_cov(A_o, h_rows(phi, pos, C))
-    R = noise * (maskf[..., :, None] * maskf[..., None, :]) + torch.diag_embed(1.0 - maskf)
-    S = symmetrize(S + R.unsqueeze(-3))
-    r = torch.where(mask.unsqueeze(-2), y.unsqueeze(-2) - h_vec(phi, mean_o, pos, C, N),
-                    torch.zeros((), dtype=mean_o.dtype, device=mean_o.device))
+    return _condition_tail(S, h_vec(phi, mean_o, pos, C, N), phi, dof_idx, blocks, pos, y,
+                           mask, maskf, noise)
+
+
+def condition_observed_rows(mean_o, cov_oo, phi, rows, row_idx, dof_idx, y, mask, noise,
+                            N: int) -> Conditioned:
+    """:func:`condition_observed` for many queries whose entries share few basis rows.
+
+    ``H Sigma H^T`` and ``H mu`` (eq. 5, 18) of every query are gathered from the table
+    of all distinct (basis row, observed DoF) pairs, computed once with the same
+    kernels (:func:`h_times`, :func:`innovation_cov`, :func:`h_vec`), instead of per query:
+    with U distinct rows and C observed DoFs the table has ``K (U C)^2`` entries, the
+    per-query products ``B K m^2`` (times ``C N``). Equal to :func:`condition_observed`
+    (tested to 1e-10).
+
+    Args:
+        mean_o: ``(K, C*N)`` prior means of the C observed DoFs' weights.
+        cov_oo: ``(K, C*N, C*N)`` their prior covariances.
+        phi: ``(..., m, N)`` basis row of each entry, ``rows[row_idx]``.
+        rows: ``(U, N)`` the distinct basis rows.
+        row_idx: ``(..., m)`` long, each entry's row in ``rows``.
+        dof_idx: ``(m,)`` long, the (model) DoF of each entry.
+        y: ``(..., m)`` values.
+        mask: ``(..., m)`` bool, True where observed.
+        noise: ``(..., m, m)`` noise covariance ``Sigma_y*``.
+        N: basis functions per DoF.
+
+    Returns:
+        :class:`Conditioned` (as :func:`condition_gaussians`).
+    """
+    full = bool(mask.all())
+    maskf = None if full else mask.to(mean_o.dtype)
+    blocks, pos = observed_blocks(dof_idx)
+    C, U, K = blocks.shape[0], rows.shape[0], mean_o.shape[-2]
+    # the table: entry (u, c) is row u on block c, time-major over the C blocks
+    pos_u = torch.arange(C, device=rows.device).repeat(U)
+    phi_u = rows.repeat_interleave(C, 0)                                # (U*C, N)
+    G = symmetrize(innovation_cov(h_times(phi_u, cov_oo, pos_u, C, N),
+                                  h_rows(phi_u, pos_u, C)))             # (K, U*C, U*C)
+    hm = h_vec(phi_u, mean_o, pos_u, C, N)                              # (K, U*C)
+    a = row_idx * C + pos                                               # (..., m)
+    batch, m, UC = a.shape[:-1], a.shape[-1], U * C
+    lin = (a.unsqueeze(-1) * UC + a.unsqueeze(-2)).reshape(-1)           # (B*m*m,)
+    S = G.reshape(K, UC * UC).index_select(1, lin)                      # (K, B*m*m)
+    S = S.reshape(K, -1, m, m).transpose(0, 1).reshape(*batch, K, m, m)
+    hmu = hm.index_select(1, a.reshape(-1)).reshape(K, -1, m).transpose(0, 1)
+    hmu = hmu.reshape(*batch, K, m)
+    if not full:
+        phi = phi * maskf[..., None]
+        keep = maskf[..., :, None] * maskf[..., None, :]
+        S = S * keep.unsqueeze(-3)
+        hmu = hmu * maskf.unsqueeze(-2)
+    return _condition_tail(S, hmu, phi, dof_idx, blocks, pos, y, mask, maskf, noise, True)
+
+
+def _condition_tail(S, hmu, phi, dof_idx, blocks, pos, y, mask, maskf, noise,
+                    symmetric: bool = False) -> Conditioned:
+    """Noise, residual, factorization and scores of eq. (5, 18) from ``H Sigma H^T``
+    ``(..., K, m, m)`` and ``H mu`` ``(..., K, m)`` (of the masked rows); ``maskf`` None
+    when every entry is observed; ``symmetric``: S is exactly symmetric (then only a
+    non-symmetric noise matrix is symmetrized)."""
+    if maskf is None:
+        R = noise
+        r = y.unsqueeze(-2) - hmu
+        n_obs = None
+    else:
+        R = noise * (maskf[..., :, None] * maskf[..., None, :]) + torch.diag_embed(1.0 - maskf)
+        r = torch.where(mask.unsqueeze(-2), y.unsqueeze(-2) - hmu,
+                        torch.zeros((), dtype=hmu.dtype, device=hmu.device))
+        n_obs = maskf.sum(-1, keepdim=True)
+    if symmetric:
+        if R.ndim > 2 or not torch.equal(R, R.transpose(-1, -2)):
+            R = symmetrize(R)
+        S = S + R.unsqueeze(-3)
+    else:
+        S = symmetrize(S + R.unsqueeze(-3))
     check_exact_observations(S, R, mask)
-    L, z, ll = innovation(S, r, maskf.sum(-1, keepdim=True))
+    L, z, ll = innovation(S, r, n_obs)
     alpha = torch.linalg.solve_triangular(L.transpose(-1, -2), z.unsqueeze(-1),
                                           upper=True).squeeze(-1)
     return Conditioned(phi, dof_idx, blocks, pos, L, alpha, ll)
@@ -172,6 +301,8 @@ def innovation_cov(A_o: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
         # one bmm per query over its K components: (B, K*m, f) @ (B, f, m)
         out = torch.bmm(A_o.reshape(-1, K * m, f), h.reshape(-1, m, f).transpose(-1, -2))
         return out.reshape(*A_o.shape[:-3], K, m, m)
+    if h.ndim == 2 and A_o.ndim == 3:                                   # one query
+        return torch.matmul(A_o, h.transpose(0, 1))
     return torch.einsum("...kif,...jf->...kij", A_o, h)
 
 
@@ -199,8 +330,12 @@ def check_exact_observations(S: torch.Tensor, noise: torch.Tensor, mask: torch.T
     Raises:
         ValueError: some query has (numerically) zero-noise entries and a singular ``S``.
     """
+    limit = EXACT_NOISE_EPS * torch.finfo(S.dtype).eps
+    nd = noise.diagonal(dim1=-2, dim2=-1)
+    if float(nd.amin()) > limit * float(S.diagonal(dim1=-2, dim2=-1).abs().amax()):
+        return                          # every noise variance is above every query's tolerance
     scale = S.diagonal(dim1=-2, dim2=-1).abs().mean(-1, keepdim=True)         # (..., K, 1)
-    tol = EXACT_NOISE_EPS * torch.finfo(S.dtype).eps * scale
+    tol = limit * scale
     exact = mask.unsqueeze(-2) & (noise.diagonal(dim1=-2, dim2=-1).unsqueeze(-2) <= tol)
     if not bool(exact.any()):
         return
@@ -243,13 +378,14 @@ def innovation(S: torch.Tensor, r: torch.Tensor, n_obs=None, checked: bool = Tru
 
 def mixture_probs(log_weights: torch.Tensor, log_likelihood: torch.Tensor) -> torch.Tensor:
     """``p(k | y*)`` (eq. 16) by log-sum-exp: ``(K,)`` and ``(..., K)`` -> ``(..., K)``."""
-    a = log_likelihood + log_weights
-    return torch.exp(a - torch.logsumexp(a, -1, keepdim=True))
+    return torch.softmax(log_likelihood + log_weights, -1)            # exp(a - logsumexp a)
 
 
 def gain_vector(c: Conditioned, n_blocks: int) -> torch.Tensor:
     """``H^T alpha`` restricted to the observed blocks: ``(..., K, C*N)``."""
     h = h_rows(c.phi, c.pos, n_blocks)                                   # (..., m, C*N)
+    if h.ndim == 2 and c.alpha.ndim == 2:                               # one query
+        return torch.matmul(c.alpha, h)
     return torch.einsum("...km,...mf->...kf", c.alpha, h)
 
 
@@ -283,6 +419,8 @@ def posterior_mean_rows(mean_rows, cov_rows_o, c: Conditioned) -> torch.Tensor:
         K, f = u.shape[-2:]
         gain = torch.bmm(u.reshape(-1, K, f).transpose(0, 1), cov_rows_o.transpose(-1, -2))
         gain = gain.transpose(0, 1).reshape(*u.shape[:-2], K, cov_rows_o.shape[-2])
+    elif cov_rows_o.ndim == 3 and u.ndim == 2:                          # one query
+        gain = torch.matmul(cov_rows_o, u.unsqueeze(-1)).squeeze(-1)
     else:
         gain = torch.einsum("...kfg,...kg->...kf", cov_rows_o, u)
     return mean_rows + gain
@@ -308,6 +446,8 @@ def basis_product(phi_out: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     """
     if phi_out.ndim > 2 and w.ndim > phi_out.ndim:                   # a component dim
         phi_out = phi_out.unsqueeze(-3)
+    if phi_out.ndim == 2 and w.ndim <= 3:                            # one query
+        return torch.matmul(phi_out, w.transpose(-1, -2))
     return torch.einsum("...tn,...qn->...tq", phi_out, w)
 
 

@@ -8,12 +8,17 @@ and the noise covariance ``Sigma_y*`` of all entries. ``H`` itself is never buil
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 import torch
 
-from .basis import RBFBasis, check_phase
+from .basis import PHASE_TOL, RBFBasis, check_phase
+
+#: (DoF tuple, repeats, device) -> the ``dof_idx`` tensor of :func:`build_observations`
+#: (reused so that per-DoF-set caches downstream are hit; bounded)
+_DOF_IDX_CACHE: dict = {}
 
 
 @dataclass
@@ -26,6 +31,9 @@ class Observations:
         y: ``(..., m)`` values (NaN where missing).
         mask: ``(..., m)`` bool, True where present.
         noise: ``(m, m)`` or ``(..., m, m)`` noise covariance ``Sigma_y*``.
+        rows: ``(U, N)`` the distinct basis rows of the entries when many queries share
+            few phases (``phi[..., j, :] == rows[row_idx[..., j]]``), else None.
+        row_idx: ``(..., m)`` long index of each entry's row in ``rows``, or None.
     """
 
     phi: torch.Tensor
@@ -33,6 +41,8 @@ class Observations:
     y: torch.Tensor
     mask: torch.Tensor
     noise: torch.Tensor
+    rows: torch.Tensor | None = None
+    row_idx: torch.Tensor | None = None
 
 
 def as_tensor(x, dtype, device, what: str) -> torch.Tensor:
@@ -92,11 +102,45 @@ def noise_matrix(noise, P: int, n: int, default: torch.Tensor, what: str = "nois
                      f"or ({n * P}, {n * P}) for the whole sequence; got {tuple(nz.shape)}")
 
 
+def phase_in_range(z: torch.Tensor) -> bool:
+    """Whether every phase is a number in [0, 1] (tolerance ``PHASE_TOL``): one pass.
+
+    The cheap check of the common case; callers run the full checks (which name the
+    problem) only when this is False.
+
+    Args:
+        z: ``(...)`` phases (NaN and inf make it False).
+
+    Returns:
+        True when ``z`` is empty or all its entries are finite and in range.
+    """
+    if z.numel() == 0:
+        return True
+    lo, hi = torch.aminmax(z)              # NaN propagates, inf is out of range
+    lo, hi = float(lo), float(hi)
+    return lo >= -PHASE_TOL and hi <= 1 + PHASE_TOL
+
+
 def as_phase(phase, dtype, device, what: str = "phase") -> torch.Tensor:
-    """Observation phases as a tensor ``(..., n)``, checked: finite, in [0, 1], no NaN."""
+    """Observation phases as a tensor ``(..., n)``, checked: finite, in [0, 1], no NaN.
+
+    Args:
+        phase: ``(..., n)`` phases (tensor, ndarray, number or nested sequence).
+        dtype: the tensor's dtype.
+        device: the tensor's device.
+        what: the argument's name, used in error messages.
+
+    Returns:
+        ``(..., n)`` phases (a 0-d phase becomes ``(1,)``).
+
+    Raises:
+        ValueError: NaN, inf or a phase outside [0, 1].
+    """
     z = as_tensor(phase, dtype, device, what)
     if z.ndim == 0:
         z = z[None]
+    if phase_in_range(z):
+        return z
     if bool(torch.isnan(z).any()):
         idx = torch.isnan(z).nonzero()[0].tolist()
         raise ValueError(f"{what}: contains NaN at index {idx} (phases are numbers in [0, 1]; "
@@ -134,52 +178,120 @@ def build_observations(basis: RBFBasis, phase, dof_list: list[int], dof_names: l
     if z.shape[-1] == 0 or z.numel() == 0:
         raise ValueError(f"phase: no observations (shape {tuple(z.shape)}); conditioning needs "
                          "at least one observed time step (the prior is model.trajectory)")
-    blocks = []
+    n = z.shape[-1]
+    kinds = []
     for kind, vals, nse, default in (("values", values, noise, default_noise),
                                      ("velocities", velocities, velocity_noise,
                                       default_velocity_noise)):
         if vals is None:
             continue
         v = as_tensor(vals, dt, dev, kind)
-        if v.ndim == 1 and P == 1 and z.shape[-1] == v.shape[0]:
+        if v.ndim == 1 and P == 1 and n == v.shape[0]:
             v = v[:, None]
-        if v.ndim == 1 and z.shape[-1] == 1 and v.shape[0] == P:
+        if v.ndim == 1 and n == 1 and v.shape[0] == P:
             v = v[None]
         if v.ndim < 2 or v.shape[-1] != P:
             raise ValueError(f"{kind}: expected shape (..., n, {P}) for DoFs "
                              f"{[dof_names[d] for d in dof_list]}, got {tuple(v.shape)}")
-        if v.shape[-2] != z.shape[-1]:
-            raise ValueError(f"{kind}: {v.shape[-2]} time steps but phase has {z.shape[-1]}")
+        if v.shape[-2] != n:
+            raise ValueError(f"{kind}: {v.shape[-2]} time steps but phase has {n}")
         if bool(torch.isinf(v).any()):
             idx = torch.isinf(v).nonzero()[0].tolist()
             raise ValueError(f"{kind}: inf at index {idx} (query..., time step, DoF "
                              f"{dof_names[dof_list[idx[-1]]]!r})")
-        if kind == "values":
-            phi = basis(z)
-        else:
-            if not (duration > 0 and duration < float("inf")):
-                raise ValueError(f"duration must be a positive finite number of seconds, "
-                                 f"got {duration}")
-            phi = basis.derivative(z) / duration
-        n = z.shape[-1]
+        if kind != "values" and not (duration > 0 and duration < float("inf")):
+            raise ValueError(f"duration must be a positive finite number of seconds, "
+                             f"got {duration}")
         R, full = noise_matrix(nse, P, n, default, kind + " noise")
         if not full:
             R = torch.block_diag(*([R] * n)) if n > 1 else R
-        blocks.append((phi, v, R))
-    if not blocks:
+        kinds.append((kind, v, R))
+    if not kinds:
         raise ValueError("no observations: give values (and/or velocities)")
-    batch = torch.broadcast_shapes(z.shape[:-1], *[b[1].shape[:-2] for b in blocks])
-    phis, ys, Rs = [], [], []
-    for phi, v, R in blocks:
-        n = phi.shape[-2]
-        phi = phi.expand(*batch, n, N)
-        phis.append(phi.unsqueeze(-2).expand(*batch, n, P, N).reshape(*batch, n * P, N))
+    shapes = [v.shape[:-2] for _, v, _ in kinds]
+    batch = (z.shape[:-1] if all(sh == z.shape[:-1] for sh in shapes)
+             else torch.broadcast_shapes(z.shape[:-1], *shapes))
+    table = shared_phases(z, P * len(kinds), math.prod(batch))
+    rows, row_idx, phis, ys, Rs = [], [], [], [], []
+    for kind, v, R in kinds:
+        if table is not None:                  # the basis at the distinct phases, gathered
+            zu, inv = table
+            r = basis(zu) if kind == "values" else basis.derivative(zu) / duration
+            ix = (inv + len(rows) * zu.shape[0]).expand(*batch, n)
+            row_idx.append(ix.unsqueeze(-1).expand(*batch, n, P).reshape(*batch, n * P))
+            rows.append(r)
+        else:
+            if kind != "values":
+                phi = basis.derivative(z) / duration
+            elif z.ndim == 1 and n == 1:       # one phase: N numbers without torch ops
+                phi = basis.row(float(z[0])).reshape(1, N)
+            else:
+                phi = basis(z)
+            phi = phi.expand(*batch, n, N)
+            phis.append(phi.unsqueeze(-2).expand(*batch, n, P, N).reshape(*batch, n * P, N))
         ys.append(v.expand(*batch, n, P).reshape(*batch, n * P))
         Rs.append(R)
-    phi = torch.cat(phis, -2)
-    y = torch.cat(ys, -1)
+    if table is not None:
+        rows = torch.cat(rows) if len(rows) > 1 else rows[0]
+        row_idx = torch.cat(row_idx, -1) if len(row_idx) > 1 else row_idx[0]
+        phi = rows.index_select(0, row_idx.reshape(-1)).reshape(*row_idx.shape, N)
+    else:
+        rows = row_idx = None
+        phi = torch.cat(phis, -2) if len(phis) > 1 else phis[0]
+    y = torch.cat(ys, -1) if len(ys) > 1 else ys[0]
     R = torch.block_diag(*Rs) if len(Rs) > 1 and all(r.ndim == 2 for r in Rs) else Rs[0]
     if len(Rs) > 1 and R.shape[-1] != y.shape[-1]:
         raise ValueError("a full sequence noise matrix cannot be combined with velocities")
-    dof_idx = torch.as_tensor(dof_list * (y.shape[-1] // P), dtype=torch.long, device=dev)
-    return Observations(phi, dof_idx, y, ~torch.isnan(y), R)
+    return Observations(phi, entry_dofs(dof_list, y.shape[-1] // P, dev), y,
+                        ~torch.isnan(y), R, rows, row_idx)
+
+
+def shared_phases(z: torch.Tensor, per_phase: int, n_queries: int):
+    """The distinct phases of a batch of queries, when conditioning profits from them.
+
+    Many queries observed at few distinct phases (e.g. samples of demos on one time grid)
+    share their basis rows, and the innovation blocks ``H Sigma H^T`` between entries can
+    be gathered from the table of all distinct (row, DoF) pairs instead of being computed
+    per query. That pays when the table (``(U * per_phase)^2`` entries) is no larger than
+    the per-query blocks (``n_queries * (n * per_phase)^2``).
+
+    Args:
+        z: ``(..., n)`` checked phases.
+        per_phase: entries per phase (P DoFs times the number of kinds).
+        n_queries: the number of queries (the batch size).
+
+    Returns:
+        ``(zu (U,), inv (..., n) long)`` with ``z == zu[inv]``, or None (a single query, or
+        too many distinct phases).
+    """
+    n = z.shape[-1]
+    if z.ndim < 2 or n_queries < 2:
+        return None
+    zu, inv = torch.unique(z, sorted=True, return_inverse=True)
+    if (zu.shape[0] * per_phase) ** 2 > n_queries * (n * per_phase) ** 2:
+        return None
+    return zu, inv
+
+
+def entry_dofs(dof_list: list[int], repeats: int, device) -> torch.Tensor:
+    """``dof_idx`` of entries time-major over the DoFs ``dof_list``, ``repeats`` times.
+
+    The same (cached, read-only) tensor for the same arguments.
+
+    Args:
+        dof_list: the P DoF indices.
+        repeats: the number of time steps (times kinds).
+        device: the tensor's device.
+
+    Returns:
+        ``(repeats * P,)`` long.
+    """
+    key = (tuple(dof_list), int(repeats), str(device))
+    hit = _DOF_IDX_CACHE.get(key)
+    if hit is not None and hit[0]._version == hit[1]:
+        return hit[0]
+    if len(_DOF_IDX_CACHE) > 256:
+        _DOF_IDX_CACHE.clear()
+    t = torch.as_tensor(list(dof_list) * int(repeats), dtype=torch.long, device=device)
+    _DOF_IDX_CACHE[key] = (t, t._version)
+    return t

@@ -13,8 +13,20 @@ from dataclasses import dataclass
 import torch
 
 from ..core.basis import RBFBasis, check_phase
-from ..core.observations import Observations, as_tensor, build_observations
+from ..core.observations import (
+    Observations,
+    as_tensor,
+    build_observations,
+    entry_dofs,
+    phase_in_range,
+)
 from ..data.demonstrations import resolve_dofs
+
+#: output bases of recent ``phase_out`` tensors (:meth:`Layout.output_basis`), keyed by the
+#: tensor's identity and checked against its version counter; bounded
+_OUT_BASIS_CACHE: dict = {}
+#: resolved DoF lists of recent plain lists/tuples of indices or names (:meth:`Layout.resolve`)
+_RESOLVE_CACHE: dict = {}
 
 
 @dataclass
@@ -59,9 +71,19 @@ class Layout:
         """DoF indices from names/indices ``dofs``, or ``list(default)`` when None."""
         if dofs is None:
             return list(default)
+        key = None
+        if isinstance(dofs, (list, tuple)) and all(type(d) in (int, str) for d in dofs):
+            key = (tuple(dofs), tuple(self.dof_names))
+            hit = _RESOLVE_CACHE.get(key)
+            if hit is not None:
+                return list(hit)
         out = resolve_dofs(dofs, self.dof_names)
         if len(out) == 0:
             raise ValueError("observations for no DoF: dofs is empty")
+        if key is not None:
+            if len(_RESOLVE_CACHE) > 256:
+                _RESOLVE_CACHE.clear()
+            _RESOLVE_CACHE[key] = tuple(out)
         return out
 
     def output_basis(self, phase_out, dofs=None, derivative: bool = False):
@@ -73,17 +95,37 @@ class Layout:
             derivative: ``psi'(z) / duration`` (velocities) instead of ``psi(z)``.
 
         Returns:
-            ``(dof_list, phi (..., T, N), phase (..., T))``.
+            ``(dof_list, phi (..., T, N), phase (..., T))``; for a ``phase_out`` tensor
+            the basis is cached (the same ``phi`` while neither the tensor, the basis nor
+            ``phi`` is modified): treat ``phi`` as read-only.
         """
         dof_list = self.resolve(dofs, range(self.n_dofs))
         c = self.basis.centers
+        key = None
+        if isinstance(phase_out, torch.Tensor):
+            key = (id(phase_out), id(self.basis), bool(derivative),
+                   float(self.duration) if derivative else None)
+            hit = _OUT_BASIS_CACHE.get(key)
+            if hit is not None:
+                src, v, cen, cv, conf, z, phi, pv = hit
+                if (src._version == v and self.basis.centers is cen and cen._version == cv
+                        and conf == (self.basis.width, self.basis.normalize)
+                        and phi._version == pv):
+                    return dof_list, phi, z
         z = as_tensor(phase_out, c.dtype, c.device, "phase_out")
         if z.ndim == 0:
             z = z[None]
-        if bool(torch.isnan(z).any()):
-            raise ValueError("phase_out: contains NaN")
-        check_phase(z, "phase_out")
+        if not phase_in_range(z):
+            if bool(torch.isnan(z).any()):
+                raise ValueError("phase_out: contains NaN")
+            check_phase(z, "phase_out")
         phi = self.basis.derivative(z) / self.duration if derivative else self.basis(z)
+        if key is not None:
+            if len(_OUT_BASIS_CACHE) > 16:
+                _OUT_BASIS_CACHE.clear()
+            _OUT_BASIS_CACHE[key] = (phase_out, phase_out._version, c, c._version,
+                                     (self.basis.width, self.basis.normalize), z, phi,
+                                     phi._version)
         return dof_list, phi, z
 
     def recording_var(self, dofs: torch.Tensor, predictive, derivative: bool = False):
@@ -126,7 +168,9 @@ class Layout:
         """
         dof_list = self.resolve(dofs, self.observed)
         dur = float(duration) if duration is not None else float(self.duration)
+        sel = entry_dofs(dof_list, 1, self.obs_noise.device)
+        vel_default = None if velocities is None else self.velocity_noise.index_select(0, sel)
         obs = build_observations(self.basis, phase, dof_list, self.dof_names, values, noise,
-                                 self.obs_noise[dof_list], velocities, velocity_noise,
-                                 self.velocity_noise[dof_list], dur)
+                                 self.obs_noise.index_select(0, sel), velocities,
+                                 velocity_noise, vel_default, dur)
         return dof_list, obs

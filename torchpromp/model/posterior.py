@@ -17,6 +17,8 @@ from ..core.conditioning import (
     basis_product,
     condition_gaussians,
     condition_observed,
+    condition_observed_rows,
+    observed_blocks,
     cov_block,
     mixture_probs,
     moment_match,
@@ -27,6 +29,7 @@ from ..core.conditioning import (
     update_factor,
 )
 from ..core.linalg import symmetrize
+from ..core.observations import entry_dofs
 from ..core.threads import sized_threads
 from .layout import Layout
 
@@ -142,9 +145,15 @@ def condition_mixture(layout: Layout, log_weights, mean, cov, ll_prev, phase, va
     _, obs = layout.observations(phase, values, dofs, noise, velocities, velocity_noise,
                                  duration)
     if blocks is not None and blocks.matches(mean, cov):
-        o = torch.unique(obs.dof_idx)
-        cond = condition_observed(blocks.mean_rows(o), blocks.cov_rows(o, o), obs.phi,
-                                  obs.dof_idx, obs.y, obs.mask, obs.noise, layout.n_basis)
+        o, _ = observed_blocks(obs.dof_idx)
+        if obs.rows is not None:                 # many queries, few distinct phases
+            cond = condition_observed_rows(blocks.mean_rows(o), blocks.cov_rows(o, o),
+                                           obs.phi, obs.rows, obs.row_idx, obs.dof_idx, obs.y,
+                                           obs.mask, obs.noise, layout.n_basis)
+        else:
+            cond = condition_observed(blocks.mean_rows(o), blocks.cov_rows(o, o), obs.phi,
+                                      obs.dof_idx, obs.y, obs.mask, obs.noise,
+                                      layout.n_basis)
     else:
         blocks = None
         cond = condition_gaussians(mean, cov, obs.phi, obs.dof_idx, obs.y, obs.mask,
@@ -304,7 +313,7 @@ class Posterior:
         if phi_out.ndim > 2 and phi_out.shape[:-2] != self.batch_shape:
             raise ValueError(f"phase_out: leading dims {tuple(phi_out.shape[:-2])} must equal "
                              f"the query batch shape {tuple(self.batch_shape)}")
-        idx = torch.as_tensor(dof_list, device=phi_out.device)
+        idx = entry_dofs(dof_list, 1, phi_out.device)
         D, N, Q = lay.n_dofs, lay.n_basis, len(dof_list)
         names = [lay.dof_names[d] for d in dof_list]
         cov, c = self._prior_cov, self._cond
