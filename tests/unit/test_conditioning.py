@@ -408,6 +408,12 @@ def test_posterior_trajectory_map_and_mixture_vs_dense(model):
     means, covs, _, probs = reference_all(model, H, R, values.reshape(-1))
     z = np.linspace(0, 1, 9)
     per = [dense_trajectory(means[k], covs[k], z, list(range(5)), 5) for k in range(2)]
+    # the fit's correction of conditioned variances, min(prior, c * posterior)
+    c = model.variance_scale_
+    for k in range(2):
+        pv = dense_trajectory(model.means_[k].numpy(), model.covariances_[k].numpy(), z,
+                              list(range(5)), 5)[1]
+        per[k] = (per[k][0], np.minimum(pv, c * per[k][1]))
     C = int(np.argmax(probs))
     dmap = post.trajectory(torch.tensor(z), mode="map", predictive=False)     # eq. (19)
     assert rel_err(dmap.mean.numpy(), per[C][0]) < 1e-9

@@ -105,26 +105,33 @@ def test_degenerate_component_warning_on_planar_arm():
         tp.InteractionProMP(n_components=3).fit(demos)
 
 
-def test_variance_scale_scales_every_variance_and_no_mean(tmp_path):
-    """covariances c Sigma with noise c v: the same posterior mean, variances times c."""
+def test_variance_scale_corrects_only_conditioned_variances(tmp_path):
+    """c changes no covariance, mean or recognition; conditioned variances become
+    min(prior, c * posterior), the prior band stays."""
     demos = tp.sim.handover_realistic(seed=2)
     z = demos.phases()[0]
     y = demos.trajectories[0][:, demos.observed]
     out = {}
     for c in (1.0, 2.0):
         m = tp.InteractionProMP(n_components=3, n_basis=10)
-        m.preset_selection((0.1, 0.5, 5.0 * c, None, c)).fit(demos)
+        m.preset_selection((0.1, 0.5, 5.0, None, c)).fit(demos)
         assert m.variance_scale_ == c and m.selected_values()[-1] == c
         post = m.condition(z[:40], y[:40])
-        out[c] = (m, post.trajectory(z, dofs=m.inferred, mode="map"))
-    (m1, d1), (m2, d2) = out[1.0], out[2.0]
-    torch.testing.assert_close(m2.covariances_, 2.0 * m1.covariances_, rtol=1e-12, atol=0)
-    torch.testing.assert_close(m2.obs_noise_, 2.0 * m1.obs_noise_, rtol=1e-12, atol=0)
-    torch.testing.assert_close(d2.mean, d1.mean, rtol=1e-9, atol=1e-12)
-    torch.testing.assert_close(d2.var, 2.0 * d1.var, rtol=1e-9, atol=1e-15)
+        out[c] = (m, post, post.trajectory(z, dofs=m.inferred, predictive=False))
+    (m1, p1, d1), (m2, p2, d2) = out[1.0], out[2.0]
+    torch.testing.assert_close(m2.covariances_, m1.covariances_, rtol=0, atol=0)
+    torch.testing.assert_close(p2.probs, p1.probs, rtol=0, atol=0)
+    torch.testing.assert_close(d2.mean, d1.mean, rtol=0, atol=0)
+    prior = m1.trajectory(z, dofs=m1.inferred, predictive=False).var[p1.component]
+    torch.testing.assert_close(d2.var, torch.minimum(prior, 2.0 * d1.var), rtol=1e-12,
+                               atol=1e-18)
+    assert bool((d2.var > d1.var).any()) and bool((d2.var <= prior * (1 + 1e-12)).all())
+    torch.testing.assert_close(m2.trajectory(z).var, m1.trajectory(z).var, rtol=0, atol=0)
     m2.save(tmp_path / "m.pt")
     back = tp.InteractionProMP.load(tmp_path / "m.pt")
     assert back.variance_scale_ == 2.0 and back.selected_values() == m2.selected_values()
+    torch.testing.assert_close(back.condition(z[:40], y[:40]).trajectory(
+        z, dofs=m1.inferred, predictive=False).var, d2.var, rtol=1e-12, atol=0)
 
 
 def test_variance_scale_is_chosen_only_for_auto():

@@ -32,17 +32,11 @@ class NoiseGridConditioned:
             ``X^T S(v)^{-1} (y* - H mu)`` (eq. 5 mapped to the outputs).
         reduction: ``(G, ..., f)`` prior minus posterior variance of the f outputs,
             ``diag(X^T S(v)^{-1} X)`` (eq. 5, 19).
-        quadratic: ``(G, ...)`` ``r^T S(v)^{-1} r``, the Mahalanobis term of
-            ``log_likelihood`` (for rescaled covariances ``c S(v)``:
-            ``log_likelihood + quadratic (1 - 1/c) / 2 - n_obs log(c) / 2``).
-        n_obs: ``(...)`` observed entries.
     """
 
     log_likelihood: torch.Tensor
     gain: torch.Tensor
     reduction: torch.Tensor
-    quadratic: torch.Tensor
-    n_obs: torch.Tensor
 
 
 def condition_noise_grid(A: torch.Tensor, X: torch.Tensor, r: torch.Tensor,
@@ -64,7 +58,9 @@ def condition_noise_grid(A: torch.Tensor, X: torch.Tensor, r: torch.Tensor,
         scales: ``(G,)`` positive noise multiples ``v``.
 
     Missing entries are conditioned on as in ``condition_gaussians`` (absent): they neither
-    change the posterior nor the log-likelihood.
+    change the posterior nor the log-likelihood. Batch dims broadcast: ``A`` and ``X``
+    shared by queries that differ only in ``r`` (the same observation phases, nothing
+    missing) are decomposed once.
 
     Returns:
         :class:`NoiseGridConditioned`.
@@ -77,8 +73,11 @@ def condition_noise_grid(A: torch.Tensor, X: torch.Tensor, r: torch.Tensor,
     if v.numel() == 0 or not bool(torch.isfinite(v).all() & (v > 0).all()):
         raise ValueError(f"scales: expected positive finite noise multiples, got "
                          f"{v.tolist()}")
-    w = torch.where(mask, noise.to(A.dtype).expand(mask.shape),
-                    torch.ones((), dtype=A.dtype, device=A.device))
+    if bool(mask.all()):                       # keep a shared noise shared (no expansion)
+        w = noise.to(A.dtype)
+    else:
+        w = torch.where(mask, noise.to(A.dtype).expand(mask.shape),
+                        torch.ones((), dtype=A.dtype, device=A.device))
     if not bool((w > 0).all()):
         raise ValueError("noise: an observed entry has a non-positive noise variance")
     s = w.rsqrt()
@@ -92,12 +91,11 @@ def condition_noise_grid(A: torch.Tensor, X: torch.Tensor, r: torch.Tensor,
     n_obs = mask.to(A.dtype).sum(-1)
     n_missing = mask.shape[-1] - n_obs
     logdet = ((lam + vv).log().sum(-1) + w.log().sum(-1)
-              - n_missing * vv.squeeze(-1).log())
-    quad = (rt.pow(2) * inv).sum(-1)
-    ll = -0.5 * (quad + logdet + n_obs * LOG_2PI)
+              - n_missing * vv.reshape(-1, *([1] * n_missing.ndim)).log())
+    ll = -0.5 * ((rt.pow(2) * inv).sum(-1) + logdet + n_obs * LOG_2PI)
     gain = torch.einsum("g...m,...mf->g...f", inv * rt, Xt)
     reduction = torch.einsum("g...m,...mf->g...f", inv, Xt.pow(2))
-    return NoiseGridConditioned(ll, gain, reduction, quad, n_obs)
+    return NoiseGridConditioned(ll, gain, reduction)
 
 
 __all__ = ["NoiseGridConditioned", "condition_noise_grid"]

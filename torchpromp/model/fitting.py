@@ -55,7 +55,7 @@ class FittingMixin:
 
     #: the chosen multiple of ``residual_var_`` that is the default observation noise
     noise_scale_: float = 1.0
-    #: the chosen variance scale c: ``covariances_`` are c times the EM covariances
+    #: the chosen correction c of conditioned variances (:meth:`Layout.conditional_var`)
     variance_scale_: float = 1.0
     #: values preset by :meth:`preset_selection` (None: choose per fit)
     preset_ = None
@@ -247,9 +247,6 @@ class FittingMixin:
                       duration_log_std: float | None = None) -> InteractionProMP:
         """Make problem ``index`` of an EM result the fitted state of this model.
 
-        The covariances become ``variance_scale_`` times EM's (1 unless the ``"auto"``
-        selection chose otherwise); the lower bound stays EM's.
-
         Args:
             res: :class:`~torchpromp.core.em.EMResult` (batch dim B).
             regs: the :class:`~torchpromp.core.regularization.Regularizers` of that fit.
@@ -265,10 +262,7 @@ class FittingMixin:
         """
         n = int(res.n_iter[index])
         dt, dev = self.dtype, self.device
-        cov = res.covariances[index]
-        if self.variance_scale_ != 1.0:
-            cov = float(self.variance_scale_) * cov
-        values = (res.weights[index], res.means[index], cov, regs.reg,
+        values = (res.weights[index], res.means[index], res.covariances[index], regs.reg,
                   regs.obs_noise, regs.velocity_noise, duration, res.lower_bounds[index, :n],
                   regs.residual_var)
         for name, v in zip(BUFFERS, values):

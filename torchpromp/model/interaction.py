@@ -47,9 +47,9 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
             (default), a *fraction of each DoF's weight variance* across the training
             demos, so DoFs in metres and in radians, or data at 1e6 scale, are regularized
             alike; with ``scaling="none"`` it is absolute. ``"auto"`` chooses the fraction,
-            the cross-DoF shrinkage and a variance scale ``c`` (covariances ``c Sigma``
-            and noise ``c v``: the conditional variance of few demos is biased low) by
-            held-out predictive likelihood (:mod:`torchpromp.model.selection`); the
+            the cross-DoF shrinkage and a correction ``c`` of the conditioned variances
+            (``min(prior, c posterior)``: what few demos leave unexplained is biased low)
+            by held-out predictive likelihood (:mod:`torchpromp.model.selection`); the
             choices are ``reg_covar_``, ``coupling_shrinkage_``, ``variance_scale_``.
             ``"ledoit_wolf"`` / ``"oas"``: analytic shrinkage of each component toward a
             per-DoF diagonal target (:mod:`torchpromp.core.analytic_shrinkage`), the
@@ -88,7 +88,8 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
     log-likelihood of the training weights), ``lower_bounds_`` (n_iter_,), ``obs_noise_``
     (D,) absolute noise variances, ``reg_`` (D*N,) the absolute diagonal regularizer,
     ``reg_covar_`` and ``coupling_shrinkage_`` the values used, ``variance_scale_`` the
-    factor of ``covariances_`` over EM's (1 unless ``"auto"`` chose more),
+    correction ``c`` of conditioned variances (``min(prior, c posterior)``, 1 unless
+    ``"auto"`` chose more; :meth:`Layout.conditional_var`),
     ``residual_var_`` (D,) the
     noise of a recording about its ProMP trajectory (``trajectory(..., predictive=True)``),
     ``selection_`` the score table of the ``"auto"`` choice (or None), ``duration_`` mean
@@ -217,7 +218,8 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
         self.check_fitted()
         res = self.residual_var_ if self.residual_var_.numel() else None
         return Layout(self.basis_module, list(self.dof_names), list(self.observed),
-                      self.obs_noise_, self.velocity_noise_, float(self.duration_), res)
+                      self.obs_noise_, self.velocity_noise_, float(self.duration_), res,
+                      float(self.variance_scale_))
 
     # ------------------------------------------------------------------ files
     def get_params(self, deep: bool = True) -> dict:

@@ -42,6 +42,9 @@ class Layout:
         duration: mean demo duration [s] (phase -> time derivatives).
         residual_var: ``(D,)`` variance of the demos about their own fitted trajectories
             (the noise a new observation of a DoF shows; see ``predictive``), or None.
+        conditional_scale: ``c >= 1``: conditioned variances are ``min(prior, c *
+            posterior)`` (:meth:`conditional_var`; the ``"auto"`` selection's
+            ``variance_scale_``), 1 for the plain eq. (19).
     """
 
     basis: RBFBasis
@@ -51,6 +54,7 @@ class Layout:
     velocity_noise: torch.Tensor
     duration: float
     residual_var: torch.Tensor | None = None
+    conditional_scale: float = 1.0
 
     @property
     def n_dofs(self) -> int:
@@ -149,6 +153,27 @@ class Layout:
             raise ValueError("predictive=True needs residual_var_ (refit the model) and "
                              "positions (derivative=False)")
         return self.residual_var[dofs]
+
+    def conditional_var(self, prior_var, posterior_var):
+        """Conditioned marginal variances corrected for the fit's optimism.
+
+        A covariance estimated from few demos is unbiased for the marginal variance, but
+        the variance it leaves after conditioning (what the observed DoFs do not explain)
+        is biased low: the regression on the observed DoFs was fitted to the same demos
+        (the in-sample R^2 exceeds the out-of-sample one). The explained part is therefore
+        shrunk: ``min(prior_var, c * posterior_var)``, which is the prior without
+        observations and ``c`` times the posterior where they explain most.
+
+        Args:
+            prior_var: ``(..., T, Q)`` marginal variances before conditioning.
+            posterior_var: ``(..., T, Q)`` after (eq. 19).
+
+        Returns:
+            ``(..., T, Q)``; ``posterior_var`` itself when ``conditional_scale == 1``.
+        """
+        if self.conditional_scale == 1.0:
+            return posterior_var
+        return torch.minimum(prior_var, float(self.conditional_scale) * posterior_var)
 
     def observations(self, phase, values, dofs=None, noise=None, velocities=None,
                      velocity_noise=None, duration=None) -> tuple[list[int], Observations]:

@@ -18,10 +18,10 @@ from ..core.conditioning import (
     condition_gaussians,
     condition_observed,
     condition_observed_rows,
-    observed_blocks,
     cov_block,
     mixture_probs,
     moment_match,
+    observed_blocks,
     posterior_mean,
     posterior_mean_rows,
     select_component,
@@ -328,7 +328,10 @@ class Posterior:
             return basis_product(phi_out, w.reshape(*w.shape[:-1], Q, N))
 
         def var_all():                                                    # (..., K, T, Q)
-            return posterior_trajectory_var(cov, c, phi_out, idx, D, N) + extra
+            var = posterior_trajectory_var(cov, c, phi_out, idx, D, N)
+            if lay.conditional_scale != 1.0:
+                var = lay.conditional_var(trajectory_var(cov, None, phi_out, idx, D, N), var)
+            return var + extra
 
         if mode == "map":
             C = self.component

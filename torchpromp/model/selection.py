@@ -54,11 +54,11 @@ SHRINKAGE_GRID = (0.0, 0.5, 0.9, 1.0)
 #: candidate multiples of the demos' residual variance as observation noise (1-2-5 steps:
 #: the predictive band's width is chosen to within a factor ~1.6 in std)
 NOISE_GRID = (1.0, 2.0, 5.0, 10.0, 20.0, 50.0, 100.0)
-#: candidate variance scales ``c``: covariances ``c Sigma`` and noise ``c v`` (1-2-5 steps,
-#: >= 1). A covariance estimated from few demos is unbiased for the marginal variance but
-#: its conditional variance (robot given human) is biased low -- the regression on the
-#: observed DoFs is fitted to the same demos -- so predictions of the unobserved future
-#: are overconfident by a factor the held-out score measures
+#: candidate corrections ``c`` of the conditioned variances, ``min(prior, c * posterior)``
+#: (:meth:`~torchpromp.model.layout.Layout.conditional_var`; 1-2-5 steps, >= 1): a
+#: covariance estimated from few demos is unbiased for the marginal variance, but what it
+#: leaves unexplained after conditioning is biased low (the regression on the observed
+#: DoFs is fitted to the same demos), by a factor the held-out score measures
 SCALE_GRID = (1.0, 2.0, 5.0)
 #: relative difference of scores below which two candidates tie
 TIE_TOLERANCE = 1e-9
@@ -76,11 +76,12 @@ class Selection:
         reg: chosen fraction of each DoF's weight variance.
         shrinkage: chosen cross-DoF shrinkage in [0, 1].
         noise: chosen multiple of the residual variance (observation noise of ``y*`` and
-            recording noise; includes the variance scale).
+            recording noise).
         scores: ``{(reg, shrinkage, noise, n_factors, scale): mean held-out log-density
             per entry}`` (``n_factors`` None without low-rank ``structures``).
         n_factors: chosen rank of a low-rank covariance type (None: not low rank).
-        variance_scale: chosen ``c``: the covariances are ``c Sigma`` (``SCALE_GRID``).
+        variance_scale: chosen correction ``c`` of the conditioned variances
+            (``SCALE_GRID``).
     """
 
     reg: float
@@ -106,36 +107,49 @@ def fold_ids(W: torch.Tensor, n_folds: int, generator: torch.Generator) -> torch
     return ids
 
 
+def interpolate(z: torch.Tensor, y: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
+    """A demo's values at other phases, linear between its samples.
+
+    Args:
+        z: ``(T,)`` increasing sample phases.
+        y: ``(T, C)`` values (NaN = missing: a grid phase next to a missing sample is
+            missing).
+        grid: ``(n,)`` phases in ``[z[0], z[-1]]``.
+
+    Returns:
+        ``(n, C)``.
+    """
+    if z.shape[0] == 1:
+        return y.expand(grid.shape[0], -1).clone()
+    j = torch.searchsorted(z, grid).clamp(1, z.shape[0] - 1)
+    z0, z1 = z[j - 1], z[j]
+    t = ((grid - z0) / (z1 - z0).clamp_min(torch.finfo(z.dtype).tiny)).clamp(0, 1)[:, None]
+    return (1 - t) * y[j - 1] + t * y[j]
+
+
 def _queries(layout: Layout, demos, idx, n_points: int, prefix: float = 1.0):
     """Held-out queries of demos ``idx``: observe a prefix, score the whole demo.
 
-    Each demo's observed DoFs at ``ceil(prefix * n_points)`` evenly spaced samples of its
-    first ``prefix`` of samples (the sampling density of a whole-demo query), its inferred
-    DoFs at ``n_points`` evenly spaced samples of the whole demo. Returns NaN-padded
+    Every demo is observed at the same ``ceil(prefix * n_points)`` evenly spaced phases of
+    ``[0, prefix]`` (the density of ``n_points`` per demo) and scored at ``n_points``
+    evenly spaced phases of ``[0, 1]``, its values linearly interpolated between its
+    samples (:func:`interpolate`): queries at common phases share the products with the
+    observation rows (:func:`batched_scores` computes them once per fold). Returns
     ``(Zo (B, n_o), V (B, n_o, P), Zs (B, n_s), truth (B, n_s, Q))``, ``B = len(idx)``.
     """
     obs, inf = layout.observed, layout.inferred
     dt = layout.basis.centers.dtype
     phases = demos.phases()
-    rows = []
+    zo = torch.linspace(0, float(prefix), max(1, math.ceil(prefix * n_points)), dtype=dt)
+    zs = torch.linspace(0, 1, n_points, dtype=dt)
+    V, truth = [], []
     for i in idx:
-        y, z = demos.trajectories[i], phases[i]
-        T = y.shape[0]
-        score = torch.linspace(0, T - 1, min(n_points, T)).round().long()
-        t = max(1, math.ceil(float(prefix) * T))
-        see = torch.linspace(0, t - 1, min(math.ceil(prefix * n_points), t)).round().long()
-        rows.append((z[see].to(dt), y[see][:, obs].to(dt), z[score].to(dt),
-                     y[score][:, inf].to(dt)))
-    no = max(r[0].shape[0] for r in rows)
-    ns = max(r[2].shape[0] for r in rows)
-    B = len(rows)
-    Zo, Zs = torch.ones(B, no, dtype=dt), torch.ones(B, ns, dtype=dt)
-    V = torch.full((B, no, len(obs)), math.nan, dtype=dt)
-    truth = torch.full((B, ns, len(inf)), math.nan, dtype=dt)
-    for j, (zo, v, zs, t) in enumerate(rows):
-        Zo[j, :zo.shape[0]], V[j, :zo.shape[0]] = zo, v
-        Zs[j, :zs.shape[0]], truth[j, :zs.shape[0]] = zs, t
-    return Zo, V, Zs, truth
+        y, z = demos.trajectories[i].to(dt), phases[i].to(dt)
+        V.append(interpolate(z, y[:, obs], zo))
+        truth.append(interpolate(z, y[:, inf], zs))
+    B = len(idx)
+    return (zo.expand(B, -1).clone(), torch.stack(V), zs.expand(B, -1).clone(),
+            torch.stack(truth))
 
 
 def held_out_prediction(layout: Layout, log_weights, means, covs, Z, V, Zs):
@@ -203,8 +217,8 @@ def stack_folds(queries: list) -> tuple:
 
     Returns:
         ``(Zo (F, B, n_o), V (F, B, n_o, P), Zs (F, B, n_s), truth (F, B, n_s, Q))``
-        with the largest ``B_f``, ``n_o`` and ``n_s`` of the folds; padded entries are NaN (phase 1), so they are
-        neither observed nor scored.
+        with the largest ``B_f``, ``n_o`` and ``n_s`` of the folds; padded entries are
+        never scored (missing truth).
     """
     F = len(queries)
     B = max(q[0].shape[0] for q in queries)
@@ -217,6 +231,8 @@ def stack_folds(queries: list) -> tuple:
     for f, (zo, v, zs, t) in enumerate(queries):
         b, k, j = zo.shape[0], zo.shape[1], zs.shape[1]
         Zo[f, :b, :k], V[f, :b, :k], Zs[f, :b, :j], truth[f, :b, :j] = zo, v, zs, t
+        # rows beyond B_f repeat the fold's first query, unscored: common phases stay common
+        Zo[f, b:, :k], V[f, b:, :k], Zs[f, b:, :j] = zo[:1], v[:1], zs[:1]
     return Zo, V, Zs, truth
 
 
@@ -229,10 +245,9 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
     ``(1 - s, r)``: the products with the observation rows ``H`` are formed once per fold
     and structure and combined per candidate, and every noise multiple comes from one
     eigendecomposition per candidate (:func:`~torchpromp.core.noise_grid.
-    condition_noise_grid`). A variance scale ``c`` (covariances ``c Sigma``, noise
-    ``c v``) changes no posterior mean, scales every variance by ``c`` and tempers the
-    component log-likelihoods, so it costs no further factorization. The result equals
-    the loop of :func:`predictive_score`.
+    condition_noise_grid`). A correction ``c`` of the conditioned variances
+    (``min(prior, c posterior)``) changes no mean and no recognition, so it costs no
+    further factorization. The result equals the loop of :func:`predictive_score`.
 
     Args:
         layout: the layout; ``residual_var`` is the unit noise (of ``y*`` and of a new
@@ -247,7 +262,7 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
         Zs: ``(F, B, n_s)`` phases of the scored entries.
         truth: ``(F, B, n_s, Q)`` inferred values, NaN = not scored.
         noise_grid: the G noise multiples ``v``.
-        scale_grid: the S variance scales ``c``.
+        scale_grid: the S corrections ``c`` of the conditioned variances.
 
     Returns:
         ``(S, G, C)`` sums of held-out log-densities (``-inf`` where not finite).
@@ -256,11 +271,15 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
     D, N = layout.n_dofs, layout.n_basis
     inf = torch.as_tensor(layout.inferred, dtype=torch.long, device=dev)
     Q = int(inf.shape[0])
-    _, obs = layout.observations(Z.to(dev), V.to(dev))
+    Z, Zs = Z.to(dev), Zs.to(dev)
+    _, obs = layout.observations(Z, V.to(dev))
     phi = obs.phi * obs.mask.to(dt)[..., None]                             # (F, B, m, N)
+    if bool(obs.mask.all()) and bool((Z == Z[:1, :1]).all()):
+        phi = phi[:1, :1]             # common phases: H products once per fold, not query
     blocks, pos = observed_blocks(obs.dof_idx)
     rows = h_rows(phi, pos, blocks.shape[0])
-    phi_out = layout.basis(Zs.to(dev))                                     # (F, B, n, N)
+    common = bool((Zs == Zs[:1, :1]).all())
+    phi_out = layout.basis(Zs[:1, :1] if common else Zs)                  # (F, B, n, N)
     n = phi_out.shape[-2]
     cov = scatters[:, None]                                                # (F, 1, K, d, d)
     within = cov * coupling_factor(1.0, D, N, dt, dev)
@@ -292,14 +311,14 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
     for c, (rg, sh) in enumerate(grid):
         res = condition_noise_grid(A_within + (1.0 - sh) * A_cross + rg * A_reg,
                                    (1.0 - sh) * X, r, unit_noise, mask, v)
+        probs = mixture_probs(logw, res.log_likelihood)                  # (G, F, B, K)
         mean_k = mean_0 + res.gain.reshape(*res.gain.shape[:-1], n, Q)
-        var_k = (var_within + rg * var_reg) - res.reduction.reshape(mean_k.shape)
+        prior_k = var_within + rg * var_reg
+        var_k = prior_k - res.reduction.reshape(*res.reduction.shape[:-1], n, Q)
         for i, scale in enumerate(scale_grid):
-            ll_k = (res.log_likelihood + 0.5 * (1.0 - 1.0 / scale) * res.quadratic
-                    - 0.5 * math.log(scale) * res.n_obs)
-            probs = mixture_probs(logw, ll_k)                              # (G, F, B, K)
-            mean, var = moment_match(probs, mean_k, scale * var_k)         # (G, F, B, n, Q)
-            var = (var + scale * recording).clamp_min(torch.finfo(dt).tiny)
+            fix = noise_layout(layout, 1.0, layout.residual_var, scale)
+            mean, var = moment_match(probs, mean_k, fix.conditional_var(prior_k, var_k))
+            var = (var + recording).clamp_min(torch.finfo(dt).tiny)
             ll = -0.5 * ((target - mean).pow(2) / var + var.log() + LOG_2PI)
             tot = torch.where(ok, ll, torch.zeros((), dtype=dt, device=dev)).sum((1, 2, 3, 4))
             out[i, :, c] = torch.where(torch.isfinite(tot), tot,
@@ -328,10 +347,9 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
         n_points: samples per held-out demo that are observed / scored.
         reg_grid: candidate ``reg`` fractions.
         shrinkage_grid: candidate cross-DoF shrinkages.
-        noise_grid: candidate multiples ``v`` of the residual variance (the candidate's
-            noise is ``c v``).
+        noise_grid: candidate multiples ``v`` of the residual variance.
         fixed: optional ``{"reg": v, "shrinkage": v, "noise": v, "scale": c}`` values not
-            to select (a fixed noise is ``v``, then multiplied by ``c``).
+            to select.
         structures: optional ``{n_factors: structure}`` low-rank structures of the
             covariances (:class:`~torchpromp.core.factor.LowRankStructure`, without
             coupling) applied to each fold's scatter before the cross-DoF shrinkage; the
@@ -377,15 +395,15 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
                 covs = candidate_covariances(structured, s, r, weight_var, D, N)
                 for i, scale in enumerate(grids["scale"]):
                     for g, v in enumerate(grids["noise"]):
-                        lay = noise_layout(layout, scale * v, residual_var)
+                        lay = noise_layout(layout, v, residual_var, scale)
                         totals[i, g, c] = sum(
-                            predictive_score(lay, logw[f], means[f], scale * covs[f],
+                            predictive_score(lay, logw[f], means[f], covs[f],
                                              *queries[a][f])
                             for a in PREFIXES for f in range(F))
         for c, (r, s) in enumerate(grid):
             for i, scale in enumerate(grids["scale"]):
                 for g, v in enumerate(grids["noise"]):
-                    key = (r, s, scale * v, q, scale)
+                    key = (r, s, v, q, scale)
                     scores[key] = float(totals[i, g, c]) / max(n_entries, 1)
     # ties (scores equal to rounding, e.g. ranks above the fold's demo count): the more
     # shrunk, then the more regularized, then the lower rank, then the smaller scale
@@ -414,7 +432,10 @@ def candidate_covariances(structured, shrinkage: float, reg: float, weight_var, 
             + torch.diag_embed(reg * weight_var))
 
 
-def noise_layout(layout: Layout, scale: float, residual_var: torch.Tensor) -> Layout:
-    """``layout`` with ``scale * residual_var`` as observation and recording noise."""
+def noise_layout(layout: Layout, scale: float, residual_var: torch.Tensor,
+                 conditional_scale: float = 1.0) -> Layout:
+    """``layout`` with ``scale * residual_var`` as observation and recording noise and the
+    correction ``conditional_scale`` of conditioned variances."""
     return Layout(layout.basis, layout.dof_names, layout.observed, scale * residual_var,
-                  layout.velocity_noise, layout.duration, scale * residual_var)
+                  layout.velocity_noise, layout.duration, scale * residual_var,
+                  conditional_scale)
