@@ -315,9 +315,13 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
         mean_k = mean_0 + res.gain.reshape(*res.gain.shape[:-1], n, Q)
         prior_k = var_within + rg * var_reg
         var_k = prior_k - res.reduction.reshape(*res.reduction.shape[:-1], n, Q)
+        # the mixture's moments (eq. 16, 19): the spread of the component means once, the
+        # components' variances per correction c
+        mean, spread = moment_match(probs, mean_k, torch.zeros((), dtype=dt, device=dev))
+        p = probs[..., None, None]
         for i, scale in enumerate(scale_grid):
             fix = noise_layout(layout, 1.0, layout.residual_var, scale)
-            mean, var = moment_match(probs, mean_k, fix.conditional_var(prior_k, var_k))
+            var = (p * fix.conditional_var(prior_k, var_k)).sum(-3) + spread
             var = (var + recording).clamp_min(torch.finfo(dt).tiny)
             ll = -0.5 * ((target - mean).pow(2) / var + var.log() + LOG_2PI)
             tot = torch.where(ok, ll, torch.zeros((), dtype=dt, device=dev)).sum((1, 2, 3, 4))
