@@ -10,8 +10,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import torch
+from hypothesis import settings
 
 import torchpromp as tp
+
+# fixed seeds everywhere: property tests draw the same examples in every run (and keep no
+# example database between runs), so a result never depends on an earlier run
+settings.register_profile("torchpromp", derandomize=True, database=None)
+settings.load_profile("torchpromp")
 
 
 # --------------------------------------------------------------------------- threads

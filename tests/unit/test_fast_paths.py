@@ -313,3 +313,26 @@ def test_observation_phase_errors_unchanged(fitted, z, msg):
     y_inf[1, 0] = float("inf")
     with pytest.raises(ValueError, match="values: inf at index"):
         model.condition(torch.tensor([0.2, 0.3], dtype=F64), y_inf)
+
+
+@pytest.mark.parametrize("B", [1, 6, 80], ids=["one", "few", "grouped"])
+def test_component_mean_rows_equals_all_components_then_select(fitted, B):
+    """The MAP path forms the posterior mean of the chosen component only (per query, one
+    GEMM per component for large batches); it equals all K means then the selection."""
+    from torchpromp.core.conditioning import (component_mean_rows, observed_blocks,
+                                              posterior_mean_rows, select_component)
+    model, demos = fitted
+    lay = model.layout()
+    z, y = _grid_queries(model, demos, [0, 1], B=max(B, 8))
+    zt, yt = torch.tensor(z[:B]), torch.tensor(y[:B])
+    if B == 1:
+        zt, yt = zt[0], yt[0]
+    post = model.condition(zt, yt)
+    blocks, c = model.prior_blocks(), post._cond
+    rows = torch.tensor([2, 4])
+    mr, cr = blocks.mean_rows(rows), blocks.cov_rows(rows, c.blocks)
+    for comp in (post.component, torch.full_like(post.component, model.n_components - 1)):
+        ref = select_component(comp, posterior_mean_rows(mr, cr, c))
+        torch.testing.assert_close(component_mean_rows(mr, cr, c, comp), ref,
+                                   rtol=1e-12, atol=1e-12)
+    assert observed_blocks(c.dof_idx)[0].tolist() == [0, 1]

@@ -209,7 +209,8 @@ def condition_observed(mean_o, cov_oo, phi, dof_idx, y, mask, noise, N: int) -> 
     blocks, pos = observed_blocks(dof_idx)
     C = blocks.shape[0]
     A_o = h_times(phi, cov_oo, pos, C, N)                               # (..., K, m, C*N)
-    S = innovation_cov(A_o, h_rows(phi, pos, C))
+    h = h_rows(phi, pos, C)                                             # (..., m, C*N)
+    S = innovation_cov(A_o, h)
     return _condition_tail(S, h_vec(phi, mean_o, pos, C, N), phi, dof_idx, blocks, pos, y,
                            mask, maskf, noise)
 
@@ -366,14 +367,16 @@ def innovation(S: torch.Tensor, r: torch.Tensor, n_obs=None, checked: bool = Tru
     Returns:
         ``(L (..., m, m), z = L^{-1} r (..., m), log N(r; 0, S) (...))``.
     """
-    if checked:
+    L, info = torch.linalg.cholesky_ex(S)
+    if checked and bool(info.any()):                      # jitter where needed, or the error
         L = cholesky(S, what="innovation covariance H Sigma H^T + Sigma_y")
-    else:
-        L = torch.linalg.cholesky_ex(S)[0]
     z = torch.linalg.solve_triangular(L, r.unsqueeze(-1), upper=False).squeeze(-1)
-    m = r.shape[-1] if n_obs is None else n_obs
-    logdet = 2.0 * torch.log(L.diagonal(dim1=-2, dim2=-1)).sum(-1)
-    return L, z, -0.5 * (z.pow(2).sum(-1) + logdet + m * LOG_2PI)
+    # log N(r; 0, S) = -z.z / 2 - sum log diag L - m log(2 pi) / 2
+    half_logdet = torch.log(L.diagonal(dim1=-2, dim2=-1)).sum(-1)
+    ll = torch.linalg.vecdot(z, z).mul_(-0.5).sub_(half_logdet)
+    if n_obs is None:
+        return L, z, ll.sub_(0.5 * r.shape[-1] * LOG_2PI)
+    return L, z, ll - (0.5 * LOG_2PI) * n_obs
 
 
 def mixture_probs(log_weights: torch.Tensor, log_likelihood: torch.Tensor) -> torch.Tensor:
@@ -383,10 +386,24 @@ def mixture_probs(log_weights: torch.Tensor, log_likelihood: torch.Tensor) -> to
 
 def gain_vector(c: Conditioned, n_blocks: int) -> torch.Tensor:
     """``H^T alpha`` restricted to the observed blocks: ``(..., K, C*N)``."""
-    h = h_rows(c.phi, c.pos, n_blocks)                                   # (..., m, C*N)
-    if h.ndim == 2 and c.alpha.ndim == 2:                               # one query
-        return torch.matmul(c.alpha, h)
-    return torch.einsum("...km,...mf->...kf", c.alpha, h)
+    if c.phi.ndim == 2 and c.alpha.ndim == 2:                           # one query
+        return torch.matmul(c.alpha, h_rows(c.phi, c.pos, n_blocks))
+    return scatter_blocks(c.alpha.unsqueeze(-1) * c.phi.unsqueeze(-3), c.pos, n_blocks)
+
+
+def scatter_blocks(w: torch.Tensor, pos: torch.Tensor, n_blocks: int) -> torch.Tensor:
+    """``H^T``-style sum of entry rows into their DoF blocks: ``sum_{j: pos_j = b} w_j``.
+
+    Args:
+        w: ``(..., m, N)`` one weighted basis row per entry (``alpha_j phi_j``).
+        pos: ``(m,)`` long, each entry's block.
+        n_blocks: the number of blocks.
+
+    Returns:
+        ``(..., n_blocks*N)``.
+    """
+    out = w.new_zeros(*w.shape[:-2], n_blocks, w.shape[-1])
+    return out.index_add_(-2, pos, w).flatten(-2)
 
 
 def cov_block(cov, rows, cols, D: int, N: int) -> torch.Tensor:
@@ -424,6 +441,54 @@ def posterior_mean_rows(mean_rows, cov_rows_o, c: Conditioned) -> torch.Tensor:
     else:
         gain = torch.einsum("...kfg,...kg->...kf", cov_rows_o, u)
     return mean_rows + gain
+
+
+#: batches of at least this many queries form the posterior mean of their chosen
+#: components by one GEMM per component over its queries (fewer multiply-adds than all K)
+GROUP_MIN_QUERIES = 32
+
+
+def component_mean_rows(mean_rows, cov_rows_o, c: Conditioned, component) -> torch.Tensor:
+    """Posterior mean (eq. 5) of one component per query, ``C``, from the prior blocks.
+
+    ``select_component(component, posterior_mean_rows(mean_rows, cov_rows_o, c))`` without
+    the means of the other components: the gain ``Sigma_C[R, O] H_O^T alpha_C`` of each
+    query is formed for its component only (eq. 19-20 read nothing else).
+
+    Args:
+        mean_rows: ``(K, R*N)`` prior means of the weights of R DoFs, shared by all queries,
+            or ``(..., K, R*N)``.
+        cov_rows_o: ``(K, R*N, C*N)`` their prior covariance with the observed DoFs
+            ``c.blocks``, shared, or ``(..., K, R*N, C*N)``.
+        c: the :class:`Conditioned` factors, batch ``...``.
+        component: ``(...,)`` long, the component of each query.
+
+    Returns:
+        ``(..., R*N)``.
+    """
+    if cov_rows_o.ndim != 3 or mean_rows.ndim != 2:                     # per-query priors
+        return select_component(component, posterior_mean_rows(mean_rows, cov_rows_o, c))
+    alpha = select_component(component, c.alpha)                        # (..., m)
+    if component.ndim == 0 and c.phi.ndim == 2:                         # one query
+        k = int(component)
+        h = h_rows(c.phi, c.pos, c.blocks.shape[0])                     # (m, C*N)
+        return mean_rows[k] + torch.mv(cov_rows_o[k], torch.mv(h.transpose(0, 1), alpha))
+    batch = component.shape
+    u = scatter_blocks(alpha.unsqueeze(-1) * c.phi, c.pos, c.blocks.shape[0])  # (..., C*N)
+    u = u.expand(*batch, u.shape[-1]).reshape(-1, u.shape[-1])          # (B, C*N)
+    comp = component.reshape(-1)
+    K = cov_rows_o.shape[0]
+    if comp.shape[0] < GROUP_MIN_QUERIES or K == 1:
+        gain = torch.bmm(u.unsqueeze(0).expand(K, *u.shape), cov_rows_o.transpose(-1, -2))
+        out = mean_rows.index_select(0, comp) + gain.gather(
+            0, comp.view(1, -1, 1).expand(1, -1, gain.shape[-1])).squeeze(0)
+        return out.reshape(*batch, -1)
+    out = mean_rows.index_select(0, comp)                               # (B, R*N)
+    for k in range(K):                                 # one GEMM over each component's queries
+        idx = (comp == k).nonzero().squeeze(-1)
+        if idx.shape[0]:
+            out.index_add_(0, idx, torch.mm(u.index_select(0, idx), cov_rows_o[k].transpose(0, 1)))
+    return out.reshape(*batch, -1)
 
 
 def update_factor(cov, c: Conditioned, cols, D: int, N: int) -> torch.Tensor:

@@ -15,6 +15,7 @@ import torch
 from ..core.conditioning import (
     Conditioned,
     basis_product,
+    component_mean_rows,
     condition_gaussians,
     condition_observed,
     condition_observed_rows,
@@ -244,8 +245,30 @@ class Posterior:
         self._cond = cond
         self._means = None
         self.log_likelihood = log_likelihood
-        self.probs = mixture_probs(log_weights, log_likelihood)
-        self.component = self.probs.argmax(-1)
+        self._probs = None
+        self._component = None
+
+    @property
+    def probs(self) -> torch.Tensor:
+        """``(..., K)`` ``p(k | y*)`` (eq. 16), formed on first access (or as set)."""
+        if self._probs is None:
+            self._probs = mixture_probs(self._log_weights, self.log_likelihood)
+        return self._probs
+
+    @probs.setter
+    def probs(self, value: torch.Tensor) -> None:
+        self._probs = value
+
+    @property
+    def component(self) -> torch.Tensor:
+        """``(...,)`` ``C = argmax_k p(k | y*)`` (eq. 20), formed on first access (or as set)."""
+        if self._component is None:
+            self._component = self.probs.argmax(-1)
+        return self._component
+
+    @component.setter
+    def component(self, value: torch.Tensor) -> None:
+        self._component = value
 
     @property
     def batch_shape(self) -> torch.Size:
@@ -317,11 +340,6 @@ class Posterior:
         D, N, Q = lay.n_dofs, lay.n_basis, len(dof_list)
         names = [lay.dof_names[d] for d in dof_list]
         cov, c = self._prior_cov, self._cond
-        if self._blocks is not None:                                     # cached gathers
-            wq = posterior_mean_rows(self._blocks.mean_rows(idx),
-                                     self._blocks.cov_rows(idx, c.blocks), c)
-        else:
-            wq = posterior_mean(self._prior_mean, cov, c, idx, D, N)      # (..., K, Q*N)
         extra = lay.recording_var(idx, predictive, derivative)
 
         def traj(w):                                          # (..., [K,] Q*N) -> (..., [K,] T, Q)
@@ -335,8 +353,18 @@ class Posterior:
 
         if mode == "map":
             C = self.component
-            return TrajectoryDistribution(phase_out, traj(select_component(C, wq)),
+            if self._blocks is not None:              # cached gathers, component C only
+                wc = component_mean_rows(self._blocks.mean_rows(idx),
+                                         self._blocks.cov_rows(idx, c.blocks), c, C)
+            else:
+                wc = select_component(C, posterior_mean(self._prior_mean, cov, c, idx, D, N))
+            return TrajectoryDistribution(phase_out, traj(wc),
                                           lambda: select_component(C, var_all()), names)
+        if self._blocks is not None:                                     # cached gathers
+            wq = posterior_mean_rows(self._blocks.mean_rows(idx),
+                                     self._blocks.cov_rows(idx, c.blocks), c)
+        else:
+            wq = posterior_mean(self._prior_mean, cov, c, idx, D, N)      # (..., K, Q*N)
         probs = self.probs                                  # the mean is linear in the weights
         mean = traj((probs.unsqueeze(-1) * wq).sum(-2))
         return TrajectoryDistribution(
