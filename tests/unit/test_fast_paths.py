@@ -319,10 +319,13 @@ def test_observation_phase_errors_unchanged(fitted, z, msg):
 def test_component_mean_rows_equals_all_components_then_select(fitted, B):
     """The MAP path forms the posterior mean of the chosen component only (per query, one
     GEMM per component for large batches); it equals all K means then the selection."""
-    from torchpromp.core.conditioning import (component_mean_rows, observed_blocks,
-                                              posterior_mean_rows, select_component)
+    from torchpromp.core.conditioning import (
+        component_mean_rows,
+        observed_blocks,
+        posterior_mean_rows,
+        select_component,
+    )
     model, demos = fitted
-    lay = model.layout()
     z, y = _grid_queries(model, demos, [0, 1], B=max(B, 8))
     zt, yt = torch.tensor(z[:B]), torch.tensor(y[:B])
     if B == 1:
