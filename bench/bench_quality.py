@@ -95,9 +95,9 @@ def run_lasa(shapes, cov_type) -> dict:
     return res
 
 
-def run_realistic(name, cov_type) -> dict:
+def run_realistic(name, cov_type, seed: int = 0) -> dict:
     gen = getattr(tp.sim, name)
-    train, test = gen(seed=0, split="train"), gen(seed=0, split="test")
+    train, test = gen(seed=seed, split="train"), gen(seed=seed, split="test")
     K = 1 if train.labels is None else int(torch.unique(train.labels).numel())
     res = evaluate_quality(train, test, factory(K, cov_type), FRACTION, LEVELS)
     res["n_train_label"] = f"{res['n_train']}/{res['n_test']} (K={K})"
@@ -131,10 +131,30 @@ def check_targets(name: str, res: dict) -> list[str]:
     return miss
 
 
+def held_out_seeds(seeds) -> None:
+    """The defaults on the realistic scenarios at other seeds (data nothing was chosen on):
+    per seed and the mean over seeds, ``"full"`` covariances."""
+    print(f"\n## Held out: the realistic scenarios at seeds {list(seeds)} (defaults, full)\n")
+    print("| data set | seed | conditioned/prior | conditioned/NN | coverage 50 % | 90 % | "
+          "95 % |")
+    print("|---|---|---|---|---|---|---|")
+    for name in REALISTIC:
+        rows = []
+        for seed in seeds:
+            r = run_realistic(name, "full", seed)
+            rows.append([r["ratio_prior"], r["ratio_nn"]]
+                        + [100 * r["coverage"][a] for a in LEVELS])
+            print(f"| {name} | {seed} | " + " | ".join(f"{x:.3g}" for x in rows[-1]) + " |")
+        mean = [sum(c) / len(c) for c in zip(*rows)]
+        print(f"| {name} | mean | " + " | ".join(f"{x:.3g}" for x in mean) + " |")
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help=f"LASA: only {list(QUICK_SHAPES)}")
     ap.add_argument("--json", type=Path, default=None, help="write the results to this file")
+    ap.add_argument("--held-out-seeds", type=int, nargs="*", default=[1, 2, 3, 4, 5],
+                    help="also run the realistic scenarios at these seeds (none: skip)")
     args = ap.parse_args(argv)
     t_start = time.perf_counter()
 
@@ -193,6 +213,8 @@ def main(argv=None) -> int:
         print(f"{n_warn} warnings were raised while fitting (suppressed)")
     for n in notes:
         print(f"note: {n}")
+    if args.held_out_seeds and not args.quick:
+        held_out_seeds(args.held_out_seeds)
     wall = time.perf_counter() - t_start
     print(f"\nwall time: {wall:.1f} s ({'quick' if args.quick else 'full'}, "
           f"torch threads = {torch.get_num_threads()})")
