@@ -339,3 +339,28 @@ def test_component_mean_rows_equals_all_components_then_select(fitted, B):
         torch.testing.assert_close(component_mean_rows(mr, cr, c, comp), ref,
                                    rtol=1e-12, atol=1e-12)
     assert observed_blocks(c.dof_idx)[0].tolist() == [0, 1]
+
+
+@pytest.mark.parametrize("n", [1, 2])
+def test_one_query_dense_path_equals_block_path(fitted, n):
+    """One query (dense ``H`` on the observed blocks, one-phase inputs) equals the same
+    query as a batch of one (per-block gathers, generic inputs) to 1e-12."""
+    model, demos = fitted
+    P = len(model.observed)
+    z = torch.linspace(0.2, 0.6, n, dtype=F64)
+    v = demos.trajectories[0][5:5 + n, :P].clone()
+    one = model.condition(z, v)
+    ref = model.condition(z[None], v[None])
+    torch.testing.assert_close(one.log_likelihood, ref.log_likelihood[0], rtol=1e-12,
+                               atol=1e-12)
+    torch.testing.assert_close(one._cond.phi, ref._cond.phi[0], rtol=1e-12, atol=1e-12)
+    out = torch.linspace(0, 1, 11, dtype=F64)
+    torch.testing.assert_close(one.trajectory(out).mean, ref.trajectory(out).mean[0],
+                               rtol=1e-12, atol=1e-12)
+    # a missing entry and an inf keep their meaning / error on the one-phase inputs
+    v[0, 0] = float("nan")
+    miss = model.condition(z, v)
+    assert torch.isfinite(miss.log_likelihood).all()
+    v[0, 0] = float("inf")
+    with pytest.raises(ValueError, match="inf at index"):
+        model.condition(z, v)

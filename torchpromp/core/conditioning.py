@@ -49,15 +49,24 @@ class _EntryInfo:
 
 
 _ENTRY_CACHE: dict = {}
+#: id(tensor) -> (tensor, its version, info): the same (cached) index tensor is looked up
+#: without reading its values; the tensor is held, so its id is not reused while cached
+_ENTRY_BY_ID: dict = {}
 
 
 def _entry_info(idx: torch.Tensor) -> _EntryInfo:
+    hit = _ENTRY_BY_ID.get(id(idx))
+    if hit is not None and hit[0] is idx and hit[1] == idx._version and hit[2].valid():
+        return hit[2]
     key = (tuple(idx.tolist()), str(idx.device))
     info = _ENTRY_CACHE.get(key)
     if info is None or not info.valid():
         if len(_ENTRY_CACHE) > 256:
             _ENTRY_CACHE.clear()
         info = _ENTRY_CACHE[key] = _EntryInfo(idx)
+    if len(_ENTRY_BY_ID) > 256:
+        _ENTRY_BY_ID.clear()
+    _ENTRY_BY_ID[id(idx)] = (idx, idx._version, info)
     return info
 
 
@@ -181,6 +190,11 @@ def condition_gaussians(mean, cov, phi, dof_idx, y, mask, noise, D: int, N: int)
                               y, mask, noise, N)
 
 
+#: a single query with ``C * m`` at most this (C observed DoFs, m entries) conditions by
+#: dense products with ``H`` on the observed blocks (:func:`condition_observed`)
+DENSE_MAX = 64
+
+
 def condition_observed(mean_o, cov_oo, phi, dof_idx, y, mask, noise, N: int) -> Conditioned:
     """:func:`condition_gaussians` on the prior restricted to the observed DoFs (eq. 5, 18).
 
@@ -208,8 +222,15 @@ def condition_observed(mean_o, cov_oo, phi, dof_idx, y, mask, noise, N: int) -> 
         phi = phi * maskf[..., None]
     blocks, pos = observed_blocks(dof_idx)
     C = blocks.shape[0]
-    A_o = h_times(phi, cov_oo, pos, C, N)                               # (..., K, m, C*N)
     h = h_rows(phi, pos, C)                                             # (..., m, C*N)
+    if h.ndim == 2 and cov_oo.ndim == 3 and mean_o.ndim == 2 and C * h.shape[0] <= DENSE_MAX:
+        # one query with few entries on a shared prior: H restricted to the observed
+        # blocks (m, C*N) times the prior, two GEMMs instead of per-block gathers
+        ht = h.transpose(0, 1)
+        S = innovation_cov(torch.matmul(h, cov_oo), h)
+        return _condition_tail(S, torch.matmul(mean_o, ht), phi, dof_idx, blocks, pos, y,
+                               mask, maskf, noise)
+    A_o = h_times(phi, cov_oo, pos, C, N)                               # (..., K, m, C*N)
     S = innovation_cov(A_o, h)
     return _condition_tail(S, h_vec(phi, mean_o, pos, C, N), phi, dof_idx, blocks, pos, y,
                            mask, maskf, noise)
@@ -287,8 +308,11 @@ def _condition_tail(S, hmu, phi, dof_idx, blocks, pos, y, mask, maskf, noise,
         S = S + R.unsqueeze(-3)
     else:
         S = symmetrize(S + R.unsqueeze(-3))
-    check_exact_observations(S, R, mask)
-    L, z, ll = innovation(S, r, n_obs)
+    L, info = torch.linalg.cholesky_ex(S)
+    if bool(info.any()):            # exact entries (the clear error), else jitter where needed
+        check_exact_observations(S, R, mask)
+        L = cholesky(S, what=INNOVATION_WHAT)
+    z, ll = _score(L, r, n_obs)
     alpha = torch.linalg.solve_triangular(L.transpose(-1, -2), z.unsqueeze(-1),
                                           upper=True).squeeze(-1)
     return Conditioned(phi, dof_idx, blocks, pos, L, alpha, ll)
@@ -369,14 +393,22 @@ def innovation(S: torch.Tensor, r: torch.Tensor, n_obs=None, checked: bool = Tru
     """
     L, info = torch.linalg.cholesky_ex(S)
     if checked and bool(info.any()):                      # jitter where needed, or the error
-        L = cholesky(S, what="innovation covariance H Sigma H^T + Sigma_y")
+        L = cholesky(S, what=INNOVATION_WHAT)
+    return (L, *_score(L, r, n_obs))
+
+
+INNOVATION_WHAT = "innovation covariance H Sigma H^T + Sigma_y"
+
+
+def _score(L: torch.Tensor, r: torch.Tensor, n_obs=None):
+    """``(z = L^{-1} r, log N(r; 0, L L^T))`` (eq. 18) for :func:`innovation`."""
     z = torch.linalg.solve_triangular(L, r.unsqueeze(-1), upper=False).squeeze(-1)
     # log N(r; 0, S) = -z.z / 2 - sum log diag L - m log(2 pi) / 2
     half_logdet = torch.log(L.diagonal(dim1=-2, dim2=-1)).sum(-1)
     ll = torch.linalg.vecdot(z, z).mul_(-0.5).sub_(half_logdet)
     if n_obs is None:
-        return L, z, ll.sub_(0.5 * r.shape[-1] * LOG_2PI)
-    return L, z, ll - (0.5 * LOG_2PI) * n_obs
+        return z, ll.sub_(0.5 * r.shape[-1] * LOG_2PI)
+    return z, ll - (0.5 * LOG_2PI) * n_obs
 
 
 def mixture_probs(log_weights: torch.Tensor, log_likelihood: torch.Tensor) -> torch.Tensor:

@@ -116,6 +116,9 @@ def phase_in_range(z: torch.Tensor) -> bool:
     """
     if z.numel() == 0:
         return True
+    if z.numel() == 1:                     # one phase: one read, no reduction
+        v = float(z)
+        return -PHASE_TOL <= v <= 1 + PHASE_TOL
     lo, hi = torch.aminmax(z)              # NaN propagates, inf is out of range
     lo, hi = float(lo), float(hi)
     return lo >= -PHASE_TOL and hi <= 1 + PHASE_TOL
@@ -195,7 +198,9 @@ def build_observations(basis: RBFBasis, phase, dof_list: list[int], dof_names: l
                              f"{[dof_names[d] for d in dof_list]}, got {tuple(v.shape)}")
         if v.shape[-2] != n:
             raise ValueError(f"{kind}: {v.shape[-2]} time steps but phase has {n}")
-        if bool(torch.isinf(v).any()):
+        # a finite sum: no NaN (missing) and no inf (refused); else the entry-wise checks
+        complete = math.isfinite(float(v.sum()))
+        if not complete and bool(torch.isinf(v).any()):
             idx = torch.isinf(v).nonzero()[0].tolist()
             raise ValueError(f"{kind}: inf at index {idx} (query..., time step, DoF "
                              f"{dof_names[dof_list[idx[-1]]]!r})")
@@ -205,15 +210,15 @@ def build_observations(basis: RBFBasis, phase, dof_list: list[int], dof_names: l
         R, full = noise_matrix(nse, P, n, default, kind + " noise")
         if not full:
             R = torch.block_diag(*([R] * n)) if n > 1 else R
-        kinds.append((kind, v, R))
+        kinds.append((kind, v, R, complete))
     if not kinds:
         raise ValueError("no observations: give values (and/or velocities)")
-    shapes = [v.shape[:-2] for _, v, _ in kinds]
+    shapes = [v.shape[:-2] for _, v, _, _ in kinds]
     batch = (z.shape[:-1] if all(sh == z.shape[:-1] for sh in shapes)
              else torch.broadcast_shapes(z.shape[:-1], *shapes))
     table = shared_phases(z, P * len(kinds), math.prod(batch))
-    rows, row_idx, phis, ys, Rs = [], [], [], [], []
-    for kind, v, R in kinds:
+    rows, row_idx, phis, ys, Rs, masks = [], [], [], [], [], []
+    for kind, v, R, complete in kinds:
         if table is not None:                  # the basis at the distinct phases, gathered
             zu, inv = table
             r = basis(zu) if kind == "values" else basis.derivative(zu) / duration
@@ -221,15 +226,16 @@ def build_observations(basis: RBFBasis, phase, dof_list: list[int], dof_names: l
             row_idx.append(ix.unsqueeze(-1).expand(*batch, n, P).reshape(*batch, n * P))
             rows.append(r)
         else:
-            if kind != "values":
-                phi = basis.derivative(z) / duration
-            elif z.ndim == 1 and n == 1:       # one phase: N numbers without torch ops
-                phi = basis.row(float(z[0])).reshape(1, N)
+            if kind == "values" and z.ndim == 1 and n == 1 and not batch:
+                # one query at one phase: N numbers without torch ops, repeated per DoF
+                phis.append(torch.stack([basis.row(float(z))] * P))
             else:
-                phi = basis(z)
-            phi = phi.expand(*batch, n, N)
-            phis.append(phi.unsqueeze(-2).expand(*batch, n, P, N).reshape(*batch, n * P, N))
+                phi = basis.derivative(z) / duration if kind != "values" else basis(z)
+                phi = phi.expand(*batch, n, N)
+                phis.append(phi.unsqueeze(-2).expand(*batch, n, P, N).reshape(*batch, n * P, N))
         ys.append(v.expand(*batch, n, P).reshape(*batch, n * P))
+        masks.append(torch.ones(ys[-1].shape, dtype=torch.bool, device=dev) if complete
+                     else ~torch.isnan(ys[-1]))
         Rs.append(R)
     if table is not None:
         rows = torch.cat(rows) if len(rows) > 1 else rows[0]
@@ -239,11 +245,12 @@ def build_observations(basis: RBFBasis, phase, dof_list: list[int], dof_names: l
         rows = row_idx = None
         phi = torch.cat(phis, -2) if len(phis) > 1 else phis[0]
     y = torch.cat(ys, -1) if len(ys) > 1 else ys[0]
+    mask = torch.cat(masks, -1) if len(masks) > 1 else masks[0]
     R = torch.block_diag(*Rs) if len(Rs) > 1 and all(r.ndim == 2 for r in Rs) else Rs[0]
     if len(Rs) > 1 and R.shape[-1] != y.shape[-1]:
         raise ValueError("a full sequence noise matrix cannot be combined with velocities")
-    return Observations(phi, entry_dofs(dof_list, y.shape[-1] // P, dev), y,
-                        ~torch.isnan(y), R, rows, row_idx)
+    return Observations(phi, entry_dofs(dof_list, y.shape[-1] // P, dev), y, mask, R, rows,
+                        row_idx)
 
 
 def shared_phases(z: torch.Tensor, per_phase: int, n_queries: int):

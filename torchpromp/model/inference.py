@@ -72,10 +72,10 @@ class InferenceMixin:
             return condition_with_phase(self, times, values, dofs, noise,
                                         **(phase_options or {}))
         lay = self.layout()
-        zero = torch.zeros(self.n_components, dtype=self.dtype, device=self.device)
-        return condition_mixture(lay, torch.log(self.weights_), self.means_, self.covariances_,
-                                 zero, phase, values, dofs, noise, velocities, velocity_noise,
-                                 duration, self.prior_blocks())
+        blocks = self.prior_blocks()                  # blocks.mean/cov: means_, covariances_
+        return condition_mixture(lay, torch.log(self.weights_), blocks.mean, blocks.cov,
+                                 None, phase, values, dofs, noise, velocities, velocity_noise,
+                                 duration, blocks)
 
     def prior_blocks(self) -> PriorBlocks:
         """The cached per-DoF blocks of the fitted prior that conditioning reads

@@ -95,6 +95,18 @@ class PriorBlocks:
         self.mean, self.cov, self.D, self.N = mean, cov, int(D), int(N)
         self._versions = (mean._version, cov._version)
         self._means, self._covs = {}, {}
+        self._keys = {}
+
+    def _key(self, idx: torch.Tensor) -> tuple:
+        """``tuple(idx.tolist())``, looked up by identity for the cached index tensors."""
+        hit = self._keys.get(id(idx))
+        if hit is not None and hit[0] is idx and hit[1] == idx._version:
+            return hit[2]
+        if len(self._keys) > 256:
+            self._keys.clear()
+        key = tuple(idx.tolist())
+        self._keys[id(idx)] = (idx, idx._version, key)
+        return key
 
     def matches(self, mean: torch.Tensor, cov: torch.Tensor) -> bool:
         """Whether the cache holds blocks of exactly these (unmodified) tensors."""
@@ -103,7 +115,7 @@ class PriorBlocks:
 
     def mean_rows(self, rows: torch.Tensor) -> torch.Tensor:
         """``mean[:, rows blocks]``: ``(K, R*N)`` for ``rows`` ``(R,)`` long."""
-        key = tuple(rows.tolist())
+        key = self._key(rows)
         out = self._means.get(key)
         if out is None:
             m = self.mean.reshape(-1, self.D, self.N).index_select(-2, rows)
@@ -112,7 +124,7 @@ class PriorBlocks:
 
     def cov_rows(self, rows: torch.Tensor, cols: torch.Tensor) -> torch.Tensor:
         """``cov[:, rows blocks, cols blocks]``: ``(K, R*N, C*N)``."""
-        key = (tuple(rows.tolist()), tuple(cols.tolist()))
+        key = (self._key(rows), self._key(cols))
         out = self._covs.get(key)
         if out is None:
             out = self._covs[key] = cov_block(self.cov, rows, cols, self.D, self.N)
@@ -129,7 +141,7 @@ def condition_mixture(layout: Layout, log_weights, mean, cov, ll_prev, phase, va
         log_weights: ``(K,)`` log prior component probabilities.
         mean: ``(..., K, D*N)`` prior weight means.
         cov: ``(..., K, D*N, D*N)`` prior weight covariances.
-        ll_prev: ``(..., K)`` log-likelihood of earlier observations (0 for none).
+        ll_prev: ``(..., K)`` log-likelihood of earlier observations, or None (none, 0).
         phase: ``(..., n)``.
         values: ``(..., n, P)``, NaN = missing.
         dofs: the P observed DoFs (default the layout's observed ones).
@@ -159,8 +171,8 @@ def condition_mixture(layout: Layout, log_weights, mean, cov, ll_prev, phase, va
         blocks = None
         cond = condition_gaussians(mean, cov, obs.phi, obs.dof_idx, obs.y, obs.mask,
                                    obs.noise, layout.n_dofs, layout.n_basis)
-    return Posterior(layout, log_weights, mean, cov, cond, ll_prev + cond.log_likelihood,
-                     blocks)
+    ll = cond.log_likelihood if ll_prev is None else ll_prev + cond.log_likelihood
+    return Posterior(layout, log_weights, mean, cov, cond, ll, blocks)
 
 
 def posterior_trajectory_var(cov, cond: Conditioned, phi_out, dofs, D: int, N: int,
