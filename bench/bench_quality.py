@@ -41,6 +41,9 @@ FRACTION = 0.5
 #: rank of the "ppca" / "factor" covariances: chosen per fit with the regularization
 N_FACTORS = "auto"
 LEVELS = (0.5, 0.9, 0.95)
+#: the levels of the calibration figure (``--figure``); coverage is counted at all of them
+FIGURE_LEVELS = (0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 0.95, 0.99)
+ALL_LEVELS = tuple(sorted(set(LEVELS) | set(FIGURE_LEVELS)))
 QUICK_SHAPES = ("Angle", "GShape", "Sshape", "WShape")
 REALISTIC = ("two_agent", "handover_realistic", "weak_coupling")
 TARGETS = ("conditioned <= prior on every data set, <= 0.8 x NN on LASA and realistic "
@@ -88,7 +91,7 @@ def run_lasa(shapes, cov_type) -> dict:
     per_shape = []
     for shape in shapes:
         demos = tp.data.load_lasa(shapes=shape, observed=(0,))
-        per_shape.append(loo_quality(demos, factory(1, cov_type), FRACTION, LEVELS))
+        per_shape.append(loo_quality(demos, factory(1, cov_type), FRACTION, ALL_LEVELS))
     res = combine_quality(per_shape)
     res["n_train_label"] = f"{per_shape[0]['n_train']}/{res['n_test']} (LOO, {len(shapes)} shapes)"
     res["per_shape"] = {s: _summary(r) for s, r in zip(shapes, per_shape)}
@@ -99,7 +102,7 @@ def run_realistic(name, cov_type, seed: int = 0) -> dict:
     gen = getattr(tp.sim, name)
     train, test = gen(seed=seed, split="train"), gen(seed=seed, split="test")
     K = 1 if train.labels is None else int(torch.unique(train.labels).numel())
-    res = evaluate_quality(train, test, factory(K, cov_type), FRACTION, LEVELS)
+    res = evaluate_quality(train, test, factory(K, cov_type), FRACTION, ALL_LEVELS)
     res["n_train_label"] = f"{res['n_train']}/{res['n_test']} (K={K})"
     return res
 
@@ -149,10 +152,40 @@ def held_out_seeds(seeds) -> None:
         print(f"| {name} | mean | " + " | ".join(f"{x:.3g}" for x in mean) + " |")
 
 
+def calibration_figure(results: list, path: Path) -> Path:
+    """Nominal vs measured coverage of the default bands (``"full"`` rows), one line per
+    data set, the diagonal and the 90-97 % target at the 95 % band."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from torchpromp.pipeline.plotting import save_figure
+
+    fig, ax = plt.subplots(figsize=(5.2, 4.6))
+    ax.plot([0, 1], [0, 1], color="0.6", lw=1, ls="--", label="calibrated")
+    ax.plot([0.95, 0.95], [0.90, 0.97], color="tab:red", lw=4, alpha=0.4,
+            label="target at 95 %: 90-97 %")
+    for r in results:
+        if r["covariance_type"] not in ("full", "full (default)"):
+            continue
+        cov = {float(k): v for k, v in r["coverage"].items()}
+        lv = [a for a in FIGURE_LEVELS if a in cov]
+        ax.plot(lv, [cov[a] for a in lv], marker="o", ms=3, label=r["dataset"])
+    ax.set_xlabel("nominal band level (mean +- z std)")
+    ax.set_ylabel("measured coverage of held-out truth")
+    ax.set_title("Calibration of trajectory().std (defaults)")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.legend(fontsize=8, loc="upper left")
+    return save_figure(fig, path)
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help=f"LASA: only {list(QUICK_SHAPES)}")
     ap.add_argument("--json", type=Path, default=None, help="write the results to this file")
+    ap.add_argument("--figure", type=Path, default=None,
+                    help="write the calibration figure (nominal vs measured coverage) here")
     ap.add_argument("--held-out-seeds", type=int, nargs="*", default=[1, 2, 3, 4, 5],
                     help="also run the realistic scenarios at these seeds (none: skip)")
     args = ap.parse_args(argv)
@@ -213,6 +246,8 @@ def main(argv=None) -> int:
         print(f"{n_warn} warnings were raised while fitting (suppressed)")
     for n in notes:
         print(f"note: {n}")
+    if args.figure is not None:
+        print(f"calibration figure: {calibration_figure(results, args.figure)}")
     if args.held_out_seeds and not args.quick:
         held_out_seeds(args.held_out_seeds)
     wall = time.perf_counter() - t_start
