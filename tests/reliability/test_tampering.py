@@ -116,6 +116,9 @@ def _drop(key):
     (_drop("config"), "config"),
     (_set("n_iter_", "many"), "n_iter_"),
     (_set("basis", {"n_basis": 6, "width": -1.0}), "config|basis"),
+    (_set("variance_scale_", 0.5), "variance_scale_"),
+    (_set("variance_scale_", "large"), "variance_scale_"),
+    (_set("noise_scale_", -1.0), "noise_scale_"),
 ])
 def test_edited_metadata_with_a_valid_checksum_is_refused(saved, tmp_path, edit, field):
     _, src, _ = saved

@@ -268,11 +268,12 @@ def restore_metadata(fail, model, meta: dict) -> None:
                           or not math.isfinite(s) or s < 0):
         fail("duration_log_std_", f"must be null or a finite number >= 0, got {s!r}")
     model.duration_log_std_ = None if s is None else float(s)
-    for name in ("variance_scale_", "noise_scale_"):     # absent in older files: 1
+    for name, low in (("variance_scale_", 1.0), ("noise_scale_", 0.0)):  # absent: 1
         c = meta.get(name, 1.0)
         if isinstance(c, bool) or not isinstance(c, (int, float)) or not (
-                math.isfinite(c) and c > 0):
-            fail(name, f"must be a positive finite number, got {c!r}")
+                math.isfinite(c) and (c >= low if low else c > 0)):
+            want = "a finite number >= 1" if low else "a positive finite number"
+            fail(name, f"must be {want}, got {c!r}")
         setattr(model, name, float(c))
 
 
