@@ -321,8 +321,12 @@ def test_component_mean_rows_equals_all_components_then_select(fitted, B):
     GEMM per component for large batches); it equals all K means then the selection."""
     from torchpromp.core.conditioning import (
         component_mean_rows,
-        observed_blocks,
         posterior_mean_rows,
+    )
+    from torchpromp.core.observation_rows import (
+        observed_blocks,
+    )
+    from torchpromp.core.trajectory import (
         select_component,
     )
     model, demos = fitted

@@ -10,16 +10,20 @@ import torchpromp as tp
 from torchpromp.core.basis import RBFBasis
 from torchpromp.core.conditioning import (
     condition_gaussians,
+    posterior_mean,
+    update_factor,
+)
+from torchpromp.core.noise_grid import condition_noise_grid
+from torchpromp.core.observation_rows import (
     h_rows,
     h_times,
     h_vec,
     observed_blocks,
-    posterior_mean,
+)
+from torchpromp.core.trajectory import (
     trajectory_mean,
     trajectory_var,
-    update_factor,
 )
-from torchpromp.core.noise_grid import condition_noise_grid
 from torchpromp.model import selection
 
 F64 = torch.float64

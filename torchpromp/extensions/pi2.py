@@ -26,8 +26,8 @@ from dataclasses import dataclass
 
 import torch
 
-from ..core.conditioning import basis_product
 from ..core.linalg import cholesky, solve_lower
+from ..core.trajectory import basis_product
 
 __all__ = ["CircularObstacleCost", "PI2Result", "path_weights", "pi2_optimize"]
 

@@ -12,10 +12,10 @@ import math
 
 import torch
 
-from ..core.conditioning import trajectory_mean, trajectory_var
 from ..core.linalg import cholesky
 from ..core.mixture import estimate_log_gaussian_prob
 from ..core.threads import numel, sized_threads
+from ..core.trajectory import trajectory_mean, trajectory_var
 from .params import check_integer, check_seed
 from .phase_estimation import condition_with_phase
 from .posterior import Posterior, PriorBlocks, TrajectoryDistribution, condition_mixture

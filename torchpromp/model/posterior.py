@@ -14,24 +14,28 @@ import torch
 
 from ..core.conditioning import (
     Conditioned,
-    basis_product,
     component_mean_rows,
     condition_gaussians,
     condition_observed,
     condition_observed_rows,
     cov_block,
     mixture_probs,
-    moment_match,
-    observed_blocks,
     posterior_mean,
     posterior_mean_rows,
-    select_component,
-    trajectory_var,
     update_factor,
 )
 from ..core.linalg import symmetrize
+from ..core.observation_rows import (
+    observed_blocks,
+)
 from ..core.observations import entry_dofs
 from ..core.threads import sized_threads
+from ..core.trajectory import (
+    basis_product,
+    moment_match,
+    select_component,
+    trajectory_var,
+)
 from .layout import Layout
 
 #: largest intermediate of a trajectory-variance chunk, in bytes (the ``(b, K, m, T, Q)``

@@ -32,18 +32,22 @@ from dataclasses import dataclass
 import torch
 
 from ..core.conditioning import (
-    h_rows,
-    h_times,
-    h_vec,
     mixture_probs,
-    moment_match,
-    observed_blocks,
-    trajectory_mean,
-    trajectory_var,
 )
 from ..core.linalg import LOG_2PI
 from ..core.mixture import coupling_factor, estimate_gaussian_parameters
 from ..core.noise_grid import condition_noise_grid
+from ..core.observation_rows import (
+    h_rows,
+    h_times,
+    h_vec,
+    observed_blocks,
+)
+from ..core.trajectory import (
+    moment_match,
+    trajectory_mean,
+    trajectory_var,
+)
 from .layout import Layout
 from .posterior import condition_mixture
 

@@ -1,0 +1,89 @@
+"""Trajectory marginals of weight Gaussians (eq. 10, 19) and their mixture moments.
+
+``psi(z)^T w`` at output phases for the DoFs a caller asks for: means, variances under a
+prior or a conditioned covariance ``Sigma - V^T V`` (:mod:`.conditioning`), the
+moment-matched mixture over components and the MAP component's values.
+"""
+
+from __future__ import annotations
+
+import torch
+
+
+# --------------------------------------------------------------------------- trajectories
+def basis_product(phi_out: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """``psi(z)^T w_q`` for every output phase and DoF.
+
+    Args:
+        phi_out: ``(T, N)`` shared output basis, or ``(..., T, N)`` one per query (its
+            leading dims are those of ``w`` without the component dim, if any).
+        w: ``(..., [K,] Q, N)`` weights.
+
+    Returns:
+        ``(..., [K,] T, Q)``.
+    """
+    if phi_out.ndim > 2 and w.ndim > phi_out.ndim:                   # a component dim
+        phi_out = phi_out.unsqueeze(-3)
+    if phi_out.ndim == 2 and w.ndim <= 3:                            # one query
+        return torch.matmul(phi_out, w.transpose(-1, -2))
+    return torch.einsum("...tn,...qn->...tq", phi_out, w)
+
+
+def trajectory_mean(mean, phi_out, dofs, D: int, N: int) -> torch.Tensor:
+    """``psi(z)^T w_q`` means (eq. 10).
+
+    Args:
+        mean: ``(..., [K,] d)`` weight means.
+        phi_out: ``(T, N)`` or ``(..., T, N)`` (see :func:`basis_product`).
+        dofs: ``(Q,)`` long DoF indices.
+        D: the number of DoFs.
+        N: basis functions per DoF.
+
+    Returns:
+        ``(..., [K,] T, Q)``.
+    """
+    mq = mean.reshape(*mean.shape[:-1], D, N).index_select(-2, dofs)   # (..., Q, N)
+    return basis_product(phi_out, mq)
+
+
+def trajectory_var(cov, factor, phi_out, dofs, D: int, N: int) -> torch.Tensor:
+    """Marginal variances of ``psi(z)^T w_q`` under ``cov - V^T V`` (eq. 10, 19).
+
+    Args:
+        cov: ``(..., K, d, d)`` prior covariance or None (then only ``- diag(V^T V)``).
+        factor: ``(..., K, m, Q*N)`` or None, the low-rank update ``V`` restricted to the
+            columns of DoFs ``dofs`` (``update_factor(..., cols=dofs)``).
+        phi_out: ``(T, N)`` or ``(..., T, N)`` one per query.
+        dofs: ``(Q,)`` long.
+        D: the number of DoFs.
+        N: basis functions per DoF.
+
+    Returns:
+        ``(..., K, T, Q)``.
+    """
+    ph = phi_out.unsqueeze(-3) if phi_out.ndim > 2 else phi_out      # (..., 1, T, N)
+    var = 0.0
+    if cov is not None:
+        c = cov.reshape(*cov.shape[:-2], D, N, D, N).index_select(-4, dofs)
+        cqq = torch.diagonal(c.index_select(-2, dofs), dim1=-4, dim2=-2)    # (..., N, N, Q)
+        var = torch.einsum("...tn,...npq,...tp->...tq", ph, cqq, ph)
+    if factor is not None:
+        vq = factor.reshape(*factor.shape[:-1], dofs.shape[0], N)        # (..., m, Q, N)
+        var = var - torch.einsum("...mqn,...tn->...mtq", vq, ph).pow(2).sum(-3)
+    return var
+
+
+def moment_match(probs, mean, var):
+    """Moment-matched mixture: probs ``(..., K)``, mean/var ``(..., K, T, Q)`` -> ``(..., T, Q)``."""
+    p = probs[..., None, None]
+    m = (p * mean).sum(-3)
+    v = (p * (var + mean.pow(2))).sum(-3) - m.pow(2)
+    return m, v.clamp_min(0)
+
+
+def select_component(component, x):
+    """Pick component ``C`` per query: component ``(...,)``, x ``(..., K, ...)``."""
+    lead = component.ndim
+    idx = component.reshape(*component.shape, *([1] * (x.ndim - lead)))
+    idx = idx.expand(*component.shape, 1, *x.shape[lead + 1:])
+    return x.gather(lead, idx).squeeze(lead)
