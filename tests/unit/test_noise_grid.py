@@ -25,6 +25,7 @@ from torchpromp.core.trajectory import (
     trajectory_var,
 )
 from torchpromp.model import selection
+from torchpromp.model.selection_scoring import interpolate
 
 F64 = torch.float64
 
@@ -129,9 +130,9 @@ def test_batched_selection_equals_the_per_candidate_loop(kw, monkeypatch):
 def test_interpolation_is_exact_at_samples_and_linear_between():
     z = torch.tensor([0.0, 0.3, 0.5, 1.0], dtype=F64)
     y = torch.tensor([[0.0, 1.0], [3.0, 1.0], [1.0, 2.0], [6.0, 0.0]], dtype=F64)
-    got = selection.interpolate(z, y, torch.tensor([0.0, 0.15, 0.3, 0.75, 1.0], dtype=F64))
+    got = interpolate(z, y, torch.tensor([0.0, 0.15, 0.3, 0.75, 1.0], dtype=F64))
     want = torch.tensor([[0.0, 1.0], [1.5, 1.0], [3.0, 1.0], [3.5, 1.0], [6.0, 0.0]],
                         dtype=F64)
     torch.testing.assert_close(got, want, rtol=0, atol=1e-15)
-    single = selection.interpolate(z[:1], y[:1], torch.tensor([0.0, 0.0], dtype=F64))
+    single = interpolate(z[:1], y[:1], torch.tensor([0.0, 0.0], dtype=F64))
     torch.testing.assert_close(single, y[:1].expand(2, -1), rtol=0, atol=0)
