@@ -7,13 +7,12 @@ once (:func:`batched_scores`, equal to the per-candidate :func:`predictive_score
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import torch
 
-from ..core.conditioning import (
-    mixture_probs,
-)
+from ..core.conditioning import mixture_probs
 from ..core.linalg import LOG_2PI
 from ..core.mixture import coupling_factor
 from ..core.noise_grid import condition_noise_grid
@@ -30,9 +29,6 @@ from ..core.trajectory import (
 )
 from .layout import Layout
 from .posterior import condition_mixture
-
-#: the prefix fraction of a whole-demo query
-WHOLE = 1.0
 
 
 def interpolate(z: torch.Tensor, y: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
@@ -55,7 +51,7 @@ def interpolate(z: torch.Tensor, y: torch.Tensor, grid: torch.Tensor) -> torch.T
     return (1 - t) * y[j - 1] + t * y[j]
 
 
-def held_out_queries(layout: Layout, demos, idx, n_points: int, prefix: float = WHOLE):
+def held_out_queries(layout: Layout, demos, idx, n_points: int, prefix: float = 1.0):
     """Held-out queries of demos ``idx``: observe a prefix, score the whole demo.
 
     Every demo is observed at the same ``ceil(prefix * n_points)`` evenly spaced phases of
@@ -236,6 +232,7 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
     target = torch.nan_to_num(truth.to(dev))
     ok = ~torch.isnan(truth.to(dev))
     out = torch.empty(len(scale_grid), v.numel(), len(grid), dtype=dt)
+    corrected = [dataclasses.replace(layout, conditional_scale=float(c)) for c in scale_grid]
     for c, (rg, sh) in enumerate(grid):
         res = condition_noise_grid(A_within + (1.0 - sh) * A_cross + rg * A_reg,
                                    (1.0 - sh) * X, r, unit_noise, mask, v)
@@ -247,8 +244,7 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
         # components' variances per correction c
         mean, spread = moment_match(probs, mean_k, torch.zeros((), dtype=dt, device=dev))
         p = probs[..., None, None]
-        for i, scale in enumerate(scale_grid):
-            fix = noise_layout(layout, 1.0, layout.residual_var, scale)
+        for i, fix in enumerate(corrected):
             var = (p * fix.conditional_var(prior_k, var_k)).sum(-3) + spread
             var = (var + recording).clamp_min(torch.finfo(dt).tiny)
             ll = -0.5 * ((target - mean).pow(2) / var + var.log() + LOG_2PI)
