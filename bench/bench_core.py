@@ -69,7 +69,54 @@ def bench_em(repeat):
     torch.set_num_threads(threads)
 
 
-def make_model():
+def bench_em_from_trajectories(repeat):
+    """The issue's case: fit from trajectories (projection included), 48 demos x 200
+    weights, K=3, n_init=3, reg_covar=1e-6 absolute (scaling="none"), a fixed obs_noise."""
+    from sklearn.mixture import GaussianMixture
+
+    _, demos = make_model(fit=False)
+    kw = {"n_components": 3, "n_basis": 20, "n_init": 3, "reg_covar": 1e-6, "scaling": "none",
+          "obs_noise": 1e-4, "tol": 1e-3, "random_state": 0}
+
+    def ours():
+        return tp.InteractionProMP(**kw).fit(demos)
+
+    def theirs():            # the same ridge projection in numpy, then GaussianMixture
+        mdl = tp.InteractionProMP(**kw)
+        mdl.dof_names = list(demos.dof_names)
+        X = np.stack([_ridge_numpy(mdl, y, z) for y, z in zip(demos.trajectories,
+                                                               demos.phases())])
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return GaussianMixture(3, covariance_type="full", reg_covar=1e-6, tol=1e-3,
+                                   n_init=3, max_iter=100, random_state=0).fit(X)
+
+    print("\n(a2) EM fit from trajectories (projection included), 48 demos x 200 weights, "
+          "K=3, n_init=3, reg_covar=1e-6 (scaling='none'), float64\n")
+    print("| impl | torch threads | median time [ms] | EM iterations | ratio (sklearn / ours) |")
+    print("|---|---|---|---|---|")
+    threads = torch.get_num_threads()
+    for th in (1, 2):
+        torch.set_num_threads(th)
+        t_ours, m = timeit(ours, repeat)
+        t_sk, g = timeit(theirs, repeat)
+        print(f"| torchpromp fit | {th} | {t_ours * 1e3:.1f} | {int(m.n_iter_)} | "
+              f"{t_sk / t_ours:.2f}x |")
+        print(f"| numpy lstsq + sklearn GaussianMixture | {th} | {t_sk * 1e3:.1f} | "
+              f"{g.n_iter_} | 1.00x |")
+    torch.set_num_threads(threads)
+
+
+def _ridge_numpy(model, y, z):
+    """Ridge projection of one demo (eq. 8) in numpy, the peer's preprocessing."""
+    phi = model.basis_module(torch.as_tensor(z, dtype=torch.float64)).numpy()   # (T, N)
+    y = y.numpy()
+    c = y.mean(0)                     # the demo's mean per DoF (a normalized basis)
+    A = phi.T @ phi / len(y) + model.ridge * np.eye(phi.shape[1])
+    return (c[:, None] + np.linalg.solve(A, phi.T @ (y - c) / len(y)).T).reshape(-1)
+
+
+def make_model(fit=True):
     rng = np.random.default_rng(1)
     trajs = []
     for task in range(3):
@@ -80,6 +127,8 @@ def make_model():
             base = np.stack([np.sin((task + 1) * np.pi * t + j) * a[j] for j in range(10)], 1)
             trajs.append(base + 0.01 * rng.normal(size=(T, 10)))
     demos = tp.Demonstrations(trajs, observed=[0, 1, 2])
+    if not fit:
+        return None, demos
     return tp.InteractionProMP(n_components=3, n_basis=20).fit(demos), demos
 
 
@@ -223,5 +272,6 @@ if __name__ == "__main__":
     rep = 3 if a.quick else 7
     print(f"torch {torch.__version__}; each table at 1 and 2 intra-op threads")
     bench_em(rep)
+    bench_em_from_trajectories(rep)
     bench_online(rep)
     bench_batched(rep)

@@ -13,19 +13,22 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 
 import torch
 
+from . import span
 from .kmeans import kmeans_labels
 from .linalg import symmetrize
 from .mixture import (
     ComponentCollapseError,
     Reduce,
     covariance_cholesky,
-    e_step,
     estimate_gaussian_parameters,
+    estimate_log_gaussian_prob,
+    estimate_weights_means,
     identity,
+    responsibilities,
 )
 from .threads import sized_threads
 
@@ -42,23 +45,40 @@ class EMResult:
     n_iter: torch.Tensor        # (B,) long
     lower_bound: torch.Tensor   # (B,) mean log-likelihood at the last iteration
     lower_bounds: torch.Tensor  # (B, max_iter) history, NaN after convergence
+    #: (B, M, K) responsibilities of the last M-step while ``covariances`` and ``chol`` are
+    #: not formed yet (a fit in the span of the demos, see :func:`dense_parameters`)
+    resp: torch.Tensor | None = None
 
     def select(self, index) -> EMResult:
         """The problems ``index`` (an int, slice or index tensor) of every field."""
         if isinstance(index, int):
             index = slice(index, index + 1)
-        return EMResult(*(getattr(self, f.name)[index] for f in fields(self)))
+        return EMResult(*(None if getattr(self, f.name) is None else getattr(self, f.name)[index]
+                          for f in fields(self)))
 
 
 @dataclass
 class EMInit:
     """Initial parameters of ``B * n_init`` EM problems (problem b's restarts at rows
-    ``b*n_init .. b*n_init + n_init - 1``)."""
+    ``b*n_init .. b*n_init + n_init - 1``).
+
+    From k-means labels, ``resp`` holds the hard responsibilities and the covariances are
+    their M-step, formed on first use (:meth:`dense_covariances`): a fit in the span of the
+    demos (:mod:`torchpromp.core.span`) starts from ``resp`` and never needs them.
+    """
 
     weights: torch.Tensor       # (B*n_init, K)
     means: torch.Tensor         # (B*n_init, K, d)
-    covariances: torch.Tensor   # (B*n_init, K, d, d)
+    covariances: torch.Tensor | None   # (B*n_init, K, d, d), None until formed
     n_init: int
+    resp: torch.Tensor | None = None   # (B*n_init, M, K) hard labels, or None
+    m_step: Callable | None = field(default=None, repr=False)   # () -> covariances
+
+    def dense_covariances(self) -> torch.Tensor:
+        """``(B*n_init, K, d, d)`` initial covariances (the M-step of ``resp``, cached)."""
+        if self.covariances is None:
+            self.covariances = self.m_step()
+        return self.covariances
 
 
 def as_batch(X: torch.Tensor, mask=None, reg=None):
@@ -130,9 +150,12 @@ def initialize(X: torch.Tensor, mask, n_components: int, reg,
     Xr, mr, rr = (t.repeat_interleave(n_init, 0) for t in (X, mask, reg))
     sh = shrink.repeat_interleave(n_init, 0) if isinstance(shrink, torch.Tensor) and \
         shrink.ndim == 3 else shrink
-    nk, means, cov = estimate_gaussian_parameters(Xr, resp, mr, rr, shrink=sh)
-    cov = pool_covariances(cov, nk, pooling)
-    return EMInit(nk / mr.sum(-1, keepdim=True), means, cov, int(n_init))
+    nk, means = estimate_weights_means(Xr, resp, mr)
+
+    def m_step():
+        return pool_covariances(estimate_gaussian_parameters(Xr, resp, mr, rr, shrink=sh)[2],
+                                nk, pooling)
+    return EMInit(nk / mr.sum(-1, keepdim=True), means, None, int(n_init), resp, m_step)
 
 
 def pool_covariances(cov: torch.Tensor, nk: torch.Tensor, strength: float) -> torch.Tensor:
@@ -171,18 +194,27 @@ def pool_covariances(cov: torch.Tensor, nk: torch.Tensor, strength: float) -> to
 @sized_threads(lambda X, weights, *a, **kw: X.numel() * weights.shape[-1] * X.shape[-1])
 def run_em(X, weights, means, cov, mask, reg, max_iter: int, tol: float,
            reduce: Reduce = identity, callback=None, shrink=None,
-           pooling: float = 0.0) -> EMResult:
+           pooling: float = 0.0, in_span: bool | None = None, resp=None,
+           dense: bool = True) -> EMResult:
     """EM iterations from given initial parameters, the loop of scikit-learn's ``fit``.
 
     Each iteration: E-step (eq. 12) with the current parameters, M-step (eq. 13-15), and
     the lower bound is the E-step's mean log-likelihood; a problem stops when its change
     is below ``tol`` (its parameters then freeze while others continue).
 
+    With fewer demos than dimensions the iterations after the first run in the span of the
+    demos (:mod:`torchpromp.core.span`, ``O(K M^3)`` instead of ``O(K d^3)`` each) and the
+    ``d x d`` covariances are formed once, from the last M-step's responsibilities. The
+    first E-step reads the given covariances; when all B problems start from the same
+    parameters on the same data (warm-started folds, stride-0 batch dims) it is computed
+    once. Started from k-means labels (``resp``), the span iterations start with their
+    M-step and ``cov`` (a callable then) is formed only for the dense loop.
+
     Args:
         X: ``(B, M, d)`` weight vectors.
         weights: ``(B, K)`` initial mixture weights.
         means: ``(B, K, d)`` initial means.
-        cov: ``(B, K, d, d)`` initial covariances.
+        cov: ``(B, K, d, d)`` initial covariances, or a callable returning them.
         mask: ``(B, M)`` sample weights.
         reg: ``(B, d)`` diagonal regularizer.
         max_iter: the most iterations.
@@ -192,12 +224,32 @@ def run_em(X, weights, means, cov, mask, reg, max_iter: int, tol: float,
             log_resp (B, M, K))`` after each iteration.
         shrink: optional ``(d, d)`` or ``(B, d, d)`` cross-DoF factor of the M-step.
         pooling: strength of :func:`pool_covariances` in every M-step (0: none).
+        in_span: iterate in the span of the demos; None (default) where
+            :func:`torchpromp.core.span.applicable`, False for the dense loop throughout.
+        resp: optional ``(B, M, K)`` responsibilities whose M-step gave the initial
+            parameters (k-means labels).
+        dense: form the ``d x d`` covariances of a span fit; False leaves them to
+            :func:`dense_parameters` (after choosing among restarts, as :func:`fit_from`).
 
     Returns:
         :class:`EMResult` of the B problems.
     """
-    B = X.shape[0]
-    chol = covariance_cholesky(cov)
+    B, _, d = X.shape
+    use_span = span.applicable(X, reg, shrink, reduce) if in_span is None else bool(in_span)
+    if use_span:
+        coords = span.coordinates(X, reg, shrink)
+        resp_used = params = None
+
+        def pool(C, nk):
+            return pool_covariances(C, nk, pooling)
+    if use_span and resp is not None:            # the span M-step of the initial labels
+        params, resp_used = span.m_step(coords, resp, mask, pool), resp
+        shared, chol = False, None
+    else:
+        cov = cov() if callable(cov) else cov
+        shared = all(t.stride(0) == 0 for t in (X, means, cov)) and B > 1
+        chol = (covariance_cholesky(cov[:1]).expand_as(cov) if shared
+                else covariance_cholesky(cov))
     active = torch.ones(B, dtype=torch.bool, device=X.device)
     converged = torch.zeros(B, dtype=torch.bool, device=X.device)
     n_iter = torch.zeros(B, dtype=torch.long, device=X.device)
@@ -205,15 +257,26 @@ def run_em(X, weights, means, cov, mask, reg, max_iter: int, tol: float,
     history = torch.full((B, max(max_iter, 1)), math.nan, dtype=X.dtype, device=X.device)
     for it in range(max_iter):
         prev = lb
-        lb_new, log_resp = e_step(X, weights, means, chol, mask, reduce)
+        if use_span and params is not None:
+            log_prob = span.log_prob(coords, params, d)
+        elif shared and it == 0:
+            log_prob = estimate_log_gaussian_prob(X[:1], means[:1], chol[:1]).expand(B, -1, -1)
+        else:
+            log_prob = estimate_log_gaussian_prob(X, means, chol)
+        lb_new, log_resp = responsibilities(log_prob, weights, mask, reduce)
         if not bool(torch.isfinite(lb_new[active]).all()):
             b = int((~torch.isfinite(lb_new) & active).nonzero()[0])
             raise ComponentCollapseError(
                 f"EM (batch {b}, iteration {it + 1}): the log-likelihood is not finite; "
                 "check the data for NaN/inf or increase reg_covar")
-        nk, m_new, c_new = estimate_gaussian_parameters(X, log_resp.exp(), mask, reg, reduce,
-                                                        shrink, symmetric=False)
-        c_new = pool_covariances(c_new, nk, pooling)
+        r_it = log_resp.exp()
+        if use_span:
+            p_new = span.m_step(coords, r_it, mask, pool)
+            nk = p_new.nk
+        else:
+            nk, m_new, c_new = estimate_gaussian_parameters(X, r_it, mask, reg, reduce,
+                                                            shrink, symmetric=False)
+            c_new = pool_covariances(c_new, nk, pooling)
         raw_nk = nk - 10 * torch.finfo(X.dtype).eps
         empty = (raw_nk < 1e-6) & active[:, None]
         if bool(empty.any()):
@@ -222,11 +285,26 @@ def run_em(X, weights, means, cov, mask, reg, max_iter: int, tol: float,
                 f"mixture component {k} (batch {b}) lost all its demonstrations at EM "
                 f"iteration {it + 1} (effective count {raw_nk[b, k].item():.2e}); use fewer "
                 "components or more demonstrations")
-        ch_new = covariance_cholesky(c_new, nk)
         w_new = nk / nk.sum(-1, keepdim=True)
-        if bool(active.all()):              # no copy of the (B, K, d, d) tensors
+        if use_span:
+            if params is None or bool(active.all()):
+                weights, params, resp_used = w_new, p_new, r_it
+            else:
+                a1, a3 = active[:, None], active[:, None, None]
+                weights = torch.where(a1, w_new, weights)
+                a4 = a3[..., None]
+                params = span.SpanParams(
+                    torch.where(a1, p_new.nk, params.nk),
+                    torch.where(a3, p_new.means, params.means),
+                    torch.where(a4, p_new.chol, params.chol),
+                    None if p_new.proj is None else torch.where(a4, p_new.proj, params.proj),
+                    torch.where(a1, p_new.logdet, params.logdet))
+                resp_used = torch.where(a3, r_it, resp_used)
+        elif bool(active.all()):              # no copy of the (B, K, d, d) tensors
+            ch_new = covariance_cholesky(c_new, nk)
             weights, means, cov, chol = w_new, m_new, c_new, ch_new
         else:
+            ch_new = covariance_cholesky(c_new, nk)
             a1, a2, a3 = active[:, None], active[:, None, None], active[:, None, None, None]
             weights = torch.where(a1, w_new, weights)
             means = torch.where(a2, m_new, means)
@@ -242,7 +320,36 @@ def run_em(X, weights, means, cov, mask, reg, max_iter: int, tol: float,
             callback(it + 1, lb, weights, log_resp)
         if not bool(active.any()):
             break
+    if use_span and resp_used is not None:      # the d x d parameters of the last M-steps
+        res = EMResult(weights, None, None, None, converged, n_iter, lb, history, resp_used)
+        return dense_parameters(res, X, mask, reg, pooling, shrink) if dense else res
     return EMResult(weights, means, symmetrize(cov), chol, converged, n_iter, lb, history)
+
+
+def dense_parameters(res: EMResult, X, mask, reg, pooling: float = 0.0,
+                     shrink=None) -> EMResult:
+    """Form the means, ``d x d`` covariances and their Cholesky factors of a result that
+    holds the responsibilities of its last M-step (eq. 13-15, as the dense loop).
+
+    Args:
+        res: :class:`EMResult` with ``resp`` ``(B, M, K)`` (else returned unchanged).
+        X: ``(B, M, d)`` weight vectors.
+        mask: ``(B, M)`` sample weights.
+        reg: ``(B, d)`` diagonal regularizer.
+        pooling: strength of :func:`pool_covariances`.
+        shrink: the M-step's cross-DoF factor (None: full covariances).
+
+    Returns:
+        :class:`EMResult` with every parameter formed and ``resp`` None.
+    """
+    if res.resp is None:
+        return res
+    nk, means, cov = estimate_gaussian_parameters(X, res.resp, mask, reg, shrink=shrink,
+                                                  symmetric=False)
+    cov = pool_covariances(cov, nk, pooling)
+    chol = covariance_cholesky(cov, nk)
+    return EMResult(nk / nk.sum(-1, keepdim=True), means, symmetrize(cov), chol, res.converged,
+                    res.n_iter, res.lower_bound, res.lower_bounds)
 
 
 def best_restart(res: EMResult, B: int, n_init: int) -> EMResult:
@@ -264,7 +371,7 @@ def best_restart(res: EMResult, B: int, n_init: int) -> EMResult:
 def fit_from(init: EMInit, X: torch.Tensor, mask, reg, *, max_iter: int = 100,
              tol: float = 1e-6, reduce: Reduce | None = None,
              callback: Callable | None = None, shrink=None,
-             pooling: float = 0.0) -> EMResult:
+             pooling: float = 0.0, in_span: bool | None = None) -> EMResult:
     """Run EM from :func:`initialize`'s parameters and keep the best restart per problem.
 
     Args:
@@ -278,6 +385,7 @@ def fit_from(init: EMInit, X: torch.Tensor, mask, reg, *, max_iter: int = 100,
         callback: see :func:`run_em`.
         shrink: optional ``(d, d)`` or ``(B, d, d)`` cross-DoF factor of the M-step.
         pooling: strength of :func:`pool_covariances` (0: none).
+        in_span: see :func:`run_em` (None: automatic).
 
     Returns:
         :class:`EMResult` with batch dim B.
@@ -288,11 +396,15 @@ def fit_from(init: EMInit, X: torch.Tensor, mask, reg, *, max_iter: int = 100,
     if init.weights.shape[0] != B * n:
         raise ValueError(f"init has {init.weights.shape[0]} rows for {B} problems x {n} "
                          "restarts")
-    rep = (lambda t: t.repeat_interleave(n, 0))
+    rep = (lambda t: t) if n == 1 else (lambda t: t.repeat_interleave(n, 0))
     sh = rep(shrink) if isinstance(shrink, torch.Tensor) and shrink.ndim == 3 else shrink
-    res = run_em(rep(X), init.weights, init.means, init.covariances, rep(mask), rep(reg),
-                 int(max_iter), float(tol), reduce or identity, callback, sh, pooling)
-    return best_restart(res, B, n)
+    cov = init.dense_covariances if init.covariances is None else init.covariances
+    res = run_em(rep(X), init.weights, init.means, cov, rep(mask), rep(reg),
+                 int(max_iter), float(tol), reduce or identity, callback, sh, pooling, in_span,
+                 init.resp if init.resp is not None and init.resp.shape[1] == X.shape[1]
+                 else None, dense=False)
+    # the d x d covariances of a span fit only for the restart kept
+    return dense_parameters(best_restart(res, B, n), X, mask, reg, pooling, shrink)
 
 
 def fit_em(X, n_components: int, *, mask=None, reg=1e-6, max_iter: int = 100,

@@ -78,7 +78,22 @@ def e_step(X, weights, means, chol, mask, reduce: Reduce = identity):
         ``(mean_log_likelihood (B,), log_resp (B, M, K))``; the mean is over the masked
         demos (of all processes when ``reduce`` all-reduces).
     """
-    weighted = estimate_log_gaussian_prob(X, means, chol) + torch.log(weights)[:, None, :]
+    return responsibilities(estimate_log_gaussian_prob(X, means, chol), weights, mask, reduce)
+
+
+def responsibilities(log_prob, weights, mask, reduce: Reduce = identity):
+    """The E-step (eq. 12) from the component densities.
+
+    Args:
+        log_prob: ``(B, M, K)`` ``log N(w_i; mu_k, Sigma_k)``.
+        weights: ``(B, K)`` mixture weights.
+        mask: ``(B, M)`` sample weights.
+        reduce: all-reduce of the sums across processes.
+
+    Returns:
+        ``(mean_log_likelihood (B,), log_resp (B, M, K))`` as :func:`e_step`.
+    """
+    weighted = log_prob + torch.log(weights)[:, None, :]
     log_norm = torch.logsumexp(weighted, dim=-1)                         # (B, M)
     log_resp = weighted - log_norm[..., None]
     total = reduce(torch.stack([(log_norm * mask).sum(-1), mask.sum(-1)], -1))
@@ -111,6 +126,24 @@ def coupling_factor(shrinkage, n_dofs: int, n_basis: int, dtype=torch.float64,
     return same + (1.0 - s[..., None, None]) * (1.0 - same)
 
 
+def estimate_weights_means(X, resp, mask, reduce: Reduce = identity):
+    """Effective counts and means of the M-step (eq. 13-14).
+
+    Args:
+        X: ``(B, M, d)`` weight vectors.
+        resp: ``(B, M, K)`` responsibilities.
+        mask: ``(B, M)`` sample weights.
+        reduce: all-reduce of the sums across processes.
+
+    Returns:
+        ``(nk (B, K), means (B, K, d))``; ``nk`` includes scikit-learn's ``10 * eps``.
+    """
+    r = resp * mask[..., None]
+    first = reduce(torch.cat([r.sum(1)[..., None], torch.einsum("bmk,bmd->bkd", r, X)], -1))
+    nk = first[..., 0] + 10 * torch.finfo(X.dtype).eps
+    return nk, first[..., 1:] / nk[..., None]
+
+
 def estimate_gaussian_parameters(X, resp, mask, reg, reduce: Reduce = identity,
                                  shrink: torch.Tensor | None = None, symmetric: bool = True):
     """M-step (eq. 13-15) with ``reg`` added to every covariance diagonal.
@@ -134,9 +167,7 @@ def estimate_gaussian_parameters(X, resp, mask, reg, reduce: Reduce = identity,
         ``10 * eps`` scikit-learn adds so that an empty component does not divide by zero.
     """
     r = resp * mask[..., None]
-    first = reduce(torch.cat([r.sum(1)[..., None], torch.einsum("bmk,bmd->bkd", r, X)], -1))
-    nk = first[..., 0] + 10 * torch.finfo(X.dtype).eps
-    means = first[..., 1:] / nk[..., None]
+    nk, means = estimate_weights_means(X, resp, mask, reduce)
     scatter = None
     for s in demo_chunks(X.shape[0] * means.shape[1] * X.shape[-1], X.shape[1]):
         diff = X[:, None, s, :] - means[:, :, None, :]                   # (B, K, m, d)

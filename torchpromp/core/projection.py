@@ -16,7 +16,7 @@ import torch
 from .basis import RBFBasis
 from .linalg import cholesky
 
-__all__ = ["PROJECTION_BYTES", "project_trajectories"]
+__all__ = ["PROJECTION_BYTES", "fitted_trajectories", "project_trajectories"]
 
 #: memory budget [bytes] of one bucket's padded ``(B, T, N + D)`` arrays
 PROJECTION_BYTES = 64 * 2 ** 20
@@ -121,3 +121,33 @@ def project_trajectories(basis: RBFBasis, trajectories, phases, ridge: float = 1
         W[rows] = _project_padded(basis, [trajectories[i] for i in idx],
                                   [phases[i] for i in idx], ridge, dtype, device)
     return W
+
+
+def fitted_trajectories(basis: RBFBasis, phases, W: torch.Tensor,
+                        max_bytes: int = PROJECTION_BYTES) -> list:
+    """Each demo's own ProMP fit ``psi(z_i)^T w_i`` (eq. 1, 8), in buckets of similar
+    length (:func:`length_buckets`): one basis evaluation and one batched product per
+    bucket instead of one per demo.
+
+    Args:
+        basis: the N-function basis.
+        phases: M tensors ``(T_i,)`` in [0, 1].
+        W: ``(M, D*N)`` weights (DoF-major, eq. 8).
+        max_bytes: memory budget of one bucket; the result does not depend on it.
+
+    Returns:
+        M tensors ``(T_i, D)``.
+    """
+    M, N = W.shape[0], basis.n_basis
+    D = W.shape[1] // N
+    Wr = W.reshape(M, D, N)
+    lengths = [int(z.shape[0]) for z in phases]
+    out = [None] * M
+    for idx in length_buckets(lengths, N + D, max_bytes):
+        zs = [phases[i].to(dtype=W.dtype, device=W.device) for i in idx]
+        Z = torch.nn.utils.rnn.pad_sequence(zs, batch_first=True)          # (B, T, ) zeros
+        rows = torch.as_tensor(idx, device=W.device)
+        Y = torch.matmul(basis(Z).to(W.dtype), Wr.index_select(0, rows).transpose(-1, -2))
+        for j, i in enumerate(idx):
+            out[i] = Y[j, :lengths[i]]
+    return out

@@ -20,7 +20,7 @@ from ..core.exceptions import ConvergenceWarning, DegenerateComponentWarning
 from ..core.mixture import e_step
 from ..core.observations import as_tensor
 from ..core.phase import duration_log_std
-from ..core.projection import project_trajectories
+from ..core.projection import fitted_trajectories, project_trajectories
 from ..core.regularization import Regularizers, data_shift, data_sums, scale_regularizers
 from ..data.demonstrations import Demonstrations
 from .serialization import BUFFERS, check_mixture_parameters
@@ -162,10 +162,7 @@ class FittingMixin:
             demos: M demonstrations.
             W: ``(M, D*N)`` their weights (:meth:`project`).
         """
-        D, N = demos.n_dofs, self.n_basis
-        Wr = W.reshape(-1, D, N)
-        return [torch.einsum("tn,dn->td", self.basis_module(z.to(self.dtype)), Wr[i])
-                for i, z in enumerate(demos.phases())]
+        return fitted_trajectories(self.basis_module, demos.phases(), W)
 
     def data_shift(self, demos: Demonstrations, W: torch.Tensor) -> torch.Tensor:
         """``(4*D,)`` common shift of :meth:`data_sums` (see

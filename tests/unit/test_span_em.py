@@ -1,0 +1,161 @@
+"""EM in the span of the demos (M < d, torchpromp.core.span) against the dense loop,
+against scikit-learn, and its densities against the d x d covariances."""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import pytest
+import torch
+from sklearn.exceptions import ConvergenceWarning
+from sklearn.mixture import GaussianMixture
+
+from torchpromp.core import span
+from torchpromp.core.em import fit_em, fit_from, initialize
+from torchpromp.core.mixture import (
+    coupling_factor,
+    covariance_cholesky,
+    estimate_gaussian_parameters,
+    estimate_log_gaussian_prob,
+    identity,
+)
+
+
+def rel(a, b):
+    return float((a - b).abs().max() / b.abs().max().clamp_min(1e-300))
+
+
+def overlapping(M, d, K, sep, seed):
+    """K overlapping clusters, fewer demos than dimensions."""
+    rng = np.random.default_rng(seed)
+    centers = rng.normal(size=(K, d)) * sep
+    X = centers[np.arange(M) % K] + rng.normal(size=(M, d))
+    return torch.tensor(X)
+
+
+def problems(X, B, reg):
+    M, d = X.shape
+    mask = torch.ones(B, M, dtype=X.dtype)
+    mask[1 % B, 3] = 0.0
+    mask[2 % B, :5] = 0.0
+    regs = reg * torch.linspace(0.5, 2.0, d, dtype=X.dtype).expand(B, d)
+    return X[None].expand(B, M, d), mask, regs
+
+
+@pytest.mark.parametrize("M,d,K,reg,pool,seed", [(12, 40, 3, 2.0, 1.0, 3), (24, 30, 3, 1.0, 3.0, 1),
+                                                 (20, 50, 2, 0.5, 0.0, 2)])
+def test_span_loop_equals_dense_loop(M, d, K, reg, pool, seed):
+    X, mask, regs = problems(overlapping(M, d, K, 0.3, seed), 3, reg)
+    gens = [torch.Generator().manual_seed(i) for i in range(3)]
+    start = initialize(X, mask, K, regs, gens, 2, pooling=pool)
+    dense = fit_from(start, X, mask, regs, max_iter=30, tol=0.0, pooling=pool, in_span=False)
+    fast = fit_from(start, X, mask, regs, max_iter=30, tol=0.0, pooling=pool)
+    assert span.applicable(X, regs, None, identity)
+    for f in ("weights", "means", "covariances", "chol", "lower_bound", "lower_bounds"):
+        assert rel(getattr(fast, f), getattr(dense, f)) < 1e-10, f
+    assert torch.equal(fast.n_iter, dense.n_iter)
+    assert fast.resp is None
+
+
+@pytest.mark.parametrize("s,pool", [(0.5, 0.0), (0.9, 2.0)])
+def test_coupled_span_loop_equals_dense_loop(s, pool):
+    """The coupling shrinkage (1 - s) S + s blockdiag(S) of the M-step, in the span."""
+    X, mask, regs = problems(overlapping(12, 40, 3, 0.3, 7), 3, 2.0)
+    shrink = coupling_factor(s, 4, 10)
+    start = initialize(X, mask, 3, regs, [torch.Generator().manual_seed(i) for i in range(3)],
+                       2, shrink=shrink, pooling=pool)
+    assert span.applicable(X, regs, shrink, identity)
+    dense = fit_from(start, X, mask, regs, max_iter=30, tol=0.0, shrink=shrink, pooling=pool,
+                     in_span=False)
+    fast = fit_from(start, X, mask, regs, max_iter=30, tol=0.0, shrink=shrink, pooling=pool)
+    for f in ("weights", "means", "covariances", "chol", "lower_bounds"):
+        assert rel(getattr(fast, f), getattr(dense, f)) < 1e-10, f
+
+
+def test_span_loop_freezes_converged_problems_like_the_dense_loop():
+    """With tol > 0 the problems stop at different iterations; each keeps its own last
+    M-step in both loops."""
+    X, mask, regs = problems(overlapping(15, 40, 3, 0.1, 4), 4, 4.0)
+    start = initialize(X, mask, 3, regs, [torch.Generator().manual_seed(i) for i in range(4)], 3)
+    dense = fit_from(start, X, mask, regs, max_iter=200, tol=1e-5, in_span=False)
+    fast = fit_from(start, X, mask, regs, max_iter=200, tol=1e-5)
+    assert torch.equal(fast.n_iter, dense.n_iter)
+    assert len(set(dense.n_iter.tolist())) > 1 and int(dense.n_iter.min()) > 10
+    for f in ("weights", "means", "covariances", "lower_bound"):
+        assert rel(getattr(fast, f), getattr(dense, f)) < 1e-10, f
+
+
+def test_span_densities_equal_the_dense_covariances():
+    torch.manual_seed(0)
+    B, M, d, K = 2, 10, 30, 3
+    X = torch.randn(B, M, d, dtype=torch.float64) * 3
+    resp = torch.softmax(torch.randn(B, M, K, dtype=torch.float64), -1)
+    mask = torch.ones(B, M, dtype=torch.float64)
+    mask[0, 2] = 0.0
+    reg = torch.rand(B, d, dtype=torch.float64) * 1e-3 + 1e-4
+    for s in (0.0, 0.3, 0.9):
+        shrink = None if s == 0 else coupling_factor(s, 3, 10)
+        c = span.coordinates(X, reg, shrink)
+        params = span.m_step(c, resp, mask, lambda C, nk: C)
+        nk, means, cov = estimate_gaussian_parameters(X, resp, mask, reg, shrink=shrink)
+        want = estimate_log_gaussian_prob(X, means, covariance_cholesky(cov))
+        got = span.log_prob(c, params, d)
+        assert rel(got, want) < 1e-10, s
+        torch.testing.assert_close(params.nk, nk, rtol=1e-14, atol=0)
+
+
+def test_span_fit_matches_sklearn_with_fewer_demos_than_dimensions():
+    K, M, d, reg = 2, 16, 30, 2.0
+    X = overlapping(M, d, K, 0.1, 5).numpy()
+    rng = np.random.default_rng(0)
+    w0 = np.array([0.4, 0.6])
+    m0 = X[rng.choice(M, K, replace=False)]
+    c0 = np.stack([np.cov(X.T, bias=True) * s + 0.5 * np.eye(d) for s in (0.8, 1.2)])
+    gm = GaussianMixture(K, covariance_type="full", weights_init=w0, means_init=m0,
+                         precisions_init=np.linalg.inv(c0), tol=0.0, max_iter=8, reg_covar=reg)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        gm.fit(X)
+    assert (gm.predict_proba(X).max(1) < 0.9).sum() >= 2          # soft responsibilities
+    res = fit_em(torch.tensor(X), K, reg=reg, max_iter=8, tol=0.0,
+                 init=tuple(torch.tensor(a) for a in (w0, m0, c0)))
+    for got, want in ((res.weights[0], gm.weights_), (res.means[0], gm.means_),
+                      (res.covariances[0], gm.covariances_),
+                      (res.lower_bounds[0], gm.lower_bounds_)):
+        assert rel(got, torch.as_tensor(np.asarray(want))) < 1e-9
+
+
+def test_shared_warm_start_equals_materialized_copies():
+    """Warm-started folds (stride-0 data and parameters) compute the first E-step once."""
+    X0 = overlapping(14, 30, 2, 0.4, 6)
+    full = fit_em(X0, 2, reg=0.5, n_init=2)
+    B = 5
+    mask = 1.0 - torch.eye(14, dtype=torch.float64)[:B]
+    reg = torch.full((B, 30), 0.5, dtype=torch.float64)
+    init = (full.weights[0], full.means[0], full.covariances[0])
+    shared = fit_from(initialize(X0[None].expand(B, 14, 30), mask, 2, reg, init=init),
+                      X0[None].expand(B, 14, 30), mask, reg, max_iter=50, tol=1e-8)
+    copies = fit_from(initialize(X0.repeat(B, 1, 1), mask, 2, reg,
+                                 init=tuple(t.repeat(B, *[1] * t.ndim) for t in init)),
+                      X0.repeat(B, 1, 1), mask, reg, max_iter=50, tol=1e-8)
+    for f in ("weights", "means", "covariances", "lower_bound"):
+        assert rel(getattr(shared, f), getattr(copies, f)) < 1e-12, f
+
+
+def test_span_applies_only_where_exact():
+    X = torch.zeros(2, 5, 10, dtype=torch.float64)
+    reg = torch.ones(2, 10, dtype=torch.float64)
+    assert span.applicable(X, reg, None, identity)
+    assert not span.applicable(X, reg, torch.ones(10, 10, dtype=torch.float64), identity)
+    assert not span.applicable(X, reg, None, lambda t: t)                  # multi-process
+    assert not span.applicable(torch.zeros(2, 10, 10, dtype=torch.float64), reg, None,
+                               identity)                                    # M = d
+    assert span.applicable(X, reg, coupling_factor(0.4, 2, 5), identity)
+    assert span.coupling_of(coupling_factor(0.4, 2, 5), 10) == pytest.approx((0.4, 5))
+    assert not span.applicable(X, reg, coupling_factor(1.0, 2, 5), identity)   # "diag"
+    other = coupling_factor(0.4, 2, 5)
+    other[3, 7] = 0.5
+    assert not span.applicable(X, reg, other, identity)                     # not a coupling
+    reg[0, 3] = 0.0
+    assert not span.applicable(X, reg, None, identity)                      # reg_covar = 0
