@@ -58,7 +58,7 @@ def test_span_loop_equals_dense_loop(M, d, K, reg, pool, seed):
     assert fast.resp is None
 
 
-@pytest.mark.parametrize("s,pool", [(0.5, 0.0), (0.9, 2.0)])
+@pytest.mark.parametrize("s,pool", [(0.5, 0.0), (0.9, 2.0), (1.0, 1.0)])
 def test_coupled_span_loop_equals_dense_loop(s, pool):
     """The coupling shrinkage (1 - s) S + s blockdiag(S) of the M-step, in the span."""
     X, mask, regs = problems(overlapping(12, 40, 3, 0.3, 7), 3, 2.0)
@@ -153,7 +153,7 @@ def test_span_applies_only_where_exact():
                                identity)                                    # M = d
     assert span.applicable(X, reg, coupling_factor(0.4, 2, 5), identity)
     assert span.coupling_of(coupling_factor(0.4, 2, 5), 10) == pytest.approx((0.4, 5))
-    assert not span.applicable(X, reg, coupling_factor(1.0, 2, 5), identity)   # "diag"
+    assert span.applicable(X, reg, coupling_factor(1.0, 2, 5), identity)       # "diag"
     other = coupling_factor(0.4, 2, 5)
     other[3, 7] = 0.5
     assert not span.applicable(X, reg, other, identity)                     # not a coupling

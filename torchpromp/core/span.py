@@ -74,14 +74,15 @@ def applicable(X: torch.Tensor, reg: torch.Tensor, shrink, reduce) -> bool:
 
     Returns:
         True when there are fewer demos than dimensions (``M < d``), the covariance is full
-        or coupling-shrunk (``shrink`` None or a :func:`coupling_factor` with ``s < 1``),
+        or coupling-shrunk (``shrink`` None or a :func:`coupling_factor`; ``s = 1`` is the
+        ``"diag"`` type),
         the demos are all on this process (``reduce`` is the identity) and every
         regularizer is positive (the whitening ``reg^{-1/2}`` exists).
     """
     if reduce is not identity or not X.shape[-2] < X.shape[-1]:
         return False
     c = coupling_of(shrink, X.shape[-1])
-    return c is not None and c[0] < 1.0 and bool((reg > 0).all())
+    return c is not None and bool((reg > 0).all())
 
 
 @dataclass
