@@ -69,6 +69,46 @@ def bench_em(repeat):
     torch.set_num_threads(threads)
 
 
+def bench_em_many_iterations(repeat, iterations=50):
+    """EM from the same initial parameters for both, a fixed number of iterations (tol=0):
+    the per-iteration cost when a fit needs many (48 x 200, K=3, reg 1e-3)."""
+    from sklearn.mixture import GaussianMixture
+
+    X = make_weights()
+    rng = np.random.default_rng(0)
+    K, reg = 3, 1e-3
+    w0 = np.full(K, 1.0 / K)
+    m0 = X[rng.choice(len(X), K, replace=False)]
+    c0 = np.stack([np.cov(X.T, bias=True) + 0.1 * np.eye(X.shape[1])] * K)
+    init = tuple(torch.tensor(a) for a in (w0, m0, c0))
+    Xt = torch.tensor(X)
+
+    def ours():
+        return fit_em(Xt, K, reg=reg, tol=0.0, max_iter=iterations, init=init)
+
+    def theirs():
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return GaussianMixture(K, covariance_type="full", reg_covar=reg, tol=0.0,
+                                   max_iter=iterations, weights_init=w0, means_init=m0,
+                                   precisions_init=np.linalg.inv(c0)).fit(X)
+
+    print(f"\n(a3) EM, 48 demos x 200-dim weights, K=3, the same initial parameters, "
+          f"{iterations} iterations (tol=0), float64\n")
+    print("| impl | torch threads | median time [ms] | lower bound | ratio (sklearn / ours) |")
+    print("|---|---|---|---|---|")
+    threads = torch.get_num_threads()
+    for th in (1, 2):
+        torch.set_num_threads(th)
+        t_ours, r = timeit(ours, repeat)
+        t_sk, g = timeit(theirs, repeat)
+        print(f"| torchpromp fit_em | {th} | {t_ours * 1e3:.1f} | {float(r.lower_bound[0]):.6f} "
+              f"| {t_sk / t_ours:.2f}x |")
+        print(f"| sklearn GaussianMixture | {th} | {t_sk * 1e3:.1f} | {g.lower_bound_:.6f} "
+              "| 1.00x |")
+    torch.set_num_threads(threads)
+
+
 def bench_em_from_trajectories(repeat):
     """The issue's case: fit from trajectories (projection included), 48 demos x 200
     weights, K=3, n_init=3, reg_covar=1e-6 absolute (scaling="none"), a fixed obs_noise."""
@@ -272,6 +312,7 @@ if __name__ == "__main__":
     rep = 3 if a.quick else 7
     print(f"torch {torch.__version__}; each table at 1 and 2 intra-op threads")
     bench_em(rep)
+    bench_em_many_iterations(rep)
     bench_em_from_trajectories(rep)
     bench_online(rep)
     bench_batched(rep)

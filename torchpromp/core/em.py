@@ -326,6 +326,8 @@ def run_em(X, weights, means, cov, mask, reg, max_iter: int, tol: float,
     return EMResult(weights, means, symmetrize(cov), chol, converged, n_iter, lb, history)
 
 
+@sized_threads(lambda res, X, *a, **kw: X.numel() * X.shape[-1] * (
+    1 if res.resp is None else res.resp.shape[-1]))
 def dense_parameters(res: EMResult, X, mask, reg, pooling: float = 0.0,
                      shrink=None) -> EMResult:
     """Form the means, ``d x d`` covariances and their Cholesky factors of a result that
