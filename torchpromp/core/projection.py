@@ -28,15 +28,11 @@ def _project_padded(basis: RBFBasis, trajectories, phases, ridge: float, dtype,
     M = len(trajectories)
     D = trajectories[0].shape[1]
     N = basis.n_basis
-    Tmax = max(t.shape[0] for t in trajectories)
-    Y = torch.zeros(M, Tmax, D, dtype=dtype, device=device)
-    Z = torch.zeros(M, Tmax, dtype=dtype, device=device)
-    valid = torch.zeros(M, Tmax, dtype=dtype, device=device)
-    for i, (y, z) in enumerate(zip(trajectories, phases)):
-        n = y.shape[0]
-        Y[i, :n] = y.to(dtype=dtype, device=device)
-        Z[i, :n] = z.to(dtype=dtype, device=device)
-        valid[i, :n] = 1.0
+    lengths = torch.tensor([t.shape[0] for t in trajectories], device=device)
+    pad = torch.nn.utils.rnn.pad_sequence
+    Y = pad([y.to(dtype=dtype, device=device) for y in trajectories], batch_first=True)
+    Z = pad([z.to(dtype=dtype, device=device) for z in phases], batch_first=True)
+    valid = (torch.arange(Y.shape[1], device=device) < lengths[:, None]).to(dtype)
     phi = basis(Z).to(dtype) * valid[..., None]                          # (M, Tmax, N)
     counts = valid.sum(-1)[:, None, None]
     # Normalized bases sum to 1, so a constant c is represented exactly by w = c * 1: the
