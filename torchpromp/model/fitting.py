@@ -22,6 +22,7 @@ from ..core.observations import as_tensor
 from ..core.phase import duration_log_std
 from ..core.projection import fitted_trajectories, project_trajectories
 from ..core.regularization import Regularizers, data_shift, data_sums, scale_regularizers
+from ..core.threads import threads_for
 from ..data.demonstrations import Demonstrations
 from .serialization import BUFFERS, check_mixture_parameters
 
@@ -98,6 +99,14 @@ class FittingMixin:
                 log_resp (B, M, K))`` called after every EM iteration (logging).
         """
         demos = self._as_demos(demos, observed, dof_names, times)
+        d = demos.n_dofs * self.n_basis
+        work = sum(int(y.shape[0]) for y in demos.trajectories) * d + \
+            len(demos) * self.n_components * d * d
+        with threads_for(work):            # small fits run on one intra-op thread
+            return self._fit(demos, callback)
+
+    def _fit(self, demos: Demonstrations, callback) -> InteractionProMP:
+        """:meth:`fit` on checked demonstrations."""
         if len(demos) < self.n_components:
             raise ValueError(f"fewer demonstrations ({len(demos)}) than mixture components "
                              f"({self.n_components})")
