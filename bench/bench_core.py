@@ -115,35 +115,40 @@ def bench_em_from_trajectories(repeat):
     from sklearn.mixture import GaussianMixture
 
     _, demos = make_model(fit=False)
-    kw = {"n_components": 3, "n_basis": 20, "n_init": 3, "reg_covar": 1e-6, "scaling": "none",
-          "obs_noise": 1e-4, "tol": 1e-3, "random_state": 0}
-
-    def ours():
-        return tp.InteractionProMP(**kw).fit(demos)
-
-    def theirs():            # the same ridge projection in numpy, then GaussianMixture
-        mdl = tp.InteractionProMP(**kw)
-        mdl.dof_names = list(demos.dof_names)
-        X = np.stack([_ridge_numpy(mdl, y, z) for y, z in zip(demos.trajectories,
-                                                               demos.phases())])
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            return GaussianMixture(3, covariance_type="full", reg_covar=1e-6, tol=1e-3,
-                                   n_init=3, max_iter=100, random_state=0).fit(X)
-
     print("\n(a2) EM fit from trajectories (projection included), 48 demos x 200 weights, "
-          "K=3, n_init=3, reg_covar=1e-6 (scaling='none'), float64\n")
-    print("| impl | torch threads | median time [ms] | EM iterations | ratio (sklearn / ours) |")
-    print("|---|---|---|---|---|")
+          "K=3, n_init=3, reg_covar=1e-6 (scaling='none'), float64; to convergence "
+          "(tol=1e-3), and 50 iterations per restart (tol=0)\n")
+    print("| impl | torch threads | tol | median time [ms] | EM iterations | "
+          "ratio (sklearn / ours) |")
+    print("|---|---|---|---|---|---|")
     threads = torch.get_num_threads()
-    for th in (1, 2):
-        torch.set_num_threads(th)
-        t_ours, m = timeit(ours, repeat)
-        t_sk, g = timeit(theirs, repeat)
-        print(f"| torchpromp fit | {th} | {t_ours * 1e3:.1f} | {int(m.n_iter_)} | "
-              f"{t_sk / t_ours:.2f}x |")
-        print(f"| numpy lstsq + sklearn GaussianMixture | {th} | {t_sk * 1e3:.1f} | "
-              f"{g.n_iter_} | 1.00x |")
+    for tol, max_iter in ((1e-3, 100), (0.0, 50)):
+        kw = {"n_components": 3, "n_basis": 20, "n_init": 3, "reg_covar": 1e-6,
+              "scaling": "none", "obs_noise": 1e-4, "tol": tol, "max_iter": max_iter,
+              "random_state": 0}
+
+        def ours(kw=kw):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                return tp.InteractionProMP(**kw).fit(demos)
+
+        def theirs(kw=kw, tol=tol, max_iter=max_iter):   # numpy ridge, then GaussianMixture
+            mdl = tp.InteractionProMP(**kw)
+            X = np.stack([_ridge_numpy(mdl, y, z) for y, z in zip(demos.trajectories,
+                                                                   demos.phases())])
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                return GaussianMixture(3, covariance_type="full", reg_covar=1e-6, tol=tol,
+                                       n_init=3, max_iter=max_iter, random_state=0).fit(X)
+
+        for th in (1, 2):
+            torch.set_num_threads(th)
+            t_ours, m = timeit(ours, repeat)
+            t_sk, g = timeit(theirs, repeat)
+            print(f"| torchpromp fit | {th} | {tol:g} | {t_ours * 1e3:.1f} | {int(m.n_iter_)} | "
+                  f"{t_sk / t_ours:.2f}x |")
+            print(f"| numpy ridge + sklearn GaussianMixture | {th} | {tol:g} | "
+                  f"{t_sk * 1e3:.1f} | {g.n_iter_} | 1.00x |")
     torch.set_num_threads(threads)
 
 
