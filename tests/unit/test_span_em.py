@@ -12,10 +12,11 @@ from sklearn.exceptions import ConvergenceWarning
 from sklearn.mixture import GaussianMixture
 
 from torchpromp.core import span
-from torchpromp.core.em import fit_em, fit_from, initialize
+from torchpromp.core.em import final_log_resp, fit_em, fit_from, initialize
 from torchpromp.core.mixture import (
     coupling_factor,
     covariance_cholesky,
+    e_step,
     estimate_gaussian_parameters,
     estimate_log_gaussian_prob,
     identity,
@@ -159,3 +160,16 @@ def test_span_applies_only_where_exact():
     assert not span.applicable(X, reg, other, identity)                     # not a coupling
     reg[0, 3] = 0.0
     assert not span.applicable(X, reg, None, identity)                      # reg_covar = 0
+
+
+def test_span_log_resp_equals_an_e_step_on_the_returned_parameters():
+    X, mask, regs = problems(overlapping(15, 40, 3, 0.1, 4), 3, 3.0)
+    start = initialize(X, mask, 3, regs, [torch.Generator().manual_seed(i) for i in range(3)], 2)
+    res = fit_from(start, X, mask, regs, max_iter=100, tol=1e-6, cholesky=False)
+    assert res.chol is None and res.log_resp is not None
+    full = fit_from(start, X, mask, regs, max_iter=100, tol=1e-6)
+    want = e_step(X, full.weights, full.means, full.chol, mask)[1]
+    assert rel(final_log_resp(res, X, mask), want) < 1e-9
+    dense = fit_from(start, X, mask, regs, max_iter=100, tol=1e-6, in_span=False)
+    assert dense.log_resp is None
+    assert rel(final_log_resp(dense, X, mask), want) < 1e-9

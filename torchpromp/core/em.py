@@ -24,6 +24,7 @@ from .mixture import (
     ComponentCollapseError,
     Reduce,
     covariance_cholesky,
+    e_step,
     estimate_gaussian_parameters,
     estimate_log_gaussian_prob,
     estimate_weights_means,
@@ -48,6 +49,10 @@ class EMResult:
     #: (B, M, K) responsibilities of the last M-step while ``covariances`` and ``chol`` are
     #: not formed yet (a fit in the span of the demos, see :func:`dense_parameters`)
     resp: torch.Tensor | None = None
+    #: (B, M, K) log-responsibilities of every demo under the returned parameters (the
+    #: E-step, eq. 12, on them) where the fit formed them cheaply (in the span of the
+    #: demos); None: :func:`final_log_resp` computes them from ``chol``
+    log_resp: torch.Tensor | None = None
 
     def select(self, index) -> EMResult:
         """The problems ``index`` (an int, slice or index tensor) of every field."""
@@ -321,7 +326,10 @@ def run_em(X, weights, means, cov, mask, reg, max_iter: int, tol: float,
         if not bool(active.any()):
             break
     if use_span and resp_used is not None:      # the d x d parameters of the last M-steps
-        res = EMResult(weights, None, None, None, converged, n_iter, lb, history, resp_used)
+        log_resp = responsibilities(span.log_prob(coords, params, d), weights, mask,
+                                    reduce)[1]
+        res = EMResult(weights, None, None, None, converged, n_iter, lb, history, resp_used,
+                       log_resp)
         return dense_parameters(res, X, mask, reg, pooling, shrink) if dense else res
     return EMResult(weights, means, symmetrize(cov), chol, converged, n_iter, lb, history)
 
@@ -329,7 +337,7 @@ def run_em(X, weights, means, cov, mask, reg, max_iter: int, tol: float,
 @sized_threads(lambda res, X, *a, **kw: X.numel() * X.shape[-1] * (
     1 if res.resp is None else res.resp.shape[-1]))
 def dense_parameters(res: EMResult, X, mask, reg, pooling: float = 0.0,
-                     shrink=None) -> EMResult:
+                     shrink=None, cholesky: bool = True) -> EMResult:
     """Form the means, ``d x d`` covariances and their Cholesky factors of a result that
     holds the responsibilities of its last M-step (eq. 13-15, as the dense loop).
 
@@ -340,6 +348,8 @@ def dense_parameters(res: EMResult, X, mask, reg, pooling: float = 0.0,
         reg: ``(B, d)`` diagonal regularizer.
         pooling: strength of :func:`pool_covariances`.
         shrink: the M-step's cross-DoF factor (None: full covariances).
+        cholesky: also factor the covariances (``chol``); False leaves ``chol`` None for a
+            caller that needs only the parameters and ``log_resp``.
 
     Returns:
         :class:`EMResult` with every parameter formed and ``resp`` None.
@@ -349,9 +359,23 @@ def dense_parameters(res: EMResult, X, mask, reg, pooling: float = 0.0,
     nk, means, cov = estimate_gaussian_parameters(X, res.resp, mask, reg, shrink=shrink,
                                                   symmetric=False)
     cov = pool_covariances(cov, nk, pooling)
-    chol = covariance_cholesky(cov, nk)
+    chol = covariance_cholesky(cov, nk) if cholesky else None
     return EMResult(nk / nk.sum(-1, keepdim=True), means, symmetrize(cov), chol, res.converged,
-                    res.n_iter, res.lower_bound, res.lower_bounds)
+                    res.n_iter, res.lower_bound, res.lower_bounds, None, res.log_resp)
+
+
+def final_log_resp(res: EMResult, X, mask) -> torch.Tensor:
+    """``(B, M, K)`` log-responsibilities of the demos under a result's parameters (eq. 12):
+    ``res.log_resp`` where the fit formed them, else an E-step with ``res.chol``.
+
+    Args:
+        res: :class:`EMResult`.
+        X: ``(B, M, d)`` weight vectors.
+        mask: ``(B, M)`` sample weights.
+    """
+    if res.log_resp is not None:
+        return res.log_resp
+    return e_step(X, res.weights, res.means, res.chol, mask)[1]
 
 
 def best_restart(res: EMResult, B: int, n_init: int) -> EMResult:
@@ -373,7 +397,8 @@ def best_restart(res: EMResult, B: int, n_init: int) -> EMResult:
 def fit_from(init: EMInit, X: torch.Tensor, mask, reg, *, max_iter: int = 100,
              tol: float = 1e-6, reduce: Reduce | None = None,
              callback: Callable | None = None, shrink=None,
-             pooling: float = 0.0, in_span: bool | None = None) -> EMResult:
+             pooling: float = 0.0, in_span: bool | None = None,
+             cholesky: bool = True) -> EMResult:
     """Run EM from :func:`initialize`'s parameters and keep the best restart per problem.
 
     Args:
@@ -388,6 +413,8 @@ def fit_from(init: EMInit, X: torch.Tensor, mask, reg, *, max_iter: int = 100,
         shrink: optional ``(d, d)`` or ``(B, d, d)`` cross-DoF factor of the M-step.
         pooling: strength of :func:`pool_covariances` (0: none).
         in_span: see :func:`run_em` (None: automatic).
+        cholesky: see :func:`dense_parameters` (False: ``chol`` may be None; use
+            :func:`final_log_resp` for the responsibilities).
 
     Returns:
         :class:`EMResult` with batch dim B.
@@ -406,7 +433,7 @@ def fit_from(init: EMInit, X: torch.Tensor, mask, reg, *, max_iter: int = 100,
                  init.resp if init.resp is not None and init.resp.shape[1] == X.shape[1]
                  else None, dense=False)
     # the d x d covariances of a span fit only for the restart kept
-    return dense_parameters(best_restart(res, B, n), X, mask, reg, pooling, shrink)
+    return dense_parameters(best_restart(res, B, n), X, mask, reg, pooling, shrink, cholesky)
 
 
 def fit_em(X, n_components: int, *, mask=None, reg=1e-6, max_iter: int = 100,

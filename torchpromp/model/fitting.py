@@ -15,9 +15,8 @@ from typing import TYPE_CHECKING
 import torch
 
 from ..core.analytic_shrinkage import SHRINKAGE_METHODS
-from ..core.em import EMResult, fit_from, initialize
+from ..core.em import EMResult, final_log_resp, fit_from, initialize
 from ..core.exceptions import ConvergenceWarning, DegenerateComponentWarning
-from ..core.mixture import e_step
 from ..core.observations import as_tensor
 from ..core.phase import duration_log_std
 from ..core.projection import fitted_trajectories, project_trajectories
@@ -130,8 +129,8 @@ class FittingMixin:
         elif self.needs_selection():
             # a provisional fit gives the responsibilities; the folds reuse them
             res = self.fit_em(W, regs, shrink, None)
-            resp = e_step(W[None], res.weights, res.means, res.chol,
-                          torch.ones(1, W.shape[0], dtype=W.dtype, device=W.device))[1][0]
+            resp = final_log_resp(res, W[None], torch.ones(1, W.shape[0], dtype=W.dtype,
+                                                           device=W.device))[0]
             self.set_em_result(res, regs, demos.durations.mean(), warn=False,
                                duration_log_std=spread)
             self.selection_ = self.select_regularization(demos, W, resp.exp(), sums, shift)
@@ -162,7 +161,7 @@ class FittingMixin:
                            self.n_init, self.initial_guess() if init is None else init,
                            shrink, pool)
         return fit_from(start, W, None, regs.reg, max_iter=self.max_iter, tol=self.tol,
-                        callback=callback, shrink=shrink, pooling=pool)
+                        callback=callback, shrink=shrink, pooling=pool, cholesky=False)
 
     def fitted_trajectories(self, demos: Demonstrations, W: torch.Tensor) -> list:
         """Each demo's own ProMP fit ``psi(z_i)^T w_i`` (eq. 1, 8): M tensors ``(T_i, D)``.

@@ -14,8 +14,9 @@ from typing import TYPE_CHECKING
 import torch
 
 from ..core.analytic_shrinkage import SHRINKAGE_METHODS, AnalyticShrinkage, shrinkage_intensity
+from ..core.em import final_log_resp
 from ..core.factor import LOW_RANK_TYPES, PROVISIONAL_FACTORS, LowRankStructure, factor_grid
-from ..core.mixture import coupling_factor, e_step, estimate_gaussian_parameters
+from ..core.mixture import coupling_factor, estimate_gaussian_parameters
 from ..core.regularization import scale_regularizers
 from ..data.demonstrations import Demonstrations
 from .fitting import ANALYTIC_FLOOR, POOLING_DEMOS
@@ -58,7 +59,7 @@ class RegularizationMixin:
         regs = self.regularizers(sums, shift)
         res = self.fit_em(W, regs, None, None)
         ones = torch.ones(1, W.shape[0], dtype=W.dtype, device=W.device)
-        resp = e_step(W[None], res.weights, res.means, res.chol, ones)[1][0].exp()  # (M, K)
+        resp = final_log_resp(res, W[None], ones)[0].exp()                  # (M, K)
         rho = shrinkage_intensity(W, resp.T, self.n_basis, self.reg_covar)
         structure = AnalyticShrinkage(rho, self.n_basis)
         self.shrinkage_ = [float(r) for r in rho]
