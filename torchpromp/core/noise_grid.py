@@ -83,15 +83,17 @@ def condition_noise_grid(A: torch.Tensor, X: torch.Tensor, r: torch.Tensor,
     s = w.rsqrt()
     lam, U = torch.linalg.eigh(symmetrize(s[..., :, None] * A * s[..., None, :]))
     lam = lam.clamp_min(0.0)                             # rounding of a PSD matrix
-    Ut = U.transpose(-1, -2)
-    rt = (Ut @ (s * r).unsqueeze(-1)).squeeze(-1)                          # (..., m)
-    Xt = Ut @ (s.unsqueeze(-1) * X)                                        # (..., m, f)
+    # U^T (s r) and U^T (s X) as contractions: a decomposition shared by queries (a size-1
+    # batch dim of A against the queries' dim of r) is not expanded per query
+    rt = torch.einsum("...ji,...j->...i", U, s * r)                        # (..., m)
+    Xt = torch.einsum("...ji,...jf->...if", U, s.unsqueeze(-1) * X)        # (..., m, f)
     vv = v.reshape(-1, *([1] * lam.ndim))                                  # (G, 1.., 1)
     inv = 1.0 / (lam + vv)                                                 # (G, ..., m)
     n_obs = mask.to(A.dtype).sum(-1)
     n_missing = mask.shape[-1] - n_obs
+    nb = max(lam.ndim - 1, n_missing.ndim)              # batch dims (A may have more)
     logdet = ((lam + vv).log().sum(-1) + w.log().sum(-1)
-              - n_missing * vv.reshape(-1, *([1] * n_missing.ndim)).log())
+              - n_missing * v.reshape(-1, *([1] * nb)).log())
     ll = -0.5 * ((rt.pow(2) * inv).sum(-1) + logdet + n_obs * LOG_2PI)
     gain = torch.einsum("g...m,...mf->g...f", inv * rt, Xt)
     reduction = torch.einsum("g...m,...mf->g...f", inv, Xt.pow(2))

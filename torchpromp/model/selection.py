@@ -35,7 +35,7 @@ from .layout import Layout
 from .selection_scoring import (
     batched_scores,
     candidate_covariances,
-    held_out_queries,
+    held_out_prefix_queries,
     noise_layout,
     predictive_score,
     stack_folds,
@@ -149,8 +149,9 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
                                                       resp[None].expand(F, -1, -1), masks, zero)
     logw = torch.log(nk / nk.sum(-1, keepdim=True))
     held_out = [(ids == f).nonzero().flatten().tolist() for f in range(F)]
-    queries = {a: [held_out_queries(layout, demos, held_out[f], n_points, a) for f in range(F)]
-               for a in PREFIXES}
+    per_fold = [held_out_prefix_queries(layout, demos, held_out[f], n_points, PREFIXES)
+                for f in range(F)]
+    queries = {a: [q[j] for q in per_fold] for j, a in enumerate(PREFIXES)}
     n_entries = sum(int((~torch.isnan(q[3])).sum()) for qs in queries.values() for q in qs)
     D, N = layout.n_dofs, layout.n_basis
     unit = noise_layout(layout, 1.0, residual_var)

@@ -1,8 +1,9 @@
 """Scoring the candidates of the ``"auto"`` selection (:mod:`.selection`) on held-out demos.
 
-Held-out demos are read at common phases (:func:`interpolate`, :func:`held_out_queries`),
-padded to one batch per prefix (:func:`stack_folds`) and scored under every candidate at
-once (:func:`batched_scores`, equal to the per-candidate :func:`predictive_score`).
+Held-out demos are read at common phases (:func:`interpolate`, :func:`held_out_queries`,
+:func:`held_out_prefix_queries`), padded to one batch per prefix (:func:`stack_folds`) and
+scored under every candidate at once (:func:`batched_scores`, equal to the per-candidate
+:func:`predictive_score`).
 """
 
 from __future__ import annotations
@@ -61,19 +62,38 @@ def held_out_queries(layout: Layout, demos, idx, n_points: int, prefix: float = 
     observation rows (:func:`batched_scores` computes them once per fold). Returns
     ``(Zo (B, n_o), V (B, n_o, P), Zs (B, n_s), truth (B, n_s, Q))``, ``B = len(idx)``.
     """
+    return held_out_prefix_queries(layout, demos, idx, n_points, (prefix,))[0]
+
+
+def held_out_prefix_queries(layout: Layout, demos, idx, n_points: int, prefixes) -> list:
+    """:func:`held_out_queries` of demos ``idx`` for each of several ``prefixes``; the
+    demos' phases and scored values (the same for every prefix) are computed once.
+
+    Args:
+        layout: the model's layout (observed and inferred DoFs, dtype).
+        demos: the demonstrations.
+        idx: the B held-out demo indices.
+        n_points: observed density and scored samples per demo.
+        prefixes: the observed fractions of each demo, in (0, 1].
+
+    Returns:
+        one ``(Zo (B, n_o), V (B, n_o, P), Zs (B, n_s), truth (B, n_s, Q))`` per prefix.
+    """
     obs, inf = layout.observed, layout.inferred
     dt = layout.basis.centers.dtype
-    phases = demos.phases()
-    zo = torch.linspace(0, float(prefix), max(1, math.ceil(prefix * n_points)), dtype=dt)
+    every = demos.phases()
+    phases = [every[i].to(dt) for i in idx]
+    ys = [demos.trajectories[i].to(dt) for i in idx]
     zs = torch.linspace(0, 1, n_points, dtype=dt)
-    V, truth = [], []
-    for i in idx:
-        y, z = demos.trajectories[i].to(dt), phases[i].to(dt)
-        V.append(interpolate(z, y[:, obs], zo))
-        truth.append(interpolate(z, y[:, inf], zs))
     B = len(idx)
-    return (zo.expand(B, -1).clone(), torch.stack(V), zs.expand(B, -1).clone(),
-            torch.stack(truth))
+    truth = torch.stack([interpolate(z, y[:, inf], zs) for z, y in zip(phases, ys)])
+    Zs = zs.expand(B, -1).clone()
+    out = []
+    for prefix in prefixes:
+        zo = torch.linspace(0, float(prefix), max(1, math.ceil(prefix * n_points)), dtype=dt)
+        V = torch.stack([interpolate(z, y[:, obs], zo) for z, y in zip(phases, ys)])
+        out.append((zo.expand(B, -1).clone(), V, Zs.clone(), truth.clone()))
+    return out
 
 
 def held_out_prediction(layout: Layout, log_weights, means, covs, Z, V, Zs):
@@ -171,7 +191,11 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
     eigendecomposition per candidate (:func:`~torchpromp.core.noise_grid.
     condition_noise_grid`). A correction ``c`` of the conditioned variances
     (``min(prior, c posterior)``) changes no mean and no recognition, so it costs no
-    further factorization. The result equals the loop of :func:`predictive_score`.
+    further factorization. Candidates are processed in chunks of at most
+    ``SCORE_CHUNK_BYTES`` per intermediate (one eigendecomposition call, one pass of the
+    mixture moments per chunk); the variances of the conditioned components are the same
+    for queries at common phases, so their mixture (eq. 19) is one contraction with
+    ``p(k | y*)``. The result equals the loop of :func:`predictive_score`.
 
     Args:
         layout: the layout; ``residual_var`` is the unit noise (of ``y*`` and of a new
@@ -227,31 +251,51 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
     unit_noise = obs.noise.diagonal(dim1=-2, dim2=-1)[..., None, :]
     mask = obs.mask[..., None, :].expand(r.shape)
     v = torch.as_tensor(noise_grid, dtype=dt, device=dev)
-    recording = v[:, None, None, None, None] * layout.residual_var[inf]  # (G, 1, 1, 1, Q)
+    G, S, C = v.numel(), len(scale_grid), len(grid)
+    recording = (v[:, None] * layout.residual_var[inf]).repeat(1, n)      # (G, n*Q)
     logw = log_weights[:, None]                                            # (F, 1, K)
-    target = torch.nan_to_num(truth.to(dev))
-    ok = ~torch.isnan(truth.to(dev))
-    out = torch.empty(len(scale_grid), v.numel(), len(grid), dtype=dt)
+    target = torch.nan_to_num(truth.to(dev)).flatten(-2)                   # (F, B, n*Q)
+    ok = ~torch.isnan(truth.to(dev)).flatten(-2)
+    zero = torch.zeros((), dtype=dt, device=dev)
     corrected = [dataclasses.replace(layout, conditional_scale=float(c)) for c in scale_grid]
-    for c, (rg, sh) in enumerate(grid):
-        res = condition_noise_grid(A_within + (1.0 - sh) * A_cross + rg * A_reg,
-                                   (1.0 - sh) * X, r, unit_noise, mask, v)
-        probs = mixture_probs(logw, res.log_likelihood)                  # (G, F, B, K)
-        mean_k = mean_0 + res.gain.reshape(*res.gain.shape[:-1], n, Q)
-        prior_k = var_within + rg * var_reg
-        var_k = prior_k - res.reduction.reshape(*res.reduction.shape[:-1], n, Q)
+    out = torch.empty(S, G, C, dtype=dt)
+    # candidates in chunks: one eigendecomposition call and one pass of the mixture moments
+    # for a chunk (the largest intermediates are (G, c, F, B, K, n*Q))
+    per_candidate = G * r[..., 0].numel() * n * Q * dt.itemsize
+    step = max(1, min(C, int(SCORE_CHUNK_BYTES // max(per_candidate, 1))))
+    for c0 in range(0, C, step):
+        cs = grid[c0:c0 + step]
+        keep = torch.tensor([1.0 - sh for _, sh in cs], dtype=dt, device=dev)  # 1 - s
+        rg = torch.tensor([r_ for r_, _ in cs], dtype=dt, device=dev)
+        kb, rb = keep.reshape(-1, *([1] * A_within.ndim)), rg.reshape(-1, *([1] * A_within.ndim))
+        # the candidates' H Sigma(s, r) H^T, linear in (1 - s, r): (c, F, B, K, m, m)
+        res = condition_noise_grid(A_within + kb * A_cross + rb * A_reg, X, r, unit_noise,
+                                   mask, v)
+        # X of Sigma(s, r) is (1 - s) X: the gain is linear in it, the reduction quadratic
+        kg = keep.reshape(1, -1, *([1] * (res.gain.ndim - 2)))
+        gain, reduction = kg * res.gain, kg.pow(2) * res.reduction      # (G, c, F, B, K, nQ)
+        probs = mixture_probs(logw, res.log_likelihood)                  # (G, c, F, B, K)
+        mean_k = mean_0.flatten(-2) + gain
+        prior_k = var_within.flatten(-2) + rb[..., 0] * var_reg.flatten(-2)  # (c, F, B, K, nQ)
+        var_k = prior_k - reduction
         # the mixture's moments (eq. 16, 19): the spread of the component means once, the
-        # components' variances per correction c
-        mean, spread = moment_match(probs, mean_k, torch.zeros((), dtype=dt, device=dev))
-        p = probs[..., None, None]
-        for i, fix in enumerate(corrected):
-            var = (p * fix.conditional_var(prior_k, var_k)).sum(-3) + spread
-            var = (var + recording).clamp_min(torch.finfo(dt).tiny)
-            ll = -0.5 * ((target - mean).pow(2) / var + var.log() + LOG_2PI)
-            tot = torch.where(ok, ll, torch.zeros((), dtype=dt, device=dev)).sum((1, 2, 3, 4))
-            out[i, :, c] = torch.where(torch.isfinite(tot), tot,
-                                       torch.full_like(tot, -math.inf)).cpu()
+        # components' variances per correction c, weighted by p(k | y*)
+        mean, spread = moment_match(probs, mean_k.unsqueeze(-2), zero)   # (G, c, F, B, 1, nQ)
+        mean, spread = mean.squeeze(-2), spread.squeeze(-2)
+        within_var = torch.stack([torch.einsum("...k,...kx->...x", probs,
+                                               fix.conditional_var(prior_k, var_k))
+                                  for fix in corrected])                 # (S, G, c, F, B, nQ)
+        var = within_var + spread + recording.reshape(1, G, 1, 1, 1, -1)
+        var = var.clamp_min(torch.finfo(dt).tiny)
+        ll = -0.5 * ((target - mean).pow(2) / var + var.log() + LOG_2PI)
+        tot = torch.where(ok, ll, zero).sum((-3, -2, -1))                 # (S, G, c)
+        out[:, :, c0:c0 + len(cs)] = torch.where(torch.isfinite(tot), tot,
+                                                 torch.full_like(tot, -math.inf)).cpu()
     return out
+
+
+#: bound on the largest intermediate of one chunk of candidates in :func:`batched_scores`
+SCORE_CHUNK_BYTES = 2**20
 
 
 def candidate_covariances(structured, shrinkage: float, reg: float, weight_var, D: int,

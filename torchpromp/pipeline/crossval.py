@@ -29,8 +29,8 @@ from torchpromp.core.mixture import e_step
 from torchpromp.core.phase import duration_log_std
 from torchpromp.data.demonstrations import Demonstrations
 from torchpromp.model.interaction import InteractionProMP
-from torchpromp.pipeline.metrics import cartesian_metrics, mean_std, rms
-from torchpromp.pipeline.prediction import per_demo, predict_inferred
+from torchpromp.pipeline.metrics import cartesian_metrics_sets, mean_std, rms
+from torchpromp.pipeline.prediction import per_demo, predict_inferred_each
 from torchpromp.pipeline.progress import progress_bar
 from torchpromp.pipeline.resources import MAX_BYTES
 
@@ -205,8 +205,11 @@ def loocv(demos: Demonstrations, n_components_list, model_kwargs=None, fraction:
 
     For each K, the M folds (train on M - 1 demos, test on the left-out one) are fitted as
     one batched EM (:func:`fit_subsets` with the ``(M, M)`` mask ``1 - I``); each fold's
-    model predicts its left-out demo's inferred DoFs from the observed ones
-    (:func:`predict_inferred` with ``fraction``, ``n_obs``, ``samples``, ``mode``).
+    model predicts its left-out demo's inferred DoFs from the observed ones, all folds'
+    priors stacked in batched calls (:func:`~torchpromp.pipeline.prediction.
+    predict_inferred_each`, equal to one :func:`predict_inferred` per fold, with
+    ``fraction``, ``n_obs``, ``samples``, ``mode``); the Cartesian metrics of all K are
+    one forward-kinematics call.
 
     Args:
         demos: M demonstrations (``labels`` enable the recognition metrics).
@@ -251,7 +254,7 @@ def loocv(demos: Demonstrations, n_components_list, model_kwargs=None, fraction:
     out["n_failed"] = []
     truths = [y[:, demos.inferred] for y in demos.trajectories]
     smp = None if samples is None else per_demo(samples, M)
-    all_preds = {}
+    pred_lists, pers = [], []
     bar = progress_bar(len(ks) * M, "LOOCV", enabled=progress, unit="fold")
     for K in ks:
         bar.set_postfix_str(f"K={K}")
@@ -259,37 +262,40 @@ def loocv(demos: Demonstrations, n_components_list, model_kwargs=None, fraction:
         per = {k: torch.full((M,), math.nan, dtype=torch.float64) for k in keys}
         ok = [b for b in range(M) if fits.models[b] is not None]
         preds = {}
-        for b in ok:
-            p = predict_inferred(fits.models[b], demos[b], fraction,
-                                 samples=None if samples is None else smp[b:b + 1],
-                                 n_obs=n_obs, mode=mode, max_bytes=max_bytes)
-            preds[b] = p
-            per["rms"][b] = float(rms(p.mean, truths[b]))
-            bar.update(1)
-        bar.update(M - len(ok))
+        if ok:
+            # every fold's model predicts its left-out demo, all folds in batched calls
+            p = predict_inferred_each([fits.models[b] for b in ok], demos[ok], fraction,
+                                      samples=None if samples is None else [smp[b] for b in ok],
+                                      n_obs=n_obs, mode=mode, max_bytes=max_bytes)
+            for j, b in enumerate(ok):
+                preds[b] = (p.mean[j], p.probs[j])
+                per["rms"][b] = float(rms(p.mean[j], truths[b]))
+        bar.update(M)
         if len(ok) < M:
             logger.warning("LOOCV K=%d: %d of %d folds failed (%s)", K, M - len(ok), M,
                            next(e for e in fits.errors if e))
-        if robot is not None and ok:
-            cm = cartesian_metrics(robot, [preds[b].mean for b in ok], [truths[b] for b in ok])
-            for name, key in (("mean", "cartesian_error"), ("rms", "cartesian_rms"),
-                              ("final", "final_cartesian_error")):
-                per[key][ok] = cm[name].cpu().double()
         if demos.labels is not None and ok:
             lab_map = component_labels(fits.log_resp, fits.masks, demos.labels).cpu()
             for b in ok:
-                lm, pr = lab_map[b], preds[b].probs.cpu()
+                lm, pr = lab_map[b], preds[b][1].cpu()
                 true = int(demos.labels[b])
                 per["recognition_accuracy"][b] = float(lm[int(pr.argmax())] == true)
                 per["correct_prob"][b] = float(pr[lm == true].sum())
+        pers.append(per)
+        out["n_failed"].append(M - len(ok))
+        pred_lists.append([preds[b][0] if b in preds else None for b in range(M)])
+        logger.debug("LOOCV K=%d: joint RMS %.4g", K, float(mean_std(per["rms"])[0]))
+    bar.close()
+    if robot is not None:
+        # the forward kinematics of all K's predictions and of the truths in one call
+        for per, cm in zip(pers, cartesian_metrics_sets(robot, pred_lists, truths)):
+            for name, key in (("mean", "cartesian_error"), ("rms", "cartesian_rms"),
+                              ("final", "final_cartesian_error")):
+                per[key] = cm[name].cpu().double()     # NaN where the fold failed
+    for per in pers:
         for k in keys:
             m, s = mean_std(per[k])
             out[k].append(m)
             out[k + "_std"].append(s)
             out[k + "_per_fold"].append(per[k].tolist())
-        out["n_failed"].append(M - len(ok))
-        if return_predictions:
-            all_preds[K] = [preds[b].mean if b in preds else None for b in range(M)]
-        logger.debug("LOOCV K=%d: joint RMS %.4g", K, out["rms"][-1])
-    bar.close()
-    return (out, all_preds) if return_predictions else out
+    return (out, dict(zip(ks, pred_lists))) if return_predictions else out

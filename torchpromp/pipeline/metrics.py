@@ -9,7 +9,7 @@ import torch
 
 from torchpromp.robotics import cartesian_error
 
-__all__ = ["cartesian_metrics", "joint_rms", "mean_std", "rms"]
+__all__ = ["cartesian_metrics", "cartesian_metrics_sets", "joint_rms", "mean_std", "rms"]
 
 
 def rms(pred, truth, dim=None) -> torch.Tensor:
@@ -59,14 +59,47 @@ def cartesian_metrics(robot, preds, truths) -> dict:
         dict of ``(M,)`` tensors [m]: ``mean`` (eq. 23 averaged over time), ``rms``
         (``sqrt(mean_t e_t^2)``), ``final`` (at the last sample).
     """
-    lens = [p.shape[0] for p in preds]
-    q = torch.cat([torch.cat(preds), torch.cat(truths)]).to(robot.dtype)
+    return cartesian_metrics_sets(robot, [preds], truths)[0]
+
+
+def cartesian_metrics_sets(robot, pred_sets, truths) -> list:
+    """:func:`cartesian_metrics` of several sets of predictions of the same truths, with one
+    forward-kinematics call for all of them (eq. 23).
+
+    Args:
+        robot: as in :func:`cartesian_metrics`.
+        pred_sets: S lists of M predicted joint trajectories ``(T_i, n)`` [rad], aligned
+            with ``truths``; None marks a missing prediction.
+        truths: M true joint trajectories ``(T_i, n)`` [rad].
+
+    Returns:
+        S dicts of ``(M,)`` tensors [m] (``mean``, ``rms``, ``final`` as in
+        :func:`cartesian_metrics`), NaN where the prediction is missing.
+    """
+    truths = list(truths)
+    M = len(truths)
+    sets = [list(p) for p in pred_sets]
+    for p in sets:
+        if len(p) != M:
+            raise ValueError(f"cartesian_metrics: {len(p)} predictions for {M} truths")
+    given = [(s, i) for s, p in enumerate(sets) for i in range(M) if p[i] is not None]
+    if not given:
+        nan = torch.full((M,), math.nan, dtype=torch.float64)
+        return [{k: nan.clone() for k in ("mean", "rms", "final")} for _ in sets]
+    need = sorted({i for _, i in given})
+    lens = [sets[s][i].shape[0] for s, i in given]
+    q = torch.cat([torch.cat([sets[s][i] for s, i in given]),
+                   torch.cat([truths[i] for i in need])]).to(robot.dtype)
     x = robot(q)
     n = sum(lens)
-    e = cartesian_error(x[:n], x[n:]).split(lens)
-    return {"mean": torch.stack([v.mean() for v in e]),
-            "rms": torch.stack([v.pow(2).mean().sqrt() for v in e]),
-            "final": torch.stack([v[-1] for v in e])}
+    xt = dict(zip(need, x[n:].split([truths[i].shape[0] for i in need])))
+    e = cartesian_error(x[:n], torch.cat([xt[i] for _, i in given])).split(lens)
+    out = [{k: torch.full((M,), math.nan, dtype=e[0].dtype, device=e[0].device)
+            for k in ("mean", "rms", "final")} for _ in sets]
+    for (s, i), v in zip(given, e):
+        res = out[s]
+        res["mean"][i], res["rms"][i], res["final"][i] = v.mean(), v.pow(2).mean().sqrt(), v[-1]
+    return out
 
 
 def mean_std(x) -> tuple[float, float]:

@@ -1,0 +1,145 @@
+"""The fast paths of the auto-selection's scoring: candidates scored in chunks (one
+eigendecomposition call and one pass of the mixture moments per chunk) equal the
+per-candidate loop of predictive_score, and the noise grid with a leading candidate batch
+dim equals one call per candidate."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+import torch
+
+import torchpromp as tp
+from torchpromp.core.noise_grid import condition_noise_grid
+from torchpromp.model import selection_scoring
+from torchpromp.model.selection_scoring import (
+    batched_scores,
+    candidate_covariances,
+    held_out_prefix_queries,
+    held_out_queries,
+    interpolate,
+    noise_layout,
+    predictive_score,
+    stack_folds,
+)
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+F64 = torch.float64
+
+
+def test_noise_grid_candidate_dims_equal_one_call_per_candidate():
+    g = torch.Generator().manual_seed(0)
+    C, F, B, K, m, f = 3, 2, 4, 2, 6, 5
+    H = torch.randn(C, F, 1, K, m, m + 2, generator=g, dtype=F64)
+    A = H @ H.transpose(-1, -2)                                   # shared by the B queries
+    X = torch.randn(F, 1, K, m, f, generator=g, dtype=F64)
+    r = torch.randn(F, B, K, m, generator=g, dtype=F64)
+    noise = 0.1 + torch.rand(m, generator=g, dtype=F64)
+    for mask in (torch.ones(F, B, K, m, dtype=torch.bool),
+                 torch.rand(F, B, K, m, generator=g) > 0.3):
+        rm = torch.where(mask, r, torch.zeros((), dtype=F64))
+        Am = A * (mask[..., :, None] & mask[..., None, :]).any(-3, keepdim=True)
+        scales = [0.5, 2.0, 9.0]
+        got = condition_noise_grid(Am, X, rm, noise, mask, scales)
+        for c in range(C):
+            ref = condition_noise_grid(Am[c], X, rm, noise, mask, scales)
+            for name in ("log_likelihood", "gain", "reduction"):
+                a, b = getattr(got, name)[:, c], getattr(ref, name)
+                assert torch.allclose(a, b.expand_as(a), rtol=1e-12, atol=1e-12), name
+
+
+def demos_for_scoring(n=10):
+    g = torch.Generator().manual_seed(5)
+    trajs = []
+    for i in range(n):
+        T = 40 + 3 * i
+        t = torch.linspace(0, 1, T, dtype=F64)
+        a = torch.randn(3, generator=g, dtype=F64)
+        task = i % 2
+        h = torch.stack([torch.sin(math.pi * t) * (1 + 0.3 * a[0]) + task,
+                         t * (1 + 0.2 * a[1])], -1)
+        r = torch.stack([h[:, 0] * 0.8 + 0.2 * a[2] * t, torch.cos(2 * t + task)], -1)
+        trajs.append(torch.cat([h, r], -1) + 0.01 * torch.randn(T, 4, generator=g, dtype=F64))
+    return tp.Demonstrations(trajs, [torch.linspace(0, 2, y.shape[0], dtype=F64)
+                                     for y in trajs], observed=[0, 1])
+
+
+@pytest.mark.parametrize("K,prefix,ragged", [(1, 1.0, False), (2, 0.5, True), (2, 0.25, False)])
+def test_chunked_candidates_equal_the_per_candidate_loop(K, prefix, ragged, monkeypatch):
+    demos = demos_for_scoring()
+    model = tp.InteractionProMP(n_components=K, n_basis=6, random_state=0,
+                                reg_covar=1e-2, obs_noise=1e-3).fit(demos)
+    lay = model.layout()
+    W = model.project(demos)
+    D, N, F = model.n_dofs, model.n_basis, 3
+    folds = [[0, 3, 6, 9], [1, 4, 7], [2, 5, 8]] if ragged else [[0, 3, 6], [1, 4, 7],
+                                                                 [2, 5, 8]]
+    g = torch.Generator().manual_seed(1)
+    logw = torch.log(torch.softmax(torch.randn(F, K, generator=g, dtype=F64), -1))
+    means = W[:F * K].reshape(F, K, -1) + 0.01
+    diff = W[None, None] - means[:, :, None]                           # (F, K, M, d)
+    scatter = torch.einsum("fkmi,fkmj->fkij", diff, diff) / W.shape[0]
+    weight_var = W.var(0) + 1e-3
+    residual = torch.full((D,), 1e-3, dtype=F64)
+    unit = noise_layout(lay, 1.0, residual)
+    queries = [held_out_queries(lay, demos, f, 8, prefix) for f in folds]
+    grid = [(r, s) for s in (0.0, 0.5, 1.0) for r in (1e-3, 1e-1)]
+    noise_grid, scale_grid = (1.0, 5.0, 20.0), (1.0, 2.0)
+    results = []
+    for chunk in (1, 20000, 2 ** 40):              # one, two, all candidates per chunk
+        monkeypatch.setattr(selection_scoring, "SCORE_CHUNK_BYTES", chunk)
+        results.append(batched_scores(unit, logw, means, scatter, weight_var, grid,
+                                      *stack_folds(queries), noise_grid, scale_grid))
+    for res in results[1:]:
+        assert torch.allclose(res, results[0], rtol=1e-12, atol=1e-12)
+    for c, (r, s) in enumerate(grid):
+        covs = candidate_covariances(scatter, s, r, weight_var, D, N)
+        for i, scale in enumerate(scale_grid):
+            for j, v in enumerate(noise_grid):
+                lay_v = noise_layout(lay, v, residual, scale)
+                ref = sum(predictive_score(lay_v, logw[f], means[f], covs[f], *queries[f])
+                          for f in range(F))
+                assert float(results[0][i, j, c]) == pytest.approx(ref, rel=1e-9, abs=1e-9)
+
+
+#: ``selected_values()`` of ``InteractionProMP(n_components=K, random_state=0)`` on the
+#: bundled toolbox demos, recorded before the scoring was batched over candidates
+TOOLBOX_SELECTED = {1: (0.001, 0.0, 5.0, None, 2.0), 2: (0.001, 0.0, 50.0, None, 2.0),
+                    3: (0.001, 0.9, 1.0, None, 2.0)}
+
+
+@pytest.mark.parametrize("K", sorted(TOOLBOX_SELECTED))
+def test_toolbox_selection_unchanged(K):
+    from torchpromp.pipeline.experiments.common import toolbox
+
+    model = tp.InteractionProMP(n_components=K, random_state=0).fit(toolbox(0, (15, 20, 13)))
+    assert model.selected_values() == pytest.approx(TOOLBOX_SELECTED[K])
+
+
+def reference_queries(layout, demos, idx, n_points, prefix):
+    """The held-out queries as first written, one prefix per call."""
+    phases = demos.phases()
+    zo = torch.linspace(0, float(prefix), max(1, math.ceil(prefix * n_points)), dtype=F64)
+    zs = torch.linspace(0, 1, n_points, dtype=F64)
+    V, truth = [], []
+    for i in idx:
+        y, z = demos.trajectories[i].to(F64), phases[i].to(F64)
+        V.append(interpolate(z, y[:, layout.observed], zo))
+        truth.append(interpolate(z, y[:, layout.inferred], zs))
+    B = len(idx)
+    return (zo.expand(B, -1).clone(), torch.stack(V), zs.expand(B, -1).clone(),
+            torch.stack(truth))
+
+
+def test_prefix_queries_equal_one_call_per_prefix():
+    demos = demos_for_scoring()
+    lay = tp.InteractionProMP(n_components=1, n_basis=6, reg_covar=1e-2,
+                              obs_noise=1e-3).fit(demos).layout()
+    prefixes = (0.25, 0.5, 0.75, 1.0)
+    got = held_out_prefix_queries(lay, demos, [1, 4, 7], 15, prefixes)
+    for a, q in zip(prefixes, got):
+        for x, y, z in zip(q, held_out_queries(lay, demos, [1, 4, 7], 15, a),
+                           reference_queries(lay, demos, [1, 4, 7], 15, a)):
+            assert torch.equal(x, y) and torch.equal(x, z)
