@@ -23,9 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from torchpromp.core.em import fit_from, initialize
+from torchpromp.core.em import final_log_resp, fit_from, initialize
 from torchpromp.core.exceptions import ComponentCollapseError, ConvergenceWarning
-from torchpromp.core.mixture import e_step
 from torchpromp.core.phase import duration_log_std
 from torchpromp.data.demonstrations import Demonstrations
 from torchpromp.model.interaction import InteractionProMP
@@ -142,8 +141,8 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
         start = initialize(X, masks[rows], K, reg[rows], [proto.generator() for _ in rows],
                            n_init, init, shrink, pool)
         res = fit_from(start, X, masks[rows], reg[rows], max_iter=proto.max_iter,
-                       tol=proto.tol, shrink=shrink, pooling=pool)
-        _, lr = e_step(W[None].expand(R, M, d), res.weights, res.means, res.chol, masks[rows])
+                       tol=proto.tol, shrink=shrink, pooling=pool, cholesky=False)
+        lr = final_log_resp(res, X, masks[rows])
         for j, b in enumerate(rows):
             mdl = InteractionProMP(n_components=K, **kw).preset_selection(choice)
             mdl.dof_names, mdl.observed = list(demos.dof_names), list(demos.observed)
