@@ -173,3 +173,23 @@ def test_span_log_resp_equals_an_e_step_on_the_returned_parameters():
     dense = fit_from(start, X, mask, regs, max_iter=100, tol=1e-6, in_span=False)
     assert dense.log_resp is None
     assert rel(final_log_resp(dense, X, mask), want) < 1e-9
+
+
+@pytest.mark.parametrize("reg", [1e-2, 1e-5, 1e-8])
+def test_span_densities_hold_for_tiny_reg_and_a_large_offset(reg):
+    """Whitening by a tiny reg (data 1e8 x the regularizer) and demos far from the
+    origin: the span densities still equal the dense Cholesky ones."""
+    torch.manual_seed(1)
+    B, M, D, N, K = 2, 30, 8, 20, 3
+    d = D * N
+    X = (torch.randn(M, d, dtype=torch.float64) @ torch.randn(d, d, dtype=torch.float64) * 0.1
+         + 5.0)[None].expand(B, M, d).contiguous()
+    resp = torch.softmax(torch.randn(B, M, K, dtype=torch.float64) * 3, -1)
+    mask = torch.ones(B, M, dtype=torch.float64)
+    regs = (reg * (1 + torch.rand(d, dtype=torch.float64))).expand(B, d).contiguous()
+    for shrink in (None, coupling_factor(0.5, D, N)):
+        c = span.coordinates(X, regs, shrink)
+        got = span.log_prob(c, span.m_step(c, resp, mask, lambda C, nk: C), d)
+        nk, means, cov = estimate_gaussian_parameters(X, resp, mask, regs, shrink=shrink)
+        want = estimate_log_gaussian_prob(X, means, covariance_cholesky(cov))
+        assert rel(got, want) < 1e-10

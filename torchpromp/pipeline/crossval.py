@@ -121,7 +121,8 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
     shift = proto.data_shift(demos, W)
     sums = _per_demo_sums(proto, demos, W, shift)                        # (M, 3, 3D)
     fold_sums = torch.einsum("bm,msc->bsc", masks, sums)
-    durations = demos.durations.to(dtype=proto.dtype, device=proto.device)
+    raw_durations = demos.durations
+    durations = raw_durations.to(dtype=proto.dtype, device=proto.device)
     regs = [proto.regularizers(fold_sums[b], shift) for b in range(B)]
     reg = torch.stack([r.reg for r in regs])                             # (B, d)
     dur = (masks @ durations) / masks.sum(-1)
@@ -151,7 +152,7 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
                 warnings.simplefilter("ignore", ConvergenceWarning)
                 train = masks[b].nonzero().flatten().tolist()
                 mdl.set_em_result(res, regs[b], dur[b], index=j,
-                                  duration_log_std=duration_log_std(demos.durations[train]))
+                                  duration_log_std=duration_log_std(raw_durations[train]))
             models[b], resps[b] = mdl, lr[j]
 
     n_eff = masks.sum(-1)
