@@ -190,6 +190,6 @@ def test_span_densities_hold_for_tiny_reg_and_a_large_offset(reg):
     for shrink in (None, coupling_factor(0.5, D, N)):
         c = span.coordinates(X, regs, shrink)
         got = span.log_prob(c, span.m_step(c, resp, mask, lambda C, nk: C), d)
-        nk, means, cov = estimate_gaussian_parameters(X, resp, mask, regs, shrink=shrink)
+        _, means, cov = estimate_gaussian_parameters(X, resp, mask, regs, shrink=shrink)
         want = estimate_log_gaussian_prob(X, means, covariance_cholesky(cov))
         assert rel(got, want) < 1e-10
