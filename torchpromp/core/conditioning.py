@@ -14,12 +14,13 @@ dimension ``K``; weight vectors have length ``d = D * N``.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import torch
 
 from .linalg import LOG_2PI, cholesky, symmetrize
-from .observation_rows import h_rows, h_times, h_vec, observed_blocks
+from .observation_rows import h_rows, h_times, h_vec, observed_blocks, row_table
 from .trajectory import select_component
 
 
@@ -28,18 +29,58 @@ from .trajectory import select_component
 class Conditioned:
     """Result of :func:`condition_gaussians`: the factors of eq. (5) and eq. (18).
 
-    With ``S = H Sigma H^T + Sigma_y = L L^T`` and ``alpha = S^{-1} (y* - H mu)``:
-    posterior mean ``mu + Sigma H^T alpha``, covariance ``Sigma - (L^{-1} H Sigma)^T
-    (L^{-1} H Sigma)``. Both are formed lazily, and only for the DoFs a caller asks for.
+    With ``S = H Sigma H^T + Sigma_y = L L^T``, ``z = L^{-1} (y* - H mu)`` and ``alpha =
+    S^{-1} (y* - H mu) = L^{-T} z``: posterior mean ``mu + Sigma H^T alpha``, covariance
+    ``Sigma - (L^{-1} H Sigma)^T (L^{-1} H Sigma)``. Both are formed lazily, and only for
+    the DoFs a caller asks for; ``alpha`` too (on first access, or for one component per
+    query by :meth:`component_alpha`).
+
+    Attributes:
+        phi: ``(..., m, N)`` basis rows (zero where missing).
+        dof_idx: ``(m,)`` DoF of each entry.
+        blocks: ``(C,)`` the distinct observed DoFs.
+        pos: ``(m,)`` position of each entry's DoF in ``blocks``.
+        chol: ``(..., K, m, m)`` L (possibly a view of a larger buffer).
+        z: ``(..., K, m)`` the whitened innovation ``L^{-1} r`` (eq. 18).
+        log_likelihood: ``(..., K)`` log p(y* | k), eq. (18).
+        alpha: ``(..., K, m)`` ``S^{-1} r`` (computed on first access).
     """
 
-    phi: torch.Tensor             # (..., m, N) basis rows (zero where missing)
-    dof_idx: torch.Tensor         # (m,) DoF of each entry
-    blocks: torch.Tensor          # (C,) the distinct observed DoFs
-    pos: torch.Tensor             # (m,) position of each entry's DoF in blocks
-    chol: torch.Tensor            # (..., K, m, m) L
-    alpha: torch.Tensor           # (..., K, m) S^{-1} r
-    log_likelihood: torch.Tensor  # (..., K) log p(y* | k), eq. (18)
+    phi: torch.Tensor
+    dof_idx: torch.Tensor
+    blocks: torch.Tensor
+    pos: torch.Tensor
+    chol: torch.Tensor
+    z: torch.Tensor | None
+    log_likelihood: torch.Tensor | None
+
+    @functools.cached_property
+    def alpha(self) -> torch.Tensor:
+        """``(..., K, m)`` ``S^{-1} r = L^{-T} z`` of every component (eq. 5)."""
+        return back_solve(self.chol, self.z)
+
+    def component_alpha(self, component: torch.Tensor) -> torch.Tensor:
+        """``alpha`` of one component per query, ``(..., m)``: ``component`` ``(...,)``
+        long; only those components' back substitutions are run (unless ``alpha`` is
+        already known)."""
+        if "alpha" in self.__dict__:
+            return select_component(component, self.alpha)
+        return back_solve(select_component(component, self.chol),
+                          select_component(component, self.z))
+
+
+def back_solve(L: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
+    """``alpha = L^{-T} z`` (so ``S^{-1} r`` for ``z = L^{-1} r``, eq. 5).
+
+    Args:
+        L: ``(..., m, m)`` lower Cholesky factors.
+        z: ``(..., m)``.
+
+    Returns:
+        ``(..., m)``.
+    """
+    return torch.linalg.solve_triangular(L.transpose(-1, -2), z.unsqueeze(-1),
+                                         upper=True).squeeze(-1)
 
 
 def condition_gaussians(mean, cov, phi, dof_idx, y, mask, noise, D: int, N: int) -> Conditioned:
@@ -120,11 +161,18 @@ def condition_observed_rows(mean_o, cov_oo, phi, rows, row_idx, dof_idx, y, mask
     """:func:`condition_observed` for many queries whose entries share few basis rows.
 
     ``H Sigma H^T`` and ``H mu`` (eq. 5, 18) of every query are gathered from the table
-    of all distinct (basis row, observed DoF) pairs, computed once with the same
-    kernels (:func:`h_times`, :func:`innovation_cov`, :func:`h_vec`), instead of per query:
-    with U distinct rows and C observed DoFs the table has ``K (U C)^2`` entries, the
-    per-query products ``B K m^2`` (times ``C N``). Equal to :func:`condition_observed`
-    (tested to 1e-10).
+    of all distinct (basis row, observed DoF) pairs (:func:`~.observation_rows.row_table`),
+    computed once, instead of per query: with U distinct rows and C observed DoFs the
+    table has ``K (U C)^2`` entries, the per-query products ``B K m^2`` (times ``C N``).
+    One gather (component-major, in LAPACK's column-major layout) builds each query's
+    bordered innovation matrix ``[[S, r], [r^T, c]]`` ``(K, m+1, m+1)`` (``r = y* - H
+    mu``, ``c`` a quarter of the dtype's largest number), the noise is added in place, and
+    one in-place Cholesky factorization of it yields both ``L`` and, in its last row, ``z
+    = L^{-1} r`` (eq. 18): the forward substitution of the factorization is the triangular
+    solve, and ``c`` only enters the discarded ``L[m, m]``. ``alpha`` (eq. 5) is left to
+    :class:`Conditioned` (for the components a caller asks for). Equal to
+    :func:`condition_observed` (tested to 1e-10), with the same errors and jitter (the
+    fallback factors ``S`` alone, as :func:`condition_observed` does).
 
     Args:
         mean_o: ``(K, C*N)`` prior means of the C observed DoFs' weights.
@@ -135,66 +183,111 @@ def condition_observed_rows(mean_o, cov_oo, phi, rows, row_idx, dof_idx, y, mask
         dof_idx: ``(m,)`` long, the (model) DoF of each entry.
         y: ``(..., m)`` values.
         mask: ``(..., m)`` bool, True where observed.
-        noise: ``(..., m, m)`` noise covariance ``Sigma_y*``.
+        noise: ``(m, m)`` or ``(..., m, m)`` noise covariance ``Sigma_y*``.
         N: basis functions per DoF.
 
     Returns:
-        :class:`Conditioned` (as :func:`condition_gaussians`).
+        :class:`Conditioned` (as :func:`condition_gaussians`); ``chol`` and ``z`` are
+        views of the bordered factor.
     """
     full = bool(mask.all())
-    maskf = None if full else mask.to(mean_o.dtype)
     blocks, pos = observed_blocks(dof_idx)
-    C, U, K = blocks.shape[0], rows.shape[0], mean_o.shape[-2]
-    # the table: entry (u, c) is row u on block c, time-major over the C blocks
-    pos_u = torch.arange(C, device=rows.device).repeat(U)
-    phi_u = rows.repeat_interleave(C, 0)                                # (U*C, N)
-    G = symmetrize(innovation_cov(h_times(phi_u, cov_oo, pos_u, C, N),
-                                  h_rows(phi_u, pos_u, C)))             # (K, U*C, U*C)
-    hm = h_vec(phi_u, mean_o, pos_u, C, N)                              # (K, U*C)
-    a = row_idx * C + pos                                               # (..., m)
-    batch, m, UC = a.shape[:-1], a.shape[-1], U * C
-    lin = (a.unsqueeze(-1) * UC + a.unsqueeze(-2)).reshape(-1)           # (B*m*m,)
-    S = G.reshape(K, UC * UC).index_select(1, lin)                      # (K, B*m*m)
-    S = S.reshape(K, -1, m, m).transpose(0, 1).reshape(*batch, K, m, m)
-    hmu = hm.index_select(1, a.reshape(-1)).reshape(K, -1, m).transpose(0, 1)
-    hmu = hmu.reshape(*batch, K, m)
+    C, U, K = blocks.shape[0], rows.shape[0] + 1, mean_o.shape[-2]
+    # the table of the U-1 rows and a zero row, whose entry e on block 0 becomes the border
+    # of the bordered matrix: H mu in its row, c in the corner (its column stays 0)
+    G, hm = row_table(torch.nn.functional.pad(rows, (0, 0, 0, 1)), cov_oo, mean_o, C)
+    e, W = U - 1, C * U                                 # (K, W, W), (K, W)
+    G[:, e] = hm
+    G[:, e, e] = torch.finfo(G.dtype).max / 4           # only L[m, m] reads it (discarded)
+    batch, m = row_idx.shape[:-1], row_idx.shape[-1]
+    # each query's entries and its border, (B, m+1); the flat index of entry (b, i, j)
+    ap = torch.nn.functional.pad((pos * U + row_idx).reshape(-1, m), (0, 1), value=e)
+    B = ap.shape[0]
+    if G.numel() < 2**31:                                # int32 indices: half the traffic
+        ap = ap.to(torch.int32)
+    idx = ((ap * W).unsqueeze(-1) + ap.unsqueeze(-2)).view(-1)   # (B (m+1)^2,) in a table
+    flat_y, flat_mask = y.expand(*batch, m).reshape(B, m), mask.expand(*batch, m).reshape(B, m)
+    maskf = None if full else flat_mask.to(mean_o.dtype)
+    R = _effective_noise(noise if noise.ndim == 2 else
+                         noise.expand(*batch, m, m).reshape(B, m, m), maskf)
+    diagonal = full and R.ndim == 2 and torch.equal(R, torch.diag(R.diagonal()))
+    if not diagonal and (R.ndim > 2 or not torch.equal(R, R.transpose(-1, -2))):
+        R = symmetrize(R)
+
+    def gather():
+        """The bordered matrices ``(K, B, m+1, m+1)``: column-major views of the gather,
+        one component's table at a time (LAPACK's layout; the table is symmetric up to
+        rounding, and a factorization reads one triangle)."""
+        out = G.new_empty(K, B * (m + 1) ** 2)
+        for k in range(K):
+            torch.index_select(G[k].view(-1), 0, idx, out=out[k])
+        return out.view(K, B, m + 1, m + 1).mT
+
+    def add_noise(S):                          # H Sigma H^T + Sigma_y, in place
+        if diagonal:
+            S.diagonal(dim1=-2, dim2=-1).add_(R.diagonal())
+            return S
+        if not full:                           # missing entries: rows of H are zero
+            S.mul_(maskf[:, :, None] * maskf[:, None, :])
+        return S.add_(R)
+
+    Sa = gather()
+    border = Sa[..., :m, m]                    # H mu, then r: contiguous in memory
+    r, n_obs = _residual(border.transpose(0, 1), flat_y, flat_mask, maskf)  # (B, K, m)
+    add_noise(Sa[..., :m, :m])
+    border.copy_(r.transpose(0, 1))
+    # factored in place (out= the input): no copy of the K B matrices; the upper factor
+    # U = L^T, whose last column z is contiguous in LAPACK's layout
+    Ua, info = torch.linalg.cholesky_ex(
+        Sa, upper=True, out=(Sa, torch.empty(K, B, dtype=torch.int32, device=Sa.device)))
+    La, info = Ua.mT.transpose(0, 1), info.transpose(0, 1)             # (B, K, ...)
+    if bool(info.any()):            # exact entries (the clear error), else jitter where needed
+        S = add_noise(gather()[..., :m, :m]).transpose(0, 1).reshape(*batch, K, m, m)
+        check_exact_observations(S, R if R.ndim == 2 else R.reshape(*batch, m, m),
+                                 flat_mask.reshape(*batch, m))
+        L = cholesky(S, what=INNOVATION_WHAT)
+        z, ll = _score(L, r.reshape(*batch, K, m),
+                       None if n_obs is None else n_obs.reshape(*batch, 1))
+    else:
+        L, z = La[..., :m, :m], La[..., m, :m]
+        ll = _log_density(L, z, n_obs)
     if not full:
-        phi = phi * maskf[..., None]
-        keep = maskf[..., :, None] * maskf[..., None, :]
-        S = S * keep.unsqueeze(-3)
-        hmu = hmu * maskf.unsqueeze(-2)
-    return _condition_tail(S, hmu, phi, dof_idx, blocks, pos, y, mask, maskf, noise, True)
+        phi = phi * mask.to(mean_o.dtype)[..., None]
+    return Conditioned(phi, dof_idx, blocks, pos, L.reshape(*batch, K, m, m),
+                       z.reshape(*batch, K, m), ll.reshape(*batch, K))
 
 
-def _condition_tail(S, hmu, phi, dof_idx, blocks, pos, y, mask, maskf, noise,
-                    symmetric: bool = False) -> Conditioned:
+def _effective_noise(noise, maskf):
+    """The noise covariance of eq. (18) with missing entries (``maskf`` 0) decoupled from
+    the rest at unit variance; ``noise`` itself when ``maskf`` is None (all observed)."""
+    if maskf is None:
+        return noise
+    return noise * (maskf[..., :, None] * maskf[..., None, :]) + torch.diag_embed(1.0 - maskf)
+
+
+def _residual(hmu, y, mask, maskf):
+    """``(r, n_obs)``: the innovation ``y* - H mu`` ``(..., K, m)`` of eq. (18), 0 where
+    missing, and the number of observed entries (None when ``maskf`` is None: all)."""
+    if maskf is None:
+        return y.unsqueeze(-2) - hmu, None
+    r = torch.where(mask.unsqueeze(-2), y.unsqueeze(-2) - hmu,
+                    torch.zeros((), dtype=hmu.dtype, device=hmu.device))
+    return r, maskf.sum(-1, keepdim=True)
+
+
+def _condition_tail(S, hmu, phi, dof_idx, blocks, pos, y, mask, maskf, noise) -> Conditioned:
     """Noise, residual, factorization and scores of eq. (5, 18) from ``H Sigma H^T``
     ``(..., K, m, m)`` and ``H mu`` ``(..., K, m)`` (of the masked rows); ``maskf`` None
-    when every entry is observed; ``symmetric``: S is exactly symmetric (then only a
-    non-symmetric noise matrix is symmetrized)."""
-    if maskf is None:
-        R = noise
-        r = y.unsqueeze(-2) - hmu
-        n_obs = None
-    else:
-        R = noise * (maskf[..., :, None] * maskf[..., None, :]) + torch.diag_embed(1.0 - maskf)
-        r = torch.where(mask.unsqueeze(-2), y.unsqueeze(-2) - hmu,
-                        torch.zeros((), dtype=hmu.dtype, device=hmu.device))
-        n_obs = maskf.sum(-1, keepdim=True)
-    if symmetric:
-        if R.ndim > 2 or not torch.equal(R, R.transpose(-1, -2)):
-            R = symmetrize(R)
-        S = S + R.unsqueeze(-3)
-    else:
-        S = symmetrize(S + R.unsqueeze(-3))
+    when every entry is observed."""
+    R = _effective_noise(noise, maskf)
+    r, n_obs = _residual(hmu, y, mask, maskf)
+    S = symmetrize(S + R.unsqueeze(-3))
     L, info = torch.linalg.cholesky_ex(S)
     if bool(info.any()):            # exact entries (the clear error), else jitter where needed
         check_exact_observations(S, R, mask)
         L = cholesky(S, what=INNOVATION_WHAT)
     z, ll = _score(L, r, n_obs)
-    alpha = torch.linalg.solve_triangular(L.transpose(-1, -2), z.unsqueeze(-1),
-                                          upper=True).squeeze(-1)
-    return Conditioned(phi, dof_idx, blocks, pos, L, alpha, ll)
+    return Conditioned(phi, dof_idx, blocks, pos, L, z, ll)
 
 
 def innovation_cov(A_o: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
@@ -282,12 +375,19 @@ INNOVATION_WHAT = "innovation covariance H Sigma H^T + Sigma_y"
 def _score(L: torch.Tensor, r: torch.Tensor, n_obs=None):
     """``(z = L^{-1} r, log N(r; 0, L L^T))`` (eq. 18) for :func:`innovation`."""
     z = torch.linalg.solve_triangular(L, r.unsqueeze(-1), upper=False).squeeze(-1)
-    # log N(r; 0, S) = -z.z / 2 - sum log diag L - m log(2 pi) / 2
-    half_logdet = torch.log(L.diagonal(dim1=-2, dim2=-1)).sum(-1)
+    return z, _log_density(L, z, n_obs)
+
+
+def _log_density(L: torch.Tensor, z: torch.Tensor, n_obs=None) -> torch.Tensor:
+    """``log N(r; 0, L L^T)`` from ``z = L^{-1} r`` (eq. 18): ``-z.z / 2 - sum log diag L
+    - n_obs log(2 pi) / 2`` (``n_obs`` default m)."""
+    # the diagonal made dense first: the logarithm of a dense tensor is vectorized (out of
+    # place: contiguous() may return a view of L itself)
+    half_logdet = torch.log(L.diagonal(dim1=-2, dim2=-1).contiguous()).sum(-1)
     ll = torch.linalg.vecdot(z, z).mul_(-0.5).sub_(half_logdet)
     if n_obs is None:
-        return z, ll.sub_(0.5 * r.shape[-1] * LOG_2PI)
-    return z, ll - (0.5 * LOG_2PI) * n_obs
+        return ll.sub_(0.5 * z.shape[-1] * LOG_2PI)
+    return ll - (0.5 * LOG_2PI) * n_obs
 
 
 def mixture_probs(log_weights: torch.Tensor, log_likelihood: torch.Tensor) -> torch.Tensor:
@@ -379,7 +479,7 @@ def component_mean_rows(mean_rows, cov_rows_o, c: Conditioned, component) -> tor
     """
     if cov_rows_o.ndim != 3 or mean_rows.ndim != 2:                     # per-query priors
         return select_component(component, posterior_mean_rows(mean_rows, cov_rows_o, c))
-    alpha = select_component(component, c.alpha)                        # (..., m)
+    alpha = c.component_alpha(component)                                # (..., m)
     if component.ndim == 0 and c.phi.ndim == 2:                         # one query
         k = int(component)
         h = h_rows(c.phi, c.pos, c.blocks.shape[0])                     # (m, C*N)

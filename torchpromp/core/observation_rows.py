@@ -131,3 +131,32 @@ def observed_blocks(dof_idx: torch.Tensor):
     """
     info = _entry_info(dof_idx)
     return info.blocks, info.pos
+
+
+def row_table(rows: torch.Tensor, cov_oo: torch.Tensor, mean_o: torch.Tensor, n_blocks: int):
+    """``H Sigma H^T`` and ``H mu`` (eq. 5, 18) for the table of all (basis row, block) pairs.
+
+    Entry ``(c, u)`` of the table is the row of ``H`` that holds ``rows[u]`` in DoF block
+    ``c``, at table index ``c * U + u``; one query's entries are gathered from it
+    (``condition_observed_rows``). Per block pair ``(c, c')`` the table is
+    ``rows Sigma[c, c'] rows^T``: two GEMMs over the N basis functions, never the one-hot
+    rows of all C blocks.
+
+    Args:
+        rows: ``(U, N)`` the distinct basis rows.
+        cov_oo: ``(K, C*N, C*N)`` prior covariances of the C observed DoFs' weights.
+        mean_o: ``(K, C*N)`` their prior means.
+        n_blocks: C.
+
+    Returns:
+        ``(G (K, C*U, C*U), hm (K, C*U))``. ``G`` is symmetric up to rounding (the
+        factorizations read its lower triangle only).
+    """
+    U, N = rows.shape
+    K, C = cov_oo.shape[0], int(n_blocks)
+    # Y[k, c, n, (c', u')] = sum_n' Sigma_k[c n, c' n'] rows[u', n']
+    Y = torch.matmul(cov_oo.reshape(K, C * N * C, N), rows.transpose(0, 1))
+    Y = Y.reshape(K, C, N, C * U)
+    G = torch.matmul(rows, Y)                                  # (K, C, U, C*U)
+    hm = torch.matmul(mean_o.reshape(K, C, N), rows.transpose(0, 1))   # (K, C, U)
+    return G.reshape(K, C * U, C * U), hm.reshape(K, C * U)

@@ -84,6 +84,11 @@ def moment_match(probs, mean, var):
 def select_component(component, x):
     """Pick component ``C`` per query: component ``(...,)``, x ``(..., K, ...)``."""
     lead = component.ndim
+    if lead and x.shape[:lead] == component.shape:
+        # advanced indexing: one (..., K) slice per query, any strides, no expanded index
+        grids = [torch.arange(n, device=component.device).view(
+            *([1] * i), n, *([1] * (lead - 1 - i))) for i, n in enumerate(component.shape)]
+        return x[(*grids, component)]
     idx = component.reshape(*component.shape, *([1] * (x.ndim - lead)))
     idx = idx.expand(*component.shape, 1, *x.shape[lead + 1:])
     return x.gather(lead, idx).squeeze(lead)

@@ -220,7 +220,7 @@ def posterior_trajectory_var(cov, cond: Conditioned, phi_out, dofs, D: int, N: i
     out = torch.empty(B, K, T, Q, dtype=cov.dtype, device=cov.device)
     for s in range(0, B, step):
         e = min(s + step, B)
-        sub = dataclasses.replace(cond, phi=phi[s:e], chol=chol[s:e], alpha=None,
+        sub = dataclasses.replace(cond, phi=phi[s:e], chol=chol[s:e], z=None,
                                   log_likelihood=None)
         c = covs if shared_cov else covs[s:e]
         p = phis if shared_phi else phis[s:e]
