@@ -338,10 +338,8 @@ def run_em(X, weights, means, cov, mask, reg, max_iter: int, tol: float,
     1 if res.resp is None else res.resp.shape[-1]))
 def dense_parameters(res: EMResult, X, mask, reg, pooling: float = 0.0,
                      shrink=None, cholesky: bool = True) -> EMResult:
-    """Form the means, ``d x d`` covariances and their Cholesky factors of a span result
-    that holds the responsibilities of its last M-step (eq. 13-15, equal to the dense loop's
-    to rounding; the covariances from span coordinates, :func:`torchpromp.core.span.
-    covariances`).
+    """Form the means, ``d x d`` covariances and their Cholesky factors of a result that
+    holds the responsibilities of its last M-step (eq. 13-15, as the dense loop).
 
     Args:
         res: :class:`EMResult` with ``resp`` ``(B, M, K)`` (else returned unchanged).
@@ -358,11 +356,11 @@ def dense_parameters(res: EMResult, X, mask, reg, pooling: float = 0.0,
     """
     if res.resp is None:
         return res
-    nk, means = estimate_weights_means(X, res.resp, mask)
-    cov = span.covariances(span.coordinates(X, reg, shrink), res.resp, mask,
-                           lambda C, n: pool_covariances(C, n, pooling), reg, shrink)
+    nk, means, cov = estimate_gaussian_parameters(X, res.resp, mask, reg, shrink=shrink,
+                                                  symmetric=False)
+    cov = pool_covariances(cov, nk, pooling)
     chol = covariance_cholesky(cov, nk) if cholesky else None
-    return EMResult(nk / nk.sum(-1, keepdim=True), means, cov, chol, res.converged,
+    return EMResult(nk / nk.sum(-1, keepdim=True), means, symmetrize(cov), chol, res.converged,
                     res.n_iter, res.lower_bound, res.lower_bounds, None, res.log_resp)
 
 

@@ -38,11 +38,10 @@ from dataclasses import dataclass
 
 import torch
 
-from .linalg import symmetrize
 from .mixture import coupling_factor, identity
 
 __all__ = ["Coordinates", "SpanParams", "applicable", "coordinates", "coupling_of",
-           "covariances", "log_prob", "m_step"]
+           "log_prob", "m_step"]
 
 
 def coupling_of(shrink, d: int):
@@ -130,58 +129,6 @@ class SpanParams:
     logdet: torch.Tensor    # (B, K) log |Sigma_k|
 
 
-def scatter(c: Coordinates, resp: torch.Tensor, mask: torch.Tensor, pool):
-    """Counts, coordinate means and pooled coordinate scatters of one M-step (eq. 13-15).
-
-    Args:
-        c: the :class:`Coordinates` of the demos.
-        resp: ``(B, M, K)`` responsibilities.
-        mask: ``(B, M)`` sample weights.
-        pool: ``pool(C (B, K, r, r), nk (B, K))`` -> pooled ``C``.
-
-    Returns:
-        ``(nk (B, K), means (B, K, r), C (B, K, r, r))``: ``C`` the responsibility-weighted
-        scatter of the coordinates of ``w_j - mu_k``, pooled.
-    """
-    Y = c.Y
-    r = resp * mask[..., None]                                           # (B, M, K)
-    nk = r.sum(1) + 10 * torch.finfo(Y.dtype).eps
-    means = torch.einsum("bmk,bmi->bki", r, Y) / nk[..., None]
-    diff = Y[:, None] - means[:, :, None]                                # (B, K, M, r)
-    C = pool(torch.einsum("bmk,bkmi,bkmj->bkij", r, diff, diff) / nk[..., None, None], nk)
-    return nk, means, C
-
-
-def covariances(c: Coordinates, resp: torch.Tensor, mask: torch.Tensor, pool,
-                reg: torch.Tensor, shrink=None) -> torch.Tensor:
-    """The ``d x d`` M-step covariances (eq. 15, pooled, coupling-shrunk, ``reg`` added)
-    from span coordinates: ``(reg^{1/2} Q) C_k (reg^{1/2} Q)^T``, one product per component
-    instead of the scatter of the demos and the pooling passes over ``(B, K, d, d)``.
-
-    Args:
-        c: the :class:`Coordinates` of the demos.
-        resp: ``(B, M, K)`` responsibilities.
-        mask: ``(B, M)`` sample weights.
-        pool: as :func:`m_step`.
-        reg: ``(B, d)`` the diagonal regularizer.
-        shrink: the ``(d, d)`` coupling factor, or None.
-
-    Returns:
-        ``(B, K, d, d)``, exactly symmetric.
-    """
-    C = scatter(c, resp, mask, pool)[2]
-    B, K, rk = C.shape[0], C.shape[1], C.shape[-1]
-    P = c.Q * reg.sqrt()[:, :, None]                                     # (B, d, r)
-    PC = torch.bmm(P, C.permute(0, 2, 1, 3).reshape(B, rk, K * rk))       # (B, d, K*r)
-    PC = PC.reshape(B, -1, K, rk).transpose(1, 2)                        # (B, K, d, r)
-    cov = torch.matmul(PC, P[:, None].transpose(-1, -2))                 # (B, K, d, d)
-    cov = symmetrize(cov)
-    if shrink is not None:
-        cov.mul_(shrink)
-    cov.diagonal(dim1=-2, dim2=-1).add_(reg[:, None])
-    return cov
-
-
 def m_step(c: Coordinates, resp: torch.Tensor, mask: torch.Tensor, pool) -> SpanParams:
     """M-step (eq. 13-15) in span coordinates.
 
@@ -196,7 +143,12 @@ def m_step(c: Coordinates, resp: torch.Tensor, mask: torch.Tensor, pool) -> Span
         :class:`SpanParams`; ``nk`` and the means are those of
         :func:`~.mixture.estimate_gaussian_parameters` (in coordinates).
     """
-    nk, means, C = scatter(c, resp, mask, pool)
+    Y = c.Y
+    r = resp * mask[..., None]                                           # (B, M, K)
+    nk = r.sum(1) + 10 * torch.finfo(Y.dtype).eps
+    means = torch.einsum("bmk,bmi->bki", r, Y) / nk[..., None]
+    diff = Y[:, None] - means[:, :, None]                                # (B, K, M, r)
+    C = pool(torch.einsum("bmk,bkmi,bkmj->bkij", r, diff, diff) / nk[..., None, None], nk)
     logdet = c.logdet_reg[:, None].expand(nk.shape)
     if c.shrinkage == 0.0:
         A, proj = C, None
