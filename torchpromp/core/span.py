@@ -155,10 +155,15 @@ def m_step(c: Coordinates, resp: torch.Tensor, mask: torch.Tensor, pool) -> Span
     else:
         s, N = c.shrinkage, c.n_basis
         B, K, rk = C.shape[0], C.shape[1], C.shape[-1]
-        Qd = c.Q.reshape(B, 1, -1, N, rk)                                # (B, 1, D, N, r)
-        QC = torch.matmul(Qd, C[:, :, None])                             # (B, K, D, N, r)
-        blocks = torch.matmul(QC, Qd.transpose(-1, -2)).mul_(s)          # (B, K, D, N, N)
+        D = c.Q.shape[1] // N
+        # the diagonal blocks Q_d C_k Q_d^T as two batched GEMMs: Q (B, d, r) times all
+        # K scatters side by side, then per DoF block against Q_d^T (no broadcast copies)
+        QC = torch.bmm(c.Q, C.permute(0, 2, 1, 3).reshape(B, rk, K * rk))   # (B, d, K*r)
+        Qb = c.Q.reshape(B * D, N, rk)
+        blocks = torch.bmm(QC.reshape(B * D, N * K, rk), Qb.transpose(1, 2))  # (B*D, N*K, N)
+        blocks = blocks.reshape(B, D, N, K, N).permute(0, 3, 1, 2, 4).mul(s)  # (B, K, D, N, N)
         blocks.diagonal(dim1=-2, dim2=-1).add_(1.0)                      # B_k's blocks
+        Qd = c.Q.reshape(B, 1, D, N, rk)
         Lb = torch.linalg.cholesky(blocks)
         V = torch.linalg.solve_triangular(Lb, Qd.expand(B, K, *Qd.shape[2:]), upper=False)
         proj = torch.linalg.qr(V.reshape(B, K, -1, rk), mode="r")[1]     # R_2 (B, K, r, r)
