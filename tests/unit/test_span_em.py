@@ -193,3 +193,20 @@ def test_span_densities_hold_for_tiny_reg_and_a_large_offset(reg):
         _, means, cov = estimate_gaussian_parameters(X, resp, mask, regs, shrink=shrink)
         want = estimate_log_gaussian_prob(X, means, covariance_cholesky(cov))
         assert rel(got, want) < 1e-10
+
+
+def test_per_demo_sums_equal_one_data_sums_call_per_demo():
+    """The one-pass per-demo moment sums of cross-validation (ragged demos)."""
+    import torchpromp as tp
+
+    rng = np.random.default_rng(3)
+    trajs = [torch.tensor(rng.normal(size=(int(T), 3)).cumsum(0)) for T in (20, 35, 27, 50)]
+    demos = tp.Demonstrations(trajs, observed=[0])
+    model = tp.InteractionProMP(n_components=1, n_basis=6)
+    model.dof_names, model.observed = list(demos.dof_names), list(demos.observed)
+    W = model.project(demos)
+    shift = model.data_shift(demos, W)
+    want = torch.stack([model.data_sums(demos[i], W[i:i + 1], shift) for i in range(4)])
+    got = model.data_sums_per_demo(demos, W, shift)
+    assert got.shape == want.shape
+    assert rel(got, want) < 1e-12

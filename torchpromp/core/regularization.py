@@ -104,6 +104,38 @@ def data_sums(trajectories, times, W: torch.Tensor, n_basis: int, fitted,
     return torch.cat([moment_sums(c, shift[i * D:(i + 1) * D]) for i, c in enumerate(cols)], -1)
 
 
+def data_sums_per_demo(trajectories, times, W: torch.Tensor, n_basis: int, fitted,
+                       shift: torch.Tensor) -> torch.Tensor:
+    """:func:`data_sums` of each demo separately, ``(M, 3, 4*D)``, in one pass: the rows
+    of the columns of :func:`data_columns` are summed into their demo (a subset's sums
+    are the sum of its demos' rows).
+
+    Args:
+        trajectories: M tensors ``(T_i, D)``.
+        times: M tensors ``(T_i,)``.
+        W: ``(M, D*N)``.
+        n_basis: N.
+        fitted: M tensors ``(T_i, D)`` (see :func:`data_columns`).
+        shift: ``(4*D,)`` from :func:`data_shift`.
+    """
+    D, M = trajectories[0].shape[1], len(trajectories)
+    cols = data_columns(trajectories, times, W, n_basis, fitted)
+    dev, dt = W.device, W.dtype
+    T = torch.tensor([int(t.shape[0]) for t in trajectories], device=dev)
+    demo = torch.arange(M, device=dev)
+    owners = (demo.repeat_interleave(n_basis), demo.repeat_interleave(T),
+              demo.repeat_interleave(T - 1), demo.repeat_interleave(T))
+    out = []
+    for i, (c, own) in enumerate(zip(cols, owners)):
+        y = c - shift[i * D:(i + 1) * D]
+        n = torch.zeros(M, dtype=dt, device=dev).index_add_(
+            0, own, torch.ones_like(y[:, 0]))[:, None].expand(M, D)
+        s1 = torch.zeros(M, D, dtype=dt, device=dev).index_add_(0, own, y)
+        s2 = torch.zeros(M, D, dtype=dt, device=dev).index_add_(0, own, y.pow(2))
+        out.append(torch.stack([n, s1, s2], 1))
+    return torch.cat(out, -1)
+
+
 @dataclass
 class Regularizers:
     """Absolute regularizers of one fit.

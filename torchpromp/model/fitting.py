@@ -20,7 +20,13 @@ from ..core.exceptions import ConvergenceWarning, DegenerateComponentWarning
 from ..core.observations import as_tensor
 from ..core.phase import duration_log_std
 from ..core.projection import fitted_trajectories, project_trajectories
-from ..core.regularization import Regularizers, data_shift, data_sums, scale_regularizers
+from ..core.regularization import (
+    Regularizers,
+    data_shift,
+    data_sums,
+    data_sums_per_demo,
+    scale_regularizers,
+)
 from ..core.threads import threads_for
 from ..data.demonstrations import Demonstrations
 from .serialization import BUFFERS, check_mixture_parameters
@@ -185,6 +191,13 @@ class FittingMixin:
         :meth:`regularizers`."""
         return data_sums(demos.trajectories, demos.times, W, self.n_basis,
                          self.fitted_trajectories(demos, W), shift)
+
+    def data_sums_per_demo(self, demos: Demonstrations, W: torch.Tensor,
+                           shift: torch.Tensor) -> torch.Tensor:
+        """:meth:`data_sums` of each demo, ``(M, 3, 4*D)`` (cross-validation folds add up
+        their demos' rows)."""
+        return data_sums_per_demo(demos.trajectories, demos.times, W, self.n_basis,
+                                  self.fitted_trajectories(demos, W), shift)
 
     def regularizers(self, sums: torch.Tensor, shift: torch.Tensor) -> Regularizers:
         """Absolute regularizer ``(D*N,)`` and noise variances ``(D,)``, ``(D,)`` of a fit

@@ -56,12 +56,6 @@ class SubsetFits:
     errors: list
 
 
-def _per_demo_sums(proto: InteractionProMP, demos: Demonstrations, W: torch.Tensor, shift):
-    """Moment sums ``(M, 3, 3*D)`` of each demo about a common ``shift`` (sums over a
-    subset = the subset's sums)."""
-    return torch.stack([proto.data_sums(demos[i], W[i:i + 1], shift) for i in range(len(demos))])
-
-
 def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=None,
                 max_bytes: int = MAX_BYTES, warm_start: bool = False) -> SubsetFits:
     """Fit one :class:`InteractionProMP` per subset of ``demos`` in one batched EM.
@@ -119,7 +113,7 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
     W = proto.project(demos)                                             # (M, d)
     d = W.shape[-1]
     shift = proto.data_shift(demos, W)
-    sums = _per_demo_sums(proto, demos, W, shift)                        # (M, 3, 3D)
+    sums = proto.data_sums_per_demo(demos, W, shift)                     # (M, 3, 4D)
     fold_sums = torch.einsum("bm,msc->bsc", masks, sums)
     raw_durations = demos.durations
     durations = raw_durations.to(dtype=proto.dtype, device=proto.device)
