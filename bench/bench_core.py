@@ -37,6 +37,18 @@ def make_weights(M=48, d=200, K=3, seed=0):
     return X
 
 
+def em_rows(ours, theirs, repeat):
+    """Table rows of our EM against scikit-learn's at 1 and 2 torch threads."""
+    for th in (1, 2):
+        torch.set_num_threads(th)
+        t_ours, r = timeit(ours, repeat)
+        t_sk, g = timeit(theirs, repeat)
+        print(f"| torchpromp fit_em | {th} | {t_ours * 1e3:.1f} | {float(r.lower_bound[0]):.6f} "
+              f"| {t_sk / t_ours:.2f}x |")
+        print(f"| sklearn GaussianMixture | {th} | {t_sk * 1e3:.1f} | {g.lower_bound_:.6f} "
+              "| 1.00x |")
+
+
 def bench_em(repeat):
     from sklearn.mixture import GaussianMixture
 
@@ -58,14 +70,7 @@ def bench_em(repeat):
     print("\n(a) EM fit, 48 demos x 200-dim weights, K=3, n_init=5, float64\n")
     print("| impl | torch threads | median time [ms] | lower bound | ratio (sklearn / ours) |")
     print("|---|---|---|---|---|")
-    for th in (1, 2):
-        torch.set_num_threads(th)
-        t_ours, r = timeit(ours, repeat)
-        t_sk, g = timeit(theirs, repeat)
-        print(f"| torchpromp fit_em | {th} | {t_ours * 1e3:.1f} | {float(r.lower_bound[0]):.6f} "
-              f"| {t_sk / t_ours:.2f}x |")
-        print(f"| sklearn GaussianMixture | {th} | {t_sk * 1e3:.1f} | {g.lower_bound_:.6f} "
-              "| 1.00x |")
+    em_rows(ours, theirs, repeat)
     torch.set_num_threads(threads)
 
 
@@ -98,14 +103,7 @@ def bench_em_many_iterations(repeat, iterations=50):
     print("| impl | torch threads | median time [ms] | lower bound | ratio (sklearn / ours) |")
     print("|---|---|---|---|---|")
     threads = torch.get_num_threads()
-    for th in (1, 2):
-        torch.set_num_threads(th)
-        t_ours, r = timeit(ours, repeat)
-        t_sk, g = timeit(theirs, repeat)
-        print(f"| torchpromp fit_em | {th} | {t_ours * 1e3:.1f} | {float(r.lower_bound[0]):.6f} "
-              f"| {t_sk / t_ours:.2f}x |")
-        print(f"| sklearn GaussianMixture | {th} | {t_sk * 1e3:.1f} | {g.lower_bound_:.6f} "
-              "| 1.00x |")
+    em_rows(ours, theirs, repeat)
     torch.set_num_threads(threads)
 
 
