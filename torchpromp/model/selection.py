@@ -38,6 +38,7 @@ from .selection_scoring import (
     held_out_prefix_queries,
     noise_layout,
     predictive_score,
+    scored_outputs,
     stack_folds,
 )
 
@@ -101,6 +102,50 @@ def fold_ids(W: torch.Tensor, n_folds: int, generator: torch.Generator) -> torch
     return ids
 
 
+#: the held-out queries of recent selections (the same for every fit of one data set:
+#: the folds depend on the demos only), ``key -> (demos' tensors and versions, queries)``
+_QUERY_CACHE: dict = {}
+
+
+def fold_queries(layout: Layout, demos, held_out: list, n_points: int) -> tuple:
+    """The held-out queries of every fold and prefix (:data:`PREFIXES`), padded per prefix.
+
+    Built once per data set and fold assignment (a small cache checks that the demos'
+    tensors are the same and unmodified), so the fits of several ``n_components`` on the
+    same demos share them.
+
+    Args:
+        layout: the model's layout (observed and inferred DoFs, basis dtype).
+        demos: the demonstrations.
+        held_out: F lists of held-out demo indices.
+        n_points: observed density and scored samples per demo.
+
+    Returns:
+        ``(queries, stacked, n_entries)``: ``{prefix: F tuples (Zo, V, Zs, truth)}``
+        (:func:`~.selection_scoring.held_out_prefix_queries`), ``{prefix: (Zo (F, B, n_o),
+        V (F, B, n_o, P), Zs (F, B, n_s), truth (F, B, n_s, Q))}``
+        (:func:`~.selection_scoring.stack_folds`) and the number of scored entries.
+    """
+    tensors = tuple(demos.trajectories) + tuple(demos.times)
+    stamp = tuple((id(t), t._version) for t in tensors)
+    key = (id(demos), tuple(map(tuple, held_out)), int(n_points), PREFIXES,
+           tuple(layout.observed), tuple(layout.inferred), layout.basis.centers.dtype)
+    hit = _QUERY_CACHE.get(key)
+    if hit is not None and hit[1] == stamp:
+        return hit[2]
+    per_fold = [held_out_prefix_queries(layout, demos, idx, n_points, PREFIXES)
+                for idx in held_out]
+    queries = {a: [q[j] for q in per_fold] for j, a in enumerate(PREFIXES)}
+    n_entries = sum(int((~torch.isnan(q[3])).sum()) for qs in queries.values() for q in qs)
+    stacked = {a: stack_folds(qs) for a, qs in queries.items()}
+    if len(_QUERY_CACHE) >= 8:
+        _QUERY_CACHE.clear()
+    # the tensors are held with the entry, so their ids are not reused while it is cached
+    result = (queries, stacked, n_entries)
+    _QUERY_CACHE[key] = (tensors, stamp, result)
+    return result
+
+
 def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Tensor,
                           weight_var: torch.Tensor, residual_var: torch.Tensor,
                           generator: torch.Generator, n_folds: int = 4, n_points: int = 15,
@@ -149,20 +194,18 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
                                                       resp[None].expand(F, -1, -1), masks, zero)
     logw = torch.log(nk / nk.sum(-1, keepdim=True))
     held_out = [(ids == f).nonzero().flatten().tolist() for f in range(F)]
-    per_fold = [held_out_prefix_queries(layout, demos, held_out[f], n_points, PREFIXES)
-                for f in range(F)]
-    queries = {a: [q[j] for q in per_fold] for j, a in enumerate(PREFIXES)}
-    n_entries = sum(int((~torch.isnan(q[3])).sum()) for qs in queries.values() for q in qs)
+    queries, stacked, n_entries = fold_queries(layout, demos, held_out, n_points)
     D, N = layout.n_dofs, layout.n_basis
     unit = noise_layout(layout, 1.0, residual_var)
-    stacked = {a: stack_folds(qs) for a, qs in queries.items()}
     grid = [(r, s) for s in grids["shrinkage"] for r in grids["reg"]]
     scores = {}
     for q, structure in (structures or {None: None}).items():
         structured = scatter if structure is None else structure(scatter)
         try:
+            # the scored phases (and so the outputs' prior moments) are those of every prefix
+            outputs = scored_outputs(unit, means, structured, weight_var, stacked[PREFIXES[0]][2])
             totals = sum(batched_scores(unit, logw, means, structured, weight_var, grid,
-                                        *stacked[a], grids["noise"], grids["scale"])
+                                        *stacked[a], grids["noise"], grids["scale"], outputs)
                          for a in PREFIXES)
         except torch.linalg.LinAlgError:         # one candidate at a time, -inf where none
             totals = torch.empty(len(grids["scale"]), len(grids["noise"]), len(grid),

@@ -16,7 +16,7 @@ import torch
 from ..core.conditioning import mixture_probs
 from ..core.linalg import LOG_2PI
 from ..core.mixture import coupling_factor
-from ..core.noise_grid import condition_noise_grid
+from ..core.noise_grid import grid_gain, grid_reduction, noise_grid_factor, noise_scales
 from ..core.observation_rows import (
     h_rows,
     h_times,
@@ -24,7 +24,6 @@ from ..core.observation_rows import (
     observed_blocks,
 )
 from ..core.trajectory import (
-    moment_match,
     trajectory_mean,
     trajectory_var,
 )
@@ -180,8 +179,141 @@ def stack_folds(queries: list) -> tuple:
     return Zo, V, Zs, truth
 
 
+def mixture_moments(probs: torch.Tensor, means: torch.Tensor) -> tuple:
+    """Mean and spread of the component means of a mixture (eq. 16, 19).
+
+    Accumulated one component at a time (fused multiply-adds on ``(..., X)`` slices, any
+    memory layout of ``means``), never as a broadcast ``(..., K, X)`` product.
+
+    Args:
+        probs: ``(..., K)`` component probabilities ``p(k | y*)``.
+        means: ``(..., K, X)`` component means of X outputs (batch dims broadcast with
+            ``probs``').
+
+    Returns:
+        ``(mean (..., X), spread (..., X))``: ``sum_k p_k mu_k`` and
+        ``sum_k p_k mu_k^2 - mean^2`` (>= 0), the mixture's variance without the
+        components' own variances (the moment-matched variance is
+        ``sum_k p_k var_k + spread``).
+    """
+    for k in range(probs.shape[-1]):
+        mu = means[..., k, :]
+        weighted = mu * probs[..., k, None]                  # in the layout of means
+        if k == 0:
+            mean, second = weighted, weighted * mu
+        else:
+            mean.add_(weighted)
+            second.addcmul_(weighted, mu)
+    return mean, second.sub_(mean * mean).clamp_min_(0)
+
+
+def mixture_log_density(probs, means, prior_var, cond_var, corrected, recording, target,
+                        ok) -> torch.Tensor:
+    """Summed log-densities of held-out entries under the moment-matched predictive
+    mixtures (eq. 19 plus recording noise), one per variance correction.
+
+    Args:
+        probs: ``(G, c, F, B, K)`` ``p(k | y*)``.
+        means: ``(..., K, X)`` the conditioned components' means, broadcasting to
+            ``(G, c, F, B, K, X)``.
+        prior_var: ``(c, F, B', K, X)`` the components' prior marginal variances
+            (``B'`` 1 for queries at common phases, else B).
+        cond_var: ``(G, c, F, B', K, X)`` (or size-1 ``G``) their conditioned variances
+            (eq. 19).
+        corrected: the S layouts whose ``conditional_var`` applies each correction.
+        recording: ``(G, 1, 1, 1, X)`` noise of a new recording.
+        target: ``(F, B, X)`` held-out values (0 where not scored).
+        ok: ``(F, B, X)`` bool, True where scored.
+
+    Returns:
+        ``(S, G, c)`` sums of log-densities (``-inf`` where not finite).
+    """
+    dt = probs.dtype
+    mean, spread = mixture_moments(probs, means)                       # (G, c, F, B, X)
+    var_k = torch.stack([fix.conditional_var(prior_var, cond_var) for fix in corrected])
+    if var_k.shape[-3] == 1:                 # common phases: one (B, K) @ (K, X) per fold
+        var_k = var_k.expand(-1, *probs.shape[:2], *var_k.shape[-4:]).squeeze(-3)
+        var = torch.matmul(probs, var_k)                              # (S, G, c, F, B, X)
+    else:
+        var = torch.einsum("...k,...kx->...x", probs, var_k)
+    var = var.add_(spread.add_(recording))
+    if not (bool((var_k >= 0).all()) and bool((recording >= torch.finfo(dt).tiny).all())):
+        var = var.clamp_min_(torch.finfo(dt).tiny)       # else var >= recording already
+    x = var.log().addcdiv_((target - mean).pow_(2), var)       # log var + r2 / var
+    okw = ok.flatten().to(dt)
+    tot = -0.5 * (torch.matmul(x.flatten(-3), okw) + okw.sum() * LOG_2PI)
+    if not bool(torch.isfinite(tot).all()):          # a non-finite entry: unscored ones out
+        zero = torch.zeros((), dtype=dt, device=x.device)
+        tot = -0.5 * torch.where(ok, x + LOG_2PI, zero).sum((-3, -2, -1))
+    return torch.where(torch.isfinite(tot), tot, torch.full_like(tot, -math.inf))
+
+
+def block_index(pos: torch.Tensor) -> torch.Tensor:
+    """``(P, m / P)`` entries of each of the P DoF blocks (``pos`` ``(m,)``, from
+    :func:`~torchpromp.core.observation_rows.observed_blocks`), or ``(1, m)`` all entries
+    when the blocks differ in size."""
+    counts = torch.bincount(pos)
+    if bool((counts == counts[0]).all()):
+        return torch.argsort(pos, stable=True).reshape(counts.numel(), -1)
+    return torch.arange(pos.numel(), device=pos.device)[None]
+
+
+@dataclasses.dataclass
+class ScoredOutputs:
+    """What :func:`batched_scores` needs of the scored phases, the same for every prefix
+    (:func:`scored_outputs`; ``F`` folds, ``K`` components, ``X = n_s * Q`` outputs).
+
+    Attributes:
+        Zs: ``(F, B, n_s)`` the scored phases these were computed for.
+        phi_out: ``(1, 1, n_s, N)`` (common phases) or ``(F, B, n_s, N)`` their basis.
+        within: ``(F, 1, K, d, d)`` the covariances without cross-DoF blocks.
+        reg: ``(1, 1, 1, d, d)`` ``diag(weight_var)``.
+        mean_0: ``(F, B', K, X)`` prior means of the outputs (eq. 10).
+        var_within: ``(F, B', K, X)`` their prior variances under ``within``.
+        var_reg: ``(1, B', 1, X)`` under ``reg`` (``B'`` 1 at common phases).
+    """
+
+    Zs: torch.Tensor
+    phi_out: torch.Tensor
+    within: torch.Tensor
+    reg: torch.Tensor
+    mean_0: torch.Tensor
+    var_within: torch.Tensor
+    var_reg: torch.Tensor
+
+
+def scored_outputs(layout: Layout, means, scatters, weight_var, Zs) -> ScoredOutputs:
+    """The prior moments of the scored outputs (eq. 10) for :func:`batched_scores`,
+    computed once for all prefixes that score the same phases.
+
+    Args:
+        layout: the layout.
+        means: ``(F, K, d)`` per-fold means.
+        scatters: ``(F, K, d, d)`` per-fold covariances before shrinkage and ``reg``.
+        weight_var: ``(d,)`` each weight's DoF variance.
+        Zs: ``(F, B, n_s)`` phases of the scored entries.
+
+    Returns:
+        :class:`ScoredOutputs`.
+    """
+    dev, dt = scatters.device, scatters.dtype
+    D, N = layout.n_dofs, layout.n_basis
+    inf = torch.as_tensor(layout.inferred, dtype=torch.long, device=dev)
+    Zs = Zs.to(dev)
+    common = bool((Zs == Zs[:1, :1]).all())
+    phi_out = layout.basis(Zs[:1, :1] if common else Zs)                  # (F, B, n, N)
+    within = scatters[:, None] * coupling_factor(1.0, D, N, dt, dev)      # (F, 1, K, d, d)
+    reg = torch.diag_embed(weight_var.to(dt))[None, None, None]          # (1, 1, 1, d, d)
+    return ScoredOutputs(
+        Zs, phi_out, within, reg,
+        trajectory_mean(means[:, None], phi_out, inf, D, N).flatten(-2),
+        trajectory_var(within, None, phi_out, inf, D, N).flatten(-2),
+        trajectory_var(reg, None, phi_out, inf, D, N).flatten(-2))
+
+
 def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, grid, Z, V,
-                   Zs, truth, noise_grid, scale_grid=(1.0,)) -> torch.Tensor:
+                   Zs, truth, noise_grid, scale_grid=(1.0,),
+                   outputs: ScoredOutputs | None = None) -> torch.Tensor:
     """:func:`predictive_score` of every candidate, all folds and held-out demos at once.
 
     A candidate covariance is ``Sigma(s, r) = (1 - s) S_k + s blockdiag(S_k) + r
@@ -189,13 +321,16 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
     ``(1 - s, r)``: the products with the observation rows ``H`` are formed once per fold
     and structure and combined per candidate, and every noise multiple comes from one
     eigendecomposition per candidate (:func:`~torchpromp.core.noise_grid.
-    condition_noise_grid`). A correction ``c`` of the conditioned variances
-    (``min(prior, c posterior)``) changes no mean and no recognition, so it costs no
-    further factorization. Candidates are processed in chunks of at most
-    ``SCORE_CHUNK_BYTES`` per intermediate (one eigendecomposition call, one pass of the
-    mixture moments per chunk); the variances of the conditioned components are the same
-    for queries at common phases, so their mixture (eq. 19) is one contraction with
-    ``p(k | y*)``. The result equals the loop of :func:`predictive_score`.
+    noise_grid_factor`; eq. 5, 18). A candidate with ``s = 1`` couples no DoFs: the
+    inferred DoFs keep their prior (no gain, no reduction) and ``H Sigma H^T`` is block
+    diagonal over the observed DoFs, so only the log-likelihoods of ``p(k | y*)`` are
+    computed, from one small eigendecomposition per observed DoF. A correction ``c`` of the
+    conditioned variances (``min(prior, c posterior)``) changes no mean and no recognition,
+    so it costs no further factorization. Candidates are processed in chunks of at most
+    ``SCORE_CHUNK_BYTES`` per intermediate; the variances of the conditioned components
+    are the same for queries at common phases, so their mixture (eq. 19) is one
+    contraction with ``p(k | y*)`` (:func:`mixture_log_density`). The result equals the
+    loop of :func:`predictive_score`.
 
     Args:
         layout: the layout; ``residual_var`` is the unit noise (of ``y*`` and of a new
@@ -211,6 +346,9 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
         truth: ``(F, B, n_s, Q)`` inferred values, NaN = not scored.
         noise_grid: the G noise multiples ``v``.
         scale_grid: the S corrections ``c`` of the conditioned variances.
+        outputs: optional :func:`scored_outputs` of these arguments (shared by prefixes
+            that score the same phases ``Zs``); computed here when None or for other
+            phases.
 
     Returns:
         ``(S, G, C)`` sums of held-out log-densities (``-inf`` where not finite).
@@ -226,12 +364,12 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
         phi = phi[:1, :1]             # common phases: H products once per fold, not query
     blocks, pos = observed_blocks(obs.dof_idx)
     rows = h_rows(phi, pos, blocks.shape[0])
-    common = bool((Zs == Zs[:1, :1]).all())
-    phi_out = layout.basis(Zs[:1, :1] if common else Zs)                  # (F, B, n, N)
+    if outputs is None or not torch.equal(outputs.Zs.to(dev), Zs):
+        outputs = scored_outputs(layout, means, scatters, weight_var, Zs)
+    phi_out, within, reg = outputs.phi_out, outputs.within, outputs.reg
+    mean_0, var_within, var_reg = outputs.mean_0, outputs.var_within, outputs.var_reg
     n = phi_out.shape[-2]
     cov = scatters[:, None]                                                # (F, 1, K, d, d)
-    within = cov * coupling_factor(1.0, D, N, dt, dev)
-    reg = torch.diag_embed(weight_var.to(dt))[None, None, None]          # (1, 1, 1, d, d)
 
     def hsh(c):                                          # H c H^T: (F, B, K', m, m)
         return torch.einsum("...kif,...jf->...kij",
@@ -242,60 +380,71 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
     X = h_times(phi, cov, obs.dof_idx, D, N, inf)                         # (F, B, K, m, QN)
     X = torch.einsum("...kmqn,...tn->...kmtq", X.reshape(*X.shape[:-1], Q, N),
                      phi_out).flatten(-2)                                  # (F, B, K, m, nQ)
-    mean_0 = trajectory_mean(means[:, None], phi_out, inf, D, N)         # (F, B, K, n, Q)
-    var_within = trajectory_var(within, None, phi_out, inf, D, N)
-    var_reg = trajectory_var(reg, None, phi_out, inf, D, N)
     r = torch.where(obs.mask[..., None, :], obs.y[..., None, :]
                     - h_vec(phi, means[:, None], obs.dof_idx, D, N),
                     torch.zeros((), dtype=dt, device=dev))                 # (F, B, K, m)
     unit_noise = obs.noise.diagonal(dim1=-2, dim2=-1)[..., None, :]
     mask = obs.mask[..., None, :].expand(r.shape)
-    v = torch.as_tensor(noise_grid, dtype=dt, device=dev)
+    v = noise_scales(noise_grid, scatters)
     G, S, C = v.numel(), len(scale_grid), len(grid)
     recording = (v[:, None] * layout.residual_var[inf]).repeat(1, n)      # (G, n*Q)
+    recording = recording.reshape(G, 1, 1, 1, -1)
     logw = log_weights[:, None]                                            # (F, 1, K)
     target = torch.nan_to_num(truth.to(dev)).flatten(-2)                   # (F, B, n*Q)
     ok = ~torch.isnan(truth.to(dev)).flatten(-2)
-    zero = torch.zeros((), dtype=dt, device=dev)
     corrected = [dataclasses.replace(layout, conditional_scale=float(c)) for c in scale_grid]
     out = torch.empty(S, G, C, dtype=dt)
-    # candidates in chunks: one eigendecomposition call and one pass of the mixture moments
-    # for a chunk (the largest intermediates are (G, c, F, B, K, n*Q))
-    per_candidate = G * r[..., 0].numel() * n * Q * dt.itemsize
-    step = max(1, min(C, int(SCORE_CHUNK_BYTES // max(per_candidate, 1))))
-    for c0 in range(0, C, step):
-        cs = grid[c0:c0 + step]
-        keep = torch.tensor([1.0 - sh for _, sh in cs], dtype=dt, device=dev)  # 1 - s
-        rg = torch.tensor([r_ for r_, _ in cs], dtype=dt, device=dev)
-        kb, rb = keep.reshape(-1, *([1] * A_within.ndim)), rg.reshape(-1, *([1] * A_within.ndim))
+    K = r.shape[-2]
+    # candidates in chunks (the largest intermediates are (G, c, F, B, K, n*Q) and
+    # (S, G, c, F, B, n*Q))
+    per_candidate = G * r[..., 0, 0].numel() * max(K, S) * n * Q * dt.itemsize
+    step = max(1, int(SCORE_CHUNK_BYTES // max(per_candidate, 1)))
+    coupled = [c for c, (_, s) in enumerate(grid) if 1.0 - s != 0.0]
+    uncoupled = [c for c, (_, s) in enumerate(grid) if 1.0 - s == 0.0]
+
+    def to_tensor(cs, i):
+        return torch.tensor([grid[c][i] for c in cs], dtype=dt, device=dev)
+
+    for c0 in range(0, len(coupled), step):
+        cs = coupled[c0:c0 + step]
+        keep, rg = 1.0 - to_tensor(cs, 1), to_tensor(cs, 0)                # (c,)
+        kb, rb = (x.reshape(-1, *([1] * A_within.ndim)) for x in (keep, rg))
         # the candidates' H Sigma(s, r) H^T, linear in (1 - s, r): (c, F, B, K, m, m)
-        res = condition_noise_grid(A_within + kb * A_cross + rb * A_reg, X, r, unit_noise,
-                                   mask, v)
-        # X of Sigma(s, r) is (1 - s) X: the gain is linear in it, the reduction quadratic
-        kg = keep.reshape(1, -1, *([1] * (res.gain.ndim - 2)))
-        gain, reduction = kg * res.gain, kg.pow(2) * res.reduction      # (G, c, F, B, K, nQ)
-        probs = mixture_probs(logw, res.log_likelihood)                  # (G, c, F, B, K)
-        mean_k = mean_0.flatten(-2) + gain
-        prior_k = var_within.flatten(-2) + rb[..., 0] * var_reg.flatten(-2)  # (c, F, B, K, nQ)
-        var_k = prior_k - reduction
-        # the mixture's moments (eq. 16, 19): the spread of the component means once, the
-        # components' variances per correction c, weighted by p(k | y*)
-        mean, spread = moment_match(probs, mean_k.unsqueeze(-2), zero)   # (G, c, F, B, 1, nQ)
-        mean, spread = mean.squeeze(-2), spread.squeeze(-2)
-        within_var = torch.stack([torch.einsum("...k,...kx->...x", probs,
-                                               fix.conditional_var(prior_k, var_k))
-                                  for fix in corrected])                 # (S, G, c, F, B, nQ)
-        var = within_var + spread + recording.reshape(1, G, 1, 1, 1, -1)
-        var = var.clamp_min(torch.finfo(dt).tiny)
-        ll = -0.5 * ((target - mean).pow(2) / var + var.log() + LOG_2PI)
-        tot = torch.where(ok, ll, zero).sum((-3, -2, -1))                 # (S, G, c)
-        out[:, :, c0:c0 + len(cs)] = torch.where(torch.isfinite(tot), tot,
-                                                 torch.full_like(tot, -math.inf)).cpu()
+        fac = noise_grid_factor(A_within + kb * A_cross + rb * A_reg, unit_noise, mask)
+        rt, inv = fac.rotate(r), fac.inverse(v)                      # (c, ..), (G, c, ..)
+        # X of Sigma(s, r) is (1 - s) X
+        Xt = fac.rotate_columns(X) * kb                                # (c, F, B, K, m, nQ)
+        probs = mixture_probs(logw, fac.log_likelihood(rt, v, inv))      # (G, c, F, B, K)
+        # the gains with the components before the queries (the batched matmul's own
+        # layout, (c, F, K, G, B, nQ) in memory): no copy of the largest intermediate
+        mean_k = grid_gain(inv.transpose(-2, -3), rt.transpose(-2, -3), Xt.transpose(-3, -4))
+        mean_k = mean_k.add_(mean_0.transpose(-2, -3)).transpose(-2, -3)  # (G, c, F, B, K, nQ)
+        prior_k = var_within + rb[..., 0] * var_reg                     # (c, F, B, K, nQ)
+        out[:, :, cs] = mixture_log_density(probs, mean_k, prior_k,
+                                            prior_k - grid_reduction(inv, Xt), corrected,
+                                            recording, target, ok).cpu()
+    if uncoupled:
+        # s = 1: H Sigma H^T block diagonal over the observed DoFs, the prior kept
+        idx = block_index(pos)
+        A_w, A_r = (a[..., idx[:, :, None], idx[:, None, :]] for a in (A_within, A_reg))
+        r_b, mask_b = r[..., idx], mask[..., idx]                      # (F, B, K, P, m / P)
+        noise_b = unit_noise[..., idx]
+    for c0 in range(0, len(uncoupled), step):
+        cs = uncoupled[c0:c0 + step]
+        rg = to_tensor(cs, 0)
+        rb = rg.reshape(-1, *([1] * A_w.ndim))
+        fac = noise_grid_factor(A_w + rb * A_r, noise_b, mask_b)
+        rt, inv = fac.rotate(r_b), fac.inverse(v)
+        ll = fac.log_likelihood(rt, v, inv).sum(-1)                     # (G, c, F, B, K)
+        prior_k = var_within + rg.reshape(-1, 1, 1, 1, 1) * var_reg     # (c, F, B, K, nQ)
+        out[:, :, cs] = mixture_log_density(mixture_probs(logw, ll), mean_0, prior_k,
+                                            prior_k[None], corrected, recording, target,
+                                            ok).cpu()
     return out
 
 
 #: bound on the largest intermediate of one chunk of candidates in :func:`batched_scores`
-SCORE_CHUNK_BYTES = 2**20
+SCORE_CHUNK_BYTES = 2**22
 
 
 def candidate_covariances(structured, shrinkage: float, reg: float, weight_var, D: int,

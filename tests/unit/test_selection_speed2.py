@@ -1,0 +1,206 @@
+"""The second round of fast paths of the auto-selection's scoring: the mixture moments by
+per-component accumulation, the uncoupled (s = 1) candidates from per-DoF blocks, the
+scored outputs shared by the prefixes and the held-out queries shared by the fits of one
+data set all equal the straightforward computation."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import pytest
+import torch
+
+import torchpromp as tp
+from torchpromp.core.trajectory import moment_match
+from torchpromp.model import selection, selection_scoring
+from torchpromp.model.selection_scoring import (
+    batched_scores,
+    block_index,
+    candidate_covariances,
+    held_out_queries,
+    mixture_log_density,
+    mixture_moments,
+    noise_layout,
+    predictive_score,
+    scored_outputs,
+    stack_folds,
+)
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+F64 = torch.float64
+
+
+def test_mixture_moments_equal_moment_match():
+    g = torch.Generator().manual_seed(0)
+    probs = torch.softmax(torch.randn(3, 4, 5, generator=g, dtype=F64), -1)   # (.., K)
+    T, Q = 6, 2
+    for means in (torch.randn(3, 4, 5, T * Q, generator=g, dtype=F64),
+                  torch.randn(4, 5, T * Q, generator=g, dtype=F64),           # broadcast
+                  torch.randn(3, 4, T * Q, 5, generator=g, dtype=F64).transpose(-1, -2)):
+        mean, spread = mixture_moments(probs, means)
+        full = means.expand(3, 4, 5, T * Q).reshape(3, 4, 5, T, Q)
+        ref_mean, ref_var = moment_match(probs, full, torch.zeros((), dtype=F64))
+        assert torch.allclose(mean, ref_mean.flatten(-2), rtol=1e-13, atol=1e-13)
+        assert torch.allclose(spread, ref_var.flatten(-2), rtol=1e-11, atol=1e-13)
+
+
+def test_block_index():
+    pos = torch.tensor([0, 1, 2, 0, 1, 2, 0, 1, 2])
+    idx = block_index(pos)
+    assert idx.tolist() == [[0, 3, 6], [1, 4, 7], [2, 5, 8]]
+    assert block_index(torch.tensor([0, 1, 0, 1, 0])).tolist() == [[0, 1, 2, 3, 4]]
+
+
+def demos_for_scoring(n=10, P=2):
+    g = torch.Generator().manual_seed(5)
+    trajs = []
+    for i in range(n):
+        T = 40 + 3 * i
+        t = torch.linspace(0, 1, T, dtype=F64)
+        a = torch.randn(3, generator=g, dtype=F64)
+        task = i % 2
+        h = torch.stack([torch.sin(math.pi * t) * (1 + 0.3 * a[0]) + task,
+                         t * (1 + 0.2 * a[1]), t.pow(2) * a[2]], -1)[:, :P]
+        r = torch.stack([h[:, 0] * 0.8 + 0.2 * a[2] * t, torch.cos(2 * t + task)], -1)
+        trajs.append(torch.cat([h, r], -1)
+                     + 0.01 * torch.randn(T, P + 2, generator=g, dtype=F64))
+    return tp.Demonstrations(trajs, [torch.linspace(0, 2, y.shape[0], dtype=F64)
+                                     for y in trajs], observed=list(range(P)))
+
+
+def scoring_problem(K, P, prefix, ragged):
+    demos = demos_for_scoring(P=P)
+    model = tp.InteractionProMP(n_components=K, n_basis=6, random_state=0,
+                                reg_covar=1e-2, obs_noise=1e-3).fit(demos)
+    lay = model.layout()
+    W = model.project(demos)
+    F = 3
+    folds = [[0, 3, 6, 9], [1, 4, 7], [2, 5, 8]] if ragged else [[0, 3, 6], [1, 4, 7],
+                                                                 [2, 5, 8]]
+    g = torch.Generator().manual_seed(1)
+    logw = torch.log(torch.softmax(torch.randn(F, K, generator=g, dtype=F64), -1))
+    means = W[:F * K].reshape(F, K, -1) + 0.01
+    diff = W[None, None] - means[:, :, None]                           # (F, K, M, d)
+    scatter = torch.einsum("fkmi,fkmj->fkij", diff, diff) / W.shape[0]
+    weight_var = W.var(0) + 1e-3
+    residual = torch.full((model.n_dofs,), 1e-3, dtype=F64)
+    queries = [held_out_queries(lay, demos, f, 8, prefix) for f in folds]
+    return model, lay, logw, means, scatter, weight_var, residual, queries
+
+
+@pytest.mark.parametrize("K,P,prefix,ragged,common", [
+    (1, 3, 1.0, False, True), (2, 3, 0.5, True, True), (2, 1, 0.25, False, True),
+    (2, 2, 0.5, True, False)])
+def test_uncoupled_candidates_equal_the_per_candidate_loop(K, P, prefix, ragged, common):
+    """s = 1 candidates come from per-DoF eigendecompositions (P blocks), the others from
+    the full one; both equal one predictive_score per candidate (also when the folds
+    score at different phases)."""
+    model, lay, logw, means, scatter, weight_var, residual, queries = scoring_problem(
+        K, P, prefix, ragged)
+    if not common:
+        zo, v, zs, t = queries[1]
+        queries[1] = (zo, v, 0.9 * zs, t)
+    unit = noise_layout(lay, 1.0, residual)
+    grid = [(r, s) for s in (0.0, 1.0) for r in (1e-3, 1e-1)]
+    noise_grid, scale_grid = (1.0, 5.0, 20.0), (1.0, 2.0)
+    got = batched_scores(unit, logw, means, scatter, weight_var, grid, *stack_folds(queries),
+                         noise_grid, scale_grid)
+    for c, (r, s) in enumerate(grid):
+        covs = candidate_covariances(scatter, s, r, weight_var, model.n_dofs, model.n_basis)
+        for i, scale in enumerate(scale_grid):
+            for j, v in enumerate(noise_grid):
+                lay_v = noise_layout(lay, v, residual, scale)
+                ref = sum(predictive_score(lay_v, logw[f], means[f], covs[f], *queries[f])
+                          for f in range(len(queries)))
+                assert float(got[i, j, c]) == pytest.approx(ref, rel=1e-9, abs=1e-9)
+
+
+def test_shared_scored_outputs_equal_recomputed():
+    _, lay, logw, means, scatter, weight_var, residual, queries = scoring_problem(
+        2, 2, 0.5, True)
+    unit = noise_layout(lay, 1.0, residual)
+    grid = [(1e-2, 0.0), (1e-2, 0.5), (1e-1, 1.0)]
+    Z, V, Zs, truth = stack_folds(queries)
+    args = (unit, logw, means, scatter, weight_var, grid, Z, V, Zs, truth, (1.0, 10.0),
+            (1.0, 5.0))
+    plain = batched_scores(*args)
+    shared = batched_scores(*args, scored_outputs(unit, means, scatter, weight_var, Zs))
+    assert torch.equal(plain, shared)
+    other = scored_outputs(unit, means, scatter, weight_var, Zs * 0.5)   # other phases
+    assert torch.equal(plain, batched_scores(*args, other))
+
+
+def test_unscored_nonfinite_entries_are_left_out():
+    g = torch.Generator().manual_seed(2)
+    G, c, F, B, K, X = 2, 3, 2, 4, 2, 5
+    probs = torch.softmax(torch.randn(G, c, F, B, K, generator=g, dtype=F64), -1)
+    means = torch.randn(G, c, F, B, K, X, generator=g, dtype=F64)
+    prior = 1.0 + torch.rand(c, F, 1, K, X, generator=g, dtype=F64)
+    cond = prior * torch.rand(G, c, F, 1, K, X, generator=g, dtype=F64)
+    lay = tp.InteractionProMP(n_components=1, n_basis=4, reg_covar=1e-2,
+                              obs_noise=1e-3).fit(demos_for_scoring()).layout()
+    corrected = [dataclasses.replace(lay, conditional_scale=s) for s in (1.0, 2.0)]
+    recording = 0.1 * torch.ones(G, 1, 1, 1, X, dtype=F64)
+    target = torch.randn(F, B, X, generator=g, dtype=F64)
+    ok = torch.ones(F, B, X, dtype=torch.bool)
+    ok[1, 2, 3] = False
+    ref = mixture_log_density(probs, means, prior, cond, corrected, recording, target, ok)
+    bad = means.clone()
+    bad[..., 1, 2, :, 3] = math.inf                   # only the unscored entry
+    got = mixture_log_density(probs, bad, prior, cond, corrected, recording, target, ok)
+    assert torch.isfinite(ref).all()
+    assert torch.allclose(got, ref, rtol=1e-13, atol=0)
+
+
+def test_fold_queries_shared_until_a_demo_changes():
+    demos = demos_for_scoring()
+    lay = tp.InteractionProMP(n_components=1, n_basis=6, reg_covar=1e-2,
+                              obs_noise=1e-3).fit(demos).layout()
+    folds = [[0, 3, 6, 9], [1, 4, 7], [2, 5, 8]]
+    first = selection.fold_queries(lay, demos, folds, 8)
+    assert selection.fold_queries(lay, demos, folds, 8) is first
+    for a, qs in first[0].items():
+        for q, f in zip(qs, folds):
+            for x, y in zip(q, selection_scoring.held_out_prefix_queries(
+                    lay, demos, f, 8, (a,))[0]):
+                assert torch.equal(x, y)
+    demos.trajectories[3].add_(1.0)                      # in place: rebuilt
+    again = selection.fold_queries(lay, demos, folds, 8)
+    assert again is not first
+    assert not torch.equal(again[1][1.0][1], first[1][1.0][1])
+
+
+def test_diag_type_selection_equals_the_per_candidate_loop(monkeypatch):
+    """covariance_type="diag": every candidate is uncoupled (s = 1)."""
+    demos = demos_for_scoring(n=11)
+    batched = tp.InteractionProMP(n_components=2, n_basis=8, random_state=0,
+                                  covariance_type="diag").fit(demos)
+
+    def fail(*a, **k):
+        raise torch.linalg.LinAlgError("forced: score one candidate at a time")
+
+    monkeypatch.setattr(selection, "batched_scores", fail)
+    loop = tp.InteractionProMP(n_components=2, n_basis=8, random_state=0,
+                               covariance_type="diag").fit(demos)
+    a, b = batched.selection_.scores, loop.selection_.scores
+    assert a.keys() == b.keys() and len(a) >= 4 * 7
+    for key in a:
+        assert a[key] == pytest.approx(b[key], rel=1e-9, abs=1e-9), key
+    assert batched.selected_values() == loop.selected_values()
+
+
+#: ``selected_values()`` of ``InteractionProMP(n_components=K, random_state=0)`` on the
+#: bundled toolbox demos, recorded with the scoring before this round of fast paths
+TOOLBOX_SELECTED = {4: (0.001, 0.0, 100.0, None, 5.0), 5: (0.001, 0.9, 1.0, None, 2.0),
+                    6: (0.001, 0.0, 100.0, None, 5.0), 7: (0.001, 0.5, 100.0, None, 2.0),
+                    8: (0.001, 0.5, 100.0, None, 2.0)}
+
+
+@pytest.mark.parametrize("K", sorted(TOOLBOX_SELECTED))
+def test_toolbox_selection_unchanged_for_more_components(K):
+    from torchpromp.pipeline.experiments.common import toolbox
+
+    model = tp.InteractionProMP(n_components=K, random_state=0).fit(toolbox(0, (15, 20, 13)))
+    assert model.selected_values() == pytest.approx(TOOLBOX_SELECTED[K])
