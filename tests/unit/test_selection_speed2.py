@@ -12,7 +12,7 @@ import pytest
 import torch
 
 import torchpromp as tp
-from torchpromp.core.trajectory import moment_match
+from torchpromp.core.trajectory import mixture_moments, moment_match
 from torchpromp.model import selection, selection_scoring
 from torchpromp.model.selection_scoring import (
     batched_scores,
@@ -20,7 +20,6 @@ from torchpromp.model.selection_scoring import (
     candidate_covariances,
     held_out_queries,
     mixture_log_density,
-    mixture_moments,
     noise_layout,
     predictive_score,
     scored_outputs,

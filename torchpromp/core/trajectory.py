@@ -73,12 +73,41 @@ def trajectory_var(cov, factor, phi_out, dofs, D: int, N: int) -> torch.Tensor:
     return var
 
 
+def mixture_moments(probs: torch.Tensor, means: torch.Tensor) -> tuple:
+    """Mean and spread of the component means of a mixture (eq. 16, 19).
+
+    Accumulated one component at a time (fused multiply-adds on ``(..., X)`` slices, any
+    memory layout of ``means``), never as a broadcast ``(..., K, X)`` product.
+
+    Args:
+        probs: ``(..., K)`` component probabilities ``p(k | y*)``.
+        means: ``(..., K, X)`` component means of X outputs (batch dims broadcast with
+            ``probs``').
+
+    Returns:
+        ``(mean (..., X), spread (..., X))``: ``sum_k p_k mu_k`` and
+        ``sum_k p_k mu_k^2 - mean^2`` (>= 0), the mixture's variance without the
+        components' own variances (the moment-matched variance is
+        ``sum_k p_k var_k + spread``).
+    """
+    for k in range(probs.shape[-1]):
+        mu = means[..., k, :]
+        weighted = mu * probs[..., k, None]                  # in the layout of means
+        if k == 0:
+            mean, second = weighted, weighted * mu
+        else:
+            mean.add_(weighted)
+            second.addcmul_(weighted, mu)
+    return mean, second.sub_(mean * mean).clamp_min_(0)
+
+
 def moment_match(probs, mean, var):
-    """Moment-matched mixture: probs ``(..., K)``, mean/var ``(..., K, T, Q)`` -> ``(..., T, Q)``."""
-    p = probs[..., None, None]
-    m = (p * mean).sum(-3)
-    v = (p * (var + mean.pow(2))).sum(-3) - m.pow(2)
-    return m, v.clamp_min(0)
+    """Moment-matched mixture (eq. 19): probs ``(..., K)``, mean/var ``(..., K, T, Q)`` ->
+    ``(mean, var)`` ``(..., T, Q)``: :func:`mixture_moments` plus ``sum_k p_k var_k``."""
+    T, Q = mean.shape[-2:]
+    m, spread = mixture_moments(probs, mean.flatten(-2))
+    own = (probs[..., None, None] * var).sum(-3)
+    return m.unflatten(-1, (T, Q)), own + spread.unflatten(-1, (T, Q))
 
 
 def select_component(component, x):

@@ -24,6 +24,7 @@ from ..core.observation_rows import (
     observed_blocks,
 )
 from ..core.trajectory import (
+    mixture_moments,
     trajectory_mean,
     trajectory_var,
 )
@@ -177,34 +178,6 @@ def stack_folds(queries: list) -> tuple:
         # rows beyond B_f repeat the fold's first query, unscored: common phases stay common
         Zo[f, b:, :k], V[f, b:, :k], Zs[f, b:, :j] = zo[:1], v[:1], zs[:1]
     return Zo, V, Zs, truth
-
-
-def mixture_moments(probs: torch.Tensor, means: torch.Tensor) -> tuple:
-    """Mean and spread of the component means of a mixture (eq. 16, 19).
-
-    Accumulated one component at a time (fused multiply-adds on ``(..., X)`` slices, any
-    memory layout of ``means``), never as a broadcast ``(..., K, X)`` product.
-
-    Args:
-        probs: ``(..., K)`` component probabilities ``p(k | y*)``.
-        means: ``(..., K, X)`` component means of X outputs (batch dims broadcast with
-            ``probs``').
-
-    Returns:
-        ``(mean (..., X), spread (..., X))``: ``sum_k p_k mu_k`` and
-        ``sum_k p_k mu_k^2 - mean^2`` (>= 0), the mixture's variance without the
-        components' own variances (the moment-matched variance is
-        ``sum_k p_k var_k + spread``).
-    """
-    for k in range(probs.shape[-1]):
-        mu = means[..., k, :]
-        weighted = mu * probs[..., k, None]                  # in the layout of means
-        if k == 0:
-            mean, second = weighted, weighted * mu
-        else:
-            mean.add_(weighted)
-            second.addcmul_(weighted, mu)
-    return mean, second.sub_(mean * mean).clamp_min_(0)
 
 
 def mixture_log_density(probs, means, prior_var, cond_var, corrected, recording, target,
