@@ -65,6 +65,9 @@ class Conditioned:
         already known)."""
         if "alpha" in self.__dict__:
             return select_component(component, self.alpha)
+        if component.ndim == 0 and self.z.ndim == 2:          # one query: views, no gathers
+            k = int(component)
+            return back_solve(self.chol[k], self.z[k])
         return back_solve(select_component(component, self.chol),
                           select_component(component, self.z))
 
