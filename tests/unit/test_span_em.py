@@ -210,3 +210,14 @@ def test_per_demo_sums_equal_one_data_sums_call_per_demo():
     got = model.data_sums_per_demo(demos, W, shift)
     assert got.shape == want.shape
     assert rel(got, want) < 1e-12
+
+
+def test_chunked_symmetrize_is_the_plain_formula_bit_for_bit():
+    from torchpromp.core.linalg import symmetrize
+
+    g = torch.Generator().manual_seed(0)
+    for shape in ((40, 3, 100, 100), (600, 3, 16, 16), (4, 7, 7)):
+        a = torch.randn(*shape, generator=g, dtype=torch.float64)
+        got = symmetrize(a)
+        assert got.shape == a.shape and torch.equal(got, 0.5 * (a + a.transpose(-1, -2)))
+        assert torch.equal(got, got.transpose(-1, -2))
