@@ -378,7 +378,7 @@ def test_table_path_on_cuda_equals_cpu(fitted):
     mc = copy.deepcopy(model).to("cuda")
     a = model.condition(z, y)
     b = mc.condition(z.cuda(), y.cuda())
-    assert b._cond.chol.is_cuda
+    assert b.log_likelihood.is_cuda and b.probs.is_cuda
     assert_rel(b.log_likelihood.cpu(), a.log_likelihood, 1e-9)
     phase_out = torch.linspace(0, 1, 11, dtype=F64)
     assert_rel(b.trajectory(phase_out.cuda(), model.inferred).mean.cpu(),
