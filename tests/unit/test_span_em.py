@@ -158,6 +158,8 @@ def test_span_applies_only_where_exact():
     other = coupling_factor(0.4, 2, 5)
     other[3, 7] = 0.5
     assert not span.applicable(X, reg, other, identity)                     # not a coupling
+    reg[0, 3] = float("inf")
+    assert not span.applicable(X, reg, None, identity)                      # not finite
     reg[0, 3] = 0.0
     assert not span.applicable(X, reg, None, identity)                      # reg_covar = 0
 

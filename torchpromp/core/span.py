@@ -77,12 +77,12 @@ def applicable(X: torch.Tensor, reg: torch.Tensor, shrink, reduce) -> bool:
         or coupling-shrunk (``shrink`` None or a :func:`coupling_factor`; ``s = 1`` is the
         ``"diag"`` type),
         the demos are all on this process (``reduce`` is the identity) and every
-        regularizer is positive (the whitening ``reg^{-1/2}`` exists).
+        regularizer is positive and finite (the whitening ``reg^{-1/2}`` exists).
     """
     if reduce is not identity or not X.shape[-2] < X.shape[-1]:
         return False
     c = coupling_of(shrink, X.shape[-1])
-    return c is not None and bool((reg > 0).all())
+    return c is not None and bool(((reg > 0) & torch.isfinite(reg)).all())
 
 
 @dataclass
