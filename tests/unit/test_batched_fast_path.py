@@ -25,13 +25,12 @@ import torchpromp as tp
 from torchpromp.core.conditioning import (
     Conditioned,
     back_solve,
-    component_mean_rows,
     condition_observed,
     condition_observed_rows,
     innovation_cov,
-    posterior_mean_rows,
 )
 from torchpromp.core.observation_rows import h_rows, h_times, h_vec, observed_blocks, row_table
+from torchpromp.core.posterior_update import component_mean_rows, posterior_mean_rows
 from torchpromp.core.trajectory import select_component
 from torchpromp.model.posterior import condition_mixture, posterior_trajectory_var
 

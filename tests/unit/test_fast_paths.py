@@ -319,13 +319,10 @@ def test_observation_phase_errors_unchanged(fitted, z, msg):
 def test_component_mean_rows_equals_all_components_then_select(fitted, B):
     """The MAP path forms the posterior mean of the chosen component only (per query, one
     GEMM per component for large batches); it equals all K means then the selection."""
-    from torchpromp.core.conditioning import (
-        component_mean_rows,
-        posterior_mean_rows,
-    )
     from torchpromp.core.observation_rows import (
         observed_blocks,
     )
+    from torchpromp.core.posterior_update import component_mean_rows, posterior_mean_rows
     from torchpromp.core.trajectory import (
         select_component,
     )

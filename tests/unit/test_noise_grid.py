@@ -8,11 +8,7 @@ import torch
 
 import torchpromp as tp
 from torchpromp.core.basis import RBFBasis
-from torchpromp.core.conditioning import (
-    condition_gaussians,
-    posterior_mean,
-    update_factor,
-)
+from torchpromp.core.conditioning import condition_gaussians
 from torchpromp.core.noise_grid import condition_noise_grid
 from torchpromp.core.observation_rows import (
     h_rows,
@@ -20,6 +16,7 @@ from torchpromp.core.observation_rows import (
     h_vec,
     observed_blocks,
 )
+from torchpromp.core.posterior_update import posterior_mean, update_factor
 from torchpromp.core.trajectory import (
     trajectory_mean,
     trajectory_var,

@@ -5,7 +5,7 @@ small components (5-8 demos in 200 weight dimensions). Their sample covariances 
 ``n_k - 1``; in every other direction only ``reg`` is left, so a new demo of that side is
 improbable under them and the single large component of the *other* side wins recognition
 (eq. 20): one-sided positions were recognized on the wrong side in 36 % of the LOOCV folds
-and K = 3 predicted worse than K = 1. :func:`torchpromp.core.em.pool_covariances` shrinks
+and K = 3 predicted worse than K = 1. :func:`torchpromp.core.mixture.pool_covariances` shrinks
 each component toward the pooled within-component covariance (``POOLING_DEMOS``
 pseudo-demos, with ``reg_covar="auto"``); it is off by default (``POOLING_DEMOS = 0``)
 because with the "auto" selection it lets components empty at K >= 6 on E4.
@@ -21,7 +21,8 @@ from hypothesis import strategies as st
 
 import torchpromp as tp
 from torchpromp import sim
-from torchpromp.core.em import fit_em, fit_from, initialize, pool_covariances
+from torchpromp.core.em import fit_em, fit_from, initialize
+from torchpromp.core.mixture import pool_covariances
 from torchpromp.model.fitting import POOLING_DEMOS
 from torchpromp.model.regularization_choice import RegularizationMixin
 from torchpromp.pipeline.crossval import loocv

@@ -27,9 +27,10 @@ import numpy as np
 import torch
 
 from ..core.basis import check_phase
-from ..core.conditioning import condition_gaussians, posterior_mean, update_factor
+from ..core.conditioning import condition_gaussians
 from ..core.linalg import cholesky, symmetrize
 from ..core.mixture import estimate_gaussian_parameters
+from ..core.posterior_update import posterior_mean, update_factor
 from ..core.regularization import moment_sums, variance_scale
 from ..data.demonstrations import Demonstrations, resolve_dofs
 from .dmp_system import ALPHA_Z, DMPBasis, forcing_targets, pseudo_observations, rollout

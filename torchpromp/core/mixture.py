@@ -198,3 +198,36 @@ def covariance_cholesky(cov: torch.Tensor, nk: torch.Tensor | None = None) -> to
         raise ComponentCollapseError(
             f"mixture component {k} (batch {b}) collapsed: its covariance is singular{n}. "
             "Use reg_covar > 0, fewer components, or more demonstrations.") from None
+
+
+def pool_covariances(cov: torch.Tensor, nk: torch.Tensor, strength: float) -> torch.Tensor:
+    """Shrink each component's covariance toward the pooled within-component covariance.
+
+    ``Sigma_k <- (n_k Sigma_k + s Sigma_pool) / (n_k + s)`` with
+    ``Sigma_pool = sum_j n_j Sigma_j / sum_j n_j``: the pooled covariance acts as ``s``
+    pseudo-demos of a conjugate prior on each component (regularized discriminant
+    analysis, Friedman 1989; Fraley & Raftery 2007 for mixtures). A component fitted to
+    few demos (``n_k`` much below ``d``) has a sample covariance of rank ``n_k - 1``: in the
+    other directions only ``reg`` remains, so any new demo looks improbable under it and an
+    unrelated larger component wins recognition (eq. 20). Pooling gives those directions
+    the spread the other components show; a component with many demos keeps its own
+    estimate. Convex combinations keep the diagonal ``reg`` and any elementwise cross-DoF
+    factor of the M-step. ``s = 0`` returns ``cov`` unchanged (scikit-learn's M-step).
+
+    Args:
+        cov: ``(B, K, d, d)`` M-step covariances (eq. 15, ``reg`` included); only the lower
+            triangle needs to be valid.
+        nk: ``(B, K)`` effective demo counts.
+        strength: ``s >= 0``, the prior's weight in demos.
+
+    Returns:
+        ``(B, K, d, d)``.
+    """
+    s = float(strength)
+    if s < 0 or not math.isfinite(s):
+        raise ValueError(f"pooling strength must be a finite number >= 0, got {strength}")
+    if s == 0.0 or cov.shape[1] == 1:
+        return cov
+    pooled = torch.einsum("bk,bkde->bde", nk, cov) / nk.sum(-1)[:, None, None]
+    w = (nk / (nk + s))[..., None, None]
+    return w * cov + (1.0 - w) * pooled[:, None]

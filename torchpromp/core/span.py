@@ -12,7 +12,7 @@ every mean (a linear combination of demos, eq. 14). The whitened covariance is
     log |Sigma_k| = sum log reg + log |I + C_k|,
 
 exactly (eq. 12 without the ``d x d`` covariance or its Cholesky factor). An EM iteration
-costs ``O(K M^3)`` instead of ``O(K d^3)``. Pooling (:func:`~.em.pool_covariances`) is a
+costs ``O(K M^3)`` instead of ``O(K d^3)``. Pooling (:func:`~.mixture.pool_covariances`) is a
 convex combination of the covariances and acts on ``C_k`` alike.
 
 The coupling shrinkage ``(1 - s) S + s blockdiag(S)``
@@ -137,7 +137,7 @@ def m_step(c: Coordinates, resp: torch.Tensor, mask: torch.Tensor, pool) -> Span
         resp: ``(B, M, K)`` responsibilities.
         mask: ``(B, M)`` sample weights.
         pool: ``pool(C (B, K, r, r), nk (B, K))`` -> pooled ``C``
-            (:func:`~.em.pool_covariances` with the fit's strength).
+            (:func:`~.mixture.pool_covariances` with the fit's strength).
 
     Returns:
         :class:`SpanParams`; ``nk`` and the means are those of

@@ -43,7 +43,7 @@ PROVISIONAL_REG = 1e-2
 #: fewer effective demos than this make a component degenerate (no sample covariance)
 MIN_EFFECTIVE_DEMOS = 2.0
 #: weight, in demos, of the pooled within-component covariance in each component's M-step
-#: when reg_covar="auto" (:func:`torchpromp.core.em.pool_covariances`). Off (0) for now:
+#: when reg_covar="auto" (:func:`torchpromp.core.mixture.pool_covariances`). Off (0) for now:
 #: 2 pseudo-demos fix wrong-side recognition with numeric reg_covar on E4 (K=3 one-sided
 #: 15.1 -> 1.9 cm) but, with the "auto" selection, let components empty in 3-10 of 28
 #: LOOCV folds at K >= 6 (ComponentCollapseError); see README "Defaults, and why"

@@ -25,7 +25,7 @@ import math
 
 import torch
 
-from ..core.conditioning import condition_gaussians, posterior_mean, update_factor
+from ..core.conditioning import condition_gaussians
 from ..core.linalg import symmetrize
 from ..core.observations import build_observations, noise_matrix
 from ..core.phase import (
@@ -35,6 +35,7 @@ from ..core.phase import (
     estimate_from_grid,
     speed_log_prior,
 )
+from ..core.posterior_update import posterior_mean, update_factor
 from .phase_estimation import phase_grids, posterior_at_estimate, resolve_speed_prior
 from .posterior import Posterior, TrajectoryDistribution
 

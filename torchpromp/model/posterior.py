@@ -14,21 +14,23 @@ import torch
 
 from ..core.conditioning import (
     Conditioned,
-    component_mean_rows,
     condition_gaussians,
     condition_observed,
     condition_observed_rows,
     cov_block,
     mixture_probs,
-    posterior_mean,
-    posterior_mean_rows,
-    update_factor,
 )
 from ..core.linalg import symmetrize
 from ..core.observation_rows import (
     observed_blocks,
 )
 from ..core.observations import entry_dofs
+from ..core.posterior_update import (
+    component_mean_rows,
+    posterior_mean,
+    posterior_mean_rows,
+    update_factor,
+)
 from ..core.threads import sized_threads
 from ..core.trajectory import (
     basis_product,

@@ -83,7 +83,7 @@ class RegularizationMixin:
 
     def pooling_strength(self) -> float:
         """Strength (pseudo-demos) of the pooled-covariance prior of the M-step
-        (:func:`torchpromp.core.em.pool_covariances`): ``POOLING_DEMOS`` with
+        (:func:`torchpromp.core.mixture.pool_covariances`): ``POOLING_DEMOS`` with
         ``reg_covar="auto"`` and a full or ``"diag"`` covariance, else 0 (a numeric
         ``reg_covar`` keeps scikit-learn's M-step; low-rank types keep their structure)."""
         if self.reg_covar != "auto" or self.covariance_type in LOW_RANK_TYPES:

@@ -9,13 +9,8 @@ from dataclasses import dataclass
 
 import torch
 
-from torchpromp.core.conditioning import (
-    component_mean_rows,
-    condition_observed,
-    cov_block,
-    mixture_probs,
-    posterior_mean_rows,
-)
+from torchpromp.core.conditioning import condition_observed, cov_block, mixture_probs
+from torchpromp.core.posterior_update import component_mean_rows, posterior_mean_rows
 from torchpromp.core.trajectory import basis_product
 from torchpromp.data.demonstrations import Demonstrations
 from torchpromp.model.interaction import InteractionProMP

@@ -1,0 +1,127 @@
+"""The posterior of the conditioned Gaussians from their factors (eq. 5, 19).
+
+:mod:`~torchpromp.core.conditioning` factors the innovation ``S = H Sigma H^T + Sigma_y``
+of each query and component (:class:`~torchpromp.core.conditioning.Conditioned`); this
+module turns those factors into the posterior mean ``mu + Sigma H^T S^{-1} (y* - H mu)``
+of any weight blocks (all components, or only the component each query uses) and into
+the low-rank update ``V`` of the posterior covariance ``Sigma - V^T V`` (eq. 5), without
+forming ``H``.
+"""
+
+from __future__ import annotations
+
+import torch
+
+from .conditioning import Conditioned, cov_block
+from .observation_rows import h_rows, h_times
+from .trajectory import select_component
+
+__all__ = ["GROUP_MIN_QUERIES", "component_mean_rows", "gain_vector", "posterior_mean",
+           "posterior_mean_rows", "scatter_blocks", "update_factor"]
+
+
+def gain_vector(c: Conditioned, n_blocks: int) -> torch.Tensor:
+    """``H^T alpha`` restricted to the observed blocks: ``(..., K, C*N)``."""
+    if c.phi.ndim == 2 and c.alpha.ndim == 2:                           # one query
+        return torch.matmul(c.alpha, h_rows(c.phi, c.pos, n_blocks))
+    return scatter_blocks(c.alpha.unsqueeze(-1) * c.phi.unsqueeze(-3), c.pos, n_blocks)
+
+
+def scatter_blocks(w: torch.Tensor, pos: torch.Tensor, n_blocks: int) -> torch.Tensor:
+    """``H^T``-style sum of entry rows into their DoF blocks: ``sum_{j: pos_j = b} w_j``.
+
+    Args:
+        w: ``(..., m, N)`` one weighted basis row per entry (``alpha_j phi_j``).
+        pos: ``(m,)`` long, each entry's block.
+        n_blocks: the number of blocks.
+
+    Returns:
+        ``(..., n_blocks*N)``.
+    """
+    out = w.new_zeros(*w.shape[:-2], n_blocks, w.shape[-1])
+    return out.index_add_(-2, pos, w).flatten(-2)
+
+
+def posterior_mean(mean, cov, c: Conditioned, rows, D: int, N: int) -> torch.Tensor:
+    """Posterior mean (eq. 5) of the weights of DoFs ``rows``: ``(..., K, R*N)``."""
+    mq = mean.reshape(*mean.shape[:-1], D, N).index_select(-2, rows).flatten(-2)
+    return posterior_mean_rows(mq, cov_block(cov, rows, c.blocks, D, N), c)
+
+
+def posterior_mean_rows(mean_rows, cov_rows_o, c: Conditioned) -> torch.Tensor:
+    """Posterior mean (eq. 5) ``mu_R + Sigma[R, O] H_O^T alpha`` from the prior blocks.
+
+    Args:
+        mean_rows: ``(..., K, R*N)`` prior means of the weights of R DoFs.
+        cov_rows_o: ``(..., K, R*N, C*N)`` their prior covariance with the observed DoFs
+            ``c.blocks``; ``(K, R*N, C*N)`` when shared by all queries.
+        c: the :class:`Conditioned` factors.
+
+    Returns:
+        ``(..., K, R*N)``.
+    """
+    u = gain_vector(c, c.blocks.shape[0])                                # (..., K, C*N)
+    if cov_rows_o.ndim == 3 and u.ndim > 2:
+        # a prior shared by all queries: K GEMMs, (K, B, C*N) @ (K, C*N, R*N)
+        K, f = u.shape[-2:]
+        gain = torch.bmm(u.reshape(-1, K, f).transpose(0, 1), cov_rows_o.transpose(-1, -2))
+        gain = gain.transpose(0, 1).reshape(*u.shape[:-2], K, cov_rows_o.shape[-2])
+    elif cov_rows_o.ndim == 3 and u.ndim == 2:                          # one query
+        gain = torch.matmul(cov_rows_o, u.unsqueeze(-1)).squeeze(-1)
+    else:
+        gain = torch.einsum("...kfg,...kg->...kf", cov_rows_o, u)
+    return mean_rows + gain
+
+
+#: batches of at least this many queries form the posterior mean of their chosen
+#: components by one GEMM per component over its queries (fewer multiply-adds than all K)
+GROUP_MIN_QUERIES = 32
+
+
+def component_mean_rows(mean_rows, cov_rows_o, c: Conditioned, component) -> torch.Tensor:
+    """Posterior mean (eq. 5) of one component per query, ``C``, from the prior blocks.
+
+    ``select_component(component, posterior_mean_rows(mean_rows, cov_rows_o, c))`` without
+    the means of the other components: the gain ``Sigma_C[R, O] H_O^T alpha_C`` of each
+    query is formed for its component only (eq. 19-20 read nothing else).
+
+    Args:
+        mean_rows: ``(K, R*N)`` prior means of the weights of R DoFs, shared by all queries,
+            or ``(..., K, R*N)``.
+        cov_rows_o: ``(K, R*N, C*N)`` their prior covariance with the observed DoFs
+            ``c.blocks``, shared, or ``(..., K, R*N, C*N)``.
+        c: the :class:`Conditioned` factors, batch ``...``.
+        component: ``(...,)`` long, the component of each query.
+
+    Returns:
+        ``(..., R*N)``.
+    """
+    if cov_rows_o.ndim != 3 or mean_rows.ndim != 2:                     # per-query priors
+        return select_component(component, posterior_mean_rows(mean_rows, cov_rows_o, c))
+    alpha = c.component_alpha(component)                                # (..., m)
+    if component.ndim == 0 and c.phi.ndim == 2:                         # one query
+        k = int(component)
+        h = h_rows(c.phi, c.pos, c.blocks.shape[0])                     # (m, C*N)
+        return mean_rows[k] + torch.mv(cov_rows_o[k], torch.mv(h.transpose(0, 1), alpha))
+    batch = component.shape
+    u = scatter_blocks(alpha.unsqueeze(-1) * c.phi, c.pos, c.blocks.shape[0])  # (..., C*N)
+    u = u.expand(*batch, u.shape[-1]).reshape(-1, u.shape[-1])          # (B, C*N)
+    comp = component.reshape(-1)
+    K = cov_rows_o.shape[0]
+    if comp.shape[0] < GROUP_MIN_QUERIES or K == 1:
+        gain = torch.bmm(u.unsqueeze(0).expand(K, *u.shape), cov_rows_o.transpose(-1, -2))
+        out = mean_rows.index_select(0, comp) + gain.gather(
+            0, comp.view(1, -1, 1).expand(1, -1, gain.shape[-1])).squeeze(0)
+        return out.reshape(*batch, -1)
+    out = mean_rows.index_select(0, comp)                               # (B, R*N)
+    for k in range(K):                                 # one GEMM over each component's queries
+        idx = (comp == k).nonzero().squeeze(-1)
+        if idx.shape[0]:
+            out.index_add_(0, idx, torch.mm(u.index_select(0, idx), cov_rows_o[k].transpose(0, 1)))
+    return out.reshape(*batch, -1)
+
+
+def update_factor(cov, c: Conditioned, cols, D: int, N: int) -> torch.Tensor:
+    """``V = L^{-1} H Sigma[:, cols]`` so that ``Sigma+ = Sigma - V^T V``: ``(..., K, m, C*N)``."""
+    A = h_times(c.phi, cov, c.dof_idx, D, N, cols)
+    return torch.linalg.solve_triangular(c.chol, A, upper=False)
