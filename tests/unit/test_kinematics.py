@@ -19,6 +19,7 @@ from torchpromp.robotics import (
     load_robot,
     mean_cartesian_error,
 )
+from torchpromp.robotics import robot as robot_module
 from torchpromp.robotics.robot import ROBOT_NAMES
 
 REPO = Path(__file__).resolve().parents[2]
@@ -147,6 +148,19 @@ def test_fk_matches_independent_numpy_reference(arm):
     np.testing.assert_allclose(T[:, 3], np.broadcast_to([0, 0, 0, 1], (1000, 4)), atol=1e-12)
     # the sample really spans the workspace (a constant FK would not pass the above anyway)
     assert p_ref.std(axis=0).min() > 0.1
+
+
+def test_chunked_fk_equals_one_call_bit_for_bit(monkeypatch):
+    arm = K.load_robot("kuka_lwr4")
+    q = arm.sample_configurations(1000, torch.Generator().manual_seed(0)).reshape(10, 100, -1)
+    q.requires_grad_(True)
+    one = arm.forward_kinematics(q)
+    monkeypatch.setattr(robot_module, "FK_CHUNK", 64)
+    chunked = arm.forward_kinematics(q)
+    assert torch.equal(chunked, one)
+    g1, = torch.autograd.grad(one[..., :3, 3].sum(), q)
+    g2, = torch.autograd.grad(chunked[..., :3, 3].sum(), q)
+    assert torch.equal(g1, g2)
 
 
 def test_fk_at_zero_points_straight_up(arm):

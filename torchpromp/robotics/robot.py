@@ -30,7 +30,13 @@ from .resolve import (
     robot_data_dirs,
 )
 
-__all__ = ["ROBOT_NAMES", "Robot", "load_robot", "robot_data_dirs"]
+__all__ = ["FK_CHUNK", "ROBOT_NAMES", "Robot", "load_robot", "robot_data_dirs"]
+
+#: configurations per forward-kinematics call: ``pytorch_kinematics`` forms ``(frames, B,
+#: 4, 4)`` temporaries, which fall out of cache for large B (65k configurations of the LWR
+#: in one call took 2x the time of 4096-configuration chunks on the 2-core CPU,
+#: bit-identical results)
+FK_CHUNK = 4096
 
 # A bent, non-singular posture (elbow and wrist flexed) used as the default IK start for
 # 7-joint arms; signs are irrelevant for singularity, the joints 2/4/6 just must not be 0.
@@ -232,7 +238,8 @@ class Robot(torch.nn.Module):
         flat = q.reshape(-1, self.n_joints)
         if flat.shape[0] == 0:
             return q.new_zeros(*lead, 4, 4)
-        m = self.chain.forward_kinematics(flat).get_matrix()
+        m = torch.cat([self.chain.forward_kinematics(c).get_matrix()
+                       for c in flat.split(FK_CHUNK)])
         return m.reshape(*lead, 4, 4)
 
     def forward(self, q) -> torch.Tensor:
