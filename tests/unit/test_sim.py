@@ -124,8 +124,8 @@ def test_save_load_round_trip(tmp_path, data):
 
 def close(a: Demonstrations, b: Demonstrations, atol: float = 1e-10) -> bool:
     """Equal up to floating-point rounding: the simulator's inverse kinematics runs BLAS
-    kernels whose last bits differ between CPUs (8e-15 rad between an Intel and an AMD
-    machine), while a stale file differs by far more."""
+    kernels whose last bits differ between CPUs (8e-15 rad between the shipped file and a
+    regeneration on an AMD EPYC CI machine), while a stale file differs by far more."""
     return (len(a) == len(b) and a.lengths == b.lengths
             and all(torch.allclose(x, y, rtol=0, atol=atol)
                     for x, y in zip(a.trajectories, b.trajectories))
