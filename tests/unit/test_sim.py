@@ -38,9 +38,16 @@ def fk(robot, q):
         return robot(q)
 
 
-def same(a: Demonstrations, b: Demonstrations) -> bool:
+def same(a: Demonstrations, b: Demonstrations, atol: float = 0.0) -> bool:
+    """Equal demos; trajectories bit for bit, or to ``atol`` where the simulator's inverse
+    kinematics may round differently (its BLAS kernels' last bits differ between CPUs:
+    8e-15 rad between the shipped file and a regeneration on an AMD EPYC CI machine,
+    while a stale file differs by far more)."""
+    def eq(x, y):
+        return torch.equal(x, y) if atol == 0.0 else torch.allclose(x, y, rtol=0, atol=atol)
+
     return (len(a) == len(b) and a.lengths == b.lengths
-            and all(torch.equal(x, y) for x, y in zip(a.trajectories, b.trajectories))
+            and all(eq(x, y) for x, y in zip(a.trajectories, b.trajectories))
             and all(torch.equal(x, y) for x, y in zip(a.times, b.times))
             and torch.equal(a.labels, b.labels))
 
@@ -122,21 +129,10 @@ def test_save_load_round_trip(tmp_path, data):
     assert same(Demonstrations.load(path), data["pole"])
 
 
-def close(a: Demonstrations, b: Demonstrations, atol: float = 1e-10) -> bool:
-    """Equal up to floating-point rounding: the simulator's inverse kinematics runs BLAS
-    kernels whose last bits differ between CPUs (8e-15 rad between the shipped file and a
-    regeneration on an AMD EPYC CI machine), while a stale file differs by far more."""
-    return (len(a) == len(b) and a.lengths == b.lengths
-            and all(torch.allclose(x, y, rtol=0, atol=atol)
-                    for x, y in zip(a.trajectories, b.trajectories))
-            and all(torch.equal(x, y) for x, y in zip(a.times, b.times))
-            and torch.equal(a.labels, b.labels))
-
-
 def test_shipped_toolbox_file_is_current(data):
     for path in (ROOT / "torchpromp" / "data" / "toolbox.npz",):
         shipped = Demonstrations.load(path)
-        assert close(shipped, data["toolbox"]), f"{path} is stale: run scripts/make_toolbox.py"
+        assert same(shipped, data["toolbox"], atol=1e-10), f"{path} is stale: run scripts/make_toolbox.py"
         assert shipped.dof_names == HUMAN + ROBOT and shipped.observed == [0, 1, 2]
         assert path.stat().st_size < 1_000_000
 

@@ -238,8 +238,8 @@ class Robot(torch.nn.Module):
         flat = q.reshape(-1, self.n_joints)
         if flat.shape[0] == 0:
             return q.new_zeros(*lead, 4, 4)
-        m = torch.cat([self.chain.forward_kinematics(c).get_matrix()
-                       for c in flat.split(FK_CHUNK)])
+        parts = [self.chain.forward_kinematics(c).get_matrix() for c in flat.split(FK_CHUNK)]
+        m = parts[0] if len(parts) == 1 else torch.cat(parts)
         return m.reshape(*lead, 4, 4)
 
     def forward(self, q) -> torch.Tensor:
