@@ -365,3 +365,18 @@ def test_one_query_dense_path_equals_block_path(fitted, n):
     v[0, 0] = float("inf")
     with pytest.raises(ValueError, match="inf at index"):
         model.condition(z, v)
+
+
+@pytest.mark.parametrize("shape", [(7, 20), (1, 7, 20), (4, 7, 20), (5, 7, 20), (300, 7, 20),
+                                   (2, 3, 7, 20)])
+def test_basis_product_paths_equal_a_dense_reference(shape):
+    """The broadcast matmul (few leading rows) and the einsum (many, one folded GEMM) give
+    ``psi(z)^T w_q`` of eq. (10) as a plain numpy reference does."""
+    from torchpromp.core.trajectory import basis_product
+    g = torch.Generator().manual_seed(3)
+    phi = torch.rand(50, 20, generator=g, dtype=torch.float64)
+    w = torch.randn(*shape, generator=g, dtype=torch.float64)
+    ref = np.einsum("tn,...qn->...tq", phi.numpy(), w.numpy())
+    out = basis_product(phi, w)
+    assert out.shape == ref.shape
+    np.testing.assert_allclose(out.numpy(), ref, rtol=0, atol=1e-12)

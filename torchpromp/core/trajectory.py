@@ -9,8 +9,13 @@ from __future__ import annotations
 
 import torch
 
-
 # --------------------------------------------------------------------------- trajectories
+#: at most this many leading (component or query) rows of ``w`` go through one broadcast
+#: ``matmul``; more go through ``einsum``, which folds them into a single GEMM (1,000
+#: queries x 7 DoFs x 20 bases at 100 phases: 4.7 ms as a broadcast bmm, 1.4 ms as one GEMM)
+MATMUL_MAX_ROWS = 4
+
+
 def basis_product(phi_out: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     """``psi(z)^T w_q`` for every output phase and DoF.
 
@@ -24,7 +29,7 @@ def basis_product(phi_out: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
     """
     if phi_out.ndim > 2 and w.ndim > phi_out.ndim:                   # a component dim
         phi_out = phi_out.unsqueeze(-3)
-    if phi_out.ndim == 2 and w.ndim <= 3:                            # one query
+    if phi_out.ndim == 2 and (w.ndim == 2 or (w.ndim == 3 and w.shape[0] <= MATMUL_MAX_ROWS)):
         return torch.matmul(phi_out, w.transpose(-1, -2))
     return torch.einsum("...tn,...qn->...tq", phi_out, w)
 
