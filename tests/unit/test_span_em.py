@@ -223,3 +223,21 @@ def test_chunked_symmetrize_is_the_plain_formula_bit_for_bit():
         got = symmetrize(a)
         assert got.shape == a.shape and torch.equal(got, 0.5 * (a + a.transpose(-1, -2)))
         assert torch.equal(got, got.transpose(-1, -2))
+
+
+def test_in_place_symmetrize_is_the_plain_formula_bit_for_bit():
+    """``symmetrize_`` overwrites its input with exactly what ``symmetrize`` returns, for
+    chunked, small, 2-D and non-contiguous inputs."""
+    from torchpromp.core.linalg import symmetrize, symmetrize_
+
+    g = torch.Generator().manual_seed(1)
+    for shape in ((40, 3, 100, 100), (600, 3, 16, 16), (4, 7, 7), (9, 9)):
+        a = torch.randn(*shape, generator=g, dtype=torch.float64)
+        want = 0.5 * (a + a.transpose(-1, -2))
+        got = symmetrize_(a)
+        assert got is a and torch.equal(a, want) and torch.equal(a, symmetrize(want))
+    base = torch.randn(5, 12, 12, generator=g, dtype=torch.float64)
+    view = base[::2]                                              # not contiguous
+    want = 0.5 * (view + view.transpose(-1, -2))
+    symmetrize_(view)
+    assert torch.equal(view, want)

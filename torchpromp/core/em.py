@@ -19,7 +19,7 @@ import torch
 
 from . import span
 from .kmeans import kmeans_labels
-from .linalg import symmetrize
+from .linalg import symmetrize, symmetrize_
 from .mixture import (
     ComponentCollapseError,
     Reduce,
@@ -328,7 +328,7 @@ def dense_parameters(res: EMResult, X, mask, reg, pooling: float = 0.0,
                                                   symmetric=False)
     cov = pool_covariances(cov, nk, pooling)
     chol = covariance_cholesky(cov, nk) if cholesky else None
-    return EMResult(nk / nk.sum(-1, keepdim=True), means, symmetrize(cov), chol, res.converged,
+    return EMResult(nk / nk.sum(-1, keepdim=True), means, symmetrize_(cov), chol, res.converged,
                     res.n_iter, res.lower_bound, res.lower_bounds, None, res.log_resp)
 
 

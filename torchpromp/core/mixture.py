@@ -20,7 +20,7 @@ from collections.abc import Callable
 import torch
 
 from .exceptions import ComponentCollapseError
-from .linalg import NotPositiveDefiniteError, cholesky, symmetrize
+from .linalg import NotPositiveDefiniteError, cholesky, symmetrize_
 
 Reduce = Callable[[torch.Tensor], torch.Tensor]
 
@@ -174,14 +174,14 @@ def estimate_gaussian_parameters(X, resp, mask, reg, reduce: Reduce = identity,
         part = torch.einsum("bmk,bkmd,bkme->bkde", r[:, s], diff, diff)
         scatter = part if scatter is None else scatter.add_(part)
     scatter = reduce(scatter)
-    cov = scatter / nk[..., None, None]
+    cov = scatter.div_(nk[..., None, None])          # the sums are a temporary: in place
     # in place on the (B, K, d, d) temporaries: at 48 folds x 200 dims each pass is ~50 MB
     if callable(shrink):              # a low-rank structure (torchpromp.core.factor)
         cov = shrink(cov)
     elif shrink is not None:
         cov.mul_(shrink if shrink.ndim == 2 else shrink[:, None])
     if symmetric:
-        cov = symmetrize(cov)
+        cov = symmetrize_(cov)
     cov.diagonal(dim1=-2, dim2=-1).add_(reg[:, None])
     return nk, means, cov
 
