@@ -18,7 +18,13 @@ import torchpromp as tp
 from torchpromp.core.em import fit_em
 
 
-def timeit(fn, repeat=7, number=1):
+def timeit(fn, repeat=7, number=1, warmup=2):
+    """Median seconds per call of ``fn`` over ``repeat`` timings, after ``warmup`` untimed
+    calls (every implementation alike): the first calls of a process fill the allocator's
+    heap and the caches (1,000 batched queries: 14-24 ms for the first 3-5 calls, then
+    9-11 ms), which would otherwise decide the median of a short run."""
+    for _ in range(warmup):
+        fn()
     ts = []
     for _ in range(repeat):
         t0 = time.perf_counter()
