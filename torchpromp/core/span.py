@@ -19,7 +19,8 @@ The coupling shrinkage ``(1 - s) S + s blockdiag(S)``
 (:func:`~.mixture.coupling_factor`) keeps the structure: the whitened covariance is
 ``B_k + (1 - s) Q C_k Q^T`` with ``B_k = I + s blockdiag(Q C_k Q^T)`` block diagonal
 (D blocks of N x N). Whitened once more by ``B_k``'s block Cholesky factor ``L_B``, the
-demos span ``L_B^{-1} Q = Q_2 R_2`` (a thin QR per component and iteration), and
+demos span ``L_B^{-1} Q = Q_2 R_2`` (``R_2`` the upper Cholesky factor of the Gram matrix
+``Q^T B_k^{-1} Q``, per component and iteration; only ``R_2^T R_2`` enters), and
 
     (w - mu_k)^T Sigma_k^{-1} (w - mu_k) = |L^{-1} R_2 (y - m_k)|^2,
     L L^T = I + (1 - s) R_2 C_k R_2^T,
@@ -166,7 +167,12 @@ def m_step(c: Coordinates, resp: torch.Tensor, mask: torch.Tensor, pool) -> Span
         Qd = c.Q.reshape(B, 1, D, N, rk)
         Lb = torch.linalg.cholesky(blocks)
         V = torch.linalg.solve_triangular(Lb, Qd.expand(B, K, *Qd.shape[2:]), upper=False)
-        proj = torch.linalg.qr(V.reshape(B, K, -1, rk), mode="r")[1]     # R_2 (B, K, r, r)
+        # R_2 enters only through R_2^T R_2 = V^T V (the results are invariant to an
+        # orthogonal factor on its left), so the upper Cholesky factor of the Gram matrix
+        # serves; its error in V^T V is O(eps |V|^2), the order of a Householder QR's
+        # (|V| <= 1 as B_k >= I), at a third of the QR's cost
+        Vf = V.reshape(B, K, -1, rk)
+        proj = torch.linalg.cholesky(Vf.transpose(-1, -2) @ Vf, upper=True)  # (B, K, r, r)
         A = (1.0 - s) * (proj @ C @ proj.transpose(-1, -2))
         logdet = logdet + 2.0 * torch.log(Lb.diagonal(dim1=-2, dim2=-1)).sum((-1, -2))
     A.diagonal(dim1=-2, dim2=-1).add_(1.0)
