@@ -241,3 +241,35 @@ def test_in_place_symmetrize_is_the_plain_formula_bit_for_bit():
     want = 0.5 * (view + view.transpose(-1, -2))
     symmetrize_(view)
     assert torch.equal(view, want)
+
+
+def test_span_gram_factor_falls_back_to_qr_where_it_cannot_factor(monkeypatch):
+    """Where the Gram matrix of the whitened basis cannot be factored, the M-step takes a
+    QR of the basis instead and gives the same densities."""
+    torch.manual_seed(2)
+    B, M, D, N, K = 2, 12, 4, 10, 3
+    d = D * N
+    X = torch.randn(B, M, d, dtype=torch.float64)
+    resp = torch.softmax(torch.randn(B, M, K, dtype=torch.float64), -1)
+    mask = torch.ones(B, M, dtype=torch.float64)
+    reg = torch.full((B, d), 0.1, dtype=torch.float64)
+    shrink = coupling_factor(0.5, D, N)
+    c = span.coordinates(X, reg, shrink)
+    want = span.log_prob(c, span.m_step(c, resp, mask, lambda C, nk: C), d)
+    real = torch.linalg.cholesky_ex
+
+    def failing(a, upper=False, **kw):
+        L, info = real(a, upper=upper, **kw)
+        return L, info + 1 if upper else info          # only the Gram factor is upper
+
+    qr_calls = []
+    real_qr = torch.linalg.qr
+
+    def counted_qr(*a, **kw):
+        qr_calls.append(1)
+        return real_qr(*a, **kw)
+
+    monkeypatch.setattr(torch.linalg, "cholesky_ex", failing)
+    monkeypatch.setattr(torch.linalg, "qr", counted_qr)
+    got = span.log_prob(c, span.m_step(c, resp, mask, lambda C, nk: C), d)
+    assert qr_calls and rel(got, want) < 1e-12

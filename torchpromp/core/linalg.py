@@ -39,13 +39,14 @@ def symmetrize(a: torch.Tensor) -> torch.Tensor:
 
 
 def symmetrize_(a: torch.Tensor) -> torch.Tensor:
-    """:func:`symmetrize` in place, for a contiguous ``(..., n, n)`` temporary nothing else
-    holds (bit-identical to it). A few matrices at a time go through one cache-sized
-    buffer, so no second ``(..., n, n)`` tensor is allocated: on 192 matrices of
-    200 x 200 (61 MB, fresh memory the kernel must map) 17 ms instead of 59 ms.
+    """:func:`symmetrize` in place, for a ``(..., n, n)`` temporary nothing else holds
+    (bit-identical to it). For a contiguous batch a few matrices at a time go through one
+    cache-sized buffer, so no second ``(..., n, n)`` tensor is allocated: on 192 matrices
+    of 200 x 200 (61 MB, fresh memory the kernel must map) 17 ms instead of 59 ms.
 
     Args:
-        a: ``(..., n, n)`` contiguous; overwritten with ``(a + a^T) / 2``.
+        a: ``(..., n, n)``, overwritten with ``(a + a^T) / 2`` (a non-contiguous one through
+            a copy; one that requires grad is not modified, a new tensor is returned).
 
     Returns:
         ``a``.

@@ -171,8 +171,12 @@ def m_step(c: Coordinates, resp: torch.Tensor, mask: torch.Tensor, pool) -> Span
         # orthogonal factor on its left), so the upper Cholesky factor of the Gram matrix
         # serves; its error in V^T V is O(eps |V|^2), the order of a Householder QR's
         # (|V| <= 1 as B_k >= I), at a third of the QR's cost
+        # (a Gram matrix too ill-conditioned to factor, which needs B_k's eigenvalues near
+        # 1 / eps, falls back to the QR)
         Vf = V.reshape(B, K, -1, rk)
-        proj = torch.linalg.cholesky(Vf.transpose(-1, -2) @ Vf, upper=True)  # (B, K, r, r)
+        proj, info = torch.linalg.cholesky_ex(Vf.transpose(-1, -2) @ Vf, upper=True)
+        if bool(info.any()):
+            proj = torch.linalg.qr(Vf, mode="r")[1]                          # (B, K, r, r)
         A = (1.0 - s) * (proj @ C @ proj.transpose(-1, -2))
         logdet = logdet + 2.0 * torch.log(Lb.diagonal(dim1=-2, dim2=-1)).sum((-1, -2))
     A.diagonal(dim1=-2, dim2=-1).add_(1.0)
