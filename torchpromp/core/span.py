@@ -167,12 +167,9 @@ def m_step(c: Coordinates, resp: torch.Tensor, mask: torch.Tensor, pool) -> Span
         Qd = c.Q.reshape(B, 1, D, N, rk)
         Lb = torch.linalg.cholesky(blocks)
         V = torch.linalg.solve_triangular(Lb, Qd.expand(B, K, *Qd.shape[2:]), upper=False)
-        # R_2 enters only through R_2^T R_2 = V^T V (the results are invariant to an
-        # orthogonal factor on its left), so the upper Cholesky factor of the Gram matrix
-        # serves; its error in V^T V is O(eps |V|^2), the order of a Householder QR's
-        # (|V| <= 1 as B_k >= I), at a third of the QR's cost
-        # (a Gram matrix too ill-conditioned to factor, which needs B_k's eigenvalues near
-        # 1 / eps, falls back to the QR)
+        # only R_2^T R_2 = V^T V enters, so the Gram matrix's upper Cholesky factor serves:
+        # it errs by O(eps |V|^2) in it, as a Householder QR does (|V| <= 1 as B_k >= I),
+        # at a third of the cost; the QR remains for a Gram matrix it cannot factor
         Vf = V.reshape(B, K, -1, rk)
         proj, info = torch.linalg.cholesky_ex(Vf.transpose(-1, -2) @ Vf, upper=True)
         if bool(info.any()):
