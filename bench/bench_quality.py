@@ -11,6 +11,9 @@ their ratios, and the pooled coverage of the central 50/90/95 % bands.
 
 * LASA handwriting: every shape (``--quick``: 4), leave-one-out within each shape, one
   component per shape, observe x, infer y; aggregates pool the demos of all shapes (mm).
+  A second LASA row (``full`` only) chooses K inside each leave-one-out fold with
+  ``tp.select_n_components`` (K = 1 .. half the training demos): some shapes
+  (``Multi_Models_*``) are several movements, which one Gaussian cannot represent.
 * Realistic scenarios (``tp.sim.two_agent``, ``handover_realistic``, ``weak_coupling``):
   fit on ``split="train"`` with one component per distinct train label, evaluate on
   ``split="test"`` (metres). Rows are skipped, with a note, while a generator is missing.
@@ -87,14 +90,41 @@ def lasa_shapes(quick: bool) -> list[str]:
     return sorted(lasa.NAMES_)
 
 
-def run_lasa(shapes, cov_type) -> dict:
+def selected_k_factory(cov_type):
+    """``(train) -> model`` whose K is chosen on ``train`` alone by
+    :func:`tp.select_n_components` (LOOCV of the same task: observe the first
+    ``FRACTION``, the library's 5 % rule), from K = 1 up to half the training demos (at
+    least two demos per component on average)."""
+    kw = type_kwargs(cov_type)
+
+    def make(train):
+        candidates = range(1, max(1, len(train) // 2) + 1)
+        sel = tp.select_n_components(train, candidates,
+                                     model_kwargs={"n_basis": N_BASIS, **kw},
+                                     fraction=FRACTION, progress=False)
+        return tp.InteractionProMP(n_components=sel.n_components, n_basis=N_BASIS, **kw)
+    return make
+
+
+def run_lasa(shapes, cov_type, select_k: bool = False) -> dict:
+    """LASA, leave-one-out within each shape: one component per shape, or (``select_k``)
+    K chosen inside each fold (:func:`selected_k_factory`)."""
     per_shape = []
     for shape in shapes:
         demos = tp.data.load_lasa(shapes=shape, observed=(0,))
-        per_shape.append(loo_quality(demos, factory(1, cov_type), FRACTION, ALL_LEVELS))
+        make = selected_k_factory(cov_type) if select_k else factory(1, cov_type)
+        per_shape.append(loo_quality(demos, make, FRACTION, ALL_LEVELS))
     res = combine_quality(per_shape)
-    res["n_train_label"] = f"{per_shape[0]['n_train']}/{res['n_test']} (LOO, {len(shapes)} shapes)"
+    label = f"{per_shape[0]['n_train']}/{res['n_test']} (LOO, {len(shapes)} shapes"
+    if select_k:
+        ks, counts = torch.unique(torch.as_tensor(res["n_components_per_demo"]),
+                                  return_counts=True)
+        label += "; folds with " + ", ".join(f"K={k}: {c}" for k, c in
+                                              zip(ks.tolist(), counts.tolist()))
+    res["n_train_label"] = label + ")"
     res["per_shape"] = {s: _summary(r) for s, r in zip(shapes, per_shape)}
+    for s, r in zip(shapes, per_shape):
+        res["per_shape"][s]["n_components"] = r["n_components_per_demo"].tolist()
     return res
 
 
@@ -192,7 +222,9 @@ def main(argv=None) -> int:
     t_start = time.perf_counter()
 
     cov_types = covariance_types()
-    datasets = [("LASA", None)]
+    # LASA_K: K chosen per fold, for the default covariance type only (the cost of a
+    # nested LOOCV; the covariance types are compared on the K=1 rows)
+    datasets = [("LASA", None), ("LASA, K by LOOCV", "LASA_K")]
     notes = []
     for name in REALISTIC:
         if hasattr(tp.sim, name):
@@ -203,13 +235,16 @@ def main(argv=None) -> int:
 
     rows, results, n_warn = [], [], 0
     for label, gen in datasets:
-        for ct in cov_types:
+        for ct in (cov_types[:1] if gen == "LASA_K" else cov_types):
             ct_name = ct or "full (default)"
             t0 = time.perf_counter()
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always")
                 try:
-                    res = run_lasa(shapes, ct) if gen is None else run_realistic(gen, ct)
+                    if gen is None or gen == "LASA_K":
+                        res = run_lasa(shapes, ct, select_k=gen == "LASA_K")
+                    else:
+                        res = run_realistic(gen, ct)
                 except Exception as err:  # noqa: BLE001 -- a failing row is reported, not fatal
                     notes.append(f"{label} / {ct_name} failed: {type(err).__name__}: {err}")
                     continue

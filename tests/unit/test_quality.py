@@ -157,6 +157,28 @@ def test_loo_fits_one_model_per_demo():
         np.testing.assert_allclose(res["coverage"][a], res["coverage_per_demo"][:, j].mean())
 
 
+def test_loo_factory_of_the_training_demos_never_sees_the_left_out_demo():
+    # a factory taking one argument gets each fold's training demos: a choice made there
+    # (here K from the number of training demos) is nested inside the leave-one-out
+    demos = linear_coupled(6, seed=10, labels=True)
+    left_out_first = []
+
+    def chooser(train):
+        assert isinstance(train, tp.Demonstrations) and len(train) == 5
+        seen = {float(y[0, 0]) for y in train.trajectories}
+        left_out_first.append([float(y[0, 0]) for y in demos.trajectories
+                               if float(y[0, 0]) not in seen])
+        K = 2 if len(left_out_first) % 2 else 1
+        return tp.InteractionProMP(n_components=K, n_basis=8, reg_covar=1e-2)
+
+    res = loo_quality(demos, chooser)
+    # fold i left out demo i, and no other
+    assert left_out_first == [[float(y[0, 0])] for y in demos.trajectories]
+    assert res["n_components_per_demo"].tolist() == [2, 1, 2, 1, 2, 1]
+    # a zero-argument factory still works, and reports its K
+    assert loo_quality(demos, factory(2))["n_components_per_demo"].tolist() == [2] * 6
+
+
 def test_combine_pools_demos():
     train = linear_coupled(12, seed=11)
     r1 = evaluate_quality(train, linear_coupled(3, seed=12), factory())

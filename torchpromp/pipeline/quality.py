@@ -39,7 +39,8 @@ __all__ = ["combine_quality", "evaluate_quality", "loo_quality", "z_values"]
 
 #: keys of the per-demo arrays (length n_test) of a result
 _PER_DEMO = ("rms_conditioned_per_demo", "rms_prior_per_demo", "rms_nn_per_demo",
-             "inside_per_demo", "entries_per_demo", "correct_per_demo", "component_per_demo")
+             "inside_per_demo", "entries_per_demo", "correct_per_demo", "component_per_demo",
+             "n_components_per_demo")
 
 #: samples per train demo used to map components to labels (recognition accuracy)
 LABEL_SAMPLES = 25
@@ -95,6 +96,22 @@ def _component_labels(model, train: Demonstrations,
     return score.argmax(-1)
 
 
+def _make_model(model_factory: Callable, train: Demonstrations):
+    """``model_factory(train)`` when the factory takes an argument, else ``model_factory()``.
+
+    A factory that takes the training demos can choose settings from them alone (e.g. the
+    number of components by :func:`torchpromp.select_n_components`), so that in
+    :func:`loo_quality` the choice never sees the left-out demo.
+    """
+    try:
+        params = inspect.signature(model_factory).parameters.values()
+    except (TypeError, ValueError):                    # builtins without a signature
+        return model_factory()
+    takes = any(p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD, p.VAR_POSITIONAL)
+                for p in params)
+    return model_factory(train) if takes else model_factory()
+
+
 def _rms(pred: torch.Tensor, truth: torch.Tensor) -> float:
     return float(torch.sqrt(torch.mean((pred - truth) ** 2)))
 
@@ -111,7 +128,7 @@ def _evaluate(train, test, model_factory, observed_fraction, levels,
     if not test.inferred:
         raise ValueError("the data set has no inferred DoFs: every DoF is observed")
     zs = z_values(levels)
-    model = model_factory()
+    model = _make_model(model_factory, train)
     model.fit(train)
     nn = NearestNeighbor().fit(train)
     comp_label = (_component_labels(model, train, label_samples) if test.labels is not None
@@ -140,6 +157,7 @@ def _evaluate(train, test, model_factory, observed_fraction, levels,
         rows["inside_per_demo"].append(inside.tolist())
         rows["entries_per_demo"].append(int(truth.numel()))
         rows["component_per_demo"].append(C)
+        rows["n_components_per_demo"].append(int(model.n_components))
         if comp_label is not None and test.labels is not None:
             rows["correct_per_demo"].append(float(int(comp_label[C]) == int(test.labels[i])))
         else:
@@ -155,7 +173,8 @@ def _evaluate(train, test, model_factory, observed_fraction, levels,
 def _aggregate(rows: dict) -> dict:
     """Per-demo numpy arrays and the aggregates of :func:`evaluate_quality`."""
     out = {k: np.asarray(rows[k], dtype=np.float64) for k in _PER_DEMO}
-    out["component_per_demo"] = out["component_per_demo"].astype(np.int64)
+    for k in ("component_per_demo", "n_components_per_demo"):
+        out[k] = out[k].astype(np.int64)
     levels = list(rows["levels"])
     inside = out["inside_per_demo"].reshape(-1, len(levels))
     out["inside_per_demo"] = inside
@@ -178,14 +197,17 @@ def _aggregate(rows: dict) -> dict:
 
 
 def evaluate_quality(train: Demonstrations, test: Demonstrations,
-                     model_factory: Callable[[], object], observed_fraction: float = 0.5,
+                     model_factory: Callable[..., object], observed_fraction: float = 0.5,
                      levels: Sequence[float] = (0.5, 0.9, 0.95),
                      label_samples: int | None = LABEL_SAMPLES) -> dict:
-    """Fit ``model_factory()`` on ``train`` and measure its predictions on ``test``.
+    """Fit ``model_factory()`` (or ``model_factory(train)``) on ``train`` and measure its
+    predictions on ``test``.
 
     Args:
         train, test: :class:`Demonstrations` with the same DoFs and observed DoFs.
-        model_factory: ``() -> InteractionProMP``, an unfitted model.
+        model_factory: ``() -> InteractionProMP``, an unfitted model; or
+            ``(train) -> InteractionProMP``, given the training demos, to choose settings
+            from them (the factory must not see ``test``).
         observed_fraction: each test demo is observed on its first
             ``max(1, round(observed_fraction * T_i))`` samples.
         levels: central band levels for the coverage.
@@ -194,9 +216,9 @@ def evaluate_quality(train: Demonstrations, test: Demonstrations,
 
     Returns:
         dict with per-demo arrays ``rms_conditioned_per_demo``, ``rms_prior_per_demo``,
-        ``rms_nn_per_demo``, ``coverage_per_demo`` ``(n_test, L)``, ``component_per_demo``
-        (plus the raw ``inside_per_demo``/``entries_per_demo`` counts and
-        ``correct_per_demo``), and the aggregates ``rms_conditioned``, ``rms_prior``,
+        ``rms_nn_per_demo``, ``coverage_per_demo`` ``(n_test, L)``, ``component_per_demo``,
+        ``n_components_per_demo`` (the K of the model that predicted each demo; plus the
+        raw ``inside_per_demo``/``entries_per_demo`` counts and ``correct_per_demo``), and the aggregates ``rms_conditioned``, ``rms_prior``,
         ``rms_nn`` (means over the test demos), ``ratio_prior``, ``ratio_nn`` (ratios of
         those means), ``coverage`` ``{level: fraction}`` pooled over all (demo, time
         step, DoF) entries, ``uncertainty`` (``"predictive"`` or ``"latent"``),
@@ -231,14 +253,25 @@ def combine_quality(results: Sequence[dict]) -> dict:
     return _aggregate(rows)
 
 
-def loo_quality(demos: Demonstrations, model_factory: Callable[[], object],
+def loo_quality(demos: Demonstrations, model_factory: Callable[..., object],
                 observed_fraction: float = 0.5,
                 levels: Sequence[float] = (0.5, 0.9, 0.95),
                 label_samples: int | None = LABEL_SAMPLES) -> dict:
     """Leave-one-out: M fits on M-1 demos, each evaluated on the demo left out.
 
-    Same keys as :func:`evaluate_quality`; per-demo arrays are in the order of ``demos``,
-    ``n_train`` is M-1, ``n_test`` M, ``n_fits`` M.
+    Args:
+        demos: M >= 2 :class:`Demonstrations` (trajectories ``(T_i, D)``).
+        model_factory: ``() -> InteractionProMP``; or ``(train) -> InteractionProMP``,
+            which gets each fold's M-1 training demos, so that a choice made there (e.g.
+            of the number of components by :func:`torchpromp.select_n_components`) is
+            nested inside the leave-one-out and never sees the left-out demo.
+        observed_fraction: as in :func:`evaluate_quality`.
+        levels: ``(L,)`` central band levels for the coverage.
+        label_samples: as in :func:`evaluate_quality`.
+
+    Returns:
+        the keys of :func:`evaluate_quality`; per-demo arrays (length M) are in the order
+        of ``demos``, ``n_train`` is M-1, ``n_test`` M, ``n_fits`` M.
     """
     M = len(demos)
     if M < 2:
