@@ -6,9 +6,10 @@ small components (5-8 demos in 200 weight dimensions). Their sample covariances 
 improbable under them and the single large component of the *other* side wins recognition
 (eq. 20): one-sided positions were recognized on the wrong side in 36 % of the LOOCV folds
 and K = 3 predicted worse than K = 1. :func:`torchpromp.core.mixture.pool_covariances` shrinks
-each component toward the pooled within-component covariance (``POOLING_DEMOS``
-pseudo-demos, with ``reg_covar="auto"``); it is off by default (``POOLING_DEMOS = 0``)
-because with the "auto" selection it lets components empty at K >= 6 on E4.
+each component toward the pooled within-component covariance (``POOLING_DEMOS`` = 2
+pseudo-demos, with ``reg_covar="auto"``). It is applied to the fitted mixture, after EM
+(:func:`torchpromp.core.em.pooled_result`): inside the EM iterations it let components
+empty at K >= 9 on E4.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ from hypothesis import strategies as st
 
 import torchpromp as tp
 from torchpromp import sim
-from torchpromp.core.em import fit_em, fit_from, initialize
+from torchpromp.core.em import fit_em, fit_from, initialize, pooled_result
 from torchpromp.core.mixture import pool_covariances
 from torchpromp.model.fitting import POOLING_DEMOS
 from torchpromp.model.regularization_choice import RegularizationMixin
@@ -96,7 +97,7 @@ def test_em_without_pooling_is_unchanged():
 
 def test_pooling_only_with_auto_regularization():
     assert tp.InteractionProMP(n_components=3).pooling_strength() == POOLING_DEMOS
-    assert POOLING_DEMOS == 0.0        # off by default until the collapse at K >= 6 is solved
+    assert POOLING_DEMOS == 2.0
     assert tp.InteractionProMP(n_components=3, reg_covar=1e-2).pooling_strength() == 0.0
     assert tp.InteractionProMP(n_components=3, covariance_type="ppca",
                                n_factors=2).pooling_strength() == 0.0
@@ -124,3 +125,35 @@ def test_pooling_fixes_e4_wrong_side_recognition(monkeypatch):
     assert err2[0] == pytest.approx(err0[0])              # K = 1: nothing to pool
     assert side2[1] >= 0.95
     assert err2[1] < 0.8 * err2[0]
+
+
+def test_pooled_result_pools_the_fitted_covariances_only():
+    rng = np.random.default_rng(3)
+    X = torch.tensor(np.concatenate([rng.normal(0, 1, (12, 4)), rng.normal(5, 1, (7, 4))]))
+    res = fit_from(initialize(X, None, 2, 1e-3, torch.Generator().manual_seed(0)), X, None,
+                   1e-3)
+    n = torch.tensor([19.0], dtype=torch.float64)
+    out = pooled_result(res, n, 2.0)
+    torch.testing.assert_close(out.covariances,
+                               pool_covariances(res.covariances, res.weights * 19.0, 2.0))
+    for name in ("weights", "means", "lower_bound", "n_iter"):
+        assert torch.equal(getattr(out, name), getattr(res, name))
+    # its Cholesky factors are those of the pooled covariances
+    torch.testing.assert_close(out.chol @ out.chol.transpose(-1, -2), out.covariances)
+    assert pooled_result(res, n, 0.0) is res
+
+
+def test_fitted_mixture_is_the_pooled_em_result(monkeypatch):
+    """A default fit ("auto") holds the EM result pooled with POOLING_DEMOS; EM itself
+    (means, weights, lower bound) is that of the unpooled fit."""
+    demos = sim.pole(seed=0)[list(range(0, 28, 2))]
+    pooled = tp.InteractionProMP(n_components=2, n_init=2).fit(demos)
+    monkeypatch.setattr(RegularizationMixin, "pooling_strength", lambda self: 0.0)
+    plain = tp.InteractionProMP(n_components=2, n_init=2).fit(demos)
+    assert pooled.selected_values() == plain.selected_values()
+    torch.testing.assert_close(pooled.means_, plain.means_, rtol=1e-10, atol=1e-12)
+    assert pooled.lower_bound_ == pytest.approx(plain.lower_bound_, rel=1e-12)
+    nk = (plain.weights_ * len(demos))[None]
+    torch.testing.assert_close(pooled.covariances_,
+                               pool_covariances(plain.covariances_[None], nk, POOLING_DEMOS)[0],
+                               rtol=1e-10, atol=1e-14)

@@ -332,6 +332,32 @@ def dense_parameters(res: EMResult, X, mask, reg, pooling: float = 0.0,
                     res.n_iter, res.lower_bound, res.lower_bounds, None, res.log_resp)
 
 
+def pooled_result(res: EMResult, n_demos: torch.Tensor, strength: float) -> EMResult:
+    """A fitted result with its covariances shrunk toward their pooled within-component
+    covariance (:func:`pool_covariances`, ``strength`` pseudo-demos), after EM.
+
+    The pooled prior is applied to the mixture that recognition and conditioning use
+    (regularized discriminant analysis, Friedman 1989), not inside the EM iterations:
+    there a small component's broadened covariance lets its neighbours take its last
+    demos (the component empties). ``log_resp`` stays that of the EM's own last E-step.
+
+    Args:
+        res: :class:`EMResult` with formed covariances (``resp`` None).
+        n_demos: ``(B,)`` number of (masked) demos of each problem.
+        strength: pseudo-demos of the pooled prior (0: ``res`` unchanged).
+
+    Returns:
+        :class:`EMResult`; ``chol`` refactored when it was formed.
+    """
+    if float(strength) == 0.0 or res.covariances.shape[1] == 1:
+        return res
+    nk = res.weights * n_demos.to(res.weights.dtype)[:, None]
+    cov = pool_covariances(res.covariances, nk, strength)
+    chol = None if res.chol is None else covariance_cholesky(cov, nk)
+    return EMResult(res.weights, res.means, cov, chol, res.converged, res.n_iter,
+                    res.lower_bound, res.lower_bounds, None, res.log_resp)
+
+
 def final_log_resp(res: EMResult, X, mask) -> torch.Tensor:
     """``(B, M, K)`` log-responsibilities of the demos under a result's parameters (eq. 12):
     ``res.log_resp`` where the fit formed them, else an E-step with ``res.chol``.

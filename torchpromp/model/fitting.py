@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import torch
 
 from ..core.analytic_shrinkage import SHRINKAGE_METHODS
-from ..core.em import EMResult, final_log_resp, fit_from, initialize
+from ..core.em import EMResult, final_log_resp, fit_from, initialize, pooled_result
 from ..core.exceptions import ConvergenceWarning, DegenerateComponentWarning
 from ..core.observations import as_tensor
 from ..core.phase import duration_log_std
@@ -42,12 +42,12 @@ __all__ = ["ANALYTIC_FLOOR", "MIN_EFFECTIVE_DEMOS", "POOLING_DEMOS", "PROVISIONA
 PROVISIONAL_REG = 1e-2
 #: fewer effective demos than this make a component degenerate (no sample covariance)
 MIN_EFFECTIVE_DEMOS = 2.0
-#: weight, in demos, of the pooled within-component covariance in each component's M-step
-#: when reg_covar="auto" (:func:`torchpromp.core.mixture.pool_covariances`). Off (0) for now:
-#: 2 pseudo-demos fix wrong-side recognition with numeric reg_covar on E4 (K=3 one-sided
-#: 15.1 -> 1.9 cm) but, with the "auto" selection, let components empty in 3-10 of 28
-#: LOOCV folds at K >= 6 (ComponentCollapseError); see README "Defaults, and why"
-POOLING_DEMOS = 0.0
+#: weight, in demos, of the pooled within-component covariance given to each component
+#: of the fitted mixture when reg_covar="auto" (:func:`torchpromp.core.em.pooled_result`,
+#: after EM; the held-out selection scores the pooled candidates). Inside the EM
+#: iterations the same prior let components empty (E4, K >= 6), so it is applied to the
+#: result; see README "Defaults, and why"
+POOLING_DEMOS = 2.0
 #: velocity noise as a fraction of each DoF's velocity variance when obs_noise="auto"
 VELOCITY_NOISE = 1e-3
 #: with reg_covar="ledoit_wolf" / "oas": the diagonal floor (fraction of each DoF's weight
@@ -162,12 +162,13 @@ class FittingMixin:
         """EM (:func:`torchpromp.core.em.initialize` + ``fit_from``) on weights ``W``
         ``(M, D*N)`` with regularizers ``regs``, M-step structure ``shrink``, an optional
         ``callback`` per iteration and start ``init`` (default :meth:`initial_guess`)."""
-        pool = self.pooling_strength()
         start = initialize(W, None, self.n_components, regs.reg, self.generator(),
                            self.n_init, self.initial_guess() if init is None else init,
-                           shrink, pool)
-        return fit_from(start, W, None, regs.reg, max_iter=self.max_iter, tol=self.tol,
-                        callback=callback, shrink=shrink, pooling=pool, cholesky=False)
+                           shrink)
+        res = fit_from(start, W, None, regs.reg, max_iter=self.max_iter, tol=self.tol,
+                       callback=callback, shrink=shrink, cholesky=False)
+        n = torch.full((1,), W.shape[0], dtype=W.dtype, device=W.device)
+        return pooled_result(res, n, self.pooling_strength())
 
     def fitted_trajectories(self, demos: Demonstrations, W: torch.Tensor) -> list:
         """Each demo's own ProMP fit ``psi(z_i)^T w_i`` (eq. 1, 8): M tensors ``(T_i, D)``.

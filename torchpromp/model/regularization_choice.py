@@ -82,8 +82,8 @@ class RegularizationMixin:
         return regs, structure, (nk[0] / nk[0].sum(), means[0], covs[0])
 
     def pooling_strength(self) -> float:
-        """Strength (pseudo-demos) of the pooled-covariance prior of the M-step
-        (:func:`torchpromp.core.mixture.pool_covariances`): ``POOLING_DEMOS`` with
+        """Strength (pseudo-demos) of the pooled-covariance prior given to the fitted
+        mixture after EM (:func:`torchpromp.core.em.pooled_result`): ``POOLING_DEMOS`` with
         ``reg_covar="auto"`` and a full or ``"diag"`` covariance, else 0 (a numeric
         ``reg_covar`` keeps scikit-learn's M-step; low-rank types keep their structure)."""
         if self.reg_covar != "auto" or self.covariance_type in LOW_RANK_TYPES:

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from torchpromp.core.em import final_log_resp, fit_from, initialize
+from torchpromp.core.em import final_log_resp, fit_from, initialize, pooled_result
 from torchpromp.core.exceptions import ComponentCollapseError, ConvergenceWarning
 from torchpromp.core.phase import duration_log_std
 from torchpromp.data.demonstrations import Demonstrations
@@ -132,11 +132,11 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
         R = len(rows)
         X = W[None].expand(R, M, d)
         # a fresh generator per subset: each starts exactly as a separate fit would
-        pool = proto.pooling_strength()
         start = initialize(X, masks[rows], K, reg[rows], [proto.generator() for _ in rows],
-                           n_init, init, shrink, pool)
+                           n_init, init, shrink)
         res = fit_from(start, X, masks[rows], reg[rows], max_iter=proto.max_iter,
-                       tol=proto.tol, shrink=shrink, pooling=pool, cholesky=False)
+                       tol=proto.tol, shrink=shrink, cholesky=False)
+        res = pooled_result(res, masks[rows].sum(-1), proto.pooling_strength())
         lr = final_log_resp(res, X, masks[rows])
         for j, b in enumerate(rows):
             mdl = InteractionProMP(n_components=K, **kw).preset_selection(choice)

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import torch
 
-from torchpromp.core.em import fit_from, initialize
+from torchpromp.core.em import fit_from, initialize, pooled_result
 from torchpromp.core.exceptions import ConvergenceWarning
 from torchpromp.core.phase import duration_log_std
 from torchpromp.data.demonstrations import Demonstrations
@@ -128,6 +128,9 @@ def fit(model: InteractionProMP, demos: Demonstrations, fabric=None, log_every: 
     finally:
         bar.total = bar.n          # end the bar at the iterations actually run
         bar.close()
+    # the pooled prior of the fitted mixture, as InteractionProMP.fit applies it
+    res = pooled_result(res, torch.full((1,), M, dtype=W.dtype, device=W.device),
+                        model.pooling_strength())
     model.set_em_result(res, regs, duration,
                         duration_log_std=duration_log_std(demos.durations))
     if rank == 0:
