@@ -133,10 +133,12 @@ def test_pooled_result_pools_the_fitted_covariances_only():
     res = fit_from(initialize(X, None, 2, 1e-3, torch.Generator().manual_seed(0)), X, None,
                    1e-3)
     n = torch.tensor([19.0], dtype=torch.float64)
-    out = pooled_result(res, n, 2.0)
-    torch.testing.assert_close(out.covariances,
-                               pool_covariances(res.covariances, res.weights * 19.0, 2.0))
-    for name in ("weights", "means", "lower_bound", "n_iter"):
+    ref = pool_covariances(res.covariances, res.weights * 19.0, 2.0)
+    weights, means = res.weights.clone(), res.means.clone()
+    out = pooled_result(res, n, 2.0)                         # overwrites res.covariances
+    torch.testing.assert_close(out.covariances, ref, rtol=1e-14, atol=1e-14)
+    assert torch.equal(out.weights, weights) and torch.equal(out.means, means)
+    for name in ("lower_bound", "n_iter"):
         assert torch.equal(getattr(out, name), getattr(res, name))
     # its Cholesky factors are those of the pooled covariances
     torch.testing.assert_close(out.chol @ out.chol.transpose(-1, -2), out.covariances)
@@ -157,3 +159,14 @@ def test_fitted_mixture_is_the_pooled_em_result(monkeypatch):
     torch.testing.assert_close(pooled.covariances_,
                                pool_covariances(plain.covariances_[None], nk, POOLING_DEMOS)[0],
                                rtol=1e-10, atol=1e-14)
+
+
+def test_pool_covariances_in_place_equals_the_copy():
+    rng = np.random.default_rng(4)
+    cov = torch.tensor(_spd(rng, 3, 5))[None].repeat(2, 1, 1, 1)
+    nk = torch.tensor([[2.0, 5.0, 9.0], [1.0, 1.0, 30.0]], dtype=torch.float64)
+    ref = pool_covariances(cov, nk, 2.0)
+    work = cov.clone()
+    out = pool_covariances(work, nk, 2.0, inplace=True)
+    assert out is work
+    torch.testing.assert_close(out, ref, rtol=0, atol=0)

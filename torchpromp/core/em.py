@@ -342,7 +342,8 @@ def pooled_result(res: EMResult, n_demos: torch.Tensor, strength: float) -> EMRe
     demos (the component empties). ``log_resp`` stays that of the EM's own last E-step.
 
     Args:
-        res: :class:`EMResult` with formed covariances (``resp`` None).
+        res: :class:`EMResult` with formed covariances (``resp`` None); its covariances
+            are overwritten (no second ``(B, K, d, d)`` tensor; use the result returned).
         n_demos: ``(B,)`` number of (masked) demos of each problem.
         strength: pseudo-demos of the pooled prior (0: ``res`` unchanged).
 
@@ -352,7 +353,7 @@ def pooled_result(res: EMResult, n_demos: torch.Tensor, strength: float) -> EMRe
     if float(strength) == 0.0 or res.covariances.shape[1] == 1:
         return res
     nk = res.weights * n_demos.to(res.weights.dtype)[:, None]
-    cov = pool_covariances(res.covariances, nk, strength)
+    cov = pool_covariances(res.covariances, nk, strength, inplace=True)
     chol = None if res.chol is None else covariance_cholesky(cov, nk)
     return EMResult(res.weights, res.means, cov, chol, res.converged, res.n_iter,
                     res.lower_bound, res.lower_bounds, None, res.log_resp)

@@ -200,7 +200,8 @@ def covariance_cholesky(cov: torch.Tensor, nk: torch.Tensor | None = None) -> to
             "Use reg_covar > 0, fewer components, or more demonstrations.") from None
 
 
-def pool_covariances(cov: torch.Tensor, nk: torch.Tensor, strength: float) -> torch.Tensor:
+def pool_covariances(cov: torch.Tensor, nk: torch.Tensor, strength: float,
+                     inplace: bool = False) -> torch.Tensor:
     """Shrink each component's covariance toward the pooled within-component covariance.
 
     ``Sigma_k <- (n_k Sigma_k + s Sigma_pool) / (n_k + s)`` with
@@ -219,9 +220,11 @@ def pool_covariances(cov: torch.Tensor, nk: torch.Tensor, strength: float) -> to
             triangle needs to be valid.
         nk: ``(B, K)`` effective demo counts.
         strength: ``s >= 0``, the prior's weight in demos.
+        inplace: overwrite ``cov`` (one pass over it, no new ``(B, K, d, d)`` memory: for
+            the 48 x K fold covariances of a LOOCV that is most of the cost).
 
     Returns:
-        ``(B, K, d, d)``.
+        ``(B, K, d, d)`` (``cov`` itself when ``inplace``).
     """
     s = float(strength)
     if s < 0 or not math.isfinite(s):
@@ -229,5 +232,7 @@ def pool_covariances(cov: torch.Tensor, nk: torch.Tensor, strength: float) -> to
     if s == 0.0 or cov.shape[1] == 1:
         return cov
     pooled = torch.einsum("bk,bkde->bde", nk, cov) / nk.sum(-1)[:, None, None]
-    w = (nk / (nk + s))[..., None, None]
-    return w * cov + (1.0 - w) * pooled[:, None]
+    to_pool = (s / (nk + s))[..., None, None]                  # 1 - n_k / (n_k + s)
+    if inplace:
+        return cov.lerp_(pooled[:, None], to_pool)
+    return torch.lerp(cov, pooled[:, None], to_pool)
