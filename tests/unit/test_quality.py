@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import itertools
 import statistics
 
@@ -175,8 +176,11 @@ def test_loo_factory_of_the_training_demos_never_sees_the_left_out_demo():
     # fold i left out demo i, and no other
     assert left_out_first == [[float(y[0, 0])] for y in demos.trajectories]
     assert res["n_components_per_demo"].tolist() == [2, 1, 2, 1, 2, 1]
-    # a zero-argument factory still works, and reports its K
+    # a zero-argument factory still works, and reports its K; so does a partial of the
+    # class, whose parameters all have defaults
     assert loo_quality(demos, factory(2))["n_components_per_demo"].tolist() == [2] * 6
+    part = functools.partial(tp.InteractionProMP, n_components=2, n_basis=8, reg_covar=1e-2)
+    assert loo_quality(demos, part)["n_components_per_demo"].tolist() == [2] * 6
 
 
 def test_combine_pools_demos():

@@ -97,7 +97,9 @@ def _component_labels(model, train: Demonstrations,
 
 
 def _make_model(model_factory: Callable, train: Demonstrations):
-    """``model_factory(train)`` when the factory takes an argument, else ``model_factory()``.
+    """``model_factory(train)`` when the factory has a required positional parameter, else
+    ``model_factory()`` (so ``functools.partial(tp.InteractionProMP, n_components=2)``,
+    whose parameters all have defaults, is called without one).
 
     A factory that takes the training demos can choose settings from them alone (e.g. the
     number of components by :func:`torchpromp.select_n_components`), so that in
@@ -107,8 +109,8 @@ def _make_model(model_factory: Callable, train: Demonstrations):
         params = inspect.signature(model_factory).parameters.values()
     except (TypeError, ValueError):                    # builtins without a signature
         return model_factory()
-    takes = any(p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD, p.VAR_POSITIONAL)
-                for p in params)
+    takes = any(p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)
+                and p.default is p.empty for p in params)
     return model_factory(train) if takes else model_factory()
 
 
