@@ -44,9 +44,9 @@ PROVISIONAL_REG = 1e-2
 MIN_EFFECTIVE_DEMOS = 2.0
 #: weight, in demos, of the pooled within-component covariance given to each component
 #: of the fitted mixture when reg_covar="auto" (:func:`torchpromp.core.em.pooled_result`,
-#: after EM; the held-out selection scores the pooled candidates). Inside the EM
-#: iterations the same prior let components empty (E4, K >= 6), so it is applied to the
-#: result; see README "Defaults, and why"
+#: after EM; the held-out selection scores the demos' own covariances). Inside the EM
+#: iterations the same prior let components empty (E4, K = 9-10), so it is applied to
+#: the result; see README "Defaults, and why"
 POOLING_DEMOS = 2.0
 #: velocity noise as a fraction of each DoF's velocity variance when obs_noise="auto"
 VELOCITY_NOISE = 1e-3

@@ -220,10 +220,10 @@ def evaluate_quality(train: Demonstrations, test: Demonstrations,
         dict with per-demo arrays ``rms_conditioned_per_demo``, ``rms_prior_per_demo``,
         ``rms_nn_per_demo``, ``coverage_per_demo`` ``(n_test, L)``, ``component_per_demo``,
         ``n_components_per_demo`` (the K of the model that predicted each demo; plus the
-        raw ``inside_per_demo``/``entries_per_demo`` counts and ``correct_per_demo``), and the aggregates ``rms_conditioned``, ``rms_prior``,
-        ``rms_nn`` (means over the test demos), ``ratio_prior``, ``ratio_nn`` (ratios of
-        those means), ``coverage`` ``{level: fraction}`` pooled over all (demo, time
-        step, DoF) entries, ``uncertainty`` (``"predictive"`` or ``"latent"``),
+        raw ``inside_per_demo``/``entries_per_demo`` counts and ``correct_per_demo``), and
+        the aggregates ``rms_conditioned``, ``rms_prior``, ``rms_nn`` (means over the test
+        demos), ``ratio_prior``, ``ratio_nn`` (ratios of those means), ``coverage``
+        ``{level: fraction}`` pooled over all (demo, time step, DoF) entries, ``uncertainty`` (``"predictive"`` or ``"latent"``),
         ``n_train``, ``n_test``, ``n_fits`` and, when both sets have labels,
         ``recognition_accuracy``.
     """
