@@ -51,9 +51,11 @@ def test_csv_folder_to_trained_model_to_prediction(tmp_path):
 
     mine = tp.Demonstrations.from_csv_dir(recordings, observed=HUMAN)
     train, _ = split_demos(mine, 0.2, 0)
-    ref = tp.InteractionProMP(n_components=3, n_basis=8, n_init=1, max_iter=20,
-                              reg_covar=1e-2, obs_noise=1e-3).fit(train)
-    torch.testing.assert_close(model.means_, ref.means_, rtol=1e-8, atol=1e-10)
+    ref = tp.InteractionProMP(n_components=3, n_basis=8, n_init=1, max_iter=20).fit(train)
+    assert model.selected_values() == ref.selected_values()     # the same "auto" choice
+    for name in ("means_", "covariances_", "obs_noise_"):
+        torch.testing.assert_close(getattr(model, name), getattr(ref, name), rtol=1e-8,
+                                   atol=1e-10)
 
     # predict the robot for the new recording from the first half of the human's motion
     rec = tp.Demonstrations.from_csv_dir(new, observed=HUMAN)
