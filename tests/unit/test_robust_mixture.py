@@ -170,3 +170,16 @@ def test_pool_covariances_in_place_equals_the_copy():
     out = pool_covariances(work, nk, 2.0, inplace=True)
     assert out is work
     torch.testing.assert_close(out, ref, rtol=0, atol=0)
+
+
+@pytest.mark.slow
+def test_pooled_prior_empties_no_component_in_e4_folds():
+    """E4 at K = 9: with the prior inside every M-step 10 of the 28 LOOCV folds lost a
+    component; applied to the fitted mixtures (the default) none does."""
+    from torchpromp.pipeline.crossval import fit_subsets
+
+    demos = sim.pole(seed=0)
+    masks = 1.0 - torch.eye(len(demos), dtype=torch.float64)
+    fits = fit_subsets(demos, masks, 9, {"random_state": 0})
+    assert [e for e in fits.errors if e] == []
+    assert all(m is not None and m.covariances_.isfinite().all() for m in fits.models)
