@@ -45,7 +45,7 @@ def align(trajectories, reference=0, method="smooth", **kwargs):
     return align_(trajectories, reference=reference, method=method, **kwargs)
 
 
-def select_n_components(demos, candidates=range(1, 9), method="loocv", **kwargs):
+def select_n_components(demos, candidates=None, method="loocv", **kwargs):
     """Choose the number of mixture components by LOOCV prediction error or BIC; see
     :func:`torchpromp.pipeline.model_selection.select_n_components`."""
     from .pipeline.model_selection import select_n_components as select

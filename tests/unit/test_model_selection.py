@@ -38,6 +38,20 @@ def test_bic_matches_the_model_bic(demos):
     assert sel.scores_std is None
 
 
+def test_default_candidates_fit_the_number_of_demos(demos):
+    from torchpromp.pipeline.model_selection import default_candidates
+
+    # two demos per component on average in each fitted subset, at most 8, at least 1
+    assert default_candidates(7) == [1, 2, 3]           # LOOCV folds of 6 demos
+    assert default_candidates(7, "bic") == [1, 2, 3]
+    assert default_candidates(48) == list(range(1, 9))
+    assert default_candidates(2) == [1] and default_candidates(1, "bic") == [1]
+    # without candidates, 6 demos (5 per fold) try K = 1, 2 instead of failing on K = 8
+    few = demos[[0, 1, 6, 7, 12, 13]]
+    sel = tp.select_n_components(few, model_kwargs=KW, progress=False)
+    assert sel.candidates == [1, 2]
+
+
 def test_rule_prefers_fewer_components():
     assert smallest_within_tolerance([1, 2, 3], [1.0, 0.52, 0.5]) == 2
     assert smallest_within_tolerance([1, 2, 3], [1.0, 0.52, 0.5], tolerance=0.0) == 3

@@ -30,8 +30,8 @@ from ..model.interaction import InteractionProMP
 from ..model.params import check_integer
 from .crossval import loocv
 
-__all__ = ["DEFAULT_TOLERANCE", "ComponentSelection", "select_n_components",
-           "smallest_within_tolerance"]
+__all__ = ["DEFAULT_TOLERANCE", "MAX_DEFAULT_CANDIDATE", "ComponentSelection",
+           "default_candidates", "select_n_components", "smallest_within_tolerance"]
 
 logger = logging.getLogger(__name__)
 
@@ -93,7 +93,19 @@ def smallest_within_tolerance(candidates, scores, tolerance: float = DEFAULT_TOL
     return int(candidates[int(np.nanargmin(s))])  # pragma: no cover - unreachable
 
 
-def select_n_components(demos: Demonstrations, candidates=range(1, 9), method: str = "loocv",
+#: the largest K the default candidates go up to
+MAX_DEFAULT_CANDIDATE = 8
+
+
+def default_candidates(n_demos: int, method: str = "loocv") -> list:
+    """The K tried when none are given: 1 .. ``MAX_DEFAULT_CANDIDATE``, at most half the
+    demos each model is fitted on (``n_demos - 1`` for LOOCV), so that a component has two
+    demos on average; at least ``[1]``."""
+    fitted = n_demos - 1 if method == "loocv" else n_demos
+    return list(range(1, max(1, min(MAX_DEFAULT_CANDIDATE, fitted // 2)) + 1))
+
+
+def select_n_components(demos: Demonstrations, candidates=None, method: str = "loocv",
                         model_kwargs: dict | None = None, fraction: float = 1.0,
                         tolerance: float = DEFAULT_TOLERANCE, n_obs: int | None = None,
                         progress: bool = True) -> ComponentSelection:
@@ -101,7 +113,8 @@ def select_n_components(demos: Demonstrations, candidates=range(1, 9), method: s
 
     Args:
         demos: M demonstrations with their ``observed`` DoFs set.
-        candidates: the K values to try (each an int >= 1, at most M - 1 for LOOCV).
+        candidates: the K values to try (each an int >= 1, at most M - 1 for LOOCV);
+            default :func:`default_candidates` (1 .. 8, at most half the demos of a fit).
         method: ``"loocv"`` (predict the inferred DoFs of each left-out demo, smallest K
             within ``tolerance`` of the best mean RMS) or ``"bic"`` (smallest BIC of a fit
             on all demos).
@@ -119,6 +132,8 @@ def select_n_components(demos: Demonstrations, candidates=range(1, 9), method: s
         raise ValueError(f"method must be 'loocv' or 'bic', got {method!r}")
     if not isinstance(demos, Demonstrations):
         raise TypeError(f"demos must be Demonstrations, got {type(demos).__name__}")
+    if candidates is None:
+        candidates = default_candidates(len(demos), method)
     ks = sorted({check_integer("candidates", k, 1) for k in candidates})
     if not ks:
         raise ValueError("candidates is empty")
