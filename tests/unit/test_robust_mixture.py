@@ -173,6 +173,7 @@ def test_pool_covariances_in_place_equals_the_copy():
 
 
 @pytest.mark.slow
+@pytest.mark.filterwarnings("ignore::torchpromp.DegenerateComponentWarning")  # K=9 of 28
 def test_pooled_prior_empties_no_component_in_e4_folds():
     """E4 at K = 9: with the prior inside every M-step 10 of the 28 LOOCV folds lost a
     component; applied to the fitted mixtures (the default) none does."""
