@@ -8,7 +8,7 @@ improbable under them and the single large component of the *other* side wins re
 and K = 3 predicted worse than K = 1. :func:`torchpromp.core.mixture.pool_covariances` shrinks
 each component toward the pooled within-component covariance (``POOLING_DEMOS`` = 2
 pseudo-demos, with ``reg_covar="auto"``). It is applied to the fitted mixture, after EM
-(:func:`torchpromp.core.em.pooled_result`): inside the EM iterations it let components
+(:func:`torchpromp.core.em_result.pooled_result`): inside the EM iterations it let components
 empty at K >= 9 on E4.
 """
 
@@ -22,7 +22,8 @@ from hypothesis import strategies as st
 
 import torchpromp as tp
 from torchpromp import sim
-from torchpromp.core.em import fit_em, fit_from, initialize, pooled_result
+from torchpromp.core.em import fit_em, fit_from, initialize
+from torchpromp.core.em_result import pooled_result
 from torchpromp.core.mixture import pool_covariances
 from torchpromp.model.fitting import POOLING_DEMOS
 from torchpromp.model.regularization_choice import RegularizationMixin

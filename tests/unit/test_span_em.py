@@ -12,7 +12,8 @@ from sklearn.exceptions import ConvergenceWarning
 from sklearn.mixture import GaussianMixture
 
 from torchpromp.core import span
-from torchpromp.core.em import final_log_resp, fit_em, fit_from, initialize
+from torchpromp.core.em import fit_em, fit_from, initialize
+from torchpromp.core.em_result import final_log_resp
 from torchpromp.core.mixture import (
     coupling_factor,
     covariance_cholesky,

@@ -15,7 +15,8 @@ from typing import TYPE_CHECKING
 import torch
 
 from ..core.analytic_shrinkage import SHRINKAGE_METHODS
-from ..core.em import EMResult, final_log_resp, fit_from, initialize, pooled_result
+from ..core.em import fit_from, initialize
+from ..core.em_result import EMResult, final_log_resp, pooled_result
 from ..core.exceptions import ConvergenceWarning, DegenerateComponentWarning
 from ..core.observations import as_tensor
 from ..core.phase import duration_log_std
@@ -43,7 +44,7 @@ PROVISIONAL_REG = 1e-2
 #: fewer effective demos than this make a component degenerate (no sample covariance)
 MIN_EFFECTIVE_DEMOS = 2.0
 #: weight, in demos, of the pooled within-component covariance given to each component
-#: of the fitted mixture when reg_covar="auto" (:func:`torchpromp.core.em.pooled_result`,
+#: of the fitted mixture when reg_covar="auto" (:func:`torchpromp.core.em_result.pooled_result`,
 #: after EM; the held-out selection scores the demos' own covariances). Inside the EM
 #: iterations the same prior let components empty (E4, K = 9-10), so it is applied to
 #: the result; see README "Defaults, and why"
@@ -267,7 +268,7 @@ class FittingMixin:
         """Make problem ``index`` of an EM result the fitted state of this model.
 
         Args:
-            res: :class:`~torchpromp.core.em.EMResult` (batch dim B).
+            res: :class:`~torchpromp.core.em_result.EMResult` (batch dim B).
             regs: the :class:`~torchpromp.core.regularization.Regularizers` of that fit.
             duration: mean demo duration in seconds.
             index: which of the B problems.

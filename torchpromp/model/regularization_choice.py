@@ -14,7 +14,7 @@ from typing import TYPE_CHECKING
 import torch
 
 from ..core.analytic_shrinkage import SHRINKAGE_METHODS, AnalyticShrinkage, shrinkage_intensity
-from ..core.em import final_log_resp
+from ..core.em_result import final_log_resp
 from ..core.factor import LOW_RANK_TYPES, PROVISIONAL_FACTORS, LowRankStructure, factor_grid
 from ..core.mixture import coupling_factor, estimate_gaussian_parameters
 from ..core.regularization import scale_regularizers
@@ -83,7 +83,7 @@ class RegularizationMixin:
 
     def pooling_strength(self) -> float:
         """Strength (pseudo-demos) of the pooled-covariance prior given to the fitted
-        mixture after EM (:func:`torchpromp.core.em.pooled_result`): ``POOLING_DEMOS`` with
+        mixture after EM (:func:`torchpromp.core.em_result.pooled_result`): ``POOLING_DEMOS`` with
         ``reg_covar="auto"`` and a full or ``"diag"`` covariance, else 0 (a numeric
         ``reg_covar`` keeps scikit-learn's M-step; low-rank types keep their structure)."""
         if self.reg_covar != "auto" or self.covariance_type in LOW_RANK_TYPES:

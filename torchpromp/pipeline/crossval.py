@@ -23,7 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from torchpromp.core.em import final_log_resp, fit_from, initialize, pooled_result
+from torchpromp.core.em import fit_from, initialize
+from torchpromp.core.em_result import final_log_resp, pooled_result
 from torchpromp.core.exceptions import ComponentCollapseError, ConvergenceWarning
 from torchpromp.core.phase import duration_log_std
 from torchpromp.data.demonstrations import Demonstrations

@@ -19,7 +19,8 @@ from pathlib import Path
 
 import torch
 
-from torchpromp.core.em import fit_from, initialize, pooled_result
+from torchpromp.core.em import fit_from, initialize
+from torchpromp.core.em_result import pooled_result
 from torchpromp.core.exceptions import ConvergenceWarning
 from torchpromp.core.phase import duration_log_std
 from torchpromp.data.demonstrations import Demonstrations
