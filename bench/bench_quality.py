@@ -37,6 +37,7 @@ import torch
 torch.set_num_threads(1)  # faster for these small ops on this machine
 
 import torchpromp as tp
+from torchpromp.pipeline.model_selection import default_candidates
 from torchpromp.pipeline.quality import combine_quality, evaluate_quality, loo_quality
 
 N_BASIS = 20
@@ -98,7 +99,9 @@ def selected_k_factory(cov_type):
     kw = type_kwargs(cov_type)
 
     def make(train):
-        candidates = range(1, max(1, len(train) // 2) + 1)
+        # half the demos of the final fit (the training fold); the LOOCV default would cap
+        # at half of each of its folds' demos, one fewer
+        candidates = default_candidates(len(train), method="bic")
         sel = tp.select_n_components(train, candidates,
                                      model_kwargs={"n_basis": N_BASIS, **kw},
                                      fraction=FRACTION, progress=False)
