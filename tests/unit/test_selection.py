@@ -140,3 +140,39 @@ def test_variance_scale_is_chosen_only_for_auto():
     assert {k[4] for k in auto.selection_.scores} == set(tp.model.selection.SCALE_GRID)
     fixed = tp.InteractionProMP(n_components=3, n_basis=10, obs_noise=1e-4).fit(demos)
     assert {k[4] for k in fixed.selection_.scores} == {1.0} and fixed.variance_scale_ == 1.0
+
+
+def test_choice_is_invariant_to_the_units_of_a_dof():
+    """A DoF recorded in other units (mm instead of m, degrees instead of radians) gives
+    the same folds, the same score table and the same choice; the prediction scales with
+    the units (it failed before the folds were drawn from standardized weights: the
+    random projection that deals the demos into folds read the raw weights)."""
+    demos = noisy_demos(0.02, M=12)
+    scale = torch.tensor([1000.0, 57.3], dtype=F64)
+    fits = [tp.InteractionProMP(n_components=1, n_basis=10).fit(
+        [y * s for y in demos], observed=[0]) for s in (torch.ones(2, dtype=F64), scale)]
+    a, b = (m.selection_ for m in fits)
+    assert (a.reg, a.shrinkage, a.noise, a.variance_scale) == \
+        (b.reg, b.shrinkage, b.noise, b.variance_scale)
+    for key, value in a.scores.items():
+        # the inferred DoF's log-density shifts by -log(57.3) per scored entry
+        assert math.isclose(value - math.log(57.3), b.scores[key], rel_tol=0, abs_tol=1e-8)
+    z, y = torch.linspace(0, 0.5, 8, dtype=F64), demos[0][:100:14, :1]
+    pa = fits[0].condition(z, y).trajectory(torch.linspace(0, 1, 20, dtype=F64), [1])
+    pb = fits[1].condition(z, y * 1000.0).trajectory(torch.linspace(0, 1, 20, dtype=F64), [1])
+    assert torch.allclose(pa.mean * 57.3, pb.mean, rtol=1e-9, atol=1e-9)
+    assert torch.allclose(pa.std * 57.3, pb.std, rtol=1e-9, atol=1e-9)
+
+
+def test_fold_ids_standardize_the_weights():
+    from torchpromp.model.selection import fold_ids
+    g = torch.Generator().manual_seed(0)
+    W = torch.randn(20, 6, generator=g, dtype=F64)
+    var = torch.tensor([1.0, 1.0, 1.0, 4.0, 4.0, 4.0], dtype=F64)
+    folds = [fold_ids(W * var.sqrt() ** k, 4, torch.Generator().manual_seed(1), var ** k)
+             for k in (0, 1)]
+    assert torch.equal(folds[0], folds[1])
+    assert sorted(torch.bincount(folds[0]).tolist()) == [5, 5, 5, 5]
+    perm = torch.randperm(20, generator=g)
+    assert torch.equal(fold_ids(W[perm], 4, torch.Generator().manual_seed(1)),
+                       fold_ids(W, 4, torch.Generator().manual_seed(1))[perm])

@@ -191,10 +191,13 @@ def test_diag_type_selection_equals_the_per_candidate_loop(monkeypatch):
 
 
 #: ``selected_values()`` of ``InteractionProMP(n_components=K, random_state=0)`` on the
-#: bundled toolbox demos, recorded with the scoring before this round of fast paths
-TOOLBOX_SELECTED = {4: (0.001, 0.0, 100.0, None, 5.0), 5: (0.001, 0.9, 1.0, None, 2.0),
-                    6: (0.001, 0.0, 100.0, None, 5.0), 7: (0.001, 0.5, 100.0, None, 2.0),
-                    8: (0.001, 0.5, 100.0, None, 2.0)}
+#: bundled toolbox demos, recorded with the per-candidate loop of ``predictive_score``
+#: (``batched_scores`` forced to fail) when the folds became units-invariant
+#: (:func:`~torchpromp.model.selection.fold_ids` on standardized weights, 2026-12-18;
+#: the folds differ from before, so K = 5, 6, 8 chose differently)
+TOOLBOX_SELECTED = {4: (0.001, 0.0, 100.0, None, 5.0), 5: (0.001, 0.5, 50.0, None, 2.0),
+                    6: (0.001, 0.5, 100.0, None, 2.0), 7: (0.001, 0.5, 100.0, None, 2.0),
+                    8: (0.001, 0.9, 100.0, None, 2.0)}
 
 
 @pytest.mark.parametrize("K", sorted(TOOLBOX_SELECTED))

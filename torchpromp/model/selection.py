@@ -87,16 +87,30 @@ class Selection:
     variance_scale: float = 1.0
 
 
-def fold_ids(W: torch.Tensor, n_folds: int, generator: torch.Generator) -> torch.Tensor:
-    """``(M,)`` fold of each demo, independent of the order the demos come in.
+def fold_ids(W: torch.Tensor, n_folds: int, generator: torch.Generator,
+             scale: torch.Tensor | None = None) -> torch.Tensor:
+    """``(M,)`` fold of each demo, independent of the order the demos come in and of the
+    units of each DoF.
 
-    The demos are ranked by a seeded random projection of their weights ``W`` ``(M, d)``
-    and dealt round-robin, so a permutation of the demos permutes the folds with them
-    (the fit stays invariant to demo order).
+    The demos are ranked by a seeded random projection of their standardized weights
+    ``(W - mean) / sqrt(scale)`` and dealt round-robin, so a permutation of the demos
+    permutes the folds with them (the fit stays invariant to demo order), and a DoF given
+    in other units (``scale`` is its weight variance, which scales with it) gives the same
+    folds.
+
+    Args:
+        W: ``(M, d)`` the demos' weights.
+        n_folds: number of folds.
+        generator: seeded generator of the projection.
+        scale: optional ``(d,)`` positive variance of each weight's DoF (None: 1).
     """
     M, d = W.shape
     direction = torch.randn(d, generator=generator, dtype=torch.float64)
-    key = (W.detach().cpu().double() - W.detach().cpu().double().mean(0)) @ direction
+    X = W.detach().cpu().double()
+    X = X - X.mean(0)
+    if scale is not None:
+        X = X / scale.detach().cpu().double().clamp_min(torch.finfo(torch.float64).tiny).sqrt()
+    key = X @ direction
     ids = torch.empty(M, dtype=torch.long)
     ids[torch.argsort(key)] = torch.arange(M) % n_folds
     return ids
@@ -187,7 +201,7 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
              "scale": [fixed["scale"]] if "scale" in fixed else list(scale_grid)}
     M, d = W.shape
     F = max(2, min(int(n_folds), M))
-    ids = fold_ids(W, F, generator).to(W.device)
+    ids = fold_ids(W, F, generator, weight_var).to(W.device)
     masks = torch.stack([(ids != f).to(W.dtype) for f in range(F)])       # (F, M) train
     zero = torch.zeros(F, d, dtype=W.dtype, device=W.device)
     nk, means, scatter = estimate_gaussian_parameters(W[None].expand(F, M, d),
