@@ -11,14 +11,12 @@ Performance: the state is set up with the torch kernels of :mod:`torchpromp.core
 :meth:`~OnlineConditioner.reset` and then held as float64 numpy arrays on the CPU, whatever
 the model's device: each torch operator would cost several microseconds of dispatch on its
 own (a GPU launch even more; and with 2 intra-op threads on a loaded CPU, milliseconds).
-An update is about 20 numpy / LAPACK calls on preallocated buffers: one contraction of the
-``(K, P*N, P*N + 1)`` state with ``psi(z)``, one Cholesky factorization (``potrf``) and one
-triangular solve (``trtrs``) of the block-diagonal ``(K*P, K*P)`` matrix of the K
-innovation covariances, one batched product updating the state, and two products to the
-robot's mean trajectory (``B_C`` ``(Q*N, P*N)``, then ``psi(z_out)`` ``(T, N)``; the basis
-row ``psi(z)`` comes from :meth:`RBFBasis.row_numpy`). It runs no torch
-operator, so it is independent of ``torch.set_num_threads``. The streaming step below is
-the *only* implementation of the online update; it is tested equal to the batch torch
+An update is the basis row ``psi(z)`` (:meth:`RBFBasis.row_numpy`) and two compiled loops
+of :mod:`~torchpromp.model.online_kernels` on preallocated buffers: one scores the
+observation under every component and checks it (the state untouched on failure), one
+applies it and writes the robot's mean trajectory. It runs no torch operator, so it is
+independent of ``torch.set_num_threads``, and it releases the GIL. Those kernels are the
+*only* implementation of the online update; they are tested equal to the batch torch
 kernel and to a dense numpy reference (1e-10).
 """
 
@@ -29,11 +27,10 @@ import threading
 
 import numpy as np
 import torch
-from scipy.linalg.lapack import dpotrf as _potrf
-from scipy.linalg.lapack import dtrtrs as _trtrs
 
 from ..core.basis import RBFBasis
-from ..core.linalg import LOG_2PI, cholesky
+from ..core.linalg import cholesky
+from . import online_kernels
 
 __all__ = ["OnlineConditioner"]
 
@@ -129,23 +126,19 @@ class OnlineConditioner:
         def np64(t):
             return np.ascontiguousarray(t.detach().cpu().double().numpy())
 
-        self._mu_o, self._B, self._mu_q = np64(mu_o), np64(B), np64(mu[:, out].reshape(K, -1))
-        self._phi = np64(self._phi_out)
-        # the state Z = [S_oo | m_o] (K, P*N, P*N + 1): one contraction with psi gives
-        # both H S_oo and H m_o, one batched product updates both (eq. 5)
-        self._Z3 = np.concatenate([np64(s_oo), self._mu_o[..., None]], -1)
-        self._Z4 = self._Z3.reshape(K, P, N, P * N + 1)                 # a view, per DoF
-        # the K innovation covariances as the diagonal blocks of one (K P, K P) matrix:
-        # its Cholesky factor is the block diagonal of the K factors (zeros stay exactly
-        # zero), so one LAPACK potrf / trtrs call serves all components
-        self._Sbig = np.zeros((K * P, K * P), order="F")
-        r, c = self._Sbig.strides                        # element (i, j) at i r + j c
-        self._Sblocks = np.lib.stride_tricks.as_strided(self._Sbig, (K, P, P),
-                                                        (P * (r + c), r, c))
-        self._upd = np.empty_like(self._Z3)
-        self._R = np.diag(self._r)
-        self._logw = np64(torch.log(m.weights_)).tolist()
-        self._ll = [0.0] * K
+        T = self._phi_out.shape[0]
+        self._mu_o = np64(mu_o)
+        # basis-major output layouts (N, Q), so the compiled mean is a contiguous axpy
+        self._mu_q = np64(mu[:, out].permute(0, 2, 1)).reshape(K, N * Q)
+        self._Bt = np64(B.reshape(K, Q, N, P * N).permute(0, 3, 2, 1)).reshape(K, P * N, -1)
+        self._phi = np64(self._phi_out.T)                                  # (N, T)
+        # the state Z = [S_oo | m_o] (K, P*N, P*N + 1); buffers of the compiled step
+        self._Z = np.concatenate([np64(s_oo), self._mu_o[..., None]], -1)
+        self._W = np.empty((K, P, P * N + 1))
+        self._X = np.empty((K, P, P * N + 1))
+        self._r = np.ascontiguousarray(self._r)
+        self._logw = np64(torch.log(m.weights_))
+        self._ll = np.zeros(K)
         self._KPN, self._shape = (K, P, N), (T, Q)
         self._row = self._basis.row_numpy
         self._out = (m.dtype, m.device, m.dtype == torch.float64 and m.device.type == "cpu")
@@ -207,62 +200,42 @@ class OnlineConditioner:
             return self._step(z, psi, y)
 
     def _step(self, z: float, psi: np.ndarray, y: np.ndarray):
-        K, P, N = self._KPN
-        PN = P * N
-        Z3 = self._Z3                                                    # (K, PN, PN + 1)
-        W = psi @ self._Z4                               # [H S_oo | H m_o], (K, P, PN + 1)
-        S = self._Sblocks                                # the diagonal blocks of Sbig
-        np.matmul(W[..., :PN].reshape(K, P, P, N), psi, out=S)           # H S_oo H^T
-        S += self._R                                                     # + R (eq. 18)
-        W[..., PN] -= y                                                  # -r = H m_o - y
-        # S = L L^T and X = L^{-1} [H S_oo | -r] for all K at once (LAPACK on the block
-        # diagonal; no intra-op threads). The state is written only once both are valid.
-        L, info = _potrf(self._Sbig, lower=1, clean=0)
-        if info != 0:
+        K = self._KPN[0]
+        probs, ll_new = np.empty(K), np.empty(K)
+        # score first (eq. 16, 18); the state is written only once the step is valid
+        C = online_kernels.innovation(self._Z, psi, y, self._r, self._ll, self._logw,
+                                      self._W, self._X, ll_new, probs)
+        if C < 0 and C != -(K + 1):
             raise ValueError(f"update: the innovation covariance H Sigma H^T + R at phase "
-                             f"{z} of component {(abs(info) - 1) // P} is not positive "
-                             f"definite (observation noise {self._r.tolist()} too small "
-                             "for the state: use noise > 0); state unchanged")
-        X = _trtrs(L, W.reshape(K * P, PN + 1), lower=1)[0]           # (K P, PN + 1), F
-        # log N(r; 0, S) per component: |L^-1 r|^2 + 2 sum log diag(L), eq. (18)
-        zr = X[:, PN]
-        q = (zr * zr + 2.0 * np.log(L.diagonal())).reshape(K, P).sum(1).tolist()
-        ll = [l0 - 0.5 * (qk + P * LOG_2PI) for l0, qk in zip(self._ll, q)]
-        a = [lk + wk for lk, wk in zip(ll, self._logw)]                  # eq. (16)
-        amax = max(a)
-        e = [math.exp(ak - amax) for ak in a]
-        total = sum(e)
-        C = e.index(max(e))
-        if not (math.isfinite(ll[C]) and math.isfinite(total)):
+                             f"{z} of component {-C - 1} is not positive definite "
+                             f"(observation noise {self._r.tolist()} too small for the "
+                             "state: use noise > 0); state unchanged")
+        if C < 0:
             raise ValueError(f"update: non-finite log-likelihood at phase {z} (is the "
                              "observation noise 0 on a degenerate model?); state unchanged")
-        # [S_oo | m_o] -= V^T [V | -L^-1 r] with V = L^-1 H S_oo, all K in one product
-        # (eq. 5): S_oo - V^T V and m_o + V^T L^-1 r
-        # (K, P, PN + 1), C-ordered: copying the K*P rows makes the product below faster
-        X3 = np.ascontiguousarray(X.T.reshape(PN + 1, K, P).transpose(1, 2, 0))
-        np.matmul(X3[..., :PN].swapaxes(-1, -2), X3, out=self._upd)
-        Z3 -= self._upd
-        self._ll = ll
-        self.probs = self._tensor(np.array(e) / total)
+        out = np.empty(self._shape)
+        online_kernels.commit(self._Z, self._X, self._ll, ll_new, C, self._mu_o,
+                              self._mu_q, self._Bt, self._phi, out)              # eq. (5)
+        self.probs = self._tensor(probs)
         self.component = C
-        return self.probs, self._tensor(self._trajectory(C))             # eq. (19-20)
+        return self.probs, self._tensor(out)                             # eq. (19-20)
 
-    def _trajectory(self, k) -> np.ndarray:
+    def _trajectory(self, k: int) -> np.ndarray:
         """The output DoFs' mean ``psi(z_out)^T (mu_q + B (m_o - mu_o))`` (eq. 19) of
-        component ``k`` (an int): ``(T, Q)``; of all (``k = slice(None)``): ``(K, T, Q)``."""
-        dev = self._Z3[k, :, -1] - self._mu_o[k]                         # (..., PN)
-        w = self._mu_q[k] + (self._B[k] @ dev[..., None])[..., 0]        # (..., Q N)
-        w = w.reshape(*w.shape[:-1], self._shape[1], -1)                 # (..., Q, N)
-        return np.matmul(self._phi, w.swapaxes(-1, -2))                  # C-ordered
+        component ``k``: ``(T, Q)``."""
+        out = np.empty(self._shape)
+        online_kernels.output_mean(self._Z, k, self._mu_o, self._mu_q, self._Bt, self._phi,
+                                   out)
+        return out
 
     @property
     def mean(self) -> torch.Tensor:
         """``(K, T, Q)`` current mean trajectories of the output DoFs, every component."""
         with self._lock:
-            y = self._trajectory(slice(None))
+            y = np.stack([self._trajectory(k) for k in range(self._KPN[0])])
         return self._tensor(y)
 
     @property
     def log_likelihood(self) -> torch.Tensor:
         """``(K,)`` ``log p(y*_1..t | k)`` of the observations so far (eq. 18)."""
-        return self._tensor(np.array(self._ll, dtype=np.float64))
+        return self._tensor(self._ll.copy())
