@@ -196,21 +196,25 @@ def bench_loocv(ks):
     demos, robot = toolbox(0, (15, 20, 13)), kuka_lwr4()
     torch.set_num_threads(1)
     print(f"\n(e) LOOCV, E2 protocol: K = {ks[0]}..{ks[-1]} x {len(demos)} folds (fit + "
-          "predict), 1 thread\n")
+          "predict), 1 intra-op thread\n")
     print("| folds start from | time [s] | joint RMS per K [rad] | recognition per K | "
           "selected K |")
     print("|---|---|---|---|---|")
     times = {}
-    for warm in (False, True):
+    for warm, jobs in ((False, 1), (True, 1), (True, 2)):
         t0 = time.perf_counter()
         res = loocv(demos, ks, {"random_state": 0}, robot=robot, n_obs=N_OBS,
-                    progress=False, warm_start=warm)
-        times[warm] = time.perf_counter() - t0
+                    progress=False, warm_start=warm, n_jobs=jobs)
+        times[warm, jobs] = time.perf_counter() - t0
         name = "the full-data fit (warm_start=True)" if warm else "k-means++, 5 restarts"
-        print(f"| {name} | {times[warm]:.1f} | {', '.join(f'{r:.4f}' for r in res['rms'])} | "
+        if jobs > 1:
+            name += f", the K values in {jobs} threads (n_jobs={jobs})"
+        print(f"| {name} | {times[warm, jobs]:.1f} | "
+              f"{', '.join(f'{r:.4f}' for r in res['rms'])} | "
               f"{', '.join(f'{r:.2f}' for r in res['recognition_accuracy'])} | "
               f"{smallest_within_tolerance(ks, res['rms'], SELECTION_TOLERANCE)} |")
-    print(f"\nwarm / cold time: {times[True] / times[False]:.2f}")
+    print(f"\nwarm / cold time: {times[True, 1] / times[False, 1]:.2f}; 2 jobs / 1 job "
+          f"(warm): {times[True, 2] / times[True, 1]:.2f}")
 
 
 def main():

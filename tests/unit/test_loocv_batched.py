@@ -196,3 +196,45 @@ def test_cartesian_metrics_sets_equal_one_call_per_set():
     assert bool(torch.isnan(empty["mean"]).all())
     with pytest.raises(ValueError, match="predictions"):
         cartesian_metrics_sets(robot, [sets[0][:2]], truths)
+
+
+def test_loocv_in_threads_equals_serial_bit_for_bit():
+    """n_jobs runs the K values in threads: the same numbers, in the caller's K order, and
+    the warning filters and intra-op threads as they were."""
+    import warnings
+
+    demos = four_dof_demos(["h1", "h2"], n_per_task=(4, 3))
+    mk = {"n_basis": 6, "random_state": 0}
+    ks = [2, 1, 3]
+    serial, sp = loocv(demos, ks, mk, robot=PlanarArm(), progress=False, warm_start=True,
+                       return_predictions=True)
+    filters = list(warnings.filters)
+    threads = torch.get_num_threads()
+    par, pp = loocv(demos, ks, mk, robot=PlanarArm(), progress=False, warm_start=True,
+                    return_predictions=True, n_jobs=3)
+    assert warnings.filters == filters and torch.get_num_threads() == threads
+    assert par["n_components"] == ks
+    assert par.keys() == serial.keys()
+    for k in serial:
+        assert par[k] == serial[k] or (
+            np.array_equal(par[k], serial[k], equal_nan=True)), k
+    for K in sp:
+        for a, b in zip(sp[K], pp[K]):
+            assert (a is None and b is None) or torch.equal(a, b)
+
+
+@pytest.mark.parametrize("bad, err", [(0, ValueError), (-2, ValueError), (1.5, TypeError),
+                                      (True, TypeError)])
+def test_loocv_n_jobs_checked(bad, err):
+    demos = four_dof_demos(["h1", "h2"], n_per_task=(3, 3))
+    with pytest.raises(err, match="n_jobs"):
+        loocv(demos, [1, 2], {"n_basis": 6}, progress=False, n_jobs=bad)
+
+
+def test_n_jobs_for():
+    from torchpromp.pipeline.resources import n_jobs_for
+
+    assert n_jobs_for(None, 5) == 1
+    assert n_jobs_for(4, 2) == 2
+    assert n_jobs_for(-1, 1000) >= 1
+    assert n_jobs_for(3, 0) == 1

@@ -28,6 +28,9 @@ def test_loocv_finds_the_three_tasks(demos):
     # one task model predicts clearly worse than the three-task one
     assert sel.scores[0] > 1.5 * sel.scores[2]
     assert "<- chosen" in sel.table().splitlines()[3]
+    par = tp.select_n_components(demos, [1, 2, 3, 4], model_kwargs=KW, progress=False,
+                                 n_jobs=2)
+    assert par.n_components == 3 and par.scores == sel.scores
 
 
 def test_bic_matches_the_model_bic(demos):

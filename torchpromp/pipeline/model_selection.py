@@ -108,7 +108,7 @@ def default_candidates(n_demos: int, method: str = "loocv") -> list:
 def select_n_components(demos: Demonstrations, candidates=None, method: str = "loocv",
                         model_kwargs: dict | None = None, fraction: float = 1.0,
                         tolerance: float = DEFAULT_TOLERANCE, n_obs: int | None = None,
-                        progress: bool = True) -> ComponentSelection:
+                        progress: bool = True, n_jobs: int | None = None) -> ComponentSelection:
     """Choose the number of mixture components K from unlabeled demos.
 
     Args:
@@ -124,6 +124,8 @@ def select_n_components(demos: Demonstrations, candidates=None, method: str = "l
         tolerance: LOOCV: relative tolerance of the rule.
         n_obs: LOOCV: condition on at most this many evenly spaced samples.
         progress: show progress bars.
+        n_jobs: LOOCV: the K values in this many threads (None: 1, -1: every CPU; see
+            :func:`~torchpromp.pipeline.crossval.loocv`); the result is the same.
 
     Returns:
         :class:`ComponentSelection` (``.n_components``, the curve, ``.table()``).
@@ -147,7 +149,8 @@ def select_n_components(demos: Demonstrations, candidates=None, method: str = "l
                          "given at prediction time, so that there is something to infer")
     kw = dict(model_kwargs or {})
     if method == "loocv":
-        res = loocv(demos, ks, kw, fraction=fraction, n_obs=n_obs, progress=progress)
+        res = loocv(demos, ks, kw, fraction=fraction, n_obs=n_obs, progress=progress,
+                    n_jobs=n_jobs)
         scores, std = list(res["rms"]), list(res["rms_std"])
         chosen = smallest_within_tolerance(ks, scores, tolerance)
         sel = ComponentSelection(chosen, ks, scores, std, "loocv", res)
