@@ -107,3 +107,26 @@ def test_value_forms_and_returned_arrays_are_fresh(fitted):
         with pytest.raises(ValueError, match="value finite"):
             online.update(z, bad)
     torch.testing.assert_close(online.probs, model.weights_)
+
+
+def test_kernels_compiled_once_for_every_value_form(fitted):
+    """The compiled step is specialized once (at construction): strided, (1, P), list,
+    float32, reversed and read-only values reach it as contiguous writable float64, so no
+    update of a stream stalls on a new compilation."""
+    from torchpromp.model import online_kernels
+
+    model, demos = fitted
+    online = tp.OnlineConditioner(model)
+    kernels = (online_kernels.innovation, online_kernels.commit, online_kernels.output_mean)
+    before = [len(k.signatures) for k in kernels]
+    assert all(n >= 1 for n in before)
+    tr = demos.trajectories[3]
+    wide = torch.stack([tr[:, 0], torch.zeros(len(tr)), tr[:, 1]], 1)     # stride-2 rows
+    frozen = tr[16, :2].numpy().copy()
+    frozen.setflags(write=False)                                         # read-only
+    values = [tr[4, :2], wide[6, ::2], tr[8:9, :2], tr[10, :2].tolist(), tr[12, :2].float(),
+              tr[14, :2].numpy()[::-1].copy()[::-1], frozen]
+    for i, v in enumerate(values):
+        online.update(0.1 + 0.05 * i, v)
+    _ = online.mean
+    assert [len(k.signatures) for k in kernels] == before

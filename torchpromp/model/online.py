@@ -99,6 +99,7 @@ class OnlineConditioner:
                                 self._dof_names)
         # a CPU float64 copy of the basis: its numpy row is the observation's H (eq. 9)
         self._basis = RBFBasis(**lay.basis.config())
+        online_kernels.warm_up()          # compiled / loaded here, not at the first update
         self.reset()
 
     def reset(self) -> None:
@@ -163,12 +164,12 @@ class OnlineConditioner:
             except (TypeError, ValueError) as err:
                 raise TypeError(f"update: value must be {P} numbers, got "
                                 f"{type(value).__name__} ({err})") from None
-        if y.shape == (P,):
-            return y
+        if y.shape == (P,):   # contiguous, writable: the compiled step's one specialization
+            return np.require(y, np.float64, ("C", "W"))
         if y.shape != (1, P) and not (P == 1 and y.ndim == 0):
             raise ValueError(f"update: value must have shape ({P},), one position per "
                              f"observed DoF {self._dof_names}; got shape {tuple(y.shape)}")
-        return y.reshape(P)
+        return np.require(y.reshape(P), np.float64, ("C", "W"))
 
     def update(self, phase: float, value):
         """Condition on one observation of the P DoFs at ``phase`` (a rank-P Kalman step).

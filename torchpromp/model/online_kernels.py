@@ -27,9 +27,10 @@ import math
 import numba
 import numpy as np
 
-__all__ = ["commit", "innovation", "output_mean"]
+__all__ = ["commit", "innovation", "output_mean", "warm_up"]
 
 _LOG_2PI = math.log(2.0 * math.pi)
+_WARM = []
 
 
 @numba.njit(cache=True, nogil=True)
@@ -200,3 +201,21 @@ def commit(Z, X, ll, ll_new, C, mu_o, mu_q, Bt, phiT, out):  # pragma: no cover 
                     row[j] -= a * Xp[j]
         ll[k] = ll_new[k]
     output_mean(Z, C, mu_o, mu_q, Bt, phiT, out)
+
+
+def warm_up() -> None:
+    """Compile (or load from the on-disk cache) the kernels once per process, on tiny
+    arrays of the same types and layouts as the conditioner's buffers, so that no update
+    pays for it (the first compilation takes seconds, a cached load a fraction of one)."""
+    if _WARM:
+        return
+    K, P, N, T = 1, 1, 2, 3
+    PN = P * N
+    Z = np.concatenate([np.eye(PN)[None], np.zeros((K, PN, 1))], -1)
+    psi, y, r, ll, logw = np.full(N, 0.5), np.zeros(P), np.ones(P), np.zeros(K), np.zeros(K)
+    W, X = np.empty((K, P, PN + 1)), np.empty((K, P, PN + 1))
+    ll_new, probs = np.empty(K), np.empty(K)
+    C = innovation(Z, psi, y, r, ll, logw, W, X, ll_new, probs)
+    commit(Z, X, ll, ll_new, max(int(C), 0), np.zeros((K, PN)), np.zeros((K, N)),
+           np.zeros((K, PN, N)), np.zeros((N, T)), np.empty((T, 1)))
+    _WARM.append(True)
