@@ -165,11 +165,11 @@ class OnlineConditioner:
                 raise TypeError(f"update: value must be {P} numbers, got "
                                 f"{type(value).__name__} ({err})") from None
         if y.shape == (P,):   # contiguous, writable: the compiled step's one specialization
-            return np.require(y, np.float64, ("C", "W"))
+            return y if y.flags.c_contiguous and y.flags.writeable else np.array(y)
         if y.shape != (1, P) and not (P == 1 and y.ndim == 0):
             raise ValueError(f"update: value must have shape ({P},), one position per "
                              f"observed DoF {self._dof_names}; got shape {tuple(y.shape)}")
-        return np.require(y.reshape(P), np.float64, ("C", "W"))
+        return np.array(y.reshape(P))                     # a fresh contiguous copy
 
     def update(self, phase: float, value):
         """Condition on one observation of the P DoFs at ``phase`` (a rank-P Kalman step).
