@@ -198,6 +198,7 @@ def test_cartesian_metrics_sets_equal_one_call_per_set():
         cartesian_metrics_sets(robot, [sets[0][:2]], truths)
 
 
+@pytest.mark.filterwarnings("ignore::torchpromp.DegenerateComponentWarning")   # K=3 of 7
 def test_loocv_in_threads_equals_serial_bit_for_bit():
     """n_jobs runs the K values in threads: the same numbers, in the caller's K order, and
     the warning filters and intra-op threads as they were."""
