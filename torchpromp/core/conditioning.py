@@ -20,7 +20,7 @@ from dataclasses import dataclass
 import torch
 
 from .linalg import LOG_2PI, cholesky, symmetrize
-from .observation_rows import h_rows, h_times, h_vec, observed_blocks, row_table
+from .observation_rows import h_rows, h_times, h_vec, is_range, observed_blocks, row_table
 from .trajectory import select_component
 
 
@@ -400,5 +400,9 @@ def mixture_probs(log_weights: torch.Tensor, log_likelihood: torch.Tensor) -> to
 
 def cov_block(cov, rows, cols, D: int, N: int) -> torch.Tensor:
     """``Sigma[rows blocks, cols blocks]``: ``(..., K, R*N, C*N)``."""
-    c = cov.reshape(*cov.shape[:-2], D, N, D, N).index_select(-4, rows).index_select(-2, cols)
+    c = cov.reshape(*cov.shape[:-2], D, N, D, N)
+    if not is_range(rows, D):                       # all blocks in order: no copy
+        c = c.index_select(-4, rows)
+    if not is_range(cols, D):
+        c = c.index_select(-2, cols)
     return c.reshape(*cov.shape[:-2], rows.shape[0] * N, cols.shape[0] * N)

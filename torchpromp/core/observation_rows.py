@@ -59,6 +59,15 @@ def _entry_info(idx: torch.Tensor) -> _EntryInfo:
     return info
 
 
+def is_range(idx: torch.Tensor, n: int) -> bool:
+    """True when the long index ``idx`` is ``0, 1, ..., n-1`` (cached per index tensor):
+    selecting with it is the identity, so the caller can skip the copy."""
+    if idx.shape[0] != n:
+        return False
+    info = _entry_info(idx)
+    return info.identity and info.n_distinct == n
+
+
 def h_times(phi: torch.Tensor, cov: torch.Tensor, dof_idx, D: int, N: int,
             cols=None) -> torch.Tensor:
     """``H Sigma[:, cols]``: phi ``(..., m, N)``, cov ``(..., K, d, d)`` -> ``(..., K, m, C*N)``.
@@ -75,7 +84,7 @@ def h_times(phi: torch.Tensor, cov: torch.Tensor, dof_idx, D: int, N: int,
         c = cov.reshape(*cov.shape[:-2], D, N, D, N)
         if not (info.identity and P == D):
             c = c.index_select(-4, info.first)
-        if cols is not None:
+        if cols is not None and not is_range(cols, D):
             c = c.index_select(-2, cols)
         c = c.flatten(-2)                                                # (..., K, P, N, f)
         ph = phi.reshape(*phi.shape[:-2], m // P, P, N)
@@ -84,10 +93,12 @@ def h_times(phi: torch.Tensor, cov: torch.Tensor, dof_idx, D: int, N: int,
         elif c.ndim == 4:                                                # a shared prior
             out = torch.einsum("...npa,kpaf->...knpf", ph, c)
         else:
-            out = torch.einsum("...npa,...kpaf->...knpf", ph, c)
+            # per-query priors: one GEMM per (query, component, DoF) on the covariance as
+            # it lies in memory (the einsum copied the whole covariance into its layout)
+            out = torch.matmul(ph.transpose(-2, -3).unsqueeze(-4), c).transpose(-2, -3)
         return out.reshape(*out.shape[:-3], m, out.shape[-1])
     c = cov.reshape(*cov.shape[:-2], D, N, D, N).index_select(-4, dof_idx)  # (..., K, m, N, D, N)
-    if cols is not None:
+    if cols is not None and not is_range(cols, D):
         c = c.index_select(-2, cols)
     rows = c.flatten(-2)                                                 # (..., K, m, N, C*N)
     if rows.ndim != 4:

@@ -11,7 +11,8 @@ components at once (one batched :func:`~torchpromp.core.conditioning.condition_g
 call); after n updates the grid log-likelihoods equal the batch estimator's (without
 refinement) on the same grid. The cost per update is constant in n: ``C * K`` rank-P
 updates of ``(P*N, P*N)`` covariances (C candidates); memory ``C * K * (P*N)^2`` numbers
-(default grid 29 x 31, K = 3, P = 3, N = 20: 78 MB; ~40 ms per update on one CPU thread).
+(default grid 29 x 31, K = 3, P = 3, N = 20: 78 MB; ~0.13 s per update on one thread of
+the shared 2-core CPU, the downdate in place).
 
 Recognition ``p(k | y*)`` marginalizes the timing over the grid with the same speed prior as
 the batch estimator (learned from the demos' durations, with a broad floor); the trajectory
@@ -26,7 +27,7 @@ import math
 import torch
 
 from ..core.conditioning import condition_gaussians
-from ..core.linalg import symmetrize
+from ..core.linalg import symmetrize, symmetrize_
 from ..core.observations import build_observations, noise_matrix
 from ..core.phase import (
     SPEED_PRIOR_FLOOR,
@@ -145,8 +146,17 @@ class PhaseEstimatingOnlineConditioner:
             raise ValueError(f"update: non-finite log-likelihoods at time {t}; state "
                              "unchanged")
         mean = posterior_mean(self._mean, self._cov, cond, local, P, N)
-        V = update_factor(self._cov, cond, None, P, N)
-        self._cov = symmetrize(self._cov - V.transpose(-1, -2) @ V)
+        V = update_factor(self._cov, cond, None, P, N)                 # (C, K, m, PN)
+        if self._cov.shape[:-2] == V.shape[:-2] and self._cov.is_contiguous():
+            # Sigma - V^T V in place, one fused GEMM over the C K states (eq. 5): no second
+            # (C, K, PN, PN) tensor (78 MB on the default grid)
+            n, m_ = V.shape[-1], V.shape[-2]
+            flat = self._cov.view(-1, n, n)
+            flat.baddbmm_(V.reshape(-1, m_, n).transpose(-1, -2), V.reshape(-1, m_, n),
+                          alpha=-1.0)
+            symmetrize_(self._cov)
+        else:                                      # the first update: the shared prior
+            self._cov = symmetrize(self._cov - V.transpose(-1, -2) @ V)
         self._mean, self._ll, self.offsets = mean, ll, offsets
         self._times.append(t)
         self._values.append(y[0])
