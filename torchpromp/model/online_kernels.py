@@ -16,8 +16,8 @@ vectorized). They hold the GIL released (``nogil``), so a controller thread does
 the interpreter. They are compiled on first use and cached on disk (``cache=True``).
 
 These functions are the *only* implementation of the streaming step; they are tested equal
-to the batch torch kernel (:func:`torchpromp.core.conditioning.condition`) and to a dense
-numpy reference (1e-10).
+to the batch torch kernel (:func:`torchpromp.core.conditioning.condition_gaussians`) and to
+a dense numpy reference (1e-10).
 """
 
 from __future__ import annotations
