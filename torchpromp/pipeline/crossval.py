@@ -225,7 +225,7 @@ def loocv(demos: Demonstrations, n_components_list, model_kwargs=None, fraction:
         n_jobs: the K values run in this many threads (None: 1; -1: one per CPU) at one
             intra-op thread (:func:`~torchpromp.pipeline.resources.thread_map`): the
             results equal a serial run at one intra-op thread bit for bit (tested);
-            E2's LOOCV on the bundled toolbox ran 1.5x faster with 2 jobs on 2 cores.
+            E2's LOOCV on the bundled toolbox ran 1.5-1.9x faster with 2 jobs on 2 cores.
 
     Returns:
         JSON-serializable dict; lists aligned with ``n_components``:
