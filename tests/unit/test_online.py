@@ -130,3 +130,16 @@ def test_kernels_compiled_once_for_every_value_form(fitted):
         online.update(0.1 + 0.05 * i, v)
     _ = online.mean
     assert [len(k.signatures) for k in kernels] == before
+
+
+def test_import_does_not_load_numba():
+    """numba (the compiled streaming step) is imported by the first conditioner, not by
+    ``import torchpromp``."""
+    import subprocess
+    import sys
+
+    code = ("import sys, torchpromp; assert 'numba' not in sys.modules, 'numba at import'; "
+            "print('ok')")
+    out = subprocess.run([sys.executable, "-c", code], check=False, capture_output=True,
+                         text=True, timeout=300)
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-2000:]

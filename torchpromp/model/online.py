@@ -30,9 +30,16 @@ import torch
 
 from ..core.basis import RBFBasis
 from ..core.linalg import cholesky
-from . import online_kernels
 
 __all__ = ["OnlineConditioner"]
+
+
+def _kernels():
+    """The compiled step (:mod:`.online_kernels`), imported on first use, so that numba's
+    import (~0.3 s) is paid only by programs that stream, not by ``import torchpromp``."""
+    from . import online_kernels
+
+    return online_kernels
 
 
 def _noise_vector(noise, P: int, default: torch.Tensor, dof_names: list) -> np.ndarray:
@@ -99,7 +106,8 @@ class OnlineConditioner:
                                 self._dof_names)
         # a CPU float64 copy of the basis: its numpy row is the observation's H (eq. 9)
         self._basis = RBFBasis(**lay.basis.config())
-        online_kernels.warm_up()          # compiled / loaded here, not at the first update
+        self._k = _kernels()
+        self._k.warm_up()                 # compiled / loaded here, not at the first update
         self.reset()
 
     def reset(self) -> None:
@@ -204,8 +212,8 @@ class OnlineConditioner:
         K = self._KPN[0]
         probs, ll_new = np.empty(K), np.empty(K)
         # score first (eq. 16, 18); the state is written only once the step is valid
-        C = online_kernels.innovation(self._Z, psi, y, self._r, self._ll, self._logw,
-                                      self._W, self._X, ll_new, probs)
+        C = self._k.innovation(self._Z, psi, y, self._r, self._ll, self._logw, self._W,
+                               self._X, ll_new, probs)
         if C < 0 and C != -(K + 1):
             raise ValueError(f"update: the innovation covariance H Sigma H^T + R at phase "
                              f"{z} of component {-C - 1} is not positive definite "
@@ -215,8 +223,8 @@ class OnlineConditioner:
             raise ValueError(f"update: non-finite log-likelihood at phase {z} (is the "
                              "observation noise 0 on a degenerate model?); state unchanged")
         out = np.empty(self._shape)
-        online_kernels.commit(self._Z, self._X, self._ll, ll_new, C, self._mu_o,
-                              self._mu_q, self._Bt, self._phi, out)              # eq. (5)
+        self._k.commit(self._Z, self._X, self._ll, ll_new, C, self._mu_o, self._mu_q,
+                       self._Bt, self._phi, out)                                 # eq. (5)
         self.probs = self._tensor(probs)
         self.component = C
         return self.probs, self._tensor(out)                             # eq. (19-20)
@@ -225,8 +233,7 @@ class OnlineConditioner:
         """The output DoFs' mean ``psi(z_out)^T (mu_q + B (m_o - mu_o))`` (eq. 19) of
         component ``k``: ``(T, Q)``."""
         out = np.empty(self._shape)
-        online_kernels.output_mean(self._Z, k, self._mu_o, self._mu_q, self._Bt, self._phi,
-                                   out)
+        self._k.output_mean(self._Z, k, self._mu_o, self._mu_q, self._Bt, self._phi, out)
         return out
 
     @property
