@@ -433,3 +433,34 @@ def test_posterior_trajectory_map_and_mixture_vs_dense(model):
     assert rel_err(pred.numpy(), per[C][0][:, [2, 3, 4]]) < 1e-9
     with pytest.raises(ValueError, match="mode"):
         post.trajectory(torch.tensor(z), mode="bogus")
+
+
+@pytest.mark.parametrize("missing", [False, True])
+def test_factor_mean_equals_posterior_mean(missing):
+    """The factor form of eq. (5), ``mu + V^T z``, equals the gain form
+    ``mu + Sigma H^T S^{-1} r`` on per-query covariances, with and without missing
+    entries."""
+    from torchpromp.core.conditioning import condition_gaussians
+    from torchpromp.core.posterior_update import factor_mean, posterior_mean, update_factor
+
+    g = torch.Generator().manual_seed(3)
+    Bq, K, D, N, n = 4, 2, 3, 5, 3
+    d = D * N
+    A = torch.randn(Bq, K, d, d + 2, generator=g, dtype=torch.float64)
+    cov = A @ A.transpose(-1, -2) / d + 0.1 * torch.eye(d, dtype=torch.float64)
+    mean = torch.randn(Bq, K, d, generator=g, dtype=torch.float64)
+    phi = torch.rand(Bq, n * D, N, generator=g, dtype=torch.float64)
+    phi = phi / phi.sum(-1, keepdim=True)
+    dof_idx = torch.arange(D).repeat(n)
+    y = torch.randn(Bq, n * D, generator=g, dtype=torch.float64)
+    mask = torch.ones(Bq, n * D, dtype=torch.bool)
+    if missing:
+        mask[0, 1] = mask[2, 4] = False
+        y = torch.where(mask, y, torch.nan)
+    noise = 0.05 * torch.eye(n * D, dtype=torch.float64)
+    cond = condition_gaussians(mean, cov, phi, dof_idx, torch.nan_to_num(y), mask, noise,
+                               D, N)
+    rows = torch.arange(D)
+    ref = posterior_mean(mean, cov, cond, rows, D, N)
+    got = factor_mean(mean, update_factor(cov, cond, None, D, N), cond)
+    torch.testing.assert_close(got, ref, rtol=1e-10, atol=1e-10)

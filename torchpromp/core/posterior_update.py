@@ -16,8 +16,8 @@ from .conditioning import Conditioned, cov_block
 from .observation_rows import h_rows, h_times
 from .trajectory import select_component
 
-__all__ = ["GROUP_MIN_QUERIES", "component_mean_rows", "gain_vector", "posterior_mean",
-           "posterior_mean_rows", "scatter_blocks", "update_factor"]
+__all__ = ["GROUP_MIN_QUERIES", "component_mean_rows", "factor_mean", "gain_vector",
+           "posterior_mean", "posterior_mean_rows", "scatter_blocks", "update_factor"]
 
 
 def gain_vector(c: Conditioned, n_blocks: int) -> torch.Tensor:
@@ -125,3 +125,22 @@ def update_factor(cov, c: Conditioned, cols, D: int, N: int) -> torch.Tensor:
     """``V = L^{-1} H Sigma[:, cols]`` so that ``Sigma+ = Sigma - V^T V``: ``(..., K, m, C*N)``."""
     A = h_times(c.phi, cov, c.dof_idx, D, N, cols)
     return torch.linalg.solve_triangular(c.chol, A, upper=False)
+
+
+def factor_mean(mean: torch.Tensor, V: torch.Tensor, c: Conditioned) -> torch.Tensor:
+    """Posterior mean (eq. 5) from the covariance update's factor: ``mu + V^T z``.
+
+    With ``V = L^{-1} H Sigma[:, cols]`` (:func:`update_factor`) and ``z = L^{-1} (y* - H
+    mu)`` (``c.z``), ``V^T z = Sigma[cols, :] H^T S^{-1} (y* - H mu)``: the gain of
+    :func:`posterior_mean` at ``O(m)`` per weight, for a caller that forms ``V`` anyway
+    (a recursive update of the covariance), instead of a second pass over ``Sigma``.
+
+    Args:
+        mean: ``(..., K, C*N)`` prior means of the weights of the ``cols`` blocks.
+        V: ``(..., K, m, C*N)`` from :func:`update_factor`.
+        c: the :class:`Conditioned` factors ``V`` was formed from.
+
+    Returns:
+        ``(..., K, C*N)``.
+    """
+    return mean + torch.matmul(V.transpose(-1, -2), c.z.unsqueeze(-1)).squeeze(-1)

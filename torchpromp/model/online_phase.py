@@ -11,8 +11,8 @@ components at once (one batched :func:`~torchpromp.core.conditioning.condition_g
 call); after n updates the grid log-likelihoods equal the batch estimator's (without
 refinement) on the same grid. The cost per update is constant in n: ``C * K`` rank-P
 updates of ``(P*N, P*N)`` covariances (C candidates); memory ``C * K * (P*N)^2`` numbers
-(default grid 29 x 31, K = 3, P = 3, N = 20: 78 MB; ~0.13 s per update on one thread of
-the shared 2-core CPU, the downdate in place).
+(default grid 29 x 31, K = 3, P = 3, N = 20: 78 MB; 0.07-0.09 s per update on one thread
+of the shared 2-core CPU: the downdate in place, the mean from its factor).
 
 Recognition ``p(k | y*)`` marginalizes the timing over the grid with the same speed prior as
 the batch estimator (learned from the demos' durations, with a broad floor); the trajectory
@@ -36,7 +36,7 @@ from ..core.phase import (
     estimate_from_grid,
     speed_log_prior,
 )
-from ..core.posterior_update import posterior_mean, update_factor
+from ..core.posterior_update import factor_mean, update_factor
 from .phase_estimation import phase_grids, posterior_at_estimate, resolve_speed_prior
 from .posterior import Posterior, TrajectoryDistribution
 
@@ -145,8 +145,8 @@ class PhaseEstimatingOnlineConditioner:
         if not bool(torch.isfinite(ll).any()):
             raise ValueError(f"update: non-finite log-likelihoods at time {t}; state "
                              "unchanged")
-        mean = posterior_mean(self._mean, self._cov, cond, local, P, N)
         V = update_factor(self._cov, cond, None, P, N)                 # (C, K, m, PN)
+        mean = factor_mean(self._mean, V, cond)                          # eq. (5)
         if self._cov.shape[:-2] == V.shape[:-2] and self._cov.is_contiguous():
             # Sigma - V^T V in place, one fused GEMM over the C K states (eq. 5): no second
             # (C, K, PN, PN) tensor (78 MB on the default grid)
