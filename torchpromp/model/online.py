@@ -135,7 +135,6 @@ class OnlineConditioner:
         def np64(t):
             return np.ascontiguousarray(t.detach().cpu().double().numpy())
 
-        T = self._phi_out.shape[0]
         self._mu_o = np64(mu_o)
         # basis-major output layouts (N, Q), so the compiled mean is a contiguous axpy
         self._mu_q = np64(mu[:, out].permute(0, 2, 1)).reshape(K, N * Q)
@@ -145,7 +144,6 @@ class OnlineConditioner:
         self._Z = np.concatenate([np64(s_oo), self._mu_o[..., None]], -1)
         self._W = np.empty((K, P, P * N + 1))
         self._X = np.empty((K, P, P * N + 1))
-        self._r = np.ascontiguousarray(self._r)
         self._logw = np64(torch.log(m.weights_))
         self._ll = np.zeros(K)
         self._KPN, self._shape = (K, P, N), (T, Q)
