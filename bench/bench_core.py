@@ -194,6 +194,14 @@ def bench_online(repeat):
         post = model.condition(torch.tensor([z]), y[None])
         return post.probs, post.trajectory(phase_out, robot).mean
 
+    noise = model.obs_noise_[:3].clone()
+
+    def general():
+        # the same call with the noise given explicitly: the general torch path (the
+        # one-observation kernel takes only the default noise)
+        post = model.condition(torch.tensor([z]), y[None], noise=noise)
+        return post.probs, post.trajectory(phase_out, robot).mean
+
     fast = tp.OnlineConditioner(model, dofs=model.observed, out_dofs=robot, phase_out=phase_out)
 
     # a controller thread: one intra-op thread (tiny ops; extra threads only add sync cost)
@@ -266,11 +274,14 @@ def bench_online(repeat):
 
     n = max(repeat * 50, 200)
     t_ours, (p_ours, m_ours) = timeit(ours, n)
+    t_gen, (p_gen, m_gen) = timeit(general, n)
     t_np, (p_np, m_np) = timeit(numpy_version, n)
     t_mp, _ = timeit(mp_version, n)
     torch.set_num_threads(threads)
     assert np.allclose(p_ours.numpy(), p_np, atol=1e-8), (p_ours, p_np)
     assert np.allclose(m_ours.numpy(), m_np, atol=1e-8)
+    assert np.allclose(m_gen.numpy(), m_ours.numpy(), atol=1e-10)
+    assert np.allclose(p_gen.numpy(), p_ours.numpy(), atol=1e-10)
     assert np.allclose(m_fast.numpy(), m_np, atol=1e-8)
     assert np.allclose(p_fast.numpy(), p_np, atol=1e-8)
     print("\n(b) one online update: a 3-D human observation, recognition over K=3, robot mean "
@@ -282,6 +293,8 @@ def bench_online(repeat):
                     ("torchpromp OnlineConditioner.update, 2 torch threads", t_fast2),
                     ("torchpromp model.condition + trajectory", t_ours),
                     ("torchpromp model.condition + trajectory, 2 torch threads", t_ours2),
+                    ("torchpromp model.condition(..., noise=) + trajectory (the general "
+                     "torch path)", t_gen),
                     ("plain numpy, same math (K=3)", t_np),
                     (("movement_primitives condition_position + mean_trajectory "
                       "(1 Gaussian, no recognition)"), t_mp)):

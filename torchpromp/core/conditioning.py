@@ -59,11 +59,19 @@ class Conditioned:
         """``(..., K, m)`` ``S^{-1} r = L^{-T} z`` of every component (eq. 5)."""
         return back_solve(self.chol, self.z)
 
+    def known_alpha(self, alpha: torch.Tensor) -> Conditioned:
+        """Give ``alpha`` ``(..., K, m)`` computed elsewhere from the same factors (the
+        streaming kernel's back substitution); returns ``self``."""
+        self.__dict__["alpha"] = alpha
+        return self
+
     def component_alpha(self, component: torch.Tensor) -> torch.Tensor:
         """``alpha`` of one component per query, ``(..., m)``: ``component`` ``(...,)``
         long; only those components' back substitutions are run (unless ``alpha`` is
         already known)."""
         if "alpha" in self.__dict__:
+            if component.ndim == 0 and self.alpha.ndim == 2:    # one query: a view
+                return self.alpha[int(component)]
             return select_component(component, self.alpha)
         if component.ndim == 0 and self.z.ndim == 2:          # one query: views, no gathers
             k = int(component)

@@ -13,7 +13,7 @@ from __future__ import annotations
 import torch
 
 from .conditioning import Conditioned, cov_block
-from .observation_rows import h_rows, h_times
+from .observation_rows import h_rows, h_times, is_range
 from .trajectory import select_component
 
 __all__ = ["GROUP_MIN_QUERIES", "component_mean_rows", "factor_mean", "gain_vector",
@@ -101,8 +101,11 @@ def component_mean_rows(mean_rows, cov_rows_o, c: Conditioned, component) -> tor
     alpha = c.component_alpha(component)                                # (..., m)
     if component.ndim == 0 and c.phi.ndim == 2:                         # one query
         k = int(component)
-        h = h_rows(c.phi, c.pos, c.blocks.shape[0])                     # (m, C*N)
-        return mean_rows[k] + torch.mv(cov_rows_o[k], torch.mv(h.transpose(0, 1), alpha))
+        if is_range(c.pos, c.blocks.shape[0]):      # entry j in block j: H^T alpha by rows
+            u = (alpha.unsqueeze(-1) * c.phi).reshape(-1)
+        else:
+            u = torch.mv(h_rows(c.phi, c.pos, c.blocks.shape[0]).transpose(0, 1), alpha)
+        return torch.addmv(mean_rows[k], cov_rows_o[k], u)
     batch = component.shape
     u = scatter_blocks(alpha.unsqueeze(-1) * c.phi, c.pos, c.blocks.shape[0])  # (..., C*N)
     u = u.expand(*batch, u.shape[-1]).reshape(-1, u.shape[-1])          # (B, C*N)

@@ -16,6 +16,7 @@ from ..core.linalg import cholesky
 from ..core.mixture import estimate_log_gaussian_prob
 from ..core.threads import numel, sized_threads
 from ..core.trajectory import trajectory_mean, trajectory_var
+from .one_shot import condition_one
 from .params import check_integer, check_seed
 from .phase_estimation import condition_with_phase
 from .posterior import Posterior, PriorBlocks, TrajectoryDistribution, condition_mixture
@@ -71,6 +72,11 @@ class InferenceMixin:
                                  "only; velocities are not supported")
             return condition_with_phase(self, times, values, dofs, noise,
                                         **(phase_options or {}))
+        if noise is None and velocities is None and velocity_noise is None \
+                and duration is None:
+            post = condition_one(self, phase, values, dofs)     # one observation, one query
+            if post is not None:
+                return post
         lay = self.layout()
         blocks = self.prior_blocks()                  # blocks.mean/cov: means_, covariances_
         return condition_mixture(lay, torch.log(self.weights_), blocks.mean, blocks.cov,

@@ -144,6 +144,7 @@ class OnlineConditioner:
         self._Z = np.concatenate([np64(s_oo), self._mu_o[..., None]], -1)
         self._W = np.empty((K, P, P * N + 1))
         self._X = np.empty((K, P, P * N + 1))
+        self._chol, self._alpha = np.empty((K, P, P)), np.empty((K, P))
         self._logw = np64(torch.log(m.weights_))
         self._ll = np.zeros(K)
         self._KPN, self._shape = (K, P, N), (T, Q)
@@ -211,7 +212,7 @@ class OnlineConditioner:
         probs, ll_new = np.empty(K), np.empty(K)
         # score first (eq. 16, 18); the state is written only once the step is valid
         C = self._k.innovation(self._Z, psi, y, self._r, self._ll, self._logw, self._W,
-                               self._X, ll_new, probs)
+                               self._X, ll_new, probs, self._chol, self._alpha)
         if C < 0 and C != -(K + 1):
             raise ValueError(f"update: the innovation covariance H Sigma H^T + R at phase "
                              f"{z} of component {-C - 1} is not positive definite "

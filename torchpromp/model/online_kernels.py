@@ -34,7 +34,8 @@ _WARM = []
 
 
 @numba.njit(cache=True, nogil=True)
-def innovation(Z, psi, y, r, ll, logw, W, X, ll_new, probs):  # pragma: no cover (compiled)
+def innovation(Z, psi, y, r, ll, logw, W, X, ll_new, probs, chol,
+               alpha):  # pragma: no cover (compiled)
     """Score one observation against every component; the state is not changed.
 
     For each component k, with ``H = I_P (x) psi^T`` (eq. 9) and the state
@@ -55,6 +56,9 @@ def innovation(Z, psi, y, r, ll, logw, W, X, ll_new, probs):  # pragma: no cover
         X: ``(K, P, PN + 1)`` output, ``L^{-1} [H S | H m - y]`` per component.
         ll_new: ``(K,)`` output, the log-likelihood with this observation.
         probs: ``(K,)`` output, ``p(k | observations)``.
+        chol: ``(K, P, P)`` output, the lower Cholesky factors ``L`` (upper part 0).
+        alpha: ``(K, P)`` output, ``S_y^{-1} (y - H m_k) = L^{-T} z`` (eq. 5) with
+            ``z = L^{-1} (y - H m_k)``.
 
     Returns:
         The most probable component C (>= 0); ``-(k + 1)`` when ``S_y`` of component k is
@@ -63,8 +67,8 @@ def innovation(Z, psi, y, r, ll, logw, W, X, ll_new, probs):  # pragma: no cover
     K, PN, PN1 = Z.shape
     N = psi.shape[0]
     P = PN // N
-    L = np.empty((P, P))
     for k in range(K):
+        L = chol[k]
         Wk = W[k]
         Zk = Z[k]
         for p in range(P):                                    # W = H [S | m]
@@ -98,6 +102,7 @@ def innovation(Z, psi, y, r, ll, logw, W, X, ll_new, probs):  # pragma: no cover
                 for m in range(j):
                     s -= L[i, m] * L[j, m]
                 L[i, j] = s / d
+                L[j, i] = 0.0
         Xk = X[k]
         for p in range(P):                                    # X = L^{-1} W (forward)
             Xp = Xk[p]
@@ -113,6 +118,12 @@ def innovation(Z, psi, y, r, ll, logw, W, X, ll_new, probs):  # pragma: no cover
         q2 = 0.0
         for p in range(P):
             q2 += Xk[p, PN] * Xk[p, PN]
+        ak = alpha[k]                                         # L^T ak = z = -X[:, PN]
+        for p in range(P - 1, -1, -1):
+            s = -Xk[p, PN]
+            for m in range(p + 1, P):
+                s -= L[m, p] * ak[m]
+            ak[p] = s / L[p, p]
         ll_new[k] = ll[k] - 0.5 * (q2 + 2.0 * logdet + P * _LOG_2PI)
     amax = -np.inf
     for k in range(K):
@@ -215,7 +226,8 @@ def warm_up() -> None:
     psi, y, r, ll, logw = np.full(N, 0.5), np.zeros(P), np.ones(P), np.zeros(K), np.zeros(K)
     W, X = np.empty((K, P, PN + 1)), np.empty((K, P, PN + 1))
     ll_new, probs = np.empty(K), np.empty(K)
-    C = innovation(Z, psi, y, r, ll, logw, W, X, ll_new, probs)
+    C = innovation(Z, psi, y, r, ll, logw, W, X, ll_new, probs, np.empty((K, P, P)),
+                   np.empty((K, P)))
     commit(Z, X, ll, ll_new, max(int(C), 0), np.zeros((K, PN)), np.zeros((K, N)),
            np.zeros((K, PN, N)), np.zeros((N, T)), np.empty((T, 1)))
     _WARM.append(True)

@@ -136,6 +136,27 @@ class PriorBlocks:
             out = self._covs[key] = cov_block(self.cov, rows, cols, self.D, self.N)
         return out
 
+    def observed_state(self, dof_list: list[int]) -> tuple:
+        """What one observation of the DoFs ``dof_list`` (increasing) reads from the
+        prior in :mod:`~torchpromp.model.one_shot`, cached per DoF tuple:
+        ``(dof_idx (P,), blocks (P,), pos (P,), Z)`` with the entries' DoFs, the observed
+        blocks (:func:`~torchpromp.core.observation_rows.observed_blocks`) and ``Z =
+        [cov[O, O] | mean[O]]``, a C-contiguous float64 numpy array ``(K, P*N, P*N + 1)``:
+        the observed-weights state of the streaming kernels
+        (:mod:`~torchpromp.model.online_kernels`). Treat ``Z`` as read-only (the kernel
+        that scores an observation, ``innovation``, does not write it; it stays writable
+        so that the kernels keep one compiled specialization)."""
+        key = ("state", tuple(dof_list))
+        hit = self._covs.get(key)
+        if hit is None:
+            dof_idx = entry_dofs(dof_list, 1, self.mean.device)
+            blocks, pos = observed_blocks(dof_idx)
+            cov = self.cov_rows(blocks, blocks).detach().cpu().double()
+            mean = self.mean_rows(blocks).detach().cpu().double()
+            Z = torch.cat([cov, mean.unsqueeze(-1)], -1).numpy()
+            hit = self._covs[key] = (dof_idx, blocks, pos, Z)
+        return hit
+
 
 def condition_mixture(layout: Layout, log_weights, mean, cov, ll_prev, phase, values,
                       dofs=None, noise=None, velocities=None, velocity_noise=None,
@@ -358,7 +379,8 @@ class Posterior:
         D, N, Q = lay.n_dofs, lay.n_basis, len(dof_list)
         names = [lay.dof_names[d] for d in dof_list]
         cov, c = self._prior_cov, self._cond
-        extra = lay.recording_var(idx, predictive, derivative)
+        if predictive:                        # checked now (the variance is formed lazily)
+            lay.recording_var(idx, predictive, derivative)
 
         def traj(w):                                          # (..., [K,] Q*N) -> (..., [K,] T, Q)
             return basis_product(phi_out, w.reshape(*w.shape[:-1], Q, N))
@@ -367,7 +389,7 @@ class Posterior:
             var = posterior_trajectory_var(cov, c, phi_out, idx, D, N)
             if lay.conditional_scale != 1.0:
                 var = lay.conditional_var(trajectory_var(cov, None, phi_out, idx, D, N), var)
-            return var + extra
+            return var + lay.recording_var(idx, predictive, derivative)
 
         if mode == "map":
             C = self.component
