@@ -293,8 +293,8 @@ def bench_online(repeat):
                     ("torchpromp OnlineConditioner.update, 2 torch threads", t_fast2),
                     ("torchpromp model.condition + trajectory", t_ours),
                     ("torchpromp model.condition + trajectory, 2 torch threads", t_ours2),
-                    ("torchpromp model.condition(..., noise=) + trajectory (the general "
-                     "torch path)", t_gen),
+                    (("torchpromp model.condition(..., noise=) + trajectory (the general "
+                      "torch path)"), t_gen),
                     ("plain numpy, same math (K=3)", t_np),
                     (("movement_primitives condition_position + mean_trajectory "
                       "(1 Gaussian, no recognition)"), t_mp)):

@@ -14,8 +14,7 @@ import pytest
 import torch
 
 import torchpromp as tp
-import torchpromp.model.inference as inference
-from torchpromp.model import one_shot
+from torchpromp.model import inference, one_shot
 
 F64 = torch.float64
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -48,7 +47,7 @@ def _general(monkeypatch, model, *args, **kw):
 
 
 def _assert_same(a, b, phase_out):
-    close = dict(rtol=1e-10, atol=1e-10)
+    close = {"rtol": 1e-10, "atol": 1e-10}
     assert a.batch_shape == b.batch_shape == torch.Size([])
     torch.testing.assert_close(a.log_likelihood, b.log_likelihood, **close)
     torch.testing.assert_close(a.probs, b.probs, **close)

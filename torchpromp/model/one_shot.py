@@ -24,6 +24,7 @@ the first such call.
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -89,7 +90,7 @@ def condition_one(model, phase, values, dofs=None) -> Posterior | None:
     dof_list = lay.resolve(dofs, lay.observed)
     P = len(dof_list)
     if tuple(values.shape) not in ((P,), (1, P)) or any(
-            a >= b for a, b in zip(dof_list, dof_list[1:])):
+            a >= b for a, b in itertools.pairwise(dof_list)):
         return None
     y = values.numpy().reshape(P)                            # no gradient: checked above
     if not math.isfinite(y.sum()):                           # NaN (missing), inf (refused)
