@@ -15,6 +15,8 @@ import numpy as np
 import torch
 
 from .basis import PHASE_TOL, RBFBasis, check_phase
+from .compression import MIN_STEPS_PER_BASIS, compress_positions
+from .conditioning import EXACT_NOISE_EPS
 
 #: (DoF tuple, repeats, device) -> the ``dof_idx`` tensor of :func:`build_observations`
 #: (reused so that per-DoF-set caches downstream are hit; bounded)
@@ -34,6 +36,9 @@ class Observations:
         rows: ``(U, N)`` the distinct basis rows of the entries when many queries share
             few phases (``phi[..., j, :] == rows[row_idx[..., j]]``), else None.
         row_idx: ``(..., m)`` long index of each entry's row in ``rows``, or None.
+        log_constant: ``(...)`` for entries compressed to their sufficient statistics
+            (:func:`~torchpromp.core.compression.compress_positions`): the term that turns
+            their log-likelihood into that of the original sequence (eq. 18); else None.
     """
 
     phi: torch.Tensor
@@ -43,6 +48,7 @@ class Observations:
     noise: torch.Tensor
     rows: torch.Tensor | None = None
     row_idx: torch.Tensor | None = None
+    log_constant: torch.Tensor | None = None
 
 
 def as_tensor(x, dtype, device, what: str) -> torch.Tensor:
@@ -155,7 +161,7 @@ def as_phase(phase, dtype, device, what: str = "phase") -> torch.Tensor:
 def build_observations(basis: RBFBasis, phase, dof_list: list[int], dof_names: list[str],
                        values=None, noise=None, default_noise=None, velocities=None,
                        velocity_noise=None, default_velocity_noise=None,
-                       duration: float = 1.0) -> Observations:
+                       duration: float = 1.0, compress: float | None = None) -> Observations:
     """The entries of ``y*`` for eq. (9) from user arrays.
 
     Args:
@@ -170,6 +176,15 @@ def build_observations(basis: RBFBasis, phase, dof_list: list[int], dof_names: l
         velocity_noise: as ``noise``, for velocities.
         default_velocity_noise: ``(P,)``.
         duration: seconds per unit phase (velocity = ``psi'(z)^T w / duration``).
+        compress: None, or a bound on the predicted variance ``phi^T Sigma phi`` of every
+            entry: then a long position sequence (more than ``MIN_STEPS_PER_BASIS * N``
+            time steps) whose noise is independent across entries is replaced by its
+            ``N * P`` sufficient pseudo-observations
+            (:func:`~torchpromp.core.compression.compress_positions`), unless some noise
+            variance could count as exact for
+            :func:`~torchpromp.core.conditioning.check_exact_observations` (whose
+            errors then decide); the caller must add ``log_constant`` to the
+            log-likelihood.
 
     Returns:
         :class:`Observations`.
@@ -207,15 +222,21 @@ def build_observations(basis: RBFBasis, phase, dof_list: list[int], dof_names: l
         if kind != "values" and not (duration > 0 and duration < float("inf")):
             raise ValueError(f"duration must be a positive finite number of seconds, "
                              f"got {duration}")
-        R, full = noise_matrix(nse, P, n, default, kind + " noise")
-        if not full:
-            R = torch.block_diag(*([R] * n)) if n > 1 else R
-        kinds.append((kind, v, R, complete))
+        R, full = noise_matrix(nse, P, n, default, kind + " noise")  # (P, P) per step
+        kinds.append((kind, v, R, complete, full))
     if not kinds:
         raise ValueError("no observations: give values (and/or velocities)")
-    shapes = [v.shape[:-2] for _, v, _, _ in kinds]
+    shapes = [k[1].shape[:-2] for k in kinds]
     batch = (z.shape[:-1] if all(sh == z.shape[:-1] for sh in shapes)
              else torch.broadcast_shapes(z.shape[:-1], *shapes))
+    if compress is not None and len(kinds) == 1 and kinds[0][0] == "values" and \
+            n > MIN_STEPS_PER_BASIS * N:
+        out = _compressed(basis, z, kinds[0], dof_list, batch, float(compress))
+        if out is not None:
+            return out
+    # the noise of all n steps: block diagonal over the steps unless given whole
+    kinds = [(kind, v, R if full or n == 1 else torch.block_diag(*([R] * n)), complete)
+             for kind, v, R, complete, full in kinds]
     table = shared_phases(z, P * len(kinds), math.prod(batch))
     rows, row_idx, phis, ys, Rs, masks = [], [], [], [], [], []
     for kind, v, R, complete in kinds:
@@ -251,6 +272,35 @@ def build_observations(basis: RBFBasis, phase, dof_list: list[int], dof_names: l
         raise ValueError("a full sequence noise matrix cannot be combined with velocities")
     return Observations(phi, entry_dofs(dof_list, y.shape[-1] // P, dev), y, mask, R, rows,
                         row_idx)
+
+
+def _compressed(basis: RBFBasis, z: torch.Tensor, kind: tuple, dof_list: list[int],
+                batch, bound: float) -> Observations | None:
+    """The :class:`Observations` of a position sequence compressed to ``N * P``
+    pseudo-observations with unit noise (:func:`~.compression.compress_positions`), or
+    None where the noise is correlated across entries or could count as zero (the
+    exact-observation checks of the uncompressed path then decide); ``bound`` bounds the
+    entries' predicted variances."""
+    _, v, R, complete, full = kind
+    if full or not torch.equal(R, torch.diag(R.diagonal())):
+        return None
+    var = R.diagonal()
+    # the exact-observation tolerance is EXACT_NOISE_EPS eps times a mean of the predicted
+    # variances plus noise: twice its largest possible value
+    tol = 2.0 * EXACT_NOISE_EPS * torch.finfo(var.dtype).eps * (bound + float(var.max()))
+    if not float(var.min()) > tol:
+        return None
+    n, P, N = z.shape[-1], v.shape[-1], basis.n_basis
+    mask = (torch.ones((), dtype=torch.bool, device=v.device).expand(v.shape) if complete
+            else ~torch.isnan(v))
+    out = compress_positions(basis(z), v, mask, var)
+    if out is None:
+        return None
+    phi, y, const = out
+    m = N * P
+    return Observations(phi, entry_dofs(dof_list, N, v.device), y,
+                        torch.ones((), dtype=torch.bool, device=v.device).expand(y.shape),
+                        torch.eye(m, dtype=v.dtype, device=v.device), log_constant=const)
 
 
 def shared_phases(z: torch.Tensor, per_phase: int, n_queries: int):

@@ -176,7 +176,8 @@ class Layout:
         return torch.minimum(prior_var, float(self.conditional_scale) * posterior_var)
 
     def observations(self, phase, values, dofs=None, noise=None, velocities=None,
-                     velocity_noise=None, duration=None) -> tuple[list[int], Observations]:
+                     velocity_noise=None, duration=None,
+                     compress: float | None = None) -> tuple[list[int], Observations]:
         """The entries of ``y*`` (eq. 9) for observations of DoFs ``dofs``.
 
         Args:
@@ -187,6 +188,9 @@ class Layout:
             velocities: optional ``(..., n, P)``.
             velocity_noise: as ``noise``.
             duration: seconds per unit phase (default the model's).
+            compress: None, or the noise floor above which long position sequences may be
+                compressed to their sufficient statistics (``Observations.log_constant``
+                is then set; see :func:`~torchpromp.core.observations.build_observations`).
 
         Returns:
             ``(dof_list, Observations)``.
@@ -197,5 +201,5 @@ class Layout:
         vel_default = None if velocities is None else self.velocity_noise.index_select(0, sel)
         obs = build_observations(self.basis, phase, dof_list, self.dof_names, values, noise,
                                  self.obs_noise.index_select(0, sel), velocities,
-                                 velocity_noise, vel_default, dur)
+                                 velocity_noise, vel_default, dur, compress)
         return dof_list, obs

@@ -1,0 +1,88 @@
+"""Long observation sequences compressed to their sufficient statistics (eq. 5, 9, 18).
+
+A recording observed at a high rate gives many more entries than weights: 480 samples of
+12 DoFs (4 s at 120 Hz) are m = 5,760 entries of ``y*``, against 12 x 20 observed
+weights. Conditioning in the innovation form of eq. (5) then factors an ``m x m`` matrix
+per component (O(m^3): tens of seconds, gigabytes). But with noise that is independent
+across entries (the default: one variance per DoF), what the entries of DoF p say about
+its weights ``w_p`` is exactly contained in N numbers. Whitened by the noise,
+``y~_p = Phi~_p w_p + e`` with ``e ~ N(0, I)``; with the thin QR factorization
+``Phi~_p = Q_p R_p`` (``Q_p`` ``(n_p, N)`` orthonormal) and ``U_p = [Q_p, Q_perp]``
+orthogonal,
+
+* ``Q_p^T y~_p = R_p w_p + Q_p^T e``: N pseudo-observations with rows ``R_p`` and unit,
+  independent noise (``Q_p^T Q_p = I``);
+* ``Q_perp^T y~_p = Q_perp^T e`` does not depend on the weights (``Q_perp^T Phi~_p = 0``)
+  and is independent of the rest: it contributes the same constant
+  ``log N(Q_perp^T y~_p; 0, I)`` to ``log p(y* | k)`` of every component.
+
+So conditioning on the ``N P`` pseudo-observations gives *exactly* the posterior of eq. (5)
+and, with the constant and the whitening's Jacobian ``-sum log sigma_j`` added, exactly
+the log-likelihood of eq. (18): the joint density of all m entries, at O(P n N^2) for the
+QR factorizations plus the conditioning of ``N P`` entries. Missing entries (NaN) are left
+out of their DoF's rows (moved below the observed ones, so that the factorization never
+mixes them in). Tested equal to the uncompressed conditioning (1e-10).
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+__all__ = ["MIN_STEPS_PER_BASIS", "compress_positions"]
+
+#: sequences of more than this many time steps per basis function are compressed
+#: (:func:`compress_positions`): the innovation of n P entries costs (n P)^3 per
+#: component, that of the N P pseudo-observations (N P)^3 plus the factorizations
+MIN_STEPS_PER_BASIS = 2
+
+_LOG_2PI = math.log(2.0 * math.pi)
+
+
+def compress_positions(phi: torch.Tensor, y: torch.Tensor, mask: torch.Tensor,
+                       var: torch.Tensor):
+    """The N pseudo-observations per DoF that carry all a position sequence says (eq. 9).
+
+    Args:
+        phi: ``(..., n, N)`` basis rows ``psi(z_t)`` of the n time steps.
+        y: ``(..., n, P)`` observed positions (anything where ``mask`` is False).
+        mask: ``(..., n, P)`` bool, True where observed.
+        var: ``(P,)`` noise variance of each DoF's entries (> 0).
+
+    Returns:
+        ``(phi_c (..., N*P, N), y_c (..., N*P), log_constant (...,))``, time-major like
+        the entries of :func:`~torchpromp.core.observations.build_observations` (pseudo
+        step j, then DoF p: rows ``R_p[j]``) with unit noise, and the term to add to the
+        log-likelihood of the compressed entries (eq. 18); or None when some query has
+        fewer than N observed entries of some DoF (nothing to compress).
+    """
+    n, N = phi.shape[-2], phi.shape[-1]
+    P = y.shape[-1]
+    batch = torch.broadcast_shapes(phi.shape[:-2], y.shape[:-2], mask.shape[:-2])
+    counts = mask.sum(-2)                                                 # (..., P)
+    if bool((counts < N).any()):
+        return None
+    dt = phi.dtype
+    inv_sd = var.rsqrt()                                                  # (P,)
+    keep = mask.expand(*batch, n, P).transpose(-1, -2)                    # (..., P, n)
+    vals = torch.where(mask, y, torch.zeros((), dtype=dt, device=y.device))
+    yt = vals.expand(*batch, n, P).transpose(-1, -2) * inv_sd[:, None]     # (..., P, n)
+    pt = (phi.expand(*batch, n, N).unsqueeze(-3)
+          * (keep.to(dt) * inv_sd[:, None]).unsqueeze(-1))                 # (..., P, n, N)
+    if not bool(keep.all()):
+        # the observed rows first (stable), the zero rows of missing entries last: the
+        # factorization's reflections then never reach them
+        order = torch.argsort((~keep).to(torch.int8), dim=-1, stable=True)
+        yt = yt.gather(-1, order)
+        pt = pt.gather(-2, order.unsqueeze(-1).expand(*order.shape, N))
+    Q, R = torch.linalg.qr(pt)                                   # (..., P, n, N), (..., P, N, N)
+    yc = (Q.transpose(-1, -2) @ yt.unsqueeze(-1)).squeeze(-1)              # (..., P, N)
+    resid = yt - (Q @ yc.unsqueeze(-1)).squeeze(-1)                       # (..., P, n)
+    n_obs = counts.sum(-1).to(dt)                                         # (...,)
+    log_sd = 0.5 * (counts.to(dt) * var.log()).sum(-1)                    # sum log sigma_j
+    const = (-0.5 * resid.pow(2).sum((-2, -1)) - 0.5 * (n_obs - N * P) * _LOG_2PI
+             - log_sd)
+    phi_c = R.permute(*range(R.ndim - 3), -2, -3, -1).reshape(*batch, N * P, N)
+    y_c = yc.transpose(-1, -2).reshape(*batch, N * P)
+    return phi_c, y_c, const
