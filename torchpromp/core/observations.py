@@ -231,7 +231,7 @@ def build_observations(basis: RBFBasis, phase, dof_list: list[int], dof_names: l
              else torch.broadcast_shapes(z.shape[:-1], *shapes))
     if compress is not None and len(kinds) == 1 and kinds[0][0] == "values" and \
             n > MIN_STEPS_PER_BASIS * N:
-        out = _compressed(basis, z, kinds[0], dof_list, batch, float(compress))
+        out = _compressed(basis, z, kinds[0], dof_list, float(compress))
         if out is not None:
             return out
     # the noise of all n steps: block diagonal over the steps unless given whole
@@ -275,7 +275,7 @@ def build_observations(basis: RBFBasis, phase, dof_list: list[int], dof_names: l
 
 
 def _compressed(basis: RBFBasis, z: torch.Tensor, kind: tuple, dof_list: list[int],
-                batch, bound: float) -> Observations | None:
+                bound: float) -> Observations | None:
     """The :class:`Observations` of a position sequence compressed to ``N * P``
     pseudo-observations with unit noise (:func:`~.compression.compress_positions`), or
     None where the noise is correlated across entries or could count as zero (the
@@ -290,7 +290,7 @@ def _compressed(basis: RBFBasis, z: torch.Tensor, kind: tuple, dof_list: list[in
     tol = 2.0 * EXACT_NOISE_EPS * torch.finfo(var.dtype).eps * (bound + float(var.max()))
     if not float(var.min()) > tol:
         return None
-    n, P, N = z.shape[-1], v.shape[-1], basis.n_basis
+    P, N = v.shape[-1], basis.n_basis
     mask = (torch.ones((), dtype=torch.bool, device=v.device).expand(v.shape) if complete
             else ~torch.isnan(v))
     out = compress_positions(basis(z), v, mask, var)

@@ -1,0 +1,167 @@
+"""Long position sequences compressed to their sufficient statistics equal the full
+conditioning (``torchpromp.core.compression``), to 1e-10.
+
+``model.condition`` on more than ``MIN_STEPS_PER_BASIS * N`` time steps with noise that is
+independent across entries conditions on ``N`` pseudo-observations per DoF and adds the
+constant of eq. (18); everything it returns must equal the uncompressed computation (the
+module constant raised so that nothing is compressed) and a dense numpy reference.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import torchpromp as tp
+from torchpromp.core import observations
+from torchpromp.core.compression import compress_positions
+
+F64 = torch.float64
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+def _demos(seed, D=4, observed=(0, 2)):
+    rng = np.random.default_rng(seed)
+    trajs = []
+    for task in range(2):
+        for _ in range(7):
+            T = int(rng.integers(60, 90))
+            t = np.linspace(0, 1, T)
+            a = 1 + 0.1 * rng.normal(size=D)
+            x = np.stack([a[j] * np.sin((task + 1) * np.pi * t + j) for j in range(D)], 1)
+            trajs.append(x + 0.01 * rng.normal(size=(T, D)))
+    return tp.Demonstrations(trajs, observed=list(observed))
+
+
+@pytest.fixture(scope="module", params=[1, 2], ids=["K1", "K2"])
+def fitted(request):
+    demos = _demos(5)
+    return tp.InteractionProMP(n_components=request.param, n_basis=8).fit(demos), demos
+
+
+def _uncompressed(monkeypatch, fn):
+    with monkeypatch.context() as m:
+        m.setattr(observations, "MIN_STEPS_PER_BASIS", 10**9)
+        return fn()
+
+
+def _same(a, b, phase_out):
+    def close(x, y):
+        scale = max(1.0, float(y.abs().max()))
+        assert float((x - y).abs().max()) <= 1e-10 * scale, float((x - y).abs().max())
+
+    close(a.log_likelihood, b.log_likelihood)
+    close(a.probs, b.probs)
+    assert torch.equal(a.component, b.component)
+    close(a.means, b.means)
+    close(a.covariances, b.covariances)
+    for mode in ("map", "mixture"):
+        ta, tb = a.trajectory(phase_out, mode=mode), b.trajectory(phase_out, mode=mode)
+        close(ta.mean, tb.mean)
+        close(ta.std, tb.std)
+
+
+@pytest.mark.parametrize("noise", [None, 3e-4, [1e-4, 5e-4]], ids=["default", "scalar", "per-dof"])
+@pytest.mark.parametrize("missing", [False, True])
+def test_compressed_equals_full_conditioning(fitted, monkeypatch, noise, missing):
+    model, demos = fitted
+    z, y = demos.phases()[3][:40], demos.trajectories[3][:40][:, [0, 2]].clone()
+    assert z.shape[0] > observations.MIN_STEPS_PER_BASIS * model.n_basis
+    if missing:
+        y[[3, 10, 11], 0] = float("nan")
+        y[0, 1] = float("nan")
+    _, obs = model.layout().observations(z, y, noise=noise, compress=1.0)
+    assert obs.log_constant is not None and obs.y.shape[-1] == 2 * model.n_basis
+    phase_out = torch.linspace(0, 1, 13, dtype=F64)
+    _same(model.condition(z, y, noise=noise),
+          _uncompressed(monkeypatch, lambda: model.condition(z, y, noise=noise)), phase_out)
+
+
+def test_compressed_batch_with_different_missing_entries(fitted, monkeypatch):
+    model, demos = fitted
+    z = torch.stack([demos.phases()[i][:35] for i in (1, 8, 12)])
+    y = torch.stack([demos.trajectories[i][:35][:, [0, 2]] for i in (1, 8, 12)]).clone()
+    y[0, 5:9, 1] = float("nan")
+    y[2, 20, 0] = float("nan")
+    a = model.condition(z, y)
+    b = _uncompressed(monkeypatch, lambda: model.condition(z, y))
+    assert a.batch_shape == b.batch_shape == torch.Size([3])
+    scale = float(b.log_likelihood.abs().max())
+    assert float((a.log_likelihood - b.log_likelihood).abs().max()) <= 1e-10 * scale
+    phase_out = torch.linspace(0, 1, 9, dtype=F64)
+    for mode in ("map", "mixture"):
+        torch.testing.assert_close(a.trajectory(phase_out, mode=mode).mean,
+                                   b.trajectory(phase_out, mode=mode).mean,
+                                   rtol=1e-10, atol=1e-10)
+        torch.testing.assert_close(a.trajectory(phase_out, mode=mode).std,
+                                   b.trajectory(phase_out, mode=mode).std,
+                                   rtol=1e-10, atol=1e-10)
+
+
+def test_log_constant_gives_the_dense_joint_density():
+    """numpy: ``log N(y; H mu, H Sigma H^T + R)`` of the whole sequence (eq. 18) equals the
+    compressed entries' density plus the constant, for one Gaussian."""
+    rng = np.random.default_rng(0)
+    n, N, P = 30, 5, 2
+    z = np.sort(rng.uniform(0, 1, n))
+    basis = tp.RBFBasis(N)
+    phi = basis(torch.tensor(z)).numpy()                                    # (n, N)
+    A = rng.normal(size=(P * N, P * N))
+    S = A @ A.T / (P * N) + 0.1 * np.eye(P * N)
+    mu = rng.normal(size=P * N)
+    var = np.array([2e-3, 7e-3])
+    y = rng.normal(size=(n, P))
+    mask = np.ones((n, P), dtype=bool)
+    mask[4, 1] = mask[17, 0] = False
+    rows, vals, noise = [], [], []
+    for t in range(n):
+        for p in range(P):
+            if mask[t, p]:
+                h = np.zeros(P * N)
+                h[p * N:(p + 1) * N] = phi[t]
+                rows.append(h)
+                vals.append(y[t, p])
+                noise.append(var[p])
+    H, v = np.array(rows), np.array(vals)
+    C = H @ S @ H.T + np.diag(noise)
+    r = v - H @ mu
+    dense = -0.5 * (r @ np.linalg.solve(C, r) + np.linalg.slogdet(C)[1] + len(v) * math.log(2 * math.pi))
+    phi_c, y_c, const = compress_positions(torch.tensor(phi), torch.tensor(y), torch.tensor(mask),
+                                           torch.tensor(var))
+    Hc = np.zeros((P * N, P * N))
+    for j in range(N):
+        for p in range(P):
+            Hc[j * P + p, p * N:(p + 1) * N] = phi_c.numpy()[j * P + p]
+    Cc = Hc @ S @ Hc.T + np.eye(P * N)
+    rc = y_c.numpy() - Hc @ mu
+    comp = -0.5 * (rc @ np.linalg.solve(Cc, rc) + np.linalg.slogdet(Cc)[1]
+                   + P * N * math.log(2 * math.pi)) + float(const)
+    assert abs(comp - dense) <= 1e-10 * abs(dense)
+    # and the same posterior mean (eq. 5)
+    post = mu + S @ H.T @ np.linalg.solve(C, r)
+    post_c = mu + S @ Hc.T @ np.linalg.solve(Cc, rc)
+    np.testing.assert_allclose(post_c, post, rtol=1e-10, atol=1e-10)
+
+
+def test_what_is_not_compressed(fitted):
+    model, demos = fitted
+    lay = model.layout()
+    z, y = demos.phases()[2][:40], demos.trajectories[2][:40][:, [0, 2]].clone()
+    N = model.n_basis
+    # short sequences, correlated noise, velocities, too few entries of one DoF, no bound
+    assert lay.observations(z[:2 * N], y[:2 * N], compress=1.0)[1].log_constant is None
+    corr = torch.tensor([[1e-3, 2e-4], [2e-4, 1e-3]], dtype=F64)
+    assert lay.observations(z, y, noise=corr, compress=1.0)[1].log_constant is None
+    assert lay.observations(z, y, velocities=y, compress=1.0)[1].log_constant is None
+    few = y.clone()
+    few[N - 1:, 1] = float("nan")                       # N - 1 entries of the second DoF
+    assert lay.observations(z, few, compress=1.0)[1].log_constant is None
+    assert lay.observations(z, y)[1].log_constant is None
+    # noise that could count as exact is left to the exact-observation checks
+    assert lay.observations(z, y, noise=1e-300, compress=1.0)[1].log_constant is None
+    with pytest.raises(ValueError, match="zero noise"):
+        model.condition(torch.linspace(0, 1, 600, dtype=F64),
+                        torch.zeros(600, 2, dtype=F64), noise=1e-300)
