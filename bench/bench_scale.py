@@ -217,6 +217,49 @@ def bench_loocv(ks):
           f"(warm): {times[True, 2] / times[True, 1]:.2f}")
 
 
+def bench_long_sequences(quick: bool):
+    """One ``model.condition`` + robot mean and std on n samples of 12 observed DoFs
+    (``tp.sim.two_agent`` at 120 Hz, K = 4, N = 20): the exact compression of long
+    sequences (``torchpromp.core.compression``) against the same call with it switched
+    off (``MIN_STEPS_PER_BASIS`` raised), the full ``(n P, n P)`` innovation per component."""
+    import torchpromp as tp
+    from torchpromp.core import observations
+
+    torch.set_num_threads(1)
+    train = tp.sim.two_agent(seed=7, split="train", rate=120.0, duration=8.0)
+    test = tp.sim.two_agent(seed=7, split="test", rate=120.0, duration=8.0)
+    model = tp.InteractionProMP(n_components=4, n_basis=20).fit(train)
+    z, y = test.phases()[0], test.trajectories[0][:, list(test.observed)]
+    steps = [40, 160] if quick else [40, 80, 160, 320, 555]
+    print("\n(f) conditioning on n samples of 12 observed DoFs (two_agent at 120 Hz, K = 4, "
+          "N = 20) + the robot's mean and std at 1,111 phases, 1 thread\n")
+    print("| samples n | entries | compressed [s] | full innovation [s] | full / compressed "
+          "| max abs. difference of log p(y* given k) |")
+    print("|---|---|---|---|---|---|")
+    saved = observations.MIN_STEPS_PER_BASIS
+
+    def once():
+        t0 = time.perf_counter()
+        post = model.condition(z[:n], y[:n])
+        traj = post.trajectory(z, model.inferred)
+        _ = traj.mean, traj.std
+        return time.perf_counter() - t0, post.log_likelihood
+
+    for n in steps:
+        once()
+        t_c, ll_c = min((once() for _ in range(3)), key=lambda r: r[0])
+        if n <= (160 if quick else 320):
+            observations.MIN_STEPS_PER_BASIS = 10**9
+            try:
+                t_f, ll_f = once()
+            finally:
+                observations.MIN_STEPS_PER_BASIS = saved
+            diff = float((ll_c - ll_f).abs().max())
+            print(f"| {n} | {n * 12:,} | {t_c:.3f} | {t_f:.2f} | {t_f / t_c:.0f}x | {diff:.1e} |")
+        else:
+            print(f"| {n} | {n * 12:,} | {t_c:.3f} | (not run) | - | - |")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--quick", action="store_true")
@@ -264,6 +307,7 @@ def main():
         r = sub("proj", L)
         if r is not None:
             print(f"| {L:,} | {r['data_mb']:.1f} | {r['time']:.3f} | {r['mem']:.0f} |")
+    bench_long_sequences(a.quick)
     if not a.no_loocv:
         bench_loocv([1, 2, 3] if a.quick else list(range(1, 9)))
 
