@@ -67,15 +67,23 @@ def trajectory_var(cov, factor, phi_out, dofs, D: int, N: int) -> torch.Tensor:
         ``(..., K, T, Q)``.
     """
     ph = phi_out.unsqueeze(-3) if phi_out.ndim > 2 else phi_out      # (..., 1, T, N)
-    var = 0.0
+    cqq = None
     if cov is not None:
         c = cov.reshape(*cov.shape[:-2], D, N, D, N).index_select(-4, dofs)
         cqq = torch.diagonal(c.index_select(-2, dofs), dim1=-4, dim2=-2)    # (..., N, N, Q)
-        var = torch.einsum("...tn,...npq,...tp->...tq", ph, cqq, ph)
-    if factor is not None:
-        vq = factor.reshape(*factor.shape[:-1], dofs.shape[0], N)        # (..., m, Q, N)
-        var = var - torch.einsum("...mqn,...tn->...mtq", vq, ph).pow(2).sum(-3)
-    return var
+    if factor is None:
+        return torch.einsum("...tn,...npq,...tp->...tq", ph, cqq, ph)
+    vq = factor.reshape(*factor.shape[:-1], dofs.shape[0], N)            # (..., m, Q, N)
+    m, T = vq.shape[-3], ph.shape[-2]
+    if m * T > N * (m + T):
+        # many entries and phases: the N x N blocks V_q^T V_q first (m Q N^2 + T Q N^2
+        # multiply-adds instead of m T Q N), one quadratic form with the prior's
+        vtv = torch.einsum("...mqn,...mqp->...npq", vq, vq)                # (..., N, N, Q)
+        return torch.einsum("...tn,...npq,...tp->...tq", ph,
+                            vtv.neg() if cqq is None else cqq - vtv, ph)
+    var = torch.einsum("...mqn,...tn->...mtq", vq, ph).pow(2).sum(-3)
+    return var.neg() if cqq is None else torch.einsum(
+        "...tn,...npq,...tp->...tq", ph, cqq, ph) - var
 
 
 def mixture_moments(probs: torch.Tensor, means: torch.Tensor) -> tuple:
