@@ -380,3 +380,26 @@ def test_basis_product_paths_equal_a_dense_reference(shape):
     out = basis_product(phi, w)
     assert out.shape == ref.shape
     np.testing.assert_allclose(out.numpy(), ref, rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("m,T", [(3, 10), (40, 60), (200, 7)], ids=["few", "many", "tall"])
+@pytest.mark.parametrize("with_prior", [True, False])
+def test_trajectory_var_both_forms_equal_a_dense_reference(m, T, with_prior):
+    """``diag(Phi_q (Sigma_qq - V^T V) Phi_q^T)`` (eq. 19) by the per-entry products and by
+    the ``V_q^T V_q`` blocks (taken when ``m T > N (m + T)``) against numpy."""
+    from torchpromp.core.trajectory import trajectory_var
+
+    rng = np.random.default_rng(m * 1000 + T)
+    K, D, N = 2, 3, 6
+    dofs = torch.tensor([2, 0])
+    A = rng.normal(size=(K, D * N, D * N))
+    cov = torch.tensor(A @ A.transpose(0, 2, 1) / (D * N))
+    V = torch.tensor(rng.normal(size=(K, m, 2 * N)) * 0.1)
+    phi = torch.tensor(rng.uniform(size=(T, N)))
+    got = trajectory_var(cov if with_prior else None, V, phi, dofs, D, N)
+    for k in range(K):
+        for j, d in enumerate(dofs.tolist()):
+            C = cov[k, d * N:(d + 1) * N, d * N:(d + 1) * N].numpy() if with_prior else 0.0
+            Vq = V[k][:, j * N:(j + 1) * N].numpy()
+            ref = np.einsum("tn,np,tp->t", phi.numpy(), C - Vq.T @ Vq, phi.numpy())
+            np.testing.assert_allclose(got[k, :, j].numpy(), ref, rtol=1e-10, atol=1e-12)
