@@ -139,7 +139,31 @@ def demos_from_weights(W, D, N, seed, lengths=(25, 90), irregular=True, duration
     return trajs, phases, times
 
 
+def sine_task_demos(seed, D=5, observed=(0, 1), n_tasks=3, per_task=8, lengths=(40, 70)):
+    """``n_tasks`` tasks of ``per_task`` ragged demos (T uniform in ``lengths``), DoF j of
+    task k ``a_j sin((k + 1) pi t + j)`` with ``a_j ~ 1 + 0.1 N(0, 1)``, 1 % noise:
+    :class:`torchpromp.Demonstrations` with the given ``observed`` DoFs."""
+    import torchpromp as tp
+
+    rng = np.random.default_rng(seed)
+    trajs = []
+    for task in range(n_tasks):
+        for _ in range(per_task):
+            T = int(rng.integers(*lengths))
+            t = np.linspace(0, 1, T)
+            a = 1 + 0.1 * rng.normal(size=D)
+            x = np.stack([a[j] * np.sin((task + 1) * np.pi * t + j) for j in range(D)], 1)
+            trajs.append(x + 0.01 * rng.normal(size=(T, D)))
+    return tp.Demonstrations(trajs, observed=list(observed))
+
+
 # --------------------------------------------------------------------------- fixtures
+@pytest.fixture(scope="session")
+def make_sine_demos():
+    """:func:`sine_task_demos` (seed, D, observed, n_tasks, per_task, lengths)."""
+    return sine_task_demos
+
+
 @pytest.fixture(scope="session")
 def make_smooth_demos():
     """:func:`smooth_demos` (M, D, seed, scale) -> list of ragged smooth tensors."""

@@ -22,22 +22,9 @@ F64 = torch.float64
 pytestmark = pytest.mark.usefixtures("one_thread")
 
 
-def _demos(seed, D=5, observed=(0, 1)):
-    rng = np.random.default_rng(seed)
-    trajs = []
-    for task in range(3):
-        for _ in range(8):
-            T = int(rng.integers(40, 70))
-            t = np.linspace(0, 1, T)
-            a = 1 + 0.1 * rng.normal(size=D)
-            x = np.stack([a[j] * np.sin((task + 1) * np.pi * t + j) for j in range(D)], 1)
-            trajs.append(x + 0.01 * rng.normal(size=(T, D)))
-    return tp.Demonstrations(trajs, observed=list(observed))
-
-
 @pytest.fixture(scope="module", params=[1, 3], ids=["K1", "K3"])
-def fitted(request):
-    demos = _demos(3)
+def fitted(request, make_sine_demos):
+    demos = make_sine_demos(3)
     return tp.InteractionProMP(n_components=request.param, n_basis=8).fit(demos), demos
 
 
