@@ -152,3 +152,25 @@ def test_what_is_not_compressed(fitted):
     with pytest.raises(ValueError, match="zero noise"):
         model.condition(torch.linspace(0, 1, 600, dtype=F64),
                         torch.zeros(600, 2, dtype=F64), noise=1e-300)
+
+
+def test_phase_grid_likelihood_compressed_equals_full(fitted, monkeypatch):
+    """The timing grid of eq. (18) (``grid_log_likelihood``, every candidate's phases a
+    query) gives the same log-likelihoods with the long sequence compressed."""
+    from torchpromp.core.phase import grid_log_likelihood
+
+    model, demos = fitted
+    lay = model.layout()
+    y = demos.trajectories[4][:30][:, [0, 2]].clone()
+    y[7, 1] = float("nan")
+    base = demos.phases()[4][:30]
+    phases = torch.stack([(base * a).clamp(0, 1) for a in (0.8, 1.0, 1.3, 2.5)])
+
+    def grid():
+        return grid_log_likelihood(lay.basis, model.means_, model.covariances_, phases, y,
+                                   [0, 2], lay.dof_names, lay.obs_noise[[0, 2]])
+
+    a = grid()
+    b = _uncompressed(monkeypatch, grid)
+    assert a.shape == b.shape == (4, model.n_components)
+    assert float((a - b).abs().max()) <= 1e-10 * float(b.abs().max())

@@ -30,7 +30,7 @@ import math
 
 import torch
 
-__all__ = ["MIN_STEPS_PER_BASIS", "compress_positions"]
+__all__ = ["MIN_STEPS_PER_BASIS", "compress_positions", "predicted_var_bound"]
 
 #: sequences of more than this many time steps per basis function are compressed
 #: (:func:`compress_positions`): the innovation of n P entries costs (n P)^3 per
@@ -38,6 +38,24 @@ __all__ = ["MIN_STEPS_PER_BASIS", "compress_positions"]
 MIN_STEPS_PER_BASIS = 2
 
 _LOG_2PI = math.log(2.0 * math.pi)
+
+
+def predicted_var_bound(basis, cov: torch.Tensor) -> float:
+    """A bound on every ``phi^T Sigma_k phi`` (an entry's predicted variance before noise,
+    eq. 18): ``max diag(Sigma) |phi|_1^2``, with ``|phi|_1 = 1`` for a normalized basis
+    (<= N otherwise). Passed as ``compress=`` to
+    :func:`~torchpromp.core.observations.build_observations`, it lets long sequences be
+    compressed only where no entry can count as exact.
+
+    Args:
+        basis: the :class:`~torchpromp.core.basis.RBFBasis`.
+        cov: ``(..., d, d)`` prior covariances.
+
+    Returns:
+        the bound (a float).
+    """
+    rows = 1.0 if basis.normalize else float(basis.n_basis) ** 2
+    return float(cov.diagonal(dim1=-2, dim2=-1).amax()) * rows
 
 
 def compress_positions(phi: torch.Tensor, y: torch.Tensor, mask: torch.Tensor,

@@ -61,6 +61,7 @@ from dataclasses import dataclass
 import torch
 
 from .basis import RBFBasis
+from .compression import MIN_STEPS_PER_BASIS, predicted_var_bound
 from .conditioning import condition_gaussians
 from .observations import build_observations
 from .phase_prior import (
@@ -252,18 +253,22 @@ def grid_log_likelihood(basis: RBFBasis, means: torch.Tensor, covariances: torch
     N = basis.n_basis
     D = d // N
     C, n = phases.shape
-    m = n * len(dof_list)
+    P = len(dof_list)
+    # long sequences are compressed to N pseudo-observations per DoF (exactly; eq. 18)
+    m = n * P if n <= MIN_STEPS_PER_BASIS * N else min(n, N) * P
     # largest intermediates per candidate: H Sigma (K, m, P*N), S and its factor (K, m, m)
-    per = 8 * K * m * (len(dof_list) * N + 3 * m + N) + 1
+    # (and the QR factorizations of a compressed sequence)
+    per = 8 * K * m * (P * N + 3 * m + N) + 8 * 3 * n * P * N + 1
     step = max(1, min(C, int(max_bytes) // per))
-    idx = torch.as_tensor(dof_list, dtype=torch.long, device=means.device)
+    bound = predicted_var_bound(basis, covariances)
     out = []
     for s in range(0, C, step):
         obs = build_observations(basis, phases[s:s + step], dof_list, dof_names, values,
-                                 noise, default_noise)
-        cond = condition_gaussians(means, covariances, obs.phi, idx.repeat(n), obs.y,
+                                 noise, default_noise, compress=bound)
+        cond = condition_gaussians(means, covariances, obs.phi, obs.dof_idx, obs.y,
                                    obs.mask, obs.noise, D, N)
-        out.append(cond.log_likelihood)
+        ll = cond.log_likelihood
+        out.append(ll if obs.log_constant is None else ll + obs.log_constant.unsqueeze(-1))
     return torch.cat(out, 0)
 
 

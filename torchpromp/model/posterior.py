@@ -12,6 +12,7 @@ import math
 
 import torch
 
+from ..core.compression import predicted_var_bound
 from ..core.conditioning import (
     Conditioned,
     condition_gaussians,
@@ -158,15 +159,6 @@ class PriorBlocks:
         return hit
 
 
-def _predicted_var_bound(layout: Layout, cov: torch.Tensor) -> float:
-    """A bound on every ``phi^T Sigma_k phi`` (an entry's predicted variance before noise,
-    eq. 18): ``max diag(Sigma) |phi|_1^2``, with ``|phi|_1 = 1`` for a normalized basis
-    (<= N otherwise); with it long sequences are compressed only where no entry can count
-    as exact (:func:`~torchpromp.core.observations.build_observations`)."""
-    rows = 1.0 if layout.basis.normalize else float(layout.n_basis) ** 2
-    return float(cov.diagonal(dim1=-2, dim2=-1).amax()) * rows
-
-
 def condition_mixture(layout: Layout, log_weights, mean, cov, ll_prev, phase, values,
                       dofs=None, noise=None, velocities=None, velocity_noise=None,
                       duration=None, blocks: PriorBlocks | None = None) -> Posterior:
@@ -192,7 +184,7 @@ def condition_mixture(layout: Layout, log_weights, mean, cov, ll_prev, phase, va
         :class:`Posterior`.
     """
     _, obs = layout.observations(phase, values, dofs, noise, velocities, velocity_noise,
-                                 duration, compress=_predicted_var_bound(layout, cov))
+                                 duration, compress=predicted_var_bound(layout.basis, cov))
     if blocks is not None and blocks.matches(mean, cov):
         o, _ = observed_blocks(obs.dof_idx)
         if obs.rows is not None:                 # many queries, few distinct phases
