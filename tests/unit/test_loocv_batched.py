@@ -239,3 +239,22 @@ def test_n_jobs_for():
     assert n_jobs_for(4, 2) == 2
     assert n_jobs_for(-1, 1000) >= 1
     assert n_jobs_for(3, 0) == 1
+
+
+@pytest.mark.parametrize("kw", [{}, {"fraction": 0.6, "mode": "mixture"}])
+def test_predict_inferred_each_compressed_equals_full_form(monkeypatch, kw):
+    """Observations longer than ``2 N`` steps are conditioned as N pseudo-observations per
+    DoF (``torchpromp.core.compression``); the predictions equal the full form's."""
+    from torchpromp.core import compression
+    from torchpromp.pipeline import prediction
+
+    demos = four_dof_demos(["h1", "h2"])
+    models = fold_models(demos, 2)
+    calls = []
+    real = compression.compress_positions
+    monkeypatch.setattr(prediction, "compress_positions",
+                        lambda *a: calls.append(1) or real(*a))
+    got = predict_inferred_each(models, demos, **kw)
+    assert calls                                          # the compressed form ran
+    monkeypatch.setattr(prediction, "MIN_STEPS_PER_BASIS", 10**9)
+    assert_same(got, predict_inferred_each(models, demos, **kw))

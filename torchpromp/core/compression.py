@@ -30,7 +30,9 @@ import math
 
 import torch
 
-__all__ = ["MIN_STEPS_PER_BASIS", "compress_positions", "predicted_var_bound"]
+from .conditioning import EXACT_NOISE_EPS
+
+__all__ = ["MIN_STEPS_PER_BASIS", "compress_positions", "may_be_exact", "predicted_var_bound"]
 
 #: sequences of more than this many time steps per basis function are compressed
 #: (:func:`compress_positions`): the innovation of n P entries costs (n P)^3 per
@@ -58,6 +60,21 @@ def predicted_var_bound(basis, cov: torch.Tensor) -> float:
     return float(cov.diagonal(dim1=-2, dim2=-1).amax()) * rows
 
 
+def may_be_exact(var: torch.Tensor, bound: float) -> bool:
+    """Whether some noise variance of ``var`` could count as zero for
+    :func:`~torchpromp.core.conditioning.check_exact_observations`, whose tolerance is
+    ``EXACT_NOISE_EPS eps`` times a mean of the predicted variances plus noise (at most
+    ``bound + max(var)``; twice that is used). Such sequences are not compressed: the
+    exact-observation checks of the full form decide.
+
+    Args:
+        var: ``(...)`` noise variances.
+        bound: :func:`predicted_var_bound` of the prior.
+    """
+    tol = 2.0 * EXACT_NOISE_EPS * torch.finfo(var.dtype).eps * (bound + float(var.max()))
+    return not float(var.min()) > tol
+
+
 def compress_positions(phi: torch.Tensor, y: torch.Tensor, mask: torch.Tensor,
                        var: torch.Tensor):
     """The N pseudo-observations per DoF that carry all a position sequence says (eq. 9).
@@ -66,7 +83,8 @@ def compress_positions(phi: torch.Tensor, y: torch.Tensor, mask: torch.Tensor,
         phi: ``(..., n, N)`` basis rows ``psi(z_t)`` of the n time steps.
         y: ``(..., n, P)`` observed positions (anything where ``mask`` is False).
         mask: ``(..., n, P)`` bool, True where observed.
-        var: ``(P,)`` noise variance of each DoF's entries (> 0).
+        var: ``(P,)`` (or ``(..., P)`` per query) noise variance of each DoF's entries
+            (> 0).
 
     Returns:
         ``(phi_c (..., N*P, N), y_c (..., N*P), log_constant (...,))``, time-major like
@@ -82,12 +100,12 @@ def compress_positions(phi: torch.Tensor, y: torch.Tensor, mask: torch.Tensor,
     if bool((counts < N).any()):
         return None
     dt = phi.dtype
-    inv_sd = var.rsqrt()                                                  # (P,)
+    inv_sd = var.rsqrt().unsqueeze(-1)                                    # (..., P, 1)
     keep = mask.expand(*batch, n, P).transpose(-1, -2)                    # (..., P, n)
     vals = torch.where(mask, y, torch.zeros((), dtype=dt, device=y.device))
-    yt = vals.expand(*batch, n, P).transpose(-1, -2) * inv_sd[:, None]     # (..., P, n)
+    yt = vals.expand(*batch, n, P).transpose(-1, -2) * inv_sd              # (..., P, n)
     pt = (phi.expand(*batch, n, N).unsqueeze(-3)
-          * (keep.to(dt) * inv_sd[:, None]).unsqueeze(-1))                 # (..., P, n, N)
+          * (keep.to(dt) * inv_sd).unsqueeze(-1))                          # (..., P, n, N)
     if not bool(keep.all()):
         # the observed rows first (stable), the zero rows of missing entries last: the
         # factorization's reflections then never reach them

@@ -15,8 +15,7 @@ import numpy as np
 import torch
 
 from .basis import PHASE_TOL, RBFBasis, check_phase
-from .compression import MIN_STEPS_PER_BASIS, compress_positions
-from .conditioning import EXACT_NOISE_EPS
+from .compression import MIN_STEPS_PER_BASIS, compress_positions, may_be_exact
 
 #: (DoF tuple, repeats, device) -> the ``dof_idx`` tensor of :func:`build_observations`
 #: (reused so that per-DoF-set caches downstream are hit; bounded)
@@ -285,10 +284,7 @@ def _compressed(basis: RBFBasis, z: torch.Tensor, kind: tuple, dof_list: list[in
     if full or not torch.equal(R, torch.diag(R.diagonal())):
         return None
     var = R.diagonal()
-    # the exact-observation tolerance is EXACT_NOISE_EPS eps times a mean of the predicted
-    # variances plus noise: twice its largest possible value
-    tol = 2.0 * EXACT_NOISE_EPS * torch.finfo(var.dtype).eps * (bound + float(var.max()))
-    if not float(var.min()) > tol:
+    if may_be_exact(var, bound):
         return None
     P, N = v.shape[-1], basis.n_basis
     mask = (torch.ones((), dtype=torch.bool, device=v.device).expand(v.shape) if complete
