@@ -174,3 +174,29 @@ def test_phase_grid_likelihood_compressed_equals_full(fitted, monkeypatch):
     b = _uncompressed(monkeypatch, grid)
     assert a.shape == b.shape == (4, model.n_components)
     assert float((a - b).abs().max()) <= 1e-10 * float(b.abs().max())
+
+
+def test_phase_grid_chunks_fall_back_to_the_full_size(fitted, monkeypatch):
+    """A long sequence that cannot be compressed (correlated noise) is chunked by its full
+    size: every conditioning call stays within the memory budget."""
+    from torchpromp.core import phase
+
+    model, demos = fitted
+    lay = model.layout()
+    y = demos.trajectories[4][:30][:, [0, 2]].clone()
+    base = demos.phases()[4][:30]
+    phases = torch.stack([(base * a).clamp(0, 1) for a in torch.linspace(0.8, 1.6, 12)])
+    corr = torch.tensor([[1e-3, 2e-4], [2e-4, 1e-3]], dtype=F64)
+    sizes = []
+    real = phase.condition_gaussians
+    monkeypatch.setattr(phase, "condition_gaussians",
+                        lambda *a: sizes.append(a[2].shape[0]) or real(*a))
+    m = 30 * 2
+    budget = 3 * (8 * model.n_components * m * (2 * 8 + 3 * m + 8) + 8 * 3 * 30 * 2 * 8 + 1)
+    got = phase.grid_log_likelihood(lay.basis, model.means_, model.covariances_, phases, y,
+                                    [0, 2], lay.dof_names, lay.obs_noise[[0, 2]], corr,
+                                    max_bytes=budget)
+    assert max(sizes) == 3 and sum(sizes) == 12                 # chunks of the full size
+    ref = phase.grid_log_likelihood(lay.basis, model.means_, model.covariances_, phases, y,
+                                    [0, 2], lay.dof_names, lay.obs_noise[[0, 2]], corr)
+    torch.testing.assert_close(got, ref, rtol=1e-12, atol=1e-9)

@@ -254,21 +254,29 @@ def grid_log_likelihood(basis: RBFBasis, means: torch.Tensor, covariances: torch
     D = d // N
     C, n = phases.shape
     P = len(dof_list)
+
+    def chunk(m):
+        # largest intermediates per candidate: H Sigma (K, m, P*N), S and its factor
+        # (K, m, m), and the QR factorizations of a compressed sequence
+        per = 8 * K * m * (P * N + 3 * m + N) + 8 * 3 * n * P * N + 1
+        return max(1, min(C, int(max_bytes) // per))
+
     # long sequences are compressed to N pseudo-observations per DoF (exactly; eq. 18)
-    m = n * P if n <= MIN_STEPS_PER_BASIS * N else min(n, N) * P
-    # largest intermediates per candidate: H Sigma (K, m, P*N), S and its factor (K, m, m)
-    # (and the QR factorizations of a compressed sequence)
-    per = 8 * K * m * (P * N + 3 * m + N) + 8 * 3 * n * P * N + 1
-    step = max(1, min(C, int(max_bytes) // per))
+    full_step = chunk(n * P)
+    step = chunk(N * P) if n > MIN_STEPS_PER_BASIS * N else full_step
     bound = predicted_var_bound(basis, covariances)
-    out = []
-    for s in range(0, C, step):
+    out, s = [], 0
+    while s < C:
         obs = build_observations(basis, phases[s:s + step], dof_list, dof_names, values,
                                  noise, default_noise, compress=bound)
+        if obs.log_constant is None and step > full_step:   # not compressed after all
+            step = full_step
+            continue
         cond = condition_gaussians(means, covariances, obs.phi, obs.dof_idx, obs.y,
                                    obs.mask, obs.noise, D, N)
         ll = cond.log_likelihood
         out.append(ll if obs.log_constant is None else ll + obs.log_constant.unsqueeze(-1))
+        s += step
     return torch.cat(out, 0)
 
 
