@@ -458,3 +458,20 @@ def test_component_timings_are_each_components_map(setup):
                                                                              fine.t0)
     others = [k for k in range(model.n_components) if k != C]
     torch.testing.assert_close(fine.component_alpha[others], est.component_alpha[others])
+
+
+def test_an_estimate_at_the_grids_edge_is_logged(setup, caplog):
+    """The MAP timing at a bound of a grid of several candidates is reported (the truth,
+    alpha = 1, is outside [0.5, 0.7]); a grid of one value (timing given) is not."""
+    model, demos, test_ids = setup
+    t, y = replay(demos, test_ids[0], 1.0)
+    with caplog.at_level("WARNING", logger="torchpromp.model.phase_estimation"):
+        est = estimate_phase(model, t, y, speed_factors=[0.5, 0.6, 0.7])
+    assert est.alpha == pytest.approx(0.7)
+    assert any("edge of its grid" in r.getMessage() and "alpha" in r.getMessage()
+               for r in caplog.records)
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="torchpromp.model.phase_estimation"):
+        estimate_phase(model, t, y, speed_factors=[1.0], offsets=[float(t[0])])
+        estimate_phase(model, t, y)
+    assert not [r for r in caplog.records if "edge of its grid" in r.getMessage()]

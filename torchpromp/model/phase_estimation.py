@@ -155,7 +155,23 @@ def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=No
     logger.debug("phase estimate: component %d, alpha %.4g +- %.2g, t0 %.4g +- %.2g "
                  "(%d x %d grid)", est.component, est.alpha, est.alpha_std, est.t0,
                  est.t0_std, a.shape[0], o.shape[0])
+    edges = [f"{name} = {val:.4g} (grid {float(g[0]):.4g} .. {float(g[-1]):.4g})"
+             for name, val, g in (("alpha", est.alpha, a), ("t0", est.t0, o))
+             if g.numel() > 1 and _at_edge(val, g)]
+    if edges:
+        logger.warning("phase estimate at the edge of its grid: %s. The observations may "
+                       "not determine the timing (early, nearly-at-rest samples are a known "
+                       "case, see the README, 'Phase (speed) estimation'): widen "
+                       "speed_factors/offsets or observe more of the movement",
+                       ", ".join(edges))
     return est
+
+
+def _at_edge(value: float, grid: torch.Tensor) -> bool:
+    """Whether ``value`` is at the first or last point of the sorted ``grid``."""
+    lo, hi = float(grid[0]), float(grid[-1])
+    tol = 1e-9 * max(hi - lo, abs(hi), abs(lo), 1e-300)
+    return value <= lo + tol or value >= hi - tol
 
 
 def condition_with_phase(model, times, values, dofs=None, noise=None,
