@@ -245,16 +245,15 @@ def test_n_jobs_for():
 def test_predict_inferred_each_compressed_equals_full_form(monkeypatch, kw):
     """Observations longer than ``2 N`` steps are conditioned as N pseudo-observations per
     DoF (``torchpromp.core.compression``); the predictions equal the full form's."""
-    from torchpromp.core import compression
-    from torchpromp.pipeline import prediction
+    from torchpromp.core import observations
 
     demos = four_dof_demos(["h1", "h2"])
     models = fold_models(demos, 2)
     calls = []
-    real = compression.compress_positions
-    monkeypatch.setattr(prediction, "compress_positions",
+    real = observations.compress_positions
+    monkeypatch.setattr(observations, "compress_positions",
                         lambda *a: calls.append(1) or real(*a))
     got = predict_inferred_each(models, demos, **kw)
     assert calls                                          # the compressed form ran
-    monkeypatch.setattr(prediction, "MIN_STEPS_PER_BASIS", 10**9)
+    monkeypatch.setattr(observations, "MIN_STEPS_PER_BASIS", 10**9)
     assert_same(got, predict_inferred_each(models, demos, **kw))

@@ -228,8 +228,7 @@ def build_observations(basis: RBFBasis, phase, dof_list: list[int], dof_names: l
     shapes = [k[1].shape[:-2] for k in kinds]
     batch = (z.shape[:-1] if all(sh == z.shape[:-1] for sh in shapes)
              else torch.broadcast_shapes(z.shape[:-1], *shapes))
-    if compress is not None and len(kinds) == 1 and kinds[0][0] == "values" and \
-            n > MIN_STEPS_PER_BASIS * N:
+    if compress is not None and len(kinds) == 1 and kinds[0][0] == "values":
         out = _compressed(basis, z, kinds[0], dof_list, float(compress))
         if out is not None:
             return out
@@ -275,28 +274,50 @@ def build_observations(basis: RBFBasis, phase, dof_list: list[int], dof_names: l
 
 def _compressed(basis: RBFBasis, z: torch.Tensor, kind: tuple, dof_list: list[int],
                 bound: float) -> Observations | None:
-    """The :class:`Observations` of a position sequence compressed to ``N * P``
-    pseudo-observations with unit noise (:func:`~.compression.compress_positions`), or
-    None where the noise is correlated across entries or could count as zero (the
-    exact-observation checks of the uncompressed path then decide); ``bound`` bounds the
-    entries' predicted variances."""
+    """:func:`compressed_observations` of one kind's entries, or None where the noise is
+    correlated across entries (``R`` not diagonal, or given for the whole sequence)."""
     _, v, R, complete, full = kind
     if full or not torch.equal(R, torch.diag(R.diagonal())):
         return None
-    var = R.diagonal()
-    if may_be_exact(var, bound):
+    return compressed_observations(basis, z, v, R.diagonal(), dof_list, bound,
+                                   None if complete else ~torch.isnan(v))
+
+
+def compressed_observations(basis: RBFBasis, z: torch.Tensor, values: torch.Tensor,
+                            var: torch.Tensor, dof_list: list[int], bound: float,
+                            mask: torch.Tensor | None = None) -> Observations | None:
+    """The :class:`Observations` of a position sequence compressed to ``N * P``
+    pseudo-observations with unit noise (:func:`~.compression.compress_positions`), with
+    ``log_constant`` set.
+
+    Args:
+        basis: the model's basis.
+        z: ``(..., n)`` checked phases.
+        values: ``(..., n, P)`` positions of the DoFs ``dof_list`` (NaN where ``mask`` is
+            False).
+        var: ``(P,)`` or ``(..., P)`` noise variances, independent across entries.
+        dof_list: the P DoF indices.
+        bound: :func:`~.compression.predicted_var_bound` of the prior.
+        mask: ``(..., n, P)`` bool, True where observed; None: all.
+
+    Returns:
+        the compressed :class:`Observations`, or None: a sequence of at most
+        ``MIN_STEPS_PER_BASIS * N`` steps, noise that could count as exact (the
+        exact-observation checks of the full form then decide), or fewer than N observed
+        entries of a DoF in some query.
+    """
+    N, dev = basis.n_basis, values.device
+    if z.shape[-1] <= MIN_STEPS_PER_BASIS * N or may_be_exact(var, bound):
         return None
-    P, N = v.shape[-1], basis.n_basis
-    mask = (torch.ones((), dtype=torch.bool, device=v.device).expand(v.shape) if complete
-            else ~torch.isnan(v))
-    out = compress_positions(basis(z), v, mask, var)
+    one = torch.ones((), dtype=torch.bool, device=dev)
+    out = compress_positions(basis(z), values, one.expand(values.shape) if mask is None
+                             else mask, var)
     if out is None:
         return None
     phi, y, const = out
-    m = N * P
-    return Observations(phi, entry_dofs(dof_list, N, v.device), y,
-                        torch.ones((), dtype=torch.bool, device=v.device).expand(y.shape),
-                        torch.eye(m, dtype=v.dtype, device=v.device), log_constant=const)
+    return Observations(phi, entry_dofs(dof_list, N, dev), y, one.expand(y.shape),
+                        torch.eye(y.shape[-1], dtype=y.dtype, device=dev),
+                        log_constant=const)
 
 
 def shared_phases(z: torch.Tensor, per_phase: int, n_queries: int):

@@ -188,9 +188,11 @@ class Layout:
             velocities: optional ``(..., n, P)``.
             velocity_noise: as ``noise``.
             duration: seconds per unit phase (default the model's).
-            compress: None, or the noise floor above which long position sequences may be
-                compressed to their sufficient statistics (``Observations.log_constant``
-                is then set; see :func:`~torchpromp.core.observations.build_observations`).
+            compress: None, or a bound on the entries' predicted variances
+                (:func:`~torchpromp.core.compression.predicted_var_bound`): long position
+                sequences may then be compressed to their sufficient statistics
+                (``Observations.log_constant`` is set; see
+                :func:`~torchpromp.core.observations.build_observations`).
 
         Returns:
             ``(dof_list, Observations)``.

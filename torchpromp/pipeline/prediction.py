@@ -9,14 +9,9 @@ from dataclasses import dataclass
 
 import torch
 
-from torchpromp.core.compression import (
-    MIN_STEPS_PER_BASIS,
-    compress_positions,
-    may_be_exact,
-    predicted_var_bound,
-)
+from torchpromp.core.compression import predicted_var_bound
 from torchpromp.core.conditioning import condition_observed, cov_block, mixture_probs
-from torchpromp.core.observations import Observations, entry_dofs
+from torchpromp.core.observations import compressed_observations
 from torchpromp.core.posterior_update import component_mean_rows, posterior_mean_rows
 from torchpromp.core.trajectory import basis_product
 from torchpromp.data.demonstrations import Demonstrations
@@ -198,7 +193,10 @@ def predict_inferred_each(models: list, demos, fraction: float = 1.0, samples=No
         logw = torch.log(torch.stack([mdl.weights_ for mdl in pick]))     # (b, K)
         # the prior blocks conditioning reads (eq. 5, 18), stacked: (b, K, C*N[, C*N])
         mean_o, cov_oo = stack_rows(pick, o_idx), stack_blocks(pick, o_idx, o_idx)
-        ob = compressed(Z, V, noise[chunk], cov_oo)
+        # long sequences as N pseudo-observations per DoF (exact; eq. 5, 18)
+        ob = compressed_observations(layout.basis, Z, V, noise[chunk], obs,
+                                     predicted_var_bound(layout.basis, cov_oo),
+                                     ~torch.isnan(V))
         if ob is None:
             # each query's own noise, diag(noise_i) per time step: (b, n*P, n*P)
             R = torch.diag_embed(noise[chunk].repeat(1, Z.shape[-1]))
@@ -218,21 +216,6 @@ def predict_inferred_each(models: list, demos, fraction: float = 1.0, samples=No
         _, phi_out, _ = layout.output_basis(Zout, out)
         mean = basis_product(phi_out, w.reshape(-1, Q, N))                   # (b, T, Q)
         return [mean[j, :n] for j, n in enumerate(lens)], probs
-
-    def compressed(Z, V, var, cov_oo):
-        """Long sequences as N pseudo-observations per DoF with unit noise (exact;
-        :func:`~torchpromp.core.compression.compress_positions`), or None."""
-        if Z.shape[-1] <= MIN_STEPS_PER_BASIS * N or may_be_exact(
-                var, predicted_var_bound(layout.basis, cov_oo)):
-            return None
-        out = compress_positions(layout.basis(Z), V, ~torch.isnan(V), var)
-        if out is None:
-            return None
-        phi, y, const = out
-        one = torch.ones((), dtype=torch.bool, device=dev)
-        return Observations(phi, entry_dofs(obs, N, dev), y, one.expand(y.shape),
-                            torch.eye(y.shape[-1], dtype=y.dtype, device=dev),
-                            log_constant=const)
 
     def stack_rows(pick, rows):                                   # (b, K, R*N)
         return torch.stack([_dof_rows(mdl.means_, rows, D, N) for mdl in pick])
