@@ -13,13 +13,12 @@ import torch
 import torchpromp as tp
 from torchpromp.core.noise_grid import condition_noise_grid
 from torchpromp.model import selection_scoring
+from torchpromp.model.selection import candidate_covariances, noise_layout
 from torchpromp.model.selection_scoring import (
     batched_scores,
-    candidate_covariances,
     held_out_prefix_queries,
     held_out_queries,
     interpolate,
-    noise_layout,
     predictive_score,
     stack_folds,
 )

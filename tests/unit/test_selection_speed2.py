@@ -14,13 +14,12 @@ import torch
 import torchpromp as tp
 from torchpromp.core.trajectory import mixture_moments, moment_match
 from torchpromp.model import selection, selection_scoring
+from torchpromp.model.selection import candidate_covariances, noise_layout
 from torchpromp.model.selection_scoring import (
     batched_scores,
     block_index,
-    candidate_covariances,
     held_out_queries,
     mixture_log_density,
-    noise_layout,
     predictive_score,
     scored_outputs,
     stack_folds,

@@ -64,8 +64,13 @@ class FittingMixin:
     noise_scale_: float = 1.0
     #: the chosen correction c of conditioned variances (:meth:`Layout.conditional_var`)
     variance_scale_: float = 1.0
+    #: the timing model's ``reg`` and noise relative to the model's own (chosen by
+    #: :meth:`select_regularization`; 1: phase estimation scores the model itself)
+    timing_reg_scale_: float = 1.0
+    timing_noise_scale_: float = 1.0
     #: values preset by :meth:`preset_selection` (None: choose per fit)
     preset_ = None
+    preset_timing_ = (1.0, 1.0)
     #: the rank of a low-rank covariance type used by the last fit (None: not low rank)
     n_factors_ = None
     #: std of the log demo durations (the speed prior of phase estimation); None: unknown
@@ -122,9 +127,10 @@ class FittingMixin:
         self.reg_covar_ = None if self.reg_covar == "auto" or analytic else self.reg_covar
         self.coupling_shrinkage_, self.noise_scale_, self.selection_ = None, 1.0, None
         self.shrinkage_, self.variance_scale_ = None, 1.0
+        self.timing_reg_scale_, self.timing_noise_scale_ = 1.0, 1.0
         self.n_factors_ = None if self.n_factors == "auto" else self.n_factors
         if self.preset_ is not None:
-            self.preset_selection(self.preset_)
+            self.preset_selection(self.preset_, self.preset_timing_)
         W = self.project(demos)
         shift = self.data_shift(demos, W)
         sums = self.data_sums(demos, W, shift)

@@ -93,7 +93,11 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
     ``residual_var_`` (D,) the
     noise of a recording about its ProMP trajectory (``trajectory(..., predictive=True)``),
     ``selection_`` the score table of the ``"auto"`` choice (or None), ``duration_`` mean
-    demo duration in seconds (converts phase to time derivatives).
+    demo duration in seconds (converts phase to time derivatives),
+    ``timing_reg_scale_`` and ``timing_noise_scale_`` the timing model of phase estimation
+    relative to the model's own ``reg_`` and ``obs_noise_`` (chosen by the held-out density
+    of the observed DoFs; 1 unless ``"auto"`` chose otherwise;
+    :func:`~torchpromp.model.phase_estimation.timing_parameters`).
     """
 
     def __init__(self, n_components: int = 1, n_basis: int = 20, reg_covar="auto",
@@ -144,6 +148,8 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
         self.selection_ = None
         self.noise_scale_ = 1.0
         self.variance_scale_ = 1.0
+        self.timing_reg_scale_ = 1.0
+        self.timing_noise_scale_ = 1.0
         self.preset_ = None
         for b in BUFFERS:
             self.register_buffer(b, torch.empty(0, dtype=dtype))

@@ -37,7 +37,12 @@ from ..core.phase import (
     speed_log_prior,
 )
 from ..core.posterior_update import factor_mean, update_factor
-from .phase_estimation import phase_grids, posterior_at_estimate, resolve_speed_prior
+from .phase_estimation import (
+    phase_grids,
+    posterior_at_estimate,
+    resolve_speed_prior,
+    timing_parameters,
+)
 from .posterior import Posterior, TrajectoryDistribution
 
 __all__ = ["PhaseEstimatingOnlineConditioner"]
@@ -79,7 +84,7 @@ class PhaseEstimatingOnlineConditioner:
         if self.phase_out.ndim != 1:
             raise ValueError(f"phase_out: expected (T,), got {tuple(self.phase_out.shape)}")
         P = len(self.dofs)
-        self._default_noise = lay.obs_noise[self.dofs]
+        self._default_noise = timing_parameters(model)[1][self.dofs]
         noise_matrix(noise, P, 1, self._default_noise)            # checks it (scalar, (P,), (P, P))
         self.noise = noise
         self.speed_factors, grid = phase_grids(model, 0.0, speed_factors, offsets)
@@ -94,7 +99,7 @@ class PhaseEstimatingOnlineConditioner:
         K, D, N, P = m.n_components, m.n_dofs, m.n_basis, len(self.dofs)
         obs = torch.as_tensor(self.dofs, device=m.device)
         mu = m.means_.reshape(K, D, N)[:, obs].reshape(K, P * N)
-        cov = m.covariances_.reshape(K, D, N, D, N)[:, obs][:, :, :, obs]
+        cov = timing_parameters(m)[0].reshape(K, D, N, D, N)[:, obs][:, :, :, obs]
         self._mean, self._cov = mu, cov.reshape(K, P * N, P * N)   # shared until the 1st update
         self._times, self._values = [], []
         self._ll = None

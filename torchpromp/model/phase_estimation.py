@@ -30,7 +30,7 @@ from ..core.phase import (
 from .posterior import Posterior
 
 __all__ = ["PhaseEstimate", "as_times", "condition_with_phase", "estimate_phase",
-           "phase_grids", "posterior_at_estimate", "resolve_speed_prior"]
+           "phase_grids", "posterior_at_estimate", "resolve_speed_prior", "timing_parameters"]
 
 logger = logging.getLogger(__name__)
 
@@ -105,6 +105,35 @@ def resolve_speed_prior(model, speed_prior_std="auto", speed_prior_floor=SPEED_P
     return None if speed_prior_std is None else float(speed_prior_std)
 
 
+def timing_parameters(model) -> tuple:
+    """The component covariances and default noise whose likelihood (eq. 18) the timing
+    candidates are scored with (:func:`estimate_phase`, the online estimator).
+
+    The model's own, with its diagonal regularizer ``reg_`` and its noise ``obs_noise_``
+    rescaled by ``timing_reg_scale_`` and ``timing_noise_scale_``: ``covariances_ +
+    (timing_reg_scale_ - 1) diag(reg_)``, exactly the covariances of the regularization
+    that the ``"auto"`` selection chose for the *density of the observed DoFs* (held-out
+    log-density of the observed entries, :mod:`torchpromp.model.selection`) instead of for
+    the prediction of the inferred ones. A ridge that helps that prediction lets every
+    smooth observed trajectory fit at slower readings, and the likelihood then favours them
+    (its log-determinant shrinks with the phases it covers): see the README, "Phase (speed)
+    estimation". Both scales are 1 for numeric ``reg_covar`` and ``obs_noise``, the
+    low-rank types, the analytic shrinkage and model files of older versions.
+
+    Args:
+        model: a fitted :class:`~torchpromp.InteractionProMP`.
+
+    Returns:
+        ``(covariances (K, D*N, D*N), noise (D,))``.
+    """
+    cov, noise = model.covariances_, model.obs_noise_
+    reg_scale = float(getattr(model, "timing_reg_scale_", 1.0))
+    noise_scale = float(getattr(model, "timing_noise_scale_", 1.0))
+    if reg_scale != 1.0:
+        cov = cov + torch.diag_embed((reg_scale - 1.0) * model.reg_)
+    return cov, noise * noise_scale
+
+
 def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=None,
                    offsets=None, refine: bool = True, max_bytes: int = DEFAULT_MAX_BYTES,
                    speed_prior_std="auto",
@@ -148,10 +177,10 @@ def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=No
                          f"{t.shape[0]} times and DoFs {[lay.dof_names[d] for d in dof_list]},"
                          f" got {tuple(v.shape)}")
     a, o = phase_grids(model, float(t.min()), speed_factors, offsets)
-    est = estimate_on_grid(lay.basis, torch.log(model.weights_), model.means_,
-                           model.covariances_, t, v, dof_list, lay.dof_names,
-                           lay.obs_noise[dof_list], lay.duration, a, o, noise, refine,
-                           max_bytes, s, speed_prior_floor)
+    cov, default_noise = timing_parameters(model)
+    est = estimate_on_grid(lay.basis, torch.log(model.weights_), model.means_, cov, t, v,
+                           dof_list, lay.dof_names, default_noise[dof_list], lay.duration,
+                           a, o, noise, refine, max_bytes, s, speed_prior_floor)
     logger.debug("phase estimate: component %d, alpha %.4g +- %.2g, t0 %.4g +- %.2g "
                  "(%d x %d grid)", est.component, est.alpha, est.alpha_std, est.t0,
                  est.t0_std, a.shape[0], o.shape[0])

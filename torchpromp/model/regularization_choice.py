@@ -102,15 +102,24 @@ class RegularizationMixin:
         return (self.reg_covar_, self.coupling_shrinkage_, self.noise_scale_, self.n_factors_,
                 self.variance_scale_)
 
-    def preset_selection(self, values) -> InteractionProMP:
-        """Use ``values`` (:meth:`selected_values` of another fit) instead of choosing the
-        ``"auto"`` regularization in the next fits (batched cross-validation chooses once
-        on all demos); None restores the choice per fit. Returns ``self``."""
+    def timing_scales(self) -> tuple:
+        """``(timing_reg_scale_, timing_noise_scale_)`` of the last fit: the timing model's
+        ``reg`` and noise relative to the model's own (see
+        :func:`~torchpromp.model.phase_estimation.timing_parameters`)."""
+        return (self.timing_reg_scale_, self.timing_noise_scale_)
+
+    def preset_selection(self, values, timing=None) -> InteractionProMP:
+        """Use ``values`` (:meth:`selected_values` of another fit) and ``timing`` (its
+        :meth:`timing_scales`, default ``(1, 1)``: the model's own likelihood) instead of
+        choosing the ``"auto"`` regularization in the next fits (batched cross-validation
+        chooses once on all demos); None restores the choice per fit. Returns ``self``."""
         self.preset_ = None if values is None else tuple(values) + (None,) * (5 - len(values))
+        self.preset_timing_ = (1.0, 1.0) if timing is None else tuple(map(float, timing))
         if self.preset_ is not None:
             (self.reg_covar_, self.coupling_shrinkage_, self.noise_scale_,
              self.n_factors_, scale) = self.preset_
             self.variance_scale_ = 1.0 if scale is None else float(scale)
+            self.timing_reg_scale_, self.timing_noise_scale_ = self.preset_timing_
         return self
 
     def select_regularization(self, demos: Demonstrations, W: torch.Tensor,
@@ -153,6 +162,9 @@ class RegularizationMixin:
                                     unit.residual_var, gen, fixed=fixed, structures=structures)
         self.reg_covar_, self.coupling_shrinkage_ = sel.reg, sel.shrinkage
         self.noise_scale_, self.variance_scale_ = sel.noise, sel.variance_scale
+        if sel.timing_reg is not None:
+            self.timing_reg_scale_ = sel.timing_reg / sel.reg
+            self.timing_noise_scale_ = sel.timing_noise / sel.noise
         if sel.n_factors is not None:
             self.n_factors_ = sel.n_factors
         return sel

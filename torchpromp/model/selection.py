@@ -26,17 +26,16 @@ When the coupling carries no signal, large ``shrinkage`` wins and the prior is r
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+from dataclasses import dataclass, field
 
 import torch
 
-from ..core.mixture import estimate_gaussian_parameters
+from ..core.mixture import coupling_factor, estimate_gaussian_parameters
 from .layout import Layout
 from .selection_scoring import (
     batched_scores,
-    candidate_covariances,
     held_out_prefix_queries,
-    noise_layout,
     predictive_score,
     scored_outputs,
     stack_folds,
@@ -77,6 +76,14 @@ class Selection:
         n_factors: chosen rank of a low-rank covariance type (None: not low rank).
         variance_scale: chosen correction ``c`` of the conditioned variances
             (``SCALE_GRID``).
+        timing_reg: ``reg`` of the timing model (None: the model's own), chosen with
+            ``timing_noise`` at the chosen shrinkage by the held-out log-density of the
+            *observed* entries alone (eq. 16, 18): the likelihood that phase estimation
+            scores (:mod:`torchpromp.core.phase`) is a density of the observed DoFs, not
+            the prediction of the inferred ones that ``reg`` is chosen for.
+        timing_noise: the timing model's noise multiple (None: the model's own).
+        density_scores: ``{(reg, noise): mean held-out log-density per observed entry}``
+            at the chosen shrinkage (empty without a timing choice).
     """
 
     reg: float
@@ -85,6 +92,9 @@ class Selection:
     scores: dict
     n_factors: int | None = None
     variance_scale: float = 1.0
+    timing_reg: float | None = None
+    timing_noise: float | None = None
+    density_scores: dict = field(default_factory=dict)
 
 
 def fold_ids(W: torch.Tensor, n_folds: int, generator: torch.Generator,
@@ -212,16 +222,22 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
     D, N = layout.n_dofs, layout.n_basis
     unit = noise_layout(layout, 1.0, residual_var)
     grid = [(r, s) for s in grids["shrinkage"] for r in grids["reg"]]
-    scores = {}
+    scores, density = {}, None
     for q, structure in (structures or {None: None}).items():
         structured = scatter if structure is None else structure(scatter)
+        # the timing model: full or "diag" covariances only (a low-rank fit's covariance
+        # is not its candidate's plus a diagonal)
+        density = torch.zeros(len(grids["noise"]), len(grid), dtype=W.dtype) \
+            if structures is None else None
         try:
             # the scored phases (and so the outputs' prior moments) are those of every prefix
             outputs = scored_outputs(unit, means, structured, weight_var, stacked[PREFIXES[0]][2])
             totals = sum(batched_scores(unit, logw, means, structured, weight_var, grid,
-                                        *stacked[a], grids["noise"], grids["scale"], outputs)
+                                        *stacked[a], grids["noise"], grids["scale"], outputs,
+                                        density)
                          for a in PREFIXES)
         except torch.linalg.LinAlgError:         # one candidate at a time, -inf where none
+            density = None
             totals = torch.empty(len(grids["scale"]), len(grids["noise"]), len(grid),
                                  dtype=W.dtype)
             for c, (r, s) in enumerate(grid):
@@ -243,6 +259,46 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
     top = max(scores.values())
     tied = [k for k, val in scores.items() if val >= top - TIE_TOLERANCE * max(1.0, abs(top))]
     best = max(tied, key=lambda key: (key[1], key[0], -(key[3] or 0), -key[4]))
-    return Selection(best[0], best[1], best[2], scores, best[3], best[4])
+    sel = Selection(best[0], best[1], best[2], scores, best[3], best[4])
+    if density is not None:
+        n_obs = max(sum(int(torch.isfinite(stacked[a][1]).sum()) for a in PREFIXES), 1)
+        sel.density_scores = {(r, v): float(density[g, c]) / n_obs
+                              for c, (r, s) in enumerate(grid) if s == sel.shrinkage
+                              for g, v in enumerate(grids["noise"])
+                              if math.isfinite(float(density[g, c]))}
+    if sel.density_scores:                  # ties: the more regularized, the more noise
+        top = max(sel.density_scores.values())
+        sel.timing_reg, sel.timing_noise = max(
+            (k for k, val in sel.density_scores.items()
+             if val >= top - TIE_TOLERANCE * max(1.0, abs(top))))
+    return sel
+
+
+def candidate_covariances(structured, shrinkage: float, reg: float, weight_var, D: int,
+                          N: int) -> torch.Tensor:
+    """A candidate's covariances ``(1 - s) S + s blockdiag(S) + r diag(weight_var)``.
+
+    Args:
+        structured: ``(..., K, d, d)`` covariances (after a low-rank structure, if any).
+        shrinkage: ``s``.
+        reg: ``r``.
+        weight_var: ``(d,)``.
+        D: the number of DoFs.
+        N: basis functions per DoF.
+
+    Returns:
+        ``(..., K, d, d)``.
+    """
+    return (structured * coupling_factor(shrinkage, D, N, structured.dtype, structured.device)
+            + torch.diag_embed(reg * weight_var))
+
+
+def noise_layout(layout: Layout, scale: float, residual_var: torch.Tensor,
+                 conditional_scale: float = 1.0) -> Layout:
+    """``layout`` with ``scale * residual_var`` as observation and recording noise and the
+    correction ``conditional_scale`` of conditioned variances."""
+    return Layout(layout.basis, layout.dof_names, layout.observed, scale * residual_var,
+                  layout.velocity_noise, layout.duration, scale * residual_var,
+                  conditional_scale)
 
 

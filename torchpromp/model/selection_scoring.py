@@ -286,7 +286,8 @@ def scored_outputs(layout: Layout, means, scatters, weight_var, Zs) -> ScoredOut
 
 def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, grid, Z, V,
                    Zs, truth, noise_grid, scale_grid=(1.0,),
-                   outputs: ScoredOutputs | None = None) -> torch.Tensor:
+                   outputs: ScoredOutputs | None = None,
+                   density: torch.Tensor | None = None) -> torch.Tensor:
     """:func:`predictive_score` of every candidate, all folds and held-out demos at once.
 
     A candidate covariance is ``Sigma(s, r) = (1 - s) S_k + s blockdiag(S_k) + r
@@ -322,6 +323,10 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
         outputs: optional :func:`scored_outputs` of these arguments (shared by prefixes
             that score the same phases ``Zs``); computed here when None or for other
             phases.
+        density: optional ``(G, C)`` tensor to which the held-out log-density of the
+            *observed* entries, ``sum log sum_k w_k p(y* | k)`` (eq. 16, 18), of every
+            (noise, candidate) is added (the timing model of
+            :func:`~.selection.select_regularization`).
 
     Returns:
         ``(S, G, C)`` sums of held-out log-densities (``-inf`` where not finite).
@@ -387,7 +392,9 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
         rt, inv = fac.rotate(r), fac.inverse(v)                      # (c, ..), (G, c, ..)
         # X of Sigma(s, r) is (1 - s) X
         Xt = fac.rotate_columns(X) * kb                                # (c, F, B, K, m, nQ)
-        probs = mixture_probs(logw, fac.log_likelihood(rt, v, inv))      # (G, c, F, B, K)
+        ll = fac.log_likelihood(rt, v, inv)                             # (G, c, F, B, K)
+        add_density(density, cs, ll, logw)
+        probs = mixture_probs(logw, ll)
         # the gains with the components before the queries (the batched matmul's own
         # layout, (c, F, K, G, B, nQ) in memory): no copy of the largest intermediate
         mean_k = grid_gain(inv.transpose(-2, -3), rt.transpose(-2, -3), Xt.transpose(-3, -4))
@@ -409,6 +416,7 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
         fac = noise_grid_factor(A_w + rb * A_r, noise_b, mask_b)
         rt, inv = fac.rotate(r_b), fac.inverse(v)
         ll = fac.log_likelihood(rt, v, inv).sum(-1)                     # (G, c, F, B, K)
+        add_density(density, cs, ll, logw)
         prior_k = var_within + rg.reshape(-1, 1, 1, 1, 1) * var_reg     # (c, F, B, K, nQ)
         out[:, :, cs] = mixture_log_density(mixture_probs(logw, ll), mean_0, prior_k,
                                             prior_k[None], corrected, recording, target,
@@ -416,33 +424,11 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
     return out
 
 
+def add_density(density, cs, ll, logw) -> None:
+    """Add ``sum_{F, B} logsumexp_k(log w_k + ll)`` ``(G, c)`` to ``density[:, cs]``."""
+    if density is not None:
+        density[:, cs] += torch.logsumexp(ll + logw, -1).sum((-2, -1)).cpu()
+
+
 #: bound on the largest intermediate of one chunk of candidates in :func:`batched_scores`
 SCORE_CHUNK_BYTES = 2**22
-
-
-def candidate_covariances(structured, shrinkage: float, reg: float, weight_var, D: int,
-                          N: int) -> torch.Tensor:
-    """A candidate's covariances ``(1 - s) S + s blockdiag(S) + r diag(weight_var)``.
-
-    Args:
-        structured: ``(..., K, d, d)`` covariances (after a low-rank structure, if any).
-        shrinkage: ``s``.
-        reg: ``r``.
-        weight_var: ``(d,)``.
-        D: the number of DoFs.
-        N: basis functions per DoF.
-
-    Returns:
-        ``(..., K, d, d)``.
-    """
-    return (structured * coupling_factor(shrinkage, D, N, structured.dtype, structured.device)
-            + torch.diag_embed(reg * weight_var))
-
-
-def noise_layout(layout: Layout, scale: float, residual_var: torch.Tensor,
-                 conditional_scale: float = 1.0) -> Layout:
-    """``layout`` with ``scale * residual_var`` as observation and recording noise and the
-    correction ``conditional_scale`` of conditioned variances."""
-    return Layout(layout.basis, layout.dof_names, layout.observed, scale * residual_var,
-                  layout.velocity_noise, layout.duration, scale * residual_var,
-                  conditional_scale)

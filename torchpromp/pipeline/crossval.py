@@ -91,7 +91,7 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
     kw = dict(model_kwargs or {})
     kw.pop("n_components", None)
     proto = InteractionProMP(n_components=n_components, **kw)
-    choice, full = None, None
+    choice, timing, full = None, None, None
     warm = bool(warm_start) and proto.initial_guess() is None
     if proto.needs_selection() or warm:
         # "auto" regularization is chosen once, on all the demos, and used by every subset
@@ -101,8 +101,8 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
             warnings.simplefilter("ignore", ConvergenceWarning)
             full = InteractionProMP(n_components=n_components, **kw).fit(demos)
         if proto.needs_selection():
-            choice = full.selected_values()
-            proto.preset_selection(choice)
+            choice, timing = full.selected_values(), full.timing_scales()
+            proto.preset_selection(choice, timing)
     proto.dof_names, proto.observed = list(demos.dof_names), list(demos.observed)
     shrink = proto.shrinkage_factor()
     masks = torch.as_tensor(np.asarray(masks, dtype=np.float64) if not isinstance(
@@ -140,7 +140,7 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
         res = pooled_result(res, masks[rows].sum(-1), proto.pooling_strength())
         lr = final_log_resp(res, X, masks[rows])
         for j, b in enumerate(rows):
-            mdl = InteractionProMP(n_components=K, **kw).preset_selection(choice)
+            mdl = InteractionProMP(n_components=K, **kw).preset_selection(choice, timing)
             mdl.dof_names, mdl.observed = list(demos.dof_names), list(demos.observed)
             mdl.shrinkage_factor()
             train = masks[b].nonzero().flatten().tolist()

@@ -99,7 +99,7 @@ def fit(model: InteractionProMP, demos: Demonstrations, fabric=None, log_every: 
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
             chooser = InteractionProMP(**model.get_params()).to(W.device).fit(demos)
-        model.preset_selection(chooser.selected_values())
+        model.preset_selection(chooser.selected_values(), chooser.timing_scales())
     shrink = model.shrinkage_factor()
     regs = model.regularizers(reduce(model.data_sums(shard, W, shift)), shift)
     W_all = _gather_weights(fabric, W, M, world) if world > 1 else W

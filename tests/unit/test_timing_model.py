@@ -1,0 +1,195 @@
+"""The timing model of phase estimation: its ``reg`` and noise are chosen by the held-out
+log-density of the *observed* DoFs (``model.selection``), and ``estimate_phase`` and the
+online estimator score their candidates (eq. 18) under it, while conditioning keeps the
+model's own covariances."""
+
+from __future__ import annotations
+
+import copy
+import math
+
+import numpy as np
+import pytest
+import torch
+
+import torchpromp as tp
+from torchpromp.model.online_phase import PhaseEstimatingOnlineConditioner
+from torchpromp.model.phase_estimation import estimate_phase, timing_parameters
+from torchpromp.model.selection import REG_GRID, candidate_covariances, noise_layout
+from torchpromp.model.selection_scoring import batched_scores, held_out_queries, stack_folds
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+F64 = torch.float64
+
+
+def two_task_demos(n=10):
+    """Two tasks, a 2-DoF human and a 2-DoF robot partly driven by it; durations 1.6-2.4 s."""
+    g = torch.Generator().manual_seed(3)
+    trajs, times = [], []
+    for i in range(n):
+        T = 40 + 3 * i
+        t = torch.linspace(0, 1, T, dtype=F64)
+        a = torch.randn(3, generator=g, dtype=F64)
+        task = i % 2
+        h = torch.stack([torch.sin(math.pi * t) * (1 + 0.3 * a[0]) + task,
+                         t * (1 + 0.2 * a[1])], -1)
+        r = torch.stack([h[:, 0] * 0.8 + 0.2 * a[2] * t, torch.cos(2 * t + task)], -1)
+        trajs.append(torch.cat([h, r], -1) + 0.01 * torch.randn(T, 4, generator=g, dtype=F64))
+        times.append(torch.linspace(0, 1.6 + 0.08 * i, T, dtype=F64))
+    return tp.Demonstrations(trajs, times, observed=[0, 1])
+
+
+def dense_observed_density(lay, logw, means, covs, Z, V, noise_var):
+    """``log sum_k w_k N(y*; H mu_k, H Sigma_k H^T + R)`` of one query, with a dense H."""
+    phi = lay.basis(Z).numpy()                                            # (n, N)
+    obs, N, D = list(lay.observed), lay.n_basis, lay.n_dofs
+    n, P = phi.shape[0], len(obs)
+    H = np.zeros((n * P, D * N))
+    for j in range(n):
+        for p, d in enumerate(obs):
+            H[j * P + p, d * N:(d + 1) * N] = phi[j]
+    y = V.numpy().reshape(-1)
+    R = np.diag(np.tile(noise_var.numpy()[obs], n))
+    terms = []
+    for k in range(means.shape[0]):
+        S = H @ covs[k].numpy() @ H.T + R
+        r = y - H @ means[k].numpy()
+        _, logdet = np.linalg.slogdet(S)
+        terms.append(float(logw[k]) - 0.5 * (r @ np.linalg.solve(S, r) + logdet
+                                            + len(y) * math.log(2 * math.pi)))
+    return float(np.logaddexp.reduce(terms))
+
+
+@pytest.mark.parametrize("K,prefix", [(1, 1.0), (2, 0.5)])
+def test_observed_density_table_equals_a_dense_reference(K, prefix):
+    demos = two_task_demos()
+    model = tp.InteractionProMP(n_components=K, n_basis=6, random_state=0, reg_covar=1e-2,
+                                obs_noise=1e-3).fit(demos)
+    lay = model.layout()
+    W = model.project(demos)
+    D, N, F = model.n_dofs, model.n_basis, 3
+    folds = [[0, 3, 6], [1, 4, 7], [2, 5, 8]]
+    g = torch.Generator().manual_seed(1)
+    logw = torch.log(torch.softmax(torch.randn(F, K, generator=g, dtype=F64), -1))
+    means = W[:F * K].reshape(F, K, -1) + 0.01
+    diff = W[None, None] - means[:, :, None]
+    scatter = torch.einsum("fkmi,fkmj->fkij", diff, diff) / W.shape[0]
+    weight_var = W.var(0) + 1e-3
+    residual = torch.full((D,), 1e-3, dtype=F64)
+    unit = noise_layout(lay, 1.0, residual)
+    queries = [held_out_queries(lay, demos, f, 8, prefix) for f in folds]
+    grid = [(r, s) for s in (0.0, 0.5, 1.0) for r in (1e-3, 1e-1)]
+    noise_grid = (1.0, 5.0, 20.0)
+    density = torch.zeros(len(noise_grid), len(grid), dtype=F64)
+    batched_scores(unit, logw, means, scatter, weight_var, grid, *stack_folds(queries),
+                   noise_grid, (1.0,), None, density)
+    for c, (r, s) in enumerate(grid):
+        covs = candidate_covariances(scatter, s, r, weight_var, D, N)
+        for j, v in enumerate(noise_grid):
+            ref = sum(dense_observed_density(lay, logw[f], means[f], covs[f], Z, Vq,
+                                             v * residual)
+                      for f in range(F) for Z, Vq in zip(queries[f][0], queries[f][1]))
+            assert float(density[j, c]) == pytest.approx(ref, rel=1e-9, abs=1e-8)
+
+
+@pytest.fixture(scope="module")
+def auto_model(one_thread):
+    return tp.InteractionProMP(n_components=2, n_basis=6, random_state=0).fit(two_task_demos())
+
+
+def test_the_fit_stores_the_density_choice(auto_model):
+    sel = auto_model.selection_
+    assert sel.density_scores and sel.timing_reg in REG_GRID
+    best = max(sel.density_scores, key=sel.density_scores.get)
+    assert sel.density_scores[best] == pytest.approx(sel.density_scores[(sel.timing_reg,
+                                                                          sel.timing_noise)])
+    assert auto_model.timing_scales() == pytest.approx(
+        (sel.timing_reg / sel.reg, sel.timing_noise / sel.noise))
+    cov, noise = timing_parameters(auto_model)
+    rs, ns = auto_model.timing_scales()
+    torch.testing.assert_close(cov, auto_model.covariances_
+                               + torch.diag_embed((rs - 1.0) * auto_model.reg_))
+    torch.testing.assert_close(noise, ns * auto_model.obs_noise_)
+    assert bool((torch.linalg.eigvalsh(cov) > 0).all())
+
+
+def test_numeric_regularization_keeps_the_model_likelihood():
+    model = tp.InteractionProMP(n_components=2, n_basis=6, random_state=0, reg_covar=1e-2,
+                                obs_noise=1e-3).fit(two_task_demos())
+    assert model.timing_scales() == (1.0, 1.0)
+    cov, noise = timing_parameters(model)
+    assert cov is model.covariances_ and torch.equal(noise, model.obs_noise_)
+
+
+def scaled_copy(model, reg_scale, noise_scale):
+    """The model with timing scales set, and a copy whose own covariances and noise are
+    that timing model (scales 1): the reference."""
+    model = copy.deepcopy(model)
+    model.timing_reg_scale_, model.timing_noise_scale_ = reg_scale, noise_scale
+    ref = copy.deepcopy(model)
+    cov, noise = timing_parameters(model)
+    ref.covariances_.copy_(cov)
+    ref.obs_noise_.copy_(noise)
+    ref.timing_reg_scale_, ref.timing_noise_scale_ = 1.0, 1.0
+    return model, ref
+
+
+def observations(demos, i=1, fraction=0.6, n=8):
+    t, y = demos.times[i], demos.trajectories[i][:, demos.observed]
+    idx = torch.linspace(0, round(fraction * (t.shape[0] - 1)), n).round().long()
+    return t[idx] + 0.3, y[idx]
+
+
+def test_estimation_scores_the_timing_model_and_conditions_the_model():
+    demos = two_task_demos()
+    base = tp.InteractionProMP(n_components=2, n_basis=6, random_state=0, reg_covar=1e-1,
+                               obs_noise=1e-3).fit(demos)
+    model, ref = scaled_copy(base, 0.05, 0.5)
+    t, y = observations(demos)
+    grid = {"speed_factors": torch.linspace(0.8, 1.3, 6), "offsets": [0.1, 0.2, 0.3, 0.4]}
+    est, est_ref = (estimate_phase(m, t, y, refine=False, **grid) for m in (model, ref))
+    torch.testing.assert_close(est.component_log_likelihood, est_ref.component_log_likelihood)
+    assert (est.alpha, est.t0, est.component) == (est_ref.alpha, est_ref.t0, est_ref.component)
+    own = estimate_phase(base, t, y, refine=False, **grid)
+    assert not torch.allclose(own.component_log_likelihood, est.component_log_likelihood)
+    # online: the same grid likelihoods; the posterior conditions the model itself
+    on = PhaseEstimatingOnlineConditioner(model, **grid)
+    for k in range(t.shape[0]):
+        on.update(float(t[k]), y[k])
+    torch.testing.assert_close(on.grid_log_likelihood, est.component_log_likelihood,
+                               rtol=0, atol=1e-8)
+    post = model.condition(est.phases, y)                   # the model's own covariances
+    torch.testing.assert_close(on.posterior().means, post.means)
+
+
+def test_timing_scales_survive_a_model_file(auto_model, tmp_path):
+    path = tmp_path / "m.pt"
+    auto_model.save(path)
+    loaded = tp.InteractionProMP.load(path)
+    assert loaded.timing_scales() == auto_model.timing_scales()
+    for a, b in zip(timing_parameters(loaded), timing_parameters(auto_model)):
+        torch.testing.assert_close(a, b)
+
+
+@pytest.mark.slow
+def test_timing_on_time_warped_two_agent_demos():
+    """The case that motivated the timing model (README, "Phase (speed) estimation"): on
+    ``two_agent`` (held-out seed 1, non-uniform time warps) the model's own likelihood
+    reads half-observed movements about twice as slow as they are; the timing model
+    chosen by the fit does not."""
+    train = tp.sim.two_agent(seed=1, split="train")
+    test = tp.sim.two_agent(seed=1, split="test")
+    model = tp.InteractionProMP(n_components=4, n_basis=20).fit(train)
+    assert model.selection_.timing_reg < model.reg_covar_
+    obs, errs = list(test.observed), {"chosen": [], "own": []}
+    chosen = model.timing_scales()
+    for i in range(0, len(test), 7):
+        t, y = test.times[i], test.trajectories[i]
+        seen = torch.nonzero(t <= 0.5 * float(t[-1])).squeeze(-1)
+        idx = seen[torch.linspace(0, len(seen) - 1, 15).long()]
+        for name, scales in (("chosen", chosen), ("own", (1.0, 1.0))):
+            model.timing_reg_scale_, model.timing_noise_scale_ = scales
+            est = estimate_phase(model, t[idx], y[idx][:, obs])
+            errs[name].append(abs(est.alpha * float(model.duration_) / float(t[-1]) - 1))
+    assert np.median(errs["chosen"]) < 0.5 < np.median(errs["own"])
