@@ -4,8 +4,9 @@ Run from the repository root (about 5 minutes on one CPU thread for the defaults
 
     OMP_NUM_THREADS=1 python scripts/phase_on_realistic.py --seeds 1,2,3,4,5
 
-For every ``tp.sim.two_agent`` seed (held-out data: no default was chosen on them), the
-defaults are fitted on ``split="train"`` and every ``--step``-th demo of ``split="test"``
+For every seed of a realistic scenario (``--scenario``, default ``two_agent``; held-out
+data: no default was chosen on seeds 1-5), the defaults (K = the number of tasks) are
+fitted on ``split="train"`` and every ``--step``-th demo of ``split="test"``
 is observed on its first ``--fraction`` (15 samples of the 12 observed DoFs, time stamps
 from its start). The robot's RMS over the whole demo is printed for the model conditioned
 
@@ -18,7 +19,7 @@ from its start). The robot's RMS over the whole demo is printed for the model co
 * ``own likelihood``: the same estimator under the model's own covariances and noise
   (``timing_reg_scale_ = timing_noise_scale_ = 1``, the default before 2026-12-23).
 
-``|alpha err|`` is the median of ``|alpha * duration_ / T - 1|`` over the test demos; the
+The alpha error is the median of ``|alpha * duration_ / T - 1|`` over the test demos; the
 last columns are the timing model's ``reg`` and noise multiple next to the model's.
 """
 
@@ -42,10 +43,12 @@ def robot_rms(model, phases, idx, values, truth) -> float:
     return float((mean - truth).pow(2).mean().sqrt())
 
 
-def rows(seed: int, fraction: float, step: int) -> dict:
+def rows(scenario: str, seed: int, fraction: float, step: int) -> dict:
     """Per-demo RMS and alpha errors of one seed: ``{name: [values]}``."""
-    train, test = (tp.sim.two_agent(seed=seed, split=s) for s in ("train", "test"))
-    model = tp.InteractionProMP(n_components=4, n_basis=20).fit(train)
+    sim = getattr(tp.sim, scenario)
+    train, test = (sim(seed=seed, split=s) for s in ("train", "test"))
+    n_tasks = len(set(train.labels.tolist()))
+    model = tp.InteractionProMP(n_components=n_tasks, n_basis=20).fit(train)
     chosen = model.timing_scales()
     obs, inf = list(test.observed), list(model.inferred)
     duration = float(model.duration_)
@@ -73,6 +76,8 @@ def rows(seed: int, fraction: float, step: int) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--scenario", default="two_agent",
+                    choices=["two_agent", "handover_realistic", "weak_coupling"])
     ap.add_argument("--seeds", default="1,2,3,4,5")
     ap.add_argument("--fraction", type=float, default=0.5)
     ap.add_argument("--step", type=int, default=3, help="every step-th test demo")
@@ -80,12 +85,12 @@ def main() -> None:
     logging.disable(logging.WARNING)        # the estimator's grid-edge warnings
     torch.set_num_threads(1)
     names = ["oracle", "nominal", "estimated", "own likelihood"]
-    print(f"two_agent, first {a.fraction:.0%} observed ({N_OBSERVATIONS} samples), robot RMS [m]"
-          "\n\n| seed | " + " | ".join(names) + " | |alpha err| estimated | |alpha err| "
+    print(f"{a.scenario}, first {a.fraction:.0%} observed ({N_OBSERVATIONS} samples), robot RMS [m]"
+          "\n\n| seed | " + " | ".join(names) + " | alpha error, estimated | alpha error, "
           "own likelihood | timing reg / noise (model's) |\n|---|---|---|---|---|---|---|---|")
     means = {}
     for seed in (int(s) for s in a.seeds.split(",")):
-        r = rows(seed, a.fraction, a.step)
+        r = rows(a.scenario, seed, a.fraction, a.step)
         vals = [np.mean(r[n]) for n in names] + [np.median(r[f"|alpha err| {n}"])
                                                  for n in names[2:]]
         for n, v in zip(names + ["ae", "at"], vals):
