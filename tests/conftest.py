@@ -7,6 +7,8 @@ Every factory is deterministic in its ``seed``.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 import torch
@@ -157,7 +159,32 @@ def sine_task_demos(seed, D=5, observed=(0, 1), n_tasks=3, per_task=8, lengths=(
     return tp.Demonstrations(trajs, observed=list(observed))
 
 
+def human_robot_traces(n=10, seed=5, first=40, step=3, P=2):
+    """``n`` two-task traces ``(T_i, P + 2)`` (``T_i = first + step * i``, float64): P human
+    DoFs (a shifted sine, a ramp, a parabola) and 2 robot DoFs, one driven by the human's
+    first, 1 % noise; demo ``i`` is task ``i % 2``."""
+    g = torch.Generator().manual_seed(seed)
+    out = []
+    for i in range(n):
+        T = first + step * i
+        t = torch.linspace(0, 1, T, dtype=torch.float64)
+        a = torch.randn(3, generator=g, dtype=torch.float64)
+        task = i % 2
+        h = torch.stack([torch.sin(math.pi * t) * (1 + 0.3 * a[0]) + task,
+                         t * (1 + 0.2 * a[1]), t.pow(2) * a[2]], -1)[:, :P]
+        r = torch.stack([h[:, 0] * 0.8 + 0.2 * a[2] * t, torch.cos(2 * t + task)], -1)
+        out.append(torch.cat([h, r], -1)
+                   + 0.01 * torch.randn(T, P + 2, generator=g, dtype=torch.float64))
+    return out
+
+
 # --------------------------------------------------------------------------- fixtures
+@pytest.fixture(scope="session")
+def make_human_robot_traces():
+    """:func:`human_robot_traces` (n, seed, first, step, P) -> list of traces."""
+    return human_robot_traces
+
+
 @pytest.fixture(scope="session")
 def make_sine_demos():
     """:func:`sine_task_demos` (seed, D, observed, n_tasks, per_task, lengths)."""

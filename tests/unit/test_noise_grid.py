@@ -7,6 +7,7 @@ import pytest
 import torch
 
 import torchpromp as tp
+from tests.conftest import human_robot_traces
 from torchpromp.core.basis import RBFBasis
 from torchpromp.core.conditioning import condition_gaussians
 from torchpromp.core.noise_grid import condition_noise_grid
@@ -92,18 +93,7 @@ def test_noise_grid_rejects_bad_scales(bad):
 
 def ragged_demos():
     """Two tasks, demos of different lengths (so the folds' queries are padded)."""
-    g = torch.Generator().manual_seed(3)
-    out = []
-    for i in range(11):
-        T = 60 + 9 * i
-        t = torch.linspace(0, 1, T, dtype=F64)
-        a = torch.randn(3, generator=g, dtype=F64)
-        task = i % 2
-        h = torch.stack([torch.sin(math.pi * t) * (1 + 0.3 * a[0]) + task,
-                         t * (1 + 0.2 * a[1])], -1)
-        r = torch.stack([h[:, 0] * 0.8 + 0.2 * a[2] * t, torch.cos(2 * t + task)], -1)
-        out.append(torch.cat([h, r], -1) + 0.01 * torch.randn(T, 4, generator=g, dtype=F64))
-    return out
+    return human_robot_traces(11, seed=3, first=60, step=9)
 
 
 @pytest.mark.parametrize("kw", [{"n_components": 1}, {"n_components": 2},

@@ -7,10 +7,12 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 
 import torchpromp as tp
+from tests.conftest import human_robot_traces
 from torchpromp.core.noise_grid import condition_noise_grid
 from torchpromp.model import selection_scoring
 from torchpromp.model.selection import candidate_covariances, noise_layout
@@ -50,19 +52,20 @@ def test_noise_grid_candidate_dims_equal_one_call_per_candidate():
 
 
 def demos_for_scoring(n=10):
-    g = torch.Generator().manual_seed(5)
-    trajs = []
-    for i in range(n):
-        T = 40 + 3 * i
-        t = torch.linspace(0, 1, T, dtype=F64)
-        a = torch.randn(3, generator=g, dtype=F64)
-        task = i % 2
-        h = torch.stack([torch.sin(math.pi * t) * (1 + 0.3 * a[0]) + task,
-                         t * (1 + 0.2 * a[1])], -1)
-        r = torch.stack([h[:, 0] * 0.8 + 0.2 * a[2] * t, torch.cos(2 * t + task)], -1)
-        trajs.append(torch.cat([h, r], -1) + 0.01 * torch.randn(T, 4, generator=g, dtype=F64))
+    trajs = human_robot_traces(n)
     return tp.Demonstrations(trajs, [torch.linspace(0, 2, y.shape[0], dtype=F64)
                                      for y in trajs], observed=[0, 1])
+
+
+def fold_statistics(W, K, F, D):
+    """Per-fold ``(log weights (F, K), means (F, K, d), scatters (F, K, d, d), weight_var
+    (d,), residual (D,))`` of a scoring problem on the weights ``W`` (M, d)."""
+    g = torch.Generator().manual_seed(1)
+    logw = torch.log(torch.softmax(torch.randn(F, K, generator=g, dtype=F64), -1))
+    means = W[:F * K].reshape(F, K, -1) + 0.01
+    diff = W[None, None] - means[:, :, None]                           # (F, K, M, d)
+    scatter = torch.einsum("fkmi,fkmj->fkij", diff, diff) / W.shape[0]
+    return logw, means, scatter, W.var(0) + 1e-3, torch.full((D,), 1e-3, dtype=F64)
 
 
 @pytest.mark.parametrize("K,prefix,ragged", [(1, 1.0, False), (2, 0.5, True), (2, 0.25, False)])
@@ -75,13 +78,7 @@ def test_chunked_candidates_equal_the_per_candidate_loop(K, prefix, ragged, monk
     D, N, F = model.n_dofs, model.n_basis, 3
     folds = [[0, 3, 6, 9], [1, 4, 7], [2, 5, 8]] if ragged else [[0, 3, 6], [1, 4, 7],
                                                                  [2, 5, 8]]
-    g = torch.Generator().manual_seed(1)
-    logw = torch.log(torch.softmax(torch.randn(F, K, generator=g, dtype=F64), -1))
-    means = W[:F * K].reshape(F, K, -1) + 0.01
-    diff = W[None, None] - means[:, :, None]                           # (F, K, M, d)
-    scatter = torch.einsum("fkmi,fkmj->fkij", diff, diff) / W.shape[0]
-    weight_var = W.var(0) + 1e-3
-    residual = torch.full((D,), 1e-3, dtype=F64)
+    logw, means, scatter, weight_var, residual = fold_statistics(W, K, F, D)
     unit = noise_layout(lay, 1.0, residual)
     queries = [held_out_queries(lay, demos, f, 8, prefix) for f in folds]
     grid = [(r, s) for s in (0.0, 0.5, 1.0) for r in (1e-3, 1e-1)]
@@ -142,3 +139,52 @@ def test_prefix_queries_equal_one_call_per_prefix():
         for x, y, z in zip(q, held_out_queries(lay, demos, [1, 4, 7], 15, a),
                            reference_queries(lay, demos, [1, 4, 7], 15, a)):
             assert torch.equal(x, y) and torch.equal(x, z)
+
+
+def dense_observed_density(lay, logw, means, covs, Z, V, noise_var):
+    """``log sum_k w_k N(y*; H mu_k, H Sigma_k H^T + R)`` of one query, with a dense H."""
+    phi = lay.basis(Z).numpy()                                            # (n, N)
+    obs, N, D = list(lay.observed), lay.n_basis, lay.n_dofs
+    n, P = phi.shape[0], len(obs)
+    H = np.zeros((n * P, D * N))
+    for j in range(n):
+        for p, d in enumerate(obs):
+            H[j * P + p, d * N:(d + 1) * N] = phi[j]
+    y = V.numpy().reshape(-1)
+    R = np.diag(np.tile(noise_var.numpy()[obs], n))
+    terms = []
+    for k in range(means.shape[0]):
+        S = H @ covs[k].numpy() @ H.T + R
+        r = y - H @ means[k].numpy()
+        _, logdet = np.linalg.slogdet(S)
+        terms.append(float(logw[k]) - 0.5 * (r @ np.linalg.solve(S, r) + logdet
+                                            + len(y) * math.log(2 * math.pi)))
+    return float(np.logaddexp.reduce(terms))
+
+
+@pytest.mark.parametrize("K,prefix", [(1, 1.0), (2, 0.5)])
+def test_observed_density_table_equals_a_dense_reference(K, prefix):
+    """The held-out density of the observed entries (the timing model's criterion,
+    ``density=`` of batched_scores) equals a dense computation per query."""
+    demos = demos_for_scoring()
+    model = tp.InteractionProMP(n_components=K, n_basis=6, random_state=0, reg_covar=1e-2,
+                                obs_noise=1e-3).fit(demos)
+    lay = model.layout()
+    W = model.project(demos)
+    D, N, F = model.n_dofs, model.n_basis, 3
+    folds = [[0, 3, 6], [1, 4, 7], [2, 5, 8]]
+    logw, means, scatter, weight_var, residual = fold_statistics(W, K, F, D)
+    unit = noise_layout(lay, 1.0, residual)
+    queries = [held_out_queries(lay, demos, f, 8, prefix) for f in folds]
+    grid = [(r, s) for s in (0.0, 0.5, 1.0) for r in (1e-3, 1e-1)]
+    noise_grid = (1.0, 5.0, 20.0)
+    density = torch.zeros(len(noise_grid), len(grid), dtype=F64)
+    batched_scores(unit, logw, means, scatter, weight_var, grid, *stack_folds(queries),
+                   noise_grid, (1.0,), None, density)
+    for c, (r, s) in enumerate(grid):
+        covs = candidate_covariances(scatter, s, r, weight_var, D, N)
+        for j, v in enumerate(noise_grid):
+            ref = sum(dense_observed_density(lay, logw[f], means[f], covs[f], Z, Vq,
+                                             v * residual)
+                      for f in range(F) for Z, Vq in zip(queries[f][0], queries[f][1]))
+            assert float(density[j, c]) == pytest.approx(ref, rel=1e-9, abs=1e-8)

@@ -12,6 +12,7 @@ import pytest
 import torch
 
 import torchpromp as tp
+from tests.conftest import human_robot_traces
 from torchpromp.core.trajectory import mixture_moments, moment_match
 from torchpromp.model import selection, selection_scoring
 from torchpromp.model.selection import candidate_covariances, noise_layout
@@ -52,18 +53,7 @@ def test_block_index():
 
 
 def demos_for_scoring(n=10, P=2):
-    g = torch.Generator().manual_seed(5)
-    trajs = []
-    for i in range(n):
-        T = 40 + 3 * i
-        t = torch.linspace(0, 1, T, dtype=F64)
-        a = torch.randn(3, generator=g, dtype=F64)
-        task = i % 2
-        h = torch.stack([torch.sin(math.pi * t) * (1 + 0.3 * a[0]) + task,
-                         t * (1 + 0.2 * a[1]), t.pow(2) * a[2]], -1)[:, :P]
-        r = torch.stack([h[:, 0] * 0.8 + 0.2 * a[2] * t, torch.cos(2 * t + task)], -1)
-        trajs.append(torch.cat([h, r], -1)
-                     + 0.01 * torch.randn(T, P + 2, generator=g, dtype=F64))
+    trajs = human_robot_traces(n, P=P)
     return tp.Demonstrations(trajs, [torch.linspace(0, 2, y.shape[0], dtype=F64)
                                      for y in trajs], observed=list(range(P)))
 

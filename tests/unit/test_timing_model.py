@@ -6,17 +6,16 @@ model's own covariances."""
 from __future__ import annotations
 
 import copy
-import math
 
 import numpy as np
 import pytest
 import torch
 
 import torchpromp as tp
+from tests.conftest import human_robot_traces
 from torchpromp.model.online_phase import PhaseEstimatingOnlineConditioner
 from torchpromp.model.phase_estimation import estimate_phase, timing_parameters
-from torchpromp.model.selection import REG_GRID, candidate_covariances, noise_layout
-from torchpromp.model.selection_scoring import batched_scores, held_out_queries, stack_folds
+from torchpromp.model.selection import REG_GRID
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -25,72 +24,9 @@ F64 = torch.float64
 
 def two_task_demos(n=10):
     """Two tasks, a 2-DoF human and a 2-DoF robot partly driven by it; durations 1.6-2.4 s."""
-    g = torch.Generator().manual_seed(3)
-    trajs, times = [], []
-    for i in range(n):
-        T = 40 + 3 * i
-        t = torch.linspace(0, 1, T, dtype=F64)
-        a = torch.randn(3, generator=g, dtype=F64)
-        task = i % 2
-        h = torch.stack([torch.sin(math.pi * t) * (1 + 0.3 * a[0]) + task,
-                         t * (1 + 0.2 * a[1])], -1)
-        r = torch.stack([h[:, 0] * 0.8 + 0.2 * a[2] * t, torch.cos(2 * t + task)], -1)
-        trajs.append(torch.cat([h, r], -1) + 0.01 * torch.randn(T, 4, generator=g, dtype=F64))
-        times.append(torch.linspace(0, 1.6 + 0.08 * i, T, dtype=F64))
-    return tp.Demonstrations(trajs, times, observed=[0, 1])
-
-
-def dense_observed_density(lay, logw, means, covs, Z, V, noise_var):
-    """``log sum_k w_k N(y*; H mu_k, H Sigma_k H^T + R)`` of one query, with a dense H."""
-    phi = lay.basis(Z).numpy()                                            # (n, N)
-    obs, N, D = list(lay.observed), lay.n_basis, lay.n_dofs
-    n, P = phi.shape[0], len(obs)
-    H = np.zeros((n * P, D * N))
-    for j in range(n):
-        for p, d in enumerate(obs):
-            H[j * P + p, d * N:(d + 1) * N] = phi[j]
-    y = V.numpy().reshape(-1)
-    R = np.diag(np.tile(noise_var.numpy()[obs], n))
-    terms = []
-    for k in range(means.shape[0]):
-        S = H @ covs[k].numpy() @ H.T + R
-        r = y - H @ means[k].numpy()
-        _, logdet = np.linalg.slogdet(S)
-        terms.append(float(logw[k]) - 0.5 * (r @ np.linalg.solve(S, r) + logdet
-                                            + len(y) * math.log(2 * math.pi)))
-    return float(np.logaddexp.reduce(terms))
-
-
-@pytest.mark.parametrize("K,prefix", [(1, 1.0), (2, 0.5)])
-def test_observed_density_table_equals_a_dense_reference(K, prefix):
-    demos = two_task_demos()
-    model = tp.InteractionProMP(n_components=K, n_basis=6, random_state=0, reg_covar=1e-2,
-                                obs_noise=1e-3).fit(demos)
-    lay = model.layout()
-    W = model.project(demos)
-    D, N, F = model.n_dofs, model.n_basis, 3
-    folds = [[0, 3, 6], [1, 4, 7], [2, 5, 8]]
-    g = torch.Generator().manual_seed(1)
-    logw = torch.log(torch.softmax(torch.randn(F, K, generator=g, dtype=F64), -1))
-    means = W[:F * K].reshape(F, K, -1) + 0.01
-    diff = W[None, None] - means[:, :, None]
-    scatter = torch.einsum("fkmi,fkmj->fkij", diff, diff) / W.shape[0]
-    weight_var = W.var(0) + 1e-3
-    residual = torch.full((D,), 1e-3, dtype=F64)
-    unit = noise_layout(lay, 1.0, residual)
-    queries = [held_out_queries(lay, demos, f, 8, prefix) for f in folds]
-    grid = [(r, s) for s in (0.0, 0.5, 1.0) for r in (1e-3, 1e-1)]
-    noise_grid = (1.0, 5.0, 20.0)
-    density = torch.zeros(len(noise_grid), len(grid), dtype=F64)
-    batched_scores(unit, logw, means, scatter, weight_var, grid, *stack_folds(queries),
-                   noise_grid, (1.0,), None, density)
-    for c, (r, s) in enumerate(grid):
-        covs = candidate_covariances(scatter, s, r, weight_var, D, N)
-        for j, v in enumerate(noise_grid):
-            ref = sum(dense_observed_density(lay, logw[f], means[f], covs[f], Z, Vq,
-                                             v * residual)
-                      for f in range(F) for Z, Vq in zip(queries[f][0], queries[f][1]))
-            assert float(density[j, c]) == pytest.approx(ref, rel=1e-9, abs=1e-8)
+    trajs = human_robot_traces(n, seed=3)
+    return tp.Demonstrations(trajs, [torch.linspace(0, 1.6 + 0.08 * i, y.shape[0], dtype=F64)
+                                     for i, y in enumerate(trajs)], observed=[0, 1])
 
 
 @pytest.fixture(scope="module")
