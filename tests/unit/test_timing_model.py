@@ -37,7 +37,9 @@ def auto_model(one_thread):
 def test_the_fit_stores_the_density_choice(auto_model):
     sel = auto_model.selection_
     assert sel.density_scores and sel.timing_reg in REG_GRID
-    best = max(sel.density_scores, key=sel.density_scores.get)
+    allowed = [k for k in sel.density_scores if k[0] <= sel.reg]     # no larger ridge
+    best = max(allowed, key=sel.density_scores.get)
+    assert sel.timing_reg <= sel.reg
     assert sel.density_scores[best] == pytest.approx(sel.density_scores[(sel.timing_reg,
                                                                           sel.timing_noise)])
     assert auto_model.timing_scales() == pytest.approx(

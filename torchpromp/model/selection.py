@@ -78,9 +78,10 @@ class Selection:
             (``SCALE_GRID``).
         timing_reg: ``reg`` of the timing model (None: the model's own), chosen with
             ``timing_noise`` at the chosen shrinkage by the held-out log-density of the
-            *observed* entries alone (eq. 16, 18): the likelihood that phase estimation
-            scores (:mod:`torchpromp.core.phase`) is a density of the observed DoFs, not
-            the prediction of the inferred ones that ``reg`` is chosen for.
+            *observed* entries alone (eq. 16, 18), among the ``reg`` up to the chosen one:
+            the likelihood that phase estimation scores (:mod:`torchpromp.core.phase`) is
+            a density of the observed DoFs, not the prediction of the inferred ones that
+            ``reg`` is chosen for, and a larger ridge weakens its data term.
         timing_noise: the timing model's noise multiple (None: the model's own).
         density_scores: ``{(reg, noise): mean held-out log-density per observed entry}``
             at the chosen shrinkage (empty without a timing choice).
@@ -266,11 +267,13 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
                               for c, (r, s) in enumerate(grid) if s == sel.shrinkage
                               for g, v in enumerate(grids["noise"])
                               if math.isfinite(float(density[g, c]))}
-    if sel.density_scores:                  # ties: the more regularized, the more noise
-        top = max(sel.density_scores.values())
+    # the timing model never has a larger ridge than the model: a larger one only widens
+    # what any reading explains, and the log-determinant then decides (README)
+    allowed = {k: val for k, val in sel.density_scores.items() if k[0] <= sel.reg}
+    if allowed:                              # ties: the more regularized, the more noise
+        top = max(allowed.values())
         sel.timing_reg, sel.timing_noise = max(
-            (k for k, val in sel.density_scores.items()
-             if val >= top - TIE_TOLERANCE * max(1.0, abs(top))))
+            (k for k, val in allowed.items() if val >= top - TIE_TOLERANCE * max(1.0, abs(top))))
     return sel
 
 
