@@ -425,7 +425,14 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
 
 
 def add_density(density, cs, ll, logw) -> None:
-    """Add ``sum_{F, B} logsumexp_k(log w_k + ll)`` ``(G, c)`` to ``density[:, cs]``."""
+    """Add the held-out log-density of the observed entries to ``density[:, cs]``.
+
+    Args:
+        density: ``(G, C)`` running sums, or None (nothing to do).
+        cs: the c candidate columns of this chunk.
+        ll: ``(G, c, F, B, K)`` ``log p(y* | k)`` of every query (eq. 18).
+        logw: ``(F, 1, K)`` log mixture weights of the folds.
+    """
     if density is not None:
         density[:, cs] += torch.logsumexp(ll + logw, -1).sum((-2, -1)).cpu()
 
