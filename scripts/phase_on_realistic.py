@@ -15,12 +15,16 @@ from its start). The robot's RMS over the whole demo is printed for the model co
 * ``nominal``: at ``(t - t_first) / model.duration_`` (no estimation: the mean speed);
 * ``estimated``: at the phases of ``tp.estimate_phase(model, times, values)`` (the
   default: eq. 18 over speed and start under the timing model the fit chose,
-  ``timing_parameters``);
-* ``own likelihood``: the same estimator under the model's own covariances and noise
-  (``timing_reg_scale_ = timing_noise_scale_ = 1``, the default before 2026-12-23).
+  ``timing_parameters``, with the likelihood temperature it chose,
+  ``timing_temperature_``);
+* ``temperature 1``: the same without the temperature (the default of 2026-12-23);
+* ``own likelihood``: the estimator under the model's own covariances and noise
+  (``timing_reg_scale_ = timing_noise_scale_ = 1``, temperature 1: the default before
+  2026-12-23).
 
 The alpha error is the median of ``|alpha * duration_ / T - 1|`` over the test demos; the
-last columns are the timing model's ``reg`` and noise multiple next to the model's.
+last column is the timing model's ``reg`` and noise multiple next to the model's, and the
+chosen temperature.
 """
 
 from __future__ import annotations
@@ -49,7 +53,7 @@ def rows(scenario: str, seed: int, fraction: float, step: int) -> dict:
     train, test = (sim(seed=seed, split=s) for s in ("train", "test"))
     n_tasks = len(set(train.labels.tolist()))
     model = tp.InteractionProMP(n_components=n_tasks, n_basis=20).fit(train)
-    chosen = model.timing_scales()
+    chosen = model.timing_scales()[:2]
     obs, inf = list(test.observed), list(model.inferred)
     duration = float(model.duration_)
     out: dict = {}
@@ -62,15 +66,17 @@ def rows(scenario: str, seed: int, fraction: float, step: int) -> dict:
         nominal = ((t - t[idx[0]]) / duration).clamp(0, 1)
         out.setdefault("oracle", []).append(robot_rms(model, z, idx, values, truth))
         out.setdefault("nominal", []).append(robot_rms(model, nominal, idx, values, truth))
-        for name, scales in (("estimated", chosen), ("own likelihood", (1.0, 1.0))):
+        for name, scales, tau in (("estimated", chosen, "auto"), ("temperature 1", chosen, 1.0),
+                                  ("own likelihood", (1.0, 1.0), 1.0)):
             model.timing_reg_scale_, model.timing_noise_scale_ = scales
-            est = tp.estimate_phase(model, t[idx], values)
+            est = tp.estimate_phase(model, t[idx], values, temperature=tau)
             phases = ((t - est.t0) / (est.alpha * duration)).clamp(0, 1)
             out.setdefault(name, []).append(robot_rms(model, phases, idx, values, truth))
             out.setdefault(f"|alpha err| {name}", []).append(abs(est.alpha * duration / T - 1))
         model.timing_reg_scale_, model.timing_noise_scale_ = chosen
     sel = model.selection_
-    out["choice"] = f"{sel.timing_reg:g} / {sel.timing_noise:g} ({sel.reg:g} / {sel.noise:g})"
+    out["choice"] = (f"{sel.timing_reg:g} / {sel.timing_noise:g} ({sel.reg:g} / "
+                     f"{sel.noise:g}), {model.timing_temperature_:g}")
     return out
 
 
@@ -84,21 +90,22 @@ def main() -> None:
     a = ap.parse_args()
     logging.disable(logging.WARNING)        # the estimator's grid-edge warnings
     torch.set_num_threads(1)
-    names = ["oracle", "nominal", "estimated", "own likelihood"]
+    names = ["oracle", "nominal", "estimated", "temperature 1", "own likelihood"]
     print(f"{a.scenario}, first {a.fraction:.0%} observed ({N_OBSERVATIONS} samples), robot RMS [m]"
           "\n\n| seed | " + " | ".join(names) + " | alpha error, estimated | alpha error, "
-          "own likelihood | timing reg / noise (model's) |\n|---|---|---|---|---|---|---|---|")
+          "temperature 1 | alpha error, own likelihood | timing reg / noise (model's), "
+          "temperature |\n|---|---|---|---|---|---|---|---|---|---|")
     means = {}
     for seed in (int(s) for s in a.seeds.split(",")):
         r = rows(a.scenario, seed, a.fraction, a.step)
         vals = [np.mean(r[n]) for n in names] + [np.median(r[f"|alpha err| {n}"])
                                                  for n in names[2:]]
-        for n, v in zip(names + ["ae", "at"], vals):
+        for n, v in zip(names + ["ae", "a1", "at"], vals):
             means.setdefault(n, []).append(v)
-        print(f"| {seed} | " + " | ".join(f"{v:.4f}" for v in vals[:4]) + " | "
-              + " | ".join(f"{v:.2f}" for v in vals[4:]) + f" | {r['choice']} |", flush=True)
+        print(f"| {seed} | " + " | ".join(f"{v:.4f}" for v in vals[:5]) + " | "
+              + " | ".join(f"{v:.2f}" for v in vals[5:]) + f" | {r['choice']} |", flush=True)
     print("| mean | " + " | ".join(f"{np.mean(means[n]):.4f}" for n in names) + " | "
-          + " | ".join(f"{np.mean(means[n]):.2f}" for n in ("ae", "at")) + " | |")
+          + " | ".join(f"{np.mean(means[n]):.2f}" for n in ("ae", "a1", "at")) + " | |")
 
 
 if __name__ == "__main__":

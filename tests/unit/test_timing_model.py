@@ -42,10 +42,10 @@ def test_the_fit_stores_the_density_choice(auto_model):
     assert sel.timing_reg <= sel.reg
     assert sel.density_scores[best] == pytest.approx(sel.density_scores[(sel.timing_reg,
                                                                           sel.timing_noise)])
-    assert auto_model.timing_scales() == pytest.approx(
+    assert auto_model.timing_scales()[:2] == pytest.approx(
         (sel.timing_reg / sel.reg, sel.timing_noise / sel.noise))
     cov, noise = timing_parameters(auto_model)
-    rs, ns = auto_model.timing_scales()
+    rs, ns, _ = auto_model.timing_scales()
     torch.testing.assert_close(cov, auto_model.covariances_
                                + torch.diag_embed((rs - 1.0) * auto_model.reg_))
     torch.testing.assert_close(noise, ns * auto_model.obs_noise_)
@@ -55,7 +55,7 @@ def test_the_fit_stores_the_density_choice(auto_model):
 def test_numeric_regularization_keeps_the_model_likelihood():
     model = tp.InteractionProMP(n_components=2, n_basis=6, random_state=0, reg_covar=1e-2,
                                 obs_noise=1e-3).fit(two_task_demos())
-    assert model.timing_scales() == (1.0, 1.0)
+    assert model.timing_scales() == (1.0, 1.0, 1.0)
     cov, noise = timing_parameters(model)
     assert cov is model.covariances_ and torch.equal(noise, model.obs_noise_)
 
@@ -121,13 +121,18 @@ def test_timing_on_time_warped_two_agent_demos():
     model = tp.InteractionProMP(n_components=4, n_basis=20).fit(train)
     assert model.selection_.timing_reg < model.reg_covar_
     obs, errs = list(test.observed), {"chosen": [], "own": []}
-    chosen = model.timing_scales()
+    chosen = model.timing_scales()[:2]
     for i in range(0, len(test), 7):
         t, y = test.times[i], test.trajectories[i]
         seen = torch.nonzero(t <= 0.5 * float(t[-1])).squeeze(-1)
         idx = seen[torch.linspace(0, len(seen) - 1, 15).long()]
-        for name, scales in (("chosen", chosen), ("own", (1.0, 1.0))):
+        for name, scales, tau in (("chosen", chosen, 1.0), ("own", (1.0, 1.0), 1.0),
+                                  ("default", chosen, "auto")):
             model.timing_reg_scale_, model.timing_noise_scale_ = scales
-            est = estimate_phase(model, t[idx], y[idx][:, obs])
-            errs[name].append(abs(est.alpha * float(model.duration_) / float(t[-1]) - 1))
+            est = estimate_phase(model, t[idx], y[idx][:, obs], temperature=tau)
+            errs.setdefault(name, []).append(
+                abs(est.alpha * float(model.duration_) / float(t[-1]) - 1))
     assert np.median(errs["chosen"]) < 0.5 < np.median(errs["own"])
+    # the calibrated temperature (README: 0.02 on this seed) reads them better still
+    assert model.timing_temperature_ <= 0.1
+    assert np.median(errs["default"]) < np.median(errs["chosen"])

@@ -51,6 +51,12 @@ come from the fine grid and each std is the larger of the fine- and coarse-grid 
 fine grid spans only the neighbours of the coarse best, so it alone would truncate a broad
 posterior; the coarse grid alone cannot resolve one narrower than its spacing); the
 recognition ``p(k | y*)`` always integrates over the coarse grid, which covers the prior.
+
+**Temperature**: the timing posterior given C may temper the likelihood,
+``p(c | y*, C) ∝ p(c) p(y* | C, c)^tau`` (a power likelihood, Holmes & Walker 2017). With
+``tau < 1`` its width matches what the data can tell when eq. (18) is too sharp (samples of a
+movement whose speed varies *within* it are not independent given one speed factor).
+Recognition keeps the plain likelihood; ``tau = 1`` is the posterior above.
 """
 
 from __future__ import annotations
@@ -68,6 +74,7 @@ from .phase_prior import (
     MIN_SPEED_LOG_STD,
     SPEED_PRIOR_FLOOR,
     check_speed_prior,
+    check_temperature,
     duration_log_std,
     marginal_recognition,
     speed_log_prior,
@@ -81,6 +88,7 @@ __all__ = [
     "candidate_phases",
     "check_grid",
     "check_speed_prior",
+    "check_temperature",
     "default_offsets",
     "default_speed_factors",
     "duration_log_std",
@@ -135,6 +143,8 @@ class PhaseEstimate:
             very different speed shows here (the speed/task ambiguity of a partly
             observed movement).
         component_t0: ``(K,)`` each component's MAP start time [s] (entry C is ``t0``).
+        temperature: the likelihood temperature ``tau`` of the timing posterior (the MAPs,
+            means and stds above; see the module notes).
     """
 
     alpha: float
@@ -156,6 +166,7 @@ class PhaseEstimate:
     log_prior: torch.Tensor | None = None
     component_alpha: torch.Tensor | None = None
     component_t0: torch.Tensor | None = None
+    temperature: float = 1.0
 
 
 def check_grid(grid, name: str, positive: bool, dtype=torch.float64, device=None):
@@ -325,7 +336,7 @@ def refine_grid(grid: torch.Tensor, index: int, n_points: int = REFINE_POINTS) -
 def estimate_from_grid(component_log_likelihood: torch.Tensor, log_weights: torch.Tensor,
                        speed_factors: torch.Tensor, offsets: torch.Tensor,
                        times: torch.Tensor, duration: float,
-                       log_prior: torch.Tensor) -> PhaseEstimate:
+                       log_prior: torch.Tensor, temperature: float = 1.0) -> PhaseEstimate:
     """The :class:`PhaseEstimate` of a scored grid, without refinement (the batch
     estimator with ``refine=False`` and the online conditioner share it).
 
@@ -337,22 +348,25 @@ def estimate_from_grid(component_log_likelihood: torch.Tensor, log_weights: torc
         times: ``(n,)`` observation times [s].
         duration: ``T_mean`` [s].
         log_prior: ``(A,)`` log prior of the speed candidates.
+        temperature: ``tau`` of the timing posterior (recognition keeps ``tau = 1``).
 
     Returns:
         :class:`PhaseEstimate` (recognition marginalized, timing of component C).
     """
     ll = component_log_likelihood
+    tau = check_temperature(temperature)
     lk, probs = marginal_recognition(ll, log_weights, log_prior)
     C = int(probs.argmax())
-    (i, j), mean, std = grid_posterior(ll[..., C], speed_factors, offsets, log_prior)
+    (i, j), mean, std = grid_posterior(tau * ll[..., C], speed_factors, offsets, log_prior)
     lm = torch.logsumexp(ll + log_weights, -1)
     z = candidate_phases(times, speed_factors[i:i + 1], offsets[j:j + 1], duration)[0, 0]
-    best = (torch.nan_to_num(ll, nan=-math.inf) + log_prior[:, None, None]).flatten(0, 1)
+    best = (tau * torch.nan_to_num(ll, nan=-math.inf) + log_prior[:, None, None]).flatten(0, 1)
     ij = best.argmax(0)                                                    # (K,) per component
     return PhaseEstimate(float(speed_factors[i]), float(offsets[j]), mean[0], mean[1], std[0],
                          std[1], speed_factors, offsets, lm, ll, z, float(duration), lm, C,
                          probs, lk, log_prior - torch.logsumexp(log_prior, 0),
-                         speed_factors[ij // offsets.shape[0]], offsets[ij % offsets.shape[0]])
+                         speed_factors[ij // offsets.shape[0]], offsets[ij % offsets.shape[0]],
+                         tau)
 
 
 def estimate_on_grid(basis: RBFBasis, log_weights: torch.Tensor, means: torch.Tensor,
@@ -361,7 +375,8 @@ def estimate_on_grid(basis: RBFBasis, log_weights: torch.Tensor, means: torch.Te
                      duration: float, speed_factors: torch.Tensor, offsets: torch.Tensor,
                      noise=None, refine: bool = True, max_bytes: int = DEFAULT_MAX_BYTES,
                      speed_prior_std: float | None = None,
-                     speed_prior_floor: float = SPEED_PRIOR_FLOOR) -> PhaseEstimate:
+                     speed_prior_floor: float = SPEED_PRIOR_FLOOR,
+                     temperature: float = 1.0) -> PhaseEstimate:
     """Estimate ``(alpha, t0)`` on a grid (eq. 18 with the speed prior), optionally refined.
 
     Args:
@@ -383,11 +398,13 @@ def estimate_on_grid(basis: RBFBasis, log_weights: torch.Tensor, means: torch.Te
         max_bytes: memory budget of one chunk of candidates.
         speed_prior_std: None (flat prior) or the spread ``s`` of the speed prior.
         speed_prior_floor: ``eps``, the weight of its broad part.
+        temperature: ``tau`` of the timing posterior (module notes).
 
     Returns:
         :class:`PhaseEstimate`.
     """
     check_speed_prior(speed_prior_std, speed_prior_floor)
+    tau = check_temperature(temperature)
     support = (float(speed_factors.min()), float(speed_factors.max()))
 
     def score(a, o):
@@ -398,7 +415,7 @@ def estimate_on_grid(basis: RBFBasis, log_weights: torch.Tensor, means: torch.Te
 
     prior = speed_log_prior(speed_factors, speed_prior_std, speed_prior_floor, support)
     est = estimate_from_grid(score(speed_factors, offsets), log_weights, speed_factors,
-                             offsets, times, duration, prior)
+                             offsets, times, duration, prior, tau)
     if not refine:
         return est
     C = est.component
@@ -406,7 +423,7 @@ def estimate_on_grid(basis: RBFBasis, log_weights: torch.Tensor, means: torch.Te
     j = int((offsets == est.t0).nonzero()[0, 0])
     a, o = refine_grid(speed_factors, i), refine_grid(offsets, j)
     ll = score(a, o)
-    (i, j), mean, std = grid_posterior(ll[..., C], a, o,
+    (i, j), mean, std = grid_posterior(tau * ll[..., C], a, o,
                                        speed_log_prior(a, speed_prior_std, speed_prior_floor,
                                                        support))
     z = candidate_phases(times, a[i:i + 1], o[j:j + 1], duration)[0, 0]
@@ -416,4 +433,4 @@ def estimate_on_grid(basis: RBFBasis, log_weights: torch.Tensor, means: torch.Te
                          max(est.alpha_std, std[0]), max(est.t0_std, std[1]), a, o,
                          torch.logsumexp(ll + log_weights, -1), ll, z, float(duration),
                          est.coarse_log_likelihood, C, est.component_probs,
-                         est.component_log_marginal, est.log_prior, ca, ct)
+                         est.component_log_marginal, est.log_prior, ca, ct, tau)

@@ -14,8 +14,8 @@ import torch
 
 from .conditioning import mixture_probs
 
-__all__ = ["MIN_SPEED_LOG_STD", "SPEED_PRIOR_FLOOR", "check_speed_prior", "duration_log_std",
-           "marginal_recognition", "speed_log_prior"]
+__all__ = ["MIN_SPEED_LOG_STD", "SPEED_PRIOR_FLOOR", "check_speed_prior", "check_temperature",
+           "duration_log_std", "marginal_recognition", "speed_log_prior"]
 
 #: weight of the broad (log-uniform over the grid) part of the speed prior
 SPEED_PRIOR_FLOOR = 0.05
@@ -114,3 +114,23 @@ def marginal_recognition(component_log_likelihood: torch.Tensor, log_weights: to
         raise ValueError("phase estimation: no candidate has a finite likelihood (check the "
                          "observations and the noise)")
     return lk, mixture_probs(log_weights, lk)
+
+
+def check_temperature(temperature) -> float:
+    """A checked likelihood temperature ``tau`` of the timing posterior
+    ``p(c | y*, C) ∝ p(c) p(y* | C, c)^tau`` (:mod:`torchpromp.core.phase`, "Temperature").
+
+    Args:
+        temperature: a positive finite number (1: the likelihood of eq. 18 as it is).
+
+    Returns:
+        ``float(temperature)``.
+
+    Raises:
+        ValueError: not a positive finite number.
+    """
+    if isinstance(temperature, bool) or not isinstance(temperature, (int, float)) or not (
+            math.isfinite(temperature) and temperature > 0):
+        raise ValueError(f"temperature: expected a positive finite number (1 = the plain "
+                         f"likelihood), got {temperature!r}")
+    return float(temperature)

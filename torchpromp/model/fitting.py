@@ -31,6 +31,7 @@ from ..core.regularization import (
 from ..core.threads import threads_for
 from ..data.demonstrations import Demonstrations
 from .serialization import BUFFERS, check_mixture_parameters
+from .timing_calibration import calibrate_temperature
 
 if TYPE_CHECKING:
     from .interaction import InteractionProMP
@@ -68,9 +69,12 @@ class FittingMixin:
     #: :meth:`select_regularization`; 1: phase estimation scores the model itself)
     timing_reg_scale_: float = 1.0
     timing_noise_scale_: float = 1.0
+    #: the likelihood temperature of phase estimation's timing posterior (chosen by
+    #: :func:`~torchpromp.model.timing_calibration.calibrate_temperature`; 1: plain)
+    timing_temperature_: float = 1.0
     #: values preset by :meth:`preset_selection` (None: choose per fit)
     preset_ = None
-    preset_timing_ = (1.0, 1.0)
+    preset_timing_ = (1.0, 1.0, 1.0)
     #: the rank of a low-rank covariance type used by the last fit (None: not low rank)
     n_factors_ = None
     #: std of the log demo durations (the speed prior of phase estimation); None: unknown
@@ -128,9 +132,12 @@ class FittingMixin:
         self.coupling_shrinkage_, self.noise_scale_, self.selection_ = None, 1.0, None
         self.shrinkage_, self.variance_scale_ = None, 1.0
         self.timing_reg_scale_, self.timing_noise_scale_ = 1.0, 1.0
+        self.timing_temperature_ = 1.0
         self.n_factors_ = None if self.n_factors == "auto" else self.n_factors
         if self.preset_ is not None:
             self.preset_selection(self.preset_, self.preset_timing_)
+        if self.timing_temperature != "auto":
+            self.timing_temperature_ = float(self.timing_temperature)
         W = self.project(demos)
         shift = self.data_shift(demos, W)
         sums = self.data_sums(demos, W, shift)
@@ -151,6 +158,11 @@ class FittingMixin:
         res = self.fit_em(W, regs, shrink, callback, start)
         self.set_em_result(res, regs, demos.durations.mean(), duration_log_std=spread)
         self.warn_degenerate(len(demos))
+        if self.selection_ is not None and self.timing_temperature == "auto":
+            # after the final EM: the fold fits reuse the chosen values
+            choice = calibrate_temperature(self, demos)
+            self.timing_temperature_ = choice.temperature
+            self.selection_.temperature_scores = choice.scores
         return self
 
     def warn_degenerate(self, n_demos: int) -> None:

@@ -97,7 +97,11 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
     ``timing_reg_scale_`` and ``timing_noise_scale_`` the timing model of phase estimation
     relative to the model's own ``reg_`` and ``obs_noise_`` (chosen by the held-out density
     of the observed DoFs; 1 unless ``"auto"`` chose otherwise;
-    :func:`~torchpromp.model.phase_estimation.timing_parameters`).
+    :func:`~torchpromp.model.phase_estimation.timing_parameters`), ``timing_temperature_``
+    the likelihood temperature of phase estimation's timing posterior (constructor
+    ``timing_temperature``: ``"auto"`` chooses it on held-out demos whenever the fit runs
+    the ``"auto"`` selection, :mod:`~torchpromp.model.timing_calibration`, else 1; or a
+    number > 0).
     """
 
     def __init__(self, n_components: int = 1, n_basis: int = 20, reg_covar="auto",
@@ -106,7 +110,7 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
                  ridge: float = 1e-8, basis_width: float | None = None, weights_init=None,
                  means_init=None, covariances_init=None, dtype=torch.float64,
                  covariance_type: str = "full", coupling_shrinkage="auto",
-                 n_factors: int | None = None):
+                 n_factors: int | None = None, timing_temperature="auto"):
         super().__init__()
         self.n_components = check_integer("n_components", n_components, 1)
         if scaling not in ("dof", "none"):
@@ -124,6 +128,11 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
             raise ValueError(f"n_factors is for covariance_type 'ppca' or 'factor', not "
                              f"{covariance_type!r}")
         self.n_factors = n_factors
+        self.timing_temperature = check_auto_or_number("timing_temperature",
+                                                       timing_temperature)
+        if self.timing_temperature != "auto" and not self.timing_temperature > 0:
+            raise ValueError(f"timing_temperature must be 'auto' or a number > 0, got "
+                             f"{timing_temperature!r}")
         self.reg_covar = check_auto_or_number("reg_covar", reg_covar)
         self.obs_noise = check_auto_or_number("obs_noise", obs_noise)
         self.coupling_shrinkage = check_auto_or_number("coupling_shrinkage", coupling_shrinkage,
@@ -150,6 +159,7 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
         self.variance_scale_ = 1.0
         self.timing_reg_scale_ = 1.0
         self.timing_noise_scale_ = 1.0
+        self.timing_temperature_ = 1.0
         self.preset_ = None
         for b in BUFFERS:
             self.register_buffer(b, torch.empty(0, dtype=dtype))
@@ -236,7 +246,8 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
                 "scaling": self.scaling, "n_init": self.n_init, "max_iter": self.max_iter,
                 "tol": self.tol, "random_state": self.random_state, "ridge": self.ridge,
                 "basis_width": self.basis_module.width, "covariance_type": self.covariance_type,
-                "coupling_shrinkage": self.coupling_shrinkage, "n_factors": self.n_factors}
+                "coupling_shrinkage": self.coupling_shrinkage, "n_factors": self.n_factors,
+                "timing_temperature": self.timing_temperature}
 
     def save(self, path) -> None:
         """Write tensors, a SHA-256 checksum and JSON metadata (no pickled objects),

@@ -41,6 +41,7 @@ from .phase_estimation import (
     phase_grids,
     posterior_at_estimate,
     resolve_speed_prior,
+    resolve_temperature,
     timing_parameters,
 )
 from .posterior import Posterior, TrajectoryDistribution
@@ -65,6 +66,9 @@ class PhaseEstimatingOnlineConditioner:
         speed_prior_std: the speed prior's spread, as
             :func:`~torchpromp.model.phase_estimation.estimate_phase` (default ``"auto"``).
         speed_prior_floor: the weight of its broad part (default 0.05).
+        temperature: the likelihood temperature of the timing posterior, as
+            :func:`~torchpromp.model.phase_estimation.estimate_phase` (default ``"auto"``:
+            the model's ``timing_temperature_``).
 
     Attributes (after each :meth:`update`):
         grid_log_likelihood: ``(A, O, K)`` ``log p(y* | k, alpha, t0)``.
@@ -73,7 +77,7 @@ class PhaseEstimatingOnlineConditioner:
 
     def __init__(self, model, dofs=None, out_dofs=None, phase_out=None, noise=None,
                  speed_factors=None, offsets=None, speed_prior_std="auto",
-                 speed_prior_floor: float = SPEED_PRIOR_FLOOR):
+                 speed_prior_floor: float = SPEED_PRIOR_FLOOR, temperature="auto"):
         lay = model.layout()
         self.model, self.layout = model, lay
         self.dofs = lay.resolve(dofs, lay.observed)
@@ -91,6 +95,7 @@ class PhaseEstimatingOnlineConditioner:
         self._given_offsets = grid if offsets is not None else None
         s = resolve_speed_prior(model, speed_prior_std, speed_prior_floor)
         self._log_prior = speed_log_prior(self.speed_factors, s, speed_prior_floor)
+        self.temperature = resolve_temperature(model, temperature)
         self.reset()
 
     def reset(self) -> None:
@@ -186,7 +191,8 @@ class PhaseEstimatingOnlineConditioner:
         times = torch.tensor(self._times, dtype=self.model.dtype, device=self.model.device)
         return estimate_from_grid(self.grid_log_likelihood, torch.log(self.model.weights_),
                                   self.speed_factors, self.offsets, times,
-                                  float(self.layout.duration), self._log_prior)
+                                  float(self.layout.duration), self._log_prior,
+                                  self.temperature)
 
     @property
     def probs(self) -> torch.Tensor:

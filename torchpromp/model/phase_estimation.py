@@ -23,6 +23,7 @@ from ..core.phase import (
     PhaseEstimate,
     check_grid,
     check_speed_prior,
+    check_temperature,
     default_offsets,
     default_speed_factors,
     estimate_on_grid,
@@ -30,7 +31,8 @@ from ..core.phase import (
 from .posterior import Posterior
 
 __all__ = ["PhaseEstimate", "as_times", "condition_with_phase", "estimate_phase",
-           "phase_grids", "posterior_at_estimate", "resolve_speed_prior", "timing_parameters"]
+           "phase_grids", "posterior_at_estimate", "resolve_speed_prior", "resolve_temperature",
+           "timing_parameters"]
 
 logger = logging.getLogger(__name__)
 
@@ -105,6 +107,26 @@ def resolve_speed_prior(model, speed_prior_std="auto", speed_prior_floor=SPEED_P
     return None if speed_prior_std is None else float(speed_prior_std)
 
 
+def resolve_temperature(model, temperature="auto") -> float:
+    """The likelihood temperature ``tau`` of a model's timing posterior.
+
+    Args:
+        model: a fitted :class:`~torchpromp.InteractionProMP`.
+        temperature: ``"auto"``: the model's ``timing_temperature_`` (chosen by the fit on
+            held-out demos, :mod:`torchpromp.model.timing_calibration`; 1 for models that
+            did not choose one); or a positive number (1: the plain likelihood of eq. 18).
+
+    Returns:
+        ``tau`` (float).
+    """
+    if isinstance(temperature, str):
+        if temperature != "auto":
+            raise ValueError(f"temperature must be 'auto' or a number > 0, got "
+                             f"{temperature!r}")
+        temperature = float(getattr(model, "timing_temperature_", 1.0))
+    return check_temperature(temperature)
+
+
 def timing_parameters(model) -> tuple:
     """The component covariances and default noise whose likelihood (eq. 18) the timing
     candidates are scored with (:func:`estimate_phase`, the online estimator).
@@ -136,8 +158,8 @@ def timing_parameters(model) -> tuple:
 
 def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=None,
                    offsets=None, refine: bool = True, max_bytes: int = DEFAULT_MAX_BYTES,
-                   speed_prior_std="auto",
-                   speed_prior_floor: float = SPEED_PRIOR_FLOOR) -> PhaseEstimate:
+                   speed_prior_std="auto", speed_prior_floor: float = SPEED_PRIOR_FLOOR,
+                   temperature="auto") -> PhaseEstimate:
     """Estimate the speed factor and time offset of observations (eq. 18 over a grid).
 
     Args:
@@ -159,6 +181,10 @@ def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=No
             ``duration_log_std_``, None the flat prior, or a number > 0 (see
             :func:`resolve_speed_prior`, :mod:`torchpromp.core.phase`).
         speed_prior_floor: ``eps``, the weight of the broad log-uniform part (default 0.05).
+        temperature: ``tau`` of the timing posterior ``p(c) p(y* | C, c)^tau``:
+            ``"auto"`` (default) the model's ``timing_temperature_``, chosen by the fit on
+            held-out demos; 1 the plain likelihood (see :func:`resolve_temperature`).
+            Recognition always uses the plain likelihood.
 
     Returns:
         :class:`~torchpromp.core.phase.PhaseEstimate` (the most probable component C and
@@ -166,6 +192,7 @@ def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=No
         of alpha and t0, the likelihood grid, and the phases of the observations).
     """
     s = resolve_speed_prior(model, speed_prior_std, speed_prior_floor)
+    tau = resolve_temperature(model, temperature)
     lay = model.layout()
     t = as_times(times, model.dtype, model.device)
     dof_list = lay.resolve(dofs, lay.observed)
@@ -180,10 +207,10 @@ def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=No
     cov, default_noise = timing_parameters(model)
     est = estimate_on_grid(lay.basis, torch.log(model.weights_), model.means_, cov, t, v,
                            dof_list, lay.dof_names, default_noise[dof_list], lay.duration,
-                           a, o, noise, refine, max_bytes, s, speed_prior_floor)
+                           a, o, noise, refine, max_bytes, s, speed_prior_floor, tau)
     logger.debug("phase estimate: component %d, alpha %.4g +- %.2g, t0 %.4g +- %.2g "
-                 "(%d x %d grid)", est.component, est.alpha, est.alpha_std, est.t0,
-                 est.t0_std, a.shape[0], o.shape[0])
+                 "(%d x %d grid, temperature %.3g)", est.component, est.alpha, est.alpha_std,
+                 est.t0, est.t0_std, a.shape[0], o.shape[0], tau)
     edges = [f"{name} = {val:.4g} (grid {float(g[0]):.4g} .. {float(g[-1]):.4g})"
              for name, val, g in (("alpha", est.alpha, a), ("t0", est.t0, o))
              if g.numel() > 1 and _at_edge(val, g)]
@@ -214,7 +241,8 @@ def condition_with_phase(model, times, values, dofs=None, noise=None,
         dofs: the P observed DoFs; default ``model.observed``.
         noise: observation noise as in :meth:`~torchpromp.InteractionProMP.condition`.
         **grid_kwargs: ``speed_factors``, ``offsets``, ``refine``, ``max_bytes``,
-            ``speed_prior_std``, ``speed_prior_floor`` of :func:`estimate_phase`.
+            ``speed_prior_std``, ``speed_prior_floor``, ``temperature`` of
+            :func:`estimate_phase`.
 
     Returns:
         the :class:`~torchpromp.Posterior` of ``model.condition(est.phases, values)`` at

@@ -103,23 +103,28 @@ class RegularizationMixin:
                 self.variance_scale_)
 
     def timing_scales(self) -> tuple:
-        """``(timing_reg_scale_, timing_noise_scale_)`` of the last fit: the timing model's
-        ``reg`` and noise relative to the model's own (see
-        :func:`~torchpromp.model.phase_estimation.timing_parameters`)."""
-        return (self.timing_reg_scale_, self.timing_noise_scale_)
+        """``(timing_reg_scale_, timing_noise_scale_, timing_temperature_)`` of the last fit:
+        the timing model's ``reg`` and noise relative to the model's own (see
+        :func:`~torchpromp.model.phase_estimation.timing_parameters`) and the likelihood
+        temperature of its timing posterior
+        (:mod:`~torchpromp.model.timing_calibration`)."""
+        return (self.timing_reg_scale_, self.timing_noise_scale_, self.timing_temperature_)
 
     def preset_selection(self, values, timing=None) -> InteractionProMP:
         """Use ``values`` (:meth:`selected_values` of another fit) and ``timing`` (its
-        :meth:`timing_scales`, default ``(1, 1)``: the model's own likelihood) instead of
-        choosing the ``"auto"`` regularization in the next fits (batched cross-validation
-        chooses once on all demos); None restores the choice per fit. Returns ``self``."""
+        :meth:`timing_scales`, default ``(1, 1, 1)``: the model's own likelihood; a
+        temperature left out is 1) instead of choosing the ``"auto"`` regularization and
+        timing model in the next fits (batched cross-validation chooses once on all
+        demos); None restores the choice per fit. Returns ``self``."""
         self.preset_ = None if values is None else tuple(values) + (None,) * (5 - len(values))
-        self.preset_timing_ = (1.0, 1.0) if timing is None else tuple(map(float, timing))
+        timing = (1.0, 1.0) if timing is None else tuple(map(float, timing))
+        self.preset_timing_ = timing + (1.0,) * (3 - len(timing))
         if self.preset_ is not None:
             (self.reg_covar_, self.coupling_shrinkage_, self.noise_scale_,
              self.n_factors_, scale) = self.preset_
             self.variance_scale_ = 1.0 if scale is None else float(scale)
-            self.timing_reg_scale_, self.timing_noise_scale_ = self.preset_timing_
+            (self.timing_reg_scale_, self.timing_noise_scale_,
+             self.timing_temperature_) = self.preset_timing_
         return self
 
     def select_regularization(self, demos: Demonstrations, W: torch.Tensor,

@@ -85,6 +85,9 @@ class Selection:
         timing_noise: the timing model's noise multiple (None: the model's own).
         density_scores: ``{(reg, noise): mean held-out log-density per observed entry}``
             at the chosen shrinkage (empty without a timing choice).
+        temperature_scores: ``{tau: mean held-out log score of the true timing}`` of the
+            likelihood temperature of phase estimation (set by the fit after the final EM,
+            :mod:`~torchpromp.model.timing_calibration`; empty when not chosen).
     """
 
     reg: float
@@ -96,6 +99,7 @@ class Selection:
     timing_reg: float | None = None
     timing_noise: float | None = None
     density_scores: dict = field(default_factory=dict)
+    temperature_scores: dict = field(default_factory=dict)
 
 
 def fold_ids(W: torch.Tensor, n_folds: int, generator: torch.Generator,

@@ -72,6 +72,7 @@ def model_metadata(model) -> dict:
             "noise_scale_": float(getattr(model, "noise_scale_", 1.0)),
             "timing_reg_scale_": float(getattr(model, "timing_reg_scale_", 1.0)),
             "timing_noise_scale_": float(getattr(model, "timing_noise_scale_", 1.0)),
+            "timing_temperature_": float(getattr(model, "timing_temperature_", 1.0)),
             "dtype": str(model.dtype).replace("torch.", "")}
 
 
@@ -271,7 +272,8 @@ def restore_metadata(fail, model, meta: dict) -> None:
         fail("duration_log_std_", f"must be null or a finite number >= 0, got {s!r}")
     model.duration_log_std_ = None if s is None else float(s)
     for name, low in (("variance_scale_", 1.0), ("noise_scale_", 0.0),   # absent: 1
-                      ("timing_reg_scale_", 0.0), ("timing_noise_scale_", 0.0)):
+                      ("timing_reg_scale_", 0.0), ("timing_noise_scale_", 0.0),
+                      ("timing_temperature_", 0.0)):
         c = meta.get(name, 1.0)
         if isinstance(c, bool) or not isinstance(c, (int, float)) or not (
                 math.isfinite(c) and (c >= low if low else c > 0)):

@@ -240,6 +240,8 @@ def loocv(demos: Demonstrations, n_components_list, model_kwargs=None, fraction:
     M = len(demos)
     masks = 1.0 - torch.eye(M, dtype=torch.float64)
     ks = [int(k) for k in n_components_list]
+    # the folds condition at known phases: no timing temperature to choose (unless given)
+    model_kwargs = {"timing_temperature": 1.0, **(model_kwargs or {})}
     out: dict = {"n_components": ks, "n_folds": M, "fraction": fraction, "n_obs": n_obs,
                  "mode": mode}
     keys = ["rms"] + (["cartesian_error", "cartesian_rms", "final_cartesian_error"]
