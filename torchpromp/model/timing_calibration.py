@@ -179,10 +179,13 @@ def held_out_score(model, times: torch.Tensor, trajectory: torch.Tensor, taus):
                                  noise[obs])
         return ll
 
-    at_truth = log_lik([alpha], [t0], list(range(model.n_components)))[0]
-    C = int((at_truth + torch.log(model.weights_)).argmax())
-    local = log_lik([alpha * math.exp(s) for s in SPEED_STEPS],
-                    [t0 + s * dur for s in OFFSET_STEPS], [C])[:, 0]
+    try:
+        at_truth = log_lik([alpha], [t0], list(range(model.n_components)))[0]
+        C = int((at_truth + torch.log(model.weights_)).argmax())
+        local = log_lik([alpha * math.exp(s) for s in SPEED_STEPS],
+                        [t0 + s * dur for s in OFFSET_STEPS], [C])[:, 0]
+    except (ValueError, torch.linalg.LinAlgError):    # e.g. a singular innovation
+        return None
     center = SPEED_STEPS.index(0.0) * len(OFFSET_STEPS) + OFFSET_STEPS.index(0.0)
     if not bool(torch.isfinite(local[center])):
         return None

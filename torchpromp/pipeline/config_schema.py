@@ -67,6 +67,7 @@ class ModelConfig:
     random_state: int | None = 0
     ridge: float = 1e-8
     basis_width: float | None = None
+    timing_temperature: float | int | str = "auto"
 
 
 @dataclass
@@ -208,6 +209,7 @@ _MODEL_RANGES = {   # field: keyword arguments of _check_number
     "obs_noise": {"lo": 0, "lo_open": True, "auto": True},
     "coupling_shrinkage": {"lo": 0, "hi": 1, "auto": True},
     "n_factors": {"lo": 1, "integer": True, "auto": True},
+    "timing_temperature": {"lo": 0, "lo_open": True, "auto": True},
 }
 
 

@@ -11,6 +11,7 @@ coupling_shrinkage: auto
 covariance_type: full
 n_factors: null              # rank of "ppca" / "factor" (an integer or auto)
 scaling: dof
+timing_temperature: auto     # likelihood temperature of phase estimation (README)
 n_init: 5
 max_iter: 100
 tol: 1.0e-6
