@@ -1,6 +1,6 @@
 """Timing estimation on time-warped recordings: is an estimated phase better than none?
 
-Run from the repository root (about 5 minutes on one CPU thread for the defaults)::
+Run from the repository root (about 20 minutes on one CPU thread for the defaults)::
 
     OMP_NUM_THREADS=1 python scripts/phase_on_realistic.py --seeds 1,2,3,4,5
 
