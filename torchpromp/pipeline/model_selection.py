@@ -147,7 +147,8 @@ def select_n_components(demos: Demonstrations, candidates=None, method: str = "l
     if not demos.inferred:
         raise ValueError("every DoF is observed: set demos.observed to the DoFs that are "
                          "given at prediction time, so that there is something to infer")
-    kw = dict(model_kwargs or {})
+    # the fits only score K: no timing temperature to choose (unless given)
+    kw = {"timing_temperature": 1.0, **(model_kwargs or {})}
     if method == "loocv":
         res = loocv(demos, ks, kw, fraction=fraction, n_obs=n_obs, progress=progress,
                     n_jobs=n_jobs)
