@@ -114,6 +114,14 @@ def test_calibration_keeps_a_well_specified_likelihood_and_tempers_a_warped_one(
     # the choice is that of calibrate_temperature, deterministic
     again = calibrate_temperature(w_model, warped)
     assert again.temperature == w_model.timing_temperature_ and again.n_queries == 14
+    assert again.scores == w_model.selection_.temperature_scores
+    # and it does not depend on the order of the demos
+    perm = list(np.random.default_rng(0).permutation(len(warped)))
+    shuffled = warped[perm]
+    s_model = tp.InteractionProMP(n_components=1, n_basis=10).fit(shuffled)
+    assert s_model.timing_temperature_ == w_model.timing_temperature_
+    for tau, score in s_model.selection_.temperature_scores.items():
+        assert score == pytest.approx(again.scores[tau], rel=1e-6, abs=1e-8)
 
 
 def test_the_temperature_is_saved_preset_and_fixed(tmp_path, uniform_model):

@@ -119,16 +119,29 @@ def fold_ids(W: torch.Tensor, n_folds: int, generator: torch.Generator,
         generator: seeded generator of the projection.
         scale: optional ``(d,)`` positive variance of each weight's DoF (None: 1).
     """
-    M, d = W.shape
-    direction = torch.randn(d, generator=generator, dtype=torch.float64)
+    M = W.shape[0]
+    ids = torch.empty(M, dtype=torch.long)
+    ids[demo_ranking(W, generator, scale)] = torch.arange(M) % n_folds
+    return ids
+
+
+def demo_ranking(W: torch.Tensor, generator: torch.Generator,
+                 scale: torch.Tensor | None = None) -> torch.Tensor:
+    """``(M,)`` the demos in the order of a seeded random projection of their standardized
+    weights ``(W - mean) / sqrt(scale)`` (see :func:`fold_ids`): a permutation of the demos
+    permutes it with them, and other units of a DoF do not change it.
+
+    Args:
+        W: ``(M, d)`` the demos' weights.
+        generator: seeded generator of the projection.
+        scale: optional ``(d,)`` positive variance of each weight's DoF (None: 1).
+    """
+    direction = torch.randn(W.shape[1], generator=generator, dtype=torch.float64)
     X = W.detach().cpu().double()
     X = X - X.mean(0)
     if scale is not None:
         X = X / scale.detach().cpu().double().clamp_min(torch.finfo(torch.float64).tiny).sqrt()
-    key = X @ direction
-    ids = torch.empty(M, dtype=torch.long)
-    ids[torch.argsort(key)] = torch.arange(M) % n_folds
-    return ids
+    return torch.argsort(X @ direction)
 
 
 #: the held-out queries of recent selections (the same for every fit of one data set:

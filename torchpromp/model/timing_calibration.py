@@ -40,9 +40,11 @@ from ..core.exceptions import (
 )
 from ..core.phase import candidate_phases, grid_log_likelihood
 from .phase_estimation import timing_parameters
+from .selection import demo_ranking
 
 __all__ = ["FOLDS", "MAX_QUERIES", "N_POINTS", "OFFSET_STEPS", "PREFIX", "SPEED_STEPS",
-           "TEMPERATURE_GRID", "TemperatureChoice", "calibrate_temperature", "timing_score"]
+           "TEMPERATURE_GRID", "TemperatureChoice", "calibrate_temperature", "held_out_score",
+           "timing_score"]
 
 #: candidate temperatures (1: the plain likelihood), in 1-2-5 steps
 TEMPERATURE_GRID = (1.0, 0.5, 0.2, 0.1, 0.05, 0.02, 0.01)
@@ -109,7 +111,12 @@ def calibrate_temperature(model, demos, grid=TEMPERATURE_GRID) -> TemperatureCho
     M, K = len(demos), model.n_components
     gen = torch.Generator().manual_seed(0 if model.random_state is None
                                         else int(model.random_state))
-    queried = torch.randperm(M, generator=gen)[:min(M, MAX_QUERIES)].tolist()
+    # which demos are scored, and in which fold, depends neither on their order nor on the
+    # units of a DoF (the selection's ranking; weights standardized by their variance)
+    W = model.project(demos)
+    order = demo_ranking(W, gen, W.var(0) if M > 1 else None)
+    pick = torch.linspace(0, M - 1, min(M, MAX_QUERIES), dtype=torch.float64).round().long()
+    queried = order[pick.unique()].tolist()
     total = torch.zeros(len(taus), dtype=torch.float64)
     n = 0
     params = {**model.get_params(), "timing_temperature": 1.0}
