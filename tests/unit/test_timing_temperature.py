@@ -124,6 +124,26 @@ def test_calibration_keeps_a_well_specified_likelihood_and_tempers_a_warped_one(
         assert score == pytest.approx(again.scores[tau], rel=1e-6, abs=1e-8)
 
 
+def test_many_demos_are_scored_by_the_fit_itself(monkeypatch, uniform_model):
+    """Above FOLD_FIT_LIMIT demos no fold is refitted (bounded cost at scale): the score is
+    the mean held-out score of the queried demos under the model itself."""
+    import torchpromp.model.timing_calibration as tc
+
+    model, demos = uniform_model
+    monkeypatch.setattr(tc, "FOLD_FIT_LIMIT", 5)
+    monkeypatch.setattr(tc, "MAX_QUERIES", 6)
+    fits = []
+    monkeypatch.setattr(type(model), "fit", lambda self, *a, **k: fits.append(1))
+    got = calibrate_temperature(model, demos)
+    assert fits == [] and got.n_queries == 6
+    order = tc.demo_ranking(model.project(demos), torch.Generator().manual_seed(0),
+                            model.project(demos).var(0))
+    pick = torch.linspace(0, len(demos) - 1, 6, dtype=F64).round().long()
+    ref = torch.stack([tc.held_out_score(model, demos.times[j], demos.trajectories[j],
+                                         TEMPERATURE_GRID) for j in order[pick].tolist()])
+    assert list(got.scores.values()) == pytest.approx(ref.mean(0).tolist(), abs=1e-12)
+
+
 def test_the_temperature_is_saved_preset_and_fixed(tmp_path, uniform_model):
     model, demos = uniform_model
     path = tmp_path / "m.pt"

@@ -42,7 +42,7 @@ from ..core.phase import candidate_phases, grid_log_likelihood
 from .phase_estimation import timing_parameters
 from .selection import demo_ranking
 
-__all__ = ["FOLDS", "MAX_QUERIES", "N_POINTS", "OFFSET_STEPS", "PREFIX", "SPEED_STEPS",
+__all__ = ["FOLDS", "FOLD_FIT_LIMIT", "MAX_QUERIES", "N_POINTS", "OFFSET_STEPS", "PREFIX", "SPEED_STEPS",
            "TEMPERATURE_GRID", "TemperatureChoice", "calibrate_temperature", "held_out_score",
            "timing_score"]
 
@@ -60,6 +60,9 @@ MAX_QUERIES = 16
 SPEED_STEPS = tuple(0.15 * k for k in range(-2, 3))
 #: ... and of ``t0``, in units of ``duration_``
 OFFSET_STEPS = tuple(0.04 * k for k in range(-2, 3))
+#: above this many demos the fit itself scores the queried demos (each is at most
+#: ``1 / FOLD_FIT_LIMIT`` of it), instead of ``FOLDS`` refits without them
+FOLD_FIT_LIMIT = 200
 
 
 @dataclass
@@ -106,6 +109,9 @@ def calibrate_temperature(model, demos, grid=TEMPERATURE_GRID) -> TemperatureCho
     Returns:
         :class:`TemperatureChoice`; ``temperature = 1`` when no held-out demo can be scored
         (fewer than ``n_components + 1`` demos, failed fold fits). Ties: the larger ``tau``.
+        With more than :data:`FOLD_FIT_LIMIT` demos the model itself scores the
+        :data:`MAX_QUERIES` demos (the cost stays bounded at scale; each demo then weighs
+        less than 0.5 % in the fit).
     """
     taus = [float(t) for t in grid]
     M, K = len(demos), model.n_components
@@ -120,7 +126,13 @@ def calibrate_temperature(model, demos, grid=TEMPERATURE_GRID) -> TemperatureCho
     total = torch.zeros(len(taus), dtype=torch.float64)
     n = 0
     params = {**model.get_params(), "timing_temperature": 1.0}
-    for f in range(FOLDS):
+    if M > FOLD_FIT_LIMIT:
+        for j in queried:
+            s = held_out_score(model, demos.times[j], demos.trajectories[j], taus)
+            if s is not None:
+                total += s.cpu()
+                n += 1
+    for f in range(FOLDS if M <= FOLD_FIT_LIMIT else 0):
         held = queried[f::FOLDS]
         train = [i for i in range(M) if i not in held]
         if not held or len(train) <= K:
