@@ -160,7 +160,7 @@ class FittingMixin:
         self.warn_degenerate(len(demos))
         if self.selection_ is not None and self.timing_temperature == "auto":
             # after the final EM: the fold fits reuse the chosen values
-            choice = calibrate_temperature(self, demos)
+            choice = calibrate_temperature(self, demos, W=W)
             self.timing_temperature_ = choice.temperature
             self.selection_.temperature_scores = choice.scores
         return self

@@ -97,7 +97,7 @@ def timing_score(local_log_likelihood: torch.Tensor, center: int, temperatures) 
     return tau[:, 0] * ll[0, center] - torch.logsumexp(tau * ll, -1)
 
 
-def calibrate_temperature(model, demos, grid=TEMPERATURE_GRID) -> TemperatureChoice:
+def calibrate_temperature(model, demos, grid=TEMPERATURE_GRID, W=None) -> TemperatureChoice:
     """Choose the likelihood temperature of phase estimation on held-out demos.
 
     Args:
@@ -105,6 +105,8 @@ def calibrate_temperature(model, demos, grid=TEMPERATURE_GRID) -> TemperatureCho
             configuration and :meth:`selected_values` are reused by the fold fits).
         demos: its M training :class:`~torchpromp.data.demonstrations.Demonstrations`.
         grid: candidate temperatures.
+        W: optional ``(M, D*N)`` the demos' weights (``model.project(demos)``, which the fit
+            has already computed).
 
     Returns:
         :class:`TemperatureChoice`; ``temperature = 1`` when no held-out demo can be scored
@@ -119,7 +121,7 @@ def calibrate_temperature(model, demos, grid=TEMPERATURE_GRID) -> TemperatureCho
                                         else int(model.random_state))
     # which demos are scored, and in which fold, depends neither on their order nor on the
     # units of a DoF (the selection's ranking; weights standardized by their variance)
-    W = model.project(demos)
+    W = model.project(demos) if W is None else W
     order = demo_ranking(W, gen, W.var(0) if M > 1 else None)
     pick = torch.linspace(0, M - 1, min(M, MAX_QUERIES), dtype=torch.float64).round().long()
     queried = order[pick.unique()].tolist()
@@ -127,8 +129,9 @@ def calibrate_temperature(model, demos, grid=TEMPERATURE_GRID) -> TemperatureCho
     n = 0
     params = {**model.get_params(), "timing_temperature": 1.0}
     if M > FOLD_FIT_LIMIT:
+        timing = timing_parameters(model)
         for j in queried:
-            s = held_out_score(model, demos.times[j], demos.trajectories[j], taus)
+            s = held_out_score(model, demos.times[j], demos.trajectories[j], taus, timing)
             if s is not None:
                 total += s.cpu()
                 n += 1
@@ -146,8 +149,9 @@ def calibrate_temperature(model, demos, grid=TEMPERATURE_GRID) -> TemperatureCho
                 fold.fit(demos[train])
         except (ComponentCollapseError, torch.linalg.LinAlgError, ValueError):
             continue
+        timing = timing_parameters(fold)
         for j in held:
-            s = held_out_score(fold, demos.times[j], demos.trajectories[j], taus)
+            s = held_out_score(fold, demos.times[j], demos.trajectories[j], taus, timing)
             if s is not None:
                 total += s.cpu()
                 n += 1
@@ -160,7 +164,7 @@ def calibrate_temperature(model, demos, grid=TEMPERATURE_GRID) -> TemperatureCho
     return TemperatureChoice(taus[best], dict(zip(taus, mean)), n)
 
 
-def held_out_score(model, times: torch.Tensor, trajectory: torch.Tensor, taus):
+def held_out_score(model, times: torch.Tensor, trajectory: torch.Tensor, taus, timing=None):
     """:func:`timing_score` of one held-out demo (its first :data:`PREFIX` observed).
 
     Args:
@@ -168,6 +172,7 @@ def held_out_score(model, times: torch.Tensor, trajectory: torch.Tensor, taus):
         times: ``(T,)`` the demo's time stamps [s].
         trajectory: ``(T, D)`` its positions (NaN = missing).
         taus: the candidate temperatures.
+        timing: optional ``timing_parameters(model)`` (shared by a fold's demos).
 
     Returns:
         ``(len(taus),)`` or None (too few samples, no finite likelihood).
@@ -185,7 +190,7 @@ def held_out_score(model, times: torch.Tensor, trajectory: torch.Tensor, taus):
     if not bool(torch.isfinite(values).any()):
         return None
     tt = t[idx].to(model.device)
-    cov, noise = timing_parameters(model)
+    cov, noise = timing_parameters(model) if timing is None else timing
     dur = float(lay.duration)
     alpha, t0 = T / dur, float(t[0])
 
