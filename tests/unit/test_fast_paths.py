@@ -390,3 +390,26 @@ def test_trajectory_var_both_forms_equal_a_dense_reference(m, T, with_prior):
             Vq = V[k][:, j * N:(j + 1) * N].numpy()
             ref = np.einsum("tn,np,tp->t", phi.numpy(), C - Vq.T @ Vq, phi.numpy())
             np.testing.assert_allclose(got[k, :, j].numpy(), ref, rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("order", [[0, 1, 2], [2, 0], [1]], ids=["all", "unsorted", "one"])
+@pytest.mark.parametrize("lead", [(), (4,), (2, 3)], ids=["shared", "B", "BxC"])
+def test_times_h_t_equals_the_one_hot_rows(order, lead):
+    """``A H^T`` by one GEMM per observed block (time-major entries) equals the product
+    with the one-hot rows of ``H`` (:func:`h_rows`) that it replaces; entries that are not
+    time-major fall back (None)."""
+    from torchpromp.core.observation_rows import h_rows, observed_blocks, times_h_t
+    g = torch.Generator().manual_seed(5)
+    N, n, K = 6, 4, 3
+    dof_idx = torch.tensor(order * n)
+    blocks, pos = observed_blocks(dof_idx)
+    phi = torch.rand(*lead, n * len(order), N, generator=g, dtype=F64)
+    A = torch.randn(*lead, K, 7, blocks.shape[0] * N, generator=g, dtype=F64)
+    ref = np.einsum("...kif,...jf->...kij", A.numpy(),
+                    h_rows(phi, pos, blocks.shape[0]).numpy())
+    out = times_h_t(A, phi, pos, blocks.shape[0], N)
+    np.testing.assert_allclose(out.numpy(), ref, rtol=0, atol=1e-12)
+    if len(order) > 1:
+        ragged = torch.tensor(order * n + order[:1])
+        assert times_h_t(A, torch.rand(*lead, ragged.shape[0], N, dtype=F64),
+                         observed_blocks(ragged)[1], blocks.shape[0], N) is None

@@ -20,7 +20,15 @@ from dataclasses import dataclass
 import torch
 
 from .linalg import LOG_2PI, cholesky, symmetrize
-from .observation_rows import h_rows, h_times, h_vec, is_range, observed_blocks, row_table
+from .observation_rows import (
+    h_rows,
+    h_times,
+    h_vec,
+    is_range,
+    observed_blocks,
+    row_table,
+    times_h_t,
+)
 from .trajectory import select_component
 
 
@@ -153,16 +161,20 @@ def condition_observed(mean_o, cov_oo, phi, dof_idx, y, mask, noise, N: int) -> 
         phi = phi * maskf[..., None]
     blocks, pos = observed_blocks(dof_idx)
     C = blocks.shape[0]
-    h = h_rows(phi, pos, C)                                             # (..., m, C*N)
-    if h.ndim == 2 and cov_oo.ndim == 3 and mean_o.ndim == 2 and C * h.shape[0] <= DENSE_MAX:
+    if phi.ndim == 2 and cov_oo.ndim == 3 and mean_o.ndim == 2 and C * phi.shape[0] <= DENSE_MAX:
         # one query with few entries on a shared prior: H restricted to the observed
         # blocks (m, C*N) times the prior, two GEMMs instead of per-block gathers
+        h = h_rows(phi, pos, C)                                         # (m, C*N)
         ht = h.transpose(0, 1)
         S = innovation_cov(torch.matmul(h, cov_oo), h)
         return _condition_tail(S, torch.matmul(mean_o, ht), phi, dof_idx, blocks, pos, y,
                                mask, maskf, noise)
     A_o = h_times(phi, cov_oo, pos, C, N)                               # (..., K, m, C*N)
-    S = innovation_cov(A_o, h)
+    # batched queries: one GEMM per observed block; H's one-hot rows only where the
+    # entries are not time-major
+    S = times_h_t(A_o, phi, pos, C, N) if phi.ndim > 2 else None
+    if S is None:
+        S = innovation_cov(A_o, h_rows(phi, pos, C))
     return _condition_tail(S, h_vec(phi, mean_o, pos, C, N), phi, dof_idx, blocks, pos, y,
                            mask, maskf, noise)
 

@@ -111,6 +111,37 @@ def h_times(phi: torch.Tensor, cov: torch.Tensor, dof_idx, D: int, N: int,
     return out.reshape(m, -1, K, f).permute(1, 2, 0, 3).reshape(*batch, K, m, f)
 
 
+def times_h_t(A: torch.Tensor, phi: torch.Tensor, pos: torch.Tensor, n_blocks: int, N: int):
+    """``A H^T`` for entries time-major over the same blocks, else None (eq. 5, 18).
+
+    ``H`` holds entry ``j``'s basis row ``phi_j`` in block ``pos[j]``, so ``(A H^T)[i, j] =
+    sum_a A[i, pos[j] N + a] phi_j[a]``: one GEMM per block over its N basis functions
+    instead of a product with all ``n_blocks`` blocks of the one-hot rows
+    (:func:`h_rows`), ``n_blocks`` times fewer operations.
+
+    Args:
+        A: ``(..., K, m', n_blocks*N)``, e.g. ``H Sigma[:, O]`` (:func:`h_times`).
+        phi: ``(..., m, N)`` basis rows (leading dims broadcast with A's).
+        pos: ``(m,)`` long, each entry's block.
+        n_blocks: the number of blocks.
+        N: basis functions per block.
+
+    Returns:
+        ``(..., K, m', m)``, or None when the entries are not time-major (the caller then
+        multiplies by :func:`h_rows`).
+    """
+    info = _entry_info(pos)
+    if not info.time_major:
+        return None
+    P, m = info.n_distinct, pos.shape[0]
+    a = A.reshape(*A.shape[:-1], n_blocks, N)
+    if not (info.identity and P == n_blocks):
+        a = a.index_select(-2, info.first)                              # (..., K, m', P, N)
+    ph = phi.reshape(*phi.shape[:-2], m // P, P, N)
+    out = torch.einsum("...kipa,...tpa->...kitp", a, ph)
+    return out.reshape(*out.shape[:-2], m)
+
+
 def h_vec(phi: torch.Tensor, vec: torch.Tensor, dof_idx, D: int, N: int) -> torch.Tensor:
     """``H v``: phi ``(..., m, N)``, vec ``(..., K, d)`` -> ``(..., K, m)``."""
     v = vec.reshape(*vec.shape[:-1], D, N).index_select(-2, dof_idx)   # (..., K, m, N)
