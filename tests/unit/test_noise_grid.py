@@ -1,6 +1,7 @@
 """Conditioning at a grid of noise scales (core.noise_grid) equals one Cholesky
 conditioning per scale, and the batched auto-selection equals its per-candidate loop."""
 
+import functools
 import math
 
 import pytest
@@ -99,7 +100,17 @@ def ragged_demos():
 @pytest.mark.parametrize("kw", [{"n_components": 1}, {"n_components": 2},
                                 {"n_components": 2, "covariance_type": "ppca", "n_factors": "auto"}])
 def test_batched_selection_equals_the_per_candidate_loop(kw, monkeypatch):
+    """Every score of the batched selection equals the candidate-by-candidate loop. The
+    whole (reg, shrinkage) grid; three noise multiples and two variance scales of theirs
+    (the loop's cost is per combination, and each is scored by the same code); no
+    temperature calibration (it reads the chosen values only)."""
+    from torchpromp.model import regularization_choice
     demos = ragged_demos()
+    kw = {**kw, "timing_temperature": 1.0}
+    noise, scale = (1.0, 5.0, 50.0), (1.0, 2.0)
+    assert set(noise) < set(selection.NOISE_GRID) and set(scale) < set(selection.SCALE_GRID)
+    monkeypatch.setattr(regularization_choice, "select_regularization", functools.partial(
+        selection.select_regularization, noise_grid=noise, scale_grid=scale))
     batched = tp.InteractionProMP(n_basis=8, random_state=0, **kw).fit(demos, observed=[0, 1])
 
     def fail(*a, **k):
@@ -108,7 +119,8 @@ def test_batched_selection_equals_the_per_candidate_loop(kw, monkeypatch):
     monkeypatch.setattr(selection, "batched_scores", fail)
     loop = tp.InteractionProMP(n_basis=8, random_state=0, **kw).fit(demos, observed=[0, 1])
     a, b = batched.selection_.scores, loop.selection_.scores
-    assert a.keys() == b.keys() and len(a) >= 16 * 7
+    assert a.keys() == b.keys()
+    assert len(a) >= len(selection.REG_GRID) * len(selection.SHRINKAGE_GRID) * 3 * 2
     for key in a:
         assert a[key] == pytest.approx(b[key], rel=1e-9, abs=1e-9), key
     assert batched.selected_values() == loop.selected_values()
