@@ -4,7 +4,9 @@
   query's bordered innovation matrix ``[[S, r], [r^T, c]]`` from the table of
   :func:`row_table` and factors it once (``L`` and ``z = L^{-1} r``, eq. 18); ``alpha``
   (eq. 5) is formed lazily, for the MAP component only when that is all a caller needs.
-  It must equal the per-query :func:`condition_observed` (and the model-level generic
+  Float64 CPU queries with every entry observed and a diagonal noise are factored by the
+  compiled kernel (:mod:`torchpromp.core.rows_kernel`), the others by torch operators;
+  both must equal the per-query :func:`condition_observed` (and the model-level generic
   path) with NaN entries, non-diagonal and per-query noise, one query, several batch
   dims, K = 1, float32, the exact-noise error and the jitter fallback.
 * :func:`select_component` picks by advanced indexing when the query dims match; it
@@ -22,6 +24,7 @@ import pytest
 import torch
 
 import torchpromp as tp
+from torchpromp.core import rows_factor
 from torchpromp.core.conditioning import (
     Conditioned,
     back_solve,
@@ -117,14 +120,44 @@ def _assert_conditioned_equal(fast: Conditioned, ref: Conditioned, rtol=RTOL):
 
 
 # --------------------------------------------------------------------------- the kernel
+@pytest.fixture(params=[True, False], ids=["compiled", "torch"])
+def compiled(request, monkeypatch):
+    """Both factorizations of the table path: the compiled kernel (float64 CPU, every
+    entry observed, diagonal noise) and the torch operators."""
+    monkeypatch.setattr(rows_factor, "COMPILED_ROWS", request.param)
+    monkeypatch.setattr(rows_factor, "MIN_MATRICES", 1)             # small test batches too
+    return request.param
+
+
 @pytest.mark.parametrize("batch, n", [((40,), 4), ((3, 5), 2), ((2, 3, 4), 3)],
                          ids=["B40", "2dims", "3dims"])
-def test_table_path_equals_per_query_path(fitted, batch, n):
+def test_table_path_equals_per_query_path(fitted, batch, n, compiled):
     model, demos = fitted
     z, y = _queries(model, demos, batch, n, [0, 1, 2], seed=n)
     fast, ref, _ = _both(model, z, y)
+    # the kernel gives alpha of every component with the factors; torch forms it lazily
+    assert ("alpha" in fast.__dict__) == compiled
     assert fast.chol.shape == (*batch, model.n_components, 3 * n, 3 * n)
+    assert bool((fast.chol.triu(1) == 0).all())                  # a lower factor
     _assert_conditioned_equal(fast, ref)
+
+
+def test_compiled_factors_only_where_they_equal_the_torch_path(fitted, monkeypatch):
+    """The kernel runs for float64 CPU queries (also under ``no_grad``) from
+    ``MIN_MATRICES`` matrices on, not with NaN entries (the torch path then gives alpha
+    lazily; float32: ``test_float32_table_path``)."""
+    model, demos = fitted
+    K = model.n_components
+    z, y = _queries(model, demos, (12,), 3, [0, 1, 2], seed=21)
+    monkeypatch.setattr(rows_factor, "MIN_MATRICES", 12 * K + 1)
+    assert "alpha" not in _both(model, z, y)[0].__dict__
+    monkeypatch.setattr(rows_factor, "MIN_MATRICES", 12 * K)
+    assert "alpha" in _both(model, z, y)[0].__dict__
+    y_nan = y.clone()
+    y_nan[0, 1, 2] = float("nan")
+    assert "alpha" not in _both(model, z, y_nan)[0].__dict__
+    with torch.no_grad():
+        assert "alpha" in _both(model, z, y.clone().requires_grad_(True))[0].__dict__
 
 
 @pytest.mark.parametrize("where", ["entries", "whole steps", "a whole query but one"])
@@ -203,6 +236,7 @@ def test_float32_table_path(fitted):
     fast, ref, _ = _both(m32, z.float(), y.float())
     fast64, _, _ = _both(model, z, y)
     assert fast.chol.dtype == fast.z.dtype == fast.log_likelihood.dtype == torch.float32
+    assert "alpha" not in fast.__dict__                          # the torch operators
     # float32 rounding: both float32 paths as close to each other as to float64
     for a, b, c in ((fast.log_likelihood, ref.log_likelihood, fast64.log_likelihood),
                     (fast.z, ref.z, fast64.z), (fast.alpha, ref.alpha, fast64.alpha)):
@@ -230,7 +264,7 @@ def test_row_table_equals_reference_kernels(fitted):
     assert_rel(hm, h_vec(phi, mo, pos, C, N))
 
 
-def test_exact_noise_error_unchanged():
+def test_exact_noise_error_unchanged(compiled):
     """Zero noise with a repeated phase: the same clear error from both paths, with the
     same (query..., component) index."""
     demos = _demos(5)
@@ -307,8 +341,9 @@ def test_model_condition_and_trajectory_equal_generic_path(fitted, nan):
     assert_rel(post.covariances, ref.covariances, 1e-9)
 
 
-def test_component_mean_rows_lazy_alpha_equals_all_components(fitted):
+def test_component_mean_rows_lazy_alpha_equals_all_components(fitted, monkeypatch):
     model, demos = fitted
+    monkeypatch.setattr(rows_factor, "COMPILED_ROWS", False)       # alpha formed lazily
     z, y = _queries(model, demos, (50,), 4, [0, 1, 2], seed=11)
     c, _, _ = _both(model, z, y)
     blocks, idx = model.prior_blocks(), torch.tensor(model.inferred)

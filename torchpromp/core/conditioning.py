@@ -19,6 +19,7 @@ from dataclasses import dataclass
 
 import torch
 
+from . import rows_factor
 from .linalg import LOG_2PI, cholesky, symmetrize
 from .observation_rows import (
     h_rows,
@@ -226,9 +227,6 @@ def condition_observed_rows(mean_o, cov_oo, phi, rows, row_idx, dof_idx, y, mask
     # each query's entries and its border, (B, m+1); the flat index of entry (b, i, j)
     ap = torch.nn.functional.pad((pos * U + row_idx).reshape(-1, m), (0, 1), value=e)
     B = ap.shape[0]
-    if G.numel() < 2**31:                                # int32 indices: half the traffic
-        ap = ap.to(torch.int32)
-    idx = ((ap * W).unsqueeze(-1) + ap.unsqueeze(-2)).view(-1)   # (B (m+1)^2,) in a table
     flat_y, flat_mask = y.expand(*batch, m).reshape(B, m), mask.expand(*batch, m).reshape(B, m)
     maskf = None if full else flat_mask.to(mean_o.dtype)
     R = _effective_noise(noise if noise.ndim == 2 else
@@ -236,6 +234,16 @@ def condition_observed_rows(mean_o, cov_oo, phi, rows, row_idx, dof_idx, y, mask
     diagonal = full and R.ndim == 2 and torch.equal(R, torch.diag(R.diagonal()))
     if not diagonal and (R.ndim > 2 or not torch.equal(R, R.transpose(-1, -2))):
         R = symmetrize(R)
+    if diagonal and rows_factor.applies(B * K, G, hm, flat_y, R):
+        fac = rows_factor.factor(G, hm, ap[:, :m], flat_y, R.diagonal())
+        if fac is not None:                 # else not positive definite: the torch path
+            Uc, z, alpha, ll = fac
+            return Conditioned(phi, dof_idx, blocks, pos, Uc.mT.reshape(*batch, K, m, m),
+                               z.reshape(*batch, K, m), ll.reshape(*batch, K)).known_alpha(
+                                   alpha.reshape(*batch, K, m))
+    if G.numel() < 2**31:                                # int32 indices: half the traffic
+        ap = ap.to(torch.int32)
+    idx = ((ap * W).unsqueeze(-1) + ap.unsqueeze(-2)).view(-1)   # (B (m+1)^2,) in a table
 
     def gather():
         """The bordered matrices ``(K, B, m+1, m+1)``: column-major views of the gather,
