@@ -413,3 +413,29 @@ def test_times_h_t_equals_the_one_hot_rows(order, lead):
         ragged = torch.tensor(order * n + order[:1])
         assert times_h_t(A, torch.rand(*lead, ragged.shape[0], N, dtype=F64),
                          observed_blocks(ragged)[1], blocks.shape[0], N) is None
+
+
+@pytest.mark.parametrize("batched", [False, True], ids=["one query", "batch"])
+def test_kept_products_give_the_same_covariance_update(fitted, batched):
+    """``keep_products=True`` keeps ``H Sigma[:, O]`` on the factors, and
+    :func:`update_factor` then uses it instead of a second product: equal to forming it
+    again (all DoFs observed, as in the phase-estimating conditioner's local state)."""
+    from torchpromp.core.observation_rows import h_times
+    from torchpromp.core.posterior_update import update_factor
+    model, _ = fitted
+    D, N = model.n_dofs, model.n_basis
+    g = torch.Generator().manual_seed(4)
+    z = torch.rand(*((6,) if batched else ()), 3, generator=g, dtype=F64)
+    phi = model.basis(z).repeat_interleave(D, -2)                       # (..., 3 D, N)
+    dof_idx = torch.arange(D).repeat(3)
+    y = torch.randn(*z.shape[:-1], 3 * D, generator=g, dtype=F64)
+    mask = torch.ones_like(y, dtype=torch.bool)
+    noise = 1e-2 * torch.eye(3 * D, dtype=F64)
+    args = (model.means_, model.covariances_, phi, dof_idx, y, mask, noise, D, N)
+    kept, plain = condition_gaussians(*args, keep_products=True), condition_gaussians(*args)
+    assert plain.h_cov is None
+    torch.testing.assert_close(kept.h_cov, h_times(phi, model.covariances_, dof_idx, D, N),
+                               rtol=0, atol=1e-12)
+    torch.testing.assert_close(update_factor(model.covariances_, kept, None, D, N),
+                               update_factor(model.covariances_, plain, None, D, N),
+                               rtol=0, atol=1e-12)

@@ -53,6 +53,8 @@ class Conditioned:
         z: ``(..., K, m)`` the whitened innovation ``L^{-1} r`` (eq. 18).
         log_likelihood: ``(..., K)`` log p(y* | k), eq. (18).
         alpha: ``(..., K, m)`` ``S^{-1} r`` (computed on first access).
+        h_cov: ``(..., K, m, C*N)`` ``H Sigma[:, O]`` on the observed blocks, kept only
+            when asked for (``keep_products``), else None.
     """
 
     phi: torch.Tensor
@@ -62,6 +64,7 @@ class Conditioned:
     chol: torch.Tensor
     z: torch.Tensor | None
     log_likelihood: torch.Tensor | None
+    h_cov: torch.Tensor | None = None
 
     @functools.cached_property
     def alpha(self) -> torch.Tensor:
@@ -103,7 +106,8 @@ def back_solve(L: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
                                          upper=True).squeeze(-1)
 
 
-def condition_gaussians(mean, cov, phi, dof_idx, y, mask, noise, D: int, N: int) -> Conditioned:
+def condition_gaussians(mean, cov, phi, dof_idx, y, mask, noise, D: int, N: int,
+                        keep_products: bool = False) -> Conditioned:
     """Condition K Gaussians over weights on observations ``y* = H w + eps`` (eq. 5, 9, 18).
 
     Args:
@@ -114,6 +118,8 @@ def condition_gaussians(mean, cov, phi, dof_idx, y, mask, noise, D: int, N: int)
         y: ``(..., m)`` observed values (anything where ``mask`` is False).
         mask: ``(..., m)`` bool, True where an entry is observed.
         noise: ``(..., m, m)`` observation noise covariance ``Sigma_y*``.
+        keep_products: keep ``H Sigma[:, O]`` in ``h_cov`` (for a caller that updates the
+            covariance next, :func:`~.posterior_update.update_factor`).
 
     Missing entries get a zero row in ``H``, a zero residual and unit noise decoupled from
     the rest, which leaves the posterior and the log-likelihood exactly as if the entry were
@@ -127,7 +133,7 @@ def condition_gaussians(mean, cov, phi, dof_idx, y, mask, noise, D: int, N: int)
     blocks, _ = observed_blocks(dof_idx)
     mean_o = mean.reshape(*mean.shape[:-1], D, N).index_select(-2, blocks).flatten(-2)
     return condition_observed(mean_o, cov_block(cov, blocks, blocks, D, N), phi, dof_idx,
-                              y, mask, noise, N)
+                              y, mask, noise, N, keep_products)
 
 
 #: a single query with ``C * m`` at most this (C observed DoFs, m entries) conditions by
@@ -135,7 +141,8 @@ def condition_gaussians(mean, cov, phi, dof_idx, y, mask, noise, D: int, N: int)
 DENSE_MAX = 64
 
 
-def condition_observed(mean_o, cov_oo, phi, dof_idx, y, mask, noise, N: int) -> Conditioned:
+def condition_observed(mean_o, cov_oo, phi, dof_idx, y, mask, noise, N: int,
+                       keep_products: bool = False) -> Conditioned:
     """:func:`condition_gaussians` on the prior restricted to the observed DoFs (eq. 5, 18).
 
     Observations see only the weights of the distinct observed DoFs ``O`` (sorted), so the
@@ -152,6 +159,7 @@ def condition_observed(mean_o, cov_oo, phi, dof_idx, y, mask, noise, N: int) -> 
         mask: ``(..., m)`` bool, True where observed.
         noise: ``(..., m, m)`` noise covariance ``Sigma_y*``.
         N: basis functions per DoF.
+        keep_products: keep ``H Sigma[:, O]`` in ``h_cov``.
 
     Returns:
         :class:`Conditioned` (as :func:`condition_gaussians`).
@@ -166,18 +174,21 @@ def condition_observed(mean_o, cov_oo, phi, dof_idx, y, mask, noise, N: int) -> 
         # one query with few entries on a shared prior: H restricted to the observed
         # blocks (m, C*N) times the prior, two GEMMs instead of per-block gathers
         h = h_rows(phi, pos, C)                                         # (m, C*N)
-        ht = h.transpose(0, 1)
-        S = innovation_cov(torch.matmul(h, cov_oo), h)
-        return _condition_tail(S, torch.matmul(mean_o, ht), phi, dof_idx, blocks, pos, y,
-                               mask, maskf, noise)
-    A_o = h_times(phi, cov_oo, pos, C, N)                               # (..., K, m, C*N)
-    # batched queries: one GEMM per observed block; H's one-hot rows only where the
-    # entries are not time-major
-    S = times_h_t(A_o, phi, pos, C, N) if phi.ndim > 2 else None
-    if S is None:
-        S = innovation_cov(A_o, h_rows(phi, pos, C))
-    return _condition_tail(S, h_vec(phi, mean_o, pos, C, N), phi, dof_idx, blocks, pos, y,
-                           mask, maskf, noise)
+        A_o = torch.matmul(h, cov_oo)
+        out = _condition_tail(innovation_cov(A_o, h), torch.matmul(mean_o, h.transpose(0, 1)),
+                              phi, dof_idx, blocks, pos, y, mask, maskf, noise)
+    else:
+        A_o = h_times(phi, cov_oo, pos, C, N)                           # (..., K, m, C*N)
+        # batched queries: one GEMM per observed block; H's one-hot rows only where the
+        # entries are not time-major
+        S = times_h_t(A_o, phi, pos, C, N) if phi.ndim > 2 else None
+        if S is None:
+            S = innovation_cov(A_o, h_rows(phi, pos, C))
+        out = _condition_tail(S, h_vec(phi, mean_o, pos, C, N), phi, dof_idx, blocks, pos, y,
+                              mask, maskf, noise)
+    if keep_products:
+        out.h_cov = A_o
+    return out
 
 
 def condition_observed_rows(mean_o, cov_oo, phi, rows, row_idx, dof_idx, y, mask, noise,

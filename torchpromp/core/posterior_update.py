@@ -125,8 +125,12 @@ def component_mean_rows(mean_rows, cov_rows_o, c: Conditioned, component) -> tor
 
 
 def update_factor(cov, c: Conditioned, cols, D: int, N: int) -> torch.Tensor:
-    """``V = L^{-1} H Sigma[:, cols]`` so that ``Sigma+ = Sigma - V^T V``: ``(..., K, m, C*N)``."""
-    A = h_times(c.phi, cov, c.dof_idx, D, N, cols)
+    """``V = L^{-1} H Sigma[:, cols]`` so that ``Sigma+ = Sigma - V^T V``: ``(..., K, m, C*N)``
+    (``H Sigma`` from ``c.h_cov`` where the conditioning kept it for all D blocks)."""
+    if cols is None and c.h_cov is not None and is_range(c.blocks, D):
+        A = c.h_cov
+    else:
+        A = h_times(c.phi, cov, c.dof_idx, D, N, cols)
     return torch.linalg.solve_triangular(c.chol, A, upper=False)
 
 

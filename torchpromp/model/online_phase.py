@@ -27,7 +27,7 @@ import math
 import torch
 
 from ..core.conditioning import condition_gaussians
-from ..core.linalg import symmetrize, symmetrize_
+from ..core.linalg import symmetrize_
 from ..core.observations import build_observations, noise_matrix
 from ..core.phase import (
     SPEED_PRIOR_FLOOR,
@@ -150,7 +150,7 @@ class PhaseEstimatingOnlineConditioner:
                                 self._default_noise)
         local = torch.arange(P, device=m.device)
         cond = condition_gaussians(self._mean, self._cov, ob.phi, local, ob.y, ob.mask,
-                                   ob.noise, P, N)                         # eq. (5), (18)
+                                   ob.noise, P, N, keep_products=True)     # eq. (5), (18)
         ll = cond.log_likelihood if self._ll is None else self._ll + cond.log_likelihood
         if not bool(torch.isfinite(ll).any()):
             raise ValueError(f"update: non-finite log-likelihoods at time {t}; state "
@@ -165,8 +165,15 @@ class PhaseEstimatingOnlineConditioner:
             flat.baddbmm_(V.reshape(-1, m_, n).transpose(-1, -2), V.reshape(-1, m_, n),
                           alpha=-1.0)
             symmetrize_(self._cov)
-        else:                                      # the first update: the shared prior
-            self._cov = symmetrize(self._cov - V.transpose(-1, -2) @ V)
+        else:
+            # the first update: the shared prior, broadcast; Sigma - V^T V is the one new
+            # (C, K, PN, PN) tensor, symmetrized in place
+            n, m_ = V.shape[-1], V.shape[-2]
+            out = self._cov.new_empty(*V.shape[:-2], n, n)
+            out.copy_(self._cov.expand_as(out))
+            out.view(-1, n, n).baddbmm_(V.reshape(-1, m_, n).transpose(-1, -2),
+                                        V.reshape(-1, m_, n), alpha=-1.0)
+            self._cov = symmetrize_(out)
         self._mean, self._ll, self.offsets = mean, ll, offsets
         self._times.append(t)
         self._values.append(y[0])
