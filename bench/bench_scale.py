@@ -178,6 +178,8 @@ def bench_queries(quick: bool):
         for threads in (1, 2):
             torch.set_num_threads(threads)
             ts = []
+            for _ in range(2):          # untimed, as in bench_core.py: heap growth, caches
+                _ = model.condition(z, y).trajectory(phase_out, model.inferred).mean
             for _ in range(3 if B >= 1000 else 7):
                 t0 = time.perf_counter()
                 _ = model.condition(z, y).trajectory(phase_out, model.inferred).mean
