@@ -210,6 +210,25 @@ def test_online_default_offsets_follow_the_first_observation(setup):
     assert on.offsets is None and on.n_observations == 0
 
 
+def test_online_warns_about_a_large_state(setup, caplog, monkeypatch):
+    """A candidate state above ``STATE_WARN_BYTES`` is logged when the conditioner is made,
+    with its size and a grid that fits; a smaller one is not."""
+    from torchpromp.model import online_phase
+    model = setup[0]
+    PN = len(model.observed) * model.n_basis
+    nbytes = 9 * 4 * model.n_components * PN * PN * 8           # a 9 x 4 grid, float64
+    grid = {"speed_factors": torch.linspace(0.9, 1.7, 9), "offsets": [0.3, 0.45, 0.6, 0.75]}
+    monkeypatch.setattr(online_phase, "STATE_WARN_BYTES", nbytes)
+    with caplog.at_level("WARNING", logger="torchpromp.model.online_phase"):
+        PhaseEstimatingOnlineConditioner(model, **grid)
+    assert not caplog.records
+    monkeypatch.setattr(online_phase, "STATE_WARN_BYTES", nbytes - 1)
+    with caplog.at_level("WARNING", logger="torchpromp.model.online_phase"):
+        PhaseEstimatingOnlineConditioner(model, **grid)
+    (rec,) = caplog.records
+    assert "9 x 4 candidates" in rec.getMessage() and "fit in" in rec.getMessage()
+
+
 def test_online_bad_input_leaves_the_state(setup):
     model = setup[0]
     on = PhaseEstimatingOnlineConditioner(model, speed_factors=[1.0], offsets=[0.0])

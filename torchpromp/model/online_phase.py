@@ -12,7 +12,10 @@ call); after n updates the grid log-likelihoods equal the batch estimator's (wit
 refinement) on the same grid. The cost per update is constant in n: ``C * K`` rank-P
 updates of ``(P*N, P*N)`` covariances (C candidates); memory ``C * K * (P*N)^2`` numbers
 (default grid 29 x 31, K = 3, P = 3, N = 20: 78 MB; 0.07-0.09 s per update on one thread
-of the shared 2-core CPU: the downdate in place, the mean from its factor).
+of the shared 2-core CPU: the downdate in place, the mean from its factor). With many
+observed DoFs it grows with ``(P*N)^2``: 12 DoFs, K = 4 hold 1.66 GB on the default grid
+(~1.1 s per update); a state above :data:`STATE_WARN_BYTES` is logged as a warning with
+the grid that would fit.
 
 Recognition ``p(k | y*)`` marginalizes the timing over the grid with the same speed prior as
 the batch estimator (learned from the demos' durations, with a broad floor); the trajectory
@@ -22,6 +25,7 @@ observations so far (:meth:`posterior`, cached until the next update).
 
 from __future__ import annotations
 
+import logging
 import math
 
 import torch
@@ -46,7 +50,12 @@ from .phase_estimation import (
 )
 from .posterior import Posterior, TrajectoryDistribution
 
-__all__ = ["PhaseEstimatingOnlineConditioner"]
+__all__ = ["STATE_WARN_BYTES", "PhaseEstimatingOnlineConditioner"]
+
+logger = logging.getLogger(__name__)
+
+#: a candidate state larger than this [bytes] is logged as a warning
+STATE_WARN_BYTES = 2**30
 
 
 class PhaseEstimatingOnlineConditioner:
@@ -93,10 +102,25 @@ class PhaseEstimatingOnlineConditioner:
         self.noise = noise
         self.speed_factors, grid = phase_grids(model, 0.0, speed_factors, offsets)
         self._given_offsets = grid if offsets is not None else None
+        self._warn_size(len(self.speed_factors), len(grid), P * model.n_basis)
         s = resolve_speed_prior(model, speed_prior_std, speed_prior_floor)
         self._log_prior = speed_log_prior(self.speed_factors, s, speed_prior_floor)
         self.temperature = resolve_temperature(model, temperature)
         self.reset()
+
+    def _warn_size(self, A: int, O: int, PN: int) -> None:
+        """Warn when the ``(A * O, K, PN, PN)`` state exceeds :data:`STATE_WARN_BYTES`."""
+        K, size = self.model.n_components, torch.finfo(self.model.dtype).bits // 8
+        nbytes = A * O * K * PN * PN * size
+        if nbytes > STATE_WARN_BYTES:
+            side = max(1, math.isqrt(STATE_WARN_BYTES // (K * PN * PN * size)))
+            logger.warning(
+                "PhaseEstimatingOnlineConditioner: %d x %d candidates x %d components of "
+                "%d observed weights hold %.2f GiB, and every update rewrites them (its time "
+                "grows with the state); pass coarser speed_factors / offsets (%d x %d "
+                "candidates fit in %.0f GiB) or fewer dofs (README, 'Phase (speed) "
+                "estimation')", A, O, K, PN, nbytes / 2**30, side,
+                side, STATE_WARN_BYTES / 2**30)
 
     def reset(self) -> None:
         """Back to the prior (no observations); default offsets are chosen again."""
