@@ -22,6 +22,8 @@ import re
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import torchpromp as tp
 from torchpromp.core import rows_factor
@@ -417,3 +419,34 @@ def test_table_path_on_cuda_equals_cpu(fitted):
     phase_out = torch.linspace(0, 1, 11, dtype=F64)
     assert_rel(b.trajectory(phase_out.cuda(), model.inferred).mean.cpu(),
                a.trajectory(phase_out, model.inferred).mean, 1e-9)
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(1, 70), st.integers(1, 4), st.integers(1, 12), st.integers(1, 9),
+       st.floats(1e-6, 10.0), st.integers(0, 2 ** 31 - 1))
+def test_compiled_kernel_equals_a_dense_reference(B, K, m, W, noise_scale, seed):
+    """:func:`rows_kernel.factor_rows` on random tables (repeated entries allowed, chunks
+    of 32 with a partial last one): ``U^T U = S``, ``z``, ``alpha`` and ``log N(r; 0, S)``
+    equal a dense torch reference (1e-10 relative)."""
+    from torchpromp.core import rows_kernel
+    g = torch.Generator().manual_seed(seed)
+    A = torch.randn(K, W, W + 2, generator=g, dtype=F64)
+    G = A @ A.mT / (W + 2)                                           # (K, W, W), PSD
+    hm = torch.randn(K, W, generator=g, dtype=F64)
+    ap = torch.randint(0, W, (B, m), generator=g)
+    y = torch.randn(B, m, generator=g, dtype=F64)
+    noise = noise_scale * (0.5 + torch.rand(m, generator=g, dtype=F64))
+    U, z, alpha, ll = (torch.empty(B, K, m, m, dtype=F64), torch.empty(B, K, m, dtype=F64),
+                       torch.empty(B, K, m, dtype=F64), torch.empty(B, K, dtype=F64))
+    bad = rows_kernel.factor_rows(G.numpy(), hm.numpy(), ap.numpy(), y.numpy(), noise.numpy(),
+                                  U.numpy(), z.numpy(), alpha.numpy(), ll.numpy())
+    assert bad == -1
+    S = G[:, ap[:, :, None], ap[:, None, :]].transpose(0, 1) + torch.diag(noise)  # (B, K, m, m)
+    r = y[:, None, :] - hm[:, ap].transpose(0, 1)                   # (B, K, m)
+    L = torch.linalg.cholesky(S)
+    assert bool((U.tril(-1) == 0).all())
+    assert_rel(U.mT, L)
+    assert_rel(z, torch.linalg.solve_triangular(L, r[..., None], upper=False)[..., 0])
+    assert_rel(alpha, torch.linalg.solve(S, r[..., None])[..., 0], 1e-8)
+    ref = torch.distributions.MultivariateNormal(torch.zeros(m, dtype=F64), S).log_prob(r)
+    assert_rel(ll, ref)
