@@ -6,7 +6,8 @@ gives what its torch operators give: float64 CPU tensors, no gradient to record,
 entry observed and a diagonal noise (checked by the caller), and at least
 :data:`MIN_MATRICES` matrices (queries x components). numba is imported on the first such
 call only (``import torchpromp`` does not load it): it loads the kernel from its on-disk
-cache (~0.4 s on the 2-core machine; ~2 s to compile it the first time after an install).
+cache (~0.25 s for numba's import and ~0.4 s for the cached kernel on the 2-core machine;
+~2 s to compile it the first time after an install).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ __all__ = ["COMPILED_ROWS", "MIN_MATRICES", "applies", "factor"]
 #: False: always by torch operators
 COMPILED_ROWS = True
 #: fewer matrices than this are factored by torch operators (the kernel saves ~1 us per
-#: matrix, its first load in a process costs ~0.4 s)
+#: matrix, its first load in a process ~0.7 s)
 MIN_MATRICES = 64
 
 
