@@ -207,7 +207,10 @@ def condition_observed_rows(mean_o, cov_oo, phi, rows, row_idx, dof_idx, y, mask
     solve, and ``c`` only enters the discarded ``L[m, m]``. ``alpha`` (eq. 5) is left to
     :class:`Conditioned` (for the components a caller asks for). Equal to
     :func:`condition_observed` (tested to 1e-10), with the same errors and jitter (the
-    fallback factors ``S`` alone, as :func:`condition_observed` does).
+    fallback factors ``S`` alone, as :func:`condition_observed` does). Where
+    :func:`~.rows_factor.applies` (float64 CPU, every entry observed, a diagonal noise,
+    enough matrices), the compiled :func:`~.rows_kernel.factor_rows` does the per-query
+    work instead, reading the table directly, and gives ``alpha`` of every component too.
 
     Args:
         mean_o: ``(K, C*N)`` prior means of the C observed DoFs' weights.
