@@ -122,14 +122,19 @@ def test_timing_on_time_warped_two_agent_demos():
     assert model.selection_.timing_reg < model.reg_covar_
     obs, errs = list(test.observed), {"chosen": [], "own": []}
     chosen = model.timing_scales()[:2]
+    # the default grid's range at about half its resolution in each direction (the grid
+    # costs 3.4 s per estimate with these 12 observed DoFs; refinement as by default)
+    speeds, dur = np.geomspace(0.5, 2.0, 15).tolist(), float(model.duration_)
     for i in range(0, len(test), 7):
         t, y = test.times[i], test.trajectories[i]
         seen = torch.nonzero(t <= 0.5 * float(t[-1])).squeeze(-1)
         idx = seen[torch.linspace(0, len(seen) - 1, 15).long()]
+        offsets = (float(t[idx][0]) + dur * np.linspace(-0.5, 0.1, 16)).tolist()
         for name, scales, tau in (("chosen", chosen, 1.0), ("own", (1.0, 1.0), 1.0),
                                   ("default", chosen, "auto")):
             model.timing_reg_scale_, model.timing_noise_scale_ = scales
-            est = estimate_phase(model, t[idx], y[idx][:, obs], temperature=tau)
+            est = estimate_phase(model, t[idx], y[idx][:, obs], temperature=tau,
+                                 speed_factors=speeds, offsets=offsets)
             errs.setdefault(name, []).append(
                 abs(est.alpha * float(model.duration_) / float(t[-1]) - 1))
     assert np.median(errs["chosen"]) < 0.5 < np.median(errs["own"])
