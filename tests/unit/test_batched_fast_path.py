@@ -146,7 +146,7 @@ def test_table_path_equals_per_query_path(fitted, batch, n, compiled):
 
 def test_compiled_factors_only_where_they_equal_the_torch_path(fitted, monkeypatch):
     """The kernel runs for float64 CPU queries (also under ``no_grad``) from
-    ``MIN_MATRICES`` matrices on, not with NaN entries (the torch path then gives alpha
+    ``MIN_MATRICES`` matrices of at most ``MAX_ENTRIES`` entries on, not with NaN entries (the torch path then gives alpha
     lazily; float32: ``test_float32_table_path``)."""
     model, demos = fitted
     K = model.n_components
@@ -155,6 +155,9 @@ def test_compiled_factors_only_where_they_equal_the_torch_path(fitted, monkeypat
     assert "alpha" not in _both(model, z, y)[0].__dict__
     monkeypatch.setattr(rows_factor, "MIN_MATRICES", 12 * K)
     assert "alpha" in _both(model, z, y)[0].__dict__
+    monkeypatch.setattr(rows_factor, "MAX_ENTRIES", 3 * 3 - 1)      # 3 steps x 3 DoFs
+    assert "alpha" not in _both(model, z, y)[0].__dict__
+    monkeypatch.setattr(rows_factor, "MAX_ENTRIES", 3 * 3)
     y_nan = y.clone()
     y_nan[0, 1, 2] = float("nan")
     assert "alpha" not in _both(model, z, y_nan)[0].__dict__

@@ -248,7 +248,7 @@ def condition_observed_rows(mean_o, cov_oo, phi, rows, row_idx, dof_idx, y, mask
     diagonal = full and R.ndim == 2 and torch.equal(R, torch.diag(R.diagonal()))
     if not diagonal and (R.ndim > 2 or not torch.equal(R, R.transpose(-1, -2))):
         R = symmetrize(R)
-    if diagonal and rows_factor.applies(B * K, G, hm, flat_y, R):
+    if diagonal and rows_factor.applies(B * K, m, G, hm, flat_y, R):
         fac = rows_factor.factor(G, hm, ap[:, :m], flat_y, R.diagonal())
         if fac is not None:                 # else not positive definite: the torch path
             Uc, z, alpha, ll = fac

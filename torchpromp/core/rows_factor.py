@@ -3,11 +3,11 @@
 :func:`~torchpromp.core.conditioning.condition_observed_rows` hands the per-query work of
 many queries on a row table to :func:`torchpromp.core.rows_kernel.factor_rows` where that
 gives what its torch operators give: float64 CPU tensors, no gradient to record, every
-entry observed and a diagonal noise (checked by the caller), and at least
-:data:`MIN_MATRICES` matrices (queries x components). numba is imported on the first such
-call only (``import torchpromp`` does not load it): it loads the kernel from its on-disk
-cache (~0.25 s for numba's import and ~0.4 s for the cached kernel on the 2-core machine;
-~2 s to compile it the first time after an install).
+entry observed and a diagonal noise (checked by the caller), at least :data:`MIN_MATRICES`
+matrices (queries x components) of at most :data:`MAX_ENTRIES` entries. numba is imported
+on the first such call only (``import torchpromp`` does not load it): it loads the kernel
+from its on-disk cache (~0.25 s for numba's import and ~0.4 s for the cached kernel on
+the 2-core machine; ~2 s to compile it the first time after an install).
 """
 
 from __future__ import annotations
@@ -22,21 +22,27 @@ COMPILED_ROWS = True
 #: fewer matrices than this are factored by torch operators (the kernel saves ~1 us per
 #: matrix, its first load in a process ~0.7 s)
 MIN_MATRICES = 64
+#: queries with more entries than this are factored by torch operators (LAPACK's blocked
+#: factorization; the kernel's buffer of 32 matrices stays below 4 MB)
+MAX_ENTRIES = 128
 
 
-def applies(n_matrices: int, *tensors: torch.Tensor) -> bool:
+def applies(n_matrices: int, n_entries: int, *tensors: torch.Tensor) -> bool:
     """Whether the kernel runs, and gives what the torch path gives, for these tensors.
 
     Args:
         n_matrices: the number of matrices to factor (queries x components).
+        n_entries: the entries of one query (the matrices' size).
         *tensors: the inputs of the factorization.
 
     Returns:
-        :data:`COMPILED_ROWS`, at least :data:`MIN_MATRICES` matrices, and every tensor
-        float64 on the CPU with no gradient to record.
+        :data:`COMPILED_ROWS`, at least :data:`MIN_MATRICES` matrices of at most
+        :data:`MAX_ENTRIES` entries, and every tensor float64 on the CPU with no gradient
+        to record.
     """
     grad = torch.is_grad_enabled() and any(t.requires_grad for t in tensors)
-    return COMPILED_ROWS and n_matrices >= MIN_MATRICES and not grad and all(
+    return COMPILED_ROWS and n_matrices >= MIN_MATRICES and n_entries <= MAX_ENTRIES and \
+        not grad and all(
         t.dtype == torch.float64 and t.device.type == "cpu" for t in tensors)
 
 
