@@ -125,16 +125,18 @@ def calibrate_temperature(model, demos, grid=TEMPERATURE_GRID, W=None) -> Temper
     order = demo_ranking(W, gen, W.var(0) if M > 1 else None)
     pick = torch.linspace(0, M - 1, min(M, MAX_QUERIES), dtype=torch.float64).round().long()
     queried = order[pick.unique()].tolist()
-    total = torch.zeros(len(taus), dtype=torch.float64)
-    n = 0
+    scores = []
     params = {**model.get_params(), "timing_temperature": 1.0}
-    if M > FOLD_FIT_LIMIT:
-        timing = timing_parameters(model)
-        for j in queried:
-            s = held_out_score(model, demos.times[j], demos.trajectories[j], taus, timing)
+
+    def score(mdl, held):                      # the held-out scores of one fitted model
+        timing = timing_parameters(mdl)
+        for j in held:
+            s = held_out_score(mdl, demos.times[j], demos.trajectories[j], taus, timing)
             if s is not None:
-                total += s.cpu()
-                n += 1
+                scores.append(s.cpu())
+
+    if M > FOLD_FIT_LIMIT:
+        score(model, queried)
     for f in range(FOLDS if M <= FOLD_FIT_LIMIT else 0):
         held = queried[f::FOLDS]
         train = [i for i in range(M) if i not in held]
@@ -149,15 +151,11 @@ def calibrate_temperature(model, demos, grid=TEMPERATURE_GRID, W=None) -> Temper
                 fold.fit(demos[train])
         except (ComponentCollapseError, torch.linalg.LinAlgError, ValueError):
             continue
-        timing = timing_parameters(fold)
-        for j in held:
-            s = held_out_score(fold, demos.times[j], demos.trajectories[j], taus, timing)
-            if s is not None:
-                total += s.cpu()
-                n += 1
-    if n == 0:
+        score(fold, held)
+    if not scores:
         return TemperatureChoice(1.0, {}, 0)
-    mean = (total / n).tolist()
+    n = len(scores)
+    mean = (sum(scores, torch.zeros(len(taus), dtype=torch.float64)) / n).tolist()
     top = max(mean)
     best = max((i for i in range(len(taus)) if mean[i] >= top - 1e-9 * max(1.0, abs(top))),
                key=lambda i: taus[i])
