@@ -21,9 +21,15 @@ from .atomic import atomic_write
 
 __all__ = ["read_csv_dir", "write_csv_dir"]
 
+#: what a missing-sample error adds
+_HINT = ("; a missing sample (occlusion)? missing='interpolate' reads empty and NaN cells "
+         "as missing and fills them linearly in time")
 
-def _read_csv(file: Path, time_column: str, dof_columns: list[str] | None):
-    """Parse one demo file.
+
+def _read_csv(file: Path, time_column: str, dof_columns: list[str] | None,
+              missing: str = "error"):
+    """Parse one demo file (``missing="interpolate"``: an empty or NaN cell of a DoF
+    column is read as NaN, a missing sample).
 
     Returns:
         ``(times (T,), values (T, D), dof_columns)``; dof_columns in the first file's order.
@@ -54,9 +60,9 @@ def _read_csv(file: Path, time_column: str, dof_columns: list[str] | None):
     if dof_columns is None:
         dof_columns = here
     else:
-        missing = [c for c in dof_columns if c not in here]
-        if missing:
-            raise ValueError(f"{name}: missing column {missing[0]!r} (expected DoF columns "
+        absent = [c for c in dof_columns if c not in here]
+        if absent:
+            raise ValueError(f"{name}: missing column {absent[0]!r} (expected DoF columns "
                              f"{dof_columns}, as in the first file)")
         extra = [c for c in here if c not in dof_columns]
         if extra:
@@ -74,16 +80,26 @@ def _read_csv(file: Path, time_column: str, dof_columns: list[str] | None):
         for k in order:
             cell = row[k].strip()
             col = header[k]
+            may_miss = missing != "error" and col != time_column
+            if cell == "" and may_miss:
+                vals.append(math.nan)
+                continue
             if cell == "":
-                raise ValueError(f"{name}, line {ln}, column {col!r}: empty cell")
+                raise ValueError(f"{name}, line {ln}, column {col!r}: empty cell{_HINT}"
+                                 if col != time_column else
+                                 f"{name}, line {ln}, column {col!r}: empty cell")
             try:
                 v = float(cell)
             except ValueError:
                 raise ValueError(f"{name}, line {ln}, column {col!r}: non-numeric value "
                                  f"{cell!r}") from None
+            if math.isnan(v) and may_miss:
+                vals.append(v)
+                continue
             if not math.isfinite(v):
+                hint = _HINT if math.isnan(v) and col != time_column else ""
                 raise ValueError(f"{name}, line {ln}, column {col!r}: non-finite value "
-                                 f"{cell!r} (NaN/inf cells are not allowed)")
+                                 f"{cell!r} (NaN/inf cells are not allowed){hint}")
             vals.append(v)
         data.append((ln, vals))
     if len(data) < 2:
@@ -97,13 +113,16 @@ def _read_csv(file: Path, time_column: str, dof_columns: list[str] | None):
     return arr[:, 0], arr[:, 1:], dof_columns
 
 
-def read_csv_dir(path, time_column: str = "time", pattern: str = "*.csv"):
+def read_csv_dir(path, time_column: str = "time", pattern: str = "*.csv",
+                 missing: str = "error"):
     """Read one demo per CSV file of a directory (files in sorted name order).
 
     Args:
         path: the directory.
         time_column: name of the time column (seconds, strictly increasing).
         pattern: glob pattern of the files.
+        missing: ``"error"``, or ``"interpolate"``: empty and NaN cells of the DoF
+            columns are returned as NaN (the time column must be complete).
 
     Returns:
         ``(times, values, dof_columns, file_names)``: M arrays ``(T_i,)``, M arrays
@@ -125,7 +144,7 @@ def read_csv_dir(path, time_column: str = "time", pattern: str = "*.csv"):
                                 f"{str(root)!r}")
     times, values, cols = [], [], None
     for f in files:
-        t, y, cols = _read_csv(f, time_column, cols)
+        t, y, cols = _read_csv(f, time_column, cols, missing)
         values.append(y)
         times.append(t)
     return times, values, cols, [f.name for f in files]

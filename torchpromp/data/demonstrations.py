@@ -12,6 +12,7 @@ turns them into :class:`Demonstrations` (:func:`demonstrations_from_csv_dir`,
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -19,6 +20,7 @@ import numpy as np
 import torch
 
 from .csv import read_csv_dir, write_csv_dir
+from .gaps import MISSING_MODES, fill_gaps, longest_gap
 from .lasa import read_lasa
 from .npz import read_npz, write_npz
 from .registry import resolve_data_file
@@ -27,6 +29,8 @@ from .validation import as_labels, resolve_dofs
 
 __all__ = ["Demonstrations", "demonstrations_from_csv_dir", "load_lasa", "resolve_dofs",
            "save_csv_dir"]
+
+logger = logging.getLogger(__name__)
 
 
 class Demonstrations:
@@ -41,6 +45,11 @@ class Demonstrations:
         observed: indices or names of the observed (human) DoFs; default: all DoFs.
         labels: ``(M,)`` integer ground-truth task labels, or None. Never used by ``fit``.
         sources: optional M strings naming where each demo came from (files), used in errors.
+        missing: what to do with NaN samples (an occluded marker): ``"error"`` (the
+            default: a ValueError naming the demo, time step and DoF) or
+            ``"interpolate"`` (each gap of a DoF filled linearly in time,
+            :func:`torchpromp.data.gaps.fill_gaps`; the filled entries are in ``filled``).
+            Infinite values are always an error.
 
     Attributes:
         trajectories: list of M tensors ``(T_i, D)``, float64.
@@ -48,10 +57,15 @@ class Demonstrations:
         dof_names: list[str] of length D.
         observed: list[int], the observed DoF indices; ``inferred`` is the complement.
         labels: ``(M,)`` long tensor or None.
+        filled: None when no sample was missing, else M boolean tensors ``(T_i, D)``, the
+            entries ``missing="interpolate"`` filled.
     """
 
     def __init__(self, trajectories, times=None, dof_names=None, observed=None, labels=None,
-                 sources=None):
+                 sources=None, missing: str = "error"):
+        if missing not in MISSING_MODES:
+            raise ValueError(f"Demonstrations: missing must be one of {list(MISSING_MODES)}, "
+                             f"got {missing!r}")
         if isinstance(trajectories, (np.ndarray, torch.Tensor)) and np.ndim(trajectories) == 3:
             trajectories = list(trajectories)
         if isinstance(trajectories, (np.ndarray, torch.Tensor)) and np.ndim(trajectories) == 2:
@@ -84,13 +98,15 @@ class Demonstrations:
         if len(set(self.dof_names)) != D:
             raise ValueError(f"Demonstrations: duplicated dof_names {self.dof_names}")
         for i, t in enumerate(trajs):
-            bad = ~torch.isfinite(t)
+            bad = ~torch.isfinite(t) if missing == "error" else torch.isinf(t)
             if bad.any():
                 step, dof = (int(v) for v in bad.nonzero()[0])
+                hint = ("; NaN = a missing sample: Demonstrations(..., missing='interpolate') "
+                        "fills gaps linearly in time" if torch.isnan(t[step, dof]) else "")
                 raise ValueError(
                     f"{self._where(i)}: non-finite value {t[step, dof].item()} at time step "
                     f"{step}, DoF {dof} ({self.dof_names[dof]!r}); "
-                    f"{int(bad.sum())} non-finite entries in this demo")
+                    f"{int(bad.sum())} non-finite entries in this demo{hint}")
         if times is None:
             tms = [torch.arange(t.shape[0], dtype=torch.float64) * 0.01 for t in trajs]
         else:
@@ -113,6 +129,9 @@ class Demonstrations:
                         f"time step {step} ({tm[step].item()}) <= step {step - 1} "
                         f"({tm[step - 1].item()})")
                 tms.append(tm)
+        self.filled = None
+        if missing == "interpolate":
+            trajs = self._fill_missing(trajs, tms)
         self.trajectories = trajs
         self.times = tms
         self.observed = (resolve_dofs(observed, self.dof_names, "observed")
@@ -125,6 +144,27 @@ class Demonstrations:
             self.labels = as_labels(labels, len(trajs))
 
     # ------------------------------------------------------------------ helpers
+    def _fill_missing(self, trajs: list, tms: list) -> list:
+        """``missing="interpolate"``: the trajectories with their NaN filled (sets
+        ``filled``; logs how many entries and the longest gap)."""
+        out, masks = [], []
+        for i, (y, tm) in enumerate(zip(trajs, tms)):
+            y, mask = fill_gaps(tm, y, self._where(i), self.dof_names)
+            out.append(y)
+            masks.append(mask)
+        n_filled = sum(int(m.sum()) for m in masks)
+        if n_filled:
+            self.filled = masks
+            gaps = [(longest_gap(tm, m), i) for i, (tm, m) in enumerate(zip(tms, masks))]
+            (span, dof, step), i = max(gaps, key=lambda g: g[0][0])
+            total = sum(m.numel() for m in masks)
+            logger.info("Demonstrations: filled %d missing samples (%.2f %% of the entries) "
+                        "in %d of %d demos by linear interpolation; longest gap %.3f s "
+                        "(%s, DoF %r, from time step %d)", n_filled, 100.0 * n_filled / total,
+                        sum(bool(m.any()) for m in masks), len(masks), span, self._where(i),
+                        self.dof_names[dof], step)
+        return out
+
     def _where(self, i: int) -> str:
         if getattr(self, "sources", None):
             return f"demo {i} ({self.sources[i]})"
@@ -142,11 +182,15 @@ class Demonstrations:
         """A subset of demos (int, slice, index list or boolean mask) as Demonstrations."""
         idx = np.arange(len(self))[idx]
         idx = np.atleast_1d(idx).tolist()
-        return Demonstrations(
+        sub = Demonstrations(
             [self.trajectories[i] for i in idx], [self.times[i] for i in idx],
             dof_names=self.dof_names, observed=self.observed,
             labels=None if self.labels is None else self.labels[idx],
             sources=None if self.sources is None else [self.sources[i] for i in idx])
+        filled = getattr(self, "filled", None)
+        if filled is not None and any(bool(filled[i].any()) for i in idx):
+            sub.filled = [filled[i] for i in idx]
+        return sub
 
     @property
     def n_dofs(self) -> int:
@@ -221,7 +265,7 @@ class Demonstrations:
 
     @classmethod
     def from_csv_dir(cls, path, time_column: str = "time", observed=None, pattern: str = "*.csv",
-                     labels=None) -> Demonstrations:
+                     labels=None, missing: str = "error") -> Demonstrations:
         """One CSV file per demo; same as :func:`demonstrations_from_csv_dir`.
 
         Args:
@@ -230,16 +274,18 @@ class Demonstrations:
             observed: observed (human) DoFs, names or indices.
             pattern: glob pattern of the files.
             labels: M integer labels, or a mapping file name -> label.
+            missing: ``"error"`` or ``"interpolate"`` (empty / NaN cells filled).
 
         Returns:
             :class:`Demonstrations` with M demos ``(T_i, D)``.
         """
         return demonstrations_from_csv_dir(path, time_column=time_column, observed=observed,
-                                           pattern=pattern, labels=labels)
+                                           pattern=pattern, labels=labels, missing=missing)
 
 
 def demonstrations_from_csv_dir(path, time_column: str = "time", observed=None,
-                                pattern: str = "*.csv", labels=None) -> Demonstrations:
+                                pattern: str = "*.csv", labels=None,
+                                missing: str = "error") -> Demonstrations:
     """Load one demo per CSV file of a directory (files in sorted name order).
 
     Args:
@@ -249,6 +295,9 @@ def demonstrations_from_csv_dir(path, time_column: str = "time", observed=None,
             non-time columns, in the first file's order). Default: all DoFs.
         pattern: glob pattern of the files.
         labels: M integer labels in sorted file order, or a mapping file name -> label.
+        missing: ``"error"`` (an empty or NaN cell is an error naming file, line and
+            column) or ``"interpolate"``: such cells of the DoF columns are missing
+            samples, filled linearly in time (see :class:`Demonstrations`).
 
     Returns:
         :class:`Demonstrations` with M demos ``(T_i, D)``, ``dof_names`` = the DoF columns,
@@ -259,14 +308,18 @@ def demonstrations_from_csv_dir(path, time_column: str = "time", observed=None,
         ValueError: naming the file, line and column of a bad cell (empty, NaN, non-numeric),
             a missing/unexpected column, a non-increasing time, or a non-UTF-8 file.
     """
-    times, trajs, cols, names = read_csv_dir(path, time_column=time_column, pattern=pattern)
+    if missing not in MISSING_MODES:
+        raise ValueError(f"demonstrations_from_csv_dir: missing must be one of "
+                         f"{list(MISSING_MODES)}, got {missing!r}")
+    times, trajs, cols, names = read_csv_dir(path, time_column=time_column, pattern=pattern,
+                                             missing=missing)
     if isinstance(labels, Mapping):
-        missing = [n for n in names if n not in labels]
-        if missing:
-            raise ValueError(f"demonstrations_from_csv_dir: no label for file {missing[0]!r}")
+        unlabeled = [n for n in names if n not in labels]
+        if unlabeled:
+            raise ValueError(f"demonstrations_from_csv_dir: no label for file {unlabeled[0]!r}")
         labels = [labels[n] for n in names]
     return Demonstrations(trajs, times, dof_names=cols, observed=observed, labels=labels,
-                          sources=names)
+                          sources=names, missing=missing)
 
 
 def save_csv_dir(demos: Demonstrations, path, time_column: str = "time",

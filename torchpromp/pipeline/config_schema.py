@@ -23,6 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from ..core.analytic_shrinkage import SHRINKAGE_METHODS
+from ..data.gaps import MISSING_MODES
 from ..model.interaction import COVARIANCE_TYPES
 
 __all__ = [
@@ -285,6 +286,9 @@ def _check_data(data: dict | None, required: bool) -> None:
                 _fail("data.path", f"{str(path)!r} holds no *.csv file",
                       "data.path=<a folder holding one CSV per demo>")
             time_col = data.get("time_column", "time")
+            if data.get("missing", "error") not in MISSING_MODES:
+                _fail("data.missing", f"{data.get('missing')!r} is not one of "
+                      f"{list(MISSING_MODES)}", "data.missing=interpolate")
             dofs = [c for c in cols if c != time_col]
             obs = data.get("observed")
             guess = [c for c in dofs if c.lower().startswith(("human", "obs"))] or dofs[:1]

@@ -5,3 +5,4 @@ _target_: torchpromp.Demonstrations.from_csv_dir
 path: ???
 time_column: time
 observed: null
+missing: error   # or interpolate: empty / NaN cells (occlusions) filled linearly in time
