@@ -6,7 +6,7 @@ small components (5-8 demos in 200 weight dimensions). Their sample covariances 
 improbable under them and the single large component of the *other* side wins recognition
 (eq. 20): one-sided positions were recognized on the wrong side in 36 % of the LOOCV folds
 and K = 3 predicted worse than K = 1. :func:`torchpromp.core.mixture.pool_covariances` shrinks
-each component toward the pooled within-component covariance (``POOLING_DEMOS`` = 2
+each component toward the pooled within-component covariance (``POOLING_DEMOS`` = 10
 pseudo-demos, with ``reg_covar="auto"``). It is applied to the fitted mixture, after EM
 (:func:`torchpromp.core.em_result.pooled_result`): inside the EM iterations it let components
 empty at K >= 9 on E4.
@@ -98,7 +98,7 @@ def test_em_without_pooling_is_unchanged():
 
 def test_pooling_only_with_auto_regularization():
     assert tp.InteractionProMP(n_components=3).pooling_strength() == POOLING_DEMOS
-    assert POOLING_DEMOS == 2.0
+    assert POOLING_DEMOS == 10.0
     assert tp.InteractionProMP(n_components=3, reg_covar=1e-2).pooling_strength() == 0.0
     assert tp.InteractionProMP(n_components=3, covariance_type="ppca",
                                n_factors=2).pooling_strength() == 0.0

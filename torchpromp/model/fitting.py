@@ -46,10 +46,12 @@ PROVISIONAL_REG = 1e-2
 MIN_EFFECTIVE_DEMOS = 2.0
 #: weight, in demos, of the pooled within-component covariance given to each component
 #: of the fitted mixture when reg_covar="auto" (:func:`torchpromp.core.em_result.pooled_result`,
-#: after EM; the held-out selection scores the demos' own covariances). Inside the EM
-#: iterations the same prior let components empty (E4, K = 9-10), so it is applied to
-#: the result; see README "Defaults, and why"
-POOLING_DEMOS = 2.0
+#: after EM; the held-out selection scores the demos' own covariances): as much as a
+#: typical task's own demos (the 5-20 per task this library is for), so a component of
+#: fewer demos leans on the pooled estimate and one of many keeps its own (2 until
+#: 2026-12-23; README "Defaults, and why"). Inside the EM iterations the same prior let
+#: components empty (E4, K = 9-10), so it is applied to the result
+POOLING_DEMOS = 10.0
 #: velocity noise as a fraction of each DoF's velocity variance when obs_noise="auto"
 VELOCITY_NOISE = 1e-3
 #: with reg_covar="ledoit_wolf" / "oas": the diagonal floor (fraction of each DoF's weight
