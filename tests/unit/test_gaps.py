@@ -170,3 +170,7 @@ def test_config_checks_data_missing(tmp_path):
         validate_config(bad, "train", cuda_count=0, cpu_count=2)
     validate_config(ok, "train", cuda_count=0, cpu_count=2)
     assert ok.data.missing == "interpolate"
+    from hydra.utils import instantiate
+    demos = instantiate(ok.data)                        # what torchpromp-train loads
+    assert demos.trajectories[0][:, 0].tolist() == [1.0, 1.0]
+    assert demos.filled[0].nonzero().tolist() == [[1, 0]]
