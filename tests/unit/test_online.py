@@ -48,6 +48,28 @@ def test_stream_equals_batch_conditioning(fitted):
     torch.testing.assert_close(online.mean, full, rtol=1e-10, atol=1e-10)
 
 
+def test_missing_entries_are_skipped_exactly(fitted):
+    """NaN entries (an occluded marker) condition on the other DoFs only, equal to the
+    batch conditioning with the same NaN; an all-NaN step changes nothing."""
+    model, demos = fitted
+    z, y = demos.phases()[7], demos.trajectories[7][:, :2].clone()
+    steps = [3, 11, 20, 33, 47]
+    y[11, 0] = y[33, 1] = float("nan")
+    phase_out = torch.linspace(0, 1, 30, dtype=F64)
+    online = tp.OnlineConditioner(model, phase_out=phase_out)
+    for i in steps:
+        probs, mean = online.update(float(z[i]), y[i])
+    post = model.condition(z[steps], y[steps])
+    torch.testing.assert_close(online.log_likelihood, post.log_likelihood, rtol=1e-10, atol=1e-8)
+    torch.testing.assert_close(probs, post.probs, rtol=1e-10, atol=1e-12)
+    torch.testing.assert_close(mean, post.trajectory(phase_out, dofs=model.inferred).mean,
+                               rtol=1e-10, atol=1e-10)
+    before = (online.log_likelihood.clone(), online.mean.clone())
+    online.update(0.6, torch.full((2,), float("nan"), dtype=F64))
+    torch.testing.assert_close(online.log_likelihood, before[0], rtol=0, atol=0)
+    torch.testing.assert_close(online.mean, before[1], rtol=0, atol=0)
+
+
 def test_reset_returns_to_prior(fitted):
     model, demos = fitted
     online = tp.OnlineConditioner(model)
@@ -65,8 +87,8 @@ def test_bad_input_leaves_state_unchanged(fitted):
     before = (online.log_likelihood.clone(), online.mean.clone())
     with pytest.raises(ValueError, match="phase must be in"):
         online.update(1.5, demos.trajectories[0][10, :2])
-    with pytest.raises(ValueError, match="value finite"):
-        online.update(0.3, torch.tensor([float("nan"), 0.0], dtype=F64))
+    with pytest.raises(ValueError, match="finite or NaN"):
+        online.update(0.3, torch.tensor([float("inf"), 0.0], dtype=F64))
     torch.testing.assert_close(online.log_likelihood, before[0])
     torch.testing.assert_close(online.mean, before[1])
 
@@ -104,7 +126,7 @@ def test_value_forms_and_returned_arrays_are_fresh(fitted):
     with pytest.raises(ValueError, match=r"value must have shape \(2,\)"):
         online.update(z, y[None, None])
     for bad in ([float("inf"), 0.0], [float("-inf"), float("inf")]):
-        with pytest.raises(ValueError, match="value finite"):
+        with pytest.raises(ValueError, match="value must be finite or NaN"):
             online.update(z, bad)
     torch.testing.assert_close(online.probs, model.weights_)
 

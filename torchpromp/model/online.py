@@ -22,7 +22,6 @@ kernel and to a dense numpy reference (1e-10).
 
 from __future__ import annotations
 
-import math
 import threading
 
 import numpy as np
@@ -63,6 +62,10 @@ def _noise_vector(noise, P: int, default: torch.Tensor, dof_names: list) -> np.n
     if (r < 0).any():
         raise ValueError(f"noise: variances must be >= 0, got {r.tolist()}")
     return r
+
+
+#: the values an observation may not hold (NaN marks a missing entry)
+_INFINITE = (float("inf"), float("-inf"))
 
 
 class OnlineConditioner:
@@ -183,8 +186,9 @@ class OnlineConditioner:
 
         Args:
             phase: a float in [0, 1] (NaN or outside raises ``ValueError``).
-            value: ``(P,)`` observed positions of the DoFs ``dofs`` (finite; for missing
-                entries use :meth:`InteractionProMP.condition`).
+            value: ``(P,)`` observed positions of the DoFs ``dofs``; NaN = not observed at
+                this step (an occluded marker): the step conditions on the other entries
+                exactly, and one with every entry NaN changes nothing.
 
         Returns:
             ``(probs (K,), mean (T, Q))``: ``p(k | all observations so far)`` (eq. 16) and
@@ -200,9 +204,9 @@ class OnlineConditioner:
                             f"{phase!r}") from None
         if not 0.0 <= z <= 1.0:                                          # NaN fails too
             raise ValueError(f"update: phase must be in [0, 1] and not NaN, got {z}")
-        if not math.isfinite(sum(y.tolist())):                           # NaN, inf
-            raise ValueError(f"update: value finite expected; got {y.tolist()} (use "
-                             "model.condition for missing entries)")
+        if any(v in _INFINITE for v in y.tolist()):                      # NaN: missing
+            raise ValueError(f"update: value must be finite or NaN (missing); got "
+                             f"{y.tolist()}")
         psi = self._row(z)                                               # (N,), eq. (1)
         with self._lock:
             return self._step(z, psi, y)

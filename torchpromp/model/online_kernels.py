@@ -48,7 +48,8 @@ def innovation(Z, psi, y, r, ll, logw, W, X, ll_new, probs, chol,
     Args:
         Z: ``(K, PN, PN + 1)`` float64 state ``[S_oo | m_o]`` per component (read only).
         psi: ``(N,)`` basis row ``psi(z)`` (eq. 1).
-        y: ``(P,)`` observed positions.
+        y: ``(P,)`` observed positions; a NaN entry is missing (its DoF is not observed at
+            this step: the update and eq. (18) are those of the other entries, exactly).
         r: ``(P,)`` observation noise variances.
         ll: ``(K,)`` log-likelihood of the observations so far.
         logw: ``(K,)`` log mixture weights.
@@ -67,6 +68,11 @@ def innovation(Z, psi, y, r, ll, logw, W, X, ll_new, probs, chol,
     K, PN, PN1 = Z.shape
     N = psi.shape[0]
     P = PN // N
+    seen = np.empty(P, dtype=np.bool_)                        # NaN = a missing entry
+    n_seen = 0
+    for p in range(P):
+        seen[p] = y[p] == y[p]
+        n_seen += seen[p]
     for k in range(K):
         L = chol[k]
         Wk = W[k]
@@ -74,6 +80,8 @@ def innovation(Z, psi, y, r, ll, logw, W, X, ll_new, probs, chol,
         for p in range(P):                                    # W = H [S | m]
             Wp = Wk[p]
             Wp[:] = 0.0
+            if not seen[p]:                                   # its row of H is 0
+                continue
             for n in range(N):
                 a = psi[n]
                 row = Zk[p * N + n]
@@ -82,11 +90,15 @@ def innovation(Z, psi, y, r, ll, logw, W, X, ll_new, probs, chol,
         for p in range(P):                                    # S_y = W_S H^T + R
             for q in range(P):
                 s = 0.0
-                for n in range(N):
-                    s += Wk[p, q * N + n] * psi[n]
+                if seen[p] and seen[q]:
+                    for n in range(N):
+                        s += Wk[p, q * N + n] * psi[n]
                 L[p, q] = s
-            L[p, p] += r[p]
-            Wk[p, PN] -= y[p]                                 # -residual: H m - y
+            if seen[p]:
+                L[p, p] += r[p]
+                Wk[p, PN] -= y[p]                             # -residual: H m - y
+            else:                  # a unit row of S_y: no gain, no term of eq. (18)
+                L[p, p] = 1.0
         logdet = 0.0                                          # S_y = L L^T in place
         for j in range(P):
             d = L[j, j]
@@ -124,7 +136,7 @@ def innovation(Z, psi, y, r, ll, logw, W, X, ll_new, probs, chol,
             for m in range(p + 1, P):
                 s -= L[m, p] * ak[m]
             ak[p] = s / L[p, p]
-        ll_new[k] = ll[k] - 0.5 * (q2 + 2.0 * logdet + P * _LOG_2PI)
+        ll_new[k] = ll[k] - 0.5 * (q2 + 2.0 * logdet + n_seen * _LOG_2PI)
     amax = -np.inf
     for k in range(K):
         amax = max(amax, ll_new[k] + logw[k])
