@@ -13,13 +13,9 @@ measured sample at all in a demo (nothing to interpolate from).
 
 from __future__ import annotations
 
-import logging
-
 import torch
 
 __all__ = ["MISSING_MODES", "fill_gaps", "longest_gap"]
-
-logger = logging.getLogger(__name__)
 
 #: what :class:`~torchpromp.data.Demonstrations` does with NaN samples
 MISSING_MODES = ("error", "interpolate")
