@@ -85,9 +85,8 @@ def _read_csv(file: Path, time_column: str, dof_columns: list[str] | None,
                 vals.append(math.nan)
                 continue
             if cell == "":
-                raise ValueError(f"{name}, line {ln}, column {col!r}: empty cell{_HINT}"
-                                 if col != time_column else
-                                 f"{name}, line {ln}, column {col!r}: empty cell")
+                hint = _HINT if col != time_column else ""
+                raise ValueError(f"{name}, line {ln}, column {col!r}: empty cell{hint}")
             try:
                 v = float(cell)
             except ValueError:

@@ -187,9 +187,8 @@ class Demonstrations:
             dof_names=self.dof_names, observed=self.observed,
             labels=None if self.labels is None else self.labels[idx],
             sources=None if self.sources is None else [self.sources[i] for i in idx])
-        filled = getattr(self, "filled", None)
-        if filled is not None and any(bool(filled[i].any()) for i in idx):
-            sub.filled = [filled[i] for i in idx]
+        if self.filled is not None and any(bool(self.filled[i].any()) for i in idx):
+            sub.filled = [self.filled[i] for i in idx]
         return sub
 
     @property

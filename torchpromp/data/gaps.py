@@ -89,19 +89,13 @@ def longest_gap(times: torch.Tensor, mask: torch.Tensor) -> tuple[float, int, in
     """
     best = (0.0, -1, -1)
     T = mask.shape[0]
+    edge = torch.zeros(1, mask.shape[1], dtype=torch.int8)
+    step = torch.diff(torch.cat([edge, mask.to(torch.int8), edge]), dim=0)   # (T + 1, D)
     for dof in mask.any(0).nonzero().flatten().tolist():
-        col = mask[:, dof].tolist()
-        step = 0
-        while step < T:
-            if not col[step]:
-                step += 1
-                continue
-            end = step
-            while end < T and col[end]:
-                end += 1
-            lo, hi = times[max(step - 1, 0)], times[min(end, T - 1)]
-            span = float(hi - lo)
-            if span > best[0]:
-                best = (span, dof, step)
-            step = end
+        starts = (step[:, dof] == 1).nonzero().flatten()         # first missing step
+        ends = (step[:, dof] == -1).nonzero().flatten()          # first step after the run
+        spans = times[ends.clamp(max=T - 1)] - times[(starts - 1).clamp(min=0)]
+        i = int(spans.argmax())
+        if float(spans[i]) > best[0]:
+            best = (float(spans[i]), dof, int(starts[i]))
     return best
