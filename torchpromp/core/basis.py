@@ -55,6 +55,10 @@ class RBFBasis(nn.Module):
             c = torch.as_tensor(centers, dtype=torch.float64).reshape(-1).clone()
             if c.shape[0] != self.n_basis:
                 raise ValueError(f"centers has {c.shape[0]} entries, n_basis is {self.n_basis}")
+        if width is not None and (isinstance(width, (str, bytes, bool))
+                                  or not isinstance(width, (int, float, np.number))):
+            raise TypeError(f"width (basis_width): expected a number > 0 or None, got "
+                            f"{width!r}")
         self.width = float(width) if width is not None else -1.0 / (
             8.0 * self.n_basis ** 2 * math.log(0.7))
         if not self.width > 0:

@@ -212,12 +212,21 @@ def build_observations(basis: RBFBasis, phase, dof_list: list[int], dof_names: l
                              f"{[dof_names[d] for d in dof_list]}, got {tuple(v.shape)}")
         if v.shape[-2] != n:
             raise ValueError(f"{kind}: {v.shape[-2]} time steps but phase has {n}")
-        # a finite sum: no NaN (missing) and no inf (refused); else the entry-wise checks
-        complete = math.isfinite(float(v.sum()))
+        # a finite sum of squares: no NaN (missing), no inf (refused) and no value whose
+        # square overflows (refused: eq. 18 would be NaN); else the entry-wise checks
+        complete = math.isfinite(float((v * v).sum()))
         if not complete and bool(torch.isinf(v).any()):
             idx = torch.isinf(v).nonzero()[0].tolist()
             raise ValueError(f"{kind}: inf at index {idx} (query..., time step, DoF "
                              f"{dof_names[dof_list[idx[-1]]]!r})")
+        if not complete:
+            huge = v.abs() > torch.finfo(v.dtype).max ** 0.5 / 16
+            if bool(huge.any()):
+                idx = huge.nonzero()[0].tolist()
+                raise ValueError(f"{kind}: {float(v[tuple(idx)]):.3g} at index {idx} (query..., "
+                                 f"time step, DoF {dof_names[dof_list[idx[-1]]]!r}) is too "
+                                 f"large: its square overflows {v.dtype}. Give the values "
+                                 "in the units of the demonstrations")
         if kind != "values" and not (duration > 0 and duration < float("inf")):
             raise ValueError(f"duration must be a positive finite number of seconds, "
                              f"got {duration}")

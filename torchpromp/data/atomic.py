@@ -116,12 +116,18 @@ def atomic_write(path, write: Callable[[str], None]) -> None:
         write: a callable taking the temporary file's path (``str``) and writing to it.
 
     Raises:
+        ValueError: ``path`` is empty.
+        IsADirectoryError: ``path`` is a folder.
         OSError: writing or renaming failed; the old file (if any) is left intact and the
             temporary file removed. On a full disk (``ENOSPC``/``EDQUOT``) the message says
             ``"disk full"`` and names the file.
         Exception: whatever ``write`` raised (after the same clean-up).
     """
+    if not os.fspath(path):
+        raise ValueError("path is empty: give a file name")
     path = Path(os.fspath(path))
+    if path.is_dir():
+        raise IsADirectoryError(f"{path} is a directory: give a file name")
     path.parent.mkdir(parents=True, exist_ok=True)
     _sweep_stale(path)
     tmp = _create_temp(path)

@@ -9,9 +9,11 @@ builds :class:`~torchpromp.data.Demonstrations` from these arrays.
 from __future__ import annotations
 
 import csv
+import fnmatch
 import io
 import itertools
 import math
+import re
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -21,9 +23,12 @@ from .atomic import atomic_write
 
 __all__ = ["read_csv_dir", "write_csv_dir"]
 
+#: cells read as a missing sample with missing="interpolate" (spreadsheet, R and pandas
+#: exports; "nan" also parses as a float)
+_MISSING_CELLS = ("", "na", "n/a", "nan", "null", "none", "#n/a")
 #: what a missing-sample error adds
-_HINT = ("; a missing sample (occlusion)? missing='interpolate' reads empty and NaN cells "
-         "as missing and fills them linearly in time")
+_HINT = ("; a missing sample (occlusion)? missing='interpolate' reads empty, NaN and NA "
+         "cells as missing and fills them linearly in time")
 
 
 def _read_csv(file: Path, time_column: str, dof_columns: list[str] | None,
@@ -53,7 +58,11 @@ def _read_csv(file: Path, time_column: str, dof_columns: list[str] | None,
     if dups:
         raise ValueError(f"{name}, line 1: duplicated column(s) {dups}")
     if time_column not in header:
-        raise ValueError(f"{name}: missing time column {time_column!r}; columns: {header}")
+        sep = next((d for d in (";", "\t", "|") if len(header) == 1 and d in header[0]), None)
+        hint = (f" (the file looks {'tab' if sep == chr(9) else repr(sep)}-separated: "
+                "save it comma-separated)" if sep else "")
+        raise ValueError(f"{name}: missing time column {time_column!r}; columns: "
+                         f"{header}{hint}")
     here = [c for c in header if c != time_column]
     if not here:
         raise ValueError(f"{name}: no DoF columns besides the time column {time_column!r}")
@@ -81,7 +90,7 @@ def _read_csv(file: Path, time_column: str, dof_columns: list[str] | None,
             cell = row[k].strip()
             col = header[k]
             may_miss = missing != "error" and col != time_column
-            if cell == "" and may_miss:
+            if may_miss and cell.lower() in _MISSING_CELLS:
                 vals.append(math.nan)
                 continue
             if cell == "":
@@ -90,8 +99,9 @@ def _read_csv(file: Path, time_column: str, dof_columns: list[str] | None,
             try:
                 v = float(cell)
             except ValueError:
+                hint = _HINT if cell.lower() in _MISSING_CELLS and col != time_column else ""
                 raise ValueError(f"{name}, line {ln}, column {col!r}: non-numeric value "
-                                 f"{cell!r}") from None
+                                 f"{cell!r}{hint}") from None
             if math.isnan(v) and may_miss:
                 vals.append(v)
                 continue
@@ -119,9 +129,12 @@ def read_csv_dir(path, time_column: str = "time", pattern: str = "*.csv",
     Args:
         path: the directory.
         time_column: name of the time column (seconds, strictly increasing).
-        pattern: glob pattern of the files.
-        missing: ``"error"``, or ``"interpolate"``: empty and NaN cells of the DoF
-            columns are returned as NaN (the time column must be complete).
+        pattern: glob pattern of the file names, matched regardless of case (one with a
+            folder part, ``"**/*.csv"``, is globbed as given); hidden files (names starting
+            with ``.``, such as macOS ``._x.csv``) are skipped.
+        missing: ``"error"``, or ``"interpolate"``: empty, ``NaN``, ``NA``, ``N/A``,
+            ``null``, ``None`` and ``#N/A`` cells of the DoF columns are returned as NaN
+            (the time column must be complete).
 
     Returns:
         ``(times, values, dof_columns, file_names)``: M arrays ``(T_i,)``, M arrays
@@ -137,7 +150,15 @@ def read_csv_dir(path, time_column: str = "time", pattern: str = "*.csv",
     root = Path(path)
     if not root.is_dir():
         raise FileNotFoundError(f"demonstrations_from_csv_dir: no such directory {str(root)!r}")
-    files = sorted(p for p in root.glob(pattern) if p.is_file())
+    # hidden files (macOS "._name.csv" resource forks, editor backups) are not demos; the
+    # pattern matches regardless of case ("*.csv" also reads "DEMO.CSV")
+    # (a pattern with a folder part, "sub/*.csv" or "**/*.csv", is globbed as given)
+    if "/" in pattern or "**" in pattern:
+        found = root.glob(pattern)
+    else:
+        rx = re.compile(fnmatch.translate(pattern), re.IGNORECASE)
+        found = (p for p in root.iterdir() if rx.match(p.name))
+    files = sorted(p for p in found if p.is_file() and not p.name.startswith("."))
     if not files:
         raise FileNotFoundError(f"demonstrations_from_csv_dir: no file matches {pattern!r} in "
                                 f"{str(root)!r}")

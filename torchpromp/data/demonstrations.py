@@ -71,6 +71,12 @@ class Demonstrations:
         if isinstance(trajectories, (np.ndarray, torch.Tensor)) and np.ndim(trajectories) == 2:
             trajectories = [trajectories]
         trajectories = list(trajectories)
+        if trajectories and all(isinstance(y, (list, tuple)) and y and all(
+                isinstance(v, (int, float, np.number)) for v in y) for y in trajectories):
+            raise ValueError(
+                "Demonstrations: trajectories is a list of lists of numbers, which is "
+                "ambiguous: np.asarray(trajectories) (T, D) for one demo of D DoFs, or "
+                "[np.asarray(y) for y in trajectories] for several one-DoF demos")
         if len(trajectories) == 0:
             raise ValueError("Demonstrations: no demonstrations given")
         self.sources = list(sources) if sources is not None else None
@@ -92,7 +98,12 @@ class Demonstrations:
                     "all demonstrations must have the same DoFs")
             if t.shape[0] < 2:
                 raise ValueError(f"{self._where(i)} has {t.shape[0]} sample(s); at least 2 needed")
-        self.dof_names = list(dof_names) if dof_names is not None else [f"dof{d}" for d in range(D)]
+        if isinstance(dof_names, str):
+            raise TypeError(f"Demonstrations: dof_names must be a list of D names, got the "
+                            f"string {dof_names!r}")
+        # names as strings (a header-less pandas frame gives integers): saved files need them
+        self.dof_names = ([str(n) for n in dof_names] if dof_names is not None
+                          else [f"dof{d}" for d in range(D)])
         if len(self.dof_names) != D:
             raise ValueError(f"Demonstrations: {len(self.dof_names)} dof_names for {D} DoFs")
         if len(set(self.dof_names)) != D:
@@ -271,7 +282,7 @@ class Demonstrations:
             path: directory.
             time_column: name of the time column.
             observed: observed (human) DoFs, names or indices.
-            pattern: glob pattern of the files.
+            pattern: glob pattern of the files (see :func:`~torchpromp.data.csv.read_csv_dir`).
             labels: M integer labels, or a mapping file name -> label.
             missing: ``"error"`` or ``"interpolate"`` (empty / NaN cells filled).
 

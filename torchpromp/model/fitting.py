@@ -90,6 +90,10 @@ class FittingMixin:
                 demos = Demonstrations(demos.trajectories, demos.times, demos.dof_names,
                                        observed=observed, labels=demos.labels)
             return demos
+        if demos is None or isinstance(demos, (str, bytes, int, float)):
+            raise TypeError(f"demos: expected Demonstrations or a list of (T, D) arrays, got "
+                            f"{type(demos).__name__} (a folder of CSV files: "
+                            "tp.Demonstrations.from_csv_dir(path))")
         return Demonstrations(demos, times=times, dof_names=dof_names, observed=observed)
 
     def project(self, demos, observed=None) -> torch.Tensor:
@@ -130,7 +134,18 @@ class FittingMixin:
         self.dof_names = list(demos.dof_names)
         self.observed = list(demos.observed)
         analytic = self.reg_covar in SHRINKAGE_METHODS
+        # the "auto" choices hold demos out and the analytic ones need two samples: one
+        # demo keeps the provisional values (the degenerate-component warning follows)
+        single = len(demos) < 2 and self.preset_ is None and (analytic or self.needs_selection())
         self.reg_covar_ = None if self.reg_covar == "auto" or analytic else self.reg_covar
+        if single:
+            self.reg_covar_ = PROVISIONAL_REG if self.reg_covar_ is None else self.reg_covar_
+            warnings.warn(f"one demonstration: the data-chosen regularization "
+                          f"(reg_covar={self.reg_covar!r}, obs_noise={self.obs_noise!r}) needs "
+                          f"at least 2 demos; this fit uses reg_covar={self.reg_covar_:g} "
+                          f"(x each DoF's variance) and, for obs_noise='auto', the demo's "
+                          f"own residual variance as the noise. Record more demos, or give "
+                          f"both as numbers", DegenerateComponentWarning, stacklevel=3)
         self.coupling_shrinkage_, self.noise_scale_, self.selection_ = None, 1.0, None
         self.shrinkage_, self.variance_scale_ = None, 1.0
         self.timing_reg_scale_, self.timing_noise_scale_ = 1.0, 1.0
@@ -143,12 +158,13 @@ class FittingMixin:
         W = self.project(demos)
         shift = self.data_shift(demos, W)
         sums = self.data_sums(demos, W, shift)
-        regs, shrink = self.regularizers(sums, shift), self.shrinkage_factor(analytic)
+        regs = self.regularizers(sums, shift)
+        shrink = self.shrinkage_factor(analytic or single)
         spread = duration_log_std(demos.durations)
         start = None
-        if analytic:
+        if analytic and not single:
             regs, shrink, start = self.analytic_shrinkage(demos, W, sums, shift, spread)
-        elif self.needs_selection():
+        elif self.needs_selection() and not single:
             # a provisional fit gives the responsibilities; the folds reuse them
             res = self.fit_em(W, regs, shrink, None)
             resp = final_log_resp(res, W[None], torch.ones(1, W.shape[0], dtype=W.dtype,

@@ -112,6 +112,11 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
                  covariance_type: str = "full", coupling_shrinkage="auto",
                  n_factors: int | None = None, timing_temperature="auto"):
         super().__init__()
+        if isinstance(dtype, str) and isinstance(getattr(torch, dtype, None), torch.dtype):
+            dtype = getattr(torch, dtype)                           # "float64" -> torch.float64
+        if dtype not in (torch.float64, torch.float32):
+            raise TypeError(f"dtype must be torch.float64 (default) or torch.float32, got "
+                            f"{dtype!r}")
         self.n_components = check_integer("n_components", n_components, 1)
         if scaling not in ("dof", "none"):
             raise ValueError(f"scaling must be 'dof' or 'none', got {scaling!r}")
@@ -251,7 +256,16 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
 
     def save(self, path) -> None:
         """Write tensors, a SHA-256 checksum and JSON metadata (no pickled objects),
-        atomically; see :mod:`torchpromp.model.serialization`."""
+        atomically; see :mod:`torchpromp.model.serialization`.
+
+        Args:
+            path: the file (its folder is created if needed).
+
+        Raises:
+            RuntimeError: the model is not fitted (nothing to save; an existing file at
+                ``path`` is left as it is).
+        """
+        self.check_fitted()
         save_model(self, path)
 
     def get_extra_state(self) -> torch.Tensor:

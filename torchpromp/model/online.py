@@ -28,6 +28,7 @@ import numpy as np
 import torch
 
 from ..core.basis import RBFBasis
+from ..core.conditioning import EXACT_NOISE_EPS
 from ..core.linalg import cholesky
 
 __all__ = ["OnlineConditioner"]
@@ -66,6 +67,8 @@ def _noise_vector(noise, P: int, default: torch.Tensor, dof_names: list) -> np.n
 
 #: the values an observation may not hold (NaN marks a missing entry)
 _INFINITE = (float("inf"), float("-inf"))
+#: larger values overflow when squared (eq. 18)
+_HUGE = np.sqrt(np.finfo(np.float64).max) / 16
 
 
 class OnlineConditioner:
@@ -114,9 +117,22 @@ class OnlineConditioner:
         self.reset()
 
     def reset(self) -> None:
-        """Back to the prior (no observations)."""
+        """Back to the prior (no observations).
+
+        Raises:
+            RuntimeError: the model was refitted (or loaded) since this conditioner was
+                built: its DoFs, noise and output phases belong to the old fit.
+        """
         with self._lock:
+            if hasattr(self, "_fits_of"):
+                self._check_model()
             self._reset()
+
+    def _check_model(self) -> None:
+        if self.model.means_ is not self._fits_of:
+            raise RuntimeError("OnlineConditioner: the model was refitted, reloaded or moved after "
+                               "this conditioner was built; build a new OnlineConditioner "
+                               "for the new fit")
 
     def _reset(self) -> None:
         m = self.model
@@ -148,6 +164,13 @@ class OnlineConditioner:
         self._W = np.empty((K, P, P * N + 1))
         self._X = np.empty((K, P, P * N + 1))
         self._chol, self._alpha = np.empty((K, P, P)), np.empty((K, P))
+        # exact (zero-noise) DoFs: their prior variances psi^T Sigma_pp psi are the scale
+        # below which an innovation variance is round-off (a repeated phase), as in batch
+        self._exact = np.flatnonzero(self._r <= 0.0)
+        self._prior_blocks = np64(cov[:, obs][:, :, :, obs].diagonal(dim1=1, dim2=3)
+                                  .permute(0, 3, 1, 2)[:, self._exact]) \
+            if self._exact.size else None                                # (K, E, N, N)
+        self._fits_of = m.means_
         self._logw = np64(torch.log(m.weights_))
         self._ll = np.zeros(K)
         self._KPN, self._shape = (K, P, N), (T, Q)
@@ -209,6 +232,7 @@ class OnlineConditioner:
                              f"{y.tolist()}")
         psi = self._row(z)                                               # (N,), eq. (1)
         with self._lock:
+            self._check_model()
             return self._step(z, psi, y)
 
     def _step(self, z: float, psi: np.ndarray, y: np.ndarray):
@@ -222,15 +246,39 @@ class OnlineConditioner:
                              f"{z} of component {-C - 1} is not positive definite "
                              f"(observation noise {self._r.tolist()} too small for the "
                              "state: use noise > 0); state unchanged")
+        if C < 0 and (np.abs(y) > _HUGE).any():
+            raise ValueError(f"update: value {y.tolist()} is too large: its square "
+                             "overflows float64. Give the values in the units of the "
+                             "demonstrations; state unchanged")
         if C < 0:
             raise ValueError(f"update: non-finite log-likelihood at phase {z} (is the "
                              "observation noise 0 on a degenerate model?); state unchanged")
+        if self._exact.size:
+            self._check_exact(z, psi, y)
         out = np.empty(self._shape)
         self._k.commit(self._Z, self._X, self._ll, ll_new, C, self._mu_o, self._mu_q,
                        self._Bt, self._phi, out)                                 # eq. (5)
         self.probs = self._tensor(probs)
         self.component = C
         return self.probs, self._tensor(out)                             # eq. (19-20)
+
+    def _check_exact(self, z: float, psi: np.ndarray, y: np.ndarray) -> None:
+        """Refuse a zero-noise entry whose innovation variance is round-off: the phase
+        repeats an exact observation of that DoF (or they outnumber its N weights), and
+        the round-off would then decide ``p(k | y*)`` (as
+        :func:`~torchpromp.core.conditioning.check_exact_observations` in batch)."""
+        pivots = np.einsum("kii->ki", self._chol)[:, self._exact] ** 2      # (K, E)
+        prior = np.einsum("n,kenm,m->ke", psi, self._prior_blocks, psi)      # (K, E)
+        tol = EXACT_NOISE_EPS * np.finfo(np.float64).eps * np.maximum(prior, 1e-300)
+        bad = (pivots <= tol) & ~np.isnan(y[self._exact])[None]
+        if bad.any():
+            k, e = (int(v[0]) for v in np.nonzero(bad))
+            raise ValueError(f"update: DoF {self._dof_names[int(self._exact[e])]!r} has zero "
+                             f"noise and its innovation variance at phase {z} (component {k})"
+                             " is round-off: exact observations cannot repeat a phase or "
+                             "outnumber the basis weights of a DoF, and the round-off would "
+                             "decide p(k | y*). Give a noise variance > 0 (e.g. the model's "
+                             "obs_noise_, the default); state unchanged")
 
     def _trajectory(self, k: int) -> np.ndarray:
         """The output DoFs' mean ``psi(z_out)^T (mu_q + B (m_o - mu_o))`` (eq. 19) of

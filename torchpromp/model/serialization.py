@@ -55,7 +55,8 @@ def model_metadata(model) -> dict:
     the scalar fitted attributes (stored in files and in ``state_dict()["_extra_state"]``).
 
     Args:
-        model: a (fitted or unfitted) :class:`~torchpromp.InteractionProMP`.
+        model: a :class:`~torchpromp.InteractionProMP` (``InteractionProMP.save`` refuses
+            an unfitted one).
 
     Returns:
         a dict of plain Python values.
@@ -80,7 +81,8 @@ def save_model(model, path) -> None:
     """Write ``model`` to ``path`` atomically (temp file + rename, umask respected).
 
     Args:
-        model: a (fitted or unfitted) :class:`~torchpromp.InteractionProMP`.
+        model: a :class:`~torchpromp.InteractionProMP` (``InteractionProMP.save`` refuses
+            an unfitted one).
         path: destination file.
     """
     meta = json.dumps(model_metadata(model))

@@ -257,8 +257,13 @@ def loocv(demos: Demonstrations, n_components_list, model_kwargs=None, fraction:
 
     def one_k(K):
         """The M folds of one K: (per-fold metrics, failed folds, M predictions)."""
-        fits = fit_subsets(demos, masks, K, model_kwargs, max_bytes, warm_start)
         per = {k: torch.full((M,), math.nan, dtype=torch.float64) for k in keys}
+        try:
+            fits = fit_subsets(demos, masks, K, model_kwargs, max_bytes, warm_start)
+        except (ValueError, RuntimeError) as err:   # e.g. the choice on all demos collapsed
+            logger.warning("LOOCV K=%d: every fold failed (%s)", K, err)
+            bar.update(M)
+            return per, M, [None] * M
         ok = [b for b in range(M) if fits.models[b] is not None]
         preds = {}
         if ok:

@@ -136,6 +136,14 @@ def select_n_components(demos: Demonstrations, candidates=None, method: str = "l
         raise TypeError(f"demos must be Demonstrations, got {type(demos).__name__}")
     if candidates is None:
         candidates = default_candidates(len(demos), method)
+    if isinstance(candidates, (str, bytes)) or not hasattr(candidates, "__iter__"):
+        raise TypeError(f"candidates must be a list of K values (e.g. [1, 2, 3]), got "
+                        f"{candidates!r}")
+    if not (isinstance(tolerance, (int, float)) and math.isfinite(tolerance)
+            and tolerance >= 0):
+        raise ValueError(f"tolerance must be a number >= 0, got {tolerance!r}")
+    if n_obs is not None:
+        check_integer("n_obs", n_obs, 1)
     ks = sorted({check_integer("candidates", k, 1) for k in candidates})
     if not ks:
         raise ValueError("candidates is empty")
