@@ -228,3 +228,25 @@ def test_online_round_off_innovation_is_refused():
     with pytest.raises(ValueError, match="zero noise.*round-off|not positive definite"):
         for v in (0.4, 0.5, 0.6):
             o.update(0.5, [v])
+
+
+def test_units_far_apart_are_reported():
+    """A DoF in units ~1e6 times smaller than another's is floored at 1e-10 of the
+    largest variance, and conditioning on it does nothing: the fit says so, once."""
+    g = np.random.default_rng(0)
+    z = np.linspace(0, 1, 50)
+
+    def demos(f):
+        return tp.Demonstrations([np.stack([f * np.sin((1 + i % 2) * np.pi * z),
+                                            np.cos((1 + i % 2) * np.pi * z)], 1)
+                                  + 0.01 * g.standard_normal((50, 2)) * np.array([f, 1])
+                                  for i in range(8)], observed=[0])
+
+    for f, expected in ((1e-4, 0), (1e-6, 1)):
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            tp.InteractionProMP(n_components=2, n_basis=6).fit(demos(f))
+        units = [w for w in caught if "comparable" in str(w.message)]
+        assert len(units) == expected
+        if expected:
+            assert "'dof0'" in str(units[0].message)

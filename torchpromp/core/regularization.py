@@ -32,11 +32,40 @@ def moment_sums(x: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
     return torch.stack([n, y.sum(0), y.pow(2).sum(0)])
 
 
+#: a column whose variance is below this fraction of the largest column's is floored there
+VARIANCE_FLOOR = 1e-10
+
+
+def floored_columns(sums: torch.Tensor, shift: torch.Tensor) -> list:
+    """The columns in units far smaller than another's: their variance *and* their mean
+    square are below ``VARIANCE_FLOOR`` of the largest column's variance, so
+    :func:`variance_scale` floors them, and their regularizer and noise dwarf their
+    variation (a DoF in micrometres next to one in metres). A column that merely hardly
+    moves (a joint held near 0.5 rad) has a large mean square, and one within round-off
+    of 0 (RMS below 1e-12 of the largest) is a constant: neither is reported.
+
+    Args:
+        sums: ``(3, c)`` (:func:`moment_sums`).
+        shift: ``(c,)``.
+
+    Returns:
+        the column indices (empty when none).
+    """
+    n = sums[0].clamp_min(1)
+    mean_y = sums[1] / n
+    v = (sums[2] / n - mean_y.pow(2)).clamp_min(0)
+    ms = v + (shift + mean_y).pow(2)
+    limit = VARIANCE_FLOOR * v.max()
+    # values within round-off of 0 (RMS below 1e-12 of the largest) are a constant 0
+    small = (v < limit) & (ms < limit) & (ms > 1e-24 * ms.max())
+    return [int(i) for i in small.nonzero().flatten()]
+
+
 def variance_scale(sums: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
     """Per-column variance from :func:`moment_sums`.
 
     Falls back to the mean square, then 1, for a constant column, and is floored at
-    ``1e-10`` times the largest column's.
+    ``VARIANCE_FLOOR`` (1e-10) times the largest column's (:func:`floored_columns`).
 
     Args:
         sums: ``(3, c)``.
@@ -51,7 +80,7 @@ def variance_scale(sums: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
     ms = v + (shift + mean_y).pow(2)
     v = torch.where(v > 0, v, ms)                  # an exactly constant column: its scale
     v = torch.where(v > 0, v, torch.ones_like(v))
-    return torch.maximum(v, 1e-10 * v.max())
+    return torch.maximum(v, VARIANCE_FLOOR * v.max())
 
 
 def data_columns(trajectories, times, W: torch.Tensor, n_basis: int, fitted):

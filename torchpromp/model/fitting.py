@@ -22,10 +22,12 @@ from ..core.observations import as_tensor
 from ..core.phase import duration_log_std
 from ..core.projection import fitted_trajectories, project_trajectories
 from ..core.regularization import (
+    VARIANCE_FLOOR,
     Regularizers,
     data_shift,
     data_sums,
     data_sums_per_demo,
+    floored_columns,
     scale_regularizers,
 )
 from ..core.threads import threads_for
@@ -158,6 +160,7 @@ class FittingMixin:
         W = self.project(demos)
         shift = self.data_shift(demos, W)
         sums = self.data_sums(demos, W, shift)
+        self.warn_units(sums, shift)
         regs = self.regularizers(sums, shift)
         shrink = self.shrinkage_factor(analytic or single)
         spread = duration_log_std(demos.durations)
@@ -182,6 +185,23 @@ class FittingMixin:
             self.timing_temperature_ = choice.temperature
             self.selection_.temperature_scores = choice.scores
         return self
+
+    def warn_units(self, sums: torch.Tensor, shift: torch.Tensor) -> None:
+        """Warn when a DoF's values are far below another's variation (units about 1e5
+        times apart, e.g. micrometres next to metres; :func:`~torchpromp.core.
+        regularization.floored_columns`): its variance is floored, its regularizer and
+        noise dwarf its own variation, and conditioning on it does nothing."""
+        if self.preset_ is not None:          # a fold fit of a fit that has warned already
+            return
+        D = sums.shape[-1] // 4
+        small = floored_columns(sums[:, D:2 * D], shift[D:2 * D])
+        if small:
+            names = [self.dof_names[d] for d in small]
+            warnings.warn(f"DoF(s) {names}: values and variance below {VARIANCE_FLOOR:g} "
+                          "of the largest DoF's variance, so their variance is floored "
+                          "there and the model cannot learn their variation (conditioning "
+                          "on them does nothing). Give every DoF in units of comparable "
+                          "size (e.g. all positions in metres)", UserWarning, stacklevel=4)
 
     def warn_degenerate(self, n_demos: int) -> None:
         """Warn (:class:`~torchpromp.DegenerateComponentWarning`) for every component with
