@@ -177,10 +177,10 @@ def test_time_stamps_in_the_wrong_unit_are_reported(caplog):
     y = d.trajectories[0][:15, :1]
     with caplog.at_level(logging.WARNING, logger="torchpromp"):
         condition_with_phase(m, t[:15], y)
-    assert "fall outside the movement" not in caplog.text
+    assert "after the end of the movement" not in caplog.text
     with caplog.at_level(logging.WARNING, logger="torchpromp"):
         condition_with_phase(m, t[:15] * 1000.0, y)                     # milliseconds
-    assert "fall outside the movement" in caplog.text and "seconds" in caplog.text
+    assert "after the end of the movement" in caplog.text and "seconds" in caplog.text
 
 
 # ------------------------------------------------------------------ files

@@ -220,14 +220,15 @@ def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=No
                        "case, see the README, 'Phase (speed) estimation'): widen "
                        "speed_factors/offsets or observe more of the movement",
                        ", ".join(edges))
-    raw = (t - est.t0) / (est.alpha * float(lay.duration))
-    outside = int(((raw < -1e-9) | (raw > 1 + 1e-9)).sum())
-    if 2 * outside > t.numel():
-        logger.warning("phase estimate: %d of %d observations fall outside the movement "
-                       "(phase < 0 or > 1, clipped) at the estimated timing (alpha %.4g, t0 "
-                       "%.4g s; the demos last %.4g s on average): are the time stamps in "
-                       "seconds, as the demonstrations' were, and the offsets before them?",
-                       outside, t.numel(), est.alpha, est.t0, float(lay.duration))
+    # most observations after the movement's end: time stamps in other units (ms) than
+    # the demos' (early samples before the estimated start are common: at rest)
+    late = int(((t - est.t0) / (est.alpha * float(lay.duration)) > 1 + 1e-9).sum())
+    if 2 * late > t.numel():
+        logger.warning("phase estimate: %d of %d observations fall after the end of the "
+                       "movement (phase > 1, clipped) at the estimated timing (alpha %.4g, "
+                       "t0 %.4g s; the demos last %.4g s on average): are the time stamps "
+                       "in seconds, as the demonstrations' were?", late, t.numel(),
+                       est.alpha, est.t0, float(lay.duration))
     return est
 
 

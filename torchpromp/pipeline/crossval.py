@@ -260,7 +260,7 @@ def loocv(demos: Demonstrations, n_components_list, model_kwargs=None, fraction:
         per = {k: torch.full((M,), math.nan, dtype=torch.float64) for k in keys}
         try:
             fits = fit_subsets(demos, masks, K, model_kwargs, max_bytes, warm_start)
-        except (ValueError, RuntimeError) as err:   # e.g. the choice on all demos collapsed
+        except (ComponentCollapseError, torch.linalg.LinAlgError) as err:  # the choice's fit
             logger.warning("LOOCV K=%d: every fold failed (%s)", K, err)
             bar.update(M)
             return per, M, [None] * M
