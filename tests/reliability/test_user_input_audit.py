@@ -250,3 +250,45 @@ def test_units_far_apart_are_reported():
         assert len(units) == expected
         if expected:
             assert "'dof0'" in str(units[0].message)
+
+
+def test_a_failing_refit_leaves_the_model_as_it_was(demos, tmp_path):
+    m = tp.InteractionProMP(n_components=2, n_basis=8).fit(demos)
+    z = torch.linspace(0, 1, 20, dtype=torch.float64)
+    obs = demos.trajectories[0][:10, demos.observed]
+    before = m.condition(demos.phases()[0][:10], obs).trajectory(z).mean.clone()
+    names, means = list(m.dof_names), m.means_
+    rng = np.random.default_rng(1)
+    other = tp.Demonstrations([rng.random((30, 5)) for _ in range(6)], observed=[0, 1])
+
+    def stop(it, *args):
+        if it >= 1:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        m.fit(other, callback=stop)
+    assert m.dof_names == names and m.means_ is means
+    same = [demos.trajectories[0][:, :] for _ in range(6)]
+    with pytest.raises(tp.ComponentCollapseError):
+        tp.InteractionProMP(n_components=2, n_basis=8).fit(
+            tp.Demonstrations(same, observed=demos.observed))
+    with pytest.raises(tp.ComponentCollapseError):
+        m.fit(tp.Demonstrations(same, observed=demos.observed))
+    after = m.condition(demos.phases()[0][:10], obs).trajectory(z).mean
+    assert torch.equal(after, before)
+    m.save(tmp_path / "m.pt")                           # still a whole, loadable model
+    assert tp.InteractionProMP.load(tmp_path / "m.pt").dof_names == names
+
+
+def test_online_conditioner_pickles_with_its_state(model):
+    import pickle
+
+    o = tp.OnlineConditioner(model)
+    o.update(0.1, [0.2])
+    o.update(0.3, [0.25])
+    copy = pickle.loads(pickle.dumps(o))
+    p1, mean1 = o.update(0.5, [0.3])
+    p2, mean2 = copy.update(0.5, [0.3])
+    assert torch.equal(p1, p2) and torch.equal(mean1, mean2)
+    copy.reset()                                       # the model travelled with it
+    assert torch.equal(copy.log_likelihood, torch.zeros_like(copy.log_likelihood))

@@ -120,13 +120,26 @@ class FittingMixin:
                 ``observed``, ``dof_names``, ``times`` as in :class:`Demonstrations`).
             callback: optional ``callback(iteration, lower_bound (B,), weights (B, K),
                 log_resp (B, M, K))`` called after every EM iteration (logging).
+
+        Raises:
+            ValueError, ComponentCollapseError, ...: the model is then left exactly as it
+                was before the call (fitted or not).
         """
         demos = self._as_demos(demos, observed, dof_names, times)
         d = demos.n_dofs * self.n_basis
         work = sum(int(y.shape[0]) for y in demos.trajectories) * d + \
             len(demos) * self.n_components * d * d
-        with threads_for(work):            # small fits run on one intra-op thread
-            return self._fit(demos, callback)
+        # a fit that raises (a collapsing component, an interrupt, a failing callback)
+        # leaves the model as it was: the attributes and the buffer table are restored
+        # (the fit assigns new tensors, it never writes into the old ones)
+        before = {k: (dict(v) if k == "_buffers" else v) for k, v in self.__dict__.items()}
+        try:
+            with threads_for(work):            # small fits run on one intra-op thread
+                return self._fit(demos, callback)
+        except BaseException:
+            self.__dict__.clear()
+            self.__dict__.update(before)
+            raise
 
     def _fit(self, demos: Demonstrations, callback) -> InteractionProMP:
         """:meth:`fit` on checked demonstrations."""

@@ -116,6 +116,19 @@ class OnlineConditioner:
         self._k.warm_up()                 # compiled / loaded here, not at the first update
         self.reset()
 
+    def __getstate__(self) -> dict:
+        """Picklable (to another process, e.g. a controller started with
+        ``multiprocessing``): the lock and the compiled kernels' module are rebuilt on
+        load, the model and the state travel."""
+        state = self.__dict__.copy()
+        del state["_lock"], state["_k"]
+        return state
+
+    def __setstate__(self, state: dict) -> None:
+        self.__dict__.update(state)
+        self._lock = threading.Lock()
+        self._k = _kernels()
+
     def reset(self) -> None:
         """Back to the prior (no observations).
 
