@@ -36,6 +36,14 @@ def moment_sums(x: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
 VARIANCE_FLOOR = 1e-10
 
 
+def _moments(sums: torch.Tensor, shift: torch.Tensor) -> tuple:
+    """``(variance (c,), mean square about 0 (c,))`` of each column from its sums."""
+    n = sums[0].clamp_min(1)
+    mean_y = sums[1] / n
+    v = (sums[2] / n - mean_y.pow(2)).clamp_min(0)
+    return v, v + (shift + mean_y).pow(2)
+
+
 def floored_columns(sums: torch.Tensor, shift: torch.Tensor) -> list:
     """The columns in units far smaller than another's: their variance *and* their mean
     square are below ``VARIANCE_FLOOR`` of the largest column's variance, so
@@ -51,10 +59,7 @@ def floored_columns(sums: torch.Tensor, shift: torch.Tensor) -> list:
     Returns:
         the column indices (empty when none).
     """
-    n = sums[0].clamp_min(1)
-    mean_y = sums[1] / n
-    v = (sums[2] / n - mean_y.pow(2)).clamp_min(0)
-    ms = v + (shift + mean_y).pow(2)
+    v, ms = _moments(sums, shift)
     limit = VARIANCE_FLOOR * v.max()
     # values within round-off of 0 (RMS below 1e-12 of the largest) are a constant 0
     small = (v < limit) & (ms < limit) & (ms > 1e-24 * ms.max())
@@ -74,10 +79,7 @@ def variance_scale(sums: torch.Tensor, shift: torch.Tensor) -> torch.Tensor:
     Returns:
         ``(c,)``.
     """
-    n = sums[0].clamp_min(1)
-    mean_y = sums[1] / n
-    v = (sums[2] / n - mean_y.pow(2)).clamp_min(0)
-    ms = v + (shift + mean_y).pow(2)
+    v, ms = _moments(sums, shift)
     v = torch.where(v > 0, v, ms)                  # an exactly constant column: its scale
     v = torch.where(v > 0, v, torch.ones_like(v))
     return torch.maximum(v, VARIANCE_FLOOR * v.max())
