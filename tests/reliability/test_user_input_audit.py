@@ -292,3 +292,26 @@ def test_online_conditioner_pickles_with_its_state(model):
     assert torch.equal(p1, p2) and torch.equal(mean1, mean2)
     copy.reset()                                       # the model travelled with it
     assert torch.equal(copy.log_likelihood, torch.zeros_like(copy.log_likelihood))
+
+
+# ------------------------------------------------------------- many exact observations
+def test_many_exact_observations_are_refused_before_the_innovation_is_formed(model):
+    """10,000 zero-noise samples (N = 8 weights per DoF) once formed a (10^4 P)^2
+    innovation matrix (23 s, or GBs) before the factorization found it singular; the count
+    now refuses them at once, naming the DoF and, for batched queries, the query."""
+    z = torch.linspace(0, 1, 10_000)
+    y = model.trajectory(z).mean[0][:, model.observed]                      # (n, P)
+    with pytest.raises(ValueError, match=r"10000 observed entries of DoF .* zero noise"):
+        model.condition(z, y, noise=0.0)
+    zb, yb = z[:12].expand(3, 12).clone(), y[:12].expand(3, 12, -1).clone()
+    yb[:2, 3:] = float("nan")                  # queries 0 and 1: 3 samples, query 2: 12
+    with pytest.raises(ValueError, match=r"12 observed entries .*\(query \(2,\)\)"):
+        model.condition(zb, yb, noise=0.0)
+    # at most N exact entries of a DoF still condition exactly (through the points)
+    post = model.condition(zb[:2], yb[:2], noise=0.0)
+    mean = post.trajectory(z[:3], dofs=model.observed).mean                 # (2, 3, P)
+    torch.testing.assert_close(mean, y[:3].expand(2, 3, -1), atol=1e-6, rtol=0)
+    # positions and velocities of one DoF together count: 5 + 5 > 8
+    with pytest.raises(ValueError, match=r"10 observed entries"):
+        model.condition(z[:5], y[:5], noise=0.0, velocities=torch.zeros(5, len(model.observed)),
+                        velocity_noise=0.0)

@@ -234,6 +234,7 @@ def build_observations(basis: RBFBasis, phase, dof_list: list[int], dof_names: l
         kinds.append((kind, v, R, complete, full))
     if not kinds:
         raise ValueError("no observations: give values (and/or velocities)")
+    _refuse_exact_excess(kinds, n, N, dof_list, dof_names)
     shapes = [k[1].shape[:-2] for k in kinds]
     batch = (z.shape[:-1] if all(sh == z.shape[:-1] for sh in shapes)
              else torch.broadcast_shapes(z.shape[:-1], *shapes))
@@ -279,6 +280,36 @@ def build_observations(basis: RBFBasis, phase, dof_list: list[int], dof_names: l
         raise ValueError("a full sequence noise matrix cannot be combined with velocities")
     return Observations(phi, entry_dofs(dof_list, y.shape[-1] // P, dev), y, mask, R, rows,
                         row_idx)
+
+
+def _refuse_exact_excess(kinds: list, n: int, N: int, dof_list: list[int],
+                         dof_names: list[str]) -> None:
+    """Refuse more than N observed entries of one DoF with noise variance exactly 0.
+
+    Each entry of a DoF (a position or a velocity) is a row of ``H`` in the N weights of
+    that DoF (eq. 9), so more than N exact ones make ``H Sigma H^T + Sigma_y``
+    singular whatever the prior: the error of
+    :func:`~torchpromp.core.conditioning.check_exact_observations`, given here before
+    the ``(n P)^2`` innovation matrix is formed (10,000 exact samples would need GBs).
+    """
+    counts = None
+    for _, v, R, _, full in kinds:
+        d = R.diagonal()
+        zero = (d.reshape(n, -1) if full else d.reshape(1, -1)) == 0          # (n | 1, P)
+        if not bool(zero.any()):
+            continue
+        c = (zero & ~torch.isnan(v)).sum(-2)                                   # (..., P)
+        counts = c if counts is None else counts + c
+    if counts is None or int(counts.max()) <= N:
+        return
+    idx = (counts > N).nonzero()[0].tolist()
+    query = f" (query {tuple(idx[:-1])})" if len(idx) > 1 else ""
+    raise ValueError(
+        f"noise: {int(counts[tuple(idx)])} observed entries of DoF "
+        f"{dof_names[dof_list[idx[-1]]]!r}{query} have zero noise, more than "
+        f"its {N} basis weights: exact observations cannot outnumber the basis weights "
+        "of a DoF (the innovation covariance H Sigma H^T + Sigma_y would be singular). "
+        "Give a noise variance > 0 (e.g. the model's obs_noise_, the default)")
 
 
 def _compressed(basis: RBFBasis, z: torch.Tensor, kind: tuple, dof_list: list[int],
