@@ -12,7 +12,7 @@ import torch
 
 from ..data.validation import check_number
 from ..progress import progress_bar
-from .warp import as_trajectory, cost_dofs, dof_scale, prepare_trajectories
+from .warp import as_trajectory, check_magnitude, cost_dofs, dof_scale, prepare_trajectories
 
 __all__ = ["DTW_KEYWORDS", "STEP_PATTERNS", "dtw_batch", "dtw_path", "dtw_warps", "fit_dtw",
            "path_to_warp"]
@@ -71,7 +71,14 @@ def dtw_batch(reference, demos, window=None, step_pattern: str = "symmetric1", s
                              f"{'' if len(ys) == 1 else f'{b} '}has {y.shape[1]}")
     if scale is not None:
         s = np.asarray(scale, dtype=np.float64)
+        s = np.full(r.shape[1], float(s)) if s.ndim == 0 else s
+        if s.shape != (r.shape[1],) or not np.isfinite(s).all() or (s < 0).any():
+            raise ValueError(f"dtw: scale must hold {r.shape[1]} finite non-negative per-DoF "
+                             f"weights, got {np.asarray(scale).tolist()}")
         r, ys = r * s, [y * s for y in ys]
+    check_magnitude(torch.from_numpy(r), "dtw reference")
+    for b, y in enumerate(ys):
+        check_magnitude(torch.from_numpy(y), f"dtw demo {b}")
     B, Tr = len(ys), r.shape[0]
     Tws = np.array([y.shape[0] for y in ys])
     Tmax = int(Tws.max())
@@ -131,11 +138,16 @@ def dtw_path(reference, demo, window=None, step_pattern: str = "symmetric1", sca
             diagonal, ``|j - i (T_w-1)/(T_r-1)| <= window``; None = no band.
         step_pattern: ``"symmetric1"`` (classic, no slope constraint), ``"symmetric2"``,
             ``"symmetricP1"`` (slope constraint P=1) or ``"asymmetric"``.
-        scale: optional ``(D,)`` per-DoF weights of the Euclidean local cost.
+        scale: optional ``(D,)`` finite non-negative per-DoF weights of the Euclidean local
+            cost (a scalar weighs all DoFs alike).
 
     Returns:
         ``(path, cost)``: path ``(L, 2)`` long tensor of matched (reference, demo) indices from
         (0, 0) to (T_r-1, T_w-1), monotone in both columns; cost, the accumulated cost.
+
+    Raises:
+        ValueError: NaN/inf, fewer than 2 samples, mismatched DoFs, a malformed ``scale``,
+            values whose square overflows, or no path within ``window``.
     """
     return dtw_batch(reference, [demo], window=window, step_pattern=step_pattern,
                      scale=scale)[0]

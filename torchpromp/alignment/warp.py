@@ -9,22 +9,35 @@ sampled. Resample non-uniform demos first.
 
 from __future__ import annotations
 
+import numbers
+
 import numpy as np
 import torch
 
 from ..data.demonstrations import Demonstrations, resolve_dofs
-from ..data.validation import check_bool
+from ..data.validation import as_float_tensor, check_bool
 
-__all__ = ["as_trajectory", "cost_dofs", "dof_scale", "interp_batch", "prepare_trajectories",
-           "warp_trajectory"]
+__all__ = ["HUGE", "as_trajectory", "check_magnitude", "cost_dofs", "dof_scale", "interp_batch",
+           "prepare_trajectories", "warp_trajectory"]
+
+#: larger values overflow float64 when squared (costs, standard deviations)
+HUGE = float(np.sqrt(np.finfo(np.float64).max) / 16)
+
+
+def check_magnitude(t: torch.Tensor, what: str) -> None:
+    """Raise ``ValueError`` naming the time step and DoF of an entry of ``t`` ``(T, D)``
+    above :data:`HUGE` (its square overflows: costs and standard deviations would be inf)."""
+    huge = t.abs() > HUGE
+    if bool(huge.any()):
+        step, dof = huge.nonzero()[0].tolist()
+        raise ValueError(f"{what}: value {float(t[step, dof]):.3g} at time step {step}, DoF "
+                         f"{dof} is too large: its square overflows float64. Give the values "
+                         "in smaller units")
 
 
 def as_trajectory(y, what: str) -> torch.Tensor:
     """A float64 CPU *copy* ``(T, D)`` of an array/tensor (the caller's data is never touched)."""
-    if isinstance(y, torch.Tensor):
-        t = y.detach().to(dtype=torch.float64, device="cpu").clone()
-    else:
-        t = torch.tensor(np.array(y, dtype=np.float64, copy=True))
+    t = as_float_tensor(y, what)
     if t.ndim == 1:
         t = t[:, None]
     if t.ndim != 2:
@@ -32,7 +45,9 @@ def as_trajectory(y, what: str) -> torch.Tensor:
     if t.shape[0] < 2:
         raise ValueError(f"{what}: has {t.shape[0]} sample(s); at least 2 needed")
     if not torch.isfinite(t).all():
-        raise ValueError(f"{what}: contains non-finite values")
+        step, dof = (~torch.isfinite(t)).nonzero()[0].tolist()
+        raise ValueError(f"{what}: contains non-finite values (first: {float(t[step, dof])} at "
+                         f"time step {step}, DoF {dof})")
     return t
 
 
@@ -52,6 +67,14 @@ def prepare_trajectories(trajectories, reference) -> tuple[list[torch.Tensor], i
     else:
         if isinstance(trajectories, (np.ndarray, torch.Tensor)) and trajectories.ndim == 3:
             trajectories = list(trajectories)
+        if isinstance(trajectories, (np.ndarray, torch.Tensor)) and trajectories.ndim == 2 or (
+                isinstance(trajectories, (list, tuple)) and trajectories and all(
+                    isinstance(y, (list, tuple)) and y and all(
+                        isinstance(v, numbers.Real) for v in y) for y in trajectories)):
+            raise ValueError(
+                "align: trajectories is one 2-D array (or a list of lists of numbers), which is "
+                "ambiguous: [np.asarray(y)] for one demo (T, D), or [row[:, None] for row in "
+                "np.asarray(y)] for M one-DoF demos; pass a list of (T_i, D) demos")
         trajs = [as_trajectory(y, f"demo {i}") for i, y in enumerate(trajectories)]
         names, sources = None, None
 
@@ -73,6 +96,7 @@ def prepare_trajectories(trajectories, reference) -> tuple[list[torch.Tensor], i
             raise ValueError(
                 f"align: {where(i)} has {y.shape[1]} DoFs but the reference ({where(ref)}) has "
                 f"{D}: all demonstrations must have the same DoFs")
+        check_magnitude(y, f"align: {where(i)}")
     return trajs, ref, names
 
 
@@ -80,8 +104,12 @@ def cost_dofs(dofs, D: int, names) -> list[int]:
     """Column indices of the DoFs (indices or names; None = all) used in an alignment cost."""
     if dofs is None:
         return list(range(D))
-    return resolve_dofs(dofs, names if names is not None else [f"dof{d}" for d in range(D)],
+    cols = resolve_dofs(dofs, names if names is not None else [f"dof{d}" for d in range(D)],
                         "align: dofs")
+    if not cols:
+        raise ValueError("align: dofs is empty: the alignment cost needs at least one DoF "
+                         "(None = all DoFs)")
+    return cols
 
 
 def dof_scale(ref: torch.Tensor, normalize: bool) -> torch.Tensor:
@@ -97,13 +125,24 @@ def warp_trajectory(trajectory, warp) -> torch.Tensor:
 
     Args:
         trajectory: ``(T, D)`` array or tensor.
-        warp: ``(K,)`` fractional indices in ``[0, T-1]`` (clamped).
+        warp: ``(K,)`` finite fractional indices in ``[0, T-1]`` (clamped).
 
     Returns:
         ``(K, D)`` float64 tensor, ``trajectory[warp]`` interpolated linearly.
+
+    Raises:
+        ValueError: a warp that is not 1-D or holds NaN/inf.
     """
-    y = as_trajectory(trajectory, "warp_trajectory")
-    w = torch.as_tensor(warp, dtype=torch.float64).reshape(-1).clamp(0, y.shape[0] - 1)
+    y = as_trajectory(trajectory, "warp_trajectory: trajectory")
+    w = as_float_tensor(warp, "warp_trajectory: warp")
+    if w.ndim > 1:
+        raise ValueError(f"warp_trajectory: warp must be (K,), got shape {tuple(w.shape)}")
+    w = w.reshape(-1)
+    if not bool(torch.isfinite(w).all()):
+        k = int((~torch.isfinite(w)).nonzero()[0])
+        raise ValueError(f"warp_trajectory: warp must be finite, got {float(w[k])} at reference "
+                         f"step {k}")
+    w = w.clamp(0, y.shape[0] - 1)
     i0 = w.floor().long().clamp(0, y.shape[0] - 2)
     frac = (w - i0)[:, None]
     return y[i0] + frac * (y[i0 + 1] - y[i0])

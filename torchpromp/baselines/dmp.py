@@ -33,6 +33,7 @@ from ..core.mixture import estimate_gaussian_parameters
 from ..core.posterior_update import posterior_mean, update_factor
 from ..core.regularization import moment_sums, variance_scale
 from ..data.demonstrations import Demonstrations, resolve_dofs
+from ..data.validation import as_float_tensor
 from .dmp_system import ALPHA_Z, DMPBasis, forcing_targets, pseudo_observations, rollout
 
 __all__ = ["DMPPosterior", "InteractionDMP"]
@@ -53,6 +54,13 @@ class DMPPosterior:
     mean: torch.Tensor
     covariance: torch.Tensor
     log_likelihood: torch.Tensor
+
+
+def _float64(x, what: str) -> torch.Tensor:
+    """``x`` as float64: a tensor keeps its autograd graph, other array-likes are copied."""
+    if isinstance(x, torch.Tensor):
+        return x.to(torch.float64)
+    return as_float_tensor(x, what)
 
 
 def _positive(name: str, value, allow_zero: bool = False) -> float:
@@ -100,8 +108,8 @@ class InteractionDMP:
                  alpha_z: float = ALPHA_Z, overlap: float = 0.8, reg_covar: float = 1e-4,
                  ridge: float = 1e-10, obs_noise: float = 1e-4, forcing_noise: float = 1e-6,
                  max_step: float = 0.005, noise_model: str = "propagated"):
-        self.basis = DMPBasis(n_basis, _positive("alpha_z", alpha_z), float(overlap))
-        self.n_basis = n_basis
+        self.basis = DMPBasis(n_basis, _positive("alpha_z", alpha_z), overlap)
+        self.n_basis = self.basis.n_basis
         self.alpha_y = _positive("alpha_y", alpha_y)
         self.beta_y = _positive("beta_y", beta_y)
         self.reg_covar = _positive("reg_covar", reg_covar, allow_zero=True)
@@ -132,12 +140,24 @@ class InteractionDMP:
 
         Returns:
             ``(D*(N+2),)`` ``theta = [w_1, g_1, q0_1, ..., w_D, g_D, q0_D]``.
+
+        Raises:
+            ValueError: mismatched shapes, T < 3, a phase outside [0, 1] or not strictly
+                increasing, or a NaN/inf position.
         """
-        u = torch.as_tensor(phase, dtype=torch.float64).reshape(-1)
-        y = torch.as_tensor(trajectory, dtype=torch.float64)
+        u = _float64(phase, "InteractionDMP.imitate: phase").reshape(-1)
+        y = _float64(trajectory, "InteractionDMP.imitate: trajectory")
         if y.ndim != 2 or y.shape[0] != u.shape[0] or u.shape[0] < 3:
             raise ValueError(f"InteractionDMP.imitate: need phase (T,) and trajectory (T, D) "
                              f"with T >= 3, got {tuple(u.shape)} and {tuple(y.shape)}")
+        check_phase(u, "InteractionDMP.imitate: phase")
+        if not bool(torch.isfinite(u).all()) or not bool((u[1:] > u[:-1]).all()):
+            raise ValueError("InteractionDMP.imitate: phase must be finite and strictly "
+                             "increasing (finite differences divide by its steps)")
+        if not bool(torch.isfinite(y).all()):
+            t, d = (~torch.isfinite(y)).nonzero()[0].tolist()
+            raise ValueError(f"InteractionDMP.imitate: trajectory holds {float(y[t, d])} at "
+                             f"time step {t}, DoF {d}; a DMP imitates complete demos")
         F = forcing_targets(u, y, self.alpha_y, self.beta_y)            # (T, D)
         X = self.basis(u)                                               # (T, N)
         gram = X.T @ X
@@ -161,25 +181,40 @@ class InteractionDMP:
             demos = Demonstrations(demos, observed=observed)
         if len(demos) < 2:
             raise ValueError("InteractionDMP.fit: at least 2 demonstrations are needed")
-        self.dof_names_ = list(demos.dof_names)
-        self.observed_ = (resolve_dofs(observed, self.dof_names_, "InteractionDMP: observed")
-                          if observed is not None else list(demos.observed))
-        self.inferred_ = [d for d in range(demos.n_dofs) if d not in self.observed_]
+        names = list(demos.dof_names)
+        obs = (resolve_dofs(observed, names, "InteractionDMP: observed")
+               if observed is not None else list(demos.observed))
         phases = demos.phases()
-        X = torch.stack([self.imitate(z, y) for z, y in zip(phases, demos.trajectories)])
-        self.parameters_ = X
+        thetas = []
+        for i, (z, y) in enumerate(zip(phases, demos.trajectories)):
+            try:
+                thetas.append(self.imitate(z, y))
+            except ValueError as err:
+                msg = str(err).removeprefix("InteractionDMP.imitate: ")
+                raise ValueError(f"InteractionDMP.fit: demo {i}: {msg}") from None
+        X = torch.stack(thetas)
         shift = X.mean(0)
         var = variance_scale(moment_sums(X, shift), shift)
-        self.reg_ = self.reg_covar * var
+        reg = self.reg_covar * var
         ones = torch.ones(1, X.shape[0], dtype=torch.float64)
-        _, mean, cov = estimate_gaussian_parameters(X[None], ones[..., None], ones,
-                                                    self.reg_[None])
-        self.mean_, self.covariance_ = mean[0, 0], symmetrize(cov[0, 0])
+        _, mean, cov = estimate_gaussian_parameters(X[None], ones[..., None], ones, reg[None])
         samples = torch.cat(demos.trajectories)
-        self.obs_noise_ = self.obs_noise * samples.var(0)
+        obs_noise = self.obs_noise * samples.var(0)
         pseudo = torch.cat([pseudo_observations(z, y, self.alpha_y, self.beta_y)[0]
                             for z, y in zip(phases, demos.trajectories)])
-        self.forcing_noise_ = self.forcing_noise * pseudo.var(0).clamp_min(1e-12)
+        forcing_noise = self.forcing_noise * pseudo.var(0).clamp_min(1e-12)
+        if not all(bool(torch.isfinite(t).all()) for t in (cov, obs_noise, forcing_noise)):
+            big = samples.abs().argmax()
+            raise ValueError(
+                f"InteractionDMP.fit: the fitted Gaussian or noise is not finite: the values "
+                f"are too large (largest |value| {float(samples.flatten()[big]):.3g}, DoF "
+                f"{names[int(big) % len(names)]!r}); give the demos in smaller units")
+        # assigned only now: a fit that raises leaves the object as it was
+        self.dof_names_, self.observed_ = names, obs
+        self.inferred_ = [d for d in range(demos.n_dofs) if d not in obs]
+        self.parameters_, self.reg_ = X, reg
+        self.mean_, self.covariance_ = mean[0, 0], symmetrize(cov[0, 0])
+        self.obs_noise_, self.forcing_noise_ = obs_noise, forcing_noise
         logger.info("InteractionDMP: %d demos, %d DoFs, %d parameters", len(demos),
                     demos.n_dofs, X.shape[1])
         return self
@@ -206,8 +241,10 @@ class InteractionDMP:
         self._check_fitted()
         cols = (list(self.observed_) if dofs is None
                 else resolve_dofs(dofs, self.dof_names_, "InteractionDMP: dofs"))
-        u = torch.as_tensor(phase, dtype=torch.float64).reshape(-1)
-        v = torch.as_tensor(values, dtype=torch.float64)
+        if not cols:
+            raise ValueError("InteractionDMP: dofs is empty: condition on at least one DoF")
+        u = _float64(phase, "InteractionDMP: phase").reshape(-1)
+        v = _float64(values, "InteractionDMP: values")
         if v.ndim == 1 and len(cols) == 1:
             v = v[:, None]
         if v.ndim != 2 or v.shape != (u.shape[0], len(cols)):
@@ -251,12 +288,15 @@ class InteractionDMP:
     def _noise(self, noise, cols) -> torch.Tensor:
         if noise is None:
             return self.obs_noise_[cols]
-        nz = torch.as_tensor(noise, dtype=torch.float64)
+        nz = _float64(noise, "InteractionDMP: noise")
         if nz.ndim == 0:
             nz = nz.expand(len(cols))
-        if nz.shape != (len(cols),) or not bool(torch.isfinite(nz).all()) or bool((nz < 0).any()):
+        if nz.shape != (len(cols),):
             raise ValueError(f"InteractionDMP: noise must be a non-negative scalar or "
-                             f"({len(cols)},) per DoF, got {tuple(nz.shape)}")
+                             f"({len(cols)},) per DoF, got shape {tuple(nz.shape)}")
+        if not bool(torch.isfinite(nz).all()) or bool((nz < 0).any()):
+            raise ValueError(f"InteractionDMP: noise variances must be finite and >= 0, got "
+                             f"{nz.tolist()}")
         return nz.clone()
 
     def rollout(self, parameters, phase_out, dofs=None) -> torch.Tensor:
@@ -274,9 +314,19 @@ class InteractionDMP:
         self._check_fitted()
         cols = (list(range(len(self.dof_names_))) if dofs is None
                 else resolve_dofs(dofs, self.dof_names_, "InteractionDMP: dofs"))
-        zo = torch.as_tensor(phase_out, dtype=torch.float64).reshape(-1)
+        zo = _float64(phase_out, "InteractionDMP: phase_out").reshape(-1)
+        if bool(torch.isnan(zo).any()):
+            raise ValueError(f"InteractionDMP: phase_out contains NaN at index "
+                             f"{int(torch.isnan(zo).nonzero()[0])}")
         check_phase(zo, "InteractionDMP: phase_out")
-        theta = torch.as_tensor(parameters, dtype=torch.float64)
+        theta = _float64(parameters, "InteractionDMP: parameters")
+        size = len(self.dof_names_) * self.block
+        if theta.ndim == 0 or theta.shape[-1] != size:
+            raise ValueError(f"InteractionDMP: parameters must be (..., {size}) = (..., D*(N+2)) "
+                             f"with D={len(self.dof_names_)}, N={self.n_basis}, got shape "
+                             f"{tuple(theta.shape)}")
+        if not bool(torch.isfinite(theta).all()):
+            raise ValueError("InteractionDMP: parameters contain NaN/inf")
         blocks = theta.reshape(*theta.shape[:-1], len(self.dof_names_), self.block)[..., cols, :]
         N = self.n_basis
         return rollout(self.basis, blocks[..., :N], blocks[..., N + 1], blocks[..., N],

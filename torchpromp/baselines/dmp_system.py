@@ -29,6 +29,8 @@ import math
 
 import torch
 
+from ..data.validation import check_integer, check_number
+
 __all__ = ["DMPBasis", "canonical_phase", "difference_matrix", "finite_differences",
            "forcing_targets", "pseudo_observations", "rollout"]
 
@@ -63,13 +65,11 @@ class DMPBasis:
     """
 
     def __init__(self, n_basis: int = 15, alpha_z: float = ALPHA_Z, overlap: float = 0.8):
-        if isinstance(n_basis, bool) or not isinstance(n_basis, int) or n_basis < 2:
-            raise ValueError(f"DMPBasis: n_basis must be an int >= 2, got {n_basis!r}")
-        if not alpha_z > 0:
-            raise ValueError(f"DMPBasis: alpha_z must be > 0, got {alpha_z}")
-        if not 0 < overlap < 1:
-            raise ValueError(f"DMPBasis: overlap must be in (0, 1), got {overlap}")
-        self.n_basis, self.alpha_z, self.overlap = n_basis, float(alpha_z), float(overlap)
+        n_basis = check_integer("DMPBasis: n_basis", n_basis, 2)
+        alpha_z = check_number("DMPBasis: alpha_z", alpha_z, 0.0, lower_open=True)
+        overlap = check_number("DMPBasis: overlap", overlap, 0.0, 1.0, lower_open=True,
+                               upper_open=True)
+        self.n_basis, self.alpha_z, self.overlap = n_basis, alpha_z, overlap
         grid = torch.linspace(0.0, 1.0, n_basis, dtype=torch.float64)
         self.centers = canonical_phase(grid, self.alpha_z)
         w = -math.log(self.overlap) / (self.centers[1:] - self.centers[:-1]) ** 2

@@ -7,10 +7,10 @@ whose observed DoFs at those phases are closest in Euclidean distance.
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 
 from ..data.demonstrations import Demonstrations, resolve_dofs
+from ..data.validation import as_float_tensor, check_integer
 
 __all__ = ["NearestNeighbor"]
 
@@ -61,9 +61,7 @@ class NearestNeighbor:
     """
 
     def __init__(self, n_phase: int = 100):
-        if int(n_phase) < 2:
-            raise ValueError(f"NearestNeighbor: n_phase must be >= 2, got {n_phase}")
-        self.n_phase = int(n_phase)
+        self.n_phase = check_integer("NearestNeighbor: n_phase", n_phase, 2)
 
     def fit(self, demos, observed=None) -> NearestNeighbor:
         """Store the demos on the phase grid.
@@ -97,12 +95,13 @@ class NearestNeighbor:
         self._check_fitted()
         cols = (list(self.observed_) if dofs is None
                 else resolve_dofs(dofs, self.dof_names_, "NearestNeighbor: dofs"))
-        z = torch.as_tensor(np.asarray(phase, dtype=np.float64) if not isinstance(
-            phase, torch.Tensor) else phase).to(torch.float64)
-        v = torch.as_tensor(np.asarray(values, dtype=np.float64) if not isinstance(
-            values, torch.Tensor) else values).to(torch.float64)
+        z = as_float_tensor(phase, "NearestNeighbor: phase")
+        v = as_float_tensor(values, "NearestNeighbor: values")
         if z.ndim == 0:
             z = z[None]
+        if z.shape[-1] == 0:
+            raise ValueError("NearestNeighbor: phase is empty: a query needs at least one "
+                             "observation")
         if v.ndim == z.ndim and v.shape == z.shape and len(cols) == 1:
             v = v[..., None]
         if v.ndim < 2 or v.shape[-1] != len(cols):
@@ -118,6 +117,11 @@ class NearestNeighbor:
             v = v.expand(*shape, v.shape[-1])
         if not torch.isfinite(z).all() or (z < -1e-9).any() or (z > 1 + 1e-9).any():
             raise ValueError("NearestNeighbor: phase must be finite and in [0, 1]")
+        if bool(torch.isinf(v).any()):
+            idx = torch.isinf(v).nonzero()[0].tolist()
+            raise ValueError(f"NearestNeighbor: values: inf at index {idx} (query..., time "
+                             f"step, DoF {self.dof_names_[cols[idx[-1]]]!r}); NaN marks a "
+                             "missing entry, inf is refused")
         return z, v, cols
 
     def nearest(self, phase, values, dofs=None):
@@ -131,6 +135,10 @@ class NearestNeighbor:
         Returns:
             ``(index, distance)``: ``(...,)`` long demo indices (ties: lowest index) and the
             ``(...,)`` Euclidean distances over the non-missing entries.
+
+        Raises:
+            ValueError: an empty query, a phase outside [0, 1], an inf value, a query with
+                no observed value, or distances that overflow float64.
         """
         z, v, cols = self._query(phase, values, dofs)
         db = self.database_[..., cols]                                       # (M, G, P)
@@ -143,6 +151,11 @@ class NearestNeighbor:
             raise ValueError("NearestNeighbor: a query has no observed (non-NaN) value")
         d2 = torch.where(mask, (obs - pred) ** 2, torch.zeros(())).sum(dim=(-2, -1))  # (M, B)
         dist, idx = d2.min(dim=0)
+        if not bool(torch.isfinite(dist).all()):
+            q = int((~torch.isfinite(dist)).nonzero()[0])
+            raise ValueError(f"NearestNeighbor: the squared distances of query {q} overflow "
+                             "float64 for every demo (values too large): the nearest demo is "
+                             "undefined; give the values and demos in smaller units")
         return idx.reshape(batch), dist.sqrt().reshape(batch)
 
     def predict(self, phase, values, phase_out, dofs=None) -> torch.Tensor:
@@ -160,8 +173,7 @@ class NearestNeighbor:
         """
         idx, _ = self.nearest(phase, values, dofs)
         out_dofs = self.inferred_ if self.inferred_ else list(range(len(self.dof_names_)))
-        zo = torch.as_tensor(np.asarray(phase_out, dtype=np.float64) if not isinstance(
-            phase_out, torch.Tensor) else phase_out).to(torch.float64)
+        zo = as_float_tensor(phase_out, "NearestNeighbor: phase_out")
         if zo.ndim == 0:
             zo = zo[None]
         if not torch.isfinite(zo).all() or (zo < -1e-9).any() or (zo > 1 + 1e-9).any():

@@ -14,10 +14,13 @@ The arm is any object with the interface of :class:`torchpromp.sim.PlanarArm`:
 
 from __future__ import annotations
 
+import numbers
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
+from ..data.validation import as_float_tensor, check_integer, check_number
 from ..model.interaction import InteractionProMP
 from ..model.posterior import Posterior
 
@@ -40,8 +43,10 @@ def desired_state_indices(n_samples: int, n_states: int = 8) -> torch.Tensor:
     torch.Tensor, shape (n_states,)
         Long indices into ``range(n_samples)``, strictly increasing.
     """
-    if isinstance(n_states, bool) or not isinstance(n_states, int) or n_states < 1:
+    if isinstance(n_states, bool) or not isinstance(n_states, numbers.Integral) or n_states < 1:
         raise ValueError(f"n_states must be an int >= 1, got {n_states!r}")
+    n_states = int(n_states)
+    n_samples = check_integer("n_samples", n_samples, 1)
     if n_states > n_samples:
         raise ValueError(f"n_states ({n_states}) exceeds the trajectory length ({n_samples})")
     if n_states == 1:
@@ -113,19 +118,55 @@ def track(arm, q_ref, dt: float, torques=None, qd0=None, substeps: int = 1) -> t
     -------
     torch.Tensor, shape (T, J)
         The simulated joint positions.
+
+    Raises
+    ------
+    ValueError
+        Mismatched shapes, an empty ``q_ref``, NaN/inf in ``q_ref``, ``torques`` or
+        ``qd0``, a ``dt`` that is not a positive finite number, ``substeps`` < 1, or a
+        simulation that diverges (non-finite joint positions).
     """
-    q_ref = torch.as_tensor(q_ref, dtype=torch.float64)
-    if q_ref.ndim != 2:
-        raise ValueError(f"q_ref must be (T, J), got shape {tuple(q_ref.shape)}")
-    if not (isinstance(dt, (int, float)) and dt > 0):
-        raise ValueError(f"dt must be a positive number, got {dt!r}")
-    ff = (torch.zeros_like(q_ref) if torques is None
-          else torch.as_tensor(torques, dtype=torch.float64))
+    q_ref = as_float_tensor(q_ref, "q_ref")
+    if q_ref.ndim != 2 or q_ref.shape[0] == 0:
+        raise ValueError(f"q_ref must be (T, J) with T >= 1, got shape {tuple(q_ref.shape)}")
+    _check_finite("q_ref", q_ref)
+    dt = check_number("dt", dt, 0.0, lower_open=True)
+    substeps = check_integer("substeps", substeps, 1)
+    ff = (torch.zeros_like(q_ref) if torques is None else as_float_tensor(torques, "torques"))
     if ff.shape != q_ref.shape:
         raise ValueError(f"torques must have the shape of q_ref {tuple(q_ref.shape)}, got "
                          f"{tuple(ff.shape)}")
-    qd0 = torch.zeros(q_ref.shape[1], dtype=torch.float64) if qd0 is None else qd0
-    return arm.rollout(q_ref[0], qd0, ff, float(dt), q_ref=q_ref, substeps=substeps)
+    _check_finite("torques", ff)
+    qd0 = (torch.zeros(q_ref.shape[1], dtype=torch.float64) if qd0 is None
+           else as_float_tensor(qd0, "qd0"))
+    if qd0.shape != (q_ref.shape[1],):
+        raise ValueError(f"qd0 must be ({q_ref.shape[1]},), one velocity per joint of q_ref, "
+                         f"got shape {tuple(qd0.shape)}")
+    if not bool(torch.isfinite(qd0).all()):
+        raise ValueError(f"qd0 must be finite, got {qd0.tolist()}")
+    q = arm.rollout(q_ref[0], qd0, ff, dt, q_ref=q_ref, substeps=substeps)
+    if not bool(torch.isfinite(torch.as_tensor(q)).all()):
+        raise ValueError("track: the simulated joint positions are not finite (the simulation "
+                         "diverged): check the scale of q_ref and torques, and dt / substeps")
+    return q
+
+
+def _resolution(x) -> float:
+    """Machine epsilon of the floating dtype of a tensor or array ``x`` (0 for others)."""
+    dtype = getattr(x, "dtype", None)
+    if isinstance(dtype, torch.dtype):
+        return torch.finfo(dtype).eps if dtype.is_floating_point else 0.0
+    if dtype is not None and np.issubdtype(dtype, np.floating):
+        return float(np.finfo(dtype).eps)
+    return 0.0
+
+
+def _check_finite(name: str, x: torch.Tensor) -> None:
+    """Raise ``ValueError`` naming the time step and joint of a NaN/inf entry of ``x (T, J)``."""
+    if not bool(torch.isfinite(x).all()):
+        t, j = (~torch.isfinite(x)).nonzero()[0].tolist()
+        raise ValueError(f"{name} must be finite, got {float(x[t, j])} at time step {t}, "
+                         f"joint {j}")
 
 
 def tracking_error(arm, q, q_ref) -> torch.Tensor:
@@ -142,7 +183,16 @@ def tracking_error(arm, q, q_ref) -> torch.Tensor:
     -------
     torch.Tensor, shape (T,)
         ``|FK(q_t) - FK(q_ref_t)|`` [m]; its mean is the paper's "average tracking error".
+
+    Raises
+    ------
+    ValueError
+        If ``q`` and ``q_ref`` differ in shape (they are never broadcast).
     """
+    if tuple(getattr(q, "shape", ())) != tuple(getattr(q_ref, "shape", ())):
+        raise ValueError(f"tracking_error: q and q_ref must have the same shape (T, J), got "
+                         f"{tuple(getattr(q, 'shape', ()))} and "
+                         f"{tuple(getattr(q_ref, 'shape', ()))}")
     return (arm.forward_kinematics(q) - arm.forward_kinematics(q_ref)).norm(dim=-1)
 
 
@@ -198,14 +248,22 @@ def feedforward_tracking(model: InteractionProMP, arm, times, q_ref, n_states: i
     -------
     FeedforwardResult
     """
-    t = torch.as_tensor(times, dtype=torch.float64)
-    q_ref = torch.as_tensor(q_ref, dtype=torch.float64)
+    eps = _resolution(times)
+    t = as_float_tensor(times, "times")
+    q_ref = as_float_tensor(q_ref, "q_ref")
     if t.ndim != 1 or t.shape[0] != q_ref.shape[0] or t.shape[0] < 2:
         raise ValueError(f"times must be (T,) with T = len(q_ref) >= 2, got {tuple(t.shape)} "
                          f"and q_ref {tuple(q_ref.shape)}")
+    if not bool(torch.isfinite(t).all()):
+        raise ValueError(f"times must be finite, got NaN/inf at index "
+                         f"{int((~torch.isfinite(t)).nonzero()[0])}")
+    if q_ref.ndim == 2:
+        _check_finite("q_ref", q_ref)
     dts = t.diff()
     dt = float(dts.mean())
-    if not bool((dts > 0).all()) or float((dts - dt).abs().max()) > 1e-6 * dt:
+    # 1e-6 of a step, or the round-off of float32 time stamps (at most 1 % of a step)
+    tol = max(1e-6 * dt, min(16 * eps * float(t.abs().max()), 0.01 * dt))
+    if not bool((dts > 0).all()) or float((dts - dt).abs().max()) > tol:
         raise ValueError("times must be increasing and evenly spaced")
     z = (t - t[0]) / (t[-1] - t[0])
     idx = desired_state_indices(t.shape[0], n_states)

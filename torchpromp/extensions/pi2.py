@@ -22,12 +22,14 @@ the trajectory into a disc (circle) plus the deviation of the weights from the p
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass
 
 import torch
 
 from ..core.linalg import cholesky, solve_lower
 from ..core.trajectory import basis_product
+from ..data.validation import as_float_tensor, check_integer, check_number
 
 __all__ = ["CircularObstacleCost", "PI2Result", "path_weights", "pi2_optimize"]
 
@@ -54,21 +56,20 @@ class PI2Result:
     sample_costs: torch.Tensor
 
 
-def _positive_int(name: str, value) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
-        raise TypeError(f"{name} must be an int, got {value!r}")
-    if value < 1:
-        raise ValueError(f"{name} must be >= 1, got {value}")
-    return value
-
-
 def _positive_float(name: str, value, upper: float = math.inf) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise TypeError(f"{name} must be a number, got {value!r}")
-    v = float(value)
-    if not (math.isfinite(v) and 0 < v <= upper):
-        raise ValueError(f"{name} must be a finite number in (0, {upper}], got {value!r}")
-    return v
+    return check_number(name, value, 0.0, upper, lower_open=True)
+
+
+def _finite(name: str, value, ndim: int) -> torch.Tensor:
+    """``value`` as float64 with ``ndim`` dimensions and no NaN/inf (else ValueError)."""
+    t = (value.to(torch.float64) if isinstance(value, torch.Tensor)
+         else as_float_tensor(value, name))
+    if t.ndim != ndim:
+        raise ValueError(f"{name} must have {ndim} dimension(s), got shape {tuple(t.shape)}")
+    if not bool(torch.isfinite(t).all()):
+        idx = (~torch.isfinite(t)).nonzero()[0].tolist()
+        raise ValueError(f"{name} must be finite, got {float(t[tuple(idx)])} at index {idx}")
+    return t
 
 
 def path_weights(costs: torch.Tensor, temperature: float) -> torch.Tensor:
@@ -86,7 +87,20 @@ def path_weights(costs: torch.Tensor, temperature: float) -> torch.Tensor:
     -------
     torch.Tensor, shape (S,)
         Non-negative weights summing to 1 (uniform when all costs are equal).
+
+    Raises
+    ------
+    ValueError
+        Costs that are empty, not 1-D or not finite, or a temperature that is not > 0.
     """
+    temperature = _positive_float("path_weights: temperature", temperature)
+    if not isinstance(costs, torch.Tensor):
+        costs = as_float_tensor(costs, "path_weights: costs")
+    if costs.ndim != 1 or costs.numel() == 0:
+        raise ValueError(f"path_weights: costs must be a non-empty (S,) vector, got shape "
+                         f"{tuple(costs.shape)}")
+    if not bool(torch.isfinite(costs).all()):
+        raise ValueError(f"path_weights: costs must be finite, got {costs.tolist()}")
     span = costs.max() - costs.min()
     if not bool(span > 0):
         return torch.full_like(costs, 1.0 / costs.numel())
@@ -120,7 +134,8 @@ def pi2_optimize(mean, cov, cost_fn, n_iter: int = 20, n_samples: int = 20,
         Per-iteration factor of the exploration standard deviation, in (0, 1].
     generator : torch.Generator, optional
         CPU generator of the exploration noise; the result is a deterministic function of
-        its state. Default: a generator seeded with 0.
+        its state. Default: a generator seeded with 0 (an int seed is a ``TypeError``:
+        pass ``torch.Generator().manual_seed(seed)``).
 
     Returns
     -------
@@ -133,22 +148,30 @@ def pi2_optimize(mean, cov, cost_fn, n_iter: int = 20, n_samples: int = 20,
         On mismatched shapes, non-finite inputs, a cost function that does not return
         ``(S,)`` finite costs, or parameters out of range.
     TypeError
-        If ``cost_fn`` is not callable or an integer parameter is not an int.
+        If ``cost_fn`` is not callable, an integer parameter is not an integer or
+        ``generator`` is not a ``torch.Generator``.
     """
     if not callable(cost_fn):
         raise TypeError(f"cost_fn must be callable, got {type(cost_fn).__name__}")
-    n_iter, n_samples = _positive_int("n_iter", n_iter), _positive_int("n_samples", n_samples)
+    if generator is not None and not isinstance(generator, torch.Generator):
+        raise TypeError(f"generator must be a torch.Generator (e.g. torch.Generator()."
+                        f"manual_seed(0)) or None, got {type(generator).__name__} {generator!r}")
+    n_iter = check_integer("n_iter", n_iter, 1)
+    n_samples = check_integer("n_samples", n_samples, 1)
     noise_scale = _positive_float("noise_scale", noise_scale)
     temperature = _positive_float("temperature", temperature)
     decay = _positive_float("decay", decay, upper=1.0)
     theta = torch.as_tensor(mean)
     theta = theta.to(torch.float64) if not theta.is_floating_point() else theta.clone()
-    if theta.ndim != 1 or not bool(torch.isfinite(theta).all()):
-        raise ValueError(f"mean must be a finite 1-D vector, got shape {tuple(theta.shape)}")
+    if theta.ndim != 1 or theta.numel() == 0 or not bool(torch.isfinite(theta).all()):
+        raise ValueError(f"mean must be a finite, non-empty 1-D vector, got shape "
+                         f"{tuple(theta.shape)}" + ("" if theta.ndim != 1 or not theta.numel()
+                                                    else " with non-finite entries"))
     d = theta.shape[0]
     cov = torch.as_tensor(cov, dtype=theta.dtype, device=theta.device)
     if cov.shape != (d, d) or not bool(torch.isfinite(cov).all()):
-        raise ValueError(f"cov must be a finite ({d}, {d}) matrix, got shape {tuple(cov.shape)}")
+        raise ValueError(f"cov must be a finite ({d}, {d}) matrix, got shape {tuple(cov.shape)}"
+                         + ("" if cov.shape != (d, d) else " with non-finite entries"))
     L = cholesky(0.5 * (cov + cov.T), what="PI^2 exploration covariance")
     if generator is None:
         generator = torch.Generator().manual_seed(0)
@@ -192,20 +215,22 @@ class CircularObstacleCost:
     Parameters
     ----------
     center : array-like, shape (P,)
-        Centre of the obstacle in the coordinates of the path.
+        Centre of the obstacle in the coordinates of the path (finite, P >= 1).
     radius : float
         Radius (> 0; a negative or zero radius is a ``ValueError``).
     basis : torch.Tensor, shape (T, N)
         Basis values ``psi(z_t)`` at the T phases of the path.
     fixed : torch.Tensor, shape (T, P), optional
         The path's coordinates that the robot does not control; default none (P = R).
-    robot_dims : list of int, optional
+    robot_dims : int or list of int, optional
         Which of the P coordinates the R robot DoFs fill; default ``range(R)`` with R the
         number of coordinates not given by ``fixed`` (R = P when ``fixed`` is None).
     reference_mean : torch.Tensor, shape (R*N,), optional
         ``mu``, the prior mean; None drops the deviation term.
     reference_cov : torch.Tensor, shape (R*N, R*N), optional
-        ``Sigma``, the prior covariance (needed for ``"mahalanobis"``).
+        ``Sigma``, the prior covariance (needed for ``"mahalanobis"``; only together with
+        ``reference_mean``). ``basis``, ``fixed``, ``center`` and ``reference_mean`` must
+        be finite (NaN/inf are a ``ValueError``).
     deviation : {"mahalanobis", "euclidean"}
         The deviation measure.
     collision_weight, deviation_weight : float
@@ -215,30 +240,28 @@ class CircularObstacleCost:
     def __init__(self, center, radius, basis, fixed=None, robot_dims=None,
                  reference_mean=None, reference_cov=None, deviation: str = "mahalanobis",
                  collision_weight: float = 1.0, deviation_weight: float = 1.0):
-        if isinstance(radius, bool) or not isinstance(radius, (int, float)):
-            raise TypeError(f"obstacle radius must be a number, got {radius!r}")
-        if not (math.isfinite(radius) and radius > 0):
-            raise ValueError(f"obstacle radius must be a positive finite number, got {radius}")
+        radius = check_number("obstacle radius", radius, 0.0, lower_open=True)
         if deviation not in ("mahalanobis", "euclidean"):
             raise ValueError(f"deviation must be 'mahalanobis' or 'euclidean', got "
                              f"{deviation!r}")
-        for name, w in (("collision_weight", collision_weight),
-                        ("deviation_weight", deviation_weight)):
-            if not (isinstance(w, (int, float)) and math.isfinite(w) and w >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {w!r}")
-        self.basis = torch.as_tensor(basis, dtype=torch.float64)
-        if self.basis.ndim != 2:
-            raise ValueError(f"basis must be (T, N), got shape {tuple(self.basis.shape)}")
+        collision_weight = check_number("collision_weight", collision_weight, 0.0)
+        deviation_weight = check_number("deviation_weight", deviation_weight, 0.0)
+        self.basis = _finite("basis", basis, 2)
         T = self.basis.shape[0]
-        self.center = torch.as_tensor(center, dtype=torch.float64).reshape(-1)
+        center = center if isinstance(center, torch.Tensor) else as_float_tensor(center, "center")
+        self.center = _finite("center", center.reshape(-1), 1)
         P = self.center.numel()
-        self.fixed = None if fixed is None else torch.as_tensor(fixed, dtype=torch.float64)
+        if P == 0:
+            raise ValueError("center must have at least one coordinate")
+        self.fixed = None if fixed is None else _finite("fixed", fixed, 2)
         if self.fixed is not None and self.fixed.shape != (T, P):
             raise ValueError(f"fixed must be (T, P) = ({T}, {P}), got "
                              f"{tuple(self.fixed.shape)}")
         if robot_dims is None:
             robot_dims = list(range(P)) if self.fixed is None else [P - 1]
-        self.robot_dims = [int(r) for r in robot_dims]
+        elif isinstance(robot_dims, numbers.Integral):
+            robot_dims = [robot_dims]
+        self.robot_dims = [check_integer("robot_dims", r) for r in robot_dims]
         if (not self.robot_dims or len(set(self.robot_dims)) != len(self.robot_dims)
                 or any(not 0 <= r < P for r in self.robot_dims)):
             raise ValueError(f"robot_dims must be distinct indices in [0, {P}), got {robot_dims}")
@@ -251,8 +274,11 @@ class CircularObstacleCost:
         self.deviation_weight = float(deviation_weight)
         self.n_weights = len(self.robot_dims) * self.basis.shape[1]
         self.reference_mean = None
+        if reference_mean is None and reference_cov is not None:
+            raise ValueError("reference_cov is given without reference_mean: the deviation "
+                             "term needs both (pass reference_mean, the prior mean)")
         if reference_mean is not None:
-            self.reference_mean = torch.as_tensor(reference_mean, dtype=torch.float64)
+            self.reference_mean = _finite("reference_mean", reference_mean, 1)
             if self.reference_mean.shape != (self.n_weights,):
                 raise ValueError(f"reference_mean must be ({self.n_weights},), got "
                                  f"{tuple(self.reference_mean.shape)}")

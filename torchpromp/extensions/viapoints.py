@@ -13,15 +13,21 @@ from __future__ import annotations
 
 import torch
 
+from ..data.validation import as_float_tensor
 from ..model.interaction import InteractionProMP
 from ..model.posterior import Posterior
 
 __all__ = ["condition_on_viapoints"]
 
 
+def _float64(x, what: str) -> torch.Tensor:
+    """``x`` as float64: a tensor keeps its autograd graph, other array-likes are copied."""
+    return x.to(torch.float64) if isinstance(x, torch.Tensor) else as_float_tensor(x, what)
+
+
 def _check_viapoints(phase, values, n_dofs: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Validated ``(phase (n,), values (n, P))`` float64 tensors (see the caller)."""
-    z = torch.as_tensor(phase, dtype=torch.float64)
+    z = _float64(phase, "via-point phase")
     if z.ndim == 0:
         z = z[None]
     if z.ndim != 1 or z.numel() == 0:
@@ -33,8 +39,10 @@ def _check_viapoints(phase, values, n_dofs: int) -> tuple[torch.Tensor, torch.Te
     if bad:
         raise ValueError(f"via-point phase must lie in the phase range [0, 1]; via-point(s) "
                          f"{bad} have phase {[float(z[i]) for i in bad]}")
-    v = torch.as_tensor(values, dtype=torch.float64)
-    if v.ndim == 1 and n_dofs == 1 and v.numel() == z.numel():
+    v = _float64(values, "via-point values")
+    if v.ndim == 0 and n_dofs == 1 and z.numel() == 1:
+        v = v.reshape(1, 1)
+    elif v.ndim == 1 and n_dofs == 1 and v.numel() == z.numel():
         v = v[:, None]
     elif v.ndim == 1 and z.numel() == 1 and v.numel() == n_dofs:
         v = v[None]
@@ -58,7 +66,8 @@ def condition_on_viapoints(source, phase, values, dofs=None, noise=None) -> Post
     phase : array-like, shape (n,)
         Phases of the n via-points; each must lie in [0, 1] (else ``ValueError``).
     values : array-like, shape (n, P)
-        Desired values of the P DoFs ``dofs`` at those phases (``(n,)`` when P = 1).
+        Desired values of the P DoFs ``dofs`` at those phases (``(n,)`` when P = 1, a
+        scalar for one via-point of one DoF).
     dofs : list of int or str, optional
         The P DoFs the via-points constrain; default the inferred (robot) DoFs.
     noise : float or tensor, optional
