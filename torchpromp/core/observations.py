@@ -294,8 +294,8 @@ def _refuse_exact_excess(kinds: list, n: int, N: int, dof_list: list[int],
     """
     counts = None
     for _, v, R, _, full in kinds:
-        d = R.diagonal()
-        zero = (d.reshape(n, -1) if full else d.reshape(1, -1)) == 0          # (n | 1, P)
+        d = R.diagonal(dim1=-2, dim2=-1)                          # (..., n P) or (..., P)
+        zero = d.reshape(*d.shape[:-1], n if full else 1, -1) == 0     # (..., n | 1, P)
         if not bool(zero.any()):
             continue
         c = (zero & ~torch.isnan(v)).sum(-2)                                   # (..., P)

@@ -16,6 +16,7 @@ from __future__ import annotations
 import itertools
 import logging
 import os
+import re
 import sys
 from pathlib import Path
 
@@ -77,6 +78,21 @@ def _fail(lines: list[str]) -> None:
     sys.exit(2)
 
 
+def _compose_error(err: Exception, config_name: str, where: str, script: str) -> list[str]:
+    """The lines printed for a config Hydra cannot compose: one line for an unknown option
+    of a config group (``data=toolbx``: the options, not Hydra's search path), else
+    Hydra's message and :data:`HINT`."""
+    missing = getattr(err, "missing_cfg_file", None)
+    options = getattr(err, "options", None)
+    if isinstance(missing, str) and "/" in missing and options:
+        group, _, name = missing.rpartition("/")
+        return [(f"error: {group}={name}: no such option in the config group '{group}'{where}; "
+                 f"fix: {group}=<one of {', '.join(options)}> (hint: `{script} --help` lists "
+                 f"the config groups and their options)")]
+    return [f"error composing the '{config_name}' config{where}: {str(err).strip()}",
+            HINT.format(script=script)]
+
+
 def check_overrides(config_dir: str | Path, config_name: str, argv=None) -> None:
     """Compose and validate the config for the command line before Hydra runs; exit 2 with
     one message on the first problem.
@@ -113,8 +129,7 @@ def check_overrides(config_dir: str | Path, config_name: str, argv=None) -> None
                 try:
                     cfg = compose(config_name, overrides=job)
                 except Exception as err:  # noqa: BLE001 -- Hydra raises several error types
-                    msg = f"error composing the '{config_name}' config{where}: {str(err).strip()}"
-                    _fail([msg, HINT.format(script=script)])
+                    _fail(_compose_error(err, config_name, where, script))
                 try:
                     validate_config(cfg, config_name)
                 except ConfigError as err:
@@ -130,15 +145,26 @@ def _report_errors(task, cfg):
     """Run ``task(cfg)``; a library error in a single run becomes one logged line and exit
     code 1 (``HYDRA_FULL_ERROR=1`` and sweeps keep Hydra's handling)."""
     from hydra.core.hydra_config import HydraConfig
+    from hydra.errors import InstantiationException
     from hydra.types import RunMode
 
+    user_errors = (ValueError, TypeError, FileNotFoundError, OSError)
     try:
         return task(cfg)
-    except (ValueError, TypeError, FileNotFoundError, OSError) as err:
+    except (*user_errors, InstantiationException) as err:
         if os.environ.get("HYDRA_FULL_ERROR") == "1" or HydraConfig.get().mode != RunMode.RUN:
             raise
-        logger.error("%s: %s", type(err).__name__, err)
-        print(f"error: {err}", file=sys.stderr)
+        where = ""
+        if isinstance(err, InstantiationException):
+            # a data / model config whose _target_ raised (a damaged file, a bad argument
+            # of a scenario): the library's message, named by the config key
+            if not isinstance(err.__cause__, user_errors):
+                raise
+            key = re.search(r"full_key: (\S+)", str(err))
+            where = f"{key.group(1)}: " if key else ""
+            err = err.__cause__
+        logger.error("%s: %s%s", type(err).__name__, where, err)
+        print(f"error: {where}{err}", file=sys.stderr)
         sys.exit(1)
 
 

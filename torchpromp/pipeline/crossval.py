@@ -28,9 +28,10 @@ from torchpromp.core.em_result import final_log_resp, pooled_result
 from torchpromp.core.exceptions import ComponentCollapseError, ConvergenceWarning
 from torchpromp.core.phase import duration_log_std
 from torchpromp.data.demonstrations import Demonstrations
+from torchpromp.data.validation import check_integer
 from torchpromp.model.interaction import InteractionProMP
 from torchpromp.pipeline.metrics import cartesian_metrics_sets, mean_std, rms
-from torchpromp.pipeline.prediction import per_demo, predict_inferred_each
+from torchpromp.pipeline.prediction import observation_indices, per_demo, predict_inferred_each
 from torchpromp.pipeline.progress import progress_bar
 from torchpromp.pipeline.resources import MAX_BYTES, n_jobs_for, thread_map
 
@@ -237,9 +238,25 @@ def loocv(demos: Demonstrations, n_components_list, model_kwargs=None, fraction:
         With ``return_predictions``: ``(dict, {K: M predicted (T_i, Q) trajectories})``
         (None for a failed fold).
     """
+    if not isinstance(demos, Demonstrations):
+        raise TypeError(f"loocv: demos must be torchpromp.Demonstrations, got "
+                        f"{type(demos).__name__}")
+    if isinstance(n_components_list, (str, bytes)) or not hasattr(n_components_list,
+                                                                   "__iter__"):
+        raise TypeError(f"loocv: n_components_list must be a list of K values (e.g. [1, 2, "
+                        f"3]), got {n_components_list!r}")
     M = len(demos)
+    if M < 2:
+        raise ValueError(f"loocv: leave-one-out needs at least 2 demos, got {M}")
+    if not demos.inferred:
+        raise ValueError("loocv: every DoF is observed: set demos.observed to the DoFs given "
+                         "at prediction time, so that there is something to predict")
+    if mode not in ("map", "mixture"):
+        raise ValueError(f"loocv: mode must be 'map' or 'mixture', got {mode!r}")
+    if samples is None:
+        observation_indices(2, fraction, None, n_obs)    # fraction and n_obs, before fitting
     masks = 1.0 - torch.eye(M, dtype=torch.float64)
-    ks = [int(k) for k in n_components_list]
+    ks = [check_integer("n_components", k, 1) for k in n_components_list]
     # the folds condition at known phases: no timing temperature to choose (unless given)
     model_kwargs = {"timing_temperature": 1.0, **(model_kwargs or {})}
     out: dict = {"n_components": ks, "n_folds": M, "fraction": fraction, "n_obs": n_obs,

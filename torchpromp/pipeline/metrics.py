@@ -21,16 +21,28 @@ def rms(pred, truth, dim=None) -> torch.Tensor:
         dim: dim(s) to average over (default: all, giving a scalar).
 
     Returns:
-        the RMS (float64): a scalar, or the broadcast shape without ``dim``.
+        the RMS (float64): a scalar, or the broadcast shape without ``dim``; NaN where
+        every entry is NaN (there is no error to measure).
+
+    Raises:
+        ValueError: ``pred`` and ``truth`` do not broadcast.
     """
     pred = torch.as_tensor(pred, dtype=torch.float64)
     truth = torch.as_tensor(truth, dtype=torch.float64)
+    try:
+        torch.broadcast_shapes(pred.shape, truth.shape)
+    except RuntimeError:
+        raise ValueError(f"rms: pred of shape {tuple(pred.shape)} and truth of shape "
+                         f"{tuple(truth.shape)} do not broadcast") from None
     sq = (pred - truth).pow(2)
     ok = ~torch.isnan(sq)
     sq = torch.where(ok, sq, torch.zeros((), dtype=sq.dtype))
+    nan = torch.tensor(math.nan, dtype=sq.dtype, device=sq.device)
     if dim is None:
-        return (sq.sum() / ok.sum().clamp_min(1)).sqrt()
-    return (sq.sum(dim) / ok.sum(dim).clamp_min(1)).sqrt()
+        n = ok.sum()
+        return torch.where(n > 0, sq.sum() / n.clamp_min(1), nan).sqrt()
+    n = ok.sum(dim)
+    return torch.where(n > 0, sq.sum(dim) / n.clamp_min(1), nan).sqrt()
 
 
 def joint_rms(preds, truths) -> torch.Tensor:
@@ -42,8 +54,23 @@ def joint_rms(preds, truths) -> torch.Tensor:
 
     Returns:
         ``(M,)`` float64.
+
+    Raises:
+        ValueError: no demos, a different number of predictions and truths, or a demo
+            whose prediction and truth do not broadcast (the message names the demo).
     """
-    return torch.stack([rms(p, t) for p, t in zip(preds, truths)])
+    preds, truths = list(preds), list(truths)
+    if len(preds) != len(truths):
+        raise ValueError(f"joint_rms: {len(preds)} preds for {len(truths)} truths")
+    if not preds:
+        raise ValueError("joint_rms: no preds (and no truths) given")
+    out = []
+    for i, (p, t) in enumerate(zip(preds, truths)):
+        try:
+            out.append(rms(p, t))
+        except ValueError as err:
+            raise ValueError(f"joint_rms: demo {i}: {err}") from None
+    return torch.stack(out)
 
 
 def cartesian_metrics(robot, preds, truths) -> dict:
@@ -87,6 +114,10 @@ def cartesian_metrics_sets(robot, pred_sets, truths) -> list:
         nan = torch.full((M,), math.nan, dtype=torch.float64)
         return [{k: nan.clone() for k in ("mean", "rms", "final")} for _ in sets]
     need = sorted({i for _, i in given})
+    for s, i in given:
+        if sets[s][i].shape[0] != truths[i].shape[0]:
+            raise ValueError(f"cartesian_metrics: demo {i}: {sets[s][i].shape[0]} predicted "
+                             f"samples for {truths[i].shape[0]} true samples")
     lens = [sets[s][i].shape[0] for s, i in given]
     q = torch.cat([torch.cat([sets[s][i] for s, i in given]),
                    torch.cat([truths[i] for i in need])]).to(robot.dtype)

@@ -83,7 +83,13 @@ def smallest_within_tolerance(candidates, scores, tolerance: float = DEFAULT_TOL
     Returns:
         the chosen K.
     """
-    s = np.asarray(scores, dtype=np.float64)
+    s = np.asarray(scores, dtype=np.float64).reshape(-1)
+    if len(s) != len(candidates):
+        raise ValueError(f"smallest_within_tolerance: {len(s)} scores for {len(candidates)} "
+                         f"candidates")
+    if not (isinstance(tolerance, (int, float)) and math.isfinite(tolerance)
+            and tolerance >= 0):
+        raise ValueError(f"tolerance must be a number >= 0, got {tolerance!r}")
     if not np.isfinite(s).any():
         raise ValueError("every candidate failed: no score to choose from")
     best = np.nanmin(s)

@@ -5,9 +5,12 @@ with the non-interactive Agg backend.
 
 from __future__ import annotations
 
+import numbers
 from pathlib import Path
 
 import torch
+
+from torchpromp.data.validation import check_integer
 
 
 def pyplot():
@@ -22,6 +25,11 @@ def pyplot():
     import matplotlib.pyplot as plt
 
     return plt
+
+
+def _check_points(n_points) -> int:
+    """``n_points`` as an int >= 2 (a curve needs two phases)."""
+    return check_integer("n_points", n_points, 2)
 
 
 def _grid(n: int, plt, size=2.6):
@@ -46,10 +54,22 @@ def plot_prior(model, components=None, dofs=None, demos=None, n_points: int = 10
     Returns:
         a matplotlib Figure, one panel per DoF.
     """
-    plt = pyplot()
+    n_points = _check_points(n_points)
     z = torch.linspace(0, 1, n_points, dtype=model.dtype)
     dist = model.trajectory(z, dofs)
-    comps = range(model.n_components) if components is None else components
+    comps = range(model.n_components) if components is None else list(components)
+    for k in comps:
+        if isinstance(k, bool) or not isinstance(k, numbers.Integral) or \
+                not 0 <= int(k) < model.n_components:
+            raise ValueError(f"components: {k!r} is not a component index of a model with "
+                             f"{model.n_components} component(s) (0 .. "
+                             f"{model.n_components - 1})")
+    if demos is not None:
+        missing = [n for n in dist.dof_names if n not in demos.dof_names]
+        if missing:
+            raise ValueError(f"demos: DoFs {missing} of the model are not DoFs of the demos "
+                             f"{list(demos.dof_names)}")
+    plt = pyplot()
     fig, axes = _grid(len(dist.dof_names), plt)
     zc = z.cpu().numpy()
     for q, (ax, name) in enumerate(zip(axes, dist.dof_names)):
@@ -85,14 +105,25 @@ def plot_posterior(model, post, dofs=None, truth=None, observed=None, n_points: 
     Returns:
         a matplotlib Figure, one panel per DoF.
     """
-    plt = pyplot()
+    n_points = _check_points(n_points)
     z = torch.linspace(0, 1, n_points, dtype=model.dtype)
     dist = post.trajectory(z, dofs)
     prior = model.trajectory(z, dofs)
     mean, std = dist.mean, dist.std
     comp = post.component
+    n_queries = int(comp.shape[0]) if comp.ndim else None
+    if query is None and n_queries is not None:
+        raise ValueError(f"post holds {n_queries} queries: pass query= (0 .. "
+                         f"{n_queries - 1}) to draw one")
     if query is not None:
+        if n_queries is None:
+            raise ValueError("query: post holds a single query; leave query=None")
+        if isinstance(query, bool) or not isinstance(query, numbers.Integral) or \
+                not -n_queries <= int(query) < n_queries:
+            raise ValueError(f"query: {query!r} is not an index of the {n_queries} queries "
+                             f"of post")
         mean, std, comp = mean[query], std[query], comp[query]
+    plt = pyplot()
     k = int(comp)
     fig, axes = _grid(len(dist.dof_names), plt)
     zc = z.cpu().numpy()
@@ -133,9 +164,17 @@ def plot_error_bars(x, mean, std, labels=None, xlabel="", ylabel="", title="", p
     """
     import numpy as np
 
-    plt = pyplot()
     series_m = [list(mean)] if np.ndim(mean) == 1 else [list(m) for m in mean]
     series_s = [list(std)] if np.ndim(std) == 1 else [list(s) for s in std]
+    for name, series in (("mean", series_m), ("std", series_s)):
+        for m in series:
+            if len(m) != len(x):
+                raise ValueError(f"plot_error_bars: {name} has {len(m)} values for the "
+                                 f"{len(x)} x values")
+    if len(series_s) != len(series_m):
+        raise ValueError(f"plot_error_bars: {len(series_s)} std series for {len(series_m)} "
+                         f"mean series")
+    plt = pyplot()
     labels = labels or [None] * len(series_m)
     fig, ax = plt.subplots(figsize=(5, 3.2))
     w = 0.8 / len(series_m)

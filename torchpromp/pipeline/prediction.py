@@ -15,6 +15,7 @@ from torchpromp.core.observations import compressed_observations
 from torchpromp.core.posterior_update import component_mean_rows, posterior_mean_rows
 from torchpromp.core.trajectory import basis_product
 from torchpromp.data.demonstrations import Demonstrations
+from torchpromp.data.validation import check_integer
 from torchpromp.model.interaction import InteractionProMP
 from torchpromp.pipeline.resources import MAX_BYTES
 
@@ -51,14 +52,26 @@ def observation_indices(n_samples: int, fraction: float = 1.0, samples=None,
 
     Returns:
         ``(n,)`` long indices, increasing.
+
+    Raises:
+        ValueError: ``fraction`` outside (0, 1], an index of ``samples`` outside the demo,
+            or ``n_obs`` < 1 (a ``TypeError`` when not an integer).
     """
+    if n_obs is not None:
+        check_integer("n_obs", n_obs, 1)
     if isinstance(samples, str):
         if samples != "last":
             raise ValueError(f"samples must be 'last', indices or None, got {samples!r}")
         idx = torch.tensor([n_samples - 1])
     elif samples is not None:
         idx = torch.as_tensor(samples, dtype=torch.long).reshape(-1)
+        bad = (idx >= n_samples) | (idx < -n_samples)
+        if bool(bad.any()):
+            raise ValueError(f"samples: index {int(idx[bad][0])} is outside a demo of "
+                             f"{n_samples} samples")
     else:
+        if isinstance(fraction, str):
+            raise TypeError(f"fraction must be a number in (0, 1], got {fraction!r}")
         if not 0 < float(fraction) <= 1:
             raise ValueError(f"fraction must be in (0, 1], got {fraction}")
         idx = torch.arange(max(1, round(float(fraction) * n_samples)))
@@ -270,6 +283,13 @@ def _check_arguments(model: InteractionProMP, demos, mode: str) -> None:
     if model.means_.numel() == 0:
         raise RuntimeError("predict_inferred: the model is not fitted yet: call fit(demos) "
                            "first")
+    names, known = list(demos.dof_names), list(model.dof_names)
+    if demos.n_dofs != model.n_dofs:
+        raise ValueError(f"predict_inferred: the demos have {demos.n_dofs} DoFs {names}, the "
+                         f"model {model.n_dofs} {known}")
+    if names != known and sorted(names) == sorted(known):
+        raise ValueError(f"predict_inferred: the demos have the model's DoFs in another order "
+                         f"(dof_names {names}, the model's {known}): reorder the columns")
 
 
 def _compatible(a: InteractionProMP, b: InteractionProMP) -> bool:
@@ -306,8 +326,17 @@ def _predict(model: InteractionProMP, demos, predict_chunk, fraction, observed_p
     zs, vs = [], []
     for i in range(B):
         y, z = demos.trajectories[i], phases[i]
-        idx = observation_indices(y.shape[0], fraction, smp[i], n_obs)
+        try:
+            idx = observation_indices(y.shape[0], fraction, smp[i], n_obs)
+        except ValueError as err:
+            if smp[i] is None or isinstance(smp[i], str):
+                raise
+            raise ValueError(f"demo {i}: {err}") from None
         za = z if att[i] is None else torch.as_tensor(att[i], dtype=torch.float64).reshape(-1)
+        if za.numel() != y.shape[0] or not bool(torch.isfinite(za).all()):
+            raise ValueError(f"observed_phases[{i}]: expected {y.shape[0]} finite phases (one "
+                             f"per sample of demo {i}), got {za.numel()}"
+                             + ("" if za.numel() != y.shape[0] else " with NaN or inf"))
         zs.append(za[idx].clamp(0.0, 1.0))
         vs.append(y[idx][:, obs])
     preds: list = [None] * B

@@ -27,13 +27,14 @@ from __future__ import annotations
 
 import inspect
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Sequence
 
 import numpy as np
 import torch
 
 from torchpromp.baselines.nearest_neighbor import NearestNeighbor
 from torchpromp.data.demonstrations import Demonstrations
+from torchpromp.data.validation import check_integer, check_number
 
 __all__ = ["combine_quality", "evaluate_quality", "loo_quality", "z_values"]
 
@@ -47,7 +48,19 @@ LABEL_SAMPLES = 25
 
 
 def z_values(levels: Sequence[float]) -> torch.Tensor:
-    """``(L,)`` half-widths, in standard deviations, of the central normal bands at ``levels``."""
+    """``(L,)`` half-widths, in standard deviations, of the central normal bands at ``levels``.
+
+    Args:
+        levels: a non-empty sequence of ``L`` levels in (0, 1), e.g. ``(0.5, 0.9, 0.95)``.
+    """
+    if isinstance(levels, (str, bytes)) or not isinstance(levels, Iterable):
+        raise TypeError(f"levels must be a sequence of levels in (0, 1), e.g. (0.5, 0.9), "
+                        f"got {levels!r}")
+    levels = list(levels)
+    if not levels:
+        raise ValueError("levels is empty: give at least one level in (0, 1), e.g. (0.9,)")
+    for a in levels:
+        check_number("levels", a, 0.0, 1.0, lower_open=True, upper_open=True)
     lv = torch.as_tensor([float(a) for a in levels], dtype=torch.float64)
     if not ((lv > 0) & (lv < 1)).all():
         raise ValueError(f"levels must be in (0, 1), got {list(levels)}")
@@ -105,13 +118,56 @@ def _make_model(model_factory: Callable, train: Demonstrations):
     number of components by :func:`torchpromp.select_n_components`), so that in
     :func:`loo_quality` the choice never sees the left-out demo.
     """
+    if not isinstance(model_factory, type) and hasattr(model_factory, "fit") and \
+            hasattr(model_factory, "condition"):
+        raise TypeError(
+            f"model_factory must be a callable that returns an unfitted model, got the "
+            f"model {type(model_factory).__name__} itself; pass e.g. "
+            f"functools.partial(tp.InteractionProMP, n_components=2)")
+    if not callable(model_factory):
+        raise TypeError(f"model_factory must be a callable that returns an unfitted model, "
+                        f"got {model_factory!r}")
     try:
         params = inspect.signature(model_factory).parameters.values()
     except (TypeError, ValueError):                    # builtins without a signature
-        return model_factory()
-    takes = any(p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)
-                and p.default is p.empty for p in params)
-    return model_factory(train) if takes else model_factory()
+        model = model_factory()
+    else:
+        takes = any(p.kind in (p.POSITIONAL_ONLY, p.POSITIONAL_OR_KEYWORD)
+                    and p.default is p.empty for p in params)
+        model = model_factory(train) if takes else model_factory()
+    if not all(hasattr(model, a) for a in ("fit", "condition", "trajectory")):
+        raise TypeError(f"model_factory returned {type(model).__name__}, not a model with "
+                        f"fit, condition and trajectory (e.g. tp.InteractionProMP)")
+    return model
+
+
+def _check_finite(demos: Demonstrations, what: str) -> None:
+    """Refuse NaN or inf in the trajectories (e.g. written into a tensor after loading):
+    the RMS and coverage of such a demo would be NaN."""
+    for i, y in enumerate(demos.trajectories):
+        bad = ~torch.isfinite(y)
+        if bool(bad.any()):
+            step, dof = (int(v) for v in bad.nonzero()[0])
+            raise ValueError(f"{what} demo {i}: non-finite value {y[step, dof].item()} at time "
+                             f"step {step}, DoF {dof} ({demos.dof_names[dof]!r})")
+
+
+def _check_sets(train, test, observed_fraction, label_samples) -> None:
+    """The argument checks of :func:`_evaluate`, before anything is fitted."""
+    if not isinstance(train, Demonstrations) or not isinstance(test, Demonstrations):
+        raise TypeError("train and test must be torchpromp.Demonstrations")
+    check_number("observed_fraction", observed_fraction, 0.0, 1.0, lower_open=True)
+    if label_samples is not None:
+        check_integer("label_samples", label_samples, 1)
+    if list(train.dof_names) != list(test.dof_names) or \
+            list(train.observed) != list(test.observed):
+        raise ValueError(
+            f"train and test must have the same DoFs and observed DoFs: train has dof_names "
+            f"{list(train.dof_names)} (observed {list(train.observed)}), test "
+            f"{list(test.dof_names)} (observed {list(test.observed)})")
+    if not test.inferred:
+        raise ValueError("the data set has no inferred DoFs: every DoF is observed")
+    _check_finite(test, "test")
 
 
 def _rms(pred: torch.Tensor, truth: torch.Tensor) -> float:
@@ -121,14 +177,9 @@ def _rms(pred: torch.Tensor, truth: torch.Tensor) -> float:
 def _evaluate(train, test, model_factory, observed_fraction, levels,
               label_samples=LABEL_SAMPLES) -> dict:
     """Fit once, and the raw per-demo numbers of the test demos (before aggregation)."""
-    if not isinstance(train, Demonstrations) or not isinstance(test, Demonstrations):
-        raise TypeError("train and test must be torchpromp.Demonstrations")
-    if not 0 < float(observed_fraction) <= 1:
-        raise ValueError(f"observed_fraction must be in (0, 1], got {observed_fraction}")
-    if list(train.observed) != list(test.observed) or train.n_dofs != test.n_dofs:
-        raise ValueError("train and test must have the same DoFs and observed DoFs")
-    if not test.inferred:
-        raise ValueError("the data set has no inferred DoFs: every DoF is observed")
+    _check_sets(train, test, observed_fraction, label_samples)
+    if isinstance(levels, Iterable) and not isinstance(levels, (str, bytes)):
+        levels = list(levels)                 # (a generator is read once)
     zs = z_values(levels)
     model = _make_model(model_factory, train)
     model.fit(train)
@@ -237,9 +288,21 @@ def combine_quality(results: Sequence[dict]) -> dict:
     RMS aggregates become means over all pooled demos; coverage is pooled over all
     entries; ``n_train`` is the mean training-set size, ``n_fits`` the total.
     """
+    if isinstance(results, dict):
+        raise TypeError("combine_quality: results must be a list of results, got one result "
+                        "(a dict); wrap it: combine_quality([result])")
     results = list(results)
     if not results:
         raise ValueError("combine_quality: no results")
+    for i, r in enumerate(results):
+        if not isinstance(r, dict):
+            raise TypeError(f"combine_quality: results[{i}] is a {type(r).__name__}, not the "
+                            f"dict of evaluate_quality / loo_quality")
+        missing = [k for k in (*_PER_DEMO, "levels", "uncertainty", "n_fits", "n_train")
+                   if k not in r]
+        if missing:
+            raise ValueError(f"combine_quality: results[{i}] lacks {missing}: not a result of "
+                             f"evaluate_quality / loo_quality")
     levels = results[0]["levels"]
     if any(list(r["levels"]) != list(levels) for r in results):
         raise ValueError("combine_quality: results with different levels")
@@ -275,6 +338,9 @@ def loo_quality(demos: Demonstrations, model_factory: Callable[..., object],
         the keys of :func:`evaluate_quality`; per-demo arrays (length M) are in the order
         of ``demos``, ``n_train`` is M-1, ``n_test`` M, ``n_fits`` M.
     """
+    if not isinstance(demos, Demonstrations):
+        raise TypeError(f"loo_quality: demos must be torchpromp.Demonstrations, got "
+                        f"{type(demos).__name__}")
     M = len(demos)
     if M < 2:
         raise ValueError(f"loo_quality needs at least 2 demos, got {M}")

@@ -65,14 +65,14 @@ def evaluate_model(model: InteractionProMP, demos: Demonstrations,
     Args:
         model: fitted :class:`InteractionProMP` (e.g. ``InteractionProMP.load(ckpt_path)``).
         demos: evaluation demos (with the model's DoFs).
-        evaluations: any of ``"reconstruction"`` (joint RMS of the inferred DoFs predicted
+        evaluations: one name or a sequence of ``"reconstruction"`` (joint RMS of the inferred DoFs predicted
             from the first ``fraction`` of the observed DoFs, and the Cartesian error of
             eq. 23 with a robot), ``"recognition"`` (needs ``demos.labels``: accuracy and
             correct-task probability, components mapped to labels by the majority label of
             the responsibilities of ``demos`` under the model), ``"figures"``
             (``prior_component{k}.png`` per component, ``posterior_example.png``).
         out_dir: output folder (created).
-        fractions: observed fractions of each demo.
+        fractions: observed fractions of each demo (at least one, each in (0, 1]).
         robot: ``"auto"`` (the KUKA LWR 4+ when the inferred DoFs are ``robot_q1..7``), a
             robot name / :class:`~torchpromp.robotics.Robot`, or None.
         n_obs: condition on at most ``n_obs`` evenly spaced samples per demo (default all;
@@ -93,6 +93,15 @@ def evaluate_model(model: InteractionProMP, demos: Demonstrations,
 def _evaluate_model(model, demos, evaluations, out_dir, fractions, robot, n_obs) -> dict:
     from torchpromp.pipeline.plotting import plot_posterior, plot_prior, save_figure
 
+    if isinstance(evaluations, str):
+        evaluations = (evaluations,)            # one evaluation by name
+    if not isinstance(demos, Demonstrations):
+        raise TypeError(f"evaluate_model: demos must be torchpromp.Demonstrations, got "
+                        f"{type(demos).__name__}")
+    fractions = [fractions] if isinstance(fractions, (int, float)) else list(fractions)
+    if not fractions:
+        raise ValueError("evaluate_model: fractions is empty: give at least one observed "
+                         "fraction in (0, 1], e.g. (1.0, 0.4)")
     unknown = set(evaluations) - {"reconstruction", "recognition", "figures"}
     if unknown:
         raise ValueError(f"unknown evaluations {sorted(unknown)}; choose from "

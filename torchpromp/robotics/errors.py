@@ -54,9 +54,18 @@ def cartesian_error(p, p_ref) -> torch.Tensor:
 
     Returns:
         ``||p - p_ref||`` ``(...,)`` (broadcast leading shape), in the units of the input.
+
+    Raises:
+        ValueError: a last dimension that is not 3, or shapes that do not broadcast.
     """
     p = as_points(p, "p")
     p_ref = as_points(p_ref, "p_ref")
+    try:
+        torch.broadcast_shapes(p.shape, p_ref.shape)
+    except RuntimeError:
+        raise ValueError(f"p_ref of shape {tuple(p_ref.shape)} does not broadcast against p of "
+                         f"shape {tuple(p.shape)} (one reference point per point, or one "
+                         f"for all)") from None
     if p.dtype != p_ref.dtype:
         dt = torch.promote_types(p.dtype, p_ref.dtype)
         p, p_ref = p.to(dt), p_ref.to(dt)

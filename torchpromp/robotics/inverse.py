@@ -9,10 +9,12 @@ from __future__ import annotations
 
 import torch
 
+from ..data.validation import check_integer, check_number
 from .errors import as_points
 from .robot import Robot
 
-__all__ = ["inverse_kinematics", "inverse_kinematics_trajectory"]
+__all__ = ["check_finite", "check_solver_options", "inverse_kinematics",
+           "inverse_kinematics_trajectory"]
 
 
 def inverse_kinematics(
@@ -57,6 +59,9 @@ def inverse_kinematics(
     if q0 is None:
         q0 = robot.default_posture()
     q0 = robot.as_joints(q0, "q0")
+    check_solver_options(max_iter, damping, tol, max_step)
+    check_finite(tgt, "targets")
+    check_finite(q0, "q0", "posture")
     lead = torch.broadcast_shapes(tgt.shape[:-1], q0.shape[:-1])
     tgt = tgt.expand(*lead, 3).reshape(-1, 3)
     q = q0.expand(*lead, n).reshape(-1, n).clone()
@@ -91,6 +96,32 @@ def inverse_kinematics(
                 q = torch.minimum(torch.maximum(q, lo), hi)
         err = torch.linalg.vector_norm(robot(q) - tgt, dim=-1)
     return q.reshape(*lead, n), err.reshape(lead)
+
+
+def check_solver_options(max_iter, damping, tol, max_step) -> None:
+    """The solver options of :func:`inverse_kinematics`: ``max_iter`` an integer >= 0,
+    ``damping`` and ``tol`` finite >= 0, ``max_step`` finite > 0 (NaN would make every
+    step NaN, or stop the solver before its first step, without a word)."""
+    check_integer("max_iter", max_iter, 0)
+    check_number("damping", damping, 0.0)
+    check_number("tol", tol, 0.0)
+    check_number("max_step", max_step, 0.0, lower_open=True)
+
+
+def check_finite(x: torch.Tensor, what: str, axis: str = "point") -> None:
+    """Refuse NaN or inf in targets or start postures, naming the first bad entry.
+
+    Args:
+        x: ``(..., c)`` points or joint values.
+        what: the argument's name, used in the message.
+        axis: what the second-to-last axis indexes (``"point"``, ``"way-point"``).
+    """
+    bad = ~torch.isfinite(x)
+    if bool(bad.any()):
+        where = [int(v) for v in bad.nonzero()[0]]
+        at = f" ({axis} {where[-2]})" if len(where) >= 2 else ""
+        raise ValueError(f"{what}: non-finite value {x[tuple(where)].item()} at index "
+                         f"{tuple(where)}{at}")
 
 
 def _dls_step(J: torch.Tensor, e: torch.Tensor, lam2: float, eye: torch.Tensor) -> torch.Tensor:
@@ -133,6 +164,8 @@ def inverse_kinematics_trajectory(
     tgt = as_points(targets, "targets", dtype=robot.dtype, device=robot.device)
     if tgt.ndim < 2:
         raise ValueError(f"targets: expected shape (T, 3) or (..., T, 3), got {tuple(tgt.shape)}")
+    check_solver_options(max_iter, damping, tol, max_step)
+    check_finite(tgt, "targets", "way-point")
     n = robot.n_joints
     lead, T = tgt.shape[:-2], tgt.shape[-2]
     q_prev = robot.default_posture() if q0 is None else robot.as_joints(q0, "q0")

@@ -6,8 +6,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-__all__ = ["ROBOT_NAMES", "import_pytorch_kinematics", "leaf_links", "resolve_urdf",
-           "robot_data_dirs"]
+__all__ = ["ROBOT_NAMES", "import_pytorch_kinematics", "leaf_links", "parse_urdf",
+           "resolve_urdf", "robot_data_dirs"]
 
 # name -> (URDF file name, default end link)
 _ROBOTS = {
@@ -82,6 +82,10 @@ def resolve_urdf(name_or_path) -> tuple[Path, str | None, str]:
             + f". Known robot names: {_known_names_text()}"
         )
     p = Path(key).expanduser()
+    if p.is_dir():
+        raise FileNotFoundError(
+            f"'{p}' is a directory, not a URDF file (and {key!r} is not a known robot name). "
+            f"Known robot names: {_known_names_text()}; or pass the path to a .urdf file")
     if not p.is_file():
         raise FileNotFoundError(
             f"URDF file not found: '{p}' (and {key!r} is not a known robot name). "
@@ -89,6 +93,27 @@ def resolve_urdf(name_or_path) -> tuple[Path, str | None, str]:
             f".urdf file"
         )
     return p, None, p.stem
+
+
+def parse_urdf(pk, urdf, path=None):
+    """The full ``pytorch_kinematics`` chain of URDF text, or a ``ValueError`` naming the
+    file when the text is not a URDF (not XML, no robot, a broken joint).
+
+    Args:
+        pk: the ``pytorch_kinematics`` module.
+        urdf: URDF text (``str`` or ``bytes``).
+        path: the file it came from, for the message (None: text given directly).
+
+    Returns:
+        the ``pytorch_kinematics`` chain of every link.
+    """
+    try:
+        return pk.build_chain_from_urdf(urdf)
+    except Exception as err:  # the XML and URDF parsers raise many types
+        what = f"'{path}'" if path is not None else "the URDF text"
+        first = (str(err).splitlines() or [""])[0][:200]
+        raise ValueError(f"{what} is not a valid URDF robot description "
+                         f"({type(err).__name__}: {first})") from err
 
 
 def leaf_links(chain) -> list[str]:

@@ -22,10 +22,12 @@ from pathlib import Path
 
 import torch
 
+from ..data.validation import check_integer
 from .resolve import (
     ROBOT_NAMES,
     import_pytorch_kinematics,
     leaf_links,
+    parse_urdf,
     resolve_urdf,
     robot_data_dirs,
 )
@@ -82,11 +84,14 @@ class Robot(torch.nn.Module):
         urdf_path: str | os.PathLike | None = None,
     ):
         super().__init__()
+        if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
+            raise TypeError(f"dtype must be a floating torch.dtype (e.g. torch.float64 or "
+                            f"torch.float32), got {dtype!r}")
         pk = import_pytorch_kinematics()
         self.name = str(name)
         self.urdf_path = Path(urdf_path) if urdf_path is not None else None
         where = f" in '{self.urdf_path}'" if self.urdf_path is not None else ""
-        full = pk.build_chain_from_urdf(urdf)
+        full = parse_urdf(pk, urdf, self.urdf_path)
         self.link_names = list(full.get_frame_names(exclude_fixed=False))
         if end_link not in self.link_names:
             raise ValueError(
@@ -215,6 +220,7 @@ class Robot(torch.nn.Module):
         Raises:
             ValueError: a joint has an infinite limit.
         """
+        n = check_integer("sample_configurations: n", n, 0)
         lo, hi = self.joint_limits.detach().cpu().double().unbind(-1)
         lo, hi = lo + margin, hi - margin
         if not bool(torch.isfinite(lo).all() and torch.isfinite(hi).all()):
@@ -321,15 +327,20 @@ def load_robot(
     Raises:
         FileNotFoundError: the URDF does not exist (the message names the path and the
             known robot names).
-        ValueError: ``end_link`` is not a link of the URDF (the message lists the links).
+        ValueError: ``end_link`` is not a link of the URDF (the message lists the links),
+            or the file is not a URDF.
+        TypeError: ``dtype`` is not a floating ``torch.dtype``.
     """
+    if not isinstance(dtype, torch.dtype) or not dtype.is_floating_point:
+        raise TypeError(f"load_robot: dtype must be a floating torch.dtype (e.g. "
+                        f"torch.float64 or torch.float32), got {dtype!r}")
     path, default_end, name = resolve_urdf(name_or_path)
     data = path.read_bytes()
     if end_link is None:
         end_link = default_end
     if end_link is None:
         pk = import_pytorch_kinematics()
-        full = pk.build_chain_from_urdf(data)
+        full = parse_urdf(pk, data, path)
         leaves = leaf_links(full)
         if len(leaves) != 1:
             raise ValueError(

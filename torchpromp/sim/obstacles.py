@@ -10,6 +10,7 @@ import numpy as np
 from ..data.demonstrations import Demonstrations
 from ._assembly import HUMAN_REST, TABLE_Z, assemble, human_motion, raised_point, robot_motions
 from ._human import as_generator, jitter_knots, perturb, sample_duration
+from .checks import check_count, check_nonnegative, check_recording, check_seed
 
 __all__ = ["letter_a", "letter_a_obstacle", "pole", "pole_geometry"]
 
@@ -48,6 +49,12 @@ def pole(seed=0, n_side_only: int = 11, n_both: int = 3, duration: float = 2.5,
         Demonstrations, ``M = 28``, ``D = 10`` (``human_x/y/z`` observed, ``robot_q1..7``),
         ``labels`` 0 = left, 1 = right; ``targets`` ``(M, 3)``.
     """
+    check_seed("pole", seed)
+    n_side_only = check_count("pole", "n_side_only", n_side_only, 0)
+    n_both = check_count("pole", "n_both", n_both, 0)
+    if n_side_only + n_both == 0:
+        raise ValueError("pole: n_side_only and n_both are both 0: no demos to generate")
+    check_recording("pole", duration, rate, noise, dropout)
     rng = as_generator(seed)
 
     def draw(n, ylo, yhi):
@@ -121,6 +128,10 @@ def letter_a(seed=0, n_demos: int = 12, duration: float = 2.0, rate: float = 50.
         Demonstrations, ``M = n_demos``, ``T ~ 86..116`` (50 Hz), ``D = 2``: ``x``
         (observed), ``y``; all ``labels`` 0. See :func:`letter_a_obstacle`.
     """
+    check_seed("letter_a", seed)
+    n_demos = check_count("letter_a", "n_demos", n_demos)
+    check_nonnegative("letter_a", "variability", variability)
+    check_recording("letter_a", duration, rate, noise, dropout)
     rng = as_generator(seed)
     fr = _letter_a_fractions(_LETTER_A)
     sig = np.full(len(_LETTER_A), variability)

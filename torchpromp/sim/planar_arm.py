@@ -33,7 +33,9 @@ import numpy as np
 import torch
 
 from ..data.demonstrations import Demonstrations
+from ..data.validation import check_integer, check_number
 from ._human import as_generator, min_jerk_profile
+from .checks import check_count, check_nonnegative, check_positive, check_seed
 
 __all__ = ["PLANAR_START", "PLANAR_TARGETS", "PlanarArm", "planar_arm"]
 
@@ -204,7 +206,12 @@ class PlanarArm:
             ``q (T, 3)`` with ``q[0] = q0`` (and ``qd (T, 3)`` if ``return_velocity``).
         """
         # The integration runs in NumPy (per-step torch overhead dominates for one arm).
+        dt = check_number("PlanarArm.rollout: dt", dt, 0.0, lower_open=True)
+        substeps = check_integer("PlanarArm.rollout: substeps", substeps, 1)
         tau = np.asarray(torques, dtype=np.float64)
+        if tau.ndim != 2 or tau.shape[1] != 3:
+            raise ValueError(f"PlanarArm.rollout: torques must be (T, 3), got shape "
+                             f"{tau.shape}")
         T = tau.shape[0]
         kp = np.asarray(self.kp if kp is None else kp, dtype=np.float64)
         kd = np.asarray(self.kd if kd is None else kd, dtype=np.float64)
@@ -257,6 +264,11 @@ class PlanarArm:
         Returns:
             ``(t (T,), q, qd, qdd (T, 3))`` with ``T = round(duration / dt) + 1``.
         """
+        duration = check_number("straight_reach: duration", duration, 0.0, lower_open=True)
+        dt = check_number("straight_reach: dt", dt, 0.0, lower_open=True)
+        if round(duration / dt) < 1:
+            raise ValueError(f"straight_reach: duration ({duration} s) must be at least about "
+                             f"one time step dt ({dt} s)")
         q_start = self._t(q_start)
         p0 = self.forward_kinematics(q_start)
         phi0 = q_start.sum()
@@ -299,11 +311,16 @@ def planar_arm(seed=0, split: str = "train", duration: float = 2.0, dt: float = 
         ``q1, q2, q3`` (rad, observed), ``u1, u2, u3`` (Nm); ``labels``; ``targets``
         ``(M, 2)`` (the end points actually reached).
     """
+    check_seed("planar_arm", seed)
+    n_per_target = check_count("planar_arm", "n_per_target", n_per_target)
+    check_nonnegative("planar_arm", "target_noise", target_noise)
+    check_positive("planar_arm", "duration", duration)
+    check_positive("planar_arm", "dt", dt)
     rng = as_generator(seed)
     arm = PlanarArm() if arm is None else arm
     names = {"train": ["rA", "rB", "rC", "rD"], "test": ["rE"],
              "all": ["rA", "rB", "rC", "rD", "rE"]}
-    if split not in names:
+    if not isinstance(split, str) or split not in names:
         raise ValueError(f"planar_arm: split must be 'train', 'test' or 'all', got {split!r}")
     trajs, times, labels, targets = [], [], [], []
     all_names = list(PLANAR_TARGETS)

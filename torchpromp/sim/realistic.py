@@ -46,6 +46,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..data.demonstrations import Demonstrations
+from ..data.validation import check_integer
 from ._human import min_jerk
 from .recording import (
     check_options,
@@ -126,8 +127,7 @@ def two_agent(seed=0, split: str = "train", n_tasks: int = 4, demos_per_task=(5,
         from 0 s, ``labels`` ``(M,)`` task indices; values in metres, O(0.1-1).
     """
     lo, hi = check_options(demos_per_task, coupling, noise, drop, duration, rate, timing)
-    if n_tasks < 1 or n_dofs < 1:
-        raise ValueError(f"n_tasks and n_dofs must be >= 1, got {n_tasks}, {n_dofs}")
+    n_tasks, n_dofs = check_integer("n_tasks", n_tasks, 1), check_integer("n_dofs", n_dofs, 1)
     trng, rng = split_generators(seed, split)
     n_markers = (n_dofs + 2) // 3
     # ---------------------------------------------------------------- task parameters
@@ -222,8 +222,7 @@ def handover_realistic(seed=0, split: str = "train", n_tasks: int = 3,
         from 0 s; ``labels`` ``(M,)`` task indices.
     """
     lo, hi = check_options(demos_per_task, coupling, noise, drop, duration, rate, timing)
-    if n_tasks < 1:
-        raise ValueError(f"n_tasks must be >= 1, got {n_tasks}")
+    n_tasks = check_integer("n_tasks", n_tasks, 1)
     trng, rng = split_generators(seed, split)
     grasp = np.array([-0.06, 0.0, 0.0])
     tasks = []

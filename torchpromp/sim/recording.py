@@ -6,43 +6,52 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["check_options", "couple_latents", "demo_clock", "drop_samples", "finish_recording", "knots", "n_demos", "random_rotation", "split_generators", "time_warp"]
+from ..data.validation import check_integer, check_number
+
+__all__ = ["check_options", "couple_latents", "demo_clock", "drop_samples", "finish_recording",
+           "knots", "n_demos", "random_rotation", "split_generators", "time_warp"]
 
 _SPLITS = {"train": 1, "test": 2}
 
 
 def split_generators(seed, split: str):
-    """``(task_rng, demo_rng)``: task parameters from ``seed`` only, demos from both."""
-    if split not in _SPLITS:
+    """``(task_rng, demo_rng)``: task parameters from ``seed`` only, demos from both.
+
+    ``seed`` is None, a ``numpy.random.Generator`` or an integer >= 0 (a bool, a string or
+    a float with a fraction is a ``TypeError``: it is never rounded)."""
+    if not isinstance(split, str) or split not in _SPLITS:
         raise ValueError(f"split must be 'train' or 'test', got {split!r}")
     if isinstance(seed, np.random.Generator):
         base = int(seed.integers(0, 2 ** 63))
     elif seed is None:
         base = int(np.random.SeedSequence().entropy % (2 ** 63))
     else:
-        base = int(seed)
-        if base < 0:
-            raise ValueError(f"seed must be a non-negative int, got {seed}")
+        base = check_integer("seed", seed, 0)
     task = np.random.default_rng(np.random.SeedSequence([base, 0]))
     demo = np.random.default_rng(np.random.SeedSequence([base, _SPLITS[split]]))
     return task, demo
 
 
 def check_options(demos_per_task, coupling, noise, drop, duration, rate, timing):
-    lo, hi = (int(v) for v in demos_per_task)
+    """Check the options every realistic scenario shares; return ``(low, high)``.
+
+    Every value is checked for its type and range (NaN and inf are refused) and the
+    message names the argument.
+    """
+    if isinstance(demos_per_task, (str, bytes)) or not hasattr(demos_per_task, "__len__") \
+            or len(demos_per_task) != 2:
+        raise TypeError(f"demos_per_task must be a pair (low, high) of integers, "
+                        f"got {demos_per_task!r}")
+    lo, hi = (check_integer("demos_per_task", v) for v in demos_per_task)
     if not 1 <= lo <= hi:
         raise ValueError(f"demos_per_task must be (low, high) with 1 <= low <= high, "
                          f"got {demos_per_task}")
-    if not 0.0 <= coupling <= 1.0:
-        raise ValueError(f"coupling must be in [0, 1], got {coupling}")
-    if noise < 0.0:
-        raise ValueError(f"noise must be >= 0, got {noise}")
-    if not 0.0 <= drop < 1.0:
-        raise ValueError(f"drop must be in [0, 1), got {drop}")
-    if duration <= 0.0 or rate <= 0.0:
-        raise ValueError(f"duration and rate must be > 0, got {duration}, {rate}")
-    if not 0.0 <= timing < 1.0:
-        raise ValueError(f"timing must be in [0, 1), got {timing}")
+    check_number("coupling", coupling, 0.0, 1.0)
+    check_number("noise", noise, 0.0)
+    check_number("drop", drop, 0.0, 1.0, upper_open=True)
+    check_number("duration", duration, 0.0, lower_open=True)
+    check_number("rate", rate, 0.0, lower_open=True)
+    check_number("timing", timing, 0.0, 1.0, upper_open=True)
     return lo, hi
 
 

@@ -29,9 +29,14 @@ def time_scale(demos: Demonstrations, factor: float, resample: bool = False) -> 
     Returns:
         new Demonstrations (same DoF names, observed DoFs, labels; ``targets`` copied).
     """
+    if not isinstance(demos, Demonstrations):
+        raise TypeError(f"time_scale: demos must be Demonstrations, got "
+                        f"{type(demos).__name__}")
+    if isinstance(factor, str):
+        raise TypeError(f"time_scale: factor must be a number > 0, got {factor!r}")
     factor = float(factor)
-    if not factor > 0:
-        raise ValueError(f"time_scale: factor must be > 0, got {factor}")
+    if not (factor > 0 and np.isfinite(factor)):
+        raise ValueError(f"time_scale: factor must be a finite number > 0, got {factor}")
     trajs, tms = [], []
     for y, t in zip(demos.trajectories, demos.times):
         y = y.clone()
