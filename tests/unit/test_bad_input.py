@@ -49,8 +49,8 @@ def test_demos_with_different_dof_counts(make_smooth_demos):
 
 
 def test_fewer_demos_than_components(make_smooth_demos):
-    with pytest.raises(ValueError, match=r"fewer demonstrations \(2\) than mixture "
-                                         r"components \(3\)"):
+    with pytest.raises(ValueError, match=r"n_components=3: fewer demonstrations \(2\) "
+                                         r"than mixture components; give n_components <= 2"):
         tp.InteractionProMP(n_components=3).fit(make_smooth_demos(M=2))
 
 

@@ -144,8 +144,9 @@ class FittingMixin:
     def _fit(self, demos: Demonstrations, callback) -> InteractionProMP:
         """:meth:`fit` on checked demonstrations."""
         if len(demos) < self.n_components:
-            raise ValueError(f"fewer demonstrations ({len(demos)}) than mixture components "
-                             f"({self.n_components})")
+            raise ValueError(f"n_components={self.n_components}: fewer demonstrations "
+                             f"({len(demos)}) than mixture components; give n_components <= "
+                             f"{len(demos)} (tp.select_n_components chooses one)")
         self.dof_names = list(demos.dof_names)
         self.observed = list(demos.observed)
         analytic = self.reg_covar in SHRINKAGE_METHODS

@@ -77,8 +77,8 @@ def fit(model: InteractionProMP, demos: Demonstrations, fabric=None, log_every: 
     rank = fabric.global_rank if fabric is not None else 0
     M = len(demos)
     if M < model.n_components:
-        raise ValueError(f"fewer demonstrations ({M}) than mixture components "
-                         f"({model.n_components})")
+        raise ValueError(f"model.n_components={model.n_components}: fewer demonstrations "
+                         f"({M}) than mixture components; give model.n_components <= {M}")
     if M < world:
         raise ValueError(f"{M} demonstrations cannot be sharded over {world} processes")
     if fabric is not None:
