@@ -226,3 +226,19 @@ def check_figures(res, out_dir):
         img = matplotlib.image.imread(path)
         assert img.ndim == 3 and min(img.shape[:2]) >= 100, (name, img.shape)
         assert float(img[..., :3].std()) > 0.01, f"{name} is blank"
+
+
+@pytest.fixture(scope="module")
+def arm_model(one_thread):
+    """``(arm, train, model)``: the planar arm, its train split and a K=1 model of it
+    (the inverse-dynamics tests)."""
+    import warnings
+
+    from torchpromp import sim
+
+    arm = sim.PlanarArm()
+    train = sim.planar_arm(split="train", arm=arm)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", tp.DegenerateComponentWarning)
+        model = tp.InteractionProMP(n_components=1, n_basis=20, n_init=1).fit(train)
+    return arm, train, model

@@ -10,8 +10,6 @@ the fix it crashed inside numpy/torch, or returned a silently wrong result; now 
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import pytest
 import torch
@@ -59,16 +57,6 @@ def dmp(one_thread):
 def letter_model(one_thread):
     return tp.InteractionProMP(n_components=1, n_basis=8, n_init=1).fit(
         sim.letter_a(seed=0, n_demos=6))
-
-
-@pytest.fixture(scope="module")
-def arm_model(one_thread):
-    arm = sim.PlanarArm()
-    train = sim.planar_arm(split="train", arm=arm)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", tp.DegenerateComponentWarning)
-        model = tp.InteractionProMP(n_components=1, n_basis=20, n_init=1).fit(train)
-    return arm, train, model
 
 
 # ------------------------------------------------------------------ alignment

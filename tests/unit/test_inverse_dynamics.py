@@ -4,13 +4,10 @@ with NumPy references, and bad input is rejected."""
 
 from __future__ import annotations
 
-import warnings
-
 import numpy as np
 import pytest
 import torch
 
-import torchpromp as tp
 from torchpromp import sim
 from torchpromp.extensions import (
     desired_state_indices,
@@ -23,16 +20,6 @@ from torchpromp.extensions import (
 pytestmark = pytest.mark.usefixtures("one_thread")
 
 Q, U = [0, 1, 2], [3, 4, 5]
-
-
-@pytest.fixture(scope="module")
-def arm_model(one_thread):
-    arm = sim.PlanarArm()
-    train = sim.planar_arm(split="train", arm=arm)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", tp.DegenerateComponentWarning)
-        model = tp.InteractionProMP(n_components=1, n_basis=20, n_init=1).fit(train)
-    return arm, train, model
 
 
 def test_training_reach_is_reproduced(arm_model):
