@@ -353,3 +353,15 @@ def test_feedforward_float32_times_and_nan_reference(arm_model):
     q[7, 2] = float("nan")
     with pytest.raises(ValueError, match="q_ref must be finite, got nan at time step 7"):
         feedforward_tracking(model, arm, t, q)                        # was NaN errors
+
+
+def test_pi2_list_mean_is_float64_like_the_rest_of_the_library():
+    """A list mean was torch's default float32 (1e200 became inf, and the results lost
+    precision); Python numbers are float64 now, tensors and arrays keep their dtype."""
+    res = pi2_optimize([1.0, 1.0], torch.eye(2), quad, n_iter=2)
+    ref = pi2_optimize(torch.ones(2, dtype=torch.float64), torch.eye(2), quad, n_iter=2)
+    assert res.mean.dtype == torch.float64
+    torch.testing.assert_close(res.mean, ref.mean, rtol=0, atol=0)
+    assert pi2_optimize(torch.ones(2), torch.eye(2), quad, n_iter=1).mean.dtype == torch.float32
+    big = pi2_optimize([1e200, 1.0], torch.eye(2), lambda x: x[:, 1] ** 2, n_iter=1)
+    assert big.mean.dtype == torch.float64 and bool(torch.isfinite(big.mean).all())

@@ -25,6 +25,7 @@ import math
 import numbers
 from dataclasses import dataclass
 
+import numpy as np
 import torch
 
 from ..core.linalg import cholesky, solve_lower
@@ -161,7 +162,9 @@ def pi2_optimize(mean, cov, cost_fn, n_iter: int = 20, n_samples: int = 20,
     noise_scale = _positive_float("noise_scale", noise_scale)
     temperature = _positive_float("temperature", temperature)
     decay = _positive_float("decay", decay, upper=1.0)
-    theta = torch.as_tensor(mean)
+    # a tensor or array keeps its dtype; Python numbers are float64, the library's default
+    theta = (torch.as_tensor(mean) if isinstance(mean, (torch.Tensor, np.ndarray))
+             else torch.as_tensor(mean, dtype=torch.float64))
     theta = theta.to(torch.float64) if not theta.is_floating_point() else theta.clone()
     if theta.ndim != 1 or theta.numel() == 0 or not bool(torch.isfinite(theta).all()):
         raise ValueError(f"mean must be a finite, non-empty 1-D vector, got shape "
