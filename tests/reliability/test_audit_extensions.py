@@ -10,6 +10,8 @@ the fix it crashed inside numpy/torch, or returned a silently wrong result; now 
 
 from __future__ import annotations
 
+import logging
+
 import numpy as np
 import pytest
 import torch
@@ -365,3 +367,14 @@ def test_pi2_list_mean_is_float64_like_the_rest_of_the_library():
     assert pi2_optimize(torch.ones(2), torch.eye(2), quad, n_iter=1).mean.dtype == torch.float32
     big = pi2_optimize([1e200, 1.0], torch.eye(2), lambda x: x[:, 1] ** 2, n_iter=1)
     assert big.mean.dtype == torch.float64 and bool(torch.isfinite(big.mean).all())
+
+
+def test_a_tiny_dmp_max_step_is_reported(caplog):
+    """max_step=1e-7 was accepted silently, and a rollout then ran 10^7 Python RK4 steps."""
+    with caplog.at_level(logging.WARNING, logger="torchpromp.baselines.dmp"):
+        InteractionDMP(n_basis=8, max_step=1e-7)
+    assert any("10000000 RK4 steps" in r.getMessage() for r in caplog.records)
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="torchpromp.baselines.dmp"):
+        InteractionDMP(n_basis=8)
+    assert not caplog.records

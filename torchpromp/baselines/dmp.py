@@ -21,6 +21,7 @@ measurements). Experiment E6 compares both with the Interaction ProMP.
 from __future__ import annotations
 
 import logging
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -39,6 +40,10 @@ from .dmp_system import ALPHA_Z, DMPBasis, forcing_targets, pseudo_observations,
 __all__ = ["DMPPosterior", "InteractionDMP"]
 
 logger = logging.getLogger(__name__)
+
+#: more RK4 steps per rollout than this (``1 / max_step``) is logged as a warning: the
+#: rollout is a Python loop over the steps
+SLOW_ROLLOUT_STEPS = 100_000
 
 
 @dataclass
@@ -119,6 +124,10 @@ class InteractionDMP:
         self.max_step = _positive("max_step", max_step)
         if self.max_step > 1:
             raise ValueError(f"InteractionDMP: max_step must be <= 1, got {max_step}")
+        if 1.0 / self.max_step > SLOW_ROLLOUT_STEPS:
+            logger.warning("InteractionDMP: max_step=%g means %d RK4 steps per rollout (the "
+                           "default 0.005: 200); a rollout then takes minutes", self.max_step,
+                           math.ceil(1.0 / self.max_step))
         if noise_model not in ("propagated", "diagonal"):
             raise ValueError("InteractionDMP: noise_model must be 'propagated' or 'diagonal', "
                              f"got {noise_model!r}")
