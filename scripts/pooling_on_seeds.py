@@ -1,4 +1,4 @@
-"""The table of the pooled prior's weight on scenario seeds (README "Defaults, and why").
+"""The table of the pooled prior's weight on scenario seeds (docs/notes/quality.md, "Defaults, and why").
 
 For each weight (``POOLING_DEMOS``, pseudo-demos of the pooled within-component
 covariance) and each seed of ``two_agent`` and ``handover_realistic``: fit with the

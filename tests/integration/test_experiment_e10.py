@@ -37,7 +37,7 @@ def test_e10_quick(tmp_path):
     # 4 demos per task; the full-size numbers are in the README)
     assert np.mean(res["error_m"]) < 1.5 * np.mean(res["e5_error_m"])
     assert res["speed_prior_std"] == "auto" and res["speed_prior_floor"] == 0.05
-    # the cause of the misses (README): at the true timing the tasks are told apart; with
+    # the cause of the misses (docs/notes/experiments.md): at the true timing the tasks are told apart; with
     # the timing unknown, a wrong task explains the same early samples at a slower speed
     assert min(res["true_timing_correct_task_prob"]) > 0.95
     assert min(res["true_timing_correct_task_prob"]) > max(res["flat_prior_correct_task_prob"])

@@ -430,7 +430,7 @@ def test_fold_and_trained_models_know_the_duration_spread(make_two_task_demos):
 
 @pytest.mark.parametrize("rate", [0.75, 1.5])
 def test_speed_evidence_is_time_scale_equivariant(setup, rate):
-    """Why E10 fails at x0.75 but not at x1.5 (README, "Phase (speed) estimation"): the same
+    """Why E10 fails at x0.75 but not at x1.5 (docs/notes/experiments.md, "E10: why x0.75 is missed"): the same
     early samples replayed r times as long, scored on the grids scaled by r, give exactly
     the same likelihoods (so the same flat-prior recognition, and every component's MAP speed
     scaled by r). The data carry the same evidence at every rate; only the speed prior, fixed

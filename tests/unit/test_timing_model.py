@@ -112,7 +112,7 @@ def test_timing_scales_survive_a_model_file(auto_model, tmp_path):
 
 @pytest.mark.slow
 def test_timing_on_time_warped_two_agent_demos():
-    """The case that motivated the timing model (README, "Phase (speed) estimation"): on
+    """The case that motivated the timing model (docs/notes/phase_estimation.md): on
     ``two_agent`` (held-out seed 1, non-uniform time warps) the model's own likelihood
     reads half-observed movements about twice as slow as they are; the timing model
     chosen by the fit does not."""
@@ -138,6 +138,6 @@ def test_timing_on_time_warped_two_agent_demos():
             errs.setdefault(name, []).append(
                 abs(est.alpha * float(model.duration_) / float(t[-1]) - 1))
     assert np.median(errs["chosen"]) < 0.5 < np.median(errs["own"])
-    # the calibrated temperature (README: 0.02 on this seed) reads them better still
+    # the calibrated temperature (docs/notes/phase_estimation.md: 0.02 on this seed) reads them better still
     assert model.timing_temperature_ <= 0.1
     assert np.median(errs["default"]) < np.median(errs["chosen"])

@@ -21,7 +21,7 @@ needed (a human faster or slower than every demo, E10).
 
 For a well-specified likelihood the score is best near ``tau = 1``; on the toolbox of E10
 (uniform speed changes) it chose 0.5, on ``tp.sim.two_agent`` (smooth random time warps)
-0.01-0.02 (README, "Phase (speed) estimation"). At most :data:`MAX_QUERIES` held-out demos
+0.01-0.02 (docs/notes/phase_estimation.md). At most :data:`MAX_QUERIES` held-out demos
 are scored (its cost: on ``two_agent`` a third of the fit, 0.8 of 2.4 s).
 """
 
