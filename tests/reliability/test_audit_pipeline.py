@@ -392,3 +392,13 @@ def test_library_error_while_loading_data_is_one_error_line(tmp_path, case):
     assert lines == [ln for ln in r.stderr.splitlines() if ln.strip()], r.stderr
     assert len(lines) == 1 and lines[0].startswith("error: data: ") and words in lines[0]
     assert "Traceback" not in r.stderr and "Error executing job" not in r.stderr
+
+
+def test_a_bool_tolerance_of_the_selection_rule_is_refused():
+    """``tolerance=True`` was read as 1 (any K within 100 % of the best) by the rule."""
+    from torchpromp.pipeline.model_selection import smallest_within_tolerance
+    assert smallest_within_tolerance([1, 2, 3], [1.0, 0.92, 0.9], 0.05) == 2
+    with pytest.raises(TypeError, match="tolerance"):
+        smallest_within_tolerance([1, 2, 3], [1.0, 0.92, 0.9], True)
+    with pytest.raises(ValueError, match="tolerance"):
+        smallest_within_tolerance([1, 2, 3], [1.0, 0.92, 0.9], float("nan"))

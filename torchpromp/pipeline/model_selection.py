@@ -31,7 +31,8 @@ from ..model.params import check_integer
 from .crossval import loocv
 
 __all__ = ["DEFAULT_TOLERANCE", "MAX_DEFAULT_CANDIDATE", "ComponentSelection",
-           "default_candidates", "select_n_components", "smallest_within_tolerance"]
+           "check_tolerance", "default_candidates", "select_n_components",
+           "smallest_within_tolerance"]
 
 logger = logging.getLogger(__name__)
 
@@ -72,6 +73,22 @@ class ComponentSelection:
         return "\n".join(rows)
 
 
+def check_tolerance(tolerance) -> None:
+    """Refuse a tolerance of the selection rule that is not a finite number >= 0.
+
+    Args:
+        tolerance: the relative tolerance (e.g. 0.05).
+
+    Raises:
+        TypeError: a bool. ValueError: negative, NaN, inf or not a number.
+    """
+    if isinstance(tolerance, bool):
+        raise TypeError(f"tolerance must be a number >= 0 (e.g. 0.05), got {tolerance!r}")
+    if not (isinstance(tolerance, (int, float)) and math.isfinite(tolerance)
+            and tolerance >= 0):
+        raise ValueError(f"tolerance must be a number >= 0, got {tolerance!r}")
+
+
 def smallest_within_tolerance(candidates, scores, tolerance: float = DEFAULT_TOLERANCE) -> int:
     """The smallest candidate whose score is within ``tolerance`` of the best (lowest).
 
@@ -87,9 +104,7 @@ def smallest_within_tolerance(candidates, scores, tolerance: float = DEFAULT_TOL
     if len(s) != len(candidates):
         raise ValueError(f"smallest_within_tolerance: {len(s)} scores for {len(candidates)} "
                          f"candidates")
-    if not (isinstance(tolerance, (int, float)) and math.isfinite(tolerance)
-            and tolerance >= 0):
-        raise ValueError(f"tolerance must be a number >= 0, got {tolerance!r}")
+    check_tolerance(tolerance)
     if not np.isfinite(s).any():
         raise ValueError("every candidate failed: no score to choose from")
     best = np.nanmin(s)
@@ -145,9 +160,7 @@ def select_n_components(demos: Demonstrations, candidates=None, method: str = "l
     if isinstance(candidates, (str, bytes)) or not hasattr(candidates, "__iter__"):
         raise TypeError(f"candidates must be a list of K values (e.g. [1, 2, 3]), got "
                         f"{candidates!r}")
-    if not (isinstance(tolerance, (int, float)) and math.isfinite(tolerance)
-            and tolerance >= 0):
-        raise ValueError(f"tolerance must be a number >= 0, got {tolerance!r}")
+    check_tolerance(tolerance)
     if n_obs is not None:
         check_integer("n_obs", n_obs, 1)
     ks = sorted({check_integer("candidates", k, 1) for k in candidates})
