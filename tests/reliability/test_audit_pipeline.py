@@ -402,3 +402,20 @@ def test_a_bool_tolerance_of_the_selection_rule_is_refused():
         smallest_within_tolerance([1, 2, 3], [1.0, 0.92, 0.9], True)
     with pytest.raises(ValueError, match="tolerance"):
         smallest_within_tolerance([1, 2, 3], [1.0, 0.92, 0.9], float("nan"))
+
+
+@pytest.mark.parametrize("make", [
+    lambda: tp.sim.two_agent(seed=0, rate=1e7),                  # a rate in another unit
+    lambda: tp.sim.handover_realistic(seed=0, duration=2.5e6),
+    lambda: tp.sim.toolbox(seed=0, rate=1e9),
+])
+def test_a_huge_number_of_samples_per_demo_is_refused_before_allocating(make):
+    with pytest.raises(ValueError, match="samples per demo"):
+        make()
+
+
+def test_ordinary_sampling_still_generates_the_same_data():
+    a, b = tp.sim.handover_realistic(seed=3, rate=200.0), tp.sim.handover_realistic(seed=3,
+                                                                                  rate=200.0)
+    assert all(torch.equal(x, y) for x, y in zip(a.trajectories, b.trajectories))
+    assert max(a.lengths) <= 2.5 * 1.25 * 200 + 1

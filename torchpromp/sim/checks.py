@@ -74,6 +74,27 @@ def check_dropout(where: str, name: str, value) -> float:
     return check_number(f"{where}: {name}", value, 0.0, 1.0, upper_open=True)
 
 
+#: more samples per demo than this (``duration * rate``) is refused: the scenarios are
+#: seconds long, and 10^6 samples of 24 DoFs are ~190 MB per demo
+MAX_SAMPLES_PER_DEMO = 1_000_000
+
+
+def check_samples(where: str, duration: float, rate: float) -> None:
+    """Refuse a ``duration * rate`` above :data:`MAX_SAMPLES_PER_DEMO` (a rate in Hz given
+    in another unit, say), before anything is allocated.
+
+    Args:
+        where: the scenario, used in the message.
+        duration: the longest demo duration [s].
+        rate: sampling rate [Hz].
+    """
+    n = float(duration) * float(rate)
+    if n > MAX_SAMPLES_PER_DEMO:
+        raise ValueError(f"{where}: duration * rate = {n:.3g} samples per demo (duration "
+                         f"{duration} s, rate {rate} Hz), more than {MAX_SAMPLES_PER_DEMO:,}; "
+                         "give the rate in Hz and the duration in seconds")
+
+
 def check_recording(where: str, duration, rate, noise, dropout,
                     dropout_name: str = "dropout") -> None:
     """The sampling and sensor arguments every scenario shares.
@@ -88,6 +109,7 @@ def check_recording(where: str, duration, rate, noise, dropout,
     """
     check_positive(where, "duration", duration)
     check_positive(where, "rate", rate)
+    check_samples(where, duration, rate)
     check_nonnegative(where, "noise", noise)
     check_dropout(where, dropout_name, dropout)
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..data.validation import check_integer, check_number
+from .checks import check_samples
 
 __all__ = ["check_options", "couple_latents", "demo_clock", "drop_samples", "finish_recording",
            "knots", "n_demos", "random_rotation", "split_generators", "time_warp"]
@@ -52,6 +53,7 @@ def check_options(demos_per_task, coupling, noise, drop, duration, rate, timing)
     check_number("duration", duration, 0.0, lower_open=True)
     check_number("rate", rate, 0.0, lower_open=True)
     check_number("timing", timing, 0.0, 1.0, upper_open=True)
+    check_samples("scenario", float(duration) * (1.0 + float(timing)), rate)
     return lo, hi
 
 
