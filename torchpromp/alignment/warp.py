@@ -14,6 +14,7 @@ import numbers
 import numpy as np
 import torch
 
+from ..core.observations import max_magnitude
 from ..data.demonstrations import Demonstrations, resolve_dofs
 from ..data.validation import as_float_tensor, check_bool
 
@@ -21,7 +22,7 @@ __all__ = ["HUGE", "as_trajectory", "check_magnitude", "cost_dofs", "dof_scale",
            "prepare_trajectories", "warp_trajectory"]
 
 #: larger values overflow float64 when squared (costs, standard deviations)
-HUGE = float(np.sqrt(np.finfo(np.float64).max) / 16)
+HUGE = max_magnitude(torch.float64)
 
 
 def check_magnitude(t: torch.Tensor, what: str) -> None:

@@ -50,6 +50,19 @@ class Observations:
     log_constant: torch.Tensor | None = None
 
 
+def max_magnitude(dtype: torch.dtype = torch.float64) -> float:
+    """The largest ``|value|`` an observation or a demo may hold in ``dtype``: larger
+    values overflow when squared (eq. 18; alignment costs and standard deviations).
+
+    Args:
+        dtype: a floating torch dtype.
+
+    Returns:
+        ``sqrt(finfo(dtype).max) / 16``.
+    """
+    return float(torch.finfo(dtype).max) ** 0.5 / 16
+
+
 def as_tensor(x, dtype, device, what: str) -> torch.Tensor:
     """``torch.as_tensor(x, dtype, device)`` that also takes numpy views with negative
     strides (``a[::-1]``, copied) and names the argument when ``x`` is not numeric.
@@ -220,7 +233,7 @@ def build_observations(basis: RBFBasis, phase, dof_list: list[int], dof_names: l
             raise ValueError(f"{kind}: inf at index {idx} (query..., time step, DoF "
                              f"{dof_names[dof_list[idx[-1]]]!r})")
         if not complete:
-            huge = v.abs() > torch.finfo(v.dtype).max ** 0.5 / 16
+            huge = v.abs() > max_magnitude(v.dtype)
             if bool(huge.any()):
                 idx = huge.nonzero()[0].tolist()
                 raise ValueError(f"{kind}: {float(v[tuple(idx)]):.3g} at index {idx} (query..., "

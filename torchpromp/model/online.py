@@ -30,6 +30,7 @@ import torch
 from ..core.basis import RBFBasis
 from ..core.conditioning import EXACT_NOISE_EPS
 from ..core.linalg import cholesky
+from ..core.observations import max_magnitude
 
 __all__ = ["OnlineConditioner"]
 
@@ -68,7 +69,7 @@ def _noise_vector(noise, P: int, default: torch.Tensor, dof_names: list) -> np.n
 #: the values an observation may not hold (NaN marks a missing entry)
 _INFINITE = (float("inf"), float("-inf"))
 #: larger values overflow when squared (eq. 18)
-_HUGE = np.sqrt(np.finfo(np.float64).max) / 16
+_HUGE = max_magnitude(torch.float64)
 
 
 class OnlineConditioner:
