@@ -254,9 +254,12 @@ def test_load_refuses_pickle_carrying_code(tmp_path):
     # the same payload inside torch's zip container
     zipped = tmp_path / "evil.pt"
     torch.save({"format": "torchpromp.InteractionProMP", "x": _Evil(target)}, zipped)
-    with pytest.raises(ValueError, match=r"evil.pt.*refused to unpickle"):
+    with pytest.raises(ValueError, match=r"evil.pt.*refused to unpickle.*such as (posix|os|nt)\.system") \
+            as err:
         tp.InteractionProMP.load(zipped)
     assert not target.exists()
+    # torch's own text (advice to load it with weights_only=False, escape codes) is not shown
+    assert "weights_only" not in str(err.value) and "\x1b" not in str(err.value)
     # sanity: the payload does execute when unpickled unsafely (the test can fail)
     with open(raw, "rb") as f:
         pickle.load(f)

@@ -121,6 +121,26 @@ def test_does_not_mutate_inputs():
     assert torch.equal(cov, torch.eye(3, dtype=torch.float64))
 
 
+def test_exploration_covariance_zero_singular_or_indefinite():
+    from torchpromp.extensions.pi2 import exploration_factor
+    cost = quadratic([1.0, -2.0, 0.5])
+    with pytest.raises(ValueError, match="no positive variance"):
+        pi2_optimize([0.0, 0.0, 0.0], torch.zeros(3, 3, dtype=torch.float64), cost, n_iter=2)
+    with pytest.raises(ValueError, match="not positive semidefinite: smallest eigenvalue -1"):
+        pi2_optimize([0.0, 0.0, 0.0], torch.diag(torch.tensor([1.0, -1.0, 1.0],
+                                                              dtype=torch.float64)),
+                     cost, n_iter=2)
+    # a singular (rank-1) covariance explores only along its direction
+    u = torch.tensor([1.0, 2.0, -1.0], dtype=torch.float64)
+    S = torch.outer(u, u)
+    L = exploration_factor(S)
+    torch.testing.assert_close(L @ L.T, S, atol=1e-12, rtol=0)
+    res = pi2_optimize([0.0, 0.0, 0.0], S, cost, n_iter=4, n_samples=8)
+    step = res.mean - 0.0
+    assert float(step.abs().max()) > 0
+    torch.testing.assert_close(step, (step @ u) / (u @ u) * u, atol=1e-10, rtol=0)
+
+
 # ----------------------------------------------------------------------------- obstacle
 def test_collision_term_against_numpy_reference():
     T, N = 60, 8

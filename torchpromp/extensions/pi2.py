@@ -32,7 +32,7 @@ from ..core.linalg import cholesky, solve_lower
 from ..core.trajectory import basis_product
 from ..data.validation import as_float_tensor, check_integer, check_number
 
-__all__ = ["CircularObstacleCost", "PI2Result", "path_weights", "pi2_optimize"]
+__all__ = ["CircularObstacleCost", "PI2Result", "exploration_factor", "path_weights", "pi2_optimize"]
 
 
 @dataclass
@@ -108,6 +108,41 @@ def path_weights(costs: torch.Tensor, temperature: float) -> torch.Tensor:
     return torch.softmax(-(costs - costs.min()) / (temperature * span), dim=0)
 
 
+def exploration_factor(cov: torch.Tensor) -> torch.Tensor:
+    """A factor ``L`` with ``L L^T = cov`` for drawing the exploration offsets.
+
+    The Cholesky factor where ``cov`` is positive definite; otherwise, for a positive
+    semidefinite ``cov`` (e.g. a posterior covariance that observations made singular), the
+    symmetric square root ``U diag(sqrt(max(lambda, 0)))``: PI^2 then explores only the
+    directions with variance.
+
+    Args:
+        cov: ``(d, d)`` finite exploration covariance.
+
+    Returns:
+        ``(d, d)`` factor.
+
+    Raises:
+        ValueError: ``cov`` is zero (nothing to explore) or has a clearly negative
+            eigenvalue (not a covariance).
+    """
+    S = 0.5 * (cov + cov.T)
+    L, info = torch.linalg.cholesky_ex(S)
+    if int(info) == 0:
+        return L
+    evals, evecs = torch.linalg.eigh(S)
+    top = float(evals.max())
+    if top <= 0.0:
+        raise ValueError("cov (the exploration covariance) has no positive variance: PI^2 "
+                         "explores by sampling from it, so give it variance, e.g. the "
+                         "ProMP's weight covariance")
+    low = float(evals.min())
+    if low < -math.sqrt(torch.finfo(S.dtype).eps) * top:
+        raise ValueError(f"cov (the exploration covariance) is not positive semidefinite: "
+                         f"smallest eigenvalue {low:.3g} (largest {top:.3g})")
+    return evecs * evals.clamp_min(0.0).sqrt()
+
+
 def pi2_optimize(mean, cov, cost_fn, n_iter: int = 20, n_samples: int = 20,
                  noise_scale: float = 1.0, temperature: float = 0.1, decay: float = 1.0,
                  generator: torch.Generator | None = None) -> PI2Result:
@@ -175,7 +210,7 @@ def pi2_optimize(mean, cov, cost_fn, n_iter: int = 20, n_samples: int = 20,
     if cov.shape != (d, d) or not bool(torch.isfinite(cov).all()):
         raise ValueError(f"cov must be a finite ({d}, {d}) matrix, got shape {tuple(cov.shape)}"
                          + ("" if cov.shape != (d, d) else " with non-finite entries"))
-    L = cholesky(0.5 * (cov + cov.T), what="PI^2 exploration covariance")
+    L = exploration_factor(cov)
     if generator is None:
         generator = torch.Generator().manual_seed(0)
 
