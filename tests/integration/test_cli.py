@@ -183,13 +183,18 @@ def test_sweep_table_marks_the_best(tmp_path):
         d.mkdir()
         (d / "model.run.json").write_text(json.dumps({
             "overrides": ["experiment=tiny", f"model.n_components={k}"],
-            "metrics": {"val_rms": rms, "lower_bound": -k, "n_iter": 5 + k}}))
+            "metrics": {"val_rms": rms, "lower_bound": -k, "n_iter": 5 + k,
+                        # the first job's record is of an older run: no baselines
+                        **({} if num == 0 else {"val_vs_prior": rms + 0.5,
+                                                "val_vs_nn": rms + 0.25})}}))
     rows = collect_sweep(tmp_path)
     assert [r["overrides"]["model.n_components"] for r in rows] == ["1", "2", "3"]
     lines = sweep_table(rows).splitlines()
-    assert lines[0] == "| model.n_components | val RMS | lower bound | EM iterations |  |"
-    assert lines[2:5] == ["| 1 | 0.3 | -1 | 6 |  |", "| 2 | 0.1 | -2 | 7 | <- best |",
-                          "| 3 | 0.2 | -3 | 8 |  |"]
+    assert lines[0] == ("| model.n_components | val RMS | x prior | x NN | lower bound | "
+                        "EM iterations |  |")
+    assert lines[2:5] == ["| 1 | 0.3 | - | - | -1 | 6 |  |",
+                          "| 2 | 0.1 | 0.6 | 0.35 | -2 | 7 | <- best |",
+                          "| 3 | 0.2 | 0.7 | 0.45 | -3 | 8 |  |"]
 
 
 def test_training_record_and_split(tmp_path):

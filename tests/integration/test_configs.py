@@ -228,9 +228,10 @@ def test_evaluate_round_trip(trained, tmp_path):
     assert r.returncode == 0, r.stderr[-3000:]
     res = json.loads((tmp_path / "results.json").read_text())
     model = tp.InteractionProMP.load(out / "model.pt")
-    _, demos = split_demos(tp.Demonstrations.load("toolbox"), 0.2, 0)   # the held-out 10
+    train, demos = split_demos(tp.Demonstrations.load("toolbox"), 0.2, 0)   # the held-out 10
     ref = evaluate_model(model, demos, evaluations=["reconstruction", "recognition"],
-                         out_dir=tmp_path / "in_process", fractions=(1.0, 0.4))
+                         out_dir=tmp_path / "in_process", fractions=(1.0, 0.4),
+                         train_demos=train)
     assert (res["n_demos"], res["n_components"], res["fractions"]) == (10, 3, [1.0, 0.4])
     assert res["split"]["name"] == "val" and res["split"]["n_demos"] == 10
     assert res["split"]["indices"] == json.loads(
@@ -254,7 +255,21 @@ def test_evaluate_round_trip(trained, tmp_path):
                                    if isinstance(v, dict) else v), (key, k)
     assert res["rms"] == pytest.approx(ref["reconstruction"]["1.0"]["joint_rms"], rel=1e-9)
     assert res["recognition_accuracy"] == ref["recognition_accuracy"]
+    # the baselines: the conditioned RMS of fitted_quality is the report's joint RMS, and
+    # train.py's record holds the same ratios for its validation fraction (1.0)
+    for f, e in res["reconstruction"].items():
+        assert e["prior_rms"] * e["conditioned_vs_prior"] == pytest.approx(e["joint_rms"],
+                                                                            rel=1e-9), f
+        assert e["nn_rms"] * e["conditioned_vs_nn"] == pytest.approx(e["joint_rms"],
+                                                                      rel=1e-9), f
+        assert 0.0 <= e["coverage_50"] <= e["coverage_90"] <= e["coverage_95"] <= 1.0
+    metrics = json.loads((out / "model.run.json").read_text())["metrics"]
+    assert metrics["val_vs_prior"] == pytest.approx(res["rms_vs_prior"], rel=1e-9)
+    assert metrics["val_vs_nn"] == pytest.approx(res["rms_vs_nn"], rel=1e-9)
+    assert metrics["val_coverage_95"] == pytest.approx(res["coverage_95"], rel=1e-9)
+    assert f"{res['rms_vs_prior']:.3g} x the recognized task's prior mean" in r_train.stdout
     md = (tmp_path / "results.md").read_text()
+    assert "## Against the baselines" in md and "nearest training demo" in md
     assert f"# Evaluation ({len(demos)} demos, 3 components)" in md
     assert "## What these numbers are" in md and "held out" in md and "never saw" in md
     assert res["checkpoint"]["sha256"][:16] in md

@@ -23,6 +23,8 @@ from torchpromp.pipeline.evaluation import (
     predict_inferred,
     rms,
 )
+from torchpromp.pipeline.quality import fitted_quality
+from torchpromp.pipeline.report import baselines_markdown
 
 # numeric regularization: these tests check that batched fits equal separate ones exactly
 KW = {"n_basis": 6, "n_init": 2, "max_iter": 50, "random_state": 3, "reg_covar": 1e-2,
@@ -276,6 +278,37 @@ def test_evaluate_model_without_labels_or_robot(tmp_path):
         evaluate_model(model, demos, evaluations=("nope",), out_dir=tmp_path)
 
 
+def test_evaluate_model_reports_the_baselines(tmp_path):
+    demos = two_task_demos()
+    train, test = demos[list(range(0, len(demos), 2))], demos[list(range(1, len(demos), 2))]
+    model = tp.InteractionProMP(n_components=2, **KW).fit(train)
+    res = evaluate_model(model, test, evaluations=("reconstruction",), out_dir=tmp_path,
+                         fractions=(0.5,), train_demos=train)
+    e = res["reconstruction"]["0.5"]
+    q = fitted_quality(model, test, train, 0.5)
+    assert e["prior_rms"] == q["rms_prior"] and e["nn_rms"] == q["rms_nn"]
+    assert e["conditioned_vs_prior"] * e["prior_rms"] == pytest.approx(e["joint_rms"], rel=1e-9)
+    assert e["coverage_95"] == q["coverage"][0.95]
+    assert (res["rms_vs_prior"], res["rms_vs_nn"], res["coverage_95"]) == (
+        e["conditioned_vs_prior"], e["conditioned_vs_nn"], e["coverage_95"])
+    md = (tmp_path / "results.md").read_text()
+    assert "## Against the baselines" in md and "nearest training demo" in md
+    # without training demos: no nearest-neighbour entries
+    res = evaluate_model(model, test, evaluations=("reconstruction",), out_dir=tmp_path,
+                         fractions=(0.5,))
+    assert "nn_rms" not in res["reconstruction"]["0.5"] and "rms_vs_nn" not in res
+
+
+def test_baselines_markdown_warns_when_conditioning_is_worse_than_the_prior():
+    ok = {"0.5": {"conditioned_vs_prior": 0.9, "conditioned_vs_nn": 0.8, "coverage_95": 0.95}}
+    bad = {"0.5": {"conditioned_vs_prior": 1.2, "coverage_95": 0.7}}
+    assert "worse than the task's mean" not in "\n".join(baselines_markdown(ok))
+    text = "\n".join(baselines_markdown(bad))
+    assert "1.2 x the RMS" in text and "worse than the task's mean" in text
+    assert "coupling_shrinkage=1.0" in text and "70.0 %" in text
+    assert baselines_markdown({"1.0": {"joint_rms": 0.1}}) == []
+
+
 # --------------------------------------------------------------------------- progress
 class _Recorder:
     """Wraps progress_bar: a real tqdm bar shown at once, into a buffer, kept for checks."""
@@ -344,3 +377,18 @@ def test_fit_subsets_silences_only_convergence_warnings():
         fits = fit_subsets(demos, masks, 2, {**KW, "max_iter": 1})   # stops unconverged
     assert fits.models[0] is not None and not fits.models[0].converged_
     assert not [w for w in caught if issubclass(w.category, tp.ConvergenceWarning)]
+
+
+def test_choice_summary_names_the_chosen_values():
+    from torchpromp.pipeline.training import choice_summary
+
+    demos = two_task_demos()
+    model = tp.InteractionProMP(n_components=2, n_basis=8).fit(demos)
+    text = choice_summary(model)
+    assert f"reg_covar {model.reg_covar_:g}" in text
+    assert f"coupling_shrinkage {model.coupling_shrinkage_:g}" in text
+    assert f"obs_noise {model.noise_scale_:g} x" in text
+    fixed = tp.InteractionProMP(n_components=2, n_basis=8, reg_covar=1e-2, obs_noise=1e-3)
+    assert choice_summary(fixed.fit(demos)) == ""
+    uncoupled = tp.InteractionProMP(n_components=2, n_basis=8, coupling_shrinkage=1.0)
+    assert "predicts each task's mean" in choice_summary(uncoupled.fit(demos))

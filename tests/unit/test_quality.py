@@ -14,6 +14,7 @@ from torchpromp.baselines.nearest_neighbor import NearestNeighbor
 from torchpromp.pipeline.quality import (
     combine_quality,
     evaluate_quality,
+    fitted_quality,
     loo_quality,
     z_values,
 )
@@ -199,3 +200,47 @@ def test_bad_input():
         evaluate_quality(demos, demos, factory(), observed_fraction=0.0)
     with pytest.raises(ValueError):
         loo_quality(demos[[0]], factory())
+
+
+# ---------------------------------------------------------------- fitted_quality (checkpoints)
+def test_fitted_quality_equals_evaluate_quality_of_the_same_fit():
+    train, test = linear_coupled(20, seed=8, labels=True), linear_coupled(6, seed=9, labels=True)
+    ref = evaluate_quality(train, test, factory(K=2), observed_fraction=0.4)
+    model = factory(K=2)().fit(train)
+    got = fitted_quality(model, test, train, observed_fraction=0.4)
+    for key in ("rms_conditioned", "rms_prior", "rms_nn", "ratio_prior", "ratio_nn",
+                "recognition_accuracy", "n_train", "n_test"):
+        assert got[key] == ref[key], key
+    assert got["coverage"] == ref["coverage"]
+    np.testing.assert_array_equal(got["rms_nn_per_demo"], ref["rms_nn_per_demo"])
+    # without the training demos: no nearest neighbour and no label map, the rest the same
+    alone = fitted_quality(model, test, observed_fraction=0.4)
+    assert np.isnan(alone["rms_nn"]) and np.isnan(alone["ratio_nn"])
+    assert "recognition_accuracy" not in alone
+    assert alone["ratio_prior"] == ref["ratio_prior"] and alone["coverage"] == ref["coverage"]
+
+
+def test_fitted_quality_without_coupling_predicts_the_prior():
+    # the advice of the evaluation report when conditioning hurts: coupling_shrinkage=1.0
+    train, test = linear_coupled(20, seed=10), linear_coupled(5, seed=11)
+    model = tp.InteractionProMP(n_components=1, n_basis=8, coupling_shrinkage=1.0).fit(train)
+    res = fitted_quality(model, test, train)
+    assert res["ratio_prior"] == pytest.approx(1.0, abs=1e-9)
+    coupled = fitted_quality(tp.InteractionProMP(n_components=1, n_basis=8).fit(train), test)
+    assert coupled["ratio_prior"] < 0.7
+
+
+def test_fitted_quality_bad_input():
+    train = linear_coupled(8, seed=12)
+    with pytest.raises(RuntimeError, match="not fitted"):
+        fitted_quality(factory()(), train)
+    with pytest.raises(TypeError, match="fitted torchpromp.InteractionProMP"):
+        fitted_quality(object(), train)
+    model = factory()().fit(train)
+    other = tp.Demonstrations(train.trajectories, observed=[0])
+    with pytest.raises(ValueError, match=r"the test demos have DoFs .*observed \[0\]"):
+        fitted_quality(model, other)
+    with pytest.raises(TypeError, match="Demonstrations"):
+        fitted_quality(model, train.trajectories)
+    with pytest.raises(ValueError, match="observed_fraction"):
+        fitted_quality(model, train, observed_fraction=0.0)

@@ -192,7 +192,12 @@ def train_task(cfg) -> float | None:
     logger.info("lower bound %.6g after %d EM iterations (converged: %s)",
                 out["lower_bound"], out["n_iter"], out["converged"])
     if out["val_rms"] is not None:
-        logger.info("validation RMS of the inferred DoFs: %.6g", out["val_rms"])
+        b = out.get("val_baselines") or {}
+        extra = ("" if not b else
+                 f" ({b['vs_prior']:.3g} x the recognized task's prior mean, "
+                 f"{b['vs_nn']:.3g} x the nearest training demo replayed; the 95 % band "
+                 f"holds {100 * b['coverage_95']:.1f} % of the true values)")
+        logger.info("validation RMS of the inferred DoFs: %.6g%s", out["val_rms"], extra)
     return out["val_rms"]
 
 

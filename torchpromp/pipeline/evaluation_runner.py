@@ -143,7 +143,13 @@ def describe_results(res: dict) -> str:
         "inferred DoFs, e.g. rad for robot joints); `cartesian_*_m`: the end-effector "
         "distance of eq. (23) in metres, when a robot model applies; `accuracy`: the "
         "fraction of demos whose most probable component maps to their label (the map "
-        "comes from the responsibilities of the scored demos)."), ""]
+        "comes from the responsibilities of the scored demos)."),
+        ("- `prior_rms`: the same RMS for the prior mean of the recognized component (what "
+        "the robot would do without conditioning on the observed DoFs); `nn_rms` (held-out "
+        "demos only): replaying the inferred DoFs of the training demo whose observed part "
+        "is nearest; `conditioned_vs_*`: the ratios (below 1: conditioning helps); "
+        "`coverage_50/90/95`: the fraction of true values inside the central 50/90/95 % "
+        "predictive band (observation noise included)."), ""]
     return "\n".join(lines)
 
 
@@ -214,9 +220,12 @@ def _run_evaluation(cfg) -> dict:
     from torchpromp.pipeline.report import evaluate_model, results_markdown
 
     logger.info("evaluating %s on %d demos (eval.split=%s)", ckpt, len(demos), split)
+    # the nearest-neighbour baseline replays the training demos: only for demos it never saw
+    train_demos = all_demos[[int(i) for i in record["split"]["train"]]] \
+        if split == "val" and record["split"]["train"] else None
     res = evaluate_model(model, demos, evaluations=list(cfg.eval.evaluations),
                          out_dir=out_dir, fractions=tuple(cfg.eval.fractions),
-                         threads=cfg.eval.get("threads", 1))
+                         threads=cfg.eval.get("threads", 1), train_demos=train_demos)
     rsplit = {"name": split, "indices": idx, "n_demos": len(idx)}
     if record is not None:
         rsplit.update(seed=record["split"]["seed"], val_fraction=record["split"]["val_fraction"])

@@ -18,6 +18,7 @@ pooled over the test demos. When :meth:`Posterior.trajectory` accepts ``predicti
 trajectory mean (``"latent"``).
 
 * :func:`evaluate_quality` -- fit on ``train``, evaluate on ``test``;
+* :func:`fitted_quality` -- the same measures for a model already fitted (a checkpoint);
 * :func:`loo_quality` -- leave-one-out over one data set (M fits);
 * :func:`combine_quality` -- pool the per-demo results of several evaluations (e.g. the
   LASA shapes) into one set of aggregates.
@@ -36,7 +37,8 @@ from torchpromp.baselines.nearest_neighbor import NearestNeighbor
 from torchpromp.data.demonstrations import Demonstrations
 from torchpromp.data.validation import check_integer, check_number
 
-__all__ = ["combine_quality", "evaluate_quality", "loo_quality", "z_values"]
+__all__ = ["combine_quality", "evaluate_quality", "fitted_quality", "loo_quality",
+           "z_values"]
 
 #: keys of the per-demo arrays (length n_test) of a result
 _PER_DEMO = ("rms_conditioned_per_demo", "rms_prior_per_demo", "rms_nn_per_demo",
@@ -183,9 +185,15 @@ def _evaluate(train, test, model_factory, observed_fraction, levels,
     zs = z_values(levels)
     model = _make_model(model_factory, train)
     model.fit(train)
-    nn = NearestNeighbor().fit(train)
-    comp_label = (_component_labels(model, train, label_samples) if test.labels is not None
-                  else None)
+    return _score(model, train, test, observed_fraction, levels, zs, label_samples)
+
+
+def _score(model, train, test, observed_fraction, levels, zs, label_samples) -> dict:
+    """The raw per-demo numbers of a fitted model on ``test`` (``train``: the demos it was
+    fitted on, for the nearest neighbour and the component labels; None: neither)."""
+    nn = NearestNeighbor().fit(train) if train is not None else None
+    comp_label = (_component_labels(model, train, label_samples)
+                  if train is not None and test.labels is not None else None)
     obs, inf = list(test.observed), list(model.inferred)
     rows = {k: [] for k in _PER_DEMO}
     uncertainty = None
@@ -201,10 +209,10 @@ def _evaluate(train, test, model_factory, observed_fraction, levels,
         mean, std = dist.mean, dist.std
         C = int(post.component)
         prior_mean = model.trajectory(z, dofs=inf).mean[C]                   # (T, Q)
-        nn_pred = nn.predict(z[:n], y[:n, obs], z)                           # (T, Q)
         rows["rms_conditioned_per_demo"].append(_rms(mean, truth))
         rows["rms_prior_per_demo"].append(_rms(prior_mean, truth))
-        rows["rms_nn_per_demo"].append(_rms(nn_pred, truth))
+        rows["rms_nn_per_demo"].append(
+            _rms(nn.predict(z[:n], y[:n, obs], z), truth) if nn is not None else math.nan)
         err = (truth - mean).abs()[None]                                     # (1, T, Q)
         inside = (err <= zs[:, None, None] * std[None]).flatten(1).sum(-1)   # (L,)
         rows["inside_per_demo"].append(inside.tolist())
@@ -217,10 +225,62 @@ def _evaluate(train, test, model_factory, observed_fraction, levels,
             rows["correct_per_demo"].append(float("nan"))
     rows["levels"] = [float(a) for a in levels]
     rows["uncertainty"] = uncertainty
-    rows["n_train"] = len(train)
+    rows["n_train"] = len(train) if train is not None else 0
     rows["n_test"] = len(test)
     rows["n_fits"] = 1
     return rows
+
+
+def fitted_quality(model, test: Demonstrations, train: Demonstrations | None = None,
+                   observed_fraction: float = 0.5,
+                   levels: Sequence[float] = (0.5, 0.9, 0.95),
+                   label_samples: int | None = LABEL_SAMPLES) -> dict:
+    """The measures of :func:`evaluate_quality` for a model that is already fitted (e.g. a
+    loaded checkpoint): conditioned vs. prior vs. nearest-neighbour RMS and band coverage.
+
+    Args:
+        model: a fitted :class:`~torchpromp.InteractionProMP`.
+        test: the demos to predict (the model's DoFs and observed DoFs), trajectories
+            ``(T_i, D)``.
+        train: the demos the model was fitted on: the nearest neighbour's database and
+            the map from components to labels. None: ``rms_nn`` and ``ratio_nn`` are NaN
+            and there is no ``recognition_accuracy``. Scoring the training demos
+            themselves with ``train`` given makes the nearest neighbour exact (each demo
+            finds itself).
+        observed_fraction: each test demo is observed on its first
+            ``max(1, round(observed_fraction * T_i))`` samples.
+        levels: ``(L,)`` central band levels for the coverage.
+        label_samples: as in :func:`evaluate_quality`.
+
+    Returns:
+        the keys of :func:`evaluate_quality`.
+    """
+    if not isinstance(test, Demonstrations) or not (train is None or
+                                                    isinstance(train, Demonstrations)):
+        raise TypeError("fitted_quality: test (and train, when given) must be "
+                        "torchpromp.Demonstrations")
+    if not callable(getattr(model, "check_fitted", None)):
+        raise TypeError(f"fitted_quality: model must be a fitted torchpromp.InteractionProMP, "
+                        f"got {type(model).__name__}")
+    model.check_fitted()
+    check_number("observed_fraction", observed_fraction, 0.0, 1.0, lower_open=True)
+    if label_samples is not None:
+        check_integer("label_samples", label_samples, 1)
+    for name, demos in (("test", test), ("train", train)):
+        if demos is not None and (list(demos.dof_names) != list(model.dof_names)
+                                  or list(demos.observed) != list(model.observed)):
+            raise ValueError(
+                f"fitted_quality: the {name} demos have DoFs {list(demos.dof_names)} "
+                f"(observed {list(demos.observed)}), the model {list(model.dof_names)} "
+                f"(observed {list(model.observed)})")
+    if not test.inferred:
+        raise ValueError("the data set has no inferred DoFs: every DoF is observed")
+    _check_finite(test, "test")
+    if isinstance(levels, Iterable) and not isinstance(levels, (str, bytes)):
+        levels = list(levels)
+    zs = z_values(levels)
+    return _aggregate(_score(model, train, test, observed_fraction, levels, zs,
+                             label_samples))
 
 
 def _aggregate(rows: dict) -> dict:
@@ -239,7 +299,7 @@ def _aggregate(rows: dict) -> dict:
     out.update(
         rms_conditioned=rc, rms_prior=rp, rms_nn=rn,
         ratio_prior=rc / rp if rp > 0 else math.inf,
-        ratio_nn=rc / rn if rn > 0 else math.inf,
+        ratio_nn=rc / rn if rn > 0 else (math.nan if math.isnan(rn) else math.inf),
         coverage={a: float(inside[:, j].sum() / total) for j, a in enumerate(levels)},
         levels=levels, uncertainty=rows["uncertainty"], n_train=rows["n_train"],
         n_test=int(inside.shape[0]), n_fits=rows["n_fits"])

@@ -17,9 +17,10 @@ from torchpromp.model.interaction import InteractionProMP
 from torchpromp.pipeline.crossval import component_labels
 from torchpromp.pipeline.metrics import cartesian_metrics, joint_rms
 from torchpromp.pipeline.prediction import observation_indices, predict_inferred
+from torchpromp.pipeline.quality import fitted_quality
 from torchpromp.pipeline.resources import num_threads
 
-__all__ = ["evaluate_model", "results_markdown"]
+__all__ = ["baselines_markdown", "evaluate_model", "results_markdown"]
 
 logger = logging.getLogger(__name__)
 
@@ -59,7 +60,7 @@ def _fmt(x) -> str:
 def evaluate_model(model: InteractionProMP, demos: Demonstrations,
                    evaluations=("reconstruction", "recognition", "figures"), out_dir=".",
                    fractions=(1.0, 0.4), robot="auto", n_obs: int | None = None,
-                   threads: int | None = None) -> dict:
+                   threads: int | None = None, train_demos: Demonstrations | None = None) -> dict:
     """Evaluate a fitted model on demos; writes ``results.json``, ``results.md`` and PNGs.
 
     Args:
@@ -76,21 +77,41 @@ def evaluate_model(model: InteractionProMP, demos: Demonstrations,
         robot: ``"auto"`` (the KUKA LWR 4+ when the inferred DoFs are ``robot_q1..7``), a
             robot name / :class:`~torchpromp.robotics.Robot`, or None.
         n_obs: condition on at most ``n_obs`` evenly spaced samples per demo (default all;
-            the cost of conditioning grows with the square of the observed entries).
+            the cost of conditioning grows with the square of the observed entries); the
+            baselines' comparison conditions on every observed sample.
         threads: ``torch.set_num_threads`` for the evaluation (restored after); None leaves
             it (see :func:`num_threads`).
+        train_demos: the demos the model was fitted on, when ``demos`` are others: the
+            database of the nearest-neighbour baseline (None: no such baseline).
 
     Returns:
         dict (also in ``results.json``): ``{"reconstruction": {fraction: {...}},
         "recognition": {fraction: {...}}, "figures": [paths], "n_demos", "n_components"}``
         plus the headline scalars of the first fraction: ``rms`` (joint RMS),
-        ``cartesian_error_m`` (with a robot), ``recognition_accuracy`` (with labels).
+        ``cartesian_error_m`` (with a robot), ``recognition_accuracy`` (with labels),
+        ``rms_vs_prior`` and ``rms_vs_nn`` (the conditioned RMS over that of the recognized
+        component's prior mean, and of the nearest training demo replayed,
+        :func:`~torchpromp.pipeline.quality.fitted_quality`) and ``coverage_95`` (the
+        fraction of the true inferred values inside the predictive 95 % band).
     """
     with num_threads(threads):
-        return _evaluate_model(model, demos, evaluations, out_dir, fractions, robot, n_obs)
+        return _evaluate_model(model, demos, evaluations, out_dir, fractions, robot, n_obs,
+                               train_demos)
 
 
-def _evaluate_model(model, demos, evaluations, out_dir, fractions, robot, n_obs) -> dict:
+def _baselines(model, demos, train_demos, fraction) -> dict:
+    """The conditioned prediction against the prior and the nearest neighbour, and the
+    coverage of its predictive bands (:func:`fitted_quality`), as flat report entries."""
+    q = fitted_quality(model, demos, train_demos, fraction, levels=(0.5, 0.9, 0.95))
+    out = {"prior_rms": q["rms_prior"], "conditioned_vs_prior": q["ratio_prior"]}
+    if train_demos is not None:
+        out.update(nn_rms=q["rms_nn"], conditioned_vs_nn=q["ratio_nn"])
+    out.update({f"coverage_{round(100 * a)}": c for a, c in q["coverage"].items()})
+    return out
+
+
+def _evaluate_model(model, demos, evaluations, out_dir, fractions, robot, n_obs,
+                    train_demos=None) -> dict:
     from torchpromp.pipeline.plotting import plot_posterior, plot_prior, save_figure
 
     if isinstance(evaluations, str):
@@ -121,6 +142,7 @@ def _evaluate_model(model, demos, evaluations, out_dir, fractions, robot, n_obs)
         for f, p in preds.items():
             r = joint_rms(p.mean, truths)
             entry = {"joint_rms": float(r.mean()), "joint_rms_std": float(r.std(unbiased=False))}
+            entry.update(_baselines(model, demos, train_demos, f))
             if rob is not None:
                 cm = cartesian_metrics(rob, p.mean, truths)
                 for k, v in cm.items():
@@ -130,6 +152,10 @@ def _evaluate_model(model, demos, evaluations, out_dir, fractions, robot, n_obs)
         res["reconstruction"] = rec
         first = rec[str(float(fractions[0]))]
         res["rms"] = first["joint_rms"]
+        res["rms_vs_prior"] = first["conditioned_vs_prior"]
+        if "conditioned_vs_nn" in first:
+            res["rms_vs_nn"] = first["conditioned_vs_nn"]
+        res["coverage_95"] = first["coverage_95"]
         if "cartesian_mean_m" in first:
             res["cartesian_error_m"] = first["cartesian_mean_m"]
     if "recognition" in evaluations:
@@ -185,6 +211,7 @@ def results_markdown(res: dict) -> str:
         rows = [[f, k, _fmt(v)] for f, e in res["reconstruction"].items() for k, v in e.items()]
         parts += ["## Reconstruction of the inferred DoFs", "",
                   _md_table(rows, ["observed fraction", "metric", "value"]), ""]
+        parts += baselines_markdown(res["reconstruction"])
     if "recognition" in res:
         if res["recognition"] is None:
             parts += ["## Recognition", "", "no labels in the evaluation data", ""]
@@ -199,3 +226,36 @@ def results_markdown(res: dict) -> str:
         parts += ["## Figures", ""] + [f"![{Path(p).stem}]({Path(p).name})"
                                        for p in res["figures"]] + [""]
     return "\n".join(parts)
+
+
+def baselines_markdown(reconstruction: dict) -> list:
+    """What the baseline entries of :func:`evaluate_model` say, in words: is conditioning
+    on the observed DoFs better than the recognized task's mean, and than replaying the
+    nearest training demo; do the 95 % bands hold 95 % of the truth.
+
+    Args:
+        reconstruction: ``res["reconstruction"]``, ``{fraction: entries}``.
+
+    Returns:
+        markdown lines (none without the baseline entries).
+    """
+    lines = []
+    for f, e in reconstruction.items():
+        if "conditioned_vs_prior" not in e:
+            continue
+        r, c = e["conditioned_vs_prior"], e["coverage_95"]
+        text = (f"- observed {100 * float(f):g} %: conditioning gives {r:.3g} x the RMS of "
+                f"the recognized component's prior mean")
+        if "conditioned_vs_nn" in e:
+            text += f" and {e['conditioned_vs_nn']:.3g} x that of the nearest training demo"
+        text += f"; the predictive 95 % band holds {100 * c:.1f} % of the true values."
+        if r > 1:
+            text += (" **Conditioning predicts worse than the task's mean here**: the "
+                     "coupling learned between the observed and the inferred DoFs does not "
+                     "hold for these demos (too few demos per task, or a coupling that is "
+                     "not there); record more demos per task, or fit with "
+                     "`coupling_shrinkage=1.0` to predict each task's mean.")
+        lines.append(text)
+    if not lines:
+        return []
+    return ["## Against the baselines", ""] + lines + [""]

@@ -66,16 +66,23 @@ def sweep_table(rows: list[dict]) -> str:
     vals = [r["metrics"].get("val_rms") for r in rows]
     finite = [v for v in vals if isinstance(v, (int, float)) and math.isfinite(v)]
     best = min(finite) if finite else None
-    header = [*swept, "val RMS", "lower bound", "EM iterations", ""]
+    header = [*swept, "val RMS", "x prior", "x NN", "lower bound", "EM iterations", ""]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+
+    def ratio(m, key):                       # records of older runs have no baselines
+        v = m.get(key)
+        return "-" if not isinstance(v, (int, float)) else f"{v:.3g}"
+
     for r, v in zip(rows, vals):
         m = r["metrics"]
         cells = [str(r["overrides"].get(k, "")) for k in swept]
-        cells += ["-" if v is None else f"{v:.6g}", f"{m.get('lower_bound', float('nan')):.6g}",
+        cells += ["-" if v is None else f"{v:.6g}", ratio(m, "val_vs_prior"),
+                  ratio(m, "val_vs_nn"), f"{m.get('lower_bound', float('nan')):.6g}",
                   str(m.get("n_iter", "")), "<- best" if v is not None and v == best else ""]
         lines.append("| " + " | ".join(cells) + " |")
     note = ("validation RMS: error of the inferred DoFs of the held-out demos, predicted from "
-            "their observed DoFs (lower is better)")
+            "their observed DoFs (lower is better); x prior / x NN: that RMS over the RMS of "
+            "the recognized task's prior mean / of the nearest training demo replayed")
     return "\n".join(lines) + "\n\n" + note + "\n"
 
 

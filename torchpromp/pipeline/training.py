@@ -175,6 +175,8 @@ def _fit_and_report(fabric, model, train, val, cfg_values):
     fabric.seed_everything(int(cfg_values["seed"]), verbose=False)
     model = fit(model, train, fabric, log_every=cfg_values["log_every"],
                 progress=cfg_values["progress"])
+    if fabric.is_global_zero and choice_summary(model):
+        logger.info("%s", choice_summary(model))
     out = {"ckpt_path": cfg_values["ckpt_path"], "record_path": None, "log_dir": None,
            "val_rms": None,
            "lower_bound": model.lower_bound_, "n_iter": model.n_iter_,
@@ -182,13 +184,19 @@ def _fit_and_report(fabric, model, train, val, cfg_values):
     if not fabric.is_global_zero:
         return out
     model.save(cfg_values["ckpt_path"])
+    baselines = {}
     if val is not None:
         out["val_rms"] = validation_rms(model, val, cfg_values["val_observed_fraction"])
+        baselines = validation_baselines(model, val, train, cfg_values["val_observed_fraction"])
+    out["val_baselines"] = baselines
     final = {"final/lower_bound": model.lower_bound_, "final/n_iter": model.n_iter_}
     if out["val_rms"] is not None:
         final["val/rms"] = out["val_rms"]
+        final.update({f"val/{k}": v for k, v in baselines.items()})
     record = dict(cfg_values.get("record") or {})
-    record.update(metrics={"val_rms": out["val_rms"], "lower_bound": model.lower_bound_,
+    record.update(metrics={"val_rms": out["val_rms"], **{f"val_{k}": v for k, v in
+                                                         baselines.items()},
+                           "lower_bound": model.lower_bound_,
                            "n_iter": model.n_iter_, "converged": model.converged_},
                   ckpt_path=str(Path(cfg_values["ckpt_path"]).resolve()))
     out["record_path"] = str(write_record(cfg_values["ckpt_path"], record))
@@ -278,6 +286,55 @@ def validation_rms(model: InteractionProMP, val: Demonstrations, fraction: float
     pred = predict_inferred(model, val, fraction=fraction)
     truth = [y[:, model.inferred] for y in val.trajectories]
     return float(joint_rms([p.cpu() for p in pred.mean], truth).mean())
+
+
+def choice_summary(model: InteractionProMP) -> str:
+    """The regularization that ``"auto"`` chose for a fit, in one sentence ("" when every
+    value was given).
+
+    Args:
+        model: fitted :class:`InteractionProMP`.
+
+    Returns:
+        e.g. ``"regularization ("auto": chosen by held-out likelihood): reg_covar 0.001 (x each
+        DoF's weight variance), coupling_shrinkage 0.9, obs_noise 1 x the demos' residual
+        variance, variance scale 2"``, with a note when no coupling was kept.
+    """
+    if "auto" not in (model.reg_covar, model.obs_noise) or model.reg_covar_ is None:
+        return ""
+    text = (f"regularization (\"auto\": chosen by held-out likelihood): reg_covar "
+            f"{model.reg_covar_:g} "
+            f"(x each DoF's weight variance), coupling_shrinkage "
+            f"{model.coupling_shrinkage_:g}, obs_noise {model.noise_scale_:g} x the demos' "
+            f"residual variance, variance scale {model.variance_scale_:g}")
+    if model.coupling_shrinkage_ == 1.0 and model.covariance_type != "diag":
+        text += (" -- no coupling between the DoFs held up in the held-out demos, so "
+                 "conditioning on the observed DoFs predicts each task's mean for the "
+                 "inferred ones")
+    return text
+
+
+def validation_baselines(model: InteractionProMP, val: Demonstrations,
+                         train: Demonstrations, fraction: float = 1.0) -> dict:
+    """How the validation prediction compares with the baselines
+    (:func:`~torchpromp.pipeline.quality.fitted_quality`).
+
+    Args:
+        model: fitted :class:`InteractionProMP`.
+        val: validation demonstrations.
+        train: the demonstrations the model was fitted on (the nearest neighbour's database).
+        fraction: observed fraction of each demo's samples.
+
+    Returns:
+        ``{"vs_prior", "vs_nn", "coverage_95"}``: the conditioned RMS over that of the
+        recognized component's prior mean and over that of the nearest training demo
+        replayed, and the fraction of true inferred values inside the predictive 95 % band.
+    """
+    from torchpromp.pipeline.quality import fitted_quality
+
+    q = fitted_quality(model, val, train, fraction, levels=(0.95,))
+    return {"vs_prior": q["ratio_prior"], "vs_nn": q["ratio_nn"],
+            "coverage_95": q["coverage"][0.95]}
 
 
 def _task_overrides() -> list[str]:
