@@ -275,8 +275,8 @@ def test_evaluate_round_trip(trained, tmp_path):
     assert res["checkpoint"]["sha256"][:16] in md
     assert f"| 1.0 | joint_rms | {res['reconstruction']['1.0']['joint_rms']:.4g} |" in md
     assert sorted(p.name for p in tmp_path.glob("*.png")) == [
-        "posterior_example.png", "prior_component0.png", "prior_component1.png",
-        "prior_component2.png"]
+        "baselines.png", "posterior_example.png", "prior_component0.png",
+        "prior_component1.png", "prior_component2.png"]
 
 
 def test_multirun_sweep_of_two_values(tmp_path):

@@ -239,7 +239,7 @@ def test_evaluate_model_writes_reports(tmp_path):
     model = tp.InteractionProMP(n_components=2, **KW).fit(demos)
     res = evaluate_model(model, demos, out_dir=tmp_path, fractions=(1.0, 0.4))
     for name in ("results.json", "results.md", "prior_component0.png", "prior_component1.png",
-                 "posterior_example.png"):
+                 "posterior_example.png", "baselines.png"):
         assert (tmp_path / name).stat().st_size > 0, name
     loaded = json.loads((tmp_path / "results.json").read_text())
     assert loaded["reconstruction"]["1.0"]["joint_rms"] == pytest.approx(

@@ -99,12 +99,12 @@ def evaluate_model(model: InteractionProMP, demos: Demonstrations,
                                train_demos)
 
 
-def _baselines(model, demos, train_demos, fraction) -> dict:
+def _baselines(q: dict) -> dict:
     """The conditioned prediction against the prior and the nearest neighbour, and the
-    coverage of its predictive bands (:func:`fitted_quality`), as flat report entries."""
-    q = fitted_quality(model, demos, train_demos, fraction, levels=(0.5, 0.9, 0.95))
+    coverage of its predictive bands (a :func:`fitted_quality` result), as flat report
+    entries."""
     out = {"prior_rms": q["rms_prior"], "conditioned_vs_prior": q["ratio_prior"]}
-    if train_demos is not None:
+    if not math.isnan(q["rms_nn"]):
         out.update(nn_rms=q["rms_nn"], conditioned_vs_nn=q["ratio_nn"])
     out.update({f"coverage_{round(100 * a)}": c for a, c in q["coverage"].items()})
     return out
@@ -137,12 +137,14 @@ def _evaluate_model(model, demos, evaluations, out_dir, fractions, robot, n_obs,
         for f in fractions:
             preds[float(f)] = predict_inferred(model, demos, f, n_obs=n_obs, squeeze=False)
     truths = [y[:, model.inferred] for y in demos.trajectories]
+    quality = {}
     if "reconstruction" in evaluations:
         rec = {}
         for f, p in preds.items():
             r = joint_rms(p.mean, truths)
             entry = {"joint_rms": float(r.mean()), "joint_rms_std": float(r.std(unbiased=False))}
-            entry.update(_baselines(model, demos, train_demos, f))
+            quality[f] = fitted_quality(model, demos, train_demos, f, levels=(0.5, 0.9, 0.95))
+            entry.update(_baselines(quality[f]))
             if rob is not None:
                 cm = cartesian_metrics(rob, p.mean, truths)
                 for k, v in cm.items():
@@ -190,11 +192,32 @@ def _evaluate_model(model, demos, evaluations, out_dir, fractions, robot, n_obs,
         fig = plot_posterior(model, post, truth=(z, y), observed=(
             z[idx], obs, [names[d] for d in model.observed]))
         figs.append(str(save_figure(fig, out_dir / "posterior_example.png")))
+        if quality:
+            figs.append(str(save_figure(_baselines_figure(quality),
+                                        out_dir / "baselines.png")))
         res["figures"] = figs
     (out_dir / "results.json").write_text(json.dumps(res, indent=2))
     (out_dir / "results.md").write_text(results_markdown(res))
     logger.info("evaluation of %d demos written to %s", len(demos), out_dir)
     return res
+
+
+def _baselines_figure(quality: dict):
+    """Bars of the per-demo RMS (mean +- std over the demos) of the conditioned prediction,
+    the prior mean and the nearest neighbour at each observed fraction."""
+    from torchpromp.pipeline.plotting import plot_error_bars
+
+    keys = [("rms_conditioned_per_demo", "conditioned"), ("rms_prior_per_demo", "prior mean"),
+            ("rms_nn_per_demo", "nearest neighbour")]
+    keys = [(k, lab) for k, lab in keys if not any(math.isnan(v) for q in quality.values()
+                                                    for v in q[k])]
+    fr = list(quality)
+    return plot_error_bars([f"{100 * f:g} %" for f in fr],
+                           [[float(quality[f][k].mean()) for f in fr] for k, _ in keys],
+                           [[float(quality[f][k].std()) for f in fr] for k, _ in keys],
+                           labels=[lab for _, lab in keys], xlabel="observed fraction",
+                           ylabel="RMS of the inferred DoFs",
+                           title="prediction against the baselines (mean +- std over demos)")
 
 
 def results_markdown(res: dict) -> str:
