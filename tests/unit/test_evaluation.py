@@ -276,6 +276,13 @@ def test_evaluate_model_without_labels_or_robot(tmp_path):
     assert (tmp_path / "results.md").read_text().count("no labels") == 1
     with pytest.raises(ValueError):
         evaluate_model(model, demos, evaluations=("nope",), out_dir=tmp_path)
+    # every DoF observed: nothing to reconstruct, said before anything is written
+    everything = tp.Demonstrations(demos.trajectories, observed=list(range(demos.n_dofs)))
+    full = tp.InteractionProMP(n_components=2, **KW).fit(everything)
+    with pytest.raises(ValueError, match="no inferred DoFs"):
+        evaluate_model(full, everything, evaluations=("reconstruction",),
+                       out_dir=tmp_path / "none")
+    assert not (tmp_path / "none").exists()
 
 
 def test_evaluate_model_reports_the_baselines(tmp_path):

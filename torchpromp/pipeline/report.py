@@ -127,6 +127,10 @@ def _evaluate_model(model, demos, evaluations, out_dir, fractions, robot, n_obs,
     if unknown:
         raise ValueError(f"unknown evaluations {sorted(unknown)}; choose from "
                          "reconstruction, recognition, figures")
+    if "reconstruction" in evaluations and not model.inferred:
+        raise ValueError("evaluate_model: the model has no inferred DoFs (every DoF is "
+                         "observed), so there is nothing to reconstruct: evaluate "
+                         "evaluations=('recognition',) or fit with fewer observed DoFs")
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     rob = _auto_robot(model, robot) if "reconstruction" in evaluations else None
