@@ -158,15 +158,25 @@ def _check_sets(train, test, observed_fraction, label_samples) -> None:
     """The argument checks of :func:`_evaluate`, before anything is fitted."""
     if not isinstance(train, Demonstrations) or not isinstance(test, Demonstrations):
         raise TypeError("train and test must be torchpromp.Demonstrations")
+    _check_same_dofs("train and test must have the same DoFs and observed DoFs", "train",
+                     train, "test", test)
+    _check_scoring(test, observed_fraction, label_samples)
+
+
+def _check_same_dofs(what: str, a_name: str, a, b_name: str, b) -> None:
+    """Refuse two sets (demos or a model) whose DoF names or observed DoFs differ."""
+    if list(a.dof_names) != list(b.dof_names) or list(a.observed) != list(b.observed):
+        raise ValueError(f"{what}: {a_name} {list(a.dof_names)} (observed "
+                         f"{list(a.observed)}), {b_name} {list(b.dof_names)} (observed "
+                         f"{list(b.observed)})")
+
+
+def _check_scoring(test, observed_fraction, label_samples) -> None:
+    """The checks of the scoring arguments shared by :func:`_evaluate` and
+    :func:`fitted_quality`."""
     check_number("observed_fraction", observed_fraction, 0.0, 1.0, lower_open=True)
     if label_samples is not None:
         check_integer("label_samples", label_samples, 1)
-    if list(train.dof_names) != list(test.dof_names) or \
-            list(train.observed) != list(test.observed):
-        raise ValueError(
-            f"train and test must have the same DoFs and observed DoFs: train has dof_names "
-            f"{list(train.dof_names)} (observed {list(train.observed)}), test "
-            f"{list(test.dof_names)} (observed {list(test.observed)})")
     if not test.inferred:
         raise ValueError("the data set has no inferred DoFs: every DoF is observed")
     _check_finite(test, "test")
@@ -263,19 +273,11 @@ def fitted_quality(model, test: Demonstrations, train: Demonstrations | None = N
         raise TypeError(f"fitted_quality: model must be a fitted torchpromp.InteractionProMP, "
                         f"got {type(model).__name__}")
     model.check_fitted()
-    check_number("observed_fraction", observed_fraction, 0.0, 1.0, lower_open=True)
-    if label_samples is not None:
-        check_integer("label_samples", label_samples, 1)
     for name, demos in (("test", test), ("train", train)):
-        if demos is not None and (list(demos.dof_names) != list(model.dof_names)
-                                  or list(demos.observed) != list(model.observed)):
-            raise ValueError(
-                f"fitted_quality: the {name} demos have DoFs {list(demos.dof_names)} "
-                f"(observed {list(demos.observed)}), the model {list(model.dof_names)} "
-                f"(observed {list(model.observed)})")
-    if not test.inferred:
-        raise ValueError("the data set has no inferred DoFs: every DoF is observed")
-    _check_finite(test, "test")
+        if demos is not None:
+            _check_same_dofs("fitted_quality: the demos must have the model's DoFs",
+                             f"the {name} demos", demos, "the model", model)
+    _check_scoring(test, observed_fraction, label_samples)
     if isinstance(levels, Iterable) and not isinstance(levels, (str, bytes)):
         levels = list(levels)
     zs = z_values(levels)
