@@ -146,6 +146,22 @@ def test_data_configs_instantiate_demonstrations(tmp_path):
             data["seed"] = int(cfg.seed)
         demos = instantiate(data)
         assert isinstance(demos, tp.Demonstrations) and len(demos) > 10
+    # the realistic scenarios: their training split, seeded by the run's seed
+    for opt in ["two_agent", "handover_realistic", "weak_coupling"]:
+        cfg = compose("train", [f"data={opt}", "seed=3"], tmp_path)
+        demos = instantiate(OmegaConf.to_container(cfg.data, resolve=True))
+        ref = getattr(tp.sim, opt)(seed=3, split="train")
+        assert demos.dof_names == ref.dof_names and demos.observed == ref.observed, opt
+        assert len(demos) == len(ref) and all(
+            torch.equal(torch.as_tensor(a), torch.as_tensor(b))
+            for a, b in zip(demos.trajectories, ref.trajectories)), opt
+        test = instantiate(OmegaConf.to_container(compose(
+            "train", [f"data={opt}", "seed=3", "data.split=test"], tmp_path).data, resolve=True))
+        ref_test = getattr(tp.sim, opt)(seed=3, split="test")
+        assert torch.equal(torch.as_tensor(test.trajectories[0]),
+                           torch.as_tensor(ref_test.trajectories[0])), opt
+        assert not torch.equal(torch.as_tensor(test.trajectories[0]),
+                               torch.as_tensor(demos.trajectories[0])), opt
 
 
 def test_root_configs_is_the_packaged_folder():

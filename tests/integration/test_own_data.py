@@ -79,3 +79,38 @@ def test_csv_folder_to_trained_model_to_prediction(tmp_path):
     assert res["data"]["config"]["path"] == str(recordings.resolve())
     assert res["data"]["config"]["observed"] == HUMAN
     assert res["split"]["name"] == "val" and res["n_demos"] == round(0.2 * 47)
+
+    # evaluate.py on a new recording (other data): the nearest-neighbour baseline replays
+    # the demos the model was fitted on, rebuilt from the training record
+    from torchpromp.pipeline.quality import fitted_quality
+
+    def evaluate_new(where):
+        r = cli("evaluate.py", f"ckpt_path={run_dir / 'model.pt'}", "data=csv_dir",
+                f"data.path={new}", f"data.observed=[{','.join(HUMAN)}]", "eval.split=all",
+                "eval.evaluations=[reconstruction]", f"hydra.run.dir={tmp_path / where}",
+                cwd=tmp_path)
+        assert r.returncode == 0, r.stderr[-3000:]
+        return json.loads((tmp_path / where / "results.json").read_text()), r
+
+    res, _ = evaluate_new("eval_new")
+    ref = fitted_quality(model, rec, train, 1.0)
+    e = res["reconstruction"]["1.0"]
+    assert e["nn_rms"] == pytest.approx(ref["rms_nn"], rel=1e-9)
+    assert e["conditioned_vs_nn"] == pytest.approx(ref["ratio_nn"], rel=1e-9)
+    assert res["rms_vs_nn"] == pytest.approx(ref["ratio_nn"], rel=1e-9)
+    # training recordings changed since training: scored without the baseline, and said
+    first_csv = min(recordings.glob("*.csv"))
+    lines = first_csv.read_text().splitlines()
+    cells = lines[1].split(",")
+    cells[1] = repr(float(cells[1]) + 0.5)
+    first_csv.write_text("\n".join([lines[0], ",".join(cells), *lines[2:]]) + "\n")
+    res, r = evaluate_new("eval_changed")
+    assert "nn_rms" not in res["reconstruction"]["1.0"] and "rms_vs_nn" not in res
+    assert "prior_rms" in res["reconstruction"]["1.0"]
+    assert "fingerprint differs" in r.stdout + r.stderr
+    # training recordings gone: the same
+    for f in recordings.glob("*.csv"):
+        f.unlink()
+    res, r = evaluate_new("eval_gone")
+    assert "nn_rms" not in res["reconstruction"]["1.0"]
+    assert "cannot be loaded" in r.stdout + r.stderr

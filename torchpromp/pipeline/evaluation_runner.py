@@ -145,12 +145,41 @@ def describe_results(res: dict) -> str:
         "fraction of demos whose most probable component maps to their label (the map "
         "comes from the responsibilities of the scored demos)."),
         ("- `prior_rms`: the same RMS for the prior mean of the recognized component (what "
-        "the robot would do without conditioning on the observed DoFs); `nn_rms` (held-out "
-        "demos only): replaying the inferred DoFs of the training demo whose observed part "
+        "the robot would do without conditioning on the observed DoFs); `nn_rms` (demos "
+        "the model did not see: the held-out split, or other data): replaying the inferred DoFs of the training demo whose observed part "
         "is nearest; `conditioned_vs_*`: the ratios (below 1: conditioning helps); "
         "`coverage_50/90/95`: the fraction of true values inside the central 50/90/95 % "
         "predictive band (observation noise included)."), ""]
     return "\n".join(lines)
+
+
+def _training_demos(record: dict | None, demos, split: str):
+    """The demos a checkpoint was fitted on, as the nearest-neighbour baseline's database,
+    when the scored demos are others: the held-out split (``"val"``), or other data
+    (``"all"`` on data whose fingerprint is not the record's: the training data are rebuilt
+    from the record's data config). None where the scored demos include the training demos
+    (the neighbour would find each one itself) or the training data cannot be rebuilt."""
+    from hydra.errors import InstantiationException
+    from hydra.utils import instantiate
+
+    if record is None or not record["split"]["train"]:
+        return None
+    idx = [int(i) for i in record["split"]["train"]]
+    if split == "val":
+        return demos[idx]
+    if split == "train" or data_fingerprint(demos) == record["data"]["fingerprint"]:
+        return None
+    try:
+        train_data = instantiate(record["data"]["config"])
+    except (InstantiationException, OSError, ValueError) as err:  # moved or deleted files
+        logger.info("no nearest-neighbour baseline: the training data of the record cannot "
+                    "be loaded (%s)", err)
+        return None
+    if data_fingerprint(train_data) != record["data"]["fingerprint"]:
+        logger.info("no nearest-neighbour baseline: the training data of the record have "
+                    "changed since training (their fingerprint differs)")
+        return None
+    return train_data[idx]
 
 
 def _experiment(cfg, out_dir: Path) -> dict:
@@ -220,9 +249,7 @@ def _run_evaluation(cfg) -> dict:
     from torchpromp.pipeline.report import evaluate_model, results_markdown
 
     logger.info("evaluating %s on %d demos (eval.split=%s)", ckpt, len(demos), split)
-    # the nearest-neighbour baseline replays the training demos: only for demos it never saw
-    train_demos = all_demos[[int(i) for i in record["split"]["train"]]] \
-        if split == "val" and record["split"]["train"] else None
+    train_demos = _training_demos(record, all_demos, split)
     res = evaluate_model(model, demos, evaluations=list(cfg.eval.evaluations),
                          out_dir=out_dir, fractions=tuple(cfg.eval.fractions),
                          threads=cfg.eval.get("threads", 1), train_demos=train_demos)
