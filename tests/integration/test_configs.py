@@ -229,6 +229,20 @@ def test_train_checkpoint_equals_in_process_fit(trained, tmp_path):
     assert rec["metrics"]["val_rms"] == pytest.approx(val_rms, rel=1e-5)
 
 
+def test_few_validation_demos_are_said(tmp_path):
+    """With fewer than 5 validation demos (weak_coupling: 8 demos, val_fraction 0.2) the
+    ratios against the baselines come with a note that they are noisy; not with 10
+    (the toolbox run of ``trained``)."""
+    r = run("train.py", "data=weak_coupling", "model.n_components=1", "model.n_basis=8",
+            "logger=none", "progress=false", f"hydra.run.dir={tmp_path}")
+    assert r.returncode == 0, r.stderr[-3000:]
+    rec = json.loads((tmp_path / "model.run.json").read_text())
+    n_val = len(rec["split"]["val"])
+    assert 0 < n_val < 5
+    assert (f"from {n_val} held-out demo{'s' if n_val > 1 else ''} only, so these ratios "
+            "are noisy") in r.stdout + r.stderr
+
+
 def test_evaluate_round_trip(trained, tmp_path):
     """evaluate.py on the trained checkpoint scores the demos train.py held out, and reports
     what evaluate_model computes in-process on the same checkpoint and demos; the results
@@ -284,6 +298,7 @@ def test_evaluate_round_trip(trained, tmp_path):
     assert metrics["val_vs_nn"] == pytest.approx(res["rms_vs_nn"], rel=1e-9)
     assert metrics["val_coverage_95"] == pytest.approx(res["coverage_95"], rel=1e-9)
     assert f"{res['rms_vs_prior']:.3g} x the recognized task's prior mean" in r_train.stdout
+    assert "held-out demos only" not in r_train.stdout          # 10 validation demos
     md = (tmp_path / "results.md").read_text()
     assert "## Against the baselines" in md and "nearest training demo" in md
     assert f"# Evaluation ({len(demos)} demos, 3 components)" in md

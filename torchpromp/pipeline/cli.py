@@ -197,6 +197,11 @@ def train_task(cfg) -> float | None:
                  f" ({b['vs_prior']:.3g} x the recognized task's prior mean, "
                  f"{b['vs_nn']:.3g} x the nearest training demo replayed; the 95 % band "
                  f"holds {100 * b['coverage_95']:.1f} % of the true values)")
+        n_val = int(out.get("n_val") or 0)
+        if b and 0 < n_val < 5:
+            extra += (f"; from {n_val} held-out demo{'s' if n_val > 1 else ''} only, so these "
+                      "ratios are noisy: score new recordings with evaluate.py "
+                      "ckpt_path=... data=... eval.split=all")
         logger.info("validation RMS of the inferred DoFs: %.6g%s", out["val_rms"], extra)
     return out["val_rms"]
 

@@ -178,7 +178,7 @@ def _fit_and_report(fabric, model, train, val, cfg_values):
     if fabric.is_global_zero and choice_summary(model):
         logger.info("%s", choice_summary(model))
     out = {"ckpt_path": cfg_values["ckpt_path"], "record_path": None, "log_dir": None,
-           "val_rms": None,
+           "val_rms": None, "n_val": len(val) if val is not None else 0,
            "lower_bound": model.lower_bound_, "n_iter": model.n_iter_,
            "converged": model.converged_}
     if not fabric.is_global_zero:
@@ -379,7 +379,9 @@ def run_training(cfg) -> dict:
     Returns:
         dict with ``ckpt_path``, ``record_path`` (the training record beside it, see
         :mod:`torchpromp.pipeline.provenance`), ``log_dir``, ``val_rms`` (or None),
-        ``lower_bound``, ``n_iter``, ``converged``.
+        ``n_val`` (the number of validation demos), ``val_baselines`` (``vs_prior``,
+        ``vs_nn``, ``coverage_95``; empty without validation demos), ``lower_bound``,
+        ``n_iter``, ``converged``.
     """
     from hydra.utils import instantiate
     from lightning_fabric import Fabric, seed_everything
