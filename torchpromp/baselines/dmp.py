@@ -34,7 +34,7 @@ from ..core.mixture import estimate_gaussian_parameters
 from ..core.posterior_update import posterior_mean, update_factor
 from ..core.regularization import moment_sums, variance_scale
 from ..data.demonstrations import Demonstrations, resolve_dofs
-from ..data.validation import as_float_tensor
+from ..data.validation import as_float64
 from .dmp_system import ALPHA_Z, DMPBasis, forcing_targets, pseudo_observations, rollout
 
 __all__ = ["DMPPosterior", "InteractionDMP"]
@@ -59,13 +59,6 @@ class DMPPosterior:
     mean: torch.Tensor
     covariance: torch.Tensor
     log_likelihood: torch.Tensor
-
-
-def _float64(x, what: str) -> torch.Tensor:
-    """``x`` as float64: a tensor keeps its autograd graph, other array-likes are copied."""
-    if isinstance(x, torch.Tensor):
-        return x.to(torch.float64)
-    return as_float_tensor(x, what)
 
 
 def _positive(name: str, value, allow_zero: bool = False) -> float:
@@ -154,8 +147,8 @@ class InteractionDMP:
             ValueError: mismatched shapes, T < 3, a phase outside [0, 1] or not strictly
                 increasing, or a NaN/inf position.
         """
-        u = _float64(phase, "InteractionDMP.imitate: phase").reshape(-1)
-        y = _float64(trajectory, "InteractionDMP.imitate: trajectory")
+        u = as_float64(phase, "InteractionDMP.imitate: phase").reshape(-1)
+        y = as_float64(trajectory, "InteractionDMP.imitate: trajectory")
         if y.ndim != 2 or y.shape[0] != u.shape[0] or u.shape[0] < 3:
             raise ValueError(f"InteractionDMP.imitate: need phase (T,) and trajectory (T, D) "
                              f"with T >= 3, got {tuple(u.shape)} and {tuple(y.shape)}")
@@ -252,8 +245,8 @@ class InteractionDMP:
                 else resolve_dofs(dofs, self.dof_names_, "InteractionDMP: dofs"))
         if not cols:
             raise ValueError("InteractionDMP: dofs is empty: condition on at least one DoF")
-        u = _float64(phase, "InteractionDMP: phase").reshape(-1)
-        v = _float64(values, "InteractionDMP: values")
+        u = as_float64(phase, "InteractionDMP: phase").reshape(-1)
+        v = as_float64(values, "InteractionDMP: values")
         if v.ndim == 1 and len(cols) == 1:
             v = v[:, None]
         if v.ndim != 2 or v.shape != (u.shape[0], len(cols)):
@@ -297,7 +290,7 @@ class InteractionDMP:
     def _noise(self, noise, cols) -> torch.Tensor:
         if noise is None:
             return self.obs_noise_[cols]
-        nz = _float64(noise, "InteractionDMP: noise")
+        nz = as_float64(noise, "InteractionDMP: noise")
         if nz.ndim == 0:
             nz = nz.expand(len(cols))
         if nz.shape != (len(cols),):
@@ -323,12 +316,12 @@ class InteractionDMP:
         self._check_fitted()
         cols = (list(range(len(self.dof_names_))) if dofs is None
                 else resolve_dofs(dofs, self.dof_names_, "InteractionDMP: dofs"))
-        zo = _float64(phase_out, "InteractionDMP: phase_out").reshape(-1)
+        zo = as_float64(phase_out, "InteractionDMP: phase_out").reshape(-1)
         if bool(torch.isnan(zo).any()):
             raise ValueError(f"InteractionDMP: phase_out contains NaN at index "
                              f"{int(torch.isnan(zo).nonzero()[0])}")
         check_phase(zo, "InteractionDMP: phase_out")
-        theta = _float64(parameters, "InteractionDMP: parameters")
+        theta = as_float64(parameters, "InteractionDMP: parameters")
         size = len(self.dof_names_) * self.block
         if theta.ndim == 0 or theta.shape[-1] != size:
             raise ValueError(f"InteractionDMP: parameters must be (..., {size}) = (..., D*(N+2)) "

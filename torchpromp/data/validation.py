@@ -12,7 +12,7 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
-__all__ = ["as_float_tensor", "as_labels", "check_bool", "check_integer", "check_number",
+__all__ = ["as_float64", "as_float_tensor", "as_labels", "check_bool", "check_integer", "check_number",
            "resolve_dofs"]
 
 
@@ -119,6 +119,23 @@ def as_float_tensor(x, what: str) -> torch.Tensor:
     except (TypeError, ValueError) as err:
         raise TypeError(f"{what}: cannot convert to a float array ({err})") from None
     return torch.from_numpy(arr)
+
+
+def as_float64(x, what: str) -> torch.Tensor:
+    """``x`` as float64: a tensor keeps its device and autograd graph (``x.to``), other
+    array-likes are copied as in :func:`as_float_tensor`.
+
+    Args:
+        x: tensor, ndarray or nested sequence of numbers, any shape.
+        what: the argument's name, used in the error message.
+
+    Returns:
+        float64 tensor of the same shape.
+
+    Raises:
+        TypeError: ``x`` cannot be converted to a float array.
+    """
+    return x.to(torch.float64) if isinstance(x, torch.Tensor) else as_float_tensor(x, what)
 
 
 def as_labels(labels, n: int, what: str = "labels") -> torch.Tensor:

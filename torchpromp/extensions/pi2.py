@@ -30,7 +30,7 @@ import torch
 
 from ..core.linalg import cholesky, solve_lower
 from ..core.trajectory import basis_product
-from ..data.validation import as_float_tensor, check_integer, check_number
+from ..data.validation import as_float64, as_float_tensor, check_integer, check_number
 
 __all__ = ["CircularObstacleCost", "PI2Result", "exploration_factor", "path_weights", "pi2_optimize"]
 
@@ -63,8 +63,7 @@ def _positive_float(name: str, value, upper: float = math.inf) -> float:
 
 def _finite(name: str, value, ndim: int) -> torch.Tensor:
     """``value`` as float64 with ``ndim`` dimensions and no NaN/inf (else ValueError)."""
-    t = (value.to(torch.float64) if isinstance(value, torch.Tensor)
-         else as_float_tensor(value, name))
+    t = as_float64(value, name)
     if t.ndim != ndim:
         raise ValueError(f"{name} must have {ndim} dimension(s), got shape {tuple(t.shape)}")
     if not bool(torch.isfinite(t).all()):
@@ -286,8 +285,7 @@ class CircularObstacleCost:
         deviation_weight = check_number("deviation_weight", deviation_weight, 0.0)
         self.basis = _finite("basis", basis, 2)
         T = self.basis.shape[0]
-        center = center if isinstance(center, torch.Tensor) else as_float_tensor(center, "center")
-        self.center = _finite("center", center.reshape(-1), 1)
+        self.center = _finite("center", as_float64(center, "center").reshape(-1), 1)
         P = self.center.numel()
         if P == 0:
             raise ValueError("center must have at least one coordinate")

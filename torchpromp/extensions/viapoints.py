@@ -13,21 +13,16 @@ from __future__ import annotations
 
 import torch
 
-from ..data.validation import as_float_tensor
+from ..data.validation import as_float64
 from ..model.interaction import InteractionProMP
 from ..model.posterior import Posterior
 
 __all__ = ["condition_on_viapoints"]
 
 
-def _float64(x, what: str) -> torch.Tensor:
-    """``x`` as float64: a tensor keeps its autograd graph, other array-likes are copied."""
-    return x.to(torch.float64) if isinstance(x, torch.Tensor) else as_float_tensor(x, what)
-
-
 def _check_viapoints(phase, values, n_dofs: int) -> tuple[torch.Tensor, torch.Tensor]:
     """Validated ``(phase (n,), values (n, P))`` float64 tensors (see the caller)."""
-    z = _float64(phase, "via-point phase")
+    z = as_float64(phase, "via-point phase")
     if z.ndim == 0:
         z = z[None]
     if z.ndim != 1 or z.numel() == 0:
@@ -39,7 +34,7 @@ def _check_viapoints(phase, values, n_dofs: int) -> tuple[torch.Tensor, torch.Te
     if bad:
         raise ValueError(f"via-point phase must lie in the phase range [0, 1]; via-point(s) "
                          f"{bad} have phase {[float(z[i]) for i in bad]}")
-    v = _float64(values, "via-point values")
+    v = as_float64(values, "via-point values")
     if v.ndim == 0 and n_dofs == 1 and z.numel() == 1:
         v = v.reshape(1, 1)
     elif v.ndim == 1 and n_dofs == 1 and v.numel() == z.numel():
