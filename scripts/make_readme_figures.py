@@ -1,8 +1,9 @@
 """Figures of the README's "Plotting" section: ``docs/plot_prior.png`` and
 ``docs/plot_posterior.png`` (run from the repository root: ``python scripts/make_readme_figures.py``).
 
-A 3-task ``tp.sim.two_agent`` fit (K=3, defaults); the posterior conditions on the first 40 %
-of a held-out demo's observed agent and shows the inferred agent with the truth.
+A 3-task ``tp.sim.two_agent`` fit (K=3, n_basis=15, otherwise defaults); the posterior
+conditions on the first 40 % of a held-out demo's observed agent and shows the inferred
+agent with the truth.
 """
 
 from __future__ import annotations

@@ -24,6 +24,7 @@ from .model.online import OnlineConditioner
 from .model.online_phase import PhaseEstimatingOnlineConditioner
 from .model.phase_estimation import PhaseEstimate, condition_with_phase, estimate_phase
 from .model.posterior import Posterior, TrajectoryDistribution
+from .model.serialization import ModelFileError
 
 __version__ = "0.1.0"
 
@@ -65,6 +66,7 @@ __all__ = [
     "DegenerateComponentWarning",
     "Demonstrations",
     "InteractionProMP",
+    "ModelFileError",
     "NotPositiveDefiniteError",
     "OnlineConditioner",
     "PhaseEstimate",

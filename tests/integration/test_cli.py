@@ -175,26 +175,53 @@ def test_sweep_jobs_are_the_cartesian_product_or_each_value():
     assert {j[1] for j in big} == {f"b={i}" for i in range(10)}
 
 
-def test_sweep_table_marks_the_best(tmp_path):
-    from torchpromp.pipeline.sweep import collect_sweep, sweep_table
-
-    for num, (k, rms) in enumerate([(1, 0.3), (2, 0.1), (3, 0.2)]):
+def _sweep_records(tmp_path, jobs):
+    for num, (k, metrics) in enumerate(jobs):
         d = tmp_path / f"{num}_model.n_components={k}"
         d.mkdir()
         (d / "model.run.json").write_text(json.dumps({
-            "overrides": ["experiment=tiny", f"model.n_components={k}"],
-            "metrics": {"val_rms": rms, "lower_bound": -k, "n_iter": 5 + k,
-                        # the first job's record is of an older run: no baselines
-                        **({} if num == 0 else {"val_vs_prior": rms + 0.5,
-                                                "val_vs_nn": rms + 0.25})}}))
+            "overrides": ["experiment=tiny", f"model.n_components={k}"], "metrics": metrics}))
+
+
+def test_sweep_table_marks_the_best(tmp_path):
+    from torchpromp.pipeline.sweep import collect_sweep, sweep_table
+
+    _sweep_records(tmp_path, [
+        (k, {"val_rms": rms, "lower_bound": -k, "n_iter": 5 + k,
+             # the first job's record is of an older run: no baselines, no LOOCV score
+             **({} if k == 1 else {"val_vs_prior": rms + 0.5, "val_vs_nn": rms + 0.25})})
+        for k, rms in [(1, 0.3), (2, 0.1), (3, 0.2)]])
     rows = collect_sweep(tmp_path)
     assert [r["overrides"]["model.n_components"] for r in rows] == ["1", "2", "3"]
     lines = sweep_table(rows).splitlines()
-    assert lines[0] == ("| model.n_components | val RMS | x prior | x NN | lower bound | "
-                        "EM iterations |  |")
-    assert lines[2:5] == ["| 1 | 0.3 | - | - | -1 | 6 |  |",
-                          "| 2 | 0.1 | 0.6 | 0.35 | -2 | 7 | <- best |",
-                          "| 3 | 0.2 | 0.7 | 0.45 | -3 | 8 |  |"]
+    assert lines[0] == ("| model.n_components | val RMS | x prior | x NN | LOOCV RMS | "
+                        "lower bound | EM iterations |  |")
+    assert lines[2:5] == ["| 1 | 0.3 | - | - | - | -1 | 6 |  |",
+                          "| 2 | 0.1 | 0.6 | 0.35 | - | -2 | 7 | <- best |",
+                          "| 3 | 0.2 | 0.7 | 0.45 | - | -3 | 8 |  |"]
+
+
+def test_sweep_table_marks_the_k_that_select_n_components_chooses(tmp_path):
+    """With every job's LOOCV score, the mark is the rule's K (smallest within 5 % of the
+    best), not the lowest validation RMS; jobs listed out of K order change nothing."""
+    from torchpromp.pipeline.model_selection import smallest_within_tolerance
+    from torchpromp.pipeline.sweep import collect_sweep, sweep_table
+
+    scores = {4: 0.100, 2: 0.130, 3: 0.103, 5: 0.099}
+    _sweep_records(tmp_path, [(k, {"val_rms": 0.2 - 0.01 * k, "loocv_rms": v,
+                                   "lower_bound": 0, "n_iter": 3})
+                              for k, v in scores.items()])
+    table = sweep_table(collect_sweep(tmp_path))
+    marked = [ln for ln in table.splitlines() if "<- " in ln]
+    chosen = smallest_within_tolerance(sorted(scores), [scores[k] for k in sorted(scores)])
+    assert chosen == 3 and marked == ["| 3 | 0.17 | - | - | 0.103 | 0 | 3 | <- chosen |"]
+    assert "within 5 % of the best LOOCV RMS" in table
+    # another key swept too: the lowest LOOCV RMS is marked as the best
+    (tmp_path / "0_model.n_components=4" / "model.run.json").write_text(json.dumps({
+        "overrides": ["model.n_components=4", "model.n_basis=9"],
+        "metrics": {"val_rms": 0.3, "loocv_rms": 0.100, "lower_bound": 0, "n_iter": 3}}))
+    marked = [ln for ln in sweep_table(collect_sweep(tmp_path)).splitlines() if "<- " in ln]
+    assert len(marked) == 1 and "| 5 | 0.15 | - | - | 0.099 |" in marked[0] and "<- best" in marked[0]
 
 
 def test_training_record_and_split(tmp_path):

@@ -241,6 +241,16 @@ def test_few_validation_demos_are_said(tmp_path):
     assert 0 < n_val < 5
     assert (f"from {n_val} held-out demo{'s' if n_val > 1 else ''} only, so these ratios "
             "are noisy") in r.stdout + r.stderr
+    # the leave-one-out score of the training demos: select_n_components's, this K
+    import torchpromp as tp
+    from torchpromp.pipeline.model_selection import loocv_score
+
+    train = tp.sim.weak_coupling(seed=0, split="train")[rec["split"]["train"]]
+    model = tp.InteractionProMP.load(tmp_path / "model.pt")
+    loo = loocv_score(model, train, fraction=1.0, progress=False)
+    assert rec["metrics"]["loocv_rms"] == pytest.approx(loo["rms"], rel=1e-9)
+    assert (f"leave-one-out RMS of the inferred DoFs over the {len(train)} training demos: "
+            f"{loo['rms']:.6g}") in r.stdout + r.stderr
 
 
 def test_evaluate_round_trip(trained, tmp_path):
@@ -321,14 +331,19 @@ def test_multirun_sweep_of_two_values(tmp_path):
     import torchpromp as tp
 
     assert [tp.InteractionProMP.load(c).n_components for c in ckpts] == [1, 2]
-    vals = [json.loads(c.with_name("model.run.json").read_text())["metrics"]["val_rms"]
-            for c in ckpts]
+    metrics = [json.loads(c.with_name("model.run.json").read_text())["metrics"]
+               for c in ckpts]
+    vals = [m["val_rms"] for m in metrics]
     table = r.stdout.split("sweep summary")[1]
-    assert "| model.n_components | val RMS |" in table
-    best = 1 + vals.index(min(vals))
+    assert "| model.n_components | val RMS |" in table and "LOOCV RMS" in table
+    from torchpromp.pipeline.model_selection import smallest_within_tolerance
+
+    chosen = smallest_within_tolerance([1, 2], [m["loocv_rms"] for m in metrics])
     rows = [ln for ln in table.splitlines() if ln.startswith(("| 1 |", "| 2 |"))]
-    assert len(rows) == 2 and [("<- best" in ln) for ln in rows] == [best == 1, best == 2]
+    assert len(rows) == 2 and [("<- chosen" in ln) for ln in rows] == [chosen == 1,
+                                                                        chosen == 2]
     assert f"{vals[0]:.6g}" in rows[0] and f"{vals[1]:.6g}" in rows[1]
+    assert f"{metrics[0]['loocv_rms']:.6g}" in rows[0]
     assert (tmp_path / "sweep.md").read_text() in r.stdout
     for c in ckpts:      # one TensorBoard run per job, in its named folder
         assert len(list((c.parent / "tensorboard").rglob("events.out.tfevents*"))) == 1

@@ -296,3 +296,43 @@ def test_data_package_has_no_import_cycle():
             "assert f.save_csv_dir is d.save_csv_dir\n")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
     assert tp.io.demonstrations_from_csv_dir is demonstrations_from_csv_dir
+
+
+def test_every_file_the_package_writes_goes_through_atomic_write():
+    """The README's promise: no module of the package writes a file except through
+    torchpromp.data.atomic (results, reports, sweep tables, figures, records, models)."""
+    import re
+
+    direct = re.compile(r"\.write_text\(|\.write_bytes\(|\.savefig\(|open\([^)]*['\"][wa]b?['\"]")
+    offenders = []
+    for py in sorted((ROOT / "torchpromp").rglob("*.py")):
+        if py.name == "atomic.py":                                   # the writer itself
+            continue
+        text = py.read_text()
+        for num, line in enumerate(text.splitlines(), 1):
+            if direct.search(line) and "tmp" not in line:
+                offenders.append(f"{py.relative_to(ROOT)}:{num}: {line.strip()}")
+    assert offenders == []
+
+
+def test_a_figure_whose_save_fails_keeps_the_old_file(tmp_path):
+    pytest.importorskip("matplotlib")
+    from torchpromp.pipeline.plotting import pyplot, save_figure
+
+    plt = pyplot()
+    path = tmp_path / "fig.png"
+    save_figure(plt.figure(), path)
+    before = path.read_bytes()
+    assert before[:8] == b"\x89PNG\r\n\x1a\n"              # the format from the suffix
+    fig = plt.figure()
+
+    def half(tmp, **kwargs):
+        Path(tmp).write_bytes(b"partial")
+        raise RuntimeError("renderer failed")
+
+    fig.savefig = half
+    with pytest.raises(RuntimeError, match="renderer failed"):
+        save_figure(fig, path)
+    assert path.read_bytes() == before and _tmp_files(tmp_path) == []
+    save_figure(plt.figure(), tmp_path / "fig.svg")
+    assert b"<svg" in (tmp_path / "fig.svg").read_bytes()[:500]

@@ -273,6 +273,20 @@ def test_load_foreign_torch_file_and_missing_file(tmp_path):
         tp.InteractionProMP.load(other)
     with pytest.raises(FileNotFoundError, match=r"no such file"):
         tp.InteractionProMP.load(tmp_path / "nope.pt")
+    junk = tmp_path / "junk.pt"                   # not a pickle at all: no "Python objects"
+    junk.write_bytes(b"these are not the bytes of a model\n" * 4)
+    with pytest.raises(tp.ModelFileError, match=r"junk.pt.*truncated or not a torchpromp") \
+            as err:
+        tp.InteractionProMP.load(junk)
+    assert "Python objects" not in str(err.value)
+
+
+def test_predictive_band_of_velocities_names_the_argument(model):
+    z = torch.linspace(0, 1, 5, dtype=F64)
+    with pytest.raises(ValueError, match=r"needs derivative=False") as err:
+        model.trajectory(z, derivative=True, predictive=True)
+    assert "refit" not in str(err.value)
+    assert torch.isfinite(model.trajectory(z, derivative=True).std).all()   # the weight band
 
 
 # --------------------------------------------------------------------------- state

@@ -33,6 +33,22 @@ def test_loocv_finds_the_three_tasks(demos):
     assert par.n_components == 3 and par.scores == sel.scores
 
 
+def test_loocv_score_of_a_model_is_the_selection_score(demos):
+    """loocv_score (what train.py records as loocv_rms) refits the model's own
+    configuration: the score select_n_components gives that K, with the same fraction."""
+    from torchpromp.pipeline.model_selection import loocv_score
+
+    model = tp.InteractionProMP(3, **KW, random_state=4).fit(demos)
+    got = loocv_score(model, demos, fraction=0.5, progress=False)
+    sel = tp.select_n_components(demos, [3], model_kwargs={**KW, "random_state": 4},
+                                 fraction=0.5, progress=False)
+    assert got == {"rms": sel.scores[0], "rms_std": sel.scores_std[0]}
+    other = loocv_score(tp.InteractionProMP(1, **KW).fit(demos), demos, 0.5, False)
+    assert other["rms"] > 1.5 * got["rms"]            # K=1 predicts three tasks worse
+    with pytest.raises(ValueError, match="at least 2 demos"):
+        loocv_score(model, demos[:1], progress=False)
+
+
 def test_bic_matches_the_model_bic(demos):
     sel = tp.select_n_components(demos, [1, 3], method="bic", model_kwargs=KW)
     m3 = tp.InteractionProMP(3, **KW).fit(demos)

@@ -39,6 +39,20 @@ def test_residual_variance_recovers_known_noise():
     assert torch.allclose(m.obs_noise_, m.residual_var_)
 
 
+def test_scaling_reads_each_given_number_on_its_own():
+    """scaling="none" makes a numeric obs_noise absolute also when reg_covar is "auto"
+    (whose grid is always relative); before, the "auto" reg_covar made it a fraction."""
+    demos = noisy_demos(0.01, M=8)
+    kw = {"n_components": 1, "n_basis": 10, "obs_noise": 1e-4}
+    absolute = tp.InteractionProMP(**kw, scaling="none").fit(demos, observed=[0])
+    relative = tp.InteractionProMP(**kw).fit(demos, observed=[0])
+    assert torch.allclose(absolute.obs_noise_, torch.full((2,), 1e-4, dtype=F64))
+    assert not torch.allclose(relative.obs_noise_, absolute.obs_noise_)
+    assert absolute.reg_covar_ is not None              # the "auto" choice still ran
+    both = tp.InteractionProMP(**kw, reg_covar=1e-3, scaling="none").fit(demos, observed=[0])
+    assert torch.allclose(both.obs_noise_, absolute.obs_noise_)
+
+
 def test_no_coupling_returns_the_prior():
     train = tp.sim.weak_coupling(seed=0, demos_per_task=(40, 40), coupling=0.0)
     test = tp.sim.weak_coupling(seed=0, split="test", demos_per_task=(40, 40), coupling=0.0)

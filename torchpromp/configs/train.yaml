@@ -17,6 +17,9 @@ seed: 0
 val_fraction: 0.2
 # fraction of the human's trajectory observed when predicting the robot on validation demos
 val_observed_fraction: 1.0
+# leave-one-out score of the training demos (tp.select_n_components's metric, this K):
+# recorded as loocv_rms; the -m sweep's table marks the K its rule chooses
+loocv: true
 ckpt_name: model.pt
 # tqdm progress bars (rank 0 only); progress=false turns them off
 progress: true
@@ -26,5 +29,6 @@ hydra:
     name: train
   callbacks:
     sweep_summary:
-      # -m: ends with a table of the sweep (swept values -> validation RMS, best marked)
+      # -m: ends with a table of the sweep (swept values -> validation and LOOCV RMS, the
+      # K that select_n_components would choose marked)
       _target_: torchpromp.pipeline.sweep.SweepSummary

@@ -5,7 +5,7 @@ Modules: :mod:`.demonstrations` (the container and its loaders), :mod:`.npz` / :
 :mod:`.bundled` (data sets shipped with the package, by name), :mod:`.validation`.
 """
 
-from .atomic import atomic_write
+from .atomic import atomic_write, atomic_write_text
 from .bundled import available_datasets, load_dataset
 from .demonstrations import (
     Demonstrations,
@@ -15,5 +15,6 @@ from .demonstrations import (
     save_csv_dir,
 )
 
-__all__ = ["Demonstrations", "atomic_write", "available_datasets", "demonstrations_from_csv_dir",
-           "load_dataset", "load_lasa", "resolve_dofs", "save_csv_dir"]
+__all__ = ["Demonstrations", "atomic_write", "atomic_write_text", "available_datasets",
+           "demonstrations_from_csv_dir", "load_dataset", "load_lasa", "resolve_dofs",
+           "save_csv_dir"]

@@ -27,7 +27,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-__all__ = ["STALE_AFTER_S", "atomic_write", "temp_name_pattern"]
+__all__ = ["STALE_AFTER_S", "atomic_write", "atomic_write_text", "temp_name_pattern"]
 
 #: Temporary files of an interrupted save older than this (seconds) are removed by the next
 #: save of the same file.
@@ -102,7 +102,8 @@ def _fsync(file: str) -> None:
 def atomic_write(path, write: Callable[[str], None]) -> None:
     """Write ``path`` atomically: ``write(tmp)`` fills a temporary file, then it is renamed.
 
-    The temporary file ``.<name>.<random>.tmp`` lives in the destination's folder (created
+    The temporary file ``.<name>.<host>-<pid>.<random>.tmp`` (``<host>``: 8 hex digits of a
+    hash of the host name) lives in the destination's folder (created
     if needed), so the final ``os.replace`` is an atomic rename on the same file system. It
     is created empty with mode ``0o666`` minus the process umask (as ``open()`` would), and
     ``write`` receives its path and must write the whole content to it (open it in
@@ -143,3 +144,13 @@ def atomic_write(path, write: Callable[[str], None]) -> None:
                                      f"file, if any, is unchanged; {err.strerror or err})"
                           ) from err
         raise
+
+
+def atomic_write_text(path, text: str) -> None:
+    """Write a text file atomically (UTF-8): :func:`atomic_write` of ``text``.
+
+    Args:
+        path: the destination file.
+        text: its whole content.
+    """
+    atomic_write(path, lambda tmp: Path(tmp).write_text(text, encoding="utf-8"))

@@ -282,10 +282,17 @@ class FittingMixin:
         chosen = self.reg_covar == "auto" or self.reg_covar in SHRINKAGE_METHODS
         reg = self.reg_covar if not chosen else (
             self.reg_covar_ if self.reg_covar_ is not None else PROVISIONAL_REG)
-        scaling = "dof" if chosen else self.scaling
+        # the "auto" grids are fractions of each DoF's variance; ``scaling`` is how a
+        # *number* given for reg_covar / obs_noise is read, each on its own
+        reg_scaling = "dof" if chosen else self.scaling
+        noise_scaling = "dof" if self.obs_noise == "auto" else self.scaling
         noise = self.obs_noise if self.obs_noise != "auto" else VELOCITY_NOISE
         regs = scale_regularizers(sums.to(self.dtype), shift, self.n_basis, reg, noise,
-                                  scaling)
+                                  reg_scaling)
+        if noise_scaling != reg_scaling:
+            other = scale_regularizers(sums.to(self.dtype), shift, self.n_basis, reg, noise,
+                                       noise_scaling)
+            regs.obs_noise, regs.velocity_noise = other.obs_noise, other.velocity_noise
         if self.obs_noise == "auto":
             regs.obs_noise = self.noise_scale_ * regs.residual_var
             regs.residual_var = self.noise_scale_ * regs.residual_var

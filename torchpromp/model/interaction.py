@@ -59,7 +59,8 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
             each DoF's variance over all training samples. ``"auto"`` is a multiple (chosen
             as above) of the variance of the demos about their own ProMP fits (the noise a
             recording shows); the absolute values are ``obs_noise_``.
-        scaling: ``"dof"`` or ``"none"`` (see above).
+        scaling: ``"dof"`` or ``"none"`` (see above): how a *number* given for ``reg_covar``
+            or ``obs_noise`` is read, each on its own (the ``"auto"`` grids are relative).
         covariance_type: ``"full"`` (coupling between all DoFs, the paper) or ``"diag"``
             (per-DoF N x N blocks only: no coupling between DoFs, the baseline that shows
             what coupling buys), or a low-rank-plus-diagonal covariance per component:

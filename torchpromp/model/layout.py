@@ -149,9 +149,13 @@ class Layout:
             predictive = self.residual_var is not None and not derivative
         if not predictive:
             return 0.0
-        if self.residual_var is None or derivative:
-            raise ValueError("predictive=True needs residual_var_ (refit the model) and "
-                             "positions (derivative=False)")
+        if derivative:
+            raise ValueError("predictive=True is the band of a new recorded position: it "
+                             "needs derivative=False (velocities have no recording noise "
+                             "here; give predictive=False for their band)")
+        if self.residual_var is None:
+            raise ValueError("predictive=True needs residual_var_, which this model lacks "
+                             "(a file of an older version): refit the model")
         return self.residual_var[dofs]
 
     def conditional_var(self, prior_var, posterior_var):

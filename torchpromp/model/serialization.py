@@ -102,10 +102,14 @@ def _read(path: Path):
         # torch's text advises loading untrusted files with weights_only=False; name only
         # the object it refused (a model file holds tensors, strings and numbers only)
         found = re.search(r"(?:Unsupported global: GLOBAL|unsupported GLOBAL) ([^\s,]+)", str(err))
-        raise ModelFileError(f"InteractionProMP.load: {str(path)!r} is not a torchpromp model "
-                             "file; refused to unpickle it (it holds Python objects"
-                             + (f" such as {found.group(1)}" if found else "")
-                             + ", and unpickling those can run code)") from None
+        if found:
+            raise ModelFileError(f"InteractionProMP.load: {str(path)!r} is not a torchpromp "
+                                 "model file; refused to unpickle it (it holds Python objects "
+                                 f"such as {found.group(1)}, and unpickling those can run "
+                                 "code)") from None
+        raise ModelFileError(f"InteractionProMP.load: {str(path)!r} is truncated or not a "
+                             "torchpromp model file "
+                             f"({(str(err) or repr(err)).splitlines()[0]})") from None
     except Exception as err:  # noqa: BLE001 - any failure of a damaged zip/pickle stream
         raise ModelFileError(f"InteractionProMP.load: {str(path)!r} is truncated or not a "
                              "torchpromp model file "

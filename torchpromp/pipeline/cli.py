@@ -203,6 +203,12 @@ def train_task(cfg) -> float | None:
                       "ratios are noisy: score new recordings with evaluate.py "
                       "ckpt_path=... data=... eval.split=all")
         logger.info("validation RMS of the inferred DoFs: %.6g%s", out["val_rms"], extra)
+    loo = out.get("loocv")
+    if loo:
+        logger.info("leave-one-out RMS of the inferred DoFs over the %d training demos: "
+                    "%.6g +- %.3g (the score of tp.select_n_components; a -m sweep over "
+                    "model.n_components marks the K it chooses)", out["n_train"], loo["rms"],
+                    loo["rms_std"])
     return out["val_rms"]
 
 

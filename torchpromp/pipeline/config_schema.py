@@ -101,6 +101,7 @@ class TrainConfig:
     seed: int = 0
     val_fraction: float = 0.2
     val_observed_fraction: float = 1.0
+    loocv: bool = True
     ckpt_name: str = "model.pt"
     progress: bool = True
     data: dict[str, Any] = field(default_factory=dict)

@@ -14,6 +14,7 @@ from __future__ import annotations
 import logging
 from pathlib import Path
 
+from torchpromp.data.atomic import atomic_write_text
 from torchpromp.model.interaction import InteractionProMP
 from torchpromp.pipeline.progress import progress_switch
 from torchpromp.pipeline.provenance import data_fingerprint, file_sha256, read_record, record_path
@@ -271,7 +272,7 @@ def _run_evaluation(cfg) -> dict:
                           "(conditioning's default, noise=None)"})
     res["meaning"] = describe_results(res)
     _write_json(out_dir / "results.json", res)
-    (out_dir / "results.md").write_text(res["meaning"] + "\n" + results_markdown(res))
+    atomic_write_text(out_dir / "results.md", res["meaning"] + "\n" + results_markdown(res))
     summary = {k: v for k, v in res.items() if not isinstance(v, (list, dict))
                and k != "meaning"}
     summary["split"] = f"{split} ({len(idx)} demos)"
@@ -283,10 +284,7 @@ def _run_evaluation(cfg) -> dict:
 def _write_json(path: Path, obj) -> None:
     import json
 
-    from torchpromp.data import atomic_write
-
-    text = json.dumps(obj, indent=2, default=float)
-    atomic_write(path, lambda tmp: Path(tmp).write_text(text))
+    atomic_write_text(path, json.dumps(obj, indent=2, default=float))
 
 
 def _log_tensorboard(out_dir: Path, summary: dict) -> None:

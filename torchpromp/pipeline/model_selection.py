@@ -14,7 +14,9 @@ Two criteria, both computed for every candidate K:
   weights, not the prediction, and in D*N dimensions with few demos it penalizes full
   covariances so heavily that it tends to choose small K.
 
-The Hydra sweep ``-m model.n_components=...`` reports the same LOOCV metric.
+:func:`loocv_score` is the LOOCV score of one fitted model's configuration: ``train.py``
+records it for its training demos (``loocv_rms``), and the table that ends a
+``-m model.n_components=...`` sweep marks the K that the same rule chooses.
 """
 
 from __future__ import annotations
@@ -31,7 +33,7 @@ from ..model.params import check_integer
 from .crossval import loocv
 
 __all__ = ["DEFAULT_TOLERANCE", "MAX_DEFAULT_CANDIDATE", "ComponentSelection",
-           "check_tolerance", "default_candidates", "select_n_components",
+           "check_tolerance", "default_candidates", "loocv_score", "select_n_components",
            "smallest_within_tolerance"]
 
 logger = logging.getLogger(__name__)
@@ -200,5 +202,42 @@ def select_n_components(demos: Demonstrations, candidates=None, method: str = "l
         chosen = int(ks[int(np.nanargmin(s))])
         sel = ComponentSelection(chosen, ks, scores, None, "bic",
                                  {"mean_log_likelihood": lls})
-    logger.info("select_n_components (%s): K=%d\n%s", method, sel.n_components, sel.table())
+    logger.log(logging.INFO if len(ks) > 1 else logging.DEBUG,  # one K: nothing chosen
+               "select_n_components (%s): K=%d\n%s", method, sel.n_components, sel.table())
     return sel
+
+
+def loocv_score(model: InteractionProMP, demos: Demonstrations, fraction: float = 1.0,
+                progress: bool = True) -> dict:
+    """The LOOCV score of :func:`select_n_components` for a fitted model's configuration.
+
+    Each of the M folds refits ``model``'s configuration (:meth:`InteractionProMP.get_params`,
+    its K included) on the other M - 1 demos and predicts the left-out demo's inferred DoFs
+    from the first ``fraction`` of its observed ones; equal to
+    ``select_n_components(demos, [K], model_kwargs=..., fraction=fraction).scores[0]``.
+
+    Args:
+        model: an :class:`~torchpromp.InteractionProMP` (only its constructor arguments
+            are used).
+        demos: the M >= 2 demonstrations to cross-validate on, with inferred DoFs.
+        fraction: observed fraction of the left-out demo's samples.
+        progress: show the folds' progress bar.
+
+    Returns:
+        ``{"rms": mean joint RMS over folds, "rms_std": its standard deviation}`` (units of
+        the inferred DoFs).
+
+    Raises:
+        ValueError: fewer than 2 demos, nothing inferred, or every fold failed.
+    """
+    kw = model.get_params()
+    k = kw.pop("n_components")
+    if kw.get("timing_temperature") == "auto":      # scoring K: no temperature to choose
+        kw.pop("timing_temperature")
+    if len(demos) < 2:
+        raise ValueError(f"leave-one-out needs at least 2 demos, got {len(demos)}")
+    sel = select_n_components(demos, [k], model_kwargs=kw, fraction=fraction,
+                              progress=progress)
+    if not math.isfinite(sel.scores[0]):
+        raise ValueError(f"every leave-one-out fit of K={k} failed")
+    return {"rms": float(sel.scores[0]), "rms_std": float(sel.scores_std[0])}

@@ -10,6 +10,7 @@ from pathlib import Path
 
 import torch
 
+from torchpromp.data.atomic import atomic_write
 from torchpromp.data.validation import check_integer
 
 
@@ -205,7 +206,9 @@ def save_figure(fig, path) -> Path:
     """
     plt = pyplot()
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
+    fmt = path.suffix.lstrip(".").lower() or "png"       # the temporary name ends in .tmp
+    try:
+        atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format=fmt))
+    finally:
+        plt.close(fig)
     return path

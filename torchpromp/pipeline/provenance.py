@@ -14,7 +14,7 @@ import hashlib
 import json
 from pathlib import Path
 
-from torchpromp.data import atomic_write
+from torchpromp.data.atomic import atomic_write_text
 
 __all__ = ["RECORD_SUFFIX", "data_fingerprint", "file_sha256", "read_record", "record_path",
            "write_record"]
@@ -87,7 +87,7 @@ def write_record(ckpt_path, record: dict) -> Path:
     out = record_path(ckpt_path)
     payload = {"ckpt_sha256": file_sha256(ckpt_path), **record}
     text = json.dumps(payload, indent=2, default=float)
-    atomic_write(out, lambda tmp: Path(tmp).write_text(text))
+    atomic_write_text(out, text)
     return out
 
 

@@ -12,6 +12,7 @@ import torch
 
 from torchpromp.core.linalg import cholesky
 from torchpromp.core.mixture import e_step
+from torchpromp.data.atomic import atomic_write_text
 from torchpromp.data.demonstrations import Demonstrations
 from torchpromp.model.interaction import InteractionProMP
 from torchpromp.pipeline.crossval import component_labels
@@ -200,8 +201,8 @@ def _evaluate_model(model, demos, evaluations, out_dir, fractions, robot, n_obs,
             figs.append(str(save_figure(_baselines_figure(quality),
                                         out_dir / "baselines.png")))
         res["figures"] = figs
-    (out_dir / "results.json").write_text(json.dumps(res, indent=2))
-    (out_dir / "results.md").write_text(results_markdown(res))
+    atomic_write_text(out_dir / "results.json", json.dumps(res, indent=2))
+    atomic_write_text(out_dir / "results.md", results_markdown(res))
     logger.info("evaluation of %d demos written to %s", len(demos), out_dir)
     return res
 

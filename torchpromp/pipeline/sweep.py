@@ -4,8 +4,10 @@ Every training job writes its record (``model.run.json``, see
 :mod:`torchpromp.pipeline.provenance`) with its command-line overrides and final metrics.
 :class:`SweepSummary`, a Hydra callback (``hydra.callbacks`` in ``train.yaml``), reads the
 records of the sweep folder when the sweep ends, writes ``sweep.md`` there and prints the
-table: the swept values of each job -> validation RMS (best marked), lower bound, EM
-iterations.
+table: the swept values of each job -> validation RMS, its ratios to the prior mean and to
+the nearest training demo, the leave-one-out RMS of the training demos, lower bound, EM
+iterations, with the K that :func:`~torchpromp.pipeline.model_selection.select_n_components`'s
+rule chooses (or the best job) marked.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ import math
 import sys
 from pathlib import Path
 
+from torchpromp.data.atomic import atomic_write_text
 from torchpromp.pipeline.provenance import RECORD_SUFFIX
 
 __all__ = ["SweepSummary", "collect_sweep", "sweep_table"]
@@ -51,7 +54,14 @@ def collect_sweep(sweep_dir) -> list[dict]:
 
 
 def sweep_table(rows: list[dict]) -> str:
-    """A markdown table of a sweep: swept values -> validation RMS (best marked ``<- best``).
+    """A markdown table of a sweep: swept values -> validation RMS, its ratios to the
+    baselines, the leave-one-out RMS of the training demos, with one job marked.
+
+    The mark: when every job has a leave-one-out score (``loocv_rms``, ``train.py
+    loocv=true``) and only ``model.n_components`` is swept, ``<- chosen`` by the rule of
+    :func:`~torchpromp.pipeline.model_selection.select_n_components` (the smallest K within
+    5 % of the best score); else ``<- best``, the lowest leave-one-out RMS, or without
+    it the lowest validation RMS.
 
     Args:
         rows: :func:`collect_sweep`'s output.
@@ -59,30 +69,54 @@ def sweep_table(rows: list[dict]) -> str:
     Returns:
         the table (keys whose value is the same in every job are left out of the columns).
     """
+    from torchpromp.pipeline.model_selection import DEFAULT_TOLERANCE, smallest_within_tolerance
+
     if not rows:
         return "sweep: no finished job wrote a training record\n"
     keys = sorted({k for r in rows for k in r["overrides"]})
     swept = [k for k in keys if len({r["overrides"].get(k) for r in rows}) > 1] or keys
-    vals = [r["metrics"].get("val_rms") for r in rows]
-    finite = [v for v in vals if isinstance(v, (int, float)) and math.isfinite(v)]
-    best = min(finite) if finite else None
-    header = [*swept, "val RMS", "x prior", "x NN", "lower bound", "EM iterations", ""]
+
+    def number(m, key):
+        v = m.get(key)
+        return v if isinstance(v, (int, float)) and math.isfinite(v) else None
+
+    vals = [number(r["metrics"], "val_rms") for r in rows]
+    loo = [number(r["metrics"], "loocv_rms") for r in rows]
+    mark, marked = "<- best", None
+    if all(v is not None for v in loo):
+        ks = [r["overrides"].get("model.n_components", "") for r in rows]
+        if swept == ["model.n_components"] and all(k.isdigit() for k in ks):
+            order = sorted(range(len(rows)), key=lambda i: int(ks[i]))
+            k = smallest_within_tolerance([int(ks[i]) for i in order], [loo[i] for i in order])
+            mark, marked = "<- chosen", [int(x) for x in ks].index(k)
+        else:
+            marked = loo.index(min(loo))
+    elif any(v is not None for v in vals):
+        marked = vals.index(min(v for v in vals if v is not None))
+    header = [*swept, "val RMS", "x prior", "x NN", "LOOCV RMS", "lower bound",
+              "EM iterations", ""]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
 
-    def ratio(m, key):                       # records of older runs have no baselines
+    def cell(m, key, fmt):                       # records of older runs lack some keys
         v = m.get(key)
-        return "-" if not isinstance(v, (int, float)) else f"{v:.3g}"
+        return "-" if not isinstance(v, (int, float)) else format(v, fmt)
 
-    for r, v in zip(rows, vals):
+    for i, r in enumerate(rows):
         m = r["metrics"]
         cells = [str(r["overrides"].get(k, "")) for k in swept]
-        cells += ["-" if v is None else f"{v:.6g}", ratio(m, "val_vs_prior"),
-                  ratio(m, "val_vs_nn"), f"{m.get('lower_bound', float('nan')):.6g}",
-                  str(m.get("n_iter", "")), "<- best" if v is not None and v == best else ""]
+        cells += [cell(m, "val_rms", ".6g"), cell(m, "val_vs_prior", ".3g"),
+                  cell(m, "val_vs_nn", ".3g"), cell(m, "loocv_rms", ".6g"),
+                  f"{m.get('lower_bound', float('nan')):.6g}", str(m.get("n_iter", "")),
+                  mark if i == marked else ""]
         lines.append("| " + " | ".join(cells) + " |")
     note = ("validation RMS: error of the inferred DoFs of the held-out demos, predicted from "
             "their observed DoFs (lower is better); x prior / x NN: that RMS over the RMS of "
-            "the recognized task's prior mean / of the nearest training demo replayed")
+            "the recognized task's prior mean / of the nearest training demo replayed; "
+            "LOOCV RMS: the same error in leave-one-out folds of the training demos, the "
+            "score of tp.select_n_components")
+    if mark == "<- chosen":
+        note += (f"; chosen: the smallest K within {100 * DEFAULT_TOLERANCE:g} % of the "
+                 "best LOOCV RMS (select_n_components's rule)")
     return "\n".join(lines) + "\n\n" + note + "\n"
 
 
@@ -108,6 +142,6 @@ class SweepSummary(_callback_base()):
         sweep_dir = Path(str(config.hydra.sweep.dir))
         table = sweep_table(collect_sweep(sweep_dir))
         if sweep_dir.is_dir():
-            (sweep_dir / "sweep.md").write_text(table)
+            atomic_write_text(sweep_dir / "sweep.md", table)
         sys.stdout.write(f"\nsweep summary ({sweep_dir}):\n{table}")
         sys.stdout.flush()

@@ -26,6 +26,7 @@ from torchpromp.core.phase import duration_log_std
 from torchpromp.data.demonstrations import Demonstrations
 from torchpromp.data.validation import check_number
 from torchpromp.model.interaction import InteractionProMP
+from torchpromp.pipeline.model_selection import loocv_score
 from torchpromp.pipeline.progress import progress_bar
 from torchpromp.pipeline.provenance import data_fingerprint, write_record
 from torchpromp.pipeline.run_logging import hparams, log_hyperparams, log_prior_figures
@@ -178,7 +179,7 @@ def _fit_and_report(fabric, model, train, val, cfg_values):
     if fabric.is_global_zero and choice_summary(model):
         logger.info("%s", choice_summary(model))
     out = {"ckpt_path": cfg_values["ckpt_path"], "record_path": None, "log_dir": None,
-           "val_rms": None, "n_val": len(val) if val is not None else 0,
+           "val_rms": None, "n_val": len(val) if val is not None else 0, "n_train": len(train),
            "lower_bound": model.lower_bound_, "n_iter": model.n_iter_,
            "converged": model.converged_}
     if not fabric.is_global_zero:
@@ -189,13 +190,24 @@ def _fit_and_report(fabric, model, train, val, cfg_values):
         out["val_rms"] = validation_rms(model, val, cfg_values["val_observed_fraction"])
         baselines = validation_baselines(model, val, train, cfg_values["val_observed_fraction"])
     out["val_baselines"] = baselines
+    out["loocv"] = None
+    if cfg_values.get("loocv"):             # the score of tp.select_n_components, this K
+        try:
+            out["loocv"] = loocv_score(model, train, cfg_values["val_observed_fraction"],
+                                       progress=cfg_values["progress"])
+        except ValueError as err:
+            logger.warning("no leave-one-out score of the training demos: %s", err)
     final = {"final/lower_bound": model.lower_bound_, "final/n_iter": model.n_iter_}
     if out["val_rms"] is not None:
         final["val/rms"] = out["val_rms"]
         final.update({f"val/{k}": v for k, v in baselines.items()})
+    if out["loocv"]:
+        final["loocv/rms"] = out["loocv"]["rms"]
     record = dict(cfg_values.get("record") or {})
+    loo = out["loocv"] or {}
     record.update(metrics={"val_rms": out["val_rms"], **{f"val_{k}": v for k, v in
                                                          baselines.items()},
+                           **{f"loocv_{k}": v for k, v in loo.items()},
                            "lower_bound": model.lower_bound_,
                            "n_iter": model.n_iter_, "converged": model.converged_},
                   ckpt_path=str(Path(cfg_values["ckpt_path"]).resolve()))
@@ -379,8 +391,11 @@ def run_training(cfg) -> dict:
     Returns:
         dict with ``ckpt_path``, ``record_path`` (the training record beside it, see
         :mod:`torchpromp.pipeline.provenance`), ``log_dir``, ``val_rms`` (or None),
-        ``n_val`` (the number of validation demos), ``val_baselines`` (``vs_prior``,
-        ``vs_nn``, ``coverage_95``; empty without validation demos), ``lower_bound``,
+        ``n_val`` (the number of validation demos), ``n_train``, ``val_baselines`` (``vs_prior``,
+        ``vs_nn``, ``coverage_95``; empty without validation demos), ``loocv``
+        (``{"rms", "rms_std"}`` of
+        :func:`~torchpromp.pipeline.model_selection.loocv_score` on the training demos, or
+        None), ``lower_bound``,
         ``n_iter``, ``converged``.
     """
     from hydra.utils import instantiate
@@ -415,7 +430,8 @@ def run_training(cfg) -> dict:
                     num_nodes=num_nodes, loggers=loggers)
     values = {"seed": int(cfg.seed), "log_every": int(tr.log_every),
               "progress": bool(tr.progress), "ckpt_path": str(out_dir / cfg.ckpt_name),
-              "val_observed_fraction": float(cfg.val_observed_fraction), "record": record}
+              "val_observed_fraction": float(cfg.val_observed_fraction), "record": record,
+              "loocv": bool(cfg.get("loocv", True))}
     if n_dev is not None and n_dev > 1 and strategy == "ddp_spawn":
         return fabric.launch(_fit_worker, model, train, val, values)
     fabric.launch()

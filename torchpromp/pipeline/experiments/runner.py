@@ -21,6 +21,7 @@ import json
 import logging
 import time
 
+from torchpromp.data.atomic import atomic_write_text
 from torchpromp.pipeline.experiments.common import N_OBS, output_dir
 from torchpromp.pipeline.experiments.e1_reaching import e1_reaching
 from torchpromp.pipeline.experiments.e2_toolbox import (
@@ -288,8 +289,8 @@ def run_all(out_dir="reports", quick: bool = False, threads: int | None = 1,
     paper = paper_json(results)
     paper["total_seconds"] = total
     paper["quick"] = bool(quick)
-    (out / "paper.json").write_text(json.dumps(paper, indent=2))
-    (out / "paper.md").write_text(paper_markdown(results, total, quick))
+    atomic_write_text(out / "paper.json", json.dumps(paper, indent=2))
+    atomic_write_text(out / "paper.md", paper_markdown(results, total, quick))
     logger.info("wrote %s and %s", out / "paper.md", out / "paper.json")
     results["total_seconds"] = total
     return results
