@@ -164,6 +164,19 @@ def test_csv_dir_requires_observed_and_lists_the_columns(csv_dir):
     ok = compose("train", ["data=csv_dir", f"data.path={csv_dir}",
                            "data.observed=[human_x,human_y,human_z]"])
     validate_config(ok, "train", cuda_count=0, cpu_count=2)
+    # data.columns: only those DoF columns are loaded; observed must be among them
+    cols = ["data=csv_dir", f"data.path={csv_dir}", "data.observed=[human_x,human_y,human_z]"]
+    bad = compose("train", [*cols, "data.columns=[human_x,robot_q9]"])
+    with pytest.raises(ConfigError, match=r"data.columns: \['robot_q9'\] are not DoF columns"):
+        validate_config(bad, "train", cuda_count=0, cpu_count=2)
+    bad = compose("train", [*cols, "data.columns=[human_x,robot_q1]"])
+    with pytest.raises(ConfigError, match=r"data.observed: \['human_y', 'human_z'\] are not"):
+        validate_config(bad, "train", cuda_count=0, cpu_count=2)
+    ok = compose("train", [*cols, "data.columns=[human_x,human_y,human_z,robot_q1]"])
+    validate_config(ok, "train", cuda_count=0, cpu_count=2)
+    from hydra.utils import instantiate
+
+    assert instantiate(ok.data).dof_names == ["human_x", "human_y", "human_z", "robot_q1"]
 
 
 def test_sweep_jobs_are_the_cartesian_product_or_each_value():

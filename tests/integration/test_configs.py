@@ -320,6 +320,31 @@ def test_evaluate_round_trip(trained, tmp_path):
         "prior_component1.png", "prior_component2.png"]
 
 
+def test_sweep_folder_names_are_cut_to_a_length_file_systems_take(tmp_path):
+    """A job whose overrides make a name over 255 bytes ran into "File name too long"
+    (the README's own-data sweep with 12 observed columns): names over MAX_DIRNAME bytes
+    are cut and end in a hash; data.observed is not part of the name at all."""
+    from torchpromp.pipeline.config_schema import MAX_DIRNAME, short_dirname
+
+    long_name = "m" * 200 + ".pt"
+    r = run("train.py", "-m", "experiment=tiny", f"ckpt_name={long_name}", "logger=none",
+            "loocv=false", f"hydra.sweep.dir={tmp_path}")
+    assert r.returncode == 0, r.stderr[-3000:]
+    (job,) = [p for p in tmp_path.iterdir() if p.is_dir()]
+    assert (job / long_name).is_file()
+    import re
+
+    assert re.fullmatch(r"0_ckpt_name=m+-[0-9a-f]{10}", job.name), job.name
+    assert len(job.name.encode()) <= MAX_DIRNAME + 2
+    from omegaconf import OmegaConf
+
+    names = OmegaConf.load(CONFIGS / "hydra" / "default.yaml").job.config.override_dirname
+    assert "data.observed" in names.exclude_keys             # lists of 12 column names
+    assert short_dirname("model.n_components=2") == "model.n_components=2"
+    a, b = short_dirname("x" * 300), short_dirname("x" * 299 + "y")
+    assert a != b and len(a.encode()) == len(b.encode()) == MAX_DIRNAME
+
+
 def test_multirun_sweep_of_two_values(tmp_path):
     """A sweep: run folders named by the swept values, a summary table at the end."""
     r = run("train.py", "-m", "experiment=tiny", "model.n_components=1,2",
@@ -412,6 +437,9 @@ def test_truncated_checkpoint(trained, tmp_path):
     r = run("evaluate.py", f"ckpt_path={bad}", "data=toolbox", "eval.split=all",
             f"hydra.run.dir={tmp_path / 'o'}")
     assert r.returncode == 1 and "truncated or not a torchpromp model" in r.stderr
+    # shown once on the console (the error line), kept in the run's log file
+    assert (r.stdout + r.stderr).count("truncated or not a torchpromp model") == 1
+    assert "truncated or not a torchpromp model" in (tmp_path / "o" / "evaluate.log").read_text()
     assert "Traceback" not in r.stderr
 
 
@@ -419,7 +447,7 @@ def test_data_dofs_must_match_checkpoint(trained, tmp_path):
     out, _ = trained
     r = run("evaluate.py", f"ckpt_path={out / 'model.pt'}", "data=letter_a", "eval.split=all",
             f"hydra.run.dir={tmp_path}")
-    assert r.returncode != 0 and "do not match the checkpoint" in r.stderr
+    assert r.returncode != 0 and "has none of the checkpoint's inferred DoFs" in r.stderr
 
 
 def test_too_many_devices(tmp_path):

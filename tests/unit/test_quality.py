@@ -238,7 +238,7 @@ def test_fitted_quality_bad_input():
         fitted_quality(object(), train)
     model = factory()().fit(train)
     other = tp.Demonstrations(train.trajectories, observed=[0])
-    with pytest.raises(ValueError, match=r"the test demos .*observed \[0\]\), the model"):
+    with pytest.raises(ValueError, match=r"the test demos observes DoFs \[0\], the model \[0, 1\]"):
         fitted_quality(model, other)
     with pytest.raises(TypeError, match="Demonstrations"):
         fitted_quality(model, train.trajectories)

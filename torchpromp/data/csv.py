@@ -32,9 +32,10 @@ _HINT = ("; a missing sample (occlusion)? missing='interpolate' reads empty, NaN
 
 
 def _read_csv(file: Path, time_column: str, dof_columns: list[str] | None,
-              missing: str = "error"):
+              missing: str = "error", ignore_extra: bool = False):
     """Parse one demo file (``missing="interpolate"``: an empty or NaN cell of a DoF
-    column is read as NaN, a missing sample).
+    column is read as NaN, a missing sample; ``ignore_extra``: columns other than the time
+    and ``dof_columns`` are not read).
 
     Returns:
         ``(times (T,), values (T, D), dof_columns)``; dof_columns in the first file's order.
@@ -61,6 +62,11 @@ def _read_csv(file: Path, time_column: str, dof_columns: list[str] | None,
         sep = next((d for d in (";", "\t", "|") if len(header) == 1 and d in header[0]), None)
         hint = (f" (the file looks {'tab' if sep == chr(9) else repr(sep)}-separated: "
                 "save it comma-separated)" if sep else "")
+        timeish = [c for c in header if re.search(r"time|stamp|^t$|^sec", c, re.IGNORECASE)]
+        if not hint:
+            hint = (f"; give time_column={timeish[0]!r} (data.time_column={timeish[0]} on the "
+                    "command line)" if timeish else "; give time_column=<its name> "
+                    "(data.time_column=<its name> on the command line)")
         raise ValueError(f"{name}: missing time column {time_column!r}; columns: "
                          f"{header}{hint}")
     here = [c for c in header if c != time_column]
@@ -74,9 +80,10 @@ def _read_csv(file: Path, time_column: str, dof_columns: list[str] | None,
             raise ValueError(f"{name}: missing column {absent[0]!r} (expected DoF columns "
                              f"{dof_columns}, as in the first file)")
         extra = [c for c in here if c not in dof_columns]
-        if extra:
+        if extra and not ignore_extra:
             raise ValueError(f"{name}: unexpected column {extra[0]!r} (expected DoF columns "
-                             f"{dof_columns}, as in the first file)")
+                             f"{dof_columns}, as in the first file; columns=[...] keeps "
+                             "only the DoF columns you name)")
     order = [header.index(time_column)] + [header.index(c) for c in dof_columns]
     data = []
     for ln, row in enumerate(rows[1:], start=2):
@@ -123,7 +130,7 @@ def _read_csv(file: Path, time_column: str, dof_columns: list[str] | None,
 
 
 def read_csv_dir(path, time_column: str = "time", pattern: str = "*.csv",
-                 missing: str = "error"):
+                 missing: str = "error", columns=None):
     """Read one demo per CSV file of a directory (files in sorted name order).
 
     Args:
@@ -135,11 +142,13 @@ def read_csv_dir(path, time_column: str = "time", pattern: str = "*.csv",
         missing: ``"error"``, or ``"interpolate"``: empty, ``NaN``, ``NA``, ``N/A``,
             ``null``, ``None`` and ``#N/A`` cells of the DoF columns are returned as NaN
             (the time column must be complete).
+        columns: the D DoF columns to read, in this order (every file must have them; its
+            other columns, e.g. a frame counter or a comment, are not read); default: every
+            column but the time column, in the first file's order.
 
     Returns:
         ``(times, values, dof_columns, file_names)``: M arrays ``(T_i,)``, M arrays
-        ``(T_i, D)`` (float64, columns in the first file's DoF order), the D DoF column
-        names and the M file names.
+        ``(T_i, D)`` (float64), the D DoF column names and the M file names.
 
     Raises:
         FileNotFoundError: no such directory, or no file matches ``pattern``.
@@ -162,12 +171,27 @@ def read_csv_dir(path, time_column: str = "time", pattern: str = "*.csv",
     if not files:
         raise FileNotFoundError(f"demonstrations_from_csv_dir: no file matches {pattern!r} in "
                                 f"{str(root)!r}")
-    times, values, cols = [], [], None
+    cols = None if columns is None else _check_columns(columns, time_column)
+    times, values = [], []
     for f in files:
-        t, y, cols = _read_csv(f, time_column, cols, missing)
+        t, y, cols = _read_csv(f, time_column, cols, missing, ignore_extra=columns is not None)
         values.append(y)
         times.append(t)
     return times, values, cols, [f.name for f in files]
+
+
+def _check_columns(columns, time_column: str) -> list[str]:
+    if isinstance(columns, str) or not all(isinstance(c, str) for c in columns):
+        raise TypeError(f"columns must be a list of column names, got {columns!r}")
+    cols = [c.strip() for c in columns]
+    if not cols:
+        raise ValueError("columns is empty: name the DoF columns to read")
+    dups = sorted({c for c in cols if cols.count(c) > 1})
+    if dups:
+        raise ValueError(f"columns names {dups} more than once")
+    if time_column in cols:
+        raise ValueError(f"columns includes the time column {time_column!r}: name only DoFs")
+    return cols
 
 
 def _csv_text(time_column: str, dof_names: Sequence[str], t: np.ndarray, y: np.ndarray) -> str:

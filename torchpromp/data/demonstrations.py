@@ -13,6 +13,7 @@ turns them into :class:`Demonstrations` (:func:`demonstrations_from_csv_dir`,
 from __future__ import annotations
 
 import logging
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 
@@ -23,6 +24,7 @@ from .csv import read_csv_dir, write_csv_dir
 from .gaps import MISSING_MODES, fill_gaps, longest_gap
 from .lasa import read_lasa
 from .npz import read_npz, write_npz
+from .outliers import clock_columns
 from .registry import resolve_data_file
 from .validation import as_float_tensor as _as_float_tensor
 from .validation import as_labels, resolve_dofs
@@ -84,20 +86,20 @@ class Demonstrations:
             raise ValueError("Demonstrations: sources must have one entry per demo")
         trajs = []
         for i, y in enumerate(trajectories):
-            t = _as_float_tensor(y, self._where(i))
+            t = _as_float_tensor(y, self.describe(i))
             if t.ndim == 1:
                 t = t[:, None]
             if t.ndim != 2:
-                raise ValueError(f"{self._where(i)}: expected shape (T, D), got {tuple(t.shape)}")
+                raise ValueError(f"{self.describe(i)}: expected shape (T, D), got {tuple(t.shape)}")
             trajs.append(t)
         D = trajs[0].shape[1]
         for i, t in enumerate(trajs):
             if t.shape[1] != D:
                 raise ValueError(
-                    f"{self._where(i)} has {t.shape[1]} DoFs but demo 0 has {D}: "
+                    f"{self.describe(i)} has {t.shape[1]} DoFs but demo 0 has {D}: "
                     "all demonstrations must have the same DoFs")
             if t.shape[0] < 2:
-                raise ValueError(f"{self._where(i)} has {t.shape[0]} sample(s); at least 2 needed")
+                raise ValueError(f"{self.describe(i)} has {t.shape[0]} sample(s); at least 2 needed")
         if isinstance(dof_names, str):
             raise TypeError(f"Demonstrations: dof_names must be a list of D names, got the "
                             f"string {dof_names!r}")
@@ -115,7 +117,7 @@ class Demonstrations:
                 hint = ("; NaN = a missing sample: Demonstrations(..., missing='interpolate') "
                         "fills gaps linearly in time" if torch.isnan(t[step, dof]) else "")
                 raise ValueError(
-                    f"{self._where(i)}: non-finite value {t[step, dof].item()} at time step "
+                    f"{self.describe(i)}: non-finite value {t[step, dof].item()} at time step "
                     f"{step}, DoF {dof} ({self.dof_names[dof]!r}); "
                     f"{int(bad.sum())} non-finite entries in this demo{hint}")
         if times is None:
@@ -126,17 +128,17 @@ class Demonstrations:
                 raise ValueError(f"Demonstrations: {len(times)} time arrays for {len(trajs)} demos")
             tms = []
             for i, (tm, y) in enumerate(zip(times, trajs)):
-                tm = _as_float_tensor(tm, self._where(i) + " times").reshape(-1)
+                tm = _as_float_tensor(tm, self.describe(i) + " times").reshape(-1)
                 if tm.shape[0] != y.shape[0]:
-                    raise ValueError(f"{self._where(i)}: {tm.shape[0]} times for {y.shape[0]} samples")
+                    raise ValueError(f"{self.describe(i)}: {tm.shape[0]} times for {y.shape[0]} samples")
                 if not torch.isfinite(tm).all():
                     step = int((~torch.isfinite(tm)).nonzero()[0])
-                    raise ValueError(f"{self._where(i)}: non-finite time at step {step}")
+                    raise ValueError(f"{self.describe(i)}: non-finite time at step {step}")
                 dt = tm[1:] - tm[:-1]
                 if (dt <= 0).any():
                     step = int((dt <= 0).nonzero()[0]) + 1
                     raise ValueError(
-                        f"{self._where(i)}: times must be strictly increasing; "
+                        f"{self.describe(i)}: times must be strictly increasing; "
                         f"time step {step} ({tm[step].item()}) <= step {step - 1} "
                         f"({tm[step - 1].item()})")
                 tms.append(tm)
@@ -160,7 +162,7 @@ class Demonstrations:
         ``filled``; logs how many entries and the longest gap)."""
         out, masks = [], []
         for i, (y, tm) in enumerate(zip(trajs, tms)):
-            y, mask = fill_gaps(tm, y, self._where(i), self.dof_names)
+            y, mask = fill_gaps(tm, y, self.describe(i), self.dof_names)
             out.append(y)
             masks.append(mask)
         n_filled = sum(int(m.sum()) for m in masks)
@@ -172,11 +174,17 @@ class Demonstrations:
             logger.info("Demonstrations: filled %d missing samples (%.2f %% of the entries) "
                         "in %d of %d demos by linear interpolation; longest gap %.3f s "
                         "(%s, DoF %r, from time step %d)", n_filled, 100.0 * n_filled / total,
-                        sum(bool(m.any()) for m in masks), len(masks), span, self._where(i),
+                        sum(bool(m.any()) for m in masks), len(masks), span, self.describe(i),
                         self.dof_names[dof], step)
         return out
 
-    def _where(self, i: int) -> str:
+    def describe(self, i: int) -> str:
+        """How messages name demo ``i``: ``"demo 3"``, or ``"demo 3 (rec_003.csv)"`` with
+        ``sources``.
+
+        Args:
+            i: the demo's index.
+        """
         if getattr(self, "sources", None):
             return f"demo {i} ({self.sources[i]})"
         return f"demo {i}"
@@ -275,7 +283,7 @@ class Demonstrations:
 
     @classmethod
     def from_csv_dir(cls, path, time_column: str = "time", observed=None, pattern: str = "*.csv",
-                     labels=None, missing: str = "error") -> Demonstrations:
+                     labels=None, missing: str = "error", columns=None) -> Demonstrations:
         """One CSV file per demo; same as :func:`demonstrations_from_csv_dir`.
 
         Args:
@@ -285,17 +293,20 @@ class Demonstrations:
             pattern: glob pattern of the files (see :func:`~torchpromp.data.csv.read_csv_dir`).
             labels: M integer labels, or a mapping file name -> label.
             missing: ``"error"`` or ``"interpolate"`` (empty / NaN cells filled).
+            columns: the DoF columns to load, in this order (default: every non-time
+                column); other columns are not read.
 
         Returns:
             :class:`Demonstrations` with M demos ``(T_i, D)``.
         """
         return demonstrations_from_csv_dir(path, time_column=time_column, observed=observed,
-                                           pattern=pattern, labels=labels, missing=missing)
+                                           pattern=pattern, labels=labels, missing=missing,
+                                           columns=columns)
 
 
 def demonstrations_from_csv_dir(path, time_column: str = "time", observed=None,
                                 pattern: str = "*.csv", labels=None,
-                                missing: str = "error") -> Demonstrations:
+                                missing: str = "error", columns=None) -> Demonstrations:
     """Load one demo per CSV file of a directory (files in sorted name order).
 
     Args:
@@ -308,10 +319,13 @@ def demonstrations_from_csv_dir(path, time_column: str = "time", observed=None,
         missing: ``"error"`` (an empty or NaN cell is an error naming file, line and
             column) or ``"interpolate"``: such cells of the DoF columns are missing
             samples, filled linearly in time (see :class:`Demonstrations`).
+        columns: the DoF columns to load, in this order; other columns (a frame counter,
+            a second clock, comments) are not read. Default: every non-time column, and
+            then every file must have the same columns (any order).
 
     Returns:
         :class:`Demonstrations` with M demos ``(T_i, D)``, ``dof_names`` = the DoF columns,
-        ``sources`` = the file names. Every file must have the same columns (any order).
+        ``sources`` = the file names.
 
     Raises:
         FileNotFoundError: no such directory, or no file matches ``pattern``.
@@ -322,14 +336,21 @@ def demonstrations_from_csv_dir(path, time_column: str = "time", observed=None,
         raise ValueError(f"demonstrations_from_csv_dir: missing must be one of "
                          f"{list(MISSING_MODES)}, got {missing!r}")
     times, trajs, cols, names = read_csv_dir(path, time_column=time_column, pattern=pattern,
-                                             missing=missing)
+                                             missing=missing, columns=columns)
     if isinstance(labels, Mapping):
         unlabeled = [n for n in names if n not in labels]
         if unlabeled:
             raise ValueError(f"demonstrations_from_csv_dir: no label for file {unlabeled[0]!r}")
         labels = [labels[n] for n in names]
-    return Demonstrations(trajs, times, dof_names=cols, observed=observed, labels=labels,
-                          sources=names, missing=missing)
+    demos = Demonstrations(trajs, times, dof_names=cols, observed=observed, labels=labels,
+                           sources=names, missing=missing)
+    clocks = clock_columns(demos) if columns is None else []
+    if clocks:
+        warnings.warn(f"column(s) {clocks} rise in equal steps (or exactly with the time) in "
+                      "every file: a frame counter or a second clock, which the model would "
+                      "learn as a DoF. Name the DoF columns with columns=[...] "
+                      "(data.columns=[...] on the command line)", UserWarning, stacklevel=3)
+    return demos
 
 
 def save_csv_dir(demos: Demonstrations, path, time_column: str = "time",

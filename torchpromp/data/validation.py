@@ -13,7 +13,7 @@ import numpy as np
 import torch
 
 __all__ = ["as_float64", "as_float_tensor", "as_labels", "check_bool", "check_integer", "check_number",
-           "resolve_dofs"]
+           "dof_difference", "resolve_dofs"]
 
 
 def check_integer(name: str, value, lower: int | None = None) -> int:
@@ -241,3 +241,39 @@ def resolve_dofs(dofs, dof_names: Sequence[str], what: str = "dofs") -> list[int
     if len(set(out)) != len(out):
         raise ValueError(f"{what}: repeated DoF in {dofs}")
     return out
+
+
+def dof_difference(have, want, have_name: str = "the data", want_name: str = "the model") -> str:
+    """What differs between two lists of DoF names, in words (for error messages).
+
+    Args:
+        have: the DoF names found (e.g. the data's).
+        want: the DoF names expected (e.g. the model's).
+        have_name: what ``have`` belongs to.
+        want_name: what ``want`` belongs to.
+
+    Returns:
+        e.g. ``"the data has 'frame_id' that the model lacks"``, ``"the data lacks
+        'robot_q7'"``, or ``"the same names in another order (first at position 3: 'b' for
+        'a')"``.
+    """
+    have, want = [str(n) for n in have], [str(n) for n in want]
+    extra = [n for n in have if n not in want]
+    lacks = [n for n in want if n not in have]
+
+    def few(names):
+        return ", ".join(repr(n) for n in names[:5]) + (f" and {len(names) - 5} more"
+                                                       if len(names) > 5 else "")
+
+    parts = []
+    if extra:
+        parts.append(f"{have_name} has {few(extra)} that {want_name} lacks")
+    if lacks:
+        parts.append(f"{have_name} lacks {few(lacks)}")
+    if not parts:
+        pos = next((i for i, (a, b) in enumerate(zip(have, want)) if a != b), None)
+        if pos is None:
+            return "the same names"
+        return (f"the same names in another order (first at position {pos}: "
+                f"{have[pos]!r} for {want[pos]!r})")
+    return "; ".join(parts)

@@ -32,6 +32,7 @@ from ..core.regularization import (
 )
 from ..core.threads import threads_for
 from ..data.demonstrations import Demonstrations
+from ..data.outliers import odd_demos
 from .serialization import BUFFERS, check_mixture_parameters
 from .timing_calibration import calibrate_temperature
 
@@ -175,6 +176,9 @@ class FittingMixin:
         shift = self.data_shift(demos, W)
         sums = self.data_sums(demos, W, shift)
         self.warn_units(sums, shift)
+        if self.preset_ is None:              # fold fits: the full fit has warned already
+            for message in odd_demos(demos):
+                warnings.warn(message, UserWarning, stacklevel=3)
         regs = self.regularizers(sums, shift)
         shrink = self.shrinkage_factor(analytic or single)
         spread = duration_log_std(demos.durations)
@@ -192,7 +196,7 @@ class FittingMixin:
             regs, shrink = self.regularizers(sums, shift), self.shrinkage_factor()
         res = self.fit_em(W, regs, shrink, callback, start)
         self.set_em_result(res, regs, demos.durations.mean(), duration_log_std=spread)
-        self.warn_degenerate(len(demos))
+        self.warn_degenerate(len(demos), demos, res, W)
         if self.selection_ is not None and self.timing_temperature == "auto":
             # after the final EM: the fold fits reuse the chosen values
             choice = calibrate_temperature(self, demos, W=W)
@@ -217,17 +221,31 @@ class FittingMixin:
                           "on them does nothing). Give every DoF in units of comparable "
                           "size (e.g. all positions in metres)", UserWarning, stacklevel=4)
 
-    def warn_degenerate(self, n_demos: int) -> None:
+    def warn_degenerate(self, n_demos: int, demos=None, res=None, W=None) -> None:
         """Warn (:class:`~torchpromp.DegenerateComponentWarning`) for every component with
         fewer than ``MIN_EFFECTIVE_DEMOS`` effective demos (``weights_ * n_demos``): its
-        covariance is then only the regularizer, not an estimate from data."""
+        covariance is then only the regularizer, not an estimate from data. With ``demos``,
+        the EM result ``res`` and the weights ``W`` ``(M, D*N)``, the message names the
+        demos the component holds (an odd recording often has a component of its own)."""
         counts = self.weights_ * int(n_demos)
+        owner = None
         for k, c in enumerate(counts.tolist()):
-            if c < MIN_EFFECTIVE_DEMOS:
-                warnings.warn(f"mixture component {k} is responsible for {c:.2g} effective "
-                              f"demonstrations (of {n_demos}); its covariance cannot be "
-                              "estimated from them: use fewer components or more demos",
-                              DegenerateComponentWarning, stacklevel=3)
+            if c >= MIN_EFFECTIVE_DEMOS:
+                continue
+            which = ""
+            if demos is not None:
+                if owner is None:
+                    ones = torch.ones(1, W.shape[0], dtype=W.dtype, device=W.device)
+                    owner = final_log_resp(res, W[None], ones)[0].argmax(-1).tolist()
+                held = [demos.describe(i) for i, o in enumerate(owner) if o == k]
+                if held:
+                    which = (f", mostly {', '.join(held[:3])}" + (" ..." if len(held) > 3
+                                                                   else ""))
+            warnings.warn(f"mixture component {k} is responsible for {c:.2g} effective "
+                          f"demonstrations (of {n_demos}{which}); its covariance cannot be "
+                          "estimated from them: use fewer components or more demos (or "
+                          "check that recording: other units, another task)",
+                          DegenerateComponentWarning, stacklevel=3)
 
     def fit_em(self, W, regs, shrink, callback, init=None):
         """EM (:func:`torchpromp.core.em.initialize` + ``fit_from``) on weights ``W``

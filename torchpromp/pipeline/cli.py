@@ -163,9 +163,21 @@ def _report_errors(task, cfg):
             key = re.search(r"full_key: (\S+)", str(err))
             where = f"{key.group(1)}: " if key else ""
             err = err.__cause__
-        logger.error("%s: %s%s", type(err).__name__, where, err)
+        # the run's log file keeps the error; the console shows it once, as the error line
+        console = [h for h in logging.getLogger().handlers if type(h) is logging.StreamHandler]
+        for h in console:
+            h.addFilter(_not_this_error)
+        try:
+            logger.error("%s: %s%s", type(err).__name__, where, err)
+        finally:
+            for h in console:
+                h.removeFilter(_not_this_error)
         print(f"error: {where}{err}", file=sys.stderr)
         sys.exit(1)
+
+
+def _not_this_error(record: logging.LogRecord) -> bool:
+    return record.name != logger.name or record.levelno != logging.ERROR
 
 
 def train_task(cfg) -> float | None:
@@ -234,6 +246,10 @@ def evaluate_task(cfg):
 
 def _app(name: str, task):
     import hydra
+
+    from torchpromp.pipeline.config_schema import register_configs
+
+    register_configs()               # the tp_dirname resolver of the sweep folders
 
     def main(cfg):
         return _report_errors(task, cfg)

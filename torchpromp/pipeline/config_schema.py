@@ -16,6 +16,7 @@ are free-form dictionaries here and checked by :func:`validate_config` itself.
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 from dataclasses import dataclass, field
@@ -27,6 +28,7 @@ from ..data.gaps import MISSING_MODES
 from ..model.interaction import COVARIANCE_TYPES
 
 __all__ = [
+    "MAX_DIRNAME",
     "ConfigError",
     "EvalConfig",
     "EvaluateConfig",
@@ -34,6 +36,7 @@ __all__ = [
     "TrainConfig",
     "TrainerConfig",
     "register_configs",
+    "short_dirname",
     "validate_config",
 ]
 
@@ -131,14 +134,37 @@ class EvaluateConfig:
 SCHEMAS = {"train": TrainConfig, "evaluate": EvaluateConfig}
 
 
+#: the longest name [bytes] of a sweep job's run folder (file systems allow 255)
+MAX_DIRNAME = 120
+
+
+def short_dirname(name: str) -> str:
+    """A sweep job's folder name (its overrides) cut to :data:`MAX_DIRNAME` bytes, with a
+    hash of the whole name so that two long names stay apart (resolver ``tp_dirname``).
+
+    Args:
+        name: Hydra's ``override_dirname``.
+
+    Returns:
+        ``name`` itself when short enough, else its first bytes + ``-`` + 10 hex digits.
+    """
+    raw = str(name).encode()
+    if len(raw) <= MAX_DIRNAME:
+        return str(name)
+    digest = hashlib.sha1(raw).hexdigest()[:10]
+    return raw[:MAX_DIRNAME - 11].decode(errors="ignore") + "-" + digest
+
+
 def register_configs() -> None:
     """Store the schemas in Hydra's ``ConfigStore`` as ``schema/train`` and
-    ``schema/evaluate`` (idempotent)."""
+    ``schema/evaluate``, and register the ``tp_dirname`` resolver (idempotent)."""
     from hydra.core.config_store import ConfigStore
+    from omegaconf import OmegaConf
 
     cs = ConfigStore.instance()
     for name, schema in SCHEMAS.items():
         cs.store(group="schema", name=name, node=schema)
+    OmegaConf.register_new_resolver("tp_dirname", short_dirname, replace=True)
 
 
 def _fail(key: str, why: str, fix: str) -> None:
@@ -291,6 +317,13 @@ def _check_data(data: dict | None, required: bool) -> None:
                 _fail("data.missing", f"{data.get('missing')!r} is not one of "
                       f"{list(MISSING_MODES)}", "data.missing=interpolate")
             dofs = [c for c in cols if c != time_col]
+            keep = data.get("columns")
+            if keep:
+                absent = [c for c in keep if c not in dofs]
+                if absent:
+                    _fail("data.columns", f"{absent} are not DoF columns of the CSVs "
+                          f"(columns: {cols})", f"data.columns=[{','.join(dofs)}]")
+                dofs = [str(c) for c in keep]
             obs = data.get("observed")
             guess = [c for c in dofs if c.lower().startswith(("human", "obs"))] or dofs[:1]
             example = f"data.observed=[{','.join(guess)}]"

@@ -15,6 +15,7 @@ import logging
 from pathlib import Path
 
 from torchpromp.data.atomic import atomic_write_text
+from torchpromp.data.validation import dof_difference
 from torchpromp.model.interaction import InteractionProMP
 from torchpromp.pipeline.progress import progress_switch
 from torchpromp.pipeline.provenance import data_fingerprint, file_sha256, read_record, record_path
@@ -54,10 +55,18 @@ def check_compatible(model: InteractionProMP, demos) -> None:
         ValueError: when the DoF names differ.
     """
     if list(demos.dof_names) != list(model.dof_names):
+        inferred = [model.dof_names[d] for d in model.inferred]
+        if not any(n in demos.dof_names for n in inferred):
+            raise ValueError(
+                f"the data has none of the checkpoint's inferred DoFs ({inferred[:3]}...): "
+                "evaluation compares the prediction with the true trajectories, so it needs "
+                "recordings with them; to predict from observed-only recordings use "
+                "model.predict / tp.condition_with_phase in Python")
         raise ValueError(
-            f"the data's DoFs {list(demos.dof_names)} do not match the checkpoint's "
-            f"{list(model.dof_names)}: evaluate with the data the model was trained on "
-            "(data=...)")
+            f"the data's DoFs do not match the checkpoint's: "
+            f"{dof_difference(demos.dof_names, model.dof_names, 'the data', 'the checkpoint')}"
+            " (data.columns=[...] loads only the named CSV columns, in the checkpoint's "
+            "order; or evaluate with the data the model was trained on, data=...)")
 
 
 def select_split(demos, record: dict | None, split: str, ckpt_path=None):

@@ -35,7 +35,7 @@ import torch
 
 from torchpromp.baselines.nearest_neighbor import NearestNeighbor
 from torchpromp.data.demonstrations import Demonstrations
-from torchpromp.data.validation import check_integer, check_number
+from torchpromp.data.validation import check_integer, check_number, dof_difference
 
 __all__ = ["combine_quality", "evaluate_quality", "fitted_quality", "loo_quality",
            "z_values"]
@@ -165,10 +165,11 @@ def _check_sets(train, test, observed_fraction, label_samples) -> None:
 
 def _check_same_dofs(what: str, a_name: str, a, b_name: str, b) -> None:
     """Refuse two sets (demos or a model) whose DoF names or observed DoFs differ."""
-    if list(a.dof_names) != list(b.dof_names) or list(a.observed) != list(b.observed):
-        raise ValueError(f"{what}: {a_name} {list(a.dof_names)} (observed "
-                         f"{list(a.observed)}), {b_name} {list(b.dof_names)} (observed "
-                         f"{list(b.observed)})")
+    if list(a.dof_names) != list(b.dof_names):
+        raise ValueError(f"{what}: {dof_difference(a.dof_names, b.dof_names, a_name, b_name)}")
+    if list(a.observed) != list(b.observed):
+        raise ValueError(f"{what}: {a_name} observes DoFs {list(a.observed)}, {b_name} "
+                         f"{list(b.observed)}")
 
 
 def _check_scoring(test, observed_fraction, label_samples) -> None:

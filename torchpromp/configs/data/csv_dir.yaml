@@ -5,4 +5,5 @@ _target_: torchpromp.Demonstrations.from_csv_dir
 path: ???
 time_column: time
 observed: null
+columns: null    # or the DoF columns to load, e.g. [human_x,...,robot_q7]: others are not read
 missing: error   # or interpolate: empty / NaN cells (occlusions) filled linearly in time

@@ -3,9 +3,10 @@ run:
 sweep:
   dir: multirun/${task_name}/${now:%Y-%m-%d_%H-%M-%S}
   # one folder (and TensorBoard run) per job, named by its values: 0_model.n_components=1
-  subdir: ${hydra.job.num}_${hydra.job.override_dirname}
+  # (tp_dirname: names over 120 bytes are cut and end in a hash of the whole name)
+  subdir: ${hydra.job.num}_${tp_dirname:${hydra.job.override_dirname}}
 job:
   chdir: false
   config:
     override_dirname:
-      exclude_keys: [data.path, ckpt_path, progress]
+      exclude_keys: [data.path, data.observed, ckpt_path, progress]

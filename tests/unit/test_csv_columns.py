@@ -1,0 +1,67 @@
+"""from_csv_dir(columns=...): only the named DoF columns are read; the time-column hint."""
+
+from __future__ import annotations
+
+import pytest
+
+import torchpromp as tp
+
+
+def _write(folder, name, header, rows):
+    folder.mkdir(exist_ok=True)
+    (folder / name).write_text(",".join(header) + "\n"
+                               + "".join(",".join(map(str, r)) + "\n" for r in rows))
+
+
+def test_columns_keeps_the_named_dofs_in_order_and_reads_nothing_else(tmp_path):
+    _write(tmp_path, "a.csv", ["time", "frame_id", "hx", "note", "rq"],
+           [[0.0, 0, 1.0, "start", 5.0], [0.1, 1, 1.5, "", 5.5], [0.2, 2, 2.0, "end", 6.0]])
+    _write(tmp_path, "b.csv", ["rq", "time", "hx", "frame_id", "note"],     # another order
+           [[7.0, 0.0, 3.0, 0, "x"], [7.5, 0.2, 3.5, 1, "y"]])
+    with pytest.raises(ValueError, match=r"non-numeric value 'start'"):
+        tp.Demonstrations.from_csv_dir(tmp_path)         # every column is a DoF by default
+    d = tp.Demonstrations.from_csv_dir(tmp_path, columns=["rq", "hx"], observed=["hx"])
+    assert d.dof_names == ["rq", "hx"] and d.observed == [1]
+    assert d.trajectories[0][:, 0].tolist() == [5.0, 5.5, 6.0]
+    assert d.trajectories[1][:, 1].tolist() == [3.0, 3.5]
+    with pytest.raises(ValueError, match=r"missing column 'robot'"):
+        tp.Demonstrations.from_csv_dir(tmp_path, columns=["hx", "robot"])
+    with pytest.raises(ValueError, match=r"includes the time column"):
+        tp.Demonstrations.from_csv_dir(tmp_path, columns=["time", "hx"])
+    with pytest.raises(ValueError, match=r"more than once"):
+        tp.Demonstrations.from_csv_dir(tmp_path, columns=["hx", "hx"])
+    with pytest.raises(TypeError, match=r"list of column names"):
+        tp.Demonstrations.from_csv_dir(tmp_path, columns="hx")
+
+
+def test_an_unexpected_column_points_to_columns(tmp_path):
+    _write(tmp_path, "a.csv", ["time", "hx"], [[0.0, 1.0], [0.1, 2.0]])
+    _write(tmp_path, "b.csv", ["time", "hx", "frame_id"], [[0.0, 1.0, 0], [0.1, 2.0, 1]])
+    with pytest.raises(ValueError, match=r"unexpected column 'frame_id'.*columns=\[\.\.\.\]"):
+        tp.Demonstrations.from_csv_dir(tmp_path)
+    assert tp.Demonstrations.from_csv_dir(tmp_path, columns=["hx"]).n_dofs == 1
+
+
+def test_missing_time_column_names_the_fix(tmp_path):
+    _write(tmp_path, "a.csv", ["timestamp", "hx"], [[0.0, 1.0], [0.1, 2.0]])
+    with pytest.raises(ValueError, match=r"give time_column='timestamp' "
+                                         r"\(data.time_column=timestamp on the command line\)"):
+        tp.Demonstrations.from_csv_dir(tmp_path)
+    _write(tmp_path / "other", "a.csv", ["clock", "hx"], [[0.0, 1.0], [0.1, 2.0]])
+    with pytest.raises(ValueError, match=r"give time_column=<its name>"):
+        tp.Demonstrations.from_csv_dir(tmp_path / "other")
+    assert len(tp.Demonstrations.from_csv_dir(tmp_path, time_column="timestamp")) == 1
+
+
+def test_a_frame_counter_or_second_clock_is_named(tmp_path):
+    for i, n in enumerate([4, 5]):
+        times = [0.013 * k * (1 + 0.1 * i) + 0.001 * k * k for k in range(n)]   # uneven
+        rows = [[t, k, 100 + 2 * t, 0.3 * k * k] for k, t in enumerate(times)]
+        _write(tmp_path, f"d{i}.csv", ["time", "frame_id", "clock2", "hx"], rows)
+    with pytest.warns(UserWarning, match=r"\['frame_id', 'clock2'\] rise in equal steps"):
+        tp.Demonstrations.from_csv_dir(tmp_path)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        tp.Demonstrations.from_csv_dir(tmp_path, columns=["hx"])

@@ -1,0 +1,71 @@
+"""odd_demos: a recording in other units or with a clock in ms is named, at fit too."""
+
+from __future__ import annotations
+
+import warnings
+
+import pytest
+
+import torchpromp as tp
+from torchpromp.data.outliers import MIN_DEMOS, odd_demos
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+def _with(demos, i, values=None, times=None):
+    ys, ts = list(demos.trajectories), list(demos.times)
+    if values is not None:
+        ys[i] = values
+    if times is not None:
+        ts[i] = times
+    return tp.Demonstrations(ys, ts, dof_names=demos.dof_names, observed=demos.observed,
+                             sources=[f"rec_{j:03d}.csv" for j in range(len(ys))])
+
+
+@pytest.mark.parametrize("data", ["toolbox", "pole", "two_agent", "handover_realistic",
+                                  "weak_coupling"])
+def test_real_looking_data_sets_have_no_odd_demo(data):
+    demos = (tp.Demonstrations.load(data) if data in ("toolbox",)
+             else getattr(tp.sim, data)(seed=3))
+    assert odd_demos(demos) == []
+
+
+def test_a_recording_in_millimetres_is_named():
+    demos = tp.sim.two_agent(seed=0)
+    odd = _with(demos, 5, values=1000 * demos.trajectories[5])
+    (msg,) = odd_demos(odd)
+    assert msg.startswith("demo 5 (rec_005.csv): its values are ") and "millimetres" in msg
+    small = _with(demos, 2, values=demos.trajectories[2] / 100)       # cm read as m
+    (msg,) = odd_demos(small)
+    assert "demo 2 (rec_002.csv): its values are 1/1" in msg and "millimetres" not in msg
+
+
+def test_a_clock_in_milliseconds_is_named():
+    demos = tp.sim.handover_realistic(seed=1)
+    odd = _with(demos, 0, times=1000 * demos.times[0])
+    (msg,) = odd_demos(odd)
+    assert msg.startswith("demo 0 (rec_000.csv) lasts") and "milliseconds" in msg
+
+
+def test_some_dofs_off_or_too_few_demos_are_not_named():
+    demos = tp.sim.two_agent(seed=0)
+    y = demos.trajectories[4].clone()
+    y[:, :5] *= 1000                           # 5 of 24 DoFs: not a whole file's units
+    assert odd_demos(_with(demos, 4, values=y)) == []
+    few = demos[list(range(MIN_DEMOS - 1))]
+    assert odd_demos(_with(few, 0, values=1000 * few.trajectories[0])) == []
+
+
+def test_fit_warns_and_the_lone_component_names_its_demo():
+    demos = tp.sim.handover_realistic(seed=0)
+    odd = _with(demos, 7, values=1000 * demos.trajectories[7])
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        tp.InteractionProMP(n_components=4, n_basis=8, random_state=0).fit(odd)
+    texts = [str(w.message) for w in caught]
+    assert sum("demo 7 (rec_007.csv): its values are" in t for t in texts) == 1
+    lone = [t for t, w in zip(texts, caught) if w.category is tp.DegenerateComponentWarning]
+    assert lone and all("demo 7 (rec_007.csv)" in t for t in lone)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")         # the clean data: no such warning
+        tp.InteractionProMP(n_components=3, n_basis=8, random_state=0).fit(demos)
