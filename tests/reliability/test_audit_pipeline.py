@@ -170,7 +170,8 @@ def test_evaluate_quality_checks_its_arguments(train, test, kw, err, name):
 def test_evaluate_quality_refuses_test_dofs_in_another_order(train, test):
     swapped = tp.Demonstrations(test.trajectories, test.times,
                                 dof_names=["a_1", "a_0", "b_0", "b_1"], observed=[0, 1])
-    with pytest.raises(ValueError, match=r"test \['a_1', 'a_0'"):
+    with pytest.raises(ValueError, match=r"the same names in another order \(first at "
+                                         r"position 0: 'a_0' for 'a_1'\)"):
         quality.evaluate_quality(train, swapped, FACTORY)
 
 

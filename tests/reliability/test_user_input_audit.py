@@ -108,7 +108,8 @@ def test_values_whose_square_overflows_are_refused(model):
             model.condition(z[:len(v)], torch.tensor(v, dtype=torch.float64))
     with pytest.raises(ValueError, match="too large"):
         tp.OnlineConditioner(model).update(0.1, [1e200])
-    post = model.condition(z, torch.tensor([[1e6], [0.3]], dtype=torch.float64))
+    with pytest.warns(UserWarning, match="far outside what the model learned"):
+        post = model.condition(z, torch.tensor([[1e6], [0.3]], dtype=torch.float64))
     assert torch.isfinite(post.probs).all()                         # large but fine
 
 

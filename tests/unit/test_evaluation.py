@@ -96,6 +96,10 @@ def test_component_labels_majority():
     # masked-out demos do not vote
     mask2 = torch.tensor([[1.0, 0.0, 0.0, 1.0]], dtype=torch.float64)
     assert component_labels(resp.log(), mask2, [1, 0, 0, 1]).tolist() == [[1, 1]]
+    # a component (a task the scored demos lack) holding under half a demo gets no label
+    resp3 = torch.tensor([[[0.9, 0.05, 0.05], [0.8, 0.1, 0.1], [0.1, 0.8, 0.1],
+                           [0.2, 0.7, 0.1]]], dtype=torch.float64)
+    assert component_labels(resp3.log(), mask, [1, 1, 0, 0]).tolist() == [[1, 0, -1]]
 
 
 # --------------------------------------------------------------------------- prediction

@@ -210,6 +210,29 @@ def test_online_default_offsets_follow_the_first_observation(setup):
     assert on.offsets is None and on.n_observations == 0
 
 
+def test_online_n_offsets_makes_a_coarse_grid_around_the_first_observation(setup):
+    """Live, the start time is not known before the first sample: n_offsets sets how many
+    default offsets (relative to it) there are, as the README's coarse grid needs."""
+    from torchpromp.core.phase import default_offsets
+
+    model, demos, test_ids = setup
+    t, y = replay(demos, test_ids[1], 1.0, n_obs=4, fraction=0.4)
+    on = PhaseEstimatingOnlineConditioner(model, speed_factors=[0.9, 1.0, 1.1], n_offsets=9)
+    for k in range(4):
+        on.update(float(t[k]) + 40.0, y[k])                 # a clock that started earlier
+    assert on.grid_log_likelihood.shape == (3, 9, model.n_components)
+    torch.testing.assert_close(on.offsets, default_offsets(float(t[0]) + 40.0,
+                                                           float(model.duration_), n=9))
+    batch = estimate_phase(model, t + 40.0, y, speed_factors=[0.9, 1.0, 1.1], refine=False,
+                           offsets=on.offsets)
+    torch.testing.assert_close(on.grid_log_likelihood, batch.component_log_likelihood,
+                               rtol=0, atol=1e-8)
+    with pytest.raises(ValueError, match="not both"):
+        PhaseEstimatingOnlineConditioner(model, offsets=[0.0, 0.1], n_offsets=3)
+    with pytest.raises(ValueError, match="n_offsets"):
+        PhaseEstimatingOnlineConditioner(model, n_offsets=0)
+
+
 def test_online_warns_about_a_large_state(setup, caplog, monkeypatch):
     """A candidate state above ``STATE_WARN_BYTES`` is logged when the conditioner is made,
     with its size and a grid that fits; a smaller one is not."""

@@ -209,17 +209,19 @@ def default_speed_factors(dtype=torch.float64, device=None) -> torch.Tensor:
 
 
 def default_offsets(t_first: float, duration: float, dtype=torch.float64,
-                    device=None) -> torch.Tensor:
-    """The default offset grid ``t_first + duration * linspace(-0.5, 0.1, 31)``: ``(31,)``.
+                    device=None, n: int | None = None) -> torch.Tensor:
+    """The default offset grid ``t_first + duration * linspace(-0.5, 0.1, n)``: ``(n,)``.
 
     Args:
         t_first: time of the first observation [s].
         duration: ``T_mean`` [s].
         dtype: dtype of the result.
         device: device of the result.
+        n: the number of offsets (default 31: steps of 0.02 ``T_mean``).
     """
-    lo, hi, n = OFFSET_RANGE
-    return t_first + duration * torch.linspace(lo, hi, n, dtype=dtype, device=device)
+    lo, hi, count = OFFSET_RANGE
+    count = count if n is None else n
+    return t_first + duration * torch.linspace(lo, hi, count, dtype=dtype, device=device)
 
 
 def candidate_phases(times: torch.Tensor, speed_factors: torch.Tensor,

@@ -9,6 +9,7 @@ the scikit-learn-style scores (``predict_proba``, ``score_samples``, ``score``, 
 from __future__ import annotations
 
 import math
+import warnings
 
 import torch
 
@@ -20,6 +21,7 @@ from .one_shot import condition_one
 from .params import check_integer, check_seed
 from .phase_estimation import condition_with_phase
 from .posterior import Posterior, PriorBlocks, TrajectoryDistribution, condition_mixture
+from .value_range import far_outside, value_range
 
 __all__ = ["InferenceMixin"]
 
@@ -60,6 +62,13 @@ class InferenceMixin:
         Returns:
             :class:`Posterior` with ``log_likelihood``, ``probs``, ``component`` ``(..., K)``.
         """
+        post = self._condition(phase, values, dofs, noise, velocities, velocity_noise,
+                               duration, times, estimate_phase, phase_options)
+        self.warn_far_outside(values, dofs)          # after the checks of the input
+        return post
+
+    def _condition(self, phase, values, dofs, noise, velocities, velocity_noise, duration,
+                   times, estimate_phase, phase_options) -> Posterior:
         if estimate_phase or times is not None or phase_options is not None:
             if not estimate_phase:
                 raise ValueError("condition: times/phase_options are used only with "
@@ -82,6 +91,37 @@ class InferenceMixin:
         return condition_mixture(lay, torch.log(self.weights_), blocks.mean, blocks.cov,
                                  None, phase, values, dofs, noise, velocities, velocity_noise,
                                  duration, blocks)
+
+    def warn_far_outside(self, values, dofs=None) -> None:
+        """Warn when observed values lie far outside every component's band
+        (:mod:`torchpromp.model.value_range`: another unit than the training data's).
+
+        Args:
+            values: ``(..., n, P)`` observed values.
+            dofs: the P observed DoFs (indices or names); default the model's ``observed``.
+        """
+        blocks = self.prior_blocks()
+        cache = self.__dict__.get("_value_range_cache")
+        if cache is None or cache[0] is not blocks:
+            cache = (blocks, *value_range(self))
+            self.__dict__["_value_range_cache"] = cache
+        if dofs is None:
+            idx = self.observed
+        else:
+            lay = self.layout()
+            try:
+                idx = lay.resolve(dofs, lay.observed)
+            except (ValueError, TypeError, IndexError, KeyError):
+                return                              # conditioning names the bad dofs
+        far = far_outside(cache[1], cache[2], values, idx, self.dof_names)
+        if far:
+            names = ", ".join(far[:3]) + (f" and {len(far) - 3} more" if len(far) > 3 else "")
+            warnings.warn(f"the observed values of DoF(s) {names} lie far outside what the "
+                          "model learned (more than 30 times its band's half-width from "
+                          "its centre, at their median): are they in the units of the "
+                          "training data (metres, not millimetres; radians, not degrees)? "
+                          "The recognition and prediction below are not to be trusted",
+                          UserWarning, stacklevel=4)   # the caller of condition
 
     def prior_blocks(self) -> PriorBlocks:
         """The cached per-DoF blocks of the fitted prior that conditioning reads

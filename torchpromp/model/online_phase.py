@@ -71,13 +71,15 @@ class PhaseEstimatingOnlineConditioner:
         speed_factors: candidate alphas (> 0); default as
             :func:`~torchpromp.model.phase_estimation.estimate_phase`.
         offsets: candidate start times [s]; default, fixed at the first update,
-            ``t_first + duration_ * linspace(-0.5, 0.1, 31)``.
+            ``t_first + duration_ * linspace(-0.5, 0.1, n_offsets)``.
         speed_prior_std: the speed prior's spread, as
             :func:`~torchpromp.model.phase_estimation.estimate_phase` (default ``"auto"``).
         speed_prior_floor: the weight of its broad part (default 0.05).
         temperature: the likelihood temperature of the timing posterior, as
             :func:`~torchpromp.model.phase_estimation.estimate_phase` (default ``"auto"``:
             the model's ``timing_temperature_``).
+        n_offsets: the number of default offsets (31), for a coarser grid when the start
+            time is not known before the first observation (the live case).
 
     Attributes (after each :meth:`update`):
         grid_log_likelihood: ``(A, O, K)`` ``log p(y* | k, alpha, t0)``.
@@ -86,7 +88,8 @@ class PhaseEstimatingOnlineConditioner:
 
     def __init__(self, model, dofs=None, out_dofs=None, phase_out=None, noise=None,
                  speed_factors=None, offsets=None, speed_prior_std="auto",
-                 speed_prior_floor: float = SPEED_PRIOR_FLOOR, temperature="auto"):
+                 speed_prior_floor: float = SPEED_PRIOR_FLOOR, temperature="auto",
+                 n_offsets: int | None = None):
         lay = model.layout()
         self.model, self.layout = model, lay
         self.dofs = lay.resolve(dofs, lay.observed)
@@ -100,7 +103,8 @@ class PhaseEstimatingOnlineConditioner:
         self._default_noise = timing_parameters(model)[1][self.dofs]
         noise_matrix(noise, P, 1, self._default_noise)            # checks it (scalar, (P,), (P, P))
         self.noise = noise
-        self.speed_factors, grid = phase_grids(model, 0.0, speed_factors, offsets)
+        self.speed_factors, grid = phase_grids(model, 0.0, speed_factors, offsets, n_offsets)
+        self.n_offsets = len(grid)
         self._given_offsets = grid if offsets is not None else None
         self._warn_size(len(self.speed_factors), len(grid), P * model.n_basis)
         s = resolve_speed_prior(model, speed_prior_std, speed_prior_floor)
@@ -117,10 +121,10 @@ class PhaseEstimatingOnlineConditioner:
             logger.warning(
                 "PhaseEstimatingOnlineConditioner: %d x %d candidates x %d components of "
                 "%d observed weights hold %.2f GiB, and every update rewrites them (its time "
-                "grows with the state); pass coarser speed_factors / offsets (%d x %d "
-                "candidates fit in %.0f GiB) or fewer dofs (README, 'Phase (speed) "
-                "estimation')", A, O, K, PN, nbytes / 2**30, side,
-                side, STATE_WARN_BYTES / 2**30)
+                "grows with the state); pass coarser speed_factors / n_offsets (%d x %d "
+                "candidates fit in %.0f GiB: speed_factors=np.geomspace(0.5, 2, %d), "
+                "n_offsets=%d) or fewer dofs (README, 'Phase (speed) estimation')", A, O, K,
+                PN, nbytes / 2**30, side, side, STATE_WARN_BYTES / 2**30, side, side)
 
     def reset(self) -> None:
         """Back to the prior (no observations); default offsets are chosen again."""
@@ -166,7 +170,7 @@ class PhaseEstimatingOnlineConditioner:
             raise ValueError(f"update: value must be finite or NaN, got {y.tolist()}")
         offsets = self.offsets
         if offsets is None:
-            _, offsets = phase_grids(m, t, self.speed_factors, None)
+            _, offsets = phase_grids(m, t, self.speed_factors, None, self.n_offsets)
         a = self.speed_factors
         tt = torch.tensor([t], dtype=m.dtype, device=m.device)
         z = candidate_phases(tt, a, offsets, lay.duration).reshape(-1, 1)   # (C, 1)

@@ -28,6 +28,7 @@ from ..core.phase import (
     default_speed_factors,
     estimate_on_grid,
 )
+from ..data.validation import check_integer
 from .posterior import Posterior
 
 __all__ = ["PhaseEstimate", "as_times", "condition_with_phase", "estimate_phase",
@@ -58,7 +59,8 @@ def as_times(times, dtype=torch.float64, device=None) -> torch.Tensor:
     return t
 
 
-def phase_grids(model, t_first: float, speed_factors=None, offsets=None):
+def phase_grids(model, t_first: float, speed_factors=None, offsets=None,
+                n_offsets: int | None = None):
     """The checked candidate grids of a model.
 
     Args:
@@ -67,7 +69,8 @@ def phase_grids(model, t_first: float, speed_factors=None, offsets=None):
         speed_factors: candidate alphas, or None for the default geometric grid over
             [0.5, 2] (29 points).
         offsets: candidate start times [s], or None for
-            ``t_first + duration_ * linspace(-0.5, 0.1, 31)``.
+            ``t_first + duration_ * linspace(-0.5, 0.1, n_offsets)``.
+        n_offsets: the number of default offsets (None: 31); only without ``offsets``.
 
     Returns:
         ``(speed_factors (A,), offsets (O,))`` sorted tensors.
@@ -76,7 +79,12 @@ def phase_grids(model, t_first: float, speed_factors=None, offsets=None):
     dur = float(model.layout().duration)
     a = default_speed_factors(dt, dev) if speed_factors is None else \
         check_grid(speed_factors, "speed_factors", True, dt, dev)
-    o = default_offsets(float(t_first), dur, dt, dev) if offsets is None else \
+    if n_offsets is not None:
+        if offsets is not None:
+            raise ValueError("give offsets (start times [s]) or n_offsets (how many default "
+                             "offsets around the first observation), not both")
+        n_offsets = check_integer("n_offsets", n_offsets, 1)
+    o = default_offsets(float(t_first), dur, dt, dev, n_offsets) if offsets is None else \
         check_grid(offsets, "offsets", False, dt, dev)
     return a, o
 

@@ -183,12 +183,17 @@ def component_labels(log_resp: torch.Tensor, masks: torch.Tensor, labels) -> tor
         labels: ``(M,)`` integer labels.
 
     Returns:
-        ``(B, K)`` long: label of each component of each fitted model.
+        ``(B, K)`` long: label of each component of each fitted model; -1 for a component
+        that holds less than half a demo of the voting ones (e.g. a task that the scored
+        demos lack): it has no label to give, so a demo recognized as it is never counted
+        as correct.
     """
     lab = torch.as_tensor(labels).long().to(log_resp.device)
     onehot = torch.nn.functional.one_hot(lab, int(lab.max()) + 1).to(log_resp.dtype)
     r = torch.nan_to_num(log_resp.exp()) * masks[..., None].to(log_resp.dtype)
-    return torch.einsum("bmk,ml->bkl", r, onehot).argmax(-1)
+    votes = torch.einsum("bmk,ml->bkl", r, onehot)
+    out = votes.argmax(-1)
+    return torch.where(votes.sum(-1) < 0.5, torch.full_like(out, -1), out)
 
 
 def loocv(demos: Demonstrations, n_components_list, model_kwargs=None, fraction: float = 1.0,

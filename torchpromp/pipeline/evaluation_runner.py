@@ -147,13 +147,20 @@ def describe_results(res: dict) -> str:
         f"- demos scored: {which}.",
         (f"- each demo's inferred DoFs ({inf}) are predicted as the posterior mean (eq. 19) "
         f"after conditioning (eq. 5, 16) on the first {fr} of its samples of the observed "
-        f"DoFs ({obs}), with the model's fitted observation noise variances ({noise})."),
+        f"DoFs ({obs}), with the model's fitted observation noise variances ({noise}). "
+        "The samples are conditioned at each demo's own phase, (t - t_start) / its whole "
+        "duration: the offline case, where the recording's duration is known. Live, the "
+        "duration is not known yet and the timing must be estimated as well "
+        "(tp.condition_with_phase), which predicts worse than these numbers; score that "
+        "case in Python with tp.condition_with_phase on the same demos."),
         ("- `joint_rms`: the root-mean-square error of that prediction against the recorded "
         "values at the demo's own time steps, averaged over the demos (units of the "
         "inferred DoFs, e.g. rad for robot joints); `cartesian_*_m`: the end-effector "
         "distance of eq. (23) in metres, when a robot model applies; `accuracy`: the "
         "fraction of demos whose most probable component maps to their label (the map "
-        "comes from the responsibilities of the scored demos)."),
+        "comes from the responsibilities of the scored demos; a component holding less "
+        "than half a scored demo maps to no label, -1, so a task the scored demos lack "
+        "never counts as recognized correctly)."),
         ("- `prior_rms`: the same RMS for the prior mean of the recognized component (what "
         "the robot would do without conditioning on the observed DoFs); `nn_rms` (demos "
         "the model did not see: the held-out split, or other data): replaying the inferred DoFs of the training demo whose observed part "
