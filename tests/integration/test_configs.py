@@ -345,6 +345,20 @@ def test_sweep_folder_names_are_cut_to_a_length_file_systems_take(tmp_path):
     assert a != b and len(a.encode()) == len(b.encode()) == MAX_DIRNAME
 
 
+def test_a_failing_sweep_job_is_one_line_and_the_table_names_it(tmp_path):
+    """One job that fails on its data (more components than demos) does not stop the
+    sweep: its error is one line, the table of the others is written and names the failed
+    job, and the sweep exits with code 1."""
+    r = run("train.py", "-m", "experiment=tiny", "model.n_components=60,1", "logger=none",
+            "loocv=false", f"hydra.sweep.dir={tmp_path}")
+    assert r.returncode == 1, r.stderr[-3000:]
+    assert "Traceback" not in r.stderr
+    assert "error (sweep job 0): model.n_components=60: fewer demonstrations" in r.stderr
+    table = (tmp_path / "sweep.md").read_text()
+    assert table in r.stdout and "| 1 |" in table and "| 60 |" not in table
+    assert "1 job(s) failed" in table and "0_experiment=tiny,logger=none" in table
+
+
 def test_multirun_sweep_of_two_values(tmp_path):
     """A sweep: run folders named by the swept values, a summary table at the end."""
     r = run("train.py", "-m", "experiment=tiny", "model.n_components=1,2",

@@ -231,6 +231,12 @@ def test_negative_stride_views_are_accepted_and_copied():
     assert d2.trajectories[0][0].tolist() == [9.0, 8.0]
 
 
+def test_negative_labels_are_rejected():
+    t = torch.linspace(0, 1, 5, dtype=torch.float64)
+    with pytest.raises(ValueError, match=r"label -1 at position 1 is negative"):
+        Demonstrations([torch.zeros(5, 2)] * 3, [t] * 3, labels=[0, -1, 1])
+
+
 def test_fractional_labels_are_rejected_not_truncated():
     y = [np.zeros((3, 1))] * 3
     with pytest.raises(ValueError, match=r"labels: label 1\.5"):
@@ -336,3 +342,5 @@ def test_a_figure_whose_save_fails_keeps_the_old_file(tmp_path):
     assert path.read_bytes() == before and _tmp_files(tmp_path) == []
     save_figure(plt.figure(), tmp_path / "fig.svg")
     assert b"<svg" in (tmp_path / "fig.svg").read_bytes()[:500]
+    save_figure(plt.figure(), tmp_path / "fig.v1")                  # unknown suffix: PNG
+    assert (tmp_path / "fig.v1").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -5,6 +5,7 @@ from __future__ import annotations
 import warnings
 
 import pytest
+import torch
 
 import torchpromp as tp
 from torchpromp.data.outliers import MIN_DEMOS, odd_demos
@@ -47,13 +48,35 @@ def test_a_clock_in_milliseconds_is_named():
     assert msg.startswith("demo 0 (rec_000.csv) lasts") and "milliseconds" in msg
 
 
-def test_some_dofs_off_or_too_few_demos_are_not_named():
+def test_some_columns_in_other_units_are_named_and_too_few_demos_are_not():
     demos = tp.sim.two_agent(seed=0)
     y = demos.trajectories[4].clone()
-    y[:, :5] *= 1000                           # 5 of 24 DoFs: not a whole file's units
-    assert odd_demos(_with(demos, 4, values=y)) == []
+    y[:, :3] *= 1000                           # 3 of 24 DoFs (one marker) in millimetres
+    (msg,) = odd_demos(_with(demos, 4, values=y))
+    names = ", ".join(repr(n) for n in demos.dof_names[:3])
+    assert msg.startswith("demo 4 (rec_004.csv): its values are ") and names in msg
     few = demos[list(range(MIN_DEMOS - 1))]
     assert odd_demos(_with(few, 0, values=1000 * few.trajectories[0])) == []
+
+
+def test_an_agent_that_keeps_still_in_most_tasks_is_not_named():
+    """A robot at its home pose (values near 0) in two tasks of three and moving in the
+    third: the moving demos are compared with every other demo's samples, the moving ones
+    among them, so nothing is named."""
+    g = torch.Generator().manual_seed(0)
+    ys, ts = [], []
+    for i in range(12):
+        t = torch.linspace(0, 2, 60, dtype=torch.float64)
+        z = t / 2
+        human = torch.stack([0.5 + 0.3 * z * (i % 3 + 1), 0.2 * torch.sin(3 * z), 0.9 + 0 * z], 1)
+        robot = (1e-4 * torch.randn(60, 7, generator=g, dtype=torch.float64) if i % 3 < 2 else
+                 torch.stack([0.8 * torch.sin(torch.pi * z * (k + 1) / 3) for k in range(7)], 1))
+        ys.append(torch.cat([human, robot], 1))
+        ts.append(t)
+    demos = tp.Demonstrations(ys, ts, observed=[0, 1, 2])
+    assert odd_demos(demos) == []
+    small = _with(demos, 0, values=demos.trajectories[0] / 1000)   # in every DoF: named
+    assert [m[:22] for m in odd_demos(small)] == ["demo 0 (rec_000.csv): "]
 
 
 def test_fit_warns_and_the_lone_component_names_its_demo():

@@ -231,6 +231,14 @@ def test_online_n_offsets_makes_a_coarse_grid_around_the_first_observation(setup
         PhaseEstimatingOnlineConditioner(model, offsets=[0.0, 0.1], n_offsets=3)
     with pytest.raises(ValueError, match="n_offsets"):
         PhaseEstimatingOnlineConditioner(model, n_offsets=0)
+    with pytest.raises(ValueError, match="at most 10000 start times"):
+        PhaseEstimatingOnlineConditioner(model, n_offsets=10**9)
+    with pytest.raises(ValueError, match="more than this machine's memory"):   # 1.4 TB
+        PhaseEstimatingOnlineConditioner(model, speed_factors=np.geomspace(0.5, 2, 10**4),
+                                         n_offsets=10**4)
+    one = PhaseEstimatingOnlineConditioner(model, speed_factors=[1.0], n_offsets=1)
+    one.update(float(t[0]), y[0])
+    assert one.offsets.tolist() == [float(t[0])]     # the start: the first observation
 
 
 def test_online_warns_about_a_large_state(setup, caplog, monkeypatch):

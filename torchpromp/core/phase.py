@@ -217,11 +217,17 @@ def default_offsets(t_first: float, duration: float, dtype=torch.float64,
         duration: ``T_mean`` [s].
         dtype: dtype of the result.
         device: device of the result.
-        n: the number of offsets (default 31: steps of 0.02 ``T_mean``).
+        n: the number of offsets (default 31: steps of 0.02 ``T_mean``, ``t_first`` among
+            them); with another ``n`` the point nearest ``t_first`` is moved onto it, so
+            the grid always holds "the movement starts with the first observation".
     """
     lo, hi, count = OFFSET_RANGE
-    count = count if n is None else n
-    return t_first + duration * torch.linspace(lo, hi, count, dtype=dtype, device=device)
+    if n is None:
+        return t_first + duration * torch.linspace(lo, hi, count, dtype=dtype, device=device)
+    rel = torch.linspace(lo, hi, n, dtype=dtype, device=device) if n > 1 else \
+        torch.zeros(1, dtype=dtype, device=device)
+    rel[rel.abs().argmin()] = 0.0
+    return t_first + duration * rel
 
 
 def candidate_phases(times: torch.Tensor, speed_factors: torch.Tensor,

@@ -77,8 +77,9 @@ def _read_csv(file: Path, time_column: str, dof_columns: list[str] | None,
     else:
         absent = [c for c in dof_columns if c not in here]
         if absent:
+            where = "named by columns=" if ignore_extra else "as in the first file"
             raise ValueError(f"{name}: missing column {absent[0]!r} (expected DoF columns "
-                             f"{dof_columns}, as in the first file)")
+                             f"{dof_columns}, {where})")
         extra = [c for c in here if c not in dof_columns]
         if extra and not ignore_extra:
             raise ValueError(f"{name}: unexpected column {extra[0]!r} (expected DoF columns "
@@ -106,7 +107,10 @@ def _read_csv(file: Path, time_column: str, dof_columns: list[str] | None,
             try:
                 v = float(cell)
             except ValueError:
-                hint = _HINT if cell.lower() in _MISSING_CELLS and col != time_column else ""
+                hint = _HINT if cell.lower() in _MISSING_CELLS and col != time_column else (
+                    "" if ignore_extra or col == time_column else
+                    " (if this column is not a DoF, name the DoF columns to read with "
+                    "columns=[...])")
                 raise ValueError(f"{name}, line {ln}, column {col!r}: non-numeric value "
                                  f"{cell!r}{hint}") from None
             if math.isnan(v) and may_miss:
@@ -181,9 +185,12 @@ def read_csv_dir(path, time_column: str = "time", pattern: str = "*.csv",
 
 
 def _check_columns(columns, time_column: str) -> list[str]:
-    if isinstance(columns, str) or not all(isinstance(c, str) for c in columns):
+    if isinstance(columns, str) or not hasattr(columns, "__iter__"):
         raise TypeError(f"columns must be a list of column names, got {columns!r}")
-    cols = [c.strip() for c in columns]
+    cols = list(columns)
+    if not all(isinstance(c, str) for c in cols):
+        raise TypeError(f"columns must be a list of column names, got {cols!r}")
+    cols = [c.strip() for c in cols]
     if not cols:
         raise ValueError("columns is empty: name the DoF columns to read")
     dups = sorted({c for c in cols if cols.count(c) > 1})

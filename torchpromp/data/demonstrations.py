@@ -346,10 +346,12 @@ def demonstrations_from_csv_dir(path, time_column: str = "time", observed=None,
                            sources=names, missing=missing)
     clocks = clock_columns(demos) if columns is None else []
     if clocks:
-        warnings.warn(f"column(s) {clocks} rise in equal steps (or exactly with the time) in "
-                      "every file: a frame counter or a second clock, which the model would "
-                      "learn as a DoF. Name the DoF columns with columns=[...] "
-                      "(data.columns=[...] on the command line)", UserWarning, stacklevel=3)
+        warnings.warn(f"column(s) {clocks} rise in integer steps (or exactly with the time) "
+                      "in every file: a frame counter or a second clock, which the model "
+                      "would learn as a DoF. Name the DoF columns with columns=[...] "
+                      "(data.columns=[...] on the command line); a DoF that moves at exactly "
+                      "constant speed is named too, then ignore this", UserWarning,
+                      stacklevel=3)
     return demos
 
 

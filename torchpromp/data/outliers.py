@@ -1,22 +1,26 @@
 """Demonstrations that do not fit with the others: a file in other units or a clock in ms.
 
-A units mistake scales a whole recording (millimetres for metres: every value 1000x), and a
-clock in milliseconds makes one demo last 1000x longer; the fit then gives that demo a
-component of its own, or stretches the mean duration that phase estimation reads. Nothing
-is wrong with each value, so no single check of a value catches it. :func:`odd_demos`
-compares each demo with the median demo, on the scale of its values and on its duration:
+A units mistake scales a recording (millimetres for metres: its values 1000x), and a clock
+in milliseconds makes one demo last 1000x longer; the fit then gives that demo a component
+of its own, or stretches the mean duration that phase estimation reads. Nothing is wrong
+with each value, so no check of a value catches it. :func:`odd_demos` compares each demo
+with the others, on the scale of its values and on its duration:
 
-* **scale**: per DoF, the RMS of the demo's values (offset included) over the median of
-  the demos' RMS; the demo is named when the *median over its DoFs* of that ratio is above
-  ``factor`` or below ``1 / factor`` -- most DoFs off together, as a changed unit does. One
-  task in which the human keeps still changes only some DoFs and is not named.
+* **too large**, per DoF: the RMS of the demo's values (offset included) over the RMS of
+  the same DoF over every *other* demo's samples, above ``factor``: a file (or some of its
+  columns) in a unit 30x or more smaller. Pooling the other demos' samples keeps an agent
+  that stays still in most tasks (a robot at its home pose, values near 0) from making the
+  demos of the task in which it moves look odd.
+* **too small**, in every DoF at once: the demo's RMS below ``1 / factor`` of the median
+  demo's in every DoF that varies (metres among millimetres). Per DoF this could not be
+  told from a still agent.
 * **duration**: the demo's duration over the median duration, against the same factor.
 
-With fewer than :data:`MIN_DEMOS` demos there is no median to compare with.
+With fewer than :data:`MIN_DEMOS` demos there is no majority to compare with.
 
 :func:`clock_columns` names the DoF columns of a CSV folder that are clocks, not DoFs: in
-every demo they rise in equal steps (a frame counter) or exactly linearly in time (a
-second clock).
+every demo they rise in integer steps (a frame counter, frames may be dropped) or exactly
+linearly in time (a second clock; a DoF moving at exactly constant speed is named too).
 """
 
 from __future__ import annotations
@@ -45,31 +49,45 @@ def odd_demos(demos, factor: float = ODD_FACTOR) -> list[str]:
 
     Args:
         demos: :class:`~torchpromp.Demonstrations` (M demos, ``(T_i, D)`` each).
-        factor: the ratio to the median demo above which (or below 1/factor) a demo is
+        factor: the ratio to the other demos above which (or below 1/factor) a demo is
             named.
 
     Returns:
-        one message per odd demo (naming the demo, its file when known, the ratio and the
-        likely cause); empty when every demo fits with the others or M < :data:`MIN_DEMOS`.
+        one message per odd demo (naming the demo, its file when known, the DoFs, the ratio
+        and the likely cause); empty when every demo fits with the others or M <
+        :data:`MIN_DEMOS`.
     """
     M = len(demos)
     if M < MIN_DEMOS:
         return []
-    rms = torch.stack([y.to(torch.float64).pow(2).mean(0).sqrt() for y in demos.trajectories])
-    med = rms.median(0).values                                   # (D,)
-    usable = med > 0
+    sq = torch.stack([y.to(torch.float64).pow(2).sum(0) for y in demos.trajectories])  # (M, D)
+    n = torch.tensor([float(y.shape[0]) for y in demos.trajectories], dtype=torch.float64)
+    rms = (sq / n[:, None]).sqrt()
+    others = ((sq.sum(0) - sq).clamp_min(0) / (n.sum() - n)[:, None]).sqrt()   # (M, D)
+    names = list(demos.dof_names)
     out = []
-    if bool(usable.any()):
-        ratio = (rms[:, usable] / med[usable]).median(1).values  # (M,) over the DoFs
-        for i, r in enumerate(ratio.tolist()):
-            if r > factor or r < 1 / factor:
-                guess = 1000.0 if r > 1 else 1e-3
-                hint = (" (millimetres for metres?)" if abs(math.log10(r / guess)) < 0.5
-                        else "")
-                out.append(f"{demos.describe(i)}: its values are {_ratio_words(r)} those of "
-                           f"the median demo in most DoFs{hint}; a recording in other units "
-                           "gets a mixture component of its own. Convert it to the units of "
-                           "the others")
+    for i in range(M):
+        big = [d for d in range(len(names))
+               if others[i, d] > 0 and rms[i, d] > factor * others[i, d]]
+        if big:
+            r = float((rms[i, big] / others[i, big]).median())
+            which = ("every DoF" if len(big) == len(names) else
+                     "DoF(s) " + ", ".join(repr(names[d]) for d in big[:4])
+                     + (f" and {len(big) - 4} more" if len(big) > 4 else ""))
+            hint = " (millimetres for metres?)" if abs(math.log10(r / 1000.0)) < 0.5 else ""
+            out.append(f"{demos.describe(i)}: its values are {_ratio_words(r)} those of the "
+                       f"other demos in {which}{hint}; a recording in other units gets a "
+                       "mixture component of its own. Convert it to the units of the others")
+    med = rms.median(0).values
+    varies = med > 0
+    if bool(varies.any()):
+        small = (rms[:, varies] * factor < med[varies]).all(1)
+        for i in small.nonzero().flatten().tolist():
+            r = float((rms[i, varies] / med[varies]).median())
+            hint = " (metres for millimetres?)" if abs(math.log10(r / 1e-3)) < 0.5 else ""
+            out.append(f"{demos.describe(i)}: its values are {_ratio_words(r)} those of the "
+                       f"median demo in every DoF{hint}; a recording in other units gets a "
+                       "mixture component of its own. Convert it to the units of the others")
     dur = demos.durations.to(torch.float64)
     med_d = float(dur.median())
     if med_d > 0:
@@ -84,11 +102,11 @@ def odd_demos(demos, factor: float = ODD_FACTOR) -> list[str]:
 
 
 def clock_columns(demos, rtol: float = 1e-9) -> list[str]:
-    """The DoFs that rise in equal steps, or exactly linearly in time, in every demo.
+    """The DoFs that rise in integer steps, or exactly linearly in time, in every demo.
 
     Args:
         demos: :class:`~torchpromp.Demonstrations`.
-        rtol: the relative tolerance of "equal" / "exactly linear".
+        rtol: the relative tolerance of "exactly linear".
 
     Returns:
         their names (a frame counter or a second clock read as a DoF).
@@ -102,11 +120,11 @@ def clock_columns(demos, rtol: float = 1e-9) -> list[str]:
             if len(v) < 3 or not bool((step > 0).all()):
                 clock = False
                 break
+            counter = bool((v == v.round()).all())
             span = float(v[-1] - v[0])
-            even = float(step.max() - step.min()) <= rtol * span
             slope = span / float(t[-1] - t[0])
             line = float((v - v[0] - slope * (t - t[0])).abs().max()) <= rtol * span
-            if not (even or line):
+            if not (counter or line):
                 clock = False
                 break
         if clock:

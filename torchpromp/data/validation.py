@@ -152,8 +152,8 @@ def as_labels(labels, n: int, what: str = "labels") -> torch.Tensor:
 
     Raises:
         TypeError: labels are not numbers (e.g. strings) or are booleans.
-        ValueError: wrong count, non-finite values, or floats with a fractional part
-            (they are never truncated).
+        ValueError: wrong count, non-finite or negative values, or floats with a
+            fractional part (they are never truncated).
     """
     if isinstance(labels, torch.Tensor):
         arr = labels.detach().cpu().numpy()
@@ -178,6 +178,10 @@ def as_labels(labels, n: int, what: str = "labels") -> torch.Tensor:
         raise TypeError(f"{what}: expected integer labels, got dtype {arr.dtype}")
     if out.shape[0] != n:
         raise ValueError(f"Demonstrations: {out.shape[0]} labels for {n} demos")
+    if bool((out < 0).any()):
+        i = int((out < 0).nonzero()[0, 0])
+        raise ValueError(f"{what}: label {int(out[i])} at position {i} is negative (labels are "
+                         "task indices 0, 1, ...)")
     return out
 
 

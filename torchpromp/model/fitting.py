@@ -17,7 +17,7 @@ import torch
 from ..core.analytic_shrinkage import SHRINKAGE_METHODS
 from ..core.em import fit_from, initialize
 from ..core.em_result import EMResult, final_log_resp, pooled_result
-from ..core.exceptions import ConvergenceWarning, DegenerateComponentWarning
+from ..core.exceptions import ConvergenceWarning, DegenerateComponentWarning, user_stacklevel
 from ..core.observations import as_tensor
 from ..core.phase import duration_log_std
 from ..core.projection import fitted_trajectories, project_trajectories
@@ -178,7 +178,7 @@ class FittingMixin:
         self.warn_units(sums, shift)
         if self.preset_ is None:              # fold fits: the full fit has warned already
             for message in odd_demos(demos):
-                warnings.warn(message, UserWarning, stacklevel=3)
+                warnings.warn(message, UserWarning, stacklevel=user_stacklevel())
         regs = self.regularizers(sums, shift)
         shrink = self.shrinkage_factor(analytic or single)
         spread = duration_log_std(demos.durations)

@@ -13,6 +13,7 @@ import warnings
 
 import torch
 
+from ..core.exceptions import user_stacklevel
 from ..core.linalg import cholesky
 from ..core.mixture import estimate_log_gaussian_prob
 from ..core.threads import numel, sized_threads
@@ -121,7 +122,7 @@ class InferenceMixin:
                           "its centre, at their median): are they in the units of the "
                           "training data (metres, not millimetres; radians, not degrees)? "
                           "The recognition and prediction below are not to be trusted",
-                          UserWarning, stacklevel=4)   # the caller of condition
+                          UserWarning, stacklevel=user_stacklevel())
 
     def prior_blocks(self) -> PriorBlocks:
         """The cached per-DoF blocks of the fitted prior that conditioning reads

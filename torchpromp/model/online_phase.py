@@ -50,12 +50,22 @@ from .phase_estimation import (
 )
 from .posterior import Posterior, TrajectoryDistribution
 
-__all__ = ["STATE_WARN_BYTES", "PhaseEstimatingOnlineConditioner"]
+__all__ = ["STATE_WARN_BYTES", "PhaseEstimatingOnlineConditioner", "physical_memory"]
 
 logger = logging.getLogger(__name__)
 
 #: a candidate state larger than this [bytes] is logged as a warning
 STATE_WARN_BYTES = 2**30
+
+
+def physical_memory() -> float:
+    """This machine's physical memory [bytes] (inf where the OS does not say)."""
+    import os
+
+    try:
+        return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (ValueError, OSError, AttributeError):
+        return math.inf
 
 
 class PhaseEstimatingOnlineConditioner:
@@ -116,8 +126,14 @@ class PhaseEstimatingOnlineConditioner:
         """Warn when the ``(A * O, K, PN, PN)`` state exceeds :data:`STATE_WARN_BYTES`."""
         K, size = self.model.n_components, torch.finfo(self.model.dtype).bits // 8
         nbytes = A * O * K * PN * PN * size
+        side = max(1, math.isqrt(STATE_WARN_BYTES // (K * PN * PN * size)))
+        if nbytes > physical_memory():
+            raise ValueError(
+                f"PhaseEstimatingOnlineConditioner: {A} x {O} candidates x {K} components of "
+                f"{PN} observed weights would hold {nbytes / 2**30:.3g} GiB, more than this "
+                f"machine's memory; pass coarser speed_factors / n_offsets ({side} x {side} "
+                f"candidates fit in {STATE_WARN_BYTES / 2**30:.0f} GiB) or fewer dofs")
         if nbytes > STATE_WARN_BYTES:
-            side = max(1, math.isqrt(STATE_WARN_BYTES // (K * PN * PN * size)))
             logger.warning(
                 "PhaseEstimatingOnlineConditioner: %d x %d candidates x %d components of "
                 "%d observed weights hold %.2f GiB, and every update rewrites them (its time "

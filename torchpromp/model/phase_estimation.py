@@ -59,6 +59,10 @@ def as_times(times, dtype=torch.float64, device=None) -> torch.Tensor:
     return t
 
 
+#: the most default offsets ``n_offsets`` may ask for
+MAX_OFFSETS = 10_000
+
+
 def phase_grids(model, t_first: float, speed_factors=None, offsets=None,
                 n_offsets: int | None = None):
     """The checked candidate grids of a model.
@@ -84,6 +88,9 @@ def phase_grids(model, t_first: float, speed_factors=None, offsets=None,
             raise ValueError("give offsets (start times [s]) or n_offsets (how many default "
                              "offsets around the first observation), not both")
         n_offsets = check_integer("n_offsets", n_offsets, 1)
+        if n_offsets > MAX_OFFSETS:
+            raise ValueError(f"n_offsets={n_offsets}: at most {MAX_OFFSETS} start times (the "
+                             f"default grid has 31)")
     o = default_offsets(float(t_first), dur, dt, dev, n_offsets) if offsets is None else \
         check_grid(offsets, "offsets", False, dt, dev)
     return a, o

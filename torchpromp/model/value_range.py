@@ -14,14 +14,14 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-__all__ = ["FAR", "SAMPLE_ROWS", "far_outside", "value_range"]
+__all__ = ["FAR", "SAMPLE_QUERIES", "far_outside", "value_range"]
 
 #: median distance from a DoF's centre, in half-spans of its prior band, beyond which
 #: observations are named (a value 2 half-spans out is already outside every component)
 FAR = 30.0
 
-#: observation rows read by :func:`far_outside`
-SAMPLE_ROWS = 256
+#: queries of a batch read by :func:`far_outside`
+SAMPLE_QUERIES = 512
 
 
 def value_range(model) -> tuple[np.ndarray, np.ndarray]:
@@ -55,8 +55,8 @@ def far_outside(centre: np.ndarray, half_span: np.ndarray, values, dofs,
         names: the D DoF names.
 
     Returns:
-        the names of the DoFs whose median ``|value - centre| / half_span`` exceeds
-        :data:`FAR` (empty when every DoF is plausible).
+        the names of the DoFs whose median ``|value - centre| / half_span`` over the
+        observations of some query exceeds :data:`FAR` (empty when every DoF is plausible).
     """
     try:
         if isinstance(values, torch.Tensor):
@@ -72,13 +72,22 @@ def far_outside(centre: np.ndarray, half_span: np.ndarray, values, dofs,
     P = len(dofs)
     if v.ndim == 0 or v.size == 0 or v.shape[-1] != P:
         return []
-    # a unit affects every row alike: the first SAMPLE_ROWS rows tell (batched queries
-    # stay cheap)
-    v = v.reshape(-1, P)[:SAMPLE_ROWS]
+    # per query (leading dims flattened): the median over its n observations; a batch of
+    # recordings, one of them in other units, names that one's DoFs too. At most
+    # SAMPLE_QUERIES queries, evenly spread, are read (batched queries stay cheap)
+    v = v.reshape(-1, v.shape[-2] if v.ndim > 1 else 1, P)
+    if v.shape[0] > SAMPLE_QUERIES:
+        v = v[np.linspace(0, v.shape[0] - 1, SAMPLE_QUERIES).astype(int)]
     far = np.abs(v - centre[dofs]) / half_span[dofs]
     far[~np.isfinite(far)] = np.nan                  # missing (or refused) entries
-    if len(far) == 1:
-        med = far[0]
+    if far.shape[1] == 1:
+        med = far[:, 0]
+    elif np.isnan(far).any():
+        seen = ~np.isnan(far).all(1)                 # (B, P): an all-NaN DoF has no median
+        med = np.full(far.shape[::2], np.nan)
+        for q, d in zip(*np.nonzero(seen)):
+            med[q, d] = np.nanmedian(far[q, :, d])
     else:
-        med = np.nanmedian(far, 0) if np.isnan(far).any() else np.median(far, 0)
-    return [str(names[d]) for d, m in zip(dofs, med.tolist()) if m > FAR]
+        med = np.median(far, 1)
+    hit = (med > FAR).any(0)                          # NaN > FAR is False
+    return [str(names[d]) for d, h in zip(dofs, hit.tolist()) if h]

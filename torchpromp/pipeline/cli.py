@@ -143,7 +143,9 @@ def check_overrides(config_dir: str | Path, config_name: str, argv=None) -> None
 
 def _report_errors(task, cfg):
     """Run ``task(cfg)``; a library error in a single run becomes one logged line and exit
-    code 1 (``HYDRA_FULL_ERROR=1`` and sweeps keep Hydra's handling)."""
+    code 1; in a sweep job, one line, and the sweep goes on (its table names the failed
+    jobs, and the sweep exits with code 1); ``HYDRA_FULL_ERROR=1`` keeps Hydra's
+    handling."""
     from hydra.core.hydra_config import HydraConfig
     from hydra.errors import InstantiationException
     from hydra.types import RunMode
@@ -152,8 +154,9 @@ def _report_errors(task, cfg):
     try:
         return task(cfg)
     except (*user_errors, InstantiationException) as err:
-        if os.environ.get("HYDRA_FULL_ERROR") == "1" or HydraConfig.get().mode != RunMode.RUN:
+        if os.environ.get("HYDRA_FULL_ERROR") == "1":
             raise
+        sweep_job = HydraConfig.get().mode != RunMode.RUN
         where = ""
         if isinstance(err, InstantiationException):
             # a data / model config whose _target_ raised (a damaged file, a bad argument
@@ -172,6 +175,10 @@ def _report_errors(task, cfg):
         finally:
             for h in console:
                 h.removeFilter(_not_this_error)
+        if sweep_job:               # the other jobs go on; the sweep's table names this one
+            print(f"error (sweep job {HydraConfig.get().job.num}): {where}{err}",
+                  file=sys.stderr)
+            return None
         print(f"error: {where}{err}", file=sys.stderr)
         sys.exit(1)
 

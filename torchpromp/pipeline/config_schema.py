@@ -318,6 +318,9 @@ def _check_data(data: dict | None, required: bool) -> None:
                       f"{list(MISSING_MODES)}", "data.missing=interpolate")
             dofs = [c for c in cols if c != time_col]
             keep = data.get("columns")
+            if isinstance(keep, str):
+                _fail("data.columns", f"{keep!r} is one string, not a list of column names",
+                      f"data.columns=[{keep}]")
             if keep:
                 absent = [c for c in keep if c not in dofs]
                 if absent:
@@ -331,6 +334,9 @@ def _check_data(data: dict | None, required: bool) -> None:
                 _fail("data.observed", "data=csv_dir needs the observed (human) columns; "
                       f"the CSV columns are {cols}", example)
             unknown = [o for o in obs if isinstance(o, str) and o not in dofs]
+            if unknown and keep:
+                _fail("data.observed", f"{unknown} are not among data.columns {list(keep)}",
+                      f"data.columns=[{','.join([*map(str, keep), *unknown])}]")
             if unknown:
                 _fail("data.observed", f"{unknown} are not DoF columns of the CSVs "
                       f"(columns: {cols})", example)

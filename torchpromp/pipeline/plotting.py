@@ -195,7 +195,8 @@ def plot_error_bars(x, mean, std, labels=None, xlabel="", ylabel="", title="", p
 
 
 def save_figure(fig, path) -> Path:
-    """Save as PNG (parent directories created) and close the figure.
+    """Save atomically (parent directories created) and close the figure; the format is
+    the file's suffix when matplotlib writes it (``.png``, ``.svg``, ``.pdf``, ...), else PNG.
 
     Args:
         fig: a matplotlib Figure.
@@ -206,7 +207,9 @@ def save_figure(fig, path) -> Path:
     """
     plt = pyplot()
     path = Path(path)
-    fmt = path.suffix.lstrip(".").lower() or "png"       # the temporary name ends in .tmp
+    fmt = path.suffix.lstrip(".").lower()               # the temporary name ends in .tmp
+    if fmt not in fig.canvas.get_supported_filetypes():
+        fmt = "png"
     try:
         atomic_write(path, lambda tmp: fig.savefig(tmp, dpi=110, format=fmt))
     finally:

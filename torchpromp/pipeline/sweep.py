@@ -140,8 +140,18 @@ class SweepSummary(_callback_base()):
             **kwargs: Hydra's further arguments (unused).
         """
         sweep_dir = Path(str(config.hydra.sweep.dir))
-        table = sweep_table(collect_sweep(sweep_dir))
+        rows = collect_sweep(sweep_dir)
+        done = {r["job"] for r in rows}
+        failed = sorted((p.name for p in sweep_dir.iterdir() if p.is_dir()
+                         and p.name.split("_", 1)[0].isdigit() and p.name not in done),
+                        key=lambda n: int(n.split("_", 1)[0])) if sweep_dir.is_dir() else []
+        table = sweep_table(rows)
+        if failed:
+            table += (f"\n{len(failed)} job(s) failed (no training record; the error is in "
+                      f"their train.log): {', '.join(failed)}\n")
         if sweep_dir.is_dir():
             atomic_write_text(sweep_dir / "sweep.md", table)
         sys.stdout.write(f"\nsweep summary ({sweep_dir}):\n{table}")
         sys.stdout.flush()
+        if failed:
+            sys.exit(1)

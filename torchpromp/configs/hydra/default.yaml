@@ -9,4 +9,4 @@ job:
   chdir: false
   config:
     override_dirname:
-      exclude_keys: [data.path, data.observed, ckpt_path, progress]
+      exclude_keys: [data.path, data.observed, data.columns, ckpt_path, progress]
