@@ -245,7 +245,7 @@ class FittingMixin:
                           f"demonstrations (of {n_demos}{which}); its covariance cannot be "
                           "estimated from them: use fewer components or more demos (or "
                           "check that recording: other units, another task)",
-                          DegenerateComponentWarning, stacklevel=3)
+                          DegenerateComponentWarning, stacklevel=user_stacklevel())
 
     def fit_em(self, W, regs, shrink, callback, init=None):
         """EM (:func:`torchpromp.core.em.initialize` + ``fit_from``) on weights ``W``

@@ -24,9 +24,11 @@ from __future__ import annotations
 import dataclasses
 import logging
 import math
+import warnings
 
 import numpy as np
 
+from ..core.exceptions import ConvergenceWarning, DegenerateComponentWarning
 from ..data.demonstrations import Demonstrations
 from ..model.interaction import InteractionProMP
 from ..model.params import check_integer
@@ -225,7 +227,9 @@ def loocv_score(model: InteractionProMP, demos: Demonstrations, fraction: float 
 
     Returns:
         ``{"rms": mean joint RMS over folds, "rms_std": its standard deviation}`` (units of
-        the inferred DoFs).
+        the inferred DoFs). The folds' warnings about these demos (degenerate components,
+        recordings in other units, convergence) are not repeated: fitting ``model`` on
+        them gave them.
 
     Raises:
         ValueError: fewer than 2 demos, nothing inferred, or every fold failed.
@@ -236,8 +240,13 @@ def loocv_score(model: InteractionProMP, demos: Demonstrations, fraction: float 
         kw.pop("timing_temperature")
     if len(demos) < 2:
         raise ValueError(f"leave-one-out needs at least 2 demos, got {len(demos)}")
-    sel = select_n_components(demos, [k], model_kwargs=kw, fraction=fraction,
-                              progress=progress)
+    with warnings.catch_warnings():
+        # the fit of ``model`` on these demos has said this already (train.py)
+        warnings.simplefilter("ignore", DegenerateComponentWarning)
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        warnings.filterwarnings("ignore", message=".*in other units", category=UserWarning)
+        sel = select_n_components(demos, [k], model_kwargs=kw, fraction=fraction,
+                                  progress=progress)
     if not math.isfinite(sel.scores[0]):
         raise ValueError(f"every leave-one-out fit of K={k} failed")
     return {"rms": float(sel.scores[0]), "rms_std": float(sel.scores_std[0])}
