@@ -66,9 +66,9 @@ def odd_demos(demos, factor: float = ODD_FACTOR) -> list[str]:
     others = ((sq.sum(0) - sq).clamp_min(0) / (n.sum() - n)[:, None]).sqrt()   # (M, D)
     names = list(demos.dof_names)
     out = []
-    for i in range(M):
-        big = [d for d in range(len(names))
-               if others[i, d] > 0 and rms[i, d] > factor * others[i, d]]
+    flags = (others > 0) & (rms > factor * others)                               # (M, D)
+    for i in flags.any(1).nonzero().flatten().tolist():
+        big = flags[i].nonzero().flatten().tolist()
         if big:
             r = float((rms[i, big] / others[i, big]).median())
             which = ("every DoF" if len(big) == len(names) else
