@@ -54,7 +54,7 @@ def test_missing_time_column_names_the_fix(tmp_path):
 
 
 def test_a_frame_counter_or_second_clock_is_named(tmp_path):
-    for i, n in enumerate([4, 5]):
+    for i, n in enumerate([12, 15]):
         times = [0.013 * k * (1 + 0.1 * i) + 0.001 * k * k for k in range(n)]   # uneven
         rows = [[t, k + (k > 2), 100 + 2 * t, 0.3 * k * k]         # a dropped frame
                 for k, t in enumerate(times)]

@@ -29,7 +29,7 @@ import math
 
 import torch
 
-__all__ = ["MIN_DEMOS", "ODD_FACTOR", "clock_columns", "odd_demos"]
+__all__ = ["CLOCK_MIN_SAMPLES", "MIN_DEMOS", "ODD_FACTOR", "clock_columns", "odd_demos"]
 
 #: a demo is named when it is this many times larger (or smaller) than the median demo;
 #: unit mistakes are 10^3 (mm/m, ms/s), 100 (cm) or 60 (min/s); real demos of one data
@@ -38,6 +38,10 @@ ODD_FACTOR = 30.0
 
 #: the fewest demos with which a median demo means something
 MIN_DEMOS = 4
+
+#: the fewest samples per demo with which a column is named a clock (a few samples of any
+#: smooth DoF can rise evenly)
+CLOCK_MIN_SAMPLES = 10
 
 
 def _ratio_words(ratio: float) -> str:
@@ -109,7 +113,8 @@ def clock_columns(demos, rtol: float = 1e-9) -> list[str]:
         rtol: the relative tolerance of "exactly linear".
 
     Returns:
-        their names (a frame counter or a second clock read as a DoF).
+        their names (a frame counter or a second clock read as a DoF); none when some demo
+        has fewer than :data:`CLOCK_MIN_SAMPLES` samples.
     """
     out = []
     for d, name in enumerate(demos.dof_names):
@@ -117,7 +122,7 @@ def clock_columns(demos, rtol: float = 1e-9) -> list[str]:
         for t, y in zip(demos.times, demos.trajectories):
             v, t = y[:, d].to(torch.float64), t.to(torch.float64)
             step = v.diff()
-            if len(v) < 3 or not bool((step > 0).all()):
+            if len(v) < CLOCK_MIN_SAMPLES or not bool((step > 0).all()):
                 clock = False
                 break
             counter = bool((v == v.round()).all())
