@@ -40,7 +40,10 @@ __all__ = [
     "validate_config",
 ]
 
-EVALUATIONS = ("reconstruction", "recognition", "figures")
+EVALUATIONS = ("reconstruction", "recognition", "figures", "live")
+#: what ``evaluate.py`` computes unless ``eval.evaluations`` says otherwise ("live" costs a
+#: phase estimate per demo and fraction)
+DEFAULT_EVALUATIONS = ("reconstruction", "recognition", "figures")
 SPLITS = ("val", "train", "all")
 ACCELERATORS = ("cpu", "cuda", "gpu", "auto")
 
@@ -90,7 +93,7 @@ class TrainerConfig:
 class EvalConfig:
     """``eval/``: what ``evaluate.py ckpt_path=...`` computes, on which demos."""
 
-    evaluations: list[str] = field(default_factory=lambda: list(EVALUATIONS))
+    evaluations: list[str] = field(default_factory=lambda: list(DEFAULT_EVALUATIONS))
     fractions: list[float] = field(default_factory=lambda: [1.0, 0.4])
     split: str = "val"
     threads: int | None = 1

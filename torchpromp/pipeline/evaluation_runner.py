@@ -151,8 +151,8 @@ def describe_results(res: dict) -> str:
         "The samples are conditioned at each demo's own phase, (t - t_start) / its whole "
         "duration: the offline case, where the recording's duration is known. Live, the "
         "duration is not known yet and the timing must be estimated as well "
-        "(tp.condition_with_phase), which predicts worse than these numbers; score that "
-        "case in Python with tp.condition_with_phase on the same demos."),
+        "(tp.condition_with_phase), which predicts worse than these numbers; "
+        "eval.evaluations=[reconstruction,recognition,figures,live] scores that case too."),
         ("- `joint_rms`: the root-mean-square error of that prediction against the recorded "
         "values at the demo's own time steps, averaged over the demos (units of the "
         "inferred DoFs, e.g. rad for robot joints); `cartesian_*_m`: the end-effector "

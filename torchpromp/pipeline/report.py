@@ -16,6 +16,7 @@ from torchpromp.data.atomic import atomic_write_text
 from torchpromp.data.demonstrations import Demonstrations
 from torchpromp.model.interaction import InteractionProMP
 from torchpromp.pipeline.crossval import component_labels
+from torchpromp.pipeline.live_quality import live_quality
 from torchpromp.pipeline.metrics import cartesian_metrics, joint_rms
 from torchpromp.pipeline.prediction import observation_indices, predict_inferred
 from torchpromp.pipeline.quality import fitted_quality
@@ -72,7 +73,9 @@ def evaluate_model(model: InteractionProMP, demos: Demonstrations,
             eq. 23 with a robot), ``"recognition"`` (needs ``demos.labels``: accuracy and
             correct-task probability, components mapped to labels by the majority label of
             the responsibilities of ``demos`` under the model), ``"figures"``
-            (``prior_component{k}.png`` per component, ``posterior_example.png``).
+            (``prior_component{k}.png`` per component, ``posterior_example.png``),
+            ``"live"`` (:func:`~torchpromp.pipeline.live_quality.live_quality`: the timing
+            estimated from time stamps, against the offline prediction).
         out_dir: output folder (created).
         fractions: observed fractions of each demo (at least one, each in (0, 1]).
         robot: ``"auto"`` (the KUKA LWR 4+ when the inferred DoFs are ``robot_q1..7``), a
@@ -88,7 +91,9 @@ def evaluate_model(model: InteractionProMP, demos: Demonstrations,
     Returns:
         dict (also in ``results.json``): ``{"reconstruction": {fraction: {...}},
         "recognition": {fraction: {...}}, "figures": [paths], "n_demos", "n_components"}``
-        plus the headline scalars of the first fraction: ``rms`` (joint RMS),
+        (with ``"live"``: ``"live": {fraction: {...}}``, ``live_rms``,
+        ``live_coverage_95``) plus the headline scalars of the first fraction: ``rms``
+        (joint RMS),
         ``cartesian_error_m`` (with a robot), ``recognition_accuracy`` (with labels),
         ``rms_vs_prior`` and ``rms_vs_nn`` (the conditioned RMS over that of the recognized
         component's prior mean, and of the nearest training demo replayed,
@@ -124,11 +129,11 @@ def _evaluate_model(model, demos, evaluations, out_dir, fractions, robot, n_obs,
     if not fractions:
         raise ValueError("evaluate_model: fractions is empty: give at least one observed "
                          "fraction in (0, 1], e.g. (1.0, 0.4)")
-    unknown = set(evaluations) - {"reconstruction", "recognition", "figures"}
+    unknown = set(evaluations) - {"reconstruction", "recognition", "figures", "live"}
     if unknown:
         raise ValueError(f"unknown evaluations {sorted(unknown)}; choose from "
-                         "reconstruction, recognition, figures")
-    if "reconstruction" in evaluations and not model.inferred:
+                         "reconstruction, recognition, figures, live")
+    if ("reconstruction" in evaluations or "live" in evaluations) and not model.inferred:
         raise ValueError("evaluate_model: the model has no inferred DoFs (every DoF is "
                          "observed), so there is nothing to reconstruct: evaluate "
                          "evaluations=('recognition',) or fit with fewer observed DoFs")
@@ -183,6 +188,10 @@ def _evaluate_model(model, demos, evaluations, out_dir, fractions, robot, n_obs,
                 rec[str(f)] = {"accuracy": float(acc), "correct_prob": float(corr.mean())}
             res["recognition"] = rec
             res["recognition_accuracy"] = rec[str(float(fractions[0]))]["accuracy"]
+    if "live" in evaluations:
+        res["live"] = live_quality(model, demos, fractions)
+        first = res["live"][str(float(fractions[0]))]
+        res["live_rms"], res["live_coverage_95"] = first["live_rms"], first["live_coverage_95"]
     if "figures" in evaluations:
         figs = []
         for k in range(model.n_components):
@@ -250,6 +259,20 @@ def results_markdown(res: dict) -> str:
             parts += ["## Recognition", "",
                       f"component -> label map: {rec['component_labels']}", "",
                       _md_table(rows, ["observed fraction", "metric", "value"]), ""]
+    if res.get("live"):
+        rows = [[f, _fmt(e["offline_rms"]), _fmt(e["live_rms"]), _fmt(e["live_vs_offline"]),
+                 _fmt(e["offline_coverage_95"]), _fmt(e["live_coverage_95"]),
+                 _fmt(e["alpha_median"])] for f, e in res["live"].items()]
+        n = next(iter(res["live"].values()))["n_obs"]
+        parts += ["## Live: the timing estimated from time stamps", "",
+                  (f"Each demo's first fraction of observed samples (at most {n}, evenly "
+                   "spaced) given with their time stamps only (tp.condition_with_phase), "
+                   "the inferred DoFs read at the demo's own time stamps through the "
+                   "estimated speed and start; offline: the same samples at the demo's own "
+                   "phases."), "",
+                  _md_table(rows, ["observed fraction", "offline RMS", "live RMS",
+                                   "live / offline", "offline 95 % coverage",
+                                   "live 95 % coverage", "median speed factor"]), ""]
     if res.get("figures"):
         parts += ["## Figures", ""] + [f"![{Path(p).stem}]({Path(p).name})"
                                        for p in res["figures"]] + [""]

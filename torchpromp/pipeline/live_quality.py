@@ -1,0 +1,80 @@
+"""The live case of an evaluation: the timing estimated from time stamps (``"live"``).
+
+``evaluate_model``'s reconstruction conditions each demo at its own phases, ``(t - t_start)
+/ its whole duration``: the offline case, where the recording's duration is known. Live it
+is not known yet. :func:`live_quality` gives the first fraction of each demo's observed
+samples with their time stamps only to :func:`~torchpromp.condition_with_phase` (speed
+factor and start time estimated, eq. 18 on a grid with the speed prior), reads the
+inferred DoFs at the demo's own time stamps through the estimated timing, and compares
+with the offline prediction from the same samples.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from torchpromp.model.interaction import InteractionProMP
+from torchpromp.model.phase_estimation import condition_with_phase
+from torchpromp.pipeline.prediction import observation_indices
+from torchpromp.progress import progress_bar
+
+__all__ = ["LIVE_SAMPLES", "live_quality"]
+
+#: observed samples per demo given to the live estimate (evenly spaced over the fraction;
+#: the timing's cost grows with them)
+LIVE_SAMPLES = 15
+
+
+def _score(mean, std, truth):
+    err = mean - truth
+    return float(err.pow(2).mean().sqrt()), (err.abs() <= 1.96 * std).double().mean()
+
+
+def live_quality(model: InteractionProMP, demos, fractions, n_obs: int = LIVE_SAMPLES,
+                 progress: bool = True) -> dict:
+    """Per observed fraction: the live prediction (timing estimated) against the offline one.
+
+    Args:
+        model: a fitted :class:`~torchpromp.InteractionProMP` with inferred DoFs.
+        demos: the M evaluation demos, with time stamps.
+        fractions: observed fractions, each in (0, 1].
+        n_obs: at most this many evenly spaced samples of each demo's observed part.
+        progress: show a progress bar (one step per demo and fraction).
+
+    Returns:
+        ``{str(fraction): {"live_rms", "offline_rms", "live_vs_offline",
+        "live_coverage_95", "offline_coverage_95", "alpha_median", "n_obs"}}``: the mean
+        over demos of each demo's RMS of the inferred DoFs (their units), the fraction of
+        true values inside the predictive 95 % band, and the median estimated speed factor.
+    """
+    inf, obs = model.inferred, model.observed
+    out = {}
+    bar = progress_bar(len(fractions) * len(demos), "live evaluation", enabled=progress,
+                       unit="demo")
+    for f in fractions:
+        live, off, alphas = [], [], []
+        for t, y, z in zip(demos.times, demos.trajectories, demos.phases()):
+            idx = observation_indices(y.shape[0], float(f), None, n_obs)
+            truth = y[:, inf]
+            post = condition_with_phase(model, t[idx], y[idx][:, obs])
+            est = post.phase_estimate
+            zo = ((t - est.t0) / (est.alpha * est.duration)).clamp(0, 1)
+            tr = post.trajectory(zo, inf)
+            live.append(_score(tr.mean, tr.std, truth))
+            at_own = model.condition(z[idx], y[idx][:, obs]).trajectory(z, inf)
+            off.append(_score(at_own.mean, at_own.std, truth))
+            alphas.append(est.alpha)
+            bar.update(1)
+        lr = sum(r for r, _ in live) / len(live)
+        orr = sum(r for r, _ in off) / len(off)
+        out[str(float(f))] = {
+            "live_rms": lr, "offline_rms": orr,
+            "live_vs_offline": lr / orr if orr > 0 else math.nan,
+            "live_coverage_95": float(torch.stack([c for _, c in live]).mean()),
+            "offline_coverage_95": float(torch.stack([c for _, c in off]).mean()),
+            "alpha_median": float(torch.tensor(alphas, dtype=torch.float64).median()),
+            "n_obs": int(n_obs)}
+    bar.close()
+    return out
