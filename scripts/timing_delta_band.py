@@ -9,6 +9,9 @@ fraction of its samples (at most 15) observed with their time stamps.
 Run: ``OMP_NUM_THREADS=1 .venv/bin/python scripts/timing_delta_band.py two_agent 101,102 0.25``
 (scenario, seeds, fraction; about 20 s per seed).
 """
+
+from __future__ import annotations
+
 import logging
 import sys
 import warnings
@@ -19,27 +22,45 @@ import torch
 import torchpromp as tp
 from torchpromp.pipeline.prediction import observation_indices
 
-logging.basicConfig(level=logging.ERROR); warnings.simplefilter("ignore"); torch.set_num_threads(1)
-scen, seeds, frac = sys.argv[1], [int(s) for s in sys.argv[2].split(",")], float(sys.argv[3])
-for seed in seeds:
-    make = getattr(tp.sim, scen); tr, te = make(seed=seed), make(seed=seed, split="test")
-    K = len(set(tr.labels.tolist())) if tr.labels is not None else 1
-    m = tp.InteractionProMP(K, n_basis=20).fit(tr)
-    cm, cd, e = [], [], []
-    for i in range(0, len(te), 2):
-        t, y = te.times[i], te.trajectories[i]
-        idx = observation_indices(y.shape[0], frac, None, 15)
-        post = tp.condition_with_phase(m, t[idx], y[idx][:, te.observed]); est = post.phase_estimate
-        aT = est.alpha * est.duration
-        zo = ((t - est.t0) / aT).clamp(0, 1)
-        trj = post.trajectory(zo, m.inferred)
-        d = post.trajectory(zo, m.inferred, derivative=True).mean * est.duration   # d mu / dz
-        inside = ((t - est.t0) / aT > 0) & ((t - est.t0) / aT < 1)
-        vz = (est.t0_std / aT) ** 2 + ((t - est.t0) / (est.alpha * aT)) ** 2 * est.alpha_std ** 2
-        vz = vz * inside
-        std2 = (trj.var + d ** 2 * vz[:, None]).sqrt()
-        truth = y[:, m.inferred]
-        cm.append(float(((trj.mean - truth).abs() <= 1.96 * trj.std).double().mean()))
-        cd.append(float(((trj.mean - truth).abs() <= 1.96 * std2).double().mean()))
-        e.append(float((trj.mean - truth).pow(2).mean().sqrt()))
-    print(f"{scen} seed {seed} first {frac}: RMS {np.mean(e):.4f}; 95% coverage MAP band {np.mean(cm):.3f}, + timing (delta) {np.mean(cd):.3f}", flush=True)
+
+def coverages(model, test, fraction):
+    """Mean robot RMS and the 95 % coverage of the MAP band and of the widened one."""
+    cov_map, cov_wide, err = [], [], []
+    for i in range(0, len(test), 2):
+        t, y = test.times[i], test.trajectories[i]
+        idx = observation_indices(y.shape[0], fraction, None, 15)
+        post = tp.condition_with_phase(model, t[idx], y[idx][:, test.observed])
+        est = post.phase_estimate
+        span = est.alpha * est.duration
+        rel = (t - est.t0) / span
+        zo = rel.clamp(0, 1)
+        band = post.trajectory(zo, model.inferred)
+        slope = post.trajectory(zo, model.inferred, derivative=True).mean * est.duration
+        var_z = ((est.t0_std / span) ** 2 + (rel / est.alpha) ** 2 * est.alpha_std ** 2) \
+            * ((rel > 0) & (rel < 1))
+        wide = (band.var + slope ** 2 * var_z[:, None]).sqrt()
+        truth = y[:, model.inferred]
+        miss = (band.mean - truth).abs()
+        cov_map.append(float((miss <= 1.96 * band.std).double().mean()))
+        cov_wide.append(float((miss <= 1.96 * wide).double().mean()))
+        err.append(float((band.mean - truth).pow(2).mean().sqrt()))
+    return np.mean(err), np.mean(cov_map), np.mean(cov_wide)
+
+
+def main() -> None:
+    logging.basicConfig(level=logging.ERROR)
+    warnings.simplefilter("ignore")
+    torch.set_num_threads(1)
+    scenario, seeds, fraction = sys.argv[1], sys.argv[2], float(sys.argv[3])
+    for seed in [int(s) for s in seeds.split(",")]:
+        make = getattr(tp.sim, scenario)
+        train, test = make(seed=seed), make(seed=seed, split="test")
+        k = len(set(train.labels.tolist())) if train.labels is not None else 1
+        model = tp.InteractionProMP(k, n_basis=20).fit(train)
+        rms, c_map, c_wide = coverages(model, test, fraction)
+        print(f"{scenario} seed {seed} first {fraction:g}: RMS {rms:.4f}; 95 % coverage MAP "
+              f"band {c_map:.3f}, widened by the timing {c_wide:.3f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()
