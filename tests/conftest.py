@@ -178,7 +178,23 @@ def human_robot_traces(n=10, seed=5, first=40, step=3, P=2):
     return out
 
 
+def handover_fit(seed):
+    """A K=3, N=10 model fitted on ``tp.sim.handover_realistic(seed)`` and that scenario's
+    test split: ``(model, test)``."""
+    import torchpromp as tp
+
+    train = tp.sim.handover_realistic(seed=seed)
+    test = tp.sim.handover_realistic(seed=seed, split="test")
+    return tp.InteractionProMP(3, n_basis=10, random_state=0).fit(train), test
+
+
 # --------------------------------------------------------------------------- fixtures
+@pytest.fixture(scope="session")
+def make_handover_fit():
+    """:func:`handover_fit` (seed) -> (model, test demos)."""
+    return handover_fit
+
+
 @pytest.fixture(scope="session")
 def make_human_robot_traces():
     """:func:`human_robot_traces` (n, seed, first, step, P) -> list of traces."""

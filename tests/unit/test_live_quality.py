@@ -16,10 +16,8 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")
-def fitted(one_thread):
-    train = tp.sim.handover_realistic(seed=3)
-    test = tp.sim.handover_realistic(seed=3, split="test")
-    return tp.InteractionProMP(3, n_basis=10, random_state=0).fit(train), test
+def fitted(one_thread, make_handover_fit):
+    return make_handover_fit(3)
 
 
 def test_one_demo_equals_the_hand_computation(fitted):

@@ -15,10 +15,8 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 
 
 @pytest.fixture(scope="module")
-def fitted(one_thread):
-    train = tp.sim.handover_realistic(seed=2)
-    test = tp.sim.handover_realistic(seed=2, split="test")
-    return tp.InteractionProMP(3, n_basis=10, random_state=0).fit(train), test
+def fitted(one_thread, make_handover_fit):
+    return make_handover_fit(2)
 
 
 def _far_warnings(call):
