@@ -251,6 +251,12 @@ def test_few_validation_demos_are_said(tmp_path):
     assert rec["metrics"]["loocv_rms"] == pytest.approx(loo["rms"], rel=1e-9)
     assert (f"leave-one-out RMS of the inferred DoFs over the {len(train)} training demos: "
             f"{loo['rms']:.6g}") in r.stdout + r.stderr
+    # above loocv_max_demos the score is skipped, and the log says how to get it
+    r = run("train.py", "data=weak_coupling", "model.n_components=1", "model.n_basis=8",
+            "logger=none", "progress=false", "loocv_max_demos=3", f"hydra.run.dir={tmp_path}")
+    assert r.returncode == 0, r.stderr[-3000:]
+    assert "training demos > loocv_max_demos=3" in r.stdout + r.stderr
+    assert "loocv_rms" not in json.loads((tmp_path / "model.run.json").read_text())["metrics"]
 
 
 def test_evaluate_round_trip(trained, tmp_path):

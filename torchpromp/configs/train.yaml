@@ -18,8 +18,10 @@ val_fraction: 0.2
 # fraction of the human's trajectory observed when predicting the robot on validation demos
 val_observed_fraction: 1.0
 # leave-one-out score of the training demos (tp.select_n_components's metric, this K):
-# recorded as loocv_rms; the -m sweep's table marks the K its rule chooses
+# recorded as loocv_rms; the -m sweep's table marks the K its rule chooses. Its cost grows
+# with the square of the demos (160 demos: 30 s), so it is skipped above loocv_max_demos
 loocv: true
+loocv_max_demos: 200
 ckpt_name: model.pt
 # tqdm progress bars (rank 0 only); progress=false turns them off
 progress: true

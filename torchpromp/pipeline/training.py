@@ -191,7 +191,12 @@ def _fit_and_report(fabric, model, train, val, cfg_values):
         baselines = validation_baselines(model, val, train, cfg_values["val_observed_fraction"])
     out["val_baselines"] = baselines
     out["loocv"] = None
-    if cfg_values.get("loocv"):             # the score of tp.select_n_components, this K
+    limit = cfg_values.get("loocv_max_demos", 200)
+    if cfg_values.get("loocv") and len(train) > limit:
+        logger.info("no leave-one-out score: %d training demos > loocv_max_demos=%d (its "
+                    "cost grows with the square of the demos; raise it to compute it)",
+                    len(train), limit)
+    elif cfg_values.get("loocv"):           # the score of tp.select_n_components, this K
         try:
             out["loocv"] = loocv_score(model, train, cfg_values["val_observed_fraction"],
                                        progress=cfg_values["progress"])
@@ -431,7 +436,8 @@ def run_training(cfg) -> dict:
     values = {"seed": int(cfg.seed), "log_every": int(tr.log_every),
               "progress": bool(tr.progress), "ckpt_path": str(out_dir / cfg.ckpt_name),
               "val_observed_fraction": float(cfg.val_observed_fraction), "record": record,
-              "loocv": bool(cfg.get("loocv", True))}
+              "loocv": bool(cfg.get("loocv", True)),
+              "loocv_max_demos": int(cfg.get("loocv_max_demos", 200))}
     if n_dev is not None and n_dev > 1 and strategy == "ddp_spawn":
         return fabric.launch(_fit_worker, model, train, val, values)
     fabric.launch()
