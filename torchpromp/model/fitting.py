@@ -241,7 +241,7 @@ class FittingMixin:
                 if held:
                     which = (f", mostly {', '.join(held[:3])}" + (" ..." if len(held) > 3
                                                                    else ""))
-            warnings.warn(f"mixture component {k} is responsible for {c:.2g} effective "
+            warnings.warn(f"mixture component {k} is responsible for {c:.3g} effective "
                           f"demonstrations (of {n_demos}{which}); its covariance cannot be "
                           "estimated from them: use fewer components or more demos (or "
                           "check that recording: other units, another task)",
