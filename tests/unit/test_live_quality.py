@@ -37,6 +37,7 @@ def test_one_demo_equals_the_hand_computation(fitted):
     assert got["offline_rms"] == pytest.approx(
         float((off.mean - truth).pow(2).mean().sqrt()), rel=1e-12)
     assert got["alpha_median"] == pytest.approx(est.alpha, rel=1e-6) and got["n_obs"] == 8
+    assert got["at_grid_edge"] in (0, 1)
     cover = float(((tr.mean - truth).abs() <= 1.96 * tr.std).double().mean())
     assert got["live_coverage_95"] == pytest.approx(cover)
 

@@ -11,6 +11,7 @@ with the offline prediction from the same samples.
 
 from __future__ import annotations
 
+import logging
 import math
 
 import torch
@@ -22,9 +23,26 @@ from torchpromp.progress import progress_bar
 
 __all__ = ["LIVE_SAMPLES", "live_quality"]
 
+logger = logging.getLogger(__name__)
+
 #: observed samples per demo given to the live estimate (evenly spaced over the fraction;
 #: the timing's cost grows with them)
 LIVE_SAMPLES = 15
+
+
+class _EdgeCounter(logging.Filter):
+    """Counts, and keeps off the console, phase estimation's per-demo "at the edge of its
+    grid" warnings (the result reports their number instead)."""
+
+    def __init__(self):
+        super().__init__()
+        self.count = 0
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if "edge of its grid" in record.getMessage():
+            self.count += 1
+            return False
+        return True
 
 
 def _score(mean, std, truth):
@@ -45,28 +63,41 @@ def live_quality(model: InteractionProMP, demos, fractions, n_obs: int = LIVE_SA
 
     Returns:
         ``{str(fraction): {"live_rms", "offline_rms", "live_vs_offline",
-        "live_coverage_95", "offline_coverage_95", "alpha_median", "n_obs"}}``: the mean
-        over demos of each demo's RMS of the inferred DoFs (their units), the fraction of
-        true values inside the predictive 95 % band, and the median estimated speed factor.
+        "live_coverage_95", "offline_coverage_95", "alpha_median", "at_grid_edge",
+        "n_obs"}}``: the mean over demos of each demo's RMS of the inferred DoFs (their
+        units), the fraction of true values inside the predictive 95 % band, the median
+        estimated speed factor, and how many estimates lay at the edge of their grid (the
+        observations did not determine the timing; logged once per fraction, not per demo).
     """
     inf, obs = model.inferred, model.observed
     out = {}
     bar = progress_bar(len(fractions) * len(demos), "live evaluation", enabled=progress,
                        unit="demo")
+    source = logging.getLogger("torchpromp.model.phase_estimation")
     for f in fractions:
         live, off, alphas = [], [], []
-        for t, y, z in zip(demos.times, demos.trajectories, demos.phases()):
-            idx = observation_indices(y.shape[0], float(f), None, n_obs)
-            truth = y[:, inf]
-            post = condition_with_phase(model, t[idx], y[idx][:, obs])
-            est = post.phase_estimate
-            zo = ((t - est.t0) / (est.alpha * est.duration)).clamp(0, 1)
-            tr = post.trajectory(zo, inf)
-            live.append(_score(tr.mean, tr.std, truth))
-            at_own = model.condition(z[idx], y[idx][:, obs]).trajectory(z, inf)
-            off.append(_score(at_own.mean, at_own.std, truth))
-            alphas.append(est.alpha)
-            bar.update(1)
+        edges = _EdgeCounter()
+        source.addFilter(edges)
+        try:
+            for t, y, z in zip(demos.times, demos.trajectories, demos.phases()):
+                idx = observation_indices(y.shape[0], float(f), None, n_obs)
+                truth = y[:, inf]
+                post = condition_with_phase(model, t[idx], y[idx][:, obs])
+                est = post.phase_estimate
+                zo = ((t - est.t0) / (est.alpha * est.duration)).clamp(0, 1)
+                tr = post.trajectory(zo, inf)
+                live.append(_score(tr.mean, tr.std, truth))
+                at_own = model.condition(z[idx], y[idx][:, obs]).trajectory(z, inf)
+                off.append(_score(at_own.mean, at_own.std, truth))
+                alphas.append(est.alpha)
+                bar.update(1)
+        finally:
+            source.removeFilter(edges)
+        if edges.count:
+            logger.warning(
+                "live evaluation, first %g: %d of %d timing estimates at the edge of their "
+                "grid (the observed samples did not determine the speed or start)", f,
+                edges.count, len(demos))
         lr = sum(r for r, _ in live) / len(live)
         orr = sum(r for r, _ in off) / len(off)
         out[str(float(f))] = {
@@ -75,6 +106,7 @@ def live_quality(model: InteractionProMP, demos, fractions, n_obs: int = LIVE_SA
             "live_coverage_95": float(torch.stack([c for _, c in live]).mean()),
             "offline_coverage_95": float(torch.stack([c for _, c in off]).mean()),
             "alpha_median": float(torch.tensor(alphas, dtype=torch.float64).median()),
+            "at_grid_edge": edges.count,
             "n_obs": int(n_obs)}
     bar.close()
     return out

@@ -262,7 +262,7 @@ def results_markdown(res: dict) -> str:
     if res.get("live"):
         rows = [[f, _fmt(e["offline_rms"]), _fmt(e["live_rms"]), _fmt(e["live_vs_offline"]),
                  _fmt(e["offline_coverage_95"]), _fmt(e["live_coverage_95"]),
-                 _fmt(e["alpha_median"])] for f, e in res["live"].items()]
+                 _fmt(e["alpha_median"]), e["at_grid_edge"]] for f, e in res["live"].items()]
         n = next(iter(res["live"].values()))["n_obs"]
         parts += ["## Live: the timing estimated from time stamps", "",
                   (f"Each demo's first fraction of observed samples (at most {n}, evenly "
@@ -272,7 +272,8 @@ def results_markdown(res: dict) -> str:
                    "phases."), "",
                   _md_table(rows, ["observed fraction", "offline RMS", "live RMS",
                                    "live / offline", "offline 95 % coverage",
-                                   "live 95 % coverage", "median speed factor"]), ""]
+                                   "live 95 % coverage", "median speed factor",
+                                   "estimates at a grid edge"]), ""]
     if res.get("figures"):
         parts += ["## Figures", ""] + [f"![{Path(p).stem}]({Path(p).name})"
                                        for p in res["figures"]] + [""]
