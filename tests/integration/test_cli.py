@@ -71,6 +71,33 @@ def test_bad_train_values_are_one_line_naming_the_field(capsys, argv, field, wor
     assert err.startswith(f"error: {field}: ") and words in err and "; fix: " in err, err
 
 
+def test_train_summary_warns_when_conditioning_is_worse_than_the_prior():
+    import logging
+
+    from torchpromp.pipeline.cli import summary_lines
+
+    out = {"val_rms": 0.02, "n_val": 7, "n_train": 30, "loocv": {"rms": 0.03, "rms_std": 0.01},
+           "val_baselines": {"vs_prior": 1.06, "vs_nn": 0.9, "coverage_95": 0.95}}
+    lines = summary_lines(out)
+    assert [lvl for lvl, _ in lines] == [logging.INFO, logging.WARNING, logging.INFO]
+    assert "worse than the recognized task's mean (1.06 x)" in lines[1][1]
+    assert "model.coupling_shrinkage=1.0" in lines[1][1] and "chance" not in lines[1][1]
+    assert lines[2][1].startswith("leave-one-out RMS of the inferred DoFs over the 30 ")
+    out["val_baselines"]["vs_prior"], out["n_val"] = 0.98, 3
+    lines = summary_lines(out)
+    assert [lvl for lvl, _ in lines] == [logging.INFO, logging.INFO]
+    assert "from 3 held-out demos only" in lines[0][1]
+
+
+def test_a_sweep_run_folder_as_ckpt_path_says_to_quote_it(capsys):
+    """A sweep's run folder holds '=' and ',' (2_model.n_components=4/model.pt): Hydra's
+    grammar error becomes one line with the quoted override."""
+    path = "multirun/train/x/2_data=csv_dir,model.n_components=4/model.pt"
+    err = refused(capsys, "evaluate", [f"ckpt_path={path}"])
+    assert err == (f"error: the value of ckpt_path holds characters of Hydra's override "
+                   f"grammar; fix: quote it, \"ckpt_path='{path}'\"")
+
+
 def test_typo_gets_the_hint_in_multirun_too(capsys):
     single = refused(capsys, "train", ["model.no_such=1"])
     multi = refused(capsys, "train", ["-m", "model.no_such=1,2"])
@@ -207,11 +234,11 @@ def test_sweep_table_marks_the_best(tmp_path):
     rows = collect_sweep(tmp_path)
     assert [r["overrides"]["model.n_components"] for r in rows] == ["1", "2", "3"]
     lines = sweep_table(rows).splitlines()
-    assert lines[0] == ("| model.n_components | val RMS | x prior | x NN | LOOCV RMS | "
-                        "lower bound | EM iterations |  |")
-    assert lines[2:5] == ["| 1 | 0.3 | - | - | - | -1 | 6 |  |",
-                          "| 2 | 0.1 | 0.6 | 0.35 | - | -2 | 7 | <- best |",
-                          "| 3 | 0.2 | 0.7 | 0.45 | - | -3 | 8 |  |"]
+    assert lines[0] == ("| model.n_components | val RMS | x prior | x NN | 95 % band | "
+                        "LOOCV RMS | lower bound | EM iterations | choice |")
+    assert lines[2:5] == ["| 1 | 0.3 | - | - | - | - | -1 | 6 |  |",
+                          "| 2 | 0.1 | 0.6 | 0.35 | - | - | -2 | 7 | <- best |",
+                          "| 3 | 0.2 | 0.7 | 0.45 | - | - | -3 | 8 |  |"]
 
 
 def test_sweep_table_marks_the_k_that_select_n_components_chooses(tmp_path):
@@ -227,14 +254,15 @@ def test_sweep_table_marks_the_k_that_select_n_components_chooses(tmp_path):
     table = sweep_table(collect_sweep(tmp_path))
     marked = [ln for ln in table.splitlines() if "<- " in ln]
     chosen = smallest_within_tolerance(sorted(scores), [scores[k] for k in sorted(scores)])
-    assert chosen == 3 and marked == ["| 3 | 0.17 | - | - | 0.103 | 0 | 3 | <- chosen |"]
+    assert chosen == 3 and marked == ["| 3 | 0.17 | - | - | - | 0.103 | 0 | 3 | <- chosen |"]
     assert "within 5 % of the best LOOCV RMS" in table
     # another key swept too: the lowest LOOCV RMS is marked as the best
     (tmp_path / "0_model.n_components=4" / "model.run.json").write_text(json.dumps({
         "overrides": ["model.n_components=4", "model.n_basis=9"],
         "metrics": {"val_rms": 0.3, "loocv_rms": 0.100, "lower_bound": 0, "n_iter": 3}}))
     marked = [ln for ln in sweep_table(collect_sweep(tmp_path)).splitlines() if "<- " in ln]
-    assert len(marked) == 1 and "| 5 | 0.15 | - | - | 0.099 |" in marked[0] and "<- best" in marked[0]
+    assert len(marked) == 1 and "| 5 | 0.15 | - | - | - | 0.099 |" in marked[0] \
+        and "<- best" in marked[0]
 
 
 def test_training_record_and_split(tmp_path):

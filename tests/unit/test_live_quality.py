@@ -38,6 +38,8 @@ def test_one_demo_equals_the_hand_computation(fitted):
         float((off.mean - truth).pow(2).mean().sqrt()), rel=1e-12)
     assert got["alpha_median"] == pytest.approx(est.alpha, rel=1e-6) and got["n_obs"] == 8
     assert got["at_grid_edge"] in (0, 1)
+    truth_alpha = float(t[-1] - t[0]) / float(model.duration_)
+    assert got["alpha_error_median"] == pytest.approx(abs(est.alpha / truth_alpha - 1))
     cover = float(((tr.mean - truth).abs() <= 1.96 * tr.std).double().mean())
     assert got["live_coverage_95"] == pytest.approx(cover)
 

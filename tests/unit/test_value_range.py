@@ -72,3 +72,15 @@ def test_the_range_follows_a_refit(fitted):
     # metres given to a model in millimetres sit a few half-spans from the centre: not
     # named (only values far *outside* are; the fit-time check names such a training file)
     assert _far_warnings(lambda: m.condition(z[:5], y[:5, test.observed])) == []
+
+
+def test_the_streaming_conditioner_checks_its_first_updates(fitted):
+    model, test = fitted
+    z, y = test.phases()[0], test.trajectories[0][:, test.observed]
+    online = tp.OnlineConditioner(model)
+    assert _far_warnings(lambda: [online.update(float(z[k]), y[k]) for k in range(5)]) == []
+    online.reset()
+    from torchpromp.model.online import UNIT_CHECKS
+
+    got = _far_warnings(lambda: [online.update(float(z[k]), 1000 * y[k]) for k in range(5)])
+    assert len(got) == UNIT_CHECKS                    # the first updates only: no cost after

@@ -17,7 +17,9 @@ class DegenerateComponentWarning(UserWarning):
 
 def user_stacklevel() -> int:
     """The ``stacklevel`` for ``warnings.warn`` that points at the first frame outside the
-    package (the user's call), however deep inside the package the warning is raised.
+    package (the user's call), however deep inside the package the warning is raised
+    (frames of Hydra, OmegaConf and Lightning Fabric count as inside: under ``train.py``
+    the warning points at the program).
 
     Returns:
         the level, counted from the caller of this function (1 = that caller).
@@ -25,8 +27,17 @@ def user_stacklevel() -> int:
     import os
     import sys
 
-    package = os.path.dirname(os.path.dirname(os.path.abspath(__file__))) + os.sep
+    inside = [os.path.dirname(os.path.dirname(os.path.abspath(__file__))) + os.sep]
+    for name in _RUNNERS:               # under train.py / evaluate.py: past their machinery
+        module = sys.modules.get(name)
+        if module is not None and getattr(module, "__file__", None):
+            inside.append(os.path.dirname(os.path.abspath(module.__file__)) + os.sep)
+    prefixes = tuple(inside)
     frame, level = sys._getframe(1), 1
-    while frame is not None and frame.f_code.co_filename.startswith(package):
+    while frame is not None and frame.f_code.co_filename.startswith(prefixes):
         frame, level = frame.f_back, level + 1
     return level
+
+
+#: packages whose frames :func:`user_stacklevel` passes over, as the package's own
+_RUNNERS = ("hydra", "omegaconf", "lightning_fabric")

@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from ..core.exceptions import user_stacklevel
 from .csv import read_csv_dir, write_csv_dir
 from .gaps import MISSING_MODES, fill_gaps, longest_gap
 from .lasa import read_lasa
@@ -351,7 +352,7 @@ def demonstrations_from_csv_dir(path, time_column: str = "time", observed=None,
                       "would learn as a DoF. Name the DoF columns with columns=[...] "
                       "(data.columns=[...] on the command line); a DoF that moves at exactly "
                       "constant speed is named too, then ignore this", UserWarning,
-                      stacklevel=3)
+                      stacklevel=user_stacklevel())
     return demos
 
 

@@ -68,6 +68,9 @@ def _noise_vector(noise, P: int, default: torch.Tensor, dof_names: list) -> np.n
 
 #: the values an observation may not hold (NaN marks a missing entry)
 _INFINITE = (float("inf"), float("-inf"))
+
+#: updates after a reset whose values are checked against the training range
+UNIT_CHECKS = 3
 #: larger values overflow when squared (eq. 18)
 _HUGE = max_magnitude(torch.float64)
 
@@ -141,6 +144,7 @@ class OnlineConditioner:
             if hasattr(self, "_fits_of"):
                 self._check_model()
             self._reset()
+            self._unit_checks = 0
 
     def _check_model(self) -> None:
         if self.model.means_ is not self._fits_of:
@@ -245,6 +249,11 @@ class OnlineConditioner:
             raise ValueError(f"update: value must be finite or NaN (missing); got "
                              f"{y.tolist()}")
         psi = self._row(z)                                               # (N,), eq. (1)
+        if self.__dict__.get("_unit_checks", UNIT_CHECKS) < UNIT_CHECKS:
+            # the first updates after a reset: values in other units than the training
+            # data's are warned about once (model.warn_far_outside; a few us each)
+            self._unit_checks += 1
+            self.model.warn_far_outside(y[None], self.dofs)
         with self._lock:
             self._check_model()
             return self._step(z, psi, y)

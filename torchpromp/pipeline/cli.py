@@ -21,7 +21,7 @@ import sys
 from pathlib import Path
 
 __all__ = ["CONFIG_DIR", "HINT", "MAX_CHECKED_JOBS", "check_overrides", "evaluate",
-           "evaluate_task", "sweep_jobs", "train", "train_task"]
+           "evaluate_task", "summary_lines", "sweep_jobs", "train", "train_task"]
 
 logger = logging.getLogger(__name__)
 
@@ -78,10 +78,26 @@ def _fail(lines: list[str]) -> None:
     sys.exit(2)
 
 
-def _compose_error(err: Exception, config_name: str, where: str, script: str) -> list[str]:
+def _quoting_hint(job) -> str | None:
+    """The fix for an override whose value holds characters of Hydra's override grammar
+    (a path such as ``multirun/.../2_model.n_components=4/model.pt``): quote the value."""
+    for o in job:
+        key, eq, value = o.partition("=")
+        if eq and any(c in value for c in "=,[]{}()") and not value.startswith(("'", '"', "[")):
+            return (f"the value of {key.lstrip('+~')} holds characters of Hydra's override "
+                    f"grammar; fix: quote it, \"{key}='{value}'\"")
+    return None
+
+
+def _compose_error(err: Exception, config_name: str, where: str, script: str,
+                   job=()) -> list[str]:
     """The lines printed for a config Hydra cannot compose: one line for an unknown option
-    of a config group (``data=toolbx``: the options, not Hydra's search path), else
-    Hydra's message and :data:`HINT`."""
+    of a config group (``data=toolbx``: the options, not Hydra's search path), one for a
+    value that needs quoting (a sweep's run folder in ``ckpt_path``), else Hydra's message
+    and :data:`HINT`."""
+    quote = _quoting_hint(job) if "mismatched input" in str(err) else None
+    if quote:
+        return [f"error: {quote}{where}"]
     missing = getattr(err, "missing_cfg_file", None)
     options = getattr(err, "options", None)
     if isinstance(missing, str) and "/" in missing and options:
@@ -129,7 +145,7 @@ def check_overrides(config_dir: str | Path, config_name: str, argv=None) -> None
                 try:
                     cfg = compose(config_name, overrides=job)
                 except Exception as err:  # noqa: BLE001 -- Hydra raises several error types
-                    _fail(_compose_error(err, config_name, where, script))
+                    _fail(_compose_error(err, config_name, where, script, job))
                 try:
                     validate_config(cfg, config_name)
                 except ConfigError as err:
@@ -187,6 +203,51 @@ def _not_this_error(record: logging.LogRecord) -> bool:
     return record.name != logger.name or record.levelno != logging.ERROR
 
 
+def summary_lines(out: dict) -> list[tuple[int, str]]:
+    """What ``train.py`` says about its validation and leave-one-out scores.
+
+    Args:
+        out: :func:`~torchpromp.pipeline.training.run_training`'s result.
+
+    Returns:
+        ``[(logging level, line)]``: the validation RMS with its ratios to the baselines
+        (and a note when they come from fewer than 5 demos), a warning when conditioning
+        predicted worse than the recognized task's mean, and the leave-one-out RMS.
+    """
+    lines = []
+    if out["val_rms"] is not None:
+        b = out.get("val_baselines") or {}
+        extra = ("" if not b else
+                 f" ({b['vs_prior']:.3g} x the recognized task's prior mean, "
+                 f"{b['vs_nn']:.3g} x the nearest training demo replayed; the 95 % band "
+                 f"holds {100 * b['coverage_95']:.1f} % of the true values)")
+        n_val = int(out.get("n_val") or 0)
+        few = 0 < n_val < 5
+        if b and few:
+            extra += (f"; from {n_val} held-out demo{'s' if n_val > 1 else ''} only, so these "
+                      "ratios are noisy: score new recordings with evaluate.py "
+                      "ckpt_path=... data=... eval.split=all")
+        lines.append((logging.INFO,
+                      f"validation RMS of the inferred DoFs: {out['val_rms']:.6g}{extra}"))
+        if b and b["vs_prior"] > 1:
+            lines.append((logging.WARNING, (
+                f"conditioning predicted the validation demos worse than the recognized "
+                f"task's mean ({b['vs_prior']:.3g} x): the coupling learned between the "
+                f"observed and the inferred DoFs does not hold for them (too few demos per "
+                f"task, or a coupling that is not there"
+                f"{', or chance: few validation demos' if few else ''}); record more demos "
+                f"per task, or fit with model.coupling_shrinkage=1.0 to predict each task's "
+                f"mean")))
+    loo = out.get("loocv")
+    if loo:
+        lines.append((logging.INFO, (
+            f"leave-one-out RMS of the inferred DoFs over the {out['n_train']} training "
+            f"demos: {loo['rms']:.6g} +- {loo['rms_std']:.3g} (the score of "
+            f"tp.select_n_components; a -m sweep over model.n_components marks the K it "
+            f"chooses)")))
+    return lines
+
+
 def train_task(cfg) -> float | None:
     """The body of the training app: :func:`~torchpromp.pipeline.training.run_training`,
     then a summary through ``logging``.
@@ -210,24 +271,8 @@ def train_task(cfg) -> float | None:
                     out["log_dir"])
     logger.info("lower bound %.6g after %d EM iterations (converged: %s)",
                 out["lower_bound"], out["n_iter"], out["converged"])
-    if out["val_rms"] is not None:
-        b = out.get("val_baselines") or {}
-        extra = ("" if not b else
-                 f" ({b['vs_prior']:.3g} x the recognized task's prior mean, "
-                 f"{b['vs_nn']:.3g} x the nearest training demo replayed; the 95 % band "
-                 f"holds {100 * b['coverage_95']:.1f} % of the true values)")
-        n_val = int(out.get("n_val") or 0)
-        if b and 0 < n_val < 5:
-            extra += (f"; from {n_val} held-out demo{'s' if n_val > 1 else ''} only, so these "
-                      "ratios are noisy: score new recordings with evaluate.py "
-                      "ckpt_path=... data=... eval.split=all")
-        logger.info("validation RMS of the inferred DoFs: %.6g%s", out["val_rms"], extra)
-    loo = out.get("loocv")
-    if loo:
-        logger.info("leave-one-out RMS of the inferred DoFs over the %d training demos: "
-                    "%.6g +- %.3g (the score of tp.select_n_components; a -m sweep over "
-                    "model.n_components marks the K it chooses)", out["n_train"], loo["rms"],
-                    loo["rms_std"])
+    for level, line in summary_lines(out):
+        logger.log(level, "%s", line)
     return out["val_rms"]
 
 
@@ -259,6 +304,9 @@ def _app(name: str, task):
     register_configs()               # the tp_dirname resolver of the sweep folders
 
     def main(cfg):
+        # warnings (a recording in other units, a clock column, a degenerate component) go
+        # through logging too, so that the run's log file keeps them
+        logging.captureWarnings(True)
         return _report_errors(task, cfg)
 
     main.__name__ = f"{name}_main"

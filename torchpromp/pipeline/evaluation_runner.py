@@ -160,7 +160,8 @@ def describe_results(res: dict) -> str:
         "fraction of demos whose most probable component maps to their label (the map "
         "comes from the responsibilities of the scored demos; a component holding less "
         "than half a scored demo maps to no label, -1, so a task the scored demos lack "
-        "never counts as recognized correctly)."),
+        "never counts as recognized correctly); `correct_prob`: the mean probability "
+        "p(k | observed) given to the components of the demo's own label."),
         ("- `prior_rms`: the same RMS for the prior mean of the recognized component (what "
         "the robot would do without conditioning on the observed DoFs); `nn_rms` (demos "
         "the model did not see: the held-out split, or other data): replaying the inferred DoFs of the training demo whose observed part "

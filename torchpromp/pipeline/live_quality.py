@@ -63,11 +63,12 @@ def live_quality(model: InteractionProMP, demos, fractions, n_obs: int = LIVE_SA
 
     Returns:
         ``{str(fraction): {"live_rms", "offline_rms", "live_vs_offline",
-        "live_coverage_95", "offline_coverage_95", "alpha_median", "at_grid_edge",
-        "n_obs"}}``: the mean over demos of each demo's RMS of the inferred DoFs (their
-        units), the fraction of true values inside the predictive 95 % band, the median
-        estimated speed factor, and how many estimates lay at the edge of their grid (the
-        observations did not determine the timing; logged once per fraction, not per demo).
+        "live_coverage_95", "offline_coverage_95", "alpha_median", "alpha_error_median",
+        "at_grid_edge", "n_obs"}}``: the mean over demos of each demo's RMS of the inferred
+        DoFs (their units), the fraction of true values inside the predictive 95 % band,
+        the median estimated speed factor, the median relative error of that factor against
+        the recording's own (its duration over ``duration_``), and how many estimates lay at
+        the edge of their grid (logged once per fraction, not per demo).
     """
     inf, obs = model.inferred, model.observed
     out = {}
@@ -75,7 +76,7 @@ def live_quality(model: InteractionProMP, demos, fractions, n_obs: int = LIVE_SA
                        unit="demo")
     source = logging.getLogger("torchpromp.model.phase_estimation")
     for f in fractions:
-        live, off, alphas = [], [], []
+        live, off, alphas, errors = [], [], [], []
         edges = _EdgeCounter()
         source.addFilter(edges)
         try:
@@ -90,6 +91,9 @@ def live_quality(model: InteractionProMP, demos, fractions, n_obs: int = LIVE_SA
                 at_own = model.condition(z[idx], y[idx][:, obs]).trajectory(z, inf)
                 off.append(_score(at_own.mean, at_own.std, truth))
                 alphas.append(est.alpha)
+                # the speed factor the recording had: its duration over the demos' mean
+                truth_alpha = float(t[-1] - t[0]) / est.duration
+                errors.append(abs(est.alpha / truth_alpha - 1.0))
                 bar.update(1)
         finally:
             source.removeFilter(edges)
@@ -106,6 +110,7 @@ def live_quality(model: InteractionProMP, demos, fractions, n_obs: int = LIVE_SA
             "live_coverage_95": float(torch.stack([c for _, c in live]).mean()),
             "offline_coverage_95": float(torch.stack([c for _, c in off]).mean()),
             "alpha_median": float(torch.tensor(alphas, dtype=torch.float64).median()),
+            "alpha_error_median": float(torch.tensor(errors, dtype=torch.float64).median()),
             "at_grid_edge": edges.count,
             "n_obs": int(n_obs)}
     bar.close()

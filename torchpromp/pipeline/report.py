@@ -262,7 +262,8 @@ def results_markdown(res: dict) -> str:
     if res.get("live"):
         rows = [[f, _fmt(e["offline_rms"]), _fmt(e["live_rms"]), _fmt(e["live_vs_offline"]),
                  _fmt(e["offline_coverage_95"]), _fmt(e["live_coverage_95"]),
-                 _fmt(e["alpha_median"]), e["at_grid_edge"]] for f, e in res["live"].items()]
+                 _fmt(e["alpha_median"]), _fmt(e["alpha_error_median"]), e["at_grid_edge"]]
+                for f, e in res["live"].items()]
         n = next(iter(res["live"].values()))["n_obs"]
         parts += ["## Live: the timing estimated from time stamps", "",
                   (f"Each demo's first fraction of observed samples (at most {n}, evenly "
@@ -273,7 +274,15 @@ def results_markdown(res: dict) -> str:
                   _md_table(rows, ["observed fraction", "offline RMS", "live RMS",
                                    "live / offline", "offline 95 % coverage",
                                    "live 95 % coverage", "median speed factor",
-                                   "estimates at a grid edge"]), ""]
+                                   "its median error", "estimates at a grid edge"]),
+                  ("The speed factor is the recording's duration over the demos' mean "
+                   "duration, as estimated; its error is relative to the recording's own "
+                   "(known here, not live). The timing posterior is tempered (the model's "
+                   "timing_temperature_), so from early samples the estimate stays near the "
+                   "demos' speed. An estimate at a grid edge: the samples did not determine "
+                   "the speed or start within the grid. The offline RMS here conditions on "
+                   "the same samples as the live one; the reconstruction section's on all "
+                   "samples of the fraction."), ""]
     if res.get("figures"):
         parts += ["## Figures", ""] + [f"![{Path(p).stem}]({Path(p).name})"
                                        for p in res["figures"]] + [""]

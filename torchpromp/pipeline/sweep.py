@@ -93,8 +93,8 @@ def sweep_table(rows: list[dict]) -> str:
             marked = loo.index(min(loo))
     elif any(v is not None for v in vals):
         marked = vals.index(min(v for v in vals if v is not None))
-    header = [*swept, "val RMS", "x prior", "x NN", "LOOCV RMS", "lower bound",
-              "EM iterations", ""]
+    header = [*swept, "val RMS", "x prior", "x NN", "95 % band", "LOOCV RMS", "lower bound",
+              "EM iterations", "choice"]
     lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
 
     def cell(m, key, fmt):                       # records of older runs lack some keys
@@ -105,15 +105,18 @@ def sweep_table(rows: list[dict]) -> str:
         m = r["metrics"]
         cells = [str(r["overrides"].get(k, "")) for k in swept]
         cells += [cell(m, "val_rms", ".6g"), cell(m, "val_vs_prior", ".3g"),
-                  cell(m, "val_vs_nn", ".3g"), cell(m, "loocv_rms", ".6g"),
+                  cell(m, "val_vs_nn", ".3g"), cell(m, "val_coverage_95", ".3g"),
+                  cell(m, "loocv_rms", ".6g"),
                   f"{m.get('lower_bound', float('nan')):.6g}", str(m.get("n_iter", "")),
                   mark if i == marked else ""]
         lines.append("| " + " | ".join(cells) + " |")
     note = ("validation RMS: error of the inferred DoFs of the held-out demos, predicted from "
             "their observed DoFs (lower is better); x prior / x NN: that RMS over the RMS of "
             "the recognized task's prior mean / of the nearest training demo replayed; "
-            "LOOCV RMS: the same error in leave-one-out folds of the training demos, the "
-            "score of tp.select_n_components")
+            "95 % band: the fraction of the held-out true values inside it; LOOCV RMS: the "
+            "same error in leave-one-out folds of the training demos, the score of "
+            "tp.select_n_components; lower bound: EM's, per demo, not comparable across K "
+            "or regularizations")
     if mark == "<- chosen":
         note += (f"; chosen: the smallest K within {100 * DEFAULT_TOLERANCE:g} % of the "
                  "best LOOCV RMS (select_n_components's rule)")
