@@ -43,3 +43,19 @@ def test_plot_posterior_draws_the_posterior_mean(fitted):
     np.testing.assert_allclose(line.get_ydata(), want[:, 0].numpy(), rtol=1e-12)
     assert f"component {int(post.component)}" in fig.get_suptitle()
     pyplot().close(fig)
+
+
+def test_plot_posterior_observed_without_names_marks_the_models_observed_dofs(fitted):
+    model, demos = fitted
+    d = demos[0]
+    z, y = d.phases()[0], d.trajectories[0]
+    obs = y[:8][:, model.observed]
+    post = model.condition(z[:8], obs)
+    name = model.dof_names[model.observed[0]]
+    fig = plot_posterior(model, post, observed=(z[:8], obs))
+    ax = next(ax for ax in fig.axes if ax.get_title() == name)
+    (dots,) = [ln for ln in ax.get_lines() if ln.get_label() == "observed"]
+    np.testing.assert_allclose(dots.get_ydata(), obs[:, 0].numpy())
+    pyplot().close(fig)
+    with pytest.raises(ValueError, match="observed: give"):
+        plot_posterior(model, post, observed=(z[:8],))

@@ -99,7 +99,8 @@ def plot_posterior(model, post, dofs=None, truth=None, observed=None, n_points: 
         post: a Posterior of one query (or pass ``query`` to pick one of a batch).
         dofs: DoFs to draw, indices or names (default all D).
         truth: optional ``(phase (T,), values (T, Q))`` ground truth of the drawn DoFs.
-        observed: optional ``(phase (n,), values (n, Q'), dof_names)`` observations to mark.
+        observed: optional ``(phase (n,), values (n, Q'), dof_names)`` observations to mark;
+            ``(phase, values)`` alone means the values of the model's observed DoFs.
         n_points: number of phases in [0, 1] drawn.
         query: index of the query of a batched ``post``.
 
@@ -107,6 +108,12 @@ def plot_posterior(model, post, dofs=None, truth=None, observed=None, n_points: 
         a matplotlib Figure, one panel per DoF.
     """
     n_points = _check_points(n_points)
+    if observed is not None:
+        if not isinstance(observed, (tuple, list)) or len(observed) not in (2, 3):
+            raise ValueError("observed: give (phase (n,), values (n, P)[, dof_names])")
+        if len(observed) == 2:
+            observed = (*observed, [model.dof_names[d] for d in model.observed])
+        observed = (torch.as_tensor(observed[0]), torch.as_tensor(observed[1]), observed[2])
     z = torch.linspace(0, 1, n_points, dtype=model.dtype)
     dist = post.trajectory(z, dofs)
     prior = model.trajectory(z, dofs)
