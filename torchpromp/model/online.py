@@ -249,14 +249,15 @@ class OnlineConditioner:
             raise ValueError(f"update: value must be finite or NaN (missing); got "
                              f"{y.tolist()}")
         psi = self._row(z)                                               # (N,), eq. (1)
-        if self.__dict__.get("_unit_checks", UNIT_CHECKS) < UNIT_CHECKS:
-            # the first updates after a reset: values in other units than the training
-            # data's are warned about once (model.warn_far_outside; a few us each)
-            self._unit_checks += 1
-            self.model.warn_far_outside(y[None], self.dofs)
         with self._lock:
             self._check_model()
-            return self._step(z, psi, y)
+            out = self._step(z, psi, y)
+        if self.__dict__.get("_unit_checks", UNIT_CHECKS) < UNIT_CHECKS:
+            # the first valid updates after a reset: values in other units than the
+            # training data's are warned about (model.warn_far_outside; a few us each)
+            self._unit_checks += 1
+            self.model.warn_far_outside(y[None], self.dofs)
+        return out
 
     def _step(self, z: float, psi: np.ndarray, y: np.ndarray):
         K = self._KPN[0]
