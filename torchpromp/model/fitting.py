@@ -196,7 +196,7 @@ class FittingMixin:
             regs, shrink = self.regularizers(sums, shift), self.shrinkage_factor()
         res = self.fit_em(W, regs, shrink, callback, start)
         self.set_em_result(res, regs, demos.durations.mean(), duration_log_std=spread)
-        self.warn_degenerate(len(demos), demos, res, W)
+        self.warn_degenerate(demos, res, W)
         if self.selection_ is not None and self.timing_temperature == "auto":
             # after the final EM: the fold fits reuse the chosen values
             choice = calibrate_temperature(self, demos, W=W)
@@ -221,26 +221,30 @@ class FittingMixin:
                           "on them does nothing). Give every DoF in units of comparable "
                           "size (e.g. all positions in metres)", UserWarning, stacklevel=4)
 
-    def warn_degenerate(self, n_demos: int, demos=None, res=None, W=None) -> None:
+    def warn_degenerate(self, demos, res, W) -> None:
         """Warn (:class:`~torchpromp.DegenerateComponentWarning`) for every component with
-        fewer than ``MIN_EFFECTIVE_DEMOS`` effective demos (``weights_ * n_demos``): its
-        covariance is then only the regularizer, not an estimate from data. With ``demos``,
-        the EM result ``res`` and the weights ``W`` ``(M, D*N)``, the message names the
-        demos the component holds (an odd recording often has a component of its own)."""
-        counts = self.weights_ * int(n_demos)
+        fewer than ``MIN_EFFECTIVE_DEMOS`` effective demos (``weights_ * M``): its
+        covariance is then only the regularizer, not an estimate from data. The message
+        names the demos the component holds (an odd recording often has a component of
+        its own).
+
+        Args:
+            demos: the M fitted demonstrations.
+            res: the EM result (its responsibilities assign the demos).
+            W: ``(M, D*N)`` their weights.
+        """
+        n_demos = len(demos)
+        counts = self.weights_ * n_demos
         owner = None
         for k, c in enumerate(counts.tolist()):
             if c >= MIN_EFFECTIVE_DEMOS:
                 continue
-            which = ""
-            if demos is not None:
-                if owner is None:
-                    ones = torch.ones(1, W.shape[0], dtype=W.dtype, device=W.device)
-                    owner = final_log_resp(res, W[None], ones)[0].argmax(-1).tolist()
-                held = [demos.describe(i) for i, o in enumerate(owner) if o == k]
-                if held:
-                    which = (f", mostly {', '.join(held[:3])}" + (" ..." if len(held) > 3
-                                                                   else ""))
+            if owner is None:
+                ones = torch.ones(1, W.shape[0], dtype=W.dtype, device=W.device)
+                owner = final_log_resp(res, W[None], ones)[0].argmax(-1).tolist()
+            held = [demos.describe(i) for i, o in enumerate(owner) if o == k]
+            which = (f", mostly {', '.join(held[:3])}" + (" ..." if len(held) > 3 else "")
+                     if held else "")
             warnings.warn(f"mixture component {k} is responsible for {c:.3g} effective "
                           f"demonstrations (of {n_demos}{which}); its covariance cannot be "
                           "estimated from them: use fewer components or more demos (or "

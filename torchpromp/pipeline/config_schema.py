@@ -26,6 +26,7 @@ from typing import Any
 from ..core.analytic_shrinkage import SHRINKAGE_METHODS
 from ..data.gaps import MISSING_MODES
 from ..model.interaction import COVARIANCE_TYPES
+from .model_selection import LOOCV_MAX_DEMOS
 
 __all__ = [
     "MAX_DIRNAME",
@@ -108,7 +109,7 @@ class TrainConfig:
     val_fraction: float = 0.2
     val_observed_fraction: float = 1.0
     loocv: bool = True
-    loocv_max_demos: int = 200
+    loocv_max_demos: int = LOOCV_MAX_DEMOS
     ckpt_name: str = "model.pt"
     progress: bool = True
     data: dict[str, Any] = field(default_factory=dict)
@@ -356,7 +357,8 @@ def _check_data(data: dict | None, required: bool) -> None:
 def _check_train(cfg, cuda_count: int, cpu_count: int) -> None:
     _check_number("seed", _resolved(cfg, "seed"), integer=True)
     _check_number("val_fraction", _resolved(cfg, "val_fraction"), 0, 1, hi_open=True)
-    _check_number("loocv_max_demos", _resolved(cfg, "loocv_max_demos", 200), 2, integer=True)
+    _check_number("loocv_max_demos", _resolved(cfg, "loocv_max_demos", LOOCV_MAX_DEMOS), 2,
+                  integer=True)
     _check_number("val_observed_fraction", _resolved(cfg, "val_observed_fraction"), 0, 1,
                   lo_open=True)
     if not str(_resolved(cfg, "ckpt_name") or "").strip():

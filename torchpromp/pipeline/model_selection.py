@@ -34,7 +34,7 @@ from ..model.interaction import InteractionProMP
 from ..model.params import check_integer
 from .crossval import loocv
 
-__all__ = ["DEFAULT_TOLERANCE", "MAX_DEFAULT_CANDIDATE", "ComponentSelection",
+__all__ = ["DEFAULT_TOLERANCE", "LOOCV_MAX_DEMOS", "MAX_DEFAULT_CANDIDATE", "ComponentSelection",
            "check_tolerance", "default_candidates", "loocv_score", "select_n_components",
            "smallest_within_tolerance"]
 
@@ -42,6 +42,10 @@ logger = logging.getLogger(__name__)
 
 #: the LOOCV rule: the smallest K whose score is within 5 % of the best one
 DEFAULT_TOLERANCE = 0.05
+
+#: train.py computes :func:`loocv_score` of at most this many training demos by default
+#: (its cost grows with their square: 160 demos take 30 s)
+LOOCV_MAX_DEMOS = 200
 
 
 @dataclasses.dataclass

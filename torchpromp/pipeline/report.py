@@ -15,6 +15,7 @@ from torchpromp.core.mixture import e_step
 from torchpromp.data.atomic import atomic_write_text
 from torchpromp.data.demonstrations import Demonstrations
 from torchpromp.model.interaction import InteractionProMP
+from torchpromp.pipeline.config_schema import EVALUATIONS
 from torchpromp.pipeline.crossval import component_labels
 from torchpromp.pipeline.live_quality import live_quality
 from torchpromp.pipeline.metrics import cartesian_metrics, joint_rms
@@ -129,10 +130,10 @@ def _evaluate_model(model, demos, evaluations, out_dir, fractions, robot, n_obs,
     if not fractions:
         raise ValueError("evaluate_model: fractions is empty: give at least one observed "
                          "fraction in (0, 1], e.g. (1.0, 0.4)")
-    unknown = set(evaluations) - {"reconstruction", "recognition", "figures", "live"}
+    unknown = set(evaluations) - set(EVALUATIONS)
     if unknown:
         raise ValueError(f"unknown evaluations {sorted(unknown)}; choose from "
-                         "reconstruction, recognition, figures, live")
+                         f"{', '.join(EVALUATIONS)}")
     if ("reconstruction" in evaluations or "live" in evaluations) and not model.inferred:
         raise ValueError("evaluate_model: the model has no inferred DoFs (every DoF is "
                          "observed), so there is nothing to reconstruct: evaluate "

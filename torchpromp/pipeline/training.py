@@ -26,7 +26,7 @@ from torchpromp.core.phase import duration_log_std
 from torchpromp.data.demonstrations import Demonstrations
 from torchpromp.data.validation import check_number
 from torchpromp.model.interaction import InteractionProMP
-from torchpromp.pipeline.model_selection import loocv_score
+from torchpromp.pipeline.model_selection import LOOCV_MAX_DEMOS, loocv_score
 from torchpromp.pipeline.progress import progress_bar
 from torchpromp.pipeline.provenance import data_fingerprint, write_record
 from torchpromp.pipeline.run_logging import hparams, log_hyperparams, log_prior_figures
@@ -191,7 +191,7 @@ def _fit_and_report(fabric, model, train, val, cfg_values):
         baselines = validation_baselines(model, val, train, cfg_values["val_observed_fraction"])
     out["val_baselines"] = baselines
     out["loocv"] = None
-    limit = cfg_values.get("loocv_max_demos", 200)
+    limit = cfg_values.get("loocv_max_demos", LOOCV_MAX_DEMOS)
     if cfg_values.get("loocv") and len(train) > limit:
         logger.info("no leave-one-out score: %d training demos > loocv_max_demos=%d (its "
                     "cost grows with the square of the demos; raise it to compute it)",
@@ -437,7 +437,7 @@ def run_training(cfg) -> dict:
               "progress": bool(tr.progress), "ckpt_path": str(out_dir / cfg.ckpt_name),
               "val_observed_fraction": float(cfg.val_observed_fraction), "record": record,
               "loocv": bool(cfg.get("loocv", True)),
-              "loocv_max_demos": int(cfg.get("loocv_max_demos", 200))}
+              "loocv_max_demos": int(cfg.get("loocv_max_demos", LOOCV_MAX_DEMOS))}
     if n_dev is not None and n_dev > 1 and strategy == "ddp_spawn":
         return fabric.launch(_fit_worker, model, train, val, values)
     fabric.launch()
