@@ -135,7 +135,7 @@ def test_kernels_compiled_once_for_every_value_form(fitted):
     """The compiled step is specialized once (at construction): strided, (1, P), list,
     float32, reversed and read-only values reach it as contiguous writable float64, so no
     update of a stream stalls on a new compilation."""
-    from torchpromp.model import online_kernels
+    from torchpromp.core import online_kernels
 
     model, demos = fitted
     online = tp.OnlineConditioner(model)

@@ -26,11 +26,10 @@ mixes them in). Tested equal to the uncompressed conditioning (1e-10).
 
 from __future__ import annotations
 
-import math
-
 import torch
 
 from .conditioning import EXACT_NOISE_EPS
+from .linalg import LOG_2PI
 
 __all__ = ["MIN_STEPS_PER_BASIS", "compress_positions", "may_be_exact", "predicted_var_bound"]
 
@@ -39,7 +38,6 @@ __all__ = ["MIN_STEPS_PER_BASIS", "compress_positions", "may_be_exact", "predict
 #: component, that of the N P pseudo-observations (N P)^3 plus the factorizations
 MIN_STEPS_PER_BASIS = 2
 
-_LOG_2PI = math.log(2.0 * math.pi)
 
 
 def predicted_var_bound(basis, cov: torch.Tensor) -> float:
@@ -117,7 +115,7 @@ def compress_positions(phi: torch.Tensor, y: torch.Tensor, mask: torch.Tensor,
     resid = yt - (Q @ yc.unsqueeze(-1)).squeeze(-1)                       # (..., P, n)
     n_obs = counts.sum(-1).to(dt)                                         # (...,)
     log_sd = 0.5 * (counts.to(dt) * var.log()).sum(-1)                    # sum log sigma_j
-    const = (-0.5 * resid.pow(2).sum((-2, -1)) - 0.5 * (n_obs - N * P) * _LOG_2PI
+    const = (-0.5 * resid.pow(2).sum((-2, -1)) - 0.5 * (n_obs - N * P) * LOG_2PI
              - log_sd)
     phi_c = R.permute(*range(R.ndim - 3), -2, -3, -1).reshape(*batch, N * P, N)
     y_c = yc.transpose(-1, -2).reshape(*batch, N * P)

@@ -1,12 +1,14 @@
 """Conditioning of Gaussian weight distributions on partial observations (eq. 5, 16-19).
 
-The one Gaussian conditioning kernel of the library: the batch :class:`Posterior`, its
-recursive ``condition``, the :class:`OnlineConditioner` and evaluation all go through
-:func:`innovation` (the log-likelihood of eq. 18 from the innovation covariance) and the
-products below.
+The torch Gaussian conditioning kernel of the library: the batch :class:`Posterior`, its
+recursive ``condition``, phase estimation and evaluation go through :func:`innovation` (the
+log-likelihood of eq. 18 from the innovation covariance) and the products below. Two
+compiled loops do the same math where torch's per-operator cost dominates, each tested equal
+to this kernel (1e-10): :mod:`.online_kernels` (one observation vector at a time: the
+:class:`OnlineConditioner` and the single-observation path of ``condition``) and
+:mod:`.rows_kernel` (many small queries on a row table, :func:`condition_observed_rows`).
 
-The products with the observation matrix ``H`` of eq. (9) are in
-:mod:`.observation_rows`; the trajectory marginals of eq. (10, 19) in :mod:`.trajectory`.
+``H`` products (eq. 9): :mod:`.observation_rows`; trajectories (eq. 10, 19): :mod:`.trajectory`.
 
 All functions accept leading batch dimensions ``...`` (independent queries) and a component
 dimension ``K``; weight vectors have length ``d = D * N``.
@@ -20,7 +22,7 @@ from dataclasses import dataclass
 import torch
 
 from . import rows_factor
-from .linalg import LOG_2PI, cholesky, symmetrize
+from .linalg import LOG_2PI, cholesky, log_det_from_cholesky, symmetrize
 from .observation_rows import (
     h_rows,
     h_times,
@@ -426,9 +428,7 @@ def _score(L: torch.Tensor, r: torch.Tensor, n_obs=None):
 def _log_density(L: torch.Tensor, z: torch.Tensor, n_obs=None) -> torch.Tensor:
     """``log N(r; 0, L L^T)`` from ``z = L^{-1} r`` (eq. 18): ``-z.z / 2 - sum log diag L
     - n_obs log(2 pi) / 2`` (``n_obs`` default m)."""
-    # the diagonal made dense first: the logarithm of a dense tensor is vectorized (out of
-    # place: contiguous() may return a view of L itself)
-    half_logdet = torch.log(L.diagonal(dim1=-2, dim2=-1).contiguous()).sum(-1)
+    half_logdet = 0.5 * log_det_from_cholesky(L)          # exactly sum log diag L
     ll = torch.linalg.vecdot(z, z).mul_(-0.5).sub_(half_logdet)
     if n_obs is None:
         return ll.sub_(0.5 * z.shape[-1] * LOG_2PI)

@@ -102,27 +102,32 @@ def solve_lower(L: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
     return torch.linalg.solve_triangular(L, b, upper=False)
 
 
-def cho_solve(L: torch.Tensor, b: torch.Tensor) -> torch.Tensor:
-    """``(L L^T)^{-1} b`` with ``L`` ``(..., n, n)``, ``b`` ``(..., n, k)``."""
-    return torch.cholesky_solve(b, L, upper=False)
-
-
 def log_det_from_cholesky(L: torch.Tensor) -> torch.Tensor:
-    """``log det(L L^T)`` from the diagonal of the factor, ``(..., n, n)`` -> ``(...)``."""
-    return 2.0 * torch.log(L.diagonal(dim1=-2, dim2=-1)).sum(-1)
-
-
-def gaussian_log_prob(x: torch.Tensor, mean: torch.Tensor, L: torch.Tensor) -> torch.Tensor:
-    """Log-density of ``N(x; mean, L L^T)``.
+    """``log det(L L^T) = 2 sum_i log L_ii``: the log-determinant of every Gaussian density
+    of the library (eq. 12, 18), from its lower (or upper) Cholesky factor.
 
     Args:
-        x: ``(..., n)`` points; mean ``(..., n)``; L ``(..., n, n)`` lower Cholesky factor
-            (all broadcast).
+        L: ``(..., n, n)`` triangular Cholesky factor.
+
+    Returns:
+        ``(...)`` log-determinants.
+    """
+    # the diagonal made dense first: the logarithm of a dense tensor is vectorized (out of
+    # place: contiguous() may return a view of L itself)
+    return 2.0 * torch.log(L.diagonal(dim1=-2, dim2=-1).contiguous()).sum(-1)
+
+
+def gaussian_log_density(maha: torch.Tensor, log_det, n) -> torch.Tensor:
+    """``log N(x; mu, Sigma) = -(maha + log det Sigma + n log 2 pi) / 2``, the Gaussian
+    log-density from its parts (the component densities of eq. 12).
+
+    Args:
+        maha: ``(...)`` squared Mahalanobis distances ``(x - mu)^T Sigma^{-1} (x - mu)``.
+        log_det: ``log det Sigma``, broadcastable to ``(...)``
+            (:func:`log_det_from_cholesky`).
+        n: the dimension of ``x`` (an int, or broadcastable to ``(...)``).
 
     Returns:
         ``(...)`` log-densities.
     """
-    diff = (x - mean).unsqueeze(-1)
-    z = solve_lower(L, diff).squeeze(-1)
-    n = x.shape[-1]
-    return -0.5 * (z.pow(2).sum(-1) + log_det_from_cholesky(L) + n * LOG_2PI)
+    return -0.5 * (maha + log_det + n * LOG_2PI)

@@ -20,7 +20,13 @@ from collections.abc import Callable
 import torch
 
 from .exceptions import ComponentCollapseError
-from .linalg import NotPositiveDefiniteError, cholesky, symmetrize_
+from .linalg import (
+    NotPositiveDefiniteError,
+    cholesky,
+    gaussian_log_density,
+    log_det_from_cholesky,
+    symmetrize_,
+)
 
 Reduce = Callable[[torch.Tensor], torch.Tensor]
 
@@ -63,8 +69,8 @@ def estimate_log_gaussian_prob(X: torch.Tensor, means: torch.Tensor,
         z = torch.linalg.solve_triangular(chol, diff.transpose(-1, -2), upper=False)
         maha.append(z.pow(2).sum(-2))                                    # (B, K, m)
     maha = maha[0] if len(maha) == 1 else torch.cat(maha, -1)
-    logdet = 2.0 * torch.log(chol.diagonal(dim1=-2, dim2=-1)).sum(-1)   # (B, K)
-    return (-0.5 * (maha + logdet[..., None] + d * math.log(2 * math.pi))).transpose(-1, -2)
+    logdet = log_det_from_cholesky(chol)                                 # (B, K)
+    return gaussian_log_density(maha, logdet[..., None], d).transpose(-1, -2)
 
 
 def e_step(X, weights, means, chol, mask, reduce: Reduce = identity):

@@ -10,7 +10,7 @@ triangular solve and the log-determinant -- is a dozen operators over ``B K (m +
 entries, several milliseconds. :func:`factor_rows` does the same per ``(query,
 component)`` in one compiled loop that reads the table directly: the upper Cholesky factor
 ``U`` (``S = U^T U``) by right-looking row updates (every inner loop an ``axpy`` over a
-contiguous row, as in :mod:`torchpromp.model.online_kernels`), ``z = U^{-T} r`` and
+contiguous row, as in :mod:`torchpromp.core.online_kernels`), ``z = U^{-T} r`` and
 ``log N(r; 0, S)`` (eq. 18).
 
 It is taken only where it gives what the torch path gives (:mod:`~.rows_factor`: float64
@@ -26,9 +26,10 @@ import math
 import numba
 import numpy as np
 
+from .linalg import LOG_2PI
+
 __all__ = ["CHUNK", "factor_rows", "warm_up"]
 
-_LOG_2PI = math.log(2.0 * math.pi)
 _WARM = []
 
 
@@ -127,7 +128,7 @@ def factor_rows(G, hm, ap, y, noise, U, z, alpha, ll):  # pragma: no cover (comp
                     Uk[i, j] = work[i, j, t]
                 zk[i] = zw[i, t]
                 s += zw[i, t] * zw[i, t]
-            ll[b, k] = -0.5 * s - (logs[t] + math.log(prod[t])) - 0.5 * m * _LOG_2PI
+            ll[b, k] = -0.5 * s - (logs[t] + math.log(prod[t])) - 0.5 * m * LOG_2PI
         for p in range(m - 1, -1, -1):                # alpha = U^{-1} z, in zw
             for t in range(n):
                 zw[p, t] /= work[p, p, t]

@@ -34,11 +34,11 @@ iteration, from the responsibilities of the last M-step (tested equal to the den
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import torch
 
+from .linalg import gaussian_log_density, log_det_from_cholesky
 from .mixture import coupling_factor, identity
 
 __all__ = ["Coordinates", "SpanParams", "applicable", "coordinates", "coupling_of",
@@ -175,10 +175,10 @@ def m_step(c: Coordinates, resp: torch.Tensor, mask: torch.Tensor, pool) -> Span
         if bool(info.any()):
             proj = torch.linalg.qr(Vf, mode="r")[1]                          # (B, K, r, r)
         A = (1.0 - s) * (proj @ C @ proj.transpose(-1, -2))
-        logdet = logdet + 2.0 * torch.log(Lb.diagonal(dim1=-2, dim2=-1)).sum((-1, -2))
+        logdet = logdet + log_det_from_cholesky(Lb).sum(-1)
     A.diagonal(dim1=-2, dim2=-1).add_(1.0)
     L = torch.linalg.cholesky(A)
-    logdet = logdet + 2.0 * torch.log(L.diagonal(dim1=-2, dim2=-1)).sum(-1)
+    logdet = logdet + log_det_from_cholesky(L)
     return SpanParams(nk, means, L, proj, logdet)
 
 
@@ -199,5 +199,4 @@ def log_prob(c: Coordinates, params: SpanParams, d: int) -> torch.Tensor:
         diff = params.proj @ diff
     z = torch.linalg.solve_triangular(params.chol, diff, upper=False)
     maha = z.pow(2).sum(-2)                                              # (B, K, M)
-    return (-0.5 * (maha + params.logdet[..., None] + d * math.log(2 * math.pi))
-            ).transpose(-1, -2)
+    return gaussian_log_density(maha, params.logdet[..., None], d).transpose(-1, -2)

@@ -6,7 +6,7 @@ innovation covariance is ``P x P`` (eq. 18) and the whole computation is a few h
 multiply-adds per component. Through the general torch path it costs some 60 torch
 operators of 3-10 us each (input checks, the observation rows of eq. 9, the innovation and
 its factor, the scores). Here the same numbers come from the *one* implementation of the
-streaming step, :func:`~torchpromp.model.online_kernels.innovation`, on the cached
+streaming step, :func:`~torchpromp.core.online_kernels.innovation`, on the cached
 observed-weights state ``[Sigma_oo | mu_o]`` of the prior
 (:meth:`~torchpromp.model.posterior.PriorBlocks.observed_state`), and are wrapped, without copies,
 as the :class:`~torchpromp.core.conditioning.Conditioned` factors of a :class:`Posterior`.
@@ -39,10 +39,10 @@ _KERNELS = []
 
 
 def _kernels():
-    """:mod:`.online_kernels`, imported and warmed up on first use (numba's import is not
+    """:mod:`~torchpromp.core.online_kernels`, imported and warmed up on first use (numba's import is not
     paid by ``import torchpromp``)."""
     if not _KERNELS:
-        from . import online_kernels
+        from ..core import online_kernels
 
         online_kernels.warm_up()
         _KERNELS.append(online_kernels)

@@ -12,7 +12,7 @@ Performance: the state is set up with the torch kernels of :mod:`torchpromp.core
 the model's device: each torch operator would cost several microseconds of dispatch on its
 own (a GPU launch even more; and with 2 intra-op threads on a loaded CPU, milliseconds).
 An update is the basis row ``psi(z)`` (:meth:`RBFBasis.row_numpy`) and two compiled loops
-of :mod:`~torchpromp.model.online_kernels` on preallocated buffers: one scores the
+of :mod:`~torchpromp.core.online_kernels` on preallocated buffers: one scores the
 observation under every component and checks it (the state untouched on failure), one
 applies it and writes the robot's mean trajectory. It runs no torch operator, so it is
 independent of ``torch.set_num_threads``, and it releases the GIL. Those kernels are the
@@ -36,9 +36,9 @@ __all__ = ["OnlineConditioner"]
 
 
 def _kernels():
-    """The compiled step (:mod:`.online_kernels`), imported on first use, so that numba's
+    """The compiled step (:mod:`~torchpromp.core.online_kernels`), imported on first use, so that numba's
     import (~0.3 s) is paid only by programs that stream, not by ``import torchpromp``."""
-    from . import online_kernels
+    from ..core import online_kernels
 
     return online_kernels
 

@@ -16,9 +16,12 @@ import math
 
 import torch
 
+from torchpromp.core.phase import candidate_phases
 from torchpromp.model.interaction import InteractionProMP
 from torchpromp.model.phase_estimation import condition_with_phase
+from torchpromp.pipeline.metrics import rms
 from torchpromp.pipeline.prediction import observation_indices
+from torchpromp.pipeline.quality import z_values
 from torchpromp.progress import progress_bar
 
 __all__ = ["LIVE_SAMPLES", "live_quality"]
@@ -45,9 +48,14 @@ class _EdgeCounter(logging.Filter):
         return True
 
 
+#: the half-width of the central 95 % band [standard deviations]
+_Z95 = float(z_values((0.95,))[0])
+
+
 def _score(mean, std, truth):
-    err = mean - truth
-    return float(err.pow(2).mean().sqrt()), (err.abs() <= 1.96 * std).double().mean()
+    """``(RMS, fraction of the truth inside the 95 % band)`` of one demo's prediction."""
+    inside = ((mean - truth).abs() <= _Z95 * std).double().mean()
+    return float(rms(mean, truth)), inside
 
 
 def live_quality(model: InteractionProMP, demos, fractions, n_obs: int = LIVE_SAMPLES,
@@ -85,7 +93,8 @@ def live_quality(model: InteractionProMP, demos, fractions, n_obs: int = LIVE_SA
                 truth = y[:, inf]
                 post = condition_with_phase(model, t[idx], y[idx][:, obs])
                 est = post.phase_estimate
-                zo = ((t - est.t0) / (est.alpha * est.duration)).clamp(0, 1)
+                zo = candidate_phases(t, t.new_tensor([est.alpha]), t.new_tensor([est.t0]),
+                                      est.duration)[0, 0]          # the demo's own stamps
                 tr = post.trajectory(zo, inf)
                 live.append(_score(tr.mean, tr.std, truth))
                 at_own = model.condition(z[idx], y[idx][:, obs]).trajectory(z, inf)

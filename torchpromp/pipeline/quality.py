@@ -36,6 +36,7 @@ import torch
 from torchpromp.baselines.nearest_neighbor import NearestNeighbor
 from torchpromp.data.demonstrations import Demonstrations
 from torchpromp.data.validation import check_integer, check_number, dof_difference
+from torchpromp.pipeline.metrics import rms
 
 __all__ = ["combine_quality", "evaluate_quality", "fitted_quality", "loo_quality",
            "z_values"]
@@ -183,10 +184,6 @@ def _check_scoring(test, observed_fraction, label_samples) -> None:
     _check_finite(test, "test")
 
 
-def _rms(pred: torch.Tensor, truth: torch.Tensor) -> float:
-    return float(torch.sqrt(torch.mean((pred - truth) ** 2)))
-
-
 def _evaluate(train, test, model_factory, observed_fraction, levels,
               label_samples=LABEL_SAMPLES) -> dict:
     """Fit once, and the raw per-demo numbers of the test demos (before aggregation)."""
@@ -220,10 +217,10 @@ def _score(model, train, test, observed_fraction, levels, zs, label_samples) -> 
         mean, std = dist.mean, dist.std
         C = int(post.component)
         prior_mean = model.trajectory(z, dofs=inf).mean[C]                   # (T, Q)
-        rows["rms_conditioned_per_demo"].append(_rms(mean, truth))
-        rows["rms_prior_per_demo"].append(_rms(prior_mean, truth))
+        rows["rms_conditioned_per_demo"].append(float(rms(mean, truth)))
+        rows["rms_prior_per_demo"].append(float(rms(prior_mean, truth)))
         rows["rms_nn_per_demo"].append(
-            _rms(nn.predict(z[:n], y[:n, obs], z), truth) if nn is not None else math.nan)
+            float(rms(nn.predict(z[:n], y[:n, obs], z), truth)) if nn is not None else math.nan)
         err = (truth - mean).abs()[None]                                     # (1, T, Q)
         inside = (err <= zs[:, None, None] * std[None]).flatten(1).sum(-1)   # (L,)
         rows["inside_per_demo"].append(inside.tolist())

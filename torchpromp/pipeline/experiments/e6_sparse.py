@@ -10,6 +10,7 @@ from torchpromp import sim
 from torchpromp.baselines import InteractionDMP
 from torchpromp.model.interaction import InteractionProMP
 from torchpromp.pipeline.experiments.common import floats, mean_std, output_dir
+from torchpromp.pipeline.metrics import rms
 from torchpromp.pipeline.plotting import plot_error_bars, pyplot, save_figure
 from torchpromp.pipeline.prediction import observation_indices
 
@@ -73,15 +74,12 @@ def e6_sparse(out_dir="reports", quick: bool = False, seed: int = 0, test_seed: 
     obs, inf = list(train.observed), list(train.inferred)
     levels = [float(s) for s in noise_levels]
 
-    def rms(pred, truth):
-        return float((pred - truth).pow(2).mean().sqrt())
-
     def trial(z, y, idx, values, var):
         truth = y[:, inf]
         p = promp.predict(z[idx], values, z, noise=promp.obs_noise_[obs] + var)
         d = dmp.predict(z[idx], values, z, noise=dmp.obs_noise_[obs] + var)
         dd = dmp_diag.predict(z[idx], values, z, noise=dmp.obs_noise_[obs] + var)
-        return rms(p, truth), rms(d, truth), rms(dd, truth)
+        return float(rms(p, truth)), float(rms(d, truth)), float(rms(dd, truth))
 
     sparse, noisy, prior = [], {s: [] for s in levels}, []
     example = None
@@ -91,7 +89,7 @@ def e6_sparse(out_dir="reports", quick: bool = False, seed: int = 0, test_seed: 
         pick = torch.as_tensor(np.sort(rng.choice(dense.numel(), n_sparse, replace=False)))
         idx = dense[pick]
         sparse.append(trial(z, y, idx, y[idx][:, obs], 0.0))
-        prior.append(rms(promp.trajectory(z).mean[0][:, inf], y[:, inf]))
+        prior.append(float(rms(promp.trajectory(z).mean[0][:, inf], y[:, inf])))
         if example is None:
             example = (z, y, idx)
         gen = torch.Generator().manual_seed(int(seed) * 1000 + i)

@@ -27,9 +27,10 @@ import math
 import numba
 import numpy as np
 
+from .linalg import LOG_2PI
+
 __all__ = ["commit", "innovation", "output_mean", "warm_up"]
 
-_LOG_2PI = math.log(2.0 * math.pi)
 _WARM = []
 
 
@@ -136,7 +137,7 @@ def innovation(Z, psi, y, r, ll, logw, W, X, ll_new, probs, chol,
             for m in range(p + 1, P):
                 s -= L[m, p] * ak[m]
             ak[p] = s / L[p, p]
-        ll_new[k] = ll[k] - 0.5 * (q2 + 2.0 * logdet + n_seen * _LOG_2PI)
+        ll_new[k] = ll[k] - 0.5 * (q2 + 2.0 * logdet + n_seen * LOG_2PI)
     amax = -np.inf
     for k in range(K):
         amax = max(amax, ll_new[k] + logw[k])
