@@ -11,6 +11,7 @@ import torchpromp as tp
 from tests.conftest import human_robot_traces
 from torchpromp.core.basis import RBFBasis
 from torchpromp.core.conditioning import condition_gaussians
+from torchpromp.core.interpolation import interpolate
 from torchpromp.core.noise_grid import condition_noise_grid
 from torchpromp.core.observation_rows import (
     h_rows,
@@ -24,7 +25,6 @@ from torchpromp.core.trajectory import (
     trajectory_var,
 )
 from torchpromp.model import selection
-from torchpromp.model.selection_scoring import interpolate
 
 F64 = torch.float64
 

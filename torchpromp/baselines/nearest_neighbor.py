@@ -9,18 +9,11 @@ from __future__ import annotations
 
 import torch
 
+from ..core.interpolation import interpolate
 from ..data.demonstrations import Demonstrations, resolve_dofs
 from ..data.validation import as_float_tensor, check_integer
 
 __all__ = ["NearestNeighbor"]
-
-
-def _interp_sorted(x: torch.Tensor, y: torch.Tensor, xq: torch.Tensor) -> torch.Tensor:
-    """Linear interpolation of ``y (T, D)`` sampled at increasing ``x (T,)`` at ``xq (G,)``."""
-    i1 = torch.searchsorted(x, xq).clamp(1, x.shape[0] - 1)
-    i0 = i1 - 1
-    frac = ((xq - x[i0]) / (x[i1] - x[i0])).clamp(0.0, 1.0)[:, None]
-    return y[i0] + frac * (y[i1] - y[i0])
 
 
 def _interp_grid(table: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
@@ -82,7 +75,7 @@ class NearestNeighbor:
         self.inferred_ = [d for d in range(demos.n_dofs) if d not in self.observed_]
         self.phase_grid_ = torch.linspace(0.0, 1.0, self.n_phase, dtype=torch.float64)
         self.database_ = torch.stack([
-            _interp_sorted(z, y, self.phase_grid_)
+            interpolate(z, y, self.phase_grid_)
             for z, y in zip(demos.phases(), demos.trajectories)])            # (M, G, D)
         self.labels_ = None if demos.labels is None else demos.labels.clone()
         return self

@@ -40,6 +40,8 @@ import dataclasses
 
 import torch
 
+from .linalg import symmetrize
+
 __all__ = ["SHRINKAGE_METHODS", "AnalyticShrinkage", "analytic_shrinkage",
            "effective_sample_size", "per_dof_target", "shrink_toward_target",
            "shrinkage_intensity", "weighted_covariance"]
@@ -103,7 +105,7 @@ def weighted_covariance(X: torch.Tensor, weights: torch.Tensor):
     means = a @ X                                                    # (K, d)
     centered = X[None] - means[:, None]                              # (K, M, d)
     cov = torch.einsum("km,kmd,kme->kde", a, centered, centered)
-    return means, 0.5 * (cov + cov.transpose(-1, -2)), centered
+    return means, symmetrize(cov), centered
 
 
 def per_dof_target(S: torch.Tensor, block_size: int) -> torch.Tensor:
@@ -206,7 +208,7 @@ def analytic_shrinkage(X: torch.Tensor, weights: torch.Tensor | None = None,
     if d == 1:
         rho = torch.zeros_like(rho)
     shrunk = shrink_toward_target(S, rho, N)
-    shrunk = 0.5 * (shrunk + shrunk.transpose(-1, -2))
+    shrunk = symmetrize(shrunk)
     return (rho[0], shrunk[0]) if squeeze else (rho, shrunk)
 
 

@@ -20,10 +20,33 @@ from contextlib import contextmanager
 import numpy as np
 import torch
 
-__all__ = ["SMALL_WORK", "numel", "sized_threads", "threads_for"]
+__all__ = ["SMALL_WORK", "num_threads", "numel", "sized_threads", "threads_for"]
 
 #: problems with fewer multiply-adds than this run on one intra-op thread
 SMALL_WORK = 5e7
+
+
+@contextmanager
+def num_threads(n: int | None):
+    """Run a block with ``torch.set_num_threads(n)`` (restored after).
+
+    Many small tensor ops run faster on one thread than on two on a small or loaded CPU.
+
+    Args:
+        n: the number of intra-op threads; None or 0 leaves the setting unchanged.
+
+    Yields:
+        None.
+    """
+    old = torch.get_num_threads()
+    if not n or int(n) == old:
+        yield
+        return
+    torch.set_num_threads(int(n))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
 
 
 @contextmanager
@@ -36,15 +59,8 @@ def threads_for(work: float):
     Yields:
         None.
     """
-    n = torch.get_num_threads()
-    if n <= 1 or not work < SMALL_WORK:
+    with num_threads(1 if work < SMALL_WORK else None):
         yield
-        return
-    torch.set_num_threads(1)
-    try:
-        yield
-    finally:
-        torch.set_num_threads(n)
 
 
 def sized_threads(work):

@@ -15,6 +15,8 @@ from __future__ import annotations
 
 import torch
 
+from ..core.interpolation import interpolate
+
 __all__ = ["MISSING_MODES", "fill_gaps", "longest_gap"]
 
 #: what :class:`~torchpromp.data.Demonstrations` does with NaN samples
@@ -63,14 +65,7 @@ def fill_gaps(times: torch.Tensor, values: torch.Tensor, where: str = "demo",
                              "interpolate from: drop this demo or this DoF")
         tk, yk = t[known], values[known, dof].to(torch.float64)
         tq = t[~known]
-        # the measured sample at or after each missing time (clamped: hold beyond the ends)
-        j = torch.searchsorted(tk, tq).clamp(1, max(tk.shape[0] - 1, 1))
-        if tk.shape[0] == 1:
-            fill = yk.expand(tq.shape[0])
-        else:
-            t0, t1 = tk[j - 1], tk[j]
-            a = ((tq - t0) / (t1 - t0)).clamp(0.0, 1.0)
-            fill = torch.lerp(yk[j - 1], yk[j], a)
+        fill = interpolate(tk, yk, tq)               # held beyond the measured ends
         filled[~known, dof] = fill.to(values.dtype)
     return filled, mask
 

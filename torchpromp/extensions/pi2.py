@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from ..core.linalg import cholesky, solve_lower
+from ..core.linalg import cholesky, solve_lower, symmetrize
 from ..core.trajectory import basis_product
 from ..data.validation import as_float64, as_float_tensor, check_integer, check_number
 
@@ -125,7 +125,7 @@ def exploration_factor(cov: torch.Tensor) -> torch.Tensor:
         ValueError: ``cov`` is zero (nothing to explore) or has a clearly negative
             eigenvalue (not a covariance).
     """
-    S = 0.5 * (cov + cov.T)
+    S = symmetrize(cov)
     L, info = torch.linalg.cholesky_ex(S)
     if int(info) == 0:
         return L
@@ -325,7 +325,7 @@ class CircularObstacleCost:
                 if S.shape != (self.n_weights, self.n_weights):
                     raise ValueError(f"reference_cov must be ({self.n_weights}, "
                                      f"{self.n_weights}), got {tuple(S.shape)}")
-                self._chol = cholesky(0.5 * (S + S.T), what="reference covariance")
+                self._chol = cholesky(symmetrize(S), what="reference covariance")
 
     def path(self, weights) -> torch.Tensor:
         """The path of robot weights: ``(..., R*N)`` -> ``(..., T, P)``."""

@@ -14,6 +14,7 @@ import math
 import torch
 
 from ..core.conditioning import mixture_probs
+from ..core.interpolation import interpolate
 from ..core.linalg import LOG_2PI
 from ..core.mixture import coupling_factor
 from ..core.noise_grid import grid_gain, grid_reduction, noise_grid_factor, noise_scales
@@ -30,26 +31,6 @@ from ..core.trajectory import (
 )
 from .layout import Layout
 from .posterior import condition_mixture
-
-
-def interpolate(z: torch.Tensor, y: torch.Tensor, grid: torch.Tensor) -> torch.Tensor:
-    """A demo's values at other phases, linear between its samples.
-
-    Args:
-        z: ``(T,)`` increasing sample phases.
-        y: ``(T, C)`` values (NaN = missing: a grid phase next to a missing sample is
-            missing).
-        grid: ``(n,)`` phases in ``[z[0], z[-1]]``.
-
-    Returns:
-        ``(n, C)``.
-    """
-    if z.shape[0] == 1:
-        return y.expand(grid.shape[0], -1).clone()
-    j = torch.searchsorted(z, grid).clamp(1, z.shape[0] - 1)
-    z0, z1 = z[j - 1], z[j]
-    t = ((grid - z0) / (z1 - z0).clamp_min(torch.finfo(z.dtype).tiny)).clamp(0, 1)[:, None]
-    return (1 - t) * y[j - 1] + t * y[j]
 
 
 def held_out_queries(layout: Layout, demos, idx, n_points: int, prefix: float = 1.0):

@@ -12,6 +12,7 @@ import torch
 
 from torchpromp.core.linalg import cholesky
 from torchpromp.core.mixture import e_step
+from torchpromp.core.threads import num_threads
 from torchpromp.data.atomic import atomic_write_text
 from torchpromp.data.demonstrations import Demonstrations
 from torchpromp.model.interaction import InteractionProMP
@@ -21,7 +22,6 @@ from torchpromp.pipeline.live_quality import live_quality
 from torchpromp.pipeline.metrics import cartesian_metrics, joint_rms
 from torchpromp.pipeline.prediction import observation_indices, predict_inferred
 from torchpromp.pipeline.quality import fitted_quality
-from torchpromp.pipeline.resources import num_threads
 
 __all__ = ["baselines_markdown", "evaluate_model", "results_markdown"]
 

@@ -2,44 +2,22 @@
 call, a scoped ``torch.set_num_threads`` and independent jobs run in threads.
 
 The library's hot paths (EM, ``condition``, ``trajectory``) already run small problems on
-one intra-op thread (:mod:`torchpromp.core.threads`, setting ``SMALL_WORK``);
-:func:`num_threads` fixes the count for a whole block (e.g. 1 on a loaded machine)."""
+one intra-op thread (:mod:`torchpromp.core.threads`, setting ``SMALL_WORK``), whose
+:func:`~torchpromp.core.threads.num_threads` fixes the count for a whole block (e.g. 1 on a
+loaded machine)."""
 
 from __future__ import annotations
 
 import os
 import warnings
 from concurrent.futures import ThreadPoolExecutor
-from contextlib import contextmanager
 
-import torch
+from torchpromp.core.threads import num_threads
 
-__all__ = ["MAX_BYTES", "n_jobs_for", "num_threads", "thread_map"]
+__all__ = ["MAX_BYTES", "n_jobs_for", "thread_map"]
 
 #: Memory budget [bytes] of the largest intermediate of one batched call (conditioning, EM).
 MAX_BYTES = 256 * 2 ** 20
-
-
-@contextmanager
-def num_threads(n: int | None):
-    """Run a block with ``torch.set_num_threads(n)`` (restored after).
-
-    These evaluations are many small tensor ops; on a small or loaded CPU one thread can be
-    several times faster than two.
-
-    Args:
-        n: the number of intra-op threads; None or 0 leaves the setting unchanged.
-
-    Yields:
-        None.
-    """
-    old = torch.get_num_threads()
-    if n:
-        torch.set_num_threads(int(n))
-    try:
-        yield
-    finally:
-        torch.set_num_threads(old)
 
 
 def n_jobs_for(n_jobs, n_tasks: int) -> int:

@@ -21,6 +21,7 @@ import json
 import logging
 import time
 
+from torchpromp.core.threads import num_threads
 from torchpromp.data.atomic import atomic_write_text
 from torchpromp.pipeline.experiments.common import N_OBS, output_dir
 from torchpromp.pipeline.experiments.e1_reaching import e1_reaching
@@ -37,7 +38,6 @@ from torchpromp.pipeline.experiments.e8_inverse_dynamics import e8_inverse_dynam
 from torchpromp.pipeline.experiments.e9_alignment import e9_alignment
 from torchpromp.pipeline.experiments.e10_phase import e10_phase
 from torchpromp.pipeline.progress import progress_bar
-from torchpromp.pipeline.resources import num_threads
 
 __all__ = [
     "EXPERIMENTS",
