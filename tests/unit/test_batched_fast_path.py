@@ -289,7 +289,7 @@ def test_exact_noise_error_unchanged(compiled):
         condition_observed(mo, co, obs.phi, obs.dof_idx, obs.y, obs.mask, obs.noise, N)
     assert str(fast.value) == str(ref.value)
     # the index names the query dims (2, 3) and the component, not a flat query index
-    assert re.search(r"component \[1, 2, \d\]\)", str(fast.value))
+    assert re.search(r"query \(1, 2\), component \d\)", str(fast.value))
     with pytest.raises(ValueError, match="zero noise"):
         model.condition(z, y, noise=0.0)
     # exact observations that keep S positive definite are conditioned on exactly

@@ -350,8 +350,7 @@ def innovation_cov(A_o: torch.Tensor, h: torch.Tensor) -> torch.Tensor:
     return torch.einsum("...kif,...jf->...kij", A_o, h)
 
 
-#: noise variances at most this fraction (times the dtype's machine epsilon) of the mean
-#: predicted variance count as zero: it is the largest jitter :func:`~.linalg.cholesky` adds
+#: noise variances <= this x eps x the mean predicted variance count as zero (cholesky's jitter)
 EXACT_NOISE_EPS = 1e6
 
 
@@ -359,12 +358,11 @@ def check_exact_observations(S: torch.Tensor, noise: torch.Tensor, mask: torch.T
     """Refuse exact (zero-noise) observations that make the innovation covariance singular.
 
     With zero noise an observation is an exact constraint ``y* = H w`` (eq. 9). More exact
-    entries of a DoF than its N basis weights (e.g. 600 observations, N = 20), or a repeated
-    phase, make ``S = H Sigma H^T + Sigma_y`` singular; the Cholesky jitter would then decide
-    ``log p(y* | k)`` (eq. 18) and the component. Exact observations that keep ``S``
-    positive definite are conditioned on exactly. Noise variances up to
-    ``EXACT_NOISE_EPS * eps * mean(diag S)`` count as zero. Costs one factorization, and
-    only when such entries exist.
+    entries of a DoF than its N basis weights, a repeated phase, or phases so close that the
+    basis rows are numerically dependent make ``S = H Sigma H^T + Sigma_y`` singular; the
+    Cholesky jitter would then decide ``log p(y* | k)`` (eq. 18) and the component. Noise
+    variances up to ``EXACT_NOISE_EPS * eps * mean(diag S)`` count as zero (one
+    factorization, only when such entries exist).
 
     Args:
         S: ``(..., K, m, m)`` innovation covariance.
@@ -375,12 +373,11 @@ def check_exact_observations(S: torch.Tensor, noise: torch.Tensor, mask: torch.T
         ValueError: some query has (numerically) zero-noise entries and a singular ``S``.
     """
     limit = EXACT_NOISE_EPS * torch.finfo(S.dtype).eps
-    nd = noise.diagonal(dim1=-2, dim2=-1)
-    if float(nd.amin()) > limit * float(S.diagonal(dim1=-2, dim2=-1).abs().amax()):
+    nd, sd = noise.diagonal(dim1=-2, dim2=-1), S.diagonal(dim1=-2, dim2=-1).abs()
+    if float(nd.amin()) > limit * float(sd.amax()):
         return                          # every noise variance is above every query's tolerance
-    scale = S.diagonal(dim1=-2, dim2=-1).abs().mean(-1, keepdim=True)         # (..., K, 1)
-    tol = limit * scale
-    exact = mask.unsqueeze(-2) & (noise.diagonal(dim1=-2, dim2=-1).unsqueeze(-2) <= tol)
+    tol = limit * sd.mean(-1, keepdim=True)                                   # (..., K, 1)
+    exact = mask.unsqueeze(-2) & (nd.unsqueeze(-2) <= tol)
     if not bool(exact.any()):
         return
     info = torch.linalg.cholesky_ex(S)[1]                                     # (..., K)
@@ -388,13 +385,16 @@ def check_exact_observations(S: torch.Tensor, noise: torch.Tensor, mask: torch.T
     if bool(bad.any()):
         where = bad.nonzero()[0].tolist()
         n_exact = int(exact[tuple(where)].sum())
+        q = f"query {tuple(where[:-1])}, " if len(where) > 1 else ""
+        f64 = ", use float64 for noise this small" if S.dtype == torch.float32 else ""
         raise ValueError(
             f"noise: {n_exact} observed entries have zero noise (variance <= "
-            f"{EXACT_NOISE_EPS:g} eps of the predicted variance) and the innovation "
-            f"covariance H Sigma H^T + Sigma_y is then singular (query..., component "
-            f"{where}): exact observations cannot outnumber the basis weights of a DoF or "
-            "repeat a phase, and the Cholesky jitter would decide p(k | y*). Give a noise "
-            "variance > 0 (e.g. the model's obs_noise_, the default)")
+            f"{float(tol[tuple(where)]):.3g}: {EXACT_NOISE_EPS:g} x the {S.dtype} epsilon x "
+            f"the predicted variance{f64}) and the innovation covariance H Sigma H^T + "
+            f"Sigma_y is then singular ({q}component {where[-1]}): exact observations cannot "
+            "outnumber the basis weights of a DoF, repeat a phase or lie so close that their "
+            "basis rows are numerically dependent, and the Cholesky jitter would decide "
+            "p(k | y*). Give a noise variance > 0 (e.g. the model's obs_noise_, the default)")
 
 
 def innovation(S: torch.Tensor, r: torch.Tensor, n_obs=None, checked: bool = True):
