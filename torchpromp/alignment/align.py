@@ -27,14 +27,17 @@ def align(trajectories, reference=0, method: str = "smooth", **kw):
 
     Args:
         trajectories: M arrays/tensors ``(T_i, D)`` (ragged) or a :class:`Demonstrations`.
-        reference: index of the reference demo (its phase is the common clock).
+        reference: index of the reference demo, a scalar int (negative indices allowed);
+            its length ``T_ref`` and phase are the common clock.
         method: ``"smooth"`` — the paper's smooth monotone warp fitted by gradient descent
-            (eqs. 25–27), keywords of :func:`smooth_warps` (``n_basis=12, n_iter=500,
-            lr=0.1, dofs=None, normalize=True, loss="l1", init_shift=1e-3``); or ``"dtw"`` —
-            dynamic time warping, keywords of :func:`dtw_warps` (``window=None,
+            (eqs. 25–27, :func:`smooth_warps`); or ``"dtw"`` — dynamic time warping
+            (:func:`dtw_warps`).
+        **kw: the keywords of the method. ``"smooth"``: those of :func:`smooth_warps`
+            (``n_basis=12, n_iter=500, lr=0.1, dofs=None, normalize=True, loss="l1",
+            init_shift=1e-3``); ``"dtw"``: those of :func:`dtw_warps` (``window=None,
             step_pattern="symmetric1", dofs=None, normalize=True``). Both take
             ``progress=True``: a ``tqdm`` bar (rank 0 only; see :mod:`torchpromp.progress`);
-            ``progress=False`` turns it off.
+            ``progress=False`` turns it off. Another keyword raises ``TypeError``.
 
     Returns:
         ``(aligned, warps)``. ``warps``: M float64 tensors ``(T_ref,)``, for each reference step

@@ -167,9 +167,14 @@ def dtw_warps(trajectories, reference=0, window=None, step_pattern: str = "symme
 
     Args:
         trajectories: M arrays ``(T_i, D)`` or a :class:`Demonstrations`.
-        reference: index of the reference demo.
-        window, step_pattern: see :func:`dtw_path`.
-        dofs: DoFs used in the local cost (default: all); normalize: weight DoFs by 1/std.
+        reference: index of the reference demo, a scalar int (negative indices allowed);
+            its length is ``T_ref``.
+        window: Sakoe–Chiba band half-width in demo samples, or None (no band); see
+            :func:`dtw_path`.
+        step_pattern: the DTW step pattern (``"symmetric1"``, the default, ...); see
+            :func:`dtw_path`.
+        dofs: DoFs (indices or names) used in the local cost; default all.
+        normalize: weight each DoF by 1/std of the reference in the cost.
         progress: show a ``tqdm`` bar over the DP sweep (rank 0 only; at once on a
             terminal, else after a few seconds; see :mod:`torchpromp.progress`).
 

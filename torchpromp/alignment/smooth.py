@@ -70,7 +70,8 @@ def smooth_warps(trajectories, reference=0, n_basis: int = 12, n_iter: int = 500
 
     Args:
         trajectories: M arrays ``(T_i, D)`` or a :class:`Demonstrations`.
-        reference: index of the reference demo (negative indices allowed).
+        reference: index of the reference demo, a scalar int (negative indices allowed);
+            its length is ``T_ref``.
         n_basis: N, the number of Gaussian basis functions of the warp (eq. 27).
         n_iter: gradient steps.
         lr: Adam learning rate (the peak of the cosine schedule, which decays to 0.01 lr).

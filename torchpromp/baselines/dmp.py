@@ -51,9 +51,10 @@ class DMPPosterior:
     """Gaussian over the joint DMP parameters after conditioning (eq. 5).
 
     Attributes:
-        mean: ``(D*(N+2),)`` posterior mean of ``theta``.
-        covariance: ``(D*(N+2), D*(N+2))`` posterior covariance.
-        log_likelihood: ``()`` log density of the pseudo-observations under the prior.
+        mean: ``(d,)`` posterior mean of ``theta``, ``d = D*(N+2)``.
+        covariance: ``(d, d)`` posterior covariance.
+        log_likelihood: scalar (0-d tensor) log density of the pseudo-observations under
+            the prior.
     """
 
     mean: torch.Tensor
@@ -342,7 +343,8 @@ class InteractionDMP:
             values: ``(n, P)`` observed positions of ``dofs``.
             phase_out: ``(T,)`` output phases in [0, 1].
             dofs: the P observed DoFs; default the observed DoFs.
-            noise: position noise variance (see :meth:`condition`).
+            noise: position noise variance, scalar or ``(P,)``; default ``obs_noise_``
+                (see :meth:`condition`).
 
         Returns:
             ``(T, Q)`` the inferred DoFs (all DoFs if every DoF is observed) rolled out from

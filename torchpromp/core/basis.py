@@ -18,7 +18,12 @@ PHASE_TOL = 1e-9
 
 
 def check_phase(phase: torch.Tensor, what: str = "phase") -> None:
-    """Raise ``ValueError`` if a phase is non-finite or outside [0, 1] (NaN allowed = missing)."""
+    """Raise ``ValueError`` if a phase is non-finite or outside [0, 1] (NaN allowed = missing).
+
+    Args:
+        phase: ``(...)`` phases (any shape).
+        what: the argument's name, used in the message.
+    """
     finite = phase[~torch.isnan(phase)]
     if finite.numel() == 0:
         return
@@ -130,9 +135,15 @@ class RBFBasis(nn.Module):
         return c, inv2h, far * inv2h > -600.0
 
     def row(self, phase: float) -> torch.Tensor:
-        """``psi(z)`` (eq. 1) at one float phase: ``(N,)`` in the centres' dtype and device.
+        """``psi(z)`` (eq. 1) at one float phase, in the centres' dtype and device.
 
         :meth:`row_numpy` as a tensor. Equal to ``forward`` (tested to 1e-12).
+
+        Args:
+            phase: one phase in [0, 1], a Python float (scalar).
+
+        Returns:
+            ``(N,)`` basis values.
         """
         out = torch.from_numpy(self.row_numpy(phase))
         cen = self.centers
@@ -141,16 +152,30 @@ class RBFBasis(nn.Module):
         return out.to(dtype=cen.dtype, device=cen.device)
 
     def forward(self, phase) -> torch.Tensor:
-        """Basis values ``psi(z)``: phase ``(..., T)`` -> ``(..., T, N)``."""
+        """Basis values ``psi(z)`` (eq. 1; divided by their sum unless
+        ``normalize=False``).
+
+        Args:
+            phase: ``(..., T)`` phases (tensor, array or number; not range-checked here).
+
+        Returns:
+            ``(..., T, N)`` basis values.
+        """
         _, g = self._raw(phase)
         if self.normalize:
             g = g / g.sum(-1, keepdim=True)
         return g
 
     def derivative(self, phase) -> torch.Tensor:
-        """Analytic ``d psi / dz``: phase ``(..., T)`` -> ``(..., T, N)``.
+        """Analytic ``d psi / dz``.
 
         Velocities in time follow as ``dq/dt = psi'(z)^T w / duration`` (eq. 1).
+
+        Args:
+            phase: ``(..., T)`` phases (tensor, array or number).
+
+        Returns:
+            ``(..., T, N)`` derivatives of the basis values with respect to the phase.
         """
         d, g = self._raw(phase)
         dg = -d / self.width * g

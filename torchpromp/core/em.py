@@ -281,7 +281,8 @@ def fit_from(init: EMInit, X: torch.Tensor, mask, reg, *, max_iter: int = 100,
              callback: Callable | None = None, shrink=None,
              pooling: float = 0.0, in_span: bool | None = None,
              cholesky: bool = True) -> EMResult:
-    """Run EM from :func:`initialize`'s parameters and keep the best restart per problem.
+    """Run EM (eq. 11-15: E-step eq. 12, M-step eq. 13-15) from :func:`initialize`'s
+    parameters and keep the best restart per problem.
 
     Args:
         init: :class:`EMInit` with ``B * n_init`` rows.
@@ -321,7 +322,8 @@ def fit_from(init: EMInit, X: torch.Tensor, mask, reg, *, max_iter: int = 100,
 def fit_em(X, n_components: int, *, mask=None, reg=1e-6, max_iter: int = 100,
            tol: float = 1e-6, n_init: int = 1, generator=None, init=None,
            reduce: Reduce | None = None, callback=None) -> EMResult:
-    """:func:`initialize` then :func:`fit_from`: B Gaussian mixtures in one call.
+    """:func:`initialize` then :func:`fit_from`: B Gaussian mixtures (eq. 11) fitted by EM
+    (eq. 12-15) in one call.
 
     Args:
         X: ``(M, d)`` or ``(B, M, d)`` weight vectors.

@@ -182,7 +182,8 @@ def build_observations(basis: RBFBasis, phase, dof_list: list[int], dof_names: l
         dof_list: the P observed DoF indices.
         dof_names: all D DoF names (for error messages).
         values: ``(..., n, P)`` positions; NaN = missing.
-        noise: see :func:`noise_matrix`.
+        noise: None (``default_noise``), a scalar, ``(P,)`` per DoF, ``(P, P)`` per time
+            step or ``(..., n*P, n*P)`` for the whole sequence (see :func:`noise_matrix`).
         default_noise: ``(P,)`` default position noise variances.
         velocities: optional ``(..., n, P)`` velocities (units per second).
         velocity_noise: as ``noise``, for velocities.

@@ -203,7 +203,15 @@ def check_grid(grid, name: str, positive: bool, dtype=torch.float64, device=None
 
 
 def default_speed_factors(dtype=torch.float64, device=None) -> torch.Tensor:
-    """The default speed grid: ``SPEED_RANGE`` points geometric over [0.5, 2]: ``(29,)``."""
+    """The default speed grid: ``SPEED_RANGE`` points geometric over [0.5, 2].
+
+    Args:
+        dtype: dtype of the result.
+        device: device of the result (default the CPU).
+
+    Returns:
+        ``(29,)`` speed factors.
+    """
     lo, hi, n = SPEED_RANGE
     return torch.logspace(math.log10(lo), math.log10(hi), n, dtype=dtype, device=device)
 
@@ -262,7 +270,8 @@ def grid_log_likelihood(basis: RBFBasis, means: torch.Tensor, covariances: torch
         dof_list: the P observed DoF indices.
         dof_names: the D DoF names (error messages).
         default_noise: ``(P,)`` default noise variances.
-        noise: observation noise (see :func:`~torchpromp.core.observations.noise_matrix`).
+        noise: None (``default_noise``), a scalar, ``(P,)``, ``(P, P)`` or ``(n*P, n*P)``
+            noise variance (see :func:`~torchpromp.core.observations.noise_matrix`).
         max_bytes: memory budget of one chunk of candidates.
 
     Returns:
@@ -301,7 +310,8 @@ def grid_log_likelihood(basis: RBFBasis, means: torch.Tensor, covariances: torch
 
 def grid_posterior(log_likelihood: torch.Tensor, speed_factors: torch.Tensor,
                    offsets: torch.Tensor, log_prior: torch.Tensor | None = None):
-    """Posterior over a grid of ``(alpha, t0)`` candidates (MAP, mean, std).
+    """Posterior over a grid of ``(alpha, t0)`` candidates (MAP, mean, std): the softmax
+    of the eq. (18) log-likelihoods (tempered by the caller) plus the log prior.
 
     Args:
         log_likelihood: ``(A, O)`` ``log p(y* | alpha, t0)`` (of one component or of the
@@ -331,8 +341,17 @@ def grid_posterior(log_likelihood: torch.Tensor, speed_factors: torch.Tensor,
 
 
 def refine_grid(grid: torch.Tensor, index: int, n_points: int = REFINE_POINTS) -> torch.Tensor:
-    """A finer grid between the neighbours of ``grid[index]``: ``(n_points,)`` (or ``(1,)``
-    for a one-point grid). At an edge of the grid, it spans the edge and its neighbour."""
+    """A finer grid between the neighbours of ``grid[index]``. At an edge of the grid, it
+    spans the edge and its neighbour.
+
+    Args:
+        grid: ``(G,)`` sorted coarse grid.
+        index: the index of the coarse best point.
+        n_points: points of the finer grid (default ``REFINE_POINTS``).
+
+    Returns:
+        ``(n_points,)`` (or ``(1,)``, a copy, for a one-point grid).
+    """
     G = grid.shape[0]
     if G == 1:
         return grid.clone()
@@ -400,7 +419,8 @@ def estimate_on_grid(basis: RBFBasis, log_weights: torch.Tensor, means: torch.Te
         duration: ``T_mean`` [s].
         speed_factors: ``(A,)`` checked grid (:func:`check_grid`).
         offsets: ``(O,)`` checked grid.
-        noise: observation noise, as in conditioning.
+        noise: None (``default_noise``), a scalar, ``(P,)``, ``(P, P)`` or ``(n*P, n*P)``
+            noise variance (see :func:`~torchpromp.core.observations.noise_matrix`).
         refine: evaluate a second, finer ``11 x 11`` grid between the neighbours of
             component C's coarse best.
         max_bytes: memory budget of one chunk of candidates.

@@ -125,8 +125,21 @@ def component_mean_rows(mean_rows, cov_rows_o, c: Conditioned, component) -> tor
 
 
 def update_factor(cov, c: Conditioned, cols, D: int, N: int) -> torch.Tensor:
-    """``V = L^{-1} H Sigma[:, cols]`` so that ``Sigma+ = Sigma - V^T V``: ``(..., K, m, C*N)``
-    (``H Sigma`` from ``c.h_cov`` where the conditioning kept it for all D blocks)."""
+    """``V = L^{-1} H Sigma[:, cols]`` so that ``Sigma+ = Sigma - V^T V`` (the covariance
+    update of eq. 5); ``H Sigma`` from ``c.h_cov`` where the conditioning kept it for all D
+    blocks.
+
+    Args:
+        cov: ``(..., K, D*N, D*N)`` prior weight covariances.
+        c: the :class:`~torchpromp.core.conditioning.Conditioned` factors (``L`` is
+            ``c.chol``, ``(..., K, m, m)``).
+        cols: ``(C,)`` DoF indices of the columns to return, or None for all D.
+        D: the number of DoFs.
+        N: basis functions per DoF.
+
+    Returns:
+        ``(..., K, m, C*N)`` (``C = D`` for ``cols=None``).
+    """
     if cols is None and c.h_cov is not None and is_range(c.blocks, D):
         A = c.h_cov
     else:

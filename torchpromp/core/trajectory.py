@@ -115,8 +115,16 @@ def mixture_moments(probs: torch.Tensor, means: torch.Tensor) -> tuple:
 
 
 def moment_match(probs, mean, var):
-    """Moment-matched mixture (eq. 19): probs ``(..., K)``, mean/var ``(..., K, T, Q)`` ->
-    ``(mean, var)`` ``(..., T, Q)``: :func:`mixture_moments` plus ``sum_k p_k var_k``."""
+    """Moment-matched mixture (eq. 19): :func:`mixture_moments` plus ``sum_k p_k var_k``.
+
+    Args:
+        probs: ``(..., K)`` component probabilities.
+        mean: ``(..., K, T, Q)`` component means.
+        var: ``(..., K, T, Q)`` component variances.
+
+    Returns:
+        ``(mean, var)``, each ``(..., T, Q)``.
+    """
     T, Q = mean.shape[-2:]
     m, spread = mixture_moments(probs, mean.flatten(-2))
     own = (probs[..., None, None] * var).sum(-3)
@@ -124,7 +132,15 @@ def moment_match(probs, mean, var):
 
 
 def select_component(component, x):
-    """Pick component ``C`` per query: component ``(...,)``, x ``(..., K, ...)``."""
+    """Pick component ``C`` per query.
+
+    Args:
+        component: ``(...,)`` long component index per query (or a 0-d index for all).
+        x: ``(..., K, ...)`` per-component values (K right after the query dims).
+
+    Returns:
+        ``x`` without its K axis: ``(..., ...)``.
+    """
     lead = component.ndim
     if lead and x.shape[:lead] == component.shape:
         # advanced indexing: one (..., K) slice per query, any strides, no expanded index

@@ -31,17 +31,13 @@ __all__ = ["FeedforwardResult", "desired_state_indices", "feedforward_tracking",
 def desired_state_indices(n_samples: int, n_states: int = 8) -> torch.Tensor:
     """Indices of ``n_states`` evenly spaced samples (first and last included).
 
-    Parameters
-    ----------
-    n_samples : int
-        Length T of the desired trajectory.
-    n_states : int
-        How many desired joint states to condition on (the paper: 8); 1 picks the last.
+    Args:
+        n_samples: length T of the desired trajectory.
+        n_states: how many desired joint states to condition on (the paper: 8); 1 picks
+            the last.
 
-    Returns
-    -------
-    torch.Tensor, shape (n_states,)
-        Long indices into ``range(n_samples)``, strictly increasing.
+    Returns:
+        ``(n_states,)`` long indices into ``range(n_samples)``, strictly increasing.
     """
     if isinstance(n_states, bool) or not isinstance(n_states, numbers.Integral) or n_states < 1:
         raise ValueError(f"n_states must be an int >= 1, got {n_states!r}")
@@ -58,28 +54,24 @@ def predict_torques(model: InteractionProMP, phase, q, phase_out, position_dofs=
                     torque_dofs=None, noise=None) -> tuple:
     """Torques inferred from desired joint states (eq. 5, 19 with the state of eq. 24).
 
-    Parameters
-    ----------
-    model : InteractionProMP
-        Fitted on ``[q, u]`` trajectories (e.g. :func:`torchpromp.sim.planar_arm`).
-    phase : array-like, shape (n,)
-        Phases of the desired joint states, in [0, 1].
-    q : array-like, shape (n, J)
-        Desired joint positions at those phases.
-    phase_out : array-like, shape (T,)
-        Phases at which to return the torques.
-    position_dofs : list of int or str, optional
-        The J joint-position DoFs; default the model's observed DoFs.
-    torque_dofs : list of int or str, optional
-        The torque DoFs returned; default the model's inferred DoFs.
-    noise : optional
-        Observation noise of the desired states (as :meth:`InteractionProMP.condition`);
-        default the model's ``obs_noise_``.
+    Args:
+        model: an :class:`InteractionProMP` fitted on ``[q, u]`` trajectories (e.g.
+            :func:`torchpromp.sim.planar_arm`).
+        phase: ``(n,)`` phases of the desired joint states, in [0, 1] (array-like).
+        q: ``(n, J)`` desired joint positions at those phases (array-like).
+        phase_out: ``(T,)`` phases at which to return the torques (array-like).
+        position_dofs: the J joint-position DoFs (indices or names); default the model's
+            observed DoFs.
+        torque_dofs: the torque DoFs returned (indices or names); default the model's
+            inferred DoFs.
+        noise: observation noise variance of the desired states: None (the model's
+            ``obs_noise_``), a scalar, ``(J,)`` per DoF, ``(J, J)`` per time step or
+            ``(n*J, n*J)`` for the whole sequence (as in
+            :meth:`InteractionProMP.condition`).
 
-    Returns
-    -------
-    (TrajectoryDistribution, Posterior)
-        The torque distribution (mean/std ``(T, len(torque_dofs))``) and the posterior.
+    Returns:
+        ``(TrajectoryDistribution, Posterior)``: the torque distribution (mean/std
+        ``(T, len(torque_dofs))``) and the posterior.
     """
     if not isinstance(model, InteractionProMP):
         raise TypeError(f"model must be an InteractionProMP, got {type(model).__name__}")
@@ -99,32 +91,22 @@ def track(arm, q_ref, dt: float, torques=None, qd0=None, substeps: int = 1) -> t
     ``u(t) = torques(t) + kp (q_ref(t) - q) + kd (qd_ref(t) - qd)`` with the arm's own
     (low) gains; ``qd_ref`` from central differences of ``q_ref``.
 
-    Parameters
-    ----------
-    arm : PlanarArm-like
-        See the module docstring.
-    q_ref : torch.Tensor, shape (T, J)
-        Desired joint trajectory sampled every ``dt`` s; the arm starts at ``q_ref[0]``.
-    dt : float
-        Sample period [s] (> 0).
-    torques : torch.Tensor, shape (T, J), optional
-        Feed-forward torques; default zero (PD alone).
-    qd0 : torch.Tensor, shape (J,), optional
-        Initial joint velocities; default zero.
-    substeps : int
-        Integration steps per sample period.
+    Args:
+        arm: a PlanarArm-like simulator (see the module docstring).
+        q_ref: ``(T, J)`` desired joint trajectory sampled every ``dt`` s; the arm starts
+            at ``q_ref[0]``.
+        dt: sample period [s] (> 0).
+        torques: optional ``(T, J)`` feed-forward torques; default zero (PD alone).
+        qd0: optional ``(J,)`` initial joint velocities; default zero.
+        substeps: integration steps per sample period.
 
-    Returns
-    -------
-    torch.Tensor, shape (T, J)
-        The simulated joint positions.
+    Returns:
+        ``(T, J)`` the simulated joint positions.
 
-    Raises
-    ------
-    ValueError
-        Mismatched shapes, an empty ``q_ref``, NaN/inf in ``q_ref``, ``torques`` or
-        ``qd0``, a ``dt`` that is not a positive finite number, ``substeps`` < 1, or a
-        simulation that diverges (non-finite joint positions).
+    Raises:
+        ValueError: mismatched shapes, an empty ``q_ref``, NaN/inf in ``q_ref``,
+            ``torques`` or ``qd0``, a ``dt`` that is not a positive finite number,
+            ``substeps`` < 1, or a simulation that diverges (non-finite joint positions).
     """
     q_ref = as_float_tensor(q_ref, "q_ref")
     if q_ref.ndim != 2 or q_ref.shape[0] == 0:
@@ -172,22 +154,17 @@ def _check_finite(name: str, x: torch.Tensor) -> None:
 def tracking_error(arm, q, q_ref) -> torch.Tensor:
     """Cartesian end-point tracking error at every sample (eq. 23 in the arm's plane).
 
-    Parameters
-    ----------
-    arm : PlanarArm-like
-        See the module docstring.
-    q, q_ref : torch.Tensor, shape (T, J)
-        Simulated and desired joint trajectories.
+    Args:
+        arm: a PlanarArm-like simulator (see the module docstring).
+        q: ``(T, J)`` simulated joint trajectory.
+        q_ref: ``(T, J)`` desired joint trajectory.
 
-    Returns
-    -------
-    torch.Tensor, shape (T,)
-        ``|FK(q_t) - FK(q_ref_t)|`` [m]; its mean is the paper's "average tracking error".
+    Returns:
+        ``(T,)`` ``|FK(q_t) - FK(q_ref_t)|`` [m]; its mean is the paper's "average
+        tracking error".
 
-    Raises
-    ------
-    ValueError
-        If ``q`` and ``q_ref`` differ in shape (they are never broadcast).
+    Raises:
+        ValueError: ``q`` and ``q_ref`` differ in shape (they are never broadcast).
     """
     if tuple(getattr(q, "shape", ())) != tuple(getattr(q_ref, "shape", ())):
         raise ValueError(f"tracking_error: q and q_ref must have the same shape (T, J), got "
@@ -200,18 +177,15 @@ def tracking_error(arm, q, q_ref) -> torch.Tensor:
 class FeedforwardResult:
     """Outcome of :func:`feedforward_tracking` for one desired reach.
 
-    Attributes
-    ----------
-    torques : torch.Tensor, shape (T, J)
-        Predicted feed-forward torques (posterior mean).
-    torques_std : torch.Tensor, shape (T, J)
-        Their posterior standard deviation.
-    q_pd, q_pd_torque : torch.Tensor, shape (T, J)
-        Joint trajectories under PD alone and under PD + predicted torques.
-    error_pd, error_pd_torque : torch.Tensor, shape (T,)
-        Cartesian tracking errors [m] of the two.
-    state_indices : torch.Tensor, shape (n_states,)
-        The samples of the desired trajectory conditioned on.
+    Attributes:
+        torques: ``(T, J)`` predicted feed-forward torques (posterior mean).
+        torques_std: ``(T, J)`` their posterior standard deviation.
+        q_pd: ``(T, J)`` joint trajectory under PD alone.
+        q_pd_torque: ``(T, J)`` joint trajectory under PD + predicted torques.
+        error_pd: ``(T,)`` Cartesian tracking error [m] under PD alone (eq. 23).
+        error_pd_torque: ``(T,)`` Cartesian tracking error [m] under PD + torques.
+        state_indices: ``(n_states,)`` the samples of the desired trajectory conditioned
+            on.
     """
 
     torques: torch.Tensor
@@ -227,26 +201,21 @@ def feedforward_tracking(model: InteractionProMP, arm, times, q_ref, n_states: i
                          noise=None, substeps: int = 1) -> FeedforwardResult:
     """Track a desired reach with PD alone and with PD + torques from the ProMP (Fig. 20).
 
-    Parameters
-    ----------
-    model : InteractionProMP
-        Fitted on ``[q, u]`` (eq. 24), joint positions observed, torques inferred.
-    arm : PlanarArm-like
-        The simulated arm (see the module docstring).
-    times : torch.Tensor, shape (T,)
-        Evenly spaced time stamps [s] of the desired reach.
-    q_ref : torch.Tensor, shape (T, J)
-        The desired joint trajectory.
-    n_states : int
-        Desired joint states conditioned on, evenly spaced along the reach (the paper: 8).
-    noise : optional
-        Observation noise of those states (see :func:`predict_torques`).
-    substeps : int
-        Integration steps per sample period.
+    Args:
+        model: an :class:`InteractionProMP` fitted on ``[q, u]`` (eq. 24), joint
+            positions observed, torques inferred.
+        arm: the simulated PlanarArm-like arm (see the module docstring).
+        times: ``(T,)`` evenly spaced time stamps [s] of the desired reach.
+        q_ref: ``(T, J)`` the desired joint trajectory.
+        n_states: desired joint states conditioned on, evenly spaced along the reach
+            (the paper: 8).
+        noise: observation noise variance of those states: None (the model's
+            ``obs_noise_``), a scalar, ``(J,)``, ``(J, J)`` or ``(n_states*J,
+            n_states*J)`` (see :func:`predict_torques`).
+        substeps: integration steps per sample period.
 
-    Returns
-    -------
-    FeedforwardResult
+    Returns:
+        :class:`FeedforwardResult`.
     """
     eps = _resolution(times)
     t = as_float_tensor(times, "times")

@@ -105,6 +105,13 @@ class FittingMixin:
         Args:
             demos: :class:`Demonstrations` or a list of ``(T_i, D)`` tensors (phase from
                 uniform sampling).
+            observed: with a list: the observed DoFs (indices or names), as in
+                :class:`Demonstrations`; with :class:`Demonstrations`: replaces their
+                ``observed``; default None (theirs, or the :class:`Demonstrations`
+                default).
+
+        Returns:
+            ``(M, D*N)`` per-demo weights.
         """
         demos = self._as_demos(demos, observed)
         if self.dof_names and demos.n_dofs != self.n_dofs:
@@ -117,8 +124,13 @@ class FittingMixin:
         """Fit the mixture (eq. 11-15) to unlabeled demonstrations; returns ``self``.
 
         Args:
-            demos: :class:`Demonstrations`, or a list of ``(T_i, D)`` tensors/arrays (then
-                ``observed``, ``dof_names``, ``times`` as in :class:`Demonstrations`).
+            demos: :class:`Demonstrations`, or a list of ``(T_i, D)`` tensors/arrays.
+            observed: the observed DoFs (indices or names), as in
+                :class:`Demonstrations`; with :class:`Demonstrations` it replaces theirs.
+            dof_names: with a list of arrays: the D DoF names (as in
+                :class:`Demonstrations`); ignored for :class:`Demonstrations`.
+            times: with a list of arrays: the demos' time stamps, ``(T_i,)`` each (as in
+                :class:`Demonstrations`); ignored for :class:`Demonstrations`.
             callback: optional ``callback(iteration, lower_bound (B,), weights (B, K),
                 log_resp (B, M, K))`` called after every EM iteration (logging).
 
@@ -208,7 +220,12 @@ class FittingMixin:
         """Warn when a DoF's values are far below another's variation (units about 1e5
         times apart, e.g. micrometres next to metres; :func:`~torchpromp.core.
         regularization.floored_columns`): its variance is floored, its regularizer and
-        noise dwarf its own variation, and conditioning on it does nothing."""
+        noise dwarf its own variation, and conditioning on it does nothing.
+
+        Args:
+            sums: ``(3, 4*D)`` moment sums of the training data (:meth:`data_sums`).
+            shift: ``(4*D,)`` their common shift (:meth:`data_shift`).
+        """
         if self.preset_ is not None:          # a fold fit of a fit that has warned already
             return
         D = sums.shape[-1] // 4
@@ -252,9 +269,25 @@ class FittingMixin:
                           DegenerateComponentWarning, stacklevel=user_stacklevel())
 
     def fit_em(self, W, regs, shrink, callback, init=None):
-        """EM (:func:`torchpromp.core.em.initialize` + ``fit_from``) on weights ``W``
-        ``(M, D*N)`` with regularizers ``regs``, M-step structure ``shrink``, an optional
-        ``callback`` per iteration and start ``init`` (default :meth:`initial_guess`)."""
+        """EM (eq. 11-15: :func:`torchpromp.core.em.initialize` + ``fit_from``, then the
+        covariance pooling of :meth:`pooling_strength`).
+
+        Args:
+            W: ``(M, D*N)`` per-demo weights (:meth:`project`).
+            regs: the :class:`~torchpromp.core.regularization.Regularizers` of the fit
+                (its ``reg`` ``(D*N,)`` is added to every covariance diagonal).
+            shrink: the M-step structure of :meth:`shrinkage_factor`: ``(D*N, D*N)``
+                cross-DoF factor, a low-rank or analytic-shrinkage structure, or None
+                (full).
+            callback: optional ``callback(iteration, lower_bound, weights, log_resp)``
+                called after every EM iteration (see :meth:`fit`), or None.
+            init: optional start ``(weights (K,), means (K, D*N), covariances
+                (K, D*N, D*N))``; default :meth:`initial_guess` (k-means++ when that is
+                None).
+
+        Returns:
+            the pooled :class:`~torchpromp.core.em_result.EMResult` (one problem).
+        """
         start = initialize(W, None, self.n_components, regs.reg, self.generator(),
                            self.n_init, self.initial_guess() if init is None else init,
                            shrink)
@@ -274,7 +307,15 @@ class FittingMixin:
 
     def data_shift(self, demos: Demonstrations, W: torch.Tensor) -> torch.Tensor:
         """``(4*D,)`` common shift of :meth:`data_sums` (see
-        :func:`torchpromp.core.regularization.data_shift`)."""
+        :func:`torchpromp.core.regularization.data_shift`), taken from the first demo.
+
+        Args:
+            demos: the M demonstrations (only the first is read).
+            W: ``(M, D*N)`` their weights (only ``W[:1]`` is read).
+
+        Returns:
+            ``(4*D,)`` shift of the weights, samples, velocities and fit residuals.
+        """
         first = demos[[0]]
         return data_shift(first.trajectories, first.times, W[:1], self.n_basis,
                           self.fitted_trajectories(first, W[:1]))
@@ -282,14 +323,31 @@ class FittingMixin:
     def data_sums(self, demos: Demonstrations, W: torch.Tensor, shift: torch.Tensor):
         """Moment sums ``(3, 4*D)`` of the weights, samples, velocities and fit residuals of
         each DoF about ``shift`` (additive over data shards and subsets); see
-        :meth:`regularizers`."""
+        :meth:`regularizers`.
+
+        Args:
+            demos: the M demonstrations.
+            W: ``(M, D*N)`` their weights (:meth:`project`).
+            shift: ``(4*D,)`` common shift (:meth:`data_shift`).
+
+        Returns:
+            ``(3, 4*D)`` moment sums.
+        """
         return data_sums(demos.trajectories, demos.times, W, self.n_basis,
                          self.fitted_trajectories(demos, W), shift)
 
     def data_sums_per_demo(self, demos: Demonstrations, W: torch.Tensor,
                            shift: torch.Tensor) -> torch.Tensor:
-        """:meth:`data_sums` of each demo, ``(M, 3, 4*D)`` (cross-validation folds add up
-        their demos' rows)."""
+        """:meth:`data_sums` of each demo (cross-validation folds add up their demos' rows).
+
+        Args:
+            demos: the M demonstrations.
+            W: ``(M, D*N)`` their weights (:meth:`project`).
+            shift: ``(4*D,)`` common shift (:meth:`data_shift`).
+
+        Returns:
+            ``(M, 3, 4*D)`` moment sums, one row per demo.
+        """
         return data_sums_per_demo(demos.trajectories, demos.times, W, self.n_basis,
                                   self.fitted_trajectories(demos, W), shift)
 
@@ -300,6 +358,14 @@ class FittingMixin:
 
         ``"auto"`` values not chosen yet (:meth:`select_regularization`) are provisional:
         ``reg_covar`` 1e-2 of the weight variance, noise 1x the residual variance.
+
+        Args:
+            sums: ``(3, 4*D)`` moment sums (:meth:`data_sums`).
+            shift: ``(4*D,)`` their common shift (:meth:`data_shift`).
+
+        Returns:
+            :class:`~torchpromp.core.regularization.Regularizers` (``reg`` ``(D*N,)``,
+            ``obs_noise``, ``velocity_noise`` and ``residual_var`` ``(D,)``).
         """
         chosen = self.reg_covar == "auto" or self.reg_covar in SHRINKAGE_METHODS
         reg = self.reg_covar if not chosen else (

@@ -47,7 +47,10 @@ class InferenceMixin:
                 step, or ``(n*P, n*P)`` (time-major) for the whole sequence; default
                 ``obs_noise_``.
             velocities: optional ``(..., n, P)`` observed velocities (d/dt, in units per
-                second) at the same phases; ``velocity_noise`` as ``noise``.
+                second) at the same phases.
+            velocity_noise: noise variance of ``velocities``, in the same forms as
+                ``noise`` (scalar, ``(P,)``, ``(P, P)`` or ``(n*P, n*P)``); default
+                ``velocity_noise_``.
             duration: seconds per unit phase for velocities (default ``duration_``).
             times: with ``estimate_phase=True``: ``(n,)`` time stamps [s] of one query's
                 observations (``phase`` must then be None).
@@ -136,14 +139,44 @@ class InferenceMixin:
         return cache
 
     def recognize(self, phase, values, dofs=None, **kw) -> torch.Tensor:
-        """``p(k | y*)`` ``(..., K)``; the same as ``condition(...).probs``."""
+        """Recognize the interaction (eq. 16-18): the same as ``condition(...).probs``.
+
+        Args:
+            phase: ``(..., n)`` phases of the observations (as in :meth:`condition`).
+            values: ``(..., n, P)`` observed positions, NaN = missing (as in
+                :meth:`condition`).
+            dofs: indices or names of the P observed DoFs; default the model's
+                ``observed``.
+            **kw: the other keywords of :meth:`condition` (``noise``, ``velocities``,
+                ``velocity_noise``, ``duration``, ``times``, ``estimate_phase``,
+                ``phase_options``).
+
+        Returns:
+            ``p(k | y*)`` ``(..., K)``.
+        """
         return self.condition(phase, values, dofs, **kw).probs
 
     def predict(self, phase, values, phase_out, dofs=None, out_dofs=None, mode: str = "map",
                 **kw) -> torch.Tensor:
-        """Mean trajectory of the inferred DoFs given observations: ``(..., T, Q)``.
+        """Mean trajectory of the inferred DoFs given observations (eq. 5, 19).
 
-        ``out_dofs`` defaults to the DoFs that are not observed (the robot's).
+        Args:
+            phase: ``(..., n)`` phases of the observations (as in :meth:`condition`).
+            values: ``(..., n, P)`` observed positions, NaN = missing (as in
+                :meth:`condition`).
+            phase_out: ``(T,)`` output phases in [0, 1], or ``(..., T)`` one row per query.
+            dofs: indices or names of the P observed DoFs; default the model's
+                ``observed``.
+            out_dofs: indices or names of the Q output DoFs; default the DoFs that are not
+                observed (the robot's), or all D when every DoF is observed.
+            mode: as in :meth:`Posterior.trajectory`: ``"map"`` (default) the most probable
+                component's posterior, or ``"mixture"`` the moment-matched mixture.
+            **kw: the other keywords of :meth:`condition` (``noise``, ``velocities``,
+                ``velocity_noise``, ``duration``, ``times``, ``estimate_phase``,
+                ``phase_options``).
+
+        Returns:
+            ``(..., T, Q)`` posterior mean trajectory.
         """
         post = self.condition(phase, values, dofs, **kw)
         out = post.layout.resolve(out_dofs, self.inferred or range(self.n_dofs))
@@ -175,11 +208,19 @@ class InferenceMixin:
         return TrajectoryDistribution(z, mu, var, [self.dof_names[d] for d in dof_list])
 
     def sample(self, n: int, phase_out, generator: torch.Generator | None = None) -> torch.Tensor:
-        """Sample ``n`` trajectories of all D DoFs from the mixture: ``(n, T, D)``.
+        """Sample ``n`` trajectories of all D DoFs from the mixture (eq. 4, 11).
 
         Components are drawn with probabilities ``weights_``, weights from
-        ``N(mu_k, Sigma_k)`` via Cholesky factors; ``generator`` is a CPU
-        ``torch.Generator``, an integer seed (a fresh generator seeded with it) or None.
+        ``N(mu_k, Sigma_k)`` via Cholesky factors.
+
+        Args:
+            n: number of trajectories (an integer >= 1).
+            phase_out: ``(T,)`` output phases in [0, 1].
+            generator: a CPU ``torch.Generator``, an integer seed >= 0 (a fresh generator
+                seeded with it) or None (torch's global generator).
+
+        Returns:
+            ``(n, T, D)`` sampled position trajectories.
         """
         n = check_integer("sample: n", n, 1)
         if generator is not None and not isinstance(generator, torch.Generator):

@@ -77,12 +77,27 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
             number (the plain EM of scikit-learn). The value used is
             ``coupling_shrinkage_``.
         n_init: k-means++ restarts of EM; the fit with the largest lower bound is kept.
-        max_iter, tol: EM stops when the change of the mean log-likelihood is below ``tol``.
+        max_iter: the most EM iterations of each restart (an integer >= 1).
+        tol: EM stops when the change of the mean log-likelihood is below ``tol`` (>= 0).
         random_state: seed of the ``torch.Generator`` used by the k-means++ seeding.
         ridge: regularizer of the per-demo ridge regression (see :mod:`.projection`).
         basis_width: RBF variance in phase units (default: overlap 0.7, see :mod:`.basis`).
-        weights_init, means_init, covariances_init: optional initial parameters
-            ``(K,)``, ``(K, D*N)``, ``(K, D*N, D*N)`` (as scikit-learn's ``*_init``).
+        weights_init: optional initial mixture weights ``(K,)`` (as scikit-learn's
+            ``weights_init``).
+        means_init: optional initial component means ``(K, D*N)`` (as scikit-learn's
+            ``means_init``).
+        covariances_init: optional initial component covariances ``(K, D*N, D*N)`` (as
+            scikit-learn's ``*_init``).
+        dtype: floating type of every buffer and of the results: ``torch.float64``
+            (default) or ``torch.float32``, or its name as a string (``"float32"``); any
+            other type raises ``TypeError``. ``.to(dtype)`` converts a model later.
+        timing_temperature: ``"auto"`` (default) or a number > 0: the likelihood
+            temperature ``tau`` of phase estimation's timing posterior
+            ``p(c) p(y* | C, c)^tau`` (the likelihood of eq. 18;
+            :func:`~torchpromp.model.phase_estimation.resolve_temperature`).
+            ``"auto"`` chooses it on held-out demos when the fit runs the ``"auto"``
+            selection (:mod:`~torchpromp.model.timing_calibration`), else uses 1; the
+            value used is ``timing_temperature_``.
 
     Fitted attributes (after :meth:`fit`): ``weights_`` (K,), ``means_`` (K, D*N),
     ``covariances_`` (K, D*N, D*N), ``converged_``, ``n_iter_``, ``lower_bound_`` (mean
@@ -190,13 +205,19 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
 
     @property
     def dtype(self) -> torch.dtype:
+        """The floating type of the buffers and results (constructor ``dtype``, or the
+        type of the last ``.to(dtype)``): ``torch.float64`` or ``torch.float32``."""
         return self.basis_module.centers.dtype
 
     @property
     def device(self) -> torch.device:
+        """The device the buffers live on (CPU until ``.to(device)``); inputs are moved
+        there and results are returned there."""
         return self.basis_module.centers.device
 
     def extra_repr(self) -> str:
+        """The line ``nn.Module`` prints inside ``InteractionProMP(...)`` for nested
+        modules: K, N and, once fitted, D and the observed DoFs."""
         s = f"n_components={self.n_components}, n_basis={self.n_basis}"
         if self.dof_names:
             s += f", D={self.n_dofs}, observed={[self.dof_names[i] for i in self.observed]}"
@@ -219,10 +240,17 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
 
     # ------------------------------------------------------------------ basis / weights
     def basis(self, phase) -> torch.Tensor:
-        """Basis values ``psi(z)`` (eq. 1): phase ``(..., T)`` -> ``(..., T, N)``.
+        """Basis values ``psi(z)`` (eq. 1) at the given phases.
 
         Weight vectors are DoF-major (eq. 8): DoF d's weights are entries
         ``d*N .. (d+1)*N - 1``.
+
+        Args:
+            phase: phases in [0, 1], a scalar or ``(..., T)`` (tensor, array or list).
+
+        Returns:
+            ``(..., T, N)`` basis values (``(N,)`` for a scalar phase), in the model's
+            dtype and on its device.
         """
         z = as_phase(phase, self.dtype, self.device)
         psi = self.basis_module(z)
@@ -246,7 +274,15 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
     # ------------------------------------------------------------------ files
     def get_params(self, deep: bool = True) -> dict:
         """Constructor arguments (scikit-learn's ``get_params``), JSON-serializable except
-        the ``*_init`` arrays (omitted)."""
+        the ``*_init`` arrays (omitted).
+
+        Args:
+            deep: accepted for scikit-learn compatibility; there are no nested estimators,
+                so it changes nothing.
+
+        Returns:
+            dict of constructor argument name -> value.
+        """
         return {"n_components": self.n_components, "n_basis": self.n_basis,
                 "reg_covar": self.reg_covar, "obs_noise": self.obs_noise,
                 "scaling": self.scaling, "n_init": self.n_init, "max_iter": self.max_iter,
@@ -277,7 +313,14 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
         return metadata_tensor(self)
 
     def set_extra_state(self, state) -> None:
-        """Restore the metadata of :meth:`get_extra_state` (called by ``load_state_dict``)."""
+        """Restore the metadata of :meth:`get_extra_state` (called by ``load_state_dict``).
+
+        Args:
+            state: the uint8 tensor of JSON bytes that :meth:`get_extra_state` returned.
+
+        Raises:
+            ValueError: a field is missing or inconsistent (the message names it).
+        """
         def fail(field, why):
             raise ValueError(f"InteractionProMP.load_state_dict: field {field!r}: {why}")
 
@@ -287,7 +330,16 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
     def load(cls, path, map_location="cpu") -> InteractionProMP:
         """Read a file written by :meth:`save` (``torch.load(weights_only=True)``), verify
         its checksum and the consistency of every field; a damaged or foreign file raises
-        ``ValueError`` naming the file and the field, and executes nothing."""
+        ``ValueError`` naming the file and the field, and executes nothing.
+
+        Args:
+            path: the file written by :meth:`save`.
+            map_location: where to put the tensors (``torch.load``'s ``map_location``);
+                default ``"cpu"``.
+
+        Returns:
+            the fitted :class:`InteractionProMP`.
+        """
         return load_model(cls, path, map_location)
 
 

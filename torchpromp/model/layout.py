@@ -72,7 +72,15 @@ class Layout:
         return [d for d in range(self.n_dofs) if d not in self.observed]
 
     def resolve(self, dofs, default) -> list[int]:
-        """DoF indices from names/indices ``dofs``, or ``list(default)`` when None."""
+        """DoF indices from names/indices ``dofs``, or ``list(default)`` when None.
+
+        Args:
+            dofs: DoF names and/or indices, or None.
+            default: the indices to return for ``dofs=None``.
+
+        Returns:
+            list of DoF indices.
+        """
         if dofs is None:
             return list(default)
         key = None
@@ -188,7 +196,9 @@ class Layout:
             phase: ``(..., n)``.
             values: ``(..., n, P)``, NaN = missing.
             dofs: the P DoFs; default the observed ones.
-            noise: see :func:`torchpromp.core.observations.noise_matrix`.
+            noise: None (the layout's ``obs_noise``), a scalar, ``(P,)``, ``(P, P)`` or
+                ``(..., n*P, n*P)`` variance (see
+                :func:`torchpromp.core.observations.noise_matrix`).
             velocities: optional ``(..., n, P)``.
             velocity_noise: as ``noise``.
             duration: seconds per unit phase (default the model's).

@@ -13,7 +13,15 @@ __all__ = ["STRING_OPTIONS", "check_auto_or_number", "check_integer", "check_num
 
 
 def check_seed(name: str, value) -> int | None:
-    """A seed: None or an integer >= 0 (never a bool or a float with a fraction)."""
+    """A seed: None or an integer >= 0 (never a bool or a float with a fraction).
+
+    Args:
+        name: the argument's name, used in the message.
+        value: the seed.
+
+    Returns:
+        None or the seed as an int.
+    """
     return None if value is None else check_integer(name, value, 0)
 
 
@@ -24,7 +32,20 @@ STRING_OPTIONS = {"reg_covar": ("auto", "ledoit_wolf", "oas")}
 
 
 def check_auto_or_number(name: str, value, upper: float = math.inf):
-    """``"auto"`` (or another of ``STRING_OPTIONS[name]``) or a finite number in [0, upper]."""
+    """``"auto"`` (or another of ``STRING_OPTIONS[name]``) or a finite number in [0, upper].
+
+    Args:
+        name: the argument's name (the key of ``STRING_OPTIONS``; used in the messages).
+        value: the string or number given.
+        upper: the largest number allowed (default unbounded).
+
+    Returns:
+        the string, or the number as a float.
+
+    Raises:
+        ValueError: another string, or a number out of range.
+        TypeError: neither a string nor a number (a bool is neither).
+    """
     options = STRING_OPTIONS.get(name, ("auto",))
     what = " or ".join(repr(o) for o in options)
     if isinstance(value, str):

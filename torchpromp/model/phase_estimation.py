@@ -183,7 +183,9 @@ def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=No
             duration of the observed movement need not be known).
         values: ``(n, P)`` observed positions of the DoFs ``dofs``; NaN = missing.
         dofs: the P observed DoFs (names or indices); default ``model.observed``.
-        noise: observation noise as in :meth:`~torchpromp.InteractionProMP.condition`.
+        noise: observation noise variance: None (the model's ``obs_noise_``), a scalar, ``(P,)``
+            per DoF, ``(P, P)`` per time step or ``(n*P, n*P)`` (time-major) for the whole
+            sequence (as in :meth:`~torchpromp.InteractionProMP.condition`).
         speed_factors: candidate alphas (> 0), duration scales relative to the mean demo
             duration ``model.duration_`` (1.25 = 25 % slower); default geometric over
             [0.5, 2], 29 points.
@@ -263,7 +265,9 @@ def condition_with_phase(model, times, values, dofs=None, noise=None,
         times: ``(n,)`` time stamps [s].
         values: ``(n, P)`` observed positions; NaN = missing.
         dofs: the P observed DoFs; default ``model.observed``.
-        noise: observation noise as in :meth:`~torchpromp.InteractionProMP.condition`.
+        noise: observation noise variance: None (the model's ``obs_noise_``), a scalar, ``(P,)``
+            per DoF, ``(P, P)`` per time step or ``(n*P, n*P)`` (time-major) for the whole
+            sequence (as in :meth:`~torchpromp.InteractionProMP.condition`).
         **grid_kwargs: ``speed_factors``, ``offsets``, ``refine``, ``max_bytes``,
             ``speed_prior_std``, ``speed_prior_floor``, ``temperature`` of
             :func:`estimate_phase`.
@@ -288,7 +292,9 @@ def posterior_at_estimate(model, est: PhaseEstimate, values, dofs=None, noise=No
         est: the :class:`~torchpromp.core.phase.PhaseEstimate` of these observations.
         values: ``(n, P)`` observed positions; NaN = missing.
         dofs: the P observed DoFs; default ``model.observed``.
-        noise: observation noise as in :meth:`~torchpromp.InteractionProMP.condition`.
+        noise: observation noise variance: None (the model's ``obs_noise_``), a scalar, ``(P,)``
+            per DoF, ``(P, P)`` per time step or ``(n*P, n*P)`` (time-major) for the whole
+            sequence (as in :meth:`~torchpromp.InteractionProMP.condition`).
 
     Returns:
         :class:`~torchpromp.Posterior` (see :func:`condition_with_phase`).

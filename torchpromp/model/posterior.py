@@ -60,6 +60,13 @@ class TrajectoryDistribution:
         var: ``(..., T, Q)`` marginal variances (computed on first access).
         std: ``(..., T, Q)`` marginal standard deviations.
         dof_names: the Q DoF names.
+
+    Args:
+        phase: ``(T,)`` (or ``(..., T)``) phases of the marginals.
+        mean: ``(..., T, Q)`` means of the Q DoFs.
+        var: ``(..., T, Q)`` marginal variances, or a callable without arguments that
+            returns them (evaluated, and clamped at 0, on the first access of ``var``).
+        dof_names: the Q DoF names.
     """
 
     def __init__(self, phase, mean, var, dof_names):
@@ -70,12 +77,16 @@ class TrajectoryDistribution:
 
     @property
     def var(self) -> torch.Tensor:
+        """``(..., T, Q)`` marginal variances; a lazy variance is computed (and clamped at
+        0) on the first access and kept."""
         if callable(self._var):
             self._var = self._var().clamp_min(0)
         return self._var
 
     @property
     def std(self) -> torch.Tensor:
+        """``(..., T, Q)`` marginal standard deviations, ``var.sqrt()`` (recomputed on
+        every access)."""
         return self.var.sqrt()
 
     def __repr__(self) -> str:
@@ -173,7 +184,9 @@ def condition_mixture(layout: Layout, log_weights, mean, cov, ll_prev, phase, va
         phase: ``(..., n)``.
         values: ``(..., n, P)``, NaN = missing.
         dofs: the P observed DoFs (default the layout's observed ones).
-        noise: observation noise (see :meth:`InteractionProMP.condition`).
+        noise: observation noise variance: None (the model's ``obs_noise_``), a scalar, ``(P,)``
+            per DoF, ``(P, P)`` per time step or ``(n*P, n*P)`` (time-major) for the whole
+            sequence (as in :meth:`~torchpromp.InteractionProMP.condition`).
         velocities: optional ``(..., n, P)``.
         velocity_noise: as ``noise``.
         duration: seconds per unit phase for velocities.
@@ -417,8 +430,25 @@ class Posterior:
     def condition(self, phase, values, dofs=None, noise=None, **kw) -> Posterior:
         """Condition again (recursive form of eq. 5): this posterior becomes the prior.
 
-        Same arguments as :meth:`InteractionProMP.condition`; log-likelihoods add up, so
-        ``probs`` is ``p(k | y*_1, y*_2)``.
+        The arguments are those of :meth:`InteractionProMP.condition` (see there for
+        details) without phase estimation; log-likelihoods add up, so ``probs`` is
+        ``p(k | y*_1, y*_2)``.
+
+        Args:
+            phase: ``(..., n)`` phases of the new observations.
+            values: ``(..., n, P)`` observed positions, NaN = missing; leading dims must
+                broadcast with this posterior's query batch shape.
+            dofs: indices or names of the P observed DoFs; default the model's
+                ``observed``.
+            noise: observation noise variance: None (the model's ``obs_noise_``), a
+                scalar, ``(P,)`` per DoF, ``(P, P)`` per time step or ``(n*P, n*P)``
+                (time-major) for the whole sequence.
+            **kw: ``velocities`` ``(..., n, P)``, ``velocity_noise`` (forms as ``noise``)
+                and ``duration`` (seconds per unit phase), as in
+                :meth:`InteractionProMP.condition`.
+
+        Returns:
+            :class:`Posterior` conditioned on all observations so far.
         """
         return condition_mixture(self.layout, self._log_weights, self.means, self.covariances,
                                  self.log_likelihood, phase, values, dofs, noise, **kw)

@@ -115,7 +115,19 @@ class RegularizationMixin:
         :meth:`timing_scales`, default ``(1, 1, 1)``: the model's own likelihood; a
         temperature left out is 1) instead of choosing the ``"auto"`` regularization and
         timing model in the next fits (batched cross-validation chooses once on all
-        demos); None restores the choice per fit. Returns ``self``."""
+        demos); None restores the choice per fit.
+
+        Args:
+            values: the up to 5 values of :meth:`selected_values` (``(reg_covar_,
+                coupling_shrinkage_, noise scale, n_factors_, variance_scale_)``; missing
+                trailing entries are None), or None to choose again in every fit.
+            timing: up to 3 numbers of :meth:`timing_scales` (``(timing_reg_scale_,
+                timing_noise_scale_, timing_temperature_)``; missing ones are 1), or None
+                for ``(1, 1, 1)``.
+
+        Returns:
+            ``self``.
+        """
         self.preset_ = None if values is None else tuple(values) + (None,) * (5 - len(values))
         timing = (1.0, 1.0) if timing is None else tuple(map(float, timing))
         self.preset_timing_ = timing + (1.0,) * (3 - len(timing))
@@ -181,6 +193,15 @@ class RegularizationMixin:
         :class:`~torchpromp.core.analytic_shrinkage.AnalyticShrinkage` of ``shrinkage_``
         (``reg_covar="ledoit_wolf"`` / ``"oas"``; ``provisional``: None, before its
         intensities are known), or None (full).
+
+        Args:
+            provisional: for an analytic ``reg_covar``: return the structure of the
+                provisional fit (no analytic shrinkage yet) instead of raising when
+                ``shrinkage_`` is unknown; default False.
+
+        Returns:
+            the structure (or None), as above. As a side effect, ``coupling_shrinkage_``
+            (and, for low-rank types, a missing ``n_factors_``) is set to the value used.
 
         Raises:
             ValueError: for an analytic ``reg_covar`` whose intensities no :meth:`fit` has

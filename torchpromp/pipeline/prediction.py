@@ -123,7 +123,9 @@ def predict_inferred(model: InteractionProMP, demos, fraction: float = 1.0,
         n_obs: condition on at most ``n_obs`` evenly spaced samples per demo.
         mode: ``"map"`` (component C, eq. 20, the paper) or ``"mixture"`` (mean of the
             mixture of the conditioned components).
-        noise: observation noise as in :meth:`InteractionProMP.condition`.
+        noise: observation noise variance: None (the model's ``obs_noise_``), a scalar, ``(P,)``
+            per DoF, ``(P, P)`` per time step or ``(n*P, n*P)`` (time-major) for the whole
+            sequence (as in :meth:`~torchpromp.InteractionProMP.condition`).
         squeeze: for a single demo, return ``mean`` ``(T, Q)``, ``probs`` ``(K,)``.
         max_bytes: memory budget of the largest intermediate of one conditioning call.
 

@@ -77,7 +77,8 @@ def mean_cartesian_error(p, p_ref, dim: int | Sequence[int] = -2) -> torch.Tenso
 
     Args:
         p: positions, e.g. a trajectory ``(..., T, 3)``.
-        p_ref: reference positions broadcastable against ``p``.
+        p_ref: reference positions ``(..., T, 3)``, ``(3,)`` or any shape broadcastable
+            against ``p``.
         dim: the axis (or axes) of the broadcast ``(..., T, 3)`` input to average over;
             default ``-2``, the time axis. The coordinate axis (``-1``) is not allowed.
 

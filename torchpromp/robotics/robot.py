@@ -135,6 +135,8 @@ class Robot(torch.nn.Module):
         return self.joint_limits.device
 
     def extra_repr(self) -> str:
+        """The line ``nn.Module`` prints inside ``Robot(...)``: name, joints, end link,
+        dtype and device."""
         return (
             f"name={self.name!r}, n_joints={self.n_joints}, end_link={self.end_link!r}, "
             f"dtype={self.dtype}, device={self.device}"

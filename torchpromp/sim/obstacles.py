@@ -45,6 +45,16 @@ def pole(seed=0, n_side_only: int = 11, n_both: int = 3, duration: float = 2.5,
     switches, a correlation no single Gaussian captures. Default 11 + 11 + 2 x 3 = 28 demos,
     14 per label.
 
+    Args:
+        seed: int or ``numpy.random.Generator``; also shuffles the demo order.
+        n_side_only: target positions demonstrated on one side only, per side (>= 0).
+        n_both: central target positions demonstrated both ways (>= 0; two demos each).
+        duration: nominal demo duration [s] (each demo +-15 %).
+        rate: sampling rate [Hz].
+        noise: motion-capture noise std [m].
+        dropout: per-sample marker dropout probability, in [0, 1).
+        shuffle: shuffle the demos (labels follow).
+
     Returns:
         Demonstrations, ``M = 28``, ``D = 10`` (``human_x/y/z`` observed, ``robot_q1..7``),
         ``labels`` 0 = left, 1 = right; ``targets`` ``(M, 3)``.
@@ -123,6 +133,15 @@ def letter_a(seed=0, n_demos: int = 12, duration: float = 2.0, rate: float = 50.
     letter's via points (perturbed by ``variability`` cm each, timing +-10 %, duration
     +-15 %), plus pointer noise ``noise`` [cm]. As in the paper the horizontal coordinate
     ``x`` plays the observed agent and the vertical ``y`` the inferred robot.
+
+    Args:
+        seed: int or ``numpy.random.Generator``.
+        n_demos: number of drawings (>= 1).
+        duration: nominal drawing duration [s] (each demo +-15 %).
+        rate: sampling rate [Hz].
+        noise: pointer noise std [cm].
+        variability: std [cm] of the perturbation of each via point (>= 0).
+        dropout: per-sample dropout probability, in [0, 1).
 
     Returns:
         Demonstrations, ``M = n_demos``, ``T ~ 86..116`` (50 Hz), ``D = 2``: ``x``

@@ -86,11 +86,14 @@ class PlanarArm:
     """A 3-link planar arm in the vertical plane, batched over any leading dims.
 
     Args:
-        lengths: link lengths ``(3,)`` [m]; masses ``(3,)`` [kg];
-        com: centre-of-mass distances from each joint ``(3,)`` [m] (default mid-links);
+        lengths: link lengths ``(3,)`` [m].
+        masses: link masses ``(3,)`` [kg].
+        com: centre-of-mass distances from each joint ``(3,)`` [m] (default mid-links).
         inertia: link inertias about their centres of mass ``(3,)`` [kg m^2]
-            (default uniform rods ``m l^2 / 12``); gravity [m/s^2].
-        kp, kd: default PD gains ``(3,)`` used by :meth:`rollout`.
+            (default uniform rods ``m l^2 / 12``).
+        gravity: gravitational acceleration [m/s^2].
+        kp: default proportional PD gains ``(3,)`` used by :meth:`rollout`.
+        kd: default derivative PD gains ``(3,)`` used by :meth:`rollout`.
 
     All methods take and return float64 tensors ``(..., 3)`` (numpy arrays accepted).
     """
@@ -113,7 +116,14 @@ class PlanarArm:
 
     # ------------------------------------------------------------------ kinematics
     def link_positions(self, q) -> torch.Tensor:
-        """Joint and end-point positions ``(..., 4, 2)`` [m] (base, elbow, wrist, end)."""
+        """Joint and end-point positions (base, elbow, wrist, end).
+
+        Args:
+            q: ``(..., 3)`` joint angles [rad].
+
+        Returns:
+            ``(..., 4, 2)`` positions [m].
+        """
         q = self._t(q)
         th = torch.cumsum(q, dim=-1)
         seg = self.lengths[:, None] * torch.stack([torch.cos(th), torch.sin(th)], dim=-1)
@@ -121,11 +131,25 @@ class PlanarArm:
         return torch.cat([torch.zeros_like(pts[..., :1, :]), pts], dim=-2)
 
     def forward_kinematics(self, q) -> torch.Tensor:
-        """End-point position ``(..., 2)`` [m] for ``q (..., 3)``."""
+        """End-point position.
+
+        Args:
+            q: ``(..., 3)`` joint angles [rad].
+
+        Returns:
+            ``(..., 2)`` end-point position [m].
+        """
         return self.link_positions(q)[..., -1, :]
 
     def task_jacobian(self, q) -> torch.Tensor:
-        """``(..., 3, 3)`` Jacobian of ``(x, y, phi)``, ``phi = q1 + q2 + q3``."""
+        """Jacobian of the task coordinates ``(x, y, phi)``, ``phi = q1 + q2 + q3``.
+
+        Args:
+            q: ``(..., 3)`` joint angles [rad].
+
+        Returns:
+            ``(..., 3, 3)`` Jacobian (rows ``x, y, phi``, columns the joints).
+        """
         q = self._t(q)
         th = torch.cumsum(q, dim=-1)
         lc, ls = self.lengths * torch.cos(th), self.lengths * torch.sin(th)
@@ -135,8 +159,19 @@ class PlanarArm:
         return torch.stack([jx, jy, torch.ones_like(jx)], dim=-2)
 
     def inverse_kinematics(self, p, phi, elbow: float = 1.0) -> torch.Tensor:
-        """Analytic IK: end point ``p (..., 2)`` [m] and end-link angle ``phi (...)`` [rad]
-        -> ``q (..., 3)``; ``elbow = +1`` picks ``q2 > 0``. Raises if out of reach."""
+        """Analytic inverse kinematics.
+
+        Args:
+            p: ``(..., 2)`` end-point position [m].
+            phi: ``(...)`` end-link angle [rad].
+            elbow: ``+1`` (default) picks ``q2 > 0``, ``-1`` the other elbow.
+
+        Returns:
+            ``(..., 3)`` joint angles [rad].
+
+        Raises:
+            ValueError: a target is out of reach.
+        """
         p, phi = self._t(p), self._t(phi)
         l1, l2, l3 = self.lengths
         w = p - l3 * torch.stack([torch.cos(phi), torch.sin(phi)], dim=-1)
@@ -157,7 +192,15 @@ class PlanarArm:
         """Joint torques ``u = M(q) qdd + C(q, qd) qd + g(q)`` ``(..., 3)`` [Nm].
 
         Recursive Newton-Euler for the planar chain; gravity enters as an upward
-        acceleration of the base. ``q, qd, qdd`` ``(..., 3)`` broadcast against each other.
+        acceleration of the base.
+
+        Args:
+            q: ``(..., 3)`` joint angles [rad].
+            qd: ``(..., 3)`` joint velocities [rad/s] (broadcast against ``q``).
+            qdd: ``(..., 3)`` joint accelerations [rad/s^2] (broadcast against ``q``).
+
+        Returns:
+            ``(..., 3)`` joint torques [Nm].
         """
         q, qd, qdd = torch.broadcast_tensors(self._t(q), self._t(qd), self._t(qdd))
         return _rnea(torch, q, qd, qdd, *self._params())
@@ -175,12 +218,28 @@ class PlanarArm:
         return 0.5 * (M + M.transpose(-1, -2)), out[0]
 
     def mass_matrix(self, q) -> torch.Tensor:
-        """``M(q)`` ``(..., 3, 3)`` [kg m^2], symmetric positive definite."""
+        """The joint-space mass matrix ``M(q)``, symmetric positive definite.
+
+        Args:
+            q: ``(..., 3)`` joint angles [rad].
+
+        Returns:
+            ``(..., 3, 3)`` ``M(q)`` [kg m^2].
+        """
         q = self._t(q)
         return self._mass_and_bias(q, torch.zeros_like(q))[0]
 
     def forward_dynamics(self, q, qd, u) -> torch.Tensor:
-        """Joint accelerations ``qdd = M(q)^-1 (u - C(q, qd) qd - g(q))`` ``(..., 3)``."""
+        """Joint accelerations ``qdd = M(q)^-1 (u - C(q, qd) qd - g(q))``.
+
+        Args:
+            q: ``(..., 3)`` joint angles [rad].
+            qd: ``(..., 3)`` joint velocities [rad/s].
+            u: ``(..., 3)`` joint torques [Nm] (the three broadcast against each other).
+
+        Returns:
+            ``(..., 3)`` joint accelerations [rad/s^2].
+        """
         q, qd, u = torch.broadcast_tensors(self._t(q), self._t(qd), self._t(u))
         M, bias = self._mass_and_bias(q, qd)
         # M is symmetric positive definite; a 3x3 LU solve is exact enough and far cheaper
@@ -195,12 +254,16 @@ class PlanarArm:
         ``q_ref`` and ``qd_ref`` linearly interpolated between samples.
 
         Args:
-            q0, qd0: initial joint positions / velocities ``(3,)`` [rad, rad/s].
+            q0: initial joint positions ``(3,)`` [rad].
+            qd0: initial joint velocities ``(3,)`` [rad/s].
             torques: feed-forward torques ``(T, 3)`` [Nm] at times ``k * dt``.
-            dt: sample period [s]; kp, kd: gains ``(3,)`` (default the arm's low gains).
+            dt: sample period [s].
+            kp: proportional gains ``(3,)`` (default the arm's ``kp``).
+            kd: derivative gains ``(3,)`` (default the arm's ``kd``).
             q_ref: reference ``(T, 3)`` [rad] for the PD, or None for no feedback.
             qd_ref: reference velocities ``(T, 3)``; default: central differences of q_ref.
             substeps: RK4 steps per sample period.
+            return_velocity: also return the joint velocities.
 
         Returns:
             ``q (T, 3)`` with ``q[0] = q0`` (and ``qd (T, 3)`` if ``return_velocity``).
@@ -261,6 +324,14 @@ class PlanarArm:
         profile; the end-link angle moves from its start value to ``phi_end`` (default:
         pointing radially away from the base, ``atan2(y, x)`` of the target) alike.
 
+        Args:
+            target: ``(2,)`` end-point target [m].
+            duration: reach duration [s] (> 0).
+            dt: sample period [s] (> 0).
+            q_start: ``(3,)`` start joint angles [rad] (default ``PLANAR_START``); its
+                elbow sign is kept.
+            phi_end: final end-link angle [rad] (default ``atan2(y, x)`` of the target).
+
         Returns:
             ``(t (T,), q, qd, qdd (T, 3))`` with ``T = round(duration / dt) + 1``.
         """
@@ -305,6 +376,16 @@ def planar_arm(seed=0, split: str = "train", duration: float = 2.0, dt: float = 
     the PD-controlled arm track it perfectly. As in the paper the data are noiseless; with
     ``target_noise > 0`` (std [m]) each demo's target is perturbed, and only then does
     ``seed`` matter (use it with ``n_per_target > 1``).
+
+    Args:
+        seed: numpy seed (integer >= 0, None) or ``numpy.random.Generator`` of the target
+            perturbations.
+        split: ``"train"`` (rA-rD), ``"test"`` (rE) or ``"all"``.
+        duration: reach duration [s] (> 0).
+        dt: sample period [s] (> 0).
+        n_per_target: demos per target (an integer >= 1).
+        target_noise: std [m] of the per-demo target perturbation (>= 0; default 0).
+        arm: the :class:`PlanarArm` to simulate; default ``PlanarArm()``.
 
     Returns:
         Demonstrations, ``M = n_targets * n_per_target``, ``T = 201`` (defaults), ``D = 6``:

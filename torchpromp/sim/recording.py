@@ -58,6 +58,14 @@ def check_options(demos_per_task, coupling, noise, drop, duration, rate, timing)
 
 
 def sigmoid(x):
+    """The logistic function ``1 / (1 + exp(-x))``, computed as ``(1 + tanh(x / 2)) / 2``.
+
+    Args:
+        x: array ``(...)`` or number.
+
+    Returns:
+        array of ``x``'s shape, in (0, 1).
+    """
     return 0.5 * (1.0 + np.tanh(0.5 * x))
 
 
@@ -136,6 +144,17 @@ def finish_recording(rng, t, y, noise, drop):
 
 
 def n_demos(rng, n_tasks, lo, hi):
+    """The number of demos of each task, uniform over the integers ``lo .. hi``.
+
+    Args:
+        rng: the ``numpy.random.Generator``.
+        n_tasks: the number of tasks.
+        lo: the fewest demos per task.
+        hi: the most demos per task (inclusive).
+
+    Returns:
+        ``(n_tasks,)`` integer array.
+    """
     return rng.integers(lo, hi + 1, size=n_tasks)
 
 

@@ -75,6 +75,12 @@ def reaching_targets(split: str = "train") -> np.ndarray:
     ``REACH_CENTER`` = (0.55, 0.00, 0.25) (the centre, 4 at radius 7.5 cm on the diagonals,
     4 at 15 cm on the axes); ``"test"``: 11 positions in between (5 at radius 5 cm, 6 at
     11 cm); ``"all"``: train then test (20). All at table height + 5 cm (z = 0.25 m).
+
+    Args:
+        split: ``"train"`` (default), ``"test"`` or ``"all"``.
+
+    Returns:
+        ``(n, 3)`` target positions [m]: n = 9, 11 or 20.
     """
     c = np.asarray(REACH_CENTER)
 
@@ -108,8 +114,9 @@ def reaching(seed=0, split: str = "train", repeats: int = 1, duration: float = 2
             :func:`reaching_targets`.
         repeats: demos per target (each with its own human variability).
         duration: nominal duration [s] (each demo +-15 %).
-        rate: sampling rate [Hz]; noise: motion-capture noise std [m];
-        dropout: per-sample marker dropout probability.
+        rate: sampling rate [Hz].
+        noise: motion-capture noise std [m].
+        dropout: per-sample marker dropout probability, in [0, 1).
 
     Returns:
         Demonstrations with ``M = n_targets * repeats`` demos of ``T ~ 107..145`` samples
@@ -155,6 +162,14 @@ def handover(seed=0, n_demos: int = 20, duration: float = 2.5, rate: float = 50.
     location; the robot, which starts holding the bottle at ``BOTTLE_PICK`` (its side of the
     table; as in the paper, grasping is outside the primitive), lifts it and brings it to
     the same location, where its flange ends.
+
+    Args:
+        seed: int or ``numpy.random.Generator``.
+        n_demos: number of handovers (>= 1).
+        duration: nominal demo duration [s] (each demo +-15 %).
+        rate: sampling rate [Hz].
+        noise: motion-capture noise std [m].
+        dropout: per-sample marker dropout probability, in [0, 1).
 
     Returns:
         Demonstrations, ``M = n_demos``, ``D = 10`` (``human_x/y/z`` observed,
@@ -222,7 +237,9 @@ def toolbox(seed=0, n_demos=(15, 20, 13), duration: float = 3.0, rate: float = 5
         seed: int or ``numpy.random.Generator``; also shuffles the demo order.
         n_demos: demos per task ``(plate, screw, hold)``; 48 in all by default.
         duration: nominal demo duration [s] (+-15 % per demo).
-        rate, noise, dropout: sampling rate [Hz], mocap noise std [m], dropout probability.
+        rate: sampling rate [Hz].
+        noise: motion-capture noise std [m].
+        dropout: per-sample marker dropout probability, in [0, 1).
         shuffle: shuffle the demos (labels follow).
 
     Returns:
