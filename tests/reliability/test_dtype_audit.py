@@ -24,3 +24,125 @@ def test_float32_small_noise_message_names_the_dtype(toolbox):
     with pytest.raises(ValueError, match="numerically dependent"):
         model.condition(torch.linspace(0, 0.02, 15, dtype=torch.float64),
                         torch.zeros(15, 3, dtype=torch.float64), noise=0.0)
+
+
+def test_inference_mode_works_and_leaves_autograd_intact(toolbox):
+    demos, model = toolbox
+    z, y = demos.phases()[1][:40], demos.trajectories[1][:40, :3]
+    ref = model.condition(z, y).trajectory(torch.linspace(0, 1, 30, dtype=torch.float64))
+    fresh = torch.linspace(0, 1, 30, dtype=torch.float64)
+    with torch.inference_mode():
+        post = model.condition(z.clone(), y.clone())
+        out = post.trajectory(fresh)
+        assert torch.equal(out.mean, ref.mean)
+        model.condition(z[:1].clone(), y[:1].clone())
+        model.trajectory(torch.linspace(0, 1, 17, dtype=torch.float64))
+        tp.estimate_phase(model, demos.times[1][:10].clone(), y[:10].clone())
+        tp.InteractionProMP(n_components=2).fit(demos)
+    # afterwards, gradients flow through the same (cached) inputs
+    v = y.clone().requires_grad_(True)
+    model.condition(z, v).trajectory(fresh).mean.sum().backward()
+    assert v.grad is not None and bool(torch.isfinite(v.grad).all())
+
+
+def test_gradients_through_every_band_and_twice_through_cached_phases(toolbox):
+    demos, model = toolbox
+    z, y = demos.phases()[2][:40], demos.trajectories[2][:40, :3]
+    po = torch.linspace(0, 1, 25, dtype=torch.float64, requires_grad=True)
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")            # no "requires_grad ... to a scalar"
+        for _ in range(2):                        # the second call must not reuse a graph
+            zz = z.clone().requires_grad_(True)
+            v = y.clone().requires_grad_(True)
+            for mode in ("map", "mixture"):
+                t = model.condition(zz, v).trajectory(po, mode=mode)
+                (t.mean.sum() + t.std.sum()).backward()
+            assert v.grad is not None and zz.grad is not None
+            model.trajectory(po).mean.sum().backward()
+            one = zz[:1].detach().clone().requires_grad_(True)
+            model.condition(one, v[:1]).trajectory(po).mean.sum().backward()
+            assert one.grad is not None and float(one.grad.abs().sum()) > 0
+
+
+def test_mixture_std_gradient_matches_finite_differences(toolbox):
+    demos, model = toolbox
+    z, y = demos.phases()[0][:30], demos.trajectories[0][:30, :3]
+    po = torch.linspace(0, 1, 20, dtype=torch.float64)
+    noise = torch.tensor(3e-4, dtype=torch.float64, requires_grad=True)
+
+    def f(nz):
+        return model.condition(z, y, noise=nz).trajectory(po, mode="mixture").std.sum()
+
+    f(noise).backward()
+    h = 1e-7
+    fd = (f(torch.tensor(3e-4 + h, dtype=torch.float64))
+          - f(torch.tensor(3e-4 - h, dtype=torch.float64))) / (2 * h)
+    assert float(noise.grad) == pytest.approx(float(fd), rel=1e-4, abs=1e-6)
+
+
+def test_float32_fit_numbers_components_like_float64():
+    train = tp.sim.two_agent(seed=0, split="train")
+    m64 = tp.InteractionProMP(n_components=4, random_state=0).fit(train)
+    m32 = tp.InteractionProMP(n_components=4, random_state=0, dtype=torch.float32).fit(train)
+    rel = (m64.means_.float() - m32.means_).abs().max() / m64.means_.abs().max()
+    assert float(rel) < 1e-5                      # the same components, in the same order
+
+
+@pytest.mark.parametrize("call, match", [
+    (lambda m, z, y: m.condition(z.expand(3, -1), y.expand(5, -1, -1)),
+     r"do not broadcast.*phase \(3,\), values \(5,\)"),
+    (lambda m, z, y: m.condition(z.expand(4, -1), y.expand(4, -1, -1),
+                                 noise=1e-4 * torch.eye(30, dtype=torch.float64).expand(2, 30, 30)),
+     r"values noise \(2,\)"),
+    (lambda m, z, y: m.condition(z.expand(4, -1), y.expand(4, -1, -1)).condition(
+        z.expand(3, -1), y.expand(3, -1, -1)), r"query batch shape \(4,\)"),
+    (lambda m, z, y: m.trajectory(torch.linspace(0, 1, 9, dtype=torch.float64).expand(2, -1)),
+     r"trajectory: phase_out must be one \(T,\)"),
+    (lambda m, z, y: m.sample(2, torch.linspace(0, 1, 9, dtype=torch.float64).expand(2, -1)),
+     r"sample: phase_out must be one \(T,\)"),
+    (lambda m, z, y: m.condition(z.expand(0, -1), y.expand(0, -1, -1)),
+     r"empty batch of queries"),
+])
+def test_batch_shape_mistakes_name_the_arguments(toolbox, call, match):
+    demos, model = toolbox
+    z, y = demos.phases()[0][:10], demos.trajectories[0][:10, :3]
+    with pytest.raises(ValueError, match=match):
+        call(model, z, y)
+
+
+@pytest.mark.parametrize("call", [
+    lambda m, z, y: m.condition(z, y > 0),
+    lambda m, z, y: m.condition(z > 0.5, y),
+    lambda m, z, y: m.condition(z, y.to(torch.complex128)),
+    lambda m, z, y: m.condition(z, (y > 0).numpy()),
+    lambda m, z, y: tp.OnlineConditioner(m).update(0.1, y[0] > 0),
+    lambda m, z, y: tp.OnlineConditioner(m).update(True, y[0]),
+    lambda m, z, y: tp.estimate_phase(m, torch.arange(10.0) / 50, y > 0),
+])
+def test_boolean_and_complex_values_are_refused(toolbox, call):
+    demos, model = toolbox
+    z, y = demos.phases()[0][:10], demos.trajectories[0][:10, :3]
+    with pytest.raises(TypeError, match="boolean|complex|real numbers|phase must be"):
+        call(model, z, y)
+
+
+def test_half_precision_is_refused_before_anything_changes(toolbox):
+    demos, _ = toolbox
+    model = tp.InteractionProMP(n_components=2).fit(demos)
+    before = model.means_.clone()
+    for convert in (lambda: model.half(), lambda: model.to(torch.bfloat16)):
+        with pytest.raises(TypeError, match="float64 or float32"):
+            convert()
+    assert model.means_.dtype == torch.float64 and torch.equal(model.means_, before)
+    assert model.to(torch.float32).dtype == torch.float32
+
+
+def test_posterior_covariances_larger_than_memory_are_refused(toolbox, monkeypatch):
+    demos, model = toolbox
+    from torchpromp.core import memory
+    post = model.condition(demos.phases()[0][:10], demos.trajectories[0][:10, :3])
+    assert post.covariances.shape[-1] == model.means_.shape[-1]
+    monkeypatch.setattr(memory, "physical_memory", lambda: 1e5)
+    with pytest.raises(MemoryError, match="Posterior.covariances.*trajectory\\(\\).std"):
+        _ = post.covariances

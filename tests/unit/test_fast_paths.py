@@ -16,7 +16,8 @@ import torch
 
 import torchpromp as tp
 from torchpromp.core.conditioning import condition_gaussians, condition_observed, cov_block
-from torchpromp.model.posterior import PriorBlocks, condition_mixture
+from torchpromp.model.posterior import condition_mixture
+from torchpromp.model.prior_blocks import PriorBlocks
 
 F64 = torch.float64
 pytestmark = pytest.mark.usefixtures("one_thread")

@@ -30,6 +30,8 @@ Modules (one line each; ``eq.`` numbers are the paper's):
   :class:`~torchpromp.OnlineConditioner` (eq. 5, 16, 18).
 - ``phase``: phase (speed) estimation: the speed factor and time offset of an observed
   movement (eq. 18 on a grid).
+- ``phase_grid``: the candidate grids of phase estimation and the phase of an observation
+  under a candidate ``clip((t - t0) / (alpha T_mean), 0, 1)``.
 - ``phase_prior``: the speed prior of phase estimation and recognition with the timing
   marginalized.
 - ``posterior_update``: the posterior of the conditioned Gaussians from their factors

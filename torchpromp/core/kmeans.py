@@ -30,8 +30,10 @@ def kmeans_labels(X: torch.Tensor, n_clusters: int, generator: torch.Generator,
         if pot <= 0:
             idx = torch.randint(M, (n_local,), generator=generator)
         else:
-            u = torch.rand(n_local, generator=generator, dtype=X.dtype) * pot
-            idx = torch.searchsorted(torch.cumsum(closest.cpu(), 0), u.cpu()).clamp_max(M - 1)
+            # drawn and compared in float64 whatever X's dtype: a float32 fit seeds like a
+            # float64 fit of the same data (the same components, in the same order)
+            u = torch.rand(n_local, generator=generator, dtype=torch.float64) * float(pot)
+            idx = torch.searchsorted(torch.cumsum(closest.cpu().double(), 0), u).clamp_max(M - 1)
         cand = d2(X[idx.to(X.device)])                                  # (n_local, M)
         new_closest = torch.minimum(closest[None], cand)
         best = int(new_closest.sum(-1).argmin())

@@ -11,6 +11,8 @@ from __future__ import annotations
 
 import torch
 
+from .cache_keys import version
+
 
 # --------------------------------------------------------------------------- H products
 class _EntryInfo:
@@ -31,10 +33,10 @@ class _EntryInfo:
         self.identity = vals[:P] == list(range(P))
         self.onehot = {}
         self.tensors = (self.blocks, self.pos, self.first)
-        self.versions = tuple(t._version for t in self.tensors)
+        self.versions = tuple(version(t) for t in self.tensors)
 
     def valid(self) -> bool:
-        return tuple(t._version for t in self.tensors) == self.versions
+        return tuple(version(t) for t in self.tensors) == self.versions
 
 
 _ENTRY_CACHE: dict = {}
@@ -45,7 +47,7 @@ _ENTRY_BY_ID: dict = {}
 
 def _entry_info(idx: torch.Tensor) -> _EntryInfo:
     hit = _ENTRY_BY_ID.get(id(idx))
-    if hit is not None and hit[0] is idx and hit[1] == idx._version and hit[2].valid():
+    if hit is not None and hit[0] is idx and hit[1] == version(idx) and hit[2].valid():
         return hit[2]
     key = (tuple(idx.tolist()), str(idx.device))
     info = _ENTRY_CACHE.get(key)
@@ -55,7 +57,7 @@ def _entry_info(idx: torch.Tensor) -> _EntryInfo:
         info = _ENTRY_CACHE[key] = _EntryInfo(idx)
     if len(_ENTRY_BY_ID) > 256:
         _ENTRY_BY_ID.clear()
-    _ENTRY_BY_ID[id(idx)] = (idx, idx._version, info)
+    _ENTRY_BY_ID[id(idx)] = (idx, version(idx), info)
     return info
 
 

@@ -15,6 +15,7 @@ import numpy as np
 import torch
 
 from .basis import PHASE_TOL, RBFBasis, check_phase
+from .cache_keys import version
 from .compression import MIN_STEPS_PER_BASIS, compress_positions, may_be_exact
 
 #: (DoF tuple, repeats, device) -> the ``dof_idx`` tensor of :func:`build_observations`
@@ -63,6 +64,19 @@ def max_magnitude(dtype: torch.dtype = torch.float64) -> float:
     return float(torch.finfo(dtype).max) ** 0.5 / 16
 
 
+def _non_real(x) -> str | None:
+    """``"boolean"`` or ``"complex"`` for such a number, tensor or array, else None."""
+    if isinstance(x, bool):
+        return "boolean"
+    if isinstance(x, complex):
+        return "complex"
+    if isinstance(x, torch.Tensor):
+        return "boolean" if x.dtype == torch.bool else "complex" if x.is_complex() else None
+    if isinstance(x, np.ndarray):
+        return {"b": "boolean", "c": "complex"}.get(x.dtype.kind)
+    return None
+
+
 def as_tensor(x, dtype, device, what: str) -> torch.Tensor:
     """``torch.as_tensor(x, dtype, device)`` that also takes numpy views with negative
     strides (``a[::-1]``, copied) and names the argument when ``x`` is not numeric.
@@ -77,8 +91,12 @@ def as_tensor(x, dtype, device, what: str) -> torch.Tensor:
         a tensor of ``x``'s shape (sharing memory with ``x`` where torch can).
 
     Raises:
-        TypeError: ``x`` cannot be converted to a numeric tensor.
+        TypeError: ``x`` cannot be converted to a numeric tensor, or holds booleans or
+            complex numbers (almost always a mask or a result passed by mistake).
     """
+    kind = _non_real(x)
+    if kind:
+        raise TypeError(f"{what}: got {kind} values; give real numbers")
     if isinstance(x, np.ndarray) and any(st < 0 for st in x.strides):
         x = x.copy(order="C")
     try:
@@ -134,6 +152,7 @@ def phase_in_range(z: torch.Tensor) -> bool:
     """
     if z.numel() == 0:
         return True
+    z = z.detach()                         # a check: no graph, no autograd warning
     if z.numel() == 1:                     # one phase: one read, no reduction
         v = float(z)
         return -PHASE_TOL <= v <= 1 + PHASE_TOL
@@ -168,6 +187,28 @@ def as_phase(phase, dtype, device, what: str = "phase") -> torch.Tensor:
                          "mark a missing observation with NaN in values, not in phase)")
     check_phase(z, what)
     return z
+
+
+def _batch_shape(z: torch.Tensor, kinds: list) -> torch.Size:
+    """The query batch shape of the phases, the values (velocities) and whole-sequence
+    noise matrices: their leading dims, broadcast, or a ``ValueError`` naming them."""
+    shapes = {"phase": z.shape[:-1]}
+    for kind, v, R, _, full in kinds:
+        shapes[kind] = v.shape[:-2]
+        if full and R.ndim > 2:
+            shapes[kind + " noise"] = R.shape[:-2]
+    if all(sh == z.shape[:-1] for sh in shapes.values()):
+        return z.shape[:-1]
+    try:
+        batch = torch.broadcast_shapes(*shapes.values())
+    except RuntimeError:
+        batch = None
+    if batch is None or math.prod(batch) == 0:
+        given = ", ".join(f"{k} {tuple(sh)}" for k, sh in shapes.items())
+        raise ValueError(f"the leading (query batch) dims do not broadcast or are empty: "
+                         f"{given}; give each query's phases, values and noise with the same "
+                         "leading dims (or leave them out where one serves all)")
+    return batch
 
 
 def build_observations(basis: RBFBasis, phase, dof_list: list[int], dof_names: list[str],
@@ -206,9 +247,12 @@ def build_observations(basis: RBFBasis, phase, dof_list: list[int], dof_names: l
     P = len(dof_list)
     N = basis.n_basis
     z = as_phase(phase, dt, dev)
-    if z.shape[-1] == 0 or z.numel() == 0:
+    if z.shape[-1] == 0:
         raise ValueError(f"phase: no observations (shape {tuple(z.shape)}); conditioning needs "
                          "at least one observed time step (the prior is model.trajectory)")
+    if z.numel() == 0:
+        raise ValueError(f"phase: an empty batch of queries (shape {tuple(z.shape)}); "
+                         "condition at least one query")
     n = z.shape[-1]
     kinds = []
     for kind, vals, nse, default in (("values", values, noise, default_noise),
@@ -228,7 +272,7 @@ def build_observations(basis: RBFBasis, phase, dof_list: list[int], dof_names: l
             raise ValueError(f"{kind}: {v.shape[-2]} time steps but phase has {n}")
         # a finite sum of squares: no NaN (missing), no inf (refused) and no value whose
         # square overflows (refused: eq. 18 would be NaN); else the entry-wise checks
-        complete = math.isfinite(float((v * v).sum()))
+        complete = math.isfinite(float((v * v).sum().detach()))
         if not complete and bool(torch.isinf(v).any()):
             idx = torch.isinf(v).nonzero()[0].tolist()
             raise ValueError(f"{kind}: inf at index {idx} (query..., time step, DoF "
@@ -249,9 +293,7 @@ def build_observations(basis: RBFBasis, phase, dof_list: list[int], dof_names: l
     if not kinds:
         raise ValueError("no observations: give values (and/or velocities)")
     _refuse_exact_excess(kinds, n, N, dof_list, dof_names)
-    shapes = [k[1].shape[:-2] for k in kinds]
-    batch = (z.shape[:-1] if all(sh == z.shape[:-1] for sh in shapes)
-             else torch.broadcast_shapes(z.shape[:-1], *shapes))
+    batch = _batch_shape(z, kinds)
     if compress is not None and len(kinds) == 1 and kinds[0][0] == "values":
         out = _compressed(basis, z, kinds[0], dof_list, float(compress))
         if out is not None:
@@ -269,7 +311,8 @@ def build_observations(basis: RBFBasis, phase, dof_list: list[int], dof_names: l
             row_idx.append(ix.unsqueeze(-1).expand(*batch, n, P).reshape(*batch, n * P))
             rows.append(r)
         else:
-            if kind == "values" and z.ndim == 1 and n == 1 and not batch:
+            if kind == "values" and z.ndim == 1 and n == 1 and not batch \
+                    and not z.requires_grad:
                 # one query at one phase: N numbers without torch ops, repeated per DoF
                 phis.append(torch.stack([basis.row(float(z))] * P))
             else:
@@ -416,10 +459,10 @@ def entry_dofs(dof_list: list[int], repeats: int, device) -> torch.Tensor:
     """
     key = (tuple(dof_list), int(repeats), str(device))
     hit = _DOF_IDX_CACHE.get(key)
-    if hit is not None and hit[0]._version == hit[1]:
+    if hit is not None and version(hit[0]) == hit[1]:
         return hit[0]
     if len(_DOF_IDX_CACHE) > 256:
         _DOF_IDX_CACHE.clear()
     t = torch.as_tensor(list(dof_list) * int(repeats), dtype=torch.long, device=device)
-    _DOF_IDX_CACHE[key] = (t, t._version)
+    _DOF_IDX_CACHE[key] = (t, version(t))
     return t

@@ -107,7 +107,8 @@ def mixture_moments(probs: torch.Tensor, means: torch.Tensor) -> tuple:
         mu = means[..., k, :]
         weighted = mu * probs[..., k, None]                  # in the layout of means
         if k == 0:
-            mean, second = weighted, weighted * mu
+            # mean is accumulated in place: its own tensor (weighted is saved for autograd)
+            mean, second = weighted.clone(), weighted * mu
         else:
             mean.add_(weighted)
             second.addcmul_(weighted, mu)

@@ -17,36 +17,31 @@ import torch
 from ..core.analytic_shrinkage import SHRINKAGE_METHODS
 from ..core.em import fit_from, initialize
 from ..core.em_result import EMResult, final_log_resp, pooled_result
-from ..core.exceptions import ConvergenceWarning, DegenerateComponentWarning, user_stacklevel
+from ..core.exceptions import ConvergenceWarning, DegenerateComponentWarning
 from ..core.observations import as_tensor
 from ..core.phase import duration_log_std
 from ..core.projection import fitted_trajectories, project_trajectories
 from ..core.regularization import (
-    VARIANCE_FLOOR,
     Regularizers,
     data_shift,
     data_sums,
     data_sums_per_demo,
-    floored_columns,
     scale_regularizers,
 )
 from ..core.threads import threads_for
 from ..data.demonstrations import Demonstrations
-from ..data.outliers import odd_demos
+from .fit_warnings import warn_data, warn_degenerate
 from .serialization import BUFFERS, check_mixture_parameters
 from .timing_calibration import calibrate_temperature
 
 if TYPE_CHECKING:
     from .interaction import InteractionProMP
 
-__all__ = ["ANALYTIC_FLOOR", "MIN_EFFECTIVE_DEMOS", "POOLING_DEMOS", "PROVISIONAL_REG",
-           "VELOCITY_NOISE",
+__all__ = ["ANALYTIC_FLOOR", "POOLING_DEMOS", "PROVISIONAL_REG", "VELOCITY_NOISE",
            "FittingMixin"]
 
 #: provisional "auto" values of the fit that yields the responsibilities for the selection
 PROVISIONAL_REG = 1e-2
-#: fewer effective demos than this make a component degenerate (no sample covariance)
-MIN_EFFECTIVE_DEMOS = 2.0
 #: weight, in demos, of the pooled within-component covariance given to each component
 #: of the fitted mixture when reg_covar="auto" (:func:`torchpromp.core.em_result.pooled_result`,
 #: after EM; the held-out selection scores the demos' own covariances): as much as a
@@ -187,10 +182,8 @@ class FittingMixin:
         W = self.project(demos)
         shift = self.data_shift(demos, W)
         sums = self.data_sums(demos, W, shift)
-        self.warn_units(sums, shift)
         if self.preset_ is None:              # fold fits: the full fit has warned already
-            for message in odd_demos(demos):
-                warnings.warn(message, UserWarning, stacklevel=user_stacklevel())
+            warn_data(self.dof_names, demos, sums, shift)
         regs = self.regularizers(sums, shift)
         shrink = self.shrinkage_factor(analytic or single)
         spread = duration_log_std(demos.durations)
@@ -208,65 +201,13 @@ class FittingMixin:
             regs, shrink = self.regularizers(sums, shift), self.shrinkage_factor()
         res = self.fit_em(W, regs, shrink, callback, start)
         self.set_em_result(res, regs, demos.durations.mean(), duration_log_std=spread)
-        self.warn_degenerate(demos, res, W)
+        warn_degenerate(self.weights_, demos, res, W)
         if self.selection_ is not None and self.timing_temperature == "auto":
             # after the final EM: the fold fits reuse the chosen values
             choice = calibrate_temperature(self, demos, W=W)
             self.timing_temperature_ = choice.temperature
             self.selection_.temperature_scores = choice.scores
         return self
-
-    def warn_units(self, sums: torch.Tensor, shift: torch.Tensor) -> None:
-        """Warn when a DoF's values are far below another's variation (units about 1e5
-        times apart, e.g. micrometres next to metres; :func:`~torchpromp.core.
-        regularization.floored_columns`): its variance is floored, its regularizer and
-        noise dwarf its own variation, and conditioning on it does nothing.
-
-        Args:
-            sums: ``(3, 4*D)`` moment sums of the training data (:meth:`data_sums`).
-            shift: ``(4*D,)`` their common shift (:meth:`data_shift`).
-        """
-        if self.preset_ is not None:          # a fold fit of a fit that has warned already
-            return
-        D = sums.shape[-1] // 4
-        small = floored_columns(sums[:, D:2 * D], shift[D:2 * D])
-        if small:
-            names = [self.dof_names[d] for d in small]
-            warnings.warn(f"DoF(s) {names}: values and variance below {VARIANCE_FLOOR:g} "
-                          "of the largest DoF's variance, so their variance is floored "
-                          "there and the model cannot learn their variation (conditioning "
-                          "on them does nothing). Give every DoF in units of comparable "
-                          "size (e.g. all positions in metres)", UserWarning, stacklevel=4)
-
-    def warn_degenerate(self, demos, res, W) -> None:
-        """Warn (:class:`~torchpromp.DegenerateComponentWarning`) for every component with
-        fewer than ``MIN_EFFECTIVE_DEMOS`` effective demos (``weights_ * M``): its
-        covariance is then only the regularizer, not an estimate from data. The message
-        names the demos the component holds (an odd recording often has a component of
-        its own).
-
-        Args:
-            demos: the M fitted demonstrations.
-            res: the EM result (its responsibilities assign the demos).
-            W: ``(M, D*N)`` their weights.
-        """
-        n_demos = len(demos)
-        counts = self.weights_ * n_demos
-        owner = None
-        for k, c in enumerate(counts.tolist()):
-            if c >= MIN_EFFECTIVE_DEMOS:
-                continue
-            if owner is None:
-                ones = torch.ones(1, W.shape[0], dtype=W.dtype, device=W.device)
-                owner = final_log_resp(res, W[None], ones)[0].argmax(-1).tolist()
-            held = [demos.describe(i) for i, o in enumerate(owner) if o == k]
-            which = (f", mostly {', '.join(held[:3])}" + (" ..." if len(held) > 3 else "")
-                     if held else "")
-            warnings.warn(f"mixture component {k} is responsible for {c:.3g} effective "
-                          f"demonstrations (of {n_demos}{which}); its covariance cannot be "
-                          "estimated from them: use fewer components or more demos (or "
-                          "check that recording: other units, another task)",
-                          DegenerateComponentWarning, stacklevel=user_stacklevel())
 
     def fit_em(self, W, regs, shrink, callback, init=None):
         """EM (eq. 11-15: :func:`torchpromp.core.em.initialize` + ``fit_from``, then the

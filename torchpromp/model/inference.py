@@ -21,10 +21,19 @@ from ..core.trajectory import trajectory_mean, trajectory_var
 from .one_shot import condition_one
 from .params import check_integer, check_seed
 from .phase_estimation import condition_with_phase
-from .posterior import Posterior, PriorBlocks, TrajectoryDistribution, condition_mixture
+from .posterior import Posterior, TrajectoryDistribution, condition_mixture
+from .prior_blocks import PriorBlocks
 from .value_range import far_outside, value_range
 
 __all__ = ["InferenceMixin"]
+
+
+def _check_flat(phi: torch.Tensor, what: str) -> None:
+    """Refuse a batch of output phases where the prior takes one ``(T,)`` vector."""
+    if phi.ndim != 2:
+        raise ValueError(f"{what}: phase_out must be one (T,) vector of phases, got shape "
+                         f"{tuple(phi.shape[:-1])} (a batch of output phases is for "
+                         "Posterior.trajectory, one row per query)")
 
 
 class InferenceMixin:
@@ -200,6 +209,7 @@ class InferenceMixin:
         """
         lay = self.layout()
         dof_list, phi, z = lay.output_basis(phase_out, dofs, derivative)
+        _check_flat(phi, "trajectory")
         idx = torch.as_tensor(dof_list, device=self.device)
         D, N = self.n_dofs, self.n_basis
         mu = trajectory_mean(self.means_, phi, idx, D, N)
@@ -231,6 +241,7 @@ class InferenceMixin:
                                 f">= 0 or None, got {generator!r}") from None
             generator = torch.Generator().manual_seed(seed)
         _, phi, _ = self.layout().output_basis(phase_out, None, False)
+        _check_flat(phi, "sample")
         k = torch.multinomial(self.weights_.cpu().double(), int(n), replacement=True,
                               generator=generator).to(self.device)
         eps = torch.randn(int(n), self.means_.shape[-1], generator=generator,

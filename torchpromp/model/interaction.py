@@ -203,6 +203,15 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
         """Indices of the DoFs that are not observed (the robot's)."""
         return [d for d in range(self.n_dofs) if d not in self.observed]
 
+    def _apply(self, fn, *args, **kwargs):
+        """``nn.Module``'s conversion (``.to``, ``.half()``, ...), refused before any buffer
+        changes when it would give a floating type other than float32 / float64."""
+        probe = fn(torch.zeros((), dtype=self.dtype))
+        if probe.is_floating_point() and probe.dtype not in (torch.float32, torch.float64):
+            raise TypeError(f"InteractionProMP holds float64 or float32 (Cholesky "
+                            f"factorizations need them); {probe.dtype} was asked for")
+        return super()._apply(fn, *args, **kwargs)
+
     @property
     def dtype(self) -> torch.dtype:
         """The floating type of the buffers and results (constructor ``dtype``, or the

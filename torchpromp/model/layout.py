@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import torch
 
 from ..core.basis import RBFBasis, check_phase
+from ..core.cache_keys import may_cache, version
 from ..core.observations import (
     Observations,
     as_tensor,
@@ -114,15 +115,15 @@ class Layout:
         dof_list = self.resolve(dofs, range(self.n_dofs))
         c = self.basis.centers
         key = None
-        if isinstance(phase_out, torch.Tensor):
+        if isinstance(phase_out, torch.Tensor) and not phase_out.requires_grad and may_cache():
             key = (id(phase_out), id(self.basis), bool(derivative),
                    float(self.duration) if derivative else None)
             hit = _OUT_BASIS_CACHE.get(key)
             if hit is not None:
                 src, v, cen, cv, conf, z, phi, pv = hit
-                if (src._version == v and self.basis.centers is cen and cen._version == cv
+                if (version(src) == v and self.basis.centers is cen and version(cen) == cv
                         and conf == (self.basis.width, self.basis.normalize)
-                        and phi._version == pv):
+                        and version(phi) == pv):
                     return dof_list, phi, z
         z = as_tensor(phase_out, c.dtype, c.device, "phase_out")
         if z.ndim == 0:
@@ -135,9 +136,9 @@ class Layout:
         if key is not None:
             if len(_OUT_BASIS_CACHE) > 16:
                 _OUT_BASIS_CACHE.clear()
-            _OUT_BASIS_CACHE[key] = (phase_out, phase_out._version, c, c._version,
+            _OUT_BASIS_CACHE[key] = (phase_out, version(phase_out), c, version(c),
                                      (self.basis.width, self.basis.normalize), z, phi,
-                                     phi._version)
+                                     version(phi))
         return dof_list, phi, z
 
     def recording_var(self, dofs: torch.Tensor, predictive, derivative: bool = False):

@@ -36,8 +36,9 @@ __all__ = ["OnlineConditioner"]
 
 
 def _kernels():
-    """The compiled step (:mod:`~torchpromp.core.online_kernels`), imported on first use, so that numba's
-    import (~0.3 s) is paid only by programs that stream, not by ``import torchpromp``."""
+    """The compiled step (:mod:`~torchpromp.core.online_kernels`), imported on first use, so
+    that numba's import (~0.3 s) is paid only by programs that stream, not by ``import
+    torchpromp``."""
     from ..core import online_kernels
 
     return online_kernels
@@ -205,6 +206,9 @@ class OnlineConditioner:
     def _value(self, value) -> np.ndarray:
         """The observation as a float64 numpy ``(P,)``, checked."""
         P = self._KPN[1]
+        if isinstance(value, torch.Tensor) and (value.dtype == torch.bool or value.is_complex()) \
+                or isinstance(value, np.ndarray) and value.dtype.kind in "bc":
+            raise TypeError(f"update: value must be {P} real numbers, got {value.dtype} values")
         if isinstance(value, torch.Tensor):
             y = value.detach() if value.requires_grad else value
             y = (y if y.dtype == torch.float64 and y.is_cpu
@@ -238,8 +242,10 @@ class OnlineConditioner:
             changes.
         """
         y = self._value(value)
+        if isinstance(phase, bool) or isinstance(phase, torch.Tensor) and phase.dtype == torch.bool:
+            raise TypeError(f"update: phase must be one float in [0, 1], got {phase!r}")
         try:
-            z = float(phase)
+            z = float(phase.detach() if isinstance(phase, torch.Tensor) else phase)
         except (TypeError, ValueError, RuntimeError):
             raise TypeError(f"update: phase must be one float in [0, 1], got "
                             f"{phase!r}") from None

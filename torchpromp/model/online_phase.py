@@ -32,7 +32,8 @@ import torch
 
 from ..core.conditioning import condition_gaussians
 from ..core.linalg import symmetrize_
-from ..core.observations import build_observations, noise_matrix
+from ..core.memory import physical_memory
+from ..core.observations import as_tensor, build_observations, noise_matrix
 from ..core.phase import (
     SPEED_PRIOR_FLOOR,
     PhaseEstimate,
@@ -56,16 +57,6 @@ logger = logging.getLogger(__name__)
 
 #: a candidate state larger than this [bytes] is logged as a warning
 STATE_WARN_BYTES = 2**30
-
-
-def physical_memory() -> float:
-    """This machine's physical memory [bytes] (inf where the OS does not say)."""
-    import os
-
-    try:
-        return float(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
-    except (ValueError, OSError, AttributeError):
-        return math.inf
 
 
 class PhaseEstimatingOnlineConditioner:
@@ -173,10 +164,12 @@ class PhaseEstimatingOnlineConditioner:
         """
         m, lay = self.model, self.layout
         P, N = len(self.dofs), m.n_basis
-        t = float(t)
+        if isinstance(t, bool) or isinstance(t, torch.Tensor) and t.dtype == torch.bool:
+            raise TypeError(f"update: time must be a number [s], got {t!r}")
+        t = float(t.detach() if isinstance(t, torch.Tensor) else t)
         if not math.isfinite(t):
             raise ValueError(f"update: time must be finite, got {t}")
-        y = torch.as_tensor(value, dtype=m.dtype, device=m.device)
+        y = as_tensor(value, m.dtype, m.device, "update: value").detach()
         if y.numel() != P:
             raise ValueError(f"update: value must hold {P} numbers (DoFs "
                              f"{[lay.dof_names[d] for d in self.dofs]}), got shape "

@@ -17,6 +17,7 @@ import logging
 
 import torch
 
+from ..core.observations import as_tensor
 from ..core.phase import (
     DEFAULT_MAX_BYTES,
     SPEED_PRIOR_FLOOR,
@@ -211,16 +212,16 @@ def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=No
     s = resolve_speed_prior(model, speed_prior_std, speed_prior_floor)
     tau = resolve_temperature(model, temperature)
     lay = model.layout()
-    t = as_times(times, model.dtype, model.device)
+    t = as_times(times, model.dtype, model.device).detach()       # a grid search: no graph
     dof_list = lay.resolve(dofs, lay.observed)
-    v = torch.as_tensor(values, dtype=model.dtype, device=model.device)
+    v = as_tensor(values, model.dtype, model.device, "values").detach()
     if v.ndim == 1 and len(dof_list) == 1:
         v = v[:, None]
     if v.shape != (t.shape[0], len(dof_list)):
         raise ValueError(f"values: expected shape ({t.shape[0]}, {len(dof_list)}) for "
                          f"{t.shape[0]} times and DoFs {[lay.dof_names[d] for d in dof_list]},"
                          f" got {tuple(v.shape)}")
-    a, o = phase_grids(model, float(t.min()), speed_factors, offsets)
+    a, o = phase_grids(model, float(t.detach().min()), speed_factors, offsets)
     cov, default_noise = timing_parameters(model)
     est = estimate_on_grid(lay.basis, torch.log(model.weights_), model.means_, cov, t, v,
                            dof_list, lay.dof_names, default_noise[dof_list], lay.duration,

@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import math
 
+import numpy as np
 import torch
 
 from ..core.compression import predicted_var_bound
@@ -18,10 +19,10 @@ from ..core.conditioning import (
     condition_gaussians,
     condition_observed,
     condition_observed_rows,
-    cov_block,
     mixture_probs,
 )
 from ..core.linalg import symmetrize
+from ..core.memory import check_fits
 from ..core.observation_rows import (
     observed_blocks,
 )
@@ -40,6 +41,7 @@ from ..core.trajectory import (
     trajectory_var,
 )
 from .layout import Layout
+from .prior_blocks import PriorBlocks
 
 #: largest intermediate of a trajectory-variance chunk, in bytes (the ``(b, K, m, T, Q)``
 #: products of :func:`posterior_trajectory_var`; queries are processed b at a time)
@@ -91,83 +93,6 @@ class TrajectoryDistribution:
 
     def __repr__(self) -> str:
         return f"TrajectoryDistribution(mean={tuple(self.mean.shape)}, dofs={self.dof_names})"
-
-
-class PriorBlocks:
-    """The blocks of a prior ``N(mean_k, cov_k)`` that conditioning reads, gathered once.
-
-    Conditioning on the DoFs ``O`` reads only ``mean[O]`` and ``cov[O, O]`` (eq. 18), and
-    a posterior mean of DoFs ``R`` only ``mean[R]`` and ``cov[R, O]`` (eq. 5). A model
-    conditions the same prior over and over, so these gathers are cached per DoF tuple.
-    The cache belongs to one ``(mean, cov)`` pair and is stale as soon as either tensor
-    is replaced or modified in place (:meth:`matches`).
-
-    Args:
-        mean: ``(K, D*N)`` prior means.
-        cov: ``(K, D*N, D*N)`` prior covariances.
-        D: the number of DoFs.
-        N: basis functions per DoF.
-    """
-
-    def __init__(self, mean: torch.Tensor, cov: torch.Tensor, D: int, N: int):
-        self.mean, self.cov, self.D, self.N = mean, cov, int(D), int(N)
-        self._versions = (mean._version, cov._version)
-        self._means, self._covs = {}, {}
-        self._keys = {}
-
-    def _key(self, idx: torch.Tensor) -> tuple:
-        """``tuple(idx.tolist())``, looked up by identity for the cached index tensors."""
-        hit = self._keys.get(id(idx))
-        if hit is not None and hit[0] is idx and hit[1] == idx._version:
-            return hit[2]
-        if len(self._keys) > 256:
-            self._keys.clear()
-        key = tuple(idx.tolist())
-        self._keys[id(idx)] = (idx, idx._version, key)
-        return key
-
-    def matches(self, mean: torch.Tensor, cov: torch.Tensor) -> bool:
-        """Whether the cache holds blocks of exactly these (unmodified) tensors."""
-        return (mean is self.mean and cov is self.cov
-                and (mean._version, cov._version) == self._versions)
-
-    def mean_rows(self, rows: torch.Tensor) -> torch.Tensor:
-        """``mean[:, rows blocks]``: ``(K, R*N)`` for ``rows`` ``(R,)`` long."""
-        key = self._key(rows)
-        out = self._means.get(key)
-        if out is None:
-            m = self.mean.reshape(-1, self.D, self.N).index_select(-2, rows)
-            out = self._means[key] = m.flatten(-2)
-        return out
-
-    def cov_rows(self, rows: torch.Tensor, cols: torch.Tensor) -> torch.Tensor:
-        """``cov[:, rows blocks, cols blocks]``: ``(K, R*N, C*N)``."""
-        key = (self._key(rows), self._key(cols))
-        out = self._covs.get(key)
-        if out is None:
-            out = self._covs[key] = cov_block(self.cov, rows, cols, self.D, self.N)
-        return out
-
-    def observed_state(self, dof_list: list[int]) -> tuple:
-        """What one observation of the DoFs ``dof_list`` (increasing) reads from the
-        prior in :mod:`~torchpromp.model.one_shot`, cached per DoF tuple:
-        ``(dof_idx (P,), blocks (P,), pos (P,), Z)`` with the entries' DoFs, the observed
-        blocks (:func:`~torchpromp.core.observation_rows.observed_blocks`) and ``Z =
-        [cov[O, O] | mean[O]]``, a C-contiguous float64 numpy array ``(K, P*N, P*N + 1)``:
-        the observed-weights state of the streaming kernels
-        (:mod:`~torchpromp.model.online_kernels`). Treat ``Z`` as read-only (the kernel
-        that scores an observation, ``innovation``, does not write it; it stays writable
-        so that the kernels keep one compiled specialization)."""
-        key = ("state", tuple(dof_list))
-        hit = self._covs.get(key)
-        if hit is None:
-            dof_idx = entry_dofs(dof_list, 1, self.mean.device)
-            blocks, pos = observed_blocks(dof_idx)
-            cov = self.cov_rows(blocks, blocks).detach().cpu().double()
-            mean = self.mean_rows(blocks).detach().cpu().double()
-            Z = torch.cat([cov, mean.unsqueeze(-1)], -1).numpy()
-            hit = self._covs[key] = (dof_idx, blocks, pos, Z)
-        return hit
 
 
 def condition_mixture(layout: Layout, log_weights, mean, cov, ll_prev, phase, values,
@@ -354,6 +279,10 @@ class Posterior:
         """``(..., K, D*N, D*N)`` posterior weight covariances ``Sigma - K H Sigma`` (eq. 5),
         materialized on demand (``Sigma - V^T V``, symmetrized)."""
         lay = self.layout
+        d = self._prior_cov.shape[-1]
+        check_fits((*self.log_likelihood.shape, d, d), self._prior_cov.element_size(),
+                   "Posterior.covariances", "read trajectory().std, which never forms them, "
+                   "or condition fewer queries at a time")
         V = update_factor(self._prior_cov, self._cond, None, lay.n_dofs, lay.n_basis)
         return symmetrize(self._prior_cov - V.transpose(-1, -2) @ V)
 
@@ -450,5 +379,13 @@ class Posterior:
         Returns:
             :class:`Posterior` conditioned on all observations so far.
         """
+        lead = tuple(tuple(getattr(x, "shape", None) or np.shape(x))[:-k]
+                     for x, k in ((phase, 1), (values, 2)))
+        try:
+            torch.broadcast_shapes(self.batch_shape, *lead)
+        except RuntimeError:
+            raise ValueError(f"condition: phase / values with leading dims {lead[0]} / "
+                             f"{lead[1]} do not broadcast with this posterior's query batch "
+                             f"shape {tuple(self.batch_shape)}") from None
         return condition_mixture(self.layout, self._log_weights, self.means, self.covariances,
                                  self.log_likelihood, phase, values, dofs, noise, **kw)

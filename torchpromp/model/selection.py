@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 
 import torch
 
+from ..core.cache_keys import version
 from ..core.mixture import coupling_factor, estimate_gaussian_parameters
 from .layout import Layout
 from .selection_scoring import (
@@ -169,7 +170,7 @@ def fold_queries(layout: Layout, demos, held_out: list, n_points: int) -> tuple:
         (:func:`~.selection_scoring.stack_folds`) and the number of scored entries.
     """
     tensors = tuple(demos.trajectories) + tuple(demos.times)
-    stamp = tuple((id(t), t._version) for t in tensors)
+    stamp = tuple((id(t), version(t)) for t in tensors)
     key = (id(demos), tuple(map(tuple, held_out)), int(n_points), PREFIXES,
            tuple(layout.observed), tuple(layout.inferred), layout.basis.centers.dtype)
     hit = _QUERY_CACHE.get(key)
