@@ -6,6 +6,8 @@ Modules (one line each; ``eq.`` numbers are the paper's):
   toward a per-DoF diagonal target.
 - ``basis``: normalized Gaussian radial basis functions over the phase and their
   derivative (eq. 1-3).
+- ``cache_keys``: when a cached tensor derived from another is still valid (version
+  counters; inference-mode tensors are never reused).
 - ``compression``: long observation sequences compressed to their sufficient statistics
   (eq. 5, 9, 18).
 - ``conditioning``: conditioning of Gaussian weight distributions on partial observations
@@ -20,6 +22,8 @@ Modules (one line each; ``eq.`` numbers are the paper's):
 - ``linalg``: Cholesky helpers: jittered factorization, solves, Gaussian log-densities.
 - ``mixture``: E- and M-steps of a Gaussian mixture over weight vectors, batched
   (eq. 11-15).
+- ``memory``: the machine's physical memory; a tensor larger than it is refused before
+  it is allocated.
 - ``noise_grid``: conditioning at a whole grid of observation-noise scales from one
   eigendecomposition.
 - ``observation_rows``: the rows of the observation matrix ``H`` and the products with
