@@ -22,6 +22,9 @@ val_observed_fraction: 1.0
 # with the square of the demos (160 demos: 30 s), so it is skipped above loocv_max_demos
 loocv: true
 loocv_max_demos: 200
+# start EM from the data's task labels (data.labels for a CSV folder) instead of k-means:
+# for recordings whose many jittering DoFs outweigh the few that tell the tasks apart
+use_labels: false
 ckpt_name: model.pt
 # tqdm progress bars (rank 0 only); progress=false turns them off
 progress: true

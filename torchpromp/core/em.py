@@ -78,7 +78,8 @@ def as_batch(X: torch.Tensor, mask=None, reg=None):
 
 def initialize(X: torch.Tensor, mask, n_components: int, reg,
                generator: torch.Generator | Sequence[torch.Generator] | None = None,
-               n_init: int = 1, init=None, shrink=None, pooling: float = 0.0) -> EMInit:
+               n_init: int = 1, init=None, shrink=None, pooling: float = 0.0,
+               labels=None) -> EMInit:
     """Initial parameters for each of B problems and each of ``n_init`` restarts.
 
     Without ``init``: k-means++ labels (one run per restart, on the masked demos, in the
@@ -98,6 +99,8 @@ def initialize(X: torch.Tensor, mask, n_components: int, reg,
         shrink: optional ``(d, d)`` or ``(B, d, d)`` cross-DoF factor
             (:func:`~torchpromp.core.mixture.coupling_factor`).
         pooling: strength of :func:`pool_covariances` (0: none, scikit-learn's M-step).
+        labels: optional ``(M,)`` or ``(B, M)`` hard labels in ``[0, K)``: the start (one
+            M-step from them) instead of k-means; then ``n_init`` is 1.
 
     Returns:
         :class:`EMInit` with ``B * n_init`` rows.
@@ -116,15 +119,22 @@ def initialize(X: torch.Tensor, mask, n_components: int, reg,
     gens = list(generator) if isinstance(generator, Sequence) else [generator] * B
     if len(gens) != B:
         raise ValueError(f"{len(gens)} generators for {B} problems")
+    if labels is not None:
+        lab = torch.as_tensor(labels, device=X.device).long().expand(B, M)
+        n_init = 1
     resps = []
     for b in range(B):
         keep = mask[b] > 0
+        if labels is not None:
+            resps.append(torch.nn.functional.one_hot(lab[b], n_components).to(X.dtype)
+                         * keep[:, None])
+            continue
         s = reg[b].sqrt()
         s = torch.where(s > 0, s, torch.ones_like(s))
         for _ in range(n_init):
-            labels = kmeans_labels(X[b][keep] / s, n_components, gens[b])
+            km = kmeans_labels(X[b][keep] / s, n_components, gens[b])
             r = torch.zeros(M, n_components, dtype=X.dtype, device=X.device)
-            r[keep] = torch.nn.functional.one_hot(labels, n_components).to(X.dtype)
+            r[keep] = torch.nn.functional.one_hot(km, n_components).to(X.dtype)
             resps.append(r)
     resp = torch.stack(resps)
     Xr, mr, rr = (t.repeat_interleave(n_init, 0) for t in (X, mask, reg))

@@ -86,3 +86,4 @@ def warn_degenerate(weights: torch.Tensor, demos: Demonstrations, res: EMResult,
                       "estimated from them: use fewer components or more demos (or "
                       "check that recording: other units, another task)",
                       DegenerateComponentWarning, stacklevel=user_stacklevel())
+

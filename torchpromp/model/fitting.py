@@ -84,6 +84,9 @@ class FittingMixin:
 
     def _as_demos(self, demos, observed=None, dof_names=None, times=None) -> Demonstrations:
         if isinstance(demos, Demonstrations):
+            if dof_names is not None or times is not None:
+                raise TypeError("fit: dof_names and times are for a list of arrays; "
+                                "Demonstrations carry their own")
             if observed is not None:
                 demos = Demonstrations(demos.trajectories, demos.times, demos.dof_names,
                                        observed=observed, labels=demos.labels)
@@ -115,7 +118,7 @@ class FittingMixin:
                                     self.ridge, dtype=self.dtype, device=self.device)
 
     def fit(self, demos, observed=None, dof_names=None, times=None,
-            callback=None) -> InteractionProMP:
+            callback=None, labels=None) -> InteractionProMP:
         """Fit the mixture (eq. 11-15) to unlabeled demonstrations; returns ``self``.
 
         Args:
@@ -123,17 +126,23 @@ class FittingMixin:
             observed: the observed DoFs (indices or names), as in
                 :class:`Demonstrations`; with :class:`Demonstrations` it replaces theirs.
             dof_names: with a list of arrays: the D DoF names (as in
-                :class:`Demonstrations`); ignored for :class:`Demonstrations`.
+                :class:`Demonstrations`); with :class:`Demonstrations` a ``TypeError``.
             times: with a list of arrays: the demos' time stamps, ``(T_i,)`` each (as in
-                :class:`Demonstrations`); ignored for :class:`Demonstrations`.
+                :class:`Demonstrations`); with :class:`Demonstrations` a ``TypeError``.
             callback: optional ``callback(iteration, lower_bound (B,), weights (B, K),
                 log_resp (B, M, K))`` called after every EM iteration (logging).
+            labels: optional task labels, ``(M,)`` integers in ``[0, K)`` with every
+                component present, or True for ``demos.labels``: EM starts from this
+                partition (one M-step) instead of k-means, then iterates as usual (the
+                components keep the labels' numbers unless EM moves demos). Default None:
+                unlabeled, the paper's setting.
 
         Raises:
             ValueError, ComponentCollapseError, ...: the model is then left exactly as it
                 was before the call (fitted or not).
         """
         demos = self._as_demos(demos, observed, dof_names, times)
+        start_labels = self.check_labels(labels, demos)
         d = demos.n_dofs * self.n_basis
         work = sum(int(y.shape[0]) for y in demos.trajectories) * d + \
             len(demos) * self.n_components * d * d
@@ -142,12 +151,48 @@ class FittingMixin:
         # (the fit assigns new tensors, it never writes into the old ones)
         before = {k: (dict(v) if k == "_buffers" else v) for k, v in self.__dict__.items()}
         try:
+            self._start_labels = start_labels
             with threads_for(work):            # small fits run on one intra-op thread
-                return self._fit(demos, callback)
+                self._fit(demos, callback)
+            del self._start_labels
+            return self
         except BaseException:
             self.__dict__.clear()
             self.__dict__.update(before)
             raise
+
+    def check_labels(self, labels, demos: Demonstrations):
+        """``fit``'s ``labels``, checked, as an ``(M,)`` long tensor (None: k-means).
+
+        Args:
+            labels: None / False, True (``demos.labels``), or ``(M,)`` integers in
+                ``[0, K)`` with every component present.
+            demos: the M demonstrations to fit.
+
+        Returns:
+            ``(M,)`` long tensor, or None.
+        """
+        if labels is None or labels is False:
+            return None
+        if labels is True:
+            if demos.labels is None:
+                raise ValueError("fit(labels=True): these demonstrations have no labels "
+                                 "(Demonstrations(..., labels=...), data.labels)")
+            labels = demos.labels
+        lab = torch.as_tensor(labels)
+        if lab.dtype == torch.bool or lab.is_complex() or lab.dtype.is_floating_point and \
+                not bool((lab == lab.round()).all()):
+            raise TypeError(f"labels: integers in [0, {self.n_components}) expected, got "
+                            f"{lab.dtype} values")
+        lab = lab.long().reshape(-1)
+        if lab.shape[0] != len(demos):
+            raise ValueError(f"labels: {lab.shape[0]} labels for {len(demos)} demos")
+        missing = sorted(set(range(self.n_components)) - set(lab.tolist()))
+        if bool((lab < 0).any()) or bool((lab >= self.n_components).any()) or missing:
+            raise ValueError(f"labels: one of 0 .. {self.n_components - 1} per demo with every "
+                             f"component present (n_components={self.n_components}); got "
+                             f"values {sorted(set(lab.tolist()))}")
+        return lab
 
     def _fit(self, demos: Demonstrations, callback) -> InteractionProMP:
         """:meth:`fit` on checked demonstrations."""
@@ -229,9 +274,10 @@ class FittingMixin:
         Returns:
             the pooled :class:`~torchpromp.core.em_result.EMResult` (one problem).
         """
+        given = self.initial_guess() if init is None else init
+        labels = getattr(self, "_start_labels", None) if given is None else None
         start = initialize(W, None, self.n_components, regs.reg, self.generator(),
-                           self.n_init, self.initial_guess() if init is None else init,
-                           shrink)
+                           self.n_init, given, shrink, labels=labels)
         res = fit_from(start, W, None, regs.reg, max_iter=self.max_iter, tol=self.tol,
                        callback=callback, shrink=shrink, cholesky=False)
         n = torch.full((1,), W.shape[0], dtype=W.dtype, device=W.device)

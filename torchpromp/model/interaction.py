@@ -107,7 +107,9 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
     correction ``c`` of conditioned variances (``min(prior, c posterior)``, 1 unless
     ``"auto"`` chose more; :meth:`Layout.conditional_var`),
     ``residual_var_`` (D,) the
-    noise of a recording about its ProMP trajectory (``trajectory(..., predictive=True)``),
+    noise of a recording about its ProMP trajectory (``trajectory(..., predictive=True)``;
+    under ``obs_noise="auto"`` the demos' residual variance times ``noise_scale_``, i.e.
+    ``obs_noise_``),
     ``selection_`` the score table of the ``"auto"`` choice (or None), ``duration_`` mean
     demo duration in seconds (converts phase to time derivatives),
     ``timing_reg_scale_`` and ``timing_noise_scale_`` the timing model of phase estimation

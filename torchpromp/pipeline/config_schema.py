@@ -110,6 +110,7 @@ class TrainConfig:
     val_observed_fraction: float = 1.0
     loocv: bool = True
     loocv_max_demos: int = LOOCV_MAX_DEMOS
+    use_labels: bool = False
     ckpt_name: str = "model.pt"
     progress: bool = True
     data: dict[str, Any] = field(default_factory=dict)

@@ -59,7 +59,7 @@ def _gather_weights(fabric, W_local: torch.Tensor, n_total: int, world: int) -> 
 
 
 def fit(model: InteractionProMP, demos: Demonstrations, fabric=None, log_every: int = 1,
-        progress: bool = True) -> InteractionProMP:
+        progress: bool = True, labels=None) -> InteractionProMP:
     """Fit ``model`` on ``demos`` with EM, sharded over the processes of ``fabric``.
 
     Args:
@@ -70,6 +70,8 @@ def fit(model: InteractionProMP, demos: Demonstrations, fabric=None, log_every: 
             Fabric loggers every this many EM iterations.
         progress: show a ``tqdm`` bar of the EM iterations on rank 0 (see
             :mod:`torchpromp.pipeline.progress`); it ends at the number of iterations run.
+        labels: as :meth:`InteractionProMP.fit`: EM starts from these task labels (True:
+            ``demos.labels``) instead of k-means.
 
     Returns:
         ``model``, fitted, on ``fabric.device``.
@@ -88,6 +90,7 @@ def fit(model: InteractionProMP, demos: Demonstrations, fabric=None, log_every: 
     def reduce(x):
         return fabric.all_reduce(x, reduce_op="sum") if world > 1 else x
 
+    lab = model.check_labels(labels, demos)
     lo, hi = shard_bounds(M, world, rank)
     shard = demos[list(range(lo, hi))]
     model.dof_names, model.observed = list(demos.dof_names), list(demos.observed)
@@ -99,7 +102,8 @@ def fit(model: InteractionProMP, demos: Demonstrations, fabric=None, log_every: 
         # (deterministic) choice on all of them; the sharded EM below then uses it
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
-            chooser = InteractionProMP(**model.get_params()).to(W.device).fit(demos)
+            chooser = InteractionProMP(**model.get_params()).to(W.device).fit(demos,
+                                                                             labels=lab)
         model.preset_selection(chooser.selected_values(), chooser.timing_scales())
     shrink = model.shrinkage_factor()
     regs = model.regularizers(reduce(model.data_sums(shard, W, shift)), shift)
@@ -107,7 +111,7 @@ def fit(model: InteractionProMP, demos: Demonstrations, fabric=None, log_every: 
     duration = reduce(shard.durations.sum().to(W)) / M
     # the k-means++ seeding runs identically on every process, on all the weights
     start = initialize(W_all, None, model.n_components, regs.reg, model.generator(),
-                       model.n_init, model.initial_guess(), shrink)
+                       model.n_init, model.initial_guess(), shrink, labels=lab)
     bar = progress_bar(model.max_iter, "EM", enabled=progress, rank=rank, unit="iter")
 
     def callback(it, lb, weights, log_resp):
@@ -175,7 +179,7 @@ def _fit_worker(fabric, model, train, val, cfg_values):
 def _fit_and_report(fabric, model, train, val, cfg_values):
     fabric.seed_everything(int(cfg_values["seed"]), verbose=False)
     model = fit(model, train, fabric, log_every=cfg_values["log_every"],
-                progress=cfg_values["progress"])
+                progress=cfg_values["progress"], labels=cfg_values.get("use_labels") or None)
     if fabric.is_global_zero and choice_summary(model):
         logger.info("%s", choice_summary(model))
     out = {"ckpt_path": cfg_values["ckpt_path"], "record_path": None, "log_dir": None,
@@ -436,7 +440,7 @@ def run_training(cfg) -> dict:
     values = {"seed": int(cfg.seed), "log_every": int(tr.log_every),
               "progress": bool(tr.progress), "ckpt_path": str(out_dir / cfg.ckpt_name),
               "val_observed_fraction": float(cfg.val_observed_fraction), "record": record,
-              "loocv": bool(cfg.get("loocv", True)),
+              "loocv": bool(cfg.get("loocv", True)), "use_labels": bool(cfg.get("use_labels")),
               "loocv_max_demos": int(cfg.get("loocv_max_demos", LOOCV_MAX_DEMOS))}
     if n_dev is not None and n_dev > 1 and strategy == "ddp_spawn":
         return fabric.launch(_fit_worker, model, train, val, values)

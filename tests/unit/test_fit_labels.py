@@ -1,0 +1,93 @@
+"""fit(demos, labels=...): EM starts from the given task partition instead of k-means."""
+
+import numpy as np
+import pytest
+import torch
+
+import torchpromp as tp
+
+
+def _swaying(seed=0):
+    """3 tasks told apart by one hand marker; 8 other markers only sway (random phase)."""
+    rng = np.random.default_rng(seed)
+    goals = {0: 0.9, 1: 1.35, 2: 1.15}
+    trajs, labels = [], []
+    for task in (0, 1, 2):
+        for _ in range(6):
+            n = int(rng.integers(180, 260))
+            t = np.linspace(0, 1, n)
+            s = np.clip((t - 0.05) / 0.5, 0, 1)
+            reach = 10 * s**3 - 15 * s**4 + 6 * s**5
+            hand = 0.95 + reach * (goals[task] + rng.normal(0, 0.03) - 0.95)
+            sway = 0.01 * np.sin(2 * np.pi * (1.5 * t + rng.uniform()))
+            others = [sway * (1 + 0.1 * j) + rng.normal(0, 2e-3, n) for j in range(24)]
+            robot = 0.5 * reach * (1 + task) + rng.normal(0, 5e-3, n)
+            trajs.append(np.stack([hand, *others, robot], -1))
+            labels.append(task)
+    return tp.Demonstrations(trajs, observed=list(range(25)), labels=labels)
+
+
+def _components(model, demos):
+    return [int(model.condition(z, y[:, demos.observed]).component)
+            for z, y in zip(demos.phases(), demos.trajectories)]
+
+
+def test_labels_start_keeps_the_tasks_and_their_numbers():
+    demos = _swaying()
+    model = tp.InteractionProMP(n_components=3, n_basis=10).fit(demos, labels=True)
+    assert _components(model, demos) == demos.labels.tolist()
+    again = tp.InteractionProMP(n_components=3, n_basis=10).fit(demos,
+                                                               labels=demos.labels.tolist())
+    assert torch.equal(model.means_, again.means_)
+
+
+def test_labels_on_well_separated_data_match_the_unlabeled_fit():
+    demos = tp.sim.toolbox(seed=0)
+    free = tp.InteractionProMP(n_components=3).fit(demos)
+    given = tp.InteractionProMP(n_components=3).fit(demos, labels=True)
+    assert _components(given, demos) == demos.labels.tolist()
+    # the same mixture, numbered by the labels
+    order = [int(np.argmin([float((free.means_[j] - given.means_[k]).abs().max())
+                            for j in range(3)])) for k in range(3)]
+    assert sorted(order) == [0, 1, 2]
+    torch.testing.assert_close(free.means_[order], given.means_, rtol=1e-6, atol=1e-8)
+
+
+@pytest.mark.parametrize("labels, error, match", [
+    ([0, 1], ValueError, "2 labels for"),
+    ("three", TypeError, None),
+    (np.full(48, 3), ValueError, "one of 0 .. 2"),
+    (np.r_[np.zeros(47), 1].astype(int), ValueError, "every component present"),
+    (np.linspace(0, 2, 48), TypeError, "integers"),
+    (np.ones(48, dtype=bool), TypeError, "integers"),
+])
+def test_bad_labels_are_refused_and_the_model_is_unchanged(labels, error, match):
+    demos = tp.sim.toolbox(seed=0)
+    model = tp.InteractionProMP(n_components=3).fit(demos)
+    before = model.means_.clone()
+    with pytest.raises(error, match=match):
+        model.fit(demos, labels=labels)
+    assert torch.equal(model.means_, before)
+
+
+def test_labels_true_needs_labels_and_dof_names_need_a_list():
+    demos = tp.sim.toolbox(seed=0)
+    bare = tp.Demonstrations(demos.trajectories, demos.times, demos.dof_names,
+                             observed=demos.observed)
+    with pytest.raises(ValueError, match="have no labels"):
+        tp.InteractionProMP(n_components=3).fit(bare, labels=True)
+    with pytest.raises(TypeError, match="Demonstrations carry their own"):
+        tp.InteractionProMP(n_components=3).fit(demos, dof_names=demos.dof_names)
+
+
+def test_train_py_fit_uses_the_labels_like_the_model():
+    from torchpromp.pipeline.config_schema import TrainConfig
+    from torchpromp.pipeline.training import fit
+
+    demos = _swaying(1)
+    ref = tp.InteractionProMP(n_components=3, n_basis=10).fit(demos, labels=True)
+    got = fit(tp.InteractionProMP(n_components=3, n_basis=10), demos, progress=False,
+              labels=True)
+    assert _components(got, demos) == demos.labels.tolist()
+    torch.testing.assert_close(got.means_, ref.means_, rtol=1e-9, atol=1e-12)
+    assert TrainConfig().use_labels is False                 # the default: unlabeled
