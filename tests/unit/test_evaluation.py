@@ -403,3 +403,22 @@ def test_choice_summary_names_the_chosen_values():
     assert choice_summary(fixed.fit(demos)) == ""
     uncoupled = tp.InteractionProMP(n_components=2, n_basis=8, coupling_shrinkage=1.0)
     assert "predicts each task's mean" in choice_summary(uncoupled.fit(demos))
+
+
+def test_eval_robot_switches_the_cartesian_error(tmp_path):
+    """eval.robot: "auto" uses the KUKA only for DoFs named robot_q1..7; none / null is off."""
+    import json
+
+    import torchpromp as tp
+    from torchpromp.pipeline.config_schema import EvalConfig
+    from torchpromp.pipeline.report import evaluate_model
+
+    demos = tp.Demonstrations.load("toolbox")
+    model = tp.InteractionProMP(n_components=3, n_basis=8).fit(demos)
+    keys = {}
+    for robot in ("auto", "none", None):
+        res = evaluate_model(model, demos[[0, 1]], evaluations=["reconstruction"],
+                             out_dir=tmp_path / str(robot), robot=robot, fractions=(1.0,))
+        keys[robot] = "cartesian_rms_m" in json.dumps(res)
+    assert keys == {"auto": True, "none": False, None: False}
+    assert EvalConfig().robot == "auto"

@@ -59,3 +59,18 @@ def test_plot_posterior_observed_without_names_marks_the_models_observed_dofs(fi
     pyplot().close(fig)
     with pytest.raises(ValueError, match="observed: give"):
         plot_posterior(model, post, observed=(z[:8],))
+
+
+def test_plot_posterior_truth_of_all_dofs_is_read_by_name(fitted):
+    model, demos = fitted
+    d = demos[0]
+    z, y = d.phases()[0], d.trajectories[0]
+    post = model.condition(z[:8], y[:8, :1])
+    name = model.dof_names[2]
+    fig = plot_posterior(model, post, dofs=[name], truth=(z, y))      # all D columns
+    ax = next(ax for ax in fig.axes if ax.get_title() == name)
+    (line,) = [ln for ln in ax.get_lines() if ln.get_label() == "truth"]
+    np.testing.assert_allclose(line.get_ydata(), y[:, 2].numpy())
+    pyplot().close(fig)
+    with pytest.raises(ValueError, match="truth: values with 2 columns"):
+        plot_posterior(model, post, dofs=[name], truth=(z, y[:, :2]))

@@ -175,7 +175,7 @@ def timing_parameters(model) -> tuple:
 def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=None,
                    offsets=None, refine: bool = True, max_bytes: int = DEFAULT_MAX_BYTES,
                    speed_prior_std="auto", speed_prior_floor: float = SPEED_PRIOR_FLOOR,
-                   temperature="auto") -> PhaseEstimate:
+                   temperature="auto", n_offsets: int | None = None) -> PhaseEstimate:
     """Estimate the speed factor and time offset of observations (eq. 18 over a grid).
 
     Args:
@@ -203,6 +203,9 @@ def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=No
             ``"auto"`` (default) the model's ``timing_temperature_``, chosen by the fit on
             held-out demos; 1 the plain likelihood (see :func:`resolve_temperature`).
             Recognition always uses the plain likelihood.
+        n_offsets: the number of default offsets (31), as
+            :class:`~torchpromp.PhaseEstimatingOnlineConditioner` takes it (ignored with
+            ``offsets``).
 
     Returns:
         :class:`~torchpromp.core.phase.PhaseEstimate` (the most probable component C and
@@ -221,7 +224,7 @@ def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=No
         raise ValueError(f"values: expected shape ({t.shape[0]}, {len(dof_list)}) for "
                          f"{t.shape[0]} times and DoFs {[lay.dof_names[d] for d in dof_list]},"
                          f" got {tuple(v.shape)}")
-    a, o = phase_grids(model, float(t.detach().min()), speed_factors, offsets)
+    a, o = phase_grids(model, float(t.detach().min()), speed_factors, offsets, n_offsets)
     cov, default_noise = timing_parameters(model)
     est = estimate_on_grid(lay.basis, torch.log(model.weights_), model.means_, cov, t, v,
                            dof_list, lay.dof_names, default_noise[dof_list], lay.duration,

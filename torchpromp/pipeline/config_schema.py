@@ -98,6 +98,7 @@ class EvalConfig:
     fractions: list[float] = field(default_factory=lambda: [1.0, 0.4])
     split: str = "val"
     threads: int | None = 1
+    robot: str | None = "auto"
 
 
 @dataclass

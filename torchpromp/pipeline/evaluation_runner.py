@@ -270,7 +270,8 @@ def _run_evaluation(cfg) -> dict:
     train_demos = _training_demos(record, all_demos, split)
     res = evaluate_model(model, demos, evaluations=list(cfg.eval.evaluations),
                          out_dir=out_dir, fractions=tuple(cfg.eval.fractions),
-                         threads=cfg.eval.get("threads", 1), train_demos=train_demos)
+                         threads=cfg.eval.get("threads", 1), train_demos=train_demos,
+                         robot=cfg.eval.get("robot", "auto"))
     rsplit = {"name": split, "indices": idx, "n_demos": len(idx)}
     if record is not None:
         rsplit.update(seed=record["split"]["seed"], val_fraction=record["split"]["val_fraction"])

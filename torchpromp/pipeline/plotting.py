@@ -90,6 +90,24 @@ def plot_prior(model, components=None, dofs=None, demos=None, n_points: int = 10
     return fig
 
 
+def _truth_columns(model, truth, names: list):
+    """``truth`` as ``(phase (T,), values (T, Q))`` of the drawn DoFs ``names``: values of
+    all D DoFs are read by name; another width than Q or D is a ``ValueError``."""
+    if not isinstance(truth, (tuple, list)) or len(truth) != 2:
+        raise ValueError("truth: give (phase (T,), values (T, Q)) of the drawn DoFs, or "
+                         "(phase, values (T, D)) of all the model's DoFs")
+    z, y = torch.as_tensor(truth[0]), torch.as_tensor(truth[1])
+    if y.ndim == 1:
+        y = y[:, None]
+    width = y.shape[-1]
+    if width == len(names):
+        return z, y
+    if width == model.n_dofs:
+        return z, y[:, [model.dof_names.index(n) for n in names]]
+    raise ValueError(f"truth: values with {width} columns; give the {len(names)} drawn DoFs "
+                     f"{names} or all {model.n_dofs} DoFs of the model")
+
+
 def plot_posterior(model, post, dofs=None, truth=None, observed=None, n_points: int = 100,
                    query: int | None = None):
     """Prior of the recognized component and the posterior (mean +- 2 std, Fig. 7).
@@ -98,7 +116,8 @@ def plot_posterior(model, post, dofs=None, truth=None, observed=None, n_points: 
         model: the fitted InteractionProMP ``post`` was conditioned on.
         post: a Posterior of one query (or pass ``query`` to pick one of a batch).
         dofs: DoFs to draw, indices or names (default all D).
-        truth: optional ``(phase (T,), values (T, Q))`` ground truth of the drawn DoFs.
+        truth: optional ``(phase (T,), values (T, Q))`` ground truth of the drawn DoFs, or
+            ``(phase (T,), values (T, D))`` of all the model's DoFs (read by name).
         observed: optional ``(phase (n,), values (n, Q'), dof_names)`` observations to mark;
             ``(phase, values)`` alone means the values of the model's observed DoFs.
         n_points: number of phases in [0, 1] drawn.
@@ -116,6 +135,8 @@ def plot_posterior(model, post, dofs=None, truth=None, observed=None, n_points: 
         observed = (torch.as_tensor(observed[0]), torch.as_tensor(observed[1]), observed[2])
     z = torch.linspace(0, 1, n_points, dtype=model.dtype)
     dist = post.trajectory(z, dofs)
+    if truth is not None:
+        truth = _truth_columns(model, truth, dist.dof_names)
     prior = model.trajectory(z, dofs)
     mean, std = dist.mean, dist.std
     comp = post.component

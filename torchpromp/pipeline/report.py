@@ -29,7 +29,8 @@ logger = logging.getLogger(__name__)
 
 
 def _auto_robot(model, robot):
-    if robot is None or robot is False:
+    if robot is None or robot is False or (isinstance(robot, str) and
+                                           robot.lower() in ("none", "null", "")):
         return None
     if robot != "auto":
         if isinstance(robot, str):
@@ -43,9 +44,13 @@ def _auto_robot(model, robot):
     try:
         from torchpromp.robotics import load_robot
 
-        return load_robot("kuka_lwr4")
+        rob = load_robot("kuka_lwr4")
     except ImportError:
         return None
+    logger.info("Cartesian error (eq. 23) through the KUKA LWR 4+: the inferred DoFs are "
+                "named robot_q1..robot_q7 (eval.robot=null turns it off, eval.robot=<URDF> "
+                "names your robot)")
+    return rob
 
 
 def _md_table(rows, header) -> str:
