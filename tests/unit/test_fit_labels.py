@@ -76,6 +76,12 @@ def test_labels_true_needs_labels_and_dof_names_need_a_list():
                              observed=demos.observed)
     with pytest.raises(ValueError, match="have no labels"):
         tp.InteractionProMP(n_components=3).fit(bare, labels=True)
+    model = tp.InteractionProMP(n_components=3).fit(demos)
+    init = tp.InteractionProMP(n_components=3, weights_init=model.weights_.numpy(),
+                               means_init=model.means_.numpy(),
+                               covariances_init=model.covariances_.numpy())
+    with pytest.raises(ValueError, match="two starts of EM"):
+        init.fit(demos, labels=True)
     with pytest.raises(TypeError, match="Demonstrations carry their own"):
         tp.InteractionProMP(n_components=3).fit(demos, dof_names=demos.dof_names)
 

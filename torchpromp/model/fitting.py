@@ -31,6 +31,7 @@ from ..core.regularization import (
 from ..core.threads import threads_for
 from ..data.demonstrations import Demonstrations
 from .fit_warnings import warn_data, warn_degenerate
+from .params import check_labels
 from .serialization import BUFFERS, check_mixture_parameters
 from .timing_calibration import calibrate_temperature
 
@@ -172,27 +173,8 @@ class FittingMixin:
         Returns:
             ``(M,)`` long tensor, or None.
         """
-        if labels is None or labels is False:
-            return None
-        if labels is True:
-            if demos.labels is None:
-                raise ValueError("fit(labels=True): these demonstrations have no labels "
-                                 "(Demonstrations(..., labels=...), data.labels)")
-            labels = demos.labels
-        lab = torch.as_tensor(labels)
-        if lab.dtype == torch.bool or lab.is_complex() or lab.dtype.is_floating_point and \
-                not bool((lab == lab.round()).all()):
-            raise TypeError(f"labels: integers in [0, {self.n_components}) expected, got "
-                            f"{lab.dtype} values")
-        lab = lab.long().reshape(-1)
-        if lab.shape[0] != len(demos):
-            raise ValueError(f"labels: {lab.shape[0]} labels for {len(demos)} demos")
-        missing = sorted(set(range(self.n_components)) - set(lab.tolist()))
-        if bool((lab < 0).any()) or bool((lab >= self.n_components).any()) or missing:
-            raise ValueError(f"labels: one of 0 .. {self.n_components - 1} per demo with every "
-                             f"component present (n_components={self.n_components}); got "
-                             f"values {sorted(set(lab.tolist()))}")
-        return lab
+        return check_labels(labels, demos, self.n_components,
+                            any(x is not None for x in self.init))
 
     def _fit(self, demos: Demonstrations, callback) -> InteractionProMP:
         """:meth:`fit` on checked demonstrations."""

@@ -6,10 +6,12 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import torch
 
 from ..data.validation import check_integer, check_number
 
-__all__ = ["STRING_OPTIONS", "check_auto_or_number", "check_integer", "check_number", "check_seed"]
+__all__ = ["STRING_OPTIONS", "check_auto_or_number", "check_integer", "check_labels",
+           "check_number", "check_seed"]
 
 
 def check_seed(name: str, value) -> int | None:
@@ -59,3 +61,43 @@ def check_auto_or_number(name: str, value, upper: float = math.inf):
     if not (math.isfinite(v) and 0 <= v <= upper):
         raise ValueError(f"{name} must be a finite number in [0, {upper}], got {value!r}")
     return v
+
+
+def check_labels(labels, demos, n_components: int, has_init: bool = False):
+    """``fit``'s ``labels`` (EM's start), checked, as an ``(M,)`` long tensor.
+
+    Args:
+        labels: None / False (k-means), True (``demos.labels``), or ``(M,)`` integers in
+            ``[0, n_components)`` with every component present.
+        demos: the M demonstrations to fit.
+        n_components: K.
+        has_init: whether ``weights_init`` / ``means_init`` / ``covariances_init`` are
+            given (another start: then labels are refused).
+
+    Returns:
+        ``(M,)`` long tensor, or None.
+    """
+    if labels is None or labels is False:
+        return None
+    if has_init:
+        raise ValueError("labels and weights_init / means_init / covariances_init are two "
+                         "starts of EM: give one of them")
+    if labels is True:
+        if demos.labels is None:
+            raise ValueError("fit(labels=True): these demonstrations have no labels "
+                             "(Demonstrations(..., labels=...), data.labels)")
+        labels = demos.labels
+    lab = torch.as_tensor(labels)
+    if lab.dtype == torch.bool or lab.is_complex() or lab.dtype.is_floating_point and \
+            not bool((lab == lab.round()).all()):
+        raise TypeError(f"labels: integers in [0, {n_components}) expected, got "
+                        f"{lab.dtype} values")
+    lab = lab.long().reshape(-1)
+    if lab.shape[0] != len(demos):
+        raise ValueError(f"labels: {lab.shape[0]} labels for {len(demos)} demos")
+    missing = sorted(set(range(n_components)) - set(lab.tolist()))
+    if bool((lab < 0).any()) or bool((lab >= n_components).any()) or missing:
+        raise ValueError(f"labels: one of 0 .. {n_components - 1} per demo with every "
+                         f"component present (n_components={n_components}); got "
+                         f"values {sorted(set(lab.tolist()))}")
+    return lab
