@@ -146,3 +146,52 @@ def test_posterior_covariances_larger_than_memory_are_refused(toolbox, monkeypat
     monkeypatch.setattr(memory, "physical_memory", lambda: 1e5)
     with pytest.raises(MemoryError, match="Posterior.covariances.*trajectory\\(\\).std"):
         _ = post.covariances
+
+
+def test_gradients_through_the_model_parameters_twice_and_deepcopy(toolbox):
+    """The prior-block cache never keeps a graph: backward twice through means_, a
+    gradient after the cache was filled without grad, deepcopy afterwards."""
+    import copy
+
+    demos, _ = toolbox
+    model = tp.InteractionProMP(n_components=3).fit(demos)
+    z, y = demos.phases()[0][:20], demos.trajectories[0][:20, :3]
+    po = torch.linspace(0, 1, 15, dtype=torch.float64)
+    model.condition(z, y).trajectory(po)                 # fills the cache without grad
+    model.means_.requires_grad_(True)
+    try:
+        grads = []
+        for _ in range(2):
+            model.means_.grad = None
+            model.condition(z, y).trajectory(po).mean.sum().backward()
+            grads.append(model.means_.grad.clone())
+        assert float(grads[0].abs().sum()) > 0
+        torch.testing.assert_close(grads[0], grads[1])
+        copy.deepcopy(model)
+    finally:
+        model.means_.requires_grad_(False)
+    assert torch.equal(model.condition(z, y).trajectory(po).mean,
+                       copy.deepcopy(model).condition(z, y).trajectory(po).mean)
+
+
+def test_complex_conversion_is_refused(toolbox):
+    import warnings
+
+    _, model = toolbox
+    with warnings.catch_warnings(), pytest.raises(TypeError, match="float64 or float32"):
+        warnings.simplefilter("ignore", UserWarning)     # torch's "complex modules" note
+        model.to(torch.complex64)
+    assert model.dtype == torch.float64
+
+
+def test_labels_of_another_shape_and_robot_of_other_joints(tmp_path):
+    from torchpromp.pipeline.report import evaluate_model
+
+    demos = tp.sim.toolbox(seed=0)
+    with pytest.raises(ValueError, match=r"one label per demo, shape \(48,\)"):
+        tp.InteractionProMP(n_components=3).fit(demos, labels=demos.labels.reshape(6, 8))
+    two = tp.sim.two_agent(seed=0)
+    model = tp.InteractionProMP(n_components=4, n_basis=6).fit(two)
+    with pytest.raises(ValueError, match="has 7 joints but the model infers 12 DoFs"):
+        evaluate_model(model, two[[0]], evaluations=["reconstruction"], robot="kuka_lwr4",
+                       out_dir=tmp_path, fractions=(1.0,))

@@ -97,3 +97,19 @@ def test_train_py_fit_uses_the_labels_like_the_model():
     assert _components(got, demos) == demos.labels.tolist()
     torch.testing.assert_close(got.means_, ref.means_, rtol=1e-9, atol=1e-12)
     assert TrainConfig().use_labels is False                 # the default: unlabeled
+
+
+def test_train_py_use_labels_skips_the_unlabeled_loocv_and_names_the_split(caplog):
+    import logging
+
+    from torchpromp.pipeline.model_selection import training_loocv
+    from torchpromp.pipeline.training import fit
+
+    demos = _swaying(2)
+    model = tp.InteractionProMP(n_components=3, n_basis=10).fit(demos, labels=True)
+    with caplog.at_level(logging.INFO, logger="torchpromp.pipeline.model_selection"):
+        assert training_loocv(model, demos, 1.0, True, 200, True, False) is None
+    assert "use_labels=true" in caplog.text
+    with pytest.raises(ValueError, match="use_labels: .*validation split"):
+        fit(tp.InteractionProMP(n_components=3, n_basis=10), demos[list(range(12))],
+            progress=False, labels=True)                  # task 2 not among these demos

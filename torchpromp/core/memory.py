@@ -17,7 +17,7 @@ def physical_memory() -> float:
         return math.inf
 
 
-def check_fits(shape, element_size: int, what: str, hint: str) -> None:
+def check_fits(shape, element_size: int, what: str, hint: str, copies: int = 1) -> None:
     """Raise ``MemoryError`` when a tensor of ``shape`` would exceed physical memory.
 
     Args:
@@ -25,9 +25,11 @@ def check_fits(shape, element_size: int, what: str, hint: str) -> None:
         element_size: bytes per entry.
         what: the tensor's name in the message.
         hint: what to do instead, appended to the message.
+        copies: how many tensors of that size its computation holds at once.
     """
-    nbytes = math.prod(int(n) for n in shape) * int(element_size)
+    nbytes = math.prod(int(n) for n in shape) * int(element_size) * int(copies)
     if nbytes > physical_memory():
         raise MemoryError(f"{what} of shape {tuple(int(n) for n in shape)} would take "
-                          f"{nbytes / 2**30:.3g} GiB, more than this machine's "
+                          f"{'' if copies == 1 else f'{copies} x '}"
+                          f"{nbytes / copies / 2**30:.3g} GiB, more than this machine's "
                           f"{physical_memory() / 2**30:.3g} GiB; {hint}")

@@ -144,7 +144,8 @@ class InferenceMixin:
         cache = self.__dict__.get("_prior_blocks_cache")
         if cache is None or not cache.matches(self.means_, self.covariances_):
             cache = PriorBlocks(self.means_, self.covariances_, self.n_dofs, self.n_basis)
-            self.__dict__["_prior_blocks_cache"] = cache
+            # a prior that requires grad: its blocks carry the graph of this call only
+            self.__dict__["_prior_blocks_cache"] = None if cache.grad else cache
         return cache
 
     def recognize(self, phase, values, dofs=None, **kw) -> torch.Tensor:

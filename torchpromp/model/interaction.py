@@ -209,7 +209,8 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
         """``nn.Module``'s conversion (``.to``, ``.half()``, ...), refused before any buffer
         changes when it would give a floating type other than float32 / float64."""
         probe = fn(torch.zeros((), dtype=self.dtype))
-        if probe.is_floating_point() and probe.dtype not in (torch.float32, torch.float64):
+        if (probe.is_floating_point() or probe.is_complex()) and \
+                probe.dtype not in (torch.float32, torch.float64):
             raise TypeError(f"InteractionProMP holds float64 or float32 (Cholesky "
                             f"factorizations need them); {probe.dtype} was asked for")
         return super()._apply(fn, *args, **kwargs)

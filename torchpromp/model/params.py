@@ -92,7 +92,10 @@ def check_labels(labels, demos, n_components: int, has_init: bool = False):
             not bool((lab == lab.round()).all()):
         raise TypeError(f"labels: integers in [0, {n_components}) expected, got "
                         f"{lab.dtype} values")
-    lab = lab.long().reshape(-1)
+    if lab.ndim != 1:
+        raise ValueError(f"labels: one label per demo, shape ({len(demos)},), got "
+                         f"{tuple(lab.shape)}")
+    lab = lab.long()
     if lab.shape[0] != len(demos):
         raise ValueError(f"labels: {lab.shape[0]} labels for {len(demos)} demos")
     missing = sorted(set(range(n_components)) - set(lab.tolist()))

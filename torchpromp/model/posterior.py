@@ -280,9 +280,10 @@ class Posterior:
         materialized on demand (``Sigma - V^T V``, symmetrized)."""
         lay = self.layout
         d = self._prior_cov.shape[-1]
+        # the product V^T V, the difference and its symmetrized copy: 3 of them at once
         check_fits((*self.log_likelihood.shape, d, d), self._prior_cov.element_size(),
                    "Posterior.covariances", "read trajectory().std, which never forms them, "
-                   "or condition fewer queries at a time")
+                   "or condition fewer queries at a time", copies=3)
         V = update_factor(self._prior_cov, self._cond, None, lay.n_dofs, lay.n_basis)
         return symmetrize(self._prior_cov - V.transpose(-1, -2) @ V)
 

@@ -33,6 +33,8 @@ class PriorBlocks:
     def __init__(self, mean: torch.Tensor, cov: torch.Tensor, D: int, N: int):
         self.mean, self.cov, self.D, self.N = mean, cov, int(D), int(N)
         self._versions = (version(mean), version(cov))
+        # blocks of a prior that requires grad carry its graph: they serve one call only
+        self.grad = bool(mean.requires_grad or cov.requires_grad)
         self._means, self._covs = {}, {}
         self._keys = {}
 
@@ -49,7 +51,8 @@ class PriorBlocks:
 
     def matches(self, mean: torch.Tensor, cov: torch.Tensor) -> bool:
         """Whether the cache holds blocks of exactly these (unmodified) tensors."""
-        return (mean is self.mean and cov is self.cov
+        return (mean is self.mean and cov is self.cov and not self.grad
+                and not (mean.requires_grad or cov.requires_grad)
                 and (version(mean), version(cov)) == self._versions)
 
     def mean_rows(self, rows: torch.Tensor) -> torch.Tensor:

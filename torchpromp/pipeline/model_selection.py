@@ -36,7 +36,7 @@ from .crossval import loocv
 
 __all__ = ["DEFAULT_TOLERANCE", "LOOCV_MAX_DEMOS", "MAX_DEFAULT_CANDIDATE", "ComponentSelection",
            "check_tolerance", "default_candidates", "loocv_score", "select_n_components",
-           "smallest_within_tolerance"]
+           "smallest_within_tolerance", "training_loocv"]
 
 logger = logging.getLogger(__name__)
 
@@ -254,3 +254,40 @@ def loocv_score(model: InteractionProMP, demos: Demonstrations, fraction: float 
     if not math.isfinite(sel.scores[0]):
         raise ValueError(f"every leave-one-out fit of K={k} failed")
     return {"rms": float(sel.scores[0]), "rms_std": float(sel.scores_std[0])}
+
+
+def training_loocv(model: InteractionProMP, train: Demonstrations, fraction: float,
+                   enabled: bool, max_demos: int, use_labels: bool, progress: bool):
+    """``train.py``'s LOOCV score of its training demos (:func:`loocv_score`), or None with
+    a log line saying why not.
+
+    Args:
+        model: the fitted model (its configuration is refitted in each fold).
+        train: the training demos.
+        fraction: observed fraction of each left-out demo.
+        enabled: the ``loocv`` config key.
+        max_demos: ``loocv_max_demos``: above it the score is skipped (its cost grows with
+            the square of the demos).
+        use_labels: ``use_labels``: the folds' refits would start from k-means, so the
+            score would not be this model's; skipped.
+        progress: show the folds' progress bar.
+
+    Returns:
+        :func:`loocv_score`'s dict, or None.
+    """
+    if not enabled:
+        return None
+    if use_labels:
+        logger.info("no leave-one-out score: use_labels=true, and its refits would start "
+                    "from k-means (the number of components is the number of labels)")
+        return None
+    if len(train) > max_demos:
+        logger.info("no leave-one-out score: %d training demos > loocv_max_demos=%d (its "
+                    "cost grows with the square of the demos; raise it to compute it)",
+                    len(train), max_demos)
+        return None
+    try:                                  # the score of tp.select_n_components, this K
+        return loocv_score(model, train, fraction, progress=progress)
+    except ValueError as err:
+        logger.warning("no leave-one-out score of the training demos: %s", err)
+        return None

@@ -99,6 +99,9 @@ def _truth_columns(model, truth, names: list):
     z, y = torch.as_tensor(truth[0]), torch.as_tensor(truth[1])
     if y.ndim == 1:
         y = y[:, None]
+    if z.ndim != 1 or y.shape[0] != z.shape[0]:
+        raise ValueError(f"truth: {tuple(z.shape)} phases for values of shape "
+                         f"{tuple(y.shape)}: give one phase per row")
     width = y.shape[-1]
     if width == len(names):
         return z, y

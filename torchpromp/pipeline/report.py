@@ -36,7 +36,12 @@ def _auto_robot(model, robot):
         if isinstance(robot, str):
             from torchpromp.robotics import load_robot
 
-            return load_robot(robot)
+            robot = load_robot(robot)
+        n = len(model.inferred)
+        if getattr(robot, "n_joints", n) != n:
+            raise ValueError(f"eval.robot / robot: {robot.name!r} has {robot.n_joints} joints "
+                             f"but the model infers {n} DoFs; give the robot of these joints "
+                             "or robot=None (eval.robot=null)")
         return robot
     names = [model.dof_names[d] for d in model.inferred]
     if len(names) != 7 or not all(n.startswith("robot_q") for n in names):

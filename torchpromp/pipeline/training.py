@@ -26,7 +26,7 @@ from torchpromp.core.phase import duration_log_std
 from torchpromp.data.demonstrations import Demonstrations
 from torchpromp.data.validation import check_number
 from torchpromp.model.interaction import InteractionProMP
-from torchpromp.pipeline.model_selection import LOOCV_MAX_DEMOS, loocv_score
+from torchpromp.pipeline.model_selection import LOOCV_MAX_DEMOS, training_loocv
 from torchpromp.pipeline.progress import progress_bar
 from torchpromp.pipeline.provenance import data_fingerprint, write_record
 from torchpromp.pipeline.run_logging import hparams, log_hyperparams, log_prior_figures
@@ -90,7 +90,12 @@ def fit(model: InteractionProMP, demos: Demonstrations, fabric=None, log_every: 
     def reduce(x):
         return fabric.all_reduce(x, reduce_op="sum") if world > 1 else x
 
-    lab = model.check_labels(labels, demos)
+    try:
+        lab = model.check_labels(labels, demos)
+    except ValueError as exc:
+        raise ValueError(f"use_labels: {exc} (the {M} training demos: the validation split "
+                         "may hold every demo of a task; lower val_fraction or change "
+                         "seed)") from None
     lo, hi = shard_bounds(M, world, rank)
     shard = demos[list(range(lo, hi))]
     model.dof_names, model.observed = list(demos.dof_names), list(demos.observed)
@@ -194,18 +199,10 @@ def _fit_and_report(fabric, model, train, val, cfg_values):
         out["val_rms"] = validation_rms(model, val, cfg_values["val_observed_fraction"])
         baselines = validation_baselines(model, val, train, cfg_values["val_observed_fraction"])
     out["val_baselines"] = baselines
-    out["loocv"] = None
-    limit = cfg_values.get("loocv_max_demos", LOOCV_MAX_DEMOS)
-    if cfg_values.get("loocv") and len(train) > limit:
-        logger.info("no leave-one-out score: %d training demos > loocv_max_demos=%d (its "
-                    "cost grows with the square of the demos; raise it to compute it)",
-                    len(train), limit)
-    elif cfg_values.get("loocv"):           # the score of tp.select_n_components, this K
-        try:
-            out["loocv"] = loocv_score(model, train, cfg_values["val_observed_fraction"],
-                                       progress=cfg_values["progress"])
-        except ValueError as err:
-            logger.warning("no leave-one-out score of the training demos: %s", err)
+    out["loocv"] = training_loocv(model, train, cfg_values["val_observed_fraction"],
+                                  bool(cfg_values.get("loocv")),
+                                  cfg_values.get("loocv_max_demos", LOOCV_MAX_DEMOS),
+                                  bool(cfg_values.get("use_labels")), cfg_values["progress"])
     final = {"final/lower_bound": model.lower_bound_, "final/n_iter": model.n_iter_}
     if out["val_rms"] is not None:
         final["val/rms"] = out["val_rms"]

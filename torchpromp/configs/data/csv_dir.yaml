@@ -7,5 +7,5 @@ time_column: time
 observed: null
 columns: null    # or the DoF columns to load, e.g. [human_x,...,robot_q7]: others are not read
 labels: null     # or each file's task, in sorted file order, e.g. [0,0,1,2]: evaluate.py
-                 # then scores recognition (fit never reads them)
+                 # then scores recognition (fit reads them only with use_labels=true)
 missing: error   # or interpolate: empty / NaN cells (occlusions) filled linearly in time
