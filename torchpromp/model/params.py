@@ -77,6 +77,9 @@ def check_labels(labels, demos, n_components: int, has_init: bool = False):
     Returns:
         ``(M,)`` long tensor, or None.
     """
+    if isinstance(labels, (bool, np.bool_)) or (isinstance(labels, torch.Tensor) and
+                                                labels.dtype == torch.bool and labels.ndim == 0):
+        labels = bool(labels)
     if labels is None or labels is False:
         return None
     if has_init:
@@ -87,9 +90,13 @@ def check_labels(labels, demos, n_components: int, has_init: bool = False):
             raise ValueError("fit(labels=True): these demonstrations have no labels "
                              "(Demonstrations(..., labels=...), data.labels)")
         labels = demos.labels
-    lab = torch.as_tensor(labels)
+    try:
+        lab = torch.as_tensor(labels)
+    except (TypeError, ValueError, RuntimeError):
+        raise TypeError(f"labels: integers in [0, {n_components}) expected, got "
+                        f"{type(labels).__name__}") from None
     if lab.dtype == torch.bool or lab.is_complex() or lab.dtype.is_floating_point and \
-            not bool((lab == lab.round()).all()):
+            not bool((torch.isfinite(lab) & (lab == lab.round())).all()):
         raise TypeError(f"labels: integers in [0, {n_components}) expected, got "
                         f"{lab.dtype} values")
     if lab.ndim != 1:
