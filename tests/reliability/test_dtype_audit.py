@@ -116,6 +116,7 @@ def test_batch_shape_mistakes_name_the_arguments(toolbox, call, match):
     lambda m, z, y: m.condition(z > 0.5, y),
     lambda m, z, y: m.condition(z, y.to(torch.complex128)),
     lambda m, z, y: m.condition(z, (y > 0).numpy()),
+    lambda m, z, y: m.condition(z.tolist(), (y > 0).tolist()),
     lambda m, z, y: tp.OnlineConditioner(m).update(0.1, y[0] > 0),
     lambda m, z, y: tp.OnlineConditioner(m).update(True, y[0]),
     lambda m, z, y: tp.estimate_phase(m, torch.arange(10.0) / 50, y > 0),

@@ -74,6 +74,11 @@ def _non_real(x) -> str | None:
         return "boolean" if x.dtype == torch.bool else "complex" if x.is_complex() else None
     if isinstance(x, np.ndarray):
         return {"b": "boolean", "c": "complex"}.get(x.dtype.kind)
+    if isinstance(x, (list, tuple)):
+        try:
+            return {"b": "boolean", "c": "complex"}.get(np.asarray(x).dtype.kind)
+        except (TypeError, ValueError):
+            return None                          # ragged or not numbers: as_tensor says so
     return None
 
 
