@@ -168,6 +168,13 @@ def test_gradients_through_the_model_parameters_twice_and_deepcopy(toolbox):
             grads.append(model.means_.grad.clone())
         assert float(grads[0].abs().sum()) > 0
         torch.testing.assert_close(grads[0], grads[1])
+        import warnings
+        with warnings.catch_warnings():
+            warnings.simplefilter("error")           # no "requires_grad ... to a scalar"
+            zz, yy = demos.phases()[0], demos.trajectories[0][:, :3]    # long: compressed
+            model.covariances_.requires_grad_(True)
+            model.condition(zz, yy).trajectory(po).mean.sum().backward()
+            model.covariances_.requires_grad_(False)
         copy.deepcopy(model)
     finally:
         model.means_.requires_grad_(False)

@@ -55,7 +55,7 @@ def predicted_var_bound(basis, cov: torch.Tensor) -> float:
         the bound (a float).
     """
     rows = 1.0 if basis.normalize else float(basis.n_basis) ** 2
-    return float(cov.diagonal(dim1=-2, dim2=-1).amax()) * rows
+    return float(cov.detach().diagonal(dim1=-2, dim2=-1).amax()) * rows
 
 
 def may_be_exact(var: torch.Tensor, bound: float) -> bool:
