@@ -203,3 +203,17 @@ def test_labels_of_another_shape_and_robot_of_other_joints(tmp_path):
     with pytest.raises(ValueError, match="has 7 joints but the model infers 12 DoFs"):
         evaluate_model(model, two[[0]], evaluations=["reconstruction"], robot="kuka_lwr4",
                        out_dir=tmp_path, fractions=(1.0,))
+
+
+def test_posterior_trajectory_broadcasts_one_row_of_output_phases(toolbox):
+    demos, model = toolbox
+    z = torch.stack([d[:12] for d in demos.phases()[:3]])
+    y = torch.stack([d[:12, :3] for d in demos.trajectories[:3]])
+    post = model.condition(z, y)
+    po = torch.linspace(0, 1, 20, dtype=torch.float64)
+    one = post.trajectory(po[None])                       # (1, T) for a batch of 3
+    ref = post.trajectory(po.expand(3, -1).clone())
+    torch.testing.assert_close(one.mean, ref.mean)
+    torch.testing.assert_close(one.std, ref.std)
+    with pytest.raises(ValueError, match=r"must equal \(or broadcast to\)"):
+        post.trajectory(po.expand(2, -1))

@@ -295,7 +295,8 @@ class Posterior:
 
         Args:
             phase_out: ``(T,)`` phases in [0, 1], or ``(..., T)`` one row per query (the
-                query batch shape ``...``; pad ragged rows with any valid phase).
+                query batch shape ``...``, or leading dims that broadcast to it, e.g.
+                ``(1, T)``; pad ragged rows with any valid phase).
             dofs: indices or names of the DoFs to return; default all D.
             mode: ``"map"``: the posterior of the most probable component C (eq. 19-20, the
                 paper); ``"mixture"``: the moment-matched mixture of all K conditioned
@@ -320,8 +321,13 @@ class Posterior:
             raise ValueError(f"mode must be 'map' or 'mixture', got {mode!r}")
         dof_list, phi_out, phase_out = lay.output_basis(phase_out, dofs, derivative)
         if phi_out.ndim > 2 and phi_out.shape[:-2] != self.batch_shape:
-            raise ValueError(f"phase_out: leading dims {tuple(phi_out.shape[:-2])} must equal "
-                             f"the query batch shape {tuple(self.batch_shape)}")
+            lead, batch = phi_out.shape[:-2], self.batch_shape
+            if len(lead) > len(batch) or any(a not in (1, b) for a, b in
+                                             zip(lead[::-1], batch[::-1])):
+                raise ValueError(f"phase_out: leading dims {tuple(lead)} must equal (or "
+                                 f"broadcast to) the query batch shape {tuple(batch)}")
+            phi_out = phi_out.expand(*batch, *phi_out.shape[-2:])
+            phase_out = phase_out.expand(*batch, phase_out.shape[-1])
         idx = entry_dofs(dof_list, 1, phi_out.device)
         D, N, Q = lay.n_dofs, lay.n_basis, len(dof_list)
         names = [lay.dof_names[d] for d in dof_list]
