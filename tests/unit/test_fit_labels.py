@@ -115,3 +115,37 @@ def test_train_py_use_labels_skips_the_unlabeled_loocv_and_names_the_split(caplo
     with pytest.raises(ValueError, match="use_labels: .*validation split"):
         fit(tp.InteractionProMP(n_components=3, n_basis=10), demos[list(range(12))],
             progress=False, labels=True)                  # task 2 not among these demos
+
+
+def test_adjusted_rand_index_equals_scikit_learn():
+    from sklearn.metrics import adjusted_rand_score
+
+    from torchpromp.model.fit_warnings import adjusted_rand_index
+
+    rng = np.random.default_rng(0)
+    for M, ka, kb in [(30, 4, 3), (12, 2, 2), (50, 5, 5), (7, 1, 3)]:
+        a, b = rng.integers(0, ka, M), rng.integers(0, kb, M)
+        assert adjusted_rand_index(torch.tensor(a), torch.tensor(b)) == \
+            pytest.approx(adjusted_rand_score(a, b), abs=1e-12)
+    same = torch.tensor([0, 0, 1, 1, 2])
+    assert adjusted_rand_index(same, torch.tensor([2, 2, 0, 0, 1])) == 1.0
+
+
+def test_fit_warns_when_its_components_disagree_with_the_demos_labels():
+    import warnings
+
+    demos = _swaying()
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        model = tp.InteractionProMP(n_components=3, n_basis=10).fit(demos)
+    mixed = [w for w in caught if "unlike their labels" in str(w.message)]
+    agree = _components(model, demos)
+    from torchpromp.model.fit_warnings import adjusted_rand_index
+    ari = adjusted_rand_index(torch.tensor(agree), demos.labels)
+    assert bool(mixed) == (ari < 0.8)                  # warned exactly when they disagree
+    assert not mixed or mixed[0].filename == __file__  # pointing at the user's call
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        tp.InteractionProMP(n_components=3, n_basis=10).fit(demos, labels=True)
+        tp.InteractionProMP(n_components=3).fit(tp.sim.toolbox(seed=0))
+    assert not [w for w in caught if "unlike their labels" in str(w.message)]

@@ -18,10 +18,14 @@ from ..core.regularization import VARIANCE_FLOOR, floored_columns
 from ..data.demonstrations import Demonstrations
 from ..data.outliers import odd_demos
 
-__all__ = ["MIN_EFFECTIVE_DEMOS", "warn_data", "warn_degenerate"]
+__all__ = ["LABEL_AGREEMENT", "MIN_EFFECTIVE_DEMOS", "adjusted_rand_index", "warn_data",
+           "warn_degenerate", "warn_label_disagreement"]
 
 #: fewer effective demos than this make a component degenerate (no sample covariance)
 MIN_EFFECTIVE_DEMOS = 2.0
+#: fitted components that agree less than this (adjusted Rand index) with the demos' own
+#: labels, as many components as labels, are warned about
+LABEL_AGREEMENT = 0.8
 
 
 def warn_data(dof_names: list, demos: Demonstrations, sums: torch.Tensor,
@@ -87,3 +91,58 @@ def warn_degenerate(weights: torch.Tensor, demos: Demonstrations, res: EMResult,
                       "check that recording: other units, another task)",
                       DegenerateComponentWarning, stacklevel=user_stacklevel())
 
+
+def adjusted_rand_index(a: torch.Tensor, b: torch.Tensor) -> float:
+    """The adjusted Rand index of two ``(M,)`` labelings (Hubert & Arabie 1985): 1 for the
+    same partition, about 0 for unrelated ones (scikit-learn's ``adjusted_rand_score``).
+
+    Args:
+        a: ``(M,)`` integer labels.
+        b: ``(M,)`` integer labels.
+    """
+    _, ia = torch.unique(torch.as_tensor(a).cpu(), return_inverse=True)
+    _, ib = torch.unique(torch.as_tensor(b).cpu(), return_inverse=True)
+    table = torch.zeros(int(ia.max()) + 1, int(ib.max()) + 1, dtype=torch.float64)
+    table.index_put_((ia, ib), torch.ones(ia.shape[0], dtype=torch.float64), accumulate=True)
+
+    def pairs(x):
+        return float((x * (x - 1) / 2).sum())
+
+    both, rows, cols = pairs(table), pairs(table.sum(1)), pairs(table.sum(0))
+    total = ia.shape[0] * (ia.shape[0] - 1) / 2
+    expected = rows * cols / total if total else 0.0
+    top = (rows + cols) / 2
+    return 1.0 if top == expected else (both - expected) / (top - expected)
+
+
+def warn_label_disagreement(owner: torch.Tensor, labels, n_components: int) -> float | None:
+    """Warn when the fitted components split the demos unlike their own task labels.
+
+    ``fit`` does not use labels (the paper's setting), but demos often carry them for
+    evaluation. With as many components as labels, a fitted partition that agrees less
+    than :data:`LABEL_AGREEMENT` (adjusted Rand index) with them mixes tasks: typically
+    many DoFs that only jitter, or a shared offset (where a pair stood), outweigh the few
+    that tell the tasks apart. ``fit(demos, labels=True)`` starts EM from the labels.
+
+    Args:
+        owner: ``(M,)`` each demo's fitted component.
+        labels: ``(M,)`` the demos' labels, or None (nothing to compare).
+        n_components: K.
+
+    Returns:
+        the adjusted Rand index, or None when not compared (no labels, or another number
+        of labels than components).
+    """
+    if labels is None or len(set(torch.as_tensor(labels).tolist())) != n_components \
+            or n_components < 2:
+        return None
+    ari = adjusted_rand_index(owner, labels)
+    if ari < LABEL_AGREEMENT:
+        warnings.warn(
+            f"the {n_components} fitted components split the demos unlike their labels "
+            f"(adjusted Rand index {ari:.2f}; fit does not use labels): the fit mixes tasks, "
+            "e.g. when many DoFs only jitter or a shared offset outweighs the DoFs that "
+            "tell the tasks apart. fit(demos, labels=True) (train.py: use_labels=true) "
+            "starts EM from the labels; or fit on the DoFs that differ between tasks",
+            UserWarning, stacklevel=user_stacklevel())
+    return ari

@@ -30,7 +30,7 @@ from ..core.regularization import (
 )
 from ..core.threads import threads_for
 from ..data.demonstrations import Demonstrations
-from .fit_warnings import warn_data, warn_degenerate
+from .fit_warnings import warn_data, warn_degenerate, warn_label_disagreement
 from .params import check_labels
 from .serialization import BUFFERS, check_mixture_parameters
 from .timing_calibration import calibrate_temperature
@@ -229,6 +229,10 @@ class FittingMixin:
         res = self.fit_em(W, regs, shrink, callback, start)
         self.set_em_result(res, regs, demos.durations.mean(), duration_log_std=spread)
         warn_degenerate(self.weights_, demos, res, W)
+        if self.preset_ is None and getattr(self, "_start_labels", None) is None:
+            ones = torch.ones(1, W.shape[0], dtype=W.dtype, device=W.device)
+            warn_label_disagreement(final_log_resp(res, W[None], ones)[0].argmax(-1),
+                                    demos.labels, self.n_components)
         if self.selection_ is not None and self.timing_temperature == "auto":
             # after the final EM: the fold fits reuse the chosen values
             choice = calibrate_temperature(self, demos, W=W)
