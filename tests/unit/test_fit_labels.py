@@ -8,23 +8,23 @@ import torchpromp as tp
 
 
 def _swaying(seed=0):
-    """3 tasks told apart by one hand marker; 8 other markers only sway (random phase)."""
+    """3 tasks told apart by one hand DoF; 12 other DoFs only sway (random phase)."""
     rng = np.random.default_rng(seed)
     goals = {0: 0.9, 1: 1.35, 2: 1.15}
     trajs, labels = [], []
     for task in (0, 1, 2):
         for _ in range(6):
-            n = int(rng.integers(180, 260))
+            n = int(rng.integers(60, 90))
             t = np.linspace(0, 1, n)
             s = np.clip((t - 0.05) / 0.5, 0, 1)
             reach = 10 * s**3 - 15 * s**4 + 6 * s**5
             hand = 0.95 + reach * (goals[task] + rng.normal(0, 0.03) - 0.95)
             sway = 0.01 * np.sin(2 * np.pi * (1.5 * t + rng.uniform()))
-            others = [sway * (1 + 0.1 * j) + rng.normal(0, 2e-3, n) for j in range(24)]
+            others = [sway * (1 + 0.1 * j) + rng.normal(0, 2e-3, n) for j in range(12)]
             robot = 0.5 * reach * (1 + task) + rng.normal(0, 5e-3, n)
             trajs.append(np.stack([hand, *others, robot], -1))
             labels.append(task)
-    return tp.Demonstrations(trajs, observed=list(range(25)), labels=labels)
+    return tp.Demonstrations(trajs, observed=list(range(13)), labels=labels)
 
 
 def _components(model, demos):
