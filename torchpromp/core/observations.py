@@ -77,8 +77,8 @@ def _non_real(x) -> str | None:
     if isinstance(x, (list, tuple)):
         try:
             return {"b": "boolean", "c": "complex"}.get(np.asarray(x).dtype.kind)
-        except (TypeError, ValueError):
-            return None                          # ragged or not numbers: as_tensor says so
+        except (TypeError, ValueError, RuntimeError):
+            return None             # ragged, not numbers, tensors with grad: as_tensor decides
     return None
 
 
