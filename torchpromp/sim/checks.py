@@ -17,7 +17,7 @@ import numpy as np
 from ..data.validation import check_integer, check_number
 
 __all__ = ["check_count", "check_counts", "check_dropout", "check_nonnegative",
-           "check_positive", "check_recording", "check_seed"]
+           "check_positive", "check_recording", "check_rng_seed"]
 
 
 def check_count(where: str, name: str, value, lower: int = 1) -> int:
@@ -114,7 +114,7 @@ def check_recording(where: str, duration, rate, noise, dropout,
     check_dropout(where, dropout_name, dropout)
 
 
-def check_seed(where: str, seed) -> None:
+def check_rng_seed(where: str, seed) -> None:
     """A seed for ``numpy.random.default_rng``: a bool, a string or a float is a
     ``TypeError`` naming ``seed`` (it is never rounded), a negative integer a
     ``ValueError``; None, integers >= 0, sequences of them and numpy generators pass."""

@@ -10,7 +10,7 @@ import numpy as np
 from ..data.demonstrations import Demonstrations
 from ._assembly import HUMAN_REST, TABLE_Z, assemble, human_motion, raised_point, robot_motions
 from ._human import as_generator, jitter_knots, perturb, sample_duration
-from .checks import check_count, check_nonnegative, check_recording, check_seed
+from .checks import check_count, check_nonnegative, check_recording, check_rng_seed
 
 __all__ = ["letter_a", "letter_a_obstacle", "pole", "pole_geometry"]
 
@@ -59,7 +59,7 @@ def pole(seed=0, n_side_only: int = 11, n_both: int = 3, duration: float = 2.5,
         Demonstrations, ``M = 28``, ``D = 10`` (``human_x/y/z`` observed, ``robot_q1..7``),
         ``labels`` 0 = left, 1 = right; ``targets`` ``(M, 3)``.
     """
-    check_seed("pole", seed)
+    check_rng_seed("pole", seed)
     n_side_only = check_count("pole", "n_side_only", n_side_only, 0)
     n_both = check_count("pole", "n_both", n_both, 0)
     if n_side_only + n_both == 0:
@@ -147,7 +147,7 @@ def letter_a(seed=0, n_demos: int = 12, duration: float = 2.0, rate: float = 50.
         Demonstrations, ``M = n_demos``, ``T ~ 86..116`` (50 Hz), ``D = 2``: ``x``
         (observed), ``y``; all ``labels`` 0. See :func:`letter_a_obstacle`.
     """
-    check_seed("letter_a", seed)
+    check_rng_seed("letter_a", seed)
     n_demos = check_count("letter_a", "n_demos", n_demos)
     check_nonnegative("letter_a", "variability", variability)
     check_recording("letter_a", duration, rate, noise, dropout)

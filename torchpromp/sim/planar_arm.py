@@ -35,7 +35,7 @@ import torch
 from ..data.demonstrations import Demonstrations
 from ..data.validation import check_integer, check_number
 from ._human import as_generator, min_jerk_profile
-from .checks import check_count, check_nonnegative, check_positive, check_seed
+from .checks import check_count, check_nonnegative, check_positive, check_rng_seed
 
 __all__ = ["PLANAR_START", "PLANAR_TARGETS", "PlanarArm", "planar_arm"]
 
@@ -392,7 +392,7 @@ def planar_arm(seed=0, split: str = "train", duration: float = 2.0, dt: float = 
         ``q1, q2, q3`` (rad, observed), ``u1, u2, u3`` (Nm); ``labels``; ``targets``
         ``(M, 2)`` (the end points actually reached).
     """
-    check_seed("planar_arm", seed)
+    check_rng_seed("planar_arm", seed)
     n_per_target = check_count("planar_arm", "n_per_target", n_per_target)
     check_nonnegative("planar_arm", "target_noise", target_noise)
     check_positive("planar_arm", "duration", duration)

@@ -40,7 +40,7 @@ from ._assembly import (
 )
 from ._human import as_generator, jitter_knots, perturb, sample_duration
 from ._robot import HOME, ROBOT_DOFS, solve_waypoints
-from .checks import check_count, check_counts, check_recording, check_seed
+from .checks import check_count, check_counts, check_recording, check_rng_seed
 from .obstacles import letter_a, letter_a_obstacle, pole, pole_geometry
 from .timing import time_scale
 
@@ -124,7 +124,7 @@ def reaching(seed=0, split: str = "train", repeats: int = 1, duration: float = 2
         ``labels`` = target index into ``reaching_targets(split)``; an extra attribute
         ``targets`` ``(M, 3)`` (not kept by slicing or saving).
     """
-    check_seed("reaching", seed)
+    check_rng_seed("reaching", seed)
     repeats = check_count("reaching", "repeats", repeats)
     check_recording("reaching", duration, rate, noise, dropout)
     rng = as_generator(seed)
@@ -175,7 +175,7 @@ def handover(seed=0, n_demos: int = 20, duration: float = 2.5, rate: float = 50.
         Demonstrations, ``M = n_demos``, ``D = 10`` (``human_x/y/z`` observed,
         ``robot_q1..7``), all ``labels`` 0; ``targets`` ``(M, 3)`` = handover locations.
     """
-    check_seed("handover", seed)
+    check_rng_seed("handover", seed)
     n_demos = check_count("handover", "n_demos", n_demos)
     check_recording("handover", duration, rate, noise, dropout)
     rng = as_generator(seed)
@@ -247,7 +247,7 @@ def toolbox(seed=0, n_demos=(15, 20, 13), duration: float = 3.0, rate: float = 5
         ``human_x/y/z`` (m, observed), ``robot_q1..7`` (rad); ``labels`` in {0, 1, 2}
         (names in ``TOOLBOX_TASKS``); ``targets`` ``(M, 3)``: each demo's handover point C.
     """
-    check_seed("toolbox", seed)
+    check_rng_seed("toolbox", seed)
     n_demos = check_counts("toolbox", "n_demos", n_demos, len(TOOLBOX_TASKS))
     check_recording("toolbox", duration, rate, noise, dropout)
     rng = as_generator(seed)
