@@ -14,7 +14,7 @@ import numbers
 import numpy as np
 import torch
 
-from ..core.observations import max_magnitude
+from ..core.observation_inputs import max_magnitude
 from ..data.demonstrations import Demonstrations, resolve_dofs
 from ..data.validation import as_float_tensor, check_bool
 

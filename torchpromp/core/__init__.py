@@ -28,6 +28,8 @@ Modules (one line each; ``eq.`` numbers are the paper's):
   eigendecomposition.
 - ``observation_rows``: the rows of the observation matrix ``H`` and the products with
   them (eq. 9).
+- ``observation_inputs``: observed values and phases as checked tensors (errors name the
+  argument).
 - ``observations``: the observation model: which weights an observation sees, its value,
   its noise (eq. 9).
 - ``online_kernels``: compiled kernels of the streaming update of the

@@ -18,7 +18,7 @@ from ..core.analytic_shrinkage import SHRINKAGE_METHODS
 from ..core.em import fit_from, initialize
 from ..core.em_result import EMResult, final_log_resp, pooled_result
 from ..core.exceptions import ConvergenceWarning, DegenerateComponentWarning
-from ..core.observations import as_tensor
+from ..core.observation_inputs import as_tensor
 from ..core.phase import duration_log_std
 from ..core.projection import fitted_trajectories, project_trajectories
 from ..core.regularization import (

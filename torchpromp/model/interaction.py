@@ -14,7 +14,7 @@ from torch import nn
 
 from ..core.basis import RBFBasis
 from ..core.factor import LOW_RANK_TYPES
-from ..core.observations import as_phase
+from ..core.observation_inputs import as_phase
 from .fitting import FittingMixin
 from .inference import InferenceMixin
 from .layout import Layout

@@ -14,13 +14,8 @@ import torch
 
 from ..core.basis import RBFBasis, check_phase
 from ..core.cache_keys import may_cache, version
-from ..core.observations import (
-    Observations,
-    as_tensor,
-    build_observations,
-    entry_dofs,
-    phase_in_range,
-)
+from ..core.observation_inputs import as_tensor, phase_in_range
+from ..core.observations import Observations, build_observations, entry_dofs
 from ..data.demonstrations import resolve_dofs
 
 #: output bases of recent ``phase_out`` tensors (:meth:`Layout.output_basis`), keyed by the

@@ -30,7 +30,7 @@ import torch
 from ..core.basis import RBFBasis
 from ..core.conditioning import EXACT_NOISE_EPS
 from ..core.linalg import cholesky
-from ..core.observations import max_magnitude
+from ..core.observation_inputs import max_magnitude
 
 __all__ = ["OnlineConditioner"]
 

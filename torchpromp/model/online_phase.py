@@ -33,7 +33,8 @@ import torch
 from ..core.conditioning import condition_gaussians
 from ..core.linalg import symmetrize_
 from ..core.memory import physical_memory
-from ..core.observations import as_tensor, build_observations, noise_matrix
+from ..core.observation_inputs import as_tensor
+from ..core.observations import build_observations, noise_matrix
 from ..core.phase import (
     SPEED_PRIOR_FLOOR,
     PhaseEstimate,

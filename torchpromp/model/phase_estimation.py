@@ -17,7 +17,7 @@ import logging
 
 import torch
 
-from ..core.observations import as_tensor
+from ..core.observation_inputs import as_tensor
 from ..core.phase import (
     DEFAULT_MAX_BYTES,
     SPEED_PRIOR_FLOOR,
