@@ -13,6 +13,7 @@ import warnings
 
 import torch
 
+from ..core.cache_keys import version
 from ..core.exceptions import user_stacklevel
 from ..core.linalg import cholesky
 from ..core.mixture import estimate_log_gaussian_prob
@@ -113,10 +114,13 @@ class InferenceMixin:
             values: ``(..., n, P)`` observed values.
             dofs: the P observed DoFs (indices or names); default the model's ``observed``.
         """
-        blocks = self.prior_blocks()
+        # keyed on the prior's own tensors (held: their ids are not reused) and versions;
+        # nothing of an autograd graph is kept
+        m, c = self.means_, self.covariances_
         cache = self.__dict__.get("_value_range_cache")
-        if cache is None or cache[0] is not blocks:
-            cache = (blocks, *value_range(self))
+        if cache is None or cache[0] is not m or cache[1] is not c or \
+                cache[2] != (version(m), version(c)):
+            cache = (m, c, (version(m), version(c)), *value_range(self))
             self.__dict__["_value_range_cache"] = cache
         if dofs is None:
             idx = self.observed
@@ -126,7 +130,7 @@ class InferenceMixin:
                 idx = lay.resolve(dofs, lay.observed)
             except (ValueError, TypeError, IndexError, KeyError):
                 return                              # conditioning names the bad dofs
-        far = far_outside(cache[1], cache[2], values, idx, self.dof_names)
+        far = far_outside(cache[3], cache[4], values, idx, self.dof_names)
         if far:
             names = ", ".join(far[:3]) + (f" and {len(far) - 3} more" if len(far) > 3 else "")
             warnings.warn(f"the observed values of DoF(s) {names} lie far outside what the "
