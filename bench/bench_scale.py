@@ -122,6 +122,39 @@ def one_projection(long_len: int) -> dict:
             "data_mb": sum(t.numel() for t in trajs) * 8 / 2 ** 20}
 
 
+def one_default_fit(M: int, D: int, K: int) -> dict:
+    """The default fit (``"auto"`` selection) of M demos of D DoFs (the last 7 inferred, 20
+    basis functions each): time [s] and peak memory above baseline [MB]."""
+    import torchpromp as tp
+
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(0)
+    trajs, times = [], []
+    for j in range(M):
+        t = np.linspace(0, 2, int(rng.integers(150, 250)))
+        trajs.append(np.sin(np.outer(t, np.arange(1, D + 1)) * 0.7 + j % K)
+                     + 0.05 * rng.normal(size=(t.size, D)))
+        times.append(t)
+    demos = tp.Demonstrations(trajs, times=times, observed=list(range(D - 7)))
+    t0 = time.perf_counter()
+    with PeakMemory() as mem:
+        tp.InteractionProMP(n_components=K).fit(demos)
+    return {"time": time.perf_counter() - t0, "mem": mem.mb}
+
+
+def bench_default_fit(quick: bool) -> None:
+    """(g) the default fit of wide models (18 demos, K = 3): the selection's scoring grows
+    with the square of the observed entries (15 samples x observed DoFs)."""
+    print("\n(g) default fit (auto selection, 4 folds x 4 prefixes) vs DoFs: 18 demos, K = 3, "
+          "7 inferred DoFs, N = 20, 1 thread\n")
+    print("| DoFs (observed) | weights | time [s] | peak memory [MB] |")
+    print("|---|---|---|---|")
+    for D in ([17] if quick else [10, 17, 37]):
+        r = sub("fit", 18, D, 3)
+        if r is not None:
+            print(f"| {D} ({D - 7}) | {D * 20} | {r['time']:.1f} | {r['mem']:.0f} |")
+
+
 def sub(*args, timeout=1800):
     """Run one measurement in a fresh process; None if it failed or timed out."""
     try:
@@ -273,6 +306,8 @@ def main():
         kind, *rest = a.one
         if kind == "em":
             out = one_em(int(rest[0]), int(rest[1]), rest[2], int(rest[3]))
+        elif kind == "fit":
+            out = one_default_fit(*map(int, rest))
         else:
             out = one_projection(int(rest[0]))
         print(json.dumps(out))
@@ -310,6 +345,7 @@ def main():
         if r is not None:
             print(f"| {L:,} | {r['data_mb']:.1f} | {r['time']:.3f} | {r['mem']:.0f} |")
     bench_long_sequences(a.quick)
+    bench_default_fit(a.quick)
     if not a.no_loocv:
         bench_loocv([1, 2, 3] if a.quick else list(range(1, 9)))
 

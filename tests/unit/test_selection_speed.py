@@ -188,3 +188,35 @@ def test_observed_density_table_equals_a_dense_reference(K, prefix):
                                              v * residual)
                       for f in range(F) for Z, Vq in zip(queries[f][0], queries[f][1]))
             assert float(density[j, c]) == pytest.approx(ref, rel=1e-9, abs=1e-8)
+
+
+def test_chunks_bound_the_candidates_decompositions(monkeypatch):
+    """With many observed entries the candidates' ``H Sigma H^T`` (c, F, B, K, m, m), not
+    the outputs, is the largest intermediate: a chunk holds no more of them than the bound
+    allows (one candidate at least). Before, only the outputs were counted and a 37-DoF
+    fit decomposed 11 candidates of 19 MB each at once (peak 1.13 GiB, now 0.67 GiB)."""
+    demos = demos_for_scoring()
+    model = tp.InteractionProMP(n_components=2, n_basis=6, random_state=0,
+                                reg_covar=1e-2, obs_noise=1e-3).fit(demos)
+    lay = model.layout()
+    W = model.project(demos)
+    logw, means, scatter, weight_var, residual = fold_statistics(W, 2, 3, model.n_dofs)
+    queries = [held_out_queries(lay, demos, f, 30) for f in ([0, 3, 6], [1, 4, 7],
+                                                              [2, 5, 8])]
+    grid = [(r, 0.0) for r in (1e-3, 1e-2, 1e-1, 1.0)]
+    seen, factor = [], selection_scoring.noise_grid_factor
+
+    def recording(A, noise, mask):
+        seen.append((A.shape[0], A[0].numel() * A.element_size()))
+        return factor(A, noise, mask)
+
+    monkeypatch.setattr(selection_scoring, "noise_grid_factor", recording)
+    one = 3 * 1 * 2 * 60 * 60 * 8                   # F B K m^2 doubles: m = 30 x 2 DoFs
+    for bound, per_chunk in ((one, 1), (2 * one + 1, 2), (2 ** 40, len(grid))):
+        seen.clear()
+        monkeypatch.setattr(selection_scoring, "SCORE_CHUNK_BYTES", bound)
+        batched_scores(noise_layout(lay, 1.0, residual), logw, means, scatter, weight_var,
+                       grid, *stack_folds(queries), (1.0, 10.0))
+        assert [c for c, _ in seen] == [per_chunk] * (len(grid) // per_chunk) + (
+            [len(grid) % per_chunk] if len(grid) % per_chunk else []), bound
+        assert all(nbytes == one for _, nbytes in seen)
