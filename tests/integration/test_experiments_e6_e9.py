@@ -58,4 +58,4 @@ def test_registered_in_run_all():
     assert "E6" in default and "E9" in default
     assert ex.experiment_key("e6_sparse") == "E6" and ex.experiment_key("E9") == "E9"
     for key in ("E6", "E9"):
-        assert key in ex._META
+        assert key in ex.PAPER_CONTEXT

@@ -369,18 +369,18 @@ def test_chunked_trajectory_variance_equals_unchunked(model, mode):
     post = model.condition(z, v)
     out = torch.linspace(0, 1, 11, dtype=torch.float64)
     phi = model.basis(out)
-    c = post._cond
+    c = post.conditioned
     idx = torch.arange(model.n_dofs)
     D, N = model.n_dofs, model.n_basis
-    full = posterior_trajectory_var(post._prior_cov, c, phi, idx, D, N, max_bytes=2**40)
+    full = posterior_trajectory_var(post.prior_covariances, c, phi, idx, D, N, max_bytes=2**40)
     for max_bytes in (1, 10_000, 50_000):
-        part = posterior_trajectory_var(post._prior_cov, c, phi, idx, D, N, max_bytes=max_bytes)
+        part = posterior_trajectory_var(post.prior_covariances, c, phi, idx, D, N, max_bytes=max_bytes)
         assert part.shape == full.shape
         assert float((part - full).abs().max()) <= 1e-12 * float(full.abs().max())
     # per-query output phases too
     phis = model.basis(torch.rand(B, 6, generator=g, dtype=torch.float64))
-    full = posterior_trajectory_var(post._prior_cov, c, phis, idx, D, N, max_bytes=2**40)
-    part = posterior_trajectory_var(post._prior_cov, c, phis, idx, D, N, max_bytes=1)
+    full = posterior_trajectory_var(post.prior_covariances, c, phis, idx, D, N, max_bytes=2**40)
+    part = posterior_trajectory_var(post.prior_covariances, c, phis, idx, D, N, max_bytes=1)
     assert float((part - full).abs().max()) <= 1e-12 * float(full.abs().max())
     assert bool((post.trajectory(out, mode=mode).std >= 0).all())
 

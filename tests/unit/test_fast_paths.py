@@ -76,10 +76,10 @@ def test_model_condition_equals_generic_and_dense(fitted, dofs):
     noise = 1e-3
     zt, yt = torch.tensor(z), torch.tensor(y)
     post = model.condition(zt, yt, dofs=dofs, noise=noise)
-    assert post._blocks is not None                                     # the cached path ran
+    assert post.prior_blocks is not None                              # the cached path ran
     ref = condition_mixture(lay, torch.log(model.weights_), model.means_, model.covariances_,
                             torch.zeros(model.n_components, dtype=F64), zt, yt, dofs, noise)
-    assert ref._blocks is None                                          # the generic path
+    assert ref.prior_blocks is None                                   # the generic path
     ll_d, means_d = dense_reference(model, z, y, obs_dofs, noise)
     torch.testing.assert_close(post.log_likelihood, ref.log_likelihood, rtol=1e-10, atol=1e-10)
     np.testing.assert_allclose(post.log_likelihood.numpy(), ll_d, rtol=1e-10, atol=1e-8)
@@ -320,7 +320,7 @@ def test_component_mean_rows_equals_all_components_then_select(fitted, B):
     if B == 1:
         zt, yt = zt[0], yt[0]
     post = model.condition(zt, yt)
-    blocks, c = model.prior_blocks(), post._cond
+    blocks, c = model.prior_blocks(), post.conditioned
     rows = torch.tensor([2, 4])
     mr, cr = blocks.mean_rows(rows), blocks.cov_rows(rows, c.blocks)
     for comp in (post.component, torch.full_like(post.component, model.n_components - 1)):
@@ -342,7 +342,7 @@ def test_one_query_dense_path_equals_block_path(fitted, n):
     ref = model.condition(z[None], v[None])
     torch.testing.assert_close(one.log_likelihood, ref.log_likelihood[0], rtol=1e-12,
                                atol=1e-12)
-    torch.testing.assert_close(one._cond.phi, ref._cond.phi[0], rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(one.conditioned.phi, ref.conditioned.phi[0], rtol=1e-12, atol=1e-12)
     out = torch.linspace(0, 1, 11, dtype=F64)
     torch.testing.assert_close(one.trajectory(out).mean, ref.trajectory(out).mean[0],
                                rtol=1e-12, atol=1e-12)

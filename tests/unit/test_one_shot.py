@@ -14,6 +14,7 @@ import pytest
 import torch
 
 import torchpromp as tp
+from torchpromp.core import online_kernels
 from torchpromp.model import inference, one_shot
 
 F64 = torch.float64
@@ -137,8 +138,7 @@ def test_a_failed_factorization_falls_back(fitted, monkeypatch):
     the clear error) to the general path."""
     model, demos = fitted
     y = demos.trajectories[1][10, [0, 1, 3]].clone()
-    kernels = one_shot._kernels()
-    monkeypatch.setattr(kernels, "innovation", lambda *a: -1)
+    monkeypatch.setattr(online_kernels, "innovation", lambda *a: -1)
     assert one_shot.condition_one(model, 0.3, y) is None
     post = model.condition(0.3, y)                            # the general path
     monkeypatch.undo()

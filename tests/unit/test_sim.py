@@ -12,7 +12,7 @@ import torch
 from torchpromp import sim
 from torchpromp.data.demonstrations import Demonstrations
 from torchpromp.robotics.kinematics import load_robot
-from torchpromp.sim._human import dropout_mask, jitter_knots, min_jerk, min_jerk_profile
+from torchpromp.sim.human import dropout_mask, jitter_knots, min_jerk, min_jerk_profile
 from torchpromp.sim.planar_arm import PLANAR_START, PLANAR_TARGETS, PlanarArm
 
 ROOT = Path(__file__).resolve().parents[2]

@@ -256,6 +256,28 @@ class Posterior:
         """The leading query dimensions ``...``."""
         return self.log_likelihood.shape[:-1]
 
+    @property
+    def prior_covariances(self) -> torch.Tensor:
+        """``(..., K, D*N, D*N)`` the prior weight covariances ``Sigma`` this posterior was
+        conditioned from (eq. 5; the model's ``covariances_`` for a first conditioning, the
+        previous posterior's for a recursive one)."""
+        return self._prior_cov
+
+    @property
+    def conditioned(self) -> Conditioned:
+        """The :class:`~torchpromp.core.conditioning.Conditioned` factors of the
+        observations: the basis rows of ``H``, the Cholesky factor ``L`` of ``S = H Sigma
+        H^T + Sigma_y`` and the whitened innovation ``L^{-1} (y* - H mu)`` per component
+        (eq. 5, 18)."""
+        return self._cond
+
+    @property
+    def prior_blocks(self) -> PriorBlocks | None:
+        """The model's cached per-DoF blocks of the prior (:class:`PriorBlocks`) that this
+        posterior reads its trajectories from, or None where it uses the prior's dense
+        tensors (a recursive update, a prior that requires grad, a prior not the model's)."""
+        return self._blocks
+
     def __repr__(self) -> str:
         lay = self.layout
         return (f"Posterior(batch_shape={tuple(self.batch_shape)}, "

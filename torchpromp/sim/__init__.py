@@ -21,10 +21,10 @@ demos, time warps, weak coupling, noise and dropped samples, and train / test sp
 Units: metres, radians, seconds, newton-metres. See :mod:`torchpromp.sim.scenarios`.
 """
 
-from ._human import min_jerk, min_jerk_profile
-from ._robot import HOME, ROBOT_DOFS
+from .human import min_jerk, min_jerk_profile
 from .planar_arm import PLANAR_START, PLANAR_TARGETS, PlanarArm, planar_arm
 from .realistic import REALISTIC_SCENARIOS, handover_realistic, two_agent, weak_coupling
+from .robot import HOME, ROBOT_DOFS
 from .scenarios import (
     HUMAN_DOFS,
     HUMAN_REST,

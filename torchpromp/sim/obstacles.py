@@ -8,9 +8,9 @@ from __future__ import annotations
 import numpy as np
 
 from ..data.demonstrations import Demonstrations
-from ._assembly import HUMAN_REST, TABLE_Z, assemble, human_motion, raised_point, robot_motions
-from ._human import as_generator, jitter_knots, perturb, sample_duration
+from .assembly import HUMAN_REST, TABLE_Z, assemble, human_motion, raised_point, robot_motions
 from .checks import check_count, check_nonnegative, check_recording, check_rng_seed
+from .human import as_generator, jitter_knots, perturb, sample_duration
 
 __all__ = ["letter_a", "letter_a_obstacle", "pole", "pole_geometry"]
 

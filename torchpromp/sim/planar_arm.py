@@ -34,8 +34,8 @@ import torch
 
 from ..data.demonstrations import Demonstrations
 from ..data.validation import check_integer, check_number
-from ._human import as_generator, min_jerk_profile
 from .checks import check_count, check_nonnegative, check_positive, check_rng_seed
+from .human import as_generator, min_jerk_profile
 
 __all__ = ["PLANAR_START", "PLANAR_TARGETS", "PlanarArm", "planar_arm"]
 

@@ -47,7 +47,7 @@ import numpy as np
 
 from ..data.demonstrations import Demonstrations
 from ..data.validation import check_integer
-from ._human import min_jerk
+from .human import min_jerk
 from .recording import (
     check_options,
     couple_latents,

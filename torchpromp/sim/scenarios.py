@@ -12,7 +12,7 @@ Frames and units (the KUKA LWR 4+ scenarios):
   which rests at about ``HUMAN_REST`` = (1.00, 0.25, 0.15) m;
 * DoFs ``human_x, human_y, human_z`` (the wrist / wand marker, m, observed) followed by
   ``robot_q1 .. robot_q7`` (joint angles, rad, inferred): ``D = 10``;
-* the robot starts at its home posture :data:`~torchpromp.sim._robot.HOME` (flange at
+* the robot starts at its home posture :data:`~torchpromp.sim.robot.HOME` (flange at
   about (0.39, 0.00, 0.59) m) unless said otherwise.
 
 Human motions are minimum-jerk movements through via points with person-to-person
@@ -20,7 +20,7 @@ variability (via points +-1-3 cm, durations +-15 %, segment timing +-10 %), moti
 noise (``noise``, default sigma 2 mm) and optional marker dropouts (``dropout``: each sample
 lost with that probability; lost samples are removed from the demo, so lengths become
 ragged). Robot motions come from IK of a few flange way-points followed by minimum-jerk
-interpolation in joint space (see :mod:`torchpromp.sim._robot`); human and robot share the
+interpolation in joint space (see :mod:`torchpromp.sim.robot`); human and robot share the
 time vector of a demo, sampled at ``rate`` Hz (default 50).
 """
 from __future__ import annotations
@@ -28,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..data.demonstrations import Demonstrations
-from ._assembly import (
+from .assembly import (
     HUMAN_DOFS,
     HUMAN_REST,
     TABLE_Z,
@@ -38,10 +38,10 @@ from ._assembly import (
     raised_point,
     robot_motions,
 )
-from ._human import as_generator, jitter_knots, perturb, sample_duration
-from ._robot import HOME, ROBOT_DOFS, solve_waypoints
 from .checks import check_count, check_counts, check_recording, check_rng_seed
+from .human import as_generator, jitter_knots, perturb, sample_duration
 from .obstacles import letter_a, letter_a_obstacle, pole, pole_geometry
+from .robot import HOME, ROBOT_DOFS, solve_waypoints
 from .timing import time_scale
 
 __all__ = [

@@ -42,6 +42,7 @@ from torchpromp.pipeline.progress import progress_bar
 __all__ = [
     "EXPERIMENTS",
     "N_OBS",
+    "PAPER_CONTEXT",
     "SELECTION_TOLERANCE",
     "e1_reaching",
     "e2_toolbox",
@@ -68,7 +69,9 @@ EXPERIMENTS = {"E1": e1_reaching, "E2": e2_toolbox, "E3": e3_nearest_neighbor,
                "E4": e4_pole, "E5": e5_speed, "E6": e6_sparse, "E9": e9_alignment,
                "E7": e7_pi2, "E8": e8_inverse_dynamics, "E10": e10_phase}
 
-_META = {
+#: ``key -> (the paper's section and figures, the question, the paper's result)`` of each
+#: experiment (the first columns of ``reports/paper.md``)
+PAPER_CONTEXT = {
     "E1": ("Sect. 4.2, Fig. 6b/7", "accuracy of the inferred robot reach (single ProMP)",
            "max error 3 cm (table plane)"),
     "E2": ("Sect. 4.3, Fig. 10/11", "LOOCV joint RMS vs number of components; recognition",
@@ -315,7 +318,7 @@ def paper_markdown(results: dict, total: float, quick: bool) -> str:
              "| id | paper | question | paper's result | ours | our figure |",
              "|---|---|---|---|---|---|"]
     for key, r in results.items():
-        sect, q, paper = _META[key]
+        sect, q, paper = PAPER_CONTEXT[key]
         figs = " ".join(f"![{key}]({f})" for f in r.get("figures", []))
         lines.append(f"| {key} | {sect} | {q} | {paper} | {summary(key, r)} | {figs} |")
     lines += ["", ("Protocols: see the docstrings of `torchpromp.experiments` (seeds fixed; "

@@ -5,7 +5,7 @@ few Cartesian way-points of the flange: each way-point is solved by damped-least
 position IK (:func:`torchpromp.kinematics.inverse_kinematics`), batched over all demos of
 a scenario and warm-started from the previous way-point's solution (the first from the
 home posture), and the joint way-points are then joined by a minimum-jerk movement in
-joint space (:func:`torchpromp.sim._human.min_jerk`, the same via-point quintic used for
+joint space (:func:`torchpromp.sim.human.min_jerk`, the same via-point quintic used for
 the human). The flange therefore passes *exactly* through every way-point (the last one is
 where the robot's demo ends) and moves smoothly, but between way-points it follows a joint-
 space, not a Cartesian straight, path. Every trajectory is checked against the joint
@@ -21,7 +21,7 @@ import functools
 import numpy as np
 import torch
 
-from ._human import min_jerk
+from .human import min_jerk
 
 __all__ = [
     "HOME",

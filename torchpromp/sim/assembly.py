@@ -10,8 +10,8 @@ import numpy as np
 import torch
 
 from ..data.demonstrations import Demonstrations
-from ._human import dropout_mask, jitter_knots, min_jerk, mocap_noise, perturb, sample_times
-from ._robot import HOME, ROBOT_DOFS, joint_trajectory, solve_waypoints
+from .human import dropout_mask, jitter_knots, min_jerk, mocap_noise, perturb, sample_times
+from .robot import HOME, ROBOT_DOFS, joint_trajectory, solve_waypoints
 
 __all__ = ["HUMAN_DOFS", "HUMAN_REST", "TABLE_Z", "TOOLBOX_TASKS", "assemble", "human_motion",
            "raised_point", "robot_motions"]
