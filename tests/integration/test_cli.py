@@ -45,11 +45,16 @@ def csv_dir(tmp_path_factory):
     (["model.n_components=abc"], "model.n_components", "could not be converted to Integer"),
     (["model.n_components=2.5"], "model.n_components", "could not be converted to Integer"),
     (["model.n_components=true"], "model.n_components", "could not be converted to Integer"),
-    (["model.n_components=0"], "model.n_components", "expected an integer >= 1"),
-    (["model.max_iter=-1"], "model.max_iter", "expected an integer >= 1"),
-    (["model.reg_covar=foo"], "model.reg_covar", "or 'auto' or 'ledoit_wolf' or 'oas'"),
-    (["model.n_factors=many"], "model.n_factors", "or 'auto'"),
-    (["model.obs_noise=0"], "model.obs_noise", "> 0"),
+    (["model.n_components=0"], "model.n_components", "must be >= 1, got 0"),
+    (["model.max_iter=-1"], "model.max_iter", "must be >= 1, got -1"),
+    (["model.reg_covar=foo"], "model.reg_covar",
+     "'auto' or 'ledoit_wolf' or 'oas' or a number"),
+    (["model.covariance_type=ppca", "model.n_factors=many"], "model.n_factors",
+     "must be 'auto' or an integer >= 1"),
+    (["model.n_factors=3"], "model.n_factors", "is for covariance_type 'ppca' or 'factor'"),
+    (["model.obs_noise=-1"], "model.obs_noise", "in [0, inf]"),
+    (["+model.basis_width=0"], "model.basis_width", "must be > 0"),
+    (["model.timing_temperature=0"], "model.timing_temperature", "a number > 0"),
     (["model.reg_covar=true"], "model.reg_covar", "of type 'bool' is incompatible"),
     (["val_fraction=abc"], "val_fraction", "could not be converted to Float"),
     (["val_fraction=-0.1"], "val_fraction", ">= 0 and < 1"),
@@ -126,6 +131,7 @@ def test_bad_evaluate_values(capsys, tmp_path, argv, field, words):
     ("train", []), ("train", ["experiment=tiny"]), ("train", ["model=single", "data=pole"]),
     ("train", ["model.reg_covar=auto", "model.obs_noise=1e-3", "model.covariance_type=diag"]),
     ("train", ["model.reg_covar=0", "model.obs_noise=1", "model.coupling_shrinkage=0.5"]),
+    ("train", ["model.obs_noise=0"]),                   # exact observations, as the model
     ("train", ["model.reg_covar=oas"]), ("train", ["model.reg_covar=ledoit_wolf"]),
     ("train", ["model.covariance_type=ppca", "model.n_factors=auto"]),
     ("train", ["-m", "model.n_components=1,2,3", "seed=range(0,2)"]),
@@ -358,3 +364,37 @@ def test_experiment_all_writes_reports_only_when_asked(tmp_path, monkeypatch):
     from torchpromp.pipeline.progress import progress_enabled
 
     assert progress_enabled()            # run_evaluation's progress=false did not leak
+
+
+@pytest.mark.parametrize("override", [
+    "n_components=1", "n_components=0", "obs_noise=0", "obs_noise=-0.5", "obs_noise=1e-4",
+    "reg_covar=0", "reg_covar=oas", "reg_covar=-1", "coupling_shrinkage=1",
+    "coupling_shrinkage=1.5", "timing_temperature=0.5", "timing_temperature=0", "tol=0",
+    "tol=-1e-9", "n_init=0", "random_state=null", "random_state=-3", "scaling=none",
+    "scaling=raw", "covariance_type=diag", "covariance_type=ppca", "n_factors=2",
+])
+def test_config_accepts_what_the_model_accepts(override):
+    """The config's model fields are checked by the model's own constructor: a value passes
+    the config exactly when ``InteractionProMP`` accepts it (before, the config kept its own
+    ranges, and refused the exact observations ``obs_noise=0`` that the model takes)."""
+    import torchpromp as tp
+
+    key, raw = override.split("=")
+    value = {"null": None}.get(raw, raw)
+    for cast in (int, float):
+        try:
+            value = cast(raw)
+            break
+        except ValueError:
+            continue
+    try:
+        tp.InteractionProMP(**{key: value})
+        accepted = True
+    except (TypeError, ValueError):
+        accepted = False
+    cfg = compose("train", [f"model.{override}"])
+    if accepted:
+        validate_config(cfg, "train", cuda_count=0, cpu_count=2)
+    else:
+        with pytest.raises(ConfigError, match=rf"^model\.{key}: .*; fix: "):
+            validate_config(cfg, "train", cuda_count=0, cpu_count=2)

@@ -67,7 +67,7 @@ class RBFBasis(nn.Module):
         self.width = float(width) if width is not None else -1.0 / (
             8.0 * self.n_basis ** 2 * math.log(0.7))
         if not self.width > 0:
-            raise ValueError(f"width must be > 0, got {self.width}")
+            raise ValueError(f"width (basis_width) must be > 0, got {self.width}")
         self.normalize = bool(normalize)
         self.register_buffer("centers", c)
         self._row_cache = None

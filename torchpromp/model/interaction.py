@@ -145,6 +145,9 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
             if n_factors is None:
                 raise ValueError(f"covariance_type={covariance_type!r} needs n_factors (the "
                                  "rank of each component's covariance), e.g. n_factors=5")
+            if isinstance(n_factors, str) and n_factors != "auto":
+                raise ValueError(f"n_factors must be 'auto' or an integer >= 1, got "
+                                 f"{n_factors!r}")
             if n_factors != "auto":
                 n_factors = check_integer("n_factors", n_factors, 1)
         elif n_factors is not None:

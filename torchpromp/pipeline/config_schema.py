@@ -19,13 +19,12 @@ from __future__ import annotations
 import hashlib
 import math
 import os
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from ..core.analytic_shrinkage import SHRINKAGE_METHODS
 from ..data.gaps import MISSING_MODES
-from ..model.interaction import COVARIANCE_TYPES
 from .model_selection import LOOCV_MAX_DEMOS
 
 __all__ = [
@@ -236,27 +235,25 @@ def _check_number(key, value, lo=None, hi=None, lo_open=False, hi_open=False, au
         _fail(key, f"got {value!r}, expected {want}", f"set {key} to {want}")
 
 
-_MODEL_RANGES = {   # field: keyword arguments of _check_number
-    "n_components": {"lo": 1, "integer": True}, "n_basis": {"lo": 1, "integer": True},
-    "n_init": {"lo": 1, "integer": True}, "max_iter": {"lo": 1, "integer": True},
-    "tol": {"lo": 0}, "ridge": {"lo": 0},
-    "reg_covar": {"lo": 0, "auto": True, "strings": SHRINKAGE_METHODS},
-    "obs_noise": {"lo": 0, "lo_open": True, "auto": True},
-    "coupling_shrinkage": {"lo": 0, "hi": 1, "auto": True},
-    "n_factors": {"lo": 1, "integer": True, "auto": True},
-    "timing_temperature": {"lo": 0, "lo_open": True, "auto": True},
-}
-
-
 def _check_model(model: dict) -> None:
-    """Ranges of the fields the config sets (absent ones take the model's defaults)."""
-    for key, kw in _MODEL_RANGES.items():
-        if key in model and not (key == "n_factors" and model[key] is None):
-            _check_number(f"model.{key}", model[key], **kw)
-    for key, choices in (("scaling", ("dof", "none")), ("covariance_type", COVARIANCE_TYPES)):
-        if key in model and model[key] not in choices:
-            _fail(f"model.{key}", f"got {model[key]!r}", f"model.{key}={choices[0]} "
-                  f"(one of {', '.join(choices)})")
+    """The model's own constructor checks the fields the config sets (absent ones take the
+    model's defaults): each range is stated once, in :class:`~torchpromp.InteractionProMP`;
+    its message names the field (the one named first in it)."""
+    from ..model.interaction import InteractionProMP
+
+    kwargs = {k: v for k, v in model.items() if k != "_target_"}
+    try:
+        InteractionProMP(**kwargs)
+    except (TypeError, ValueError) as err:
+        msg = str(err)
+        named = [(m.start(), k) for k in kwargs
+                 for m in [re.search(rf"\b{re.escape(k)}\b", msg)] if m is not None]
+        if not named:
+            _fail("model", msg, "see `help(torchpromp.InteractionProMP)` for the ranges")
+        key = min(named)[1]
+        default = getattr(ModelConfig, key, None)
+        _fail(f"model.{key}", msg, f"e.g. model.{key}={'null' if default is None else default}"
+              " (the default)")
 
 
 def _check_trainer(tr: dict, cuda_count: int, cpu_count: int) -> None:
