@@ -217,3 +217,39 @@ def test_posterior_trajectory_broadcasts_one_row_of_output_phases(toolbox):
     torch.testing.assert_close(one.std, ref.std)
     with pytest.raises(ValueError, match=r"must equal \(or broadcast to\)"):
         post.trajectory(po.expand(2, -1))
+
+
+META_CASES = {
+    "update: value": lambda m, d, v, t: tp.OnlineConditioner(m).update(0.3, v.to("meta")),
+    "update: time": lambda m, d, v, t: tp.PhaseEstimatingOnlineConditioner(m).update(
+        torch.tensor(0.1, device="meta"), v),
+    "phase": lambda m, d, v, t: m.condition(torch.tensor([0.3, 0.4], device="meta"),
+                                            torch.stack([v, v])),
+    "values noise": lambda m, d, v, t: m.condition(0.3, v,
+                                                   noise=torch.tensor(1e-3, device="meta")),
+    "phase_out": lambda m, d, v, t: m.trajectory(torch.linspace(0, 1, 5, device="meta")),
+    "times": lambda m, d, v, t: tp.estimate_phase(m, t.to("meta"), d.trajectories[0][:10, :3]),
+    "demo 0": lambda m, d, v, t: m.project(d.trajectories[0].to("meta")),
+    "demo 0 times": lambda m, d, v, t: tp.Demonstrations([d.trajectories[0]],
+                                                         times=[d.times[0].to("meta")]),
+}
+
+
+@pytest.mark.parametrize("what", sorted(META_CASES))
+def test_meta_tensors_are_refused_by_name(toolbox, what):
+    """A tensor on the meta device (shapes only) is a TypeError naming the argument, not a
+    bare NotImplementedError / RuntimeError from deep inside."""
+    demos, model = toolbox
+    v, t = demos.trajectories[0][5, :3], demos.times[0][:10]
+    with pytest.raises(TypeError, match=rf"^{what}: a tensor on the meta device holds no "
+                                        r"values"):
+        META_CASES[what](model, demos, v, t)
+
+
+def test_moving_the_model_to_meta_is_refused_and_changes_nothing(toolbox):
+    demos, model = toolbox
+    before = model.means_.clone()
+    with pytest.raises(TypeError, match=r"meta device holds none"):
+        model.to("meta")
+    assert model.device.type == "cpu" and torch.equal(model.means_, before)
+    assert model.condition(0.3, demos.trajectories[0][5, :3]).probs.device.type == "cpu"

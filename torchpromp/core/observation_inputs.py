@@ -10,7 +10,7 @@ import torch
 
 from .basis import PHASE_TOL, check_phase
 
-__all__ = ["as_phase", "as_tensor", "max_magnitude", "phase_in_range"]
+__all__ = ["as_phase", "as_tensor", "check_has_values", "max_magnitude", "phase_in_range"]
 
 
 def max_magnitude(dtype: torch.dtype = torch.float64) -> float:
@@ -44,6 +44,21 @@ def _non_real(x) -> str | None:
     return None
 
 
+def check_has_values(x, what: str) -> None:
+    """Refuse a tensor on the meta device (it keeps shapes only), naming the argument.
+
+    Args:
+        x: anything; only a meta tensor is refused.
+        what: the argument's name, used in the error message.
+
+    Raises:
+        TypeError: ``x`` is a tensor on the meta device.
+    """
+    if isinstance(x, torch.Tensor) and x.is_meta:
+        raise TypeError(f"{what}: a tensor on the meta device holds no values (shapes "
+                        "only); give the data on 'cpu' or 'cuda'")
+
+
 def as_tensor(x, dtype, device, what: str) -> torch.Tensor:
     """``torch.as_tensor(x, dtype, device)`` that also takes numpy views with negative
     strides (``a[::-1]``, copied) and names the argument when ``x`` is not numeric.
@@ -58,12 +73,14 @@ def as_tensor(x, dtype, device, what: str) -> torch.Tensor:
         a tensor of ``x``'s shape (sharing memory with ``x`` where torch can).
 
     Raises:
-        TypeError: ``x`` cannot be converted to a numeric tensor, or holds booleans or
-            complex numbers (almost always a mask or a result passed by mistake).
+        TypeError: ``x`` cannot be converted to a numeric tensor, holds booleans or
+            complex numbers (almost always a mask or a result passed by mistake), or is a
+            meta tensor (no values).
     """
     kind = _non_real(x)
     if kind:
         raise TypeError(f"{what}: got {kind} values; give real numbers")
+    check_has_values(x, what)
     if isinstance(x, np.ndarray) and any(st < 0 for st in x.strides):
         x = x.copy(order="C")
     try:

@@ -12,6 +12,8 @@ from collections.abc import Sequence
 import numpy as np
 import torch
 
+from ..core.observation_inputs import check_has_values
+
 __all__ = ["as_float64", "as_float_tensor", "as_labels", "check_bool", "check_integer", "check_number",
            "dof_difference", "resolve_dofs"]
 
@@ -110,8 +112,9 @@ def as_float_tensor(x, what: str) -> torch.Tensor:
         float64 CPU tensor of the same shape, contiguous, not sharing memory with ``x``.
 
     Raises:
-        TypeError: ``x`` cannot be converted to a float array.
+        TypeError: ``x`` cannot be converted to a float array (or is a meta tensor).
     """
+    check_has_values(x, what)
     if isinstance(x, torch.Tensor):
         return x.detach().to(dtype=torch.float64, device="cpu").clone()
     try:

@@ -210,8 +210,13 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
 
     def _apply(self, fn, *args, **kwargs):
         """``nn.Module``'s conversion (``.to``, ``.half()``, ...), refused before any buffer
-        changes when it would give a floating type other than float32 / float64."""
+        changes when it would give a floating type other than float32 / float64, or move
+        the values to the meta device (which keeps shapes only)."""
         probe = fn(torch.zeros((), dtype=self.dtype))
+        if probe.device.type == "meta":
+            raise TypeError("InteractionProMP holds its fitted values in its tensors; the "
+                            "meta device holds none (to('meta') would discard them): keep "
+                            "the model on 'cpu' or 'cuda'")
         if (probe.is_floating_point() or probe.is_complex()) and \
                 probe.dtype not in (torch.float32, torch.float64):
             raise TypeError(f"InteractionProMP holds float64 or float32 (Cholesky "

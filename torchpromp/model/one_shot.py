@@ -54,7 +54,7 @@ def _phase(phase) -> float | None:
     tensor of at most one dimension), else None."""
     if isinstance(phase, torch.Tensor):
         if phase.ndim > 1 or phase.numel() != 1 or not phase.is_floating_point() \
-                or phase.requires_grad:
+                or phase.requires_grad or phase.is_meta:
             return None
         return float(phase)
     if isinstance(phase, float) or (isinstance(phase, int) and not isinstance(phase, bool)):

@@ -30,7 +30,7 @@ import torch
 from ..core.basis import RBFBasis
 from ..core.conditioning import EXACT_NOISE_EPS
 from ..core.linalg import cholesky
-from ..core.observation_inputs import max_magnitude
+from ..core.observation_inputs import check_has_values, max_magnitude
 
 __all__ = ["OnlineConditioner"]
 
@@ -209,6 +209,7 @@ class OnlineConditioner:
         if isinstance(value, torch.Tensor) and (value.dtype == torch.bool or value.is_complex()) \
                 or isinstance(value, np.ndarray) and value.dtype.kind in "bc":
             raise TypeError(f"update: value must be {P} real numbers, got {value.dtype} values")
+        check_has_values(value, "update: value")
         if isinstance(value, torch.Tensor):
             y = value.detach() if value.requires_grad else value
             y = (y if y.dtype == torch.float64 and y.is_cpu

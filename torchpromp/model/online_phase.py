@@ -33,7 +33,7 @@ import torch
 from ..core.conditioning import condition_gaussians
 from ..core.linalg import symmetrize_
 from ..core.memory import physical_memory
-from ..core.observation_inputs import as_tensor
+from ..core.observation_inputs import as_tensor, check_has_values
 from ..core.observations import build_observations, noise_matrix
 from ..core.phase import (
     SPEED_PRIOR_FLOOR,
@@ -167,6 +167,7 @@ class PhaseEstimatingOnlineConditioner:
         P, N = len(self.dofs), m.n_basis
         if isinstance(t, bool) or isinstance(t, torch.Tensor) and t.dtype == torch.bool:
             raise TypeError(f"update: time must be a number [s], got {t!r}")
+        check_has_values(t, "update: time")
         t = float(t.detach() if isinstance(t, torch.Tensor) else t)
         if not math.isfinite(t):
             raise ValueError(f"update: time must be finite, got {t}")

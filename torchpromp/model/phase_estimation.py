@@ -47,7 +47,7 @@ def as_times(times, dtype=torch.float64, device=None) -> torch.Tensor:
         dtype: dtype of the result.
         device: device of the result.
     """
-    t = torch.as_tensor(times, dtype=dtype, device=device)
+    t = as_tensor(times, dtype, device, "times")
     if t.ndim == 0:
         t = t[None]
     if t.ndim != 1:
