@@ -94,3 +94,31 @@ def test_nothing_to_infer(demos):
                                      observed=list(range(demos.n_dofs)))
     with pytest.raises(ValueError, match="every DoF is observed"):
         tp.select_n_components(all_observed, [1, 2])
+
+
+def test_thin_candidates_are_logged_not_warned(demos, caplog):
+    """A candidate K with components of too few demos is logged and counted in the table
+    (``thin``); only the chosen K's are a DegenerateComponentWarning (a user probe saw a
+    warning about a K = 8 the selection did not choose)."""
+    import logging
+    import warnings
+
+    kw = {"n_basis": 6, "n_init": 2, "max_iter": 50}          # "auto": a full-data fit
+    for method in ("loocv", "bic"):
+        caplog.clear()
+        with warnings.catch_warnings(record=True) as caught, \
+                caplog.at_level(logging.INFO, "torchpromp"):
+            warnings.simplefilter("always")
+            sel = tp.select_n_components(demos, [3, 12], method=method, model_kwargs=kw,
+                                         progress=False)
+        assert sel.n_components == 3, method
+        thin = sel.details["degenerate"]
+        assert thin[0] == [] and len(thin[1]) >= 1, (method, thin)
+        assert not [w for w in caught if issubclass(w.category,
+                                                    tp.DegenerateComponentWarning)]
+        assert "K=12: mixture component" in caplog.text
+        rows = sel.table().splitlines()
+        assert rows[0].endswith("thin") and rows[2].split()[-1] == str(len(thin[1]))
+    with pytest.warns(tp.DegenerateComponentWarning, match=r"^select_n_components chose "
+                                                            r"K=12: mixture component"):
+        tp.select_n_components(demos, [12], method="bic", model_kwargs=kw, progress=False)

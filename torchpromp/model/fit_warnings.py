@@ -8,6 +8,7 @@ and names the DoFs or the demos.
 
 from __future__ import annotations
 
+import contextlib
 import warnings
 
 import torch
@@ -18,8 +19,8 @@ from ..core.regularization import VARIANCE_FLOOR, floored_columns
 from ..data.demonstrations import Demonstrations
 from ..data.outliers import odd_demos
 
-__all__ = ["LABEL_AGREEMENT", "MIN_EFFECTIVE_DEMOS", "adjusted_rand_index", "warn_data",
-           "warn_degenerate", "warn_label_disagreement"]
+__all__ = ["LABEL_AGREEMENT", "MIN_EFFECTIVE_DEMOS", "adjusted_rand_index",
+           "collect_degenerate", "warn_data", "warn_degenerate", "warn_label_disagreement"]
 
 #: fewer effective demos than this make a component degenerate (no sample covariance)
 MIN_EFFECTIVE_DEMOS = 2.0
@@ -90,6 +91,28 @@ def warn_degenerate(weights: torch.Tensor, demos: Demonstrations, res: EMResult,
                       "estimated from them: use fewer components or more demos (or "
                       "check that recording: other units, another task)",
                       DegenerateComponentWarning, stacklevel=user_stacklevel())
+
+
+@contextlib.contextmanager
+def collect_degenerate():
+    """Collect the :class:`~torchpromp.DegenerateComponentWarning` messages of the fits in
+    the block instead of showing them (the fits of candidates that a selection may not
+    choose); every other warning is shown as usual, after the block.
+
+    Yields:
+        the list the messages are appended to (filled when the block ends).
+    """
+    messages: list[str] = []
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", DegenerateComponentWarning)
+            yield messages
+    finally:                                   # also when a fit of the block fails
+        for w in caught:
+            if issubclass(w.category, DegenerateComponentWarning):
+                messages.append(str(w.message))
+            else:
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
 
 
 def adjusted_rand_index(a: torch.Tensor, b: torch.Tensor) -> float:

@@ -18,7 +18,7 @@ from __future__ import annotations
 import logging
 import math
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import torch
@@ -29,6 +29,7 @@ from torchpromp.core.exceptions import ComponentCollapseError, ConvergenceWarnin
 from torchpromp.core.phase import duration_log_std
 from torchpromp.data.demonstrations import Demonstrations
 from torchpromp.data.validation import check_integer
+from torchpromp.model.fit_warnings import collect_degenerate
 from torchpromp.model.interaction import InteractionProMP
 from torchpromp.pipeline.metrics import cartesian_metrics_sets, mean_std, rms
 from torchpromp.pipeline.prediction import observation_indices, per_demo, predict_inferred_each
@@ -50,12 +51,16 @@ class SubsetFits:
             (rows of demos outside a subset are meaningful but not used in its fit).
         masks: ``(B, M)`` the subsets.
         errors: B strings, empty where the fit succeeded.
+        degenerate: the :class:`~torchpromp.DegenerateComponentWarning` messages of the
+            fit on all the demos (the one that chooses ``"auto"`` regularization or is the
+            warm start), collected instead of shown; empty without that fit.
     """
 
     models: list
     log_resp: torch.Tensor
     masks: torch.Tensor
     errors: list
+    degenerate: list = field(default_factory=list)
 
 
 def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=None,
@@ -92,13 +97,13 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
     kw = dict(model_kwargs or {})
     kw.pop("n_components", None)
     proto = InteractionProMP(n_components=n_components, **kw)
-    choice, timing, full = None, None, None
+    choice, timing, full, degenerate = None, None, None, []
     warm = bool(warm_start) and proto.initial_guess() is None
     if proto.needs_selection() or warm:
         # "auto" regularization is chosen once, on all the demos, and used by every subset
         # (choosing it inside every fold would multiply the cost by the folds); the same
         # full-data fit is the warm start
-        with warnings.catch_warnings():
+        with collect_degenerate() as degenerate, warnings.catch_warnings():
             warnings.simplefilter("ignore", ConvergenceWarning)
             full = InteractionProMP(n_components=n_components, **kw).fit(demos)
         if proto.needs_selection():
@@ -170,7 +175,7 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
                     errors[b] = str(e2)
     nan = torch.full((M, K), math.nan, dtype=proto.dtype, device=proto.device)
     log_resp = torch.stack([r if r is not None else nan for r in resps])
-    return SubsetFits(models, log_resp, masks, errors)
+    return SubsetFits(models, log_resp, masks, errors, list(degenerate))
 
 
 def component_labels(log_resp: torch.Tensor, masks: torch.Tensor, labels) -> torch.Tensor:
@@ -239,7 +244,10 @@ def loocv(demos: Demonstrations, n_components_list, model_kwargs=None, fraction:
         inferred DoFs, rad), ``rms_per_fold`` (lists); with ``robot``:
         ``cartesian_error``/``_std`` (time-averaged eq. 23 [m]), ``cartesian_rms``/``_std``,
         ``final_cartesian_error``/``_std``; with labels: ``recognition_accuracy`` and
-        ``correct_prob`` (mean p of the correct task); ``n_failed`` folds per K.
+        ``correct_prob`` (mean p of the correct task); ``n_failed`` folds per K;
+        ``degenerate``: per K, the :class:`~torchpromp.DegenerateComponentWarning`
+        messages of its fit on all the demos (logged at INFO, not shown as warnings: a
+        candidate K the caller may not choose).
         With ``return_predictions``: ``(dict, {K: M predicted (T_i, Q) trajectories})``
         (None for a failed fold).
     """
@@ -273,6 +281,7 @@ def loocv(demos: Demonstrations, n_components_list, model_kwargs=None, fraction:
     for k in keys:
         out[k], out[k + "_std"], out[k + "_per_fold"] = [], [], []
     out["n_failed"] = []
+    out["degenerate"] = []
     truths = [y[:, demos.inferred] for y in demos.trajectories]
     smp = None if samples is None else per_demo(samples, M)
     bar = progress_bar(len(ks) * M, "LOOCV", enabled=progress, unit="fold")
@@ -285,7 +294,9 @@ def loocv(demos: Demonstrations, n_components_list, model_kwargs=None, fraction:
         except (ComponentCollapseError, torch.linalg.LinAlgError) as err:  # the choice's fit
             logger.warning("LOOCV K=%d: every fold failed (%s)", K, err)
             bar.update(M)
-            return per, M, [None] * M
+            return per, M, [None] * M, []
+        for msg in fits.degenerate:
+            logger.info("LOOCV K=%d: %s", K, msg)
         ok = [b for b in range(M) if fits.models[b] is not None]
         preds = {}
         if ok:
@@ -309,7 +320,8 @@ def loocv(demos: Demonstrations, n_components_list, model_kwargs=None, fraction:
                 per["recognition_accuracy"][b] = float(lm[int(pr.argmax())] == true)
                 per["correct_prob"][b] = float(pr[lm == true].sum())
         logger.debug("LOOCV K=%d: joint RMS %.4g", K, float(mean_std(per["rms"])[0]))
-        return per, M - len(ok), [preds[b][0] if b in preds else None for b in range(M)]
+        return (per, M - len(ok), [preds[b][0] if b in preds else None for b in range(M)],
+                fits.degenerate)
 
     jobs = n_jobs_for(n_jobs, len(ks))
     # with several jobs the largest K (the longest task) first
@@ -317,6 +329,7 @@ def loocv(demos: Demonstrations, n_components_list, model_kwargs=None, fraction:
     done = dict(zip(order, thread_map(lambda i: one_k(ks[i]), order, jobs)))
     pers = [done[i][0] for i in range(len(ks))]
     out["n_failed"] = [done[i][1] for i in range(len(ks))]
+    out["degenerate"] = [done[i][3] for i in range(len(ks))]
     pred_lists = [done[i][2] for i in range(len(ks))]
     bar.close()
     if robot is not None:

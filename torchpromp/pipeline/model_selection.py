@@ -28,8 +28,9 @@ import warnings
 
 import numpy as np
 
-from ..core.exceptions import ConvergenceWarning, DegenerateComponentWarning
+from ..core.exceptions import ConvergenceWarning, DegenerateComponentWarning, user_stacklevel
 from ..data.demonstrations import Demonstrations
+from ..model.fit_warnings import collect_degenerate
 from ..model.interaction import InteractionProMP
 from ..model.params import check_integer
 from .crossval import loocv
@@ -71,12 +72,16 @@ class ComponentSelection:
     details: dict
 
     def table(self) -> str:
-        """A plain-text table of the curve with the chosen K marked."""
-        rows = [f"{'K':>3}  {self.method:>10}" + ("  std" if self.scores_std else "")]
+        """A plain-text table of the curve with the chosen K marked, and the number of
+        components with too few demos for their covariance per K (``thin``)."""
+        thin = self.details.get("degenerate") or [[] for _ in self.candidates]
+        rows = [f"{'K':>3}  {self.method:>10}" + ("  std" if self.scores_std else "")
+                + "  thin"]
         for i, k in enumerate(self.candidates):
             s = f"{k:>3}  {self.scores[i]:>10.4g}"
             if self.scores_std:
                 s += f"  {self.scores_std[i]:.3g}"
+            s += f"  {len(thin[i]):>4}"
             rows.append(s + ("  <- chosen" if k == self.n_components else ""))
         return "\n".join(rows)
 
@@ -191,15 +196,20 @@ def select_n_components(demos: Demonstrations, candidates=None, method: str = "l
         chosen = smallest_within_tolerance(ks, scores, tolerance)
         sel = ComponentSelection(chosen, ks, scores, std, "loocv", res)
     else:
-        scores, lls = [], []
+        scores, lls, degenerate = [], [], []
         for K in ks:
             try:
-                m = InteractionProMP(K, **kw).fit(demos)
+                with collect_degenerate() as notes:
+                    m = InteractionProMP(K, **kw).fit(demos)
             except (ValueError, RuntimeError) as err:     # a collapsed / failed fit
                 logger.warning("BIC K=%d: fit failed (%s)", K, err)
                 scores.append(math.nan)
                 lls.append(math.nan)
+                degenerate.append([])
                 continue
+            for msg in notes:
+                logger.info("BIC K=%d: %s", K, msg)
+            degenerate.append(notes)
             scores.append(m.bic(demos))
             lls.append(m.score(demos))
         s = np.asarray(scores)
@@ -207,7 +217,12 @@ def select_n_components(demos: Demonstrations, candidates=None, method: str = "l
             raise ValueError("every candidate failed: no score to choose from")
         chosen = int(ks[int(np.nanargmin(s))])
         sel = ComponentSelection(chosen, ks, scores, None, "bic",
-                                 {"mean_log_likelihood": lls})
+                                 {"mean_log_likelihood": lls, "degenerate": degenerate})
+    # only the chosen K's thin components are the user's concern (the others were
+    # candidates, logged above)
+    for msg in sel.details["degenerate"][ks.index(sel.n_components)]:
+        warnings.warn(f"select_n_components chose K={sel.n_components}: {msg}",
+                      DegenerateComponentWarning, stacklevel=user_stacklevel())
     logger.log(logging.INFO if len(ks) > 1 else logging.DEBUG,  # one K: nothing chosen
                "select_n_components (%s): K=%d\n%s", method, sel.n_components, sel.table())
     return sel
