@@ -27,8 +27,9 @@ __all__ = ["read_csv_dir", "write_csv_dir"]
 #: exports; "nan" also parses as a float)
 _MISSING_CELLS = ("", "na", "n/a", "nan", "null", "none", "#n/a")
 #: what a missing-sample error adds
-_HINT = ("; a missing sample (occlusion)? missing='interpolate' reads empty, NaN and NA "
-         "cells as missing and fills them linearly in time")
+_HINT = ("; a missing sample (occlusion)? missing='interpolate' (train.py data=csv_dir: "
+         "data.missing=interpolate) reads empty, NaN and NA cells as missing and fills them "
+         "linearly in time")
 
 
 def _read_csv(file: Path, time_column: str, dof_columns: list[str] | None,

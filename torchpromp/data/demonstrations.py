@@ -116,7 +116,9 @@ class Demonstrations:
             if bad.any():
                 step, dof = (int(v) for v in bad.nonzero()[0])
                 hint = ("; NaN = a missing sample: Demonstrations(..., missing='interpolate') "
-                        "fills gaps linearly in time" if torch.isnan(t[step, dof]) else "")
+                        "(train.py data=csv_dir: data.missing=interpolate) fills gaps linearly "
+                        "in time"
+                        if torch.isnan(t[step, dof]) else "")
                 raise ValueError(
                     f"{self.describe(i)}: non-finite value {t[step, dof].item()} at time step "
                     f"{step}, DoF {dof} ({self.dof_names[dof]!r}); "
