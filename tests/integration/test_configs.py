@@ -309,6 +309,13 @@ def test_evaluate_round_trip(trained, tmp_path):
         assert e["nn_rms"] * e["conditioned_vs_nn"] == pytest.approx(e["joint_rms"],
                                                                       rel=1e-9), f
         assert 0.0 <= e["coverage_50"] <= e["coverage_90"] <= e["coverage_95"] <= 1.0
+    # the log says which fraction the headline scalars are for, and gives the others
+    log = r.stdout
+    assert "observed fraction: 1 (eval.fractions[0]; the scalars below are for it)" in log
+    e = res["reconstruction"]["0.4"]
+    line = log.split("at observed fraction 0.4: ")[1].splitlines()[0]
+    assert line.startswith(f"rms {e['joint_rms']:.4g}, {e['conditioned_vs_prior']:.3g} x prior")
+    assert f"recognition {100 * res['recognition']['0.4']['accuracy']:.0f} %" in line
     metrics = json.loads((out / "model.run.json").read_text())["metrics"]
     assert metrics["val_vs_prior"] == pytest.approx(res["rms_vs_prior"], rel=1e-9)
     assert metrics["val_vs_nn"] == pytest.approx(res["rms_vs_nn"], rel=1e-9)

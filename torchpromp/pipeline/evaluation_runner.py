@@ -20,8 +20,8 @@ from torchpromp.model.interaction import InteractionProMP
 from torchpromp.pipeline.progress import progress_switch
 from torchpromp.pipeline.provenance import data_fingerprint, file_sha256, read_record, record_path
 
-__all__ = ["check_compatible", "describe_results", "load_checkpoint", "run_evaluation",
-           "select_split"]
+__all__ = ["check_compatible", "describe_results", "fraction_summary", "load_checkpoint",
+           "run_evaluation", "select_split"]
 
 logger = logging.getLogger(__name__)
 
@@ -223,6 +223,38 @@ def _experiment(cfg, out_dir: Path) -> dict:
     return {"out_dir": str(out_dir), "summary": summary, "metric": None}
 
 
+def fraction_summary(res: dict) -> dict:
+    """What the log says of each observed fraction: the first is the one of the headline
+    scalars (``rms``, ``rms_vs_prior``, ...), the others one line each.
+
+    Args:
+        res: the result of :func:`~torchpromp.pipeline.report.evaluate_model`.
+
+    Returns:
+        ``{"observed fraction": ..., "at observed fraction F": line, ...}`` (empty without
+        a reconstruction).
+    """
+    rec, recog = res.get("reconstruction") or {}, res.get("recognition") or {}
+    fractions = res.get("fractions") or []
+    if not rec or not fractions:
+        return {}
+    out = {"observed fraction": f"{fractions[0]:g} (eval.fractions[0]; the scalars below "
+                                f"are for it)"}
+    for f in fractions[1:]:
+        e = rec.get(str(float(f)))
+        if e is None:
+            continue
+        parts = [f"rms {e['joint_rms']:.4g}", f"{e['conditioned_vs_prior']:.3g} x prior"]
+        if "conditioned_vs_nn" in e:
+            parts.append(f"{e['conditioned_vs_nn']:.3g} x nearest neighbour")
+        if "coverage_95" in e:
+            parts.append(f"95 % band holds {100 * e['coverage_95']:.1f} %")
+        if str(float(f)) in recog:
+            parts.append(f"recognition {100 * recog[str(float(f))]['accuracy']:.0f} %")
+        out[f"at observed fraction {float(f):g}"] = ", ".join(parts)
+    return out
+
+
 def run_evaluation(cfg) -> dict:
     """Run an experiment (``experiment_name`` set by ``experiment=...``) or evaluate
     ``ckpt_path`` on the ``eval.split`` demos of the data.
@@ -295,6 +327,9 @@ def _run_evaluation(cfg) -> dict:
                and k != "meaning"}
     summary["split"] = f"{split} ({len(idx)} demos)"
     _log_tensorboard(out_dir, {k: v for k, v in summary.items() if k != "split"})
+    per_fraction = fraction_summary(res)
+    head = {k: per_fraction.pop(k) for k in list(per_fraction)[:1]}
+    summary = {**head, **summary, **per_fraction}
     return {"out_dir": str(out_dir), "summary": summary,
             "metric": summary.get("rms") if isinstance(summary.get("rms"), float) else None}
 
