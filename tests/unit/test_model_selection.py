@@ -104,13 +104,15 @@ def test_thin_candidates_are_logged_not_warned(demos, caplog):
     import warnings
 
     kw = {"n_basis": 6, "n_init": 2, "max_iter": 50}          # "auto": a full-data fit
-    for method in ("loocv", "bic"):
+    for method, jobs in (("loocv", 1), ("loocv", 2), ("bic", 1)):
         caplog.clear()
         with warnings.catch_warnings(record=True) as caught, \
                 caplog.at_level(logging.INFO, "torchpromp"):
             warnings.simplefilter("always")
             sel = tp.select_n_components(demos, [3, 12], method=method, model_kwargs=kw,
-                                         progress=False)
+                                         progress=False, n_jobs=jobs)
+            warnings.warn("still shown", UserWarning)      # nothing left collecting
+        assert [str(w.message) for w in caught][-1:] == ["still shown"]
         assert sel.n_components == 3, method
         thin = sel.details["degenerate"]
         assert thin[0] == [] and len(thin[1]) >= 1, (method, thin)

@@ -9,6 +9,7 @@ and names the DoFs or the demos.
 from __future__ import annotations
 
 import contextlib
+import threading
 import warnings
 
 import torch
@@ -66,7 +67,8 @@ def warn_degenerate(weights: torch.Tensor, demos: Demonstrations, res: EMResult,
     """Warn (:class:`~torchpromp.DegenerateComponentWarning`) for every component with
     fewer than ``MIN_EFFECTIVE_DEMOS`` effective demos (``weights * M``): its covariance is
     then only the regularizer, not an estimate from data. The message names the demos the
-    component holds (an odd recording often has a component of its own).
+    component holds (an odd recording often has a component of its own). Inside
+    :func:`collect_degenerate` the message is collected instead.
 
     Args:
         weights: ``(K,)`` the fitted mixture weights (``weights_``).
@@ -86,33 +88,42 @@ def warn_degenerate(weights: torch.Tensor, demos: Demonstrations, res: EMResult,
         held = [demos.describe(i) for i, o in enumerate(owner) if o == k]
         which = (f", mostly {', '.join(held[:3])}" + (" ..." if len(held) > 3 else "")
                  if held else "")
-        warnings.warn(f"mixture component {k} is responsible for {c:.3g} effective "
-                      f"demonstrations (of {n_demos}{which}); its covariance cannot be "
-                      "estimated from them: use fewer components or more demos (or "
-                      "check that recording: other units, another task)",
-                      DegenerateComponentWarning, stacklevel=user_stacklevel())
+        message = (f"mixture component {k} is responsible for {c:.3g} effective "
+                   f"demonstrations (of {n_demos}{which}); its covariance cannot be "
+                   "estimated from them: use fewer components or more demos (or check "
+                   "that recording: other units, another task)")
+        collecting = getattr(_COLLECTORS, "stack", None)
+        if collecting:                                   # a candidate of a selection
+            collecting[-1].append(message)
+        else:
+            warnings.warn(message, DegenerateComponentWarning, stacklevel=user_stacklevel())
+
+
+#: per thread, the message lists of the active :func:`collect_degenerate` blocks
+_COLLECTORS = threading.local()
 
 
 @contextlib.contextmanager
 def collect_degenerate():
-    """Collect the :class:`~torchpromp.DegenerateComponentWarning` messages of the fits in
-    the block instead of showing them (the fits of candidates that a selection may not
-    choose); every other warning is shown as usual, after the block.
+    """Collect the degenerate-component messages of the fits run in the block, in this
+    thread, instead of warning (the fits of candidates that a selection may not choose).
+
+    Thread-safe (the LOOCV's K values run in threads; ``warnings.catch_warnings`` is not):
+    the messages of :func:`warn_degenerate` go to the innermost block of the calling
+    thread; every other warning is shown as usual.
 
     Yields:
-        the list the messages are appended to (filled when the block ends).
+        the list the messages are appended to.
     """
+    stack = getattr(_COLLECTORS, "stack", None)
+    if stack is None:
+        stack = _COLLECTORS.stack = []
     messages: list[str] = []
+    stack.append(messages)
     try:
-        with warnings.catch_warnings(record=True) as caught:
-            warnings.simplefilter("always", DegenerateComponentWarning)
-            yield messages
-    finally:                                   # also when a fit of the block fails
-        for w in caught:
-            if issubclass(w.category, DegenerateComponentWarning):
-                messages.append(str(w.message))
-            else:
-                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+        yield messages
+    finally:
+        stack.pop()
 
 
 def adjusted_rand_index(a: torch.Tensor, b: torch.Tensor) -> float:

@@ -51,9 +51,9 @@ class SubsetFits:
             (rows of demos outside a subset are meaningful but not used in its fit).
         masks: ``(B, M)`` the subsets.
         errors: B strings, empty where the fit succeeded.
-        degenerate: the :class:`~torchpromp.DegenerateComponentWarning` messages of the
-            fit on all the demos (the one that chooses ``"auto"`` regularization or is the
-            warm start), collected instead of shown; empty without that fit.
+        degenerate: the degenerate-component messages of the fit on all the demos (the
+            one that chooses ``"auto"`` regularization or is the warm start), collected
+            instead of shown as warnings; empty without that fit.
     """
 
     models: list
