@@ -19,6 +19,7 @@ from torchpromp.core.phase import (
     check_grid,
     default_speed_factors,
     duration_log_std,
+    offset_log_prior,
     refine_grid,
     speed_log_prior,
 )
@@ -392,6 +393,47 @@ def test_learned_speed_prior_density_and_fitted_spread(setup):
     np.testing.assert_allclose(speed_log_prior(a, s, eps).exp().numpy(), ref, rtol=1e-12)
     assert torch.equal(speed_log_prior(a, None), torch.zeros_like(a))
     assert duration_log_std([3.0]) == MIN_SPEED_LOG_STD == duration_log_std([2.0, 2.0])
+
+
+def test_start_time_prior_density():
+    """The start-time prior is (1 - eps) N(t0; t_first, scale^2) + eps U(t0) over the
+    grid's span (a numpy reference); None is flat; a bad spread is refused."""
+    o = torch.linspace(-0.4, 1.6, 21, dtype=torch.float64)
+    t_first, scale, eps = 0.3, 0.25, 0.05
+    x = o.numpy()
+    ref = (1 - eps) * np.exp(-0.5 * ((x - t_first) / scale) ** 2) / (scale * np.sqrt(
+        2 * np.pi)) + eps / 2.0
+    np.testing.assert_allclose(offset_log_prior(o, t_first, scale, eps).exp().numpy(), ref,
+                               rtol=1e-12)
+    wide = offset_log_prior(o, t_first, scale, eps, support=(-1.0, 3.0)).exp().numpy()
+    np.testing.assert_allclose(wide - ref, eps / 4.0 - eps / 2.0, rtol=1e-9)
+    assert torch.equal(offset_log_prior(o, t_first, None), torch.zeros_like(o))
+    with pytest.raises(ValueError, match="spread"):
+        offset_log_prior(o, t_first, 0.0)
+
+
+@pytest.mark.parametrize("wait", [0.15, 0.3])
+def test_start_after_an_idle_wait_is_found(setup, wait):
+    """A recording that starts while the human still stands (``wait`` x the mean duration
+    at rest, then the demo): the default grid reaches half a duration past the first
+    observation and the estimated start is the movement's (within 5 % of the duration),
+    where the grid of before ended at 0.1 of a duration."""
+    model, demos, test_ids = setup
+    D = float(model.duration_)
+    for i in test_ids:
+        t, y = replay(demos, i, 1.0, n_obs=25)
+        before = OFFSET - wait * D + torch.linspace(0, wait * D, 6, dtype=t.dtype)[:-1]
+        times = torch.cat([before, t])
+        values = torch.cat([y[:1].expand(5, -1), y])
+        est = estimate_phase(model, times, values)
+        assert abs(est.t0 - OFFSET) < 0.05 * D, (i, wait, est.t0 - OFFSET)
+        old = estimate_phase(model, times, values, offsets=float(times[0]) + D * np.linspace(
+            -0.5, 0.1, 31))
+        assert old.t0 == pytest.approx(float(times[0]) + 0.1 * D, rel=1e-9)   # its edge
+        # the prior is the timing's, normalized over the coarse offsets, highest at the
+        # first observation
+        lp = est.offset_log_prior
+        assert float(lp.exp().sum()) == pytest.approx(1.0, rel=1e-12)
 
 
 def test_speed_spread_survives_save_and_old_files_load(setup, tmp_path):

@@ -33,11 +33,24 @@ with ``s`` the standard deviation of the log demo durations (``model.duration_lo
 at least :data:`MIN_SPEED_LOG_STD`) and a broad floor of weight ``eps``
 (:data:`SPEED_PRIOR_FLOOR`, 5 %: one movement in twenty may have any speed of the grid), so
 that true speed changes beyond the demos' range stay reachable when the data say so. The
-prior is its density at the grid points, normalized over the grid; offsets are flat. It
+prior is its density at the grid points, normalized over the grid. It
 resolves the scale ambiguity of a partly observed movement: the start of one task played
 slowly can look like the start of another at its own speed (E10 of the paper report: a
 slow "hold" reach equals the start of a plate handover), and a flat prior leaves the choice
-to the edges of the grid. ``speed_prior_std=None`` gives the flat prior.
+to the edges of the grid. Over the start time the prior is
+
+    p(t0) = (1 - eps) N(t0; t_first, (s T_mean)^2) + eps U(t0; grid span)
+
+around the first observation ``t_first``, with the same ``s`` and ``eps``
+(:func:`~torchpromp.core.phase_prior.offset_log_prior`): early samples near rest are
+explained about as well by a later start, and the likelihood of eq. (18) then slightly
+favours the later one (the observations map onto fewer distinct phases); the prior keeps
+the start at the first observation unless the samples say otherwise (a human who waits,
+then moves: the floor). It enters the timing estimate given C, not recognition, which
+integrates over the offsets with a flat prior: with the start-time prior, recognition on
+``handover_realistic`` fell from 0.84 to 0.80 and from 0.62 to 0.50 (seeds 1, 2; first
+50 % observed), where a task's best timing lies away from the first observation.
+``speed_prior_std=None`` gives flat priors over both.
 
 **Recognition marginalizes the timing**: ``p(k | y*) ∝ w_k sum_c p(c) p(y* | k, c)`` over
 the grid candidates c (eq. 16 with the likelihood of eq. 18 integrated over the unknown
@@ -84,6 +97,7 @@ from .phase_prior import (
     check_temperature,
     duration_log_std,
     marginal_recognition,
+    offset_log_prior,
     speed_log_prior,
 )
 
@@ -104,8 +118,10 @@ __all__ = [
     "grid_log_likelihood",
     "grid_posterior",
     "marginal_recognition",
+    "offset_log_prior",
     "refine_grid",
     "speed_log_prior",
+    "start_time_prior",
 ]
 
 #: memory budget of the largest intermediates of one chunk of candidates [bytes]
@@ -139,6 +155,9 @@ class PhaseEstimate:
         component_log_marginal: ``(K,)`` ``log sum_c p(c) p(y* | k, c)`` (coarse grid).
         log_prior: ``(A0,)`` the normalized log prior of the coarse speed grid (zeros minus
             ``log A0`` for the flat prior).
+        offset_log_prior: ``(O0,)`` the normalized log prior of the coarse offsets (the
+            start-time prior of the timing estimate; ``-log O0`` everywhere for the flat
+            prior).
         component_alpha: ``(K,)`` each component's own MAP speed factor (coarse grid, with
             the prior; entry C is ``alpha``): a second task that explains the data at a
             very different speed shows here (the speed/task ambiguity of a partly
@@ -168,6 +187,7 @@ class PhaseEstimate:
     component_alpha: torch.Tensor | None = None
     component_t0: torch.Tensor | None = None
     temperature: float = 1.0
+    offset_log_prior: torch.Tensor | None = None
 
 
 def grid_log_likelihood(basis: RBFBasis, means: torch.Tensor, covariances: torch.Tensor,
@@ -224,7 +244,8 @@ def grid_log_likelihood(basis: RBFBasis, means: torch.Tensor, covariances: torch
 
 
 def grid_posterior(log_likelihood: torch.Tensor, speed_factors: torch.Tensor,
-                   offsets: torch.Tensor, log_prior: torch.Tensor | None = None):
+                   offsets: torch.Tensor, log_prior: torch.Tensor | None = None,
+                   offset_prior: torch.Tensor | None = None):
     """Posterior over a grid of ``(alpha, t0)`` candidates (MAP, mean, std): the softmax
     of the eq. (18) log-likelihoods (tempered by the caller) plus the log prior.
 
@@ -234,7 +255,9 @@ def grid_posterior(log_likelihood: torch.Tensor, speed_factors: torch.Tensor,
         speed_factors: ``(A,)``.
         offsets: ``(O,)``.
         log_prior: None (flat) or ``(A,)`` log prior of the speed candidates
-            (:func:`speed_log_prior`); flat over the offsets.
+            (:func:`speed_log_prior`).
+        offset_prior: None (flat) or ``(O,)`` log prior of the offsets
+            (:func:`~torchpromp.core.phase_prior.offset_log_prior`).
 
     Returns:
         ``((i, j) MAP indices, (alpha_mean, t0_mean), (alpha_std, t0_std))`` as Python numbers.
@@ -245,6 +268,8 @@ def grid_posterior(log_likelihood: torch.Tensor, speed_factors: torch.Tensor,
     lm = torch.nan_to_num(log_likelihood, nan=-math.inf)
     if log_prior is not None:
         lm = lm + log_prior[:, None]
+    if offset_prior is not None:
+        lm = lm + offset_prior[None, :]
     flat = int(lm.argmax())
     i, j = divmod(flat, lm.shape[1])
     p = torch.softmax(lm.reshape(-1), 0).reshape(lm.shape)
@@ -258,7 +283,8 @@ def grid_posterior(log_likelihood: torch.Tensor, speed_factors: torch.Tensor,
 def estimate_from_grid(component_log_likelihood: torch.Tensor, log_weights: torch.Tensor,
                        speed_factors: torch.Tensor, offsets: torch.Tensor,
                        times: torch.Tensor, duration: float,
-                       log_prior: torch.Tensor, temperature: float = 1.0) -> PhaseEstimate:
+                       log_prior: torch.Tensor, temperature: float = 1.0,
+                       offset_prior: torch.Tensor | None = None) -> PhaseEstimate:
     """The :class:`PhaseEstimate` of a scored grid, without refinement (the batch
     estimator with ``refine=False`` and the online conditioner share it).
 
@@ -271,24 +297,50 @@ def estimate_from_grid(component_log_likelihood: torch.Tensor, log_weights: torc
         duration: ``T_mean`` [s].
         log_prior: ``(A,)`` log prior of the speed candidates.
         temperature: ``tau`` of the timing posterior (recognition keeps ``tau = 1``).
+        offset_prior: ``(O,)`` log prior of the offsets (:func:`offset_log_prior`); None:
+            flat.
 
     Returns:
         :class:`PhaseEstimate` (recognition marginalized, timing of component C).
     """
     ll = component_log_likelihood
     tau = check_temperature(temperature)
-    lk, probs = marginal_recognition(ll, log_weights, log_prior)
+    lo = torch.zeros_like(offsets) if offset_prior is None else offset_prior
+    lk, probs = marginal_recognition(ll, log_weights, log_prior)     # flat over the offsets
     C = int(probs.argmax())
-    (i, j), mean, std = grid_posterior(tau * ll[..., C], speed_factors, offsets, log_prior)
+    (i, j), mean, std = grid_posterior(tau * ll[..., C], speed_factors, offsets, log_prior, lo)
     lm = torch.logsumexp(ll + log_weights, -1)
     z = candidate_phases(times, speed_factors[i:i + 1], offsets[j:j + 1], duration)[0, 0]
-    best = (tau * torch.nan_to_num(ll, nan=-math.inf) + log_prior[:, None, None]).flatten(0, 1)
+    best = (tau * torch.nan_to_num(ll, nan=-math.inf) + log_prior[:, None, None]
+            + lo[None, :, None]).flatten(0, 1)
     ij = best.argmax(0)                                                    # (K,) per component
     return PhaseEstimate(float(speed_factors[i]), float(offsets[j]), mean[0], mean[1], std[0],
                          std[1], speed_factors, offsets, lm, ll, z, float(duration), lm, C,
                          probs, lk, log_prior - torch.logsumexp(log_prior, 0),
                          speed_factors[ij // offsets.shape[0]], offsets[ij % offsets.shape[0]],
-                         tau)
+                         tau, lo - torch.logsumexp(lo, 0))
+
+
+def start_time_prior(times: torch.Tensor, duration: float, speed_prior_std: float | None,
+                     floor: float, coarse_offsets: torch.Tensor):
+    """The start-time prior of one observed sequence as a function of candidate offsets:
+    :func:`offset_log_prior` around the first observation with the spread ``s T_mean``
+    and the coarse grid's range as the support of its floor (flat when ``s`` is None).
+
+    Args:
+        times: ``(n,)`` observation times [s].
+        duration: ``T_mean`` [s].
+        speed_prior_std: ``s`` (the speed prior's spread), or None (flat).
+        floor: ``eps``.
+        coarse_offsets: ``(O,)`` the coarse grid of offsets.
+
+    Returns:
+        a function ``offsets (O',) -> (O',)`` log densities.
+    """
+    t_first = float(times.min())
+    scale = None if speed_prior_std is None else float(speed_prior_std) * float(duration)
+    support = (float(coarse_offsets.min()), float(coarse_offsets.max()))
+    return lambda o: offset_log_prior(o, t_first, scale, floor, support)
 
 
 def estimate_on_grid(basis: RBFBasis, log_weights: torch.Tensor, means: torch.Tensor,
@@ -337,8 +389,9 @@ def estimate_on_grid(basis: RBFBasis, log_weights: torch.Tensor, means: torch.Te
                                    max_bytes).reshape(a.shape[0], o.shape[0], -1)
 
     prior = speed_log_prior(speed_factors, speed_prior_std, speed_prior_floor, support)
+    start = start_time_prior(times, duration, speed_prior_std, speed_prior_floor, offsets)
     est = estimate_from_grid(score(speed_factors, offsets), log_weights, speed_factors,
-                             offsets, times, duration, prior, tau)
+                             offsets, times, duration, prior, tau, start(offsets))
     if not refine:
         return est
     C = est.component
@@ -348,7 +401,7 @@ def estimate_on_grid(basis: RBFBasis, log_weights: torch.Tensor, means: torch.Te
     ll = score(a, o)
     (i, j), mean, std = grid_posterior(tau * ll[..., C], a, o,
                                        speed_log_prior(a, speed_prior_std, speed_prior_floor,
-                                                       support))
+                                                       support), start(o))
     z = candidate_phases(times, a[i:i + 1], o[j:j + 1], duration)[0, 0]
     ca, ct = est.component_alpha.clone(), est.component_t0.clone()
     ca[C], ct[C] = a[i], o[j]
@@ -356,4 +409,5 @@ def estimate_on_grid(basis: RBFBasis, log_weights: torch.Tensor, means: torch.Te
                          max(est.alpha_std, std[0]), max(est.t0_std, std[1]), a, o,
                          torch.logsumexp(ll + log_weights, -1), ll, z, float(duration),
                          est.coarse_log_likelihood, C, est.component_probs,
-                         est.component_log_marginal, est.log_prior, ca, ct, tau)
+                         est.component_log_marginal, est.log_prior, ca, ct, tau,
+                         est.offset_log_prior)

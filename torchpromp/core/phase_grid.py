@@ -16,8 +16,11 @@ __all__ = ["OFFSET_RANGE", "REFINE_POINTS", "SPEED_RANGE", "candidate_phases", "
 
 #: default speed factors: geometric grid over [0.5, 2] (steps of ~5 %)
 SPEED_RANGE = (0.5, 2.0, 29)
-#: default offsets: ``t_first + T_mean * linspace(-0.5, 0.1, 31)`` (steps of 0.02 T_mean)
-OFFSET_RANGE = (-0.5, 0.1, 31)
+#: default offsets: ``t_first + T_mean * linspace(-0.5, 0.5, 51)`` (steps of 0.02 T_mean): a
+#: stream that joined the movement late (up to half of it) or began before it (a human who
+#: waits, then moves); the start-time prior (:mod:`.phase_prior`) keeps the first
+#: observation the most probable start
+OFFSET_RANGE = (-0.5, 0.5, 51)
 #: points per axis of the refinement grid
 REFINE_POINTS = 11
 
@@ -71,20 +74,19 @@ def default_speed_factors(dtype=torch.float64, device=None) -> torch.Tensor:
 
 def default_offsets(t_first: float, duration: float, dtype=torch.float64,
                     device=None, n: int | None = None) -> torch.Tensor:
-    """The default offset grid ``t_first + duration * linspace(-0.5, 0.1, n)``: ``(n,)``.
+    """The default offset grid ``t_first + duration * linspace(-0.5, 0.5, n)``: ``(n,)``.
 
     Args:
         t_first: time of the first observation [s].
         duration: ``T_mean`` [s].
         dtype: dtype of the result.
         device: device of the result.
-        n: the number of offsets (default 31: steps of 0.02 ``T_mean``, ``t_first`` among
-            them); with another ``n`` the point nearest ``t_first`` is moved onto it, so
-            the grid always holds "the movement starts with the first observation".
+        n: the number of offsets (default 51: steps of 0.02 ``T_mean``); the point nearest
+            ``t_first`` is moved onto it, so the grid always holds "the movement starts
+            with the first observation".
     """
     lo, hi, count = OFFSET_RANGE
-    if n is None:
-        return t_first + duration * torch.linspace(lo, hi, count, dtype=dtype, device=device)
+    n = count if n is None else n
     rel = torch.linspace(lo, hi, n, dtype=dtype, device=device) if n > 1 else \
         torch.zeros(1, dtype=dtype, device=device)
     rel[rel.abs().argmin()] = 0.0

@@ -1,9 +1,11 @@
-"""The speed prior of phase estimation and recognition with the timing marginalized.
+"""The timing prior of phase estimation and recognition with the timing marginalized.
 
 See :mod:`torchpromp.core.phase` (module notes, "Prior" and "Recognition"): over the speed
 factor ``alpha`` (a duration scale), ``p(log alpha) = (1 - eps) N(log alpha; 0, s^2) + eps
 U(log alpha)`` with ``s`` the spread of the training demos' log durations and a broad floor
-``eps``; ``p(k | y*) ∝ w_k sum_c p(c) p(y* | k, c)`` over the candidates c (eq. 16, 18).
+``eps``; over the start time, ``p(t0) = (1 - eps) N(t0; t_first, (s T_mean)^2) + eps
+U(t0)`` around the first observation; ``p(k | y*) ∝ w_k sum_c p(c) p(y* | k, c)`` over the
+candidates c (eq. 16, 18).
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import torch
 from .conditioning import mixture_probs
 
 __all__ = ["MIN_SPEED_LOG_STD", "SPEED_PRIOR_FLOOR", "check_speed_prior", "check_temperature",
-           "duration_log_std", "marginal_recognition", "speed_log_prior"]
+           "duration_log_std", "marginal_recognition", "offset_log_prior", "speed_log_prior"]
 
 #: weight of the broad (log-uniform over the grid) part of the speed prior
 SPEED_PRIOR_FLOOR = 0.05
@@ -92,6 +94,44 @@ def speed_log_prior(speed_factors: torch.Tensor, log_std: float | None,
     return torch.stack(parts).logsumexp(0)
 
 
+def offset_log_prior(offsets: torch.Tensor, t_first: float, scale: float | None,
+                     floor: float = SPEED_PRIOR_FLOOR, support=None) -> torch.Tensor:
+    """Log density of the start-time prior ``(1 - eps) N(t0; t_first, scale^2) + eps
+    U(t0)`` at the candidate offsets (module notes).
+
+    The first observation is the most probable start (a recording that begins with the
+    movement, as the demos' own phase 0 does); ``scale = s T_mean`` is the size of the
+    demos' own timing variation, and the floor keeps starts well after the first
+    observation (a human who waits, then moves) reachable when the data say so.
+
+    Args:
+        offsets: ``(O,)`` candidate start times [s].
+        t_first: time of the first observation [s].
+        scale: the spread [s], or None for the flat prior.
+        floor: ``eps``, the weight of the uniform part over ``support``.
+        support: ``(lo, hi)`` [s] of the uniform part; default the grid's range (a
+            one-point range gives the uniform part unit density).
+
+    Returns:
+        ``(O,)`` log densities (not normalized over the grid; zeros for the flat prior).
+    """
+    if scale is None:
+        return torch.zeros_like(offsets)
+    if not 0 < scale < math.inf:
+        raise ValueError(f"offset prior: the spread must be a number > 0, got {scale!r}")
+    check_speed_prior(1.0, floor)
+    lo, hi = (float(offsets.min()), float(offsets.max())) if support is None \
+        else (float(support[0]), float(support[1]))
+    log_u = -math.log(hi - lo) if hi > lo else 0.0
+    log_g = -0.5 * ((offsets - t_first) / scale).pow(2) - math.log(scale * math.sqrt(2 * math.pi))
+    parts = []
+    if floor < 1:
+        parts.append(math.log1p(-floor) + log_g)
+    if floor > 0:
+        parts.append(torch.full_like(offsets, math.log(floor) + log_u))
+    return torch.stack(parts).logsumexp(0)
+
+
 def marginal_recognition(component_log_likelihood: torch.Tensor, log_weights: torch.Tensor,
                          log_prior: torch.Tensor):
     """``p(k | y*)`` with the timing integrated out over a grid (eq. 16, 18).
@@ -100,7 +140,8 @@ def marginal_recognition(component_log_likelihood: torch.Tensor, log_weights: to
         component_log_likelihood: ``(A, O, K)`` ``log p(y* | k, alpha, t0)``.
         log_weights: ``(K,)`` log mixture weights.
         log_prior: ``(A,)`` log prior of the speed candidates (any normalization); flat
-            over the offsets.
+            over the offsets (the start-time prior is the timing estimate's only: see
+            :mod:`torchpromp.core.phase`, "Prior").
 
     Returns:
         ``(log_marginal (K,), probs (K,))``: ``log sum_c p(c) p(y* | k, c)`` with the

@@ -41,6 +41,7 @@ from ..core.phase import (
     candidate_phases,
     estimate_from_grid,
     speed_log_prior,
+    start_time_prior,
 )
 from ..core.posterior_update import factor_mean, update_factor
 from .phase_estimation import (
@@ -73,14 +74,15 @@ class PhaseEstimatingOnlineConditioner:
         speed_factors: candidate alphas (> 0); default as
             :func:`~torchpromp.model.phase_estimation.estimate_phase`.
         offsets: candidate start times [s]; default, fixed at the first update,
-            ``t_first + duration_ * linspace(-0.5, 0.1, n_offsets)``.
+            ``t_first + duration_ * linspace(-0.5, 0.5, n_offsets)``.
         speed_prior_std: the speed prior's spread, as
-            :func:`~torchpromp.model.phase_estimation.estimate_phase` (default ``"auto"``).
-        speed_prior_floor: the weight of its broad part (default 0.05).
+            :func:`~torchpromp.model.phase_estimation.estimate_phase` (default ``"auto"``;
+            the start-time prior around the first observation has ``s duration_``).
+        speed_prior_floor: the weight of their broad parts (default 0.05).
         temperature: the likelihood temperature of the timing posterior, as
             :func:`~torchpromp.model.phase_estimation.estimate_phase` (default ``"auto"``:
             the model's ``timing_temperature_``).
-        n_offsets: the number of default offsets (31), for a coarser grid when the start
+        n_offsets: the number of default offsets (51), for a coarser grid when the start
             time is not known before the first observation (the live case).
 
     Attributes (after each :meth:`update`):
@@ -111,6 +113,7 @@ class PhaseEstimatingOnlineConditioner:
         self._warn_size(len(self.speed_factors), len(grid), P * model.n_basis)
         s = resolve_speed_prior(model, speed_prior_std, speed_prior_floor)
         self._log_prior = speed_log_prior(self.speed_factors, s, speed_prior_floor)
+        self._speed_prior = (s, speed_prior_floor)          # the start-time prior's too
         self.temperature = resolve_temperature(model, temperature)
         self.reset()
 
@@ -234,11 +237,13 @@ class PhaseEstimatingOnlineConditioner:
     def phase_estimate(self) -> PhaseEstimate:
         """The current :class:`~torchpromp.core.phase.PhaseEstimate` on the grid (no
         refinement: equal to ``estimate_phase(..., refine=False)`` on the same grid)."""
+        ll = self.grid_log_likelihood                                  # checks it started
         times = torch.tensor(self._times, dtype=self.model.dtype, device=self.model.device)
-        return estimate_from_grid(self.grid_log_likelihood, torch.log(self.model.weights_),
-                                  self.speed_factors, self.offsets, times,
-                                  float(self.layout.duration), self._log_prior,
-                                  self.temperature)
+        duration = float(self.layout.duration)
+        start = start_time_prior(times, duration, *self._speed_prior, self.offsets)
+        return estimate_from_grid(ll, torch.log(self.model.weights_),
+                                  self.speed_factors, self.offsets, times, duration,
+                                  self._log_prior, self.temperature, start(self.offsets))
 
     @property
     def probs(self) -> torch.Tensor:

@@ -29,6 +29,7 @@ from ..core.phase import (
     default_speed_factors,
     estimate_on_grid,
 )
+from ..core.phase_grid import OFFSET_RANGE
 from ..data.validation import check_integer
 from .posterior import Posterior
 
@@ -74,7 +75,7 @@ def phase_grids(model, t_first: float, speed_factors=None, offsets=None,
         speed_factors: candidate alphas, or None for the default geometric grid over
             [0.5, 2] (29 points).
         offsets: candidate start times [s], or None for
-            ``t_first + duration_ * linspace(-0.5, 0.1, n_offsets)``.
+            ``t_first + duration_ * linspace(-0.5, 0.5, n_offsets)``.
         n_offsets: the number of default offsets (None: 31); only without ``offsets``.
 
     Returns:
@@ -91,7 +92,7 @@ def phase_grids(model, t_first: float, speed_factors=None, offsets=None,
         n_offsets = check_integer("n_offsets", n_offsets, 1)
         if n_offsets > MAX_OFFSETS:
             raise ValueError(f"n_offsets={n_offsets}: at most {MAX_OFFSETS} start times (the "
-                             f"default grid has 31)")
+                             f"default grid has {OFFSET_RANGE[2]})")
     o = default_offsets(float(t_first), dur, dt, dev, n_offsets) if offsets is None else \
         check_grid(offsets, "offsets", False, dt, dev)
     return a, o
@@ -191,19 +192,21 @@ def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=No
             duration ``model.duration_`` (1.25 = 25 % slower); default geometric over
             [0.5, 2], 29 points.
         offsets: candidate start times t0 [s]; default ``times.min() + duration_ *
-            linspace(-0.5, 0.1, 31)``.
+            linspace(-0.5, 0.5, 51)``.
         refine: refine on an 11 x 11 grid between the neighbours of the coarse best.
         max_bytes: memory budget of one chunk of candidates.
         speed_prior_std: the spread ``s`` of the speed prior ``(1 - eps) N(log alpha; 0,
             s^2) + eps U(log alpha)``: ``"auto"`` (default) the model's
             ``duration_log_std_``, None the flat prior, or a number > 0 (see
-            :func:`resolve_speed_prior`, :mod:`torchpromp.core.phase`).
-        speed_prior_floor: ``eps``, the weight of the broad log-uniform part (default 0.05).
+            :func:`resolve_speed_prior`, :mod:`torchpromp.core.phase`). The start time
+            has the prior ``(1 - eps) N(t0; times.min(), (s duration_)^2) + eps U(t0)``
+            with the same ``s`` (None: flat too).
+        speed_prior_floor: ``eps``, the weight of the broad parts (default 0.05).
         temperature: ``tau`` of the timing posterior ``p(c) p(y* | C, c)^tau``:
             ``"auto"`` (default) the model's ``timing_temperature_``, chosen by the fit on
             held-out demos; 1 the plain likelihood (see :func:`resolve_temperature`).
             Recognition always uses the plain likelihood.
-        n_offsets: the number of default offsets (31), as
+        n_offsets: the number of default offsets (51), as
             :class:`~torchpromp.PhaseEstimatingOnlineConditioner` takes it (ignored with
             ``offsets``).
 

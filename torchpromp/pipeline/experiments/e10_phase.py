@@ -37,7 +37,7 @@ def e10_phase(out_dir="reports", quick: bool = False, seed: int = 0, n_component
     phases are not attributed with the nominal duration and a known start: the speed factor
     ``alpha`` and the start time ``t0`` are estimated from the samples' time stamps
     (:func:`~torchpromp.model.phase_estimation.estimate_phase`, default grids: alpha in
-    [0.5, 2], t0 within ``[-0.5, 0.1] * duration_`` of the first sample, refined; the
+    [0.5, 2], t0 within ``[-0.5, 0.5] * duration_`` of the first sample, refined; the
     speed prior learned from the fold's training durations with a 5 % broad floor;
     ``p(k | y*)`` marginalized over the timing), and the model is conditioned at
     ``clip((t - t0) / (alpha * duration_), 0, 1)`` of the most probable component's
