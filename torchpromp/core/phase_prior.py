@@ -82,15 +82,21 @@ def speed_log_prior(speed_factors: torch.Tensor, log_std: float | None,
         return torch.zeros_like(la)
     lo, hi = (float(speed_factors.min()), float(speed_factors.max())) if support is None \
         else (float(support[0]), float(support[1]))
-    width = math.log(hi) - math.log(lo)
+    return _gauss_with_floor(la, 0.0, float(log_std), floor,
+                             math.log(hi) - math.log(lo))
+
+
+def _gauss_with_floor(x: torch.Tensor, centre: float, spread: float, floor: float,
+                      width: float) -> torch.Tensor:
+    """``log((1 - floor) N(x; centre, spread^2) + floor / width)`` (a uniform part of unit
+    density when ``width`` is 0): the form of both timing priors."""
     log_u = -math.log(width) if width > 0 else 0.0
-    s = float(log_std)
-    log_g = -0.5 * (la / s).pow(2) - math.log(s * math.sqrt(2 * math.pi))
+    log_g = -0.5 * ((x - centre) / spread).pow(2) - math.log(spread * math.sqrt(2 * math.pi))
     parts = []
     if floor < 1:
         parts.append(math.log1p(-floor) + log_g)
     if floor > 0:
-        parts.append(torch.full_like(la, math.log(floor) + log_u))
+        parts.append(torch.full_like(x, math.log(floor) + log_u))
     return torch.stack(parts).logsumexp(0)
 
 
@@ -122,14 +128,7 @@ def offset_log_prior(offsets: torch.Tensor, t_first: float, scale: float | None,
     check_speed_prior(1.0, floor)
     lo, hi = (float(offsets.min()), float(offsets.max())) if support is None \
         else (float(support[0]), float(support[1]))
-    log_u = -math.log(hi - lo) if hi > lo else 0.0
-    log_g = -0.5 * ((offsets - t_first) / scale).pow(2) - math.log(scale * math.sqrt(2 * math.pi))
-    parts = []
-    if floor < 1:
-        parts.append(math.log1p(-floor) + log_g)
-    if floor > 0:
-        parts.append(torch.full_like(offsets, math.log(floor) + log_u))
-    return torch.stack(parts).logsumexp(0)
+    return _gauss_with_floor(offsets, float(t_first), float(scale), floor, max(hi - lo, 0.0))
 
 
 def marginal_recognition(component_log_likelihood: torch.Tensor, log_weights: torch.Tensor,
