@@ -60,6 +60,29 @@ def test_far_outside_reads_the_median_and_skips_missing_entries(fitted):
     assert far_outside(centre, half, bad, obs, names) == [names[obs[0]]]
 
 
+def test_values_shrunk_towards_zero_are_named_only_where_zero_is_outside_the_band():
+    """The other unit direction: values about 1000x smaller than the model's (metres given
+    to a model in millimetres) are named where the band excludes zero by more than
+    ZERO_OUTSIDE half-spans; a DoF whose band holds zero, or values only 10x smaller (cm),
+    are not (a reference built by hand)."""
+    import numpy as np
+
+    from torchpromp.model.value_range import SHRUNK, ZERO_OUTSIDE
+
+    centre = np.array([300.0, 5.0, 300.0])            # mm; DoF 1's band holds zero
+    half = np.array([50.0, 100.0, 50.0])
+    names, dofs = ["x", "y", "z"], [0, 1, 2]
+    assert ZERO_OUTSIDE * half[0] < centre[0] and SHRUNK > 20
+    metres = torch.tensor([[0.30, 0.005, 0.31], [0.29, 0.004, 0.30], [0.31, 0.006, 0.29]])
+    assert far_outside(centre, half, metres, dofs, names) == ["x", "z"]
+    assert far_outside(centre, half, 100 * metres, dofs, names) == []    # cm: 10x, too close
+    assert far_outside(centre, half, 1000 * metres, dofs, names) == []   # the right unit
+    held = 1000 * metres
+    held[:, 2] = 0.3                                       # one DoF in metres, one batch
+    assert far_outside(centre, half, torch.stack([1000 * metres, held]), dofs,
+                       names) == ["z"]
+
+
 def test_the_range_follows_a_refit(fitted):
     test = fitted[1]
     m = tp.InteractionProMP(1, n_basis=6).fit(test)
@@ -69,9 +92,13 @@ def test_the_range_follows_a_refit(fitted):
                                dof_names=test.dof_names, observed=test.observed)
     m.fit(scaled)                                          # now trained in millimetres
     assert _far_warnings(lambda: m.condition(z[:5], 1000 * y[:5, test.observed])) == []
-    # metres given to a model in millimetres sit a few half-spans from the centre: not
-    # named (only values far *outside* are; the fit-time check names such a training file)
-    assert _far_warnings(lambda: m.condition(z[:5], y[:5, test.observed])) == []
+    # metres given to a model in millimetres sit a few half-spans from the centre, but
+    # near zero where the model never is: named for the DoFs whose band excludes zero
+    centre, half = value_range(m)
+    away = [test.dof_names[d] for d in test.observed if abs(centre[d]) > 3 * half[d]]
+    assert away, "the scenario has an observed DoF whose band excludes zero"
+    (msg,) = _far_warnings(lambda: m.condition(z[:5], y[:5, test.observed]))
+    assert all(name in msg for name in away[:3]) and "nearer zero" in msg
 
 
 def test_the_streaming_conditioner_checks_its_first_updates(fitted):

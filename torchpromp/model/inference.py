@@ -134,11 +134,13 @@ class InferenceMixin:
         if far:
             names = ", ".join(far[:3]) + (f" and {len(far) - 3} more" if len(far) > 3 else "")
             warnings.warn(f"the observed values of DoF(s) {names} lie far outside what the "
-                          "model learned (more than 30 times its band's half-width from "
-                          "its centre, at their median): are they in the units of the "
-                          "training data (metres, not millimetres; radians, not degrees)? "
-                          "The recognition and prediction below are not to be trusted",
-                          UserWarning, stacklevel=user_stacklevel())
+                          "model learned (at their median, more than 30 times its band's "
+                          "half-width from its centre, or more than 20 times nearer zero "
+                          "than any value it learned): are they in the units of the "
+                          "training data (metres, not millimetres, or millimetres, not "
+                          "metres; radians, not degrees)? The recognition and prediction "
+                          "below are not to be trusted", UserWarning,
+                          stacklevel=user_stacklevel())
 
     def prior_blocks(self) -> PriorBlocks:
         """The cached per-DoF blocks of the fitted prior that conditioning reads
