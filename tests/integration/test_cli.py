@@ -52,9 +52,12 @@ def csv_dir(tmp_path_factory):
     (["model.covariance_type=ppca", "model.n_factors=many"], "model.n_factors",
      "must be 'auto' or an integer >= 1"),
     (["model.n_factors=3"], "model.n_factors", "is for covariance_type 'ppca' or 'factor'"),
+    (["model.covariance_type=ppca"], "model.n_factors", "needs n_factors"),
+    (["model.n_basis=100000000000"], "model", "cannot be built"),
+    (["seed=-5"], "seed", "expected an integer >= 0"),
     (["model.obs_noise=-1"], "model.obs_noise", "in [0, inf]"),
     (["+model.basis_width=0"], "model.basis_width", "must be > 0"),
-    (["model.timing_temperature=0"], "model.timing_temperature", "a number > 0"),
+    (["model.timing_temperature=0"], "model.timing_temperature", "a finite number > 0"),
     (["model.reg_covar=true"], "model.reg_covar", "of type 'bool' is incompatible"),
     (["val_fraction=abc"], "val_fraction", "could not be converted to Float"),
     (["val_fraction=-0.1"], "val_fraction", ">= 0 and < 1"),
@@ -396,5 +399,6 @@ def test_config_accepts_what_the_model_accepts(override):
     if accepted:
         validate_config(cfg, "train", cuda_count=0, cpu_count=2)
     else:
-        with pytest.raises(ConfigError, match=rf"^model\.{key}: .*; fix: "):
+        field = "n_factors" if raw in ("ppca", "factor") else key   # what ppca lacks
+        with pytest.raises(ConfigError, match=rf"^model\.{field}: .*; fix: "):
             validate_config(cfg, "train", cuda_count=0, cpu_count=2)

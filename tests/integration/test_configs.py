@@ -311,7 +311,8 @@ def test_evaluate_round_trip(trained, tmp_path):
         assert 0.0 <= e["coverage_50"] <= e["coverage_90"] <= e["coverage_95"] <= 1.0
     # the log says which fraction the headline scalars are for, and gives the others
     log = r.stdout
-    assert "observed fraction: 1 (eval.fractions[0]; the scalars below are for it)" in log
+    assert ("observed fraction: 1 (eval.fractions[0]; the rms, coverage and recognition "
+            "scalars below are for it)") in log
     e = res["reconstruction"]["0.4"]
     line = log.split("at observed fraction 0.4: ")[1].splitlines()[0]
     assert line.startswith(f"rms {e['joint_rms']:.4g}, {e['conditioned_vs_prior']:.3g} x prior")

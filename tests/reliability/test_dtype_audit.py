@@ -232,6 +232,13 @@ META_CASES = {
     "demo 0": lambda m, d, v, t: m.project(d.trajectories[0].to("meta")),
     "demo 0 times": lambda m, d, v, t: tp.Demonstrations([d.trajectories[0]],
                                                          times=[d.times[0].to("meta")]),
+    "offsets": lambda m, d, v, t: tp.estimate_phase(m, t, d.trajectories[0][:10, :3],
+                                                    offsets=torch.zeros(3, device="meta")),
+    "speed_factors": lambda m, d, v, t: tp.PhaseEstimatingOnlineConditioner(
+        m, speed_factors=torch.ones(3, device="meta")),
+    "duration": lambda m, d, v, t: m.condition(
+        torch.tensor([0.3]), v[None], velocities=v[None],
+        duration=torch.tensor(2.0, device="meta")),
 }
 
 

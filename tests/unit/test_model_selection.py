@@ -124,3 +124,16 @@ def test_thin_candidates_are_logged_not_warned(demos, caplog):
     with pytest.warns(tp.DegenerateComponentWarning, match=r"^select_n_components chose "
                                                             r"K=12: mixture component"):
         tp.select_n_components(demos, [12], method="bic", model_kwargs=kw, progress=False)
+
+
+def test_thin_components_of_the_chosen_k_with_numeric_regularization(demos):
+    """With numeric regularization no fold fit on all the demos runs: the table shows
+    ``-`` for the candidates, and the chosen K is fitted once to count (and warn about)
+    its thin components."""
+    kw = {**KW, "coupling_shrinkage": 0.0}
+    with pytest.warns(tp.DegenerateComponentWarning, match="chose K=12"):
+        sel = tp.select_n_components(demos, [12], model_kwargs=kw, progress=False)
+    assert len(sel.details["degenerate"][0]) >= 1
+    sel = tp.select_n_components(demos, [1, 3], model_kwargs=kw, progress=False)
+    assert sel.n_components == 3 and sel.details["degenerate"] == [None, []]
+    assert sel.table().splitlines()[1].split()[-1] == "-"

@@ -18,3 +18,34 @@ def test_estimate_phase_n_offsets_equals_the_online_grid():
     torch.testing.assert_close(batch.component_probs, online.probs, rtol=1e-9, atol=1e-12)
     assert batch.alpha == online.phase_estimate.alpha
     assert batch.t0 == online.phase_estimate.t0
+
+
+def test_default_offsets_hold_the_first_observation_and_both_sides():
+    """Odd counts are symmetric about the first observation; of an even count's two points
+    nearest it the later one moves onto it, so the most negative offset (a stream that
+    joined late) stays; one point is the first observation itself."""
+    from torchpromp.core.phase_grid import OFFSET_RANGE, default_offsets
+
+    lo, hi, n = OFFSET_RANGE
+    assert (lo, hi, n) == (-0.5, 0.5, 51)
+    full = default_offsets(2.0, 4.0)
+    assert full.shape == (51,) and float(full[25]) == 2.0
+    torch.testing.assert_close(full, 2.0 + 4.0 * torch.linspace(-0.5, 0.5, 51,
+                                                                   dtype=torch.float64))
+    assert default_offsets(2.0, 4.0, n=2).tolist() == [0.0, 2.0]
+    four = default_offsets(0.0, 1.0, n=4).tolist()
+    assert four[0] == -0.5 and four[2] == 0.0 and four[3] == 0.5
+    assert default_offsets(3.0, 1.0, n=1).tolist() == [3.0]
+
+
+def test_a_prior_that_is_zero_on_the_whole_grid_is_refused():
+    """A speed prior narrower than the grid's spacing without a floor underflows on every
+    candidate: a ValueError saying what to change, never a NaN estimate."""
+    import pytest
+
+    demos = tp.sim.toolbox(seed=0)
+    model = tp.InteractionProMP(n_components=1, n_basis=8, reg_covar=1e-3,
+                                obs_noise=1e-3).fit(demos[:6])
+    t, y = demos.times[0][:8], demos.trajectories[0][:8, :3]
+    with pytest.raises(ValueError, match="timing prior is 0 on every candidate"):
+        tp.estimate_phase(model, t, y, speed_prior_std=1e-200, speed_prior_floor=0)

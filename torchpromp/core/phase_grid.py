@@ -11,6 +11,8 @@ import math
 
 import torch
 
+from .observation_inputs import check_has_values
+
 __all__ = ["OFFSET_RANGE", "REFINE_POINTS", "SPEED_RANGE", "candidate_phases", "check_grid",
            "default_offsets", "default_speed_factors", "refine_grid"]
 
@@ -40,6 +42,7 @@ def check_grid(grid, name: str, positive: bool, dtype=torch.float64, device=None
     """
     if isinstance(grid, (str, bytes)):
         raise TypeError(f"{name} must be a sequence of numbers, got {grid!r}")
+    check_has_values(grid, name)
     try:
         g = torch.as_tensor(grid, dtype=dtype, device=device)
     except (TypeError, ValueError) as exc:
@@ -89,7 +92,9 @@ def default_offsets(t_first: float, duration: float, dtype=torch.float64,
     n = count if n is None else n
     rel = torch.linspace(lo, hi, n, dtype=dtype, device=device) if n > 1 else \
         torch.zeros(1, dtype=dtype, device=device)
-    rel[rel.abs().argmin()] = 0.0
+    # of two points equally near t_first the later one moves (an even n keeps the most
+    # negative offset: a stream that joined the movement late)
+    rel[n - 1 - int(rel.abs().flip(0).argmin())] = 0.0
     return t_first + duration * rel
 
 

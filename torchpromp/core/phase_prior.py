@@ -97,7 +97,12 @@ def _gauss_with_floor(x: torch.Tensor, centre: float, spread: float, floor: floa
         parts.append(math.log1p(-floor) + log_g)
     if floor > 0:
         parts.append(torch.full_like(x, math.log(floor) + log_u))
-    return torch.stack(parts).logsumexp(0)
+    out = torch.stack(parts).logsumexp(0)
+    if x.numel() and not bool(torch.isfinite(out).any()):
+        raise ValueError(f"the timing prior is 0 on every candidate of the grid (spread "
+                         f"{spread:.3g} with speed_prior_floor={floor:g}): give a larger "
+                         f"speed_prior_std or a floor > 0")
+    return out
 
 
 def offset_log_prior(offsets: torch.Tensor, t_first: float, scale: float | None,

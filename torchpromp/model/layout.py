@@ -14,7 +14,7 @@ import torch
 
 from ..core.basis import RBFBasis, check_phase
 from ..core.cache_keys import may_cache, version
-from ..core.observation_inputs import as_tensor, phase_in_range
+from ..core.observation_inputs import as_tensor, check_has_values, phase_in_range
 from ..core.observations import Observations, build_observations, entry_dofs
 from ..data.demonstrations import resolve_dofs
 
@@ -208,6 +208,7 @@ class Layout:
             ``(dof_list, Observations)``.
         """
         dof_list = self.resolve(dofs, self.observed)
+        check_has_values(duration, "duration")
         dur = float(duration) if duration is not None else float(self.duration)
         sel = entry_dofs(dof_list, 1, self.obs_noise.device)
         vel_default = None if velocities is None else self.velocity_noise.index_select(0, sel)

@@ -76,7 +76,7 @@ def phase_grids(model, t_first: float, speed_factors=None, offsets=None,
             [0.5, 2] (29 points).
         offsets: candidate start times [s], or None for
             ``t_first + duration_ * linspace(-0.5, 0.5, n_offsets)``.
-        n_offsets: the number of default offsets (None: 31); only without ``offsets``.
+        n_offsets: the number of default offsets (None: 51); only without ``offsets``.
 
     Returns:
         ``(speed_factors (A,), offsets (O,))`` sorted tensors.

@@ -235,6 +235,10 @@ def _check_number(key, value, lo=None, hi=None, lo_open=False, hi_open=False, au
         _fail(key, f"got {value!r}, expected {want}", f"set {key} to {want}")
 
 
+#: the example a fix gives for a field whose default would not fix it
+FIX_EXAMPLES = {"n_factors": "auto"}
+
+
 def _check_model(model: dict) -> None:
     """The model's own constructor checks the fields the config sets (absent ones take the
     model's defaults): each range is stated once, in :class:`~torchpromp.InteractionProMP`;
@@ -250,10 +254,15 @@ def _check_model(model: dict) -> None:
                  for m in [re.search(rf"\b{re.escape(k)}\b", msg)] if m is not None]
         if not named:
             _fail("model", msg, "see `help(torchpromp.InteractionProMP)` for the ranges")
-        key = min(named)[1]
-        default = getattr(ModelConfig, key, None)
-        _fail(f"model.{key}", msg, f"e.g. model.{key}={'null' if default is None else default}"
-              " (the default)")
+        # the rank is what a low-rank type lacks ("covariance_type='ppca' needs n_factors")
+        key = "n_factors" if any(k == "n_factors" for _, k in named) else min(named)[1]
+        example = FIX_EXAMPLES.get(key, getattr(ModelConfig, key, None))
+        _fail(f"model.{key}", msg, f"e.g. model.{key}="
+              f"{'null' if example is None else example}"
+              + (" (the default)" if key not in FIX_EXAMPLES else ""))
+    except (RuntimeError, MemoryError) as err:          # e.g. an n_basis beyond memory
+        _fail("model", f"InteractionProMP({kwargs}) cannot be built: "
+              f"{str(err).splitlines()[0]}", "smaller values (n_basis is per DoF, e.g. 20)")
 
 
 def _check_trainer(tr: dict, cuda_count: int, cpu_count: int) -> None:
@@ -354,7 +363,7 @@ def _check_data(data: dict | None, required: bool) -> None:
 
 
 def _check_train(cfg, cuda_count: int, cpu_count: int) -> None:
-    _check_number("seed", _resolved(cfg, "seed"), integer=True)
+    _check_number("seed", _resolved(cfg, "seed"), 0, integer=True)
     _check_number("val_fraction", _resolved(cfg, "val_fraction"), 0, 1, hi_open=True)
     _check_number("loocv_max_demos", _resolved(cfg, "loocv_max_demos", LOOCV_MAX_DEMOS), 2,
                   integer=True)
@@ -368,7 +377,7 @@ def _check_train(cfg, cuda_count: int, cpu_count: int) -> None:
 
 
 def _check_evaluate(cfg) -> None:
-    _check_number("seed", _resolved(cfg, "seed"), integer=True)
+    _check_number("seed", _resolved(cfg, "seed"), 0, integer=True)
     if _resolved(cfg, "experiment_name"):
         if _resolved(cfg, "quick") and _resolved(cfg, "reports"):
             _fail("reports", "quick=true numbers never go into reports/",

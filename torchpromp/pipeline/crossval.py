@@ -18,7 +18,7 @@ from __future__ import annotations
 import logging
 import math
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import torch
@@ -53,14 +53,15 @@ class SubsetFits:
         errors: B strings, empty where the fit succeeded.
         degenerate: the degenerate-component messages of the fit on all the demos (the
             one that chooses ``"auto"`` regularization or is the warm start), collected
-            instead of shown as warnings; empty without that fit.
+            instead of shown as warnings; None without that fit (numeric regularization,
+            cold folds).
     """
 
     models: list
     log_resp: torch.Tensor
     masks: torch.Tensor
     errors: list
-    degenerate: list = field(default_factory=list)
+    degenerate: list | None = None
 
 
 def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=None,
@@ -97,7 +98,7 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
     kw = dict(model_kwargs or {})
     kw.pop("n_components", None)
     proto = InteractionProMP(n_components=n_components, **kw)
-    choice, timing, full, degenerate = None, None, None, []
+    choice, timing, full, degenerate = None, None, None, None
     warm = bool(warm_start) and proto.initial_guess() is None
     if proto.needs_selection() or warm:
         # "auto" regularization is chosen once, on all the demos, and used by every subset
@@ -175,7 +176,8 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
                     errors[b] = str(e2)
     nan = torch.full((M, K), math.nan, dtype=proto.dtype, device=proto.device)
     log_resp = torch.stack([r if r is not None else nan for r in resps])
-    return SubsetFits(models, log_resp, masks, errors, list(degenerate))
+    return SubsetFits(models, log_resp, masks, errors,
+                      None if degenerate is None else list(degenerate))
 
 
 def component_labels(log_resp: torch.Tensor, masks: torch.Tensor, labels) -> torch.Tensor:
@@ -247,7 +249,8 @@ def loocv(demos: Demonstrations, n_components_list, model_kwargs=None, fraction:
         ``correct_prob`` (mean p of the correct task); ``n_failed`` folds per K;
         ``degenerate``: per K, the :class:`~torchpromp.DegenerateComponentWarning`
         messages of its fit on all the demos (logged at INFO, not shown as warnings: a
-        candidate K the caller may not choose).
+        candidate K the caller may not choose), or None where no such fit ran (numeric
+        regularization without ``warm_start``).
         With ``return_predictions``: ``(dict, {K: M predicted (T_i, Q) trajectories})``
         (None for a failed fold).
     """
@@ -294,8 +297,8 @@ def loocv(demos: Demonstrations, n_components_list, model_kwargs=None, fraction:
         except (ComponentCollapseError, torch.linalg.LinAlgError) as err:  # the choice's fit
             logger.warning("LOOCV K=%d: every fold failed (%s)", K, err)
             bar.update(M)
-            return per, M, [None] * M, []
-        for msg in fits.degenerate:
+            return per, M, [None] * M, None
+        for msg in fits.degenerate or []:
             logger.info("LOOCV K=%d: %s", K, msg)
         ok = [b for b in range(M) if fits.models[b] is not None]
         preds = {}

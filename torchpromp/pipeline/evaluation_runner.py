@@ -238,11 +238,11 @@ def fraction_summary(res: dict) -> dict:
     fractions = res.get("fractions") or []
     if not rec or not fractions:
         return {}
-    out = {"observed fraction": f"{fractions[0]:g} (eval.fractions[0]; the scalars below "
-                                f"are for it)"}
-    for f in fractions[1:]:
-        e = rec.get(str(float(f)))
-        if e is None:
+    out = {"observed fraction": f"{fractions[0]:g} (eval.fractions[0]; the rms, coverage "
+                                f"and recognition scalars below are for it)"}
+    for f in dict.fromkeys(float(f) for f in fractions[1:]):      # each once, in order
+        e = rec.get(str(f))
+        if e is None or f == float(fractions[0]):
             continue
         parts = [f"rms {e['joint_rms']:.4g}", f"{e['conditioned_vs_prior']:.3g} x prior"]
         if "conditioned_vs_nn" in e:

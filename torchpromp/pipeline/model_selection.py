@@ -73,15 +73,16 @@ class ComponentSelection:
 
     def table(self) -> str:
         """A plain-text table of the curve with the chosen K marked, and the number of
-        components with too few demos for their covariance per K (``thin``)."""
-        thin = self.details.get("degenerate") or [[] for _ in self.candidates]
+        components with too few demos for their covariance per K (``thin``; ``-`` where
+        no fit on all the demos ran to count them)."""
+        thin = self.details.get("degenerate") or [None for _ in self.candidates]
         rows = [f"{'K':>3}  {self.method:>10}" + ("  std" if self.scores_std else "")
                 + "  thin"]
         for i, k in enumerate(self.candidates):
             s = f"{k:>3}  {self.scores[i]:>10.4g}"
             if self.scores_std:
                 s += f"  {self.scores_std[i]:.3g}"
-            s += f"  {len(thin[i]):>4}"
+            s += f"  {'-' if thin[i] is None else len(thin[i]):>4}"
             rows.append(s + ("  <- chosen" if k == self.n_components else ""))
         return "\n".join(rows)
 
@@ -219,8 +220,19 @@ def select_n_components(demos: Demonstrations, candidates=None, method: str = "l
         sel = ComponentSelection(chosen, ks, scores, None, "bic",
                                  {"mean_log_likelihood": lls, "degenerate": degenerate})
     # only the chosen K's thin components are the user's concern (the others were
-    # candidates, logged above)
-    for msg in sel.details["degenerate"][ks.index(sel.n_components)]:
+    # candidates, logged above); without a full-data fit of it (numeric regularization),
+    # one is run to count them
+    c = ks.index(sel.n_components)
+    if sel.details["degenerate"][c] is None:
+        try:
+            with collect_degenerate() as notes, warnings.catch_warnings():
+                warnings.simplefilter("ignore", ConvergenceWarning)
+                InteractionProMP(sel.n_components, **kw).fit(demos)
+            sel.details["degenerate"][c] = notes
+        except (ValueError, RuntimeError) as err:          # a collapsed fit: no count
+            logger.info("select_n_components: the fit of K=%d on all demos failed (%s)",
+                        sel.n_components, err)
+    for msg in sel.details["degenerate"][c] or []:
         warnings.warn(f"select_n_components chose K={sel.n_components}: {msg}",
                       DegenerateComponentWarning, stacklevel=user_stacklevel())
     logger.log(logging.INFO if len(ks) > 1 else logging.DEBUG,  # one K: nothing chosen
