@@ -8,8 +8,6 @@ in :mod:`.inference`.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 import torch
 from torch import nn
@@ -156,15 +154,8 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
             raise ValueError(f"n_factors is for covariance_type 'ppca' or 'factor', not "
                              f"{covariance_type!r}")
         self.n_factors = n_factors
-        if isinstance(timing_temperature, (int, float)) and not isinstance(
-                timing_temperature, bool) and not 0 < timing_temperature < math.inf:
-            raise ValueError(f"timing_temperature must be 'auto' or a finite number > 0, "
-                             f"got {timing_temperature!r}")
         self.timing_temperature = check_auto_or_number("timing_temperature",
-                                                       timing_temperature)
-        if self.timing_temperature != "auto" and not self.timing_temperature > 0:
-            raise ValueError(f"timing_temperature must be 'auto' or a number > 0, got "
-                             f"{timing_temperature!r}")
+                                                       timing_temperature, positive=True)
         self.reg_covar = check_auto_or_number("reg_covar", reg_covar)
         self.obs_noise = check_auto_or_number("obs_noise", obs_noise)
         self.coupling_shrinkage = check_auto_or_number("coupling_shrinkage", coupling_shrinkage,

@@ -33,13 +33,15 @@ def check_seed(name: str, value) -> int | None:
 STRING_OPTIONS = {"reg_covar": ("auto", "ledoit_wolf", "oas")}
 
 
-def check_auto_or_number(name: str, value, upper: float = math.inf):
-    """``"auto"`` (or another of ``STRING_OPTIONS[name]``) or a finite number in [0, upper].
+def check_auto_or_number(name: str, value, upper: float = math.inf, positive: bool = False):
+    """``"auto"`` (or another of ``STRING_OPTIONS[name]``) or a finite number in [0, upper]
+    (in (0, upper] when ``positive``).
 
     Args:
         name: the argument's name (the key of ``STRING_OPTIONS``; used in the messages).
         value: the string or number given.
         upper: the largest number allowed (default unbounded).
+        positive: refuse 0 as well.
 
     Returns:
         the string, or the number as a float.
@@ -58,6 +60,8 @@ def check_auto_or_number(name: str, value, upper: float = math.inf):
                                                          np.integer)):
         raise TypeError(f"{name} must be {what} or a number, got {value!r}")
     v = float(value)
+    if positive and not (math.isfinite(v) and 0 < v <= upper):
+        raise ValueError(f"{name} must be {what} or a finite number > 0, got {value!r}")
     if not (math.isfinite(v) and 0 <= v <= upper):
         raise ValueError(f"{name} must be a finite number in [0, {upper}], got {value!r}")
     return v
