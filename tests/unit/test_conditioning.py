@@ -464,3 +464,27 @@ def test_factor_mean_equals_posterior_mean(missing):
     ref = posterior_mean(mean, cov, cond, rows, D, N)
     got = factor_mean(mean, update_factor(cov, cond, None, D, N), cond)
     torch.testing.assert_close(got, ref, rtol=1e-10, atol=1e-10)
+
+
+def test_downdate_in_place_equals_the_dense_update(monkeypatch):
+    """``downdate_`` is ``sym(Sigma - V^T V)`` (eq. 5) bit for bit, in place, over chunks
+    of any size (here 1, 3 and all of the 7 matrices), and refuses a batch that does not
+    match its factors."""
+    import torchpromp.core.posterior_update as pu
+
+    g = torch.Generator().manual_seed(5)
+    B, n, m = 7, 9, 2
+    A = torch.randn(B, n, n + 1, generator=g, dtype=torch.float64)
+    cov = A @ A.transpose(-1, -2)
+    V = 0.3 * torch.randn(B, m, n, generator=g, dtype=torch.float64)
+    diff = cov - V.transpose(-1, -2) @ V
+    ref = np.asarray(0.5 * (diff + diff.transpose(-1, -2)))
+    for chunk in (n * n * 8, 3 * n * n * 8, 2 ** 21):
+        monkeypatch.setattr(pu, "DOWNDATE_CHUNK_BYTES", chunk)
+        c = cov.clone()
+        out = pu.downdate_(c, V)
+        assert out is c
+        np.testing.assert_allclose(c.numpy(), ref, rtol=0, atol=1e-12)
+        assert torch.equal(c, c.transpose(-1, -2))
+    with pytest.raises(ValueError, match="batch shape"):
+        pu.downdate_(cov[:3].clone(), V)

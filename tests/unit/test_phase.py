@@ -17,7 +17,9 @@ from torchpromp.core.phase import (
     MIN_SPEED_LOG_STD,
     candidate_phases,
     check_grid,
+    component_speed_log_prior,
     default_speed_factors,
+    duration_log_stats,
     duration_log_std,
     offset_log_prior,
     refine_grid,
@@ -27,6 +29,7 @@ from torchpromp.model.online_phase import PhaseEstimatingOnlineConditioner
 from torchpromp.model.phase_estimation import (
     condition_with_phase,
     estimate_phase,
+    resolve_component_speeds,
     resolve_speed_prior,
 )
 
@@ -379,20 +382,65 @@ def test_speed_prior_pulls_towards_one_and_rejects_bad_values(setup):
 
 
 def test_learned_speed_prior_density_and_fitted_spread(setup):
-    """The prior is (1 - eps) N(log a; 0, s^2) + eps U(log a) (a numpy reference), s the
-    std of the training demos' log durations, stored by fit and kept by save/load."""
+    """Component k's prior is (1 - eps) N(log a; c_k, s_k^2) + eps U(log a) (a numpy
+    reference); the fit stores c_k (its demos' mean log duration relative to all demos'),
+    s_k = s sqrt(1 + 1/n_k) and s, the spread of the log durations pooled within the
+    components (here the two tasks, recognized with certainty)."""
     model, demos, test_ids = setup
     train = [i for i in range(len(demos)) if i not in test_ids]
-    s = float(np.log(demos.durations[train].numpy()).std(ddof=1))
-    assert model.duration_log_std_ == pytest.approx(s, rel=1e-12)
+    x = np.log(demos.durations[train].numpy())
+    lab = demos.labels[train].numpy()
+    phases = demos.phases()
+    comp = {int(la): int(model.recognize(phases[i], demos.trajectories[i][:, demos.observed])
+                         .argmax()) for la, i in zip(lab, train)}     # task -> component
+    K = model.n_components
+    m = np.array([x[lab == la].mean() for la in sorted(comp)])
+    s = math.sqrt(sum(((x[lab == la] - m[j]) ** 2).sum() for j, la in enumerate(sorted(comp)))
+                  / (len(x) - K))
+    assert model.duration_log_std_ == pytest.approx(s, rel=1e-6)
+    for j, la in enumerate(sorted(comp)):
+        k = comp[la]
+        n_k = int((lab == la).sum())
+        assert model.speed_log_means_[k] == pytest.approx(m[j] - x.mean(), abs=1e-6)
+        assert model.speed_log_stds_[k] == pytest.approx(s * math.sqrt(1 + 1 / n_k), rel=1e-6)
     a = default_speed_factors()
-    eps = 0.05
+    eps, c = 0.05, 0.2
     la = np.log(a.numpy())
-    ref = (1 - eps) * np.exp(-0.5 * (la / s) ** 2) / (s * np.sqrt(2 * np.pi)) \
+    ref = (1 - eps) * np.exp(-0.5 * ((la - c) / s) ** 2) / (s * np.sqrt(2 * np.pi)) \
         + eps / np.log(4.0)
-    np.testing.assert_allclose(speed_log_prior(a, s, eps).exp().numpy(), ref, rtol=1e-12)
+    np.testing.assert_allclose(speed_log_prior(a, s, eps, centre=c).exp().numpy(), ref,
+                               rtol=1e-12)
+    both = component_speed_log_prior(a, [c, -c], [s, 2 * s], eps)
+    np.testing.assert_allclose(both[:, 0].exp().numpy(), ref, rtol=1e-12)
+    torch.testing.assert_close(both[:, 1], speed_log_prior(a, 2 * s, eps, centre=-c))
     assert torch.equal(speed_log_prior(a, None), torch.zeros_like(a))
     assert duration_log_std([3.0]) == MIN_SPEED_LOG_STD == duration_log_std([2.0, 2.0])
+
+
+def test_duration_log_stats_against_numpy():
+    """Soft responsibilities: weighted centres about the mean log duration, the pooled
+    within spread over M - K degrees of freedom, predictive spreads; one component is the
+    std of all the log durations with centre 0; an empty component gets centre 0 and the
+    pooled spread; bad shapes are refused."""
+    rng = np.random.default_rng(4)
+    d = rng.uniform(1.0, 4.0, 9)
+    r = rng.dirichlet(np.ones(3), 9)
+    x = np.log(d)
+    nk = r.sum(0)
+    m = (r * x[:, None]).sum(0) / nk
+    s = math.sqrt((r * (x[:, None] - m) ** 2).sum() / (9 - 3))
+    c, sk, pooled = duration_log_stats(d, torch.tensor(r))
+    np.testing.assert_allclose(c.numpy(), m - x.mean(), rtol=1e-12, atol=1e-14)
+    assert pooled == pytest.approx(s, rel=1e-12)
+    np.testing.assert_allclose(sk.numpy(), s * np.sqrt(1 + 1 / nk), rtol=1e-12)
+    c1, s1, p1 = duration_log_stats(d, torch.ones(9, 1))
+    assert float(s1[0]) == pytest.approx(p1 * math.sqrt(1 + 1 / 9), rel=1e-12)
+    assert abs(float(c1[0])) < 1e-14 and p1 == pytest.approx(duration_log_std(d), rel=1e-12)
+    r0 = np.concatenate([r[:, :2] / r[:, :2].sum(1, keepdims=True), np.zeros((9, 1))], 1)
+    c0, s0, p0 = duration_log_stats(d, torch.tensor(r0))
+    assert float(c0[2]) == 0.0 and float(s0[2]) == pytest.approx(p0)
+    with pytest.raises(ValueError, match="responsibilities"):
+        duration_log_stats(d, torch.ones(8, 2))
 
 
 def test_start_time_prior_density():
@@ -454,6 +502,42 @@ def test_speed_spread_survives_save_and_old_files_load(setup, tmp_path):
     old = tp.InteractionProMP.load(tmp_path / "old.pt")
     assert old.duration_log_std_ is None
     assert resolve_speed_prior(old) is None and resolve_speed_prior(model) > 0
+
+
+def test_component_speeds_survive_save_and_older_files_share_one_prior(setup, tmp_path):
+    """The per-component speed prior is saved and loaded; a file without it (older
+    versions) loads with the shared prior (centre 0, equal columns); tampered values are
+    refused with the field's name."""
+    model = setup[0]
+    model.save(tmp_path / "m.pt")
+    back = tp.InteractionProMP.load(tmp_path / "m.pt")
+    assert back.speed_log_means_ == model.speed_log_means_
+    assert back.speed_log_stds_ == model.speed_log_stds_
+    assert resolve_component_speeds(back) == (model.speed_log_means_, model.speed_log_stds_)
+    assert resolve_component_speeds(back, 0.2) == (model.speed_log_means_, [0.2, 0.2])
+    assert resolve_component_speeds(back, None) is None
+    payload = torch.load(tmp_path / "m.pt", weights_only=True)
+    payload.pop("sha256")
+
+    def load_with(**fields):
+        meta = json.loads(payload["metadata"])
+        for k, v in fields.items():
+            if v is ...:
+                del meta[k]
+            else:
+                meta[k] = v
+        torch.save({**payload, "metadata": json.dumps(meta)}, tmp_path / "x.pt")
+        return tp.InteractionProMP.load(tmp_path / "x.pt")
+
+    old = load_with(speed_log_means_=..., speed_log_stds_=...)
+    assert old.speed_log_means_ is None and resolve_component_speeds(old) is None
+    t, y = replay(setup[1], setup[2][1], 1.0, n_obs=8, fraction=0.5)
+    est = estimate_phase(old, t, y, refine=False)
+    assert torch.equal(est.component_log_prior[:, 0], est.component_log_prior[:, 1])
+    for bad in ({"speed_log_stds_": [0.1, -0.1]}, {"speed_log_means_": [0.0]},
+                {"speed_log_stds_": None}, {"speed_log_means_": [0.0, "x"]}):
+        with pytest.raises(ValueError, match="speed_log_"):
+            load_with(**bad)
 
 
 def test_marginal_recognition_beats_the_best_candidate_on_an_ambiguous_start(setup):
@@ -526,11 +610,13 @@ def test_speed_evidence_is_time_scale_equivariant(setup, rate):
         torch.testing.assert_close(r.component_probs, one.component_probs, rtol=1e-9,
                                    atol=1e-10)
         torch.testing.assert_close(r.component_alpha, rate * one.component_alpha)
-        # the learned prior is what differs: it stays centred on the demos' speed
+        # the learned prior is what differs: it stays centred on each component's speed
         auto = estimate_phase(model, tr, yr, speed_factors=rate * base,
                               offsets=float(tr[0]) + rate * rel, refine=False)
-        lp = speed_log_prior(rate * base, model.duration_log_std_)
-        torch.testing.assert_close(auto.log_prior, lp - torch.logsumexp(lp, 0))
+        lp = component_speed_log_prior(rate * base, model.speed_log_means_,
+                                       model.speed_log_stds_)
+        torch.testing.assert_close(auto.component_log_prior, lp - torch.logsumexp(lp, 0))
+        torch.testing.assert_close(auto.log_prior, auto.component_log_prior[:, auto.component])
 
 
 def test_component_timings_are_each_components_map(setup):
@@ -539,7 +625,7 @@ def test_component_timings_are_each_components_map(setup):
     model, demos, test_ids = setup
     t, y = replay(demos, test_ids[1], 0.75, n_obs=5, fraction=0.2)
     est = estimate_phase(model, t, y, refine=False)
-    score = est.component_log_likelihood.numpy() + est.log_prior.numpy()[:, None, None]
+    score = est.component_log_likelihood.numpy() + est.component_log_prior.numpy()[:, None]
     for k in range(model.n_components):
         i, j = np.unravel_index(np.argmax(score[..., k]), score.shape[:2])
         assert float(est.component_alpha[k]) == float(est.speed_factors[i])

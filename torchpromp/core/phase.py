@@ -25,15 +25,24 @@ observations, which keeps the likelihoods of different candidates comparable (dr
 out-of-range observations would compare densities of different data).
 
 **Prior** (the speed prior learned from the demos): the demos' own durations tell how
-much the demonstrators' speed varies. Over ``log alpha`` the prior is
+much the demonstrators' speed varies, and how long each task typically takes. Over
+``log alpha`` the prior of component k is
 
-    p(log alpha) = (1 - eps) N(log alpha; 0, s^2) + eps U(log alpha; grid span)
+    p(log alpha | k) = (1 - eps) N(log alpha; c_k, s_k^2) + eps U(log alpha; grid span)
 
-with ``s`` the standard deviation of the log demo durations (``model.duration_log_std_``,
-at least :data:`MIN_SPEED_LOG_STD`) and a broad floor of weight ``eps``
-(:data:`SPEED_PRIOR_FLOOR`, 5 %: one movement in twenty may have any speed of the grid), so
-that true speed changes beyond the demos' range stay reachable when the data say so. The
-prior is its density at the grid points, normalized over the grid. It
+with ``c_k`` the mean log duration of k's training demos relative to all demos' (weighted
+by the fit's responsibilities; ``model.speed_log_means_``), ``s_k = s sqrt(1 + 1 / n_k)``
+the predictive spread of a new demo of k (``model.speed_log_stds_``; ``s`` the spread of
+the log durations pooled within the components, ``model.duration_log_std_``, at least
+:data:`MIN_SPEED_LOG_STD`; ``n_k`` the component's demos) and a broad floor of weight
+``eps`` (:data:`SPEED_PRIOR_FLOOR`, 5 %: one movement in twenty may have any speed of the
+grid), so that true speed changes beyond the demos' range stay reachable when the data say
+so (:func:`~torchpromp.core.phase_prior.duration_log_stats`). With one component, or tasks
+of equal durations, it is one prior ``N(0, s^2)`` for all. Tasks of different durations
+then inform recognition: a movement observed at the pace of a short task is less likely to
+be a long one. ``speed_prior_std`` given as a number sets every ``s_k``; models of older
+versions (no ``speed_log_means_``) have the shared prior, centred at 0. Each prior is its density at the grid points,
+normalized over the grid. It
 resolves the scale ambiguity of a partly observed movement: the start of one task played
 slowly can look like the start of another at its own speed (E10 of the paper report: a
 slow "hold" reach equals the start of a plate handover), and a flat prior leaves the choice
@@ -52,7 +61,7 @@ integrates over the offsets with a flat prior: with the start-time prior, recogn
 50 % observed), where a task's best timing lies away from the first observation.
 ``speed_prior_std=None`` gives flat priors over both.
 
-**Recognition marginalizes the timing**: ``p(k | y*) ∝ w_k sum_c p(c) p(y* | k, c)`` over
+**Recognition marginalizes the timing**: ``p(k | y*) ∝ w_k sum_c p(c | k) p(y* | k, c)`` over
 the grid candidates c (eq. 16 with the likelihood of eq. 18 integrated over the unknown
 phase), not the likelihood at one best candidate (overconfident for whichever task found a
 lucky timing). The reported timing is that of the most probable component C: the MAP
@@ -95,6 +104,8 @@ from .phase_prior import (
     SPEED_PRIOR_FLOOR,
     check_speed_prior,
     check_temperature,
+    component_speed_log_prior,
+    duration_log_stats,
     duration_log_std,
     marginal_recognition,
     offset_log_prior,
@@ -110,8 +121,10 @@ __all__ = [
     "check_grid",
     "check_speed_prior",
     "check_temperature",
+    "component_speed_log_prior",
     "default_offsets",
     "default_speed_factors",
+    "duration_log_stats",
     "duration_log_std",
     "estimate_from_grid",
     "estimate_on_grid",
@@ -152,9 +165,9 @@ class PhaseEstimate:
         component: C, the most probable component (argmax of ``component_probs``).
         component_probs: ``(K,)`` ``p(k | y*)`` with the timing marginalized over the
             coarse grid (eq. 16, 18).
-        component_log_marginal: ``(K,)`` ``log sum_c p(c) p(y* | k, c)`` (coarse grid).
-        log_prior: ``(A0,)`` the normalized log prior of the coarse speed grid (zeros minus
-            ``log A0`` for the flat prior).
+        component_log_marginal: ``(K,)`` ``log sum_c p(c | k) p(y* | k, c)`` (coarse grid).
+        log_prior: ``(A0,)`` the normalized log prior of the coarse speed grid given
+            component C (zeros minus ``log A0`` for the flat prior).
         offset_log_prior: ``(O0,)`` the normalized log prior of the coarse offsets (the
             start-time prior of the timing estimate; ``-log O0`` everywhere for the flat
             prior).
@@ -165,6 +178,9 @@ class PhaseEstimate:
         component_t0: ``(K,)`` each component's MAP start time [s] (entry C is ``t0``).
         temperature: the likelihood temperature ``tau`` of the timing posterior (the MAPs,
             means and stds above; see the module notes).
+        component_log_prior: ``(A0, K)`` each component's normalized log speed prior on
+            the coarse grid (column C is ``log_prior``; all columns equal for a shared
+            prior).
     """
 
     alpha: float
@@ -188,6 +204,7 @@ class PhaseEstimate:
     component_t0: torch.Tensor | None = None
     temperature: float = 1.0
     offset_log_prior: torch.Tensor | None = None
+    component_log_prior: torch.Tensor | None = None
 
 
 def grid_log_likelihood(basis: RBFBasis, means: torch.Tensor, covariances: torch.Tensor,
@@ -295,7 +312,8 @@ def estimate_from_grid(component_log_likelihood: torch.Tensor, log_weights: torc
         offsets: ``(O,)``.
         times: ``(n,)`` observation times [s].
         duration: ``T_mean`` [s].
-        log_prior: ``(A,)`` log prior of the speed candidates.
+        log_prior: ``(A,)`` log prior of the speed candidates, or ``(A, K)`` one per
+            component (:func:`~torchpromp.core.phase_prior.component_speed_log_prior`).
         temperature: ``tau`` of the timing posterior (recognition keeps ``tau = 1``).
         offset_prior: ``(O,)`` log prior of the offsets (:func:`offset_log_prior`); None:
             flat.
@@ -304,21 +322,24 @@ def estimate_from_grid(component_log_likelihood: torch.Tensor, log_weights: torc
         :class:`PhaseEstimate` (recognition marginalized, timing of component C).
     """
     ll = component_log_likelihood
+    A, K = ll.shape[0], ll.shape[-1]
     tau = check_temperature(temperature)
     lo = torch.zeros_like(offsets) if offset_prior is None else offset_prior
-    lk, probs = marginal_recognition(ll, log_weights, log_prior)     # flat over the offsets
+    lp = log_prior[:, None].expand(A, K) if log_prior.ndim == 1 else log_prior
+    lk, probs = marginal_recognition(ll, log_weights, lp)            # flat over the offsets
     C = int(probs.argmax())
-    (i, j), mean, std = grid_posterior(tau * ll[..., C], speed_factors, offsets, log_prior, lo)
+    (i, j), mean, std = grid_posterior(tau * ll[..., C], speed_factors, offsets, lp[:, C], lo)
     lm = torch.logsumexp(ll + log_weights, -1)
     z = candidate_phases(times, speed_factors[i:i + 1], offsets[j:j + 1], duration)[0, 0]
-    best = (tau * torch.nan_to_num(ll, nan=-math.inf) + log_prior[:, None, None]
+    best = (tau * torch.nan_to_num(ll, nan=-math.inf) + lp[:, None, :]
             + lo[None, :, None]).flatten(0, 1)
     ij = best.argmax(0)                                                    # (K,) per component
+    norm = lp - torch.logsumexp(lp, 0)
     return PhaseEstimate(float(speed_factors[i]), float(offsets[j]), mean[0], mean[1], std[0],
                          std[1], speed_factors, offsets, lm, ll, z, float(duration), lm, C,
-                         probs, lk, log_prior - torch.logsumexp(log_prior, 0),
+                         probs, lk, norm[:, C].clone(),
                          speed_factors[ij // offsets.shape[0]], offsets[ij % offsets.shape[0]],
-                         tau, lo - torch.logsumexp(lo, 0))
+                         tau, lo - torch.logsumexp(lo, 0), norm.contiguous())
 
 
 def start_time_prior(times: torch.Tensor, duration: float, speed_prior_std: float | None,
@@ -350,7 +371,8 @@ def estimate_on_grid(basis: RBFBasis, log_weights: torch.Tensor, means: torch.Te
                      noise=None, refine: bool = True, max_bytes: int = DEFAULT_MAX_BYTES,
                      speed_prior_std: float | None = None,
                      speed_prior_floor: float = SPEED_PRIOR_FLOOR,
-                     temperature: float = 1.0) -> PhaseEstimate:
+                     temperature: float = 1.0, speed_centres=None,
+                     speed_spreads=None) -> PhaseEstimate:
     """Estimate ``(alpha, t0)`` on a grid (eq. 18 with the speed prior), optionally refined.
 
     Args:
@@ -371,9 +393,14 @@ def estimate_on_grid(basis: RBFBasis, log_weights: torch.Tensor, means: torch.Te
         refine: evaluate a second, finer ``11 x 11`` grid between the neighbours of
             component C's coarse best.
         max_bytes: memory budget of one chunk of candidates.
-        speed_prior_std: None (flat prior) or the spread ``s`` of the speed prior.
+        speed_prior_std: None (flat prior) or the spread ``s`` of the speed prior (and of
+            the start-time prior, ``s T_mean``).
         speed_prior_floor: ``eps``, the weight of its broad part.
         temperature: ``tau`` of the timing posterior (module notes).
+        speed_centres: ``(K,)`` each component's centre of ``log alpha``, with
+            ``speed_spreads`` ``(K,)`` its spread (:func:`component_speed_log_prior`);
+            None: one prior centred at 0 with ``speed_prior_std`` for every component.
+        speed_spreads: see ``speed_centres``.
 
     Returns:
         :class:`PhaseEstimate`.
@@ -388,7 +415,18 @@ def estimate_on_grid(basis: RBFBasis, log_weights: torch.Tensor, means: torch.Te
                                    values, dof_list, dof_names, default_noise, noise,
                                    max_bytes).reshape(a.shape[0], o.shape[0], -1)
 
-    prior = speed_log_prior(speed_factors, speed_prior_std, speed_prior_floor, support)
+    per = speed_prior_std is not None and speed_centres is not None
+
+    def prior_of(a, k=None):                       # (A, K), or (A,) of component k
+        if not per:
+            return speed_log_prior(a, speed_prior_std, speed_prior_floor, support)
+        if k is None:
+            return component_speed_log_prior(a, speed_centres, speed_spreads,
+                                             speed_prior_floor, support)
+        return speed_log_prior(a, float(speed_spreads[k]), speed_prior_floor, support,
+                               float(speed_centres[k]))
+
+    prior = prior_of(speed_factors)
     start = start_time_prior(times, duration, speed_prior_std, speed_prior_floor, offsets)
     est = estimate_from_grid(score(speed_factors, offsets), log_weights, speed_factors,
                              offsets, times, duration, prior, tau, start(offsets))
@@ -399,9 +437,7 @@ def estimate_on_grid(basis: RBFBasis, log_weights: torch.Tensor, means: torch.Te
     j = int((offsets == est.t0).nonzero()[0, 0])
     a, o = refine_grid(speed_factors, i), refine_grid(offsets, j)
     ll = score(a, o)
-    (i, j), mean, std = grid_posterior(tau * ll[..., C], a, o,
-                                       speed_log_prior(a, speed_prior_std, speed_prior_floor,
-                                                       support), start(o))
+    (i, j), mean, std = grid_posterior(tau * ll[..., C], a, o, prior_of(a, C), start(o))
     z = candidate_phases(times, a[i:i + 1], o[j:j + 1], duration)[0, 0]
     ca, ct = est.component_alpha.clone(), est.component_t0.clone()
     ca[C], ct[C] = a[i], o[j]
@@ -410,4 +446,4 @@ def estimate_on_grid(basis: RBFBasis, log_weights: torch.Tensor, means: torch.Te
                          torch.logsumexp(ll + log_weights, -1), ll, z, float(duration),
                          est.coarse_log_likelihood, C, est.component_probs,
                          est.component_log_marginal, est.log_prior, ca, ct, tau,
-                         est.offset_log_prior)
+                         est.offset_log_prior, est.component_log_prior)

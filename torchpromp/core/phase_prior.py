@@ -1,10 +1,11 @@
 """The timing prior of phase estimation and recognition with the timing marginalized.
 
 See :mod:`torchpromp.core.phase` (module notes, "Prior" and "Recognition"): over the speed
-factor ``alpha`` (a duration scale), ``p(log alpha) = (1 - eps) N(log alpha; 0, s^2) + eps
-U(log alpha)`` with ``s`` the spread of the training demos' log durations and a broad floor
+factor ``alpha`` (a duration scale), given component k, ``p(log alpha | k) = (1 - eps)
+N(log alpha; c_k, s_k^2) + eps U(log alpha)`` with ``c_k`` the typical log duration of k's
+training demos, ``s_k`` their spread (pooled within the components) and a broad floor
 ``eps``; over the start time, ``p(t0) = (1 - eps) N(t0; t_first, (s T_mean)^2) + eps
-U(t0)`` around the first observation; ``p(k | y*) ∝ w_k sum_c p(c) p(y* | k, c)`` over the
+U(t0)`` around the first observation; ``p(k | y*) ∝ w_k sum_c p(c | k) p(y* | k, c)`` over the
 candidates c (eq. 16, 18).
 """
 
@@ -17,7 +18,8 @@ import torch
 from .conditioning import mixture_probs
 
 __all__ = ["MIN_SPEED_LOG_STD", "SPEED_PRIOR_FLOOR", "check_speed_prior", "check_temperature",
-           "duration_log_std", "marginal_recognition", "offset_log_prior", "speed_log_prior"]
+           "component_speed_log_prior", "duration_log_stats", "duration_log_std",
+           "marginal_recognition", "offset_log_prior", "speed_log_prior"]
 
 #: weight of the broad (log-uniform over the grid) part of the speed prior
 SPEED_PRIOR_FLOOR = 0.05
@@ -44,6 +46,46 @@ def duration_log_std(durations) -> float:
     return max(float(torch.log(d).std()), MIN_SPEED_LOG_STD)
 
 
+def duration_log_stats(durations, resp: torch.Tensor):
+    """Each component's speed prior from its demos' durations (module notes, "Prior").
+
+    The log durations ``x_i`` of the M demos, with the fit's responsibilities ``r_ik``:
+    component k's centre is its weighted mean ``m_k`` minus the mean of all ``x_i`` (so
+    that one component has centre 0, the shared prior), the spread is pooled within the
+    components, ``s^2 = sum_ik r_ik (x_i - m_k)^2 / (M - K)`` (tasks of different typical
+    durations do not widen it), and component k's prior spread is the predictive
+    ``s sqrt(1 + 1 / n_k)`` of a new demo's log duration (``n_k = sum_i r_ik``: the centre
+    is estimated from ``n_k`` demos).
+
+    Args:
+        durations: ``(M,)`` demo durations [s] (> 0).
+        resp: ``(M, K)`` responsibilities (rows sum to 1).
+
+    Returns:
+        ``(centres (K,), spreads (K,), s)``: float64 tensors of ``log alpha`` and the pooled
+        spread ``s`` (at least :data:`MIN_SPEED_LOG_STD`; for ``M <= K`` the spread of all
+        the durations, :func:`duration_log_std`). A component without demos (``n_k = 0``)
+        gets centre 0 and spread ``s``.
+    """
+    d = torch.as_tensor(durations, dtype=torch.float64).reshape(-1)
+    r = torch.as_tensor(resp).detach().to(dtype=torch.float64, device="cpu")
+    if r.ndim != 2 or r.shape[0] != d.numel():
+        raise ValueError(f"duration_log_stats: expected ({d.numel()}, K) responsibilities, "
+                         f"got {tuple(r.shape)}")
+    M, K = r.shape
+    s = duration_log_std(d)                                 # checks the durations
+    x = torch.log(d)
+    nk = r.sum(0)
+    has = nk > 1e-12
+    m = torch.where(has, (r * x[:, None]).sum(0) / nk.clamp_min(1e-300), x.mean())
+    if M > K:
+        s = max(math.sqrt(float((r * (x[:, None] - m).pow(2)).sum()) / (M - K)),
+                MIN_SPEED_LOG_STD)
+    spreads = torch.where(has, s * torch.sqrt(1 + 1 / nk.clamp_min(1e-300)),
+                          torch.full_like(nk, s))
+    return m - x.mean(), spreads, s
+
+
 def check_speed_prior(log_std, floor) -> None:
     """Check the speed prior's arguments (:func:`speed_log_prior`); ``ValueError`` if bad.
 
@@ -61,8 +103,9 @@ def check_speed_prior(log_std, floor) -> None:
 
 
 def speed_log_prior(speed_factors: torch.Tensor, log_std: float | None,
-                    floor: float = SPEED_PRIOR_FLOOR, support=None) -> torch.Tensor:
-    """Log density of the speed prior ``(1 - eps) N(log a; 0, s^2) + eps U(log a)`` at the
+                    floor: float = SPEED_PRIOR_FLOOR, support=None,
+                    centre: float = 0.0) -> torch.Tensor:
+    """Log density of the speed prior ``(1 - eps) N(log a; c, s^2) + eps U(log a)`` at the
     candidates (module notes).
 
     Args:
@@ -71,6 +114,7 @@ def speed_log_prior(speed_factors: torch.Tensor, log_std: float | None,
         floor: ``eps``, the weight of the log-uniform part over ``support``.
         support: ``(lo, hi)`` speed range of the uniform part; default the grid's range
             (a one-point or degenerate range gives the uniform part unit density).
+        centre: ``c``, the most probable ``log alpha`` (0: the mean demo duration).
 
     Returns:
         ``(A,)`` log densities in ``log alpha`` (not normalized over the grid; zeros for
@@ -82,8 +126,31 @@ def speed_log_prior(speed_factors: torch.Tensor, log_std: float | None,
         return torch.zeros_like(la)
     lo, hi = (float(speed_factors.min()), float(speed_factors.max())) if support is None \
         else (float(support[0]), float(support[1]))
-    return _gauss_with_floor(la, 0.0, float(log_std), floor,
+    return _gauss_with_floor(la, float(centre), float(log_std), floor,
                              math.log(hi) - math.log(lo))
+
+
+def component_speed_log_prior(speed_factors: torch.Tensor, centres, spreads,
+                              floor: float = SPEED_PRIOR_FLOOR, support=None) -> torch.Tensor:
+    """Each component's speed prior (:func:`speed_log_prior` with its own centre and
+    spread, :func:`duration_log_stats`) at the candidates.
+
+    Args:
+        speed_factors: ``(A,)`` candidate alphas (> 0).
+        centres: ``(K,)`` centres ``c_k`` of ``log alpha``.
+        spreads: ``(K,)`` spreads ``s_k`` (> 0).
+        floor: ``eps``.
+        support: ``(lo, hi)`` of the uniform parts (default the grid's range).
+
+    Returns:
+        ``(A, K)`` log densities (not normalized over the grid).
+    """
+    c, s = [float(v) for v in centres], [float(v) for v in spreads]
+    if len(c) != len(s) or not c:
+        raise ValueError(f"speed prior: {len(c)} centres and {len(s)} spreads; expected one "
+                         "of each per component")
+    return torch.stack([speed_log_prior(speed_factors, sk, floor, support, ck)
+                        for ck, sk in zip(c, s)], -1)
 
 
 def _gauss_with_floor(x: torch.Tensor, centre: float, spread: float, floor: float,
@@ -143,18 +210,20 @@ def marginal_recognition(component_log_likelihood: torch.Tensor, log_weights: to
     Args:
         component_log_likelihood: ``(A, O, K)`` ``log p(y* | k, alpha, t0)``.
         log_weights: ``(K,)`` log mixture weights.
-        log_prior: ``(A,)`` log prior of the speed candidates (any normalization); flat
-            over the offsets (the start-time prior is the timing estimate's only: see
+        log_prior: ``(A,)`` log prior of the speed candidates, or ``(A, K)`` one per
+            component (any normalization: each is normalized over the grid); flat over the
+            offsets (the start-time prior is the timing estimate's only: see
             :mod:`torchpromp.core.phase`, "Prior").
 
     Returns:
-        ``(log_marginal (K,), probs (K,))``: ``log sum_c p(c) p(y* | k, c)`` with the
+        ``(log_marginal (K,), probs (K,))``: ``log sum_c p(c | k) p(y* | k, c)`` with the
         prior normalized over the grid, and ``p(k | y*)``.
     """
     A, O, K = component_log_likelihood.shape
     lp = log_prior - torch.logsumexp(log_prior, 0) - math.log(O)
+    lp = lp[:, None, None] if lp.ndim == 1 else lp[:, None, :]
     ll = torch.nan_to_num(component_log_likelihood, nan=-math.inf)
-    lk = torch.logsumexp((ll + lp[:, None, None]).reshape(A * O, K), 0)
+    lk = torch.logsumexp((ll + lp).reshape(A * O, K), 0)
     if not bool(torch.isfinite(lk).any()):
         raise ValueError("phase estimation: no candidate has a finite likelihood (check the "
                          "observations and the noise)")

@@ -32,6 +32,7 @@ from ..core.threads import threads_for
 from ..data.demonstrations import Demonstrations
 from .fit_warnings import warn_data, warn_degenerate, warn_label_disagreement
 from .params import check_labels
+from .phase_estimation import learn_speed_prior
 from .serialization import BUFFERS, check_mixture_parameters
 from .timing_calibration import calibrate_temperature
 
@@ -78,8 +79,11 @@ class FittingMixin:
     preset_timing_ = (1.0, 1.0, 1.0)
     #: the rank of a low-rank covariance type used by the last fit (None: not low rank)
     n_factors_ = None
-    #: std of the log demo durations (the speed prior of phase estimation); None: unknown
+    #: std of the log demo durations, pooled within the components (the speed and start
+    #: priors of phase estimation); None: unknown
     duration_log_std_ = None
+    #: each component's speed prior, centre and spread of log alpha (None: shared prior)
+    speed_log_means_ = speed_log_stds_ = None
     #: per-component analytic shrinkage intensities (reg_covar="ledoit_wolf" / "oas")
     shrinkage_ = None
 
@@ -229,10 +233,11 @@ class FittingMixin:
         res = self.fit_em(W, regs, shrink, callback, start)
         self.set_em_result(res, regs, demos.durations.mean(), duration_log_std=spread)
         warn_degenerate(self.weights_, demos, res, W)
+        ones = torch.ones(1, W.shape[0], dtype=W.dtype, device=W.device)
+        log_resp = final_log_resp(res, W[None], ones)[0]                 # (M, K)
+        learn_speed_prior(self, demos.durations, log_resp.exp())
         if self.preset_ is None and getattr(self, "_start_labels", None) is None:
-            ones = torch.ones(1, W.shape[0], dtype=W.dtype, device=W.device)
-            warn_label_disagreement(final_log_resp(res, W[None], ones)[0].argmax(-1),
-                                    demos.labels, self.n_components)
+            warn_label_disagreement(log_resp.argmax(-1), demos.labels, self.n_components)
         if self.selection_ is not None and self.timing_temperature == "auto":
             # after the final EM: the fold fits reuse the chosen values
             choice = calibrate_temperature(self, demos, W=W)
@@ -427,6 +432,7 @@ class FittingMixin:
             setattr(self, name, torch.as_tensor(v).to(dtype=dt, device=dev).clone())
         self.converged_, self.n_iter_ = bool(res.converged[index]), n
         self.duration_log_std_ = None if duration_log_std is None else float(duration_log_std)
+        self.speed_log_means_ = self.speed_log_stds_ = None      # learn_speed_prior sets them
         self.lower_bound_ = float(res.lower_bound[index])
         if warn and not self.converged_ and self.max_iter > 0:
             warnings.warn(f"EM did not converge in max_iter={self.max_iter} iterations "

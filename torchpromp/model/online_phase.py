@@ -31,7 +31,6 @@ import math
 import torch
 
 from ..core.conditioning import condition_gaussians
-from ..core.linalg import symmetrize_
 from ..core.memory import physical_memory
 from ..core.observation_inputs import as_tensor, check_has_values
 from ..core.observations import build_observations, noise_matrix
@@ -39,14 +38,16 @@ from ..core.phase import (
     SPEED_PRIOR_FLOOR,
     PhaseEstimate,
     candidate_phases,
+    component_speed_log_prior,
     estimate_from_grid,
     speed_log_prior,
     start_time_prior,
 )
-from ..core.posterior_update import factor_mean, update_factor
+from ..core.posterior_update import downdate_, factor_mean, update_factor
 from .phase_estimation import (
     phase_grids,
     posterior_at_estimate,
+    resolve_component_speeds,
     resolve_speed_prior,
     resolve_temperature,
     timing_parameters,
@@ -112,7 +113,10 @@ class PhaseEstimatingOnlineConditioner:
         self._given_offsets = grid if offsets is not None else None
         self._warn_size(len(self.speed_factors), len(grid), P * model.n_basis)
         s = resolve_speed_prior(model, speed_prior_std, speed_prior_floor)
-        self._log_prior = speed_log_prior(self.speed_factors, s, speed_prior_floor)
+        speeds = resolve_component_speeds(model, speed_prior_std)
+        self._log_prior = speed_log_prior(self.speed_factors, s, speed_prior_floor) \
+            if speeds is None or s is None else \
+            component_speed_log_prior(self.speed_factors, *speeds, speed_prior_floor)
         self._speed_prior = (s, speed_prior_floor)          # the start-time prior's too
         self.temperature = resolve_temperature(model, temperature)
         self.reset()
@@ -199,23 +203,12 @@ class PhaseEstimatingOnlineConditioner:
                              "unchanged")
         V = update_factor(self._cov, cond, None, P, N)                 # (C, K, m, PN)
         mean = factor_mean(self._mean, V, cond)                          # eq. (5)
-        if self._cov.shape[:-2] == V.shape[:-2] and self._cov.is_contiguous():
-            # Sigma - V^T V in place, one fused GEMM over the C K states (eq. 5): no second
-            # (C, K, PN, PN) tensor (78 MB on the default grid)
-            n, m_ = V.shape[-1], V.shape[-2]
-            flat = self._cov.view(-1, n, n)
-            flat.baddbmm_(V.reshape(-1, m_, n).transpose(-1, -2), V.reshape(-1, m_, n),
-                          alpha=-1.0)
-            symmetrize_(self._cov)
-        else:
-            # the first update: the shared prior, broadcast; Sigma - V^T V is the one new
-            # (C, K, PN, PN) tensor, symmetrized in place
-            n, m_ = V.shape[-1], V.shape[-2]
-            out = self._cov.new_empty(*V.shape[:-2], n, n)
-            out.copy_(self._cov.expand_as(out))
-            out.view(-1, n, n).baddbmm_(V.reshape(-1, m_, n).transpose(-1, -2),
-                                        V.reshape(-1, m_, n), alpha=-1.0)
-            self._cov = symmetrize_(out)
+        if self._cov.shape[:-2] != V.shape[:-2] or not self._cov.is_contiguous():
+            # the first update: the shared prior, broadcast into the one (C, K, PN, PN)
+            # state tensor (later updates rewrite it in place: no second one)
+            out = self._cov.new_empty(*V.shape[:-2], V.shape[-1], V.shape[-1])
+            self._cov = out.copy_(self._cov.expand_as(out))
+        downdate_(self._cov, V)                                          # eq. (5)
         self._mean, self._ll, self.offsets = mean, ll, offsets
         self._times.append(t)
         self._values.append(y[0])

@@ -27,6 +27,7 @@ from ..core.phase import (
     check_temperature,
     default_offsets,
     default_speed_factors,
+    duration_log_stats,
     estimate_on_grid,
 )
 from ..core.phase_grid import OFFSET_RANGE
@@ -34,7 +35,9 @@ from ..data.validation import check_integer
 from .posterior import Posterior
 
 __all__ = ["PhaseEstimate", "as_times", "condition_with_phase", "estimate_phase",
-           "phase_grids", "posterior_at_estimate", "resolve_speed_prior", "resolve_temperature",
+           "learn_speed_prior", "phase_grids", "posterior_at_estimate",
+           "resolve_component_speeds",
+           "resolve_speed_prior", "resolve_temperature",
            "timing_parameters"]
 
 logger = logging.getLogger(__name__)
@@ -122,6 +125,46 @@ def resolve_speed_prior(model, speed_prior_std="auto", speed_prior_floor=SPEED_P
                         "spread (duration_log_std_); flat speed prior")
     check_speed_prior(speed_prior_std, speed_prior_floor)
     return None if speed_prior_std is None else float(speed_prior_std)
+
+
+def learn_speed_prior(model, durations, resp) -> None:
+    """Set a fitted model's speed prior from its training demos' durations: each
+    component's ``speed_log_means_`` and ``speed_log_stds_`` (lists of K floats) and the
+    pooled ``duration_log_std_`` (:func:`~torchpromp.core.phase_prior.duration_log_stats`).
+
+    Args:
+        model: the :class:`~torchpromp.InteractionProMP` just fitted.
+        durations: ``(M,)`` its training demos' durations [s].
+        resp: ``(M, K)`` their responsibilities under the fit.
+    """
+    centres, spreads, pooled = duration_log_stats(durations, resp)
+    model.speed_log_means_, model.speed_log_stds_ = centres.tolist(), spreads.tolist()
+    model.duration_log_std_ = pooled
+
+
+def resolve_component_speeds(model, speed_prior_std="auto"):
+    """Each component's speed prior: ``(centres, spreads)`` of ``log alpha``, or None.
+
+    Args:
+        model: a fitted :class:`~torchpromp.InteractionProMP`.
+        speed_prior_std: as :func:`resolve_speed_prior`: ``"auto"``: the model's
+            ``speed_log_means_`` and ``speed_log_stds_`` (learned by the fit from each
+            component's demo durations, :func:`~torchpromp.core.phase_prior.
+            duration_log_stats`); a number: that spread around each centre; None (flat):
+            None.
+
+    Returns:
+        ``(centres (K,), spreads (K,))`` lists of floats, or None when the speed prior is
+        flat or the model does not know its components' durations (files of older versions,
+        models fitted by other routes: the shared prior of :func:`resolve_speed_prior`).
+    """
+    centres = getattr(model, "speed_log_means_", None)
+    if speed_prior_std is None or centres is None:
+        return None
+    if isinstance(speed_prior_std, str):
+        spreads = getattr(model, "speed_log_stds_", None)
+        return None if spreads is None else (list(centres), list(spreads))
+    return list(centres), [float(speed_prior_std)] * len(centres)
 
 
 def resolve_temperature(model, temperature="auto") -> float:
@@ -216,6 +259,7 @@ def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=No
         of alpha and t0, the likelihood grid, and the phases of the observations).
     """
     s = resolve_speed_prior(model, speed_prior_std, speed_prior_floor)
+    speeds = resolve_component_speeds(model, speed_prior_std)
     tau = resolve_temperature(model, temperature)
     lay = model.layout()
     t = as_times(times, model.dtype, model.device).detach()       # a grid search: no graph
@@ -231,7 +275,8 @@ def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=No
     cov, default_noise = timing_parameters(model)
     est = estimate_on_grid(lay.basis, torch.log(model.weights_), model.means_, cov, t, v,
                            dof_list, lay.dof_names, default_noise[dof_list], lay.duration,
-                           a, o, noise, refine, max_bytes, s, speed_prior_floor, tau)
+                           a, o, noise, refine, max_bytes, s, speed_prior_floor, tau,
+                           *(speeds or (None, None)))
     logger.debug("phase estimate: component %d, alpha %.4g +- %.2g, t0 %.4g +- %.2g "
                  "(%d x %d grid, temperature %.3g)", est.component, est.alpha, est.alpha_std,
                  est.t0, est.t0_std, a.shape[0], o.shape[0], tau)

@@ -70,6 +70,8 @@ def model_metadata(model) -> dict:
             "n_factors_": model.n_factors_,
             "shrinkage_": getattr(model, "shrinkage_", None),
             "duration_log_std_": getattr(model, "duration_log_std_", None),
+            "speed_log_means_": getattr(model, "speed_log_means_", None),
+            "speed_log_stds_": getattr(model, "speed_log_stds_", None),
             "variance_scale_": float(getattr(model, "variance_scale_", 1.0)),
             "noise_scale_": float(getattr(model, "noise_scale_", 1.0)),
             "timing_reg_scale_": float(getattr(model, "timing_reg_scale_", 1.0)),
@@ -282,6 +284,18 @@ def restore_metadata(fail, model, meta: dict) -> None:
                           or not math.isfinite(s) or s < 0):
         fail("duration_log_std_", f"must be null or a finite number >= 0, got {s!r}")
     model.duration_log_std_ = None if s is None else float(s)
+    speeds = [meta.get("speed_log_means_"), meta.get("speed_log_stds_")]   # absent: shared
+    for name, v, low in (("speed_log_means_", speeds[0], -math.inf),
+                         ("speed_log_stds_", speeds[1], 0.0)):
+        if v is not None and (not isinstance(v, list) or len(v) != model.n_components or not all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+                and x > low for x in v)):
+            fail(name, f"must be null or a list of {model.n_components} finite numbers"
+                       f"{' > 0' if low == 0 else ''}, got {v!r}")
+    if (speeds[0] is None) != (speeds[1] is None):
+        fail("speed_log_means_/speed_log_stds_", "must both be given or both be null")
+    model.speed_log_means_, model.speed_log_stds_ = [
+        None if v is None else [float(x) for x in v] for v in speeds]
     for name, low in (("variance_scale_", 1.0), ("noise_scale_", 0.0),   # absent: 1
                       ("timing_reg_scale_", 0.0), ("timing_noise_scale_", 0.0),
                       ("timing_temperature_", 0.0)):

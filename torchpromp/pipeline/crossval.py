@@ -31,6 +31,7 @@ from torchpromp.data.demonstrations import Demonstrations
 from torchpromp.data.validation import check_integer
 from torchpromp.model.fit_warnings import collect_degenerate
 from torchpromp.model.interaction import InteractionProMP
+from torchpromp.model.phase_estimation import learn_speed_prior
 from torchpromp.pipeline.metrics import cartesian_metrics_sets, mean_std, rms
 from torchpromp.pipeline.prediction import observation_indices, per_demo, predict_inferred_each
 from torchpromp.pipeline.progress import progress_bar
@@ -153,6 +154,7 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
             train = masks[b].nonzero().flatten().tolist()
             mdl.set_em_result(res, regs[b], dur[b], index=j, warn=False,
                               duration_log_std=duration_log_std(raw_durations[train]))
+            learn_speed_prior(mdl, raw_durations[train], lr[j][train].exp())
             models[b], resps[b] = mdl, lr[j]
 
     n_eff = masks.sum(-1)

@@ -20,12 +20,13 @@ from pathlib import Path
 import torch
 
 from torchpromp.core.em import fit_from, initialize
-from torchpromp.core.em_result import pooled_result
+from torchpromp.core.em_result import final_log_resp, pooled_result
 from torchpromp.core.exceptions import ConvergenceWarning
 from torchpromp.core.phase import duration_log_std
 from torchpromp.data.demonstrations import Demonstrations
 from torchpromp.data.validation import check_number
 from torchpromp.model.interaction import InteractionProMP
+from torchpromp.model.phase_estimation import learn_speed_prior
 from torchpromp.pipeline.model_selection import LOOCV_MAX_DEMOS, training_loocv
 from torchpromp.pipeline.progress import progress_bar
 from torchpromp.pipeline.provenance import data_fingerprint, write_record
@@ -144,6 +145,8 @@ def fit(model: InteractionProMP, demos: Demonstrations, fabric=None, log_every: 
                         model.pooling_strength())
     model.set_em_result(res, regs, duration,
                         duration_log_std=duration_log_std(demos.durations))
+    ones = torch.ones(1, M, dtype=W_all.dtype, device=W_all.device)
+    learn_speed_prior(model, demos.durations, final_log_resp(res, W_all[None], ones)[0].exp())
     if rank == 0:
         logger.info("EM: %d iterations, lower bound %.6g, converged: %s", model.n_iter_,
                     model.lower_bound_, model.converged_)

@@ -1,0 +1,89 @@
+"""Streaming phase estimation: one update of ``tp.PhaseEstimatingOnlineConditioner``
+against re-running the batch ``tp.estimate_phase`` on every observation so far.
+
+Run: ``make bench`` or ``.venv/bin/python bench/bench_online_phase.py [--quick]``.
+Models fitted with the defaults (only ``n_components`` and ``n_basis=20`` given) on
+``tp.sim.toolbox`` (3 observed DoFs, K = 3) and ``tp.sim.two_agent`` (12 observed DoFs,
+K = 4; also estimated from 3 of them, ``dofs=``), one test demo streamed sample by sample
+at its recording rate, on the default grid (29 speeds x 51 offsets) and on the coarse one
+the README suggests for real time (9 x 9). The batch column is what a user without the
+online form would pay per new sample: ``estimate_phase(..., refine=False)`` (the same grid
+scores, equal recognition) on all the observations so far, at the last update measured.
+One intra-op thread (a controller thread); medians over the updates after the first.
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+import warnings
+
+import numpy as np
+import torch
+
+import torchpromp as tp
+
+COARSE = {"speed_factors": np.geomspace(0.5, 2, 9), "n_offsets": 9}
+
+
+def case(name: str):
+    """``(model, times (n,), values (n, P), dofs)`` of one streamed demo."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        if name == "toolbox":
+            demos = tp.sim.toolbox(0)
+            model = tp.InteractionProMP(n_components=3, n_basis=20).fit(demos)
+            test = tp.sim.toolbox(1)
+        else:
+            demos = tp.sim.two_agent(0, split="train")
+            model = tp.InteractionProMP(n_components=4, n_basis=20).fit(demos)
+            test = tp.sim.two_agent(0, split="test")
+    obs = list(test.observed)
+    dofs = obs[:3] if name == "two_agent, 3 DoFs" else obs
+    return model, test.times[0], test.trajectories[0][:, dofs], dofs
+
+
+def measure(model, times, values, dofs, grid: dict, n: int) -> dict:
+    """Median online update [s], the first one, the state [MB] and one batch estimate
+    on the same observations [s]."""
+    on = tp.PhaseEstimatingOnlineConditioner(model, dofs=dofs, **grid)
+    steps = []
+    for j in range(n):
+        t0 = time.perf_counter()
+        on.update(float(times[j]), values[j])
+        steps.append(time.perf_counter() - t0)
+    A, O = on.speed_factors.shape[0], on.n_offsets
+    PN = len(dofs) * model.n_basis
+    state = A * O * model.n_components * PN * PN * 8 / 2 ** 20
+    t0 = time.perf_counter()
+    est = tp.estimate_phase(model, times[:n], values[:n], dofs=dofs, refine=False, **grid)
+    batch = time.perf_counter() - t0
+    same = bool(torch.allclose(est.component_probs, on.probs, rtol=1e-6, atol=1e-9))
+    return {"first": steps[0], "update": statistics.median(steps[1:]), "state": state,
+            "batch": batch, "candidates": A * O, "same": same}
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="fewer updates, no 12-DoF default")
+    a = ap.parse_args()
+    torch.set_num_threads(1)
+    n = 8 if a.quick else 16
+    print(f"torch {torch.__version__}; 1 intra-op thread; {n} updates per row\n")
+    print("| data | observed DoFs | grid (candidates) | state [MB] | first update [s] | "
+          "update [s] | batch estimate [s] | ratio (batch / update) | same recognition |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for name in ("toolbox", "two_agent, 3 DoFs", "two_agent"):
+        model, times, values, dofs = case(name)
+        for gname, grid in (("default", {}), ("coarse", COARSE)):
+            if a.quick and name == "two_agent" and gname == "default":
+                continue
+            r = measure(model, times, values, dofs, grid, n)
+            print(f"| {name.split(',')[0]} | {len(dofs)} | {gname} ({r['candidates']}) | "
+                  f"{r['state']:.0f} | {r['first']:.3f} | {r['update']:.4f} | "
+                  f"{r['batch']:.3f} | {r['batch'] / r['update']:.1f} | {r['same']} |")
+
+
+if __name__ == "__main__":
+    main()
