@@ -26,6 +26,7 @@ run: env
 
 bench: env
 	$(PY) bench/bench_core.py
+	$(PY) bench/bench_online_phase.py
 	$(PY) bench/bench_quality.py
 	$(PY) bench/bench_shrinkage.py
 	$(PY) bench/bench_scale.py

@@ -111,7 +111,9 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
     under ``obs_noise="auto"`` the demos' residual variance times ``noise_scale_``, i.e.
     ``obs_noise_``),
     ``selection_`` the score table of the ``"auto"`` choice (or None), ``duration_`` mean
-    demo duration in seconds (converts phase to time derivatives),
+    demo duration in seconds (converts phase to time derivatives), ``speed_log_means_`` /
+    ``speed_log_stds_`` (K floats each) and ``duration_log_std_`` each component's speed
+    prior of phase estimation (:func:`~torchpromp.core.phase_prior.duration_log_stats`),
     ``timing_reg_scale_`` and ``timing_noise_scale_`` the timing model of phase estimation
     relative to the model's own ``reg_`` and ``obs_noise_`` (chosen by the held-out density
     of the observed DoFs; 1 unless ``"auto"`` chose otherwise;
