@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 
@@ -653,3 +654,48 @@ def test_an_estimate_at_the_grids_edge_is_logged(setup, caplog):
         estimate_phase(model, t, y, speed_factors=[1.0], offsets=[float(t[0])])
         estimate_phase(model, t, y)
     assert not [r for r in caplog.records if "edge of its grid" in r.getMessage()]
+
+
+def test_each_tasks_speed_prior_tells_a_short_task_from_a_long_one(tmp_path):
+    """Two tasks whose first 40 % are the same motion, one lasting ~2 s and one ~4 s: the
+    first 30 % of a new short-task demo fits both tasks equally (each at its own speed), so
+    only the durations can tell them apart. Each component's own speed prior does (p of the
+    short task > 0.9, the timing near its true speed); one prior shared by both, centred
+    between them, cannot (p near 0.5)."""
+    rng = np.random.default_rng(2)
+
+    def demo(task, dur):
+        t = np.linspace(0.0, dur, round(50 * dur) + 1)
+        z = t / dur
+        first = np.clip(z / 0.4, 0, 1)
+        late = np.clip((z - 0.4) / 0.6, 0, 1)
+        s1, s2 = (10 * u ** 3 - 15 * u ** 4 + 6 * u ** 5 for u in (first, late))
+        goal = (0.8, -0.6)[task] + 0.02 * rng.normal()
+        h = 0.3 * s1 + (goal - 0.3) * s2
+        y = np.stack([h, 0.5 * s1 + 0.01 * rng.normal(), 2.0 * h + 0.1, (1, -1)[task] * s2],
+                     1)
+        return t, y + 0.002 * rng.normal(size=y.shape)
+
+    recs = [(k, *demo(k, (2.0, 4.0)[k] * rng.uniform(0.93, 1.07))) for k in (0, 1)
+            for _ in range(6)]
+    demos = tp.Demonstrations([r[2] for r in recs], [r[1] for r in recs],
+                              dof_names=["h1", "h2", "r1", "r2"], observed=["h1", "h2"],
+                              labels=[r[0] for r in recs])
+    model = tp.InteractionProMP(n_components=2, n_basis=12, n_init=3).fit(demos)
+    short = int(model.recognize(demos.phases()[0], demos.trajectories[0][:, :2]).argmax())
+    assert short != int(model.recognize(demos.phases()[6], demos.trajectories[6][:, :2])
+                        .argmax())
+    assert math.exp(model.speed_log_means_[1 - short] - model.speed_log_means_[short]) \
+        == pytest.approx(2.0, rel=0.1)
+    t, y = demo(0, 2.0)
+    idx = np.linspace(0, round(0.3 * (len(t) - 1)), 10).round().astype(int)
+    tt, yy = torch.tensor(t[idx]) + 5.0, torch.tensor(y[idx][:, :2])
+    own = estimate_phase(model, tt, yy)
+    assert float(own.component_probs[short]) > 0.9
+    assert own.component == short and own.alpha == pytest.approx(2.0 / float(model.duration_),
+                                                                  rel=0.15)
+    shared = copy.deepcopy(model)
+    shared.speed_log_means_ = shared.speed_log_stds_ = None
+    shared.duration_log_std_ = duration_log_std(demos.durations)
+    p_shared = float(estimate_phase(shared, tt, yy).component_probs[short])
+    assert 0.2 < p_shared < 0.8
