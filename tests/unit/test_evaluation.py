@@ -367,6 +367,20 @@ def test_em_progress_bar_ends_at_iterations_run(monkeypatch):
     assert len(rec.bars) == 2 and rec.bars[1].n == rec.bars[1].total
 
 
+def test_sharded_fit_learns_the_same_speed_prior_as_fit():
+    """``training.fit`` (the Fabric path, here on one process) sets each component's speed
+    prior exactly as ``InteractionProMP.fit`` does."""
+    from torchpromp.pipeline import training
+
+    demos = two_task_demos()
+    a = training.fit(tp.InteractionProMP(n_components=2, **KW), demos, progress=False)
+    b = tp.InteractionProMP(n_components=2, **KW).fit(demos)
+    assert a.speed_log_means_ == pytest.approx(b.speed_log_means_, rel=1e-9, abs=1e-12)
+    assert a.speed_log_stds_ == pytest.approx(b.speed_log_stds_, rel=1e-9)
+    assert a.duration_log_std_ == pytest.approx(b.duration_log_std_, rel=1e-9)
+    assert len(a.speed_log_means_) == 2 and a.speed_log_means_[0] != a.speed_log_means_[1]
+
+
 def test_loocv_progress_counts_folds_times_k(monkeypatch):
     from torchpromp.pipeline import crossval
 

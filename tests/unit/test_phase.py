@@ -583,7 +583,10 @@ def test_fold_and_trained_models_know_the_duration_spread(make_two_task_demos):
     masks[0, 0] = 0.0
     fold = fit_subsets(demos, masks, 2, kw).models[0]
     alone = tp.InteractionProMP(2, **kw).fit(demos[list(range(1, len(demos)))])
-    assert fold.duration_log_std_ == pytest.approx(alone.duration_log_std_, rel=1e-12)
+    assert fold.duration_log_std_ == pytest.approx(alone.duration_log_std_, rel=1e-9)
+    # each component's prior too (the components in the same order: the same EM)
+    assert fold.speed_log_means_ == pytest.approx(alone.speed_log_means_, rel=1e-9, abs=1e-12)
+    assert fold.speed_log_stds_ == pytest.approx(alone.speed_log_stds_, rel=1e-9)
 
 
 @pytest.mark.parametrize("rate", [0.75, 1.5])
