@@ -467,9 +467,9 @@ def test_factor_mean_equals_posterior_mean(missing):
 
 
 def test_downdate_in_place_equals_the_dense_update(monkeypatch):
-    """``downdate_`` is ``sym(Sigma - V^T V)`` (eq. 5) bit for bit, in place, over chunks
-    of any size (here 1, 3 and all of the 7 matrices), and refuses a batch that does not
-    match its factors."""
+    """``downdate_`` is ``sym(Sigma - V^T V)`` (eq. 5; a dense numpy reference, 1e-12),
+    exactly symmetric, in place, over chunks of any size (here 1, 3 and all of the 7
+    matrices), and refuses a batch that does not match its factors."""
     import torchpromp.core.posterior_update as pu
 
     g = torch.Generator().manual_seed(5)

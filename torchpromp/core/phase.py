@@ -37,13 +37,12 @@ the log durations pooled within the components, ``model.duration_log_std_``, at 
 :data:`MIN_SPEED_LOG_STD`; ``n_k`` the component's demos) and a broad floor of weight
 ``eps`` (:data:`SPEED_PRIOR_FLOOR`, 5 %: one movement in twenty may have any speed of the
 grid), so that true speed changes beyond the demos' range stay reachable when the data say
-so (:func:`~torchpromp.core.phase_prior.duration_log_stats`). With one component, or tasks
-of equal durations, it is one prior ``N(0, s^2)`` for all. Tasks of different durations
+so (:func:`~torchpromp.core.phase_prior.duration_log_stats`). With one component it is
+``N(0, s^2 (1 + 1/M))``, ``s`` the std of all M log durations. Tasks of different durations
 then inform recognition: a movement observed at the pace of a short task is less likely to
 be a long one. ``speed_prior_std`` given as a number sets every ``s_k``; models of older
-versions (no ``speed_log_means_``) have the shared prior, centred at 0. Each prior is its density at the grid points,
-normalized over the grid. It
-resolves the scale ambiguity of a partly observed movement: the start of one task played
+versions (no ``speed_log_means_``) have the shared prior, centred at 0. Each prior is its
+density at the grid points, normalized over the grid. It resolves the scale ambiguity of a partly observed movement: the start of one task played
 slowly can look like the start of another at its own speed (E10 of the paper report: a
 slow "hold" reach equals the start of a plate handover), and a flat prior leaves the choice
 to the edges of the grid. Over the start time the prior is

@@ -157,11 +157,11 @@ def downdate_(cov: torch.Tensor, V: torch.Tensor) -> torch.Tensor:
 
     A few matrices at a time (:data:`DOWNDATE_CHUNK_BYTES`): the product and the
     symmetrization ``(A + A^T) / 2`` of a chunk run while it is in cache, so the batch is
-    read and written once (the recursive states of
-    :class:`~torchpromp.model.online_phase.PhaseEstimatingOnlineConditioner`: 680 MB per
-    update on a 6-DoF lab model, where a whole-batch product then a whole-batch
-    symmetrization took 2.5x as long). Bit-identical to
-    ``symmetrize(cov - V^T V)`` (:func:`~torchpromp.core.linalg.symmetrize`).
+    read and written once instead of twice (the recursive states of
+    :class:`~torchpromp.model.online_phase.PhaseEstimatingOnlineConditioner`, 680 MB per
+    update on a 6-DoF lab model: on 5,916 matrices of 120 x 120, one thread, 0.15-0.26 s
+    against 0.19-0.31 s for a whole-batch product then
+    :func:`~torchpromp.core.linalg.symmetrize_`, whose values it gives bit for bit).
 
     Args:
         cov: ``(..., n, n)`` contiguous covariances, overwritten.
