@@ -702,21 +702,3 @@ def test_each_tasks_speed_prior_tells_a_short_task_from_a_long_one(tmp_path):
     shared.duration_log_std_ = duration_log_std(demos.durations)
     p_shared = float(estimate_phase(shared, tt, yy).component_probs[short])
     assert 0.2 < p_shared < 0.8
-
-
-def test_default_speed_grid_spans_each_tasks_own_speeds():
-    """The default grid is [0.5, 2] (29 geometric points) when every task has the average
-    duration (centres within half a step of 0), and is extended by whole steps of the same
-    spacing to [0.5, 2] times each task's typical speed otherwise, the plain points among
-    them."""
-    plain = default_speed_factors()
-    ref = np.geomspace(0.5, 2.0, 29)
-    np.testing.assert_allclose(plain.numpy(), ref, rtol=1e-14)
-    assert torch.equal(default_speed_factors(centres=[0.02, -0.024]), plain)
-    wide = default_speed_factors(centres=[-0.55, 0.1, 0.55]).numpy()
-    step = math.log(4.0) / 28
-    np.testing.assert_allclose(np.diff(np.log(wide)), step, rtol=1e-9)
-    assert wide[0] <= 0.5 * math.exp(-0.55) * math.exp(step / 2)
-    assert wide[-1] >= 2.0 * math.exp(0.55) * math.exp(-step / 2)
-    assert wide[0] > 0.5 * math.exp(-0.55) * math.exp(-step)          # no more than needed
-    np.testing.assert_allclose(wide[11:40], ref, rtol=1e-12)

@@ -61,29 +61,18 @@ def check_grid(grid, name: str, positive: bool, dtype=torch.float64, device=None
     return torch.unique(g, sorted=True)
 
 
-def default_speed_factors(dtype=torch.float64, device=None, centres=None) -> torch.Tensor:
-    """The default speed grid: ``SPEED_RANGE`` points geometric over [0.5, 2], extended by
-    whole steps of the same spacing to [0.5, 2] times every component's typical speed.
+def default_speed_factors(dtype=torch.float64, device=None) -> torch.Tensor:
+    """The default speed grid: ``SPEED_RANGE`` points geometric over [0.5, 2].
 
     Args:
         dtype: dtype of the result.
         device: device of the result (default the CPU).
-        centres: ``(K,)`` each component's typical ``log alpha`` (the model's
-            ``speed_log_means_``; None: the plain grid). A task whose demos last twice as
-            long as the average one still gets candidates from half to twice its own
-            speed; centres within half a step of 0 add nothing.
 
     Returns:
-        ``(29 + extra,)`` speed factors (the 29 of the plain grid among them).
+        ``(29,)`` speed factors.
     """
     lo, hi, n = SPEED_RANGE
-    step = (math.log(hi) - math.log(lo)) / (n - 1)
-    c = [float(x) for x in centres] if centres is not None else [0.0]
-    below = max(0, math.ceil((-min(c) - step / 2) / step))
-    above = max(0, math.ceil((max(c) - step / 2) / step))
-    d = step / math.log(10)
-    return torch.logspace(math.log10(lo) - below * d, math.log10(hi) + above * d,
-                          n + below + above, dtype=dtype, device=device)
+    return torch.logspace(math.log10(lo), math.log10(hi), n, dtype=dtype, device=device)
 
 
 def default_offsets(t_first: float, duration: float, dtype=torch.float64,

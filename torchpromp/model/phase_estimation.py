@@ -76,9 +76,7 @@ def phase_grids(model, t_first: float, speed_factors=None, offsets=None,
         model: a fitted :class:`~torchpromp.InteractionProMP`.
         t_first: time of the first observation [s] (default offsets are relative to it).
         speed_factors: candidate alphas, or None for the default geometric grid over
-            [0.5, 2] (29 points), extended to [0.5, 2] times each component's typical
-            speed (``speed_log_means_``; :func:`~torchpromp.core.phase_grid.
-            default_speed_factors`).
+            [0.5, 2] (29 points).
         offsets: candidate start times [s], or None for
             ``t_first + duration_ * linspace(-0.5, 0.5, n_offsets)``.
         n_offsets: the number of default offsets (None: 51); only without ``offsets``.
@@ -88,8 +86,7 @@ def phase_grids(model, t_first: float, speed_factors=None, offsets=None,
     """
     dt, dev = model.dtype, model.device
     dur = float(model.layout().duration)
-    a = default_speed_factors(dt, dev, getattr(model, "speed_log_means_", None)) \
-        if speed_factors is None else \
+    a = default_speed_factors(dt, dev) if speed_factors is None else \
         check_grid(speed_factors, "speed_factors", True, dt, dev)
     if n_offsets is not None:
         if offsets is not None:
