@@ -109,6 +109,7 @@ from .phase_prior import (
     marginal_recognition,
     offset_log_prior,
     speed_log_prior,
+    speed_log_priors,
 )
 
 __all__ = [
@@ -133,6 +134,7 @@ __all__ = [
     "offset_log_prior",
     "refine_grid",
     "speed_log_prior",
+    "speed_log_priors",
     "start_time_prior",
 ]
 
@@ -414,18 +416,8 @@ def estimate_on_grid(basis: RBFBasis, log_weights: torch.Tensor, means: torch.Te
                                    values, dof_list, dof_names, default_noise, noise,
                                    max_bytes).reshape(a.shape[0], o.shape[0], -1)
 
-    per = speed_prior_std is not None and speed_centres is not None
-
-    def prior_of(a, k=None):                       # (A, K), or (A,) of component k
-        if not per:
-            return speed_log_prior(a, speed_prior_std, speed_prior_floor, support)
-        if k is None:
-            return component_speed_log_prior(a, speed_centres, speed_spreads,
-                                             speed_prior_floor, support)
-        return speed_log_prior(a, float(speed_spreads[k]), speed_prior_floor, support,
-                               float(speed_centres[k]))
-
-    prior = prior_of(speed_factors)
+    speeds = None if speed_centres is None else (speed_centres, speed_spreads)
+    prior = speed_log_priors(speed_factors, speed_prior_std, speed_prior_floor, support, speeds)
     start = start_time_prior(times, duration, speed_prior_std, speed_prior_floor, offsets)
     est = estimate_from_grid(score(speed_factors, offsets), log_weights, speed_factors,
                              offsets, times, duration, prior, tau, start(offsets))
@@ -436,7 +428,9 @@ def estimate_on_grid(basis: RBFBasis, log_weights: torch.Tensor, means: torch.Te
     j = int((offsets == est.t0).nonzero()[0, 0])
     a, o = refine_grid(speed_factors, i), refine_grid(offsets, j)
     ll = score(a, o)
-    (i, j), mean, std = grid_posterior(tau * ll[..., C], a, o, prior_of(a, C), start(o))
+    fine = speed_log_priors(a, speed_prior_std, speed_prior_floor, support, speeds)
+    (i, j), mean, std = grid_posterior(tau * ll[..., C], a, o,
+                                       fine[:, C] if fine.ndim == 2 else fine, start(o))
     z = candidate_phases(times, a[i:i + 1], o[j:j + 1], duration)[0, 0]
     ca, ct = est.component_alpha.clone(), est.component_t0.clone()
     ca[C], ct[C] = a[i], o[j]

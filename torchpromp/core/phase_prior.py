@@ -19,7 +19,7 @@ from .conditioning import mixture_probs
 
 __all__ = ["MIN_SPEED_LOG_STD", "SPEED_PRIOR_FLOOR", "check_speed_prior", "check_temperature",
            "component_speed_log_prior", "duration_log_stats", "duration_log_std",
-           "marginal_recognition", "offset_log_prior", "speed_log_prior"]
+           "marginal_recognition", "offset_log_prior", "speed_log_prior", "speed_log_priors"]
 
 #: weight of the broad (log-uniform over the grid) part of the speed prior
 SPEED_PRIOR_FLOOR = 0.05
@@ -151,6 +151,28 @@ def component_speed_log_prior(speed_factors: torch.Tensor, centres, spreads,
                          "of each per component")
     return torch.stack([speed_log_prior(speed_factors, sk, floor, support, ck)
                         for ck, sk in zip(c, s)], -1)
+
+
+def speed_log_priors(speed_factors: torch.Tensor, log_std: float | None,
+                     floor: float = SPEED_PRIOR_FLOOR, support=None,
+                     speeds=None) -> torch.Tensor:
+    """The speed prior of phase estimation at the candidates: each component's
+    (:func:`component_speed_log_prior`) where ``speeds`` are known and the prior is not
+    flat, else the one prior shared by all (:func:`speed_log_prior`, centred at 0).
+
+    Args:
+        speed_factors: ``(A,)`` candidate alphas (> 0).
+        log_std: the shared spread ``s``, or None for the flat prior.
+        floor: ``eps``.
+        support: ``(lo, hi)`` of the uniform parts (default the grid's range).
+        speeds: ``(centres (K,), spreads (K,))`` or None.
+
+    Returns:
+        ``(A, K)`` or ``(A,)`` log densities (not normalized over the grid).
+    """
+    if speeds is None or log_std is None:
+        return speed_log_prior(speed_factors, log_std, floor, support)
+    return component_speed_log_prior(speed_factors, *speeds, floor, support)
 
 
 def _gauss_with_floor(x: torch.Tensor, centre: float, spread: float, floor: float,

@@ -38,9 +38,8 @@ from ..core.phase import (
     SPEED_PRIOR_FLOOR,
     PhaseEstimate,
     candidate_phases,
-    component_speed_log_prior,
     estimate_from_grid,
-    speed_log_prior,
+    speed_log_priors,
     start_time_prior,
 )
 from ..core.posterior_update import downdate_, factor_mean, update_factor
@@ -114,9 +113,8 @@ class PhaseEstimatingOnlineConditioner:
         self._warn_size(len(self.speed_factors), len(grid), P * model.n_basis)
         s = resolve_speed_prior(model, speed_prior_std, speed_prior_floor)
         speeds = resolve_component_speeds(model, speed_prior_std)
-        self._log_prior = speed_log_prior(self.speed_factors, s, speed_prior_floor) \
-            if speeds is None or s is None else \
-            component_speed_log_prior(self.speed_factors, *speeds, speed_prior_floor)
+        self._log_prior = speed_log_priors(self.speed_factors, s, speed_prior_floor,
+                                           speeds=speeds)
         self._speed_prior = (s, speed_prior_floor)          # the start-time prior's too
         self.temperature = resolve_temperature(model, temperature)
         self.reset()
