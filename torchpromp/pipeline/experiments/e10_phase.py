@@ -8,7 +8,7 @@ import numpy as np
 import torch
 
 from torchpromp import sim
-from torchpromp.core.phase import SPEED_PRIOR_FLOOR, duration_log_std
+from torchpromp.core.phase import SPEED_PRIOR_FLOOR
 from torchpromp.model.phase_estimation import condition_with_phase, estimate_phase
 from torchpromp.pipeline.experiments.common import kuka_lwr4, mean_std, output_dir
 from torchpromp.pipeline.experiments.e5_speed import e5_speed, first_idx, loocv_fits
@@ -75,23 +75,29 @@ def e10_phase(out_dir="reports", quick: bool = False, seed: int = 0, n_component
     """
     out = output_dir(out_dir)
     demos, fits, lab_map = loocv_fits(seed, quick, n_components, model_kwargs)
-    M = len(demos)
     rates = [float(r) for r in speed_factors]
-    q_end = [[] for _ in rates]
-    p_ok = [[] for _ in rates]
-    hit = [[] for _ in rates]
-    a_err = [[] for _ in rates]
-    t_err = [[] for _ in rates]
-    a_std = [[] for _ in rates]
-    a_bias = [[] for _ in rates]
-    p_true = [[] for _ in rates]        # recognition at the true timing (plate demos)
-    p_flat = [[] for _ in rates]        # recognition with a flat speed prior (plate demos)
-    rival = [[] for _ in rates]         # flat prior: best wrong task's MAP alpha / truth
+    rows = _fold_rows(demos, fits, lab_map, rates, seed, n_observations, observed_fraction,
+                      estimate_offset, speed_prior_std, speed_prior_floor)
+    with tempfile.TemporaryDirectory() as tmp:      # E5's figures are not E10's
+        e5 = e5_speed(tmp, quick=quick, seed=seed, n_components=n_components,
+                      speed_factors=rates, n_observations=n_observations,
+                      observed_fraction=observed_fraction, **model_kwargs)
+    config = {"estimate_offset": bool(estimate_offset), "speed_prior_std": speed_prior_std,
+              "speed_prior_floor": speed_prior_floor, "n_components": n_components}
+    res = _summary(demos, rows, rates, e5, config, n_observations, observed_fraction)
+    res["figures"] = _figures(res, e5, rates, out)
+    return res
+
+
+def _fold_rows(demos, fits, lab_map, rates, seed, n_observations, observed_fraction,
+               estimate_offset, speed_prior_std, speed_prior_floor) -> dict:
+    """E10's per-fold, per-rate measurements (lists over rates of lists over folds)."""
+    keys = ("q_end", "p_ok", "hit", "a_err", "a_bias", "t_err", "a_std",
+            "p_true", "p_flat", "rival")    # p_true, p_flat, rival: plate demos only
+    rows = {key: [[] for _ in rates] for key in keys}
     one = torch.ones(1, dtype=torch.float64)
-    for i in range(M):
+    for i in range(len(demos)):
         model, test = fits.models[i], demos[i]
-        if getattr(model, "duration_log_std_", None) is None:      # fit_subsets leaves it
-            model.duration_log_std_ = duration_log_std(demos.durations[fits.masks[i] > 0])
         dur = float(model.duration_)
         # E5's samples: the same seeded draw among the first observed_fraction of samples
         rng = np.random.default_rng([seed, i])
@@ -102,59 +108,59 @@ def e10_phase(out_dir="reports", quick: bool = False, seed: int = 0, n_component
         for k, r in enumerate(rates):
             s = sim.time_scale(test, 1.0 / r)
             t = s.times[0]
+            values = s.trajectories[0][pick][:, model.observed]
             post = condition_with_phase(
-                model, t[pick], s.trajectories[0][pick][:, model.observed],
-                offsets=None if estimate_offset else [float(t[0])],
+                model, t[pick], values, offsets=None if estimate_offset else [float(t[0])],
                 speed_prior_std=speed_prior_std, speed_prior_floor=speed_prior_floor)
             est = post.phase_estimate
             truth = r * float(test.durations[0]) / dur
-            a_err[k].append(abs(est.alpha / truth - 1))
-            a_bias[k].append(est.alpha / truth - 1)
+            rows["a_err"][k].append(abs(est.alpha / truth - 1))
+            rows["a_bias"][k].append(est.alpha / truth - 1)
             if true == 0:
-                ambiguity(model, t[pick], s.trajectories[0][pick][:, model.observed], truth,
-                          float(t[0]), lab_map[i] == true, p_true[k], p_flat[k], rival[k])
-            t_err[k].append(abs(est.t0 - float(t[0])))
-            a_std[k].append(est.alpha_std)
-            q_end[k].append(post.trajectory(one, model.inferred).mean[-1])   # component C
-            pr = post.probs.cpu()
-            p_ok[k].append(float(pr[lab_map[i] == true].sum()))
-            hit[k].append(float(lab_map[i][est.component] == true))
+                ambiguity(model, t[pick], values, truth, float(t[0]), lab_map[i] == true,
+                          rows["p_true"][k], rows["p_flat"][k], rows["rival"][k])
+            rows["t_err"][k].append(abs(est.t0 - float(t[0])))
+            rows["a_std"][k].append(est.alpha_std)
+            rows["q_end"][k].append(post.trajectory(one, model.inferred).mean[-1])  # comp. C
+            rows["p_ok"][k].append(float(post.probs.cpu()[lab_map[i] == true].sum()))
+            rows["hit"][k].append(float(lab_map[i][est.component] == true))
+    return rows
+
+
+def _summary(demos, rows, rates, e5, config, n_observations, observed_fraction) -> dict:
+    """E10's fields from :func:`_fold_rows` (errors: eq. 23 at the final flange position)."""
     robot = kuka_lwr4()
     truth_end = robot(torch.stack([y[-1, demos.inferred] for y in demos.trajectories]))
-    err = [cartesian_error(robot(torch.stack(q)), truth_end).numpy() for q in q_end]  # eq. 23
+    err = [cartesian_error(robot(torch.stack(q)), truth_end).numpy() for q in rows["q_end"]]
     plate = (demos.labels == 0).numpy()
-    every = np.ones(M, dtype=bool)
+    every = np.ones(len(demos), dtype=bool)
 
     def stat(x, sel):
         return [mean_std(np.asarray(v)[sel]) for v in x]
 
-    e, p = stat(err, plate), stat(p_ok, plate)
-    with tempfile.TemporaryDirectory() as tmp:      # E5's figures are not E10's
-        e5 = e5_speed(tmp, quick=quick, seed=seed, n_components=n_components,
-                      speed_factors=rates, n_observations=n_observations,
-                      observed_fraction=observed_fraction, **model_kwargs)
+    def means(key):
+        return [float(np.mean(v)) for v in rows[key]]
+
+    e, p = stat(err, plate), stat(rows["p_ok"], plate)
     res = {"speed_factors": rates, "error_m": [v[0] for v in e],
            "error_std_m": [v[1] for v in e], "correct_task_prob": [v[0] for v in p],
            "correct_task_prob_std": [v[1] for v in p],
-           "recognition_rate": [float(np.mean(np.asarray(h)[plate])) for h in hit],
+           "recognition_rate": [float(np.mean(np.asarray(h)[plate])) for h in rows["hit"]],
            "error_m_all_tasks": [v[0] for v in stat(err, every)],
-           "correct_task_prob_all_tasks": [v[0] for v in stat(p_ok, every)],
-           "alpha_rel_error": [float(np.mean(v)) for v in a_err],
-           "alpha_rel_error_max": [float(np.max(v)) for v in a_err],
-           "t0_abs_error_s": [float(np.mean(v)) for v in t_err],
-           "alpha_std": [float(np.mean(v)) for v in a_std],
-           "alpha_bias": [float(np.mean(v)) for v in a_bias],
-           "true_timing_correct_task_prob": [float(np.mean(v)) for v in p_true],
-           "flat_prior_correct_task_prob": [float(np.mean(v)) for v in p_flat],
+           "correct_task_prob_all_tasks": [v[0] for v in stat(rows["p_ok"], every)],
+           "alpha_rel_error": means("a_err"),
+           "alpha_rel_error_max": [float(np.max(v)) for v in rows["a_err"]],
+           "t0_abs_error_s": means("t_err"), "alpha_std": means("a_std"),
+           "alpha_bias": means("a_bias"),
+           "true_timing_correct_task_prob": means("p_true"),
+           "flat_prior_correct_task_prob": means("p_flat"),
            "flat_prior_rival_alpha_ratio": [float(np.median(v)) if v else float("nan")
-                                            for v in rival],
+                                            for v in rows["rival"]],
            "e5_error_m": e5["error_m"], "e5_error_std_m": e5["error_std_m"],
            "e5_correct_task_prob": e5["correct_task_prob"],
-           "e5_recognition_rate": e5["recognition_rate"],
-           "estimate_offset": bool(estimate_offset), "speed_prior_std": speed_prior_std,
-           "speed_prior_floor": speed_prior_floor,
-           "n_components": n_components, "n_test_demos": int(plate.sum()),
-           "n_observations": n_observations, "observed_fraction": observed_fraction,
+           "e5_recognition_rate": e5["recognition_rate"], **config,
+           "n_test_demos": int(plate.sum()), "n_observations": n_observations,
+           "observed_fraction": observed_fraction,
            "error_at": "end of the robot trajectory (final flange position)",
            "target": f"error at 0.75 and 1.25 within {ERROR_RATIO_TARGET}x of rate 1, "
                      f"p(correct) >= {RECOGNITION_TARGET}"}
@@ -165,6 +171,11 @@ def e10_phase(out_dir="reports", quick: bool = False, seed: int = 0, n_component
         res["target_met"] = bool(all(res["error_ratio_to_rate_1"][j] <= ERROR_RATIO_TARGET
                                      and res["correct_task_prob"][j] >= RECOGNITION_TARGET
                                      for j in checks))
+    return res
+
+
+def _figures(res, e5, rates, out) -> list:
+    """E10's two figures beside E5's numbers; returns their file names."""
     labels = [f"{r:g}" for r in rates]
     fig = plot_error_bars(labels, [res["e5_error_m"], res["error_m"]],
                           [res["e5_error_std_m"], res["error_std_m"]],
@@ -179,8 +190,7 @@ def e10_phase(out_dir="reports", quick: bool = False, seed: int = 0, n_component
                           xlabel="speed rate (duration scale)", ylabel="p(correct task)",
                           title="E10: task recognition with phase estimation")
     f2 = save_figure(fig, out / "e10_recognition.png")
-    res["figures"] = [f1.name, f2.name]
-    return res
+    return [f1.name, f2.name]
 
 
 def ambiguity(model, times, values, alpha, t0, correct, p_true, p_flat, rival) -> None:
