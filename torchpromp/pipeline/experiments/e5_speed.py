@@ -86,6 +86,49 @@ def e5_speed(out_dir="reports", quick: bool = False, seed: int = 0, n_components
     rates = [float(r) for r in speed_factors]
     robot = kuka_lwr4()
     conds = [f"rate {r:g}" for r in rates] + ["EndTraj", "EndPoint"]
+    q_end, p_ok, hit, obs_example = _fold_predictions(demos, fits, lab_map, rates, conds, seed,
+                                                      n_observations, observed_fraction)
+    truth_end = robot(torch.stack([y[-1, demos.inferred] for y in demos.trajectories]))
+    err = {c: cartesian_error(robot(torch.stack(q_end[c])), truth_end).numpy()   # eq. (23)
+           for c in conds}
+    plate = (demos.labels == 0).numpy()
+
+    def summary(sel):
+        e = {c: mean_std(err[c][sel]) for c in conds}
+        p = {c: mean_std(np.asarray(p_ok[c])[sel]) for c in conds}
+        h = {c: float(np.mean(np.asarray(hit[c])[sel])) for c in conds}
+        return e, p, h
+
+    e, p, h = summary(plate)
+    ea, pa, _ha = summary(np.ones(M, dtype=bool))
+    rc = conds[:len(rates)]
+    res = {"speed_factors": rates, "error_m": [e[c][0] for c in rc],
+           "error_std_m": [e[c][1] for c in rc],
+           "correct_task_prob": [p[c][0] for c in rc],
+           "correct_task_prob_std": [p[c][1] for c in rc],
+           "recognition_rate": [h[c] for c in rc],
+           "end_traj_error_m": e["EndTraj"][0], "end_traj_error_std_m": e["EndTraj"][1],
+           "end_traj_correct_task_prob": p["EndTraj"][0],
+           "end_point_error_m": e["EndPoint"][0], "end_point_error_std_m": e["EndPoint"][1],
+           "end_point_correct_task_prob": p["EndPoint"][0],
+           "error_m_all_tasks": [ea[c][0] for c in rc],
+           "correct_task_prob_all_tasks": [pa[c][0] for c in rc],
+           "end_traj_error_m_all_tasks": ea["EndTraj"][0],
+           "n_components": n_components, "n_test_demos": int(plate.sum()),
+           "n_observations": n_observations, "observed_fraction": observed_fraction,
+           "error_at": "end of the robot trajectory (final flange position)",
+           "paper_end_traj_error_m": 0.0437, "paper_error_m_at_rate_1": 0.0739,
+           "paper_max_error_m_25pct": 0.13, "paper_correct_task_prob_25pct": 0.6}
+    res["figures"] = _e5_figures(res, p["EndTraj"][1], obs_example, rates, demos, out)
+    return res
+
+
+def _fold_predictions(demos, fits, lab_map, rates, conds, seed, n_observations,
+                      observed_fraction):
+    """E5's predictions of every fold: ``(q_end, p_ok, hit, obs_example)``, dicts over ``conds``
+    of lists over folds (final joint angles, p(correct task), recognized) and the first plate
+    demo's observations for Fig. 17a."""
+    M = len(demos)
     q_end = {c: [] for c in conds}
     p_ok = {c: [] for c in conds}
     hit = {c: [] for c in conds}
@@ -123,37 +166,11 @@ def e5_speed(out_dir="reports", quick: bool = False, seed: int = 0, n_components
         if obs_example is None and true == 0:
             obs_example = (i, model, [(qphases[k][pick], queries[k].trajectories[0][pick])
                                       for k in range(len(rates))])
-    truth_end = robot(torch.stack([y[-1, demos.inferred] for y in demos.trajectories]))
-    err = {c: cartesian_error(robot(torch.stack(q_end[c])), truth_end).numpy()   # eq. (23)
-           for c in conds}
-    plate = (demos.labels == 0).numpy()
+    return q_end, p_ok, hit, obs_example
 
-    def summary(sel):
-        e = {c: mean_std(err[c][sel]) for c in conds}
-        p = {c: mean_std(np.asarray(p_ok[c])[sel]) for c in conds}
-        h = {c: float(np.mean(np.asarray(hit[c])[sel])) for c in conds}
-        return e, p, h
 
-    e, p, h = summary(plate)
-    ea, pa, _ha = summary(np.ones(M, dtype=bool))
-    rc = conds[:len(rates)]
-    res = {"speed_factors": rates, "error_m": [e[c][0] for c in rc],
-           "error_std_m": [e[c][1] for c in rc],
-           "correct_task_prob": [p[c][0] for c in rc],
-           "correct_task_prob_std": [p[c][1] for c in rc],
-           "recognition_rate": [h[c] for c in rc],
-           "end_traj_error_m": e["EndTraj"][0], "end_traj_error_std_m": e["EndTraj"][1],
-           "end_traj_correct_task_prob": p["EndTraj"][0],
-           "end_point_error_m": e["EndPoint"][0], "end_point_error_std_m": e["EndPoint"][1],
-           "end_point_correct_task_prob": p["EndPoint"][0],
-           "error_m_all_tasks": [ea[c][0] for c in rc],
-           "correct_task_prob_all_tasks": [pa[c][0] for c in rc],
-           "end_traj_error_m_all_tasks": ea["EndTraj"][0],
-           "n_components": n_components, "n_test_demos": int(plate.sum()),
-           "n_observations": n_observations, "observed_fraction": observed_fraction,
-           "error_at": "end of the robot trajectory (final flange position)",
-           "paper_end_traj_error_m": 0.0437, "paper_error_m_at_rate_1": 0.0739,
-           "paper_max_error_m_25pct": 0.13, "paper_correct_task_prob_25pct": 0.6}
+def _e5_figures(res, end_traj_prob_std, obs_example, rates, demos, out) -> list:
+    """E5's three figures (Fig. 17a-c); returns their file names."""
     labels = [f"{r:g}" for r in rates] + ["EndTraj"]
     fig = plot_error_bars(labels, res["error_m"] + [res["end_traj_error_m"]],
                           res["error_std_m"] + [res["end_traj_error_std_m"]],
@@ -162,13 +179,12 @@ def e5_speed(out_dir="reports", quick: bool = False, seed: int = 0, n_components
                           title="E5 (Fig. 17b): plate handovers, first 25 % observed")
     f2 = save_figure(fig, out / "e5_error.png")
     fig = plot_error_bars(labels, res["correct_task_prob"] + [res["end_traj_correct_task_prob"]],
-                          res["correct_task_prob_std"] + [p["EndTraj"][1]],
+                          res["correct_task_prob_std"] + [end_traj_prob_std],
                           xlabel="speed rate (duration scale)",
                           ylabel="p(correct task)", title="E5 (Fig. 17c): task recognition")
     f3 = save_figure(fig, out / "e5_recognition.png")
     f1 = save_figure(_e5_observation_figure(obs_example, rates, demos), out / "e5_observations.png")
-    res["figures"] = [f1.name, f2.name, f3.name]
-    return res
+    return [f1.name, f2.name, f3.name]
 
 
 def first_idx(demo: Demonstrations, fraction: float) -> int:
