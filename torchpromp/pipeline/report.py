@@ -129,8 +129,34 @@ def _baselines(q: dict) -> dict:
 
 def _evaluate_model(model, demos, evaluations, out_dir, fractions, robot, n_obs,
                     train_demos=None) -> dict:
-    from torchpromp.pipeline.plotting import plot_posterior, plot_prior, save_figure
+    evaluations, fractions = _checked_evaluations(model, demos, evaluations, fractions)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    res: dict = {"n_demos": len(demos), "n_components": model.n_components,
+                 "fractions": [float(f) for f in fractions]}
+    preds = {}
+    if "reconstruction" in evaluations or "recognition" in evaluations:
+        for f in fractions:
+            preds[float(f)] = predict_inferred(model, demos, f, n_obs=n_obs, squeeze=False)
+    quality = {}
+    if "reconstruction" in evaluations:
+        quality = _reconstruction(model, demos, train_demos, preds, robot, res)
+    if "recognition" in evaluations:
+        _recognition(model, demos, preds, res)
+    if "live" in evaluations:
+        res["live"] = live_quality(model, demos, fractions)
+        first = res["live"][str(float(fractions[0]))]
+        res["live_rms"], res["live_coverage_95"] = first["live_rms"], first["live_coverage_95"]
+    if "figures" in evaluations:
+        res["figures"] = _report_figures(model, demos, fractions, n_obs, quality, out_dir)
+    atomic_write_text(out_dir / "results.json", json.dumps(res, indent=2))
+    atomic_write_text(out_dir / "results.md", results_markdown(res))
+    logger.info("evaluation of %d demos written to %s", len(demos), out_dir)
+    return res
 
+
+def _checked_evaluations(model, demos, evaluations, fractions):
+    """``(evaluations, fractions)`` as tuples/lists, or a clear error for bad arguments."""
     if isinstance(evaluations, str):
         evaluations = (evaluations,)            # one evaluation by name
     if not isinstance(demos, Demonstrations):
@@ -148,83 +174,78 @@ def _evaluate_model(model, demos, evaluations, out_dir, fractions, robot, n_obs,
         raise ValueError("evaluate_model: the model has no inferred DoFs (every DoF is "
                          "observed), so there is nothing to reconstruct: evaluate "
                          "evaluations=('recognition',) or fit with fewer observed DoFs")
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
-    rob = _auto_robot(model, robot) if "reconstruction" in evaluations else None
-    res: dict = {"n_demos": len(demos), "n_components": model.n_components,
-                 "fractions": [float(f) for f in fractions]}
-    preds = {}
-    if "reconstruction" in evaluations or "recognition" in evaluations:
-        for f in fractions:
-            preds[float(f)] = predict_inferred(model, demos, f, n_obs=n_obs, squeeze=False)
+    return evaluations, fractions
+
+
+def _reconstruction(model, demos, train_demos, preds, robot, res) -> dict:
+    """Fills ``res`` with the reconstruction entries; returns the quality per fraction."""
+    rob = _auto_robot(model, robot)
     truths = [y[:, model.inferred] for y in demos.trajectories]
-    quality = {}
-    if "reconstruction" in evaluations:
-        rec = {}
-        for f, p in preds.items():
-            r = joint_rms(p.mean, truths)
-            entry = {"joint_rms": float(r.mean()), "joint_rms_std": float(r.std(unbiased=False))}
-            quality[f] = fitted_quality(model, demos, train_demos, f, levels=(0.5, 0.9, 0.95))
-            entry.update(_baselines(quality[f]))
-            if rob is not None:
-                cm = cartesian_metrics(rob, p.mean, truths)
-                for k, v in cm.items():
-                    entry[f"cartesian_{k}_m"] = float(v.mean())
-                    entry[f"cartesian_{k}_m_std"] = float(v.std(unbiased=False))
-            rec[str(f)] = entry
-        res["reconstruction"] = rec
-        first = rec[str(float(fractions[0]))]
-        res["rms"] = first["joint_rms"]
-        res["rms_vs_prior"] = first["conditioned_vs_prior"]
-        if "conditioned_vs_nn" in first:
-            res["rms_vs_nn"] = first["conditioned_vs_nn"]
-        res["coverage_95"] = first["coverage_95"]
-        if "cartesian_mean_m" in first:
-            res["cartesian_error_m"] = first["cartesian_mean_m"]
-    if "recognition" in evaluations:
-        if demos.labels is None:
-            res["recognition"] = None
-        else:
-            W = model.project(demos)
-            chol = cholesky(model.covariances_, what="component covariance")
-            ones = torch.ones(1, len(demos), dtype=W.dtype, device=W.device)
-            _, lr = e_step(W[None], model.weights_[None], model.means_[None], chol[None], ones)
-            lab_map = component_labels(lr, ones, demos.labels)[0].cpu()
-            labels = demos.labels
-            rec = {"component_labels": lab_map.tolist()}
-            for f, p in preds.items():
-                pr = p.probs.cpu()
-                acc = (lab_map[pr.argmax(-1)] == labels).double().mean()
-                corr = torch.stack([pr[i, lab_map == labels[i]].sum() for i in range(len(demos))])
-                rec[str(f)] = {"accuracy": float(acc), "correct_prob": float(corr.mean())}
-            res["recognition"] = rec
-            res["recognition_accuracy"] = rec[str(float(fractions[0]))]["accuracy"]
-    if "live" in evaluations:
-        res["live"] = live_quality(model, demos, fractions)
-        first = res["live"][str(float(fractions[0]))]
-        res["live_rms"], res["live_coverage_95"] = first["live_rms"], first["live_coverage_95"]
-    if "figures" in evaluations:
-        figs = []
-        for k in range(model.n_components):
-            figs.append(str(save_figure(plot_prior(model, components=[k], demos=demos),
-                                        out_dir / f"prior_component{k}.png")))
-        f = min(fractions) if len(fractions) else 1.0
-        y, z = demos.trajectories[0], demos.phases()[0]
-        idx = observation_indices(y.shape[0], f, None, n_obs)
-        obs = y[idx][:, model.observed]
-        post = model.condition(z[idx], obs)
-        names = list(model.dof_names)
-        fig = plot_posterior(model, post, truth=(z, y), observed=(
-            z[idx], obs, [names[d] for d in model.observed]))
-        figs.append(str(save_figure(fig, out_dir / "posterior_example.png")))
-        if quality:
-            figs.append(str(save_figure(_baselines_figure(quality),
-                                        out_dir / "baselines.png")))
-        res["figures"] = figs
-    atomic_write_text(out_dir / "results.json", json.dumps(res, indent=2))
-    atomic_write_text(out_dir / "results.md", results_markdown(res))
-    logger.info("evaluation of %d demos written to %s", len(demos), out_dir)
-    return res
+    rec, quality = {}, {}
+    for f, p in preds.items():
+        r = joint_rms(p.mean, truths)
+        entry = {"joint_rms": float(r.mean()), "joint_rms_std": float(r.std(unbiased=False))}
+        quality[f] = fitted_quality(model, demos, train_demos, f, levels=(0.5, 0.9, 0.95))
+        entry.update(_baselines(quality[f]))
+        if rob is not None:
+            cm = cartesian_metrics(rob, p.mean, truths)
+            for k, v in cm.items():
+                entry[f"cartesian_{k}_m"] = float(v.mean())
+                entry[f"cartesian_{k}_m_std"] = float(v.std(unbiased=False))
+        rec[str(f)] = entry
+    res["reconstruction"] = rec
+    first = rec[str(float(next(iter(preds))))]
+    res["rms"] = first["joint_rms"]
+    res["rms_vs_prior"] = first["conditioned_vs_prior"]
+    if "conditioned_vs_nn" in first:
+        res["rms_vs_nn"] = first["conditioned_vs_nn"]
+    res["coverage_95"] = first["coverage_95"]
+    if "cartesian_mean_m" in first:
+        res["cartesian_error_m"] = first["cartesian_mean_m"]
+    return quality
+
+
+def _recognition(model, demos, preds, res) -> None:
+    """Fills ``res`` with the recognition entries (None without labels)."""
+    if demos.labels is None:
+        res["recognition"] = None
+        return
+    W = model.project(demos)
+    chol = cholesky(model.covariances_, what="component covariance")
+    ones = torch.ones(1, len(demos), dtype=W.dtype, device=W.device)
+    _, lr = e_step(W[None], model.weights_[None], model.means_[None], chol[None], ones)
+    lab_map = component_labels(lr, ones, demos.labels)[0].cpu()
+    labels = demos.labels
+    rec = {"component_labels": lab_map.tolist()}
+    for f, p in preds.items():
+        pr = p.probs.cpu()
+        acc = (lab_map[pr.argmax(-1)] == labels).double().mean()
+        corr = torch.stack([pr[i, lab_map == labels[i]].sum() for i in range(len(demos))])
+        rec[str(f)] = {"accuracy": float(acc), "correct_prob": float(corr.mean())}
+    res["recognition"] = rec
+    res["recognition_accuracy"] = rec[str(float(next(iter(preds))))]["accuracy"]
+
+
+def _report_figures(model, demos, fractions, n_obs, quality, out_dir) -> list:
+    """The priors, one conditioned example and the baselines figure; returns the paths."""
+    from torchpromp.pipeline.plotting import plot_posterior, plot_prior, save_figure
+
+    figs = []
+    for k in range(model.n_components):
+        figs.append(str(save_figure(plot_prior(model, components=[k], demos=demos),
+                                    out_dir / f"prior_component{k}.png")))
+    f = min(fractions) if len(fractions) else 1.0
+    y, z = demos.trajectories[0], demos.phases()[0]
+    idx = observation_indices(y.shape[0], f, None, n_obs)
+    obs = y[idx][:, model.observed]
+    post = model.condition(z[idx], obs)
+    names = list(model.dof_names)
+    fig = plot_posterior(model, post, truth=(z, y), observed=(
+        z[idx], obs, [names[d] for d in model.observed]))
+    figs.append(str(save_figure(fig, out_dir / "posterior_example.png")))
+    if quality:
+        figs.append(str(save_figure(_baselines_figure(quality), out_dir / "baselines.png")))
+    return figs
 
 
 def _baselines_figure(quality: dict):
