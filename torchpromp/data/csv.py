@@ -50,6 +50,30 @@ def _read_csv(file: Path, time_column: str, dof_columns: list[str] | None,
                          "the file as UTF-8 CSV") from None
     except csv.Error as err:
         raise ValueError(f"{name}: malformed CSV ({err})") from None
+    header, dof_columns = _columns(name, rows, time_column, dof_columns, ignore_extra)
+    order = [header.index(time_column)] + [header.index(c) for c in dof_columns]
+    data = []
+    for ln, row in enumerate(rows[1:], start=2):
+        if not row or all(not c.strip() for c in row):
+            continue  # blank line
+        if len(row) != len(header):
+            raise ValueError(f"{name}, line {ln}: {len(row)} fields but the header has "
+                             f"{len(header)} columns")
+        data.append((ln, [_cell(name, ln, row[k].strip(), header[k], time_column, missing,
+                                ignore_extra) for k in order]))
+    if len(data) < 2:
+        raise ValueError(f"{name}: {len(data)} data row(s); at least 2 needed")
+    for (ln0, a), (ln1, b) in itertools.pairwise(data):
+        if b[0] <= a[0]:
+            raise ValueError(f"{name}, line {ln1}, column {time_column!r}: time {b[0]!r} is not "
+                             f"greater than {a[0]!r} at line {ln0} (times must be strictly "
+                             "increasing)")
+    arr = np.array([v for _, v in data], dtype=np.float64)
+    return arr[:, 0], arr[:, 1:], dof_columns
+
+
+def _columns(name, rows, time_column, dof_columns, ignore_extra):
+    """``(header, dof_columns)`` of a file's rows, or a clear error for a bad header."""
     if not rows or not any(c.strip() for c in rows[0]):
         raise ValueError(f"{name}: empty file or missing header row of column names")
     header = [c.strip() for c in rows[0]]
@@ -86,52 +110,34 @@ def _read_csv(file: Path, time_column: str, dof_columns: list[str] | None,
             raise ValueError(f"{name}: unexpected column {extra[0]!r} (expected DoF columns "
                              f"{dof_columns}, as in the first file; columns=[...] keeps "
                              "only the DoF columns you name)")
-    order = [header.index(time_column)] + [header.index(c) for c in dof_columns]
-    data = []
-    for ln, row in enumerate(rows[1:], start=2):
-        if not row or all(not c.strip() for c in row):
-            continue  # blank line
-        if len(row) != len(header):
-            raise ValueError(f"{name}, line {ln}: {len(row)} fields but the header has "
-                             f"{len(header)} columns")
-        vals = []
-        for k in order:
-            cell = row[k].strip()
-            col = header[k]
-            may_miss = missing != "error" and col != time_column
-            if may_miss and cell.lower() in _MISSING_CELLS:
-                vals.append(math.nan)
-                continue
-            if cell == "":
-                hint = _HINT if col != time_column else ""
-                raise ValueError(f"{name}, line {ln}, column {col!r}: empty cell{hint}")
-            try:
-                v = float(cell)
-            except ValueError:
-                hint = _HINT if cell.lower() in _MISSING_CELLS and col != time_column else (
-                    "" if ignore_extra or col == time_column else
-                    " (if this column is not a DoF, name the DoF columns to read with "
-                    "columns=[...])")
-                raise ValueError(f"{name}, line {ln}, column {col!r}: non-numeric value "
-                                 f"{cell!r}{hint}") from None
-            if math.isnan(v) and may_miss:
-                vals.append(v)
-                continue
-            if not math.isfinite(v):
-                hint = _HINT if math.isnan(v) and col != time_column else ""
-                raise ValueError(f"{name}, line {ln}, column {col!r}: non-finite value "
-                                 f"{cell!r} (NaN/inf cells are not allowed){hint}")
-            vals.append(v)
-        data.append((ln, vals))
-    if len(data) < 2:
-        raise ValueError(f"{name}: {len(data)} data row(s); at least 2 needed")
-    for (ln0, a), (ln1, b) in itertools.pairwise(data):
-        if b[0] <= a[0]:
-            raise ValueError(f"{name}, line {ln1}, column {time_column!r}: time {b[0]!r} is not "
-                             f"greater than {a[0]!r} at line {ln0} (times must be strictly "
-                             "increasing)")
-    arr = np.array([v for _, v in data], dtype=np.float64)
-    return arr[:, 0], arr[:, 1:], dof_columns
+    return header, dof_columns
+
+
+def _cell(name, ln, cell, col, time_column, missing, ignore_extra) -> float:
+    """One stripped cell's value (NaN for a missing sample where allowed), or a clear error
+    naming the file, line and column."""
+    may_miss = missing != "error" and col != time_column
+    if may_miss and cell.lower() in _MISSING_CELLS:
+        return math.nan
+    if cell == "":
+        hint = _HINT if col != time_column else ""
+        raise ValueError(f"{name}, line {ln}, column {col!r}: empty cell{hint}")
+    try:
+        v = float(cell)
+    except ValueError:
+        hint = _HINT if cell.lower() in _MISSING_CELLS and col != time_column else (
+            "" if ignore_extra or col == time_column else
+            " (if this column is not a DoF, name the DoF columns to read with "
+            "columns=[...])")
+        raise ValueError(f"{name}, line {ln}, column {col!r}: non-numeric value "
+                         f"{cell!r}{hint}") from None
+    if math.isnan(v) and may_miss:
+        return v
+    if not math.isfinite(v):
+        hint = _HINT if math.isnan(v) and col != time_column else ""
+        raise ValueError(f"{name}, line {ln}, column {col!r}: non-finite value "
+                         f"{cell!r} (NaN/inf cells are not allowed){hint}")
+    return v
 
 
 def read_csv_dir(path, time_column: str = "time", pattern: str = "*.csv",
