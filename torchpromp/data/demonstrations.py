@@ -36,6 +36,24 @@ __all__ = ["Demonstrations", "demonstrations_from_csv_dir", "load_lasa", "resolv
 logger = logging.getLogger(__name__)
 
 
+def _as_demo_list(trajectories) -> list:
+    """A list of per-demo arrays from a ``(M, T, D)`` / ``(T, D)`` array or a sequence."""
+    if isinstance(trajectories, (np.ndarray, torch.Tensor)) and np.ndim(trajectories) == 3:
+        trajectories = list(trajectories)
+    if isinstance(trajectories, (np.ndarray, torch.Tensor)) and np.ndim(trajectories) == 2:
+        trajectories = [trajectories]
+    trajectories = list(trajectories)
+    if trajectories and all(isinstance(y, (list, tuple)) and y and all(
+            isinstance(v, (int, float, np.number)) for v in y) for y in trajectories):
+        raise ValueError(
+            "Demonstrations: trajectories is a list of lists of numbers, which is "
+            "ambiguous: np.asarray(trajectories) (T, D) for one demo of D DoFs, or "
+            "[np.asarray(y) for y in trajectories] for several one-DoF demos")
+    if len(trajectories) == 0:
+        raise ValueError("Demonstrations: no demonstrations given")
+    return trajectories
+
+
 class Demonstrations:
     """Ragged demonstrations of a human–robot interaction.
 
@@ -69,22 +87,40 @@ class Demonstrations:
         if missing not in MISSING_MODES:
             raise ValueError(f"Demonstrations: missing must be one of {list(MISSING_MODES)}, "
                              f"got {missing!r}")
-        if isinstance(trajectories, (np.ndarray, torch.Tensor)) and np.ndim(trajectories) == 3:
-            trajectories = list(trajectories)
-        if isinstance(trajectories, (np.ndarray, torch.Tensor)) and np.ndim(trajectories) == 2:
-            trajectories = [trajectories]
-        trajectories = list(trajectories)
-        if trajectories and all(isinstance(y, (list, tuple)) and y and all(
-                isinstance(v, (int, float, np.number)) for v in y) for y in trajectories):
-            raise ValueError(
-                "Demonstrations: trajectories is a list of lists of numbers, which is "
-                "ambiguous: np.asarray(trajectories) (T, D) for one demo of D DoFs, or "
-                "[np.asarray(y) for y in trajectories] for several one-DoF demos")
-        if len(trajectories) == 0:
-            raise ValueError("Demonstrations: no demonstrations given")
+        trajectories = _as_demo_list(trajectories)
         self.sources = list(sources) if sources is not None else None
         if self.sources is not None and len(self.sources) != len(trajectories):
             raise ValueError("Demonstrations: sources must have one entry per demo")
+        trajs = self._checked_trajectories(trajectories)
+        D = trajs[0].shape[1]
+        if isinstance(dof_names, str):
+            raise TypeError(f"Demonstrations: dof_names must be a list of D names, got the "
+                            f"string {dof_names!r}")
+        # names as strings (a header-less pandas frame gives integers): saved files need them
+        self.dof_names = ([str(n) for n in dof_names] if dof_names is not None
+                          else [f"dof{d}" for d in range(D)])
+        if len(self.dof_names) != D:
+            raise ValueError(f"Demonstrations: {len(self.dof_names)} dof_names for {D} DoFs")
+        if len(set(self.dof_names)) != D:
+            raise ValueError(f"Demonstrations: duplicated dof_names {self.dof_names}")
+        self._check_finite(trajs, missing)
+        tms = self._checked_times(times, trajs)
+        self.filled = None
+        if missing == "interpolate":
+            trajs = self._fill_missing(trajs, tms)
+        self.trajectories = trajs
+        self.times = tms
+        self.observed = (resolve_dofs(observed, self.dof_names, "observed")
+                         if observed is not None else list(range(D)))
+        if len(self.observed) == 0:
+            raise ValueError("Demonstrations: observed must name at least one DoF")
+        if labels is None:
+            self.labels = None
+        else:
+            self.labels = as_labels(labels, len(trajs))
+
+    def _checked_trajectories(self, trajectories):
+        """The demos as ``(T_i, D)`` float tensors, or a clear error naming the demo."""
         trajs = []
         for i, y in enumerate(trajectories):
             t = _as_float_tensor(y, self.describe(i))
@@ -101,16 +137,11 @@ class Demonstrations:
                     "all demonstrations must have the same DoFs")
             if t.shape[0] < 2:
                 raise ValueError(f"{self.describe(i)} has {t.shape[0]} sample(s); at least 2 needed")
-        if isinstance(dof_names, str):
-            raise TypeError(f"Demonstrations: dof_names must be a list of D names, got the "
-                            f"string {dof_names!r}")
-        # names as strings (a header-less pandas frame gives integers): saved files need them
-        self.dof_names = ([str(n) for n in dof_names] if dof_names is not None
-                          else [f"dof{d}" for d in range(D)])
-        if len(self.dof_names) != D:
-            raise ValueError(f"Demonstrations: {len(self.dof_names)} dof_names for {D} DoFs")
-        if len(set(self.dof_names)) != D:
-            raise ValueError(f"Demonstrations: duplicated dof_names {self.dof_names}")
+        return trajs
+
+    def _check_finite(self, trajs, missing):
+        """A clear error naming the demo, time step and DoF of a non-finite value (NaN
+        is a missing sample with ``missing="interpolate"``)."""
         for i, t in enumerate(trajs):
             bad = ~torch.isfinite(t) if missing == "error" else torch.isinf(t)
             if bad.any():
@@ -123,6 +154,9 @@ class Demonstrations:
                     f"{self.describe(i)}: non-finite value {t[step, dof].item()} at time step "
                     f"{step}, DoF {dof} ({self.dof_names[dof]!r}); "
                     f"{int(bad.sum())} non-finite entries in this demo{hint}")
+
+    def _checked_times(self, times, trajs):
+        """The demos' ``(T_i,)`` time tensors (100 Hz without ``times``), or a clear error."""
         if times is None:
             tms = [torch.arange(t.shape[0], dtype=torch.float64) * 0.01 for t in trajs]
         else:
@@ -145,19 +179,7 @@ class Demonstrations:
                         f"time step {step} ({tm[step].item()}) <= step {step - 1} "
                         f"({tm[step - 1].item()})")
                 tms.append(tm)
-        self.filled = None
-        if missing == "interpolate":
-            trajs = self._fill_missing(trajs, tms)
-        self.trajectories = trajs
-        self.times = tms
-        self.observed = (resolve_dofs(observed, self.dof_names, "observed")
-                         if observed is not None else list(range(D)))
-        if len(self.observed) == 0:
-            raise ValueError("Demonstrations: observed must name at least one DoF")
-        if labels is None:
-            self.labels = None
-        else:
-            self.labels = as_labels(labels, len(trajs))
+        return tms
 
     # ------------------------------------------------------------------ helpers
     def _fill_missing(self, trajs: list, tms: list) -> list:
