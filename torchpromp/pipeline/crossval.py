@@ -65,6 +65,25 @@ class SubsetFits:
     degenerate: list | None = None
 
 
+def _full_data_fit(demos, proto, kw, warm):
+    """``(choice, timing, full, degenerate)``: the fit on all the demos where the subsets
+    need it (``"auto"`` regularization, chosen once there and preset on ``proto``, or a
+    warm start), else Nones."""
+    if not (proto.needs_selection() or warm):
+        return None, None, None, None
+    # "auto" regularization is chosen once, on all the demos, and used by every subset
+    # (choosing it inside every fold would multiply the cost by the folds); the same
+    # full-data fit is the warm start
+    with collect_degenerate() as degenerate, warnings.catch_warnings():
+        warnings.simplefilter("ignore", ConvergenceWarning)
+        full = InteractionProMP(n_components=proto.n_components, **kw).fit(demos)
+    choice = timing = None
+    if proto.needs_selection():
+        choice, timing = full.selected_values(), full.timing_scales()
+        proto.preset_selection(choice, timing)
+    return choice, timing, full, degenerate
+
+
 def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=None,
                 max_bytes: int = MAX_BYTES, warm_start: bool = False) -> SubsetFits:
     """Fit one :class:`InteractionProMP` per subset of ``demos`` in one batched EM.
@@ -99,18 +118,8 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
     kw = dict(model_kwargs or {})
     kw.pop("n_components", None)
     proto = InteractionProMP(n_components=n_components, **kw)
-    choice, timing, full, degenerate = None, None, None, None
     warm = bool(warm_start) and proto.initial_guess() is None
-    if proto.needs_selection() or warm:
-        # "auto" regularization is chosen once, on all the demos, and used by every subset
-        # (choosing it inside every fold would multiply the cost by the folds); the same
-        # full-data fit is the warm start
-        with collect_degenerate() as degenerate, warnings.catch_warnings():
-            warnings.simplefilter("ignore", ConvergenceWarning)
-            full = InteractionProMP(n_components=n_components, **kw).fit(demos)
-        if proto.needs_selection():
-            choice, timing = full.selected_values(), full.timing_scales()
-            proto.preset_selection(choice, timing)
+    choice, timing, full, degenerate = _full_data_fit(demos, proto, kw, warm)
     proto.dof_names, proto.observed = list(demos.dof_names), list(demos.observed)
     shrink = proto.shrinkage_factor()
     masks = torch.as_tensor(np.asarray(masks, dtype=np.float64) if not isinstance(
@@ -205,6 +214,26 @@ def component_labels(log_resp: torch.Tensor, masks: torch.Tensor, labels) -> tor
     return torch.where(votes.sum(-1) < 0.5, torch.full_like(out, -1), out)
 
 
+def _check_loocv_args(demos, n_components_list, mode, samples, fraction, n_obs) -> None:
+    """A clear error for :func:`loocv`'s arguments, before any fit."""
+    if not isinstance(demos, Demonstrations):
+        raise TypeError(f"loocv: demos must be torchpromp.Demonstrations, got "
+                        f"{type(demos).__name__}")
+    if isinstance(n_components_list, (str, bytes)) or not hasattr(n_components_list,
+                                                                   "__iter__"):
+        raise TypeError(f"loocv: n_components_list must be a list of K values (e.g. [1, 2, "
+                        f"3]), got {n_components_list!r}")
+    if len(demos) < 2:
+        raise ValueError(f"loocv: leave-one-out needs at least 2 demos, got {len(demos)}")
+    if not demos.inferred:
+        raise ValueError("loocv: every DoF is observed: set demos.observed to the DoFs given "
+                         "at prediction time, so that there is something to predict")
+    if mode not in ("map", "mixture"):
+        raise ValueError(f"loocv: mode must be 'map' or 'mixture', got {mode!r}")
+    if samples is None:
+        observation_indices(2, fraction, None, n_obs)    # fraction and n_obs, before fitting
+
+
 def loocv(demos: Demonstrations, n_components_list, model_kwargs=None, fraction: float = 1.0,
           robot=None, n_obs: int | None = None, samples=None, mode: str = "map",
           return_predictions: bool = False, max_bytes: int = MAX_BYTES,
@@ -256,23 +285,8 @@ def loocv(demos: Demonstrations, n_components_list, model_kwargs=None, fraction:
         With ``return_predictions``: ``(dict, {K: M predicted (T_i, Q) trajectories})``
         (None for a failed fold).
     """
-    if not isinstance(demos, Demonstrations):
-        raise TypeError(f"loocv: demos must be torchpromp.Demonstrations, got "
-                        f"{type(demos).__name__}")
-    if isinstance(n_components_list, (str, bytes)) or not hasattr(n_components_list,
-                                                                   "__iter__"):
-        raise TypeError(f"loocv: n_components_list must be a list of K values (e.g. [1, 2, "
-                        f"3]), got {n_components_list!r}")
+    _check_loocv_args(demos, n_components_list, mode, samples, fraction, n_obs)
     M = len(demos)
-    if M < 2:
-        raise ValueError(f"loocv: leave-one-out needs at least 2 demos, got {M}")
-    if not demos.inferred:
-        raise ValueError("loocv: every DoF is observed: set demos.observed to the DoFs given "
-                         "at prediction time, so that there is something to predict")
-    if mode not in ("map", "mixture"):
-        raise ValueError(f"loocv: mode must be 'map' or 'mixture', got {mode!r}")
-    if samples is None:
-        observation_indices(2, fraction, None, n_obs)    # fraction and n_obs, before fitting
     masks = 1.0 - torch.eye(M, dtype=torch.float64)
     ks = [check_integer("n_components", k, 1) for k in n_components_list]
     # the folds condition at known phases: no timing temperature to choose (unless given)
