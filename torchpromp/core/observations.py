@@ -105,6 +105,43 @@ def _batch_shape(z: torch.Tensor, kinds: list) -> torch.Size:
     return batch
 
 
+def _checked_kind(kind, vals, nse, default, n, dof_list, dof_names, duration, dt, dev):
+    """``(kind, v (..., n, P), R (P, P) or whole, complete, full)`` of one kind of
+    observation (``"values"`` or ``"velocities"``), or a clear error naming the time step
+    and DoF of a bad entry."""
+    P = len(dof_list)
+    v = as_tensor(vals, dt, dev, kind)
+    if v.ndim == 1 and P == 1 and n == v.shape[0]:
+        v = v[:, None]
+    if v.ndim == 1 and n == 1 and v.shape[0] == P:
+        v = v[None]
+    if v.ndim < 2 or v.shape[-1] != P:
+        raise ValueError(f"{kind}: expected shape (..., n, {P}) for DoFs "
+                         f"{[dof_names[d] for d in dof_list]}, got {tuple(v.shape)}")
+    if v.shape[-2] != n:
+        raise ValueError(f"{kind}: {v.shape[-2]} time steps but phase has {n}")
+    # a finite sum of squares: no NaN (missing), no inf (refused) and no value whose
+    # square overflows (refused: eq. 18 would be NaN); else the entry-wise checks
+    complete = math.isfinite(float((v * v).sum().detach()))
+    if not complete and bool(torch.isinf(v).any()):
+        idx = torch.isinf(v).nonzero()[0].tolist()
+        raise ValueError(f"{kind}: inf at index {idx} (query..., time step, DoF "
+                         f"{dof_names[dof_list[idx[-1]]]!r})")
+    if not complete:
+        huge = v.abs() > max_magnitude(v.dtype)
+        if bool(huge.any()):
+            idx = huge.nonzero()[0].tolist()
+            raise ValueError(f"{kind}: {float(v[tuple(idx)]):.3g} at index {idx} (query..., "
+                             f"time step, DoF {dof_names[dof_list[idx[-1]]]!r}) is too "
+                             f"large: its square overflows {v.dtype}. Give the values "
+                             "in the units of the demonstrations")
+    if kind != "values" and not (duration > 0 and duration < float("inf")):
+        raise ValueError(f"duration must be a positive finite number of seconds, "
+                         f"got {duration}")
+    R, full = noise_matrix(nse, P, n, default, kind + " noise")  # (P, P) per step
+    return kind, v, R, complete, full
+
+
 def build_observations(basis: RBFBasis, phase, dof_list: list[int], dof_names: list[str],
                        values=None, noise=None, default_noise=None, velocities=None,
                        velocity_noise=None, default_velocity_noise=None,
@@ -152,38 +189,9 @@ def build_observations(basis: RBFBasis, phase, dof_list: list[int], dof_names: l
     for kind, vals, nse, default in (("values", values, noise, default_noise),
                                      ("velocities", velocities, velocity_noise,
                                       default_velocity_noise)):
-        if vals is None:
-            continue
-        v = as_tensor(vals, dt, dev, kind)
-        if v.ndim == 1 and P == 1 and n == v.shape[0]:
-            v = v[:, None]
-        if v.ndim == 1 and n == 1 and v.shape[0] == P:
-            v = v[None]
-        if v.ndim < 2 or v.shape[-1] != P:
-            raise ValueError(f"{kind}: expected shape (..., n, {P}) for DoFs "
-                             f"{[dof_names[d] for d in dof_list]}, got {tuple(v.shape)}")
-        if v.shape[-2] != n:
-            raise ValueError(f"{kind}: {v.shape[-2]} time steps but phase has {n}")
-        # a finite sum of squares: no NaN (missing), no inf (refused) and no value whose
-        # square overflows (refused: eq. 18 would be NaN); else the entry-wise checks
-        complete = math.isfinite(float((v * v).sum().detach()))
-        if not complete and bool(torch.isinf(v).any()):
-            idx = torch.isinf(v).nonzero()[0].tolist()
-            raise ValueError(f"{kind}: inf at index {idx} (query..., time step, DoF "
-                             f"{dof_names[dof_list[idx[-1]]]!r})")
-        if not complete:
-            huge = v.abs() > max_magnitude(v.dtype)
-            if bool(huge.any()):
-                idx = huge.nonzero()[0].tolist()
-                raise ValueError(f"{kind}: {float(v[tuple(idx)]):.3g} at index {idx} (query..., "
-                                 f"time step, DoF {dof_names[dof_list[idx[-1]]]!r}) is too "
-                                 f"large: its square overflows {v.dtype}. Give the values "
-                                 "in the units of the demonstrations")
-        if kind != "values" and not (duration > 0 and duration < float("inf")):
-            raise ValueError(f"duration must be a positive finite number of seconds, "
-                             f"got {duration}")
-        R, full = noise_matrix(nse, P, n, default, kind + " noise")  # (P, P) per step
-        kinds.append((kind, v, R, complete, full))
+        if vals is not None:
+            kinds.append(_checked_kind(kind, vals, nse, default, n, dof_list, dof_names,
+                                       duration, dt, dev))
     if not kinds:
         raise ValueError("no observations: give values (and/or velocities)")
     _refuse_exact_excess(kinds, n, N, dof_list, dof_names)
