@@ -35,6 +35,64 @@ _WARM = []
 
 
 @numba.njit(cache=True, nogil=True)
+def _rows_times_state(Zk, psi, seen, Wk):  # pragma: no cover (compiled)
+    """``Wk = H Zk`` with ``H = I_P (x) psi^T`` (eq. 9); a row of an unseen DoF is 0."""
+    N = psi.shape[0]
+    PN1 = Zk.shape[1]
+    for p in range(Wk.shape[0]):
+        Wp = Wk[p]
+        Wp[:] = 0.0
+        if not seen[p]:                                       # its row of H is 0
+            continue
+        for n in range(N):
+            a = psi[n]
+            row = Zk[p * N + n]
+            for j in range(PN1):
+                Wp[j] += a * row[j]
+
+
+@numba.njit(cache=True, nogil=True)
+def _cholesky_logdet(L):  # pragma: no cover (compiled)
+    """``L L^T = A`` in place from the lower part of ``A (P, P)`` (upper part zeroed);
+    returns ``log det L``, or NaN where ``A`` is not positive definite."""
+    P = L.shape[0]
+    logdet = 0.0
+    for j in range(P):
+        d = L[j, j]
+        for m in range(j):
+            d -= L[j, m] * L[j, m]
+        if not d > 0.0:                                       # NaN fails too
+            return math.nan
+        d = math.sqrt(d)
+        L[j, j] = d
+        logdet += math.log(d)
+        for i in range(j + 1, P):
+            s = L[i, j]
+            for m in range(j):
+                s -= L[i, m] * L[j, m]
+            L[i, j] = s / d
+            L[j, i] = 0.0
+    return logdet
+
+
+@numba.njit(cache=True, nogil=True)
+def _forward_solve(L, Wk, Xk):  # pragma: no cover (compiled)
+    """``Xk = L^{-1} Wk`` by forward substitution, ``L (P, P)`` lower triangular."""
+    PN1 = Wk.shape[1]
+    for p in range(L.shape[0]):
+        Xp = Xk[p]
+        Xp[:] = Wk[p]
+        for m in range(p):
+            a = L[p, m]
+            Xm = Xk[m]
+            for j in range(PN1):
+                Xp[j] -= a * Xm[j]
+        inv = 1.0 / L[p, p]
+        for j in range(PN1):
+            Xp[j] *= inv
+
+
+@numba.njit(cache=True, nogil=True)
 def innovation(Z, psi, y, r, ll, logw, W, X, ll_new, probs, chol,
                alpha):  # pragma: no cover (compiled)
     """Score one observation against every component; the state is not changed.
@@ -66,7 +124,7 @@ def innovation(Z, psi, y, r, ll, logw, W, X, ll_new, probs, chol,
         The most probable component C (>= 0); ``-(k + 1)`` when ``S_y`` of component k is
         not positive definite; ``-(K + 1)`` when the log-likelihood is not finite.
     """
-    K, PN, PN1 = Z.shape
+    K, PN, _ = Z.shape
     N = psi.shape[0]
     P = PN // N
     seen = np.empty(P, dtype=np.bool_)                        # NaN = a missing entry
@@ -78,16 +136,7 @@ def innovation(Z, psi, y, r, ll, logw, W, X, ll_new, probs, chol,
         L = chol[k]
         Wk = W[k]
         Zk = Z[k]
-        for p in range(P):                                    # W = H [S | m]
-            Wp = Wk[p]
-            Wp[:] = 0.0
-            if not seen[p]:                                   # its row of H is 0
-                continue
-            for n in range(N):
-                a = psi[n]
-                row = Zk[p * N + n]
-                for j in range(PN1):
-                    Wp[j] += a * row[j]
+        _rows_times_state(Zk, psi, seen, Wk)                  # W = H [S | m]
         for p in range(P):                                    # S_y = W_S H^T + R
             for q in range(P):
                 s = 0.0
@@ -100,34 +149,11 @@ def innovation(Z, psi, y, r, ll, logw, W, X, ll_new, probs, chol,
                 Wk[p, PN] -= y[p]                             # -residual: H m - y
             else:                  # a unit row of S_y: no gain, no term of eq. (18)
                 L[p, p] = 1.0
-        logdet = 0.0                                          # S_y = L L^T in place
-        for j in range(P):
-            d = L[j, j]
-            for m in range(j):
-                d -= L[j, m] * L[j, m]
-            if not d > 0.0:                                   # NaN fails too
-                return -(k + 1)
-            d = math.sqrt(d)
-            L[j, j] = d
-            logdet += math.log(d)
-            for i in range(j + 1, P):
-                s = L[i, j]
-                for m in range(j):
-                    s -= L[i, m] * L[j, m]
-                L[i, j] = s / d
-                L[j, i] = 0.0
+        logdet = _cholesky_logdet(L)                          # S_y = L L^T in place
+        if math.isnan(logdet):                                # not positive definite
+            return -(k + 1)
         Xk = X[k]
-        for p in range(P):                                    # X = L^{-1} W (forward)
-            Xp = Xk[p]
-            Xp[:] = Wk[p]
-            for m in range(p):
-                a = L[p, m]
-                Xm = Xk[m]
-                for j in range(PN1):
-                    Xp[j] -= a * Xm[j]
-            inv = 1.0 / L[p, p]
-            for j in range(PN1):
-                Xp[j] *= inv
+        _forward_solve(L, Wk, Xk)                             # X = L^{-1} W
         q2 = 0.0
         for p in range(P):
             q2 += Xk[p, PN] * Xk[p, PN]
