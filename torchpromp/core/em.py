@@ -148,6 +148,44 @@ def initialize(X: torch.Tensor, mask, n_components: int, reg,
     return EMInit(nk / mr.sum(-1, keepdim=True), means, None, int(n_init), resp, m_step)
 
 
+def _check_finite(lb, active, it) -> None:
+    """A :class:`ComponentCollapseError` where an active problem's log-likelihood is not
+    finite."""
+    if not bool(torch.isfinite(lb[active]).all()):
+        b = int((~torch.isfinite(lb) & active).nonzero()[0])
+        raise ComponentCollapseError(
+            f"EM (batch {b}, iteration {it + 1}): the log-likelihood is not finite; "
+            "check the data for NaN/inf or increase reg_covar")
+
+
+def _check_nonempty(nk, active, it) -> None:
+    """A :class:`ComponentCollapseError` naming a component of an active problem that lost
+    all its demonstrations (``nk (B, K)`` effective counts)."""
+    raw_nk = nk - 10 * torch.finfo(nk.dtype).eps
+    empty = (raw_nk < 1e-6) & active[:, None]
+    if bool(empty.any()):
+        b, k = empty.nonzero()[0].tolist()
+        raise ComponentCollapseError(
+            f"mixture component {k} (batch {b}) lost all its demonstrations at EM "
+            f"iteration {it + 1} (effective count {raw_nk[b, k].item():.2e}); use fewer "
+            "components or more demonstrations")
+
+
+def _keep_frozen_span(active, new, old):
+    """``(weights, span parameters, responsibilities)``: ``new`` for the active problems,
+    ``old`` for the converged ones (whose parameters freeze)."""
+    (w_new, p_new, r_new), (weights, params, resp) = new, old
+    a1, a3 = active[:, None], active[:, None, None]
+    a4 = a3[..., None]
+    params = span.SpanParams(
+        torch.where(a1, p_new.nk, params.nk),
+        torch.where(a3, p_new.means, params.means),
+        torch.where(a4, p_new.chol, params.chol),
+        None if p_new.proj is None else torch.where(a4, p_new.proj, params.proj),
+        torch.where(a1, p_new.logdet, params.logdet))
+    return torch.where(a1, w_new, weights), params, torch.where(a3, r_new, resp)
+
+
 @sized_threads(lambda X, weights, *a, **kw: X.numel() * weights.shape[-1] * X.shape[-1])
 def run_em(X, weights, means, cov, mask, reg, max_iter: int, tol: float,
            reduce: Reduce = identity, callback=None, shrink=None,
@@ -221,11 +259,7 @@ def run_em(X, weights, means, cov, mask, reg, max_iter: int, tol: float,
         else:
             log_prob = estimate_log_gaussian_prob(X, means, chol)
         lb_new, log_resp = responsibilities(log_prob, weights, mask, reduce)
-        if not bool(torch.isfinite(lb_new[active]).all()):
-            b = int((~torch.isfinite(lb_new) & active).nonzero()[0])
-            raise ComponentCollapseError(
-                f"EM (batch {b}, iteration {it + 1}): the log-likelihood is not finite; "
-                "check the data for NaN/inf or increase reg_covar")
+        _check_finite(lb_new, active, it)
         r_it = log_resp.exp()
         if use_span:
             p_new = span.m_step(coords, r_it, mask, pool)
@@ -234,29 +268,14 @@ def run_em(X, weights, means, cov, mask, reg, max_iter: int, tol: float,
             nk, m_new, c_new = estimate_gaussian_parameters(X, r_it, mask, reg, reduce,
                                                             shrink, symmetric=False)
             c_new = pool_covariances(c_new, nk, pooling)
-        raw_nk = nk - 10 * torch.finfo(X.dtype).eps
-        empty = (raw_nk < 1e-6) & active[:, None]
-        if bool(empty.any()):
-            b, k = empty.nonzero()[0].tolist()
-            raise ComponentCollapseError(
-                f"mixture component {k} (batch {b}) lost all its demonstrations at EM "
-                f"iteration {it + 1} (effective count {raw_nk[b, k].item():.2e}); use fewer "
-                "components or more demonstrations")
+        _check_nonempty(nk, active, it)
         w_new = nk / nk.sum(-1, keepdim=True)
         if use_span:
             if params is None or bool(active.all()):
                 weights, params, resp_used = w_new, p_new, r_it
             else:
-                a1, a3 = active[:, None], active[:, None, None]
-                weights = torch.where(a1, w_new, weights)
-                a4 = a3[..., None]
-                params = span.SpanParams(
-                    torch.where(a1, p_new.nk, params.nk),
-                    torch.where(a3, p_new.means, params.means),
-                    torch.where(a4, p_new.chol, params.chol),
-                    None if p_new.proj is None else torch.where(a4, p_new.proj, params.proj),
-                    torch.where(a1, p_new.logdet, params.logdet))
-                resp_used = torch.where(a3, r_it, resp_used)
+                weights, params, resp_used = _keep_frozen_span(
+                    active, (w_new, p_new, r_it), (weights, params, resp_used))
         elif bool(active.all()):              # no copy of the (B, K, d, d) tensors
             ch_new = covariance_cholesky(c_new, nk)
             weights, means, cov, chol = w_new, m_new, c_new, ch_new
