@@ -163,6 +163,25 @@ def test_condition_with_phase_attaches_the_estimate(setup):
         demos.phases()[test_ids[1]], demos.trajectories[test_ids[1]][:, :2]).component)
 
 
+def test_phase_at_reads_clock_times_and_time_at_inverts_it(setup):
+    """``phase_at`` gives the observations' own phases at their time stamps, clips outside
+    the movement, and ``time_at`` maps phases back to clock times."""
+    model, demos, test_ids = setup
+    t, y = replay(demos, test_ids[0], 1.25, n_obs=12, fraction=0.6)
+    est = estimate_phase(model, t, y)
+    torch.testing.assert_close(est.phase_at(t), est.phases, rtol=0, atol=1e-15)
+    end = est.t0 + est.alpha * est.duration
+    inside = torch.linspace(est.t0, end, 7, dtype=torch.float64)
+    torch.testing.assert_close(est.time_at(est.phase_at(inside)), inside, rtol=0, atol=1e-12)
+    assert est.phase_at([est.t0 - 1.0, end + 1.0]).tolist() == [0.0, 1.0]
+    assert float(est.time_at(1.0)) == pytest.approx(end)
+    assert est.phase_at(float(t[3])).shape == (1,)
+    with pytest.raises(ValueError, match="finite"):
+        est.phase_at([0.0, float("nan")])
+    with pytest.raises(ValueError, match=r"\[0, 1\]"):
+        est.time_at([0.5, 1.5])
+
+
 def test_estimation_beats_the_nominal_phase_at_a_wrong_speed(setup):
     """Observing the first half of a 25 % slower movement: the estimated phases give a
     smaller robot prediction error than the nominal phases (t - t0) / T_mean."""

@@ -207,6 +207,42 @@ class PhaseEstimate:
     offset_log_prior: torch.Tensor | None = None
     component_log_prior: torch.Tensor | None = None
 
+    def phase_at(self, times) -> torch.Tensor:
+        """The phases of clock times under the estimate (component C's MAP timing):
+        ``clip((t - t0) / (alpha * duration), 0, 1)``, e.g. to read a prediction at the
+        time stamps of a recording (``post.trajectory(est.phase_at(t))``).
+
+        Args:
+            times: ``(T,)`` times [s] (a number, list, array or tensor).
+
+        Returns:
+            ``(T,)`` float64 phases in [0, 1] (on the device of ``phases``).
+        """
+        t = torch.as_tensor(times, dtype=torch.float64, device=self.phases.device)
+        if t.ndim > 1:
+            raise ValueError(f"phase_at: times must be (T,), got {tuple(t.shape)}")
+        if not bool(torch.isfinite(t).all()):
+            raise ValueError("phase_at: times must be finite")
+        one = torch.ones(1, dtype=torch.float64, device=t.device)
+        return candidate_phases(t.reshape(-1), self.alpha * one, self.t0 * one,
+                                self.duration).reshape(-1)
+
+    def time_at(self, phases) -> torch.Tensor:
+        """The clock times of phases under the estimate, ``t0 + z alpha duration`` (the
+        inverse of :meth:`phase_at` inside the movement; ``time_at(1.0)`` is its expected
+        end).
+
+        Args:
+            phases: ``(T,)`` phases in [0, 1].
+
+        Returns:
+            ``(T,)`` float64 times [s].
+        """
+        z = torch.as_tensor(phases, dtype=torch.float64, device=self.phases.device)
+        if z.ndim > 1 or not bool(((z >= 0) & (z <= 1)).all()):
+            raise ValueError("time_at: phases must be (T,) values in [0, 1]")
+        return self.t0 + z.reshape(-1) * (self.alpha * self.duration)
+
 
 def grid_log_likelihood(basis: RBFBasis, means: torch.Tensor, covariances: torch.Tensor,
                         phases: torch.Tensor, values: torch.Tensor, dof_list: list,
