@@ -190,3 +190,29 @@ def test_fold_ids_standardize_the_weights():
     perm = torch.randperm(20, generator=g)
     assert torch.equal(fold_ids(W[perm], 4, torch.Generator().manual_seed(1)),
                        fold_ids(W, 4, torch.Generator().manual_seed(1))[perm])
+
+
+def test_choice_is_logged_and_a_value_at_the_top_of_its_grid_is_named(caplog):
+    """The held-out choice is logged at INFO; a chosen value at the largest of its grid is
+    named (the score may still rise there), a fixed one never."""
+    import logging
+    from types import SimpleNamespace
+
+    from torchpromp.model.regularization_choice import log_choice
+    from torchpromp.model.selection import NOISE_GRID, REG_GRID
+    name = "torchpromp.model.regularization_choice"
+    sel = SimpleNamespace(reg=max(REG_GRID), shrinkage=0.5, noise=max(NOISE_GRID),
+                          variance_scale=1.0)
+    with caplog.at_level(logging.INFO, logger=name):
+        log_choice(sel, {})
+        log_choice(sel, {"noise": 1.0})
+        log_choice(SimpleNamespace(reg=1e-2, shrinkage=0.5, noise=2.0, variance_scale=1.0), {})
+    msgs = [r.getMessage() for r in caplog.records if r.name == name]
+    assert msgs[0].endswith("(at the top of its grid: reg_covar, obs_noise)"), msgs[0]
+    assert msgs[1].endswith("(at the top of its grid: reg_covar)"), msgs[1]
+    assert "top of its grid" not in msgs[2] and "reg_covar_=0.01" in msgs[2]
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger=name):
+        m = tp.InteractionProMP(n_components=2, n_basis=8).fit(tp.sim.handover_realistic(seed=1))
+    msgs = [r.getMessage() for r in caplog.records if r.name == name]
+    assert len(msgs) == 1 and f"reg_covar_={m.reg_covar_:g}" in msgs[0], msgs

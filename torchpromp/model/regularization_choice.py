@@ -9,6 +9,7 @@ it needs the model's buffers, constructor arguments and :class:`.fitting.Fitting
 
 from __future__ import annotations
 
+import logging
 from typing import TYPE_CHECKING
 
 import torch
@@ -20,12 +21,14 @@ from ..core.mixture import coupling_factor, estimate_gaussian_parameters
 from ..core.regularization import scale_regularizers
 from ..data.demonstrations import Demonstrations
 from .fitting import ANALYTIC_FLOOR, POOLING_DEMOS
-from .selection import select_regularization
+from .selection import NOISE_GRID, REG_GRID, SCALE_GRID, select_regularization
 
 if TYPE_CHECKING:
     from .interaction import InteractionProMP
 
-__all__ = ["RegularizationMixin"]
+__all__ = ["RegularizationMixin", "log_choice"]
+
+logger = logging.getLogger(__name__)
 
 
 class RegularizationMixin:
@@ -184,6 +187,7 @@ class RegularizationMixin:
             self.timing_noise_scale_ = sel.timing_noise / sel.noise
         if sel.n_factors is not None:
             self.n_factors_ = sel.n_factors
+        log_choice(sel, fixed)
         return sel
 
     def shrinkage_factor(self, provisional: bool = False):
@@ -228,3 +232,22 @@ class RegularizationMixin:
                                    if self.n_factors == "auto" else self.n_factors)
             return LowRankStructure(self.covariance_type, self.n_factors_, coupling=factor)
         return factor
+
+
+def log_choice(sel, fixed: dict) -> None:
+    """Log the held-out choice at INFO, naming a chosen value at the top of its grid (the
+    held-out score may still have been rising there: the data ask for more
+    regularization, noise or band width than the grid offers).
+
+    Args:
+        sel: the :class:`~torchpromp.model.selection.Selection`.
+        fixed: the values the user fixed (not chosen, never reported at an edge).
+    """
+    top = [name for name, key, value, grid in (
+        ("reg_covar", "reg", sel.reg, REG_GRID), ("obs_noise", "noise", sel.noise, NOISE_GRID),
+        ("variance_scale", "scale", sel.variance_scale, SCALE_GRID))
+        if key not in fixed and value is not None and value >= max(grid)]
+    logger.info("regularization chosen by held-out likelihood: reg_covar_=%g, "
+                "coupling_shrinkage_=%g, noise %g x the demos' residual variance, "
+                "variance_scale_=%g%s", sel.reg, sel.shrinkage, sel.noise, sel.variance_scale,
+                f" (at the top of its grid: {', '.join(top)})" if top else "")
