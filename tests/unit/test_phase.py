@@ -555,9 +555,13 @@ def test_component_speeds_survive_save_and_older_files_share_one_prior(setup, tm
     est = estimate_phase(old, t, y, refine=False)
     assert torch.equal(est.component_log_prior[:, 0], est.component_log_prior[:, 1])
     for bad in ({"speed_log_stds_": [0.1, -0.1]}, {"speed_log_means_": [0.0]},
-                {"speed_log_stds_": None}, {"speed_log_means_": [0.0, "x"]}):
+                {"speed_log_stds_": None}, {"speed_log_means_": [0.0, "x"]},
+                {"speed_log_stds_": [0.1, 1e308]}, {"speed_log_means_": [0.0, -1e308]}):
         with pytest.raises(ValueError, match="speed_log_"):
             load_with(**bad)
+    for bad in (0.0, 1e308, math.nan, -0.1):            # a spread that no fit stores
+        with pytest.raises(ValueError, match="duration_log_std_"):
+            load_with(duration_log_std_=bad)
 
 
 def test_marginal_recognition_beats_the_best_candidate_on_an_ambiguous_start(setup):

@@ -60,16 +60,21 @@ def predicted_var_bound(basis, cov: torch.Tensor) -> float:
 
 def may_be_exact(var: torch.Tensor, bound: float) -> bool:
     """Whether some noise variance of ``var`` could count as zero for
-    :func:`~torchpromp.core.conditioning.check_exact_observations`, whose tolerance is
-    ``EXACT_NOISE_EPS eps`` times a mean of the predicted variances plus noise (at most
-    ``bound + max(var)``; twice that is used). Such sequences are not compressed: the
-    exact-observation checks of the full form decide.
+    :func:`~torchpromp.core.conditioning.check_exact_observations` in float64, whose
+    tolerance is ``EXACT_NOISE_EPS eps`` times a mean of the predicted variances plus noise
+    (at most ``bound + max(var)``; twice that is used). Such sequences are not compressed:
+    the exact-observation checks of the full form decide (in a float32 model those count
+    noise up to ~0.1 of the predicted variance as zero only for short sequences).
 
     Args:
         var: ``(...)`` noise variances.
         bound: :func:`predicted_var_bound` of the prior.
     """
-    tol = 2.0 * EXACT_NOISE_EPS * torch.finfo(var.dtype).eps * (bound + float(var.max()))
+    # the float64 tolerance whatever the dtype: a float32 model compresses where a float64
+    # one does (in float64 arithmetic, :func:`compress_positions`), instead of treating
+    # ordinary noise (below ~0.1 of the predicted variance) as possibly exact and
+    # factoring an n x n innovation per query and component
+    tol = 2.0 * EXACT_NOISE_EPS * torch.finfo(torch.float64).eps * (bound + float(var.max()))
     return not float(var.min()) > tol
 
 
@@ -89,7 +94,8 @@ def compress_positions(phi: torch.Tensor, y: torch.Tensor, mask: torch.Tensor,
         the entries of :func:`~torchpromp.core.observations.build_observations` (pseudo
         step j, then DoF p: rows ``R_p[j]``) with unit noise, and the term to add to the
         log-likelihood of the compressed entries (eq. 18); or None when some query has
-        fewer than N observed entries of some DoF (nothing to compress).
+        fewer than N observed entries of some DoF (nothing to compress). Computed in float64
+        and returned in ``phi``'s dtype.
     """
     n, N = phi.shape[-2], phi.shape[-1]
     P = y.shape[-1]
@@ -97,6 +103,8 @@ def compress_positions(phi: torch.Tensor, y: torch.Tensor, mask: torch.Tensor,
     counts = mask.sum(-2)                                                 # (..., P)
     if bool((counts < N).any()):
         return None
+    out_dt = phi.dtype                       # computed in float64, returned in the model's
+    phi, y, var = (t.to(torch.float64) for t in (phi, y, var))
     dt = phi.dtype
     inv_sd = var.rsqrt().unsqueeze(-1)                                    # (..., P, 1)
     keep = mask.expand(*batch, n, P).transpose(-1, -2)                    # (..., P, n)
@@ -119,4 +127,4 @@ def compress_positions(phi: torch.Tensor, y: torch.Tensor, mask: torch.Tensor,
              - log_sd)
     phi_c = R.permute(*range(R.ndim - 3), -2, -3, -1).reshape(*batch, N * P, N)
     y_c = yc.transpose(-1, -2).reshape(*batch, N * P)
-    return phi_c, y_c, const
+    return phi_c.to(out_dt), y_c.to(out_dt), const.to(out_dt)

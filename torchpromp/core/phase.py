@@ -83,7 +83,6 @@ Recognition keeps the plain likelihood; ``tau = 1`` is the posterior above.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import torch
 
@@ -91,6 +90,7 @@ from .basis import RBFBasis
 from .compression import MIN_STEPS_PER_BASIS, predicted_var_bound
 from .conditioning import condition_gaussians
 from .observations import build_observations
+from .phase_estimate import PhaseEstimate
 from .phase_grid import (
     candidate_phases,
     check_grid,
@@ -128,6 +128,7 @@ __all__ = [
     "duration_log_std",
     "estimate_from_grid",
     "estimate_on_grid",
+    "first_observed_time",
     "grid_log_likelihood",
     "grid_posterior",
     "marginal_recognition",
@@ -140,108 +141,6 @@ __all__ = [
 
 #: memory budget of the largest intermediates of one chunk of candidates [bytes]
 DEFAULT_MAX_BYTES = 1 << 26
-
-
-@dataclass
-class PhaseEstimate:
-    """The estimated speed factor and time offset of an observed movement.
-
-    Attributes:
-        alpha: MAP speed factor of component C (duration scale: the movement lasts
-            ``alpha * T_mean``).
-        t0: MAP start time of component C [s].
-        alpha_mean: posterior mean of alpha given component C.
-        t0_mean: posterior mean of t0 given component C [s].
-        alpha_std: posterior standard deviation of alpha (see the module notes).
-        t0_std: posterior standard deviation of t0 [s].
-        speed_factors: ``(A,)`` the (final) grid of speed factors.
-        offsets: ``(O,)`` the (final) grid of offsets [s].
-        log_likelihood: ``(A, O)`` ``log p(y* | alpha, t0)`` over that grid (eq. 18 summed
-            over the components with the mixture weights; the data term, no prior).
-        component_log_likelihood: ``(A, O, K)`` ``log p(y* | k, alpha, t0)``.
-        phases: ``(n,)`` phases of the observations under the MAP candidate (clipped).
-        duration: ``T_mean`` [s], the mean demo duration the phases refer to.
-        coarse_log_likelihood: ``(A0, O0)`` the first grid's log-likelihoods (equal to
-            ``log_likelihood`` without refinement).
-        component: C, the most probable component (argmax of ``component_probs``).
-        component_probs: ``(K,)`` ``p(k | y*)`` with the timing marginalized over the
-            coarse grid (eq. 16, 18).
-        component_log_marginal: ``(K,)`` ``log sum_c p(c | k) p(y* | k, c)`` (coarse grid).
-        log_prior: ``(A0,)`` the normalized log prior of the coarse speed grid given
-            component C (zeros minus ``log A0`` for the flat prior).
-        offset_log_prior: ``(O0,)`` the normalized log prior of the coarse offsets (the
-            start-time prior of the timing estimate; ``-log O0`` everywhere for the flat
-            prior).
-        component_alpha: ``(K,)`` each component's own MAP speed factor (coarse grid, with
-            the prior; entry C is ``alpha``): a second task that explains the data at a
-            very different speed shows here (the speed/task ambiguity of a partly
-            observed movement).
-        component_t0: ``(K,)`` each component's MAP start time [s] (entry C is ``t0``).
-        temperature: the likelihood temperature ``tau`` of the timing posterior (the MAPs,
-            means and stds above; see the module notes).
-        component_log_prior: ``(A0, K)`` each component's normalized log speed prior on
-            the coarse grid (column C is ``log_prior``; all columns equal for a shared
-            prior).
-    """
-
-    alpha: float
-    t0: float
-    alpha_mean: float
-    t0_mean: float
-    alpha_std: float
-    t0_std: float
-    speed_factors: torch.Tensor
-    offsets: torch.Tensor
-    log_likelihood: torch.Tensor
-    component_log_likelihood: torch.Tensor
-    phases: torch.Tensor
-    duration: float
-    coarse_log_likelihood: torch.Tensor | None = None
-    component: int = 0
-    component_probs: torch.Tensor | None = None
-    component_log_marginal: torch.Tensor | None = None
-    log_prior: torch.Tensor | None = None
-    component_alpha: torch.Tensor | None = None
-    component_t0: torch.Tensor | None = None
-    temperature: float = 1.0
-    offset_log_prior: torch.Tensor | None = None
-    component_log_prior: torch.Tensor | None = None
-
-    def phase_at(self, times) -> torch.Tensor:
-        """The phases of clock times under the estimate (component C's MAP timing):
-        ``clip((t - t0) / (alpha * duration), 0, 1)``, e.g. to read a prediction at the
-        time stamps of a recording (``post.trajectory(est.phase_at(t))``).
-
-        Args:
-            times: ``(T,)`` times [s] (a number, list, array or tensor).
-
-        Returns:
-            ``(T,)`` float64 phases in [0, 1] (on the device of ``phases``).
-        """
-        t = torch.as_tensor(times, dtype=torch.float64, device=self.phases.device)
-        if t.ndim > 1:
-            raise ValueError(f"phase_at: times must be (T,), got {tuple(t.shape)}")
-        if not bool(torch.isfinite(t).all()):
-            raise ValueError("phase_at: times must be finite")
-        one = torch.ones(1, dtype=torch.float64, device=t.device)
-        return candidate_phases(t.reshape(-1), self.alpha * one, self.t0 * one,
-                                self.duration).reshape(-1)
-
-    def time_at(self, phases) -> torch.Tensor:
-        """The clock times of phases under the estimate, ``t0 + z alpha duration`` (the
-        inverse of :meth:`phase_at` inside the movement; ``time_at(1.0)`` is its expected
-        end).
-
-        Args:
-            phases: ``(T,)`` phases in [0, 1].
-
-        Returns:
-            ``(T,)`` float64 times [s].
-        """
-        z = torch.as_tensor(phases, dtype=torch.float64, device=self.phases.device)
-        if z.ndim > 1 or not bool(((z >= 0) & (z <= 1)).all()):
-            raise ValueError("time_at: phases must be (T,) values in [0, 1]")
-        return self.t0 + z.reshape(-1) * (self.alpha * self.duration)
 
 
 def grid_log_likelihood(basis: RBFBasis, means: torch.Tensor, covariances: torch.Tensor,
@@ -328,10 +227,18 @@ def grid_posterior(log_likelihood: torch.Tensor, speed_factors: torch.Tensor,
     i, j = divmod(flat, lm.shape[1])
     p = torch.softmax(lm.reshape(-1), 0).reshape(lm.shape)
     pa, po = p.sum(1), p.sum(0)
-    ma, mo = float((pa * speed_factors).sum()), float((po * offsets).sum())
-    sa = float((pa * (speed_factors - ma).pow(2)).sum().clamp_min(0).sqrt())
-    so = float((po * (offsets - mo).pow(2)).sum().clamp_min(0).sqrt())
+    (ma, sa), (mo, so) = _moments(pa, speed_factors), _moments(po, offsets)
     return (i, j), (ma, mo), (sa, so)
+
+
+def _moments(p: torch.Tensor, grid: torch.Tensor) -> tuple:
+    """``(mean, std)`` of a grid under the probabilities ``p``, in units of the grid's
+    largest magnitude (no overflow on a grid of huge values)."""
+    g = grid.to(torch.float64)
+    scale = float(g.abs().max()) or 1.0
+    u, w = g / scale, p.to(torch.float64)
+    m = float((w * u).sum())
+    return m * scale, float((w * (u - m).pow(2)).sum().clamp_min(0).sqrt()) * scale
 
 
 def estimate_from_grid(component_log_likelihood: torch.Tensor, log_weights: torch.Tensor,
@@ -379,6 +286,22 @@ def estimate_from_grid(component_log_likelihood: torch.Tensor, log_weights: torc
                          tau, lo - torch.logsumexp(lo, 0), norm.contiguous())
 
 
+def first_observed_time(times: torch.Tensor, values: torch.Tensor) -> float:
+    """The first time at which some DoF is observed: the reference of the default offsets
+    and of the start-time prior (rows whose values are all NaN, an occluded start, carry no
+    information about the timing).
+
+    Args:
+        times: ``(n,)`` observation times [s].
+        values: ``(n, P)`` observed values (NaN = missing).
+
+    Returns:
+        the smallest time of a row with some observed value (of all rows when none has).
+    """
+    seen = ~torch.isnan(values).all(-1)
+    return float((times[seen] if bool(seen.any()) else times).min())
+
+
 def start_time_prior(times: torch.Tensor, duration: float, speed_prior_std: float | None,
                      floor: float, coarse_offsets: torch.Tensor):
     """The start-time prior of one observed sequence as a function of candidate offsets:
@@ -386,7 +309,8 @@ def start_time_prior(times: torch.Tensor, duration: float, speed_prior_std: floa
     and the coarse grid's range as the support of its floor (flat when ``s`` is None).
 
     Args:
-        times: ``(n,)`` observation times [s].
+        times: ``(n,)`` observation times [s] (their first is the centre), or the first
+            observed time itself (:func:`first_observed_time`).
         duration: ``T_mean`` [s].
         speed_prior_std: ``s`` (the speed prior's spread), or None (flat).
         floor: ``eps``.
@@ -395,7 +319,7 @@ def start_time_prior(times: torch.Tensor, duration: float, speed_prior_std: floa
     Returns:
         a function ``offsets (O',) -> (O',)`` log densities.
     """
-    t_first = float(times.min())
+    t_first = float(times.min()) if isinstance(times, torch.Tensor) else float(times)
     scale = None if speed_prior_std is None else float(speed_prior_std) * float(duration)
     support = (float(coarse_offsets.min()), float(coarse_offsets.max()))
     return lambda o: offset_log_prior(o, t_first, scale, floor, support)
@@ -454,7 +378,8 @@ def estimate_on_grid(basis: RBFBasis, log_weights: torch.Tensor, means: torch.Te
 
     speeds = None if speed_centres is None else (speed_centres, speed_spreads)
     prior = speed_log_priors(speed_factors, speed_prior_std, speed_prior_floor, support, speeds)
-    start = start_time_prior(times, duration, speed_prior_std, speed_prior_floor, offsets)
+    start = start_time_prior(first_observed_time(times, values), duration, speed_prior_std,
+                             speed_prior_floor, offsets)
     est = estimate_from_grid(score(speed_factors, offsets), log_weights, speed_factors,
                              offsets, times, duration, prior, tau, start(offsets))
     if not refine:

@@ -44,8 +44,12 @@ def check_grid(grid, name: str, positive: bool, dtype=torch.float64, device=None
         raise TypeError(f"{name} must be a sequence of numbers, got {grid!r}")
     check_has_values(grid, name)
     try:
+        if torch.as_tensor(grid).dtype == torch.bool:
+            raise TypeError(f"{name} must be numbers, not booleans, got {grid!r}")
         g = torch.as_tensor(grid, dtype=dtype, device=device)
     except (TypeError, ValueError) as exc:
+        if "booleans" in str(exc):
+            raise
         raise TypeError(f"{name} must be a sequence of numbers, got {grid!r}") from exc
     if g.ndim == 0:
         g = g[None]

@@ -83,6 +83,9 @@ class InferenceMixin:
 
     def _condition(self, phase, values, dofs, noise, velocities, velocity_noise, duration,
                    times, estimate_phase, phase_options) -> Posterior:
+        if not isinstance(estimate_phase, bool):
+            raise TypeError(f"condition: estimate_phase must be True or False, got "
+                            f"{estimate_phase!r}")
         if estimate_phase or times is not None or phase_options is not None:
             if not estimate_phase:
                 raise ValueError("condition: times/phase_options are used only with "

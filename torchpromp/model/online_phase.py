@@ -38,14 +38,17 @@ from ..core.phase import (
     SPEED_PRIOR_FLOOR,
     PhaseEstimate,
     candidate_phases,
+    check_grid,
     estimate_from_grid,
     speed_log_priors,
     start_time_prior,
 )
 from ..core.posterior_update import downdate_, factor_mean, update_factor
 from .phase_estimation import (
+    check_model,
     phase_grids,
     posterior_at_estimate,
+    real_scalar,
     resolve_component_speeds,
     resolve_speed_prior,
     resolve_temperature,
@@ -94,6 +97,9 @@ class PhaseEstimatingOnlineConditioner:
                  speed_factors=None, offsets=None, speed_prior_std="auto",
                  speed_prior_floor: float = SPEED_PRIOR_FLOOR, temperature="auto",
                  n_offsets: int | None = None):
+        check_model(model, "PhaseEstimatingOnlineConditioner")
+        speed_prior_std, speed_prior_floor, temperature = (
+            real_scalar(x) for x in (speed_prior_std, speed_prior_floor, temperature))
         lay = model.layout()
         self.model, self.layout = model, lay
         self.dofs = lay.resolve(dofs, lay.observed)
@@ -109,7 +115,8 @@ class PhaseEstimatingOnlineConditioner:
         self.noise = noise
         self.speed_factors, grid = phase_grids(model, 0.0, speed_factors, offsets, n_offsets)
         self.n_offsets = len(grid)
-        self._given_offsets = grid if offsets is not None else None
+        self._given_offsets = None if offsets is None else \
+            check_grid(offsets, "offsets", False, torch.float64, model.device)
         self._warn_size(len(self.speed_factors), len(grid), P * model.n_basis)
         s = resolve_speed_prior(model, speed_prior_std, speed_prior_floor)
         speeds = resolve_component_speeds(model, speed_prior_std)
@@ -150,6 +157,8 @@ class PhaseEstimatingOnlineConditioner:
         self._times, self._values = [], []
         self._ll = None
         self._post = None
+        self._t_ref = None             # the first observed time: the clock of the grid
+        self._rel_offsets = None
         self.offsets = self._given_offsets
 
     @property
@@ -166,16 +175,17 @@ class PhaseEstimatingOnlineConditioner:
 
         Returns:
             ``probs`` ``(K,)``: ``p(k | y*)`` at the current MAP candidate (eq. 16).
-            On bad input nothing of the state changes.
+            On bad input nothing of the state changes. Observations must arrive in time
+            order (a time before the previous one is a ``ValueError``); a value with every
+            DoF missing (NaN) before the first observed one changes nothing.
         """
         m, lay = self.model, self.layout
         P, N = len(self.dofs), m.n_basis
-        if isinstance(t, bool) or isinstance(t, torch.Tensor) and t.dtype == torch.bool:
-            raise TypeError(f"update: time must be a number [s], got {t!r}")
-        check_has_values(t, "update: time")
-        t = float(t.detach() if isinstance(t, torch.Tensor) else t)
-        if not math.isfinite(t):
-            raise ValueError(f"update: time must be finite, got {t}")
+        t = self._checked_time(t)
+        if self._times and t < self._times[-1]:
+            raise ValueError(f"update: time {t!r} is before the previous observation's "
+                             f"({self._times[-1]!r}); observations must arrive in time order "
+                             "(for a batch in any order: tp.estimate_phase)")
         y = as_tensor(value, m.dtype, m.device, "update: value").detach()
         if y.numel() != P:
             raise ValueError(f"update: value must hold {P} numbers (DoFs "
@@ -184,11 +194,16 @@ class PhaseEstimatingOnlineConditioner:
         y = y.reshape(1, P)
         if bool(torch.isinf(y).any()):
             raise ValueError(f"update: value must be finite or NaN, got {y.tolist()}")
-        offsets = self.offsets
-        if offsets is None:
-            _, offsets = phase_grids(m, t, self.speed_factors, None, self.n_offsets)
+        if self._t_ref is None and bool(torch.isnan(y).all()):
+            return self.probs                  # nothing observed yet: no clock, no grid
+        t_ref = t if self._t_ref is None else self._t_ref
+        offsets = self._rel_offsets
+        if offsets is None:      # relative to the first observed time (float64 offsets)
+            _, offsets = phase_grids(m, 0.0, self.speed_factors, self._given_offsets,
+                                     self.n_offsets if self._given_offsets is None else None,
+                                     t_ref)
         a = self.speed_factors
-        tt = torch.tensor([t], dtype=m.dtype, device=m.device)
+        tt = torch.tensor([t - t_ref], dtype=m.dtype, device=m.device)
         z = candidate_phases(tt, a, offsets, lay.duration).reshape(-1, 1)   # (C, 1)
         ob = build_observations(lay.basis, z, self.dofs, lay.dof_names, y, self.noise,
                                 self._default_noise)
@@ -207,11 +222,28 @@ class PhaseEstimatingOnlineConditioner:
             out = self._cov.new_empty(*V.shape[:-2], V.shape[-1], V.shape[-1])
             self._cov = out.copy_(self._cov.expand_as(out))
         downdate_(self._cov, V)                                          # eq. (5)
-        self._mean, self._ll, self.offsets = mean, ll, offsets
+        self._mean, self._ll, self._rel_offsets, self._t_ref = mean, ll, offsets, t_ref
+        self.offsets = offsets.to(torch.float64) + t_ref
         self._times.append(t)
         self._values.append(y[0])
         self._post = None
         return self.probs
+
+    @staticmethod
+    def _checked_time(t) -> float:
+        """The time stamp of :meth:`update` as a finite float, or an error naming it."""
+        if isinstance(t, bool) or isinstance(t, torch.Tensor) and t.dtype == torch.bool:
+            raise TypeError(f"update: time must be a number [s], got {t!r}")
+        check_has_values(t, "update: time")
+        if isinstance(t, (str, bytes, complex)) or t is None:
+            raise TypeError(f"update: time must be a real number [s], got {t!r}")
+        try:
+            t = float(t.detach() if isinstance(t, torch.Tensor) else t)
+        except (TypeError, ValueError, RuntimeError):
+            raise TypeError(f"update: time must be one real number [s], got {t!r}") from None
+        if not math.isfinite(t):
+            raise ValueError(f"update: time must be finite, got {t}")
+        return t
 
     # ------------------------------------------------------------------ estimates
     def _check_started(self) -> None:
@@ -229,12 +261,13 @@ class PhaseEstimatingOnlineConditioner:
         """The current :class:`~torchpromp.core.phase.PhaseEstimate` on the grid (no
         refinement: equal to ``estimate_phase(..., refine=False)`` on the same grid)."""
         ll = self.grid_log_likelihood                                  # checks it started
-        times = torch.tensor(self._times, dtype=self.model.dtype, device=self.model.device)
-        duration = float(self.layout.duration)
-        start = start_time_prior(times, duration, *self._speed_prior, self.offsets)
-        return estimate_from_grid(ll, torch.log(self.model.weights_),
-                                  self.speed_factors, self.offsets, times, duration,
-                                  self._log_prior, self.temperature, start(self.offsets))
+        times = (torch.tensor(self._times, dtype=torch.float64, device=self.model.device)
+                 - self._t_ref).to(self.model.dtype)
+        duration, o = float(self.layout.duration), self._rel_offsets
+        start = start_time_prior(0.0, duration, *self._speed_prior, o)   # the first observed
+        return estimate_from_grid(ll, torch.log(self.model.weights_), self.speed_factors, o,
+                                  times, duration, self._log_prior, self.temperature,
+                                  start(o)).shifted(self._t_ref)
 
     @property
     def probs(self) -> torch.Tensor:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 
+import numpy as np
 import torch
 
 from ..core.observation_inputs import as_tensor
@@ -29,16 +30,27 @@ from ..core.phase import (
     default_speed_factors,
     duration_log_stats,
     estimate_on_grid,
+    first_observed_time,
 )
 from ..core.phase_grid import OFFSET_RANGE
 from ..data.validation import check_integer
 from .posterior import Posterior
 
-__all__ = ["PhaseEstimate", "as_times", "condition_with_phase", "estimate_phase",
-           "learn_speed_prior", "phase_grids", "posterior_at_estimate",
-           "resolve_component_speeds",
-           "resolve_speed_prior", "resolve_temperature",
-           "timing_parameters"]
+__all__ = [
+    "PhaseEstimate",
+    "as_times",
+    "check_model",
+    "condition_with_phase",
+    "estimate_phase",
+    "learn_speed_prior",
+    "phase_grids",
+    "posterior_at_estimate",
+    "real_scalar",
+    "resolve_component_speeds",
+    "resolve_speed_prior",
+    "resolve_temperature",
+    "timing_parameters",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -64,22 +76,52 @@ def as_times(times, dtype=torch.float64, device=None) -> torch.Tensor:
     return t
 
 
+def real_scalar(value):
+    """A numpy scalar or 0-d tensor (not a bool) as a Python number; anything else as given
+    (the checks of the timing arguments then name what is wrong).
+
+    Args:
+        value: a timing argument (``speed_prior_std``, ``speed_prior_floor``,
+            ``temperature``).
+    """
+    if isinstance(value, (np.generic, torch.Tensor)) and np.ndim(value) == 0 and \
+            not isinstance(value, (np.bool_, bool)) and \
+            not (isinstance(value, torch.Tensor) and value.dtype == torch.bool):
+        return value.item()
+    return value
+
+
+def check_model(model, what: str) -> None:
+    """A ``TypeError`` unless ``model`` is an :class:`~torchpromp.InteractionProMP`.
+
+    Args:
+        model: the argument.
+        what: the caller's name for the message.
+    """
+    if not callable(getattr(model, "layout", None)) or not hasattr(model, "weights_"):
+        raise TypeError(f"{what}: model must be a fitted torchpromp.InteractionProMP, got "
+                        f"{type(model).__name__}")
+
+
 #: the most default offsets ``n_offsets`` may ask for
 MAX_OFFSETS = 10_000
 
 
 def phase_grids(model, t_first: float, speed_factors=None, offsets=None,
-                n_offsets: int | None = None):
+                n_offsets: int | None = None, t_ref: float = 0.0):
     """The checked candidate grids of a model.
 
     Args:
         model: a fitted :class:`~torchpromp.InteractionProMP`.
-        t_first: time of the first observation [s] (default offsets are relative to it).
+        t_first: time of the first observation [s] (default offsets are relative to it),
+            on the clock of ``t_ref``.
         speed_factors: candidate alphas, or None for the default geometric grid over
             [0.5, 2] (29 points).
         offsets: candidate start times [s], or None for
             ``t_first + duration_ * linspace(-0.5, 0.5, n_offsets)``.
         n_offsets: the number of default offsets (None: 51); only without ``offsets``.
+        t_ref: the given ``offsets`` are returned relative to this time [s] (subtracted in
+            float64 before the model's dtype: epoch time stamps keep their precision).
 
     Returns:
         ``(speed_factors (A,), offsets (O,))`` sorted tensors.
@@ -97,7 +139,7 @@ def phase_grids(model, t_first: float, speed_factors=None, offsets=None,
             raise ValueError(f"n_offsets={n_offsets}: at most {MAX_OFFSETS} start times (the "
                              f"default grid has {OFFSET_RANGE[2]})")
     o = default_offsets(float(t_first), dur, dt, dev, n_offsets) if offsets is None else \
-        check_grid(offsets, "offsets", False, dt, dev)
+        (check_grid(offsets, "offsets", False, torch.float64, dev) - float(t_ref)).to(dt)
     return a, o
 
 
@@ -258,20 +300,31 @@ def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=No
         ``p(k | y*)`` marginalized over the timing; C's MAP timing, posterior mean and std
         of alpha and t0, the likelihood grid, and the phases of the observations).
     """
+    check_model(model, "estimate_phase")
+    speed_prior_std, speed_prior_floor, temperature = (
+        real_scalar(x) for x in (speed_prior_std, speed_prior_floor, temperature))
+    if not isinstance(refine, bool):
+        raise TypeError(f"estimate_phase: refine must be True or False, got {refine!r}")
+    check_integer("max_bytes", max_bytes, 1)
     s = resolve_speed_prior(model, speed_prior_std, speed_prior_floor)
     speeds = resolve_component_speeds(model, speed_prior_std)
     tau = resolve_temperature(model, temperature)
     lay = model.layout()
-    t = as_times(times, model.dtype, model.device).detach()       # a grid search: no graph
+    t64 = as_times(times, torch.float64, model.device).detach()   # a grid search: no graph
     dof_list = lay.resolve(dofs, lay.observed)
     v = as_tensor(values, model.dtype, model.device, "values").detach()
     if v.ndim == 1 and len(dof_list) == 1:
         v = v[:, None]
-    if v.shape != (t.shape[0], len(dof_list)):
-        raise ValueError(f"values: expected shape ({t.shape[0]}, {len(dof_list)}) for "
-                         f"{t.shape[0]} times and DoFs {[lay.dof_names[d] for d in dof_list]},"
+    if v.shape != (t64.shape[0], len(dof_list)):
+        raise ValueError(f"values: expected shape ({t64.shape[0]}, {len(dof_list)}) for "
+                         f"{t64.shape[0]} times and DoFs {[lay.dof_names[d] for d in dof_list]},"
                          f" got {tuple(v.shape)}")
-    a, o = phase_grids(model, float(t.detach().min()), speed_factors, offsets, n_offsets)
+    # on the clock of the first observed time (in float64): epoch time stamps keep their
+    # precision in a float32 model, and occluded rows before it set no grid
+    model.warn_far_outside(v, dof_list)
+    t_ref = first_observed_time(t64, v)
+    t = (t64 - t_ref).to(model.dtype)
+    a, o = phase_grids(model, 0.0, speed_factors, offsets, n_offsets, t_ref)
     cov, default_noise = timing_parameters(model)
     est = estimate_on_grid(lay.basis, torch.log(model.weights_), model.means_, cov, t, v,
                            dof_list, lay.dof_names, default_noise[dof_list], lay.duration,
@@ -280,8 +333,9 @@ def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=No
     logger.debug("phase estimate: component %d, alpha %.4g +- %.2g, t0 %.4g +- %.2g "
                  "(%d x %d grid, temperature %.3g)", est.component, est.alpha, est.alpha_std,
                  est.t0, est.t0_std, a.shape[0], o.shape[0], tau)
-    edges = [f"{name} = {val:.4g} (grid {float(g[0]):.4g} .. {float(g[-1]):.4g})"
-             for name, val, g in (("alpha", est.alpha, a), ("t0", est.t0, o))
+    edges = [f"{name} = {val:.4g}{unit} (grid {float(g[0]):.4g} .. {float(g[-1]):.4g}{unit})"
+             for name, val, g, unit in (("alpha", est.alpha, a, ""),
+                                        ("t0", est.t0, o, " s from the first observation"))
              if g.numel() > 1 and _at_edge(val, g)]
     if edges:
         logger.warning("phase estimate at the edge of its grid: %s. The observations may "
@@ -297,8 +351,8 @@ def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=No
                        "movement (phase > 1, clipped) at the estimated timing (alpha %.4g, "
                        "t0 %.4g s; the demos last %.4g s on average): are the time stamps "
                        "in seconds, as the demonstrations' were?", late, t.numel(),
-                       est.alpha, est.t0, float(lay.duration))
-    return est
+                       est.alpha, est.t0 + t_ref, float(lay.duration))
+    return est.shifted(t_ref)
 
 
 def _at_edge(value: float, grid: torch.Tensor) -> bool:

@@ -33,6 +33,11 @@ class ModelFileError(ValueError):
     """A model file that is foreign, truncated, tampered with or inconsistent."""
 
 
+
+#: bound on the stored speed-prior spreads and centres (``log alpha``): a log duration
+#: spread of 10 is durations e^10 apart; larger values are damaged files (and overflow)
+MAX_LOG_STD = 10.0
+
 def checksum(metadata: str, state: dict) -> str:
     """SHA-256 over the metadata string and every tensor's dtype, shape and bytes.
 
@@ -134,7 +139,7 @@ def check_mixture_parameters(fail, weights, means, covariances,
         covariances: ``(K, d, d)``.
         names: the three field names used in the messages.
     """
-    w = weights.double()
+    w = weights.detach().double()
     if not bool(torch.isfinite(w).all()) or bool((w <= 0).any()) or \
             abs(float(w.sum()) - 1.0) > 1e-6:
         fail(names[0], f"mixture weights must be positive and sum to 1, got {w.tolist()}")
@@ -281,17 +286,18 @@ def restore_metadata(fail, model, meta: dict) -> None:
     model.shrinkage_ = None if rho is None else [float(r) for r in rho]
     s = meta.get("duration_log_std_")                    # absent in older files: unknown
     if s is not None and (isinstance(s, bool) or not isinstance(s, (int, float))
-                          or not math.isfinite(s) or s < 0):
-        fail("duration_log_std_", f"must be null or a finite number >= 0, got {s!r}")
+                          or not 0 < s <= MAX_LOG_STD):
+        fail("duration_log_std_", f"must be null or a number in (0, {MAX_LOG_STD:g}] (the "
+                                  f"spread of the log durations), got {s!r}")
     model.duration_log_std_ = None if s is None else float(s)
     speeds = [meta.get("speed_log_means_"), meta.get("speed_log_stds_")]   # absent: shared
-    for name, v, low in (("speed_log_means_", speeds[0], -math.inf),
+    for name, v, low in (("speed_log_means_", speeds[0], -MAX_LOG_STD),
                          ("speed_log_stds_", speeds[1], 0.0)):
         if v is not None and (not isinstance(v, list) or len(v) != model.n_components or not all(
-                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-                and x > low for x in v)):
-            fail(name, f"must be null or a list of {model.n_components} finite numbers"
-                       f"{' > 0' if low == 0 else ''}, got {v!r}")
+                isinstance(x, (int, float)) and not isinstance(x, bool)
+                and low < x <= MAX_LOG_STD for x in v)):
+            fail(name, f"must be null or a list of {model.n_components} numbers in "
+                       f"({low:g}, {MAX_LOG_STD:g}], got {v!r}")
     if (speeds[0] is None) != (speeds[1] is None):
         fail("speed_log_means_/speed_log_stds_", "must both be given or both be null")
     model.speed_log_means_, model.speed_log_stds_ = [
