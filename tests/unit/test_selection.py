@@ -193,8 +193,8 @@ def test_fold_ids_standardize_the_weights():
 
 
 def test_choice_is_logged_and_a_value_at_the_top_of_its_grid_is_named(caplog):
-    """The held-out choice is logged at INFO; a chosen value at the largest of its grid is
-    named (the score may still rise there), a fixed one never."""
+    """The held-out choice is logged (DEBUG); a chosen value at the largest of its grid is
+    named, at INFO (the score may still rise there), a fixed one never."""
     import logging
     from types import SimpleNamespace
 
@@ -203,7 +203,7 @@ def test_choice_is_logged_and_a_value_at_the_top_of_its_grid_is_named(caplog):
     name = "torchpromp.model.regularization_choice"
     sel = SimpleNamespace(reg=max(REG_GRID), shrinkage=0.5, noise=max(NOISE_GRID),
                           variance_scale=1.0)
-    with caplog.at_level(logging.INFO, logger=name):
+    with caplog.at_level(logging.DEBUG, logger=name):
         log_choice(sel, {})
         log_choice(sel, {"noise": 1.0})
         log_choice(SimpleNamespace(reg=1e-2, shrinkage=0.5, noise=2.0, variance_scale=1.0), {})
@@ -211,8 +211,11 @@ def test_choice_is_logged_and_a_value_at_the_top_of_its_grid_is_named(caplog):
     assert msgs[0].endswith("(at the top of its grid: reg_covar, obs_noise)"), msgs[0]
     assert msgs[1].endswith("(at the top of its grid: reg_covar)"), msgs[1]
     assert "top of its grid" not in msgs[2] and "reg_covar_=0.01" in msgs[2]
+    assert [r.levelno for r in caplog.records if r.name == name] == [logging.INFO,
+                                                                    logging.INFO,
+                                                                    logging.DEBUG]
     caplog.clear()
-    with caplog.at_level(logging.INFO, logger=name):
+    with caplog.at_level(logging.DEBUG, logger=name):
         m = tp.InteractionProMP(n_components=2, n_basis=8).fit(tp.sim.handover_realistic(seed=1))
     msgs = [r.getMessage() for r in caplog.records if r.name == name]
     assert len(msgs) == 1 and f"reg_covar_={m.reg_covar_:g}" in msgs[0], msgs

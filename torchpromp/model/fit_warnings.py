@@ -43,12 +43,12 @@ def warn_data(dof_names: list, demos: Demonstrations, sums: torch.Tensor,
     Args:
         dof_names: the D DoF names.
         demos: the M training demonstrations.
-        sums: ``(3, 4*D)`` moment sums of the training data
+        sums: ``(3, 4*D + D*N)`` moment sums of the training data
             (:func:`~torchpromp.core.regularization.data_sums`).
-        shift: ``(4*D,)`` their common shift
+        shift: ``(4*D + D*N,)`` their common shift
             (:func:`~torchpromp.core.regularization.data_shift`).
     """
-    D = sums.shape[-1] // 4
+    D = len(dof_names)
     small = floored_columns(sums[:, D:2 * D], shift[D:2 * D])
     if small:
         names = [dof_names[d] for d in small]

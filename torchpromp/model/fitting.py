@@ -284,7 +284,7 @@ class FittingMixin:
         return fitted_trajectories(self.basis_module, demos.phases(), W)
 
     def data_shift(self, demos: Demonstrations, W: torch.Tensor) -> torch.Tensor:
-        """``(4*D,)`` common shift of :meth:`data_sums` (see
+        """``(4*D + D*N,)`` common shift of :meth:`data_sums` (see
         :func:`torchpromp.core.regularization.data_shift`), taken from the first demo.
 
         Args:
@@ -292,24 +292,24 @@ class FittingMixin:
             W: ``(M, D*N)`` their weights (only ``W[:1]`` is read).
 
         Returns:
-            ``(4*D,)`` shift of the weights, samples, velocities and fit residuals.
+            ``(4*D + D*N,)`` shift of the weights, samples, velocities and fit residuals.
         """
         first = demos[[0]]
         return data_shift(first.trajectories, first.times, W[:1], self.n_basis,
                           self.fitted_trajectories(first, W[:1]))
 
     def data_sums(self, demos: Demonstrations, W: torch.Tensor, shift: torch.Tensor):
-        """Moment sums ``(3, 4*D)`` of the weights, samples, velocities and fit residuals of
+        """Moment sums ``(3, 4*D + D*N)`` of the weights, samples, velocities and fit residuals of
         each DoF about ``shift`` (additive over data shards and subsets); see
         :meth:`regularizers`.
 
         Args:
             demos: the M demonstrations.
             W: ``(M, D*N)`` their weights (:meth:`project`).
-            shift: ``(4*D,)`` common shift (:meth:`data_shift`).
+            shift: ``(4*D + D*N,)`` common shift (:meth:`data_shift`).
 
         Returns:
-            ``(3, 4*D)`` moment sums.
+            ``(3, 4*D + D*N)`` moment sums.
         """
         return data_sums(demos.trajectories, demos.times, W, self.n_basis,
                          self.fitted_trajectories(demos, W), shift)
@@ -321,25 +321,25 @@ class FittingMixin:
         Args:
             demos: the M demonstrations.
             W: ``(M, D*N)`` their weights (:meth:`project`).
-            shift: ``(4*D,)`` common shift (:meth:`data_shift`).
+            shift: ``(4*D + D*N,)`` common shift (:meth:`data_shift`).
 
         Returns:
-            ``(M, 3, 4*D)`` moment sums, one row per demo.
+            ``(M, 3, 4*D + D*N)`` moment sums, one row per demo.
         """
         return data_sums_per_demo(demos.trajectories, demos.times, W, self.n_basis,
                                   self.fitted_trajectories(demos, W), shift)
 
     def regularizers(self, sums: torch.Tensor, shift: torch.Tensor) -> Regularizers:
         """Absolute regularizer ``(D*N,)`` and noise variances ``(D,)``, ``(D,)`` of a fit
-        on data with moment sums ``sums`` ``(3, 4*D)`` (see
+        on data with moment sums ``sums`` ``(3, 4*D + D*N)`` (see
         :func:`torchpromp.core.regularization.scale_regularizers`).
 
         ``"auto"`` values not chosen yet (:meth:`select_regularization`) are provisional:
         ``reg_covar`` 1e-2 of the weight variance, noise 1x the residual variance.
 
         Args:
-            sums: ``(3, 4*D)`` moment sums (:meth:`data_sums`).
-            shift: ``(4*D,)`` their common shift (:meth:`data_shift`).
+            sums: ``(3, 4*D + D*N)`` moment sums (:meth:`data_sums`).
+            shift: ``(4*D + D*N,)`` their common shift (:meth:`data_shift`).
 
         Returns:
             :class:`~torchpromp.core.regularization.Regularizers` (``reg`` ``(D*N,)``,
@@ -353,8 +353,10 @@ class FittingMixin:
         reg_scaling = "dof" if chosen else self.scaling
         noise_scaling = "dof" if self.obs_noise == "auto" else self.scaling
         noise = self.obs_noise if self.obs_noise != "auto" else VELOCITY_NOISE
+        # "auto": the inferred DoFs' regularizer follows their demos' variation along the
+        # movement (weight_profile); the observed DoFs' stays even (recognition, timing)
         regs = scale_regularizers(sums.to(self.dtype), shift, self.n_basis, reg, noise,
-                                  reg_scaling)
+                                  reg_scaling, self.profiled_dofs())
         if noise_scaling != reg_scaling:
             other = scale_regularizers(sums.to(self.dtype), shift, self.n_basis, reg, noise,
                                        noise_scaling)
@@ -425,9 +427,11 @@ class FittingMixin:
         """
         n = int(res.n_iter[index])
         dt, dev = self.dtype, self.device
-        values = (res.weights[index], res.means[index], res.covariances[index], regs.reg,
-                  regs.obs_noise, regs.velocity_noise, duration, res.lower_bounds[index, :n],
-                  regs.residual_var)
+        cov, reg = res.covariances[index], regs.reg
+        if regs.band_reg is not None:       # the band's regularizer, after EM (the partition)
+            cov, reg = cov + torch.diag_embed(regs.band_reg - reg).to(cov), regs.band_reg
+        values = (res.weights[index], res.means[index], cov, reg, regs.obs_noise,
+                  regs.velocity_noise, duration, res.lower_bounds[index, :n], regs.residual_var)
         for name, v in zip(BUFFERS, values):
             setattr(self, name, torch.as_tensor(v).to(dtype=dt, device=dev).clone())
         self.converged_, self.n_iter_ = bool(res.converged[index]), n

@@ -46,8 +46,8 @@ class RegularizationMixin:
         Args:
             demos: the M training demos.
             W: ``(M, D*N)`` their weights.
-            sums: ``(3, 4*D)`` moment sums (:meth:`data_sums`).
-            shift: ``(4*D,)``.
+            sums: ``(3, 4*D + D*N)`` moment sums (:meth:`data_sums`).
+            shift: ``(4*D + D*N,)``.
             spread: std of the log demo durations.
 
         Returns:
@@ -151,12 +151,14 @@ class RegularizationMixin:
             demos: the M training demos.
             W: ``(M, D*N)`` their weights.
             resp: ``(M, K)`` responsibilities of a provisional fit.
-            sums: ``(3, 4*D)`` moment sums (:meth:`data_sums`).
-            shift: ``(4*D,)``.
+            sums: ``(3, 4*D + D*N)`` moment sums (:meth:`data_sums`).
+            shift: ``(4*D + D*N,)``.
 
         Returns:
             the :class:`~torchpromp.model.selection.Selection`.
         """
+        # the even regularizer: the choice is that of the amount per DoF; its profile along
+        # the movement is applied to the fitted covariances after EM (Regularizers.band_reg)
         unit = scale_regularizers(sums.to(self.dtype), shift, self.n_basis, 1.0, 1.0, "dof")
         fixed = {}
         if self.reg_covar != "auto":
@@ -189,6 +191,16 @@ class RegularizationMixin:
             self.n_factors_ = sel.n_factors
         log_choice(sel, fixed)
         return sel
+
+    def profiled_dofs(self) -> list | None:
+        """The DoFs whose regularizer follows
+        :func:`~torchpromp.core.regularization.weight_profile`: the inferred ones with
+        ``reg_covar="auto"`` and a ``"full"`` or ``"diag"`` covariance, else None (a number,
+        the analytic shrinkage and the low-rank types keep an even fraction of each DoF's
+        weight variance)."""
+        if self.reg_covar != "auto" or self.covariance_type in LOW_RANK_TYPES:
+            return None
+        return [d for d in range(len(self.dof_names)) if d not in self.observed]
 
     def shrinkage_factor(self, provisional: bool = False):
         """The covariance structure of the M-step: the elementwise cross-DoF factor
@@ -235,9 +247,9 @@ class RegularizationMixin:
 
 
 def log_choice(sel, fixed: dict) -> None:
-    """Log the held-out choice at INFO, naming a chosen value at the top of its grid (the
+    """Log the held-out choice: at INFO when a chosen value is at the top of its grid (the
     held-out score may still have been rising there: the data ask for more
-    regularization, noise or band width than the grid offers).
+    regularization, noise or band width than the grid offers), naming it; else at DEBUG.
 
     Args:
         sel: the :class:`~torchpromp.model.selection.Selection`.
@@ -247,7 +259,8 @@ def log_choice(sel, fixed: dict) -> None:
         ("reg_covar", "reg", sel.reg, REG_GRID), ("obs_noise", "noise", sel.noise, NOISE_GRID),
         ("variance_scale", "scale", sel.variance_scale, SCALE_GRID))
         if key not in fixed and value is not None and value >= max(grid)]
-    logger.info("regularization chosen by held-out likelihood: reg_covar_=%g, "
-                "coupling_shrinkage_=%g, noise %g x the demos' residual variance, "
-                "variance_scale_=%g%s", sel.reg, sel.shrinkage, sel.noise, sel.variance_scale,
-                f" (at the top of its grid: {', '.join(top)})" if top else "")
+    logger.log(logging.INFO if top else logging.DEBUG,
+               "regularization chosen by held-out likelihood: reg_covar_=%g, "
+               "coupling_shrinkage_=%g, noise %g x the demos' residual variance, "
+               "variance_scale_=%g%s", sel.reg, sel.shrinkage, sel.noise, sel.variance_scale,
+               f" (at the top of its grid: {', '.join(top)})" if top else "")

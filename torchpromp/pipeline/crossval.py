@@ -131,7 +131,7 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
     W = proto.project(demos)                                             # (M, d)
     d = W.shape[-1]
     shift = proto.data_shift(demos, W)
-    sums = proto.data_sums_per_demo(demos, W, shift)                     # (M, 3, 4D)
+    sums = proto.data_sums_per_demo(demos, W, shift)                # (M, 3, 4D + DN)
     fold_sums = torch.einsum("bm,msc->bsc", masks, sums)
     raw_durations = demos.durations
     durations = raw_durations.to(dtype=proto.dtype, device=proto.device)
