@@ -173,3 +173,39 @@ def test_values_far_outside_the_model_warn(models):
     t, v = first_half(demos)
     with pytest.warns(UserWarning, match="far outside"):
         tp.estimate_phase(m, t, v + 1e6)
+
+
+def test_a_start_after_every_observation_is_named(models, caplog):
+    demos, m, _ = models
+    t, v = first_half(demos)
+    with caplog.at_level(logging.WARNING, logger="torchpromp.model.phase_estimation"):
+        tp.estimate_phase(m, t, v, offsets=[float(t[-1]) + 1.0])
+    assert any("after every observation" in r.getMessage() for r in caplog.records)
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger="torchpromp.model.phase_estimation"):
+        tp.estimate_phase(m, t, v)
+    assert not any("after every observation" in r.getMessage() for r in caplog.records)
+
+
+def test_speed_fields_damaged_in_memory_are_named_and_never_saved(models, tmp_path):
+    import copy
+    demos, m, _ = models
+    t, v = first_half(demos)
+    for means, stds, match in (([0.0], [0.1, 0.1], "speed_log_means_"),
+                               ([0.0, 0.0], [0.1], "speed_log_stds_"),
+                               ([0.0, 0.0], [0.0, 0.1], "speed_log_stds_")):
+        bad = copy.deepcopy(m)
+        bad.speed_log_means_, bad.speed_log_stds_ = means, stds
+        with pytest.raises(ValueError, match=match):
+            tp.estimate_phase(bad, t, v)
+        with pytest.raises(ValueError, match=match):
+            bad.save(tmp_path / "bad.pt")
+        assert not (tmp_path / "bad.pt").exists()
+    half = copy.deepcopy(m)
+    half.speed_log_means_ = None                          # the stds alone
+    with pytest.raises(ValueError, match="go together"):
+        half.save(tmp_path / "half.pt")
+    ok = copy.deepcopy(m)
+    ok.speed_log_means_ = torch.tensor(m.speed_log_means_, dtype=torch.float64)  # as numbers
+    ok.save(tmp_path / "ok.pt")
+    assert tp.InteractionProMP.load(tmp_path / "ok.pt").speed_log_means_ == m.speed_log_means_

@@ -14,6 +14,7 @@ the observed movement is never needed.
 from __future__ import annotations
 
 import logging
+import math
 
 import numpy as np
 import torch
@@ -203,8 +204,16 @@ def resolve_component_speeds(model, speed_prior_std="auto"):
     centres = getattr(model, "speed_log_means_", None)
     if speed_prior_std is None or centres is None:
         return None
+    K = model.n_components
+    if len(centres) != K or not all(math.isfinite(float(c)) for c in centres):
+        raise ValueError(f"model.speed_log_means_ must hold {K} finite numbers (one per "
+                         f"component), got {list(centres)}")
     if isinstance(speed_prior_std, str):
         spreads = getattr(model, "speed_log_stds_", None)
+        if spreads is not None and (len(spreads) != K or not all(
+                0 < float(x) < math.inf for x in spreads)):
+            raise ValueError(f"model.speed_log_stds_ must hold {K} numbers > 0 (one per "
+                             f"component), got {list(spreads)}")
         return None if spreads is None else (list(centres), list(spreads))
     return list(centres), [float(speed_prior_std)] * len(centres)
 
@@ -343,6 +352,11 @@ def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=No
                        "case, see the README, 'Phase (speed) estimation'): widen "
                        "speed_factors/offsets or observe more of the movement",
                        ", ".join(edges))
+    if est.t0 > float(t.max()):
+        logger.warning("phase estimate: the estimated start (t0 %.4g s) is after every "
+                       "observation, so all of them lie before the movement (phase 0) and "
+                       "tell nothing of its timing: give offsets that include the start, or "
+                       "observe the movement itself", est.t0 + t_ref)
     # most observations after the movement's end: time stamps in other units (ms) than
     # the demos' (early samples before the estimated start are common: at rest)
     late = int(((t - est.t0) / (est.alpha * float(lay.duration)) > 1 + 1e-9).sum())

@@ -56,6 +56,37 @@ def checksum(metadata: str, state: dict) -> str:
     return h.hexdigest()
 
 
+
+def speed_fields(model) -> dict:
+    """``speed_log_means_`` / ``speed_log_stds_`` as lists of K floats (or both None), as
+    loading accepts them: a file that ``save`` writes always loads.
+
+    Args:
+        model: the model being saved.
+
+    Raises:
+        ValueError: one given without the other, a length other than K, or a value that
+            loading refuses.
+    """
+    K = model.n_components
+    means = getattr(model, "speed_log_means_", None)
+    stds = getattr(model, "speed_log_stds_", None)
+    if means is None and stds is None:
+        return {"speed_log_means_": None, "speed_log_stds_": None}
+    if (means is None) != (stds is None):
+        raise ValueError("save: speed_log_means_ and speed_log_stds_ go together (both None "
+                         "for the shared speed prior)")
+    out = {}
+    for name, v, low in (("speed_log_means_", means, -MAX_LOG_STD),
+                         ("speed_log_stds_", stds, 0.0)):
+        vals = [float(x) for x in (v.tolist() if isinstance(v, torch.Tensor) else v)]
+        if len(vals) != K or not all(low < x <= MAX_LOG_STD for x in vals):
+            raise ValueError(f"save: {name} must be {K} numbers in ({low:g}, {MAX_LOG_STD:g}], "
+                             f"got {vals}")
+        out[name] = vals
+    return out
+
+
 def model_metadata(model) -> dict:
     """The JSON-serializable metadata of a model: format, configuration, basis, DoFs and
     the scalar fitted attributes (stored in files and in ``state_dict()["_extra_state"]``).
@@ -75,8 +106,7 @@ def model_metadata(model) -> dict:
             "n_factors_": model.n_factors_,
             "shrinkage_": getattr(model, "shrinkage_", None),
             "duration_log_std_": getattr(model, "duration_log_std_", None),
-            "speed_log_means_": getattr(model, "speed_log_means_", None),
-            "speed_log_stds_": getattr(model, "speed_log_stds_", None),
+            **speed_fields(model),
             "variance_scale_": float(getattr(model, "variance_scale_", 1.0)),
             "noise_scale_": float(getattr(model, "noise_scale_", 1.0)),
             "timing_reg_scale_": float(getattr(model, "timing_reg_scale_", 1.0)),
