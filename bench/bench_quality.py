@@ -260,7 +260,9 @@ def main(argv=None) -> int:
                         + [f"{100 * res['coverage'][a]:.1f}" for a in LEVELS]
                         + ["yes" if not miss else "no: " + "; ".join(miss), f"{dt:.1f}"])
             entry = {"dataset": label, "covariance_type": ct_name, "seconds": dt,
-                     "targets_missed": miss, **_summary(res)}
+                     "targets_missed": miss, **_summary(res),
+                     "coverage_by_phase": res["coverage_by_phase"].tolist(),
+                     "width_by_phase": res["width_by_phase"].tolist()}
             if "per_shape" in res:
                 entry["per_shape"] = res["per_shape"]
             results.append(entry)
@@ -284,6 +286,15 @@ def main(argv=None) -> int:
         print(f"{n_warn} warnings were raised while fitting (suppressed)")
     for n in notes:
         print(f"note: {n}")
+    print("\n## Along the movement (full rows): per fifth of the phase, the 95 % band's "
+          "coverage and its RMS std over the RMS error (1 = calibrated)\n")
+    print("| data set | coverage 0-20 / 20-40 / 40-60 / 60-80 / 80-100 % | std / error |")
+    print("|---|---|---|")
+    for r in results:
+        if r["covariance_type"].startswith("full"):
+            print(f"| {r['dataset']} | "
+                  + " / ".join(f"{100 * c:.1f}" for c in r["coverage_by_phase"]) + " | "
+                  + " / ".join(f"{w:.2f}" for w in r["width_by_phase"]) + " |")
     if args.figure is not None:
         print(f"calibration figure: {calibration_figure(results, args.figure)}")
     if args.held_out_seeds and not args.quick:

@@ -124,6 +124,23 @@ def test_rms_and_coverage_match_direct_numpy_computation():
         za = statistics.NormalDist().inv_cdf((1 + a) / 2)
         frac = np.mean(np.abs(truth - mean) <= za * std)
         np.testing.assert_allclose(res["coverage_per_demo"][i, j], frac, atol=1e-12)
+    # along the movement: per fifth of the phase, pooled over the test demos (numpy)
+    inside, count, sd2, er2 = (np.zeros(5) for _ in range(4))
+    z95 = statistics.NormalDist().inv_cdf(0.975)
+    for zi, yi in zip(test.phases(), test.trajectories):
+        d = model.condition(zi[:n], yi[:n, [0, 1]]).trajectory(zi, dofs=[2, 3], **kw)
+        e = np.abs(yi[:, [2, 3]].numpy() - d.mean.numpy())
+        b = np.minimum((zi.numpy() * 5).astype(int), 4)
+        for k in range(5):
+            sel = b == k
+            inside[k] += (e[sel] <= z95 * d.std.numpy()[sel]).sum()
+            count[k] += e[sel].size
+            sd2[k] += (d.std.numpy()[sel] ** 2).sum()
+            er2[k] += (e[sel] ** 2).sum()
+    np.testing.assert_allclose(res["coverage_by_phase"], inside / count, atol=1e-12)
+    np.testing.assert_allclose(res["width_by_phase"], np.sqrt(sd2 / er2), rtol=1e-10)
+    pooled = (res["coverage_by_phase"] * count).sum() / count.sum()
+    np.testing.assert_allclose(pooled, res["coverage"][0.95], atol=1e-12)
     np.testing.assert_allclose(res["rms_conditioned"], res["rms_conditioned_per_demo"].mean())
     np.testing.assert_allclose(res["ratio_prior"], res["rms_conditioned"] / res["rms_prior"])
     np.testing.assert_allclose(res["ratio_nn"], res["rms_conditioned"] / res["rms_nn"])

@@ -44,7 +44,10 @@ __all__ = ["combine_quality", "evaluate_quality", "fitted_quality", "loo_quality
 #: keys of the per-demo arrays (length n_test) of a result
 _PER_DEMO = ("rms_conditioned_per_demo", "rms_prior_per_demo", "rms_nn_per_demo",
              "inside_per_demo", "entries_per_demo", "correct_per_demo", "component_per_demo",
-             "n_components_per_demo")
+             "n_components_per_demo", "phase_bins_per_demo")
+
+#: the phase bins of ``coverage_by_phase`` / ``width_by_phase``: fifths of the movement
+PHASE_BINS = 5
 
 #: samples per train demo used to map components to labels (recognition accuracy)
 LABEL_SAMPLES = 25
@@ -205,6 +208,8 @@ def _score(model, train, test, observed_fraction, levels, zs, label_samples) -> 
     obs, inf = list(test.observed), list(model.inferred)
     rows = {k: [] for k in _PER_DEMO}
     uncertainty = None
+    z95 = zs[[float(a) for a in levels].index(0.95)] if 0.95 in [float(a) for a in levels] \
+        else zs[-1]
     for i, (z, y) in enumerate(zip(test.phases(), test.trajectories)):
         T = y.shape[0]
         n = max(1, round(float(observed_fraction) * T))
@@ -225,6 +230,7 @@ def _score(model, train, test, observed_fraction, levels, zs, label_samples) -> 
         inside = (err <= zs[:, None, None] * std[None]).flatten(1).sum(-1)   # (L,)
         rows["inside_per_demo"].append(inside.tolist())
         rows["entries_per_demo"].append(int(truth.numel()))
+        rows["phase_bins_per_demo"].append(_phase_bins(z, err[0], std, z95))
         rows["component_per_demo"].append(C)
         rows["n_components_per_demo"].append(int(model.n_components))
         if comp_label is not None and test.labels is not None:
@@ -237,6 +243,15 @@ def _score(model, train, test, observed_fraction, levels, zs, label_samples) -> 
     rows["n_test"] = len(test)
     rows["n_fits"] = 1
     return rows
+
+
+def _phase_bins(z, err, std, zmax) -> list:
+    """Per fifth of the phase: ``[entries, inside the band of z std, sum std^2, sum err^2]``."""
+    b = (z * PHASE_BINS).long().clamp(0, PHASE_BINS - 1)[:, None].expand_as(err).reshape(-1)
+    cols = torch.stack([torch.ones_like(err), (err <= zmax * std).to(err.dtype), std.pow(2),
+                        err.pow(2)], -1).reshape(-1, 4)
+    return torch.zeros(PHASE_BINS, 4, dtype=err.dtype, device=err.device).index_add_(
+        0, b, cols).cpu().tolist()
 
 
 def fitted_quality(model, test: Demonstrations, train: Demonstrations | None = None,
@@ -291,6 +306,9 @@ def _aggregate(rows: dict) -> dict:
     levels = list(rows["levels"])
     inside = out["inside_per_demo"].reshape(-1, len(levels))
     out["inside_per_demo"] = inside
+    bins = out["phase_bins_per_demo"].reshape(-1, PHASE_BINS, 4).sum(0)
+    out["coverage_by_phase"] = bins[:, 1] / np.maximum(bins[:, 0], 1)
+    out["width_by_phase"] = np.sqrt(bins[:, 2] / np.maximum(bins[:, 3], 1e-300))
     total = out["entries_per_demo"].sum()
     out["coverage_per_demo"] = inside / out["entries_per_demo"][:, None]
     rc = float(out["rms_conditioned_per_demo"].mean())
@@ -334,7 +352,10 @@ def evaluate_quality(train: Demonstrations, test: Demonstrations,
         raw ``inside_per_demo``/``entries_per_demo`` counts and ``correct_per_demo``), and
         the aggregates ``rms_conditioned``, ``rms_prior``, ``rms_nn`` (means over the test
         demos), ``ratio_prior``, ``ratio_nn`` (ratios of those means), ``coverage``
-        ``{level: fraction}`` pooled over all (demo, time step, DoF) entries, ``uncertainty`` (``"predictive"`` or ``"latent"``),
+        ``{level: fraction}`` pooled over all (demo, time step, DoF) entries,
+        ``coverage_by_phase`` ``(5,)`` the coverage of the 95 % band (of the widest level
+        when 0.95 is not among ``levels``) per fifth of the movement and ``width_by_phase`` ``(5,)`` the band's RMS std over the RMS error
+        there (1: calibrated; time-local calibration), ``uncertainty`` (``"predictive"`` or ``"latent"``),
         ``n_train``, ``n_test``, ``n_fits`` and, when both sets have labels,
         ``recognition_accuracy``.
     """
