@@ -292,16 +292,17 @@ class FittingMixin:
             W: ``(M, D*N)`` their weights (only ``W[:1]`` is read).
 
         Returns:
-            ``(4*D + D*N,)`` shift of the weights, samples, velocities and fit residuals.
+            ``(4*D + D*N,)`` shift of the weights, samples, velocities and fit residuals
+            of each DoF, then of each weight.
         """
         first = demos[[0]]
         return data_shift(first.trajectories, first.times, W[:1], self.n_basis,
                           self.fitted_trajectories(first, W[:1]))
 
     def data_sums(self, demos: Demonstrations, W: torch.Tensor, shift: torch.Tensor):
-        """Moment sums ``(3, 4*D + D*N)`` of the weights, samples, velocities and fit residuals of
-        each DoF about ``shift`` (additive over data shards and subsets); see
-        :meth:`regularizers`.
+        """Moment sums ``(3, 4*D + D*N)`` of the weights, samples, velocities and fit
+        residuals of each DoF, then of each weight, about ``shift`` (additive over data
+        shards and subsets); see :meth:`regularizers`.
 
         Args:
             demos: the M demonstrations.
@@ -353,8 +354,9 @@ class FittingMixin:
         reg_scaling = "dof" if chosen else self.scaling
         noise_scaling = "dof" if self.obs_noise == "auto" else self.scaling
         noise = self.obs_noise if self.obs_noise != "auto" else VELOCITY_NOISE
-        # "auto": the inferred DoFs' regularizer follows their demos' variation along the
-        # movement (weight_profile); the observed DoFs' stays even (recognition, timing)
+        # "auto": band_reg, the inferred DoFs' regularizer of the fitted covariances, follows
+        # their demos' variation along the movement (weight_profile, added after EM); EM,
+        # the selection and the observed DoFs keep the even one (recognition, timing)
         regs = scale_regularizers(sums.to(self.dtype), shift, self.n_basis, reg, noise,
                                   reg_scaling, self.profiled_dofs())
         if noise_scaling != reg_scaling:
