@@ -302,15 +302,14 @@ def first_observed_time(times: torch.Tensor, values: torch.Tensor) -> float:
     return float((times[seen] if bool(seen.any()) else times).min())
 
 
-def start_time_prior(times: torch.Tensor, duration: float, speed_prior_std: float | None,
+def start_time_prior(t_first: float, duration: float, speed_prior_std: float | None,
                      floor: float, coarse_offsets: torch.Tensor):
     """The start-time prior of one observed sequence as a function of candidate offsets:
     :func:`offset_log_prior` around the first observation with the spread ``s T_mean``
     and the coarse grid's range as the support of its floor (flat when ``s`` is None).
 
     Args:
-        times: ``(n,)`` observation times [s] (their first is the centre), or the first
-            observed time itself (:func:`first_observed_time`).
+        t_first: the first observed time [s], the centre (:func:`first_observed_time`).
         duration: ``T_mean`` [s].
         speed_prior_std: ``s`` (the speed prior's spread), or None (flat).
         floor: ``eps``.
@@ -319,7 +318,7 @@ def start_time_prior(times: torch.Tensor, duration: float, speed_prior_std: floa
     Returns:
         a function ``offsets (O',) -> (O',)`` log densities.
     """
-    t_first = float(times.min()) if isinstance(times, torch.Tensor) else float(times)
+    t_first = float(t_first)
     scale = None if speed_prior_std is None else float(speed_prior_std) * float(duration)
     support = (float(coarse_offsets.min()), float(coarse_offsets.max()))
     return lambda o: offset_log_prior(o, t_first, scale, floor, support)

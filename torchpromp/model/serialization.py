@@ -77,14 +77,30 @@ def speed_fields(model) -> dict:
         raise ValueError("save: speed_log_means_ and speed_log_stds_ go together (both None "
                          "for the shared speed prior)")
     out = {}
-    for name, v, low in (("speed_log_means_", means, -MAX_LOG_STD),
-                         ("speed_log_stds_", stds, 0.0)):
+    for (name, low), v in zip(SPEED_FIELDS, (means, stds)):
         vals = [float(x) for x in (v.tolist() if isinstance(v, torch.Tensor) else v)]
-        if len(vals) != K or not all(low < x <= MAX_LOG_STD for x in vals):
+        if not speed_values_ok(vals, K, low):
             raise ValueError(f"save: {name} must be {K} numbers in ({low:g}, {MAX_LOG_STD:g}], "
                              f"got {vals}")
         out[name] = vals
     return out
+
+
+#: the stored speed-prior fields and the lower bound of their values (above: ``MAX_LOG_STD``)
+SPEED_FIELDS = (("speed_log_means_", -MAX_LOG_STD), ("speed_log_stds_", 0.0))
+
+
+def speed_values_ok(values: list, K: int, low: float) -> bool:
+    """Whether a speed-prior field holds K numbers in ``(low, MAX_LOG_STD]`` (saving and
+    loading accept the same values).
+
+    Args:
+        values: the field's values.
+        K: the number of components.
+        low: the exclusive lower bound.
+    """
+    return len(values) == K and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                    and low < x <= MAX_LOG_STD for x in values)
 
 
 def model_metadata(model) -> dict:
@@ -321,11 +337,9 @@ def restore_metadata(fail, model, meta: dict) -> None:
                                   f"spread of the log durations), got {s!r}")
     model.duration_log_std_ = None if s is None else float(s)
     speeds = [meta.get("speed_log_means_"), meta.get("speed_log_stds_")]   # absent: shared
-    for name, v, low in (("speed_log_means_", speeds[0], -MAX_LOG_STD),
-                         ("speed_log_stds_", speeds[1], 0.0)):
-        if v is not None and (not isinstance(v, list) or len(v) != model.n_components or not all(
-                isinstance(x, (int, float)) and not isinstance(x, bool)
-                and low < x <= MAX_LOG_STD for x in v)):
+    for (name, low), v in zip(SPEED_FIELDS, speeds):
+        if v is not None and not (isinstance(v, list) and speed_values_ok(v, model.n_components,
+                                                                          low)):
             fail(name, f"must be null or a list of {model.n_components} numbers in "
                        f"({low:g}, {MAX_LOG_STD:g}], got {v!r}")
     if (speeds[0] is None) != (speeds[1] is None):

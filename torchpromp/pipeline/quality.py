@@ -208,8 +208,8 @@ def _score(model, train, test, observed_fraction, levels, zs, label_samples) -> 
     obs, inf = list(test.observed), list(model.inferred)
     rows = {k: [] for k in _PER_DEMO}
     uncertainty = None
-    z95 = zs[[float(a) for a in levels].index(0.95)] if 0.95 in [float(a) for a in levels] \
-        else zs[-1]
+    lv = [float(a) for a in levels]
+    z95 = zs[lv.index(0.95)] if 0.95 in lv else zs[-1]      # the band of coverage_by_phase
     for i, (z, y) in enumerate(zip(test.phases(), test.trajectories)):
         T = y.shape[0]
         n = max(1, round(float(observed_fraction) * T))
