@@ -10,6 +10,10 @@ the README suggests for real time (9 x 9). The batch column is what a user witho
 online form would pay per new sample: ``estimate_phase(..., refine=False)`` (the same grid
 scores, equal recognition) on all the observations so far, at the last update measured.
 One intra-op thread (a controller thread); medians over the updates after the first.
+Every sample is read here (``timing_spacing=None``: the cost of one update); by default the
+timing reads at most one sample per ``min(speed_factors) * duration_ / 28`` seconds
+(``core/phase_thinning``) and the others cost nothing: the last column is the share of this
+stream's samples that the default reads.
 """
 
 from __future__ import annotations
@@ -47,7 +51,8 @@ def case(name: str):
 def measure(model, times, values, dofs, grid: dict, n: int) -> dict:
     """Median online update [s], the first one, the state [MB] and one batch estimate
     on the same observations [s]."""
-    on = tp.PhaseEstimatingOnlineConditioner(model, dofs=dofs, **grid)
+    on = tp.PhaseEstimatingOnlineConditioner(model, dofs=dofs, timing_spacing=None, **grid)
+    thin = tp.PhaseEstimatingOnlineConditioner(model, dofs=dofs, **grid)
     steps = []
     for j in range(n):
         t0 = time.perf_counter()
@@ -57,11 +62,15 @@ def measure(model, times, values, dofs, grid: dict, n: int) -> dict:
     PN = len(dofs) * model.n_basis
     state = A * O * model.n_components * PN * PN * 8 / 2 ** 20
     t0 = time.perf_counter()
-    est = tp.estimate_phase(model, times[:n], values[:n], dofs=dofs, refine=False, **grid)
+    est = tp.estimate_phase(model, times[:n], values[:n], dofs=dofs, refine=False,
+                            timing_spacing=None, **grid)
     batch = time.perf_counter() - t0
+    for j in range(n):
+        thin.update(float(times[j]), values[j])
     same = bool(torch.allclose(est.component_probs, on.probs, rtol=1e-6, atol=1e-9))
     return {"first": steps[0], "update": statistics.median(steps[1:]), "state": state,
-            "batch": batch, "candidates": A * O, "same": same}
+            "batch": batch, "candidates": A * O, "same": same,
+            "read": thin.n_timing_observations / n}
 
 
 def main() -> None:
@@ -72,8 +81,9 @@ def main() -> None:
     n = 8 if a.quick else 16
     print(f"torch {torch.__version__}; 1 intra-op thread; {n} updates per row\n")
     print("| data | observed DoFs | grid (candidates) | state [MB] | first update [s] | "
-          "update [s] | batch estimate [s] | ratio (batch / update) | same recognition |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "update [s] | batch estimate [s] | ratio (batch / update) | same recognition | "
+          "read by default |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for name in ("toolbox", "two_agent, 3 DoFs", "two_agent"):
         model, times, values, dofs = case(name)
         for gname, grid in (("default", {}), ("coarse", COARSE)):
@@ -82,7 +92,8 @@ def main() -> None:
             r = measure(model, times, values, dofs, grid, n)
             print(f"| {name.split(',')[0]} | {len(dofs)} | {gname} ({r['candidates']}) | "
                   f"{r['state']:.0f} | {r['first']:.3f} | {r['update']:.4f} | "
-                  f"{r['batch']:.3f} | {r['batch'] / r['update']:.1f} | {r['same']} |")
+                  f"{r['batch']:.3f} | {r['batch'] / r['update']:.1f} | {r['same']} | "
+                  f"{r['read']:.0%} |")
 
 
 if __name__ == "__main__":

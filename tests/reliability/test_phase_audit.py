@@ -120,13 +120,18 @@ def test_an_occluded_start_sets_no_grid(models):
 def test_a_stream_out_of_order_is_refused(models):
     demos, m, _ = models
     t, v = first_half(demos)
-    on = PhaseEstimatingOnlineConditioner(m, speed_factors=[1.0], n_offsets=3)
-    on.update(float(t[3]), v[3])
-    before = on.grid_log_likelihood.clone()
-    with pytest.raises(ValueError, match="time order"):
-        on.update(float(t[0]), v[0])
-    on.update(float(t[3]), v[3])                           # the same time again is allowed
-    assert on.n_observations == 2 and not torch.equal(on.grid_log_likelihood, before)
+    for spacing in (None, "auto"):
+        on = PhaseEstimatingOnlineConditioner(m, speed_factors=[1.0], n_offsets=3,
+                                              timing_spacing=spacing)
+        on.update(float(t[3]), v[3])
+        before = on.grid_log_likelihood.clone()
+        with pytest.raises(ValueError, match="time order"):
+            on.update(float(t[0]), v[0])
+        on.update(float(t[3]), v[3])                       # the same time again is allowed
+        assert on.n_observations == 2
+        # read by the timing only without thinning (the same time bin otherwise)
+        assert on.n_timing_observations == (2 if spacing is None else 1)
+        assert torch.equal(on.grid_log_likelihood, before) == (spacing is not None)
 
 
 @pytest.mark.parametrize("bad", [None, 1 + 2j, "0.1", torch.tensor([0.1, 0.2]),

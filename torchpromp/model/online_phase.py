@@ -43,6 +43,7 @@ from ..core.phase import (
     speed_log_priors,
     start_time_prior,
 )
+from ..core.phase_thinning import resolve_spacing, time_bin
 from ..core.posterior_update import downdate_, factor_mean, update_factor
 from .phase_estimation import (
     check_model,
@@ -87,16 +88,22 @@ class PhaseEstimatingOnlineConditioner:
             the model's ``timing_temperature_``).
         n_offsets: the number of default offsets (51), for a coarser grid when the start
             time is not known before the first observation (the live case).
+        timing_spacing: as :func:`~torchpromp.model.phase_estimation.estimate_phase`:
+            the candidates are updated with at most one observation per bin of this many
+            seconds from the first observed time (``"auto"``: ``min(speed_factors) *
+            duration_ / 28``; None: every one); the others are kept for :meth:`posterior`
+            and cost nothing more.
 
     Attributes (after each :meth:`update`):
         grid_log_likelihood: ``(A, O, K)`` ``log p(y* | k, alpha, t0)``.
         n_observations: observations so far.
+        n_timing_observations: those the timing likelihood has read.
     """
 
     def __init__(self, model, dofs=None, out_dofs=None, phase_out=None, noise=None,
                  speed_factors=None, offsets=None, speed_prior_std="auto",
                  speed_prior_floor: float = SPEED_PRIOR_FLOOR, temperature="auto",
-                 n_offsets: int | None = None):
+                 n_offsets: int | None = None, timing_spacing="auto"):
         check_model(model, "PhaseEstimatingOnlineConditioner")
         speed_prior_std, speed_prior_floor, temperature = (
             real_scalar(x) for x in (speed_prior_std, speed_prior_floor, temperature))
@@ -124,6 +131,8 @@ class PhaseEstimatingOnlineConditioner:
                                            speeds=speeds)
         self._speed_prior = (s, speed_prior_floor)          # the start-time prior's too
         self.temperature = resolve_temperature(model, temperature)
+        self.timing_spacing = resolve_spacing(timing_spacing, float(lay.duration),
+                                              float(self.speed_factors.min()))
         self.reset()
 
     def _warn_size(self, A: int, O: int, PN: int) -> None:
@@ -158,6 +167,8 @@ class PhaseEstimatingOnlineConditioner:
         self._ll = None
         self._post = None
         self._t_ref = None             # the first observed time: the clock of the grid
+        self._last_bin = None          # the time bin of the last row the timing read
+        self.n_timing_observations = 0
         self._rel_offsets = None
         self.offsets = self._given_offsets
 
@@ -194,9 +205,17 @@ class PhaseEstimatingOnlineConditioner:
         y = y.reshape(1, P)
         if bool(torch.isinf(y).any()):
             raise ValueError(f"update: value must be finite or NaN, got {y.tolist()}")
-        if self._t_ref is None and bool(torch.isnan(y).all()):
+        unobserved = bool(torch.isnan(y).all())
+        if self._t_ref is None and unobserved:
             return self.probs                  # nothing observed yet: no clock, no grid
         t_ref = t if self._t_ref is None else self._t_ref
+        b = time_bin(t - t_ref, self.timing_spacing)
+        if self._t_ref is not None and (unobserved or (b is not None and b == self._last_bin)):
+            # not read by the timing likelihood (core/phase_thinning): kept for posterior()
+            self._times.append(t)
+            self._values.append(y[0])
+            self._post = None
+            return self.probs
         offsets = self._rel_offsets
         if offsets is None:      # relative to the first observed time (float64 offsets)
             _, offsets = phase_grids(m, 0.0, self.speed_factors, self._given_offsets,
@@ -223,6 +242,8 @@ class PhaseEstimatingOnlineConditioner:
             self._cov = out.copy_(self._cov.expand_as(out))
         downdate_(self._cov, V)                                          # eq. (5)
         self._mean, self._ll, self._rel_offsets, self._t_ref = mean, ll, offsets, t_ref
+        self._last_bin = b
+        self.n_timing_observations += 1
         self.offsets = offsets.to(torch.float64) + t_ref
         self._times.append(t)
         self._values.append(y[0])

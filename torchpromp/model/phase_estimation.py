@@ -34,7 +34,9 @@ from ..core.phase import (
     first_observed_time,
 )
 from ..core.phase_grid import OFFSET_RANGE
+from ..core.phase_thinning import resolve_spacing, timing_rows
 from ..data.validation import check_integer
+from .phase_warnings import warn_about_estimate
 from .posterior import Posterior
 
 __all__ = [
@@ -270,7 +272,8 @@ def timing_parameters(model) -> tuple:
 def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=None,
                    offsets=None, refine: bool = True, max_bytes: int = DEFAULT_MAX_BYTES,
                    speed_prior_std="auto", speed_prior_floor: float = SPEED_PRIOR_FLOOR,
-                   temperature="auto", n_offsets: int | None = None) -> PhaseEstimate:
+                   temperature="auto", n_offsets: int | None = None,
+                   timing_spacing="auto") -> PhaseEstimate:
     """Estimate the speed factor and time offset of observations (eq. 18 over a grid).
 
     Args:
@@ -303,6 +306,14 @@ def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=No
         n_offsets: the number of default offsets (51), as
             :class:`~torchpromp.PhaseEstimatingOnlineConditioner` takes it (ignored with
             ``offsets``).
+        timing_spacing: the timing likelihood reads at most one observation per bin of
+            this many seconds from the first observed time (the first observed row of
+            each): ``"auto"`` (default) ``min(speed_factors) * duration_ / 28``, the
+            density at which the fit calibrated ``temperature``, for the fastest candidate
+            (:mod:`torchpromp.core.phase_thinning`: denser samples of the same movement
+            carry no more timing information, and scored whole they drift the estimate);
+            None: every observation. The phases of the
+            estimate are those of every observation.
 
     Returns:
         :class:`~torchpromp.core.phase.PhaseEstimate` (the most probable component C and
@@ -334,46 +345,23 @@ def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=No
     t_ref = first_observed_time(t64, v)
     t = (t64 - t_ref).to(model.dtype)
     a, o = phase_grids(model, 0.0, speed_factors, offsets, n_offsets, t_ref)
+    spacing = resolve_spacing(timing_spacing, float(lay.duration), float(a.min()))
+    rows = timing_rows(t64 - t_ref, v, spacing)
+    if rows.numel() == int((~torch.isnan(v).all(-1)).sum()):
+        rows = None                      # every observed row is read (the former path)
+    else:
+        logger.debug("phase estimate: the timing likelihood reads %d of %d observations "
+                     "(one per %.4g s)", rows.numel(), t.numel(), spacing)
     cov, default_noise = timing_parameters(model)
     est = estimate_on_grid(lay.basis, torch.log(model.weights_), model.means_, cov, t, v,
                            dof_list, lay.dof_names, default_noise[dof_list], lay.duration,
                            a, o, noise, refine, max_bytes, s, speed_prior_floor, tau,
-                           *(speeds or (None, None)))
+                           *(speeds or (None, None)), rows=rows)
     logger.debug("phase estimate: component %d, alpha %.4g +- %.2g, t0 %.4g +- %.2g "
                  "(%d x %d grid, temperature %.3g)", est.component, est.alpha, est.alpha_std,
                  est.t0, est.t0_std, a.shape[0], o.shape[0], tau)
-    edges = [f"{name} = {val:.4g}{unit} (grid {float(g[0]):.4g} .. {float(g[-1]):.4g}{unit})"
-             for name, val, g, unit in (("alpha", est.alpha, a, ""),
-                                        ("t0", est.t0, o, " s from the first observation"))
-             if g.numel() > 1 and _at_edge(val, g)]
-    if edges:
-        logger.warning("phase estimate at the edge of its grid: %s. The observations may "
-                       "not determine the timing (early, nearly-at-rest samples are a known "
-                       "case, see the README, 'Phase (speed) estimation'): widen "
-                       "speed_factors/offsets or observe more of the movement",
-                       ", ".join(edges))
-    if est.t0 > float(t.max()):
-        logger.warning("phase estimate: the estimated start (t0 %.4g s) is after every "
-                       "observation, so all of them lie before the movement (phase 0) and "
-                       "tell nothing of its timing: give offsets that include the start, or "
-                       "observe the movement itself", est.t0 + t_ref)
-    # most observations after the movement's end: time stamps in other units (ms) than
-    # the demos' (early samples before the estimated start are common: at rest)
-    late = int(((t - est.t0) / (est.alpha * float(lay.duration)) > 1 + 1e-9).sum())
-    if 2 * late > t.numel():
-        logger.warning("phase estimate: %d of %d observations fall after the end of the "
-                       "movement (phase > 1, clipped) at the estimated timing (alpha %.4g, "
-                       "t0 %.4g s; the demos last %.4g s on average): are the time stamps "
-                       "in seconds, as the demonstrations' were?", late, t.numel(),
-                       est.alpha, est.t0 + t_ref, float(lay.duration))
+    warn_about_estimate(est, t, v, a, o, float(lay.duration), t_ref)
     return est.shifted(t_ref)
-
-
-def _at_edge(value: float, grid: torch.Tensor) -> bool:
-    """Whether ``value`` is at the first or last point of the sorted ``grid``."""
-    lo, hi = float(grid[0]), float(grid[-1])
-    tol = 1e-9 * max(hi - lo, abs(hi), abs(lo), 1e-300)
-    return value <= lo + tol or value >= hi - tol
 
 
 def condition_with_phase(model, times, values, dofs=None, noise=None,
@@ -389,8 +377,8 @@ def condition_with_phase(model, times, values, dofs=None, noise=None,
             per DoF, ``(P, P)`` per time step or ``(n*P, n*P)`` (time-major) for the whole
             sequence (as in :meth:`~torchpromp.InteractionProMP.condition`).
         **grid_kwargs: ``speed_factors``, ``offsets``, ``refine``, ``max_bytes``,
-            ``speed_prior_std``, ``speed_prior_floor``, ``temperature`` of
-            :func:`estimate_phase`.
+            ``speed_prior_std``, ``speed_prior_floor``, ``temperature``, ``n_offsets``,
+            ``timing_spacing`` of :func:`estimate_phase`.
 
     Returns:
         the :class:`~torchpromp.Posterior` of ``model.condition(est.phases, values)`` at

@@ -39,6 +39,7 @@ from ..core.exceptions import (
     DegenerateComponentWarning,
 )
 from ..core.phase import candidate_phases, grid_log_likelihood
+from ..core.phase_thinning import CALIBRATION_SAMPLES_PER_DURATION
 from .phase_estimation import timing_parameters
 from .selection import demo_ranking
 
@@ -52,8 +53,9 @@ TEMPERATURE_GRID = (1.0, 0.5, 0.2, 0.1, 0.05, 0.02, 0.01)
 FOLDS = 4
 #: observed initial fraction of a held-out demo's duration
 PREFIX = 0.5
-#: observed samples per held-out demo (evenly spaced in its prefix)
-N_POINTS = 15
+#: observed samples per held-out demo (evenly spaced in its prefix): 15, the density that
+#: phase estimation thins its observations to (``core.phase_thinning``)
+N_POINTS = round(PREFIX * CALIBRATION_SAMPLES_PER_DURATION) + 1
 #: at most this many held-out demos are scored
 MAX_QUERIES = 16
 #: the local grid around the true timing: steps of ``log alpha`` ...
