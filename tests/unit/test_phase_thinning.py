@@ -14,7 +14,7 @@ from torchpromp.core.phase_thinning import (
     CALIBRATION_SAMPLES_PER_DURATION,
     resolve_spacing,
     thinned_noise,
-    timing_rows,
+    timing_entries,
 )
 from torchpromp.model import timing_calibration
 from torchpromp.model.online_phase import PhaseEstimatingOnlineConditioner
@@ -40,16 +40,51 @@ def resampled(test, i, n, fraction=0.5):
     return tq, v, T
 
 
-def test_rows_one_per_bin_in_time_order_skipping_unobserved():
+def timing_rows(times, values, spacing):
+    """The rows of :func:`timing_entries` (for streams whose rows are observed whole)."""
+    return timing_entries(times, values, spacing)[0]
+
+
+def test_entries_one_per_dof_and_bin_in_time_order():
     t = torch.tensor([0.35, 0.0, 0.05, 0.1, 0.12, 0.29, 0.3, 0.31], dtype=torch.float64)
     v = torch.ones(8, 2, dtype=torch.float64)
     v[2] = math.nan                                   # unobserved: takes no bin
-    v[3, 0] = math.nan                                # partly observed: read
-    rows = timing_rows(t, v, 0.1)
-    # bins of 0.1 s: 0.0 | 0.1, 0.12 | 0.29 | 0.3, 0.31 | 0.35 (the first of each)
-    assert rows.tolist() == [1, 3, 5, 6]
-    assert timing_rows(t, v, None).tolist() == [1, 3, 4, 5, 6, 7, 0]
+    v[3, 0] = math.nan                                # DoF 1 only: DoF 0 of that bin is row 4
+    rows, keep = timing_entries(t, v, 0.1)
+    # bins of 0.1 s: 0.0 | 0.1, 0.12 | 0.29 | 0.3, 0.31 | 0.35 (the first of each DoF)
+    assert rows.tolist() == [1, 3, 4, 5, 6]
+    assert keep.tolist() == [[True, True], [False, True], [True, False], [True, True],
+                             [True, True]]
+    rows, keep = timing_entries(t, v, None)
+    assert rows.tolist() == [1, 3, 4, 5, 6, 7, 0] and keep.sum() == 13
     assert timing_rows(t[:1], v[:1], 0.1).tolist() == [0]
+
+
+def test_sensors_that_see_different_dofs_keep_every_dof(handover):
+    """Two merged streams, one seeing DoF 0 and one the others 5 ms later: every bin keeps
+    an observation of each DoF (a bin's first *row* would hold DoF 0 only)."""
+    model, test = handover
+    t, v, _ = resampled(test, 9, 60)
+    ta, tb = t, t + 0.005
+    va, vb = v.clone(), v.clone()
+    va[:, 1:] = math.nan
+    vb[:, 0] = math.nan
+    tt, vv = torch.cat([ta, tb]), torch.cat([va, vb])
+    rows, keep = timing_entries(tt - tt[0], vv, 0.05)
+    assert keep.sum(0).min() > 0.8 * keep.sum(0).max()
+    merged = tp.estimate_phase(model, tt, vv, timing_spacing=0.05)
+    whole = tp.estimate_phase(model, t, v, timing_spacing=0.05)
+    assert merged.component == whole.component
+    assert merged.alpha == pytest.approx(whole.alpha, rel=0.05)
+    on = PhaseEstimatingOnlineConditioner(model, speed_factors=np.geomspace(0.6, 1.6, 7),
+                                          n_offsets=7, timing_spacing=0.05)
+    order = torch.argsort(tt, stable=True)
+    for k in order.tolist():
+        on.update(float(tt[k]), vv[k])
+    batch = tp.estimate_phase(model, tt, vv, refine=False, timing_spacing=0.05,
+                              speed_factors=np.geomspace(0.6, 1.6, 7), n_offsets=7)
+    assert on.n_timing_observations == rows.numel()
+    torch.testing.assert_close(on.phase_estimate.component_probs, batch.component_probs)
 
 
 def test_spacing_and_calibration_density_agree():
@@ -60,9 +95,12 @@ def test_spacing_and_calibration_density_agree():
     # the temperature is calibrated on the density the estimator thins to
     assert (timing_calibration.N_POINTS - 1) / timing_calibration.PREFIX == \
         CALIBRATION_SAMPLES_PER_DURATION
+    for ok in (np.float32(0.05), np.int64(1), torch.tensor(0.05), 1):
+        assert resolve_spacing(ok, 2.8) == pytest.approx(float(ok))
     for bad, err in (("fast", ValueError), (0, ValueError), (-1.0, ValueError),
                      (math.nan, ValueError), (math.inf, ValueError), (True, TypeError),
-                     ([0.1], TypeError)):
+                     ([0.1], TypeError), (5e-324, ValueError), (10**400, ValueError),
+                     (np.bool_(True), TypeError), (torch.tensor([0.1]), TypeError)):
         with pytest.raises(err, match="timing_spacing"):
             resolve_spacing(bad, 2.8)
 
@@ -91,7 +129,8 @@ def test_the_estimate_is_that_of_the_kept_rows(handover, caplog):
     assert 20 <= rows.numel() < 60
     with caplog.at_level(logging.DEBUG, logger="torchpromp.model.phase_estimation"):
         est = tp.estimate_phase(model, t, v)
-    assert f"reads {rows.numel()} of 200 observations" in caplog.text
+    P = v.shape[1]
+    assert f"reads {rows.numel() * P} of {200 * P} observed entries" in caplog.text
     sub = tp.estimate_phase(model, t[rows], v[rows], timing_spacing=None)
     assert (est.alpha, est.t0, est.component) == (sub.alpha, sub.t0, sub.component)
     torch.testing.assert_close(est.component_probs, sub.component_probs)
@@ -143,14 +182,21 @@ def test_online_keeps_the_rows_of_the_batch_estimate(handover):
 
 
 def test_time_stamps_in_minutes_are_named(handover, caplog):
-    """Time stamps in minutes put many observations in a sliver of the movement: a warning
-    asks about the units; in seconds nothing is said, nor for a few close samples."""
+    """Time stamps in minutes put many densely sampled observations in a sliver of the
+    movement: a warning asks about the units, on any grid. In seconds nothing is said, nor
+    for a short window of a 240 Hz stream, nor for a few samples."""
     model, test = handover
-    t, v, _ = resampled(test, 0, 40)
+    t, v, _ = resampled(test, 0, 120)                                         # 100 Hz
     with caplog.at_level(logging.WARNING, logger="torchpromp.model.phase_estimation"):
         tp.estimate_phase(model, t, v, refine=False)
-        assert "span" not in caplog.text
-        tp.estimate_phase(model, t[:4] * 0.01, v[:4], refine=False)    # 4 rows: too few
+        window = t[0] + torch.arange(10, dtype=torch.float64) / 240           # 240 Hz
+        tp.estimate_phase(model, window, v[:10], refine=False)
+        tp.estimate_phase(model, t[:4] / 60, v[:4], refine=False)            # 4 rows: too few
         assert "span" not in caplog.text
         tp.estimate_phase(model, t / 60, v, refine=False)
-    assert "40 observations span" in caplog.text and "minutes" in caplog.text
+        assert "120 observations span" in caplog.text and "minutes" in caplog.text
+        caplog.clear()
+        full = test.times[0].double()
+        tp.estimate_phase(model, full / 60, test.trajectories[0][:, list(test.observed)],
+                          refine=False, speed_factors=np.geomspace(0.3, 2, 15))
+    assert "minutes" in caplog.text

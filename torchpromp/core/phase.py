@@ -333,7 +333,7 @@ def estimate_on_grid(basis: RBFBasis, log_weights: torch.Tensor, means: torch.Te
                      speed_prior_std: float | None = None,
                      speed_prior_floor: float = SPEED_PRIOR_FLOOR,
                      temperature: float = 1.0, speed_centres=None,
-                     speed_spreads=None, rows: torch.Tensor | None = None) -> PhaseEstimate:
+                     speed_spreads=None, read=None) -> PhaseEstimate:
     """Estimate ``(alpha, t0)`` on a grid (eq. 18 with the speed prior), optionally refined.
 
     Args:
@@ -362,18 +362,19 @@ def estimate_on_grid(basis: RBFBasis, log_weights: torch.Tensor, means: torch.Te
             ``speed_spreads`` ``(K,)`` its spread (:func:`component_speed_log_prior`);
             None: one prior centred at 0 with ``speed_prior_std`` for every component.
         speed_spreads: see ``speed_centres``.
-        rows: ``(m,)`` the rows the likelihood reads
-            (:func:`~torchpromp.core.phase_thinning.timing_rows`); None: all. The phases
-            of the estimate are those of every row; a whole-sequence ``(n*P, n*P)`` noise
-            is given for the n rows and reduced to the kept ones.
+        read: ``(rows (m,), keep (m, P))``, the entries the likelihood reads
+            (:func:`~torchpromp.core.phase_thinning.timing_entries`); None: all. The
+            phases of the estimate are those of every row; a whole-sequence ``(n*P, n*P)``
+            noise is given for the n rows and reduced to the kept ones.
 
     Returns:
         :class:`PhaseEstimate`.
     """
     check_speed_prior(speed_prior_std, speed_prior_floor)
     t_read, v_read = times, values
-    if rows is not None:
-        t_read, v_read = times[rows], values[rows]
+    if read is not None:
+        rows, keep = read
+        t_read, v_read = times[rows], values[rows].masked_fill(~keep, math.nan)
         noise = thinned_noise(noise, rows, times.shape[0], values.shape[-1], default_noise)
     tau = check_temperature(temperature)
     support = (float(speed_factors.min()), float(speed_factors.max()))

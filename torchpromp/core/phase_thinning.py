@@ -11,33 +11,38 @@ on held-out demos sampled at :data:`CALIBRATION_SAMPLES_PER_DURATION` samples pe
 duration (:mod:`torchpromp.model.timing_calibration`), no longer says how far to trust it.
 
 So the timing is scored on the observations thinned to that density: the time axis, from
-the first observed time, is cut into bins of ``spacing`` seconds, and the first observed
-row of each bin is kept. The default spacing is ``alpha_min * duration_ /
+the first observed time, is cut into bins of ``spacing`` seconds, and the first observation
+of each DoF in each bin is kept (streams of several sensors, each seeing some DoFs, keep
+every DoF). The default spacing is ``alpha_min * duration_ /
 CALIBRATION_SAMPLES_PER_DURATION``, the calibration spacing of the fastest candidate speed
 ``alpha_min`` of the grid (0.5 by default: ``duration_ / 56``): whichever candidate is
 true, the rows read are at least as dense over the movement's own duration as the held-out
 demos the temperature was calibrated on. A stream at or below that density is read whole
-(E10's 10 samples of the first quarter of a demo played at x0.75 are). The kept rows depend only on the
-times before them, so the online estimator keeps the same rows as the batch one. Only the
-timing estimate and recognition read the thinned rows; conditioning at the estimated phases
-uses every observation (dense samples at known phases are no worse, docs/notes/quality.md).
+(E10's 10 samples of the first quarter of a demo played at x0.75 are). The kept entries
+depend only on the times before them, so the online estimator keeps the entries the batch
+one keeps. Only the timing estimate and recognition read them; conditioning at the
+estimated phases uses every observation (dense samples at known phases are no worse, docs/notes/quality.md).
 """
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
 import torch
 
 from .observations import noise_matrix
 
-__all__ = ["CALIBRATION_SAMPLES_PER_DURATION", "resolve_spacing", "thinned_noise", "time_bin",
-           "timing_rows"]
+__all__ = ["CALIBRATION_SAMPLES_PER_DURATION", "MIN_SPACING", "resolve_spacing",
+           "thinned_noise", "time_bin", "timing_entries"]
 
 #: the density [samples per mean demo duration] at which the timing temperature is
 #: calibrated: 15 samples evenly spaced over the first half of a held-out demo
 #: (``timing_calibration.N_POINTS``, ``PREFIX``), 14 intervals in half a duration
 CALIBRATION_SAMPLES_PER_DURATION = 28
+#: the smallest bin width [s] accepted (below it, time / width overflows for ordinary
+#: time stamps; ``None`` reads every sample)
+MIN_SPACING = 1e-9
 
 
 def resolve_spacing(spacing, duration: float, fastest: float = 1.0) -> float | None:
@@ -45,7 +50,8 @@ def resolve_spacing(spacing, duration: float, fastest: float = 1.0) -> float | N
 
     Args:
         spacing: ``"auto"`` (``fastest * duration / CALIBRATION_SAMPLES_PER_DURATION``),
-            None (every observation, no thinning) or a number of seconds > 0.
+            None (every observation, no thinning) or a number of seconds of at least
+            :data:`MIN_SPACING` (a numpy or 0-d torch scalar too).
         duration: the mean demo duration ``duration_`` [s].
         fastest: the smallest candidate speed factor ``alpha`` of the grid.
 
@@ -59,13 +65,23 @@ def resolve_spacing(spacing, duration: float, fastest: float = 1.0) -> float | N
             raise ValueError(f"timing_spacing must be 'auto', None or a number of seconds "
                              f"> 0, got {spacing!r}")
         return float(fastest) * float(duration) / CALIBRATION_SAMPLES_PER_DURATION
+    if isinstance(spacing, (np.generic, torch.Tensor)) and np.ndim(spacing) == 0:
+        spacing = spacing.item()                    # numpy and 0-d torch scalars
     if isinstance(spacing, bool) or not isinstance(spacing, (int, float)):
         raise TypeError(f"timing_spacing must be 'auto', None or a number of seconds > 0, "
                         f"got {spacing!r}")
-    if not (math.isfinite(spacing) and spacing > 0):
+    try:
+        width = float(spacing)
+    except (OverflowError, TypeError, ValueError):
+        raise ValueError(f"timing_spacing must be a finite number of seconds > 0, got "
+                         f"{spacing!r}") from None
+    if not (math.isfinite(width) and width > 0):
         raise ValueError(f"timing_spacing must be a finite number of seconds > 0, got "
                          f"{spacing!r}")
-    return float(spacing)
+    if width < MIN_SPACING:
+        raise ValueError(f"timing_spacing={width!r} s is below {MIN_SPACING:g} s; pass None "
+                         "to read every observation")
+    return width
 
 
 def time_bin(t_rel: float, spacing: float | None) -> int | None:
@@ -80,26 +96,36 @@ def time_bin(t_rel: float, spacing: float | None) -> int | None:
     return math.floor(t_rel / spacing + 1e-9)
 
 
-def timing_rows(times: torch.Tensor, values: torch.Tensor, spacing: float | None) -> torch.Tensor:
-    """The rows the timing likelihood reads: the first observed row of each time bin.
+def timing_entries(times: torch.Tensor, values: torch.Tensor, spacing: float | None):
+    """The entries the timing likelihood reads: the first observation of each DoF in each
+    time bin.
 
     Args:
         times: ``(n,)`` time stamps [s] (any order), relative to the first observed time.
-        values: ``(n, P)`` observations; a row with every entry NaN is not observed.
-        spacing: the bin width [s], or None (every observed row).
+        values: ``(n, P)`` observations (NaN = missing).
+        spacing: the bin width [s], or None (every observed entry).
 
     Returns:
-        ``(m,)`` the kept row indices, in time order (ties: the earlier row).
+        ``(rows (m,), keep (m, P))``: the rows with a kept entry, in time order (ties: the
+        earlier row), and which of their entries are kept (observed ones only).
     """
-    observed = ~torch.isnan(values).all(-1) if values.ndim == 2 else ~torch.isnan(values)
-    idx = torch.nonzero(observed).squeeze(-1)
-    idx = idx[torch.sort(times[idx], stable=True).indices]
-    if spacing is None or idx.numel() < 2:
-        return idx
-    bins = torch.floor(times[idx].to(torch.float64) / spacing + 1e-9)
-    first = torch.ones_like(bins, dtype=torch.bool)
-    first[1:] = bins[1:] != bins[:-1]
-    return idx[first]
+    observed = ~torch.isnan(values)
+    order = torch.sort(times, stable=True).indices
+    seen = observed[order]                                            # (n, P) in time order
+    if spacing is None:
+        keep = seen
+    else:
+        bins = torch.floor(times[order].to(torch.float64) / spacing + 1e-9)
+        keep = torch.zeros_like(seen)
+        for j in range(values.shape[-1]):
+            idx = torch.nonzero(seen[:, j]).squeeze(-1)
+            if idx.numel():
+                b = bins[idx]
+                first = torch.ones_like(b, dtype=torch.bool)
+                first[1:] = b[1:] != b[:-1]
+                keep[idx[first], j] = True
+    any_kept = keep.any(-1)
+    return order[any_kept], keep[any_kept]
 
 
 def thinned_noise(noise, rows: torch.Tensor, n: int, P: int, default: torch.Tensor):
@@ -118,7 +144,7 @@ def thinned_noise(noise, rows: torch.Tensor, n: int, P: int, default: torch.Tens
     Returns:
         the noise for the m kept rows.
     """
-    matrix, whole = noise_matrix(noise, P, n, default)
+    matrix, whole = noise_matrix(noise, P, n, default, "values noise")
     if not whole:
         return noise
     entries = (rows.to(matrix.device)[:, None] * P

@@ -89,15 +89,16 @@ class PhaseEstimatingOnlineConditioner:
         n_offsets: the number of default offsets (51), for a coarser grid when the start
             time is not known before the first observation (the live case).
         timing_spacing: as :func:`~torchpromp.model.phase_estimation.estimate_phase`:
-            the candidates are updated with at most one observation per bin of this many
-            seconds from the first observed time (``"auto"``: ``min(speed_factors) *
+            the candidates are updated with at most one observation of each DoF per bin
+            of this many seconds from the first observed time (``"auto"``: ``min(speed_factors) *
             duration_ / 28``; None: every one); the others are kept for :meth:`posterior`
             and cost nothing more.
 
     Attributes (after each :meth:`update`):
         grid_log_likelihood: ``(A, O, K)`` ``log p(y* | k, alpha, t0)``.
         n_observations: observations so far.
-        n_timing_observations: those the timing likelihood has read.
+        n_timing_observations: those the timing likelihood has read (some of their
+            DoFs, at least).
     """
 
     def __init__(self, model, dofs=None, out_dofs=None, phase_out=None, noise=None,
@@ -167,7 +168,7 @@ class PhaseEstimatingOnlineConditioner:
         self._ll = None
         self._post = None
         self._t_ref = None             # the first observed time: the clock of the grid
-        self._last_bin = None          # the time bin of the last row the timing read
+        self._last_bin = [None] * len(self.dofs)   # per DoF, the bin of its last read entry
         self.n_timing_observations = 0
         self._rel_offsets = None
         self.offsets = self._given_offsets
@@ -205,17 +206,19 @@ class PhaseEstimatingOnlineConditioner:
         y = y.reshape(1, P)
         if bool(torch.isinf(y).any()):
             raise ValueError(f"update: value must be finite or NaN, got {y.tolist()}")
-        unobserved = bool(torch.isnan(y).all())
-        if self._t_ref is None and unobserved:
+        seen = ~torch.isnan(y[0])
+        if self._t_ref is None and not bool(seen.any()):
             return self.probs                  # nothing observed yet: no clock, no grid
         t_ref = t if self._t_ref is None else self._t_ref
         b = time_bin(t - t_ref, self.timing_spacing)
-        if self._t_ref is not None and (unobserved or (b is not None and b == self._last_bin)):
-            # not read by the timing likelihood (core/phase_thinning): kept for posterior()
-            self._times.append(t)
+        # the entries the timing reads: each DoF's first in its time bin (core/phase_thinning)
+        read = [bool(seen[j]) and (b is None or self._last_bin[j] != b) for j in range(P)]
+        if self._t_ref is not None and not any(read):
+            self._times.append(t)              # not read by the timing: kept for posterior()
             self._values.append(y[0])
             self._post = None
             return self.probs
+        y_read = y.masked_fill(~torch.tensor(read, device=y.device)[None], math.nan)
         offsets = self._rel_offsets
         if offsets is None:      # relative to the first observed time (float64 offsets)
             _, offsets = phase_grids(m, 0.0, self.speed_factors, self._given_offsets,
@@ -224,7 +227,7 @@ class PhaseEstimatingOnlineConditioner:
         a = self.speed_factors
         tt = torch.tensor([t - t_ref], dtype=m.dtype, device=m.device)
         z = candidate_phases(tt, a, offsets, lay.duration).reshape(-1, 1)   # (C, 1)
-        ob = build_observations(lay.basis, z, self.dofs, lay.dof_names, y, self.noise,
+        ob = build_observations(lay.basis, z, self.dofs, lay.dof_names, y_read, self.noise,
                                 self._default_noise)
         local = torch.arange(P, device=m.device)
         cond = condition_gaussians(self._mean, self._cov, ob.phi, local, ob.y, ob.mask,
@@ -242,7 +245,7 @@ class PhaseEstimatingOnlineConditioner:
             self._cov = out.copy_(self._cov.expand_as(out))
         downdate_(self._cov, V)                                          # eq. (5)
         self._mean, self._ll, self._rel_offsets, self._t_ref = mean, ll, offsets, t_ref
-        self._last_bin = b
+        self._last_bin = [b if r else last for r, last in zip(read, self._last_bin)]
         self.n_timing_observations += 1
         self.offsets = offsets.to(torch.float64) + t_ref
         self._times.append(t)

@@ -34,7 +34,7 @@ from ..core.phase import (
     first_observed_time,
 )
 from ..core.phase_grid import OFFSET_RANGE
-from ..core.phase_thinning import resolve_spacing, timing_rows
+from ..core.phase_thinning import resolve_spacing, timing_entries
 from ..data.validation import check_integer
 from .phase_warnings import warn_about_estimate
 from .posterior import Posterior
@@ -306,14 +306,14 @@ def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=No
         n_offsets: the number of default offsets (51), as
             :class:`~torchpromp.PhaseEstimatingOnlineConditioner` takes it (ignored with
             ``offsets``).
-        timing_spacing: the timing likelihood reads at most one observation per bin of
-            this many seconds from the first observed time (the first observed row of
-            each): ``"auto"`` (default) ``min(speed_factors) * duration_ / 28``, the
+        timing_spacing: the timing likelihood reads at most one observation of each DoF
+            per bin of this many seconds from the first observed time (the first in the
+            bin): ``"auto"`` (default) ``min(speed_factors) * duration_ / 28``, the
             density at which the fit calibrated ``temperature``, for the fastest candidate
             (:mod:`torchpromp.core.phase_thinning`: denser samples of the same movement
             carry no more timing information, and scored whole they drift the estimate);
-            None: every observation. The phases of the
-            estimate are those of every observation.
+            None: every observation. The phases of the estimate are those of every
+            observation.
 
     Returns:
         :class:`~torchpromp.core.phase.PhaseEstimate` (the most probable component C and
@@ -346,17 +346,19 @@ def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=No
     t = (t64 - t_ref).to(model.dtype)
     a, o = phase_grids(model, 0.0, speed_factors, offsets, n_offsets, t_ref)
     spacing = resolve_spacing(timing_spacing, float(lay.duration), float(a.min()))
-    rows = timing_rows(t64 - t_ref, v, spacing)
-    if rows.numel() == int((~torch.isnan(v).all(-1)).sum()):
-        rows = None                      # every observed row is read (the former path)
+    read = timing_entries(t64 - t_ref, v, spacing)
+    n_seen = int((~torch.isnan(v)).sum())
+    if int(read[1].sum()) == n_seen:
+        read = None                      # every observed entry is read (the former path)
     else:
-        logger.debug("phase estimate: the timing likelihood reads %d of %d observations "
-                     "(one per %.4g s)", rows.numel(), t.numel(), spacing)
+        logger.debug("phase estimate: the timing likelihood reads %d of %d observed "
+                     "entries (of each DoF one per %.4g s)", int(read[1].sum()), n_seen,
+                     spacing)
     cov, default_noise = timing_parameters(model)
     est = estimate_on_grid(lay.basis, torch.log(model.weights_), model.means_, cov, t, v,
                            dof_list, lay.dof_names, default_noise[dof_list], lay.duration,
                            a, o, noise, refine, max_bytes, s, speed_prior_floor, tau,
-                           *(speeds or (None, None)), rows=rows)
+                           *(speeds or (None, None)), read=read)
     logger.debug("phase estimate: component %d, alpha %.4g +- %.2g, t0 %.4g +- %.2g "
                  "(%d x %d grid, temperature %.3g)", est.component, est.alpha, est.alpha_std,
                  est.t0, est.t0_std, a.shape[0], o.shape[0], tau)

@@ -3,8 +3,9 @@
 
 Each names what it saw and what to do: an estimate at the edge of its grid, a start after
 every observation, most observations after the movement's end (time stamps in
-milliseconds where the demos had seconds), and observations spanning a tiny part of the
-movement (time stamps in minutes).
+milliseconds where the demos had seconds), and many densely sampled observations spanning a
+sliver of the movement (time stamps in minutes). The online conditioner logs none of them
+(they would repeat at every update).
 """
 
 from __future__ import annotations
@@ -13,16 +14,19 @@ import logging
 
 import torch
 
-__all__ = ["MIN_SPAN", "MIN_SPAN_ROWS", "at_edge", "warn_about_estimate"]
+__all__ = ["MAX_SAMPLES_PER_DURATION", "MIN_SPAN", "MIN_SPAN_ROWS", "at_edge",
+           "warn_about_estimate"]
 
 # the warnings are estimate_phase's: logged under its name, where users configure it
 logger = logging.getLogger("torchpromp.model.phase_estimation")
 
-#: observations spanning less than this fraction of the shortest movement the grid allows
-#: (``min(speed_factors) * duration_``) ...
+#: observations spanning less than this fraction of the demos' mean duration ...
 MIN_SPAN = 0.05
-#: ... with at least this many observed rows get the units warning: in minutes, a whole
-#: movement at the demos' mean speed spans 1/30 of it on the default grid, half of it 1/60
+#: ... sampled more densely than this many samples per mean duration (a 3 s movement at
+#: 1.7 kHz; in minutes, 60 Hz already looks like 3.6 kHz) ...
+MAX_SAMPLES_PER_DURATION = 5000
+#: ... with at least this many observed rows get the units warning (in minutes, a whole
+#: movement spans 1/60 of the demos' duration at their mean speed)
 MIN_SPAN_ROWS = 5
 
 
@@ -76,13 +80,15 @@ def warn_about_estimate(est, times: torch.Tensor, values: torch.Tensor,
                        "t0 %.4g s; the demos last %.4g s on average): are the time stamps "
                        "in seconds, as the demonstrations' were?", late, times.numel(),
                        est.alpha, est.t0 + t_ref, duration)
-    # many observations within a sliver of the movement: time stamps in minutes (or hours)
-    seen = times[~torch.isnan(values).all(-1)]
-    span = float(seen.max() - seen.min()) if seen.numel() else 0.0
-    shortest = float(speed_factors.min()) * duration
-    if seen.numel() >= MIN_SPAN_ROWS and span < MIN_SPAN * shortest:
-        logger.warning("phase estimate: %d observations span %.3g s, %.2g of the shortest "
-                       "movement the grid allows (%.4g s; the demos last %.4g s on average), "
-                       "so they tell little of the timing: are the time stamps in seconds, "
-                       "as the demonstrations' were? (in minutes they would look like this)",
-                       seen.numel(), span, span / shortest, shortest, duration)
+    # many observations, densely sampled, within a sliver of the movement: time stamps in
+    # minutes (or hours); a short window of a stream in seconds is not that dense
+    seen = torch.sort(times[~torch.isnan(values).all(-1)]).values
+    if seen.numel() >= MIN_SPAN_ROWS:
+        span = float(seen[-1] - seen[0])
+        step = float(torch.diff(seen).median())
+        if span < MIN_SPAN * duration and step < duration / MAX_SAMPLES_PER_DURATION:
+            logger.warning("phase estimate: %d observations span %.3g s, %.2g of the demos' "
+                           "mean duration (%.4g s), one every %.3g s: are the time stamps "
+                           "in seconds, as the demonstrations' were? (in minutes they "
+                           "would look like this)", seen.numel(), span, span / duration,
+                           duration, step)
