@@ -17,7 +17,7 @@ import torch
 
 import torchpromp as tp
 from torchpromp.core import observations
-from torchpromp.core.compression import compress_positions
+from torchpromp.core.compression import MIN_STEPS_PER_BASIS, compress_positions
 
 F64 = torch.float64
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -139,7 +139,8 @@ def test_what_is_not_compressed(fitted):
     z, y = demos.phases()[2][:40], demos.trajectories[2][:40][:, [0, 2]].clone()
     N = model.n_basis
     # short sequences, correlated noise, velocities, too few entries of one DoF, no bound
-    assert lay.observations(z[:2 * N], y[:2 * N], compress=1.0)[1].log_constant is None
+    assert lay.observations(z[:MIN_STEPS_PER_BASIS * N], y[:MIN_STEPS_PER_BASIS * N],
+                            compress=1.0)[1].log_constant is None
     corr = torch.tensor([[1e-3, 2e-4], [2e-4, 1e-3]], dtype=F64)
     assert lay.observations(z, y, noise=corr, compress=1.0)[1].log_constant is None
     assert lay.observations(z, y, velocities=y, compress=1.0)[1].log_constant is None

@@ -35,8 +35,13 @@ __all__ = ["MIN_STEPS_PER_BASIS", "compress_positions", "may_be_exact", "predict
 
 #: sequences of more than this many time steps per basis function are compressed
 #: (:func:`compress_positions`): the innovation of n P entries costs (n P)^3 per
-#: component, that of the N P pseudo-observations (N P)^3 plus the factorizations
-MIN_STEPS_PER_BASIS = 2
+#: component, that of the N P pseudo-observations (N P)^3 plus the factorizations. 1
+#: since 2026-12-24 (2 before): with N = 20, ``tp.estimate_phase`` on 39 rows took 1.10 s
+#: uncompressed against 0.46 s compressed (3 DoFs) and 26.7 s against 7.6 s (12 DoFs;
+#: 28 rows: 0.57 / 0.43 s and 12.1 / 7.7 s), the same estimates; one ``condition`` call
+#: was within 0.0005 s (3 DoFs) and 0.0217 -> 0.0069 s (12 DoFs). Thinned dense streams
+#: (:mod:`~torchpromp.core.phase_thinning`) land in that range: ~28 rows per half movement.
+MIN_STEPS_PER_BASIS = 1
 
 
 
@@ -74,8 +79,9 @@ def may_be_exact(var: torch.Tensor, bound: float) -> bool:
     # one does (in float64 arithmetic, :func:`compress_positions`), instead of treating
     # ordinary noise (below ~0.1 of the predicted variance) as possibly exact and
     # factoring an n x n innovation per query and component
-    tol = 2.0 * EXACT_NOISE_EPS * torch.finfo(torch.float64).eps * (bound + float(var.max()))
-    return not float(var.min()) > tol
+    v = var.detach()                                   # a decision, not part of a graph
+    tol = 2.0 * EXACT_NOISE_EPS * torch.finfo(torch.float64).eps * (bound + float(v.max()))
+    return not float(v.min()) > tol
 
 
 def compress_positions(phi: torch.Tensor, y: torch.Tensor, mask: torch.Tensor,
