@@ -20,7 +20,10 @@ the grid that would fit.
 Recognition ``p(k | y*)`` marginalizes the timing over the grid with the same speed prior as
 the batch estimator (learned from the demos' durations, with a broad floor); the trajectory
 prediction conditions the model at the most probable component's MAP phases of all
-observations so far (:meth:`posterior`, cached until the next update).
+observations so far (:meth:`posterior`, cached until the next update). The candidates read
+the entries the batch estimator reads (at most one per DoF and time bin,
+:mod:`torchpromp.core.phase_thinning`), so a fast stream updates them about 56 times per
+movement duration on the default grid and only stores the other samples.
 """
 
 from __future__ import annotations
@@ -90,9 +93,9 @@ class PhaseEstimatingOnlineConditioner:
             time is not known before the first observation (the live case).
         timing_spacing: as :func:`~torchpromp.model.phase_estimation.estimate_phase`:
             the candidates are updated with at most one observation of each DoF per bin
-            of this many seconds from the first observed time (``"auto"``: ``min(speed_factors) *
-            duration_ / 28``; None: every one); the others are kept for :meth:`posterior`
-            and cost nothing more.
+            of this many seconds from the first observed time (``"auto"``:
+            ``min(speed_factors) * duration_ / 28``; None: every one); the others are
+            kept for :meth:`posterior` and cost nothing more.
 
     Attributes (after each :meth:`update`):
         grid_log_likelihood: ``(A, O, K)`` ``log p(y* | k, alpha, t0)``.
