@@ -200,3 +200,20 @@ def test_time_stamps_in_minutes_are_named(handover, caplog):
         tp.estimate_phase(model, full / 60, test.trajectories[0][:, list(test.observed)],
                           refine=False, speed_factors=np.geomspace(0.3, 2, 15))
     assert "minutes" in caplog.text
+
+
+def test_online_says_once_when_it_cannot_keep_up(handover, caplog):
+    """An update slower than the time between the samples the timing reads is logged once
+    (a bin of 1 us: every update is slower); without bins nothing is said."""
+    model, test = handover
+    t, v, _ = resampled(test, 3, 6)
+    grid = {"speed_factors": [0.9, 1.0, 1.1], "n_offsets": 3}
+    with caplog.at_level(logging.WARNING, logger="torchpromp.model.online_phase"):
+        on = PhaseEstimatingOnlineConditioner(model, timing_spacing=None, **grid)
+        for tk, vk in zip(t, v):
+            on.update(float(tk), vk)
+        assert "fall behind" not in caplog.text
+        on = PhaseEstimatingOnlineConditioner(model, timing_spacing=1e-6, **grid)
+        for tk, vk in zip(t, v):
+            on.update(float(tk), vk)
+    assert caplog.text.count("fall behind") == 1 and "coarser grid" in caplog.text

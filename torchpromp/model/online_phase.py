@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import logging
 import math
+import time
 
 import torch
 
@@ -172,6 +173,7 @@ class PhaseEstimatingOnlineConditioner:
         self._post = None
         self._t_ref = None             # the first observed time: the clock of the grid
         self._last_bin = [None] * len(self.dofs)   # per DoF, the bin of its last read entry
+        self._slow_warned = False
         self.n_timing_observations = 0
         self._rel_offsets = None
         self.offsets = self._given_offsets
@@ -189,7 +191,8 @@ class PhaseEstimatingOnlineConditioner:
             value: ``(P,)`` observed positions (NaN = that DoF missing).
 
         Returns:
-            ``probs`` ``(K,)``: ``p(k | y*)`` at the current MAP candidate (eq. 16).
+            ``probs`` ``(K,)``: ``p(k | y*)`` with the timing marginalized over the grid
+            (eq. 16, 18; :attr:`probs`).
             On bad input nothing of the state changes. Observations must arrive in time
             order (a time before the previous one is a ``ValueError``); a value with every
             DoF missing (NaN) before the first observed one changes nothing.
@@ -222,6 +225,7 @@ class PhaseEstimatingOnlineConditioner:
             self._post = None
             return self.probs
         y_read = y.masked_fill(~torch.tensor(read, device=y.device)[None], math.nan)
+        started = time.perf_counter()
         offsets = self._rel_offsets
         if offsets is None:      # relative to the first observed time (float64 offsets)
             _, offsets = phase_grids(m, 0.0, self.speed_factors, self._given_offsets,
@@ -250,11 +254,28 @@ class PhaseEstimatingOnlineConditioner:
         self._mean, self._ll, self._rel_offsets, self._t_ref = mean, ll, offsets, t_ref
         self._last_bin = [b if r else last for r, last in zip(read, self._last_bin)]
         self.n_timing_observations += 1
+        self._warn_if_slow(time.perf_counter() - started)
         self.offsets = offsets.to(torch.float64) + t_ref
         self._times.append(t)
         self._values.append(y[0])
         self._post = None
         return self.probs
+
+    def _warn_if_slow(self, seconds: float) -> None:
+        """Log once when an update of the candidates (after the first, which allocates the
+        state) takes longer than the time between the samples they read: a live stream
+        would fall behind."""
+        if self._slow_warned or self.n_timing_observations < 2 or \
+                self.timing_spacing is None or seconds <= self.timing_spacing:
+            return
+        self._slow_warned = True
+        logger.warning(
+            "PhaseEstimatingOnlineConditioner: an update of the %d x %d candidates took "
+            "%.3g s, longer than the %.3g s between the samples the timing reads "
+            "(timing_spacing): a live stream would fall behind. Pass a coarser grid "
+            "(speed_factors=np.geomspace(0.5, 2, 9), n_offsets=9: ~10x faster) or fewer "
+            "dofs (README, 'Phase (speed) estimation')", len(self.speed_factors),
+            self.n_offsets, seconds, self.timing_spacing)
 
     @staticmethod
     def _checked_time(t) -> float:
