@@ -217,3 +217,15 @@ def test_online_says_once_when_it_cannot_keep_up(handover, caplog):
         for tk, vk in zip(t, v):
             on.update(float(tk), vk)
     assert caplog.text.count("fall behind") == 1 and "coarser grid" in caplog.text
+
+
+def test_condition_points_estimate_phase_keywords_to_phase_options(handover):
+    model, test = handover
+    t, v, _ = resampled(test, 0, 20)
+    with pytest.raises(TypeError, match=r"phase_options=\{'timing_spacing'"):
+        model.condition(None, v, times=t, estimate_phase=True, timing_spacing=None)
+    with pytest.raises(TypeError, match="unexpected keyword argument 'bogus'$"):
+        model.condition(None, v, times=t, estimate_phase=True, bogus=1)
+    post = model.condition(None, v, times=t, estimate_phase=True,
+                           phase_options={"timing_spacing": None})
+    assert post.phase_estimate.phases.shape == (20,)

@@ -8,6 +8,7 @@ the scikit-learn-style scores (``predict_proba``, ``score_samples``, ``score``, 
 
 from __future__ import annotations
 
+import inspect
 import math
 import warnings
 
@@ -22,6 +23,7 @@ from ..core.trajectory import trajectory_mean, trajectory_var
 from .one_shot import condition_one
 from .params import check_integer, check_seed
 from .phase_estimation import condition_with_phase
+from .phase_estimation import estimate_phase as estimate_phase_fn
 from .posterior import Posterior, TrajectoryDistribution, condition_mixture
 from .prior_blocks import PriorBlocks
 from .value_range import far_outside, value_range
@@ -44,7 +46,7 @@ class InferenceMixin:
                    * self.n_components * self.means_.shape[-1] * self.n_basis)
     def condition(self, phase, values, dofs=None, noise=None, velocities=None,
                   velocity_noise=None, duration=None, times=None, estimate_phase: bool = False,
-                  phase_options: dict | None = None) -> Posterior:
+                  phase_options: dict | None = None, **unknown) -> Posterior:
         """Condition every component on observations y* (eq. 5, 9) and recognize (16-18).
 
         Args:
@@ -76,6 +78,11 @@ class InferenceMixin:
         Returns:
             :class:`Posterior` with ``log_likelihood``, ``probs``, ``component`` ``(..., K)``.
         """
+        if unknown:
+            name = next(iter(unknown))
+            hint = (f"; the keywords of tp.estimate_phase go in phase_options={{{name!r}: "
+                    "...}" if name in inspect.signature(estimate_phase_fn).parameters else "")
+            raise TypeError(f"condition() got an unexpected keyword argument {name!r}{hint}")
         post = self._condition(phase, values, dofs, noise, velocities, velocity_noise,
                                duration, times, estimate_phase, phase_options)
         self.warn_far_outside(values, dofs)          # after the checks of the input
