@@ -33,7 +33,7 @@ import torch
 
 from .observations import noise_matrix
 
-__all__ = ["CALIBRATION_SAMPLES_PER_DURATION", "MIN_SPACING", "resolve_spacing",
+__all__ = ["BIN_EDGE_TOLERANCE", "CALIBRATION_SAMPLES_PER_DURATION", "MIN_SPACING", "resolve_spacing",
            "thinned_noise", "time_bin", "timing_entries"]
 
 #: the density [samples per mean demo duration] at which the timing temperature is
@@ -43,6 +43,9 @@ CALIBRATION_SAMPLES_PER_DURATION = 28
 #: the smallest bin width [s] accepted (below it, time / width overflows for ordinary
 #: time stamps; ``None`` reads every sample)
 MIN_SPACING = 1e-9
+#: added to ``time / spacing`` before the floor: a time on a bin edge (0.3 s with bins of
+#: 0.1 s, 2.9999999999999996 in floating point) opens its bin, online and in batch alike
+BIN_EDGE_TOLERANCE = 1e-9
 
 
 def resolve_spacing(spacing, duration: float, fastest: float = 1.0) -> float | None:
@@ -93,7 +96,7 @@ def time_bin(t_rel: float, spacing: float | None) -> int | None:
     """
     if spacing is None:
         return None
-    return math.floor(t_rel / spacing + 1e-9)
+    return math.floor(t_rel / spacing + BIN_EDGE_TOLERANCE)
 
 
 def timing_entries(times: torch.Tensor, values: torch.Tensor, spacing: float | None):
@@ -115,7 +118,7 @@ def timing_entries(times: torch.Tensor, values: torch.Tensor, spacing: float | N
     if spacing is None:
         keep = seen
     else:
-        bins = torch.floor(times[order].to(torch.float64) / spacing + 1e-9)
+        bins = torch.floor(times[order].to(torch.float64) / spacing + BIN_EDGE_TOLERANCE)
         keep = torch.zeros_like(seen)
         for j in range(values.shape[-1]):
             idx = torch.nonzero(seen[:, j]).squeeze(-1)

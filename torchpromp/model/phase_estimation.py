@@ -347,13 +347,12 @@ def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=No
     a, o = phase_grids(model, 0.0, speed_factors, offsets, n_offsets, t_ref)
     spacing = resolve_spacing(timing_spacing, float(lay.duration), float(a.min()))
     read = timing_entries(t64 - t_ref, v, spacing)
-    n_seen = int((~torch.isnan(v)).sum())
-    if int(read[1].sum()) == n_seen:
+    n_read, n_seen = int(read[1].sum()), int((~torch.isnan(v)).sum())
+    if n_read == n_seen:
         read = None                      # every observed entry is read (the former path)
     else:
         logger.debug("phase estimate: the timing likelihood reads %d of %d observed "
-                     "entries (of each DoF one per %.4g s)", int(read[1].sum()), n_seen,
-                     spacing)
+                     "entries (of each DoF one per %.4g s)", n_read, n_seen, spacing)
     cov, default_noise = timing_parameters(model)
     est = estimate_on_grid(lay.basis, torch.log(model.weights_), model.means_, cov, t, v,
                            dof_list, lay.dof_names, default_noise[dof_list], lay.duration,
