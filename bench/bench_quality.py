@@ -263,6 +263,10 @@ def main(argv=None) -> int:
                      "targets_missed": miss, **_summary(res),
                      "coverage_by_phase": res["coverage_by_phase"].tolist(),
                      "width_by_phase": res["width_by_phase"].tolist()}
+            for key in ("recognized", "misrecognized"):
+                if f"coverage_by_phase_{key}" in res:
+                    entry[f"coverage_by_phase_{key}"] = \
+                        res[f"coverage_by_phase_{key}"].tolist()
             if "per_shape" in res:
                 entry["per_shape"] = res["per_shape"]
             results.append(entry)
@@ -288,13 +292,23 @@ def main(argv=None) -> int:
         print(f"note: {n}")
     print("\n## Along the movement (full rows): per fifth of the phase, the 95 % band's "
           "coverage and its RMS std over the RMS error (1 = calibrated)\n")
-    print("| data set | coverage 0-20 / 20-40 / 40-60 / 60-80 / 80-100 % | std / error |")
-    print("|---|---|---|")
+    print("| data set | coverage 0-20 / 20-40 / 40-60 / 60-80 / 80-100 % | std / error | "
+          "coverage, demos whose task was recognized | not recognized |")
+    print("|---|---|---|---|---|")
+
+    def fifths(r, key, scale=100.0, digits=1):
+        vals = r.get(key)
+        if vals is None:
+            return "-"
+        return " / ".join("-" if not math.isfinite(v) else f"{scale * v:.{digits}f}"
+                          for v in vals)
+
     for r in results:
         if r["covariance_type"].startswith("full"):
-            print(f"| {r['dataset']} | "
-                  + " / ".join(f"{100 * c:.1f}" for c in r["coverage_by_phase"]) + " | "
-                  + " / ".join(f"{w:.2f}" for w in r["width_by_phase"]) + " |")
+            print(f"| {r['dataset']} | {fifths(r, 'coverage_by_phase')} | "
+                  f"{fifths(r, 'width_by_phase', 1.0, 2)} | "
+                  f"{fifths(r, 'coverage_by_phase_recognized')} | "
+                  f"{fifths(r, 'coverage_by_phase_misrecognized')} |")
     if args.figure is not None:
         print(f"calibration figure: {calibration_figure(results, args.figure)}")
     if args.held_out_seeds and not args.quick:

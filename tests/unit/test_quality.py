@@ -153,6 +153,20 @@ def test_recognition_accuracy_with_labels():
     assert set(res["component_per_demo"].tolist()) == {0, 1}
     full = evaluate_quality(train, test, factory(K=2), label_samples=None)
     assert full["recognition_accuracy"] == 1.0
+    # every task recognized: the recognized demos' coverage along the phase is the whole's
+    np.testing.assert_allclose(res["coverage_by_phase_recognized"], res["coverage_by_phase"],
+                               atol=1e-12)
+    assert np.isnan(res["coverage_by_phase_misrecognized"]).all()
+    # one demo marked misrecognized: the split follows the per-demo phase bins
+    marked = dict(res, correct_per_demo=np.where(np.arange(6) == 2, 0.0, 1.0))
+    split = combine_quality([marked])
+    bins = res["phase_bins_per_demo"].reshape(6, 5, 4)
+    rest = bins[np.arange(6) != 2].sum(0)
+    np.testing.assert_allclose(split["coverage_by_phase_misrecognized"],
+                               bins[2, :, 1] / bins[2, :, 0], atol=1e-12)
+    np.testing.assert_allclose(split["coverage_by_phase_recognized"], rest[:, 1] / rest[:, 0],
+                               atol=1e-12)
+    assert split["recognition_accuracy"] == 5 / 6
 
 
 def test_loo_fits_one_model_per_demo():

@@ -324,6 +324,12 @@ def _aggregate(rows: dict) -> dict:
     correct = out["correct_per_demo"]
     if correct.size and not np.isnan(correct).any():
         out["recognition_accuracy"] = float(correct.mean())
+        per_demo = out["phase_bins_per_demo"].reshape(-1, PHASE_BINS, 4)
+        for key, sel in (("recognized", correct == 1), ("misrecognized", correct == 0)):
+            b = per_demo[sel].sum(0) if sel.any() else np.zeros((PHASE_BINS, 4))
+            with np.errstate(invalid="ignore", divide="ignore"):
+                out[f"coverage_by_phase_{key}"] = np.where(b[:, 0] > 0, b[:, 1] / b[:, 0],
+                                                           np.nan)
     return out
 
 
@@ -357,7 +363,11 @@ def evaluate_quality(train: Demonstrations, test: Demonstrations,
         when 0.95 is not among ``levels``) per fifth of the movement and ``width_by_phase`` ``(5,)`` the band's RMS std over the RMS error
         there (1: calibrated; time-local calibration), ``uncertainty`` (``"predictive"`` or ``"latent"``),
         ``n_train``, ``n_test``, ``n_fits`` and, when both sets have labels,
-        ``recognition_accuracy``.
+        ``recognition_accuracy`` and ``coverage_by_phase_recognized`` /
+        ``coverage_by_phase_misrecognized`` ``(5,)``, the same coverage over the demos
+        whose task was recognized / not (NaN where there are none): a band that is
+        calibrated along the movement for the recognized demos and short late in it for
+        the others says the miss is recognition's, not the band's profile.
     """
     return _aggregate(_evaluate(train, test, model_factory, observed_fraction, levels,
                                 label_samples))
