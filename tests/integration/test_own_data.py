@@ -30,7 +30,7 @@ def cli(script, *args, cwd):
 @pytest.mark.slow
 def test_csv_folder_to_trained_model_to_prediction(tmp_path):
     demos = tp.Demonstrations.load("toolbox")
-    recordings, new = tmp_path / "recordings", tmp_path / "new_recording"
+    recordings, new = tmp_path / "recordings", tmp_path / "new_recordings"
     save_csv_dir(demos[list(range(47))], recordings)        # 47 demos to learn from
     save_csv_dir(demos[[47]], new)                          # one the model never sees
     run_dir = tmp_path / "run"

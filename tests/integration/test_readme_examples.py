@@ -2,9 +2,9 @@
 
 The blocks are read from README.md itself, so an edited example is tested as edited. The
 first block ("Ten lines") runs on its own. The blocks of each later section run in order
-in one namespace, a copy of the first block's (a later example may use its ``model``, ``z``
-and ``y``; the blocks of a section continue each other), each after the prelude below when
-it uses names the README leaves to the reader (``train``, ``times``, ...).
+in one namespace, a copy of the first block's (a later example may use its ``demos``,
+``model``, ``z`` and ``y``; the blocks of a section continue each other), with nothing
+added: an example that uses a name the README defines nowhere fails here.
 Blocks that need the user's own files are run by ``test_own_data.py`` instead, which builds
 those files; they are listed in ``ELSEWHERE`` and the test checks that they still exist.
 A new block with none of these runs as it is.
@@ -20,24 +20,6 @@ import pytest
 pytestmark = pytest.mark.usefixtures("one_thread")
 
 README = Path(__file__).resolve().parents[2] / "README.md"
-
-#: first code line of a block -> the code that defines what the README leaves to the reader
-PRELUDES = {
-    "from torchpromp.pipeline.plotting import plot_posterior, plot_prior, save_figure": """
-import torchpromp as tp
-train = tp.sim.two_agent(seed=0, split="train", n_tasks=3, n_dofs=3)
-model = tp.InteractionProMP(n_components=3, n_basis=15).fit(train)
-test = tp.sim.two_agent(seed=0, split="test", n_tasks=3, n_dofs=3)[0]
-phase, recording = test.phases()[0], test.trajectories[0]
-k = int(0.4 * len(phase))
-values, truth_values = recording[:, model.observed], recording[:, model.inferred]
-""",
-    "post = model.condition(None, values, times=times, estimate_phase=True)  "
-    "# post.phase_estimate": """
-times = demos.times[0][:20]
-values = demos.trajectories[0][:20, demos.observed]
-""",
-}
 
 #: first code line -> the test that covers that block with the files it needs
 ELSEWHERE = {
@@ -71,7 +53,7 @@ def readme_blocks() -> list[str]:
 
 
 def run_code(code: str, name: str, ns: dict) -> None:
-    """Run a README example (or its prelude) in ``ns``; tracebacks name the block."""
+    """Run a README example in ``ns``; tracebacks name the block."""
     exec(compile(code, name, "exec"), ns)  # noqa: S102 - the README's own examples
 
 
@@ -88,7 +70,7 @@ def needs_own_files(block: str) -> bool:
 def test_the_readme_has_the_examples_this_test_knows():
     firsts = [first_line(b) for b in readme_blocks()]
     assert firsts[0] == "import torch, torchpromp as tp"                  # "Ten lines"
-    for line in (*PRELUDES, *ELSEWHERE):
+    for line in ELSEWHERE:
         assert line in firsts, f"README block starting {line!r} is gone: update this test"
 
 
@@ -113,7 +95,4 @@ def test_readme_section_examples_run(index, ten_lines_namespace, tmp_path, monke
     monkeypatch.chdir(tmp_path)                       # examples that write files write here
     ns = dict(ten_lines_namespace)
     for i, block in enumerate(runnable):
-        prelude = PRELUDES.get(first_line(block))
-        if prelude:
-            run_code(prelude, f"prelude of {heading!r} block {i}", ns)
         run_code(block, f"README {heading!r} block {i}", ns)

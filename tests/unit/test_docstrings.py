@@ -161,3 +161,43 @@ def test_the_parser_reads_google_style():
         x: not an argument.
     """
     assert _documented(doc, _PARAM_SECTIONS) == {"a", "c", "kw"}
+
+
+def _all_param_names(obj) -> set[str]:
+    """Every parameter name of the signature, ``*args`` / ``**kwargs`` included."""
+    if isinstance(obj, property):
+        return set()
+    target = obj
+    if inspect.isclass(obj):
+        target = next(k for k in obj.__mro__ if "__init__" in k.__dict__).__dict__["__init__"]
+    try:
+        return set(inspect.signature(target).parameters) - {"self", "cls"}
+    except (TypeError, ValueError):
+        return set()
+
+
+DOCUMENTED = [(qual, obj) for qual, obj in API
+              if not isinstance(obj, property) and _all_param_names(obj)]
+
+
+@pytest.mark.parametrize("qual, obj", DOCUMENTED, ids=[q for q, _ in DOCUMENTED])
+def test_every_entry_is_a_parameter(qual, obj):
+    """The other direction: an ``Args:`` entry names a parameter that exists (a renamed or
+    removed parameter leaves no stale entry behind)."""
+    documented = set().union(*(_documented(d, _PARAM_SECTIONS) for d in _docs(obj)))
+    stale = documented - _all_param_names(obj)
+    assert not stale, f"{qual}: Args entries {sorted(stale)} name no parameter of its signature"
+
+
+def test_a_stale_entry_is_found():
+    def f(a, **kw):
+        """Summary.
+
+        Args:
+            a: kept.
+            b: removed from the signature.
+            kw: keywords.
+        """
+
+    documented = _documented(f.__doc__, _PARAM_SECTIONS)
+    assert documented - _all_param_names(f) == {"b"}

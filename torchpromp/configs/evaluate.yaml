@@ -1,5 +1,5 @@
 # python evaluate.py ckpt_path=PATH        (evaluate a checkpoint; or: torchpromp-evaluate ...)
-# python evaluate.py experiment=all        (the paper's experiments E1-E5 -> outputs/;
+# python evaluate.py experiment=all        (the paper's experiments E1-E10 -> outputs/;
 #                                           reports=true regenerates reports/)
 # Types and ranges: torchpromp/pipeline/config_schema.py (checked before anything runs).
 defaults:

@@ -64,7 +64,9 @@ class Demonstrations:
             ``t = 0, 0.01, ..., (T_i - 1) * 0.01`` (100 Hz).
         dof_names: D names; default ``dof0 .. dof{D-1}``.
         observed: indices or names of the observed (human) DoFs; default: all DoFs.
-        labels: ``(M,)`` integer ground-truth task labels, or None. Never used by ``fit``.
+        labels: ``(M,)`` integer ground-truth task labels, or None. ``fit`` starts EM from
+            them only with ``fit(demos, labels=True)``; otherwise it only compares its
+            partition with them (a warning below an adjusted Rand index of 0.8).
         sources: optional M strings naming where each demo came from (files), used in errors.
         missing: what to do with NaN samples (an occluded marker): ``"error"`` (the
             default: a ValueError naming the demo, time step and DoF) or
@@ -209,6 +211,9 @@ class Demonstrations:
 
         Args:
             i: the demo's index.
+
+        Returns:
+            str.
         """
         if getattr(self, "sources", None):
             return f"demo {i} ({self.sources[i]})"

@@ -74,9 +74,13 @@ class InferenceMixin:
             phase_options: keywords of
                 :func:`~torchpromp.model.phase_estimation.estimate_phase` (``speed_factors``,
                 ``offsets``, ``refine``, ``speed_prior_std``, ``speed_prior_floor``, ...).
+            unknown: no other keyword is accepted; one of
+                :func:`~torchpromp.model.phase_estimation.estimate_phase`'s given here is a
+                ``TypeError`` that points to ``phase_options``.
 
         Returns:
-            :class:`Posterior` with ``log_likelihood``, ``probs``, ``component`` ``(..., K)``.
+            :class:`Posterior` with ``log_likelihood`` and ``probs`` ``(..., K)`` and
+            ``component`` ``(...)``.
         """
         if unknown:
             name = next(iter(unknown))
@@ -318,7 +322,11 @@ class InferenceMixin:
         """Free parameters of the fitted mixture: ``K - 1`` weights, ``K*D*N`` mean entries
         and the covariance entries (``D*N (D*N + 1) / 2`` per component for ``"full"``,
         ``D * N (N + 1) / 2`` for ``"diag"``, ``d q - q (q - 1) / 2`` loadings plus 1
-        (``"ppca"``) or ``d`` (``"factor"``) noise variances)."""
+        (``"ppca"``) or ``d`` (``"factor"``) noise variances).
+
+        Returns:
+            int, the count used by :meth:`bic` and :meth:`aic`.
+        """
         self.check_fitted()
         K, D, N = self.n_components, self.n_dofs, self.n_basis
         d = D * N

@@ -130,7 +130,7 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
                  ridge: float = 1e-8, basis_width: float | None = None, weights_init=None,
                  means_init=None, covariances_init=None, dtype=torch.float64,
                  covariance_type: str = "full", coupling_shrinkage="auto",
-                 n_factors: int | None = None, timing_temperature="auto"):
+                 n_factors: int | str | None = None, timing_temperature="auto"):
         super().__init__()
         if isinstance(dtype, str) and isinstance(getattr(torch, dtype, None), torch.dtype):
             dtype = getattr(torch, dtype)                           # "float64" -> torch.float64

@@ -334,7 +334,12 @@ class PhaseEstimatingOnlineConditioner:
         """The model conditioned at component C's MAP phases of all observations so far
         (eq. 5, 16), with the marginalized recognition and ``phase_estimate`` attached (as
         :func:`~torchpromp.model.phase_estimation.condition_with_phase`); cached until the
-        next :meth:`update`."""
+        next :meth:`update`.
+
+        Returns:
+            :class:`Posterior` of one query: ``probs`` ``(K,)``, ``component`` ``()``,
+            ``phase_estimate`` the :class:`~torchpromp.core.phase_estimate.PhaseEstimate`.
+        """
         if self._post is None:
             self._post = posterior_at_estimate(self.model, self.phase_estimate,
                                                torch.stack(self._values), self.dofs,

@@ -288,16 +288,18 @@ def estimate_phase(model, times, values, dofs=None, noise=None, speed_factors=No
         speed_factors: candidate alphas (> 0), duration scales relative to the mean demo
             duration ``model.duration_`` (1.25 = 25 % slower); default geometric over
             [0.5, 2], 29 points.
-        offsets: candidate start times t0 [s]; default ``times.min() + duration_ *
-            linspace(-0.5, 0.5, 51)``.
+        offsets: candidate start times t0 [s]; default ``t_1 + duration_ *
+            linspace(-0.5, 0.5, 51)``, ``t_1`` the time of the first row with an observed
+            entry (:func:`~torchpromp.core.phase.first_observed_time`).
         refine: refine on an 11 x 11 grid between the neighbours of the coarse best.
         max_bytes: memory budget of one chunk of candidates.
-        speed_prior_std: the spread ``s`` of the speed prior ``(1 - eps) N(log alpha; 0,
-            s^2) + eps U(log alpha)``: ``"auto"`` (default) the model's
-            ``duration_log_std_``, None the flat prior, or a number > 0 (see
-            :func:`resolve_speed_prior`, :mod:`torchpromp.core.phase`). The start time
-            has the prior ``(1 - eps) N(t0; times.min(), (s duration_)^2) + eps U(t0)``
-            with the same ``s`` (None: flat too).
+        speed_prior_std: the spread of component k's speed prior ``(1 - eps) N(log
+            alpha; c_k, s_k^2) + eps U(log alpha)``: ``"auto"`` (default) each task's own
+            centre and spread learned from its demos' durations (``speed_log_means_``,
+            ``speed_log_stds_``), None the flat prior, or a number > 0 that sets every
+            ``s_k`` (see :func:`resolve_speed_prior`, :mod:`torchpromp.core.phase`). The
+            start time has the prior ``(1 - eps) N(t0; t_1, (s duration_)^2) + eps U(t0)``
+            (``t_1`` as for ``offsets``; None: flat too).
         speed_prior_floor: ``eps``, the weight of the broad parts (default 0.05).
         temperature: ``tau`` of the timing posterior ``p(c) p(y* | C, c)^tau``:
             ``"auto"`` (default) the model's ``timing_temperature_``, chosen by the fit on

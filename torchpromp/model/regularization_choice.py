@@ -110,7 +110,11 @@ class RegularizationMixin:
         the timing model's ``reg`` and noise relative to the model's own (see
         :func:`~torchpromp.model.phase_estimation.timing_parameters`) and the likelihood
         temperature of its timing posterior
-        (:mod:`~torchpromp.model.timing_calibration`)."""
+        (:mod:`~torchpromp.model.timing_calibration`).
+
+        Returns:
+            ``(float, float, float)``; ``(1, 1, 1)`` is the model's own likelihood.
+        """
         return (self.timing_reg_scale_, self.timing_noise_scale_, self.timing_temperature_)
 
     def preset_selection(self, values, timing=None) -> InteractionProMP:
