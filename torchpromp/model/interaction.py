@@ -53,7 +53,7 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
             choices are ``reg_covar_``, ``coupling_shrinkage_``, ``variance_scale_``.
             ``"ledoit_wolf"`` / ``"oas"``: analytic shrinkage of each component toward a
             per-DoF diagonal target (:mod:`torchpromp.core.analytic_shrinkage`), the
-            intensities are ``shrinkage_`` (K,).
+            intensities are ``shrinkage_`` (a list of K floats).
         obs_noise: ``"auto"`` (default) or a number: the default observation noise variance
             ``Sigma_y*`` of conditioning. A number is, with ``scaling="dof"``, a fraction of
             each DoF's variance over all training samples. ``"auto"`` is a multiple (chosen
@@ -122,6 +122,12 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
     ``timing_temperature``: ``"auto"`` chooses it on held-out demos whenever the fit runs
     the ``"auto"`` selection, :mod:`~torchpromp.model.timing_calibration`, else 1; or a
     number > 0).
+
+    The user API is the methods of the README's table (``fit``, ``condition``,
+    ``trajectory``, ``recognize``, ``predict``, ``sample``, ``score``, ``bic``, ``save``, ...).
+    The other public methods (``fit_em``, ``data_sums``, ``layout``, ``prior_blocks``,
+    ``preset_selection``, ...) are public because the library's other modules call them, and
+    they may change between versions.
     """
 
     def __init__(self, n_components: int = 1, n_basis: int = 20, reg_covar="auto",
