@@ -19,6 +19,7 @@ from .core.exceptions import (
     ComponentCollapseError,
     ConvergenceWarning,
     DegenerateComponentWarning,
+    LabelDisagreementWarning,
 )
 from .core.linalg import NotPositiveDefiniteError
 from .data.demonstrations import Demonstrations
@@ -96,6 +97,7 @@ __all__ = [
     "DegenerateComponentWarning",
     "Demonstrations",
     "InteractionProMP",
+    "LabelDisagreementWarning",
     "ModelFileError",
     "NotPositiveDefiniteError",
     "OnlineConditioner",

@@ -149,3 +149,35 @@ def test_fit_warns_when_its_components_disagree_with_the_demos_labels():
         tp.InteractionProMP(n_components=3, n_basis=10).fit(demos, labels=True)
         tp.InteractionProMP(n_components=3).fit(tp.sim.toolbox(seed=0))
     assert not [w for w in caught if "unlike their labels" in str(w.message)]
+
+
+def test_one_component_for_several_labelled_tasks_is_said():
+    import warnings
+
+    demos = tp.sim.toolbox(seed=0)                                   # 3 labelled tasks
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        tp.InteractionProMP(n_basis=10).fit(demos)                 # n_components left at 1
+        tp.InteractionProMP(n_basis=10).fit(demos[demos.labels == 0])  # one task: fine
+    said = [w for w in caught if issubclass(w.category, tp.LabelDisagreementWarning)]
+    assert len(said) == 1 and "3 labelled tasks" in str(said[0].message)
+    assert "n_components=3" in str(said[0].message) and said[0].filename == __file__
+
+
+def test_a_selection_says_only_the_chosen_candidates_label_disagreement(caplog):
+    import logging
+    import warnings
+
+    demos = tp.sim.toolbox(seed=0)
+    with warnings.catch_warnings(record=True) as caught, \
+            caplog.at_level(logging.INFO, logger="torchpromp"):
+        warnings.simplefilter("always")
+        sel = tp.select_n_components(demos, [1, 3], method="bic",
+                                     model_kwargs={"n_basis": 10}, progress=False)
+    said = [str(w.message) for w in caught
+            if issubclass(w.category, tp.LabelDisagreementWarning)]
+    if sel.n_components == 1:
+        assert len(said) == 1 and "chose K=1 for demos of 3 labelled tasks" in said[0]
+    else:                                     # the K=1 candidate's message is a log record
+        assert not said
+        assert any("candidate K=1" in r.getMessage() for r in caplog.records)

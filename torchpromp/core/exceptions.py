@@ -15,6 +15,12 @@ class DegenerateComponentWarning(UserWarning):
     (its prediction falls back on the regularizer; use fewer components)."""
 
 
+class LabelDisagreementWarning(UserWarning):
+    """The fitted components split the demos unlike the task labels the demos carry, or
+    one component was fitted to demos of several labelled tasks (``fit`` does not use
+    labels unless ``fit(demos, labels=True)``)."""
+
+
 def user_stacklevel() -> int:
     """The ``stacklevel`` for ``warnings.warn`` that points at the first frame outside the
     package (the user's call), however deep inside the package the warning is raised

@@ -15,12 +15,16 @@ import warnings
 import torch
 
 from ..core.em_result import EMResult, final_log_resp
-from ..core.exceptions import DegenerateComponentWarning, user_stacklevel
+from ..core.exceptions import (
+    DegenerateComponentWarning,
+    LabelDisagreementWarning,
+    user_stacklevel,
+)
 from ..core.regularization import VARIANCE_FLOOR, floored_columns
 from ..data.demonstrations import Demonstrations
 from ..data.outliers import odd_demos
 
-__all__ = ["LABEL_AGREEMENT", "MIN_EFFECTIVE_DEMOS", "adjusted_rand_index",
+__all__ = ["LABEL_AGREEMENT", "MIN_EFFECTIVE_DEMOS", "Notes", "adjusted_rand_index",
            "collect_degenerate", "warn_data", "warn_degenerate", "warn_label_disagreement"]
 
 #: fewer effective demos than this make a component degenerate (no sample covariance)
@@ -103,6 +107,15 @@ def warn_degenerate(weights: torch.Tensor, demos: Demonstrations, res: EMResult,
 _COLLECTORS = threading.local()
 
 
+class Notes(list):
+    """The degenerate-component messages of :func:`collect_degenerate` (a list of str),
+    with the label-disagreement messages of the same fits in ``label_messages``."""
+
+    def __init__(self):
+        super().__init__()
+        self.label_messages: list[str] = []
+
+
 @contextlib.contextmanager
 def collect_degenerate():
     """Collect the degenerate-component messages of the fits run in the block, in this
@@ -110,15 +123,16 @@ def collect_degenerate():
 
     Thread-safe (the LOOCV's K values run in threads; ``warnings.catch_warnings`` is not):
     the messages of :func:`warn_degenerate` go to the innermost block of the calling
-    thread; every other warning is shown as usual.
+    thread, those of :func:`warn_label_disagreement` to its ``label_messages``; every other
+    warning is shown as usual.
 
     Yields:
-        the list the messages are appended to.
+        the :class:`Notes` the messages are appended to.
     """
     stack = getattr(_COLLECTORS, "stack", None)
     if stack is None:
         stack = _COLLECTORS.stack = []
-    messages: list[str] = []
+    messages = Notes()
     stack.append(messages)
     try:
         yield messages
@@ -158,6 +172,10 @@ def warn_label_disagreement(owner: torch.Tensor, labels, n_components: int) -> f
     many DoFs that only jitter, or a shared offset (where a pair stood), outweigh the few
     that tell the tasks apart. ``fit(demos, labels=True)`` starts EM from the labels.
 
+    One component fitted to demos of several labels is said too (a ``n_components``
+    left at its default of 1 fits one Gaussian to every task, and recognition has nothing
+    to choose from).
+
     Args:
         owner: ``(M,)`` each demo's fitted component.
         labels: ``(M,)`` the demos' labels, or None (nothing to compare).
@@ -167,16 +185,27 @@ def warn_label_disagreement(owner: torch.Tensor, labels, n_components: int) -> f
         the adjusted Rand index, or None when not compared (no labels, or another number
         of labels than components).
     """
-    if labels is None or len(set(torch.as_tensor(labels).tolist())) != n_components \
-            or n_components < 2:
-        return None
-    ari = adjusted_rand_index(owner, labels)
-    if ari < LABEL_AGREEMENT:
-        warnings.warn(
-            f"the {n_components} fitted components split the demos unlike their labels "
-            f"(adjusted Rand index {ari:.2f}; fit does not use labels): the fit mixes tasks, "
-            "e.g. when many DoFs only jitter or a shared offset outweighs the DoFs that "
-            "tell the tasks apart. fit(demos, labels=True) (train.py: use_labels=true) "
-            "starts EM from the labels; or fit on the DoFs that differ between tasks",
-            UserWarning, stacklevel=user_stacklevel())
+    n_labels = 0 if labels is None else len(set(torch.as_tensor(labels).tolist()))
+    ari, message = None, None
+    if n_components == 1 and n_labels > 1:
+        message = (f"one component (n_components=1) was fitted to demos of {n_labels} "
+                   f"labelled tasks: a single Interaction ProMP for all of them, so there is "
+                   f"no task to recognize. Give n_components={n_labels}, or choose K with "
+                   f"tp.select_n_components")
+    elif n_labels == n_components and n_components >= 2:
+        ari = adjusted_rand_index(owner, labels)
+        if ari < LABEL_AGREEMENT:
+            message = (
+                f"the {n_components} fitted components split the demos unlike their labels "
+                f"(adjusted Rand index {ari:.2f}; fit does not use labels): the fit mixes "
+                "tasks, e.g. when many DoFs only jitter or a shared offset outweighs the "
+                "DoFs that tell the tasks apart. fit(demos, labels=True) (train.py: "
+                "use_labels=true) starts EM from the labels; or fit on the DoFs that "
+                "differ between tasks")
+    if message is not None:
+        collecting = getattr(_COLLECTORS, "stack", None)
+        if collecting:                                   # a candidate of a selection
+            collecting[-1].label_messages.append(message)
+        else:
+            warnings.warn(message, LabelDisagreementWarning, stacklevel=user_stacklevel())
     return ari

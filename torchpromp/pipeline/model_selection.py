@@ -28,7 +28,12 @@ import warnings
 
 import numpy as np
 
-from ..core.exceptions import ConvergenceWarning, DegenerateComponentWarning, user_stacklevel
+from ..core.exceptions import (
+    ConvergenceWarning,
+    DegenerateComponentWarning,
+    LabelDisagreementWarning,
+    user_stacklevel,
+)
 from ..data.demonstrations import Demonstrations
 from ..model.fit_warnings import collect_degenerate
 from ..model.interaction import InteractionProMP
@@ -235,6 +240,21 @@ def select_n_components(demos: Demonstrations, candidates=None, method: str = "l
     for msg in sel.details["degenerate"][c] or []:
         warnings.warn(f"select_n_components chose K={sel.n_components}: {msg}",
                       DegenerateComponentWarning, stacklevel=user_stacklevel())
+    # the candidates' fits compared with the demos' labels: only the chosen K's is said
+    for K, notes in zip(ks, sel.details["degenerate"]):
+        for msg in getattr(notes, "label_messages", []):
+            if K != sel.n_components:
+                logger.info("select_n_components, candidate K=%d: %s", K, msg)
+            elif K == 1:
+                n_labels = len(set(demos.labels.tolist()))
+                warnings.warn(f"select_n_components ({method}) chose K=1 for demos of "
+                              f"{n_labels} labelled tasks: one Interaction ProMP for all of "
+                              "them (no task to recognize). BIC favours small K with few "
+                              "demos; method='loocv' scores the predictions instead",
+                              LabelDisagreementWarning, stacklevel=user_stacklevel())
+            else:
+                warnings.warn(f"select_n_components chose K={K}: {msg}",
+                              LabelDisagreementWarning, stacklevel=user_stacklevel())
     logger.log(logging.INFO if len(ks) > 1 else logging.DEBUG,  # one K: nothing chosen
                "select_n_components (%s): K=%d\n%s", method, sel.n_components, sel.table())
     return sel
