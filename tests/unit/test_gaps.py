@@ -102,7 +102,7 @@ def test_interpolated_demonstrations_record_what_they_filled(caplog):
     with caplog.at_level(logging.INFO, logger="torchpromp.data.demonstrations"):
         dd = Demonstrations(Y, d.times, observed=d.observed, labels=d.labels,
                             missing="interpolate")
-    assert "filled 65 missing samples" in caplog.text
+    assert "filled 65 missing entries" in caplog.text
     assert "longest gap" in caplog.text and "demo 2" in caplog.text
     assert [int(m.sum()) for m in dd.filled[:4]] == [3, 2, 60, 0]
     assert all(torch.isfinite(y).all() for y in dd.trajectories)

@@ -725,3 +725,13 @@ def test_each_tasks_speed_prior_tells_a_short_task_from_a_long_one(tmp_path):
     shared.duration_log_std_ = duration_log_std(demos.durations)
     p_shared = float(estimate_phase(shared, tt, yy).component_probs[short])
     assert 0.2 < p_shared < 0.8
+
+
+def test_the_estimate_prints_in_one_line():
+    demos = tp.sim.toolbox(seed=0)
+    model = tp.InteractionProMP(n_components=3, n_basis=10).fit(demos)
+    t, y = demos.times[0][:20], demos.trajectories[0][:20, demos.observed]
+    est = tp.estimate_phase(model, t, y)
+    text = repr(est)
+    assert "\n" not in text and len(text) < 400
+    assert f"alpha={est.alpha:.4g}" in text and f"component={est.component}" in text

@@ -77,6 +77,22 @@ class PhaseEstimate:
     offset_log_prior: torch.Tensor | None = None
     component_log_prior: torch.Tensor | None = None
 
+    def __repr__(self) -> str:
+        """The estimate in one line (the grids and tables are attributes; their shapes).
+
+        Returns:
+            e.g. ``PhaseEstimate(alpha=1.104 +- 0.032, t0=0.012 +- 0.021 s, component=2
+            (p=0.97), n=20 phases, grid 11 x 11, ...)``.
+        """
+        p = ("" if self.component_probs is None
+             else f" (p={float(self.component_probs.reshape(-1)[self.component]):.3g})")
+        return (f"PhaseEstimate(alpha={self.alpha:.4g} +- {self.alpha_std:.2g}, "
+                f"t0={self.t0:.4g} +- {self.t0_std:.2g} s, component={self.component}{p}, "
+                f"duration={self.duration:.4g} s, temperature={self.temperature:.3g}, "
+                f"n={self.phases.numel()} phases, grid {self.speed_factors.numel()} x "
+                f"{self.offsets.numel()}; the tables are attributes, e.g. "
+                f"log_likelihood {tuple(self.log_likelihood.shape)})")
+
     def shifted(self, dt: float) -> PhaseEstimate:
         """The same estimate on a clock shifted by ``dt`` seconds (``t0``, ``t0_mean``,
         ``offsets`` and ``component_t0`` plus ``dt``, in float64): estimation runs on times

@@ -198,9 +198,10 @@ class Demonstrations:
             gaps = [(longest_gap(tm, m), i) for i, (tm, m) in enumerate(zip(tms, masks))]
             (span, dof, step), i = max(gaps, key=lambda g: g[0][0])
             total = sum(m.numel() for m in masks)
-            logger.info("Demonstrations: filled %d missing samples (%.2f %% of the entries) "
-                        "in %d of %d demos by linear interpolation; longest gap %.3f s "
-                        "(%s, DoF %r, from time step %d)", n_filled, 100.0 * n_filled / total,
+            logger.info("Demonstrations: filled %d missing entries (values of one DoF at "
+                        "one time step; %.2f %% of the entries) in %d of %d demos by linear "
+                        "interpolation; longest gap %.3f s (%s, DoF %r, from time step %d)",
+                        n_filled, 100.0 * n_filled / total,
                         sum(bool(m.any()) for m in masks), len(masks), span, self.describe(i),
                         self.dof_names[dof], step)
         return out
