@@ -348,3 +348,10 @@ def test_em_component_collapse_message():
         with pytest.raises((tp.ComponentCollapseError, tp.NotPositiveDefiniteError),
                            match=r"component|positive definite"):
             tp.InteractionProMP(n_components=2, n_basis=5, reg_covar=0.0).fit(demos)
+
+
+def test_a_whole_recording_given_to_condition_is_named():
+    demos = tp.sim.toolbox(seed=0)
+    model = tp.InteractionProMP(n_components=3, n_basis=10).fit(demos)
+    with pytest.raises(ValueError, match=r"all 10 DoFs of a recording.*y\[:, model.observed\]"):
+        model.condition(demos.phases()[0][:5], demos.trajectories[0][:5])

@@ -116,8 +116,11 @@ def _checked_kind(kind, vals, nse, default, n, dof_list, dof_names, duration, dt
     if v.ndim == 1 and n == 1 and v.shape[0] == P:
         v = v[None]
     if v.ndim < 2 or v.shape[-1] != P:
+        whole = (v.ndim >= 2 and v.shape[-1] == len(dof_names) and P < len(dof_names))
+        hint = (f" (all {len(dof_names)} DoFs of a recording: give only the DoFs above, "
+                f"e.g. y[:, model.observed], or name them with dofs=...)" if whole else "")
         raise ValueError(f"{kind}: expected shape (..., n, {P}) for DoFs "
-                         f"{[dof_names[d] for d in dof_list]}, got {tuple(v.shape)}")
+                         f"{[dof_names[d] for d in dof_list]}, got {tuple(v.shape)}{hint}")
     if v.shape[-2] != n:
         raise ValueError(f"{kind}: {v.shape[-2]} time steps but phase has {n}")
     # a finite sum of squares: no NaN (missing), no inf (refused) and no value whose
