@@ -183,10 +183,12 @@ def test_diag_type_selection_equals_the_per_candidate_loop(monkeypatch):
 #: bundled toolbox demos, recorded with the per-candidate loop of ``predictive_score``
 #: (``batched_scores`` forced to fail) when the folds became units-invariant
 #: (:func:`~torchpromp.model.selection.fold_ids` on standardized weights, 2026-12-18;
-#: the folds differ from before, so K = 5, 6, 8 chose differently)
-TOOLBOX_SELECTED = {4: (0.001, 0.0, 100.0, None, 5.0), 5: (0.001, 0.5, 50.0, None, 2.0),
+#: the folds differ from before, so K = 5, 6, 8 chose differently); recorded again the
+#: same way when the k-means starts became screened (``core.em.SCREENED_STARTS``,
+#: 2026-12-24: other partitions for K = 4, 5, 8, so other choices)
+TOOLBOX_SELECTED = {4: (0.001, 0.5, 50.0, None, 2.0), 5: (0.001, 0.0, 100.0, None, 5.0),
                     6: (0.001, 0.5, 100.0, None, 2.0), 7: (0.001, 0.5, 100.0, None, 2.0),
-                    8: (0.001, 0.9, 100.0, None, 2.0)}
+                    8: (0.001, 0.5, 100.0, None, 2.0)}
 
 
 @pytest.mark.parametrize("K", sorted(TOOLBOX_SELECTED))

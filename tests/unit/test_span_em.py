@@ -79,7 +79,8 @@ def test_span_loop_freezes_converged_problems_like_the_dense_loop():
     """With tol > 0 the problems stop at different iterations; each keeps its own last
     M-step in both loops."""
     X, mask, regs = problems(overlapping(15, 40, 3, 0.1, 4), 4, 4.0)
-    start = initialize(X, mask, 3, regs, [torch.Generator().manual_seed(i) for i in range(4)], 3)
+    start = initialize(X, mask, 3, regs, [torch.Generator().manual_seed(i) for i in range(4)], 3,
+                       screen=1)          # the k-means starts themselves: long EM runs
     dense = fit_from(start, X, mask, regs, max_iter=200, tol=1e-5, in_span=False)
     fast = fit_from(start, X, mask, regs, max_iter=200, tol=1e-5)
     assert torch.equal(fast.n_iter, dense.n_iter)

@@ -36,6 +36,16 @@ from .mixture import (
 )
 from .threads import sized_threads
 
+#: k-means++ starts screened per EM restart: with fewer demos than dimensions,
+#: :func:`initialize` draws ``n_init * SCREENED_STARTS`` k-means partitions per problem
+#: and keeps the ``n_init`` distinct ones with the largest lower bound after their M-step.
+#: There the responsibilities are hard and EM hardly moves a demo between components (it
+#: stops after 2-4 iterations where its start put it), so the start decides the
+#: partition; the screen costs one M-step and E-step per start, not an EM run. With more
+#: demos than dimensions EM moves, a start's first lower bound says little about where it
+#: ends, and every k-means run is a restart as before
+SCREENED_STARTS = 10
+
 
 @dataclass
 class EMInit:
@@ -79,12 +89,16 @@ def as_batch(X: torch.Tensor, mask=None, reg=None):
 def initialize(X: torch.Tensor, mask, n_components: int, reg,
                generator: torch.Generator | Sequence[torch.Generator] | None = None,
                n_init: int = 1, init=None, shrink=None, pooling: float = 0.0,
-               labels=None) -> EMInit:
+               labels=None, screen: int = SCREENED_STARTS) -> EMInit:
     """Initial parameters for each of B problems and each of ``n_init`` restarts.
 
-    Without ``init``: k-means++ labels (one run per restart, on the masked demos, in the
-    metric of ``reg`` so that the initialization, like the rest of EM, does not depend on a
-    DoF's units), then one M-step (eq. 13-15) from the hard labels.
+    Without ``init``: k-means++ labels (on the masked demos, in the metric of ``reg`` so
+    that the initialization, like the rest of EM, does not depend on a DoF's units), then
+    one M-step (eq. 13-15) from the hard labels. With fewer demos than dimensions (where
+    :func:`run_em` iterates in their span, :func:`torchpromp.core.span.applicable`),
+    ``n_init * screen`` k-means runs are drawn per problem and the ``n_init`` distinct
+    partitions with the largest lower bound (eq. 11) after that M-step are the restarts
+    (:data:`SCREENED_STARTS`; fewer distinct ones are repeated).
 
     Args:
         X: ``(M, d)`` or ``(B, M, d)`` weight vectors.
@@ -101,6 +115,7 @@ def initialize(X: torch.Tensor, mask, n_components: int, reg,
         pooling: strength of :func:`pool_covariances` (0: none, scikit-learn's M-step).
         labels: optional ``(M,)`` or ``(B, M)`` hard labels in ``[0, K)``: the start (one
             M-step from them) instead of k-means; then ``n_init`` is 1.
+        screen: k-means runs screened per restart (1: every run is a restart).
 
     Returns:
         :class:`EMInit` with ``B * n_init`` rows.
@@ -122,6 +137,10 @@ def initialize(X: torch.Tensor, mask, n_components: int, reg,
     if labels is not None:
         lab = torch.as_tensor(labels, device=X.device).long().expand(B, M)
         n_init = 1
+    # screened where EM iterates in the span (fewer demos than dimensions): there it keeps
+    # its start; with more demos EM moves and a start's first lower bound says little
+    hard = span.applicable(X, reg, shrink, identity)
+    runs = n_init if labels is not None or int(screen) <= 1 or not hard else n_init * int(screen)
     resps = []
     for b in range(B):
         keep = mask[b] > 0
@@ -131,12 +150,57 @@ def initialize(X: torch.Tensor, mask, n_components: int, reg,
             continue
         s = reg[b].sqrt()
         s = torch.where(s > 0, s, torch.ones_like(s))
-        for _ in range(n_init):
+        for _ in range(runs):
             km = kmeans_labels(X[b][keep] / s, n_components, gens[b])
             r = torch.zeros(M, n_components, dtype=X.dtype, device=X.device)
             r[keep] = torch.nn.functional.one_hot(km, n_components).to(X.dtype)
             resps.append(r)
     resp = torch.stack(resps)
+    if runs > n_init:
+        resp = _screened(resp, X, mask, reg, n_init, runs, shrink, pooling)
+    return _from_resp(resp, X, mask, reg, n_init, shrink, pooling)
+
+
+def _partition_key(r: torch.Tensor) -> tuple:
+    """A hashable key of the hard partition ``r`` ``(M, K)``, the same for every order of
+    its components (labels renumbered by first appearance)."""
+    lab, seen = r.argmax(-1).tolist(), {}
+    return tuple(seen.setdefault(k, len(seen)) for k in lab)
+
+
+def _screened(resp, X, mask, reg, n_init: int, runs: int, shrink, pooling):
+    """``(B*n_init, M, K)``: per problem, the ``n_init`` distinct partitions of its
+    ``runs`` k-means runs with the largest lower bound after their M-step (the first of
+    equal ones; repeated when fewer are distinct)."""
+    B = X.shape[0]
+    start = _from_resp(resp, X, mask, reg, runs, shrink, pooling)
+    Xr, mr, rr = (t.repeat_interleave(runs, 0) for t in (X, mask, reg))
+    sh = shrink.repeat_interleave(runs, 0) if isinstance(shrink, torch.Tensor) and \
+        shrink.ndim == 3 else shrink
+    try:
+        lb = run_em(Xr, start.weights, start.means, start.dense_covariances, mr, rr, 1, 0.0,
+                    shrink=sh, pooling=pooling, resp=resp, dense=False).lower_bound
+    except ComponentCollapseError:          # a start that empties a component: unscreened
+        return resp.reshape(B, runs, *resp.shape[1:])[:, :n_init].reshape(-1, *resp.shape[1:])
+    lb = torch.nan_to_num(lb, nan=-math.inf).reshape(B, runs)
+    chosen = []
+    for b in range(B):
+        order = sorted(range(runs), key=lambda i: (-float(lb[b, i]), i))
+        picked, keys = [], set()
+        for i in order:
+            key = _partition_key(resp[b * runs + i])
+            if key not in keys:
+                keys.add(key)
+                picked.append(b * runs + i)
+            if len(picked) == n_init:
+                break
+        picked += [picked[j % len(picked)] for j in range(n_init - len(picked))]
+        chosen.extend(picked)
+    return resp[torch.as_tensor(chosen, device=resp.device)]
+
+
+def _from_resp(resp, X, mask, reg, n_init: int, shrink, pooling) -> EMInit:
+    """:class:`EMInit` of the hard responsibilities ``resp`` ``(B*n_init, M, K)``."""
     Xr, mr, rr = (t.repeat_interleave(n_init, 0) for t in (X, mask, reg))
     sh = shrink.repeat_interleave(n_init, 0) if isinstance(shrink, torch.Tensor) and \
         shrink.ndim == 3 else shrink

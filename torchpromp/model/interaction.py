@@ -77,6 +77,9 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
             number (the plain EM of scikit-learn). The value used is
             ``coupling_shrinkage_``.
         n_init: k-means++ restarts of EM; the fit with the largest lower bound is kept.
+            With fewer demos than weights the restarts are the ``n_init`` distinct
+            partitions with the largest lower bound among ``n_init * SCREENED_STARTS``
+            k-means++ runs (:func:`torchpromp.core.em.initialize`).
         max_iter: the most EM iterations of each restart (an integer >= 1).
         tol: EM stops when the change of the mean log-likelihood is below ``tol`` (>= 0).
         random_state: seed of the ``torch.Generator`` used by the k-means++ seeding.

@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from torchpromp.core.em import fit_from, initialize
+from torchpromp.core.em import SCREENED_STARTS, fit_from, initialize
 from torchpromp.core.em_result import final_log_resp, pooled_result
 from torchpromp.core.exceptions import ComponentCollapseError, ConvergenceWarning
 from torchpromp.core.phase import duration_log_std
@@ -142,7 +142,8 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
     if warm:
         init = (full.weights_, full.means_, full.covariances_)
     n_init = 1 if init is not None else proto.n_init
-    per = n_init * K * d * d * 8 * 6 + n_init * K * M * d * 8 * 4
+    runs = n_init if init is not None else n_init * SCREENED_STARTS   # the screened starts
+    per = runs * K * d * d * 8 * 6 + runs * K * M * d * 8 * 4
     chunk = max(1, int(max_bytes // per))
     models, resps, errors = [None] * B, [None] * B, [""] * B
 
