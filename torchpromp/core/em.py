@@ -170,30 +170,39 @@ def _partition_key(r: torch.Tensor) -> tuple:
 
 def _screened(resp, X, mask, reg, n_init: int, runs: int, shrink, pooling):
     """``(B*n_init, M, K)``: per problem, the ``n_init`` distinct partitions of its
-    ``runs`` k-means runs with the largest lower bound after their M-step (the first of
-    equal ones; repeated when fewer are distinct)."""
+    ``runs`` k-means runs with the largest lower bound after their M-step (the earliest
+    run of equal ones; repeated when fewer are distinct). Only the distinct partitions are
+    scored (k-means runs on well-separated tasks mostly find the same one)."""
     B = X.shape[0]
-    start = _from_resp(resp, X, mask, reg, runs, shrink, pooling)
-    Xr, mr, rr = (t.repeat_interleave(runs, 0) for t in (X, mask, reg))
-    sh = shrink.repeat_interleave(runs, 0) if isinstance(shrink, torch.Tensor) and \
-        shrink.ndim == 3 else shrink
+    rows, owner = [], []                  # the first run of each distinct partition
+    for b in range(B):
+        seen = set()
+        for i in range(runs):
+            key = _partition_key(resp[b * runs + i])
+            if key not in seen:
+                seen.add(key)
+                rows.append(b * runs + i)
+                owner.append(b)
+    rows_t = torch.as_tensor(rows, device=resp.device)
+    own = torch.as_tensor(owner, device=X.device)
+    r, Xr, mr, rr = resp[rows_t], X[own], mask[own], reg[own]
+    sh = shrink[own] if isinstance(shrink, torch.Tensor) and shrink.ndim == 3 else shrink
+    nk, means = estimate_weights_means(Xr, r, mr)
+
+    def m_step():
+        return pool_covariances(estimate_gaussian_parameters(Xr, r, mr, rr, shrink=sh)[2],
+                                nk, pooling)
     try:
-        lb = run_em(Xr, start.weights, start.means, start.dense_covariances, mr, rr, 1, 0.0,
-                    shrink=sh, pooling=pooling, resp=resp, dense=False).lower_bound
+        lb = run_em(Xr, nk / mr.sum(-1, keepdim=True), means, m_step, mr, rr, 1, 0.0,
+                    shrink=sh, pooling=pooling, resp=r, dense=False).lower_bound
     except ComponentCollapseError:          # a start that empties a component: unscreened
         return resp.reshape(B, runs, *resp.shape[1:])[:, :n_init].reshape(-1, *resp.shape[1:])
-    lb = torch.nan_to_num(lb, nan=-math.inf).reshape(B, runs)
+    lb = torch.nan_to_num(lb, nan=-math.inf).tolist()
     chosen = []
     for b in range(B):
-        order = sorted(range(runs), key=lambda i: (-float(lb[b, i]), i))
-        picked, keys = [], set()
-        for i in order:
-            key = _partition_key(resp[b * runs + i])
-            if key not in keys:
-                keys.add(key)
-                picked.append(b * runs + i)
-            if len(picked) == n_init:
-                break
+        mine = [j for j, o in enumerate(owner) if o == b]
+        mine.sort(key=lambda j: (-lb[j], rows[j]))
+        picked = [rows[j] for j in mine[:n_init]]
         picked += [picked[j % len(picked)] for j in range(n_init - len(picked))]
         chosen.extend(picked)
     return resp[torch.as_tensor(chosen, device=resp.device)]
