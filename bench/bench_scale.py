@@ -241,7 +241,8 @@ def bench_loocv(ks):
         res = loocv(demos, ks, {"random_state": 0}, robot=robot, n_obs=N_OBS,
                     progress=False, warm_start=warm, n_jobs=jobs)
         times[warm, jobs] = time.perf_counter() - t0
-        name = "the full-data fit (warm_start=True)" if warm else "k-means++, 5 restarts"
+        name = ("the full-data fit (warm_start=True)" if warm
+                else "k-means++, 5 restarts of 50 screened starts")
         if jobs > 1:
             name += f", the K values in {jobs} threads (n_jobs={jobs})"
         print(f"| {name} | {times[warm, jobs]:.1f} | "

@@ -187,16 +187,13 @@ def _screened(resp, X, mask, reg, n_init: int, runs: int, shrink, pooling):
     own = torch.as_tensor(owner, device=X.device)
     r, Xr, mr, rr = resp[rows_t], X[own], mask[own], reg[own]
     sh = shrink[own] if isinstance(shrink, torch.Tensor) and shrink.ndim == 3 else shrink
-    nk, means = estimate_weights_means(Xr, r, mr)
-
-    def m_step():
-        return pool_covariances(estimate_gaussian_parameters(Xr, r, mr, rr, shrink=sh)[2],
-                                nk, pooling)
-    try:
-        lb = run_em(Xr, nk / mr.sum(-1, keepdim=True), means, m_step, mr, rr, 1, 0.0,
-                    shrink=sh, pooling=pooling, resp=r, dense=False).lower_bound
-    except ComponentCollapseError:          # a start that empties a component: unscreened
-        return resp.reshape(B, runs, *resp.shape[1:])[:, :n_init].reshape(-1, *resp.shape[1:])
+    # the first E-step of run_em from these labels (its span M-step, then eq. 12), without
+    # the M-step that would follow it
+    coords = span.coordinates(Xr, rr, sh)
+    params = span.m_step(coords, r, mr, lambda C, n: pool_covariances(C, n, pooling))
+    nk = estimate_weights_means(Xr, r, mr)[0]
+    lb = responsibilities(span.log_prob(coords, params, X.shape[-1]),
+                          nk / mr.sum(-1, keepdim=True), mr, identity)[0]
     lb = torch.nan_to_num(lb, nan=-math.inf).tolist()
     chosen = []
     for b in range(B):
