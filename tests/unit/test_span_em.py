@@ -275,3 +275,15 @@ def test_span_gram_factor_falls_back_to_qr_where_it_cannot_factor(monkeypatch):
     monkeypatch.setattr(torch.linalg, "qr", counted_qr)
     got = span.log_prob(c, span.m_step(c, resp, mask, lambda C, nk: C), d)
     assert qr_calls and rel(got, want) < 1e-12
+
+
+def test_coordinates_of_one_stride_zero_problem():
+    """A single problem given as a stride-0 expansion (the screened starts of one fit)."""
+    X = overlapping(6, 20, 2, 1.0, 3)[None]
+    reg = torch.full((1, 20), 0.3, dtype=X.dtype)
+    one = span.coordinates(X, reg)
+    many = span.coordinates(X.expand(4, -1, -1), reg.expand(4, -1))
+    assert many.Y.shape[0] == 4 and many.Y.stride(0) == 0
+    torch.testing.assert_close(many.Y[3], one.Y[0], rtol=0, atol=0)
+    lone = span.coordinates(X[0].expand(1, -1, -1), reg[0].expand(1, -1))  # no recursion
+    torch.testing.assert_close(lone.Y, one.Y, rtol=0, atol=0)

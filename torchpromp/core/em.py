@@ -36,14 +36,10 @@ from .mixture import (
 )
 from .threads import sized_threads
 
-#: k-means++ starts screened per EM restart: with fewer demos than dimensions,
-#: :func:`initialize` draws ``n_init * SCREENED_STARTS`` k-means partitions per problem
-#: and keeps the ``n_init`` distinct ones with the largest lower bound after their M-step.
-#: There the responsibilities are hard and EM hardly moves a demo between components (it
-#: stops after 2-4 iterations where its start put it), so the start decides the
-#: partition; the screen costs one M-step and E-step per start, not an EM run. With more
-#: demos than dimensions EM moves, a start's first lower bound says little about where it
-#: ends, and every k-means run is a restart as before
+#: k-means++ starts screened per EM restart (:func:`initialize`): with fewer demos than
+#: dimensions the responsibilities are hard and EM keeps the partition it starts from (2-4
+#: iterations), so the start decides it; a screen costs one M-step and E-step per start.
+#: With more demos EM moves, a start's first lower bound says little, nothing is screened
 SCREENED_STARTS = 10
 
 
@@ -137,9 +133,7 @@ def initialize(X: torch.Tensor, mask, n_components: int, reg,
     if labels is not None:
         lab = torch.as_tensor(labels, device=X.device).long().expand(B, M)
         n_init = 1
-    # screened where EM iterates in the span (fewer demos than dimensions): there it keeps
-    # its start; with more demos EM moves and a start's first lower bound says little
-    hard = span.applicable(X, reg, shrink, identity)
+    hard = span.applicable(X, reg, shrink, identity)      # screened: see SCREENED_STARTS
     runs = n_init if labels is not None or int(screen) <= 1 or not hard else n_init * int(screen)
     resps = []
     for b in range(B):
@@ -185,7 +179,11 @@ def _screened(resp, X, mask, reg, n_init: int, runs: int, shrink, pooling):
                 owner.append(b)
     rows_t = torch.as_tensor(rows, device=resp.device)
     own = torch.as_tensor(owner, device=X.device)
-    r, Xr, mr, rr = resp[rows_t], X[own], mask[own], reg[own]
+    r = resp[rows_t]
+    if B == 1:                  # one data set: stride-0 rows, its span computed once
+        Xr, mr, rr = (t.expand(len(rows), *t.shape[1:]) for t in (X, mask, reg))
+    else:
+        Xr, mr, rr = X[own], mask[own], reg[own]
     sh = shrink[own] if isinstance(shrink, torch.Tensor) and shrink.ndim == 3 else shrink
     # the first E-step of run_em from these labels (its span M-step, then eq. 12), without
     # the M-step that would follow it

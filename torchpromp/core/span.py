@@ -109,7 +109,7 @@ def coordinates(X: torch.Tensor, reg: torch.Tensor, shrink=None) -> Coordinates:
         :class:`Coordinates` (a thin Householder QR of ``(reg^{-1/2} X)^T``, ``r = M``).
     """
     s, N = coupling_of(shrink, X.shape[-1])
-    if X.stride(0) == 0 and reg.stride(0) == 0:          # one data set for all problems
+    if X.shape[0] > 1 and X.stride(0) == 0 and reg.stride(0) == 0:   # one data set for all
         c = coordinates(X[:1], reg[:1], shrink)
         B = X.shape[0]
         return Coordinates(c.Y.expand(B, *c.Y.shape[1:]), c.Q.expand(B, *c.Q.shape[1:]),
