@@ -168,15 +168,17 @@ def _screened(resp, X, mask, reg, n_init: int, runs: int, shrink, pooling):
     run of equal ones; repeated when fewer are distinct). Only the distinct partitions are
     scored (k-means runs on well-separated tasks mostly find the same one)."""
     B = X.shape[0]
-    rows, owner = [], []                  # the first run of each distinct partition
+    rows, owner, groups = [], [], []      # the first run of each distinct partition
     for b in range(B):
-        seen = set()
+        seen, groups_b = set(), []
         for i in range(runs):
             key = _partition_key(resp[b * runs + i])
             if key not in seen:
                 seen.add(key)
+                groups_b.append(len(rows))
                 rows.append(b * runs + i)
                 owner.append(b)
+        groups.append(groups_b)
     rows_t = torch.as_tensor(rows, device=resp.device)
     own = torch.as_tensor(owner, device=X.device)
     r = resp[rows_t]
@@ -194,8 +196,7 @@ def _screened(resp, X, mask, reg, n_init: int, runs: int, shrink, pooling):
                           nk / mr.sum(-1, keepdim=True), mr, identity)[0]
     lb = torch.nan_to_num(lb, nan=-math.inf).tolist()
     chosen = []
-    for b in range(B):
-        mine = [j for j, o in enumerate(owner) if o == b]
+    for mine in groups:
         mine.sort(key=lambda j: (-lb[j], rows[j]))
         picked = [rows[j] for j in mine[:n_init]]
         picked += [picked[j % len(picked)] for j in range(n_init - len(picked))]
