@@ -83,6 +83,29 @@ def noise_matrix(noise, P: int, n: int, default: torch.Tensor, what: str = "nois
                      f"or ({n * P}, {n * P}) for the whole sequence; got {tuple(nz.shape)}")
 
 
+def entry_variances(noise, P: int, n: int, default: torch.Tensor):
+    """The noise variance of each of the ``n * P`` entries when the noise is independent
+    across entries (a diagonal :func:`noise_matrix`), else None.
+
+    Args:
+        noise: as :func:`noise_matrix` (checked there).
+        P: DoFs per time step.
+        n: time steps.
+        default: ``(P,)`` default variances.
+
+    Returns:
+        ``(n, P)`` variances (time-major, as the entries), or None: noise correlated across
+        the DoFs of a step or across steps, or whole-sequence noise with query dims.
+    """
+    matrix, whole = noise_matrix(noise, P, n, default)
+    if whole and matrix.ndim > 2:
+        return None
+    var = matrix.diagonal()
+    if int(torch.count_nonzero(matrix)) != int(torch.count_nonzero(var)):
+        return None                                 # a nonzero entry off the diagonal
+    return var.reshape(n, P) if whole else var.expand(n, P)
+
+
 def _batch_shape(z: torch.Tensor, kinds: list) -> torch.Size:
     """The query batch shape of the phases, the values (velocities) and whole-sequence
     noise matrices: their leading dims, broadcast, or a ``ValueError`` naming them."""

@@ -14,8 +14,11 @@ total duration of the observed movement is never needed, so this works online.
 The estimate maximizes the marginal likelihood of eq. (18) summed over the components,
 ``p(y* | alpha, t0) = sum_k w_k N(y*; H(z) mu_k, H(z) Sigma_k H(z)^T + Sigma_y*)``, over a
 deterministic grid of candidates ``(alpha, t0)``: all candidates and components are scored
-in one batched call of :func:`~torchpromp.core.conditioning.condition_gaussians` (the
-candidates are a leading batch dimension of the basis rows; chunked to a memory budget).
+as one batched computation (the candidates are a leading batch dimension of the basis rows;
+chunked to a memory budget), in information form where the noise is independent across
+entries (:mod:`~torchpromp.core.information_form`: one factorization of the ``P N x P N``
+information matrix per candidate and component), else in the innovation form of
+:func:`~torchpromp.core.conditioning.condition_gaussians`.
 A second, finer grid around the best candidate refines it (optional).
 
 **Phases outside [0, 1]** are clipped: an observation before ``t0`` is attributed phase 0
@@ -89,7 +92,8 @@ import torch
 from .basis import RBFBasis
 from .compression import MIN_STEPS_PER_BASIS, predicted_var_bound
 from .conditioning import condition_gaussians
-from .observations import build_observations
+from .information_form import grid_information_log_likelihood
+from .observations import build_observations, entry_variances
 from .phase_estimate import PhaseEstimate
 from .phase_grid import (
     candidate_phases,
@@ -148,7 +152,10 @@ def grid_log_likelihood(basis: RBFBasis, means: torch.Tensor, covariances: torch
                         phases: torch.Tensor, values: torch.Tensor, dof_list: list,
                         dof_names: list, default_noise: torch.Tensor, noise=None,
                         max_bytes: int = DEFAULT_MAX_BYTES) -> torch.Tensor:
-    """``log p(y* | k, candidate)`` (eq. 18) for every candidate phase row, batched.
+    """``log p(y* | k, candidate)`` (eq. 18) for every candidate phase row, batched: in
+    information form where the noise is independent across entries
+    (:func:`~torchpromp.core.information_form.grid_information_log_likelihood`), else in
+    the innovation form (compressed to N pseudo-observations per DoF for long sequences).
 
     Args:
         basis: the model's basis (eq. 1).
@@ -178,10 +185,21 @@ def grid_log_likelihood(basis: RBFBasis, means: torch.Tensor, covariances: torch
         per = 8 * K * m * (P * N + 3 * m + N) + 8 * 3 * n * P * N + 1
         return max(1, min(C, int(max_bytes) // per))
 
+    bound = predicted_var_bound(basis, covariances)
+    # the checks of the values and the noise, on one candidate (clear errors as below)
+    build_observations(basis, phases[:1], dof_list, dof_names, values, noise, default_noise,
+                       compress=bound)
+    variances = entry_variances(noise, P, n, default_noise)
+    vals = torch.as_tensor(values, dtype=means.dtype, device=means.device)
+    if variances is not None and vals.numel() == n * P:
+        ll = grid_information_log_likelihood(basis, means, covariances, phases,
+                                             vals.reshape(n, P), variances, dof_list, bound,
+                                             max_bytes)
+        if ll is not None:
+            return ll
     # long sequences are compressed to N pseudo-observations per DoF (exactly; eq. 18)
     full_step = chunk(n * P)
     step = chunk(N * P) if n > MIN_STEPS_PER_BASIS * N else full_step
-    bound = predicted_var_bound(basis, covariances)
     out, s = [], 0
     while s < C:
         obs = build_observations(basis, phases[s:s + step], dof_list, dof_names, values,
