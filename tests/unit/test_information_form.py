@@ -85,6 +85,11 @@ def test_equals_the_innovation_form_and_a_dense_density(monkeypatch, n, dofs):
     info = grid_log_likelihood(basis, means, cov, phases, values, dofs, names, var)
     _close(info, _innovation(monkeypatch, basis, means, cov, phases, values, dofs, names, var))
     _close(info, _dense(basis, means, cov, phases, values, dofs, var))
+    # the information form itself at any n (grid_log_likelihood takes it for n > N only)
+    direct = grid_information_log_likelihood(basis, means, cov, phases, values,
+                                             var.expand(n, len(dofs)), dofs,
+                                             predicted_var_bound(basis, cov), 1 << 26)
+    _close(direct, _dense(basis, means, cov, phases, values, dofs, var))
 
 
 def test_whole_sequence_diagonal_noise_is_per_entry(monkeypatch):
@@ -157,5 +162,8 @@ def test_property_equals_the_dense_density(seed, K, n, P, N):
     values = torch.randn(n, P, generator=g, dtype=F64)
     var = 0.01 + 0.1 * torch.rand(P, generator=g, dtype=F64)
     names = [f"q{i}" for i in range(D)]
-    info = grid_log_likelihood(basis, means, cov, phases, values, dofs, names, var)
+    info = grid_information_log_likelihood(basis, means, cov, phases, values,
+                                           var.expand(n, P), dofs,
+                                           predicted_var_bound(basis, cov), 1 << 26)
     _close(info, _dense(basis, means, cov, phases, values, dofs, var), 1e-8)
+    assert grid_log_likelihood(basis, means, cov, phases, values, dofs, names, var).shape == (3, K)

@@ -191,7 +191,10 @@ def grid_log_likelihood(basis: RBFBasis, means: torch.Tensor, covariances: torch
                        compress=bound)
     variances = entry_variances(noise, P, n, default_noise)
     vals = torch.as_tensor(values, dtype=means.dtype, device=means.device)
-    if variances is not None and vals.numel() == n * P:
+    # more rows than basis functions: the innovation form would factor a P N x P N matrix
+    # too (compressed), after two products with Sigma; with fewer rows its n P x n P
+    # innovation is the smaller one (12 DoFs, 15 rows: 1.3 s against 2.9 s)
+    if variances is not None and vals.numel() == n * P and n > MIN_STEPS_PER_BASIS * N:
         ll = grid_information_log_likelihood(basis, means, covariances, phases,
                                              vals.reshape(n, P), variances, dof_list, bound,
                                              max_bytes)
