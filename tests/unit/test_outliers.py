@@ -92,3 +92,22 @@ def test_fit_warns_and_the_lone_component_names_its_demo():
     with warnings.catch_warnings():
         warnings.simplefilter("error")         # the clean data: no such warning
         tp.InteractionProMP(n_components=3, n_basis=8, random_state=0).fit(demos)
+
+
+def test_several_recordings_in_other_units_are_all_named():
+    """Three of 36 demos with the robot's DoFs in degrees: each one alone is ~5x the pooled
+    others (the other two among them); compared with the demos outside their group, all
+    three are named, each with the other two."""
+    demos = tp.sim.two_agent(seed=0)
+    ys = list(demos.trajectories)
+    for i in (3, 20, 30):
+        ys[i] = ys[i].clone()
+        ys[i][:, demos.inferred] *= 57.3
+    odd = tp.Demonstrations(ys, demos.times, dof_names=demos.dof_names,
+                            observed=demos.observed)
+    msgs = odd_demos(odd)
+    assert [m.split(":")[0] for m in msgs] == ["demo 3", "demo 20", "demo 30"]
+    assert "so are demo(s) 20, 30" in msgs[0] and "'b_0'" in msgs[0]
+    assert all("x those of the other demos" in m for m in msgs)
+    with pytest.warns(UserWarning, match="demo 20"):
+        tp.InteractionProMP(n_components=4, n_basis=8).fit(odd)

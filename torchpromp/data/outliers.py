@@ -10,7 +10,9 @@ with the others, on the scale of its values and on its duration:
   the same DoF over every *other* demo's samples, above ``factor``: a file (or some of its
   columns) in a unit 30x or more smaller. Pooling the other demos' samples keeps an agent
   that stays still in most tasks (a robot at its home pose, values near 0) from making the
-  demos of the task in which it moves look odd.
+  demos of the task in which it moves look odd. Several such files hide each other in that
+  pool, so a small group of demos (at most an eighth of them) whose values in a DoF are all
+  ``factor`` times those of the demos outside it is named too.
 * **too small**, in every DoF at once: the demo's RMS below ``1 / factor`` of the median
   demo's in every DoF that varies (metres among millimetres). Per DoF this could not be
   told from a still agent.
@@ -48,6 +50,33 @@ def _ratio_words(ratio: float) -> str:
     return f"{ratio:.3g}x" if ratio >= 1 else f"1/{1 / ratio:.3g}"
 
 
+def _large_groups(sq: torch.Tensor, n: torch.Tensor, rms: torch.Tensor, factor: float):
+    """Small groups of demos that are all ``factor`` times larger, per DoF, than the rest.
+
+    Several files in other units hide each other from the one-demo test (3 of 48 demos in
+    degrees make the pooled RMS of the "others" of each ~12x the radians', their own 57x
+    only ~5x that): per DoF, the s largest demos (``2 <= s <= max(2, M // 8)``) are named
+    when the smallest of them is above ``factor`` x the pooled RMS of the other M - s. A
+    task in which an otherwise still agent moves is a group too, hence the small bound.
+
+    Returns:
+        ``((M, D) ratio to the rest, 0 where not in a group; {demo: its group's others})``.
+    """
+    M, D = rms.shape
+    out = torch.zeros_like(rms)
+    mates: dict = {}
+    for d in range(D):
+        order = rms[:, d].argsort(descending=True).tolist()
+        for size in range(2, max(2, M // 8) + 1):
+            members, rest = order[:size], order[size:]
+            ref = math.sqrt(float(sq[rest, d].sum()) / float(n[rest].sum()))
+            if ref > 0 and float(rms[members[-1], d]) > factor * ref:
+                for i in members:
+                    out[i, d] = max(float(out[i, d]), float(rms[i, d]) / ref)
+                    mates.setdefault(i, set()).update(j for j in members if j != i)
+    return out, mates
+
+
 def odd_demos(demos, factor: float = ODD_FACTOR) -> list[str]:
     """Messages naming the demos whose values or duration are off by a unit's factor.
 
@@ -71,17 +100,22 @@ def odd_demos(demos, factor: float = ODD_FACTOR) -> list[str]:
     names = list(demos.dof_names)
     out = []
     flags = (others > 0) & (rms > factor * others)                               # (M, D)
-    for i in flags.any(1).nonzero().flatten().tolist():
-        big = flags[i].nonzero().flatten().tolist()
-        if big:
-            r = float((rms[i, big] / others[i, big]).median())
-            which = ("every DoF" if len(big) == len(names) else
-                     "DoF(s) " + ", ".join(repr(names[d]) for d in big[:4])
-                     + (f" and {len(big) - 4} more" if len(big) > 4 else ""))
-            hint = " (millimetres for metres?)" if abs(math.log10(r / 1000.0)) < 0.5 else ""
-            out.append(f"{demos.describe(i)}: its values are {_ratio_words(r)} those of the "
-                       f"other demos in {which}{hint}; a recording in other units gets a "
-                       "mixture component of its own. Convert it to the units of the others")
+    ratio = torch.where(flags, rms / others.clamp_min(1e-300), 0.0)
+    group, mates = _large_groups(sq, n, rms, factor)
+    for i in (flags | (group > 0)).any(1).nonzero().flatten().tolist():
+        big = (flags[i] | (group[i] > 0)).nonzero().flatten().tolist()
+        r = float(torch.where(flags[i, big], ratio[i, big], group[i, big]).median())
+        which = ("every DoF" if len(big) == len(names) else
+                 "DoF(s) " + ", ".join(repr(names[d]) for d in big[:4])
+                 + (f" and {len(big) - 4} more" if len(big) > 4 else ""))
+        hint = " (millimetres for metres?)" if abs(math.log10(r / 1000.0)) < 0.5 else ""
+        co = sorted(mates.get(i, ()))
+        also = (f" (so are demo(s) {', '.join(str(j) for j in co[:6])}"
+                f"{' ...' if len(co) > 6 else ''}: each compared with the demos outside this "
+                "group)" if co else "")
+        out.append(f"{demos.describe(i)}: its values are {_ratio_words(r)} those of the "
+                   f"other demos in {which}{also}{hint}; a recording in other units gets a "
+                   "mixture component of its own. Convert it to the units of the others")
     med = rms.median(0).values
     varies = med > 0
     if bool(varies.any()):
