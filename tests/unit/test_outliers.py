@@ -8,7 +8,7 @@ import pytest
 import torch
 
 import torchpromp as tp
-from torchpromp.data.outliers import MIN_DEMOS, odd_demos
+from torchpromp.data.outliers import MIN_DEMOS, odd_demos, residual_outliers
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -111,3 +111,49 @@ def test_several_recordings_in_other_units_are_all_named():
     assert all("x those of the other demos" in m for m in msgs)
     with pytest.warns(UserWarning, match="demo 20"):
         tp.InteractionProMP(n_components=4, n_basis=8).fit(odd)
+
+
+def _own_fits(demos):
+    model = tp.InteractionProMP(n_components=1, n_basis=20)
+    model.dof_names = list(demos.dof_names)
+    return model.fitted_trajectories(demos, model.project(demos))
+
+
+@pytest.mark.parametrize("data", ["toolbox", "pole", "two_agent", "handover_realistic",
+                                  "weak_coupling"])
+def test_clean_data_sets_have_no_residual_outlier(data):
+    demos = (tp.Demonstrations.load(data) if data in ("toolbox",)
+             else getattr(tp.sim, data)(seed=3))
+    assert residual_outliers(demos, _own_fits(demos)) == []
+
+
+def test_a_flickering_marker_that_sets_the_noise_is_named_at_fit():
+    """Every other sample of one coordinate 11 cm off for 60 samples: that demo's residual
+    variance is ~60x the median demo's and nearly triples the DoF's noise estimate."""
+    demos = tp.sim.two_agent(seed=0)
+    y = demos.trajectories[7].clone()
+    y[40:100:2, 13] += 0.11
+    bad = _with(demos, 7, values=y)
+    (msg,) = residual_outliers(bad, _own_fits(bad))
+    assert msg.startswith("demo 7 (rec_007.csv): its samples lie far from its own fitted "
+                          "trajectory in DoF(s) 'b_1'") and "t = " in msg
+    with pytest.warns(UserWarning, match="demo 7 .*'b_1'.*noise estimate"):
+        tp.InteractionProMP(n_components=4, n_basis=8).fit(bad)
+    # one spike is not worth a warning: it hardly moves the noise estimate
+    y = demos.trajectories[7].clone()
+    y[90, 14] -= 0.05
+    spike = _with(demos, 7, values=y)
+    assert residual_outliers(spike, _own_fits(spike)) == []
+
+
+def test_an_agent_at_rest_with_exact_fits_is_not_named():
+    """A DoF fitted (almost) exactly by every demo but one, e.g. a robot at rest: residuals
+    below 1e-6 of the DoF's variance are never named."""
+    demos = tp.sim.two_agent(seed=1)
+    ys = [y.clone() for y in demos.trajectories]
+    for i, y in enumerate(ys):
+        y[:, 20] = 0.3 if i else 0.3 + 1e-5 * torch.sin(torch.arange(len(y)) * 1.0)
+    flat = _with(demos, 0, values=ys[0])
+    flat = tp.Demonstrations(ys, demos.times, dof_names=demos.dof_names,
+                             observed=demos.observed)
+    assert residual_outliers(flat, _own_fits(flat)) == []

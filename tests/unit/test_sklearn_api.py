@@ -60,6 +60,7 @@ def test_repr_shows_fit_status(fitted):
     model, _ = fitted
     r = repr(model)
     assert "observed ['dof0']" in r and "inferred ['dof1']" in r and "converged" in r
+    assert f"variance_scale_={model.variance_scale_:.3g}" in r and "x the residual variance" in r
     assert "not fitted" in repr(tp.InteractionProMP(3))
     with pytest.raises(RuntimeError, match="not fitted"):
         tp.InteractionProMP(3).score_samples([np.zeros((5, 2))])

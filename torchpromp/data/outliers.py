@@ -31,7 +31,16 @@ import math
 
 import torch
 
-__all__ = ["CLOCK_MIN_SAMPLES", "MIN_DEMOS", "ODD_FACTOR", "clock_columns", "odd_demos"]
+__all__ = [
+    "CLOCK_MIN_SAMPLES",
+    "MIN_DEMOS",
+    "NOISE_SHARE",
+    "ODD_FACTOR",
+    "RESIDUAL_RELEVANCE",
+    "clock_columns",
+    "odd_demos",
+    "residual_outliers",
+]
 
 #: a demo is named when it is this many times larger (or smaller) than the median demo;
 #: unit mistakes are 10^3 (mm/m, ms/s), 100 (cm) or 60 (min/s); real demos of one data
@@ -40,6 +49,13 @@ ODD_FACTOR = 30.0
 
 #: the fewest demos with which a median demo means something
 MIN_DEMOS = 4
+
+#: a demo whose residuals raise a DoF's pooled residual variance (its noise estimate) this
+#: many times over the other demos' is named by :func:`residual_outliers`
+NOISE_SHARE = 2.0
+
+#: residual variances below this fraction of the largest DoF variance are never named
+RESIDUAL_RELEVANCE = 1e-6
 
 #: the fewest samples per demo with which a column is named a clock (a few samples of any
 #: smooth DoF can rise evenly)
@@ -136,6 +152,67 @@ def odd_demos(demos, factor: float = ODD_FACTOR) -> list[str]:
                 out.append(f"{demos.describe(i)} lasts {d:.4g} s, {_ratio_words(r)} the median "
                            f"demo's {med_d:.4g} s{hint}; durations set the phase and the "
                            "speed prior of phase estimation. Give its times in seconds")
+    return out
+
+
+def residual_outliers(demos, fitted: list, factor: float = ODD_FACTOR,
+                      share: float = NOISE_SHARE) -> list[str]:
+    """Messages naming the demos whose samples lie far from their own fitted trajectory.
+
+    The noise of a DoF (``obs_noise_``, the band's recording noise) is a multiple of the
+    residual variance of the demos' samples about their own ProMP fits, pooled over every
+    sample. One demo with a glitch (a marker swap, an 11 cm jump of one sample, a joint
+    wrapping by 2 pi) can set most of it: its noise estimate then widens every band and
+    weakens conditioning on that DoF. A demo is named for a DoF when its residual variance
+    there is above ``factor`` x the median demo's (and above :data:`RESIDUAL_RELEVANCE` x
+    the largest DoF variance) *and* it raises the pooled residual variance ``share`` times over
+    that of the other demos.
+
+    Args:
+        demos: :class:`~torchpromp.Demonstrations` (M demos, ``(T_i, D)`` each).
+        fitted: M tensors ``(T_i, D)``, each demo's own fitted trajectory (eq. 1, 8).
+        factor: the ratio to the median demo's residual variance.
+        share: the ratio of the pooled residual variance with the demo to that without it.
+
+    Returns:
+        one message per such demo (naming the demo, its file when known, the DoFs, the
+        largest deviation and its time); empty when M < :data:`MIN_DEMOS`.
+    """
+    M = len(demos)
+    if M < MIN_DEMOS:
+        return []
+    res = [(y.to(torch.float64) - f.to(torch.float64)) for y, f in zip(demos.trajectories,
+                                                                        fitted)]
+    ss = torch.stack([r.pow(2).sum(0) for r in res])                            # (M, D)
+    n = torch.tensor([float(r.shape[0]) for r in res], dtype=torch.float64)[:, None]
+    ms = ss / n
+    y = torch.cat([t.to(torch.float64) for t in demos.trajectories])
+    # residuals below 1e-6 of the largest DoF variance matter nowhere (a DoF fitted exactly
+    # by most demos, e.g. an agent at rest, has a median residual of ~0)
+    floor = RESIDUAL_RELEVANCE * float(y.var(0, correction=0).max())
+    med = ms.median(0).values.clamp_min(floor)
+    pooled = ss.sum(0) / n.sum()
+    others = 1.0 - torch.eye(M, dtype=ss.dtype)       # no cancellation when one dominates
+    without = (others @ ss) / (n.sum() - n)                                      # (M, D)
+    flags = (ms > factor * med) & (pooled > share * without) & (without > 0)
+    names = list(demos.dof_names)
+    out = []
+    for i in flags.any(1).nonzero().flatten().tolist():
+        dofs = flags[i].nonzero().flatten().tolist()
+        worst = max(dofs, key=lambda d: float(ms[i, d] / med[d].clamp_min(1e-300)))
+        t = int(res[i][:, worst].abs().argmax())
+        which = ", ".join(repr(names[d]) for d in dofs[:4]) + (
+            f" and {len(dofs) - 4} more" if len(dofs) > 4 else "")
+        out.append(
+            f"{demos.describe(i)}: its samples lie far from its own fitted trajectory in "
+            f"DoF(s) {which} (residual variance {float(ms[i, worst] / med[worst]):.3g}x the "
+            f"median demo's; the largest deviation {float(res[i][t, worst]):.3g} at sample "
+            f"{t}, t = {float(demos.times[i][t]):.4g} s, in {names[worst]!r}): a glitch, a "
+            f"jump or a swapped marker? This demo raises the DoF's noise estimate "
+            f"{float(pooled[worst] / without[i, worst]):.3g}x over the other demos', which "
+            "widens every band and weakens conditioning on it. Mark the bad samples NaN "
+            "(missing) or "
+            "leave the demo out")
     return out
 
 

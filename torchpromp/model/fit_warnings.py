@@ -22,7 +22,7 @@ from ..core.exceptions import (
 )
 from ..core.regularization import VARIANCE_FLOOR, floored_columns
 from ..data.demonstrations import Demonstrations
-from ..data.outliers import odd_demos
+from ..data.outliers import odd_demos, residual_outliers
 
 __all__ = ["LABEL_AGREEMENT", "MIN_EFFECTIVE_DEMOS", "Notes", "adjusted_rand_index",
            "collect_degenerate", "warn_data", "warn_degenerate", "warn_label_disagreement"]
@@ -35,14 +35,15 @@ LABEL_AGREEMENT = 0.8
 
 
 def warn_data(dof_names: list, demos: Demonstrations, sums: torch.Tensor,
-              shift: torch.Tensor) -> None:
+              shift: torch.Tensor, fitted: list | None = None) -> None:
     """Warn about the training data before EM.
 
     A DoF whose values are far below another's variation (units about 1e5 times apart, e.g.
     micrometres next to metres; :func:`~torchpromp.core.regularization.floored_columns`) has
     its variance floored: its regularizer and noise dwarf its own variation, and
     conditioning on it does nothing. A demo in other units, or with a clock in other units,
-    is named (:func:`~torchpromp.data.outliers.odd_demos`).
+    is named (:func:`~torchpromp.data.outliers.odd_demos`), and so is a demo whose samples
+    set most of a DoF's noise estimate (:func:`~torchpromp.data.outliers.residual_outliers`).
 
     Args:
         dof_names: the D DoF names.
@@ -51,6 +52,8 @@ def warn_data(dof_names: list, demos: Demonstrations, sums: torch.Tensor,
             (:func:`~torchpromp.core.regularization.data_sums`).
         shift: ``(4*D + D*N,)`` their common shift
             (:func:`~torchpromp.core.regularization.data_shift`).
+        fitted: M tensors ``(T_i, D)``, the demos' own fitted trajectories; None: the
+            residuals are not checked.
     """
     D = len(dof_names)
     small = floored_columns(sums[:, D:2 * D], shift[D:2 * D])
@@ -62,7 +65,10 @@ def warn_data(dof_names: list, demos: Demonstrations, sums: torch.Tensor,
                       "on them does nothing). Give every DoF in units of comparable "
                       "size (e.g. all positions in metres)", UserWarning,
                       stacklevel=user_stacklevel())
-    for message in odd_demos(demos):
+    messages = odd_demos(demos)
+    if fitted is not None and not messages:     # a file in other units has odd residuals too
+        messages = residual_outliers(demos, fitted)
+    for message in messages:
         warnings.warn(message, UserWarning, stacklevel=user_stacklevel())
 
 

@@ -214,7 +214,7 @@ class FittingMixin:
         shift = self.data_shift(demos, W)
         sums = self.data_sums(demos, W, shift)
         if self.preset_ is None:              # fold fits: the full fit has warned already
-            warn_data(self.dof_names, demos, sums, shift)
+            warn_data(self.dof_names, demos, sums, shift, self.fitted_trajectories(demos, W))
         regs = self.regularizers(sums, shift)
         shrink = self.shrinkage_factor(analytic or single)
         spread = duration_log_std(demos.durations)

@@ -261,9 +261,13 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
         inf = [names[i] for i in self.inferred]
         status = (f"converged in {self.n_iter_} EM iterations" if self.converged_ else
                   f"NOT converged after {self.n_iter_} EM iterations")
+        noise = (f"noise {self.noise_scale_:.3g}x the residual variance"
+                 if self.obs_noise == "auto" else f"obs_noise={self.obs_noise!r}")
         return (f"{head},\n  D={self.n_dofs} DoFs: observed {obs}, inferred {inf},\n"
                 f"  weights {[round(w, 3) for w in self.weights_.tolist()]}, "
                 f"reg_covar_={self.reg_covar_}, coupling_shrinkage_={self.coupling_shrinkage_},"
+                f"\n  {noise}, variance_scale_="
+                f"{self.variance_scale_:.3g}, timing_temperature_={self.timing_temperature_:.3g}"
                 f"\n  fitted: {status}, lower bound {self.lower_bound_:.4g})")
 
     # ------------------------------------------------------------------ basis / weights
