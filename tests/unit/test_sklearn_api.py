@@ -60,7 +60,10 @@ def test_repr_shows_fit_status(fitted):
     model, _ = fitted
     r = repr(model)
     assert "observed ['dof0']" in r and "inferred ['dof1']" in r and "converged" in r
-    assert f"variance_scale_={model.variance_scale_:.3g}" in r and "x the residual variance" in r
+    assert f"variance_scale_={model.variance_scale_:.3g}" in r
+    assert f"obs_noise={model.obs_noise!r}" in r               # a numeric noise is shown as given
+    auto = tp.InteractionProMP(n_components=2, n_basis=5).fit(fitted[1], observed=[0])
+    assert f"noise {auto.noise_scale_:.3g}x the residual variance" in repr(auto)
     assert "not fitted" in repr(tp.InteractionProMP(3))
     with pytest.raises(RuntimeError, match="not fitted"):
         tp.InteractionProMP(3).score_samples([np.zeros((5, 2))])
