@@ -181,10 +181,12 @@ def residual_outliers(demos, fitted: list, factor: float = ODD_FACTOR,
     M = len(demos)
     if M < MIN_DEMOS:
         return []
-    res = [(y.to(torch.float64) - f.to(torch.float64)) for y, f in zip(demos.trajectories,
-                                                                        fitted)]
+    # the fits live on the model's device, the demos where they were loaded
+    res = [y.to(torch.float64) - f.detach().to(y.device, torch.float64)
+           for y, f in zip(demos.trajectories, fitted)]
     ss = torch.stack([r.pow(2).sum(0) for r in res])                            # (M, D)
-    n = torch.tensor([float(r.shape[0]) for r in res], dtype=torch.float64)[:, None]
+    n = torch.tensor([float(r.shape[0]) for r in res], dtype=torch.float64,
+                     device=ss.device)[:, None]
     ms = ss / n
     y = torch.cat([t.to(torch.float64) for t in demos.trajectories])
     # residuals below 1e-6 of the largest DoF variance matter nowhere (a DoF fitted exactly
@@ -192,7 +194,7 @@ def residual_outliers(demos, fitted: list, factor: float = ODD_FACTOR,
     floor = RESIDUAL_RELEVANCE * float(y.var(0, correction=0).max())
     med = ms.median(0).values.clamp_min(floor)
     pooled = ss.sum(0) / n.sum()
-    others = 1.0 - torch.eye(M, dtype=ss.dtype)       # no cancellation when one dominates
+    others = 1.0 - torch.eye(M, dtype=ss.dtype, device=ss.device)   # no cancellation
     without = (others @ ss) / (n.sum() - n)                                      # (M, D)
     flags = (ms > factor * med) & (pooled > share * without) & (without > 0)
     names = list(demos.dof_names)
