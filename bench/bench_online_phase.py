@@ -13,12 +13,15 @@ One intra-op thread (a controller thread); medians over the updates after the fi
 Every sample is read here (``timing_spacing=None``: the cost of one update); by default the
 timing reads at most one sample per ``min(speed_factors) * duration_ / 28`` seconds
 (``core/phase_thinning``) and the others cost nothing: the last column is the share of this
-stream's samples that the default reads.
+stream's samples that the default reads. A second table times the batch estimator on the
+first half of the demo in information form (``core/information_form``, the default where it
+applies) and in the innovation form it replaced.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import statistics
 import time
 import warnings
@@ -94,6 +97,38 @@ def main() -> None:
                   f"{r['state']:.0f} | {r['first']:.3f} | {r['update']:.4f} | "
                   f"{r['batch']:.3f} | {r['batch'] / r['update']:.1f} | {r['same']} | "
                   f"{r['read']:.0%} |")
+    batch_forms(a.quick)
+
+
+def batch_forms(quick: bool) -> None:
+    """The batch estimator on the first half of the streamed demo (the default thinning,
+    refined): the timing likelihood in information form (the default where it applies)
+    against the innovation form it replaced, best of 3 alternating runs each."""
+    from torchpromp.core import information_form
+
+    print("\n`tp.estimate_phase` on the first half of the test demo, default grid and "
+          "thinning: information form against innovation form (best of "
+          f"{1 if quick else 3})\n")
+    print("| data | observed DoFs | samples | innovation [s] | information [s] | ratio | "
+          "same estimate | max diff. of the log-marginals |")
+    print("|---|---|---|---|---|---|---|---|")
+    for name in ("toolbox", "two_agent"):
+        model, times, values, dofs = case(name)
+        n = len(times) // 2
+        best, est = {True: math.inf, False: math.inf}, {}
+        for _ in range(1 if quick else 3):
+            for form in (False, True):
+                information_form.INFORMATION_FORM = form
+                t0 = time.perf_counter()
+                est[form] = tp.estimate_phase(model, times[:n], values[:n], dofs=dofs)
+                best[form] = min(best[form], time.perf_counter() - t0)
+        information_form.INFORMATION_FORM = True
+        same = (est[True].alpha == est[False].alpha and est[True].t0 == est[False].t0
+                and est[True].component == est[False].component)
+        diff = float((est[True].component_log_marginal
+                      - est[False].component_log_marginal).abs().max())
+        print(f"| {name} | {len(dofs)} | {n} | {best[False]:.2f} | {best[True]:.2f} | "
+              f"{best[False] / best[True]:.1f} | {same} | {diff:.1e} |")
 
 
 if __name__ == "__main__":
