@@ -167,3 +167,21 @@ def test_property_equals_the_dense_density(seed, K, n, P, N):
                                            predicted_var_bound(basis, cov), 1 << 26)
     _close(info, _dense(basis, means, cov, phases, values, dofs, var), 1e-8)
     assert grid_log_likelihood(basis, means, cov, phases, values, dofs, names, var).shape == (3, K)
+
+
+def test_an_ill_conditioned_covariance_takes_the_innovation_form(monkeypatch):
+    """A nearly singular observed block (condition ~1e14, as a numeric reg_covar of 1e-14
+    gives) would cost the information form whole nats; it steps aside, and the grid equals
+    the innovation form."""
+    basis, means, cov, phases, g = _problem(8, n=15)
+    A = torch.randn(2, 24, 3, generator=g, dtype=F64)
+    cov = A @ A.transpose(-1, -2) + 1e-13 * torch.eye(24, dtype=F64)       # rank 3 + tiny
+    values = torch.randn(15, 2, generator=g, dtype=F64)
+    var = torch.full((15, 2), 0.02, dtype=F64)
+    bound = predicted_var_bound(basis, cov)
+    assert grid_information_log_likelihood(basis, means, cov, phases, values, var, [0, 1],
+                                           bound, 1 << 26) is None
+    names = [f"q{i}" for i in range(4)]
+    out = grid_log_likelihood(basis, means, cov, phases, values, [0, 1], names, var[0])
+    assert torch.equal(out, _innovation(monkeypatch, basis, means, cov, phases, values,
+                                        [0, 1], names, var[0]))

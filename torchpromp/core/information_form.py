@@ -26,8 +26,9 @@ nearly cancel when the noise is small against the prior). Where it does not appl
 :func:`grid_information_log_likelihood` returns None and the caller takes the innovation
 form: noise correlated across entries, noise small enough to count as exact (the
 exact-observation checks of the innovation form then decide, as in
-:func:`~torchpromp.core.compression.may_be_exact`), or a covariance whose observed block is
-not numerically positive definite.
+:func:`~torchpromp.core.compression.may_be_exact`), or an observed covariance block whose
+condition number is above :data:`MAX_CONDITION` (``Sigma^{-1}`` is formed explicitly; a
+tiny numeric ``reg_covar`` makes the blocks nearly singular).
 """
 
 from __future__ import annotations
@@ -37,11 +38,17 @@ import torch
 from .compression import may_be_exact
 from .linalg import LOG_2PI
 
-__all__ = ["INFORMATION_FORM", "grid_information_log_likelihood"]
+__all__ = ["INFORMATION_FORM", "MAX_CONDITION", "grid_information_log_likelihood"]
 
 #: score candidate timings in information form where it applies; False: always the
 #: innovation form (the differential tests compare the two)
 INFORMATION_FORM = True
+
+#: observed covariance blocks of a larger condition number take the innovation form: the
+#: error of ``log |Sigma| + log |Sigma^{-1} + H^T R^{-1} H|`` grows as ~5e-15 x the
+#: condition number [nats] (a helper's audit: 0.019 at 3.6e12, 1.5 at 3.6e14 with numeric
+#: ``reg_covar`` 1e-12 / 1e-14); the defaults' blocks stay below ~1e4
+MAX_CONDITION = 1e8
 
 
 def grid_information_log_likelihood(basis, means: torch.Tensor, covariances: torch.Tensor,
@@ -81,6 +88,9 @@ def grid_information_log_likelihood(basis, means: torch.Tensor, covariances: tor
     dofs = torch.tensor([dof_list[p] for p in order], device=means.device)
     idx = (dofs[:, None] * N + torch.arange(N, device=means.device)).reshape(-1)
     cov = covariances.to(f64).index_select(-1, idx).index_select(-2, idx)   # (K, f, f)
+    eig = torch.linalg.eigvalsh(cov)                                  # (K, f) ascending
+    if not bool((eig[:, 0] > eig[:, -1] / MAX_CONDITION).all()):
+        return None              # Sigma^{-1} would lose the digits the terms differ by
     L, info = torch.linalg.cholesky_ex(cov)
     if bool(info.any()):
         return None
