@@ -137,6 +137,7 @@ def test_a_flickering_marker_that_sets_the_noise_is_named_at_fit():
     (msg,) = residual_outliers(bad, _own_fits(bad))
     assert msg.startswith("demo 7 (rec_007.csv): its samples lie far from its own fitted "
                           "trajectory in DoF(s) 'b_1'") and "t = " in msg
+    assert "missing='interpolate'" in msg
     with pytest.warns(UserWarning, match="demo 7 .*'b_1'.*noise estimate"):
         tp.InteractionProMP(n_components=4, n_basis=8).fit(bad)
     # one spike is not worth a warning: it hardly moves the noise estimate
@@ -157,3 +158,56 @@ def test_an_agent_at_rest_with_exact_fits_is_not_named():
     flat = tp.Demonstrations(ys, demos.times, dof_names=demos.dof_names,
                              observed=demos.observed)
     assert residual_outliers(flat, _own_fits(flat)) == []
+
+
+def test_a_task_in_which_a_still_agent_moves_is_not_a_group_in_other_units():
+    """The robot at 0 +- 1e-4 rad in every toolbox demo but 4 of one task (37 demos, so
+    groups of up to 4 are tested): the movers are one another's nearest neighbours by the
+    human's motion, a task, not files in other units. Exact zeros have no scale at all."""
+    base = tp.Demonstrations.load("toolbox")
+    inf, labels = list(base.inferred), [int(x) for x in base.labels]
+    movers = [i for i in range(len(base)) if labels[i] == 0][:4]
+    keep = movers + [i for i in range(len(base)) if labels[i] != 0]
+    g = torch.Generator().manual_seed(0)
+    ys = []
+    for i in keep:
+        y = base.trajectories[i].clone()
+        if i not in movers:
+            y[:, inf] = 1e-4 * torch.randn(y[:, inf].shape, generator=g, dtype=y.dtype)
+        ys.append(y)
+    still = tp.Demonstrations(ys, [base.times[i] for i in keep], dof_names=base.dof_names,
+                              observed=base.observed)
+    assert odd_demos(still) == []
+    zeros = [y.clone() for y in base.trajectories]
+    for y in zeros[5:]:
+        y[:, inf] = 0.0
+    assert odd_demos(tp.Demonstrations(zeros, base.times, dof_names=base.dof_names,
+                                       observed=base.observed)) == []
+
+
+def test_a_file_in_other_units_is_named_beside_a_smaller_one():
+    """One joint in degrees in demo 24 (72x the others) and in demo 7, whose task moves that
+    joint little (21x): 7 stays below the factor, 24 is still named (it was hidden by 7)."""
+    base = tp.Demonstrations.load("toolbox")
+    j = list(base.inferred)[0]
+    ys = [y.clone() for y in base.trajectories]
+    for i in (7, 24):
+        ys[i][:, j] *= 57.3
+    msgs = odd_demos(tp.Demonstrations(ys, base.times, dof_names=base.dof_names,
+                                       observed=base.observed))
+    assert [m.split(":")[0] for m in msgs] == ["demo 24"] and "'robot_q1'" in msgs[0]
+
+
+def test_an_agent_moving_in_few_demos_has_no_residual_outlier():
+    """The inferred agent exactly 0 in all demos but 2: no majority of moving demos to
+    compare their residuals with; 4 demos (planar_arm) are too few as well."""
+    base = tp.sim.two_agent(seed=0)
+    ys = [y.clone() for y in base.trajectories]
+    for y in ys[2:]:
+        y[:, list(base.inferred)] = 0.0
+    few = tp.Demonstrations(ys, base.times, dof_names=base.dof_names, observed=base.observed)
+    assert residual_outliers(few, _own_fits(few)) == []
+    arm = tp.sim.planar_arm(seed=0)
+    model = tp.InteractionProMP(n_components=1, n_basis=8)
+    model.dof_names = list(arm.dof_names)
+    assert residual_outliers(arm, model.fitted_trajectories(arm, model.project(arm))) == []

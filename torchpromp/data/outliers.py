@@ -11,8 +11,10 @@ with the others, on the scale of its values and on its duration:
   columns) in a unit 30x or more smaller. Pooling the other demos' samples keeps an agent
   that stays still in most tasks (a robot at its home pose, values near 0) from making the
   demos of the task in which it moves look odd. Several such files hide each other in that
-  pool, so a small group of demos (at most an eighth of them) whose values in a DoF are all
-  ``factor`` times those of the demos outside it is named too.
+  pool, so a small group of demos (at most an eighth of them, from 16 demos on) whose
+  values in a DoF are each ``factor`` times those of the demos outside it is named too,
+  unless its demos are one another's nearest neighbours in the other DoFs (a task in which
+  an otherwise still agent moves).
 * **too small**, in every DoF at once: the demo's RMS below ``1 / factor`` of the median
   demo's in every DoF that varies (metres among millimetres). Per DoF this could not be
   told from a still agent.
@@ -57,6 +59,9 @@ NOISE_SHARE = 2.0
 #: residual variances below this fraction of the largest DoF variance are never named
 RESIDUAL_RELEVANCE = 1e-6
 
+#: the fewest demos (moving in a DoF) among which :func:`residual_outliers` names one
+RESIDUAL_MIN_DEMOS = 8
+
 #: the fewest samples per demo with which a column is named a clock (a few samples of any
 #: smooth DoF can rise evenly)
 CLOCK_MIN_SAMPLES = 10
@@ -66,31 +71,67 @@ def _ratio_words(ratio: float) -> str:
     return f"{ratio:.3g}x" if ratio >= 1 else f"1/{1 / ratio:.3g}"
 
 
-def _large_groups(sq: torch.Tensor, n: torch.Tensor, rms: torch.Tensor, factor: float):
-    """Small groups of demos that are all ``factor`` times larger, per DoF, than the rest.
+def _large_groups(trajectories: list, sq: torch.Tensor, n: torch.Tensor, rms: torch.Tensor,
+                  factor: float):
+    """Demos ``factor`` times larger, per DoF, than the rest once a few large ones are set
+    aside.
 
     Several files in other units hide each other from the one-demo test (3 of 48 demos in
     degrees make the pooled RMS of the "others" of each ~12x the radians', their own 57x
-    only ~5x that): per DoF, the s largest demos (``2 <= s <= max(2, M // 8)``) are named
-    when the smallest of them is above ``factor`` x the pooled RMS of the other M - s. A
-    task in which an otherwise still agent moves is a group too, hence the small bound.
+    only ~5x that). Per DoF, with the s largest demos set aside (``2 <= s <= M // 8``, so
+    none below 16 demos), those of them above ``factor`` x the pooled RMS of the other M - s
+    are named (a rest that is zero up to roundoff has no scale to compare with), unless
+    they are a task in which an otherwise still agent moves: their nearest neighbours in
+    the other DoFs are then among the s (:func:`_is_a_task`), while a file in other units
+    has its own task's demos in the rest.
 
     Returns:
-        ``((M, D) ratio to the rest, 0 where not in a group; {demo: its group's others})``.
+        ``((M, D) ratio to the rest, 0 where not named; {demo: the others named with it})``.
     """
     M, D = rms.shape
-    out = torch.zeros_like(rms)
-    mates: dict = {}
+    found = []                                             # (d, named, set aside, refs)
     for d in range(D):
         order = rms[:, d].argsort(descending=True).tolist()
-        for size in range(2, max(2, M // 8) + 1):
-            members, rest = order[:size], order[size:]
+        top = float(rms[order[0], d])
+        for size in range(2, M // 8 + 1):
+            rest = order[size:]
             ref = math.sqrt(float(sq[rest, d].sum()) / float(n[rest].sum()))
-            if ref > 0 and float(rms[members[-1], d]) > factor * ref:
-                for i in members:
-                    out[i, d] = max(float(out[i, d]), float(rms[i, d]) / ref)
-                    mates.setdefault(i, set()).update(j for j in members if j != i)
+            if ref <= 1e-12 * top:
+                continue
+            big = [i for i in order[:size] if float(rms[i, d]) > factor * ref]
+            if big:
+                found.append((d, big, set(order[:size]), ref))
+    candidate = torch.zeros_like(rms, dtype=torch.bool)
+    for d, big, _, _ in found:
+        candidate[big, d] = True
+    out = torch.zeros_like(rms)
+    mates: dict = {}
+    for d, big, aside, ref in found:
+        if _is_a_task(trajectories, big, aside, candidate[sorted(aside)].any(0)):
+            continue
+        for i in big:
+            out[i, d] = max(float(out[i, d]), float(rms[i, d]) / ref)
+            mates.setdefault(i, set()).update(j for j in big if j != i)
     return out, mates
+
+
+def _is_a_task(trajectories: list, named: list, aside: set, flagged: torch.Tensor) -> bool:
+    """Whether most of the ``named`` demos have their nearest neighbour among the ``aside``
+    ones, by the DoFs not ``flagged`` (each demo resampled to 32 points), or by every DoF
+    scaled by each demo's own RMS when all are flagged."""
+    keep = ~flagged
+    rows = []
+    for y in trajectories:
+        y = y.to(torch.float64)
+        x = torch.nn.functional.interpolate(y.T[None], size=32, mode="linear",
+                                            align_corners=True)[0].T          # (32, D)
+        x = x[:, keep] if bool(keep.any()) else x / x.pow(2).mean().sqrt().clamp_min(1e-300)
+        rows.append(x.reshape(-1))
+    X = torch.stack(rows)
+    dist = torch.cdist(X[named], X)
+    dist[range(len(named)), named] = math.inf
+    inside = sum(int(row.argmin()) in aside for row in dist)
+    return 2 * inside >= len(named)
 
 
 def odd_demos(demos, factor: float = ODD_FACTOR) -> list[str]:
@@ -117,7 +158,7 @@ def odd_demos(demos, factor: float = ODD_FACTOR) -> list[str]:
     out = []
     flags = (others > 0) & (rms > factor * others)                               # (M, D)
     ratio = torch.where(flags, rms / others.clamp_min(1e-300), 0.0)
-    group, mates = _large_groups(sq, n, rms, factor)
+    group, mates = _large_groups(demos.trajectories, sq, n, rms, factor)
     for i in (flags | (group > 0)).any(1).nonzero().flatten().tolist():
         big = (flags[i] | (group[i] > 0)).nonzero().flatten().tolist()
         r = float(torch.where(flags[i, big], ratio[i, big], group[i, big]).median())
@@ -164,22 +205,23 @@ def residual_outliers(demos, fitted: list, factor: float = ODD_FACTOR,
     sample. One demo with a glitch (a marker swap, an 11 cm jump of one sample, a joint
     wrapping by 2 pi) can set most of it: its noise estimate then widens every band and
     weakens conditioning on that DoF. A demo is named for a DoF when its residual variance
-    there is above ``factor`` x the median demo's (and above :data:`RESIDUAL_RELEVANCE` x
-    the largest DoF variance) *and* it raises the pooled residual variance ``share`` times over
+    there is above ``factor`` x the median of the demos that move in it (and above
+    :data:`RESIDUAL_RELEVANCE` x the largest DoF variance) *and* it raises the pooled residual variance ``share`` times over
     that of the other demos.
 
     Args:
         demos: :class:`~torchpromp.Demonstrations` (M demos, ``(T_i, D)`` each).
         fitted: M tensors ``(T_i, D)``, each demo's own fitted trajectory (eq. 1, 8).
-        factor: the ratio to the median demo's residual variance.
+        factor: the ratio to the median residual variance of the demos that move.
         share: the ratio of the pooled residual variance with the demo to that without it.
 
     Returns:
         one message per such demo (naming the demo, its file when known, the DoFs, the
-        largest deviation and its time); empty when M < :data:`MIN_DEMOS`.
+        largest deviation and its time); none for a DoF in which fewer than
+        :data:`RESIDUAL_MIN_DEMOS` demos move.
     """
     M = len(demos)
-    if M < MIN_DEMOS:
+    if M < RESIDUAL_MIN_DEMOS:
         return []
     # the fits live on the model's device, the demos where they were loaded
     res = [y.to(torch.float64) - f.detach().to(y.device, torch.float64)
@@ -192,11 +234,17 @@ def residual_outliers(demos, fitted: list, factor: float = ODD_FACTOR,
     # residuals below 1e-6 of the largest DoF variance matter nowhere (a DoF fitted exactly
     # by most demos, e.g. an agent at rest, has a median residual of ~0)
     floor = RESIDUAL_RELEVANCE * float(y.var(0, correction=0).max())
-    med = ms.median(0).values.clamp_min(floor)
+    # compared with the demos that move in the DoF (an agent at rest in most demos fits
+    # them exactly); a DoF in which fewer move has no majority to compare with
+    moves = torch.stack([t.to(torch.float64).var(0, correction=0) for t in demos.trajectories])
+    moves = moves.to(ms.device) > floor                                          # (M, D)
+    med = torch.where(moves, ms, torch.nan).nanmedian(0).values.nan_to_num(floor)
+    med = med.clamp_min(floor)
     pooled = ss.sum(0) / n.sum()
     others = 1.0 - torch.eye(M, dtype=ss.dtype, device=ss.device)   # no cancellation
     without = (others @ ss) / (n.sum() - n)                                      # (M, D)
-    flags = (ms > factor * med) & (pooled > share * without) & (without > 0)
+    enough = moves.sum(0) >= RESIDUAL_MIN_DEMOS
+    flags = (ms > factor * med) & (pooled > share * without) & (without > 0) & enough
     names = list(demos.dof_names)
     out = []
     for i in flags.any(1).nonzero().flatten().tolist():
@@ -208,12 +256,12 @@ def residual_outliers(demos, fitted: list, factor: float = ODD_FACTOR,
         out.append(
             f"{demos.describe(i)}: its samples lie far from its own fitted trajectory in "
             f"DoF(s) {which} (residual variance {float(ms[i, worst] / med[worst]):.3g}x the "
-            f"median demo's; the largest deviation {float(res[i][t, worst]):.3g} at sample "
+            f"median moving demo's; the largest deviation {float(res[i][t, worst]):.3g} at sample "
             f"{t}, t = {float(demos.times[i][t]):.4g} s, in {names[worst]!r}): a glitch, a "
             f"jump or a swapped marker? This demo raises the DoF's noise estimate "
             f"{float(pooled[worst] / without[i, worst]):.3g}x over the other demos', which "
             "widens every band and weakens conditioning on it. Mark the bad samples NaN "
-            "(missing) or "
+            "(with Demonstrations(..., missing='interpolate')) or "
             "leave the demo out")
     return out
 
