@@ -106,8 +106,9 @@ def _large_groups(trajectories: list, sq: torch.Tensor, n: torch.Tensor, rms: to
         candidate[big, d] = True
     out = torch.zeros_like(rms)
     mates: dict = {}
+    shapes = _resampled(trajectories) if found else None
     for d, big, aside, ref in found:
-        if _is_a_task(trajectories, big, aside, candidate[sorted(aside)].any(0)):
+        if _is_a_task(shapes, big, aside, candidate[sorted(aside)].any(0)):
             continue
         for i in big:
             out[i, d] = max(float(out[i, d]), float(rms[i, d]) / ref)
@@ -115,19 +116,23 @@ def _large_groups(trajectories: list, sq: torch.Tensor, n: torch.Tensor, rms: to
     return out, mates
 
 
-def _is_a_task(trajectories: list, named: list, aside: set, flagged: torch.Tensor) -> bool:
+def _resampled(trajectories: list) -> torch.Tensor:
+    """``(M, 32, D)``: each demo linearly resampled to 32 points (shapes of any length)."""
+    return torch.stack([torch.nn.functional.interpolate(
+        y.to(torch.float64).T[None], size=32, mode="linear", align_corners=True)[0].T
+        for y in trajectories])
+
+
+def _is_a_task(shapes: torch.Tensor, named: list, aside: set, flagged: torch.Tensor) -> bool:
     """Whether most of the ``named`` demos have their nearest neighbour among the ``aside``
-    ones, by the DoFs not ``flagged`` (each demo resampled to 32 points), or by every DoF
-    scaled by each demo's own RMS when all are flagged."""
+    ones, by the DoFs not ``flagged`` of their resampled ``shapes`` ``(M, 32, D)``, or by
+    every DoF scaled by each demo's own RMS when all are flagged."""
     keep = ~flagged
-    rows = []
-    for y in trajectories:
-        y = y.to(torch.float64)
-        x = torch.nn.functional.interpolate(y.T[None], size=32, mode="linear",
-                                            align_corners=True)[0].T          # (32, D)
-        x = x[:, keep] if bool(keep.any()) else x / x.pow(2).mean().sqrt().clamp_min(1e-300)
-        rows.append(x.reshape(-1))
-    X = torch.stack(rows)
+    if bool(keep.any()):
+        X = shapes[:, :, keep]
+    else:
+        X = shapes / shapes.pow(2).mean((1, 2), keepdim=True).sqrt().clamp_min(1e-300)
+    X = X.reshape(X.shape[0], -1)
     dist = torch.cdist(X[named], X)
     dist[range(len(named)), named] = math.inf
     inside = sum(int(row.argmin()) in aside for row in dist)
