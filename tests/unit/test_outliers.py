@@ -111,6 +111,13 @@ def test_several_recordings_in_other_units_are_all_named():
     assert all("x those of the other demos" in m for m in msgs)
     with pytest.warns(UserWarning, match="demo 20"):
         tp.InteractionProMP(n_components=4, n_basis=8).fit(odd)
+    # whole files in millimetres: no DoF left to find their tasks by, so by their shapes
+    ys = list(demos.trajectories)
+    for i in (5, 17, 29):
+        ys[i] = 1000 * ys[i]
+    mm = tp.Demonstrations(ys, demos.times, dof_names=demos.dof_names,
+                           observed=demos.observed)
+    assert [m.split(":")[0] for m in odd_demos(mm)] == ["demo 5", "demo 17", "demo 29"]
 
 
 def _own_fits(demos):
