@@ -186,20 +186,21 @@ def grid_log_likelihood(basis: RBFBasis, means: torch.Tensor, covariances: torch
         return max(1, min(C, int(max_bytes) // per))
 
     bound = predicted_var_bound(basis, covariances)
-    # the checks of the values and the noise, on one candidate (clear errors as below)
-    build_observations(basis, phases[:1], dof_list, dof_names, values, noise, default_noise,
-                       compress=bound)
-    variances = entry_variances(noise, P, n, default_noise)
-    vals = torch.as_tensor(values, dtype=means.dtype, device=means.device)
     # more rows than basis functions: the innovation form would factor a P N x P N matrix
     # too (compressed), after two products with Sigma; with fewer rows its n P x n P
     # innovation is the smaller one (12 DoFs, 15 rows: 1.3 s against 2.9 s)
-    if variances is not None and vals.numel() == n * P and n > MIN_STEPS_PER_BASIS * N:
-        ll = grid_information_log_likelihood(basis, means, covariances, phases,
-                                             vals.reshape(n, P), variances, dof_list, bound,
-                                             max_bytes)
-        if ll is not None:
-            return ll
+    if n > MIN_STEPS_PER_BASIS * N:
+        # the checks of the values and the noise, on one candidate (the errors of below)
+        build_observations(basis, phases[:1], dof_list, dof_names, values, noise,
+                           default_noise, compress=bound)
+        variances = entry_variances(noise, P, n, default_noise)
+        vals = torch.as_tensor(values, dtype=means.dtype, device=means.device)
+        if variances is not None and vals.numel() == n * P:
+            ll = grid_information_log_likelihood(basis, means, covariances, phases,
+                                                 vals.reshape(n, P), variances, dof_list,
+                                                 bound, max_bytes)
+            if ll is not None:
+                return ll
     # long sequences are compressed to N pseudo-observations per DoF (exactly; eq. 18)
     full_step = chunk(n * P)
     step = chunk(N * P) if n > MIN_STEPS_PER_BASIS * N else full_step
