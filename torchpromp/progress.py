@@ -13,6 +13,7 @@ line of ``train.py``/``evaluate.py``) every bar of the process; without ``tqdm``
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 from contextlib import contextmanager
@@ -121,5 +122,24 @@ def progress_bar(total: int | None, desc: str, enabled: bool = True, rank: int |
     tty = bool(getattr(sys.stderr, "isatty", lambda: False)())
     if delay is None:
         delay = 0.0 if tty else DELAY_SECONDS
-    return tqdm(total=total, desc=desc, unit=unit, file=sys.stderr, delay=float(delay),
-                mininterval=0.1 if tty else 5.0, dynamic_ncols=tty, leave=True)
+    return _line_ending_bar(tqdm)(total=total, desc=desc, unit=unit, file=sys.stderr,
+                                  delay=float(delay), mininterval=0.1 if tty else 5.0,
+                                  dynamic_ncols=tty, leave=True)
+
+
+def _line_ending_bar(tqdm):
+    """``tqdm`` whose ``close`` ends the line whenever the bar was drawn: tqdm counts only
+    the draws of ``update`` as shown, so a bar drawn by ``refresh`` / ``set_postfix_str``
+    alone (a new postfix, the next update throttled) was left without its final state or
+    newline, and the next log record was written on its line; and ``refresh`` drew before
+    the bar's delay."""
+    class LineEndingBar(tqdm):
+        def refresh(self, *args, **kwargs):
+            if self._time() < getattr(self, "start_t", -math.inf) + self.delay:
+                return False                           # not shown yet: keep to the delay
+            drawn = super().refresh(*args, **kwargs)
+            if hasattr(self, "last_print_t"):       # (set by tqdm after its first draw)
+                self.last_print_t = max(self.last_print_t, self._time())
+            return drawn
+
+    return LineEndingBar

@@ -192,8 +192,9 @@ def test_csv_dir_requires_observed_and_lists_the_columns(csv_dir):
         validate_config(cfg, "train", cuda_count=0, cpu_count=2)
     msg = str(exc.value)
     assert msg.startswith("data.observed: data=csv_dir needs the observed (human) columns")
-    assert "['time', 'human_x', 'human_y', 'human_z', 'robot_q1'" in msg
-    assert msg.endswith("fix: data.observed=[human_x,human_y,human_z]")
+    assert "DoF columns of the CSVs are ['human_x', 'human_y', 'human_z', 'robot_q1'" in msg
+    assert msg.endswith("fix: data.observed=[human_x,human_y,human_z] (the columns you will "
+                        "observe at run time)")
     bad = compose("train", ["data=csv_dir", f"data.path={csv_dir}", "data.observed=[hand]"])
     with pytest.raises(ConfigError, match=r"\['hand'\] are not DoF columns"):
         validate_config(bad, "train", cuda_count=0, cpu_count=2)
@@ -224,12 +225,13 @@ def test_sweep_jobs_are_the_cartesian_product_or_each_value():
     assert {j[1] for j in big} == {f"b={i}" for i in range(10)}
 
 
-def _sweep_records(tmp_path, jobs):
+def _sweep_records(tmp_path, jobs, fraction=None):
     for num, (k, metrics) in enumerate(jobs):
         d = tmp_path / f"{num}_model.n_components={k}"
         d.mkdir()
         (d / "model.run.json").write_text(json.dumps({
-            "overrides": ["experiment=tiny", f"model.n_components={k}"], "metrics": metrics}))
+            "overrides": ["experiment=tiny", f"model.n_components={k}"], "metrics": metrics,
+            **({} if fraction is None else {"val_observed_fraction": fraction})}))
 
 
 def test_sweep_table_marks_the_best(tmp_path):
@@ -265,6 +267,7 @@ def test_sweep_table_marks_the_k_that_select_n_components_chooses(tmp_path):
     chosen = smallest_within_tolerance(sorted(scores), [scores[k] for k in sorted(scores)])
     assert chosen == 3 and marked == ["| 3 | 0.17 | - | - | - | 0.103 | 0 | 3 | <- chosen |"]
     assert "within 5 % of the best LOOCV RMS" in table
+    assert "predicted from their observed DoFs (lower" in table     # older records
     # another key swept too: the lowest LOOCV RMS is marked as the best
     (tmp_path / "0_model.n_components=4" / "model.run.json").write_text(json.dumps({
         "overrides": ["model.n_components=4", "model.n_basis=9"],
@@ -402,3 +405,63 @@ def test_config_accepts_what_the_model_accepts(override):
         field = "n_factors" if raw in ("ppca", "factor") else key   # what ppca lacks
         with pytest.raises(ConfigError, match=rf"^model\.{field}: .*; fix: "):
             validate_config(cfg, "train", cuda_count=0, cpu_count=2)
+
+
+def test_csv_dir_hints_correct_typos_and_guess_the_human(tmp_path):
+    """A new user's probe: without data.observed the hint named one column; a typo in one
+    name got a hint that dropped the correct ones; a wrong number of labels failed only
+    after the run started (exit 1)."""
+    import numpy as np
+
+    import torchpromp as tp
+    from torchpromp.data import save_csv_dir
+
+    rng = np.random.default_rng(0)
+    names = ["wrist_x", "wrist_y", "wrist_z", "elbow_x", "robot_q1", "robot_q2"]
+    demos = tp.Demonstrations([rng.normal(size=(30, 6)) for _ in range(4)], dof_names=names)
+    save_csv_dir(demos, tmp_path)
+    base = ["data=csv_dir", f"data.path={tmp_path}"]
+    with pytest.raises(ConfigError) as exc:
+        validate_config(compose("train", base), "train", cuda_count=0, cpu_count=2)
+    assert "fix: data.observed=[wrist_x,wrist_y,wrist_z] " in str(exc.value)
+    typo = compose("train", [*base, "data.observed=[wrist_x,wrist_y,wrist_zz,elbow_x]"])
+    with pytest.raises(ConfigError) as exc:
+        validate_config(typo, "train", cuda_count=0, cpu_count=2)
+    assert str(exc.value).startswith("data.observed: ['wrist_zz'] are not DoF columns")
+    assert str(exc.value).endswith("fix: data.observed=[wrist_x,wrist_y,wrist_z,elbow_x]")
+    obs = "data.observed=[wrist_x,wrist_y,wrist_z]"
+    with pytest.raises(ConfigError, match=r"^data.labels: 3 labels for 4 CSV files; fix: one "):
+        validate_config(compose("train", [*base, obs, "data.labels=[0,1,2]"]), "train",
+                        cuda_count=0, cpu_count=2)
+    validate_config(compose("train", [*base, obs, "data.labels=[0,1,2,0]"]), "train",
+                    cuda_count=0, cpu_count=2)
+
+
+def test_evaluate_of_a_split_the_run_did_not_keep_fails_before_running(tmp_path):
+    """eval.split=val (the default) of a run trained with val_fraction=0 is exit 2 with the
+    fix, before Hydra makes an output folder; with demos in the split it passes."""
+    import json
+
+    ckpt = tmp_path / "model.pt"
+    ckpt.write_bytes(b"not read by the check")
+    record = tmp_path / "model.run.json"
+    record.write_text(json.dumps({"split": {"val": [], "train": [0, 1], "val_fraction": 0.0}}))
+    cfg = compose("evaluate", [f"ckpt_path={ckpt}"])
+    with pytest.raises(ConfigError, match=r"^eval.split: eval.split=val but the training run "
+                                          r"kept no val demos \(val_fraction=0.0\); fix: "):
+        validate_config(cfg, "evaluate")
+    validate_config(compose("evaluate", [f"ckpt_path={ckpt}", "eval.split=train"]), "evaluate")
+    record.write_text(json.dumps({"split": {"val": [2], "train": [0, 1], "val_fraction": 0.3}}))
+    validate_config(cfg, "evaluate")
+
+
+def test_sweep_table_says_how_much_of_the_motion_was_observed(tmp_path):
+    """A probe's sweep chose K=4 from the whole motion where select_n_components(...,
+    fraction=0.5) chose 3: the table names the fraction its scores observed."""
+    from torchpromp.pipeline.sweep import collect_sweep, sweep_table
+
+    _sweep_records(tmp_path, [(k, {"val_rms": 0.1, "loocv_rms": 0.1 / k, "lower_bound": 0,
+                                   "n_iter": 3}) for k in (1, 2)], fraction=0.5)
+    table = sweep_table(collect_sweep(tmp_path))
+    assert ("predicted from the first 50 % of their observed DoFs' samples "
+            "(val_observed_fraction; tp.select_n_components's fraction)") in table

@@ -37,7 +37,7 @@ def test_csv_folder_to_trained_model_to_prediction(tmp_path):
 
     # the CLI refuses csv_dir without the observed columns, listing them
     r = cli("train.py", "data=csv_dir", f"data.path={recordings}", cwd=tmp_path)
-    assert r.returncode == 2 and "the CSV columns are ['time', 'human_x'" in r.stderr
+    assert r.returncode == 2 and "the DoF columns of the CSVs are ['human_x'" in r.stderr
 
     r = cli("train.py", "data=csv_dir", f"data.path={recordings}",
             f"data.observed=[{','.join(HUMAN)}]", *MODEL, "logger=none", "progress=false",

@@ -196,7 +196,7 @@ def test_a_file_in_other_units_is_named_beside_a_smaller_one():
     """One joint in degrees in demo 24 (72x the others) and in demo 7, whose task moves that
     joint little (21x): 7 stays below the factor, 24 is still named (it was hidden by 7)."""
     base = tp.Demonstrations.load("toolbox")
-    j = list(base.inferred)[0]
+    j = next(iter(base.inferred))
     ys = [y.clone() for y in base.trajectories]
     for i in (7, 24):
         ys[i][:, j] *= 57.3

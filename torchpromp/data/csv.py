@@ -21,7 +21,7 @@ import numpy as np
 
 from .atomic import atomic_write
 
-__all__ = ["read_csv_dir", "write_csv_dir"]
+__all__ = ["csv_files", "read_csv_dir", "write_csv_dir"]
 
 #: cells read as a missing sample with missing="interpolate" (spreadsheet, R and pandas
 #: exports; "nan" also parses as a float)
@@ -140,6 +140,28 @@ def _cell(name, ln, cell, col, time_column, missing, ignore_extra) -> float:
     return v
 
 
+def csv_files(path, pattern: str = "*.csv") -> list:
+    """The demo files of a directory that :func:`read_csv_dir` reads, in its order.
+
+    Args:
+        path: the directory (must exist).
+        pattern: as :func:`read_csv_dir`.
+
+    Returns:
+        the sorted list of ``Path`` (empty when none matches).
+    """
+    root = Path(path)
+    # hidden files (macOS "._name.csv" resource forks, editor backups) are not demos; the
+    # pattern matches regardless of case ("*.csv" also reads "DEMO.CSV")
+    # (a pattern with a folder part, "sub/*.csv" or "**/*.csv", is globbed as given)
+    if "/" in pattern or "**" in pattern:
+        found = root.glob(pattern)
+    else:
+        rx = re.compile(fnmatch.translate(pattern), re.IGNORECASE)
+        found = (p for p in root.iterdir() if rx.match(p.name))
+    return sorted(p for p in found if p.is_file() and not p.name.startswith("."))
+
+
 def read_csv_dir(path, time_column: str = "time", pattern: str = "*.csv",
                  missing: str = "error", columns=None):
     """Read one demo per CSV file of a directory (files in sorted name order).
@@ -170,15 +192,7 @@ def read_csv_dir(path, time_column: str = "time", pattern: str = "*.csv",
     root = Path(path)
     if not root.is_dir():
         raise FileNotFoundError(f"demonstrations_from_csv_dir: no such directory {str(root)!r}")
-    # hidden files (macOS "._name.csv" resource forks, editor backups) are not demos; the
-    # pattern matches regardless of case ("*.csv" also reads "DEMO.CSV")
-    # (a pattern with a folder part, "sub/*.csv" or "**/*.csv", is globbed as given)
-    if "/" in pattern or "**" in pattern:
-        found = root.glob(pattern)
-    else:
-        rx = re.compile(fnmatch.translate(pattern), re.IGNORECASE)
-        found = (p for p in root.iterdir() if rx.match(p.name))
-    files = sorted(p for p in found if p.is_file() and not p.name.startswith("."))
+    files = csv_files(root, pattern)
     if not files:
         raise FileNotFoundError(f"demonstrations_from_csv_dir: no file matches {pattern!r} in "
                                 f"{str(root)!r}")

@@ -9,6 +9,7 @@ it needs the model's buffers, constructor arguments and :class:`.fitting.Fitting
 
 from __future__ import annotations
 
+import contextlib
 import logging
 from typing import TYPE_CHECKING
 
@@ -26,9 +27,24 @@ from .selection import NOISE_GRID, REG_GRID, SCALE_GRID, select_regularization
 if TYPE_CHECKING:
     from .interaction import InteractionProMP
 
-__all__ = ["RegularizationMixin", "log_choice"]
+__all__ = ["RegularizationMixin", "log_choice", "repeated_choice"]
 
 logger = logging.getLogger(__name__)
+
+#: while > 0 (:func:`repeated_choice`), the choice is logged at DEBUG only
+_REPEATED = {"depth": 0}
+
+
+@contextlib.contextmanager
+def repeated_choice():
+    """Within this block the held-out choice is logged at DEBUG only: for fits that repeat
+    one whose choice was already logged (``train.py``'s leave-one-out score refits the same
+    demos with the same settings to choose once for all its folds)."""
+    _REPEATED["depth"] += 1
+    try:
+        yield
+    finally:
+        _REPEATED["depth"] -= 1
 
 
 class RegularizationMixin:
@@ -263,7 +279,7 @@ def log_choice(sel, fixed: dict) -> None:
         ("reg_covar", "reg", sel.reg, REG_GRID), ("obs_noise", "noise", sel.noise, NOISE_GRID),
         ("variance_scale", "scale", sel.variance_scale, SCALE_GRID))
         if key not in fixed and value is not None and value >= max(grid)]
-    logger.log(logging.INFO if top else logging.DEBUG,
+    logger.log(logging.INFO if top and not _REPEATED["depth"] else logging.DEBUG,
                "regularization chosen by held-out likelihood: reg_covar_=%g, "
                "coupling_shrinkage_=%g, noise %g x the demos' residual variance, "
                "variance_scale_=%g%s", sel.reg, sel.shrinkage, sel.noise, sel.variance_scale,

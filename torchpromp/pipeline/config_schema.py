@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from ..data.csv import csv_files
 from ..data.gaps import MISSING_MODES
 from .model_selection import LOOCV_MAX_DEMOS
 
@@ -294,12 +295,51 @@ def _check_trainer(tr: dict, cuda_count: int, cpu_count: int) -> None:
               f"{cpu_count} CPU core(s)", f"trainer.devices<={cpu_count}")
 
 
-def _csv_columns(path: Path) -> list[str]:
-    files = sorted(path.glob("*.csv"))
+def _csv_columns(files: list) -> list[str]:
     if not files:
         return []
     with open(files[0], encoding="utf-8", errors="replace") as fh:
         return [c.strip() for c in fh.readline().strip().split(",") if c.strip()]
+
+
+def _guess_observed(dofs: list) -> list:
+    """A guess at the human's columns for a hint: those named ``human*`` / ``obs*``, else
+    the columns sharing the first column's prefix (``wrist_x, wrist_y, wrist_z``)."""
+    named = [c for c in dofs if c.lower().startswith(("human", "obs"))]
+    if named or not dofs:
+        return named
+    prefix = re.split(r"[_\-. ]|(?<=[a-zA-Z])(?=\d)", dofs[0])[0]
+    return [c for c in dofs if c.startswith(prefix)] or dofs[:1]
+
+
+def _corrected(given: list, dofs: list) -> list:
+    """``given`` with each name that is not a column replaced by its closest column (a
+    typo), or dropped when none is close."""
+    import difflib
+
+    out = []
+    for name in given:
+        name = str(name)
+        if name in dofs:
+            out.append(name)
+            continue
+        close = difflib.get_close_matches(name, dofs, n=1, cutoff=0.6)
+        if close and close[0] not in out:
+            out.append(close[0])
+    return out or dofs[:1]
+
+
+def _check_labels(labels, n_files: int) -> None:
+    """A list of ``data.labels`` must hold one label per CSV file (a mapping is checked
+    when the files are read)."""
+    if labels is None or isinstance(labels, (str, dict)) or not hasattr(labels, "__len__"):
+        return
+    if hasattr(labels, "items"):                               # an OmegaConf DictConfig
+        return
+    if len(labels) != n_files:
+        _fail("data.labels", f"{len(labels)} labels for {n_files} CSV files",
+              "one label per CSV file, in sorted file order (or a mapping file name -> "
+              "task)")
 
 
 def _check_data(data: dict | None, required: bool) -> None:
@@ -321,7 +361,8 @@ def _check_data(data: dict | None, required: bool) -> None:
             if not path.is_dir():
                 _fail("data.path", f"{str(path)!r} is not a directory",
                       "data.path=<a folder holding one CSV per demo>")
-            cols = _csv_columns(path)
+            files = csv_files(path, str(data.get("pattern", "*.csv")))
+            cols = _csv_columns(files)
             if not cols:
                 _fail("data.path", f"{str(path)!r} holds no *.csv file",
                       "data.path=<a folder holding one CSV per demo>")
@@ -341,18 +382,20 @@ def _check_data(data: dict | None, required: bool) -> None:
                           f"(columns: {cols})", f"data.columns=[{','.join(dofs)}]")
                 dofs = [str(c) for c in keep]
             obs = data.get("observed")
-            guess = [c for c in dofs if c.lower().startswith(("human", "obs"))] or dofs[:1]
-            example = f"data.observed=[{','.join(guess)}]"
             if not obs:
                 _fail("data.observed", "data=csv_dir needs the observed (human) columns; "
-                      f"the CSV columns are {cols}", example)
+                      f"the DoF columns of the CSVs are {dofs}",
+                      f"data.observed=[{','.join(_guess_observed(dofs))}] (the columns you "
+                      "will observe at run time)")
             unknown = [o for o in obs if isinstance(o, str) and o not in dofs]
             if unknown and keep:
                 _fail("data.observed", f"{unknown} are not among data.columns {list(keep)}",
                       f"data.columns=[{','.join([*map(str, keep), *unknown])}]")
             if unknown:
                 _fail("data.observed", f"{unknown} are not DoF columns of the CSVs "
-                      f"(columns: {cols})", example)
+                      f"(DoF columns: {dofs})",
+                      f"data.observed=[{','.join(_corrected(obs, dofs))}]")
+            _check_labels(data.get("labels"), len(files))
         elif not path.exists():
             from torchpromp.data.registry import available_datasets
 
@@ -400,7 +443,28 @@ def _check_evaluate(cfg) -> None:
     if not Path(str(ckpt)).expanduser().is_file():
         _fail("ckpt_path", f"{str(ckpt)!r} does not exist",
               "ckpt_path=<the model.pt that train.py printed>")
+    _check_split_exists(Path(str(ckpt)).expanduser(), ev["split"])
     _check_data(_resolved(cfg, "data"), required=False)
+
+
+def _check_split_exists(ckpt: Path, split: str) -> None:
+    """``eval.split=val`` / ``train`` of a run that kept no such demos (``val_fraction=0``)
+    fails before anything runs (the record is verified again when it is used)."""
+    import json
+
+    from .provenance import record_path
+
+    if split not in ("val", "train"):
+        return
+    try:
+        rec = json.loads(record_path(ckpt).read_text())
+        idx, frac = rec["split"][split], rec["split"].get("val_fraction")
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return                     # no record (or a damaged one): the run says why
+    if isinstance(idx, list) and not idx:
+        _fail("eval.split", f"eval.split={split} but the training run kept no {split} demos "
+              f"(val_fraction={frac})", "eval.split=all data=csv_dir data.path=<your test "
+              "recordings> ... (or eval.split=train)")
 
 
 def validate_config(cfg, name: str, cuda_count: int | None = None,

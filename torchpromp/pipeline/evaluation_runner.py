@@ -151,7 +151,8 @@ def describe_results(res: dict) -> str:
         "The samples are conditioned at each demo's own phase, (t - t_start) / its whole "
         "duration: the offline case, where the recording's duration is known. Live, the "
         "duration is not known yet and the timing must be estimated as well "
-        "(tp.condition_with_phase), which predicts worse than these numbers; "
+        "(tp.condition_with_phase), one more unknown, which usually predicts worse than "
+        "these numbers; "
         "eval.evaluations=[reconstruction,recognition,figures,live] scores that case too."),
         ("- `joint_rms`: the root-mean-square error of that prediction against the recorded "
         "values at the demo's own time steps, averaged over the demos (units of the "

@@ -38,6 +38,7 @@ from ..data.demonstrations import Demonstrations
 from ..model.fit_warnings import collect_degenerate
 from ..model.interaction import InteractionProMP
 from ..model.params import check_integer
+from ..model.regularization_choice import repeated_choice
 from .crossval import loocv
 
 __all__ = ["DEFAULT_TOLERANCE", "LOOCV_MAX_DEMOS", "MAX_DEFAULT_CANDIDATE", "ComponentSelection",
@@ -334,7 +335,8 @@ def training_loocv(model: InteractionProMP, train: Demonstrations, fraction: flo
                     len(train), max_demos)
         return None
     try:                                  # the score of tp.select_n_components, this K
-        return loocv_score(model, train, fraction, progress=progress)
+        with repeated_choice():           # its full-data fit repeats the logged choice
+            return loocv_score(model, train, fraction, progress=progress)
     except ValueError as err:
         logger.warning("no leave-one-out score of the training demos: %s", err)
         return None

@@ -307,6 +307,7 @@ def results_markdown(res: dict) -> str:
                                    "live / offline", "offline 95 % coverage",
                                    "live 95 % coverage", "median speed factor",
                                    "its median error", "estimates at a grid edge"]),
+                  "",
                   ("The speed factor is the recording's duration over the demos' mean "
                    "duration, as estimated; its error is relative to the recording's own "
                    "(known here, not live). The timing posterior is tempered (the model's "

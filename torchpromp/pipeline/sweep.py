@@ -34,7 +34,8 @@ def collect_sweep(sweep_dir) -> list[dict]:
 
     Returns:
         one dict per job: ``{"job": subdir name, "overrides": {key: value}, "metrics":
-        {...}}`` (jobs without a record, e.g. failed ones, are left out).
+        {...}, "val_observed_fraction": float or None}`` (jobs without a record, e.g.
+        failed ones, are left out).
     """
     rows = []
     for rec in sorted(Path(sweep_dir).glob(f"*/*{RECORD_SUFFIX}")):
@@ -44,7 +45,8 @@ def collect_sweep(sweep_dir) -> list[dict]:
             logger.warning("sweep summary: unreadable record %s", rec)
             continue
         ov = dict(o.split("=", 1) for o in data.get("overrides", []) if "=" in o)
-        rows.append({"job": rec.parent.name, "overrides": ov, "metrics": data.get("metrics", {})})
+        rows.append({"job": rec.parent.name, "overrides": ov, "metrics": data.get("metrics", {}),
+                     "val_observed_fraction": data.get("val_observed_fraction")})
 
     def num(row):
         head = row["job"].split("_", 1)[0]
@@ -110,8 +112,12 @@ def sweep_table(rows: list[dict]) -> str:
                   f"{m.get('lower_bound', float('nan')):.6g}", str(m.get("n_iter", "")),
                   mark if i == marked else ""]
         lines.append("| " + " | ".join(cells) + " |")
+    fractions = {r.get("val_observed_fraction") for r in rows} - {None}
+    seen = (f"the first {100 * float(next(iter(fractions))):g} % of their observed DoFs' "
+            "samples (val_observed_fraction; tp.select_n_components's fraction)"
+            if len(fractions) == 1 else "their observed DoFs")
     note = ("validation RMS: error of the inferred DoFs of the held-out demos, predicted from "
-            "their observed DoFs (lower is better); x prior / x NN: that RMS over the RMS of "
+            f"{seen} (lower is better); x prior / x NN: that RMS over the RMS of "
             "the recognized task's prior mean / of the nearest training demo replayed; "
             "95 % band: the fraction of the held-out true values inside it; LOOCV RMS: the "
             "same error in leave-one-out folds of the training demos, the score of "
