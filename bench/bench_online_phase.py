@@ -15,7 +15,9 @@ timing reads at most one sample per ``min(speed_factors) * duration_ / 28`` seco
 (``core/phase_thinning``) and the others cost nothing: the last column is the share of this
 stream's samples that the default reads. A second table times the batch estimator on the
 first half of the demo in information form (``core/information_form``, the default where it
-applies) and in the innovation form it replaced.
+applies) and in the innovation form it replaced. A third streams whole demos after a rest,
+as live, with and without the default pruning of negligible candidates
+(``core/candidate_pruning``): total compute against the stream's duration.
 """
 
 from __future__ import annotations
@@ -54,8 +56,9 @@ def case(name: str):
 def measure(model, times, values, dofs, grid: dict, n: int) -> dict:
     """Median online update [s], the first one, the state [MB] and one batch estimate
     on the same observations [s]."""
-    on = tp.PhaseEstimatingOnlineConditioner(model, dofs=dofs, timing_spacing=None, **grid)
-    thin = tp.PhaseEstimatingOnlineConditioner(model, dofs=dofs, **grid)
+    on = tp.PhaseEstimatingOnlineConditioner(model, dofs=dofs, timing_spacing=None,
+                                             prune_margin=None, **grid)
+    thin = tp.PhaseEstimatingOnlineConditioner(model, dofs=dofs, prune_margin=None, **grid)
     steps = []
     for j in range(n):
         t0 = time.perf_counter()
@@ -98,6 +101,43 @@ def main() -> None:
                   f"{r['batch']:.3f} | {r['batch'] / r['update']:.1f} | {r['same']} | "
                   f"{r['read']:.0%} |")
     batch_forms(a.quick)
+    live_streams(a.quick)
+
+
+def live_streams(quick: bool) -> None:
+    """Whole test demos streamed at their recording rate after 0.4 s of rest (the first
+    sample repeated: a stream that starts before the human moves), default grid and
+    thinning: every candidate updated (``prune_margin=None``) against the default pruning
+    (:mod:`torchpromp.core.candidate_pruning`)."""
+    print("\nA live stream: a whole test demo after 0.4 s at rest, default grid and thinning; "
+          "every candidate updated against the default pruning (prune_margin=30)\n")
+    print("| data | observed DoFs | stream [s] | compute, every candidate [s] | compute, "
+          "pruned [s] | ratio | largest lag, pruned [s] | pairs kept at the end | "
+          "max diff. of probs | same timing |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for name in ("toolbox", "two_agent, 3 DoFs") if quick else \
+            ("toolbox", "two_agent, 3 DoFs", "two_agent"):
+        model, times, values, dofs = case(name)
+        dt = float(times[1] - times[0])
+        lead = torch.arange(round(0.4 / dt), 0, -1, dtype=times.dtype) * -dt + times[0]
+        t = torch.cat([lead, times])
+        v = torch.cat([values[:1].expand(len(lead), -1), values])
+        out = {}
+        for margin in (None, 30.0):
+            on = tp.PhaseEstimatingOnlineConditioner(model, dofs=dofs, prune_margin=margin)
+            busy, lag = 0.0, 0.0
+            for tk, vk in zip(t, v):
+                t0 = time.perf_counter()
+                on.update(float(tk), vk)
+                busy += time.perf_counter() - t0
+                lag = max(lag, busy - float(tk - t[0]))
+            out[margin] = (busy, lag, on.probs, on.phase_estimate, on.n_active)
+        (b0, _, p0, e0, _), (b1, lag1, p1, e1, kept) = out[None], out[30.0]
+        same = (e0.alpha, e0.t0, e0.component) == (e1.alpha, e1.t0, e1.component)
+        total = len(on.speed_factors) * on.n_offsets * model.n_components
+        print(f"| {name.split(',')[0]} | {len(dofs)} | {float(t[-1] - t[0]):.2f} | {b0:.2f} | "
+              f"{b1:.2f} | {b0 / b1:.1f} | {lag1:.2f} | {kept} of {total} | "
+              f"{float((p0 - p1).abs().max()):.1e} | {same} |")
 
 
 def batch_forms(quick: bool) -> None:

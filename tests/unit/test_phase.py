@@ -203,7 +203,7 @@ def test_online_converges_to_the_batch_estimate(setup):
     model, demos, test_ids = setup
     t, y = replay(demos, test_ids[0], 1.25, n_obs=12)
     grid = {"speed_factors": torch.linspace(0.9, 1.7, 9), "offsets": [0.3, 0.45, 0.6, 0.75]}
-    on = PhaseEstimatingOnlineConditioner(model, **grid)
+    on = PhaseEstimatingOnlineConditioner(model, prune_margin=None, **grid)   # every pair
     torch.testing.assert_close(on.probs, model.weights_)
     for k in range(t.shape[0]):
         on.update(float(t[k]), y[k])
@@ -218,6 +218,43 @@ def test_online_converges_to_the_batch_estimate(setup):
     torch.testing.assert_close(on.mean(), post.trajectory(on.phase_out, [2, 3]).mean,
                                rtol=0, atol=1e-9)
     assert on.n_observations == 12 and on.component == int(post.component)
+    assert on.n_active == 9 * 4 * model.n_components
+
+
+def test_online_pruning_drops_only_negligible_candidates(setup):
+    """The default prune_margin stops updating the candidate-component pairs that are 30
+    nats below the best in recognition and timing alike: the kept ones read the batch
+    estimator's log-likelihoods, the estimate and the prediction do not move, and the
+    number updated falls as the movement is seen."""
+    model, demos, test_ids = setup
+    t, y = replay(demos, test_ids[0], 1.25, n_obs=25)
+    grid = {"speed_factors": torch.linspace(0.6, 2.0, 15),
+            "offsets": torch.linspace(0.0, 1.2, 13)}
+    on = PhaseEstimatingOnlineConditioner(model, **grid)
+    total = 15 * 13 * model.n_components
+    counts = []
+    for k in range(t.shape[0]):
+        on.update(float(t[k]), y[k])
+        counts.append(on.n_active)
+    batch = estimate_phase(model, t, y, refine=False, **grid)
+    kept = torch.isfinite(on.grid_log_likelihood)
+    assert counts[-1] == int(kept.sum()) < total // 4 and counts == sorted(counts, reverse=True)
+    torch.testing.assert_close(on.grid_log_likelihood[kept],
+                               batch.component_log_likelihood[kept], rtol=0, atol=1e-8)
+    # what was dropped is negligible: the batch estimate of the whole grid is that of the
+    # kept pairs (recognition, timing moments, prediction)
+    est = on.phase_estimate
+    assert (est.alpha, est.t0, est.component) == (batch.alpha, batch.t0, batch.component)
+    assert est.alpha_std == pytest.approx(batch.alpha_std, abs=1e-9)
+    post = condition_with_phase(model, t, y, refine=False, **grid)
+    torch.testing.assert_close(on.probs, post.probs, rtol=0, atol=1e-9)
+    torch.testing.assert_close(on.mean(), post.trajectory(on.phase_out, [2, 3]).mean,
+                               rtol=0, atol=1e-9)
+    assert on.n_states <= on.n_active
+    with pytest.raises(ValueError, match="prune_margin must be a positive"):
+        PhaseEstimatingOnlineConditioner(model, prune_margin=0)
+    with pytest.raises(TypeError, match="prune_margin must be a number"):
+        PhaseEstimatingOnlineConditioner(model, prune_margin="30")
 
 
 def test_online_default_offsets_follow_the_first_observation(setup):
@@ -241,7 +278,8 @@ def test_online_n_offsets_makes_a_coarse_grid_around_the_first_observation(setup
 
     model, demos, test_ids = setup
     t, y = replay(demos, test_ids[1], 1.0, n_obs=4, fraction=0.4)
-    on = PhaseEstimatingOnlineConditioner(model, speed_factors=[0.9, 1.0, 1.1], n_offsets=9)
+    on = PhaseEstimatingOnlineConditioner(model, speed_factors=[0.9, 1.0, 1.1], n_offsets=9,
+                                          prune_margin=None)
     for k in range(4):
         on.update(float(t[k]) + 40.0, y[k])                 # a clock that started earlier
     assert on.grid_log_likelihood.shape == (3, 9, model.n_components)

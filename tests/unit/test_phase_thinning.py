@@ -202,21 +202,32 @@ def test_time_stamps_in_minutes_are_named(handover, caplog):
     assert "minutes" in caplog.text
 
 
-def test_online_says_once_when_it_cannot_keep_up(handover, caplog):
-    """An update slower than the time between the samples the timing reads is logged once
-    (a bin of 1 us: every update is slower); without bins nothing is said."""
+def test_online_says_once_when_it_cannot_keep_up(handover, caplog, monkeypatch):
+    """Timing updates that have taken longer than the stream time they cover (by more than
+    LAG_WARN_SECONDS, 0.5 s) are logged once: with a clock on which each update takes
+    0.2 s, 6 samples within 6 us are behind; at their own pace (seconds apart) they are
+    not."""
+    import itertools
+    import types
+
+    from torchpromp.model import online_phase
+
+    ticks = itertools.count()
+    monkeypatch.setattr(online_phase, "time",
+                        types.SimpleNamespace(perf_counter=lambda: 0.2 * next(ticks)))
     model, test = handover
     t, v, _ = resampled(test, 3, 6)
     grid = {"speed_factors": [0.9, 1.0, 1.1], "n_offsets": 3}
     with caplog.at_level(logging.WARNING, logger="torchpromp.model.online_phase"):
+        on = PhaseEstimatingOnlineConditioner(model, **grid)
+        for tk, vk in zip(t, v):
+            on.update(float(tk), vk)
+        assert "behind" not in caplog.text
         on = PhaseEstimatingOnlineConditioner(model, timing_spacing=None, **grid)
-        for tk, vk in zip(t, v):
-            on.update(float(tk), vk)
-        assert "fall behind" not in caplog.text
-        on = PhaseEstimatingOnlineConditioner(model, timing_spacing=1e-6, **grid)
-        for tk, vk in zip(t, v):
-            on.update(float(tk), vk)
-    assert caplog.text.count("fall behind") == 1 and "coarser grid" in caplog.text
+        for k, vk in enumerate(v):
+            on.update(1e-6 * k, vk)
+    assert caplog.text.count("would be") == 1 and "behind" in caplog.text
+    assert "coarser grid" in caplog.text and "worker thread" in caplog.text
 
 
 def test_condition_points_estimate_phase_keywords_to_phase_options(handover):

@@ -92,7 +92,7 @@ def test_estimation_scores_the_timing_model_and_conditions_the_model():
     own = estimate_phase(base, t, y, refine=False, **grid)
     assert not torch.allclose(own.component_log_likelihood, est.component_log_likelihood)
     # online: the same grid likelihoods; the posterior conditions the model itself
-    on = PhaseEstimatingOnlineConditioner(model, **grid)
+    on = PhaseEstimatingOnlineConditioner(model, prune_margin=None, **grid)
     for k in range(t.shape[0]):
         on.update(float(t[k]), y[k])
     torch.testing.assert_close(on.grid_log_likelihood, est.component_log_likelihood,

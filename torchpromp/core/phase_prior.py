@@ -19,7 +19,8 @@ from .conditioning import mixture_probs
 
 __all__ = ["MIN_SPEED_LOG_STD", "SPEED_PRIOR_FLOOR", "check_speed_prior", "check_temperature",
            "component_speed_log_prior", "duration_log_stats", "duration_log_std",
-           "marginal_recognition", "offset_log_prior", "speed_log_prior", "speed_log_priors"]
+           "marginal_recognition", "offset_log_prior", "recognition_terms", "speed_log_prior",
+           "speed_log_priors"]
 
 #: weight of the broad (log-uniform over the grid) part of the speed prior
 SPEED_PRIOR_FLOOR = 0.05
@@ -242,14 +243,28 @@ def marginal_recognition(component_log_likelihood: torch.Tensor, log_weights: to
         prior normalized over the grid, and ``p(k | y*)``.
     """
     A, O, K = component_log_likelihood.shape
-    lp = log_prior - torch.logsumexp(log_prior, 0) - math.log(O)
-    lp = lp[:, None, None] if lp.ndim == 1 else lp[:, None, :]
-    ll = torch.nan_to_num(component_log_likelihood, nan=-math.inf)
-    lk = torch.logsumexp((ll + lp).reshape(A * O, K), 0)
+    lk = torch.logsumexp(recognition_terms(component_log_likelihood, log_prior)
+                         .reshape(A * O, K), 0)
     if not bool(torch.isfinite(lk).any()):
         raise ValueError("phase estimation: no candidate has a finite likelihood (check the "
                          "observations and the noise)")
     return lk, mixture_probs(log_weights, lk)
+
+
+def recognition_terms(component_log_likelihood: torch.Tensor,
+                      log_prior: torch.Tensor) -> torch.Tensor:
+    """``(A, O, K)`` ``log p(c | k) + log p(y* | k, c)`` of every candidate ``c = (alpha,
+    t0)`` and component: the terms that :func:`marginal_recognition` sums (the speed prior
+    normalized over the grid, flat over the offsets; NaN read as -inf).
+
+    Args:
+        component_log_likelihood: ``(A, O, K)`` ``log p(y* | k, alpha, t0)``.
+        log_prior: ``(A,)`` or ``(A, K)`` log prior of the speed candidates.
+    """
+    O = component_log_likelihood.shape[1]
+    lp = log_prior - torch.logsumexp(log_prior, 0) - math.log(O)
+    lp = lp[:, None, None] if lp.ndim == 1 else lp[:, None, :]
+    return torch.nan_to_num(component_log_likelihood, nan=-math.inf) + lp
 
 
 def check_temperature(temperature) -> float:

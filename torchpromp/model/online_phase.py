@@ -11,11 +11,19 @@ components at once (one batched :func:`~torchpromp.core.conditioning.condition_g
 call); after n updates the grid log-likelihoods equal the batch estimator's (without
 refinement) on the same grid. The cost per update is constant in n: ``C * K`` rank-P
 updates of ``(P*N, P*N)`` covariances (C candidates); memory ``C * K * (P*N)^2`` numbers
-(default grid 29 x 31, K = 3, P = 3, N = 20: 78 MB; 0.07-0.09 s per update on one thread
+(default grid 29 x 51, K = 3, P = 3, N = 20: 128 MB; 0.07-0.09 s per update on one thread
 of the shared 2-core CPU: the downdate in place, the mean from its factor). With many
 observed DoFs it grows with ``(P*N)^2``: 12 DoFs, K = 4 hold 1.66 GB on the default grid
 (~1.1 s per update); a state above :data:`STATE_WARN_BYTES` is logged as a warning with
 the grid that would fit.
+
+Two things make a live stream cheaper than that, the estimate unchanged. A candidate whose
+start time ``t0`` is still ahead has read every observation at phase 0, so all of them
+share one Gaussian per component until their movement starts (exact). And the pairs that
+fall more than ``prune_margin`` nats below the best in recognition and in their
+component's timing posterior stop being updated (:mod:`torchpromp.core.candidate_pruning`):
+as the human moves the posterior concentrates, and a fifth into the movement 1 pair in 10
+or fewer is left.
 
 Recognition ``p(k | y*)`` marginalizes the timing over the grid with the same speed prior as
 the batch estimator (learned from the demos' durations, with a broad floor); the trajectory
@@ -34,7 +42,7 @@ import time
 
 import torch
 
-from ..core.conditioning import condition_gaussians
+from ..core.candidate_pruning import DEFAULT_MARGIN, kept_candidates
 from ..core.memory import physical_memory
 from ..core.observation_inputs import as_tensor, check_has_values
 from ..core.observations import build_observations, noise_matrix
@@ -48,7 +56,7 @@ from ..core.phase import (
     start_time_prior,
 )
 from ..core.phase_thinning import resolve_spacing, time_bin
-from ..core.posterior_update import downdate_, factor_mean, update_factor
+from .candidate_states import CandidateStates
 from .phase_estimation import (
     check_model,
     phase_grids,
@@ -61,12 +69,16 @@ from .phase_estimation import (
 )
 from .posterior import Posterior, TrajectoryDistribution
 
-__all__ = ["STATE_WARN_BYTES", "PhaseEstimatingOnlineConditioner", "physical_memory"]
+__all__ = ["LAG_WARN_SECONDS", "STATE_WARN_BYTES", "PhaseEstimatingOnlineConditioner",
+           "physical_memory"]
 
 logger = logging.getLogger(__name__)
 
 #: a candidate state larger than this [bytes] is logged as a warning
 STATE_WARN_BYTES = 2**30
+#: a stream whose timing updates have taken this many seconds [s] more than the stream
+#: time they cover is logged as falling behind
+LAG_WARN_SECONDS = 0.5
 
 
 class PhaseEstimatingOnlineConditioner:
@@ -97,18 +109,28 @@ class PhaseEstimatingOnlineConditioner:
             of this many seconds from the first observed time (``"auto"``:
             ``min(speed_factors) * duration_ / 28``; None: every one); the others are
             kept for :meth:`posterior` and cost nothing more.
+        prune_margin: candidate-component pairs more than this many nats below the best
+            in both recognition and their component's timing posterior stop being
+            updated (:mod:`torchpromp.core.candidate_pruning`; their log-likelihood
+            reads -inf): as the human moves the posterior concentrates, and the updates
+            get 10-50x cheaper. Default 30 (the probabilities move by ~1e-9 at most);
+            None updates every candidate (the batch estimator's grid exactly).
 
     Attributes (after each :meth:`update`):
         grid_log_likelihood: ``(A, O, K)`` ``log p(y* | k, alpha, t0)``.
         n_observations: observations so far.
         n_timing_observations: those the timing likelihood has read (some of their
             DoFs, at least).
+        n_active: candidate-component pairs not dropped by ``prune_margin``.
+        n_states: of them, those whose movement has started (the others share one
+            Gaussian per component: all their observations are at phase 0).
     """
 
     def __init__(self, model, dofs=None, out_dofs=None, phase_out=None, noise=None,
                  speed_factors=None, offsets=None, speed_prior_std="auto",
                  speed_prior_floor: float = SPEED_PRIOR_FLOOR, temperature="auto",
-                 n_offsets: int | None = None, timing_spacing="auto"):
+                 n_offsets: int | None = None, timing_spacing="auto",
+                 prune_margin: float | None = DEFAULT_MARGIN):
         check_model(model, "PhaseEstimatingOnlineConditioner")
         speed_prior_std, speed_prior_floor, temperature = (
             real_scalar(x) for x in (speed_prior_std, speed_prior_floor, temperature))
@@ -138,6 +160,15 @@ class PhaseEstimatingOnlineConditioner:
         self.temperature = resolve_temperature(model, temperature)
         self.timing_spacing = resolve_spacing(timing_spacing, float(lay.duration),
                                               float(self.speed_factors.min()))
+        if prune_margin is not None:
+            prune_margin = real_scalar(prune_margin)
+            if isinstance(prune_margin, bool) or not isinstance(prune_margin, (int, float)):
+                raise TypeError(f"prune_margin must be a number of nats or None, got "
+                                f"{prune_margin!r}")
+            if not math.isfinite(prune_margin) or prune_margin <= 0:
+                raise ValueError(f"prune_margin must be a positive number of nats or None, "
+                                 f"got {prune_margin!r}")
+        self.prune_margin = None if prune_margin is None else float(prune_margin)
         self.reset()
 
     def _warn_size(self, A: int, O: int, PN: int) -> None:
@@ -167,15 +198,17 @@ class PhaseEstimatingOnlineConditioner:
         obs = torch.as_tensor(self.dofs, device=m.device)
         mu = m.means_.reshape(K, D, N)[:, obs].reshape(K, P * N)
         cov = timing_parameters(m)[0].reshape(K, D, N, D, N)[:, obs][:, :, :, obs]
-        self._mean, self._cov = mu, cov.reshape(K, P * N, P * N)   # shared until the 1st update
+        self._states = CandidateStates(mu, cov.reshape(K, P * N, P * N))
         self._times, self._values = [], []
-        self._ll = None
+        self._ll = None                # (A*O, K) log p(y* | k, c) of the state's pairs
         self._post = None
         self._t_ref = None             # the first observed time: the clock of the grid
         self._last_bin = [None] * len(self.dofs)   # per DoF, the bin of its last read entry
         self._slow_warned = False
+        self._busy = 0.0               # seconds spent in timing updates (the lag warning)
         self.n_timing_observations = 0
         self._rel_offsets = None
+        self._offset_prior = None      # (O,) log prior of the offsets, at the first update
         self.offsets = self._given_offsets
 
     @property
@@ -231,51 +264,79 @@ class PhaseEstimatingOnlineConditioner:
             _, offsets = phase_grids(m, 0.0, self.speed_factors, self._given_offsets,
                                      self.n_offsets if self._given_offsets is None else None,
                                      t_ref)
-        a = self.speed_factors
+        a, K = self.speed_factors, m.n_components
+        C = len(a) * len(offsets)
         tt = torch.tensor([t - t_ref], dtype=m.dtype, device=m.device)
-        z = candidate_phases(tt, a, offsets, lay.duration).reshape(-1, 1)   # (C, 1)
-        ob = build_observations(lay.basis, z, self.dofs, lay.dof_names, y_read, self.noise,
-                                self._default_noise)
-        local = torch.arange(P, device=m.device)
-        cond = condition_gaussians(self._mean, self._cov, ob.phi, local, ob.y, ob.mask,
-                                   ob.noise, P, N, keep_products=True)     # eq. (5), (18)
-        ll = cond.log_likelihood if self._ll is None else self._ll + cond.log_likelihood
+        z = candidate_phases(tt, a, offsets, lay.duration).reshape(-1)       # (C,)
+        t0 = offsets.to(m.dtype).repeat(len(a)).repeat_interleave(K)         # (C*K,)
+        span = float(offsets.max() - offsets.min()) if len(offsets) > 1 else 0.0
+
+        def observe(phases):
+            return build_observations(lay.basis, phases, self.dofs, lay.dof_names, y_read,
+                                      self.noise, self._default_noise)
+
+        ll, commit = self._states.step(tt, z, t0, span, observe, P, N)      # eq. (5), (18)
         if not bool(torch.isfinite(ll).any()):
             raise ValueError(f"update: non-finite log-likelihoods at time {t}; state "
                              "unchanged")
-        V = update_factor(self._cov, cond, None, P, N)                 # (C, K, m, PN)
-        mean = factor_mean(self._mean, V, cond)                          # eq. (5)
-        if self._cov.shape[:-2] != V.shape[:-2] or not self._cov.is_contiguous():
-            # the first update: the shared prior, broadcast into the one (C, K, PN, PN)
-            # state tensor (later updates rewrite it in place: no second one)
-            out = self._cov.new_empty(*V.shape[:-2], V.shape[-1], V.shape[-1])
-            self._cov = out.copy_(self._cov.expand_as(out))
-        downdate_(self._cov, V)                                          # eq. (5)
-        self._mean, self._ll, self._rel_offsets, self._t_ref = mean, ll, offsets, t_ref
+        commit()
+        self._ll, self._rel_offsets, self._t_ref = ll.reshape(C, K), offsets, t_ref
+        if self.prune_margin is not None:
+            self._prune(len(a), len(offsets), K)
         self._last_bin = [b if r else last for r, last in zip(read, self._last_bin)]
         self.n_timing_observations += 1
-        self._warn_if_slow(time.perf_counter() - started)
+        self._warn_if_slow(time.perf_counter() - started, t)
         self.offsets = offsets.to(torch.float64) + t_ref
         self._times.append(t)
         self._values.append(y[0])
         self._post = None
         return self.probs
 
-    def _warn_if_slow(self, seconds: float) -> None:
-        """Log once when an update of the candidates (after the first, which allocates the
-        state) takes longer than the time between the samples they read: a live stream
-        would fall behind."""
-        if self._slow_warned or self.n_timing_observations < 2 or \
-                self.timing_spacing is None or seconds <= self.timing_spacing:
+    def _prune(self, A: int, O: int, K: int) -> None:
+        """Stop updating the negligible pairs (:mod:`torchpromp.core.candidate_pruning`,
+        :meth:`~torchpromp.model.candidate_states.CandidateStates.prune`)."""
+        m = self.model
+        if self._offset_prior is None:
+            duration = float(self.layout.duration)
+            start = start_time_prior(0.0, duration, *self._speed_prior, self._rel_offsets)
+            self._offset_prior = start(self._rel_offsets)
+        keep = kept_candidates(self._ll.reshape(A, O, K), torch.log(m.weights_),
+                               self._log_prior, self._offset_prior, self.temperature,
+                               self.prune_margin).reshape(-1)
+        self._states.prune(keep)
+        self._ll = self._states.ll.reshape(self._ll.shape)
+
+    @property
+    def n_active(self) -> int:
+        """Candidate-component pairs not dropped (:attr:`n_states` of them have started and
+        hold a Gaussian of their own; the others share their component's)."""
+        return self._states.n_active(len(self.speed_factors) * self.n_offsets
+                                     * self.model.n_components)
+
+    @property
+    def n_states(self) -> int:
+        """Gaussians that the next timing update conditions, besides the K shared ones of
+        the candidates whose movement has not started."""
+        return self._states.n_states
+
+    def _warn_if_slow(self, seconds: float, t: float) -> None:
+        """Log once when the timing updates so far have taken more than
+        :data:`LAG_WARN_SECONDS` longer than the stream time they cover: a live loop that
+        waits for each update would be that far behind (the first updates, before the
+        posterior concentrates, are the slowest)."""
+        self._busy += seconds
+        lag = self._busy - (t - self._t_ref)
+        if self._slow_warned or lag <= LAG_WARN_SECONDS:
             return
         self._slow_warned = True
         logger.warning(
-            "PhaseEstimatingOnlineConditioner: an update of the %d x %d candidates took "
-            "%.3g s, longer than the %.3g s between the samples the timing reads "
-            "(timing_spacing): a live stream would fall behind. Pass a coarser grid "
-            "(speed_factors=np.geomspace(0.5, 2, 9), n_offsets=9: ~10x faster) or fewer "
-            "dofs (README, 'Phase (speed) estimation')", len(self.speed_factors),
-            self.n_offsets, seconds, self.timing_spacing)
+            "PhaseEstimatingOnlineConditioner: the timing updates of the %d x %d candidates "
+            "(%d of them still updated) took %.3g s while the stream advanced %.3g s: a "
+            "live loop would be %.3g s behind. Pass a coarser grid "
+            "(speed_factors=np.geomspace(0.5, 2, 9), n_offsets=9: ~10x faster), fewer "
+            "dofs, or call update() from a worker thread (it releases the GIL) (README, "
+            "'Phase (speed) estimation')", len(self.speed_factors), self.n_offsets,
+            self.n_active, self._busy, t - self._t_ref, lag)
 
     @staticmethod
     def _checked_time(t) -> float:

@@ -1,0 +1,67 @@
+"""Which timing candidates a stream can stop updating: those whose share of both
+posteriors of phase estimation is negligible.
+
+The streaming phase estimator (:class:`~torchpromp.model.online_phase.
+PhaseEstimatingOnlineConditioner`) keeps one Gaussian per candidate ``c = (alpha, t0)`` and
+component k, and each observation updates all of them. As the human moves, the posterior
+concentrates on a few of them (on a probe's 6 DoFs, 1 in 10 is within 20 nats of the best
+a fifth into the movement, 1 in 40 at 40 %). A pair ``(c, k)`` is dropped when it is more
+than ``margin`` nats below the best in both quantities the estimate reads (eq. 16, 18):
+
+* recognition, ``log w_k + log p(c | k) + log p(y* | k, c)`` (untempered, the speed prior
+  normalized over the grid; :func:`~torchpromp.core.phase_prior.recognition_terms`),
+  against its largest value over all pairs;
+* the tempered timing posterior of its component, ``tau log p(y* | k, c) + log p(alpha | k)
+  + log p(t0)``, against that component's largest value, for every component whose
+  recognition mass is within ``margin`` of the most probable one's.
+
+Each dropped pair holds less than ``e^-margin`` of the best pair's share of either
+posterior, so with ``C`` candidates the probabilities and timing moments move by at most
+``C K e^-margin`` relative (``margin`` 30: ~1e-9 on the default grid) -- unless later
+observations reverse the evidence by more than ``margin`` nats, which then the kept
+candidates cannot follow. A dropped pair's log-likelihood reads ``-inf``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+
+from .phase_prior import recognition_terms
+
+__all__ = ["DEFAULT_MARGIN", "kept_candidates"]
+
+#: nats below the best under which a candidate-component pair is dropped by default
+DEFAULT_MARGIN = 30.0
+
+
+def kept_candidates(component_log_likelihood: torch.Tensor, log_weights: torch.Tensor,
+                    log_prior: torch.Tensor, offset_prior: torch.Tensor, temperature: float,
+                    margin: float) -> torch.Tensor:
+    """``(A, O, K)`` bool: the candidate-component pairs that are not negligible.
+
+    Args:
+        component_log_likelihood: ``(A, O, K)`` ``log p(y* | k, alpha, t0)`` (-inf for
+            pairs dropped before).
+        log_weights: ``(K,)`` log mixture weights.
+        log_prior: ``(A,)`` or ``(A, K)`` log prior of the speed candidates.
+        offset_prior: ``(O,)`` log prior of the offsets.
+        temperature: ``tau`` of the timing posterior.
+        margin: nats (> 0) below the best under which a pair is dropped.
+
+    Returns:
+        the mask; a pair with a finite score within ``margin`` of the best of either
+        posterior is kept (so at least the best pair is).
+    """
+    ll = torch.nan_to_num(component_log_likelihood, nan=-math.inf)
+    A, O, K = ll.shape
+    rec = recognition_terms(ll, log_prior) + log_weights
+    keep = rec >= rec.max() - margin
+    lk = torch.logsumexp(rec.reshape(A * O, K), 0)                         # (K,)
+    relevant = lk >= lk.max() - margin
+    lp = log_prior[:, None].expand(A, K) if log_prior.ndim == 1 else log_prior
+    timing = temperature * ll + lp[:, None, :] + offset_prior[None, :, None]
+    top = timing.reshape(A * O, K).max(0).values                           # (K,)
+    keep |= (timing >= top - margin) & relevant
+    return keep & torch.isfinite(ll)

@@ -1,0 +1,148 @@
+"""The files a config names, checked before anything runs: the data (``data.path`` exists;
+``data=csv_dir`` names its observed columns, each name a column, and one label per file)
+and the training record behind ``evaluate.py``'s ``eval.split`` (a run that kept no
+validation demos). Part of :func:`~.config_schema.validate_config`.
+"""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+from ..data.csv import csv_files
+from ..data.gaps import MISSING_MODES
+from .config_error import check_number, fail
+
+__all__ = ["check_data", "check_split_exists"]
+
+
+def _csv_columns(files: list) -> list[str]:
+    if not files:
+        return []
+    with open(files[0], encoding="utf-8", errors="replace") as fh:
+        return [c.strip() for c in fh.readline().strip().split(",") if c.strip()]
+
+
+def _guess_observed(dofs: list) -> list:
+    """A guess at the human's columns for a hint: those named ``human*`` / ``obs*``, else
+    the columns sharing the first column's prefix (``wrist_x, wrist_y, wrist_z``)."""
+    named = [c for c in dofs if c.lower().startswith(("human", "obs"))]
+    if named or not dofs:
+        return named
+    prefix = re.split(r"[_\-. ]|(?<=[a-zA-Z])(?=\d)", dofs[0])[0]
+    return [c for c in dofs if c.startswith(prefix)] or dofs[:1]
+
+
+def _corrected(given: list, dofs: list) -> list:
+    """``given`` with each name that is not a column replaced by its closest column (a
+    typo), or dropped when none is close."""
+    import difflib
+
+    out = []
+    for name in given:
+        name = str(name)
+        if name in dofs:
+            out.append(name)
+            continue
+        close = difflib.get_close_matches(name, dofs, n=1, cutoff=0.6)
+        if close and close[0] not in out:
+            out.append(close[0])
+    return out or dofs[:1]
+
+
+def _check_labels(labels, n_files: int) -> None:
+    """A list of ``data.labels`` must hold one label per CSV file (a mapping is checked
+    when the files are read)."""
+    if labels is None or isinstance(labels, (str, dict)) or not hasattr(labels, "__len__"):
+        return
+    if hasattr(labels, "items"):                               # an OmegaConf DictConfig
+        return
+    if len(labels) != n_files:
+        fail("data.labels", f"{len(labels)} labels for {n_files} CSV files",
+              "one label per CSV file, in sorted file order (or a mapping file name -> "
+              "task)")
+
+
+def check_data(data: dict | None, required: bool) -> None:
+    """Check a ``data`` config node (see the module notes); ``required``: a missing node
+    fails too."""
+    if not data:
+        if required:
+            fail("data", "no data set selected", "data=toolbox (or data=file data.path=...)")
+        return
+    target = str(data.get("_target_", ""))
+    if not target:
+        fail("data._target_", "missing", "choose a data option, e.g. data=toolbox")
+    if "seed" in data:
+        check_number("data.seed", data["seed"], integer=True)
+    if target.endswith(("from_csv_dir", "load_demonstrations")):
+        p = data.get("path")
+        if p in (None, "???"):
+            fail("data.path", "not set", f"data.path=<your {'folder' if 'csv' in target else 'file'}>")
+        path = Path(str(p)).expanduser()
+        if target.endswith("from_csv_dir"):
+            if not path.is_dir():
+                fail("data.path", f"{str(path)!r} is not a directory",
+                      "data.path=<a folder holding one CSV per demo>")
+            files = csv_files(path, str(data.get("pattern", "*.csv")))
+            cols = _csv_columns(files)
+            if not cols:
+                fail("data.path", f"{str(path)!r} holds no *.csv file",
+                      "data.path=<a folder holding one CSV per demo>")
+            time_col = data.get("time_column", "time")
+            if data.get("missing", "error") not in MISSING_MODES:
+                fail("data.missing", f"{data.get('missing')!r} is not one of "
+                      f"{list(MISSING_MODES)}", "data.missing=interpolate")
+            dofs = [c for c in cols if c != time_col]
+            keep = data.get("columns")
+            if isinstance(keep, str):
+                fail("data.columns", f"{keep!r} is one string, not a list of column names",
+                      f"data.columns=[{keep}]")
+            if keep:
+                absent = [c for c in keep if c not in dofs]
+                if absent:
+                    fail("data.columns", f"{absent} are not DoF columns of the CSVs "
+                          f"(columns: {cols})", f"data.columns=[{','.join(dofs)}]")
+                dofs = [str(c) for c in keep]
+            obs = data.get("observed")
+            if not obs:
+                fail("data.observed", "data=csv_dir needs the observed (human) columns; "
+                      f"the DoF columns of the CSVs are {dofs}",
+                      f"data.observed=[{','.join(_guess_observed(dofs))}] (the columns you "
+                      "will observe at run time)")
+            unknown = [o for o in obs if isinstance(o, str) and o not in dofs]
+            if unknown and keep:
+                fail("data.observed", f"{unknown} are not among data.columns {list(keep)}",
+                      f"data.columns=[{','.join([*map(str, keep), *unknown])}]")
+            if unknown:
+                fail("data.observed", f"{unknown} are not DoF columns of the CSVs "
+                      f"(DoF columns: {dofs})",
+                      f"data.observed=[{','.join(_corrected(obs, dofs))}]")
+            _check_labels(data.get("labels"), len(files))
+        elif not path.exists():
+            from torchpromp.data.registry import available_datasets
+
+            names = available_datasets()
+            if str(p) not in names and path.name not in {f"{n}.npz" for n in names}:
+                fail("data.path", f"{str(path)!r} does not exist", "data.path=<an .npz "
+                      f"written by Demonstrations.save> (or a bundled name: {names})")
+
+
+def check_split_exists(ckpt: Path, split: str) -> None:
+    """``eval.split=val`` / ``train`` of a run that kept no such demos (``val_fraction=0``)
+    fails before anything runs (the record is verified again when it is used)."""
+    import json
+
+    from .provenance import record_path
+
+    if split not in ("val", "train"):
+        return
+    try:
+        rec = json.loads(record_path(ckpt).read_text())
+        idx, frac = rec["split"][split], rec["split"].get("val_fraction")
+    except (OSError, ValueError, KeyError, TypeError, AttributeError):
+        return                     # no record (or a damaged one): the run says why
+    if isinstance(idx, list) and not idx:
+        fail("eval.split", f"eval.split={split} but the training run kept no {split} demos "
+              f"(val_fraction={frac})", "eval.split=all data=csv_dir data.path=<your test "
+              "recordings> ... (or eval.split=train)")
