@@ -251,6 +251,16 @@ def test_online_pruning_drops_only_negligible_candidates(setup):
     torch.testing.assert_close(on.mean(), post.trajectory(on.phase_out, [2, 3]).mean,
                                rtol=0, atol=1e-9)
     assert on.n_states <= on.n_active
+    # the prediction at clock times: the trajectory at the estimate's phases of them
+    times = torch.tensor([float(t[-1]), float(t[-1]) + 0.5])
+    now = on.trajectory_at(times)
+    ref = on.trajectory(est.phase_at(times))
+    torch.testing.assert_close(now.mean, ref.mean)
+    torch.testing.assert_close(now.std, ref.std)
+    torch.testing.assert_close(on.mean(est.phase_at(times)), ref.mean)
+    assert now.mean.shape == (2, len(on.out_dofs))
+    with pytest.raises(RuntimeError, match="no observations"):
+        PhaseEstimatingOnlineConditioner(model).trajectory_at([0.0])
     with pytest.raises(ValueError, match="prune_margin must be a positive"):
         PhaseEstimatingOnlineConditioner(model, prune_margin=0)
     with pytest.raises(TypeError, match="prune_margin must be a number"):

@@ -420,6 +420,24 @@ class PhaseEstimatingOnlineConditioner:
         z = self.phase_out if phase_out is None else phase_out
         return self.posterior().trajectory(z, self.out_dofs, mode=mode)
 
-    def mean(self) -> torch.Tensor:
-        """``(T, Q)`` predicted mean trajectory of the output DoFs under component C."""
-        return self.trajectory().mean
+    def mean(self, phase_out=None) -> torch.Tensor:
+        """``(T, Q)`` predicted mean trajectory of the output DoFs under component C.
+
+        Args:
+            phase_out: ``(T,)`` phases; default the constructor's ``phase_out``.
+        """
+        return self.trajectory(phase_out).mean
+
+    def trajectory_at(self, times, mode: str = "map") -> TrajectoryDistribution:
+        """The prediction at clock times [s], through the current timing estimate
+        (component C's MAP speed and start): what to command *now* is
+        ``trajectory_at([t_now]).mean[0]``.
+
+        Args:
+            times: ``(T,)`` clock times [s], the clock of :meth:`update`.
+            mode: ``"map"`` or ``"mixture"``, as :meth:`trajectory`.
+
+        Returns:
+            :class:`~torchpromp.TrajectoryDistribution`, mean/std ``(T, Q)``.
+        """
+        return self.trajectory(self.phase_estimate.phase_at(times), mode=mode)
