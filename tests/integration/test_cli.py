@@ -465,3 +465,50 @@ def test_sweep_table_says_how_much_of_the_motion_was_observed(tmp_path):
     table = sweep_table(collect_sweep(tmp_path))
     assert ("predicted from the first 50 % of their observed DoFs' samples "
             "(val_observed_fraction; tp.select_n_components's fraction)") in table
+
+
+def test_csv_dir_checks_read_headers_as_the_loader_does(tmp_path):
+    """An audit: R-style quoted headers and a UTF-8 byte-order mark were refused (the
+    loader reads them); a bare column name or index for data.observed was split into
+    characters; hints suggested a random column, a name twice, or a typo for
+    data.columns; an empty first file was 'no *.csv file'."""
+    from hydra.utils import instantiate
+
+    body = "".join(f"{0.1 * i},{i},{2 * i},{3 * i}\n" for i in range(5))
+    for name in ("a.csv", "b.csv"):
+        (tmp_path / name).write_bytes(
+            b"\xef\xbb\xbf" + ('"time","human_x","human_y","robot_q1"\n' + body).encode())
+    base = ["data=csv_dir", f"data.path={tmp_path}"]
+
+    def check(*extra):
+        validate_config(compose("train", [*base, *extra]), "train", cuda_count=0, cpu_count=2)
+
+    def fails(words, *extra):
+        with pytest.raises(ConfigError) as exc:
+            check(*extra)
+        assert words in str(exc.value), str(exc.value)
+        return str(exc.value)
+
+    check("data.observed=[human_x,human_y]")
+    check("data.observed=human_x")                       # one name, as the loader takes it
+    check("data.observed=0")
+    cfg = compose("train", [*base, "data.observed=human_x"])
+    assert instantiate(cfg.data).observed == [0]
+    assert fails("'time' is the time column", "data.observed=[time,human_x]").endswith(
+        "fix: data.observed=[human_x]")
+    assert fails("are not DoF columns", "data.observed=[zzz]").endswith(
+        "fix: data.observed=[<the DoF columns you will observe at run time>]")
+    assert fails("are not DoF columns", "data.observed=[humn_x,human_x]").endswith(
+        "fix: data.observed=[human_x]")
+    assert fails("DoF indices 0..2", "data.observed=[7]")
+    # data.columns set: a typo is corrected in data.observed; a real column is added
+    cols = "data.columns=[human_x,robot_q1]"
+    assert fails("are not DoF columns", cols, "data.observed=[humna_x]").endswith(
+        "fix: data.observed=[human_x]")
+    assert fails("are not among data.columns", cols, "data.observed=[human_y]").endswith(
+        "fix: data.columns=[human_x,robot_q1,human_y]")
+    # an empty first file, a pattern that matches nothing
+    (tmp_path / "0.csv").write_text("")
+    fails("the first file, '0.csv', has no header row", "data.observed=[human_x]")
+    fails("holds no file matching 'run_*.csv'", "data.observed=[human_x]",
+          "+data.pattern=run_*.csv")

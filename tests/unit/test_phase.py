@@ -316,16 +316,16 @@ def test_online_n_offsets_makes_a_coarse_grid_around_the_first_observation(setup
 def test_online_warns_about_a_large_state(setup, caplog, monkeypatch):
     """A candidate state above ``STATE_WARN_BYTES`` is logged when the conditioner is made,
     with its size and a grid that fits; a smaller one is not."""
-    from torchpromp.model import online_phase
+    from torchpromp.model import stream_checks
     model = setup[0]
     PN = len(model.observed) * model.n_basis
     nbytes = 9 * 4 * model.n_components * PN * PN * 8           # a 9 x 4 grid, float64
     grid = {"speed_factors": torch.linspace(0.9, 1.7, 9), "offsets": [0.3, 0.45, 0.6, 0.75]}
-    monkeypatch.setattr(online_phase, "STATE_WARN_BYTES", nbytes)
+    monkeypatch.setattr(stream_checks, "STATE_WARN_BYTES", nbytes)
     with caplog.at_level("WARNING", logger="torchpromp.model.online_phase"):
         PhaseEstimatingOnlineConditioner(model, **grid)
     assert not caplog.records
-    monkeypatch.setattr(online_phase, "STATE_WARN_BYTES", nbytes - 1)
+    monkeypatch.setattr(stream_checks, "STATE_WARN_BYTES", nbytes - 1)
     with caplog.at_level("WARNING", logger="torchpromp.model.online_phase"):
         PhaseEstimatingOnlineConditioner(model, **grid)
     (rec,) = caplog.records

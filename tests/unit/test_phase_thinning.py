@@ -226,8 +226,30 @@ def test_online_says_once_when_it_cannot_keep_up(handover, caplog, monkeypatch):
         on = PhaseEstimatingOnlineConditioner(model, timing_spacing=None, **grid)
         for k, vk in enumerate(v):
             on.update(1e-6 * k, vk)
-    assert caplog.text.count("would be") == 1 and "behind" in caplog.text
+    assert caplog.text.count("behind the stream") == 1
     assert "coarser grid" in caplog.text and "worker thread" in caplog.text
+
+
+def test_a_pause_in_the_stream_saves_no_time_up(handover, caplog, monkeypatch):
+    """The lag is a live loop's queue: it drains with the stream's time but never below
+    empty, so a 5 s occlusion does not hide updates that later fall behind (an audit)."""
+    import itertools
+    import types
+
+    from torchpromp.model import online_phase
+
+    ticks = itertools.count()
+    monkeypatch.setattr(online_phase, "time",
+                        types.SimpleNamespace(perf_counter=lambda: 0.2 * next(ticks)))
+    model, test = handover
+    _, v, _ = resampled(test, 3, 8)
+    grid = {"speed_factors": [0.9, 1.0, 1.1], "n_offsets": 3}
+    with caplog.at_level(logging.WARNING, logger="torchpromp.model.online_phase"):
+        on = PhaseEstimatingOnlineConditioner(model, timing_spacing=None, **grid)
+        on.update(0.0, v[0])
+        for k in range(1, 8):                 # 5 s of nothing, then 0.2 s per 1 ms sample
+            on.update(5.0 + 1e-3 * k, v[k])
+    assert caplog.text.count("behind the stream") == 1
 
 
 def test_condition_points_estimate_phase_keywords_to_phase_options(handover):

@@ -1,5 +1,6 @@
 """Which timing candidates a stream can stop updating: those whose share of both
-posteriors of phase estimation is negligible.
+posteriors of phase estimation is negligible, and that the evidence is unlikely to bring
+back.
 
 The streaming phase estimator (:class:`~torchpromp.model.online_phase.
 PhaseEstimatingOnlineConditioner`) keeps one Gaussian per candidate ``c = (alpha, t0)`` and
@@ -8,18 +9,24 @@ concentrates on a few of them (on a probe's 6 DoFs, 1 in 10 is within 20 nats of
 a fifth into the movement, 1 in 40 at 40 %). A pair ``(c, k)`` is dropped when it is more
 than ``margin`` nats below the best in both quantities the estimate reads (eq. 16, 18):
 
-* recognition, ``log w_k + log p(c | k) + log p(y* | k, c)`` (untempered, the speed prior
+* recognition, ``log w_k + log p(c | k) + tau log p(y* | k, c)`` (the speed prior
   normalized over the grid; :func:`~torchpromp.core.phase_prior.recognition_terms`),
   against its largest value over all pairs;
-* the tempered timing posterior of its component, ``tau log p(y* | k, c) + log p(alpha | k)
-  + log p(t0)``, against that component's largest value, for every component whose
-  recognition mass is within ``margin`` of the most probable one's.
+* the timing posterior of its component, ``tau log p(y* | k, c) + log p(alpha | k) +
+  log p(t0)``, against that component's largest value, for every component whose
+  (tempered) recognition mass is within ``margin`` of the most probable one's.
 
-Each dropped pair holds less than ``e^-margin`` of the best pair's share of either
-posterior, so with ``C`` candidates the probabilities and timing moments move by at most
-``C K e^-margin`` relative (``margin`` 30: ~1e-9 on the default grid) -- unless later
-observations reverse the evidence by more than ``margin`` nats, which then the kept
-candidates cannot follow. A dropped pair's log-likelihood reads ``-inf``.
+Both are read on the tempered scale ``tau log p`` (the likelihood temperature of the
+timing, chosen by the fit from held-out demos, :mod:`torchpromp.model.timing_calibration`):
+the untempered differences between candidates overstate the evidence, since a recording's
+errors about the model are correlated over time, so they swing by far more than the
+temperature says the evidence does (recognition itself reads them untempered, where a
+dropped pair then holds even less). Each dropped pair holds less than ``e^-margin`` of the
+best pair's share of either posterior, so with ``C`` candidates the probabilities and timing
+moments move by at most ``C K e^-margin`` relative (``margin`` 30: ~1e-9 on the default
+grid) -- unless later observations reverse the tempered evidence by more than ``margin``
+nats, which then the kept candidates cannot follow. A dropped pair's log-likelihood reads
+``-inf``.
 """
 
 from __future__ import annotations
@@ -30,16 +37,18 @@ import torch
 
 from .phase_prior import recognition_terms
 
-__all__ = ["DEFAULT_MARGIN", "kept_candidates"]
+__all__ = ["DEFAULT_MARGIN", "KEEP_PER_COMPONENT", "kept_candidates"]
 
 #: nats below the best under which a candidate-component pair is dropped by default
 DEFAULT_MARGIN = 30.0
+#: timing candidates that every component keeps whatever their score (its best ones)
+KEEP_PER_COMPONENT = 16
 
 
 def kept_candidates(component_log_likelihood: torch.Tensor, log_weights: torch.Tensor,
                     log_prior: torch.Tensor, offset_prior: torch.Tensor, temperature: float,
-                    margin: float) -> torch.Tensor:
-    """``(A, O, K)`` bool: the candidate-component pairs that are not negligible.
+                    margin: float) -> tuple:
+    """The candidate-component pairs that are not negligible.
 
     Args:
         component_log_likelihood: ``(A, O, K)`` ``log p(y* | k, alpha, t0)`` (-inf for
@@ -51,12 +60,15 @@ def kept_candidates(component_log_likelihood: torch.Tensor, log_weights: torch.T
         margin: nats (> 0) below the best under which a pair is dropped.
 
     Returns:
-        the mask; a pair with a finite score within ``margin`` of the best of either
-        posterior is kept (so at least the best pair is).
+        ``(keep (A, O, K) bool, relevant (K,) bool)``: a pair with a finite score within
+        ``margin`` of the best of either posterior is kept (so at least the best pair is);
+        ``relevant``: the components whose timing posterior is kept whole (the others keep
+        only their pairs that matter for recognition, so their own MAP timing is not
+        known).
     """
     ll = torch.nan_to_num(component_log_likelihood, nan=-math.inf)
     A, O, K = ll.shape
-    rec = recognition_terms(ll, log_prior) + log_weights
+    rec = recognition_terms(temperature * ll, log_prior) + log_weights
     keep = rec >= rec.max() - margin
     lk = torch.logsumexp(rec.reshape(A * O, K), 0)                         # (K,)
     relevant = lk >= lk.max() - margin
@@ -64,4 +76,10 @@ def kept_candidates(component_log_likelihood: torch.Tensor, log_weights: torch.T
     timing = temperature * ll + lp[:, None, :] + offset_prior[None, :, None]
     top = timing.reshape(A * O, K).max(0).values                           # (K,)
     keep |= (timing >= top - margin) & relevant
-    return keep & torch.isfinite(ll)
+    # every component keeps its best few timings, so that evidence for a component that
+    # seemed ruled out (a task switch, a misread start) can still raise it
+    flat = timing.reshape(A * O, K)
+    n = min(KEEP_PER_COMPONENT, A * O)
+    best = flat.topk(n, dim=0).indices                                     # (n, K)
+    keep.view(A * O, K).scatter_(0, best, True)
+    return keep & torch.isfinite(ll), relevant

@@ -36,15 +36,17 @@ movement duration on the default grid and only stores the other samples.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
+import threading
 import time
 
+import numpy as np
 import torch
 
 from ..core.candidate_pruning import DEFAULT_MARGIN, kept_candidates
-from ..core.memory import physical_memory
-from ..core.observation_inputs import as_tensor, check_has_values
+from ..core.observation_inputs import as_tensor
 from ..core.observations import build_observations, noise_matrix
 from ..core.phase import (
     SPEED_PRIOR_FLOOR,
@@ -68,18 +70,18 @@ from .phase_estimation import (
     timing_parameters,
 )
 from .posterior import Posterior, TrajectoryDistribution
+from .stream_checks import (
+    LAG_WARN_SECONDS,
+    STATE_WARN_BYTES,
+    LagMonitor,
+    check_state_size,
+    checked_margin,
+    checked_time,
+)
 
-__all__ = ["LAG_WARN_SECONDS", "STATE_WARN_BYTES", "PhaseEstimatingOnlineConditioner",
-           "physical_memory"]
+__all__ = ["LAG_WARN_SECONDS", "STATE_WARN_BYTES", "PhaseEstimatingOnlineConditioner"]
 
 logger = logging.getLogger(__name__)
-
-#: a candidate state larger than this [bytes] is logged as a warning
-STATE_WARN_BYTES = 2**30
-#: a stream whose timing updates have taken this many seconds [s] more than the stream
-#: time they cover is logged as falling behind
-LAG_WARN_SECONDS = 0.5
-
 
 class PhaseEstimatingOnlineConditioner:
     """Recursive conditioning of a fitted model on time-stamped observations.
@@ -109,12 +111,15 @@ class PhaseEstimatingOnlineConditioner:
             of this many seconds from the first observed time (``"auto"``:
             ``min(speed_factors) * duration_ / 28``; None: every one); the others are
             kept for :meth:`posterior` and cost nothing more.
-        prune_margin: candidate-component pairs more than this many nats below the best
-            in both recognition and their component's timing posterior stop being
-            updated (:mod:`torchpromp.core.candidate_pruning`; their log-likelihood
-            reads -inf): as the human moves the posterior concentrates, and the updates
-            get 10-50x cheaper. Default 30 (the probabilities move by ~1e-9 at most);
-            None updates every candidate (the batch estimator's grid exactly).
+        prune_margin: candidate-component pairs more than this many tempered nats below
+            the best in both recognition and their component's timing posterior stop
+            being updated (:mod:`torchpromp.core.candidate_pruning`; their
+            log-likelihood reads -inf; every component keeps its best few): as the human
+            moves the posterior concentrates, and the updates get cheaper. ``"auto"``
+            (default): 30 (the probabilities move by ~1e-9 at most) with the model's
+            noise and the default ``timing_spacing``, else None (the temperature that
+            scales the margin is calibrated for those); None updates every candidate
+            (the batch estimator's grid exactly).
 
     Attributes (after each :meth:`update`):
         grid_log_likelihood: ``(A, O, K)`` ``log p(y* | k, alpha, t0)``.
@@ -130,7 +135,7 @@ class PhaseEstimatingOnlineConditioner:
                  speed_factors=None, offsets=None, speed_prior_std="auto",
                  speed_prior_floor: float = SPEED_PRIOR_FLOOR, temperature="auto",
                  n_offsets: int | None = None, timing_spacing="auto",
-                 prune_margin: float | None = DEFAULT_MARGIN):
+                 prune_margin="auto"):
         check_model(model, "PhaseEstimatingOnlineConditioner")
         speed_prior_std, speed_prior_floor, temperature = (
             real_scalar(x) for x in (speed_prior_std, speed_prior_floor, temperature))
@@ -151,7 +156,8 @@ class PhaseEstimatingOnlineConditioner:
         self.n_offsets = len(grid)
         self._given_offsets = None if offsets is None else \
             check_grid(offsets, "offsets", False, torch.float64, model.device)
-        self._warn_size(len(self.speed_factors), len(grid), P * model.n_basis)
+        check_state_size(len(self.speed_factors), len(grid), model.n_components,
+                         P * model.n_basis, model.dtype)
         s = resolve_speed_prior(model, speed_prior_std, speed_prior_floor)
         speeds = resolve_component_speeds(model, speed_prior_std)
         self._log_prior = speed_log_priors(self.speed_factors, s, speed_prior_floor,
@@ -160,39 +166,31 @@ class PhaseEstimatingOnlineConditioner:
         self.temperature = resolve_temperature(model, temperature)
         self.timing_spacing = resolve_spacing(timing_spacing, float(lay.duration),
                                               float(self.speed_factors.min()))
-        if prune_margin is not None:
-            prune_margin = real_scalar(prune_margin)
-            if isinstance(prune_margin, bool) or not isinstance(prune_margin, (int, float)):
-                raise TypeError(f"prune_margin must be a number of nats or None, got "
-                                f"{prune_margin!r}")
-            if not math.isfinite(prune_margin) or prune_margin <= 0:
-                raise ValueError(f"prune_margin must be a positive number of nats or None, "
-                                 f"got {prune_margin!r}")
-        self.prune_margin = None if prune_margin is None else float(prune_margin)
+        if isinstance(prune_margin, str) and prune_margin == "auto":
+            # the margin reads the tempered evidence, calibrated at the default density
+            # of reads and the model's noise: with other reads or noise, no pruning
+            prune_margin = DEFAULT_MARGIN if noise is None and \
+                self.timing_spacing is not None else None
+        self.prune_margin = checked_margin(prune_margin)
+        self._lock = threading.RLock()        # one update (or reset) at a time
+        self._publish = threading.RLock()     # the fields that the readers use
         self.reset()
 
-    def _warn_size(self, A: int, O: int, PN: int) -> None:
-        """Warn when the ``(A * O, K, PN, PN)`` state exceeds :data:`STATE_WARN_BYTES`."""
-        K, size = self.model.n_components, torch.finfo(self.model.dtype).bits // 8
-        nbytes = A * O * K * PN * PN * size
-        side = max(1, math.isqrt(STATE_WARN_BYTES // (K * PN * PN * size)))
-        if nbytes > physical_memory():
-            raise ValueError(
-                f"PhaseEstimatingOnlineConditioner: {A} x {O} candidates x {K} components of "
-                f"{PN} observed weights would hold {nbytes / 2**30:.3g} GiB, more than this "
-                f"machine's memory; pass coarser speed_factors / n_offsets ({side} x {side} "
-                f"candidates fit in {STATE_WARN_BYTES / 2**30:.0f} GiB) or fewer dofs")
-        if nbytes > STATE_WARN_BYTES:
-            logger.warning(
-                "PhaseEstimatingOnlineConditioner: %d x %d candidates x %d components of "
-                "%d observed weights hold %.2f GiB, and every update rewrites them (its time "
-                "grows with the state); pass coarser speed_factors / n_offsets (%d x %d "
-                "candidates fit in %.0f GiB: speed_factors=np.geomspace(0.5, 2, %d), "
-                "n_offsets=%d) or fewer dofs (README, 'Phase (speed) estimation')", A, O, K,
-                PN, nbytes / 2**30, side, side, STATE_WARN_BYTES / 2**30, side, side)
+    def __getstate__(self):
+        state = self.__dict__.copy()
+        del state["_lock"], state["_publish"]
+        return state
+
+    def __setstate__(self, state):
+        self.__dict__.update(state)
+        self._lock, self._publish = threading.RLock(), threading.RLock()
 
     def reset(self) -> None:
         """Back to the prior (no observations); default offsets are chosen again."""
+        with self._lock, self._publish:
+            self._reset()
+
+    def _reset(self) -> None:
         m = self.model
         K, D, N, P = m.n_components, m.n_dofs, m.n_basis, len(self.dofs)
         obs = torch.as_tensor(self.dofs, device=m.device)
@@ -204,8 +202,8 @@ class PhaseEstimatingOnlineConditioner:
         self._post = None
         self._t_ref = None             # the first observed time: the clock of the grid
         self._last_bin = [None] * len(self.dofs)   # per DoF, the bin of its last read entry
-        self._slow_warned = False
-        self._busy = 0.0               # seconds spent in timing updates (the lag warning)
+        self._lag = LagMonitor()
+        self._timing_exact = None      # (K,) components whose own MAP timing is kept whole
         self.n_timing_observations = 0
         self._rel_offsets = None
         self._offset_prior = None      # (O,) log prior of the offsets, at the first update
@@ -219,6 +217,10 @@ class PhaseEstimatingOnlineConditioner:
     def update(self, t: float, value) -> torch.Tensor:
         """Condition every candidate on one observation of the P DoFs at time ``t``.
 
+        Thread-safe: one update at a time, and the readers (:attr:`probs`,
+        :meth:`trajectory_at`, ...) see the state before or after an update, never during
+        it (they wait only while it publishes its result, not while it computes).
+
         Args:
             t: time stamp [s].
             value: ``(P,)`` observed positions (NaN = that DoF missing).
@@ -230,9 +232,14 @@ class PhaseEstimatingOnlineConditioner:
             order (a time before the previous one is a ``ValueError``); a value with every
             DoF missing (NaN) before the first observed one changes nothing.
         """
+        with self._lock:
+            self._update(t, value)
+        return self.probs
+
+    def _update(self, t, value) -> None:
         m, lay = self.model, self.layout
         P, N = len(self.dofs), m.n_basis
-        t = self._checked_time(t)
+        t = checked_time(t)
         if self._times and t < self._times[-1]:
             raise ValueError(f"update: time {t!r} is before the previous observation's "
                              f"({self._times[-1]!r}); observations must arrive in time order "
@@ -245,18 +252,23 @@ class PhaseEstimatingOnlineConditioner:
         y = y.reshape(1, P)
         if bool(torch.isinf(y).any()):
             raise ValueError(f"update: value must be finite or NaN, got {y.tolist()}")
+        if bool(torch.isinf(y * y * 1e3).any()):        # read or not, it is kept
+            raise ValueError(f"update: value {y.tolist()} is too large: its square overflows "
+                             f"{m.dtype}. Give the values in the units of the demonstrations; "
+                             "state unchanged")
         seen = ~torch.isnan(y[0])
         if self._t_ref is None and not bool(seen.any()):
-            return self.probs                  # nothing observed yet: no clock, no grid
+            return                             # nothing observed yet: no clock, no grid
         t_ref = t if self._t_ref is None else self._t_ref
         b = time_bin(t - t_ref, self.timing_spacing)
         # the entries the timing reads: each DoF's first in its time bin (core/phase_thinning)
         read = [bool(seen[j]) and (b is None or self._last_bin[j] != b) for j in range(P)]
         if self._t_ref is not None and not any(read):
-            self._times.append(t)              # not read by the timing: kept for posterior()
-            self._values.append(y[0])
-            self._post = None
-            return self.probs
+            with self._publish:                # not read by the timing: kept for posterior()
+                self._times.append(t)
+                self._values.append(y[0])
+                self._post = None
+            return
         y_read = y.masked_fill(~torch.tensor(read, device=y.device)[None], math.nan)
         started = time.perf_counter()
         offsets = self._rel_offsets
@@ -280,31 +292,35 @@ class PhaseEstimatingOnlineConditioner:
             raise ValueError(f"update: non-finite log-likelihoods at time {t}; state "
                              "unchanged")
         commit()
-        self._ll, self._rel_offsets, self._t_ref = ll.reshape(C, K), offsets, t_ref
-        if self.prune_margin is not None:
-            self._prune(len(a), len(offsets), K)
-        self._last_bin = [b if r else last for r, last in zip(read, self._last_bin)]
-        self.n_timing_observations += 1
-        self._warn_if_slow(time.perf_counter() - started, t)
-        self.offsets = offsets.to(torch.float64) + t_ref
-        self._times.append(t)
-        self._values.append(y[0])
-        self._post = None
-        return self.probs
-
-    def _prune(self, A: int, O: int, K: int) -> None:
-        """Stop updating the negligible pairs (:mod:`torchpromp.core.candidate_pruning`,
-        :meth:`~torchpromp.model.candidate_states.CandidateStates.prune`)."""
-        m = self.model
+        ll = ll.reshape(C, K)
         if self._offset_prior is None:
-            duration = float(self.layout.duration)
-            start = start_time_prior(0.0, duration, *self._speed_prior, self._rel_offsets)
-            self._offset_prior = start(self._rel_offsets)
-        keep = kept_candidates(self._ll.reshape(A, O, K), torch.log(m.weights_),
-                               self._log_prior, self._offset_prior, self.temperature,
-                               self.prune_margin).reshape(-1)
-        self._states.prune(keep)
-        self._ll = self._states.ll.reshape(self._ll.shape)
+            start = start_time_prior(0.0, float(lay.duration), *self._speed_prior, offsets)
+            self._offset_prior = start(offsets)
+        if self.prune_margin is not None:
+            ll = self._prune(ll, len(a), len(offsets), K)
+        with self._publish:
+            self._ll, self._rel_offsets, self._t_ref = ll, offsets, t_ref
+            self.n_timing_observations += 1
+            self.offsets = offsets.to(torch.float64) + t_ref
+            self._times.append(t)
+            self._values.append(y[0])
+            self._post = None
+        self._last_bin = [b if r else last for r, last in zip(read, self._last_bin)]
+        self._lag.add(time.perf_counter() - started, t, t - t_ref,
+                      (len(a), self.n_offsets), self.n_active)
+
+    def _prune(self, ll: torch.Tensor, A: int, O: int, K: int) -> torch.Tensor:
+        """Stop updating the negligible pairs (:mod:`torchpromp.core.candidate_pruning`,
+        :meth:`~torchpromp.model.candidate_states.CandidateStates.prune`); the
+        ``(A*O, K)`` log-likelihoods with theirs at -inf."""
+        keep, relevant = kept_candidates(ll.reshape(A, O, K), torch.log(self.model.weights_),
+                                         self._log_prior, self._offset_prior,
+                                         self.temperature, self.prune_margin)
+        self._states.prune(keep.reshape(-1))
+        # a component that was not relevant once has lost timings of its own
+        self._timing_exact = relevant if self._timing_exact is None else \
+            self._timing_exact & relevant
+        return self._states.ll.reshape(ll.shape)
 
     @property
     def n_active(self) -> int:
@@ -319,42 +335,6 @@ class PhaseEstimatingOnlineConditioner:
         the candidates whose movement has not started."""
         return self._states.n_states
 
-    def _warn_if_slow(self, seconds: float, t: float) -> None:
-        """Log once when the timing updates so far have taken more than
-        :data:`LAG_WARN_SECONDS` longer than the stream time they cover: a live loop that
-        waits for each update would be that far behind (the first updates, before the
-        posterior concentrates, are the slowest)."""
-        self._busy += seconds
-        lag = self._busy - (t - self._t_ref)
-        if self._slow_warned or lag <= LAG_WARN_SECONDS:
-            return
-        self._slow_warned = True
-        logger.warning(
-            "PhaseEstimatingOnlineConditioner: the timing updates of the %d x %d candidates "
-            "(%d of them still updated) took %.3g s while the stream advanced %.3g s: a "
-            "live loop would be %.3g s behind. Pass a coarser grid "
-            "(speed_factors=np.geomspace(0.5, 2, 9), n_offsets=9: ~10x faster), fewer "
-            "dofs, or call update() from a worker thread (it releases the GIL) (README, "
-            "'Phase (speed) estimation')", len(self.speed_factors), self.n_offsets,
-            self.n_active, self._busy, t - self._t_ref, lag)
-
-    @staticmethod
-    def _checked_time(t) -> float:
-        """The time stamp of :meth:`update` as a finite float, or an error naming it."""
-        if isinstance(t, bool) or isinstance(t, torch.Tensor) and t.dtype == torch.bool:
-            raise TypeError(f"update: time must be a number [s], got {t!r}")
-        check_has_values(t, "update: time")
-        if isinstance(t, (str, bytes, complex)) or t is None:
-            raise TypeError(f"update: time must be a real number [s], got {t!r}")
-        try:
-            t = float(t.detach() if isinstance(t, torch.Tensor) else t)
-        except (TypeError, ValueError, RuntimeError):
-            raise TypeError(f"update: time must be one real number [s], got {t!r}") from None
-        if not math.isfinite(t):
-            raise ValueError(f"update: time must be finite, got {t}")
-        return t
-
-    # ------------------------------------------------------------------ estimates
     def _check_started(self) -> None:
         if self._ll is None:
             raise RuntimeError("no observations yet: call update(t, value) first")
@@ -362,29 +342,40 @@ class PhaseEstimatingOnlineConditioner:
     @property
     def grid_log_likelihood(self) -> torch.Tensor:
         """``(A, O, K)`` ``log p(y*_1..t | k, alpha, t0)`` on the candidate grid."""
-        self._check_started()
-        return self._ll.reshape(self.speed_factors.shape[0], self.offsets.shape[0], -1)
+        with self._publish:
+            self._check_started()
+            return self._ll.reshape(self.speed_factors.shape[0], self.offsets.shape[0], -1)
 
     @property
     def phase_estimate(self) -> PhaseEstimate:
         """The current :class:`~torchpromp.core.phase.PhaseEstimate` on the grid (no
-        refinement: equal to ``estimate_phase(..., refine=False)`` on the same grid)."""
-        ll = self.grid_log_likelihood                                  # checks it started
-        times = (torch.tensor(self._times, dtype=torch.float64, device=self.model.device)
-                 - self._t_ref).to(self.model.dtype)
-        duration, o = float(self.layout.duration), self._rel_offsets
-        start = start_time_prior(0.0, duration, *self._speed_prior, o)   # the first observed
-        return estimate_from_grid(ll, torch.log(self.model.weights_), self.speed_factors, o,
-                                  times, duration, self._log_prior, self.temperature,
-                                  start(o)).shifted(self._t_ref)
+        refinement: equal to ``estimate_phase(..., refine=False)`` on the same grid).
+        ``component_alpha`` / ``component_t0`` are NaN for a component whose own timing
+        candidates were dropped by ``prune_margin`` (its tempered recognition mass fell
+        more than the margin below the best one's; it keeps only its best few)."""
+        with self._publish:
+            ll = self.grid_log_likelihood                              # checks it started
+            times = (torch.tensor(self._times, dtype=torch.float64, device=self.model.device)
+                     - self._t_ref).to(self.model.dtype)
+            est = estimate_from_grid(ll, torch.log(self.model.weights_), self.speed_factors,
+                                     self._rel_offsets, times, float(self.layout.duration),
+                                     self._log_prior, self.temperature,
+                                     self._offset_prior).shifted(self._t_ref)
+            if self._timing_exact is not None and not bool(self._timing_exact.all()):
+                lost = ~self._timing_exact.to(est.component_alpha.device)
+                est = dataclasses.replace(
+                    est, component_alpha=est.component_alpha.masked_fill(lost, math.nan),
+                    component_t0=est.component_t0.masked_fill(lost, math.nan))
+            return est
 
     @property
     def probs(self) -> torch.Tensor:
         """``(K,)`` ``p(k | y*)`` with the timing marginalized over the grid (eq. 16, 18);
         the prior weights before any observation."""
-        if self._ll is None:
-            return self.model.weights_.clone()
-        return self.phase_estimate.component_probs
+        with self._publish:
+            if self._ll is None:
+                return self.model.weights_.clone()
+            return self.phase_estimate.component_probs
 
     @property
     def component(self) -> int:
@@ -401,11 +392,12 @@ class PhaseEstimatingOnlineConditioner:
             :class:`Posterior` of one query: ``probs`` ``(K,)``, ``component`` ``()``,
             ``phase_estimate`` the :class:`~torchpromp.core.phase_estimate.PhaseEstimate`.
         """
-        if self._post is None:
-            self._post = posterior_at_estimate(self.model, self.phase_estimate,
-                                               torch.stack(self._values), self.dofs,
-                                               self.noise)
-        return self._post
+        with self._publish:
+            if self._post is None:
+                self._post = posterior_at_estimate(self.model, self.phase_estimate,
+                                                   torch.stack(self._values), self.dofs,
+                                                   self.noise)
+            return self._post
 
     def trajectory(self, phase_out=None, mode: str = "map") -> TrajectoryDistribution:
         """Posterior trajectory distribution (eq. 19) of the output DoFs.
@@ -418,7 +410,9 @@ class PhaseEstimatingOnlineConditioner:
             :class:`~torchpromp.TrajectoryDistribution`, mean/std ``(T, Q)``.
         """
         z = self.phase_out if phase_out is None else phase_out
-        return self.posterior().trajectory(z, self.out_dofs, mode=mode)
+        with self._publish:
+            post = self.posterior()
+        return post.trajectory(z, self.out_dofs, mode=mode)
 
     def mean(self, phase_out=None) -> torch.Tensor:
         """``(T, Q)`` predicted mean trajectory of the output DoFs under component C.
@@ -440,4 +434,9 @@ class PhaseEstimatingOnlineConditioner:
         Returns:
             :class:`~torchpromp.TrajectoryDistribution`, mean/std ``(T, Q)``.
         """
-        return self.trajectory(self.phase_estimate.phase_at(times), mode=mode)
+        kind = np.asarray(times.detach().cpu() if isinstance(times, torch.Tensor)
+                          else times).dtype.kind
+        if kind not in "iuf":
+            raise TypeError(f"trajectory_at: times must be numbers [s], got {times!r}")
+        with self._publish:                 # the estimate and the posterior of one state
+            return self.trajectory(self.phase_estimate.phase_at(times), mode=mode)

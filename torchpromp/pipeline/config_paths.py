@@ -16,11 +16,14 @@ from .config_error import check_number, fail
 __all__ = ["check_data", "check_split_exists"]
 
 
-def _csv_columns(files: list) -> list[str]:
-    if not files:
-        return []
-    with open(files[0], encoding="utf-8", errors="replace") as fh:
-        return [c.strip() for c in fh.readline().strip().split(",") if c.strip()]
+def _csv_columns(first: Path) -> list[str]:
+    """The column names of a CSV file's header row (quoted or not, a UTF-8 byte-order mark
+    dropped), as the loader reads them."""
+    import csv
+
+    with open(first, encoding="utf-8-sig", errors="replace", newline="") as fh:
+        row = next(csv.reader(fh), [])
+    return [c.strip() for c in row if c.strip()]
 
 
 def _guess_observed(dofs: list) -> list:
@@ -35,19 +38,22 @@ def _guess_observed(dofs: list) -> list:
 
 def _corrected(given: list, dofs: list) -> list:
     """``given`` with each name that is not a column replaced by its closest column (a
-    typo), or dropped when none is close."""
+    typo), or dropped when none is close; no name twice."""
     import difflib
 
     out = []
     for name in given:
         name = str(name)
-        if name in dofs:
-            out.append(name)
-            continue
-        close = difflib.get_close_matches(name, dofs, n=1, cutoff=0.6)
+        close = [name] if name in dofs else difflib.get_close_matches(name, dofs, n=1,
+                                                                      cutoff=0.6)
         if close and close[0] not in out:
             out.append(close[0])
-    return out or dofs[:1]
+    return out
+
+
+def _observed_fix(names: list) -> str:
+    return (f"data.observed=[{','.join(names)}]" if names else
+            "data.observed=[<the DoF columns you will observe at run time>]")
 
 
 def _check_labels(labels, n_files: int) -> None:
@@ -84,40 +90,56 @@ def check_data(data: dict | None, required: bool) -> None:
             if not path.is_dir():
                 fail("data.path", f"{str(path)!r} is not a directory",
                       "data.path=<a folder holding one CSV per demo>")
-            files = csv_files(path, str(data.get("pattern", "*.csv")))
-            cols = _csv_columns(files)
+            pattern = str(data.get("pattern", "*.csv"))
+            files = csv_files(path, pattern)
+            if not files:
+                fail("data.path", f"{str(path)!r} holds no file matching {pattern!r}",
+                     "data.path=<a folder holding one CSV per demo>")
+            cols = _csv_columns(files[0])
             if not cols:
-                fail("data.path", f"{str(path)!r} holds no *.csv file",
-                      "data.path=<a folder holding one CSV per demo>")
+                fail("data.path", f"the first file, {files[0].name!r}, has no header row "
+                     "(it is empty or starts with a blank line)", "one header row of column "
+                     "names on the first line of every CSV file")
             time_col = data.get("time_column", "time")
             if data.get("missing", "error") not in MISSING_MODES:
                 fail("data.missing", f"{data.get('missing')!r} is not one of "
-                      f"{list(MISSING_MODES)}", "data.missing=interpolate")
-            dofs = [c for c in cols if c != time_col]
-            keep = data.get("columns")
+                     f"{list(MISSING_MODES)}", "data.missing=interpolate")
+            every = [c for c in cols if c != time_col]
+            dofs, keep = every, data.get("columns")
             if isinstance(keep, str):
                 fail("data.columns", f"{keep!r} is one string, not a list of column names",
-                      f"data.columns=[{keep}]")
+                     f"data.columns=[{keep}]")
             if keep:
-                absent = [c for c in keep if c not in dofs]
+                absent = [c for c in keep if c not in every]
                 if absent:
                     fail("data.columns", f"{absent} are not DoF columns of the CSVs "
-                          f"(columns: {cols})", f"data.columns=[{','.join(dofs)}]")
+                         f"(columns: {cols})", f"data.columns=[{','.join(_corrected(keep, every))}]")
                 dofs = [str(c) for c in keep]
             obs = data.get("observed")
+            if isinstance(obs, (str, int)) and not isinstance(obs, bool):
+                obs = [obs]                       # one column, as the loader takes it
             if not obs:
                 fail("data.observed", "data=csv_dir needs the observed (human) columns; "
-                      f"the DoF columns of the CSVs are {dofs}",
-                      f"data.observed=[{','.join(_guess_observed(dofs))}] (the columns you "
-                      "will observe at run time)")
-            unknown = [o for o in obs if isinstance(o, str) and o not in dofs]
-            if unknown and keep:
-                fail("data.observed", f"{unknown} are not among data.columns {list(keep)}",
-                      f"data.columns=[{','.join([*map(str, keep), *unknown])}]")
+                     f"the DoF columns of the CSVs are {dofs}",
+                     f"{_observed_fix(_guess_observed(dofs))} (the columns you will observe "
+                     "at run time)")
+            names = [o for o in obs if isinstance(o, str)]
+            if time_col in names:
+                fail("data.observed", f"{time_col!r} is the time column, not a DoF",
+                     _observed_fix([o for o in names if o != time_col]))
+            bad = [o for o in obs if not isinstance(o, str) and not (
+                isinstance(o, int) and not isinstance(o, bool) and 0 <= o < len(dofs))]
+            if bad:
+                fail("data.observed", f"{bad} are neither column names nor DoF indices "
+                     f"0..{len(dofs) - 1}", _observed_fix(_guess_observed(dofs)))
+            unknown = [o for o in names if o not in dofs]
+            elsewhere = [o for o in unknown if o in every]       # left out by data.columns
+            if elsewhere:
+                fail("data.observed", f"{elsewhere} are not among data.columns {list(keep)}",
+                     f"data.columns=[{','.join([*map(str, keep), *elsewhere])}]")
             if unknown:
                 fail("data.observed", f"{unknown} are not DoF columns of the CSVs "
-                      f"(DoF columns: {dofs})",
-                      f"data.observed=[{','.join(_corrected(obs, dofs))}]")
+                     f"(DoF columns: {dofs})", _observed_fix(_corrected(names, dofs)))
             _check_labels(data.get("labels"), len(files))
         elif not path.exists():
             from torchpromp.data.registry import available_datasets
