@@ -202,11 +202,9 @@ def test_time_stamps_in_minutes_are_named(handover, caplog):
     assert "minutes" in caplog.text
 
 
-def test_online_says_once_when_it_cannot_keep_up(handover, caplog, monkeypatch):
-    """Timing updates that have taken longer than the stream time they cover (by more than
-    LAG_WARN_SECONDS, 0.5 s) are logged once: with a clock on which each update takes
-    0.2 s, 6 samples within 6 us are behind; at their own pace (seconds apart) they are
-    not."""
+@pytest.fixture
+def slow_clock(monkeypatch):
+    """A clock on which each timing update of the streaming conditioner takes 0.2 s."""
     import itertools
     import types
 
@@ -215,37 +213,36 @@ def test_online_says_once_when_it_cannot_keep_up(handover, caplog, monkeypatch):
     ticks = itertools.count()
     monkeypatch.setattr(online_phase, "time",
                         types.SimpleNamespace(perf_counter=lambda: 0.2 * next(ticks)))
+
+
+LAG_GRID = {"speed_factors": [0.9, 1.0, 1.1], "n_offsets": 3}
+
+
+def test_online_says_once_when_it_cannot_keep_up(handover, caplog, slow_clock):
+    """A live loop more than LAG_WARN_SECONDS (0.5 s) behind is logged once: at 0.2 s per
+    update, 6 samples within 6 us are behind; at their own pace (seconds apart) they are
+    not."""
     model, test = handover
     t, v, _ = resampled(test, 3, 6)
-    grid = {"speed_factors": [0.9, 1.0, 1.1], "n_offsets": 3}
     with caplog.at_level(logging.WARNING, logger="torchpromp.model.online_phase"):
-        on = PhaseEstimatingOnlineConditioner(model, **grid)
+        on = PhaseEstimatingOnlineConditioner(model, **LAG_GRID)
         for tk, vk in zip(t, v):
             on.update(float(tk), vk)
         assert "behind" not in caplog.text
-        on = PhaseEstimatingOnlineConditioner(model, timing_spacing=None, **grid)
+        on = PhaseEstimatingOnlineConditioner(model, timing_spacing=None, **LAG_GRID)
         for k, vk in enumerate(v):
             on.update(1e-6 * k, vk)
     assert caplog.text.count("behind the stream") == 1
     assert "coarser grid" in caplog.text and "worker thread" in caplog.text
 
 
-def test_a_pause_in_the_stream_saves_no_time_up(handover, caplog, monkeypatch):
+def test_a_pause_in_the_stream_saves_no_time_up(handover, caplog, slow_clock):
     """The lag is a live loop's queue: it drains with the stream's time but never below
     empty, so a 5 s occlusion does not hide updates that later fall behind (an audit)."""
-    import itertools
-    import types
-
-    from torchpromp.model import online_phase
-
-    ticks = itertools.count()
-    monkeypatch.setattr(online_phase, "time",
-                        types.SimpleNamespace(perf_counter=lambda: 0.2 * next(ticks)))
     model, test = handover
     _, v, _ = resampled(test, 3, 8)
-    grid = {"speed_factors": [0.9, 1.0, 1.1], "n_offsets": 3}
     with caplog.at_level(logging.WARNING, logger="torchpromp.model.online_phase"):
-        on = PhaseEstimatingOnlineConditioner(model, timing_spacing=None, **grid)
+        on = PhaseEstimatingOnlineConditioner(model, timing_spacing=None, **LAG_GRID)
         on.update(0.0, v[0])
         for k in range(1, 8):                 # 5 s of nothing, then 0.2 s per 1 ms sample
             on.update(5.0 + 1e-3 * k, v[k])
