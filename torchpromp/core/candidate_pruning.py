@@ -14,7 +14,11 @@ than ``margin`` nats below the best in both quantities the estimate reads (eq. 1
   against its largest value over all pairs;
 * the timing posterior of its component, ``tau log p(y* | k, c) + log p(alpha | k) +
   log p(t0)``, against that component's largest value, for every component whose
-  (tempered) recognition mass is within ``margin`` of the most probable one's.
+  (tempered) recognition mass is within ``margin`` of the most probable one's;
+
+and every component keeps its :data:`KEEP_PER_COMPONENT` best timings whatever their score,
+so that evidence for a component that seemed ruled out (a task switch, a misread start) can
+still raise it through them.
 
 Both are read on the tempered scale ``tau log p`` (the likelihood temperature of the
 timing, chosen by the fit from held-out demos, :mod:`torchpromp.model.timing_calibration`):
@@ -63,8 +67,8 @@ def kept_candidates(component_log_likelihood: torch.Tensor, log_weights: torch.T
         ``(keep (A, O, K) bool, relevant (K,) bool)``: a pair with a finite score within
         ``margin`` of the best of either posterior is kept (so at least the best pair is);
         ``relevant``: the components whose timing posterior is kept whole (the others keep
-        only their pairs that matter for recognition, so their own MAP timing is not
-        known).
+        only their pairs that matter for recognition and their best
+        :data:`KEEP_PER_COMPONENT` timings, so their own MAP timing is not known exactly).
     """
     ll = torch.nan_to_num(component_log_likelihood, nan=-math.inf)
     A, O, K = ll.shape

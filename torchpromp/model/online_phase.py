@@ -20,10 +20,11 @@ the grid that would fit.
 Two things make a live stream cheaper than that, the estimate unchanged. A candidate whose
 start time ``t0`` is still ahead has read every observation at phase 0, so all of them
 share one Gaussian per component until their movement starts (exact). And the pairs that
-fall more than ``prune_margin`` nats below the best in recognition and in their
-component's timing posterior stop being updated (:mod:`torchpromp.core.candidate_pruning`):
-as the human moves the posterior concentrates, and a fifth into the movement 1 pair in 10
-or fewer is left.
+fall more than ``prune_margin`` tempered nats below the best in recognition and in their
+component's timing posterior stop being updated, each component keeping its best few
+(:mod:`torchpromp.core.candidate_pruning`): as the human moves the posterior concentrates,
+where the fit's timing temperature lets it (0.5 on the toolbox: 3.9x less compute; 0.01 on
+``two_agent``: nothing dropped).
 
 Recognition ``p(k | y*)`` marginalizes the timing over the grid with the same speed prior as
 the batch estimator (learned from the demos' durations, with a broad floor); the trajectory
