@@ -10,6 +10,7 @@ from __future__ import annotations
 import torch
 
 from ..core.interpolation import interpolate
+from ..core.shapes import broadcast_shapes
 from ..data.demonstrations import Demonstrations, resolve_dofs
 from ..data.validation import as_float_tensor, check_integer
 
@@ -30,7 +31,7 @@ def _interp_grid(table: torch.Tensor, z: torch.Tensor) -> torch.Tensor:
     pos = z.clamp(0.0, 1.0) * (G - 1)
     i0 = pos.floor().long().clamp(0, G - 2)
     frac = (pos - i0.to(pos.dtype))[..., None]
-    batch = torch.broadcast_shapes(table.shape[:-2], z.shape[:-1])
+    batch = broadcast_shapes(table.shape[:-2], z.shape[:-1])
     table = table.expand(*batch, *table.shape[-2:])
     i0 = i0.expand(*batch, z.shape[-1])[..., None].expand(*batch, z.shape[-1], table.shape[-1])
     frac = frac.expand(*batch, z.shape[-1], 1)
@@ -102,7 +103,7 @@ class NearestNeighbor:
                              f"{[self.dof_names_[c] for c in cols]}, got {tuple(v.shape)}")
         if v.shape[:-1] != z.shape:
             try:
-                shape = torch.broadcast_shapes(z.shape, v.shape[:-1])
+                shape = broadcast_shapes(z.shape, v.shape[:-1])
             except RuntimeError:
                 raise ValueError(f"NearestNeighbor: phase {tuple(z.shape)} and values "
                                  f"{tuple(v.shape)} do not match") from None

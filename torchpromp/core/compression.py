@@ -30,6 +30,7 @@ import torch
 
 from .conditioning import EXACT_NOISE_EPS
 from .linalg import LOG_2PI
+from .shapes import broadcast_shapes
 
 __all__ = ["MIN_STEPS_PER_BASIS", "compress_positions", "may_be_exact", "predicted_var_bound"]
 
@@ -105,7 +106,7 @@ def compress_positions(phi: torch.Tensor, y: torch.Tensor, mask: torch.Tensor,
     """
     n, N = phi.shape[-2], phi.shape[-1]
     P = y.shape[-1]
-    batch = torch.broadcast_shapes(phi.shape[:-2], y.shape[:-2], mask.shape[:-2])
+    batch = broadcast_shapes(phi.shape[:-2], y.shape[:-2], mask.shape[:-2])
     counts = mask.sum(-2)                                                 # (..., P)
     if bool((counts < N).any()):
         return None

@@ -17,6 +17,7 @@ from .basis import RBFBasis
 from .cache_keys import version
 from .compression import MIN_STEPS_PER_BASIS, compress_positions, may_be_exact
 from .observation_inputs import as_phase, as_tensor, max_magnitude
+from .shapes import broadcast_shapes
 
 #: (DoF tuple, repeats, device) -> the ``dof_idx`` tensor of :func:`build_observations`
 #: (reused so that per-DoF-set caches downstream are hit; bounded)
@@ -117,7 +118,7 @@ def _batch_shape(z: torch.Tensor, kinds: list) -> torch.Size:
     if all(sh == z.shape[:-1] for sh in shapes.values()):
         return z.shape[:-1]
     try:
-        batch = torch.broadcast_shapes(*shapes.values())
+        batch = broadcast_shapes(*shapes.values())
     except RuntimeError:
         batch = None
     if batch is None or math.prod(batch) == 0:

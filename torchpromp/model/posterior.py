@@ -33,6 +33,7 @@ from ..core.posterior_update import (
     posterior_mean_rows,
     update_factor,
 )
+from ..core.shapes import broadcast_shapes
 from ..core.threads import sized_threads
 from ..core.trajectory import (
     basis_product,
@@ -167,7 +168,7 @@ def posterior_trajectory_var(cov, cond: Conditioned, phi_out, dofs, D: int, N: i
     """
     K, m = cond.chol.shape[-3], cond.chol.shape[-1]
     T, Q = phi_out.shape[-2], int(dofs.shape[0])
-    batch = torch.broadcast_shapes(cond.chol.shape[:-3], cond.phi.shape[:-2],
+    batch = broadcast_shapes(cond.chol.shape[:-3], cond.phi.shape[:-2],
                                    cov.shape[:-3], phi_out.shape[:-2])
     B = math.prod(batch)
     per_query = K * m * max(T * Q, 2 * Q * N) * cov.element_size()
@@ -411,7 +412,7 @@ class Posterior:
         lead = tuple(tuple(getattr(x, "shape", None) or np.shape(x))[:-k]
                      for x, k in ((phase, 1), (values, 2)))
         try:
-            torch.broadcast_shapes(self.batch_shape, *lead)
+            broadcast_shapes(self.batch_shape, *lead)
         except RuntimeError:
             raise ValueError(f"condition: phase / values with leading dims {lead[0]} / "
                              f"{lead[1]} do not broadcast with this posterior's query batch "

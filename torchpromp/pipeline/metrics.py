@@ -7,6 +7,7 @@ import math
 
 import torch
 
+from torchpromp.core.shapes import broadcast_shapes
 from torchpromp.robotics import cartesian_error
 
 __all__ = ["cartesian_metrics", "cartesian_metrics_sets", "joint_rms", "mean_std", "rms"]
@@ -30,7 +31,7 @@ def rms(pred, truth, dim=None) -> torch.Tensor:
     pred = torch.as_tensor(pred, dtype=torch.float64)
     truth = torch.as_tensor(truth, dtype=torch.float64)
     try:
-        torch.broadcast_shapes(pred.shape, truth.shape)
+        broadcast_shapes(pred.shape, truth.shape)
     except RuntimeError:
         raise ValueError(f"rms: pred of shape {tuple(pred.shape)} and truth of shape "
                          f"{tuple(truth.shape)} do not broadcast") from None

@@ -11,6 +11,8 @@ from collections.abc import Sequence
 
 import torch
 
+from ..core.shapes import broadcast_shapes
+
 __all__ = ["as_points", "cartesian_error", "mean_cartesian_error"]
 
 
@@ -61,7 +63,7 @@ def cartesian_error(p, p_ref) -> torch.Tensor:
     p = as_points(p, "p")
     p_ref = as_points(p_ref, "p_ref")
     try:
-        torch.broadcast_shapes(p.shape, p_ref.shape)
+        broadcast_shapes(p.shape, p_ref.shape)
     except RuntimeError:
         raise ValueError(f"p_ref of shape {tuple(p_ref.shape)} does not broadcast against p of "
                          f"shape {tuple(p.shape)} (one reference point per point, or one "

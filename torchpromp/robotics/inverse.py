@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import torch
 
+from ..core.shapes import broadcast_shapes
 from ..data.validation import check_integer, check_number
 from .errors import as_points
 from .robot import Robot
@@ -62,7 +63,7 @@ def inverse_kinematics(
     check_solver_options(max_iter, damping, tol, max_step)
     check_finite(tgt, "targets")
     check_finite(q0, "q0", "posture")
-    lead = torch.broadcast_shapes(tgt.shape[:-1], q0.shape[:-1])
+    lead = broadcast_shapes(tgt.shape[:-1], q0.shape[:-1])
     tgt = tgt.expand(*lead, 3).reshape(-1, 3)
     q = q0.expand(*lead, n).reshape(-1, n).clone()
     lo, hi = robot.joint_limits.unbind(-1)
