@@ -13,6 +13,7 @@ line of ``train.py``/``evaluate.py``) every bar of the process; without ``tqdm``
 
 from __future__ import annotations
 
+import functools
 import math
 import os
 import sys
@@ -127,6 +128,7 @@ def progress_bar(total: int | None, desc: str, enabled: bool = True, rank: int |
                                   dynamic_ncols=tty, leave=True)
 
 
+@functools.cache
 def _line_ending_bar(tqdm):
     """``tqdm`` whose ``close`` ends the line whenever the bar was drawn: tqdm counts only
     the draws of ``update`` as shown, so a bar drawn by ``refresh`` / ``set_postfix_str``

@@ -78,12 +78,10 @@ def kept_candidates(component_log_likelihood: torch.Tensor, log_weights: torch.T
     relevant = lk >= lk.max() - margin
     lp = log_prior[:, None].expand(A, K) if log_prior.ndim == 1 else log_prior
     timing = temperature * ll + lp[:, None, :] + offset_prior[None, :, None]
-    top = timing.reshape(A * O, K).max(0).values                           # (K,)
-    keep |= (timing >= top - margin) & relevant
+    flat = timing.reshape(A * O, K)
+    keep |= (timing >= flat.max(0).values - margin) & relevant
     # every component keeps its best few timings, so that evidence for a component that
     # seemed ruled out (a task switch, a misread start) can still raise it
-    flat = timing.reshape(A * O, K)
-    n = min(KEEP_PER_COMPONENT, A * O)
-    best = flat.topk(n, dim=0).indices                                     # (n, K)
+    best = flat.topk(min(KEEP_PER_COMPONENT, A * O), dim=0).indices        # (n, K)
     keep.view(A * O, K).scatter_(0, best, True)
     return keep & torch.isfinite(ll), relevant

@@ -59,9 +59,8 @@ def _observed_fix(names: list) -> str:
 def _check_labels(labels, n_files: int) -> None:
     """A list of ``data.labels`` must hold one label per CSV file (a mapping is checked
     when the files are read)."""
-    if labels is None or isinstance(labels, (str, dict)) or not hasattr(labels, "__len__"):
-        return
-    if hasattr(labels, "items"):                               # an OmegaConf DictConfig
+    if labels is None or isinstance(labels, str) or hasattr(labels, "items") or \
+            not hasattr(labels, "__len__"):                  # (a dict or DictConfig: a map)
         return
     if len(labels) != n_files:
         fail("data.labels", f"{len(labels)} labels for {n_files} CSV files",
