@@ -18,6 +18,7 @@ from torchpromp.data import save_csv_dir
 
 ROOT = Path(__file__).resolve().parents[2]
 HUMAN = ["human_x", "human_y", "human_z"]
+TASKS = ["screw", "hold", "plate"]
 MODEL = ["model.n_components=3", "model.n_basis=8", "model.n_init=1", "model.max_iter=20"]
 
 
@@ -39,12 +40,16 @@ def test_csv_folder_to_trained_model_to_prediction(tmp_path):
     r = cli("train.py", "data=csv_dir", f"data.path={recordings}", cwd=tmp_path)
     assert r.returncode == 2 and "the DoF columns of the CSVs are ['human_x'" in r.stderr
 
+    # the tasks named, one name per file (sorted file order)
+    tasks = [TASKS[k] for k in demos.labels[:47].tolist()]
     r = cli("train.py", "data=csv_dir", f"data.path={recordings}",
-            f"data.observed=[{','.join(HUMAN)}]", *MODEL, "logger=none", "progress=false",
-            f"hydra.run.dir={run_dir}", cwd=tmp_path)
+            f"data.observed=[{','.join(HUMAN)}]", f"data.labels=[{','.join(tasks)}]", *MODEL,
+            "logger=none", "progress=false", f"hydra.run.dir={run_dir}", cwd=tmp_path)
     assert r.returncode == 0, r.stderr[-3000:]
     model = tp.InteractionProMP.load(run_dir / "model.pt")
     assert model.dof_names == list(demos.dof_names) and model.observed == [0, 1, 2]
+    assert sorted(model.component_labels_) == sorted(TASKS)      # each component's task
+    assert f"component -> task: {dict(enumerate(model.component_labels_))}" in r.stdout
 
     # the same model from Python: the same CSVs, the same seeded split, the same settings
     from torchpromp.pipeline.training import split_demos
@@ -63,6 +68,8 @@ def test_csv_folder_to_trained_model_to_prediction(tmp_path):
     first = z <= 0.5
     robot = model.predict(z[first], y[first][:, rec.observed], z)          # (T, 7)
     assert robot.shape == (len(z), 7)
+    post = model.condition(z[first], y[first][:, rec.observed])
+    assert model.component_labels_[int(post.component)] == TASKS[int(demos.labels[47])]
     truth = y[:, model.inferred]
     err = (robot - truth).pow(2).mean().sqrt()
     # without the observations, the task is unknown: the prior mixture's mean is far off

@@ -245,7 +245,9 @@ def test_fractional_labels_are_rejected_not_truncated():
     with pytest.raises(ValueError, match="non-finite"):
         Demonstrations(y, labels=[0.0, np.nan, 2.0])
     with pytest.raises(TypeError, match="labels"):
-        Demonstrations(y, labels=["a", "b", "c"])
+        Demonstrations(y, labels=[None, 1, 2])
+    # task names are labels too (tests/unit/test_component_labels.py)
+    assert Demonstrations(y, labels=["b", "a", "b"]).labels.tolist() == [1, 0, 1]
 
 
 @pytest.mark.parametrize(("obs", "err"), [(True, TypeError), ([True], TypeError),

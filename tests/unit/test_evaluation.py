@@ -379,6 +379,7 @@ def test_sharded_fit_learns_the_same_speed_prior_as_fit():
     assert a.speed_log_stds_ == pytest.approx(b.speed_log_stds_, rel=1e-9)
     assert a.duration_log_std_ == pytest.approx(b.duration_log_std_, rel=1e-9)
     assert len(a.speed_log_means_) == 2 and a.speed_log_means_[0] != a.speed_log_means_[1]
+    assert a.component_labels_ == b.component_labels_ and sorted(a.component_labels_) == [0, 1]
 
 
 def test_loocv_progress_counts_folds_times_k(monkeypatch):

@@ -28,7 +28,7 @@ from .npz import read_npz, write_npz
 from .outliers import clock_columns
 from .registry import resolve_data_file
 from .validation import as_float_tensor as _as_float_tensor
-from .validation import as_labels, resolve_dofs
+from .validation import resolve_dofs, task_labels
 
 __all__ = ["Demonstrations", "demonstrations_from_csv_dir", "load_lasa", "resolve_dofs",
            "save_csv_dir"]
@@ -64,9 +64,12 @@ class Demonstrations:
             ``t = 0, 0.01, ..., (T_i - 1) * 0.01`` (100 Hz).
         dof_names: D names; default ``dof0 .. dof{D-1}``.
         observed: indices or names of the observed (human) DoFs; default: all DoFs.
-        labels: ``(M,)`` integer ground-truth task labels, or None. ``fit`` starts EM from
-            them only with ``fit(demos, labels=True)``; otherwise it only compares its
-            partition with them (a warning below an adjusted Rand index of 0.8).
+        labels: ``(M,)`` ground-truth task labels, integers or task names (strings), or
+            None. ``fit`` starts EM from them only with ``fit(demos, labels=True)``;
+            otherwise it compares its partition with them (a warning below an adjusted Rand
+            index of 0.8) and records each component's label (``component_labels_``).
+        label_names: the task names that integer labels index (or that string labels are
+            among); default None: the sorted distinct names of string labels.
         sources: optional M strings naming where each demo came from (files), used in errors.
         missing: what to do with NaN samples (an occluded marker): ``"error"`` (the
             default: a ValueError naming the demo, time step and DoF) or
@@ -79,13 +82,14 @@ class Demonstrations:
         times: list of M tensors ``(T_i,)``, float64 seconds.
         dof_names: list[str] of length D.
         observed: list[int], the observed DoF indices; ``inferred`` is the complement.
-        labels: ``(M,)`` long tensor or None.
+        labels: ``(M,)`` long tensor or None (string labels: indices into ``label_names``).
+        label_names: list of the task names, or None (integer labels without names).
         filled: None when no sample was missing, else M boolean tensors ``(T_i, D)``, the
             entries ``missing="interpolate"`` filled.
     """
 
     def __init__(self, trajectories, times=None, dof_names=None, observed=None, labels=None,
-                 sources=None, missing: str = "error"):
+                 sources=None, missing: str = "error", label_names=None):
         if missing not in MISSING_MODES:
             raise ValueError(f"Demonstrations: missing must be one of {list(MISSING_MODES)}, "
                              f"got {missing!r}")
@@ -116,10 +120,8 @@ class Demonstrations:
                          if observed is not None else list(range(D)))
         if len(self.observed) == 0:
             raise ValueError("Demonstrations: observed must name at least one DoF")
-        if labels is None:
-            self.labels = None
-        else:
-            self.labels = as_labels(labels, len(trajs))
+        self.labels, self.label_names = (None, None) if labels is None else \
+            task_labels(labels, len(trajs), label_names)
 
     def _checked_trajectories(self, trajectories):
         """The demos as ``(T_i, D)`` float tensors, or a clear error naming the demo."""
@@ -236,7 +238,8 @@ class Demonstrations:
             [self.trajectories[i] for i in idx], [self.times[i] for i in idx],
             dof_names=self.dof_names, observed=self.observed,
             labels=None if self.labels is None else self.labels[idx],
-            sources=None if self.sources is None else [self.sources[i] for i in idx])
+            sources=None if self.sources is None else [self.sources[i] for i in idx],
+            label_names=self.label_names)
         if self.filled is not None and any(bool(self.filled[i].any()) for i in idx):
             sub.filled = [self.filled[i] for i in idx]
         return sub
@@ -282,7 +285,7 @@ class Demonstrations:
         write_npz(path, [t.numpy() for t in self.times], [y.numpy() for y in self.trajectories],
                   self.dof_names, self.observed,
                   labels=None if self.labels is None else self.labels.numpy(),
-                  sources=self.sources)
+                  sources=self.sources, label_names=self.label_names)
 
     @classmethod
     def load(cls, path) -> Demonstrations:
@@ -307,7 +310,8 @@ class Demonstrations:
         d = read_npz(file)
         try:
             return cls(d["trajectories"], d["times"], dof_names=d["dof_names"],
-                       observed=d["observed"], labels=d["labels"], sources=d["sources"])
+                       observed=d["observed"], labels=d["labels"], sources=d["sources"],
+                       label_names=d["label_names"])
         except (ValueError, TypeError) as err:
             raise ValueError(f"Demonstrations.load: {str(file)!r} holds invalid "
                              f"demonstrations: {err}") from None
@@ -322,7 +326,7 @@ class Demonstrations:
             time_column: name of the time column.
             observed: observed (human) DoFs, names or indices.
             pattern: glob pattern of the files (see :func:`~torchpromp.data.csv.read_csv_dir`).
-            labels: M integer labels, or a mapping file name -> label.
+            labels: M labels (integers or task names), or a mapping file name -> label.
             missing: ``"error"`` or ``"interpolate"`` (empty / NaN cells filled).
             columns: the DoF columns to load, in this order (default: every non-time
                 column); other columns are not read.
@@ -346,7 +350,8 @@ def demonstrations_from_csv_dir(path, time_column: str = "time", observed=None,
         observed: observed (human) DoFs: column names, or indices into the DoF columns (the
             non-time columns, in the first file's order). Default: all DoFs.
         pattern: glob pattern of the files.
-        labels: M integer labels in sorted file order, or a mapping file name -> label.
+        labels: M labels in sorted file order (integers or task names), or a mapping file
+            name -> label.
         missing: ``"error"`` (an empty or NaN cell is an error naming file, line and
             column) or ``"interpolate"``: such cells of the DoF columns are missing
             samples, filled linearly in time (see :class:`Demonstrations`).

@@ -2,8 +2,8 @@
 
 Entries: ``traj_i`` ``(T_i, D)`` and ``time_i`` ``(T_i,)`` for ``i < n_demos``, optional
 ``labels`` ``(M,)``, and ``meta``: UTF-8 JSON (as uint8 bytes) with ``format``,
-``version``, ``n_demos``, ``dof_names``, ``observed`` and ``sources``. No pickle, neither
-written nor read. Every damage found on reading raises ``ValueError`` naming the file and,
+``version``, ``n_demos``, ``dof_names``, ``observed``, ``sources`` and ``label_names``. No
+pickle, neither written nor read. Every damage found on reading raises ``ValueError`` naming the file and,
 where it applies, the entry or meta field.
 """
 
@@ -26,7 +26,7 @@ _DAMAGE = (ValueError, OSError, EOFError, KeyError, zipfile.BadZipFile, zlib.err
 
 
 def write_npz(path, times, trajectories, dof_names, observed, labels=None,
-              sources=None) -> None:
+              sources=None, label_names=None) -> None:
     """Write demonstrations atomically (see :func:`~torchpromp.data.atomic.atomic_write`).
 
     Args:
@@ -37,6 +37,7 @@ def write_npz(path, times, trajectories, dof_names, observed, labels=None,
         observed: the observed DoF indices.
         labels: ``(M,)`` integer labels, or None.
         sources: M strings, or None.
+        label_names: the task names the labels index, or None.
     """
     trajectories, times = list(trajectories), list(times)
     if len(trajectories) != len(times):
@@ -50,7 +51,8 @@ def write_npz(path, times, trajectories, dof_names, observed, labels=None,
     meta = {"format": FORMAT, "version": VERSION, "n_demos": len(trajectories),
             "dof_names": list(dof_names),
             "observed": [int(i) for i in observed],
-            "sources": None if sources is None else list(sources)}
+            "sources": None if sources is None else list(sources),
+            "label_names": None if label_names is None else list(label_names)}
     arrays["meta"] = np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)
 
     def write(tmp: str) -> None:
@@ -65,7 +67,7 @@ def _damaged(path: Path, why: str) -> ValueError:
                       f"file or is damaged ({why})")
 
 
-def _check_meta(path: Path, meta) -> tuple[int, list[str], list, list | None]:
+def _check_meta(path: Path, meta) -> tuple[int, list[str], list, list | None, list | None]:
     if not isinstance(meta, dict):
         raise _damaged(path, f"meta is a JSON {type(meta).__name__}, not an object")
     if meta.get("format") != FORMAT:
@@ -94,7 +96,12 @@ def _check_meta(path: Path, meta) -> tuple[int, list[str], list, list | None]:
     if sources is not None and (not isinstance(sources, list) or len(sources) != n
                                 or not all(isinstance(s, str) for s in sources)):
         raise _damaged(path, f"meta field 'sources' must be null or {n} strings (one per demo)")
-    return n, names, observed, sources
+    tasks = meta.get("label_names")                     # absent in older files: none
+    if tasks is not None and (not isinstance(tasks, list)
+                              or not all(isinstance(s, str) for s in tasks)):
+        raise _damaged(path, f"meta field 'label_names' must be null or a list of strings, "
+                             f"got {tasks!r}")
+    return n, names, observed, sources, tasks
 
 
 def read_npz(path) -> dict:
@@ -105,8 +112,8 @@ def read_npz(path) -> dict:
 
     Returns:
         dict with ``times`` (M arrays ``(T_i,)``), ``trajectories`` (M arrays
-        ``(T_i, D)``), ``labels`` (``(M,)`` array or None), ``dof_names``, ``observed``
-        and ``sources`` (list or None).
+        ``(T_i, D)``), ``labels`` (``(M,)`` array or None), ``dof_names``, ``observed``,
+        ``sources`` and ``label_names`` (lists or None).
 
     Raises:
         ValueError: naming the file (and the entry or meta field) when the file is not a
@@ -123,7 +130,7 @@ def read_npz(path) -> dict:
                 meta = json.loads(bytes(z["meta"]).decode("utf-8"))
             except ValueError as err:  # JSONDecodeError and UnicodeDecodeError
                 raise _damaged(path, f"entry 'meta' is not UTF-8 JSON: {err}") from None
-            n, names, observed, sources = _check_meta(path, meta)
+            n, names, observed, sources, tasks = _check_meta(path, meta)
             k = sum(1 for f in files if f.startswith("traj_"))
             kt = sum(1 for f in files if f.startswith("time_"))
             expected = {f"traj_{i}" for i in range(n)} | {f"time_{i}" for i in range(n)}
@@ -145,4 +152,4 @@ def read_npz(path) -> dict:
     if labels is not None and labels.reshape(-1).shape[0] != n:
         raise _damaged(path, f"entry 'labels' has {labels.size} values for n_demos = {n}")
     return {"times": times, "trajectories": trajs, "labels": labels, "dof_names": names,
-            "observed": observed, "sources": sources}
+            "observed": observed, "sources": sources, "label_names": tasks}

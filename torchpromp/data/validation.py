@@ -15,7 +15,7 @@ import torch
 from ..core.observation_inputs import check_has_values
 
 __all__ = ["as_float64", "as_float_tensor", "as_labels", "check_bool", "check_integer", "check_number",
-           "dof_difference", "resolve_dofs"]
+           "dof_difference", "resolve_dofs", "task_labels"]
 
 
 def check_integer(name: str, value, lower: int | None = None) -> int:
@@ -186,6 +186,54 @@ def as_labels(labels, n: int, what: str = "labels") -> torch.Tensor:
         raise ValueError(f"{what}: label {int(out[i])} at position {i} is negative (labels are "
                          "task indices 0, 1, ...)")
     return out
+
+
+def task_labels(labels, n: int, names=None) -> tuple[torch.Tensor, list[str] | None]:
+    """Task labels as integers and, where the tasks are named, their names.
+
+    Args:
+        labels: ``(n,)`` integer labels (see :func:`as_labels`), or n task names
+            (strings, e.g. ``"plate"``).
+        n: the expected number of labels (one per demo).
+        names: the task names that integer labels index, or that string labels must be
+            among; default None: the sorted distinct names of string labels (none for
+            integer labels).
+
+    Returns:
+        ``(n,)`` long tensor of labels and the list of names (or None).
+
+    Raises:
+        TypeError: names and integers mixed, or names that are not strings.
+        ValueError: as :func:`as_labels`; a name not in ``names``; an integer label with no
+            name; duplicated names.
+    """
+    if isinstance(labels, str):
+        raise TypeError(f"labels: expected one label per demo, got the string {labels!r}")
+    if not isinstance(labels, (torch.Tensor, np.ndarray)) and hasattr(labels, "__iter__"):
+        labels = list(labels)                         # (a config's ListConfig too)
+    seq = list(labels) if isinstance(labels, (list, np.ndarray)) else []
+    strings = [isinstance(v, (str, np.str_)) for v in seq]
+    if names is not None:
+        if isinstance(names, str) or not all(isinstance(s, (str, np.str_)) for s in names):
+            raise TypeError(f"label_names: expected a list of task names, got {names!r}")
+        names = [str(s) for s in names]
+        if len(set(names)) != len(names):
+            raise ValueError(f"label_names: duplicated names in {names}")
+    if strings and all(strings):
+        names = sorted({str(v) for v in labels}) if names is None else names
+        unknown = [str(v) for v in labels if str(v) not in names]
+        if unknown:
+            raise ValueError(f"labels: task {unknown[0]!r} is not among label_names {names}")
+        labels = [names.index(str(v)) for v in labels]
+    elif any(strings):
+        i = strings.index(not strings[0])
+        raise TypeError(f"labels: task names and integers mixed (position {i}: "
+                        f"{seq[i]!r}); give all as names or all as integers")
+    out = as_labels(labels, n)
+    if names is not None and bool((out >= len(names)).any()):
+        raise ValueError(f"labels: label {int(out.max())} has no name among the "
+                         f"{len(names)} label_names {names}")
+    return out, names
 
 
 def _as_index(d, what: str) -> int:

@@ -32,7 +32,7 @@ from ..core.threads import threads_for
 from ..data.demonstrations import Demonstrations
 from .fit_warnings import warn_data, warn_degenerate, warn_label_disagreement
 from .params import check_labels
-from .phase_estimation import learn_speed_prior
+from .partition import record_partition
 from .serialization import BUFFERS, check_mixture_parameters
 from .timing_calibration import calibrate_temperature
 
@@ -235,7 +235,7 @@ class FittingMixin:
         warn_degenerate(self.weights_, demos, res, W)
         ones = torch.ones(1, W.shape[0], dtype=W.dtype, device=W.device)
         log_resp = final_log_resp(res, W[None], ones)[0]                 # (M, K)
-        learn_speed_prior(self, demos.durations, log_resp.exp())
+        record_partition(self, demos, log_resp.exp())
         if self.preset_ is None and getattr(self, "_start_labels", None) is None:
             warn_label_disagreement(log_resp.argmax(-1), demos.labels, self.n_components)
         if self.selection_ is not None and self.timing_temperature == "auto":
@@ -438,7 +438,8 @@ class FittingMixin:
             setattr(self, name, torch.as_tensor(v).to(dtype=dt, device=dev).clone())
         self.converged_, self.n_iter_ = bool(res.converged[index]), n
         self.duration_log_std_ = None if duration_log_std is None else float(duration_log_std)
-        self.speed_log_means_ = self.speed_log_stds_ = None      # learn_speed_prior sets them
+        self.speed_log_means_ = self.speed_log_stds_ = None      # record_partition sets them
+        self.component_labels_ = None
         self.lower_bound_ = float(res.lower_bound[index])
         if warn and not self.converged_ and self.max_iter > 0:
             warnings.warn(f"EM did not converge in max_iter={self.max_iter} iterations "

@@ -21,6 +21,14 @@ import torch
 
 from ..core.basis import RBFBasis
 from ..data.atomic import atomic_write
+from .stored_fields import (
+    MAX_LOG_STD,
+    SPEED_FIELDS,
+    check_label_field,
+    label_field,
+    speed_fields,
+    speed_values_ok,
+)
 
 FORMAT = "torchpromp.InteractionProMP"
 VERSION = 2
@@ -33,10 +41,6 @@ class ModelFileError(ValueError):
     """A model file that is foreign, truncated, tampered with or inconsistent."""
 
 
-
-#: bound on the stored speed-prior spreads and centres (``log alpha``): a log duration
-#: spread of 10 is durations e^10 apart; larger values are damaged files (and overflow)
-MAX_LOG_STD = 10.0
 
 def checksum(metadata: str, state: dict) -> str:
     """SHA-256 over the metadata string and every tensor's dtype, shape and bytes.
@@ -55,52 +59,6 @@ def checksum(metadata: str, state: dict) -> str:
         h.update(t.numpy().tobytes())
     return h.hexdigest()
 
-
-
-def speed_fields(model) -> dict:
-    """``speed_log_means_`` / ``speed_log_stds_`` as lists of K floats (or both None), as
-    loading accepts them: a file that ``save`` writes always loads.
-
-    Args:
-        model: the model being saved.
-
-    Raises:
-        ValueError: one given without the other, a length other than K, or a value that
-            loading refuses.
-    """
-    K = model.n_components
-    means = getattr(model, "speed_log_means_", None)
-    stds = getattr(model, "speed_log_stds_", None)
-    if means is None and stds is None:
-        return {"speed_log_means_": None, "speed_log_stds_": None}
-    if (means is None) != (stds is None):
-        raise ValueError("save: speed_log_means_ and speed_log_stds_ go together (both None "
-                         "for the shared speed prior)")
-    out = {}
-    for (name, low), v in zip(SPEED_FIELDS, (means, stds)):
-        vals = [float(x) for x in (v.tolist() if isinstance(v, torch.Tensor) else v)]
-        if not speed_values_ok(vals, K, low):
-            raise ValueError(f"save: {name} must be {K} numbers in ({low:g}, {MAX_LOG_STD:g}], "
-                             f"got {vals}")
-        out[name] = vals
-    return out
-
-
-#: the stored speed-prior fields and the lower bound of their values (above: ``MAX_LOG_STD``)
-SPEED_FIELDS = (("speed_log_means_", -MAX_LOG_STD), ("speed_log_stds_", 0.0))
-
-
-def speed_values_ok(values: list, K: int, low: float) -> bool:
-    """Whether a speed-prior field holds K numbers in ``(low, MAX_LOG_STD]`` (saving and
-    loading accept the same values).
-
-    Args:
-        values: the field's values.
-        K: the number of components.
-        low: the exclusive lower bound.
-    """
-    return len(values) == K and all(isinstance(x, (int, float)) and not isinstance(x, bool)
-                                    and low < x <= MAX_LOG_STD for x in values)
 
 
 def model_metadata(model) -> dict:
@@ -122,7 +80,7 @@ def model_metadata(model) -> dict:
             "n_factors_": model.n_factors_,
             "shrinkage_": getattr(model, "shrinkage_", None),
             "duration_log_std_": getattr(model, "duration_log_std_", None),
-            **speed_fields(model),
+            **speed_fields(model), "component_labels_": label_field(model),
             "variance_scale_": float(getattr(model, "variance_scale_", 1.0)),
             "noise_scale_": float(getattr(model, "noise_scale_", 1.0)),
             "timing_reg_scale_": float(getattr(model, "timing_reg_scale_", 1.0)),
@@ -346,6 +304,8 @@ def restore_metadata(fail, model, meta: dict) -> None:
         fail("speed_log_means_/speed_log_stds_", "must both be given or both be null")
     model.speed_log_means_, model.speed_log_stds_ = [
         None if v is None else [float(x) for x in v] for v in speeds]
+    model.component_labels_ = check_label_field(fail, meta.get("component_labels_"),
+                                                model.n_components)
     for name, low in (("variance_scale_", 1.0), ("noise_scale_", 0.0),   # absent: 1
                       ("timing_reg_scale_", 0.0), ("timing_noise_scale_", 0.0),
                       ("timing_temperature_", 0.0)):

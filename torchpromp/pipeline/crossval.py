@@ -3,7 +3,8 @@
 * :func:`fit_subsets`: B models fitted on B subsets of one data set in *one* batched EM
   (``mask`` ``(B, M)`` of :func:`torchpromp.core.em.fit_from`); identical, up to rounding,
   to B separate :meth:`InteractionProMP.fit` calls on the subsets (tested to 1e-8);
-* :func:`component_labels`: the majority ground-truth label of each component;
+* :func:`component_labels` (of :mod:`torchpromp.model.partition`): the majority ground-truth
+  label of each component;
 * :func:`loocv`: leave-one-out CV over the number of components (Fig. 11, 16): joint RMS,
   Cartesian end-effector error (eq. 23, with a robot model) and task recognition.
 
@@ -31,7 +32,7 @@ from torchpromp.data.demonstrations import Demonstrations
 from torchpromp.data.validation import check_integer
 from torchpromp.model.fit_warnings import collect_degenerate
 from torchpromp.model.interaction import InteractionProMP
-from torchpromp.model.phase_estimation import learn_speed_prior
+from torchpromp.model.partition import component_labels, record_partition
 from torchpromp.pipeline.metrics import cartesian_metrics_sets, mean_std, rms
 from torchpromp.pipeline.prediction import observation_indices, per_demo, predict_inferred_each
 from torchpromp.pipeline.progress import progress_bar
@@ -164,7 +165,7 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
             train = masks[b].nonzero().flatten().tolist()
             mdl.set_em_result(res, regs[b], dur[b], index=j, warn=False,
                               duration_log_std=duration_log_std(raw_durations[train]))
-            learn_speed_prior(mdl, raw_durations[train], lr[j][train].exp())
+            record_partition(mdl, demos, lr[j][train].exp(), rows=train)
             models[b], resps[b] = mdl, lr[j]
 
     n_eff = masks.sum(-1)
@@ -190,29 +191,6 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
     log_resp = torch.stack([r if r is not None else nan for r in resps])
     return SubsetFits(models, log_resp, masks, errors,
                       None if degenerate is None else list(degenerate))
-
-
-def component_labels(log_resp: torch.Tensor, masks: torch.Tensor, labels) -> torch.Tensor:
-    """Majority ground-truth label of each component's training demos (soft counts of the
-    responsibilities, eq. 12).
-
-    Args:
-        log_resp: ``(B, M, K)`` log-responsibilities.
-        masks: ``(B, M)`` the training subsets (demos outside a subset do not vote).
-        labels: ``(M,)`` integer labels.
-
-    Returns:
-        ``(B, K)`` long: label of each component of each fitted model; -1 for a component
-        that holds less than half a demo of the voting ones (e.g. a task that the scored
-        demos lack): it has no label to give, so a demo recognized as it is never counted
-        as correct.
-    """
-    lab = torch.as_tensor(labels).long().to(log_resp.device)
-    onehot = torch.nn.functional.one_hot(lab, int(lab.max()) + 1).to(log_resp.dtype)
-    r = torch.nan_to_num(log_resp.exp()) * masks[..., None].to(log_resp.dtype)
-    votes = torch.einsum("bmk,ml->bkl", r, onehot)
-    out = votes.argmax(-1)
-    return torch.where(votes.sum(-1) < 0.5, torch.full_like(out, -1), out)
 
 
 def _check_loocv_args(demos, n_components_list, mode, samples, fraction, n_obs) -> None:

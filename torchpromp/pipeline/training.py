@@ -26,7 +26,7 @@ from torchpromp.core.phase import duration_log_std
 from torchpromp.data.demonstrations import Demonstrations
 from torchpromp.data.validation import check_number
 from torchpromp.model.interaction import InteractionProMP
-from torchpromp.model.phase_estimation import learn_speed_prior
+from torchpromp.model.partition import record_partition
 from torchpromp.pipeline.model_selection import LOOCV_MAX_DEMOS, training_loocv
 from torchpromp.pipeline.progress import progress_bar
 from torchpromp.pipeline.provenance import data_fingerprint, write_record
@@ -146,7 +146,7 @@ def fit(model: InteractionProMP, demos: Demonstrations, fabric=None, log_every: 
     model.set_em_result(res, regs, duration,
                         duration_log_std=duration_log_std(demos.durations))
     ones = torch.ones(1, M, dtype=W_all.dtype, device=W_all.device)
-    learn_speed_prior(model, demos.durations, final_log_resp(res, W_all[None], ones)[0].exp())
+    record_partition(model, demos, final_log_resp(res, W_all[None], ones)[0].exp())
     if rank == 0:
         logger.info("EM: %d iterations, lower bound %.6g, converged: %s", model.n_iter_,
                     model.lower_bound_, model.converged_)
@@ -190,6 +190,8 @@ def _fit_and_report(fabric, model, train, val, cfg_values):
                 progress=cfg_values["progress"], labels=cfg_values.get("use_labels") or None)
     if fabric.is_global_zero and choice_summary(model):
         logger.info("%s", choice_summary(model))
+    if fabric.is_global_zero and model.component_labels_ is not None:
+        logger.info("component -> task: %s", dict(enumerate(model.component_labels_)))
     out = {"ckpt_path": cfg_values["ckpt_path"], "record_path": None, "log_dir": None,
            "val_rms": None, "n_val": len(val) if val is not None else 0, "n_train": len(train),
            "lower_bound": model.lower_bound_, "n_iter": model.n_iter_,

@@ -1,0 +1,142 @@
+"""Task names on demonstrations and each fitted component's task (``component_labels_``).
+
+A user who recorded "plate", "screw" and "tool" hand-overs must be able to say so, and to
+read which component is which task after fitting, after saving and loading, and on every
+fit route (``fit``, the sharded ``training.fit``, the subset fits of the evaluations).
+"""
+
+import numpy as np
+import pytest
+import torch
+
+import torchpromp as tp
+from torchpromp.model.partition import component_labels, label_map
+
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+KW = {"n_basis": 6, "n_init": 2, "max_iter": 50, "random_state": 3, "reg_covar": 1e-2,
+      "obs_noise": 1e-3}
+NAMES = ["screw", "plate"]          # not sorted: the stored order is the sorted one
+
+
+@pytest.fixture(scope="module")
+def named(make_two_task_demos):
+    d = make_two_task_demos(seed=2)
+    return tp.Demonstrations(d.trajectories, d.times, dof_names=d.dof_names,
+                             observed=d.observed,
+                             labels=[NAMES[k] for k in d.labels.tolist()])
+
+
+@pytest.fixture(scope="module")
+def fitted(named):
+    return tp.InteractionProMP(n_components=2, **KW).fit(named)
+
+
+def test_string_labels_are_indices_into_the_sorted_names(named, make_two_task_demos):
+    ints = make_two_task_demos(seed=2).labels
+    assert named.label_names == ["plate", "screw"]
+    assert named.labels.dtype == torch.long
+    assert [named.label_names[k] for k in named.labels.tolist()] == \
+        [NAMES[k] for k in ints.tolist()]
+    # a subset keeps every name, so its indices mean what the whole set's mean
+    sub = named[[0, 1]]
+    assert sub.label_names == ["plate", "screw"] and sub.labels.tolist() == \
+        named.labels[:2].tolist()
+
+
+def test_given_names_fix_the_order_and_index_integer_labels(make_two_task_demos):
+    d = make_two_task_demos(seed=2)
+    a = tp.Demonstrations(d.trajectories, d.times, labels=[NAMES[k] for k in d.labels.tolist()],
+                          label_names=NAMES)
+    assert a.label_names == NAMES and a.labels.tolist() == d.labels.tolist()
+    b = tp.Demonstrations(d.trajectories, d.times, labels=d.labels, label_names=NAMES)
+    assert b.labels.tolist() == d.labels.tolist() and b.label_names == NAMES
+    assert tp.Demonstrations(d.trajectories, d.times, labels=d.labels).label_names is None
+
+
+@pytest.mark.parametrize(("labels", "names", "error", "match"), [
+    (["plate", 1], None, TypeError, "mixed.*position 1"),
+    ([0, "plate"], None, TypeError, "mixed.*position 1"),
+    (["plate", "cup"], ["plate", "screw"], ValueError, "'cup' is not among"),
+    ([0, 2], ["plate", "screw"], ValueError, "label 2 has no name"),
+    ([0, 1], ["plate", "plate"], ValueError, "duplicated"),
+    ([0, 1], "plate", TypeError, "label_names"),
+    ("plate", None, TypeError, "the string 'plate'"),
+])
+def test_bad_labels_and_names_are_named(labels, names, error, match):
+    trajs = [np.zeros((5, 2)), np.ones((6, 2))]
+    with pytest.raises(error, match=match):
+        tp.Demonstrations(trajs, labels=labels, label_names=names)
+
+
+def test_names_survive_the_npz_file(named, tmp_path):
+    named.save(tmp_path / "d.npz")
+    back = tp.Demonstrations.load(tmp_path / "d.npz")
+    assert back.label_names == named.label_names
+    assert torch.equal(back.labels, named.labels)
+
+
+def test_names_from_a_csv_mapping(named, tmp_path):
+    tp.data.save_csv_dir(named, tmp_path)
+    files = sorted(p.name for p in tmp_path.glob("*.csv"))
+    mapping = {f: named.label_names[k] for f, k in zip(files, named.labels.tolist())}
+    back = tp.Demonstrations.from_csv_dir(tmp_path, observed=["h"], labels=mapping)
+    assert back.label_names == named.label_names
+    assert torch.equal(back.labels, named.labels)
+
+
+def test_each_component_gets_the_majority_task_of_its_demos(fitted, named):
+    assert sorted(fitted.component_labels_) == ["plate", "screw"]
+    # the same map, counted independently: the tasks of the demos each component owns
+    comp = torch.stack([fitted.recognize(z, y[:, named.observed]).argmax()
+                        for z, y in zip(named.phases(), named.trajectories)])
+    for k, name in enumerate(fitted.component_labels_):
+        tasks = [named.label_names[t] for t in named.labels[comp == k].tolist()]
+        assert max(set(tasks), key=tasks.count) == name
+
+
+def test_without_labels_there_is_no_map(make_two_task_demos):
+    d = make_two_task_demos(seed=2)
+    bare = tp.Demonstrations(d.trajectories, d.times, dof_names=d.dof_names,
+                             observed=d.observed)
+    assert tp.InteractionProMP(n_components=2, **KW).fit(bare).component_labels_ is None
+    ints = tp.InteractionProMP(n_components=2, **KW).fit(d).component_labels_
+    assert sorted(ints) == [0, 1] and all(type(k) is int for k in ints)
+
+
+def test_the_map_survives_save_load_and_state_dict(fitted, tmp_path):
+    fitted.save(tmp_path / "m.pt")
+    assert tp.InteractionProMP.load(tmp_path / "m.pt").component_labels_ == \
+        fitted.component_labels_
+    other = tp.InteractionProMP(n_components=2, **KW)
+    other.load_state_dict(fitted.state_dict())
+    assert other.component_labels_ == fitted.component_labels_
+
+
+def test_a_damaged_map_is_never_saved(fitted, tmp_path):
+    fitted.component_labels_, good = ["plate"], fitted.component_labels_
+    try:
+        with pytest.raises(ValueError, match="component_labels_ must be None or a list of 2"):
+            fitted.save(tmp_path / "m.pt")
+        assert not (tmp_path / "m.pt").exists()
+    finally:
+        fitted.component_labels_ = good
+
+
+def test_a_component_with_no_demos_has_no_label():
+    resp = torch.tensor([[1.0, 0.0, 0.0], [0.9, 0.1, 0.0], [0.0, 1.0, 0.0]])
+    assert label_map(resp, torch.tensor([1, 1, 0]), ["plate", "screw"]) == \
+        ["screw", "plate", None]
+    assert label_map(resp, torch.tensor([1, 1, 0])) == [1, 0, None]
+    assert label_map(resp, None) is None
+
+
+def test_subset_fits_carry_the_evaluations_map(named):
+    from torchpromp.pipeline.crossval import fit_subsets
+
+    masks = torch.ones(2, len(named), dtype=torch.bool)
+    masks[1, :3] = False
+    fits = fit_subsets(named, masks, 2, KW)
+    want = component_labels(fits.log_resp, fits.masks, named.labels)
+    for b, mdl in enumerate(fits.models):
+        assert mdl.component_labels_ == [named.label_names[k] for k in want[b].tolist()]
