@@ -140,3 +140,25 @@ def test_subset_fits_carry_the_evaluations_map(named):
     want = component_labels(fits.log_resp, fits.masks, named.labels)
     for b, mdl in enumerate(fits.models):
         assert mdl.component_labels_ == [named.label_names[k] for k in want[b].tolist()]
+
+
+def test_quality_compares_named_tasks_by_name(named):
+    """A test set without the first task has other sorted names (indices) than its
+    training set; recognition is scored by name, as with integer labels."""
+    from torchpromp.pipeline.quality import evaluate_quality
+
+    test_idx = [i for i in range(len(named)) if i % 3 == 0]
+    train = named[[i for i in range(len(named)) if i % 3]]
+    test = named[test_idx]
+    only_screw = [i for i, k in enumerate(test.labels.tolist()) if named.label_names[k] ==
+                  "screw"]
+    alone = tp.Demonstrations([test.trajectories[i] for i in only_screw],
+                              [test.times[i] for i in only_screw], dof_names=test.dof_names,
+                              observed=test.observed, labels=["screw"] * len(only_screw))
+    assert alone.labels.tolist() == [0] * len(only_screw)      # "screw" is 0 here, 1 there
+    ints = tp.Demonstrations(alone.trajectories, alone.times, dof_names=alone.dof_names,
+                             observed=alone.observed, labels=[1] * len(only_screw))
+    make = lambda: tp.InteractionProMP(n_components=2, **KW)    # noqa: E731
+    by_name = evaluate_quality(train, alone, make)["recognition_accuracy"]
+    by_int = evaluate_quality(train, ints, make)["recognition_accuracy"]
+    assert by_name == by_int == 1.0

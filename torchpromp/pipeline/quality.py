@@ -206,6 +206,8 @@ def _score(model, train, test, observed_fraction, levels, zs, label_samples) -> 
     comp_label = (_component_labels(model, train, label_samples)
                   if train is not None and test.labels is not None else None)
     obs, inf = list(test.observed), list(model.inferred)
+    # named tasks are compared by name: two sets' sorted names differ where one lacks a task
+    named = train is not None and train.label_names is not None and test.label_names is not None
     rows = {k: [] for k in _PER_DEMO}
     uncertainty = None
     lv = [float(a) for a in levels]
@@ -234,7 +236,9 @@ def _score(model, train, test, observed_fraction, levels, zs, label_samples) -> 
         rows["component_per_demo"].append(C)
         rows["n_components_per_demo"].append(int(model.n_components))
         if comp_label is not None and test.labels is not None:
-            rows["correct_per_demo"].append(float(int(comp_label[C]) == int(test.labels[i])))
+            a, b = int(comp_label[C]), int(test.labels[i])
+            same = a >= 0 and train.label_names[a] == test.label_names[b] if named else a == b
+            rows["correct_per_demo"].append(float(same))
         else:
             rows["correct_per_demo"].append(float("nan"))
     rows["levels"] = [float(a) for a in levels]
