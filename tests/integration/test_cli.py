@@ -511,4 +511,4 @@ def test_csv_dir_checks_read_headers_as_the_loader_does(tmp_path):
     (tmp_path / "0.csv").write_text("")
     fails("the first file, '0.csv', has no header row", "data.observed=[human_x]")
     fails("holds no file matching 'run_*.csv'", "data.observed=[human_x]",
-          "+data.pattern=run_*.csv")
+          "data.pattern=run_*.csv")

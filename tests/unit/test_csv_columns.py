@@ -53,6 +53,20 @@ def test_missing_time_column_names_the_fix(tmp_path):
     assert len(tp.Demonstrations.from_csv_dir(tmp_path, time_column="timestamp")) == 1
 
 
+def test_a_folder_of_two_kinds_of_files_points_to_pattern(tmp_path):
+    """Motion capture and robot logs side by side: the robot log lacks the mocap's time
+    column, and following a ``time_column`` hint would break every mocap file."""
+    for i in range(2):
+        _write(tmp_path, f"trial_{i:02d}_mocap.csv", ["time", "hx"], [[0.0, 1.0], [0.1, 2.0]])
+        _write(tmp_path, f"trial_{i:02d}_robot.csv", ["stamp", "q1"], [[0.0, 1.0], [0.1, 2.0]])
+    with pytest.raises(ValueError, match=r"trial_00_robot.csv: missing time column 'time'.*"
+                                         r"which trial_00_mocap.csv has.*"
+                                         r"pattern='\*_mocap.csv' \(data.pattern") as err:
+        tp.Demonstrations.from_csv_dir(tmp_path)
+    assert "time_column='stamp'" not in str(err.value)
+    assert len(tp.Demonstrations.from_csv_dir(tmp_path, pattern="*_mocap.csv")) == 2
+
+
 def test_a_frame_counter_or_second_clock_is_named(tmp_path):
     for i, n in enumerate([12, 15]):
         times = [0.013 * k * (1 + 0.1 * i) + 0.001 * k * k for k in range(n)]   # uneven

@@ -219,3 +219,33 @@ def test_choice_is_logged_and_a_value_at_the_top_of_its_grid_is_named(caplog):
         m = tp.InteractionProMP(n_components=2, n_basis=8).fit(tp.sim.handover_realistic(seed=1))
     msgs = [r.getMessage() for r in caplog.records if r.name == name]
     assert len(msgs) == 1 and f"reg_covar_={m.reg_covar_:g}" in msgs[0], msgs
+
+
+def test_a_choice_without_coupling_is_a_warning_unless_fixed(caplog):
+    """``coupling_shrinkage_=1`` chosen: the human no longer moves the robot's prediction
+    within a task; a user probe saw that only as equal numbers. Said at WARNING, once per
+    fit, never for a value the user gave (nor in repeated fits)."""
+    import logging
+    from types import SimpleNamespace
+
+    from torchpromp.model.regularization_choice import log_choice, repeated_choice
+    name = "torchpromp.model.regularization_choice"
+    sel = SimpleNamespace(reg=1e-2, shrinkage=1.0, noise=2.0, variance_scale=1.0)
+    with caplog.at_level(logging.DEBUG, logger=name):
+        log_choice(sel, {})
+        log_choice(sel, {"shrinkage": 1.0})
+        with repeated_choice():
+            log_choice(sel, {})
+        log_choice(SimpleNamespace(reg=1e-2, shrinkage=0.9, noise=2.0, variance_scale=1.0), {})
+    warned = [r.getMessage() for r in caplog.records
+              if r.name == name and r.levelno == logging.WARNING]
+    assert len(warned) == 1 and warned[0].startswith("coupling_shrinkage_=1 chosen"), warned
+    assert "coupling_shrinkage=0.5" in warned[0]
+    # a fit on data whose robot does not depend on the human says it
+    caplog.clear()
+    with caplog.at_level(logging.WARNING, logger=name):
+        m = tp.InteractionProMP(n_components=1, n_basis=20).fit(
+            tp.sim.weak_coupling(seed=1, split="train"))
+    assert m.coupling_shrinkage_ == 1.0
+    assert [r.getMessage()[:30] for r in caplog.records if r.name == name] == \
+        ["coupling_shrinkage_=1 chosen: "]

@@ -33,10 +33,11 @@ _HINT = ("; a missing sample (occlusion)? missing='interpolate' (train.py data=c
 
 
 def _read_csv(file: Path, time_column: str, dof_columns: list[str] | None,
-              missing: str = "error", ignore_extra: bool = False):
+              missing: str = "error", ignore_extra: bool = False, first: str | None = None):
     """Parse one demo file (``missing="interpolate"``: an empty or NaN cell of a DoF
     column is read as NaN, a missing sample; ``ignore_extra``: columns other than the time
-    and ``dof_columns`` are not read).
+    and ``dof_columns`` are not read; ``first``: the name of a file already read, which
+    had the time column).
 
     Returns:
         ``(times (T,), values (T, D), dof_columns)``; dof_columns in the first file's order.
@@ -50,7 +51,7 @@ def _read_csv(file: Path, time_column: str, dof_columns: list[str] | None,
                          "the file as UTF-8 CSV") from None
     except csv.Error as err:
         raise ValueError(f"{name}: malformed CSV ({err})") from None
-    header, dof_columns = _columns(name, rows, time_column, dof_columns, ignore_extra)
+    header, dof_columns = _columns(name, rows, time_column, dof_columns, ignore_extra, first)
     order = [header.index(time_column)] + [header.index(c) for c in dof_columns]
     data = []
     for ln, row in enumerate(rows[1:], start=2):
@@ -72,7 +73,7 @@ def _read_csv(file: Path, time_column: str, dof_columns: list[str] | None,
     return arr[:, 0], arr[:, 1:], dof_columns
 
 
-def _columns(name, rows, time_column, dof_columns, ignore_extra):
+def _columns(name, rows, time_column, dof_columns, ignore_extra, first=None):
     """``(header, dof_columns)`` of a file's rows, or a clear error for a bad header."""
     if not rows or not any(c.strip() for c in rows[0]):
         raise ValueError(f"{name}: empty file or missing header row of column names")
@@ -88,6 +89,10 @@ def _columns(name, rows, time_column, dof_columns, ignore_extra):
         hint = (f" (the file looks {'tab' if sep == chr(9) else repr(sep)}-separated: "
                 "save it comma-separated)" if sep else "")
         timeish = [c for c in header if re.search(r"time|stamp|^t$|^sec", c, re.IGNORECASE)]
+        if first is not None and not hint:        # other files of the folder have it
+            hint = (f", which {first} has: the folder holds files of different kinds; read "
+                    f"only the demos' files with pattern={_pattern_of(first)!r} (data.pattern "
+                    "on the command line), or move the others out")
         if not hint:
             hint = (f"; give time_column={timeish[0]!r} (data.time_column={timeish[0]} on the "
                     "command line)" if timeish else "; give time_column=<its name> "
@@ -199,10 +204,18 @@ def read_csv_dir(path, time_column: str = "time", pattern: str = "*.csv",
     cols = None if columns is None else _check_columns(columns, time_column)
     times, values = [], []
     for f in files:
-        t, y, cols = _read_csv(f, time_column, cols, missing, ignore_extra=columns is not None)
+        t, y, cols = _read_csv(f, time_column, cols, missing, ignore_extra=columns is not None,
+                               first=files[0].name if times else None)
         values.append(y)
         times.append(t)
     return times, values, cols, [f.name for f in files]
+
+
+def _pattern_of(name: str) -> str:
+    """A glob for the files named like ``name``: ``trial_00_mocap.csv`` -> ``*_mocap.csv``."""
+    stem, dot, ext = name.rpartition(".")
+    tail = re.split(r"[\d]+", stem)[-1]
+    return f"*{tail}{dot}{ext}" if tail else f"*{dot}{ext}"
 
 
 def _check_columns(columns, time_column: str) -> list[str]:

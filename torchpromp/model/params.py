@@ -8,7 +8,7 @@ import math
 import numpy as np
 import torch
 
-from ..data.validation import check_integer, check_number
+from ..data.validation import check_integer, check_number, task_labels
 
 __all__ = ["STRING_OPTIONS", "check_auto_or_number", "check_integer", "check_labels",
            "check_number", "check_seed"]
@@ -94,11 +94,17 @@ def check_labels(labels, demos, n_components: int, has_init: bool = False):
             raise ValueError("fit(labels=True): these demonstrations have no labels "
                              "(Demonstrations(..., labels=...), data.labels)")
         labels = demos.labels
+    if not isinstance(labels, (torch.Tensor, str)) and hasattr(labels, "__iter__"):
+        labels = list(labels)
+        if any(isinstance(v, (str, np.str_)) for v in labels):    # task names
+            if len(labels) != len(demos):
+                raise ValueError(f"labels: {len(labels)} labels for {len(demos)} demos")
+            labels = task_labels(labels, len(demos), demos.label_names)[0]
     try:
         lab = torch.as_tensor(labels)
     except (TypeError, ValueError, RuntimeError):
-        raise TypeError(f"labels: integers in [0, {n_components}) expected, got "
-                        f"{type(labels).__name__}") from None
+        raise TypeError(f"labels: integers in [0, {n_components}) or task names expected, "
+                        f"got {type(labels).__name__} {labels!r:.80}") from None
     if lab.dtype == torch.bool or lab.is_complex() or lab.dtype.is_floating_point and \
             not bool((torch.isfinite(lab) & (lab == lab.round())).all()):
         raise TypeError(f"labels: integers in [0, {n_components}) expected, got "

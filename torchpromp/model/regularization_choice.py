@@ -284,3 +284,11 @@ def log_choice(sel, fixed: dict) -> None:
                "coupling_shrinkage_=%g, noise %g x the demos' residual variance, "
                "variance_scale_=%g%s", sel.reg, sel.shrinkage, sel.noise, sel.variance_scale,
                f" (at the top of its grid: {', '.join(top)})" if top else "")
+    if "shrinkage" not in fixed and sel.shrinkage >= 1.0 and not _REPEATED["depth"]:
+        logger.warning(
+            "coupling_shrinkage_=1 chosen: the held-out demos showed no gain from the "
+            "coupling between DoFs, so within each component the inferred DoFs' prediction "
+            "is the component's mean; the observed DoFs only recognize the component. Right "
+            "where the inferred DoFs do not depend on the observed ones; with few demos per "
+            "task a real coupling can look like noise: record more, or give "
+            "coupling_shrinkage=0.5 and compare on held-out recordings")

@@ -4,8 +4,9 @@
 _target_: torchpromp.Demonstrations.from_csv_dir
 path: ???
 time_column: time
+pattern: "*.csv"  # the demos' file names (e.g. "*_mocap.csv" when the folder holds others)
 observed: null
 columns: null    # or the DoF columns to load, e.g. [human_x,...,robot_q7]: others are not read
-labels: null     # or each file's task, in sorted file order, e.g. [0,0,1,2]: evaluate.py
+labels: null     # or each file's task, in sorted file order, e.g. [plate,plate,screw] or [0,0,1]: evaluate.py
                  # then scores recognition (fit reads them only with use_labels=true)
 missing: error   # or interpolate: empty / NaN cells (occlusions) filled linearly in time
