@@ -158,7 +158,7 @@ def test_quality_compares_named_tasks_by_name(named):
     assert alone.labels.tolist() == [0] * len(only_screw)      # "screw" is 0 here, 1 there
     ints = tp.Demonstrations(alone.trajectories, alone.times, dof_names=alone.dof_names,
                              observed=alone.observed, labels=[1] * len(only_screw))
-    make = lambda: tp.InteractionProMP(n_components=2, **KW)    # noqa: E731
+    make = lambda: tp.InteractionProMP(n_components=2, **KW)
     by_name = evaluate_quality(train, alone, make)["recognition_accuracy"]
     by_int = evaluate_quality(train, ints, make)["recognition_accuracy"]
     assert by_name == by_int == 1.0

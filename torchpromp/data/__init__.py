@@ -2,7 +2,8 @@
 
 Modules: :mod:`.demonstrations` (the container and its loaders), :mod:`.npz` / :mod:`.csv`
 / :mod:`.lasa` (file formats as plain arrays), :mod:`.atomic` (:func:`atomic_write`),
-:mod:`.bundled` (data sets shipped with the package, by name), :mod:`.validation`.
+:mod:`.bundled` (data sets shipped with the package, by name), :mod:`.rest` (the rest
+before and after a movement, :func:`trim_rest`), :mod:`.validation`.
 """
 
 from .atomic import atomic_write, atomic_write_text
@@ -14,7 +15,8 @@ from .demonstrations import (
     resolve_dofs,
     save_csv_dir,
 )
+from .rest import trim_rest
 
 __all__ = ["Demonstrations", "atomic_write", "atomic_write_text", "available_datasets",
            "demonstrations_from_csv_dir", "load_dataset", "load_lasa", "resolve_dofs",
-           "save_csv_dir"]
+           "save_csv_dir", "trim_rest"]
