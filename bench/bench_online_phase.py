@@ -5,8 +5,8 @@ Run: ``make bench`` or ``.venv/bin/python bench/bench_online_phase.py [--quick]`
 Models fitted with the defaults (only ``n_components`` and ``n_basis=20`` given) on
 ``tp.sim.toolbox`` (3 observed DoFs, K = 3) and ``tp.sim.two_agent`` (12 observed DoFs,
 K = 4; also estimated from 3 of them, ``dofs=``), one test demo streamed sample by sample
-at its recording rate, on the default grid (29 speeds x 51 offsets) and on the coarse one
-the README suggests for real time (9 x 9). The batch column is what a user without the
+at its recording rate, on the conditioner's default grid (15 speeds x 17 offsets, "live"),
+on the batch estimator's (29 x 51, "full") and on the coarse one (9 x 9). The batch column is what a user without the
 online form would pay per new sample: ``estimate_phase(..., refine=False)`` (the same grid
 scores, equal recognition) on all the observations so far, at the last update measured.
 One intra-op thread (a controller thread); medians over the updates after the first.
@@ -34,6 +34,9 @@ import torch
 import torchpromp as tp
 
 COARSE = {"speed_factors": np.geomspace(0.5, 2, 9), "n_offsets": 9}
+#: the conditioner's default (``core.phase_grid.LIVE_GRID``) and the batch estimator's grid
+LIVE = {"speed_factors": np.geomspace(0.5, 2, 15), "n_offsets": 17}
+FULL = {"speed_factors": np.geomspace(0.5, 2, 29), "n_offsets": 51}
 
 
 def case(name: str):
@@ -92,8 +95,8 @@ def main() -> None:
     print("|---|---|---|---|---|---|---|---|---|---|")
     for name in ("toolbox", "two_agent, 3 DoFs", "two_agent"):
         model, times, values, dofs = case(name)
-        for gname, grid in (("default", {}), ("coarse", COARSE)):
-            if a.quick and name == "two_agent" and gname == "default":
+        for gname, grid in (("live", LIVE), ("full", FULL), ("coarse", COARSE)):
+            if a.quick and name == "two_agent" and gname == "full":
                 continue
             r = measure(model, times, values, dofs, grid, n)
             print(f"| {name.split(',')[0]} | {len(dofs)} | {gname} ({r['candidates']}) | "
@@ -109,7 +112,8 @@ def live_streams(quick: bool) -> None:
     sample repeated: a stream that starts before the human moves), default grid and
     thinning: every candidate updated (``prune_margin=None``) against the default pruning
     (:mod:`torchpromp.core.candidate_pruning`)."""
-    print("\nA live stream: a whole test demo after 0.4 s at rest, default grid and thinning; "
+    print("\nA live stream: a whole test demo after 0.4 s at rest, the default (live) grid and "
+          "thinning; "
           "every candidate updated against the default pruning (prune_margin=30)\n")
     print("| data | observed DoFs | stream [s] | compute, every candidate [s] | compute, "
           "pruned [s] | ratio | largest lag, pruned [s] | pairs kept at the end | "
@@ -125,6 +129,7 @@ def live_streams(quick: bool) -> None:
         out = {}
         for margin in (None, 30.0):
             on = tp.PhaseEstimatingOnlineConditioner(model, dofs=dofs, prune_margin=margin)
+            assert on.n_offsets == LIVE["n_offsets"]          # the default is the live grid
             busy, lag = 0.0, 0.0
             for tk, vk in zip(t, v):
                 t0 = time.perf_counter()

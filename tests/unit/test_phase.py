@@ -275,10 +275,30 @@ def test_online_default_offsets_follow_the_first_observation(setup):
         _ = on.phase_estimate
     for k in range(6):
         on.update(float(t[k]), y[k])
-    batch = estimate_phase(model, t, y, speed_factors=[0.9, 1.0, 1.1], refine=False)
+    # the live grid's 17 offsets (core.phase_grid.LIVE_GRID), placed as the batch's
+    batch = estimate_phase(model, t, y, speed_factors=[0.9, 1.0, 1.1], refine=False,
+                           n_offsets=17)
     torch.testing.assert_close(on.offsets, batch.offsets)
     on.reset()
     assert on.offsets is None and on.n_observations == 0
+
+
+def test_online_default_grid_is_the_live_grid_and_equals_the_batch_on_it(setup):
+    """The live default: 15 speeds over [0.5, 2] x 17 offsets (the batch estimator keeps
+    29 x 51 and refines); on that grid the stream equals the batch estimator."""
+    model, demos, test_ids = setup
+    t, y = replay(demos, test_ids[0], 1.0, n_obs=6, fraction=0.5)
+    on = PhaseEstimatingOnlineConditioner(model, prune_margin=None, timing_spacing=None)
+    for k in range(6):
+        on.update(float(t[k]), y[k])
+    assert on.grid_log_likelihood.shape == (15, 17, model.n_components)
+    torch.testing.assert_close(on.speed_factors, torch.logspace(math.log10(0.5), math.log10(2),
+                                                                15, dtype=torch.float64))
+    batch = estimate_phase(model, t, y, speed_factors=on.speed_factors.numpy(), n_offsets=17,
+                           refine=False, timing_spacing=None)
+    torch.testing.assert_close(on.grid_log_likelihood, batch.component_log_likelihood, rtol=1e-9,
+                               atol=1e-7)
+    assert estimate_phase(model, t, y, refine=False).log_likelihood.shape[:2] == (29, 51)
 
 
 def test_online_n_offsets_makes_a_coarse_grid_around_the_first_observation(setup):

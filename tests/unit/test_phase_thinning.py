@@ -233,7 +233,8 @@ def test_online_says_once_when_it_cannot_keep_up(handover, caplog, slow_clock):
         for k, vk in enumerate(v):
             on.update(1e-6 * k, vk)
     assert caplog.text.count("behind the stream") == 1
-    assert "coarser grid" in caplog.text and "worker thread" in caplog.text
+    assert "dofs=[...]" in caplog.text and "worker thread" in caplog.text
+    assert "coarser grid" not in caplog.text           # 3 x 3 is coarser than the advice
 
 
 def test_a_pause_in_the_stream_saves_no_time_up(handover, caplog, slow_clock):
@@ -259,3 +260,18 @@ def test_condition_points_estimate_phase_keywords_to_phase_options(handover):
     post = model.condition(None, v, times=t, estimate_phase=True,
                            phase_options={"timing_spacing": None})
     assert post.phase_estimate.phases.shape == (20,)
+
+
+def test_a_slow_first_update_is_said_as_such(caplog):
+    """A probe read "behind the stream at 0 s after its first observation"."""
+    from torchpromp.model.stream_checks import LagMonitor
+
+    with caplog.at_level(logging.WARNING, logger="torchpromp.model.online_phase"):
+        LagMonitor().add(1.2, 10.0, 0.0, (15, 17), 1020)
+        late = LagMonitor()
+        late.add(0.3, 10.0, 0.0, (15, 17), 1020)
+        late.add(0.4, 10.1, 0.1, (15, 17), 1020)
+    first, second = [r.getMessage() for r in caplog.records]
+    assert "1.2 s behind the stream by its first update alone" in first
+    assert "n_offsets=9: 3.1x fewer candidates" in first        # 255 against 81
+    assert "0.6 s behind the stream 0.1 s after its first observation" in second

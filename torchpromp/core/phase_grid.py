@@ -13,7 +13,7 @@ import torch
 
 from .observation_inputs import check_has_values
 
-__all__ = ["OFFSET_RANGE", "REFINE_POINTS", "SPEED_RANGE", "candidate_phases", "check_grid",
+__all__ = ["LIVE_GRID", "OFFSET_RANGE", "REFINE_POINTS", "SPEED_RANGE", "candidate_phases", "check_grid",
            "default_offsets", "default_speed_factors", "refine_grid"]
 
 #: default speed factors: geometric grid over [0.5, 2] (steps of ~5 %)
@@ -25,6 +25,12 @@ SPEED_RANGE = (0.5, 2.0, 29)
 OFFSET_RANGE = (-0.5, 0.5, 51)
 #: points per axis of the refinement grid
 REFINE_POINTS = 11
+#: the live default of :class:`~torchpromp.PhaseEstimatingOnlineConditioner`: 15 speeds over
+#: the same [0.5, 2] (steps of ~10 %) x 17 offsets (steps of 0.0625 T_mean), 5.8x fewer
+#: candidates; on 11 held-out streams of 3 scenarios the robot's error moved by 0.5 % on
+#: average against the full grid (docs/notes/phase_estimation.md, "The live grid"): the
+#: timing posterior is wider than the finer steps, and a live loop has no time to refine
+LIVE_GRID = (15, 17)
 
 
 def check_grid(grid, name: str, positive: bool, dtype=torch.float64, device=None):
@@ -65,18 +71,21 @@ def check_grid(grid, name: str, positive: bool, dtype=torch.float64, device=None
     return torch.unique(g, sorted=True)
 
 
-def default_speed_factors(dtype=torch.float64, device=None) -> torch.Tensor:
+def default_speed_factors(dtype=torch.float64, device=None, n: int | None = None
+                          ) -> torch.Tensor:
     """The default speed grid: ``SPEED_RANGE`` points geometric over [0.5, 2].
 
     Args:
         dtype: dtype of the result.
         device: device of the result (default the CPU).
+        n: the number of points (default 29; the live grid's 15, ``LIVE_GRID``).
 
     Returns:
-        ``(29,)`` speed factors.
+        ``(n,)`` speed factors.
     """
-    lo, hi, n = SPEED_RANGE
-    return torch.logspace(math.log10(lo), math.log10(hi), n, dtype=dtype, device=device)
+    lo, hi, count = SPEED_RANGE
+    return torch.logspace(math.log10(lo), math.log10(hi), count if n is None else n,
+                          dtype=dtype, device=device)
 
 
 def default_offsets(t_first: float, duration: float, dtype=torch.float64,

@@ -11,10 +11,11 @@ components at once (one batched :func:`~torchpromp.core.conditioning.condition_g
 call); after n updates the grid log-likelihoods equal the batch estimator's (without
 refinement) on the same grid. The cost per update is constant in n: ``C * K`` rank-P
 updates of ``(P*N, P*N)`` covariances (C candidates); memory ``C * K * (P*N)^2`` numbers
-(default grid 29 x 51, K = 3, P = 3, N = 20: 128 MB; 0.07-0.09 s per update on one thread
-of the shared 2-core CPU: the downdate in place, the mean from its factor). With many
-observed DoFs it grows with ``(P*N)^2``: 12 DoFs, K = 4 hold 1.66 GB on the default grid
-(~1.1 s per update); a state above :data:`STATE_WARN_BYTES` is logged as a warning with
+(the default live grid 15 x 17, ``core.phase_grid.LIVE_GRID``; K = 3, P = 3, N = 20: 21 MB,
+~0.008 s per update on one thread of the shared 2-core CPU: the downdate in place, the
+mean from its factor; the batch estimator's 29 x 51: 122 MB, ~0.04 s). With many
+observed DoFs it grows with ``(P*N)^2``: 12 DoFs, K = 4 hold 448 MB on the live grid
+(~0.1 s per update); a state above :data:`STATE_WARN_BYTES` is logged as a warning with
 the grid that would fit.
 
 Two things make a live stream cheaper than that, the estimate unchanged. A candidate whose
@@ -58,6 +59,7 @@ from ..core.phase import (
     speed_log_priors,
     start_time_prior,
 )
+from ..core.phase_grid import LIVE_GRID, default_speed_factors
 from ..core.phase_thinning import resolve_spacing, time_bin
 from .candidate_states import CandidateStates
 from .phase_estimation import (
@@ -94,8 +96,9 @@ class PhaseEstimatingOnlineConditioner:
         phase_out: ``(T,)`` output phases of :meth:`mean` (default 100 in [0, 1]).
         noise: observation noise variance: scalar, ``(P,)`` or ``(P, P)``; default
             ``model.obs_noise_``.
-        speed_factors: candidate alphas (> 0); default as
-            :func:`~torchpromp.model.phase_estimation.estimate_phase`.
+        speed_factors: candidate alphas (> 0); default the live grid's 15 geometric over
+            [0.5, 2] (``core.phase_grid.LIVE_GRID``; the batch estimator's has 29, and
+            refines: a live loop has no time for either).
         offsets: candidate start times [s]; default, fixed at the first update,
             ``t_first + duration_ * linspace(-0.5, 0.5, n_offsets)``.
         speed_prior_std: the speed prior's spread, as
@@ -105,8 +108,8 @@ class PhaseEstimatingOnlineConditioner:
         temperature: the likelihood temperature of the timing posterior, as
             :func:`~torchpromp.model.phase_estimation.estimate_phase` (default ``"auto"``:
             the model's ``timing_temperature_``).
-        n_offsets: the number of default offsets (51), for a coarser grid when the start
-            time is not known before the first observation (the live case).
+        n_offsets: the number of default offsets (17, the live grid's), for another grid
+            when the start time is not known before the first observation (the live case).
         timing_spacing: as :func:`~torchpromp.model.phase_estimation.estimate_phase`:
             the candidates are updated with at most one observation of each DoF per bin
             of this many seconds from the first observed time (``"auto"``:
@@ -153,6 +156,10 @@ class PhaseEstimatingOnlineConditioner:
         self._default_noise = timing_parameters(model)[1][self.dofs]
         noise_matrix(noise, P, 1, self._default_noise)            # checks it (scalar, (P,), (P, P))
         self.noise = noise
+        if speed_factors is None:                        # the live grid (core.phase_grid)
+            speed_factors = default_speed_factors(model.dtype, model.device, LIVE_GRID[0])
+        if offsets is None and n_offsets is None:
+            n_offsets = LIVE_GRID[1]
         self.speed_factors, grid = phase_grids(model, 0.0, speed_factors, offsets, n_offsets)
         self.n_offsets = len(grid)
         self._given_offsets = None if offsets is None else \

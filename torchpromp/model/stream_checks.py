@@ -124,10 +124,14 @@ class LagMonitor:
         if self.warned or self.backlog <= LAG_WARN_SECONDS:
             return
         self.warned = True
+        when = ("by its first update alone" if since_first <= 0 else
+                f"{since_first:.3g} s after its first observation")
+        fewer = grid[0] * grid[1] / 81
+        coarse = (f"a coarser grid (speed_factors=np.geomspace(0.5, 2, 9), n_offsets=9: "
+                  f"{fewer:.2g}x fewer candidates), " if fewer > 1.5 else "")
         logger.warning(
             "PhaseEstimatingOnlineConditioner: the timing updates of the %d x %d candidates "
-            "(%d of them still updated) have a live loop %.3g s behind the stream at %.3g s "
-            "after its first observation. Pass a coarser grid "
-            "(speed_factors=np.geomspace(0.5, 2, 9), n_offsets=9: ~10x faster), fewer "
-            "dofs, or call update() from a worker thread (it releases the GIL) (README, "
-            "'Phase (speed) estimation')", *grid, n_active, self.backlog, since_first)
+            "(%d of them still updated) have a live loop %.3g s behind the stream %s. Pass "
+            "%sonly the DoFs that move (dofs=[...]: the cost grows with their number "
+            "squared), or call update() from a worker thread (it releases the GIL) (README, "
+            "'Phase (speed) estimation')", *grid, n_active, self.backlog, when, coarse)
