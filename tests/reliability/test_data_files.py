@@ -300,8 +300,11 @@ def test_data_package_has_no_import_cycle():
             "for m in ['csv', 'lasa', 'npz', 'atomic', 'registry', 'validation']:\n"
             "    importlib.import_module('torchpromp.data.' + m)\n"
             "import torchpromp.data.demonstrations as d\n"
+            "import torchpromp.data.rest as r\n"
+            "import torchpromp.data.loaders as lo\n"
             "import torchpromp.data.formats as f\n"
-            "assert f.save_csv_dir is d.save_csv_dir\n")
+            "assert f.save_csv_dir is lo.save_csv_dir\n"
+            "assert f.demonstrations_from_csv_dir is d.demonstrations_from_csv_dir\n")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=ROOT)
     assert tp.io.demonstrations_from_csv_dir is demonstrations_from_csv_dir
 

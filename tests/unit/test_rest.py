@@ -1,6 +1,7 @@
 """tp.data.trim_rest: the rest before and after the movement, found in units of noise."""
 
 import logging
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -127,3 +128,28 @@ def test_bad_arguments_are_named(kw, error, match):
         tp.data.trim_rest(demos, **kw)
     with pytest.raises(TypeError, match="Demonstrations"):
         tp.data.trim_rest([np.zeros((5, 2))])
+
+
+def test_a_csv_folder_can_be_read_without_its_rest(tmp_path):
+    """``from_csv_dir(rest="trim")`` (``data.rest=trim`` on the command line) is
+    ``trim_rest`` of the folder as read."""
+    from hydra import compose, initialize_config_dir
+    from hydra.utils import instantiate
+
+    import torchpromp
+
+    demos, _ = lab(seed=5, n=4)
+    tp.data.save_csv_dir(demos, tmp_path)
+    whole = tp.Demonstrations.from_csv_dir(tmp_path, observed=["hx", "hy", "hz", "jit"])
+    cut = tp.Demonstrations.from_csv_dir(tmp_path, observed=["hx", "hy", "hz", "jit"],
+                                         rest="trim")
+    want = tp.data.trim_rest(whole)
+    assert [len(t) for t in cut.times] == [len(t) for t in want.times] != \
+        [len(t) for t in whole.times]
+    with pytest.raises(ValueError, match="rest must be 'keep' or 'trim', got 'cut'"):
+        tp.Demonstrations.from_csv_dir(tmp_path, rest="cut")
+    configs = str(Path(torchpromp.__file__).parent / "configs")
+    with initialize_config_dir(config_dir=configs, version_base=None):
+        cfg = compose("train", ["data=csv_dir", f"data.path={tmp_path}",
+                                "data.observed=[hx,hy,hz,jit]", "data.rest=trim"])
+    assert [len(t) for t in instantiate(cfg.data).times] == [len(t) for t in want.times]

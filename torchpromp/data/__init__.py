@@ -1,6 +1,7 @@
 """Demonstrations, every file format, the one atomic writer and the bundled data sets.
 
-Modules: :mod:`.demonstrations` (the container and its loaders), :mod:`.npz` / :mod:`.csv`
+Modules: :mod:`.demonstrations` (the container and its CSV-folder loader), :mod:`.loaders`
+(the CSV writer and LASA), :mod:`.npz` / :mod:`.csv`
 / :mod:`.lasa` (file formats as plain arrays), :mod:`.atomic` (:func:`atomic_write`),
 :mod:`.bundled` (data sets shipped with the package, by name), :mod:`.rest` (the rest
 before and after a movement, :func:`trim_rest`), :mod:`.validation`.
@@ -8,13 +9,8 @@ before and after a movement, :func:`trim_rest`), :mod:`.validation`.
 
 from .atomic import atomic_write, atomic_write_text
 from .bundled import available_datasets, load_dataset
-from .demonstrations import (
-    Demonstrations,
-    demonstrations_from_csv_dir,
-    load_lasa,
-    resolve_dofs,
-    save_csv_dir,
-)
+from .demonstrations import Demonstrations, demonstrations_from_csv_dir, resolve_dofs
+from .loaders import load_lasa, save_csv_dir
 from .rest import trim_rest
 
 __all__ = ["Demonstrations", "atomic_write", "atomic_write_text", "available_datasets",

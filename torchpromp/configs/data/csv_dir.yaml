@@ -10,3 +10,4 @@ columns: null    # or the DoF columns to load, e.g. [human_x,...,robot_q7]: othe
 labels: null     # or each file's task, in sorted file order, e.g. [plate,plate,screw] or [0,0,1]: evaluate.py
                  # then scores recognition (fit reads them only with use_labels=true)
 missing: error   # or interpolate: empty / NaN cells (occlusions) filled linearly in time
+rest: keep       # or trim: cut the rest before and after each movement (tp.data.trim_rest)
