@@ -57,6 +57,7 @@ def test_given_names_fix_the_order_and_index_integer_labels(make_two_task_demos)
 @pytest.mark.parametrize(("labels", "names", "error", "match"), [
     (["plate", 1], None, TypeError, "mixed.*position 1"),
     ([0, "plate"], None, TypeError, "mixed.*position 1"),
+    ([0, 1, "plate"], None, TypeError, "mixed.*position 2"),
     (["plate", "cup"], ["plate", "screw"], ValueError, "'cup' is not among"),
     ([0, 2], ["plate", "screw"], ValueError, "label 2 has no name"),
     ([0, 1], ["plate", "plate"], ValueError, "duplicated"),
@@ -158,7 +159,74 @@ def test_quality_compares_named_tasks_by_name(named):
     assert alone.labels.tolist() == [0] * len(only_screw)      # "screw" is 0 here, 1 there
     ints = tp.Demonstrations(alone.trajectories, alone.times, dof_names=alone.dof_names,
                              observed=alone.observed, labels=[1] * len(only_screw))
+    train_ints = tp.Demonstrations(train.trajectories, train.times, dof_names=train.dof_names,
+                                   observed=train.observed, labels=train.labels)
     make = lambda: tp.InteractionProMP(n_components=2, **KW)
     by_name = evaluate_quality(train, alone, make)["recognition_accuracy"]
-    by_int = evaluate_quality(train, ints, make)["recognition_accuracy"]
+    by_int = evaluate_quality(train_ints, ints, make)["recognition_accuracy"]
     assert by_name == by_int == 1.0
+    # named against numbered tasks cannot be compared: refused before any fit
+    for a, b, named_set in ((train, ints, "training"), (train_ints, alone, "test")):
+        with pytest.raises(ValueError, match=f"the {named_set} demos name their tasks"):
+            evaluate_quality(a, b, make)
+
+
+def test_a_subset_without_a_task_fits_the_tasks_it_has(named):
+    """A subset keeps every name; ``labels=True`` or names number the tasks present, and
+    the fit's map names them (it once asked for labels 0 .. K-1 and got [1, 2])."""
+    three = tp.Demonstrations(named.trajectories, named.times, dof_names=named.dof_names,
+                              observed=named.observed, label_names=["cup", *named.label_names],
+                              labels=[named.label_names[k] for k in named.labels.tolist()])
+    assert three.label_names == ["cup", "plate", "screw"] and 0 not in three.labels.tolist()
+    for labels in (True, [three.label_names[k] for k in three.labels.tolist()]):
+        model = tp.InteractionProMP(n_components=2, **KW).fit(three, labels=labels)
+        assert model.component_labels_ == ["plate", "screw"]
+    with pytest.raises(ValueError, match=r"the demos hold 2 tasks \['plate', 'screw'\], "
+                                         r"n_components=3"):
+        tp.InteractionProMP(n_components=3, **KW).fit(three, labels=True)
+    # integer labels keep their strict meaning: components 0 .. K-1, every one present
+    with pytest.raises(ValueError, match=r"one of 0 \.\. 1 per demo"):
+        tp.InteractionProMP(n_components=2, **KW).fit(three, labels=(three.labels + 1).tolist())
+
+
+def test_names_given_to_fit_name_the_components(named):
+    """On unlabeled demos (or a list of arrays), ``fit(labels=[names])`` starts EM from
+    the names and its map names the components from them."""
+    bare = tp.Demonstrations(named.trajectories, named.times, dof_names=named.dof_names,
+                             observed=named.observed)
+    names = [named.label_names[k] for k in named.labels.tolist()]
+    model = tp.InteractionProMP(n_components=2, **KW).fit(bare, labels=names)
+    assert model.component_labels_ == ["plate", "screw"]
+    arrays = tp.InteractionProMP(n_components=2, **KW).fit(
+        [y.numpy() for y in named.trajectories], observed=named.observed, labels=names,
+        times=[t.numpy() for t in named.times])
+    assert arrays.component_labels_ == ["plate", "screw"]
+    assert tp.InteractionProMP(n_components=2, **KW).fit(bare).component_labels_ is None
+
+
+def test_label_names_alone_a_generator_of_names_and_a_file_without_labels(named, tmp_path):
+    trajs = [np.zeros((5, 2)), np.ones((6, 2))]
+    with pytest.raises(ValueError, match="label_names .* given without labels"):
+        tp.Demonstrations(trajs, label_names=["a", "b"])
+    d = tp.Demonstrations(trajs, labels=[1, 0], label_names=(s for s in "ab"))
+    assert d.label_names == ["a", "b"]
+    with pytest.raises(TypeError, match=r"mixed \(position 0: 0\)"):
+        tp.Demonstrations(trajs + [np.ones((4, 2))], labels=[0, "a", "a"])
+    import json
+    named.save(tmp_path / "n.npz")
+    with np.load(tmp_path / "n.npz") as z:
+        entries = {k: z[k] for k in z.files if k != "labels"}
+    meta = json.loads(bytes(entries["meta"]).decode())
+    assert meta["label_names"] == named.label_names
+    np.savez(tmp_path / "bad.npz", **entries)
+    with pytest.raises(ValueError, match="'label_names' is .* but the file holds no 'labels'"):
+        tp.Demonstrations.load(tmp_path / "bad.npz")
+
+
+def test_look_alike_task_names_are_warned_of():
+    trajs = [np.zeros((5, 2)), np.ones((6, 2)), np.ones((4, 2))]
+    with pytest.warns(UserWarning, match="'Plate ' and 'plate' differ only in case"):
+        d = tp.Demonstrations(trajs, labels=["plate", "Plate ", "screw"])
+    assert d.label_names == ["Plate ", "plate", "screw"]          # still two tasks
+    with pytest.warns(UserWarning, match="Unicode form"):
+        tp.Demonstrations(trajs, labels=["caf\u00e9", "cafe\u0301", "x"])

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import re
+
 import pytest
 
 import torchpromp as tp
+from torchpromp.data.csv import csv_files
 
 
 def _write(folder, name, header, rows):
@@ -59,12 +62,53 @@ def test_a_folder_of_two_kinds_of_files_points_to_pattern(tmp_path):
     for i in range(2):
         _write(tmp_path, f"trial_{i:02d}_mocap.csv", ["time", "hx"], [[0.0, 1.0], [0.1, 2.0]])
         _write(tmp_path, f"trial_{i:02d}_robot.csv", ["stamp", "q1"], [[0.0, 1.0], [0.1, 2.0]])
-    with pytest.raises(ValueError, match=r"trial_00_robot.csv: missing time column 'time'.*"
-                                         r"which trial_00_mocap.csv has.*"
-                                         r"pattern='\*_mocap.csv' \(data.pattern") as err:
+    with pytest.raises(ValueError, match=r"the folder holds files of different kinds .*"
+                                         r"2 files like trial_00_mocap.csv \(columns \['hx', "
+                                         r"'time'\]\): pattern='\*_mocap.csv' reads them; 2 "
+                                         r"files like trial_00_robot.csv \(columns \['q1', "
+                                         r"'stamp'\], no 'time' column\): pattern='\*_robot.csv'"
+                                         ) as err:
         tp.Demonstrations.from_csv_dir(tmp_path)
     assert "time_column='stamp'" not in str(err.value)
     assert len(tp.Demonstrations.from_csv_dir(tmp_path, pattern="*_mocap.csv")) == 2
+    assert len(tp.Demonstrations.from_csv_dir(tmp_path, pattern="*_robot.csv",
+                                              time_column="stamp")) == 2
+    # one trial of each: the robot file, read second, names the mocap file's pattern
+    for f in tmp_path.glob("trial_01_*"):
+        f.unlink()
+    with pytest.raises(ValueError, match=r"trial_00_robot.csv: missing time column 'time'.*"
+                                         r"which trial_00_mocap.csv has.*"
+                                         r"pattern='\*_mocap.csv' \(data.pattern"):
+        tp.Demonstrations.from_csv_dir(tmp_path)
+
+
+@pytest.mark.parametrize(("names", "want"), [
+    (["mocap_01", "mocap_02", "robot_01", "robot_02"], ["mocap_*.csv", "robot_*.csv"]),
+    (["alice_mocap", "alice_robot", "bob_mocap", "bob_robot"], ["*_mocap.csv", "*_robot.csv"]),
+    (["trial_00_arm", "trial_00_mocap", "trial_01_arm", "trial_01_mocap"],
+     ["*_arm.csv", "*_mocap.csv"]),
+])
+def test_each_kind_of_file_gets_a_pattern_that_reads_it(tmp_path, names, want):
+    """Kinds told by a prefix, a suffix without numbers, or an odd kind sorted first (no
+    time column: the hint once was ``time_column=``); the robot logs here have a time
+    column too, so only their columns differ."""
+    for n in names:
+        head = ["time", "hx"] if "mocap" in n else (["q1"] if "arm" in n else ["time", "q1"])
+        _write(tmp_path, f"{n}.csv", head, [[0.0] * len(head), [0.1] * len(head)])
+    with pytest.raises(ValueError, match="different kinds") as err:
+        tp.Demonstrations.from_csv_dir(tmp_path)
+    found = re.findall(r"pattern='([^']*)' reads them", str(err.value))
+    assert found == want
+    for g in want:
+        assert 2 == len(csv_files(tmp_path, g))
+    assert "time_column=" not in str(err.value)
+    # with columns= given, extra columns of one kind are no second kind
+    for i, extra in enumerate((["note"], [])):
+        _write(tmp_path / "ok", f"d{i}.csv", ["time", "hx", *extra],
+               [[0.0, 1.0, *([2.0] * len(extra))], [0.1, 2.0, *([2.0] * len(extra))]])
+        _write(tmp_path / "ok", f"e{i}.csv", ["time", "hx", *extra],
+               [[0.0, 1.0, *([2.0] * len(extra))], [0.1, 2.0, *([2.0] * len(extra))]])
+    assert len(tp.Demonstrations.from_csv_dir(tmp_path / "ok", columns=["hx"])) == 4
 
 
 def test_a_frame_counter_or_second_clock_is_named(tmp_path):

@@ -60,7 +60,8 @@ def test_labels_on_well_separated_data_match_the_unlabeled_fit():
     (np.r_[np.zeros(47), 1].astype(int), ValueError, "every component present"),
     (np.linspace(0, 2, 48), TypeError, "integers"),
     (np.ones(48, dtype=bool), TypeError, "integers"),
-    (["a"] * 48, TypeError, "integers"),
+    (["a"] * 48, ValueError, r"the demos hold 1 tasks \['a'\], n_components=3"),
+    ([b"a"] * 48, TypeError, "integers"),
     (np.full(48, np.inf), TypeError, "integers"),
 ])
 def test_bad_labels_are_refused_and_the_model_is_unchanged(labels, error, match):

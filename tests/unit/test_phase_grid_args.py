@@ -1,6 +1,7 @@
 """estimate_phase takes the online conditioner's n_offsets: the same grid, the same answer."""
 
 import numpy as np
+import pytest
 import torch
 
 import torchpromp as tp
@@ -49,3 +50,20 @@ def test_a_prior_that_is_zero_on_the_whole_grid_is_refused():
     t, y = demos.times[0][:8], demos.trajectories[0][:8, :3]
     with pytest.raises(ValueError, match="timing prior is 0 on every candidate"):
         tp.estimate_phase(model, t, y, speed_prior_std=1e-200, speed_prior_floor=0)
+
+
+@pytest.mark.parametrize("bad", [0, -3, 2.5, True, "3"])
+def test_grid_sizes_are_positive_integers(bad):
+    from torchpromp.core.phase_grid import default_offsets, default_speed_factors
+
+    with pytest.raises(ValueError, match=f"n must be a positive integer, got {bad!r}"):
+        default_speed_factors(n=bad)
+    with pytest.raises(ValueError, match="n must be a positive integer"):
+        default_offsets(0.0, 1.0, n=bad)
+
+
+def test_a_one_point_speed_grid_is_the_demos_own_speed():
+    from torchpromp.core.phase_grid import default_speed_factors
+
+    assert default_speed_factors(n=1).tolist() == [1.0]
+    assert default_speed_factors(n=np.int64(3)).tolist() == pytest.approx([0.5, 1.0, 2.0])

@@ -153,3 +153,41 @@ def test_a_csv_folder_can_be_read_without_its_rest(tmp_path):
         cfg = compose("train", ["data=csv_dir", f"data.path={tmp_path}",
                                 "data.observed=[hx,hy,hz,jit]", "data.rest=trim"])
     assert [len(t) for t in instantiate(cfg.data).times] == [len(t) for t in want.times]
+
+
+def test_every_demo_of_the_same_movement_is_cut_alike():
+    """Rest read as movement at the first sample once left ~2 % of demos untrimmed: the
+    end sample weighed half in the padded average at the edge. 300 copies of one movement
+    with fresh noise are now all cut within a window of each other, at both ends."""
+    rng = np.random.default_rng(2)
+    t = np.arange(200) * 0.01
+    s = np.clip((np.arange(200) - 50) / 100, 0, 1)
+    move = s * s * (3 - 2 * s)
+    for D, window in ((1, 0.1), (3, 0.1), (1, 0.3)):
+        ys = [move[:, None] + 0.001 * rng.standard_normal((200, D)) for _ in range(300)]
+        out = tp.data.trim_rest(tp.Demonstrations(ys, [t] * 300, observed=list(range(D))),
+                                window=window)
+        starts = np.array([float(x[0]) for x in out.times])
+        ends = np.array([float(x[-1]) for x in out.times])
+        assert starts.min() > 0.5 - window and starts.max() < 0.6, (D, window, starts.min())
+        assert ends.min() > 1.4 and ends.max() < 1.5 + window, (D, window, ends.max())
+        assert np.ptp(starts) <= window and np.ptp(ends) <= window, (D, window)
+
+
+def test_too_short_demos_empty_dofs_and_dofs_that_never_move(caplog):
+    demos, _ = lab(n=2)
+    short = tp.Demonstrations([demos.trajectories[0].numpy(), demos.trajectories[1][:5].numpy()],
+                              [demos.times[0].numpy(), demos.times[1][:5].numpy()],
+                              observed=[0, 1, 2, 3])
+    with pytest.raises(ValueError, match=r"demo 1 .*has 5 samples: too few to tell rest "
+                                         r"from movement \(need 8\)"):
+        tp.data.trim_rest(short)
+    with pytest.raises(ValueError, match="dofs is empty"):
+        tp.data.trim_rest(demos, dofs=[])
+    y = demos.trajectories[0].numpy().copy()
+    y[:, 3] = 0.5                                            # a DoF that never changes
+    flat = tp.Demonstrations([y], [demos.times[0].numpy()], observed=[3])
+    with caplog.at_level(logging.WARNING, logger="torchpromp.data.rest"):
+        out = tp.data.trim_rest(flat)
+    assert "the DoFs ['dof3'] never change in any demo" in caplog.text
+    assert float(out.times[0][0]) == float(demos.times[0][0])       # the start is kept

@@ -78,14 +78,30 @@ def default_speed_factors(dtype=torch.float64, device=None, n: int | None = None
     Args:
         dtype: dtype of the result.
         device: device of the result (default the CPU).
-        n: the number of points (default 29; the live grid's 15, ``LIVE_GRID``).
+        n: the number of points (default 29; the live grid's 15, ``LIVE_GRID``); 1 gives
+            the demos' own speed, 1.0.
 
     Returns:
         ``(n,)`` speed factors.
+
+    Raises:
+        ValueError: ``n`` is not a positive integer.
     """
     lo, hi, count = SPEED_RANGE
-    return torch.logspace(math.log10(lo), math.log10(hi), count if n is None else n,
-                          dtype=dtype, device=device)
+    n = count if n is None else _count("n", n)
+    if n == 1:
+        return torch.ones(1, dtype=dtype, device=device)
+    return torch.logspace(math.log10(lo), math.log10(hi), n, dtype=dtype, device=device)
+
+
+def _count(name: str, n) -> int:
+    """A grid's number of points: a positive integer (bools refused)."""
+    if isinstance(n, bool) or not isinstance(n, int) and not (
+            hasattr(n, "__index__") and not isinstance(n, float)):
+        raise ValueError(f"{name} must be a positive integer, got {n!r}")
+    if int(n) < 1:
+        raise ValueError(f"{name} must be a positive integer, got {n!r}")
+    return int(n)
 
 
 def default_offsets(t_first: float, duration: float, dtype=torch.float64,
@@ -102,7 +118,7 @@ def default_offsets(t_first: float, duration: float, dtype=torch.float64,
             with the first observation".
     """
     lo, hi, count = OFFSET_RANGE
-    n = count if n is None else n
+    n = count if n is None else _count("n", n)
     rel = torch.linspace(lo, hi, n, dtype=dtype, device=device) if n > 1 else \
         torch.zeros(1, dtype=dtype, device=device)
     # of two points equally near t_first the later one moves (an even n keeps the most

@@ -90,9 +90,10 @@ def _columns(name, rows, time_column, dof_columns, ignore_extra, first=None):
                 "save it comma-separated)" if sep else "")
         timeish = [c for c in header if re.search(r"time|stamp|^t$|^sec", c, re.IGNORECASE)]
         if first is not None and not hint:        # other files of the folder have it
+            g = _glob_for([first], [name])
             hint = (f", which {first} has: the folder holds files of different kinds; read "
-                    f"only the demos' files with pattern={_pattern_of(first)!r} (data.pattern "
-                    "on the command line), or move the others out")
+                    "only the demos' files" + (f" with pattern={g!r}" if g else " with pattern=")
+                    + " (data.pattern on the command line), or move the others out")
         if not hint:
             hint = (f"; give time_column={timeish[0]!r} (data.time_column={timeish[0]} on the "
                     "command line)" if timeish else "; give time_column=<its name> "
@@ -202,6 +203,7 @@ def read_csv_dir(path, time_column: str = "time", pattern: str = "*.csv",
         raise FileNotFoundError(f"demonstrations_from_csv_dir: no file matches {pattern!r} in "
                                 f"{str(root)!r}")
     cols = None if columns is None else _check_columns(columns, time_column)
+    _check_kinds(files, time_column, cols)
     times, values = [], []
     for f in files:
         t, y, cols = _read_csv(f, time_column, cols, missing, ignore_extra=columns is not None,
@@ -211,11 +213,59 @@ def read_csv_dir(path, time_column: str = "time", pattern: str = "*.csv",
     return times, values, cols, [f.name for f in files]
 
 
-def _pattern_of(name: str) -> str:
-    """A glob for the files named like ``name``: ``trial_00_mocap.csv`` -> ``*_mocap.csv``."""
-    stem, dot, ext = name.rpartition(".")
-    tail = re.split(r"[\d]+", stem)[-1]
-    return f"*{tail}{dot}{ext}" if tail else f"*{dot}{ext}"
+def _header(file: Path) -> frozenset | None:
+    """The stripped column names of a file's first row (None where it cannot be read)."""
+    try:
+        with open(file, newline="", encoding="utf-8-sig") as f:
+            row = next(csv.reader(f), None)
+    except (UnicodeDecodeError, csv.Error, OSError):
+        return None
+    return frozenset(c.strip() for c in row) if row else None
+
+
+def _glob_for(names: list[str], others: list[str]) -> str | None:
+    """A glob (matched regardless of case) that matches every one of ``names`` and none of
+    ``others``: a suffix (``trial_00_mocap.csv`` -> ``*_mocap.csv``), a prefix
+    (``mocap_01.csv`` -> ``mocap_*``) or a word (``alice_mocap.csv`` -> ``*mocap*``) of the
+    first name; None when none does."""
+    stem, dot, ext = names[0].rpartition(".")
+    seps = [i for i, ch in enumerate(stem) if not ch.isalnum()]
+    digits = [m.start() for m in re.finditer(r"\d+", stem)]
+    tries = [f"*{stem[i:]}{dot}{ext}" for i in reversed(seps)]              # shortest first
+    tries += [f"{stem[:i]}*{dot}{ext}" for i in sorted({*(i + 1 for i in seps), *digits}) if i]
+    tries += [f"*{w}*" for w in re.findall(r"[A-Za-z]+", stem)]
+    for g in tries:
+        rx = re.compile(fnmatch.translate(g), re.IGNORECASE)
+        if all(rx.match(n) for n in names) and not any(rx.match(n) for n in others):
+            return g
+    return None
+
+
+def _check_kinds(files: list, time_column: str, columns) -> None:
+    """Refuse a folder that holds files of several kinds (two or more files each with
+    another header: motion capture and robot logs side by side), naming a ``pattern=``
+    that reads each kind, before anything is read. With ``columns`` given, headers may
+    differ where every kind has the time and those columns."""
+    groups: dict = {}
+    for f in files:
+        groups.setdefault(_header(f), []).append(f.name)
+    need = None if columns is None else {time_column, *columns}
+    kinds = [head for head, names in groups.items() if head is not None and len(names) > 1]
+    if len(kinds) < 2 or (need is not None and all(need <= head for head in kinds)):
+        return
+    lines = []
+    for head, names in groups.items():
+        if head is None or len(names) < 2:
+            continue
+        others = [n for n in (f.name for f in files) if n not in names]
+        g = _glob_for(names, others)
+        how = f"pattern={g!r} reads them" if g else "no pattern tells them apart"
+        miss = "" if time_column in head else f", no {time_column!r} column"
+        lines.append(f"{len(names)} files like {names[0]} (columns {sorted(head)}{miss}): "
+                     f"{how}")
+    raise ValueError("the folder holds files of different kinds (read one kind, with "
+                     "pattern=... or data.pattern on the command line, or move the others "
+                     "out): " + "; ".join(lines))
 
 
 def _check_columns(columns, time_column: str) -> list[str]:

@@ -117,6 +117,9 @@ class Demonstrations:
                          if observed is not None else list(range(D)))
         if len(self.observed) == 0:
             raise ValueError("Demonstrations: observed must name at least one DoF")
+        if labels is None and label_names is not None:
+            raise ValueError(f"Demonstrations: label_names {label_names!r} given without "
+                             "labels (one per demo, names or indices into label_names)")
         self.labels, self.label_names = (None, None) if labels is None else \
             task_labels(labels, len(trajs), label_names)
 

@@ -151,5 +151,8 @@ def read_npz(path) -> dict:
                 raise _damaged(path, f"entry '{what}_{i}' has dtype {a.dtype}, expected float")
     if labels is not None and labels.reshape(-1).shape[0] != n:
         raise _damaged(path, f"entry 'labels' has {labels.size} values for n_demos = {n}")
+    if labels is None and tasks is not None:
+        raise _damaged(path, f"meta field 'label_names' is {tasks!r} but the file holds no "
+                             "'labels' entry")
     return {"times": times, "trajectories": trajs, "labels": labels, "dof_names": names,
             "observed": observed, "sources": sources, "label_names": tasks}

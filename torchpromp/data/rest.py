@@ -39,6 +39,8 @@ logger = logging.getLogger(__name__)
 
 #: a DoF's noise is floored at this fraction of its range (noise-free, simulated DoFs)
 NOISE_FLOOR = 1e-3
+#: the fewest samples a demo needs for its rest and movement to be told apart
+MIN_SAMPLES = 8
 
 
 def noise_levels(demos: Demonstrations) -> np.ndarray:
@@ -63,21 +65,35 @@ def noise_levels(demos: Demonstrations) -> np.ndarray:
     return np.maximum(sigma, NOISE_FLOOR * span)
 
 
-def _excursion(y: np.ndarray, scale: np.ndarray, k: int, rest: np.ndarray) -> np.ndarray:
-    """``(T,)`` RMS over the DoFs of ``scale > 0`` of the distance of the ``k``-sample moving
-    average from ``rest``, in units of each DoF's noise."""
+def _excursion(y: np.ndarray, scale: np.ndarray, k: int, rest: np.ndarray):
+    """The RMS over the DoFs of ``scale > 0`` of the distance of a ``k``-sample moving
+    average from ``rest`` (the mean of the first ``k`` samples), in units of each DoF's
+    noise, and the distance that rest reaches by noise alone (3 standard deviations).
+
+    Near the ends the average has fewer samples (``n_i`` of them, no padding), so its
+    noise floor is wider there: ``3 sqrt(1 / n_i + 1 / k)``, against ``3 sqrt(2 / k)``
+    inside (a bound: the windows' overlap with the rest's only narrows it). Padding with
+    the end sample instead would weigh that one noisy sample half, and rest would read as
+    movement at the first sample of about 2 % of demos.
+
+    Returns:
+        ``((T,), (T,))``: the distance and its floor.
+    """
+    T = y.shape[0]
+    lo = np.clip(np.arange(T) - k // 2, 0, T)
+    hi = np.clip(np.arange(T) + k - k // 2, 0, T)
+    n = hi - lo
+    floor = 3.0 * np.sqrt(1.0 / n + 1.0 / k)
     use = scale > 0
     if not use.any():
-        return np.zeros(y.shape[0])
+        return np.zeros(T), floor
     z = (y[:, use] - rest[use]) / scale[use]
-    kernel = np.ones(k) / k
-    pad = np.pad(z, ((k // 2, k - 1 - k // 2), (0, 0)), mode="edge")
-    smooth = np.stack([np.convolve(pad[:, d], kernel, mode="valid")
-                       for d in range(z.shape[1])], 1)
-    return np.sqrt((smooth ** 2).mean(1))
+    csum = np.vstack([np.zeros((1, z.shape[1])), np.cumsum(z, 0)])
+    smooth = (csum[hi] - csum[lo]) / n[:, None]
+    return np.sqrt((smooth ** 2).mean(1)), floor
 
 
-def movement_start(excursion: np.ndarray, threshold: float, floor: float) -> int:
+def movement_start(excursion: np.ndarray, threshold: float, floor) -> int:
     """The first sample of the movement: found where the excursion from the rest first
     exceeds ``threshold`` times its largest value (robust to noise), then traced back to
     the last sample within ``floor`` of the rest (the movement's own start).
@@ -85,16 +101,18 @@ def movement_start(excursion: np.ndarray, threshold: float, floor: float) -> int
     Args:
         excursion: ``(T,)`` the distance from the rest posture (:func:`trim_rest`).
         threshold: the fraction of the largest excursion that finds the movement.
-        floor: the excursion that rest reaches by noise alone.
+        floor: the excursion that rest reaches by noise alone: a number, or ``(T,)`` one
+            per sample (wider near the ends, where fewer samples are averaged).
 
     Returns:
         the index (0 when the recording is moving at its first samples, or never moves).
     """
+    floor = np.broadcast_to(np.asarray(floor, dtype=float), excursion.shape)
     peak = float(excursion.max())
-    if excursion[0] > floor or not threshold * peak > floor:
+    if excursion[0] > floor[0] or not threshold * peak > float(floor.min()):
         return 0                             # moving from the first sample on, or never
-    found = int(np.argmax(excursion > threshold * peak))
-    still = np.flatnonzero(excursion[:found] <= floor)
+    found = int(np.argmax(excursion > np.maximum(threshold * peak, floor)))
+    still = np.flatnonzero(excursion[:found] <= floor[:found])
     return int(still[-1]) + 1 if len(still) else 0
 
 
@@ -118,7 +136,9 @@ def trim_rest(demos: Demonstrations, dofs=None, threshold: float = 0.05,
             observed ones.
         threshold: the fraction of a demo's largest distance from its rest that finds
             the movement (robust to noise; the cut is then traced back from there).
-        window: seconds of the rest postures and of the moving average.
+        window: seconds of the rest postures and of the moving average; at most a
+            quarter of each demo's samples are averaged (a longer window would take part
+            of the movement for rest).
         margin: seconds of rest kept before the start and after the end.
 
     Returns:
@@ -127,8 +147,9 @@ def trim_rest(demos: Demonstrations, dofs=None, threshold: float = 0.05,
 
     Raises:
         TypeError: ``demos`` is not :class:`Demonstrations`.
-        ValueError: ``threshold`` outside (0, 1), a non-positive ``window`` or a negative
-            ``margin``; a demo with fewer than 3 samples after the cut.
+        ValueError: ``threshold`` outside (0, 1), a non-positive ``window``, a negative
+            ``margin`` or empty ``dofs``; a demo with fewer than :data:`MIN_SAMPLES`
+            samples, or with fewer than 3 after the cut.
     """
     if not isinstance(demos, Demonstrations):
         raise TypeError(f"trim_rest: demos must be torchpromp.Demonstrations, got "
@@ -139,18 +160,28 @@ def trim_rest(demos: Demonstrations, dofs=None, threshold: float = 0.05,
     margin = check_number("margin", margin, 0.0)
     start_dofs = list(demos.observed) if dofs is None else resolve_dofs(dofs, demos.dof_names,
                                                                          "dofs")
+    if not start_dofs:
+        raise ValueError("trim_rest: dofs is empty: name the DoFs whose movement starts a "
+                         "demo (default: the observed ones)")
+    for i, t in enumerate(demos.times):
+        if t.shape[0] < MIN_SAMPLES:
+            raise ValueError(f"trim_rest: {demos.describe(i)} has {t.shape[0]} samples: too "
+                             f"few to tell rest from movement (need {MIN_SAMPLES})")
     noise = noise_levels(demos)
     only = np.zeros_like(noise)
     only[start_dofs] = noise[start_dofs]
+    if not only.any():
+        logger.warning("trim_rest: the DoFs %s never change in any demo: the rest before "
+                       "the movement is kept", [demos.dof_names[d] for d in start_dofs])
     keep, cut = [], []
     for i, (tt, yy) in enumerate(zip(demos.times, demos.trajectories)):
         t, y = tt.numpy(), yy.numpy()
-        k = int(np.clip(round(window / float(np.median(np.diff(t)))), 1, max(1, len(t) // 4)))
-        floor = 3.0 * np.sqrt(2.0 / k)              # the averaged distance of rest, 3 sd
-        a = movement_start(_excursion(y, only, k, y[:k].mean(0)), threshold, floor)
+        k = int(np.clip(round(window / float(np.median(np.diff(t)))), 1, len(t) // 4))
+        dist, floor = _excursion(y, only, k, y[:k].mean(0))
+        a = movement_start(dist, threshold, floor)
         back = y[::-1]
-        b = len(t) - 1 - movement_start(_excursion(back, noise, k, back[:k].mean(0)),
-                                        threshold, floor)
+        dist, floor = _excursion(back, noise, k, back[:k].mean(0))
+        b = len(t) - 1 - movement_start(dist, threshold, floor)
         lo = int(np.searchsorted(t, t[a] - margin, side="left"))
         hi = int(np.searchsorted(t, t[max(a, b)] + margin, side="right")) - 1
         if hi - lo + 1 < 3:

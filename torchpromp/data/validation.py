@@ -7,6 +7,8 @@ from __future__ import annotations
 
 import math
 import numbers
+import unicodedata
+import warnings
 from collections.abc import Sequence
 
 import numpy as np
@@ -15,7 +17,7 @@ import torch
 from ..core.observation_inputs import check_has_values
 
 __all__ = ["as_float64", "as_float_tensor", "as_labels", "check_bool", "check_integer", "check_number",
-           "dof_difference", "resolve_dofs", "task_labels"]
+           "dof_difference", "labels_by_name", "resolve_dofs", "task_labels"]
 
 
 def check_integer(name: str, value, lower: int | None = None) -> int:
@@ -180,7 +182,7 @@ def as_labels(labels, n: int, what: str = "labels") -> torch.Tensor:
     else:
         raise TypeError(f"{what}: expected integer labels, got dtype {arr.dtype}")
     if out.shape[0] != n:
-        raise ValueError(f"Demonstrations: {out.shape[0]} labels for {n} demos")
+        raise ValueError(f"{what}: {out.shape[0]} labels for {n} demos")
     if bool((out < 0).any()):
         i = int((out < 0).nonzero()[0, 0])
         raise ValueError(f"{what}: label {int(out[i])} at position {i} is negative (labels are "
@@ -214,6 +216,8 @@ def task_labels(labels, n: int, names=None) -> tuple[torch.Tensor, list[str] | N
     seq = list(labels) if isinstance(labels, (list, np.ndarray)) else []
     strings = [isinstance(v, (str, np.str_)) for v in seq]
     if names is not None:
+        if not isinstance(names, str) and hasattr(names, "__iter__"):
+            names = list(names)                       # (a generator is read once)
         if isinstance(names, str) or not all(isinstance(s, (str, np.str_)) for s in names):
             raise TypeError(f"label_names: expected a list of task names, got {names!r}")
         names = [str(s) for s in names]
@@ -226,14 +230,57 @@ def task_labels(labels, n: int, names=None) -> tuple[torch.Tensor, list[str] | N
             raise ValueError(f"labels: task {unknown[0]!r} is not among label_names {names}")
         labels = [names.index(str(v)) for v in labels]
     elif any(strings):
-        i = strings.index(not strings[0])
+        few = not strings[0] if 2 * sum(strings) == len(strings) else \
+            2 * sum(strings) < len(strings)
+        i = strings.index(few)                   # the first of the kind there are fewer of
         raise TypeError(f"labels: task names and integers mixed (position {i}: "
                         f"{seq[i]!r}); give all as names or all as integers")
     out = as_labels(labels, n)
+    if names is not None:
+        _warn_look_alike(names)
     if names is not None and bool((out >= len(names)).any()):
         raise ValueError(f"labels: label {int(out.max())} has no name among the "
                          f"{len(names)} label_names {names}")
     return out, names
+
+
+def _warn_look_alike(names: list[str]) -> None:
+    """Warn of task names that differ only in case, surrounding spaces or Unicode form
+    (``"plate"``, ``"Plate "``): typed by hand in a CSV, they are two tasks here."""
+    seen: dict = {}
+    for name in names:
+        key = unicodedata.normalize("NFC", name).strip().casefold()
+        if key in seen:
+            warnings.warn(f"labels: the task names {seen[key]!r} and {name!r} differ only in "
+                          "case, spaces or Unicode form; they are two tasks", stacklevel=3)
+            return
+        seen[key] = name
+
+
+def labels_by_name(train, test) -> bool:
+    """Whether the labels of two sets of demonstrations are compared by task name (both
+    name their tasks: their indices may differ where one set lacks a task) or by index.
+
+    Args:
+        train: :class:`~torchpromp.data.Demonstrations` (or None).
+        test: :class:`~torchpromp.data.Demonstrations`.
+
+    Returns:
+        True when both have ``label_names``.
+
+    Raises:
+        ValueError: both are labelled and only one names its tasks (an index of one set
+            cannot be told to be a task of the other).
+    """
+    if train is None or train.labels is None or test.labels is None:
+        return False
+    if (train.label_names is None) != (test.label_names is None):
+        named, numbered = ("training", "test") if test.label_names is None else \
+            ("test", "training")
+        raise ValueError(f"labels: the {named} demos name their tasks "
+                         f"({(train.label_names or test.label_names)}) and the {numbered} "
+                         "demos number them: give both sets task names as labels")
+    return train.label_names is not None
 
 
 def _as_index(d, what: str) -> int:

@@ -136,10 +136,11 @@ class FittingMixin:
                 :class:`Demonstrations`); with :class:`Demonstrations` a ``TypeError``.
             callback: optional ``callback(iteration, lower_bound (B,), weights (B, K),
                 log_resp (B, M, K))`` called after every EM iteration (logging).
-            labels: optional task labels, ``(M,)`` integers in ``[0, K)`` with every
-                component present, or True for ``demos.labels``: EM starts from this
-                partition (one M-step) instead of k-means, then iterates as usual (the
-                components keep the labels' numbers unless EM moves demos). Default None:
+            labels: optional task labels: ``(M,)`` integers in ``[0, K)`` with every
+                component present, M task names, or True for ``demos.labels`` (named
+                tasks are numbered among those present): EM starts from this partition
+                (one M-step) instead of k-means, then iterates as usual;
+                ``component_labels_`` names the components from them. Default None:
                 unlabeled, the paper's setting.
 
         Raises:
@@ -147,7 +148,7 @@ class FittingMixin:
                 was before the call (fitted or not).
         """
         demos = self._as_demos(demos, observed, dof_names, times)
-        start_labels = self.check_labels(labels, demos)
+        start_labels, start_names = self.check_labels(labels, demos)
         d = demos.n_dofs * self.n_basis
         work = sum(int(y.shape[0]) for y in demos.trajectories) * d + \
             len(demos) * self.n_components * d * d
@@ -156,10 +157,10 @@ class FittingMixin:
         # (the fit assigns new tensors, it never writes into the old ones)
         before = {k: (dict(v) if k == "_buffers" else v) for k, v in self.__dict__.items()}
         try:
-            self._start_labels = start_labels
+            self._start_labels, self._start_names = start_labels, start_names
             with threads_for(work):            # small fits run on one intra-op thread
                 self._fit(demos, callback)
-            del self._start_labels
+            del self._start_labels, self._start_names
             return self
         except BaseException:
             self.__dict__.clear()
@@ -167,15 +168,15 @@ class FittingMixin:
             raise
 
     def check_labels(self, labels, demos: Demonstrations):
-        """``fit``'s ``labels``, checked, as an ``(M,)`` long tensor (None: k-means).
+        """``fit``'s ``labels``, checked (:func:`~torchpromp.model.params.check_labels`).
 
         Args:
-            labels: None / False, True (``demos.labels``), or ``(M,)`` integers in
-                ``[0, K)`` with every component present.
+            labels: None / False, True (``demos.labels``), M task names, or ``(M,)``
+                integers in ``[0, K)`` with every component present.
             demos: the M demonstrations to fit.
 
         Returns:
-            ``(M,)`` long tensor, or None.
+            ``((M,) long tensor, K task names or None)``; ``(None, None)``: k-means.
         """
         return check_labels(labels, demos, self.n_components,
                             any(x is not None for x in self.init))
@@ -235,7 +236,8 @@ class FittingMixin:
         warn_degenerate(self.weights_, demos, res, W)
         ones = torch.ones(1, W.shape[0], dtype=W.dtype, device=W.device)
         log_resp = final_log_resp(res, W[None], ones)[0]                 # (M, K)
-        record_partition(self, demos, log_resp.exp())
+        record_partition(self, demos, log_resp.exp(), labels=self._start_labels,
+                         names=self._start_names)
         if self.preset_ is None and getattr(self, "_start_labels", None) is None:
             warn_label_disagreement(log_resp.argmax(-1), demos.labels, self.n_components)
         if self.selection_ is not None and self.timing_temperature == "auto":

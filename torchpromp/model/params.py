@@ -68,10 +68,16 @@ def check_auto_or_number(name: str, value, upper: float = math.inf, positive: bo
 
 
 def check_labels(labels, demos, n_components: int, has_init: bool = False):
-    """``fit``'s ``labels`` (EM's start), checked, as an ``(M,)`` long tensor.
+    """``fit``'s ``labels`` (EM's start), checked, as an ``(M,)`` long tensor and the
+    task names where the labels have them.
+
+    Named tasks (string labels, or ``labels=True`` on demos with ``label_names``) are
+    numbered among the tasks present, in the names' order: a subset that lacks a task
+    fits its K present tasks.
 
     Args:
-        labels: None / False (k-means), True (``demos.labels``), or ``(M,)`` integers in
+        labels: None / False (k-means), True (``demos.labels``), M task names
+            (``demos.label_names``, where set, must hold them), or ``(M,)`` integers in
             ``[0, n_components)`` with every component present.
         demos: the M demonstrations to fit.
         n_components: K.
@@ -79,27 +85,28 @@ def check_labels(labels, demos, n_components: int, has_init: bool = False):
             given (another start: then labels are refused).
 
     Returns:
-        ``(M,)`` long tensor, or None.
+        ``((M,) long tensor, K names or None)``, or ``(None, None)``.
     """
     if isinstance(labels, (bool, np.bool_)) or (isinstance(labels, torch.Tensor) and
                                                 labels.dtype == torch.bool and labels.ndim == 0):
         labels = bool(labels)
     if labels is None or labels is False:
-        return None
+        return None, None
     if has_init:
         raise ValueError("labels and weights_init / means_init / covariances_init are two "
                          "starts of EM: give one of them")
+    names = None
     if labels is True:
         if demos.labels is None:
             raise ValueError("fit(labels=True): these demonstrations have no labels "
                              "(Demonstrations(..., labels=...), data.labels)")
-        labels = demos.labels
+        labels, names = demos.labels, demos.label_names
     if not isinstance(labels, (torch.Tensor, str)) and hasattr(labels, "__iter__"):
         labels = list(labels)
         if any(isinstance(v, (str, np.str_)) for v in labels):    # task names
             if len(labels) != len(demos):
                 raise ValueError(f"labels: {len(labels)} labels for {len(demos)} demos")
-            labels = task_labels(labels, len(demos), demos.label_names)[0]
+            labels, names = task_labels(labels, len(demos), demos.label_names)
     try:
         lab = torch.as_tensor(labels)
     except (TypeError, ValueError, RuntimeError):
@@ -115,9 +122,17 @@ def check_labels(labels, demos, n_components: int, has_init: bool = False):
     lab = lab.long()
     if lab.shape[0] != len(demos):
         raise ValueError(f"labels: {lab.shape[0]} labels for {len(demos)} demos")
+    if names is not None:                          # numbered among the tasks present
+        present = sorted(set(lab.tolist()))
+        lab = torch.as_tensor([present.index(v) for v in lab.tolist()], dtype=torch.long)
+        names = [names[v] for v in present]
+        if len(names) != n_components:
+            raise ValueError(f"labels: the demos hold {len(names)} tasks {names}, "
+                             f"n_components={n_components}: one component per task "
+                             f"(n_components={len(names)}), or fit unlabeled")
     missing = sorted(set(range(n_components)) - set(lab.tolist()))
     if bool((lab < 0).any()) or bool((lab >= n_components).any()) or missing:
         raise ValueError(f"labels: one of 0 .. {n_components - 1} per demo with every "
                          f"component present (n_components={n_components}); got "
                          f"values {sorted(set(lab.tolist()))}")
-    return lab
+    return lab, names

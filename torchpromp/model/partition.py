@@ -61,7 +61,8 @@ def label_map(resp: torch.Tensor, labels, names=None) -> list | None:
     return [None if k < 0 else (names[k] if names is not None else int(k)) for k in lab]
 
 
-def record_partition(model, demos: Demonstrations, resp: torch.Tensor, rows=None) -> None:
+def record_partition(model, demos: Demonstrations, resp: torch.Tensor, rows=None,
+                     labels=None, names=None) -> None:
     """Set a fitted model's speed prior and ``component_labels_`` from its partition.
 
     Args:
@@ -69,8 +70,13 @@ def record_partition(model, demos: Demonstrations, resp: torch.Tensor, rows=None
         demos: the demonstrations (their durations and labels).
         resp: ``(n, K)`` the final responsibilities of the n demos it was fitted to.
         rows: the n indices of those demos in ``demos``; default None (all of them).
+        labels: ``(n,)`` the labels EM started from (``fit(labels=...)``), which name
+            the components instead of ``demos.labels``; default None.
+        names: those labels' task names, or None.
     """
     rows = list(range(len(demos))) if rows is None else rows
     learn_speed_prior(model, demos.durations[rows], resp)
-    model.component_labels_ = label_map(
-        resp, None if demos.labels is None else demos.labels[rows], demos.label_names)
+    if labels is None:
+        labels = None if demos.labels is None else demos.labels[rows]
+        names = demos.label_names
+    model.component_labels_ = label_map(resp, labels, names)

@@ -35,7 +35,7 @@ import torch
 
 from torchpromp.baselines.nearest_neighbor import NearestNeighbor
 from torchpromp.data.demonstrations import Demonstrations
-from torchpromp.data.validation import check_integer, check_number, dof_difference
+from torchpromp.data.validation import check_integer, check_number, dof_difference, labels_by_name
 from torchpromp.pipeline.metrics import rms
 
 __all__ = ["combine_quality", "evaluate_quality", "fitted_quality", "loo_quality",
@@ -164,6 +164,7 @@ def _check_sets(train, test, observed_fraction, label_samples) -> None:
         raise TypeError("train and test must be torchpromp.Demonstrations")
     _check_same_dofs("train and test must have the same DoFs and observed DoFs", "train",
                      train, "test", test)
+    labels_by_name(train, test)                 # refuses named against numbered tasks
     _check_scoring(test, observed_fraction, label_samples)
 
 
@@ -206,8 +207,7 @@ def _score(model, train, test, observed_fraction, levels, zs, label_samples) -> 
     comp_label = (_component_labels(model, train, label_samples)
                   if train is not None and test.labels is not None else None)
     obs, inf = list(test.observed), list(model.inferred)
-    # named tasks are compared by name: two sets' sorted names differ where one lacks a task
-    named = train is not None and train.label_names is not None and test.label_names is not None
+    named = labels_by_name(train, test)        # by name: the two sets' indices may differ
     rows = {k: [] for k in _PER_DEMO}
     uncertainty = None
     lv = [float(a) for a in levels]

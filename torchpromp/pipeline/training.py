@@ -92,7 +92,7 @@ def fit(model: InteractionProMP, demos: Demonstrations, fabric=None, log_every: 
         return fabric.all_reduce(x, reduce_op="sum") if world > 1 else x
 
     try:
-        lab = model.check_labels(labels, demos)
+        lab, names = model.check_labels(labels, demos)
     except ValueError as exc:
         raise ValueError(f"use_labels: {exc} (the {M} training demos: the validation split "
                          "may hold every demo of a task; lower val_fraction or change "
@@ -145,8 +145,8 @@ def fit(model: InteractionProMP, demos: Demonstrations, fabric=None, log_every: 
                         model.pooling_strength())
     model.set_em_result(res, regs, duration,
                         duration_log_std=duration_log_std(demos.durations))
-    ones = torch.ones(1, M, dtype=W_all.dtype, device=W_all.device)
-    record_partition(model, demos, final_log_resp(res, W_all[None], ones)[0].exp())
+    resp = final_log_resp(res, W_all[None], torch.ones_like(W_all[None, :, 0]))[0].exp()
+    record_partition(model, demos, resp, labels=lab, names=names)
     if rank == 0:
         logger.info("EM: %d iterations, lower bound %.6g, converged: %s", model.n_iter_,
                     model.lower_bound_, model.converged_)
