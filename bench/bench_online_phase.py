@@ -105,6 +105,41 @@ def main() -> None:
                   f"{r['read']:.0%} |")
     batch_forms(a.quick)
     live_streams(a.quick)
+    symmetrization(a.quick)
+
+
+def symmetrization(quick: bool) -> None:
+    """The update with the covariances symmetrized at every update against every
+    ``SYMMETRIZE_EVERY``-th (the default, :mod:`torchpromp.model.candidate_states`),
+    alternated twice in one process, the live grid, every candidate updated."""
+    from torchpromp.model import candidate_states
+
+    every = candidate_states.SYMMETRIZE_EVERY
+    print(f"\nThe downdate symmetrized at every update against every {every}th (the "
+          "default): median update, live grid, every candidate, alternated twice\n")
+    print("| data | observed DoFs | every update [s] | every %dth [s] | ratio | max diff. of "
+          "probs |" % every)
+    print("|---|---|---|---|---|---|")
+    for name in ("two_agent, 3 DoFs",) if quick else ("toolbox", "two_agent"):
+        model, times, values, dofs = case(name)
+        runs: dict = {1: [], every: []}
+        probs = {}
+        for k in (1, every, 1, every):
+            candidate_states.SYMMETRIZE_EVERY = k
+            on = tp.PhaseEstimatingOnlineConditioner(model, dofs=dofs, timing_spacing=None,
+                                                     prune_margin=None)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")        # the lag warning of a slow grid
+                for j in range(3 + (8 if quick else 16)):
+                    t0 = time.perf_counter()
+                    on.update(float(times[j]), values[j])
+                    if j >= 3:
+                        runs[k].append(time.perf_counter() - t0)
+            probs[k] = on.probs
+        candidate_states.SYMMETRIZE_EVERY = every
+        a, b = statistics.median(runs[1]), statistics.median(runs[every])
+        print(f"| {name.split(',')[0]} | {len(dofs)} | {a:.4f} | {b:.4f} | {a / b:.2f} | "
+              f"{float((probs[1] - probs[every]).abs().max()):.1e} |")
 
 
 def live_streams(quick: bool) -> None:

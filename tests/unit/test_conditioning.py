@@ -488,3 +488,47 @@ def test_downdate_in_place_equals_the_dense_update(monkeypatch):
         assert torch.equal(c, c.transpose(-1, -2))
     with pytest.raises(ValueError, match="batch shape"):
         pu.downdate_(cov[:3].clone(), V)
+    # without the symmetrization: Sigma - V^T V itself, symmetric to rounding at most
+    c = cov.clone()
+    assert pu.downdate_(c, V, symmetrize=False) is c
+    np.testing.assert_allclose(c.numpy(), np.asarray(diff), rtol=0, atol=1e-12)
+    assert float((c - c.transpose(-1, -2)).abs().max()) <= 1e-13 * float(c.abs().max())
+
+
+def test_candidate_states_symmetrize_every_few_updates():
+    """The streaming states skip the symmetrization between every
+    ``SYMMETRIZE_EVERY``-th update (about half the cost of an update): a covariance made
+    slightly asymmetric stays so until that update, and is exactly symmetric after it;
+    the values agree with always symmetrizing up to the asymmetry put in."""
+    from torchpromp.core.basis import RBFBasis
+    from torchpromp.core.observations import build_observations
+    from torchpromp.model.candidate_states import SYMMETRIZE_EVERY, CandidateStates
+
+    g = torch.Generator().manual_seed(3)
+    P, N, K, C = 2, 4, 2, 3
+    A = torch.randn(K, P * N, P * N + 2, generator=g, dtype=torch.float64)
+    cov = A @ A.transpose(-1, -2) / (P * N)
+    cov[:, 0, 1] += 1e-9                                  # asymmetric by a little
+    mean = torch.randn(K, P * N, generator=g, dtype=torch.float64)
+    basis = RBFBasis(N).double()
+    t0 = torch.full((C * K,), -1.0, dtype=torch.float64)          # every pair has started
+    states, ref = CandidateStates(mean, cov.clone()), CandidateStates(mean, cov.clone())
+    for j in range(SYMMETRIZE_EVERY):
+        y = torch.randn(1, P, generator=g, dtype=torch.float64)
+
+        def observe(phases, y=y):
+            return build_observations(basis, phases, list(range(P)), ["a", "b"], y,
+                                      default_noise=torch.full((P,), 0.01,
+                                                               dtype=torch.float64))
+        z = torch.linspace(0.1, 0.3, C, dtype=torch.float64) * (j + 1) / SYMMETRIZE_EVERY
+        tt = torch.tensor([0.1 * j], dtype=torch.float64)
+        states.step(tt, z, t0, 1.0, observe, P, N)[1]()
+        ref.step(tt, z, t0, 1.0, observe, P, N)[1]()
+        ref.cov.copy_(0.5 * (ref.cov + ref.cov.transpose(-1, -2)))
+        asym = float((states.cov - states.cov.transpose(-1, -2)).abs().max())
+        if j < SYMMETRIZE_EVERY - 1:
+            assert asym > 1e-10, j                        # not yet symmetrized
+        else:
+            assert asym == 0.0
+    torch.testing.assert_close(states.cov, ref.cov, rtol=0, atol=1e-8)
+    torch.testing.assert_close(states.ll, ref.ll, rtol=1e-8, atol=1e-8)

@@ -152,7 +152,7 @@ def update_factor(cov, c: Conditioned, cols, D: int, N: int) -> torch.Tensor:
     return torch.linalg.solve_triangular(c.chol, A, upper=False)
 
 
-def downdate_(cov: torch.Tensor, V: torch.Tensor) -> torch.Tensor:
+def downdate_(cov: torch.Tensor, V: torch.Tensor, symmetrize: bool = True) -> torch.Tensor:
     """The covariance update of eq. (5) in place: ``Sigma <- sym(Sigma - V^T V)``.
 
     A few matrices at a time (:data:`DOWNDATE_CHUNK_BYTES`): the product and the
@@ -163,9 +163,17 @@ def downdate_(cov: torch.Tensor, V: torch.Tensor) -> torch.Tensor:
     against 0.19-0.31 s for a whole-batch product then
     :func:`~torchpromp.core.linalg.symmetrize_`, whose values it gives bit for bit).
 
+    ``symmetrize=False`` leaves out the symmetrization, about half of the cost (its
+    transposed read): ``Sigma - V^T V`` sums the same products in the same order for
+    entry ``(i, j)`` and ``(j, i)`` (the product of two numbers does not depend on their
+    order), so a symmetric ``Sigma`` stays symmetric to rounding at most; a caller that
+    updates many times symmetrizes every few updates
+    (:data:`~torchpromp.model.candidate_states.SYMMETRIZE_EVERY`).
+
     Args:
         cov: ``(..., n, n)`` contiguous covariances, overwritten.
         V: ``(..., m, n)`` factors (:func:`update_factor`), the same batch shape.
+        symmetrize: whether to symmetrize the result (default True).
 
     Returns:
         ``cov``.
@@ -175,6 +183,9 @@ def downdate_(cov: torch.Tensor, V: torch.Tensor) -> torch.Tensor:
         raise ValueError(f"downdate_: expected a contiguous (..., {n}, {n}) batch of "
                          f"V's batch shape {tuple(V.shape[:-2])}, got {tuple(cov.shape)}")
     flat, Vf = cov.view(-1, n, n), V.reshape(-1, m, n)
+    if not symmetrize:
+        flat.baddbmm_(Vf.transpose(-1, -2), Vf, alpha=-1.0)
+        return cov
     step = max(1, DOWNDATE_CHUNK_BYTES // (n * n * cov.element_size()))
     buf = cov.new_empty((min(step, flat.shape[0]), n, n))
     for i in range(0, flat.shape[0], step):

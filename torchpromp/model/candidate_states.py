@@ -23,7 +23,7 @@ import torch
 from ..core.conditioning import condition_gaussians
 from ..core.posterior_update import downdate_, factor_mean, update_factor
 
-__all__ = ["COMPACT_SHARE", "LOOKAHEAD", "CandidateStates"]
+__all__ = ["COMPACT_SHARE", "LOOKAHEAD", "SYMMETRIZE_EVERY", "CandidateStates"]
 
 #: the state is compacted to the kept pairs once at most this share of its rows is kept
 COMPACT_SHARE = 0.7
@@ -31,6 +31,10 @@ COMPACT_SHARE = 0.7
 #: ahead of it get their own Gaussians too (the state grows in a few copies, not one per
 #: update)
 LOOKAHEAD = 0.1
+#: the covariances are symmetrized at every this many-th update; in between the downdate
+#: keeps them symmetric to rounding (:func:`~torchpromp.core.posterior_update.downdate_`),
+#: at about half the cost (the 12 observed DoFs of ``two_agent``: 0.22 -> 0.11 s per update)
+SYMMETRIZE_EVERY = 8
 
 
 class CandidateStates:
@@ -52,6 +56,7 @@ class CandidateStates:
         self.active = torch.zeros(0, dtype=torch.long, device=mean.device)
         self.started = self.dropped = None                   # (C*K,) bool, at the 1st step
         self.ll = None                                       # (C*K,)
+        self.commits = 0                                     # updates applied
 
     @property
     def n_states(self) -> int:
@@ -116,16 +121,18 @@ class CandidateStates:
 
         def commit() -> None:
             nonlocal mean
+            sym = self.commits % SYMMETRIZE_EVERY == SYMMETRIZE_EVERY - 1
             if cond is not None:
                 V = update_factor(cov, cond, None, P, N)                 # (Q, 1, m, PN)
                 mean = factor_mean(mean, V, cond)                        # eq. (5)
-                downdate_(cov, V)                                        # eq. (5)
+                downdate_(cov, V, symmetrize=sym)                        # eq. (5)
             if rest is not None:
                 V0 = update_factor(self.rest_cov[None], rest, None, P, N)
                 self.rest_mean = factor_mean(self.rest_mean[None], V0, rest)[0]
                 self.rest_cov = self.rest_cov.clone()
-                downdate_(self.rest_cov[None], V0)
+                downdate_(self.rest_cov[None], V0, symmetrize=sym)
                 self.rest_ll = rest_ll
+            self.commits += 1
             self.mean, self.cov, self.active = mean, cov, active
             self.started, self.dropped, self.ll = started, dropped, ll
 
