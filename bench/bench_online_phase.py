@@ -117,8 +117,8 @@ def symmetrization(quick: bool) -> None:
     every = candidate_states.SYMMETRIZE_EVERY
     print(f"\nThe downdate symmetrized at every update against every {every}th (the "
           "default): median update, live grid, every candidate, alternated twice\n")
-    print("| data | observed DoFs | every update [s] | every %dth [s] | ratio | max diff. of "
-          "probs |" % every)
+    print(f"| data | observed DoFs | every update [s] | every {every}th [s] | ratio | max "
+          "diff. of probs |")
     print("|---|---|---|---|---|---|")
     for name in ("two_agent, 3 DoFs",) if quick else ("toolbox", "two_agent"):
         model, times, values, dofs = case(name)

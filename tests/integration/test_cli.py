@@ -160,7 +160,8 @@ def test_every_yaml_option_satisfies_its_schema():
             for g in ("data", "model", "trainer", "logger")}
     for group, names in opts.items():
         for opt in names:
-            if (group, opt) in {("data", "file"), ("data", "csv_dir"), ("trainer", "gpu")}:
+            if (group, opt) in {("data", "file"), ("data", "csv_dir"), ("data", "csv_streams"),
+                                ("trainer", "gpu")}:
                 continue                              # need a path / a GPU: tested below
             validate_config(compose("train", [f"{group}={opt}"]), "train",
                             cuda_count=0, cpu_count=2)
@@ -275,6 +276,23 @@ def test_sweep_table_marks_the_k_that_select_n_components_chooses(tmp_path):
     marked = [ln for ln in sweep_table(collect_sweep(tmp_path)).splitlines() if "<- " in ln]
     assert len(marked) == 1 and "| 5 | 0.15 | - | - | - | 0.099 |" in marked[0] \
         and "<- best" in marked[0]
+
+
+def test_one_validation_demo_is_scored():
+    """Six recordings and the default val_fraction=0.2 hold out one: its prediction once
+    came back squeezed to ``(T, Q)`` and ``joint_rms`` read its 288 rows as 288 demos."""
+    import torchpromp as tp
+    from torchpromp.pipeline.metrics import joint_rms
+    from torchpromp.pipeline.prediction import predict_inferred
+    from torchpromp.pipeline.training import split_indices, validation_rms
+
+    demos = tp.Demonstrations.load("toolbox")
+    assert len(split_indices(6, 0.2, 0)[1]) == 1
+    model = tp.InteractionProMP(n_components=2, n_basis=5, max_iter=3).fit(demos[:40])
+    one = demos[[45]]
+    pred = predict_inferred(model, one, squeeze=False).mean[0]
+    want = float(joint_rms([pred], [one.trajectories[0][:, model.inferred]])[0])
+    assert validation_rms(model, one) == want
 
 
 def test_training_record_and_split(tmp_path):

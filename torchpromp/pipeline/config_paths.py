@@ -90,6 +90,8 @@ def check_data(data: dict | None, required: bool) -> None:
                 fail("data.path", f"{str(path)!r} is not a directory",
                       "data.path=<a folder holding one CSV per demo>")
             pattern = str(data.get("pattern", "*.csv"))
+            if target.endswith("streams_from_csv_dir"):
+                _check_streams(data, path)
             files = csv_files(path, pattern)
             if not files:
                 fail("data.path", f"{str(path)!r} holds no file matching {pattern!r}",
@@ -147,6 +149,24 @@ def check_data(data: dict | None, required: bool) -> None:
             if str(p) not in names and path.name not in {f"{n}.npz" for n in names}:
                 fail("data.path", f"{str(path)!r} does not exist", "data.path=<an .npz "
                       f"written by Demonstrations.save> (or a bundled name: {names})")
+
+
+def _check_streams(data, path: Path) -> None:
+    """``data=csv_streams``: both patterns given, each matching as many files."""
+    counts = []
+    for key, example in (("pattern", "*_mocap.csv"), ("second_pattern", "*_robot.csv")):
+        g = data.get(key)
+        if g in (None, "???", ""):
+            fail(f"data.{key}", "not set", f'data.{key}="{example}" (the '
+                 f"{'observed' if key == 'pattern' else 'other'} stream's files)")
+        counts.append(len(csv_files(path, str(g))))
+        if not counts[-1]:
+            fail(f"data.{key}", f"{str(path)!r} holds no file matching {str(g)!r}",
+                 f'data.{key}="{example}"')
+    if counts[0] != counts[1]:
+        fail("data.second_pattern", f"{counts[0]} files match data.pattern and {counts[1]} "
+             "match data.second_pattern: one of each per trial",
+             "patterns that pick one file of each stream per trial")
 
 
 def check_split_exists(ckpt: Path, split: str) -> None:

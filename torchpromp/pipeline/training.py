@@ -306,7 +306,7 @@ def validation_rms(model: InteractionProMP, val: Demonstrations, fraction: float
     from torchpromp.pipeline.metrics import joint_rms
     from torchpromp.pipeline.prediction import predict_inferred
 
-    pred = predict_inferred(model, val, fraction=fraction)
+    pred = predict_inferred(model, val, fraction=fraction, squeeze=False)
     truth = [y[:, model.inferred] for y in val.trajectories]
     return float(joint_rms([p.cpu() for p in pred.mean], truth).mean())
 

@@ -1,0 +1,195 @@
+"""Two recording streams of the same demos merged onto one time base.
+
+A lab often records the human by motion capture (100-240 Hz) and the robot by its own
+controller (250-1000 Hz), in separate files, at other rates, sometimes on other clocks.
+An Interaction ProMP needs one sample of every DoF per time step. :func:`merge_streams`
+interpolates (linearly, per DoF) each demo of the second stream at the time stamps of the
+same demo of the first, over the time both streams cover; :func:`streams_from_csv_dir`
+reads both from one folder by two file patterns and merges them (``data=csv_streams`` on
+the command line).
+
+The first stream sets the time stamps: give the one you observe (the human), so that a
+live observation is read at the rate it arrives. Interpolating a faster stream at a slower
+one's stamps keeps every signal slower than the slower rate's half, which smooth
+movements are.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from .demonstrations import Demonstrations, demonstrations_from_csv_dir, resolve_dofs
+from .rest import trim_rest
+
+__all__ = ["CLOCKS", "MIN_OVERLAP", "merge_streams", "streams_from_csv_dir"]
+
+logger = logging.getLogger(__name__)
+
+#: how the two streams' clocks relate: one clock for both, or each starting at the same
+#: moment (the second shifted so that its first sample is at the first stream's)
+CLOCKS = ("shared", "start")
+#: the least share of a demo of the first stream that the second must cover
+MIN_OVERLAP = 0.5
+
+
+def _offsets(clock, M: int) -> np.ndarray | None:
+    """``(M,)`` seconds added to the second stream's times, or None for ``"start"``."""
+    if isinstance(clock, str):
+        if clock not in CLOCKS:
+            raise ValueError(f"merge_streams: clock must be one of {list(CLOCKS)}, a number of "
+                             f"seconds or one per demo, got {clock!r}")
+        return None if clock == "start" else np.zeros(M)
+    if isinstance(clock, bool):
+        raise TypeError(f"merge_streams: clock must be 'shared', 'start' or seconds, got {clock!r}")
+    off = np.asarray(clock, dtype=float).reshape(-1)
+    if off.size == 1:
+        off = np.full(M, float(off[0]))
+    if off.size != M or not np.isfinite(off).all():
+        raise ValueError(f"merge_streams: clock offsets must be one finite number or {M} (one "
+                         f"per demo), got {clock!r}")
+    return off
+
+
+def _key(names: Sequence[str]) -> list[str]:
+    """Each name without the prefix and suffix that all names share (``trial_03_mocap.csv``
+    -> ``3``): what pairs two streams' files of one trial (two or more names)."""
+    pre = os.path.commonprefix(list(names))
+    suf = os.path.commonprefix([n[::-1] for n in names])[::-1]
+    return [n[len(pre):len(n) - len(suf)] if len(pre) + len(suf) < len(n) else n
+            for n in names]
+
+
+def merge_streams(first: Demonstrations, second: Demonstrations, clock="shared",
+                  observed=None, check_names: bool = True) -> Demonstrations:
+    """Each demo of ``second`` interpolated at the time stamps of the same demo of
+    ``first``, its DoFs appended; the samples of ``first`` that ``second`` does not cover
+    are left out.
+
+    Args:
+        first: M demonstrations ``(T_i, D1)`` (the observed stream: its time stamps, labels
+            and observed DoFs are kept).
+        second: M demonstrations ``(S_i, D2)`` of the same trials, in the same order (its
+            labels and observed DoFs are not used).
+        clock: ``"shared"`` (default: both streams' times are on one clock), ``"start"``
+            (each demo's streams started together: the second's first sample is moved to
+            the first's), or seconds added to the second stream's times (one number, or M:
+            a known offset between the clocks).
+        observed: the observed DoFs of the result (names or indices into its D1 + D2
+            DoFs); default None: ``first``'s.
+        check_names: with ``sources`` on both and two or more demos, check that the i-th
+            files are one trial (their names without the parts all names of a stream
+            share are equal: ``trial_03_mocap.csv`` and ``trial_03_robot.csv``); default
+            True.
+
+    Returns:
+        :class:`Demonstrations` with M demos ``(T'_i, D1 + D2)`` at ``first``'s time stamps
+        within the second stream's span, DoF names ``first``'s then ``second``'s, sources
+        ``"a.csv + b.csv"``. One INFO log line gives the range of the samples left out.
+
+    Raises:
+        TypeError: an argument is not :class:`Demonstrations`.
+        ValueError: other numbers of demos, a DoF name in both, a bad ``clock``, a pair of
+            files that are not one trial, or a demo whose streams overlap on less than
+            :data:`MIN_OVERLAP` of its first stream's duration (naming the demo and both
+            time spans: the clocks likely differ).
+    """
+    if not isinstance(first, Demonstrations) or not isinstance(second, Demonstrations):
+        raise TypeError(f"merge_streams: first and second must be torchpromp.Demonstrations, "
+                        f"got {type(first).__name__} and {type(second).__name__}")
+    M = len(first)
+    if len(second) != M:
+        raise ValueError(f"merge_streams: the first stream has {M} demos, the second "
+                         f"{len(second)}: one of each per trial, in the same order")
+    both = sorted(set(first.dof_names) & set(second.dof_names))
+    if both:
+        raise ValueError(f"merge_streams: DoF name(s) {both} in both streams; rename one "
+                         "stream's (e.g. its CSV columns)")
+    offsets = _offsets(clock, M)
+    if check_names and first.sources and second.sources and M > 1:     # (one pair: no order)
+        a, b = _key(first.sources), _key(second.sources)
+        for i, (x, y) in enumerate(zip(a, b)):
+            if x != y:
+                raise ValueError(f"merge_streams: demo {i} pairs {first.sources[i]!r} with "
+                                 f"{second.sources[i]!r}, which do not look like one trial "
+                                 f"({x!r} vs {y!r}); give the streams in the same trial "
+                                 "order, or check_names=False if their names differ anyway")
+    names = [*first.dof_names, *second.dof_names]
+    trajs, times, cut = [], [], []
+    for i in range(M):
+        t1, y1 = first.times[i].numpy(), first.trajectories[i].numpy()
+        t2, y2 = second.times[i].numpy(), second.trajectories[i].numpy()
+        t2 = t2 + (t1[0] - t2[0] if offsets is None else offsets[i])
+        keep = (t1 >= t2[0]) & (t1 <= t2[-1])
+        span = max(float(t1[-1] - t1[0]), 1e-300)
+        covered = float(t1[keep][-1] - t1[keep][0]) if keep.sum() >= 2 else 0.0
+        if covered < MIN_OVERLAP * span:
+            raise ValueError(f"merge_streams: {first.describe(i)} spans {t1[0]:.6g}..{t1[-1]:.6g}"
+                             f" s and its second stream {t2[0]:.6g}..{t2[-1]:.6g} s: they "
+                             f"overlap on {covered / span:.0%} of it (need "
+                             f"{MIN_OVERLAP:.0%}); are they on one clock? clock='start' "
+                             "moves the second's start to the first's, or give the offset "
+                             "in seconds")
+        t = t1[keep]
+        other = np.stack([np.interp(t, t2, y2[:, d]) for d in range(y2.shape[1])], 1)
+        trajs.append(np.hstack([y1[keep], other]))
+        times.append(t)
+        cut.append((float(t[0] - t1[0]), float(t1[-1] - t[-1])))
+    obs = list(first.observed) if observed is None else resolve_dofs(observed, names,
+                                                                       "observed")
+    sources = None if first.sources is None else [
+        f"{a} + {b}" for a, b in zip(first.sources, second.sources or ["?"] * M)]
+    out = Demonstrations(trajs, times, dof_names=names, observed=obs, labels=first.labels,
+                         sources=sources, label_names=first.label_names)
+    c = np.array(cut)
+    logger.info("merge_streams: %d demos, %d + %d DoFs; left out %.3g-%.3g s before and "
+                "%.3g-%.3g s after the second stream's span", M, first.n_dofs,
+                second.n_dofs, c[:, 0].min(), c[:, 0].max(), c[:, 1].min(), c[:, 1].max())
+    return out
+
+
+def streams_from_csv_dir(path, pattern: str, second_pattern: str, time_column: str = "time",
+                         second_time_column: str | None = None, observed=None,
+                         clock="shared", labels=None, missing: str = "error",
+                         rest: str = "keep") -> Demonstrations:
+    """Two kinds of CSV files of one folder, one of each per trial (``*_mocap.csv`` and
+    ``*_robot.csv``), read and merged: :func:`merge_streams` of two
+    :func:`~torchpromp.data.demonstrations_from_csv_dir`.
+
+    Args:
+        path: the folder.
+        pattern: the first (observed) stream's files, e.g. ``"*_mocap.csv"``.
+        second_pattern: the second stream's files, e.g. ``"*_robot.csv"``.
+        time_column: the first stream's time column.
+        second_time_column: the second's; default None: ``time_column``.
+        observed: the observed DoFs (the first stream's columns or indices); default None:
+            every column of the first stream.
+        clock: as :func:`merge_streams`.
+        labels: M labels in sorted order of the first stream's files (integers or task
+            names), or a mapping of its file names to labels.
+        missing: as :func:`~torchpromp.data.demonstrations_from_csv_dir`, for both.
+        rest: ``"keep"`` or ``"trim"`` (:func:`~torchpromp.data.trim_rest` after merging).
+
+    Returns:
+        :class:`Demonstrations`, as :func:`merge_streams`.
+
+    Raises:
+        as :func:`~torchpromp.data.demonstrations_from_csv_dir` and :func:`merge_streams`.
+    """
+    if rest not in ("keep", "trim"):
+        raise ValueError(f"streams_from_csv_dir: rest must be 'keep' or 'trim', got {rest!r}")
+    if not isinstance(clock, str) and hasattr(clock, "__iter__"):
+        clock = list(clock)                           # (a config's ListConfig too)
+    else:
+        _offsets(clock, 1)                            # a bad clock before any file is read
+    first = demonstrations_from_csv_dir(path, time_column=time_column, observed=observed,
+                                        pattern=pattern, missing=missing,
+                                        labels=dict(labels) if isinstance(labels, Mapping)
+                                        else labels)
+    second = demonstrations_from_csv_dir(path, time_column=second_time_column or time_column,
+                                         pattern=second_pattern, missing=missing)
+    demos = merge_streams(first, second, clock=clock)
+    return trim_rest(demos) if rest == "trim" else demos
