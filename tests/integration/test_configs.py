@@ -367,7 +367,7 @@ def test_a_failing_sweep_job_is_one_line_and_the_table_names_it(tmp_path):
             "loocv=false", f"hydra.sweep.dir={tmp_path}")
     assert r.returncode == 1, r.stderr[-3000:]
     assert "Traceback" not in r.stderr
-    assert "error (sweep job 0): model.n_components=60: fewer demonstrations" in r.stderr
+    assert "error (sweep job 0): model.n_components=60: fewer training demos" in r.stderr
     table = (tmp_path / "sweep.md").read_text()
     assert table in r.stdout and "| 1 |" in table and "| 60 |" not in table
     assert "1 job(s) failed" in table and "0_experiment=tiny,logger=none" in table

@@ -124,3 +124,22 @@ def test_a_frame_counter_or_second_clock_is_named(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         tp.Demonstrations.from_csv_dir(tmp_path, columns=["hx"])
+
+
+def test_labels_in_text_order_of_unpadded_numbers_warn(tmp_path):
+    """``trial_10.csv`` sorts before ``trial_2.csv``: a list of labels in trial order
+    would label the wrong files; a mapping is safe."""
+    for i in (1, 2, 10):
+        _write(tmp_path, f"trial_{i}.csv", ["time", "hx"], [[0.0, 1.0], [0.1, 2.0 + i]])
+    with pytest.warns(UserWarning, match=r"text order \('trial_10.csv' before 'trial_2.csv'\)"):
+        d = tp.Demonstrations.from_csv_dir(tmp_path, labels=["a", "b", "a"])
+    assert d.sources == ["trial_1.csv", "trial_10.csv", "trial_2.csv"]
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        m = tp.Demonstrations.from_csv_dir(tmp_path, labels={"trial_1.csv": "a",
+                                                             "trial_2.csv": "b",
+                                                             "trial_10.csv": "a"})
+        tp.Demonstrations.from_csv_dir(tmp_path)                  # no labels: no warning
+    assert [m.label_names[k] for k in m.labels.tolist()] == ["a", "a", "b"]

@@ -69,7 +69,7 @@ def test_other_clocks_start_and_offsets():
     H, R = lab(robot_clock=100.0)                     # the robot's clock 100 s ahead
     with pytest.raises(ValueError, match=r"demo 0 \(trial_00_mocap.csv\) spans 0\.\.1\.99.* "
                                          r"s and its second stream 99\.9\.\.102\..* s: they "
-                                         r"overlap on 0% of it .*clock='start'"):
+                                         r"overlap on 0\.0% of it .*clock='start'"):
         tp.data.merge_streams(H, R)
     by_offset = tp.data.merge_streams(H, R, clock=-100.0)
     shared = tp.data.merge_streams(*lab())
@@ -87,9 +87,10 @@ def test_other_clocks_start_and_offsets():
         return tp.Demonstrations([y[:n] for y in R.trajectories], [t[:n] for t in R.times],
                                  dof_names=R.dof_names, sources=R.sources)
 
-    part = tp.data.merge_streams(H, first(400), clock=-100.0)  # the robot's first 1.5 s
+    with pytest.warns(UserWarning, match="covers only"):
+        part = tp.data.merge_streams(H, first(400), clock=-100.0)  # the robot's first 1.5 s
     assert 1.49 <= float(part.times[0][-1]) <= 1.5 and float(part.times[0][0]) == 0.0
-    with pytest.raises(ValueError, match="overlap on 35% of it"):          # its first 0.7 s
+    with pytest.raises(ValueError, match=r"overlap on 34\.7% of it"):          # its first 0.7 s
         tp.data.merge_streams(H, first(200), clock=-100.0)
 
 
@@ -109,6 +110,9 @@ def test_bad_pairs_are_named(change, error, match):
 @pytest.mark.parametrize(("clock", "error", "match"), [
     ("later", ValueError, "clock must be one of"),
     (True, TypeError, "clock must be"),
+    (np.True_, TypeError, "clock must be"),
+    (["start"], ValueError, r"clock must be 'shared', 'start' or seconds"),
+    ({"x": 1.0}, TypeError, "clock must be"),
     ([0.0, 1.0], ValueError, "one finite number or 3"),
     (float("nan"), ValueError, "one finite number"),
 ])
@@ -164,3 +168,73 @@ def test_a_folder_of_two_streams(tmp_path):
     check_data(cfg.data, required=True)
     got = instantiate(cfg.data)
     assert got.dof_names == want.dof_names and got.observed == [0, 1]
+
+
+def test_gaps_cuts_and_filled_masks_are_reported(caplog):
+    """A dropout of the robot log is a straight line after merging (a warning names it);
+    a merge that leaves out much of a demo warns; the first stream's filled masks are
+    kept, and the second's carried to the merged stamps."""
+    H, R = lab()
+    keep = (R.times[0] < 0.8) | (R.times[0] > 1.6)               # 0.8 s without samples
+    gappy = tp.Demonstrations([R.trajectories[0][keep], *R.trajectories[1:]],
+                              [R.times[0][keep], *R.times[1:]], dof_names=R.dof_names,
+                              sources=R.sources)
+    with pytest.warns(UserWarning, match=r"second stream of demo 0 \(trial_00_mocap.csv\) "
+                                         r"has no sample for 0\.8\d* s from 0\.7\d* s"):
+        tp.data.merge_streams(H, gappy)
+    late = tp.Demonstrations([y[100:] for y in R.trajectories], [t[100:] for t in R.times],
+                             dof_names=R.dof_names, sources=R.sources)    # from 0.3 s on
+    with pytest.warns(UserWarning, match=r"covers only 8\d% of demo 0"):
+        tp.data.merge_streams(H, late)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")                  # the ordinary merge: no warning
+        plain = tp.data.merge_streams(H, R)
+    assert plain.filled is None
+    y = H.trajectories[0].numpy().copy()
+    y[10:14, 1] = np.nan                                             # an occluded marker
+    holes = tp.Demonstrations([y, *H.trajectories[1:]], H.times, dof_names=H.dof_names,
+                              missing="interpolate", sources=H.sources)
+    out = tp.data.merge_streams(holes, R)
+    assert out.filled[0][:, 1].nonzero().flatten().tolist() == [10, 11, 12, 13]
+    assert not out.filled[0][:, [0, 2, 3, 4]].any() and not out.filled[1].any()
+    r = R.trajectories[0].numpy().copy()
+    r[100:103, 0] = np.nan                       # the robot's 0.300-0.308 s, 3 samples
+    rholes = tp.Demonstrations([r, *R.trajectories[1:]], R.times, dof_names=R.dof_names,
+                               missing="interpolate", sources=R.sources)
+    got = tp.data.merge_streams(H, rholes).filled[0][:, 2].nonzero().flatten()
+    t = H.times[0][got]
+    assert len(got) >= 1 and bool(((t > 0.296) & (t < 0.312)).all())
+
+
+def test_the_folder_loader_names_the_second_streams_options(tmp_path):
+    H, R = lab()
+    frames = tp.Demonstrations([np.hstack([y.numpy(), np.arange(len(y))[:, None]])
+                                for y in R.trajectories], R.times,
+                               dof_names=[*R.dof_names, "frame"])
+    tp.data.save_csv_dir(H, tmp_path / "h", prefix="take_mocap_")
+    tp.data.save_csv_dir(frames, tmp_path / "r", time_column="stamp", prefix="take_robot_")
+    for f in [*(tmp_path / "h").iterdir(), *(tmp_path / "r").iterdir()]:
+        f.rename(tmp_path / f.name)
+    with pytest.raises(ValueError, match=r"missing time column 'time'.*second_time_column.* "
+                                         r"\(the second stream, 'take_robot_\*.csv'\)"):
+        tp.data.streams_from_csv_dir(tmp_path, "take_mocap_*.csv", "take_robot_*.csv")
+    with pytest.warns(UserWarning, match=r"\['frame'\].*second_columns=\[\.\.\.\]"):
+        tp.data.streams_from_csv_dir(tmp_path, "take_mocap_*.csv", "take_robot_*.csv",
+                                     second_time_column="stamp")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        out = tp.data.streams_from_csv_dir(tmp_path, "take_mocap_*.csv", "take_robot_*.csv",
+                                           second_time_column="stamp",
+                                           second_columns=["q1", "q2", "q3"])
+    assert out.dof_names == ["hx", "hy", "q1", "q2", "q3"]
+    with pytest.raises(ValueError, match="both match 'take_mocap_000.csv'"):
+        tp.data.streams_from_csv_dir(tmp_path, "take_*.csv", "take_mocap_*.csv")
+    (tmp_path / "take_robot_001.csv").rename(tmp_path / "log_robot_x.csv")
+    with pytest.raises(ValueError, match="check_names=False"):
+        tp.data.streams_from_csv_dir(tmp_path, "take_mocap_*.csv", "*robot_*.csv",
+                                     second_time_column="stamp",
+                                     second_columns=["q1", "q2", "q3"])
+    odd = tp.data.streams_from_csv_dir(tmp_path, "take_mocap_*.csv", "*robot_*.csv",
+                                       second_time_column="stamp", check_names=False,
+                                       second_columns=["q1", "q2", "q3"])
+    assert len(odd) == 3

@@ -21,7 +21,7 @@ import numpy as np
 
 from .atomic import atomic_write
 
-__all__ = ["csv_files", "read_csv_dir", "write_csv_dir"]
+__all__ = ["csv_files", "number_order", "read_csv_dir", "write_csv_dir"]
 
 #: cells read as a missing sample with missing="interpolate" (spreadsheet, R and pandas
 #: exports; "nan" also parses as a float)
@@ -166,6 +166,25 @@ def csv_files(path, pattern: str = "*.csv") -> list:
         rx = re.compile(fnmatch.translate(pattern), re.IGNORECASE)
         found = (p for p in root.iterdir() if rx.match(p.name))
     return sorted(p for p in found if p.is_file() and not p.name.startswith("."))
+
+
+def number_order(names: Sequence[str]) -> tuple[str, str] | None:
+    """Two file names that the text order puts the other way round from their numbers
+    (``trial_10.csv`` before ``trial_2.csv``), or None.
+
+    Args:
+        names: the file names in text order (:func:`csv_files`).
+
+    Returns:
+        ``(earlier, later)`` in text order, or None when the orders agree.
+    """
+    def key(n):
+        return [int(x) if x.isdigit() else x.lower() for x in re.split(r"(\d+)", n)]
+
+    for a, b in itertools.pairwise(names):
+        if key(b) < key(a):
+            return a, b
+    return None
 
 
 def read_csv_dir(path, time_column: str = "time", pattern: str = "*.csv",

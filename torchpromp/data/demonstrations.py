@@ -20,7 +20,7 @@ import numpy as np
 import torch
 
 from ..core.exceptions import user_stacklevel
-from .csv import read_csv_dir
+from .csv import number_order, read_csv_dir
 from .gaps import MISSING_MODES, fill_gaps, longest_gap
 from .npz import read_npz, write_npz
 from .outliers import clock_columns
@@ -383,6 +383,12 @@ def demonstrations_from_csv_dir(path, time_column: str = "time", observed=None,
                          f"{rest!r}")
     times, trajs, cols, names = read_csv_dir(path, time_column=time_column, pattern=pattern,
                                              missing=missing, columns=columns)
+    swapped = number_order(names) if labels is not None else None
+    if swapped and not isinstance(labels, Mapping):
+        warnings.warn(f"the files are read in text order ({swapped[0]!r} before "
+                      f"{swapped[1]!r}), and labels=[...] follow it: give the numbers "
+                      "leading zeros, or the labels as a mapping file name -> label",
+                      UserWarning, stacklevel=user_stacklevel())
     if isinstance(labels, Mapping):
         unlabeled = [n for n in names if n not in labels]
         if unlabeled:

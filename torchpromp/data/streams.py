@@ -18,14 +18,17 @@ from __future__ import annotations
 
 import logging
 import os
+import warnings
 from collections.abc import Mapping, Sequence
 
 import numpy as np
+import torch
 
+from .csv import csv_files
 from .demonstrations import Demonstrations, demonstrations_from_csv_dir, resolve_dofs
 from .rest import trim_rest
 
-__all__ = ["CLOCKS", "MIN_OVERLAP", "merge_streams", "streams_from_csv_dir"]
+__all__ = ["CLOCKS", "CUT_WARN", "MIN_OVERLAP", "merge_streams", "streams_from_csv_dir"]
 
 logger = logging.getLogger(__name__)
 
@@ -34,24 +37,48 @@ logger = logging.getLogger(__name__)
 CLOCKS = ("shared", "start")
 #: the least share of a demo of the first stream that the second must cover
 MIN_OVERLAP = 0.5
+#: a merge that leaves out more than this share of a demo of the first stream warns
+CUT_WARN = 0.1
 
 
-def _offsets(clock, M: int) -> np.ndarray | None:
-    """``(M,)`` seconds added to the second stream's times, or None for ``"start"``."""
+def _offsets(clock, M: int | None) -> np.ndarray | None:
+    """``(M,)`` seconds added to the second stream's times, or None for ``"start"``
+    (``M=None``: only checked)."""
+    what = "one finite number or one per demo" if M is None else \
+        f"one finite number or {M} (one per demo)"
     if isinstance(clock, str):
         if clock not in CLOCKS:
             raise ValueError(f"merge_streams: clock must be one of {list(CLOCKS)}, a number of "
                              f"seconds or one per demo, got {clock!r}")
-        return None if clock == "start" else np.zeros(M)
-    if isinstance(clock, bool):
+        return None if clock == "start" or M is None else np.zeros(M)
+    if isinstance(clock, (bool, np.bool_, Mapping)):
         raise TypeError(f"merge_streams: clock must be 'shared', 'start' or seconds, got {clock!r}")
-    off = np.asarray(clock, dtype=float).reshape(-1)
-    if off.size == 1:
+    try:
+        off = np.asarray(clock, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(f"merge_streams: clock must be 'shared', 'start' or seconds ({what}), "
+                         f"got {clock!r}") from None
+    if off.size == 1 and M is not None:
         off = np.full(M, float(off[0]))
-    if off.size != M or not np.isfinite(off).all():
-        raise ValueError(f"merge_streams: clock offsets must be one finite number or {M} (one "
-                         f"per demo), got {clock!r}")
+    if (M is not None and off.size != M) or not np.isfinite(off).all() or off.size == 0:
+        raise ValueError(f"merge_streams: clock offsets must be {what}, got {clock!r}")
     return off
+
+
+def _gaps(t2: np.ndarray, t1: np.ndarray) -> tuple[float, float] | None:
+    """The longest gap of the second stream's samples that the first stream's samples fall
+    in, where it is over 5 of the second's median steps and 2 of the first's (a dropout
+    that interpolation would bridge by a straight line): ``(start, length)`` or None."""
+    step = np.diff(t2)
+    if step.size == 0:
+        return None
+    wide = np.flatnonzero(step > max(5 * float(np.median(step)),
+                                     2 * float(np.median(np.diff(t1)))))
+    inside = [j for j in wide if ((t1 > t2[j]) & (t1 < t2[j + 1])).any()]
+    if not inside:
+        return None
+    j = max(inside, key=lambda j: step[j])
+    return float(t2[j]), float(step[j])
 
 
 def _key(names: Sequence[str]) -> list[str]:
@@ -118,7 +145,7 @@ def merge_streams(first: Demonstrations, second: Demonstrations, clock="shared",
                                  f"({x!r} vs {y!r}); give the streams in the same trial "
                                  "order, or check_names=False if their names differ anyway")
     names = [*first.dof_names, *second.dof_names]
-    trajs, times, cut = [], [], []
+    trajs, times, cut, filled = [], [], [], []
     for i in range(M):
         t1, y1 = first.times[i].numpy(), first.trajectories[i].numpy()
         t2, y2 = second.times[i].numpy(), second.trajectories[i].numpy()
@@ -129,32 +156,56 @@ def merge_streams(first: Demonstrations, second: Demonstrations, clock="shared",
         if covered < MIN_OVERLAP * span:
             raise ValueError(f"merge_streams: {first.describe(i)} spans {t1[0]:.6g}..{t1[-1]:.6g}"
                              f" s and its second stream {t2[0]:.6g}..{t2[-1]:.6g} s: they "
-                             f"overlap on {covered / span:.0%} of it (need "
+                             f"overlap on {covered / span:.1%} of it (need "
                              f"{MIN_OVERLAP:.0%}); are they on one clock? clock='start' "
                              "moves the second's start to the first's, or give the offset "
                              "in seconds")
         t = t1[keep]
+        gap = _gaps(t2, t)
+        if gap is not None:
+            warnings.warn(f"merge_streams: the second stream of {first.describe(i)} has no "
+                          f"sample for {gap[1]:.3g} s from {gap[0]:.6g} s (its median step is "
+                          f"{float(np.median(np.diff(t2))):.3g} s): the merged values there "
+                          "are a straight line between the samples around the gap",
+                          UserWarning, stacklevel=2)
         other = np.stack([np.interp(t, t2, y2[:, d]) for d in range(y2.shape[1])], 1)
         trajs.append(np.hstack([y1[keep], other]))
         times.append(t)
-        cut.append((float(t[0] - t1[0]), float(t1[-1] - t[-1])))
+        cut.append((float(t[0] - t1[0]) / span, float(t1[-1] - t[-1]) / span))
+        f1 = np.zeros((len(t), y1.shape[1]), dtype=bool) if first.filled is None else \
+            first.filled[i].numpy()[keep]
+        f2 = np.zeros((len(t), y2.shape[1]), dtype=bool) if second.filled is None else \
+            np.stack([np.interp(t, t2, second.filled[i].numpy()[:, d].astype(float)) > 0
+                      for d in range(y2.shape[1])], 1)
+        filled.append(np.hstack([f1, f2]))
     obs = list(first.observed) if observed is None else resolve_dofs(observed, names,
                                                                        "observed")
     sources = None if first.sources is None else [
         f"{a} + {b}" for a, b in zip(first.sources, second.sources or ["?"] * M)]
     out = Demonstrations(trajs, times, dof_names=names, observed=obs, labels=first.labels,
                          sources=sources, label_names=first.label_names)
+    if first.filled is not None or second.filled is not None:
+        out.filled = [torch.from_numpy(f) for f in filled]
     c = np.array(cut)
-    logger.info("merge_streams: %d demos, %d + %d DoFs; left out %.3g-%.3g s before and "
-                "%.3g-%.3g s after the second stream's span", M, first.n_dofs,
-                second.n_dofs, c[:, 0].min(), c[:, 0].max(), c[:, 1].min(), c[:, 1].max())
+    worst = int(np.argmax(c.sum(1)))
+    if c[worst].sum() > CUT_WARN:
+        warnings.warn(f"merge_streams: the second stream covers only {1 - c[worst].sum():.0%} "
+                      f"of {first.describe(worst)} (the rest is left out; its phases then "
+                      "start and end elsewhere in the movement than other demos'): check "
+                      "the clocks (clock=) or trim the first stream to the trial",
+                      UserWarning, stacklevel=2)
+    logger.info("merge_streams: %d demos, %d + %d DoFs; left out %.3g-%.3g %% of each demo "
+                "before and %.3g-%.3g %% after the second stream's span", M, first.n_dofs,
+                second.n_dofs, 100 * c[:, 0].min(), 100 * c[:, 0].max(), 100 * c[:, 1].min(),
+                100 * c[:, 1].max())
     return out
 
 
 def streams_from_csv_dir(path, pattern: str, second_pattern: str, time_column: str = "time",
                          second_time_column: str | None = None, observed=None,
                          clock="shared", labels=None, missing: str = "error",
-                         rest: str = "keep") -> Demonstrations:
+                         rest: str = "keep", columns=None, second_columns=None,
+                         check_names: bool = True) -> Demonstrations:
     """Two kinds of CSV files of one folder, one of each per trial (``*_mocap.csv`` and
     ``*_robot.csv``), read and merged: :func:`merge_streams` of two
     :func:`~torchpromp.data.demonstrations_from_csv_dir`.
@@ -172,24 +223,49 @@ def streams_from_csv_dir(path, pattern: str, second_pattern: str, time_column: s
             names), or a mapping of its file names to labels.
         missing: as :func:`~torchpromp.data.demonstrations_from_csv_dir`, for both.
         rest: ``"keep"`` or ``"trim"`` (:func:`~torchpromp.data.trim_rest` after merging).
+        columns: the first stream's DoF columns to read (others, e.g. a frame counter, are
+            not); default None: all but the time column.
+        second_columns: the same for the second stream.
+        check_names: as :func:`merge_streams`.
 
     Returns:
         :class:`Demonstrations`, as :func:`merge_streams`.
 
     Raises:
-        as :func:`~torchpromp.data.demonstrations_from_csv_dir` and :func:`merge_streams`.
+        ValueError: as :func:`~torchpromp.data.demonstrations_from_csv_dir` (an error of
+            the second stream's files names ``second_time_column`` / ``second_columns``)
+            and :func:`merge_streams`; both patterns matching one file.
     """
     if rest not in ("keep", "trim"):
         raise ValueError(f"streams_from_csv_dir: rest must be 'keep' or 'trim', got {rest!r}")
-    if not isinstance(clock, str) and hasattr(clock, "__iter__"):
+    if not isinstance(clock, str) and np.ndim(clock) > 0 and not isinstance(clock, Mapping):
         clock = list(clock)                           # (a config's ListConfig too)
-    else:
-        _offsets(clock, 1)                            # a bad clock before any file is read
+    _offsets(clock, None if not isinstance(clock, list) else len(clock))  # before any file
+    a, b = csv_files(path, pattern), csv_files(path, second_pattern)
+    both = sorted({f.name for f in a} & {f.name for f in b})
+    if both:
+        raise ValueError(f"streams_from_csv_dir: pattern {pattern!r} and second_pattern "
+                         f"{second_pattern!r} both match {both[0]!r}: give each stream's "
+                         "files a pattern of their own")
     first = demonstrations_from_csv_dir(path, time_column=time_column, observed=observed,
-                                        pattern=pattern, missing=missing,
+                                        pattern=pattern, missing=missing, columns=columns,
                                         labels=dict(labels) if isinstance(labels, Mapping)
                                         else labels)
-    second = demonstrations_from_csv_dir(path, time_column=second_time_column or time_column,
-                                         pattern=second_pattern, missing=missing)
-    demos = merge_streams(first, second, clock=clock)
+    def second_options(text: str) -> str:              # the loader's hints name the first's
+        return text.replace("data.time_column", "data.second_time_column").replace(
+            "give time_column", "give second_time_column").replace(
+            "data.columns", "data.second_columns").replace("columns=[", "second_columns=[")
+
+    try:
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            second = demonstrations_from_csv_dir(path, time_column=second_time_column or
+                                                 time_column, pattern=second_pattern,
+                                                 missing=missing, columns=second_columns)
+    except ValueError as err:
+        raise ValueError(f"{second_options(str(err))} (the second stream, "
+                         f"{second_pattern!r})") from None
+    for w in caught:
+        warnings.warn(second_options(str(w.message)), w.category, stacklevel=2)
+    demos = merge_streams(first, second, clock=clock, check_names=check_names)
     return trim_rest(demos) if rest == "trim" else demos

@@ -43,7 +43,8 @@ def warn_data(dof_names: list, demos: Demonstrations, sums: torch.Tensor,
     its variance floored: its regularizer and noise dwarf its own variation, and
     conditioning on it does nothing. A demo in other units, or with a clock in other units,
     is named (:func:`~torchpromp.data.outliers.odd_demos`), and so is a demo whose samples
-    set most of a DoF's noise estimate (:func:`~torchpromp.data.outliers.residual_outliers`).
+    set most of a DoF's noise estimate (:func:`~torchpromp.data.outliers.residual_outliers`),
+    and demos with fewer samples than basis functions (their weights are the ridge's).
 
     Args:
         dof_names: the D DoF names.
@@ -65,6 +66,16 @@ def warn_data(dof_names: list, demos: Demonstrations, sums: torch.Tensor,
                       "on them does nothing). Give every DoF in units of comparable "
                       "size (e.g. all positions in metres)", UserWarning,
                       stacklevel=user_stacklevel())
+    N = (sums.shape[1] - 4 * D) // D
+    short = [i for i, t in enumerate(demos.times) if t.shape[0] < N]
+    if short:
+        fewest = min(demos.times[i].shape[0] for i in short)
+        warnings.warn(f"{len(short)} demo(s) have fewer samples than the {N} basis functions "
+                      f"per DoF ({', '.join(demos.describe(i) for i in short[:3])}"
+                      f"{', ...' if len(short) > 3 else ''}: {fewest} samples): their weights "
+                      "are set by the ridge between the samples, not by the movement. "
+                      f"Record them at a higher rate, or give n_basis <= {max(2, fewest)}",
+                      UserWarning, stacklevel=user_stacklevel())
     messages = odd_demos(demos)
     if fitted is not None and not messages:     # a file in other units has odd residuals too
         messages = residual_outliers(demos, fitted)

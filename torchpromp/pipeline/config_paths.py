@@ -120,7 +120,8 @@ def check_data(data: dict | None, required: bool) -> None:
             if isinstance(obs, (str, int)) and not isinstance(obs, bool):
                 obs = [obs]                       # one column, as the loader takes it
             if not obs:
-                fail("data.observed", "data=csv_dir needs the observed (human) columns; "
+                option = "csv_streams" if "streams" in target else "csv_dir"
+                fail("data.observed", f"data={option} needs the observed (human) columns; "
                      f"the DoF columns of the CSVs are {dofs}",
                      f"{_observed_fix(_guess_observed(dofs))} (the columns you will observe "
                      "at run time)")
@@ -167,6 +168,14 @@ def _check_streams(data, path: Path) -> None:
         fail("data.second_pattern", f"{counts[0]} files match data.pattern and {counts[1]} "
              "match data.second_pattern: one of each per trial",
              "patterns that pick one file of each stream per trial")
+    second = csv_files(path, str(data.get("second_pattern")))[0]
+    time_col = data.get("second_time_column") or data.get("time_column", "time")
+    cols = _csv_columns(second)
+    if cols and time_col not in cols:
+        timeish = [c for c in cols if any(w in c.lower() for w in ("time", "stamp"))]
+        fail("data.second_time_column", f"the second stream's {second.name!r} has no column "
+             f"{time_col!r} (columns: {cols})",
+             f"data.second_time_column={timeish[0] if timeish else '<its time column>'}")
 
 
 def check_split_exists(ckpt: Path, split: str) -> None:

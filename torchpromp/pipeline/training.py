@@ -81,8 +81,8 @@ def fit(model: InteractionProMP, demos: Demonstrations, fabric=None, log_every: 
     rank = fabric.global_rank if fabric is not None else 0
     M = len(demos)
     if M < model.n_components:
-        raise ValueError(f"model.n_components={model.n_components}: fewer demonstrations "
-                         f"({M}) than mixture components; give model.n_components <= {M}")
+        raise ValueError(f"model.n_components={model.n_components}: fewer training demos ({M}, "
+                         f"the validation split's left out) than components; give <= {M}")
     if M < world:
         raise ValueError(f"{M} demonstrations cannot be sharded over {world} processes")
     if fabric is not None:
@@ -94,9 +94,9 @@ def fit(model: InteractionProMP, demos: Demonstrations, fabric=None, log_every: 
     try:
         lab, names = model.check_labels(labels, demos)
     except ValueError as exc:
-        raise ValueError(f"use_labels: {exc} (the {M} training demos: the validation split "
-                         "may hold every demo of a task; lower val_fraction or change "
-                         "seed)") from None
+        raise ValueError(f"use_labels: {exc}" + ("" if "no labels" in str(exc) else f" (the "
+                         f"{M} training demos: the validation split may hold every demo of a "
+                         "task; lower val_fraction or change seed)")) from None
     lo, hi = shard_bounds(M, world, rank)
     shard = demos[list(range(lo, hi))]
     model.dof_names, model.observed = list(demos.dof_names), list(demos.observed)

@@ -13,3 +13,6 @@ clock: shared    # or start: each trial's streams started together (other clocks
 labels: null     # or each trial's task, in sorted order of the first stream's files
 missing: error   # or interpolate: empty / NaN cells (occlusions) filled linearly in time
 rest: keep       # or trim: cut the rest before and after each movement (tp.data.trim_rest)
+columns: null         # or the first stream's DoF columns to load (others, e.g. a frame counter, are not)
+second_columns: null  # the same for the second stream
+check_names: true     # the i-th files of both streams must be one trial (trial_03_mocap / trial_03_robot)
