@@ -115,7 +115,11 @@ def merge_streams(first: Demonstrations, second: Demonstrations, clock="shared",
     Returns:
         :class:`Demonstrations` with M demos ``(T'_i, D1 + D2)`` at ``first``'s time stamps
         within the second stream's span, DoF names ``first``'s then ``second``'s, sources
-        ``"a.csv + b.csv"``. One INFO log line gives the range of the samples left out.
+        ``"a.csv + b.csv"``, ``filled`` the first stream's masks and the second's carried to
+        those stamps (where either has them). One INFO log line gives the range of the
+        samples left out; a ``UserWarning`` names a demo that loses more than
+        :data:`CUT_WARN` of its duration, or whose second stream has a dropout (no sample
+        for over 5 of its steps: bridged by a straight line).
 
     Raises:
         TypeError: an argument is not :class:`Demonstrations`.
