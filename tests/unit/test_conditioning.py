@@ -532,3 +532,25 @@ def test_candidate_states_symmetrize_every_few_updates():
             assert asym == 0.0
     torch.testing.assert_close(states.cov, ref.cov, rtol=0, atol=1e-8)
     torch.testing.assert_close(states.ll, ref.ll, rtol=1e-8, atol=1e-8)
+
+
+def test_candidate_states_grow_in_a_buffer():
+    """New pairs' covariances are appended into a buffer that doubles (the state is not
+    copied at every start of candidates), equal to a concatenation, and an append that is
+    not committed leaves the state as it was."""
+    from torchpromp.model.candidate_states import CandidateStates
+
+    g = torch.Generator().manual_seed(4)
+    mean = torch.zeros(2, 3, dtype=torch.float64)
+    states = CandidateStates(mean, torch.eye(3, dtype=torch.float64).expand(2, 3, 3).clone())
+    rows = [torch.randn(q, 1, 3, 3, generator=g, dtype=torch.float64) for q in (2, 1, 3, 4)]
+    allocations = 0
+    for r in rows:
+        before = states.cov.clone()
+        view, buf = states.appended(r, limit=10)
+        allocations += buf is not states.buffer
+        torch.testing.assert_close(view, torch.cat([before, r]), rtol=0, atol=0)
+        assert torch.equal(states.cov, before)                  # not committed: unchanged
+        states.cov, states.buffer = view, buf                   # what commit does
+    assert allocations == 2 and states.buffer.shape[0] == 10   # 4 rows, then the limit
+    assert states.cov.shape[0] == 10 and states.cov.is_contiguous()
