@@ -71,6 +71,22 @@ def test_default_candidates_fit_the_number_of_demos(demos):
     assert sel.candidates == [1, 2]
 
 
+def test_only_one_default_candidate_is_said(demos, caplog):
+    """Four demos (three per LOOCV fold) leave only K=1 to try: said at INFO, not chosen
+    silently."""
+    import logging
+
+    with caplog.at_level(logging.INFO, logger="torchpromp.pipeline.model_selection"):
+        sel = tp.select_n_components(demos[[0, 1, 6, 7]], model_kwargs=KW, progress=False)
+    assert sel.candidates == [1] and sel.n_components == 1
+    assert "with 4 demos only K=1 was tried" in caplog.text
+    caplog.clear()
+    with caplog.at_level(logging.INFO, logger="torchpromp.pipeline.model_selection"):
+        tp.select_n_components(demos[[0, 1, 6, 7]], candidates=[1], model_kwargs=KW,
+                               progress=False)
+    assert "only K=1 was tried" not in caplog.text               # asked for: nothing to say
+
+
 def test_rule_prefers_fewer_components():
     assert smallest_within_tolerance([1, 2, 3], [1.0, 0.52, 0.5]) == 2
     assert smallest_within_tolerance([1, 2, 3], [1.0, 0.52, 0.5], tolerance=0.0) == 3

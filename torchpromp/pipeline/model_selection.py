@@ -175,7 +175,8 @@ def select_n_components(demos: Demonstrations, candidates=None, method: str = "l
         raise ValueError(f"method must be 'loocv' or 'bic', got {method!r}")
     if not isinstance(demos, Demonstrations):
         raise TypeError(f"demos must be Demonstrations, got {type(demos).__name__}")
-    if candidates is None:
+    defaulted = candidates is None
+    if defaulted:
         candidates = default_candidates(len(demos), method)
     if isinstance(candidates, (str, bytes)) or not hasattr(candidates, "__iter__"):
         raise TypeError(f"candidates must be a list of K values (e.g. [1, 2, 3]), got "
@@ -256,6 +257,10 @@ def select_n_components(demos: Demonstrations, candidates=None, method: str = "l
             else:
                 warnings.warn(f"select_n_components chose K={K}: {msg}",
                               LabelDisagreementWarning, stacklevel=user_stacklevel())
+    if defaulted and len(ks) == 1:
+        logger.info("select_n_components (%s): with %d demos only K=1 was tried (each fit "
+                    "needs two demos per component; candidates=[...] tries others)", method,
+                    len(demos))
     logger.log(logging.INFO if len(ks) > 1 else logging.DEBUG,  # one K: nothing chosen
                "select_n_components (%s): K=%d\n%s", method, sel.n_components, sel.table())
     return sel
