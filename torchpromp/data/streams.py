@@ -176,20 +176,21 @@ def merge_streams(first: Demonstrations, second: Demonstrations, clock="shared",
         trajs.append(np.hstack([y1[keep], other]))
         times.append(t)
         cut.append((float(t[0] - t1[0]) / span, float(t1[-1] - t[-1]) / span))
-        f1 = np.zeros((len(t), y1.shape[1]), dtype=bool) if first.filled is None else \
-            first.filled[i].numpy()[keep]
-        f2 = np.zeros((len(t), y2.shape[1]), dtype=bool) if second.filled is None else \
-            np.stack([np.interp(t, t2, second.filled[i].numpy()[:, d].astype(float)) > 0
-                      for d in range(y2.shape[1])], 1)
-        filled.append(np.hstack([f1, f2]))
+        if first.filled is not None or second.filled is not None:      # the masks, if any
+            f1 = np.zeros((len(t), y1.shape[1]), dtype=bool) if first.filled is None else \
+                first.filled[i].numpy()[keep]
+            f2 = np.zeros((len(t), y2.shape[1]), dtype=bool) if second.filled is None else \
+                np.stack([np.interp(t, t2, second.filled[i].numpy()[:, d].astype(float)) > 0
+                          for d in range(y2.shape[1])], 1)
+            filled.append(torch.from_numpy(np.hstack([f1, f2])))
     obs = list(first.observed) if observed is None else resolve_dofs(observed, names,
                                                                        "observed")
     sources = None if first.sources is None else [
         f"{a} + {b}" for a, b in zip(first.sources, second.sources or ["?"] * M)]
     out = Demonstrations(trajs, times, dof_names=names, observed=obs, labels=first.labels,
                          sources=sources, label_names=first.label_names)
-    if first.filled is not None or second.filled is not None:
-        out.filled = [torch.from_numpy(f) for f in filled]
+    if filled:
+        out.filled = filled
     c = np.array(cut)
     worst = int(np.argmax(c.sum(1)))
     if c[worst].sum() > CUT_WARN:

@@ -154,21 +154,21 @@ def check_data(data: dict | None, required: bool) -> None:
 
 def _check_streams(data, path: Path) -> None:
     """``data=csv_streams``: both patterns given, each matching as many files."""
-    counts = []
+    found = []
     for key, example in (("pattern", "*_mocap.csv"), ("second_pattern", "*_robot.csv")):
         g = data.get(key)
         if g in (None, "???", ""):
             fail(f"data.{key}", "not set", f'data.{key}="{example}" (the '
                  f"{'observed' if key == 'pattern' else 'other'} stream's files)")
-        counts.append(len(csv_files(path, str(g))))
-        if not counts[-1]:
+        found.append(csv_files(path, str(g)))
+        if not found[-1]:
             fail(f"data.{key}", f"{str(path)!r} holds no file matching {str(g)!r}",
                  f'data.{key}="{example}"')
-    if counts[0] != counts[1]:
-        fail("data.second_pattern", f"{counts[0]} files match data.pattern and {counts[1]} "
-             "match data.second_pattern: one of each per trial",
+    if len(found[0]) != len(found[1]):
+        fail("data.second_pattern", f"{len(found[0])} files match data.pattern and "
+             f"{len(found[1])} match data.second_pattern: one of each per trial",
              "patterns that pick one file of each stream per trial")
-    second = csv_files(path, str(data.get("second_pattern")))[0]
+    second = found[1][0]
     time_col = data.get("second_time_column") or data.get("time_column", "time")
     cols = _csv_columns(second)
     if cols and time_col not in cols:
