@@ -201,3 +201,32 @@ def test_phase_grid_chunks_fall_back_to_the_full_size(fitted, monkeypatch):
     ref = phase.grid_log_likelihood(lay.basis, model.means_, model.covariances_, phases, y,
                                     [0, 2], lay.dof_names, lay.obs_noise[[0, 2]], corr)
     torch.testing.assert_close(got, ref, rtol=1e-12, atol=1e-9)
+
+
+def test_an_inferred_dof_in_large_units_does_not_stop_compression(make_sine_demos, monkeypatch):
+    # a frame counter or joints in 0.01 deg among the inferred DoFs: their weight variance
+    # (~1e6 here) must not make the observed DoFs' small noise (1e-6: a precise tracker)
+    # look exact (before 2026-12-25 it did, and a whole recording was conditioned in the
+    # n P x n P form)
+    demos = make_sine_demos(5, D=3, observed=(0, 1), n_tasks=1, per_task=8, lengths=(90, 91))
+    big = [torch.cat([y[:, :2], 1e3 * y[:, 2:]], 1) for y in demos.trajectories]
+    model = tp.InteractionProMP(n_components=1, n_basis=8).fit(
+        tp.Demonstrations(big, observed=[0, 1]))
+    calls = []
+    real = observations.compress_positions
+
+    def spy(*a, **k):
+        out = real(*a, **k)
+        calls.append(out is not None)
+        return out
+
+    monkeypatch.setattr(observations, "compress_positions", spy)
+    z, y = demos.phases()[0], big[0][:, :2]
+    post = model.condition(z, y, noise=1e-6)
+    assert calls == [True]
+    ref = _uncompressed(monkeypatch, lambda: model.condition(z, y, noise=1e-6))
+    _same(post, ref, torch.linspace(0, 1, 9, dtype=F64))
+    calls.clear()
+    tp.estimate_phase(model, demos.times[0][:60], y[:60], noise=1e-6, refine=False,
+                      speed_factors=[0.9, 1.0, 1.1], n_offsets=3)
+    assert calls and all(calls)

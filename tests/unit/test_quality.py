@@ -169,6 +169,25 @@ def test_recognition_accuracy_with_labels():
     assert split["recognition_accuracy"] == 5 / 6
 
 
+def test_fit_params_reach_fit():
+    # labels that cut across the two clusters: a fit started from them (labels=True) keeps
+    # another partition than k-means finds, so fit_params that were dropped would show
+    base = linear_coupled(20, seed=8, labels=True)
+    train = tp.Demonstrations(base.trajectories, observed=[0, 1], labels=[i // 10 for i in range(20)])
+    test = linear_coupled(6, seed=9, labels=True)
+    got = evaluate_quality(train, test, factory(K=2), fit_params={"labels": True})
+    ref = fitted_quality(factory(K=2)().fit(train, labels=True), test, train)
+    default = evaluate_quality(train, test, factory(K=2))
+    np.testing.assert_array_equal(got["rms_conditioned_per_demo"], ref["rms_conditioned_per_demo"])
+    assert not np.array_equal(got["rms_conditioned_per_demo"], default["rms_conditioned_per_demo"])
+    loo = loo_quality(train[[0, 1, 2, 3, 10, 11, 12, 13]], factory(K=2), fit_params={"labels": True})
+    assert loo["n_fits"] == 8
+    with pytest.raises(TypeError, match="fit_params must be a dict"):
+        evaluate_quality(train, test, factory(K=2), fit_params=[("labels", True)])
+    with pytest.raises(TypeError):                       # not an argument of fit
+        evaluate_quality(train, test, factory(K=2), fit_params={"label": True})
+
+
 def test_loo_fits_one_model_per_demo():
     demos = linear_coupled(6, seed=10)
     calls = []

@@ -46,22 +46,35 @@ MIN_STEPS_PER_BASIS = 1
 
 
 
-def predicted_var_bound(basis, cov: torch.Tensor) -> float:
+def predicted_var_bound(basis, cov: torch.Tensor, dofs=None) -> float:
     """A bound on every ``phi^T Sigma_k phi`` (an entry's predicted variance before noise,
-    eq. 18): ``max diag(Sigma) |phi|_1^2``, with ``|phi|_1 = 1`` for a normalized basis
-    (<= N otherwise). Passed as ``compress=`` to
+    eq. 18) of the observed DoFs: ``max diag(Sigma_oo) |phi|_1^2``, with ``|phi|_1 = 1``
+    for a normalized basis (<= N otherwise). Passed as ``compress=`` to
     :func:`~torchpromp.core.observations.build_observations`, it lets long sequences be
     compressed only where no entry can count as exact.
 
     Args:
         basis: the :class:`~torchpromp.core.basis.RBFBasis`.
-        cov: ``(..., d, d)`` prior covariances.
+        cov: ``(..., d, d)`` prior covariances (DoF-major blocks of N weights).
+        dofs: the observed DoFs whose entries are bounded; None: every DoF of ``cov``.
+            Only they enter the innovation whose exact entries
+            :func:`~torchpromp.core.conditioning.check_exact_observations` looks for: a
+            DoF that is not observed, in large units (a frame counter, joints in 0.01 deg),
+            must not make ordinary noise of the observed ones look exact (before
+            2026-12-25 it did, and a whole recording was conditioned uncompressed: 511
+            samples of 10 DoFs took 22 s and 5 GB instead of 0.03 s).
 
     Returns:
         the bound (a float).
     """
     rows = 1.0 if basis.normalize else float(basis.n_basis) ** 2
-    return float(cov.detach().diagonal(dim1=-2, dim2=-1).amax()) * rows
+    diag = cov.detach().diagonal(dim1=-2, dim2=-1)
+    if dofs is not None:
+        N = basis.n_basis
+        idx = torch.as_tensor([int(p) * N + j for p in dofs for j in range(N)],
+                              dtype=torch.long, device=diag.device)
+        diag = diag.index_select(-1, idx)
+    return float(diag.amax()) * rows
 
 
 def may_be_exact(var: torch.Tensor, bound: float) -> bool:

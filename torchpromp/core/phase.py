@@ -185,7 +185,7 @@ def grid_log_likelihood(basis: RBFBasis, means: torch.Tensor, covariances: torch
         per = 8 * K * m * (P * N + 3 * m + N) + 8 * 3 * n * P * N + 1
         return max(1, min(C, int(max_bytes) // per))
 
-    bound = predicted_var_bound(basis, covariances)
+    bound = predicted_var_bound(basis, covariances, dof_list)
     # more rows than basis functions: the innovation form would factor a P N x P N matrix
     # too (compressed), after two products with Sigma; with fewer rows its n P x n P
     # innovation is the smaller one (12 DoFs, 15 rows: 1.3 s against 2.9 s)

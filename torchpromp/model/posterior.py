@@ -122,8 +122,9 @@ def condition_mixture(layout: Layout, log_weights, mean, cov, ll_prev, phase, va
     Returns:
         :class:`Posterior`.
     """
+    bound = predicted_var_bound(layout.basis, cov, layout.resolve(dofs, layout.observed))
     _, obs = layout.observations(phase, values, dofs, noise, velocities, velocity_noise,
-                                 duration, compress=predicted_var_bound(layout.basis, cov))
+                                 duration, compress=bound)
     if blocks is not None and blocks.matches(mean, cov):
         o, _ = observed_blocks(obs.dof_idx)
         if obs.rows is not None:                 # many queries, few distinct phases

@@ -28,15 +28,16 @@ from __future__ import annotations
 
 import inspect
 import math
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 import torch
 
 from torchpromp.baselines.nearest_neighbor import NearestNeighbor
 from torchpromp.data.demonstrations import Demonstrations
-from torchpromp.data.validation import check_integer, check_number, dof_difference, labels_by_name
+from torchpromp.data.validation import check_number, labels_by_name
 from torchpromp.pipeline.metrics import rms
+from torchpromp.pipeline.quality_checks import check_same_dofs, check_scoring, check_sets
 
 __all__ = ["combine_quality", "evaluate_quality", "fitted_quality", "loo_quality",
            "z_values"]
@@ -147,56 +148,18 @@ def _make_model(model_factory: Callable, train: Demonstrations):
     return model
 
 
-def _check_finite(demos: Demonstrations, what: str) -> None:
-    """Refuse NaN or inf in the trajectories (e.g. written into a tensor after loading):
-    the RMS and coverage of such a demo would be NaN."""
-    for i, y in enumerate(demos.trajectories):
-        bad = ~torch.isfinite(y)
-        if bool(bad.any()):
-            step, dof = (int(v) for v in bad.nonzero()[0])
-            raise ValueError(f"{what} demo {i}: non-finite value {y[step, dof].item()} at time "
-                             f"step {step}, DoF {dof} ({demos.dof_names[dof]!r})")
-
-
-def _check_sets(train, test, observed_fraction, label_samples) -> None:
-    """The argument checks of :func:`_evaluate`, before anything is fitted."""
-    if not isinstance(train, Demonstrations) or not isinstance(test, Demonstrations):
-        raise TypeError("train and test must be torchpromp.Demonstrations")
-    _check_same_dofs("train and test must have the same DoFs and observed DoFs", "train",
-                     train, "test", test)
-    labels_by_name(train, test)                 # refuses named against numbered tasks
-    _check_scoring(test, observed_fraction, label_samples)
-
-
-def _check_same_dofs(what: str, a_name: str, a, b_name: str, b) -> None:
-    """Refuse two sets (demos or a model) whose DoF names or observed DoFs differ."""
-    if list(a.dof_names) != list(b.dof_names):
-        raise ValueError(f"{what}: {dof_difference(a.dof_names, b.dof_names, a_name, b_name)}")
-    if list(a.observed) != list(b.observed):
-        raise ValueError(f"{what}: {a_name} observes DoFs {list(a.observed)}, {b_name} "
-                         f"{list(b.observed)}")
-
-
-def _check_scoring(test, observed_fraction, label_samples) -> None:
-    """The checks of the scoring arguments shared by :func:`_evaluate` and
-    :func:`fitted_quality`."""
-    check_number("observed_fraction", observed_fraction, 0.0, 1.0, lower_open=True)
-    if label_samples is not None:
-        check_integer("label_samples", label_samples, 1)
-    if not test.inferred:
-        raise ValueError("the data set has no inferred DoFs: every DoF is observed")
-    _check_finite(test, "test")
-
-
 def _evaluate(train, test, model_factory, observed_fraction, levels,
-              label_samples=LABEL_SAMPLES) -> dict:
+              label_samples=LABEL_SAMPLES, fit_params=None) -> dict:
     """Fit once, and the raw per-demo numbers of the test demos (before aggregation)."""
-    _check_sets(train, test, observed_fraction, label_samples)
+    check_sets(train, test, observed_fraction, label_samples)
+    if fit_params is not None and not isinstance(fit_params, Mapping):
+        raise TypeError(f"fit_params must be a dict of keyword arguments of fit, e.g. "
+                        f"{{'labels': True}}, got {type(fit_params).__name__}")
     if isinstance(levels, Iterable) and not isinstance(levels, (str, bytes)):
         levels = list(levels)                 # (a generator is read once)
     zs = z_values(levels)
     model = _make_model(model_factory, train)
-    model.fit(train)
+    model.fit(train, **dict(fit_params or {}))
     return _score(model, train, test, observed_fraction, levels, zs, label_samples)
 
 
@@ -292,9 +255,9 @@ def fitted_quality(model, test: Demonstrations, train: Demonstrations | None = N
     model.check_fitted()
     for name, demos in (("test", test), ("train", train)):
         if demos is not None:
-            _check_same_dofs("fitted_quality: the demos must have the model's DoFs",
+            check_same_dofs("fitted_quality: the demos must have the model's DoFs",
                              f"the {name} demos", demos, "the model", model)
-    _check_scoring(test, observed_fraction, label_samples)
+    check_scoring(test, observed_fraction, label_samples)
     if isinstance(levels, Iterable) and not isinstance(levels, (str, bytes)):
         levels = list(levels)
     zs = z_values(levels)
@@ -340,7 +303,8 @@ def _aggregate(rows: dict) -> dict:
 def evaluate_quality(train: Demonstrations, test: Demonstrations,
                      model_factory: Callable[..., object], observed_fraction: float = 0.5,
                      levels: Sequence[float] = (0.5, 0.9, 0.95),
-                     label_samples: int | None = LABEL_SAMPLES) -> dict:
+                     label_samples: int | None = LABEL_SAMPLES,
+                     fit_params: Mapping | None = None) -> dict:
     """Fit ``model_factory()`` (or ``model_factory(train)``) on ``train`` and measure its
     predictions on ``test``.
 
@@ -354,6 +318,8 @@ def evaluate_quality(train: Demonstrations, test: Demonstrations,
         levels: central band levels for the coverage.
         label_samples: evenly spaced samples of each train demo's observed trajectory used
             to map components to labels (recognition accuracy); None: all samples.
+        fit_params: keyword arguments of the model's ``fit``, e.g. ``{"labels": True}``
+            (start EM from the training demos' task labels); default None: ``fit(train)``.
 
     Returns:
         dict with per-demo arrays ``rms_conditioned_per_demo``, ``rms_prior_per_demo``,
@@ -374,7 +340,7 @@ def evaluate_quality(train: Demonstrations, test: Demonstrations,
         the others says the miss is recognition's, not the band's profile.
     """
     return _aggregate(_evaluate(train, test, model_factory, observed_fraction, levels,
-                                label_samples))
+                                label_samples, fit_params))
 
 
 def combine_quality(results: Sequence[dict]) -> dict:
@@ -416,7 +382,8 @@ def combine_quality(results: Sequence[dict]) -> dict:
 def loo_quality(demos: Demonstrations, model_factory: Callable[..., object],
                 observed_fraction: float = 0.5,
                 levels: Sequence[float] = (0.5, 0.9, 0.95),
-                label_samples: int | None = LABEL_SAMPLES) -> dict:
+                label_samples: int | None = LABEL_SAMPLES,
+                fit_params: Mapping | None = None) -> dict:
     """Leave-one-out: M fits on M-1 demos, each evaluated on the demo left out.
 
     Args:
@@ -428,6 +395,8 @@ def loo_quality(demos: Demonstrations, model_factory: Callable[..., object],
         observed_fraction: as in :func:`evaluate_quality`.
         levels: ``(L,)`` central band levels for the coverage.
         label_samples: as in :func:`evaluate_quality`.
+        fit_params: as in :func:`evaluate_quality` (per-demo values such as a list of
+            labels would not match a fold's M-1 demos; ``{"labels": True}`` does).
 
     Returns:
         the keys of :func:`evaluate_quality`; per-demo arrays (length M) are in the order
@@ -443,5 +412,6 @@ def loo_quality(demos: Demonstrations, model_factory: Callable[..., object],
     for i in range(M):
         train = demos[[j for j in range(M) if j != i]]
         folds.append(_aggregate(_evaluate(train, demos[[i]], model_factory,
-                                          observed_fraction, levels, label_samples)))
+                                          observed_fraction, levels, label_samples,
+                                          fit_params)))
     return combine_quality(folds)
