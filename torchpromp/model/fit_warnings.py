@@ -22,6 +22,7 @@ from ..core.exceptions import (
 )
 from ..core.regularization import VARIANCE_FLOOR, floored_columns
 from ..data.demonstrations import Demonstrations
+from ..data.orientation import quaternion_messages
 from ..data.outliers import odd_demos, residual_outliers
 
 __all__ = ["LABEL_AGREEMENT", "MIN_EFFECTIVE_DEMOS", "Notes", "adjusted_rand_index",
@@ -44,7 +45,9 @@ def warn_data(dof_names: list, demos: Demonstrations, sums: torch.Tensor,
     conditioning on it does nothing. A demo in other units, or with a clock in other units,
     is named (:func:`~torchpromp.data.outliers.odd_demos`), and so is a demo whose samples
     set most of a DoF's noise estimate (:func:`~torchpromp.data.outliers.residual_outliers`),
-    and demos with fewer samples than basis functions (their weights are the ridge's).
+    and demos with fewer samples than basis functions (their weights are the ridge's), and
+    quaternion DoFs that switch between ``q`` and ``-q``
+    (:func:`~torchpromp.data.orientation.quaternion_messages`).
 
     Args:
         dof_names: the D DoF names.
@@ -79,7 +82,7 @@ def warn_data(dof_names: list, demos: Demonstrations, sums: torch.Tensor,
     messages = odd_demos(demos)
     if fitted is not None and not messages:     # a file in other units has odd residuals too
         messages = residual_outliers(demos, fitted)
-    for message in messages:
+    for message in messages + quaternion_messages(demos):
         warnings.warn(message, UserWarning, stacklevel=user_stacklevel())
 
 
