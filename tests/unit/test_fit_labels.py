@@ -182,3 +182,22 @@ def test_a_selection_says_only_the_chosen_candidates_label_disagreement(caplog):
     else:                                     # the K=1 candidate's message is a log record
         assert not said
         assert any("candidate K=1" in r.getMessage() for r in caplog.records)
+
+
+def test_a_labelled_task_that_owns_no_component_is_said():
+    import warnings
+
+    from torchpromp.model.fit_warnings import adjusted_rand_index, warn_label_disagreement
+
+    rng = np.random.default_rng(0)
+    names = ["plate"] * 20 + ["screw"] * 20 + ["tool"] * 2
+    demos = tp.Demonstrations([rng.normal(size=(12, 2)) for _ in names], observed=[0],
+                              labels=names)
+    # "tool" went into the plate component; a component of its own holds one odd screw
+    owner = torch.tensor([0] * 20 + [1] * 19 + [2] + [0, 0])
+    assert adjusted_rand_index(owner, demos.labels) >= 0.8        # the index does not see it
+    with pytest.warns(tp.LabelDisagreementWarning, match=r"'tool' \(2 demos\)"):
+        warn_label_disagreement(owner, demos, 3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        warn_label_disagreement(torch.tensor([0] * 20 + [1] * 20 + [2, 2]), demos, 3)

@@ -154,6 +154,28 @@ def test_a_flickering_marker_that_sets_the_noise_is_named_at_fit():
     assert residual_outliers(spike, _own_fits(spike)) == []
 
 
+def test_a_recording_left_running_is_told_about_its_length():
+    """Demo 7 recorded for 8x the median duration (the movement, then the human moving on):
+    20 basis functions cannot follow it, its residuals are named, and the message says how
+    long it is and that the rest or the extra time is to be cut."""
+    demos = tp.sim.two_agent(seed=0)
+    y, t = demos.trajectories[7], demos.times[7]
+    reps = 8
+    long_y = torch.cat([y + 0.05 * k * (k % 2) for k in range(reps)])
+    dt = float(t[1] - t[0])
+    long_t = t[0] + dt * torch.arange(len(long_y), dtype=t.dtype)
+    bad = _with(demos, 7, values=long_y, times=long_t)
+    msgs = [m for m in residual_outliers(bad, _own_fits(bad)) if m.startswith("demo 7 ")]
+    assert len(msgs) == 1
+    ratio = float(bad.durations[7] / bad.durations.median())
+    assert f"{ratio:.3g}x the median demo's" in msgs[0] and "trim_rest" in msgs[0]
+    # a flagged demo of ordinary length is not told about its length
+    y2 = demos.trajectories[7].clone()
+    y2[40:100:2, 13] += 0.11
+    (msg,) = residual_outliers(_with(demos, 7, values=y2), _own_fits(_with(demos, 7, values=y2)))
+    assert "It also lasts" not in msg
+
+
 def test_an_agent_at_rest_with_exact_fits_is_not_named():
     """A DoF fitted (almost) exactly by every demo but one, e.g. a robot at rest: residuals
     below 1e-6 of the DoF's variance are never named."""

@@ -43,6 +43,13 @@ def test_plot_posterior_draws_the_posterior_mean(fitted):
     np.testing.assert_allclose(line.get_ydata(), want[:, 0].numpy(), rtol=1e-12)
     assert f"component {int(post.component)}" in fig.get_suptitle()
     pyplot().close(fig)
+    # the task of the recognized component and its probability, when the fit knew them
+    k = int(post.component)
+    assert model.component_labels_ is not None
+    fig = plot_posterior(model, post, dofs=["r1"], n_points=10)
+    assert f"({model.component_labels_[k]}, p = {float(post.probs[k]):.2f})" in \
+        fig.get_suptitle()
+    pyplot().close(fig)
 
 
 def test_plot_posterior_observed_without_names_marks_the_models_observed_dofs(fitted):

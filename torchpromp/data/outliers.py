@@ -35,6 +35,7 @@ import torch
 
 __all__ = [
     "CLOCK_MIN_SAMPLES",
+    "LONG_DEMO",
     "MIN_DEMOS",
     "NOISE_SHARE",
     "ODD_FACTOR",
@@ -48,6 +49,9 @@ __all__ = [
 #: unit mistakes are 10^3 (mm/m, ms/s), 100 (cm) or 60 (min/s); real demos of one data
 #: set differ in scale and duration by far less
 ODD_FACTOR = 30.0
+#: a demo named by :func:`residual_outliers` that lasts this many times the median demo or
+#: more is told about its length too (rest, or a recording left running)
+LONG_DEMO = 3.0
 
 #: the fewest demos with which a median demo means something
 MIN_DEMOS = 4
@@ -252,6 +256,8 @@ def residual_outliers(demos, fitted: list, factor: float = ODD_FACTOR,
     flags = (ms > factor * med) & (pooled > share * without) & (without > 0) & enough
     names = list(demos.dof_names)
     out = []
+    durations = demos.durations.to(torch.float64)
+    median_duration = float(durations.median())
     for i in flags.any(1).nonzero().flatten().tolist():
         dofs = flags[i].nonzero().flatten().tolist()
         worst = max(dofs, key=lambda d: float(ms[i, d] / med[d].clamp_min(1e-300)))
@@ -267,8 +273,20 @@ def residual_outliers(demos, fitted: list, factor: float = ODD_FACTOR,
             f"{float(pooled[worst] / without[i, worst]):.3g}x over the other demos', which "
             "widens every band and weakens conditioning on it. Mark the bad samples NaN "
             "(with Demonstrations(..., missing='interpolate')) or "
-            "leave the demo out")
+            "leave the demo out" + _long_demo_note(float(durations[i]), median_duration))
     return out
+
+
+def _long_demo_note(duration: float, median: float) -> str:
+    """What to add to a residual message for a demo that lasts :data:`LONG_DEMO` times the
+    median or more (rest, or a recording left running: its N basis functions then spread
+    over far more than the movement, and the residuals come from there)."""
+    if not median > 0 or duration < LONG_DEMO * median:
+        return ""
+    return (f". It also lasts {duration:.3g} s, {duration / median:.3g}x the median demo's "
+            f"{median:.3g} s: rest before or after the movement, or a recording left "
+            "running? Cut the rest (tp.data.trim_rest, from_csv_dir(rest='trim'), "
+            "data.rest=trim) or the extra time")
 
 
 def clock_columns(demos, rtol: float = 1e-9) -> list[str]:

@@ -183,7 +183,7 @@ def adjusted_rand_index(a: torch.Tensor, b: torch.Tensor) -> float:
     return 1.0 if top == expected else (both - expected) / (top - expected)
 
 
-def warn_label_disagreement(owner: torch.Tensor, labels, n_components: int) -> float | None:
+def warn_label_disagreement(owner: torch.Tensor, demos, n_components: int) -> float | None:
     """Warn when the fitted components split the demos unlike their own task labels.
 
     ``fit`` does not use labels (the paper's setting), but demos often carry them for
@@ -194,17 +194,21 @@ def warn_label_disagreement(owner: torch.Tensor, labels, n_components: int) -> f
 
     One component fitted to demos of several labels is said too (a ``n_components``
     left at its default of 1 fits one Gaussian to every task, and recognition has nothing
-    to choose from).
+    to choose from), and so is a labelled task that is the majority of no component (it
+    can never be recognized; a task of 3 demos merged into another one's component still
+    leaves the index near 0.9).
 
     Args:
         owner: ``(M,)`` each demo's fitted component.
-        labels: ``(M,)`` the demos' labels, or None (nothing to compare).
+        demos: the M :class:`Demonstrations` (their ``labels`` and ``label_names``; no
+            labels: nothing to compare).
         n_components: K.
 
     Returns:
         the adjusted Rand index, or None when not compared (no labels, or another number
         of labels than components).
     """
+    labels, names = demos.labels, demos.label_names
     n_labels = 0 if labels is None else len(set(torch.as_tensor(labels).tolist()))
     ari, message = None, None
     if n_components == 1 and n_labels > 1:
@@ -222,6 +226,8 @@ def warn_label_disagreement(owner: torch.Tensor, labels, n_components: int) -> f
                 "DoFs that tell the tasks apart. fit(demos, labels=True) (train.py: "
                 "use_labels=true) starts EM from the labels; or fit on the DoFs that "
                 "differ between tasks")
+        else:
+            message = _unrecognizable(owner, labels, n_components, names)
     if message is not None:
         collecting = getattr(_COLLECTORS, "stack", None)
         if collecting:                                   # a candidate of a selection
@@ -229,3 +235,24 @@ def warn_label_disagreement(owner: torch.Tensor, labels, n_components: int) -> f
         else:
             warnings.warn(message, LabelDisagreementWarning, stacklevel=user_stacklevel())
     return ari
+
+
+def _unrecognizable(owner: torch.Tensor, labels, n_components: int, names) -> str | None:
+    """The message for labelled tasks that are the majority of no fitted component (as many
+    components as labels), or None."""
+    lab = torch.as_tensor(labels).long().cpu()
+    own = owner.long().cpu()
+    counts = torch.zeros(n_components, int(lab.max()) + 1, dtype=torch.long)
+    counts.index_put_((own, lab), torch.ones_like(lab), accumulate=True)
+    held = set(counts.argmax(-1)[counts.sum(-1) > 0].tolist())
+    lost = [t for t in sorted(set(lab.tolist())) if t not in held]
+    if not lost:
+        return None
+    said = ", ".join(f"{names[t] if names is not None else t!r} ({int((lab == t).sum())} "
+                     f"demos)" for t in lost)
+    return (f"labelled task(s) {said} are the majority of none of the {n_components} fitted "
+            "components: such a task is never recognized (its demos went to the components "
+            "of other tasks, or a component holds an odd demo of its own). fit(demos, "
+            "labels=True) (train.py: use_labels=true) starts EM from the labels; or record "
+            "more demos of it")
+

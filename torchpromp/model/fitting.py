@@ -239,7 +239,7 @@ class FittingMixin:
         record_partition(self, demos, log_resp.exp(), labels=self._start_labels,
                          names=self._start_names)
         if self.preset_ is None and getattr(self, "_start_labels", None) is None:
-            warn_label_disagreement(log_resp.argmax(-1), demos.labels, self.n_components)
+            warn_label_disagreement(log_resp.argmax(-1), demos, self.n_components)
         if self.selection_ is not None and self.timing_temperature == "auto":
             # after the final EM: the fold fits reuse the chosen values
             choice = calibrate_temperature(self, demos, W=W)

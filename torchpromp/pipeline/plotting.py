@@ -113,7 +113,8 @@ def _truth_columns(model, truth, names: list):
 
 def plot_posterior(model, post, dofs=None, truth=None, observed=None, n_points: int = 100,
                    query: int | None = None):
-    """Prior of the recognized component and the posterior (mean +- 2 std, Fig. 7).
+    """Prior of the recognized component and the posterior (mean +- 2 std, Fig. 7), titled
+    with the component and, when the fit knew the demos' tasks, its task and ``p(k | y*)``.
 
     Args:
         model: the fitted InteractionProMP ``post`` was conditioned on.
@@ -173,7 +174,11 @@ def plot_posterior(model, post, dofs=None, truth=None, observed=None, n_points: 
         ax.set_title(name, fontsize=9)
         ax.set_xlabel("phase z", fontsize=8)
     axes[0].legend(fontsize=7)
-    fig.suptitle(f"recognized component {k}", fontsize=9)
+    names = getattr(model, "component_labels_", None)            # the task, when known
+    probs = post.probs if query is None else post.probs[query]
+    task = (f" ({names[k]}, p = {float(probs[k]):.2f})"
+            if names is not None and names[k] is not None else "")
+    fig.suptitle(f"recognized component {k}{task}", fontsize=9)
     fig.tight_layout()
     return fig
 
