@@ -95,6 +95,14 @@ def test_train_summary_warns_when_conditioning_is_worse_than_the_prior():
     lines = summary_lines(out)
     assert [lvl for lvl, _ in lines] == [logging.INFO, logging.INFO]
     assert "from 3 held-out demos only" in lines[0][1]
+    # worse than the nearest neighbour, a band that holds 82 %: a warning each
+    out["val_baselines"].update(vs_nn=1.22, coverage_95=0.819)
+    out["n_val"] = 7
+    lines = summary_lines(out)
+    assert [lvl for lvl, _ in lines] == [logging.INFO, logging.WARNING, logging.WARNING,
+                                         logging.INFO]
+    assert "nearest training demo predicts better" in lines[1][1]
+    assert "95 % band is too narrow here (81.9 %)" in lines[2][1] and "**" not in lines[2][1]
 
 
 def test_a_sweep_run_folder_as_ckpt_path_says_to_quote_it(capsys):

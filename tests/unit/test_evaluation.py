@@ -318,6 +318,13 @@ def test_baselines_markdown_warns_when_conditioning_is_worse_than_the_prior():
     assert "1.2 x the RMS" in text and "worse than the task's mean" in text
     assert "coupling_shrinkage=1.0" in text and "70.0 %" in text
     assert baselines_markdown({"1.0": {"joint_rms": 0.1}}) == []
+    # worse than replaying the nearest training demo, a band too narrow: said as well
+    text = "\n".join(baselines_markdown({"0.3": {"conditioned_vs_prior": 0.9,
+                                                  "conditioned_vs_nn": 1.22,
+                                                  "coverage_95": 0.874}}))
+    assert "nearest training demo predicts better" in text
+    assert "band is too narrow here** (87.4 %)" in text and "worse than the task's" not in text
+    assert "too narrow" not in "\n".join(baselines_markdown(ok))
 
 
 # --------------------------------------------------------------------------- progress

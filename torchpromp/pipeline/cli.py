@@ -238,6 +238,12 @@ def summary_lines(out: dict) -> list[tuple[int, str]]:
                 f"{', or chance: few validation demos' if few else ''}); record more demos "
                 f"per task, or fit with model.coupling_shrinkage=1.0 to predict each task's "
                 f"mean")))
+        if b:                              # the nearest neighbour and the band (said above)
+            from torchpromp.pipeline.report import baseline_concerns
+
+            for concern in baseline_concerns(0.0, b.get("vs_nn"), b.get("coverage_95")):
+                lines.append((logging.WARNING, "validation: " + concern.replace("**", "")
+                              + (f" (from {n_val} held-out demos only)" if few else "")))
     loo = out.get("loocv")
     if loo:
         lines.append((logging.INFO, (

@@ -297,7 +297,7 @@ def _run_evaluation(cfg) -> dict:
     check_compatible(model, all_demos)
     split = str(cfg.eval.get("split", "val"))
     demos, idx = select_split(all_demos, record, split, ckpt)
-    from torchpromp.pipeline.report import evaluate_model, results_markdown
+    from torchpromp.pipeline.report import baseline_concerns, evaluate_model, results_markdown
 
     logger.info("evaluating %s on %d demos (eval.split=%s)", ckpt, len(demos), split)
     train_demos = _training_demos(record, all_demos, split)
@@ -321,6 +321,11 @@ def _run_evaluation(cfg) -> dict:
         noise={"obs_noise": [float(model.obs_noise_[d]) for d in model.observed],
                "meaning": "the fitted observation noise variance of each observed DoF "
                           "(conditioning's default, noise=None)"})
+    for f, e in (res.get("reconstruction") or {}).items():       # said in the log as well
+        if "conditioned_vs_prior" in e:
+            for concern in baseline_concerns(e["conditioned_vs_prior"],
+                                             e.get("conditioned_vs_nn"), e.get("coverage_95")):
+                logger.warning("observed %g %%: %s", 100 * float(f), concern.replace("**", ""))
     res["meaning"] = describe_results(res)
     _write_json(out_dir / "results.json", res)
     atomic_write_text(out_dir / "results.md", res["meaning"] + "\n" + results_markdown(res))

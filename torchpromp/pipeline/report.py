@@ -23,7 +23,8 @@ from torchpromp.pipeline.metrics import cartesian_metrics, joint_rms
 from torchpromp.pipeline.prediction import observation_indices, predict_inferred
 from torchpromp.pipeline.quality import fitted_quality
 
-__all__ = ["baselines_markdown", "evaluate_model", "results_markdown"]
+__all__ = ["COVERAGE_CONCERN", "baseline_concerns", "baselines_markdown", "evaluate_model",
+           "results_markdown"]
 
 logger = logging.getLogger(__name__)
 
@@ -322,10 +323,50 @@ def results_markdown(res: dict) -> str:
     return "\n".join(parts)
 
 
+#: a 95 % band that holds less than this of the truth is said to be too narrow
+COVERAGE_CONCERN = 0.90
+
+
+def baseline_concerns(vs_prior: float, vs_nn: float | None, coverage_95: float | None) -> list:
+    """What is worth a warning in one evaluation against the baselines: conditioning worse
+    than the recognized task's mean, worse than replaying the nearest training demo, or a
+    95 % band that holds less than :data:`COVERAGE_CONCERN` of the truth.
+
+    Args:
+        vs_prior: RMS of the conditioned prediction over the prior mean's.
+        vs_nn: over the nearest neighbour's, or None (no training demos).
+        coverage_95: the share of true values inside the 95 % band, or None.
+
+    Returns:
+        sentences (markdown emphasis marks the finding; empty: nothing to say).
+    """
+    out = []
+    if vs_prior > 1:
+        out.append("**Conditioning predicts worse than the task's mean here**: the "
+                   "coupling learned between the observed and the inferred DoFs does not "
+                   "hold for these demos (too few demos per task, or a coupling that is "
+                   "not there); record more demos per task, or fit with "
+                   "`coupling_shrinkage=1.0` to predict each task's mean.")
+    if vs_nn is not None and vs_nn > 1:
+        out.append("**Replaying the nearest training demo predicts better here**: with few "
+                   "demos per task, or when the task is not recognized from this part of "
+                   "the movement (see the recognition), the model's mean is further from "
+                   "these recordings than one recorded demo; record more demos per task, "
+                   "start EM from task labels (`use_labels=true`) when the fit mixes tasks.")
+    if coverage_95 is not None and coverage_95 < COVERAGE_CONCERN:
+        out.append(f"**The 95 % band is too narrow here** ({100 * coverage_95:.1f} %): these "
+                   "recordings vary more than the training demos showed (another person, "
+                   "other conditions), or their task was not recognized and the band is the "
+                   "wrong task's (`mode=\"mixture\"` gives the band of every task); do not "
+                   "plan with it as a 95 % band, record demos that show that variation.")
+    return out
+
+
 def baselines_markdown(reconstruction: dict) -> list:
     """What the baseline entries of :func:`evaluate_model` say, in words: is conditioning
     on the observed DoFs better than the recognized task's mean, and than replaying the
-    nearest training demo; do the 95 % bands hold 95 % of the truth.
+    nearest training demo; do the 95 % bands hold 95 % of the truth
+    (:func:`baseline_concerns`).
 
     Args:
         reconstruction: ``res["reconstruction"]``, ``{fraction: entries}``.
@@ -343,12 +384,8 @@ def baselines_markdown(reconstruction: dict) -> list:
         if "conditioned_vs_nn" in e:
             text += f" and {e['conditioned_vs_nn']:.3g} x that of the nearest training demo"
         text += f"; the predictive 95 % band holds {100 * c:.1f} % of the true values."
-        if r > 1:
-            text += (" **Conditioning predicts worse than the task's mean here**: the "
-                     "coupling learned between the observed and the inferred DoFs does not "
-                     "hold for these demos (too few demos per task, or a coupling that is "
-                     "not there); record more demos per task, or fit with "
-                     "`coupling_shrinkage=1.0` to predict each task's mean.")
+        for concern in baseline_concerns(r, e.get("conditioned_vs_nn"), c):
+            text += " " + concern
         lines.append(text)
     if not lines:
         return []
