@@ -308,10 +308,13 @@ def test_many_exact_observations_are_refused_before_the_innovation_is_formed(mod
     yb[:2, 3:] = float("nan")                  # queries 0 and 1: 3 samples, query 2: 12
     with pytest.raises(ValueError, match=r"12 observed entries .*\(query \(2,\)\)"):
         model.condition(zb, yb, noise=0.0)
-    # at most N exact entries of a DoF still condition exactly (through the points)
-    post = model.condition(zb[:2], yb[:2], noise=0.0)
-    mean = post.trajectory(z[:3], dofs=model.observed).mean                 # (2, 3, P)
-    torch.testing.assert_close(mean, y[:3].expand(2, 3, -1), atol=1e-6, rtol=0)
+    # at most N exact entries of a DoF still condition exactly (through the points; at
+    # phases apart: z[:3] above are 1e-4 apart, numerically one point, which is refused)
+    z3 = torch.tensor([0.1, 0.45, 0.8], dtype=z.dtype)
+    y3 = model.trajectory(z3).mean[0][:, model.observed]
+    post = model.condition(z3.expand(2, 3), y3.expand(2, 3, -1), noise=0.0)
+    mean = post.trajectory(z3, dofs=model.observed).mean                    # (2, 3, P)
+    torch.testing.assert_close(mean, y3.expand(2, 3, -1), atol=1e-6, rtol=0)
     # positions and velocities of one DoF together count: 5 + 5 > 8
     with pytest.raises(ValueError, match=r"10 observed entries"):
         model.condition(z[:5], y[:5], noise=0.0, velocities=torch.zeros(5, len(model.observed)),

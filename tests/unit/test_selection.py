@@ -77,7 +77,7 @@ def test_auto_is_deterministic_and_reported():
     assert a.reg_covar_ in (1e-3, 1e-2, 1e-1, 1.0)
     assert a.coupling_shrinkage_ in (0.0, 0.5, 0.9, 1.0)
     best = max(a.selection_.scores.values())
-    assert a.selection_.scores[a.selected_values()] == best
+    assert a.selection_.scores[a.selected_values()[:5]] == best       # [5]: pooling_
     # the chosen values survive a save/load round trip
     import pathlib
     import tempfile
@@ -129,7 +129,7 @@ def test_variance_scale_corrects_only_conditioned_variances(tmp_path):
     for c in (1.0, 2.0):
         m = tp.InteractionProMP(n_components=3, n_basis=10)
         m.preset_selection((0.1, 0.5, 5.0, None, c)).fit(demos)
-        assert m.variance_scale_ == c and m.selected_values()[-1] == c
+        assert m.variance_scale_ == c and m.selected_values()[4] == c
         post = m.condition(z[:40], y[:40])
         out[c] = (m, post, post.trajectory(z, dofs=m.inferred, predictive=False))
     (m1, p1, d1), (m2, p2, d2) = out[1.0], out[2.0]

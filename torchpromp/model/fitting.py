@@ -203,7 +203,7 @@ class FittingMixin:
                           f"own residual variance as the noise. Record more demos, or give "
                           f"both as numbers", DegenerateComponentWarning, stacklevel=3)
         self.coupling_shrinkage_, self.noise_scale_, self.selection_ = None, 1.0, None
-        self.shrinkage_, self.variance_scale_ = None, 1.0
+        self.shrinkage_, self.variance_scale_, self.pooling_ = None, 1.0, None
         self.timing_reg_scale_, self.timing_noise_scale_ = 1.0, 1.0
         self.timing_temperature_ = 1.0
         self.n_factors_ = None if self.n_factors == "auto" else self.n_factors

@@ -268,6 +268,7 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
                 f"reg_covar_={self.reg_covar_}, coupling_shrinkage_={self.coupling_shrinkage_},"
                 f"\n  {noise}, variance_scale_="
                 f"{self.variance_scale_:.3g}, timing_temperature_={self.timing_temperature_:.3g}"
+                f"{f', pooled prior {self.pooling_strength():g} demos' if self.n_components > 1 else ''}"
                 f"\n  fitted: {status}, lower bound {self.lower_bound_:.4g})")
 
     # ------------------------------------------------------------------ basis / weights

@@ -102,12 +102,16 @@ class RegularizationMixin:
 
     def pooling_strength(self) -> float:
         """Strength (pseudo-demos) of the pooled-covariance prior given to the fitted
-        mixture after EM (:func:`torchpromp.core.em_result.pooled_result`): ``POOLING_DEMOS`` with
-        ``reg_covar="auto"`` and a full or ``"diag"`` covariance, else 0 (a numeric
-        ``reg_covar`` keeps scikit-learn's M-step; low-rank types keep their structure)."""
+        mixture after EM (:func:`torchpromp.core.em_result.pooled_result`): with
+        ``reg_covar="auto"`` and a full or ``"diag"`` covariance, ``pooling_`` as the
+        held-out selection chose it (``POOLING_DEMOS`` or 0;
+        :func:`~torchpromp.model.selection.choose_pooling`), ``POOLING_DEMOS`` before a
+        choice; else 0 (a numeric ``reg_covar`` keeps scikit-learn's M-step; low-rank types
+        keep their structure)."""
         if self.reg_covar != "auto" or self.covariance_type in LOW_RANK_TYPES:
             return 0.0
-        return float(POOLING_DEMOS)
+        chosen = getattr(self, "pooling_", None)
+        return float(POOLING_DEMOS if chosen is None else chosen)
 
     def needs_selection(self) -> bool:
         """Whether :meth:`fit` chooses regularization from the data (an ``"auto"`` that is
@@ -116,10 +120,10 @@ class RegularizationMixin:
                                          or self.n_factors == "auto")
 
     def selected_values(self) -> tuple:
-        """``(reg_covar_, coupling_shrinkage_, noise scale, n_factors_, variance_scale_)``
-        of the last fit."""
+        """``(reg_covar_, coupling_shrinkage_, noise scale, n_factors_, variance_scale_,
+        pooling_)`` of the last fit."""
         return (self.reg_covar_, self.coupling_shrinkage_, self.noise_scale_, self.n_factors_,
-                self.variance_scale_)
+                self.variance_scale_, getattr(self, "pooling_", None))
 
     def timing_scales(self) -> tuple:
         """``(timing_reg_scale_, timing_noise_scale_, timing_temperature_)`` of the last fit:
@@ -141,9 +145,9 @@ class RegularizationMixin:
         demos); None restores the choice per fit.
 
         Args:
-            values: the up to 5 values of :meth:`selected_values` (``(reg_covar_,
-                coupling_shrinkage_, noise scale, n_factors_, variance_scale_)``; missing
-                trailing entries are None), or None to choose again in every fit.
+            values: the up to 6 values of :meth:`selected_values` (``(reg_covar_,
+                coupling_shrinkage_, noise scale, n_factors_, variance_scale_, pooling_)``;
+                missing trailing entries are None), or None to choose again in every fit.
             timing: up to 3 numbers of :meth:`timing_scales` (``(timing_reg_scale_,
                 timing_noise_scale_, timing_temperature_)``; missing ones are 1), or None
                 for ``(1, 1, 1)``.
@@ -151,12 +155,12 @@ class RegularizationMixin:
         Returns:
             ``self``.
         """
-        self.preset_ = None if values is None else tuple(values) + (None,) * (5 - len(values))
+        self.preset_ = None if values is None else tuple(values) + (None,) * (6 - len(values))
         timing = (1.0, 1.0) if timing is None else tuple(map(float, timing))
         self.preset_timing_ = timing + (1.0,) * (3 - len(timing))
         if self.preset_ is not None:
             (self.reg_covar_, self.coupling_shrinkage_, self.noise_scale_,
-             self.n_factors_, scale) = self.preset_
+             self.n_factors_, scale, self.pooling_) = self.preset_
             self.variance_scale_ = 1.0 if scale is None else float(scale)
             (self.timing_reg_scale_, self.timing_noise_scale_,
              self.timing_temperature_) = self.preset_timing_
@@ -200,8 +204,12 @@ class RegularizationMixin:
             ranks = factor_grid(W.shape[-1], W.shape[0]) if self.n_factors == "auto" \
                 else [self.n_factors]
             structures = {q: LowRankStructure(self.covariance_type, q) for q in ranks}
+        pool = float(POOLING_DEMOS) if self.reg_covar == "auto" and \
+            self.covariance_type not in LOW_RANK_TYPES else 0.0
         sel = select_regularization(self.layout(), demos, W, resp, unit.reg,
-                                    unit.residual_var, gen, fixed=fixed, structures=structures)
+                                    unit.residual_var, gen, fixed=fixed, structures=structures,
+                                    pooling=pool)
+        self.pooling_ = sel.pooling
         self.reg_covar_, self.coupling_shrinkage_ = sel.reg, sel.shrinkage
         self.noise_scale_, self.variance_scale_ = sel.noise, sel.variance_scale
         if sel.timing_reg is not None:
@@ -282,8 +290,10 @@ def log_choice(sel, fixed: dict) -> None:
     logger.log(logging.INFO if top and not _REPEATED["depth"] else logging.DEBUG,
                "regularization chosen by held-out likelihood: reg_covar_=%g, "
                "coupling_shrinkage_=%g, noise %g x the demos' residual variance, "
-               "variance_scale_=%g%s", sel.reg, sel.shrinkage, sel.noise, sel.variance_scale,
-               f" (at the top of its grid: {', '.join(top)})" if top else "")
+               "variance_scale_=%g%s%s", sel.reg, sel.shrinkage, sel.noise, sel.variance_scale,
+               f" (at the top of its grid: {', '.join(top)})" if top else "",
+               "" if getattr(sel, "pooling", None) is None
+               else f", pooled prior of {sel.pooling:g} demos")
     if "shrinkage" not in fixed and sel.shrinkage >= 1.0 and not _REPEATED["depth"]:
         logger.warning(
             "coupling_shrinkage_=1 chosen: the held-out demos showed no gain from the "

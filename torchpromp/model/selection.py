@@ -32,10 +32,12 @@ from dataclasses import dataclass, field
 import torch
 
 from ..core.cache_keys import version
-from ..core.mixture import coupling_factor, estimate_gaussian_parameters
+from ..core.linalg import LOG_2PI
+from ..core.mixture import coupling_factor, estimate_gaussian_parameters, pool_covariances
 from .layout import Layout
 from .selection_scoring import (
     batched_scores,
+    held_out_prediction,
     held_out_prefix_queries,
     predictive_score,
     scored_outputs,
@@ -89,6 +91,11 @@ class Selection:
         temperature_scores: ``{tau: mean held-out log score of the true timing}`` of the
             likelihood temperature of phase estimation (set by the fit after the final EM,
             :mod:`~torchpromp.model.timing_calibration`; empty when not chosen).
+        pooling: pseudo-demos of the pooled within-component covariance given to the
+            fitted mixture (:func:`~torchpromp.core.mixture.pool_covariances`): the
+            ``pooling`` asked for, or 0 where the components' own covariances scored
+            better at the chosen values (None: not chosen).
+        pooling_scores: ``{pooling: mean held-out log-density per entry}`` of the two.
     """
 
     reg: float
@@ -101,6 +108,8 @@ class Selection:
     timing_noise: float | None = None
     density_scores: dict = field(default_factory=dict)
     temperature_scores: dict = field(default_factory=dict)
+    pooling: float | None = None
+    pooling_scores: dict = field(default_factory=dict)
 
 
 def fold_ids(W: torch.Tensor, n_folds: int, generator: torch.Generator,
@@ -194,7 +203,8 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
                           generator: torch.Generator, n_folds: int = 4, n_points: int = 15,
                           reg_grid=REG_GRID, shrinkage_grid=SHRINKAGE_GRID,
                           noise_grid=NOISE_GRID, fixed: dict | None = None,
-                          structures: dict | None = None, scale_grid=SCALE_GRID) -> Selection:
+                          structures: dict | None = None, scale_grid=SCALE_GRID,
+                          pooling: float = 0.0) -> Selection:
     """Choose ``reg``, ``shrinkage``, ``noise`` and the variance scale by k-fold held-out
     predictive likelihood.
 
@@ -218,6 +228,9 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
             coupling) applied to each fold's scatter before the cross-DoF shrinkage; the
             rank is chosen with the other values.
         scale_grid: candidate variance scales ``c``.
+        pooling: pseudo-demos of the pooled prior the fit gives its mixture after EM
+            (0: none); at the chosen values, the folds' covariances with and without it
+            are scored, and the better is ``Selection.pooling`` (:func:`choose_pooling`).
 
     Returns:
         :class:`Selection`.
@@ -279,6 +292,11 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
     tied = [k for k, val in scores.items() if val >= top - TIE_TOLERANCE * max(1.0, abs(top))]
     best = max(tied, key=lambda key: (key[1], key[0], -(key[3] or 0), -key[4]))
     sel = Selection(best[0], best[1], best[2], scores, best[3], best[4])
+    if pooling > 0 and structures is None and resp.shape[-1] > 1:
+        covs = candidate_covariances(scatter, best[1], best[0], weight_var, D, N)
+        lay = noise_layout(layout, best[2], residual_var, best[4])
+        sel.pooling, sel.pooling_scores = choose_pooling(lay, logw, means, covs, nk, queries,
+                                                         pooling, n_entries)
     if density is not None:
         n_obs = max(sum(int(torch.isfinite(stacked[a][1]).sum()) for a in PREFIXES), 1)
         sel.density_scores = {(r, v): float(density[g, c]) / n_obs
@@ -293,6 +311,62 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
         sel.timing_reg, sel.timing_noise = max(
             (k for k, val in allowed.items() if val >= top - TIE_TOLERANCE * max(1.0, abs(top))))
     return sel
+
+
+def choose_pooling(layout: Layout, logw, means, covs, nk, queries: dict, pooling: float,
+                   n_entries: int) -> tuple:
+    """The pooled prior, or none: which predicts the held-out demos better at the chosen
+    values. With 5-10 demos per task the pooled within-component covariance (``pooling``
+    pseudo-demos, regularized discriminant analysis) keeps small components recognizable
+    and borrows the other tasks' coupling where a task's own is noise; with more demos per
+    task whose responses differ, it blends their couplings (a user probe, 15 demos per task
+    of 6 tasks: robot error 3-9x that of the components' own covariances). The pooled prior
+    stays unless the components' own covariances score better by more than one standard
+    error of the paired per-demo difference (the one-standard-error rule, Breiman et al.
+    1984: the own covariances are the less regularized model, and from 5-10 demos per task
+    their held-out edge is often noise).
+
+    Args:
+        layout: the layout at the chosen noise and variance scale.
+        logw: ``(F, K)`` log weights of the folds' components.
+        means: ``(F, K, d)``.
+        covs: ``(F, K, d, d)`` the folds' covariances at the chosen ``reg`` and shrinkage.
+        nk: ``(F, K)`` their effective demo counts.
+        queries: ``{prefix: [per-fold held-out queries]}`` (:func:`fold_queries`).
+        pooling: the pooled prior's weight in pseudo-demos (> 0).
+        n_entries: scored entries (the scores are per entry).
+
+    Returns:
+        ``(pooling or 0.0, {0.0: score, pooling: score})``, the scores per entry.
+    """
+    pooled = pool_covariances(covs, nk, pooling)
+    per_demo = {}
+    for key, cv in ((0.0, covs), (float(pooling), pooled)):
+        parts = []
+        for f in range(covs.shape[0]):
+            demo = None
+            for a in PREFIXES:
+                Z, V, Zs, truth = queries[a][f]
+                try:
+                    mean, var = held_out_prediction(layout, logw[f], means[f], cv[f], Z, V, Zs)
+                except (torch.linalg.LinAlgError, ValueError):
+                    mean = var = None
+                if mean is None:
+                    ll = torch.full(truth.shape[:1], -math.inf, dtype=truth.dtype)
+                else:
+                    r2 = (torch.nan_to_num(truth) - mean).pow(2) / var
+                    e = -0.5 * (r2 + var.log() + LOG_2PI)
+                    ll = torch.where(torch.isnan(truth), torch.zeros_like(e), e).sum((-1, -2))
+                demo = ll if demo is None else demo + ll
+            parts.append(demo)
+        per_demo[key] = torch.cat(parts).nan_to_num(nan=-math.inf)
+    own, pool = per_demo[0.0], per_demo[float(pooling)]
+    scores = {k: float(v.sum()) / max(n_entries, 1) for k, v in per_demo.items()}
+    diff = own - pool
+    if not bool(torch.isfinite(diff).all()):
+        return (0.0 if bool(torch.isfinite(own).all()) else float(pooling)), scores
+    se = float(diff.std(correction=1)) * math.sqrt(diff.numel()) if diff.numel() > 1 else 0.0
+    return (0.0 if float(diff.sum()) > se else float(pooling)), scores
 
 
 def candidate_covariances(structured, shrinkage: float, reg: float, weight_var, D: int,

@@ -82,6 +82,7 @@ def model_metadata(model) -> dict:
             "duration_log_std_": getattr(model, "duration_log_std_", None),
             **speed_fields(model), "component_labels_": label_field(model),
             "variance_scale_": float(getattr(model, "variance_scale_", 1.0)),
+            "pooling_": getattr(model, "pooling_", None),
             "noise_scale_": float(getattr(model, "noise_scale_", 1.0)),
             "timing_reg_scale_": float(getattr(model, "timing_reg_scale_", 1.0)),
             "timing_noise_scale_": float(getattr(model, "timing_noise_scale_", 1.0)),
@@ -306,6 +307,11 @@ def restore_metadata(fail, model, meta: dict) -> None:
         None if v is None else [float(x) for x in v] for v in speeds]
     model.component_labels_ = check_label_field(fail, meta.get("component_labels_"),
                                                 model.n_components)
+    pooling = meta.get("pooling_")                   # absent (older files): not chosen
+    if pooling is not None and (isinstance(pooling, bool) or not isinstance(
+            pooling, (int, float)) or not (math.isfinite(pooling) and pooling >= 0)):
+        fail("pooling_", f"must be null or a finite number >= 0, got {pooling!r}")
+    model.pooling_ = None if pooling is None else float(pooling)
     for name, low in (("variance_scale_", 1.0), ("noise_scale_", 0.0),   # absent: 1
                       ("timing_reg_scale_", 0.0), ("timing_noise_scale_", 0.0),
                       ("timing_temperature_", 0.0)):
