@@ -352,7 +352,8 @@ def choose_pooling(layout: Layout, logw, means, covs, nk, queries: dict, pooling
                 except (torch.linalg.LinAlgError, ValueError):
                     mean = var = None
                 if mean is None:
-                    ll = torch.full(truth.shape[:1], -math.inf, dtype=truth.dtype)
+                    ll = torch.full(truth.shape[:1], -math.inf, dtype=truth.dtype,
+                                    device=truth.device)
                 else:
                     r2 = (torch.nan_to_num(truth) - mean).pow(2) / var
                     e = -0.5 * (r2 + var.log() + LOG_2PI)
