@@ -304,6 +304,17 @@ def test_evaluate_model_reports_the_baselines(tmp_path):
         e["conditioned_vs_prior"], e["conditioned_vs_nn"], e["coverage_95"])
     md = (tmp_path / "results.md").read_text()
     assert "## Against the baselines" in md and "nearest training demo" in md
+    # the RMS per inferred DoF: with one inferred DoF it is the joint RMS itself
+    names = [model.dof_names[d] for d in model.inferred]
+    assert list(e["rms_per_dof"]) == names == ["r1", "r2"]
+    assert "RMS per inferred DoF (each in its own units): r1 " in md
+    # with one inferred DoF it is the joint RMS itself
+    one = [tp.Demonstrations([y[:, :2] for y in d.trajectories], d.times, dof_names=["h", "r1"],
+                             observed=[0], labels=d.labels) for d in (train, test)]
+    m1 = tp.InteractionProMP(n_components=2, **KW).fit(one[0])
+    e1 = evaluate_model(m1, one[1], evaluations=("reconstruction",), out_dir=tmp_path / "one",
+                        fractions=(0.5,))["reconstruction"]["0.5"]
+    assert e1["rms_per_dof"]["r1"] == pytest.approx(e1["joint_rms"], rel=1e-12)
     # without training demos: no nearest-neighbour entries
     res = evaluate_model(model, test, evaluations=("reconstruction",), out_dir=tmp_path,
                          fractions=(0.5,))

@@ -186,6 +186,10 @@ def _reconstruction(model, demos, train_demos, preds, robot, res) -> dict:
     for f, p in preds.items():
         r = joint_rms(p.mean, truths)
         entry = {"joint_rms": float(r.mean()), "joint_rms_std": float(r.std(unbiased=False))}
+        # per inferred DoF (their units differ: joints, a gripper), the mean of per-demo RMS
+        per_dof = torch.stack([(m - t).pow(2).mean(0).sqrt() for m, t in zip(p.mean, truths)])
+        entry["rms_per_dof"] = {model.dof_names[d]: float(v)
+                                for d, v in zip(model.inferred, per_dof.mean(0))}
         quality[f] = fitted_quality(model, demos, train_demos, f, levels=(0.5, 0.9, 0.95))
         entry.update(_baselines(quality[f]))
         if rob is not None:
@@ -386,6 +390,9 @@ def baselines_markdown(reconstruction: dict) -> list:
         text += f"; the predictive 95 % band holds {100 * c:.1f} % of the true values."
         for concern in baseline_concerns(r, e.get("conditioned_vs_nn"), c):
             text += " " + concern
+        if e.get("rms_per_dof"):
+            text += " RMS per inferred DoF (each in its own units): " + ", ".join(
+                f"{name} {v:.3g}" for name, v in e["rms_per_dof"].items()) + "."
         lines.append(text)
     if not lines:
         return []
