@@ -297,8 +297,15 @@ def test_evaluate_round_trip(trained, tmp_path):
         expected = json.loads(json.dumps(ref[key]))
         assert expected.keys() == res[key].keys()
         for k, v in expected.items():
-            assert res[key][k] == (pytest.approx(v, rel=1e-9, abs=1e-12)
-                                   if isinstance(v, dict) else v), (key, k)
+            if isinstance(v, dict):                  # one level more: rms_per_dof
+                v = {n: x for n, x in v.items() if not isinstance(x, dict)}
+                for n, x in expected[k].items():
+                    if isinstance(x, dict):
+                        assert res[key][k][n] == pytest.approx(x, rel=1e-9, abs=1e-12), (k, n)
+            got = {n: x for n, x in res[key][k].items() if not isinstance(x, dict)} \
+                if isinstance(v, dict) else res[key][k]
+            assert got == (pytest.approx(v, rel=1e-9, abs=1e-12)
+                           if isinstance(v, dict) else v), (key, k)
     assert res["rms"] == pytest.approx(ref["reconstruction"]["1.0"]["joint_rms"], rel=1e-9)
     assert res["recognition_accuracy"] == ref["recognition_accuracy"]
     # the baselines: the conditioned RMS of fitted_quality is the report's joint RMS, and
