@@ -47,9 +47,8 @@ def quaternion_groups(demos: Demonstrations) -> list[list[int]]:
         cols = list(range(d, d + 4))
         unit = all(bool(((y[:, cols].to(torch.float64).norm(dim=-1) - 1).abs()
                          <= NORM_TOLERANCE).all()) for y in demos.trajectories)
-        moves = all(any(bool((y[:, c] != y[:1, c]).any()) for y in demos.trajectories)
-                    for c in cols)
-        if unit and moves:
+        if unit and all(any(bool((y[:, c] != y[:1, c]).any()) for y in demos.trajectories)
+                        for c in cols):                                  # each one moves
             out.append(cols)
             d += 4
         else:
@@ -59,7 +58,8 @@ def quaternion_groups(demos: Demonstrations) -> list[list[int]]:
 
 def _signs(q: torch.Tensor) -> torch.Tensor:
     """``(T,)`` +-1 that make ``q (T, 4)`` continuous: each sample's sign chosen for a
-    non-negative dot product with the previous (already corrected) sample."""
+    non-negative dot product with the previous (already corrected) sample; the first is
+    always +1."""
     dots = (q[1:] * q[:-1]).sum(-1)
     flips = torch.cat([dots.new_zeros(1, dtype=torch.long), (dots < 0).long()])
     return 1.0 - 2.0 * (flips.cumsum(0) % 2).to(q.dtype)
@@ -86,10 +86,9 @@ def quaternion_messages(demos: Demonstrations) -> list[str]:
             if bool((dots < 0).any()):
                 k = int((dots < 0).nonzero()[0]) + 1
                 flipped.append((i, int((dots < 0).sum()), k, float(t[k])))
-            first = q[0] * _signs(q)[0]
-            if ref is None:
-                ref = first
-            elif float(first @ ref) < 0:
+            if ref is None:                  # the first sample keeps its sign (_signs)
+                ref = q[0]
+            elif float(q[0] @ ref) < 0:
                 other.append(i)
         if not flipped and not other:
             continue
@@ -141,9 +140,8 @@ def continuous_quaternions(demos: Demonstrations, dofs=None,
     trajs = [y.clone() for y in demos.trajectories]
     for cols in groups:
         ref = None
-        if reference is not None:
-            q0 = reference.trajectories[0][:, cols]
-            ref = (q0 * _signs(q0.to(torch.float64)).to(q0.dtype)[:, None])[0]
+        if reference is not None:            # its first sample keeps its sign (_signs)
+            ref = reference.trajectories[0][0, cols]
         for y in trajs:
             q = y[:, cols]
             q = q * _signs(q.to(torch.float64)).to(q.dtype)[:, None]

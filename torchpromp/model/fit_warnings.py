@@ -24,6 +24,7 @@ from ..core.regularization import VARIANCE_FLOOR, floored_columns
 from ..data.demonstrations import Demonstrations
 from ..data.orientation import quaternion_messages
 from ..data.outliers import odd_demos, residual_outliers
+from .partition import component_labels
 
 __all__ = ["LABEL_AGREEMENT", "MIN_EFFECTIVE_DEMOS", "Notes", "adjusted_rand_index",
            "collect_degenerate", "warn_data", "warn_degenerate", "warn_label_disagreement"]
@@ -239,12 +240,13 @@ def warn_label_disagreement(owner: torch.Tensor, demos, n_components: int) -> fl
 
 def _unrecognizable(owner: torch.Tensor, labels, n_components: int, names) -> str | None:
     """The message for labelled tasks that are the majority of no fitted component (as many
-    components as labels), or None."""
+    components as labels; :func:`~torchpromp.model.partition.component_labels` of the hard
+    partition), or None."""
     lab = torch.as_tensor(labels).long().cpu()
-    own = owner.long().cpu()
-    counts = torch.zeros(n_components, int(lab.max()) + 1, dtype=torch.long)
-    counts.index_put_((own, lab), torch.ones_like(lab), accumulate=True)
-    held = set(counts.argmax(-1)[counts.sum(-1) > 0].tolist())
+    hard = torch.nn.functional.one_hot(owner.long().cpu(), n_components).to(torch.float64)
+    held = set(component_labels(hard.log()[None], torch.ones(1, lab.numel(),
+                                                               dtype=torch.float64),
+                                lab)[0].tolist())
     lost = [t for t in sorted(set(lab.tolist())) if t not in held]
     if not lost:
         return None
@@ -255,4 +257,3 @@ def _unrecognizable(owner: torch.Tensor, labels, n_components: int, names) -> st
             "of other tasks, or a component holds an odd demo of its own). fit(demos, "
             "labels=True) (train.py: use_labels=true) starts EM from the labels; or record "
             "more demos of it")
-

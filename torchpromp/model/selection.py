@@ -32,14 +32,13 @@ from dataclasses import dataclass, field
 import torch
 
 from ..core.cache_keys import version
-from ..core.linalg import LOG_2PI
 from ..core.mixture import coupling_factor, estimate_gaussian_parameters, pool_covariances
 from .layout import Layout
 from .selection_scoring import (
     batched_scores,
-    held_out_prediction,
     held_out_prefix_queries,
     predictive_score,
+    predictive_scores,
     scored_outputs,
     stack_folds,
 )
@@ -340,27 +339,10 @@ def choose_pooling(layout: Layout, logw, means, covs, nk, queries: dict, pooling
         ``(pooling or 0.0, {0.0: score, pooling: score})``, the scores per entry.
     """
     pooled = pool_covariances(covs, nk, pooling)
-    per_demo = {}
-    for key, cv in ((0.0, covs), (float(pooling), pooled)):
-        parts = []
-        for f in range(covs.shape[0]):
-            demo = None
-            for a in PREFIXES:
-                Z, V, Zs, truth = queries[a][f]
-                try:
-                    mean, var = held_out_prediction(layout, logw[f], means[f], cv[f], Z, V, Zs)
-                except (torch.linalg.LinAlgError, ValueError):
-                    mean = var = None
-                if mean is None:
-                    ll = torch.full(truth.shape[:1], -math.inf, dtype=truth.dtype,
-                                    device=truth.device)
-                else:
-                    r2 = (torch.nan_to_num(truth) - mean).pow(2) / var
-                    e = -0.5 * (r2 + var.log() + LOG_2PI)
-                    ll = torch.where(torch.isnan(truth), torch.zeros_like(e), e).sum((-1, -2))
-                demo = ll if demo is None else demo + ll
-            parts.append(demo)
-        per_demo[key] = torch.cat(parts).nan_to_num(nan=-math.inf)
+    per_demo = {key: torch.cat([sum(predictive_scores(layout, logw[f], means[f], cv[f],
+                                                      *queries[a][f]) for a in PREFIXES)
+                                for f in range(covs.shape[0])])
+                for key, cv in ((0.0, covs), (float(pooling), pooled))}
     own, pool = per_demo[0.0], per_demo[float(pooling)]
     scores = {k: float(v.sum()) / max(n_entries, 1) for k, v in per_demo.items()}
     diff = own - pool

@@ -105,8 +105,38 @@ def held_out_prediction(layout: Layout, log_weights, means, covs, Z, V, Zs):
     return dist.mean, dist.var.clamp_min(torch.finfo(means.dtype).tiny)
 
 
+def predictive_scores(layout: Layout, log_weights, means, covs, Z, V, Zs,
+                      truth) -> torch.Tensor:
+    """Held-out predictive log-densities of the inferred DoFs, summed per held-out demo.
+
+    Args:
+        layout: the layout, with the noise to use in ``obs_noise`` / ``residual_var``.
+        log_weights: ``(K,)``.
+        means: ``(K, d)``.
+        covs: ``(K, d, d)``.
+        Z: ``(B, n)`` phases of the observations (padding holds valid phases).
+        V: ``(B, n, P)`` observed values, NaN = padding.
+        Zs: ``(B, n_s)`` phases of the scored entries.
+        truth: ``(B, n_s, Q)`` inferred values, NaN = padding.
+
+    Returns:
+        ``(B,)``: each demo's sum over its present entries of ``log N(truth; mean, var)``;
+        ``-inf`` for every demo when the conditioning is numerically impossible, and where
+        a sum is not finite.
+    """
+    try:
+        mean, var = held_out_prediction(layout, log_weights, means, covs, Z, V, Zs)
+    except (torch.linalg.LinAlgError, ValueError):
+        return torch.full(truth.shape[:1], -math.inf, dtype=truth.dtype, device=truth.device)
+    r2 = (torch.nan_to_num(truth) - mean).pow(2) / var
+    ll = -0.5 * (r2 + var.log() + LOG_2PI)
+    out = torch.where(torch.isnan(truth), torch.zeros_like(ll), ll).sum((-1, -2))
+    return out.nan_to_num(nan=-math.inf, posinf=-math.inf)
+
+
 def predictive_score(layout: Layout, log_weights, means, covs, Z, V, Zs, truth) -> float:
-    """Sum of held-out predictive log-densities of the inferred DoFs.
+    """Sum of held-out predictive log-densities of the inferred DoFs
+    (:func:`predictive_scores` over the demos).
 
     Args:
         layout: the layout, with the noise to use in ``obs_noise`` / ``residual_var``.
@@ -122,14 +152,7 @@ def predictive_score(layout: Layout, log_weights, means, covs, Z, V, Zs, truth) 
         the sum over present entries of ``log N(truth; mean, var)``, or ``-inf`` when the
         conditioning is numerically impossible.
     """
-    try:
-        mean, var = held_out_prediction(layout, log_weights, means, covs, Z, V, Zs)
-    except (torch.linalg.LinAlgError, ValueError):
-        return -math.inf
-    ok = ~torch.isnan(truth)
-    r2 = (torch.nan_to_num(truth) - mean).pow(2) / var
-    ll = -0.5 * (r2 + var.log() + LOG_2PI)
-    val = float(ll[ok].sum())
+    val = float(predictive_scores(layout, log_weights, means, covs, Z, V, Zs, truth).sum())
     return val if math.isfinite(val) else -math.inf
 
 
