@@ -135,23 +135,9 @@ def predictive_scores(layout: Layout, log_weights, means, covs, Z, V, Zs,
 
 
 def predictive_score(layout: Layout, log_weights, means, covs, Z, V, Zs, truth) -> float:
-    """Sum of held-out predictive log-densities of the inferred DoFs
-    (:func:`predictive_scores` over the demos).
-
-    Args:
-        layout: the layout, with the noise to use in ``obs_noise`` / ``residual_var``.
-        log_weights: ``(K,)``.
-        means: ``(K, d)``.
-        covs: ``(K, d, d)``.
-        Z: ``(B, n)`` phases of the observations (padding holds valid phases).
-        V: ``(B, n, P)`` observed values, NaN = padding.
-        Zs: ``(B, n_s)`` phases of the scored entries.
-        truth: ``(B, n_s, Q)`` inferred values, NaN = padding.
-
-    Returns:
-        the sum over present entries of ``log N(truth; mean, var)``, or ``-inf`` when the
-        conditioning is numerically impossible.
-    """
+    """Sum of held-out predictive log-densities of the inferred DoFs: the sum over the demos
+    of :func:`predictive_scores` (the same arguments), or ``-inf`` when the conditioning is
+    numerically impossible."""
     val = float(predictive_scores(layout, log_weights, means, covs, Z, V, Zs, truth).sum())
     return val if math.isfinite(val) else -math.inf
 
