@@ -68,6 +68,10 @@ def test_presets_and_files_carry_the_multiples(two_agent, tmp_path):
     old.preset_selection(model.selected_values()[:6]).fit(demos)
     assert old.recording_noise_scale_ is None
     assert torch.allclose(old.residual_var_, old.obs_noise_, rtol=1e-12, atol=0)
+    # a preset that does not fit the data is named
+    bad = tp.InteractionProMP(n_components=3, n_basis=10)
+    with pytest.raises(ValueError, match="recording_noise_scale_.*12 positive numbers"):
+        bad.preset_selection(model.selected_values()[:6] + ((1.0, 2.0),)).fit(demos)
 
 
 def _big_lab():

@@ -138,12 +138,20 @@ class RegularizationMixin:
 
         Returns:
             ``(D,)``.
+
+        Raises:
+            ValueError: ``recording_noise_scale_`` (e.g. the 7th value given to
+                :meth:`preset_selection`) is not one positive number per inferred DoF.
         """
         out = torch.full_like(like, float(self.noise_scale_))
         rec = getattr(self, "recording_noise_scale_", None)
         if rec is not None:
-            out[list(self.inferred)] = torch.as_tensor(rec, dtype=like.dtype,
-                                                       device=like.device)
+            inf = list(self.inferred)
+            r = torch.as_tensor(rec, dtype=like.dtype, device=like.device).reshape(-1)
+            if r.numel() != len(inf) or not bool((torch.isfinite(r) & (r > 0)).all()):
+                raise ValueError(f"recording_noise_scale_: expected {len(inf)} positive "
+                                 f"numbers (one per inferred DoF), got {rec!r}")
+            out[inf] = r
         return out
 
     def timing_scales(self) -> tuple:
