@@ -82,28 +82,23 @@ def predictive_scores(layout: Layout, log_weights, means, covs, Z, V, Zs,
         mean, var = held_out_prediction(layout, log_weights, means, covs, Z, V, Zs)
     except (torch.linalg.LinAlgError, ValueError):
         return torch.full(truth.shape[:1], -math.inf, dtype=truth.dtype, device=truth.device)
-    r2 = (torch.nan_to_num(truth) - mean).pow(2) / var
-    ll = -0.5 * (r2 + var.log() + LOG_2PI)
-    out = torch.where(torch.isnan(truth), torch.zeros_like(ll), ll).sum((-1, -2))
+    out = _entry_log_density(truth, mean, var).sum((-1, -2))
     return out.nan_to_num(nan=-math.inf, posinf=-math.inf)
+
+
+def _entry_log_density(truth, mean, var) -> torch.Tensor:
+    """``log N(truth; mean, var)`` per entry (broadcast), 0 where ``truth`` is NaN."""
+    ll = -0.5 * ((torch.nan_to_num(truth) - mean).pow(2) / var + var.log() + LOG_2PI)
+    return torch.where(torch.isnan(truth), torch.zeros_like(ll), ll)
 
 
 def predictive_dof_scores(layout: Layout, log_weights, means, covs, Z, V, Zs, truth,
                           recording) -> torch.Tensor:
     """Held-out predictive log-densities of each inferred DoF under each candidate noise
-    of a new recording (the per-candidate form of :func:`batched_scores`' last two axes).
-
-    Args:
-        layout: the layout, with the observation noise in ``obs_noise`` (its
-            ``residual_var`` is replaced by each candidate).
-        log_weights: ``(K,)``.
-        means: ``(K, d)``.
-        covs: ``(K, d, d)``.
-        Z: ``(B, n)`` phases of the observations (padding holds valid phases).
-        V: ``(B, n, P)`` observed values, NaN = padding.
-        Zs: ``(B, n_s)`` phases of the scored entries.
-        truth: ``(B, n_s, Q)`` inferred values, NaN = padding.
-        recording: ``(U, Q)`` the candidate recording noises of the inferred DoFs.
+    of a new recording: the per-candidate form of :func:`batched_scores`' last two axes.
+    The arguments are those of :func:`predictive_scores` (``layout`` gives the observation
+    noise; its ``residual_var`` is replaced by each candidate) and ``recording``, ``(U, Q)``
+    the candidate recording noises of the inferred DoFs.
 
     Returns:
         ``(U, Q)`` sums over the demos and phases of ``log N(truth; mean, var)``;
@@ -115,8 +110,7 @@ def predictive_dof_scores(layout: Layout, log_weights, means, covs, Z, V, Zs, tr
     except (torch.linalg.LinAlgError, ValueError):
         return torch.full(recording.shape, -math.inf, dtype=truth.dtype, device=truth.device)
     var = var[None] + recording[:, None, None, :]                       # (U, B, n_s, Q)
-    ll = -0.5 * ((torch.nan_to_num(truth) - mean).pow(2) / var + var.log() + LOG_2PI)
-    out = torch.where(torch.isnan(truth), torch.zeros_like(ll), ll).sum((1, 2))
+    out = _entry_log_density(truth, mean, var).sum((1, 2))
     return out.nan_to_num(nan=-math.inf, posinf=-math.inf)
 
 
