@@ -184,10 +184,7 @@ def test_model_single_component_uses_the_analytic_estimate(demos, method, tmp_pa
     assert m.selection_.noise == m.noise_scale_
     assert {k[:2] for k in m.selection_.scores} == {(ANALYTIC_FLOOR, 0.0)}
     assert m.noise_scale_ in NOISE_GRID
-    # both scaled by it, a new recording's noise by each inferred DoF's own multiple
-    assert m.recording_noise_scale_ == m.selection_.recording_noise
-    torch.testing.assert_close(m.residual_var_, m.recording_scales(m.obs_noise_)
-                               * m.obs_noise_ / m.noise_scale_)
+    torch.testing.assert_close(m.obs_noise_, m.residual_var_)     # both scaled by it
     # save / load keeps the intensities and the predictions
     m.save(tmp_path / "m.pt")
     m2 = tp.InteractionProMP.load(tmp_path / "m.pt")

@@ -13,14 +13,16 @@ import torch
 
 import torchpromp as tp
 from tests.conftest import human_robot_traces
-from torchpromp.core.interpolation import interpolate
 from torchpromp.core.noise_grid import condition_noise_grid
 from torchpromp.model import selection_scoring
-from torchpromp.model.held_out_queries import held_out_prefix_queries, held_out_queries, stack_folds
-from torchpromp.model.selection import candidate_covariances, noise_layout, recording_multiples
+from torchpromp.model.selection import candidate_covariances, noise_layout
 from torchpromp.model.selection_scoring import (
     batched_scores,
+    held_out_prefix_queries,
+    held_out_queries,
+    interpolate,
     predictive_score,
+    stack_folds,
 )
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -88,9 +90,6 @@ def test_chunked_candidates_equal_the_per_candidate_loop(K, prefix, ragged, monk
                                       *stack_folds(queries), noise_grid, scale_grid))
     for res in results[1:]:
         assert torch.allclose(res, results[0], rtol=1e-12, atol=1e-12)
-    Q = len(lay.inferred)
-    assert results[0].shape == (len(scale_grid), len(noise_grid), len(grid), len(noise_grid), Q)
-    pick = torch.arange(Q) % len(noise_grid)          # another recording multiple per DoF
     for c, (r, s) in enumerate(grid):
         covs = candidate_covariances(scatter, s, r, weight_var, D, N)
         for i, scale in enumerate(scale_grid):
@@ -98,15 +97,7 @@ def test_chunked_candidates_equal_the_per_candidate_loop(K, prefix, ragged, monk
                 lay_v = noise_layout(lay, v, residual, scale)
                 ref = sum(predictive_score(lay_v, logw[f], means[f], covs[f], *queries[f])
                           for f in range(F))
-                got = float(results[0][i, j, c, j].sum())      # every DoF's recording at v
-                assert got == pytest.approx(ref, rel=1e-9, abs=1e-9)
-                # each DoF's own recording multiple: the DoFs' sums are separable
-                rec = recording_multiples(lay, v, [noise_grid[k] for k in pick])
-                lay_u = noise_layout(lay, v, residual, scale, rec)
-                ref = sum(predictive_score(lay_u, logw[f], means[f], covs[f], *queries[f])
-                          for f in range(F))
-                got = float(results[0][i, j, c, pick, torch.arange(Q)].sum())
-                assert got == pytest.approx(ref, rel=1e-9, abs=1e-9)
+                assert float(results[0][i, j, c]) == pytest.approx(ref, rel=1e-9, abs=1e-9)
 
 
 #: ``selected_values()`` of ``InteractionProMP(n_components=K, random_state=0)`` on the

@@ -14,16 +14,16 @@ import torch
 import torchpromp as tp
 from tests.conftest import human_robot_traces
 from torchpromp.core.trajectory import mixture_moments, moment_match
-from torchpromp.model import held_out_queries as held_out_queries_module
-from torchpromp.model import selection
-from torchpromp.model.held_out_queries import held_out_queries, stack_folds
+from torchpromp.model import selection, selection_scoring
 from torchpromp.model.selection import candidate_covariances, noise_layout
 from torchpromp.model.selection_scoring import (
     batched_scores,
     block_index,
+    held_out_queries,
     mixture_log_density,
     predictive_score,
     scored_outputs,
+    stack_folds,
 )
 
 pytestmark = pytest.mark.usefixtures("one_thread")
@@ -102,7 +102,7 @@ def test_uncoupled_candidates_equal_the_per_candidate_loop(K, P, prefix, ragged,
                 lay_v = noise_layout(lay, v, residual, scale)
                 ref = sum(predictive_score(lay_v, logw[f], means[f], covs[f], *queries[f])
                           for f in range(len(queries)))
-                assert float(got[i, j, c, j].sum()) == pytest.approx(ref, rel=1e-9, abs=1e-9)
+                assert float(got[i, j, c]) == pytest.approx(ref, rel=1e-9, abs=1e-9)
 
 
 def test_shared_scored_outputs_equal_recomputed():
@@ -130,7 +130,7 @@ def test_unscored_nonfinite_entries_are_left_out():
     lay = tp.InteractionProMP(n_components=1, n_basis=4, reg_covar=1e-2,
                               obs_noise=1e-3).fit(demos_for_scoring()).layout()
     corrected = [dataclasses.replace(lay, conditional_scale=s) for s in (1.0, 2.0)]
-    recording = 0.1 * torch.ones(2, X, dtype=F64)
+    recording = 0.1 * torch.ones(G, 1, 1, 1, X, dtype=F64)
     target = torch.randn(F, B, X, generator=g, dtype=F64)
     ok = torch.ones(F, B, X, dtype=torch.bool)
     ok[1, 2, 3] = False
@@ -151,7 +151,7 @@ def test_fold_queries_shared_until_a_demo_changes():
     assert selection.fold_queries(lay, demos, folds, 8) is first
     for a, qs in first[0].items():
         for q, f in zip(qs, folds):
-            for x, y in zip(q, held_out_queries_module.held_out_prefix_queries(
+            for x, y in zip(q, selection_scoring.held_out_prefix_queries(
                     lay, demos, f, 8, (a,))[0]):
                 assert torch.equal(x, y)
     demos.trajectories[3].add_(1.0)                      # in place: rebuilt

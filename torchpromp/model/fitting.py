@@ -65,8 +65,6 @@ class FittingMixin:
 
     #: the chosen multiple of ``residual_var_`` that is the default observation noise
     noise_scale_: float = 1.0
-    #: the inferred DoFs' chosen multiples of it as recording noise (None: noise_scale_)
-    recording_noise_scale_ = None
     #: the chosen correction c of conditioned variances (:meth:`Layout.conditional_var`)
     variance_scale_: float = 1.0
     #: the timing model's ``reg`` and noise relative to the model's own (chosen by
@@ -82,10 +80,12 @@ class FittingMixin:
     #: the rank of a low-rank covariance type used by the last fit (None: not low rank)
     n_factors_ = None
     #: std of the log demo durations, pooled within the components (the speed and start
-    #: priors of phase estimation; None: unknown); each component's speed prior, centre and
-    #: spread of log alpha (None: shared prior); per-component analytic shrinkage
-    #: intensities (reg_covar="ledoit_wolf" / "oas")
-    duration_log_std_ = speed_log_means_ = speed_log_stds_ = shrinkage_ = None
+    #: priors of phase estimation); None: unknown
+    duration_log_std_ = None
+    #: each component's speed prior, centre and spread of log alpha (None: shared prior)
+    speed_log_means_ = speed_log_stds_ = None
+    #: per-component analytic shrinkage intensities (reg_covar="ledoit_wolf" / "oas")
+    shrinkage_ = None
 
     def _as_demos(self, demos, observed=None, dof_names=None, times=None) -> Demonstrations:
         if isinstance(demos, Demonstrations):
@@ -204,8 +204,8 @@ class FittingMixin:
                           f"both as numbers", DegenerateComponentWarning, stacklevel=3)
         self.coupling_shrinkage_, self.noise_scale_, self.selection_ = None, 1.0, None
         self.shrinkage_, self.variance_scale_, self.pooling_ = None, 1.0, None
-        self.recording_noise_scale_ = None
-        self.timing_reg_scale_ = self.timing_noise_scale_ = self.timing_temperature_ = 1.0
+        self.timing_reg_scale_, self.timing_noise_scale_ = 1.0, 1.0
+        self.timing_temperature_ = 1.0
         self.n_factors_ = None if self.n_factors == "auto" else self.n_factors
         if self.preset_ is not None:
             self.preset_selection(self.preset_, self.preset_timing_)
@@ -367,7 +367,7 @@ class FittingMixin:
             regs.obs_noise, regs.velocity_noise = other.obs_noise, other.velocity_noise
         if self.obs_noise == "auto":
             regs.obs_noise = self.noise_scale_ * regs.residual_var
-            regs.residual_var = self.recording_scales(regs.residual_var) * regs.residual_var
+            regs.residual_var = self.noise_scale_ * regs.residual_var
         return regs
 
     def initial_guess(self):

@@ -111,9 +111,8 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
     ``"auto"`` chose more; :meth:`Layout.conditional_var`),
     ``residual_var_`` (D,) the
     noise of a recording about its ProMP trajectory (``trajectory(..., predictive=True)``;
-    under ``obs_noise="auto"`` the demos' residual variance times ``noise_scale_`` for the
-    observed DoFs, i.e. ``obs_noise_``, and times ``recording_noise_scale_`` (one multiple
-    per inferred DoF, chosen by the held-out selection) for the inferred ones),
+    under ``obs_noise="auto"`` the demos' residual variance times ``noise_scale_``, i.e.
+    ``obs_noise_``),
     ``selection_`` the score table of the ``"auto"`` choice (or None), ``duration_`` mean
     demo duration in seconds (converts phase to time derivatives), ``speed_log_means_`` /
     ``speed_log_stds_`` (K floats each) and ``duration_log_std_`` each component's speed
@@ -262,10 +261,7 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
         inf = [names[i] for i in self.inferred]
         status = (f"converged in {self.n_iter_} EM iterations" if self.converged_ else
                   f"NOT converged after {self.n_iter_} EM iterations")
-        rec = self.recording_noise_scale_
-        noise = (f"noise {self.noise_scale_:.3g}x the residual variance" + (
-                 "" if rec is None or all(u == self.noise_scale_ for u in rec) else
-                 f" (a new recording's: {'/'.join(f'{u:g}' for u in rec)}x)")
+        noise = (f"noise {self.noise_scale_:.3g}x the residual variance"
                  if self.obs_noise == "auto" else f"obs_noise={self.obs_noise!r}")
         return (f"{head},\n  D={self.n_dofs} DoFs: observed {obs}, inferred {inf},\n"
                 f"  weights {[round(w, 3) for w in self.weights_.tolist()]}, "

@@ -95,7 +95,6 @@ class RegularizationMixin:
                 fixed={"reg": ANALYTIC_FLOOR, "shrinkage": 0.0, "scale": 1.0},
                 structures={0: structure})
             self.noise_scale_ = self.selection_.noise
-            self.recording_noise_scale_ = self.selection_.recording_noise
         regs = self.regularizers(sums, shift)
         nk, means, covs = estimate_gaussian_parameters(W[None], resp[None], ones,
                                                        regs.reg[None], shrink=structure)
@@ -122,37 +121,9 @@ class RegularizationMixin:
 
     def selected_values(self) -> tuple:
         """``(reg_covar_, coupling_shrinkage_, noise scale, n_factors_, variance_scale_,
-        pooling_, recording_noise_scale_)`` of the last fit."""
+        pooling_)`` of the last fit."""
         return (self.reg_covar_, self.coupling_shrinkage_, self.noise_scale_, self.n_factors_,
-                self.variance_scale_, getattr(self, "pooling_", None),
-                getattr(self, "recording_noise_scale_", None))
-
-    def recording_scales(self, like: torch.Tensor) -> torch.Tensor:
-        """``(D,)`` the multiple of each DoF's residual variance that is the noise of a new
-        recording with ``obs_noise="auto"``: ``recording_noise_scale_`` for the inferred
-        DoFs (chosen per DoF by the held-out selection), ``noise_scale_`` for the observed
-        ones and wherever none was chosen.
-
-        Args:
-            like: ``(D,)`` a tensor of the result's dtype and device.
-
-        Returns:
-            ``(D,)``.
-
-        Raises:
-            ValueError: ``recording_noise_scale_`` (e.g. the 7th value given to
-                :meth:`preset_selection`) is not one positive number per inferred DoF.
-        """
-        out = torch.full_like(like, float(self.noise_scale_))
-        rec = getattr(self, "recording_noise_scale_", None)
-        if rec is not None:
-            inf = list(self.inferred)
-            r = torch.as_tensor(rec, dtype=like.dtype, device=like.device).reshape(-1)
-            if r.numel() != len(inf) or not bool((torch.isfinite(r) & (r > 0)).all()):
-                raise ValueError(f"recording_noise_scale_: expected {len(inf)} positive "
-                                 f"numbers (one per inferred DoF), got {rec!r}")
-            out[inf] = r
-        return out
+                self.variance_scale_, getattr(self, "pooling_", None))
 
     def timing_scales(self) -> tuple:
         """``(timing_reg_scale_, timing_noise_scale_, timing_temperature_)`` of the last fit:
@@ -174,10 +145,9 @@ class RegularizationMixin:
         demos); None restores the choice per fit.
 
         Args:
-            values: the up to 7 values of :meth:`selected_values` (``(reg_covar_,
-                coupling_shrinkage_, noise scale, n_factors_, variance_scale_, pooling_,
-                recording_noise_scale_)``; missing trailing entries are None), or None to
-                choose again in every fit.
+            values: the up to 6 values of :meth:`selected_values` (``(reg_covar_,
+                coupling_shrinkage_, noise scale, n_factors_, variance_scale_, pooling_)``;
+                missing trailing entries are None), or None to choose again in every fit.
             timing: up to 3 numbers of :meth:`timing_scales` (``(timing_reg_scale_,
                 timing_noise_scale_, timing_temperature_)``; missing ones are 1), or None
                 for ``(1, 1, 1)``.
@@ -185,12 +155,12 @@ class RegularizationMixin:
         Returns:
             ``self``.
         """
-        self.preset_ = None if values is None else tuple(values) + (None,) * (7 - len(values))
+        self.preset_ = None if values is None else tuple(values) + (None,) * (6 - len(values))
         timing = (1.0, 1.0) if timing is None else tuple(map(float, timing))
         self.preset_timing_ = timing + (1.0,) * (3 - len(timing))
         if self.preset_ is not None:
             (self.reg_covar_, self.coupling_shrinkage_, self.noise_scale_,
-             self.n_factors_, scale, self.pooling_, self.recording_noise_scale_) = self.preset_
+             self.n_factors_, scale, self.pooling_) = self.preset_
             self.variance_scale_ = 1.0 if scale is None else float(scale)
             (self.timing_reg_scale_, self.timing_noise_scale_,
              self.timing_temperature_) = self.preset_timing_
@@ -242,8 +212,6 @@ class RegularizationMixin:
         self.pooling_ = sel.pooling
         self.reg_covar_, self.coupling_shrinkage_ = sel.reg, sel.shrinkage
         self.noise_scale_, self.variance_scale_ = sel.noise, sel.variance_scale
-        # a numeric obs_noise keeps the residual variance as a recording's noise
-        self.recording_noise_scale_ = sel.recording_noise if self.obs_noise == "auto" else None
         if sel.timing_reg is not None:
             self.timing_reg_scale_ = sel.timing_reg / sel.reg
             self.timing_noise_scale_ = sel.timing_noise / sel.noise
@@ -322,13 +290,10 @@ def log_choice(sel, fixed: dict) -> None:
     logger.log(logging.INFO if top and not _REPEATED["depth"] else logging.DEBUG,
                "regularization chosen by held-out likelihood: reg_covar_=%g, "
                "coupling_shrinkage_=%g, noise %g x the demos' residual variance, "
-               "variance_scale_=%g%s%s%s", sel.reg, sel.shrinkage, sel.noise,
-               sel.variance_scale, f" (at the top of its grid: {', '.join(top)})" if top else "",
+               "variance_scale_=%g%s%s", sel.reg, sel.shrinkage, sel.noise, sel.variance_scale,
+               f" (at the top of its grid: {', '.join(top)})" if top else "",
                "" if getattr(sel, "pooling", None) is None
-               else f", pooled prior of {sel.pooling:g} demos",
-               "" if getattr(sel, "recording_noise", None) is None
-               else ", a new recording's noise " + " / ".join(
-                   f"{u:g}" for u in sel.recording_noise) + " x (per inferred DoF)")
+               else f", pooled prior of {sel.pooling:g} demos")
     if "shrinkage" not in fixed and sel.shrinkage >= 1.0 and not _REPEATED["depth"]:
         logger.warning(
             "coupling_shrinkage_=1 chosen: the held-out demos showed no gain from the "

@@ -33,13 +33,14 @@ import torch
 
 from ..core.cache_keys import version
 from ..core.mixture import coupling_factor, estimate_gaussian_parameters, pool_covariances
-from .held_out_queries import held_out_prefix_queries, stack_folds
 from .layout import Layout
 from .selection_scoring import (
     batched_scores,
-    predictive_dof_scores,
+    held_out_prefix_queries,
+    predictive_score,
     predictive_scores,
     scored_outputs,
+    stack_folds,
 )
 
 #: candidate ``reg_covar`` fractions of each DoF's weight variance (decades)
@@ -70,10 +71,10 @@ class Selection:
     Attributes:
         reg: chosen fraction of each DoF's weight variance.
         shrinkage: chosen cross-DoF shrinkage in [0, 1].
-        noise: chosen multiple of the residual variance as observation noise of ``y*``.
+        noise: chosen multiple of the residual variance (observation noise of ``y*`` and
+            recording noise).
         scores: ``{(reg, shrinkage, noise, n_factors, scale): mean held-out log-density
-            per entry}`` (``n_factors`` None without low-rank ``structures``), each
-            inferred DoF's recording noise at its best multiple (``recording_noise``).
+            per entry}`` (``n_factors`` None without low-rank ``structures``).
         n_factors: chosen rank of a low-rank covariance type (None: not low rank).
         variance_scale: chosen correction ``c`` of the conditioned variances
             (``SCALE_GRID``).
@@ -94,10 +95,6 @@ class Selection:
             ``pooling`` asked for, or 0 where the components' own covariances scored
             better at the chosen values (None: not chosen).
         pooling_scores: ``{pooling: mean held-out log-density per entry}`` of the two.
-        recording_noise: ``(Q,)`` chosen multiple of each inferred DoF's residual variance
-            as the noise of a new recording (the predictive band's noise), from the same
-            grid as ``noise``: a 0/1 gripper or a DoF in other units need not widen every
-            other DoF's band (None: ``noise`` for all, the per-candidate fallback).
     """
 
     reg: float
@@ -112,7 +109,6 @@ class Selection:
     temperature_scores: dict = field(default_factory=dict)
     pooling: float | None = None
     pooling_scores: dict = field(default_factory=dict)
-    recording_noise: tuple | None = None
 
 
 def fold_ids(W: torch.Tensor, n_folds: int, generator: torch.Generator,
@@ -177,9 +173,9 @@ def fold_queries(layout: Layout, demos, held_out: list, n_points: int) -> tuple:
 
     Returns:
         ``(queries, stacked, n_entries)``: ``{prefix: F tuples (Zo, V, Zs, truth)}``
-        (:func:`~.held_out_queries.held_out_prefix_queries`), ``{prefix: (Zo (F, B, n_o),
+        (:func:`~.selection_scoring.held_out_prefix_queries`), ``{prefix: (Zo (F, B, n_o),
         V (F, B, n_o, P), Zs (F, B, n_s), truth (F, B, n_s, Q))}``
-        (:func:`~.held_out_queries.stack_folds`) and the number of scored entries.
+        (:func:`~.selection_scoring.stack_folds`) and the number of scored entries.
     """
     tensors = tuple(demos.trajectories) + tuple(demos.times)
     stamp = tuple((id(t), version(t)) for t in tensors)
@@ -257,8 +253,7 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
     D, N = layout.n_dofs, layout.n_basis
     unit = noise_layout(layout, 1.0, residual_var)
     grid = [(r, s) for s in grids["shrinkage"] for r in grids["reg"]]
-    scores, recordings, density = {}, {}, None
-    noises = torch.tensor(grids["noise"], dtype=torch.float64)
+    scores, density = {}, None
     for q, structure in (structures or {None: None}).items():
         structured = scatter if structure is None else structure(scatter)
         # the timing model: full or "diag" covariances only (a low-rank fit's covariance
@@ -268,36 +263,37 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
         try:
             # the scored phases (and so the outputs' prior moments) are those of every prefix
             outputs = scored_outputs(unit, means, structured, weight_var, stacked[PREFIXES[0]][2])
-            per_dof = sum(batched_scores(unit, logw, means, structured, weight_var, grid,
-                                         *stacked[a], grids["noise"], grids["scale"], outputs,
-                                         density, grids["noise"])
-                          for a in PREFIXES)                            # (S, G, C, U, Q)
+            totals = sum(batched_scores(unit, logw, means, structured, weight_var, grid,
+                                        *stacked[a], grids["noise"], grids["scale"], outputs,
+                                        density)
+                         for a in PREFIXES)
         except torch.linalg.LinAlgError:         # one candidate at a time, -inf where none
             density = None
-            per_dof = candidate_loop(layout, logw, means, structured, weight_var, residual_var,
-                                     grid, grids, queries)
-        # the candidates are scored at recording noise = observation noise (v); at each,
-        # each inferred DoF's recording noise is then at its best multiple (ties: smaller)
-        G = len(grids["noise"])
-        totals = per_dof[:, torch.arange(G), :, torch.arange(G)].sum(-1).permute(1, 0, 2)
-        rec = noises[per_dof.argmax(-2)]                                    # (S, G, C, Q)
+            totals = torch.empty(len(grids["scale"]), len(grids["noise"]), len(grid),
+                                 dtype=W.dtype)
+            for c, (r, s) in enumerate(grid):
+                covs = candidate_covariances(structured, s, r, weight_var, D, N)
+                for i, scale in enumerate(grids["scale"]):
+                    for g, v in enumerate(grids["noise"]):
+                        lay = noise_layout(layout, v, residual_var, scale)
+                        totals[i, g, c] = sum(
+                            predictive_score(lay, logw[f], means[f], covs[f],
+                                             *queries[a][f])
+                            for a in PREFIXES for f in range(F))
         for c, (r, s) in enumerate(grid):
             for i, scale in enumerate(grids["scale"]):
                 for g, v in enumerate(grids["noise"]):
                     key = (r, s, v, q, scale)
                     scores[key] = float(totals[i, g, c]) / max(n_entries, 1)
-                    recordings[key] = tuple(float(x) for x in rec[i, g, c])
     # ties (scores equal to rounding, e.g. ranks above the fold's demo count): the more
     # shrunk, then the more regularized, then the lower rank, then the smaller scale
     top = max(scores.values())
     tied = [k for k, val in scores.items() if val >= top - TIE_TOLERANCE * max(1.0, abs(top))]
     best = max(tied, key=lambda key: (key[1], key[0], -(key[3] or 0), -key[4]))
-    sel = Selection(best[0], best[1], best[2], scores, best[3], best[4],
-                    recording_noise=recordings[best])
+    sel = Selection(best[0], best[1], best[2], scores, best[3], best[4])
     if pooling > 0 and structures is None and resp.shape[-1] > 1:
         covs = candidate_covariances(scatter, best[1], best[0], weight_var, D, N)
-        lay = noise_layout(layout, best[2], residual_var, best[4],
-                           recording_multiples(layout, best[2], sel.recording_noise))
+        lay = noise_layout(layout, best[2], residual_var, best[4])
         sel.pooling, sel.pooling_scores = choose_pooling(lay, logw, means, covs, nk, queries,
                                                          pooling, n_entries)
     if density is not None:
@@ -314,43 +310,6 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
         sel.timing_reg, sel.timing_noise = max(
             (k for k, val in allowed.items() if val >= top - TIE_TOLERANCE * max(1.0, abs(top))))
     return sel
-
-
-def candidate_loop(layout: Layout, logw, means, structured, weight_var, residual_var, grid,
-                   grids: dict, queries: dict) -> torch.Tensor:
-    """:func:`~.selection_scoring.batched_scores` summed over the prefixes, one candidate
-    and fold at a time (where the batched factorization fails; ``-inf`` where a candidate's
-    conditioning does).
-
-    Args:
-        layout: the model's layout.
-        logw: ``(F, K)`` the folds' log weights.
-        means: ``(F, K, d)``.
-        structured: ``(F, K, d, d)`` the folds' scatters (after a low-rank structure).
-        weight_var: ``(d,)``.
-        residual_var: ``(D,)`` the unit noise.
-        grid: the C candidates ``(reg, shrinkage)``.
-        grids: ``{"noise": G multiples, "scale": S corrections}`` (the recording noise
-            candidates are the noise multiples).
-        queries: ``{prefix: [per-fold held-out queries]}`` (:func:`fold_queries`).
-
-    Returns:
-        ``(S, G, C, G, Q)`` sums of held-out log-densities of each inferred DoF.
-    """
-    D, N, F = layout.n_dofs, layout.n_basis, logw.shape[0]
-    inf = list(layout.inferred)
-    rec = torch.tensor(grids["noise"], dtype=residual_var.dtype)[:, None] * residual_var[inf]
-    out = torch.empty(len(grids["scale"]), len(grids["noise"]), len(grid),
-                      len(grids["noise"]), len(inf), dtype=residual_var.dtype)
-    for c, (r, s) in enumerate(grid):
-        covs = candidate_covariances(structured, s, r, weight_var, D, N)
-        for i, scale in enumerate(grids["scale"]):
-            for g, v in enumerate(grids["noise"]):
-                lay = noise_layout(layout, v, residual_var, scale)
-                out[i, g, c] = sum(predictive_dof_scores(lay, logw[f], means[f], covs[f],
-                                                         *queries[a][f], rec)
-                                   for a in PREFIXES for f in range(F))
-    return out
 
 
 def choose_pooling(layout: Layout, logw, means, covs, nk, queries: dict, pooling: float,
@@ -413,33 +372,11 @@ def candidate_covariances(structured, shrinkage: float, reg: float, weight_var, 
 
 
 def noise_layout(layout: Layout, scale: float, residual_var: torch.Tensor,
-                 conditional_scale: float = 1.0, recording=None) -> Layout:
-    """``layout`` with ``scale * residual_var`` as observation noise, ``recording *
-    residual_var`` as recording noise (``recording``: ``(D,)`` multiples, default
-    ``scale``) and the correction ``conditional_scale`` of conditioned variances."""
-    rec = scale if recording is None else torch.as_tensor(
-        recording, dtype=residual_var.dtype, device=residual_var.device)
+                 conditional_scale: float = 1.0) -> Layout:
+    """``layout`` with ``scale * residual_var`` as observation and recording noise and the
+    correction ``conditional_scale`` of conditioned variances."""
     return Layout(layout.basis, layout.dof_names, layout.observed, scale * residual_var,
-                  layout.velocity_noise, layout.duration, rec * residual_var,
+                  layout.velocity_noise, layout.duration, scale * residual_var,
                   conditional_scale)
-
-
-def recording_multiples(layout: Layout, noise: float, per_inferred) -> list:
-    """``(D,)`` multiples of the residual variance as each DoF's recording noise: the
-    observed DoFs' ``noise``, the inferred ones' ``per_inferred`` (``(Q,)``, None:
-    ``noise``).
-
-    Args:
-        layout: the layout (which DoFs are inferred).
-        noise: the observation noise multiple.
-        per_inferred: ``(Q,)`` the inferred DoFs' multiples, or None.
-
-    Returns:
-        a list of D floats.
-    """
-    out = [float(noise)] * layout.n_dofs
-    for d, u in zip(layout.inferred, per_inferred or ()):
-        out[d] = float(u)
-    return out
 
 

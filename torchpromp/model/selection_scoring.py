@@ -1,8 +1,9 @@
 """Scoring the candidates of the ``"auto"`` selection (:mod:`.selection`) on held-out demos.
 
-The held-out demos' queries (:mod:`.held_out_queries`, read at common phases and padded to
-one batch per prefix) are scored under every candidate at once (:func:`batched_scores`,
-equal to the per-candidate :func:`predictive_score`).
+Held-out demos are read at common phases (:func:`interpolate`, :func:`held_out_queries`,
+:func:`held_out_prefix_queries`), padded to one batch per prefix (:func:`stack_folds`) and
+scored under every candidate at once (:func:`batched_scores`, equal to the per-candidate
+:func:`predictive_score`).
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import math
 import torch
 
 from ..core.conditioning import mixture_probs
+from ..core.interpolation import interpolate
 from ..core.linalg import LOG_2PI
 from ..core.mixture import coupling_factor
 from ..core.noise_grid import grid_gain, grid_reduction, noise_grid_factor, noise_scales
@@ -29,6 +31,50 @@ from ..core.trajectory import (
 )
 from .layout import Layout
 from .posterior import condition_mixture
+
+
+def held_out_queries(layout: Layout, demos, idx, n_points: int, prefix: float = 1.0):
+    """Held-out queries of demos ``idx``: observe a prefix, score the whole demo.
+
+    Every demo is observed at the same ``ceil(prefix * n_points)`` evenly spaced phases of
+    ``[0, prefix]`` (the density of ``n_points`` per demo) and scored at ``n_points``
+    evenly spaced phases of ``[0, 1]``, its values linearly interpolated between its
+    samples (:func:`interpolate`): queries at common phases share the products with the
+    observation rows (:func:`batched_scores` computes them once per fold). Returns
+    ``(Zo (B, n_o), V (B, n_o, P), Zs (B, n_s), truth (B, n_s, Q))``, ``B = len(idx)``.
+    """
+    return held_out_prefix_queries(layout, demos, idx, n_points, (prefix,))[0]
+
+
+def held_out_prefix_queries(layout: Layout, demos, idx, n_points: int, prefixes) -> list:
+    """:func:`held_out_queries` of demos ``idx`` for each of several ``prefixes``; the
+    demos' phases and scored values (the same for every prefix) are computed once.
+
+    Args:
+        layout: the model's layout (observed and inferred DoFs, dtype).
+        demos: the demonstrations.
+        idx: the B held-out demo indices.
+        n_points: observed density and scored samples per demo.
+        prefixes: the observed fractions of each demo, in (0, 1].
+
+    Returns:
+        one ``(Zo (B, n_o), V (B, n_o, P), Zs (B, n_s), truth (B, n_s, Q))`` per prefix.
+    """
+    obs, inf = layout.observed, layout.inferred
+    dt = layout.basis.centers.dtype
+    every = demos.phases()
+    phases = [every[i].to(dt) for i in idx]
+    ys = [demos.trajectories[i].to(dt) for i in idx]
+    zs = torch.linspace(0, 1, n_points, dtype=dt)
+    B = len(idx)
+    truth = torch.stack([interpolate(z, y[:, inf], zs) for z, y in zip(phases, ys)])
+    Zs = zs.expand(B, -1).clone()
+    out = []
+    for prefix in prefixes:
+        zo = torch.linspace(0, float(prefix), max(1, math.ceil(prefix * n_points)), dtype=dt)
+        V = torch.stack([interpolate(z, y[:, obs], zo) for z, y in zip(phases, ys)])
+        out.append((zo.expand(B, -1).clone(), V, Zs.clone(), truth.clone()))
+    return out
 
 
 def held_out_prediction(layout: Layout, log_weights, means, covs, Z, V, Zs):
@@ -82,35 +128,9 @@ def predictive_scores(layout: Layout, log_weights, means, covs, Z, V, Zs,
         mean, var = held_out_prediction(layout, log_weights, means, covs, Z, V, Zs)
     except (torch.linalg.LinAlgError, ValueError):
         return torch.full(truth.shape[:1], -math.inf, dtype=truth.dtype, device=truth.device)
-    out = _entry_log_density(truth, mean, var).sum((-1, -2))
-    return out.nan_to_num(nan=-math.inf, posinf=-math.inf)
-
-
-def _entry_log_density(truth, mean, var) -> torch.Tensor:
-    """``log N(truth; mean, var)`` per entry (broadcast), 0 where ``truth`` is NaN."""
-    ll = -0.5 * ((torch.nan_to_num(truth) - mean).pow(2) / var + var.log() + LOG_2PI)
-    return torch.where(torch.isnan(truth), torch.zeros_like(ll), ll)
-
-
-def predictive_dof_scores(layout: Layout, log_weights, means, covs, Z, V, Zs, truth,
-                          recording) -> torch.Tensor:
-    """Held-out predictive log-densities of each inferred DoF under each candidate noise
-    of a new recording: the per-candidate form of :func:`batched_scores`' last two axes.
-    The arguments are those of :func:`predictive_scores` (``layout`` gives the observation
-    noise; its ``residual_var`` is replaced by each candidate) and ``recording``, ``(U, Q)``
-    the candidate recording noises of the inferred DoFs.
-
-    Returns:
-        ``(U, Q)`` sums over the demos and phases of ``log N(truth; mean, var)``;
-        ``-inf`` where the conditioning is numerically impossible or a sum not finite.
-    """
-    silent = dataclasses.replace(layout, residual_var=torch.zeros_like(layout.residual_var))
-    try:
-        mean, var = held_out_prediction(silent, log_weights, means, covs, Z, V, Zs)
-    except (torch.linalg.LinAlgError, ValueError):
-        return torch.full(recording.shape, -math.inf, dtype=truth.dtype, device=truth.device)
-    var = var[None] + recording[:, None, None, :]                       # (U, B, n_s, Q)
-    out = _entry_log_density(truth, mean, var).sum((1, 2))
+    r2 = (torch.nan_to_num(truth) - mean).pow(2) / var
+    ll = -0.5 * (r2 + var.log() + LOG_2PI)
+    out = torch.where(torch.isnan(truth), torch.zeros_like(ll), ll).sum((-1, -2))
     return out.nan_to_num(nan=-math.inf, posinf=-math.inf)
 
 
@@ -122,11 +142,38 @@ def predictive_score(layout: Layout, log_weights, means, covs, Z, V, Zs, truth) 
     return val if math.isfinite(val) else -math.inf
 
 
+def stack_folds(queries: list) -> tuple:
+    """Pad the per-fold queries of :func:`held_out_queries` to one ``(F, B, n, ...)`` batch.
+
+    Args:
+        queries: F tuples ``(Zo (B_f, n_o), V (B_f, n_o, P), Zs (B_f, n_s),
+            truth (B_f, n_s, Q))``.
+
+    Returns:
+        ``(Zo (F, B, n_o), V (F, B, n_o, P), Zs (F, B, n_s), truth (F, B, n_s, Q))``
+        with the largest ``B_f``, ``n_o`` and ``n_s`` of the folds; padded entries are
+        never scored (missing truth).
+    """
+    F = len(queries)
+    B = max(q[0].shape[0] for q in queries)
+    no = max(q[0].shape[1] for q in queries)
+    ns = max(q[2].shape[1] for q in queries)
+    Z0, V0, _, T0 = queries[0]
+    Zo, Zs = torch.ones(F, B, no, dtype=Z0.dtype), torch.ones(F, B, ns, dtype=Z0.dtype)
+    V = torch.full((F, B, no, V0.shape[-1]), math.nan, dtype=V0.dtype)
+    truth = torch.full((F, B, ns, T0.shape[-1]), math.nan, dtype=T0.dtype)
+    for f, (zo, v, zs, t) in enumerate(queries):
+        b, k, j = zo.shape[0], zo.shape[1], zs.shape[1]
+        Zo[f, :b, :k], V[f, :b, :k], Zs[f, :b, :j], truth[f, :b, :j] = zo, v, zs, t
+        # rows beyond B_f repeat the fold's first query, unscored: common phases stay common
+        Zo[f, b:, :k], V[f, b:, :k], Zs[f, b:, :j] = zo[:1], v[:1], zs[:1]
+    return Zo, V, Zs, truth
+
+
 def mixture_log_density(probs, means, prior_var, cond_var, corrected, recording, target,
-                        ok, n_dofs: int = 1) -> torch.Tensor:
+                        ok) -> torch.Tensor:
     """Summed log-densities of held-out entries under the moment-matched predictive
-    mixtures (eq. 19 plus recording noise), one per variance correction, candidate noise
-    of a new recording and inferred DoF.
+    mixtures (eq. 19 plus recording noise), one per variance correction.
 
     Args:
         probs: ``(G, c, F, B, K)`` ``p(k | y*)``.
@@ -137,13 +184,12 @@ def mixture_log_density(probs, means, prior_var, cond_var, corrected, recording,
         cond_var: ``(G, c, F, B', K, X)`` (or size-1 ``G``) their conditioned variances
             (eq. 19).
         corrected: the S layouts whose ``conditional_var`` applies each correction.
-        recording: ``(U, X)`` the U candidate noises of a new recording.
+        recording: ``(G, 1, 1, 1, X)`` noise of a new recording.
         target: ``(F, B, X)`` held-out values (0 where not scored).
         ok: ``(F, B, X)`` bool, True where scored.
-        n_dofs: Q, the inferred DoFs (the entries ``X = n_s * Q`` are phase-major).
 
     Returns:
-        ``(S, G, c, U, Q)`` sums over the entries of each DoF (``-inf`` where not finite).
+        ``(S, G, c)`` sums of log-densities (``-inf`` where not finite).
     """
     dt = probs.dtype
     mean, spread = mixture_moments(probs, means)                       # (G, c, F, B, X)
@@ -153,27 +199,15 @@ def mixture_log_density(probs, means, prior_var, cond_var, corrected, recording,
         var = torch.matmul(probs, var_k)                              # (S, G, c, F, B, X)
     else:
         var = torch.einsum("...k,...kx->...x", probs, var_k)
-    var = var.add_(spread)
-    sq = (target - mean).pow_(2)
-    floor = not (bool((var_k >= 0).all()) and bool((recording >= torch.finfo(dt).tiny).all()))
-    if n_dofs == 0:                                  # nothing inferred, nothing scored
-        return var.new_zeros(*var.shape[:-3], recording.shape[0], 0)
-    okw = ok.to(dt).reshape(-1, n_dofs)                                  # (F * B * n_s, Q)
-    zero = torch.zeros((), dtype=dt, device=var.device)
-    out = []
-    for noise in recording:                          # one candidate noise at a time
-        v = var + noise
-        if floor:
-            v = v.clamp_min_(torch.finfo(dt).tiny)       # else v >= the noise already
-        x = v.log().addcdiv_(sq, v)                               # log var + r2 / var
-        lead = x.shape[:-3]
-        tot = -0.5 * (torch.einsum("...eq,eq->...q", x.reshape(*lead, -1, n_dofs), okw)
-                      + okw.sum(0) * LOG_2PI)
-        if not bool(torch.isfinite(tot).all()):      # a non-finite entry: unscored ones out
-            tot = -0.5 * torch.where(ok, x + LOG_2PI, zero).reshape(
-                *lead, -1, n_dofs).sum(-2)
-        out.append(tot)
-    tot = torch.stack(out, -2)                                           # (S, G, c, U, Q)
+    var = var.add_(spread.add_(recording))
+    if not (bool((var_k >= 0).all()) and bool((recording >= torch.finfo(dt).tiny).all())):
+        var = var.clamp_min_(torch.finfo(dt).tiny)       # else var >= recording already
+    x = var.log().addcdiv_((target - mean).pow_(2), var)       # log var + r2 / var
+    okw = ok.flatten().to(dt)
+    tot = -0.5 * (torch.matmul(x.flatten(-3), okw) + okw.sum() * LOG_2PI)
+    if not bool(torch.isfinite(tot).all()):          # a non-finite entry: unscored ones out
+        zero = torch.zeros((), dtype=dt, device=x.device)
+        tot = -0.5 * torch.where(ok, x + LOG_2PI, zero).sum((-3, -2, -1))
     return torch.where(torch.isfinite(tot), tot, torch.full_like(tot, -math.inf))
 
 
@@ -243,8 +277,7 @@ def scored_outputs(layout: Layout, means, scatters, weight_var, Zs) -> ScoredOut
 def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, grid, Z, V,
                    Zs, truth, noise_grid, scale_grid=(1.0,),
                    outputs: ScoredOutputs | None = None,
-                   density: torch.Tensor | None = None,
-                   recording_grid=None) -> torch.Tensor:
+                   density: torch.Tensor | None = None) -> torch.Tensor:
     """:func:`predictive_score` of every candidate, all folds and held-out demos at once.
 
     A candidate covariance is ``Sigma(s, r) = (1 - s) S_k + s blockdiag(S_k) + r
@@ -260,10 +293,8 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
     so it costs no further factorization. Candidates are processed in chunks of at most
     ``SCORE_CHUNK_BYTES`` per intermediate; the variances of the conditioned components
     are the same for queries at common phases, so their mixture (eq. 19) is one
-    contraction with ``p(k | y*)`` (:func:`mixture_log_density`). The noise of a new
-    recording enters only the scored marginals, so every multiple of it is scored per
-    inferred DoF for the cost of an elementwise pass. The sums over the DoFs at recording
-    multiple ``v`` equal the loop of :func:`predictive_score` at noise ``v``.
+    contraction with ``p(k | y*)`` (:func:`mixture_log_density`). The result equals the
+    loop of :func:`predictive_score`.
 
     Args:
         layout: the layout; ``residual_var`` is the unit noise (of ``y*`` and of a new
@@ -286,12 +317,9 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
             *observed* entries, ``sum log sum_k w_k p(y* | k)`` (eq. 16, 18), of every
             (noise, candidate) is added (the timing model of
             :func:`~.selection.select_regularization`).
-        recording_grid: the U multiples of the unit noise of a new recording of the
-            inferred DoFs (the predictive marginals' noise); None: ``noise_grid``.
 
     Returns:
-        ``(S, G, C, U, Q)`` sums of held-out log-densities of each inferred DoF
-        (``-inf`` where not finite).
+        ``(S, G, C)`` sums of held-out log-densities (``-inf`` where not finite).
     """
     dev, dt = scatters.device, scatters.dtype
     D, N = layout.n_dofs, layout.n_basis
@@ -327,13 +355,13 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
     mask = obs.mask[..., None, :].expand(r.shape)
     v = noise_scales(noise_grid, scatters)
     G, S, C = v.numel(), len(scale_grid), len(grid)
-    u = v if recording_grid is None else noise_scales(recording_grid, scatters)
-    recording = (u[:, None] * layout.residual_var[inf]).repeat(1, n)      # (U, n*Q)
+    recording = (v[:, None] * layout.residual_var[inf]).repeat(1, n)      # (G, n*Q)
+    recording = recording.reshape(G, 1, 1, 1, -1)
     logw = log_weights[:, None]                                            # (F, 1, K)
     target = torch.nan_to_num(truth.to(dev)).flatten(-2)                   # (F, B, n*Q)
     ok = ~torch.isnan(truth.to(dev)).flatten(-2)
     corrected = [dataclasses.replace(layout, conditional_scale=float(c)) for c in scale_grid]
-    out = torch.empty(S, G, C, u.numel(), Q, dtype=dt)
+    out = torch.empty(S, G, C, dtype=dt)
     K = r.shape[-2]
     # candidates in chunks (the largest intermediates are (G, c, F, B, K, n*Q),
     # (S, G, c, F, B, n*Q) and, with many observed entries m, the candidates' H Sigma H^T
@@ -366,7 +394,7 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
         prior_k = var_within + rb[..., 0] * var_reg                     # (c, F, B, K, nQ)
         out[:, :, cs] = mixture_log_density(probs, mean_k, prior_k,
                                             prior_k - grid_reduction(inv, Xt), corrected,
-                                            recording, target, ok, Q).cpu()
+                                            recording, target, ok).cpu()
     if uncoupled:
         # s = 1: H Sigma H^T block diagonal over the observed DoFs, the prior kept
         idx = block_index(pos)
@@ -384,7 +412,7 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
         prior_k = var_within + rg.reshape(-1, 1, 1, 1, 1) * var_reg     # (c, F, B, K, nQ)
         out[:, :, cs] = mixture_log_density(mixture_probs(logw, ll), mean_0, prior_k,
                                             prior_k[None], corrected, recording, target,
-                                            ok, Q).cpu()
+                                            ok).cpu()
     return out
 
 

@@ -84,7 +84,6 @@ def model_metadata(model) -> dict:
             "variance_scale_": float(getattr(model, "variance_scale_", 1.0)),
             "pooling_": getattr(model, "pooling_", None),
             "noise_scale_": float(getattr(model, "noise_scale_", 1.0)),
-            "recording_noise_scale_": getattr(model, "recording_noise_scale_", None),
             "timing_reg_scale_": float(getattr(model, "timing_reg_scale_", 1.0)),
             "timing_noise_scale_": float(getattr(model, "timing_noise_scale_", 1.0)),
             "timing_temperature_": float(getattr(model, "timing_temperature_", 1.0)),
@@ -313,14 +312,6 @@ def restore_metadata(fail, model, meta: dict) -> None:
             pooling, (int, float)) or not (math.isfinite(pooling) and pooling >= 0)):
         fail("pooling_", f"must be null or a finite number >= 0, got {pooling!r}")
     model.pooling_ = None if pooling is None else float(pooling)
-    rec = meta.get("recording_noise_scale_")          # absent (older files): noise_scale_
-    n_inf = len(model.dof_names) - len(model.observed)
-    if rec is not None and not (isinstance(rec, list) and len(rec) == n_inf and all(
-            isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
-            and x > 0 for x in rec)):
-        fail("recording_noise_scale_", f"must be null or a list of {n_inf} positive finite "
-                                       f"numbers (one per inferred DoF), got {rec!r}")
-    model.recording_noise_scale_ = None if rec is None else tuple(float(x) for x in rec)
     for name, low in (("variance_scale_", 1.0), ("noise_scale_", 0.0),   # absent: 1
                       ("timing_reg_scale_", 0.0), ("timing_noise_scale_", 0.0),
                       ("timing_temperature_", 0.0)):

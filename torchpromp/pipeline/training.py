@@ -168,6 +168,7 @@ def load_demonstrations(path) -> Demonstrations:
     return Demonstrations.load(p)
 
 
+# --------------------------------------------------------------------------- config runner
 def _fit_worker(fabric, model, train, val, cfg_values):
     """Runs in every process: fit (sharded), then on rank 0 save, evaluate and log.
 
@@ -304,6 +305,7 @@ def validation_rms(model: InteractionProMP, val: Demonstrations, fraction: float
     """
     from torchpromp.pipeline.metrics import joint_rms
     from torchpromp.pipeline.prediction import predict_inferred
+
     pred = predict_inferred(model, val, fraction=fraction, squeeze=False)
     truth = [y[:, model.inferred] for y in val.trajectories]
     return float(joint_rms([p.cpu() for p in pred.mean], truth).mean())
@@ -319,21 +321,19 @@ def choice_summary(model: InteractionProMP) -> str:
     Returns:
         e.g. ``"regularization ("auto": chosen by held-out likelihood): reg_covar 0.001 (x each
         DoF's weight variance), coupling_shrinkage 0.9, obs_noise 1 x the demos' residual
-        variance, variance scale 2, a new recording's noise 1 / 2 x (per inferred DoF)"``, with
-        a note when no coupling was kept.
+        variance, variance scale 2"``, with a note when no coupling was kept.
     """
     if "auto" not in (model.reg_covar, model.obs_noise) or model.reg_covar_ is None:
         return ""
-    rec = model.recording_noise_scale_
     text = (f"regularization (\"auto\": chosen by held-out likelihood): reg_covar "
-            f"{model.reg_covar_:g} (x each DoF's weight variance), coupling_shrinkage "
+            f"{model.reg_covar_:g} "
+            f"(x each DoF's weight variance), coupling_shrinkage "
             f"{model.coupling_shrinkage_:g}, obs_noise {model.noise_scale_:g} x the demos' "
-            f"residual variance, variance scale {model.variance_scale_:g}" + (
-                "" if rec is None else ", a new recording's noise "
-                + " / ".join(f"{u:g}" for u in rec) + " x (per inferred DoF)"))
+            f"residual variance, variance scale {model.variance_scale_:g}")
     if model.coupling_shrinkage_ == 1.0 and model.covariance_type != "diag":
-        text += (" -- no coupling between the DoFs held up in the held-out demos, so conditioning"
-                 " on the observed DoFs predicts each task's mean for the inferred ones")
+        text += (" -- no coupling between the DoFs held up in the held-out demos, so "
+                 "conditioning on the observed DoFs predicts each task's mean for the "
+                 "inferred ones")
     return text
 
 
