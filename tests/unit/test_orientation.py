@@ -112,3 +112,27 @@ def test_continuity_is_what_the_prediction_needs():
                 e.append(float((pred - y[:, 7]).pow(2).mean().sqrt()))
             errs[name] = math.fsum(e) / len(e)
     assert errs["fixed"] < errs["raw"], errs
+
+
+def test_continuous_quaternions_refuses_what_is_no_quaternion():
+    demos = rotation_demos()
+    with pytest.raises(ValueError, match=r"\['hx', 'hy', 'hz', 'qw'\] are not a unit "
+                                         r"quaternion: demo 0 sample \d+ .* norm"):
+        tp.data.continuous_quaternions(demos, dofs=["hx", "hy", "hz", "qw"])
+    with pytest.raises(TypeError, match="demos must be Demonstrations, got list"):
+        tp.data.continuous_quaternions(list(demos.trajectories))
+    with pytest.raises(TypeError, match="reference must be Demonstrations, got list"):
+        tp.data.continuous_quaternions(demos, reference=[])
+    # the reference's quaternion is found by name, wherever it is
+    other = tp.Demonstrations([y[:, [3, 4, 5, 6, 0]] for y in rotation_demos(negate=(0,))
+                               .trajectories], dof_names=["qw", "qx", "qy", "qz", "hx"])
+    got = tp.data.continuous_quaternions(rotation_demos(), reference=other)
+    assert float(got.trajectories[0][0, 3:7] @ other.trajectories[0][0, :4]) > 0
+    short = tp.Demonstrations([y[:, :5] for y in demos.trajectories],
+                              dof_names=["hx", "hy", "hz", "qw", "qx"])
+    with pytest.raises(ValueError, match=r"reference: has no DoF \['qy', 'qz'\]"):
+        tp.data.continuous_quaternions(demos, reference=short)
+    # a noisy sensor's quaternion (norm within 10 %) given by name is one
+    noisy = tp.Demonstrations([torch.cat([y[:, :3], 1.05 * y[:, 3:7], y[:, 7:]], 1)
+                               for y in demos.trajectories], dof_names=demos.dof_names)
+    tp.data.continuous_quaternions(noisy, dofs=["qw", "qx", "qy", "qz"])

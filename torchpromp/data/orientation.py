@@ -24,11 +24,14 @@ import torch
 from .demonstrations import Demonstrations
 from .validation import resolve_dofs
 
-__all__ = ["NORM_TOLERANCE", "continuous_quaternions", "quaternion_groups",
-           "quaternion_messages"]
+__all__ = ["GIVEN_NORM_TOLERANCE", "NORM_TOLERANCE", "check_unit_norm", "continuous_quaternions",
+           "quaternion_groups", "quaternion_messages"]
 
 #: four adjacent DoFs are a quaternion when every sample's norm is within this of 1
 NORM_TOLERANCE = 0.01
+#: DoFs given as a quaternion must have every sample's norm within this of 1 (looser: a
+#: noisy sensor's quaternion is still one; positions or angles are not)
+GIVEN_NORM_TOLERANCE = 0.1
 
 
 def quaternion_groups(demos: Demonstrations) -> list[list[int]]:
@@ -128,7 +131,17 @@ def continuous_quaternions(demos: Demonstrations, dofs=None,
 
     Returns:
         a new :class:`Demonstrations` (times, labels, sources and names kept).
+
+    Raises:
+        TypeError: ``demos`` or ``reference`` is not a :class:`Demonstrations`.
+        ValueError: ``dofs`` are not groups of 4 DoFs of unit norm in every sample (named:
+            the demo, the sample and its norm), or ``reference`` lacks one of them (by
+            name).
     """
+    for name, value in (("demos", demos), ("reference", reference)):
+        if not isinstance(value, Demonstrations) and (name == "demos" or value is not None):
+            raise TypeError(f"continuous_quaternions: {name} must be Demonstrations, got "
+                            f"{type(value).__name__}")
     if dofs is None:
         groups = quaternion_groups(demos)
     else:
@@ -137,11 +150,19 @@ def continuous_quaternions(demos: Demonstrations, dofs=None,
             raise ValueError(f"dofs: {len(idx)} DoFs given; a quaternion is 4 DoFs, give "
                              "4 per quaternion (e.g. ['qw', 'qx', 'qy', 'qz'])")
         groups = [idx[j:j + 4] for j in range(0, len(idx), 4)]
+        for cols in groups:
+            check_unit_norm(demos, cols)
     trajs = [y.clone() for y in demos.trajectories]
     for cols in groups:
         ref = None
         if reference is not None:            # its first sample keeps its sign (_signs)
-            ref = reference.trajectories[0][0, cols]
+            names = [demos.dof_names[c] for c in cols]
+            lacking = [n for n in names if n not in reference.dof_names]
+            if lacking:
+                raise ValueError(f"reference: has no DoF {lacking} of the quaternion {names} "
+                                 f"(its DoFs: {list(reference.dof_names)}); give the "
+                                 "demonstrations whose quaternion DoFs have these names")
+            ref = reference.trajectories[0][0, [reference.dof_names.index(n) for n in names]]
         for y in trajs:
             q = y[:, cols]
             q = q * _signs(q.to(torch.float64)).to(q.dtype)[:, None]
@@ -156,3 +177,28 @@ def continuous_quaternions(demos: Demonstrations, dofs=None,
     if demos.filled is not None:
         out.filled = demos.filled
     return out
+
+
+def check_unit_norm(demos: Demonstrations, cols: list) -> None:
+    """Raise when the DoFs ``cols`` are not a unit quaternion in every sample of every demo.
+
+    Args:
+        demos: :class:`Demonstrations`.
+        cols: 4 DoF indices.
+
+    Raises:
+        ValueError: naming the first demo and sample whose norm differs from 1 by more
+            than :data:`GIVEN_NORM_TOLERANCE`, and its norm.
+    """
+    names = [demos.dof_names[c] for c in cols]
+    for i, (t, y) in enumerate(zip(demos.times, demos.trajectories)):
+        norm = y[:, cols].to(torch.float64).norm(dim=-1)
+        bad = ~((norm - 1).abs() <= GIVEN_NORM_TOLERANCE)               # NaN: bad too
+        bad = bad.nonzero().flatten()
+        if bad.numel():
+            k = int(bad[0])
+            raise ValueError(f"dofs {names} are not a unit quaternion: {demos.describe(i)} "
+                             f"sample {k} (t = {float(t[k]):.3f} s) has norm "
+                             f"{float(norm[k]):.4g} ({bad.numel()} such samples in this demo); "
+                             "give the 4 DoFs of each quaternion, normalized (a sign flip of "
+                             "other DoFs would change them)")
