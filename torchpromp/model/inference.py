@@ -21,6 +21,7 @@ from ..core.mixture import estimate_log_gaussian_prob
 from ..core.threads import numel, sized_threads
 from ..core.trajectory import trajectory_mean, trajectory_var
 from .one_shot import condition_one
+from .orientation_check import learned_quaternions, quaternion_sign_messages
 from .params import check_integer, check_seed
 from .phase_estimation import condition_with_phase
 from .phase_estimation import estimate_phase as estimate_phase_fn
@@ -122,7 +123,9 @@ class InferenceMixin:
 
     def warn_far_outside(self, values, dofs=None) -> None:
         """Warn when observed values lie far outside every component's band
-        (:mod:`torchpromp.model.value_range`: another unit than the training data's).
+        (:mod:`torchpromp.model.value_range`: another unit than the training data's), and
+        when observed quaternion DoFs are in another sign convention than the learned ones
+        (:mod:`torchpromp.model.orientation_check`).
 
         Args:
             values: ``(..., n, P)`` observed values.
@@ -134,7 +137,8 @@ class InferenceMixin:
         cache = self.__dict__.get("_value_range_cache")
         if cache is None or cache[0] is not m or cache[1] is not c or \
                 cache[2] != (version(m), version(c)):
-            cache = (m, c, (version(m), version(c)), *value_range(self))
+            cache = (m, c, (version(m), version(c)), *value_range(self),
+                     learned_quaternions(self))
             self.__dict__["_value_range_cache"] = cache
         if dofs is None:
             idx = self.observed
@@ -144,6 +148,8 @@ class InferenceMixin:
                 idx = lay.resolve(dofs, lay.observed)
             except (ValueError, TypeError, IndexError, KeyError):
                 return                              # conditioning names the bad dofs
+        for message in quaternion_sign_messages(cache[5], values, idx, self.dof_names):
+            warnings.warn(message, UserWarning, stacklevel=user_stacklevel())
         far = far_outside(cache[3], cache[4], values, idx, self.dof_names)
         if far:
             names = ", ".join(far[:3]) + (f" and {len(far) - 3} more" if len(far) > 3 else "")
