@@ -57,6 +57,11 @@ def test_negated_observations_are_named_and_hurt(model):
     online = tp.OnlineConditioner(model, phase_out=torch.linspace(0, 1, 10))
     got = _messages(lambda: online.update(float(z[0]), y_neg[0]))
     assert any("other hemisphere" in m for m in got)
+    live = tp.PhaseEstimatingOnlineConditioner(model)
+    got = _messages(lambda: live.update(float(t[0]), y_neg[0]))
+    assert any("other hemisphere" in m for m in got)
+    live = tp.PhaseEstimatingOnlineConditioner(model)              # and not for q
+    assert not any("quaternion" in m for m in _messages(lambda: live.update(float(t[0]), y[0])))
 
 
 def test_a_switch_between_observations_is_named(model):

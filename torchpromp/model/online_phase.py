@@ -10,22 +10,19 @@ each update is one exact recursive step of eq. (5) and (18) for all candidates a
 components at once (one batched :func:`~torchpromp.core.conditioning.condition_gaussians`
 call); after n updates the grid log-likelihoods equal the batch estimator's (without
 refinement) on the same grid. The cost per update is constant in n: ``C * K`` rank-P
-updates of ``(P*N, P*N)`` covariances (C candidates); memory ``C * K * (P*N)^2`` numbers
-(the default live grid 15 x 17, ``core.phase_grid.LIVE_GRID``; K = 3, P = 3, N = 20: 21 MB,
-~0.008 s per update on one thread of the shared 2-core CPU: the downdate in place, the
-mean from its factor; the batch estimator's 29 x 51: 122 MB, ~0.04 s). With many
-observed DoFs it grows with ``(P*N)^2``: 12 DoFs, K = 4 hold 448 MB on the live grid
-(~0.1 s per update); a state above :data:`STATE_WARN_BYTES` is logged as a warning with
-the grid that would fit.
+updates of ``(P*N, P*N)`` covariances, memory ``C * K * (P*N)^2`` numbers (the live grid
+``core.phase_grid.LIVE_GRID``, 15 x 17, K = 3, P = 3, N = 20: 21 MB, ~0.008 s per update on
+one thread; 12 DoFs, K = 4: 448 MB, ~0.1 s); a state above :data:`STATE_WARN_BYTES` is
+logged with the grid that would fit. The first values are checked as ``condition`` checks
+them (:meth:`~torchpromp.InteractionProMP.warn_far_outside`: units, quaternion signs).
 
 Two things make a live stream cheaper than that, the estimate unchanged. A candidate whose
 start time ``t0`` is still ahead has read every observation at phase 0, so all of them
 share one Gaussian per component until their movement starts (exact). And the pairs that
 fall more than ``prune_margin`` tempered nats below the best in recognition and in their
 component's timing posterior stop being updated, each component keeping its best few
-(:mod:`torchpromp.core.candidate_pruning`): as the human moves the posterior concentrates,
-where the fit's timing temperature lets it (0.5 on the toolbox: 3.9x less compute; 0.01 on
-``two_agent``: nothing dropped).
+(:mod:`torchpromp.core.candidate_pruning`), as far as the fit's timing temperature lets the
+posterior concentrate (toolbox: 3.9x less compute; ``two_agent``: nothing dropped).
 
 Recognition ``p(k | y*)`` marginalizes the timing over the grid with the same speed prior as
 the batch estimator (learned from the demos' durations, with a broad floor); the trajectory
@@ -62,6 +59,7 @@ from ..core.phase import (
 from ..core.phase_grid import LIVE_GRID, default_speed_factors
 from ..core.phase_thinning import resolve_spacing, time_bin
 from .candidate_states import CandidateStates
+from .online import UNIT_CHECKS
 from .phase_estimation import (
     check_model,
     phase_grids,
@@ -267,6 +265,8 @@ class PhaseEstimatingOnlineConditioner:
         seen = ~torch.isnan(y[0])
         if self._t_ref is None and not bool(seen.any()):
             return                             # nothing observed yet: no clock, no grid
+        if len(self._times) < UNIT_CHECKS:     # the first values: units, quaternion signs
+            m.warn_far_outside(y, self.dofs)
         t_ref = t if self._t_ref is None else self._t_ref
         b = time_bin(t - t_ref, self.timing_spacing)
         # the entries the timing reads: each DoF's first in its time bin (core/phase_thinning)
