@@ -201,3 +201,31 @@ def test_a_labelled_task_that_owns_no_component_is_said():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         warn_label_disagreement(torch.tensor([0] * 20 + [1] * 20 + [2, 2]), demos, 3)
+
+
+def test_a_demo_in_another_tasks_component_is_named():
+    """A recording labelled wrongly: the partition follows the labels but for it."""
+    import warnings
+
+    from torchpromp.model.fit_warnings import warn_label_disagreement
+
+    rng = np.random.default_rng(0)
+    names = ["plate"] * 10 + ["screw"] * 10 + ["tool"] * 10
+    demos = tp.Demonstrations([rng.normal(size=(12, 2)) for _ in names], observed=[0],
+                              labels=names)
+    owner = torch.tensor([0] * 10 + [1] * 9 + [2] + [2] * 10)     # demo 19 with the tools
+    with pytest.warns(tp.LabelDisagreementWarning,
+                      match=r"1 demo\(s\) lie in the fitted component of another labelled "
+                            r"task.*demo 19 \(labelled 'screw', with the demos of 'tool'\)"):
+        warn_label_disagreement(owner, demos, 3)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        warn_label_disagreement(torch.tensor([1] * 10 + [2] * 10 + [0] * 10), demos, 3)
+    # on a fit: one demo of two_agent given another task's label
+    train = tp.sim.two_agent(seed=0, split="train")
+    labels = train.labels.clone()
+    labels[0] = 1 - labels[0] if int(labels[0]) in (0, 1) else 0
+    wrong = tp.Demonstrations(train.trajectories, train.times, dof_names=train.dof_names,
+                              observed=train.observed, labels=labels)
+    with pytest.warns(tp.LabelDisagreementWarning, match=r"demo 0 \(labelled"):
+        tp.InteractionProMP(n_components=4, n_basis=10, n_init=1).fit(wrong)

@@ -197,7 +197,8 @@ def warn_label_disagreement(owner: torch.Tensor, demos, n_components: int) -> fl
     left at its default of 1 fits one Gaussian to every task, and recognition has nothing
     to choose from), and so is a labelled task that is the majority of no component (it
     can never be recognized; a task of 3 demos merged into another one's component still
-    leaves the index near 0.9).
+    leaves the index near 0.9), and, where the partition otherwise follows the labels, a
+    demo in the component of another task (a recording labelled wrongly).
 
     Args:
         owner: ``(M,)`` each demo's fitted component.
@@ -228,7 +229,8 @@ def warn_label_disagreement(owner: torch.Tensor, demos, n_components: int) -> fl
                 "use_labels=true) starts EM from the labels; or fit on the DoFs that "
                 "differ between tasks")
         else:
-            message = _unrecognizable(owner, labels, n_components, names)
+            message = _unrecognizable(owner, labels, n_components, names) or \
+                _strays(owner, demos, n_components)
     if message is not None:
         collecting = getattr(_COLLECTORS, "stack", None)
         if collecting:                                   # a candidate of a selection
@@ -238,15 +240,43 @@ def warn_label_disagreement(owner: torch.Tensor, demos, n_components: int) -> fl
     return ari
 
 
+def _majority(owner: torch.Tensor, lab: torch.Tensor, n_components: int) -> torch.Tensor:
+    """``(K,)`` the label of each component of the hard partition ``owner`` (its majority,
+    :func:`~torchpromp.model.partition.component_labels`)."""
+    hard = torch.nn.functional.one_hot(owner.long().cpu(), n_components).to(torch.float64)
+    return component_labels(hard.log()[None], torch.ones(1, lab.numel(), dtype=torch.float64),
+                            lab)[0]
+
+
+def _strays(owner: torch.Tensor, demos, n_components: int) -> str | None:
+    """The message for demos in the component of another labelled task, where the fitted
+    partition otherwise follows the labels (a recording labelled wrongly, or done unlike
+    its task's others), or None."""
+    lab = torch.as_tensor(demos.labels).long().cpu()
+    task = _majority(owner, lab, n_components)[owner.long().cpu()]             # (M,)
+    odd = (task != lab).nonzero().flatten().tolist()
+    if not odd:
+        return None
+    names = demos.label_names
+
+    def name(t):
+        return repr(names[t]) if names is not None else repr(t)
+
+    said = "; ".join(f"{demos.describe(i)} (labelled {name(int(lab[i]))}, with the demos of "
+                     f"{name(int(task[i]))})" for i in odd[:3])
+    return (f"{len(odd)} demo(s) lie in the fitted component of another labelled task, the "
+            f"partition otherwise following the labels: {said}"
+            f"{'; ...' if len(odd) > 3 else ''}. A recording labelled wrongly, or done "
+            "unlike its task's others: check it (fit does not use labels; "
+            "fit(demos, labels=True) starts EM from them)")
+
+
 def _unrecognizable(owner: torch.Tensor, labels, n_components: int, names) -> str | None:
     """The message for labelled tasks that are the majority of no fitted component (as many
     components as labels; :func:`~torchpromp.model.partition.component_labels` of the hard
     partition), or None."""
     lab = torch.as_tensor(labels).long().cpu()
-    hard = torch.nn.functional.one_hot(owner.long().cpu(), n_components).to(torch.float64)
-    held = set(component_labels(hard.log()[None], torch.ones(1, lab.numel(),
-                                                               dtype=torch.float64),
-                                lab)[0].tolist())
+    held = set(_majority(owner, lab, n_components).tolist())
     lost = [t for t in sorted(set(lab.tolist())) if t not in held]
     if not lost:
         return None
