@@ -24,8 +24,8 @@ import torch
 from .demonstrations import Demonstrations
 from .validation import resolve_dofs
 
-__all__ = ["GIVEN_NORM_TOLERANCE", "NORM_TOLERANCE", "check_unit_norm", "continuous_quaternions",
-           "quaternion_groups", "quaternion_messages"]
+__all__ = ["GIVEN_NORM_TOLERANCE", "NORM_TOLERANCE", "adjacent_groups", "check_unit_norm",
+           "continuous_quaternions", "quaternion_groups", "quaternion_messages"]
 
 #: four adjacent DoFs are a quaternion when every sample's norm is within this of 1
 NORM_TOLERANCE = 0.01
@@ -45,13 +45,30 @@ def quaternion_groups(demos: Demonstrations) -> list[list[int]]:
         has a norm within :data:`NORM_TOLERANCE` of 1 over them, and each of the four
         changes in some demo (a constant unit entry beside a small DoF is no quaternion).
     """
-    D, out, d = demos.n_dofs, [], 0
-    while d + 4 <= D:
-        cols = list(range(d, d + 4))
+    def is_quaternion(cols):
         unit = all(bool(((y[:, cols].to(torch.float64).norm(dim=-1) - 1).abs()
                          <= NORM_TOLERANCE).all()) for y in demos.trajectories)
-        if unit and all(any(bool((y[:, c] != y[:1, c]).any()) for y in demos.trajectories)
-                        for c in cols):                                  # each one moves
+        return unit and all(any(bool((y[:, c] != y[:1, c]).any()) for y in demos.trajectories)
+                            for c in cols)                               # each one moves
+
+    return adjacent_groups(demos.n_dofs, is_quaternion)
+
+
+def adjacent_groups(n_dofs: int, accept) -> list[list[int]]:
+    """Non-overlapping groups of four adjacent DoFs that ``accept`` (``cols -> bool``),
+    scanned in DoF order (a group found is skipped whole, else the scan moves by one).
+
+    Args:
+        n_dofs: D.
+        accept: called with 4 DoF indices.
+
+    Returns:
+        lists of 4 DoF indices.
+    """
+    out, d = [], 0
+    while d + 4 <= n_dofs:
+        cols = list(range(d, d + 4))
+        if accept(cols):
             out.append(cols)
             d += 4
         else:

@@ -18,7 +18,7 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-from ..data.orientation import GIVEN_NORM_TOLERANCE
+from ..data.orientation import GIVEN_NORM_TOLERANCE, adjacent_groups
 
 __all__ = ["learned_quaternions", "quaternion_sign_messages"]
 
@@ -35,16 +35,15 @@ def learned_quaternions(model) -> list[tuple[list[int], np.ndarray]]:
     """
     z = torch.linspace(0, 1, 50, dtype=model.dtype, device=model.device)
     mean = model.trajectory(z, predictive=False).mean.detach().cpu().double()   # (K, T, D)
-    D, out, d = mean.shape[-1], [], 0
-    while d + 4 <= D:
-        m = mean[..., d:d + 4].reshape(-1, 4)
-        norm = m.norm(dim=-1)
-        if bool(((norm - 1).abs() <= GIVEN_NORM_TOLERANCE).all()):
-            out.append((list(range(d, d + 4)), (m / norm[:, None]).numpy()))
-            d += 4
-        else:
-            d += 1
-    return out
+    flat = mean.reshape(-1, mean.shape[-1])
+    norm = {}
+
+    def unit(cols):
+        norm[cols[0]] = flat[:, cols].norm(dim=-1)
+        return bool(((norm[cols[0]] - 1).abs() <= GIVEN_NORM_TOLERANCE).all())
+
+    return [(cols, (flat[:, cols] / norm[cols[0]][:, None]).numpy())
+            for cols in adjacent_groups(flat.shape[-1], unit)]
 
 
 def quaternion_sign_messages(groups, values, dofs, names) -> list[str]:
@@ -62,9 +61,9 @@ def quaternion_sign_messages(groups, values, dofs, names) -> list[str]:
         product with them is negative), or that switches between ``q`` and ``-q`` between
         consecutive observations (empty: none).
     """
-    dofs = [int(d) for d in dofs]
     if not groups or not isinstance(values, (torch.Tensor, np.ndarray)):
-        return []
+        return []                                    # the usual case: no quaternion
+    dofs = [int(d) for d in dofs]
     v = values.detach().cpu().double().numpy() if isinstance(values, torch.Tensor) \
         else np.asarray(values, dtype=np.float64)
     if v.ndim < 2 or v.shape[-1] != len(dofs):
