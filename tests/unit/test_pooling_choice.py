@@ -13,7 +13,8 @@ import torch
 import torchpromp as tp
 from torchpromp.core.mixture import pool_covariances
 from torchpromp.model.fitting import POOLING_DEMOS
-from torchpromp.model.selection import choose_pooling
+from torchpromp.model.selection import PREFIXES, choose_pooling, noise_layout
+from torchpromp.model.selection_scoring import stack_folds
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 T = 60
@@ -71,9 +72,13 @@ def test_choose_pooling_ties_keep_the_pooled_prior_and_fold_fits_inherit_it():
     z = torch.linspace(0, 1, 5, dtype=torch.float64)[None]
     small = tp.InteractionProMP(n_components=2, n_basis=2).fit(demos, labels=True)
     lay = small.layout()
+    unit = noise_layout(lay, 1.0, lay.residual_var)
     q = (z, torch.zeros(1, 5, 1, dtype=torch.float64), z, torch.zeros(1, 5, 1, dtype=torch.float64))
-    queries = {a: [q, q] for a in (0.25, 0.5, 0.75, 1.0)}
-    chosen, scores = choose_pooling(lay, logw, means, cov, nk, queries, 10.0, 40)
+    queries = {a: [q, q] for a in PREFIXES}
+    stacked = {a: stack_folds(qs) for a, qs in queries.items()}
+    best = (0.0, 0.0, 1.0, None, 1.0)              # (reg, s, noise, n_factors, c): cov itself
+    chosen, scores = choose_pooling(unit, logw, means, cov, nk, torch.zeros(4, dtype=torch.float64),
+                                    (queries, stacked, 40), best, 10.0)
     assert chosen == 10.0 and scores[0.0] == pytest.approx(scores[10.0], abs=1e-12)
     # a preset fit (cross-validation folds) uses the pooling of the full fit's choice
     fold = tp.InteractionProMP(n_components=2, n_basis=8).preset_selection(

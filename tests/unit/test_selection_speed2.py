@@ -179,6 +179,51 @@ def test_diag_type_selection_equals_the_per_candidate_loop(monkeypatch):
     assert batched.selected_values() == loop.selected_values()
 
 
+def test_per_demo_scores_sum_to_the_totals():
+    """``per_demo=True`` gives each held-out demo's sum (0 for the padding of a short
+    fold), equal to predictive_scores of that demo."""
+    model, lay, logw, means, scatter, weight_var, residual, queries = scoring_problem(
+        2, 2, 0.5, True)
+    unit = noise_layout(lay, 1.0, residual)
+    grid = [(1e-2, 0.0), (1e-1, 1.0)]
+    args = (unit, logw, means, scatter, weight_var, grid, *stack_folds(queries), (1.0, 10.0),
+            (1.0, 5.0))
+    total = batched_scores(*args)
+    per = batched_scores(*args, per_demo=True)                       # (S, G, C, F, B)
+    assert per.shape == (*total.shape, 3, 4)
+    assert torch.allclose(per.sum((-2, -1)), total, rtol=1e-12, atol=1e-9)
+    assert (per[..., 1:, 3] == 0).all()                                  # padding
+    covs = candidate_covariances(scatter, 0.0, 1e-2, weight_var, model.n_dofs, model.n_basis)
+    for f, q in enumerate(queries):
+        ref = selection_scoring.predictive_scores(noise_layout(lay, 10.0, residual, 5.0),
+                                                  logw[f], means[f], covs[f], *q)
+        assert torch.allclose(per[1, 1, 0, f, :len(ref)], ref, rtol=1e-9, atol=1e-9)
+
+
+def test_pooling_choice_equals_the_per_fold_loop(monkeypatch):
+    """The pooled prior's held-out scores (choose_pooling) from the batched scoring equal
+    those of one predictive_scores per fold, and so does the choice."""
+    demos = demos_for_scoring(n=12)
+    batched = tp.InteractionProMP(n_components=2, n_basis=6, random_state=0).fit(demos)
+    real = selection.batched_scores
+    calls = []
+
+    def fail_in_pooling(*a, **k):
+        if k.get("per_demo"):
+            calls.append(1)
+            raise torch.linalg.LinAlgError("forced: score one fold at a time")
+        return real(*a, **k)
+
+    monkeypatch.setattr(selection, "batched_scores", fail_in_pooling)
+    loop = tp.InteractionProMP(n_components=2, n_basis=6, random_state=0).fit(demos)
+    assert calls                                           # the loop was taken
+    a, b = batched.selection_.pooling_scores, loop.selection_.pooling_scores
+    assert a.keys() == b.keys() == {0.0, 10.0}
+    for key in a:
+        assert a[key] == pytest.approx(b[key], rel=1e-9, abs=1e-9)
+    assert batched.selection_.pooling == loop.selection_.pooling
+
+
 #: ``selected_values()`` of ``InteractionProMP(n_components=K, random_state=0)`` on the
 #: bundled toolbox demos, recorded with the per-candidate loop of ``predictive_score``
 #: (``batched_scores`` forced to fail) when the folds became units-invariant

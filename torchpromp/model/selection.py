@@ -292,10 +292,9 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
     best = max(tied, key=lambda key: (key[1], key[0], -(key[3] or 0), -key[4]))
     sel = Selection(best[0], best[1], best[2], scores, best[3], best[4])
     if pooling > 0 and structures is None and resp.shape[-1] > 1:
-        covs = candidate_covariances(scatter, best[1], best[0], weight_var, D, N)
-        lay = noise_layout(layout, best[2], residual_var, best[4])
-        sel.pooling, sel.pooling_scores = choose_pooling(lay, logw, means, covs, nk, queries,
-                                                         pooling, n_entries)
+        sel.pooling, sel.pooling_scores = choose_pooling(
+            unit, logw, means, scatter, nk, weight_var, (queries, stacked, n_entries),
+            best, pooling)
     if density is not None:
         n_obs = max(sum(int(torch.isfinite(stacked[a][1]).sum()) for a in PREFIXES), 1)
         sel.density_scores = {(r, v): float(density[g, c]) / n_obs
@@ -312,8 +311,8 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
     return sel
 
 
-def choose_pooling(layout: Layout, logw, means, covs, nk, queries: dict, pooling: float,
-                   n_entries: int) -> tuple:
+def choose_pooling(unit: Layout, logw, means, scatter, nk, weight_var, folds: tuple,
+                   best: tuple, pooling: float) -> tuple:
     """The pooled prior, or none: which predicts the held-out demos better at the chosen
     values. With 5-10 demos per task the pooled within-component covariance (``pooling``
     pseudo-demos, regularized discriminant analysis) keeps small components recognizable
@@ -323,26 +322,43 @@ def choose_pooling(layout: Layout, logw, means, covs, nk, queries: dict, pooling
     stays unless the components' own covariances score better by more than one standard
     error of the paired per-demo difference (the one-standard-error rule, Breiman et al.
     1984: the own covariances are the less regularized model, and from 5-10 demos per task
-    their held-out edge is often noise).
+    their held-out edge is often noise). Both are scored as the grid is
+    (:func:`~.selection_scoring.batched_scores`, per held-out demo): pooling is linear in
+    the covariances, so the pooled candidate is the candidate of the pooled scatter.
 
     Args:
-        layout: the layout at the chosen noise and variance scale.
+        unit: the layout with the unit noise (:func:`noise_layout`).
         logw: ``(F, K)`` log weights of the folds' components.
         means: ``(F, K, d)``.
-        covs: ``(F, K, d, d)`` the folds' covariances at the chosen ``reg`` and shrinkage.
+        scatter: ``(F, K, d, d)`` the folds' covariances before shrinkage and ``reg``.
         nk: ``(F, K)`` their effective demo counts.
-        queries: ``{prefix: [per-fold held-out queries]}`` (:func:`fold_queries`).
+        weight_var: ``(d,)`` each weight's DoF variance.
+        folds: :func:`fold_queries`' ``(queries, stacked, n_entries)``: the held-out
+            queries per fold, padded, and the number of scored entries (the scores are per
+            entry).
+        best: the chosen key ``(reg, shrinkage, noise, n_factors, scale)``.
         pooling: the pooled prior's weight in pseudo-demos (> 0).
-        n_entries: scored entries (the scores are per entry).
 
     Returns:
         ``(pooling or 0.0, {0.0: score, pooling: score})``, the scores per entry.
     """
-    pooled = pool_covariances(covs, nk, pooling)
-    per_demo = {key: torch.cat([sum(predictive_scores(layout, logw[f], means[f], cv[f],
-                                                      *queries[a][f]) for a in PREFIXES)
-                                for f in range(covs.shape[0])])
-                for key, cv in ((0.0, covs), (float(pooling), pooled))}
+    queries, stacked, n_entries = folds
+    B = stacked[PREFIXES[0]][3].shape[1]
+    valid = torch.tensor([[b < q[3].shape[0] for b in range(B)] for q in queries[PREFIXES[0]]])
+    D, N = unit.n_dofs, unit.n_basis
+    per_demo = {}
+    for key, sc in ((0.0, scatter), (float(pooling), pool_covariances(scatter, nk, pooling))):
+        try:
+            outputs = scored_outputs(unit, means, sc, weight_var, stacked[PREFIXES[0]][2])
+            per_demo[key] = sum(batched_scores(
+                unit, logw, means, sc, weight_var, [(best[0], best[1])], *stacked[a],
+                [best[2]], [best[4]], outputs, per_demo=True)[0, 0, 0] for a in PREFIXES)[valid]
+        except torch.linalg.LinAlgError:                 # one fold at a time
+            covs = candidate_covariances(sc, best[1], best[0], weight_var, D, N)
+            lay = noise_layout(unit, best[2], unit.residual_var, best[4])
+            per_demo[key] = torch.cat([sum(predictive_scores(lay, logw[f], means[f], covs[f],
+                                                             *queries[a][f]) for a in PREFIXES)
+                                       for f in range(covs.shape[0])])
     own, pool = per_demo[0.0], per_demo[float(pooling)]
     scores = {k: float(v.sum()) / max(n_entries, 1) for k, v in per_demo.items()}
     diff = own - pool

@@ -171,7 +171,7 @@ def stack_folds(queries: list) -> tuple:
 
 
 def mixture_log_density(probs, means, prior_var, cond_var, corrected, recording, target,
-                        ok) -> torch.Tensor:
+                        ok, per_demo: bool = False) -> torch.Tensor:
     """Summed log-densities of held-out entries under the moment-matched predictive
     mixtures (eq. 19 plus recording noise), one per variance correction.
 
@@ -187,9 +187,11 @@ def mixture_log_density(probs, means, prior_var, cond_var, corrected, recording,
         recording: ``(G, 1, 1, 1, X)`` noise of a new recording.
         target: ``(F, B, X)`` held-out values (0 where not scored).
         ok: ``(F, B, X)`` bool, True where scored.
+        per_demo: return each held-out demo's sum instead of the total.
 
     Returns:
-        ``(S, G, c)`` sums of log-densities (``-inf`` where not finite).
+        ``(S, G, c)`` sums of log-densities (``-inf`` where not finite); ``(S, G, c, F, B)``
+        with ``per_demo`` (0 for padding).
     """
     dt = probs.dtype
     mean, spread = mixture_moments(probs, means)                       # (G, c, F, B, X)
@@ -203,6 +205,10 @@ def mixture_log_density(probs, means, prior_var, cond_var, corrected, recording,
     if not (bool((var_k >= 0).all()) and bool((recording >= torch.finfo(dt).tiny).all())):
         var = var.clamp_min_(torch.finfo(dt).tiny)       # else var >= recording already
     x = var.log().addcdiv_((target - mean).pow_(2), var)       # log var + r2 / var
+    if per_demo:
+        zero = torch.zeros((), dtype=dt, device=x.device)
+        tot = -0.5 * torch.where(ok, x + LOG_2PI, zero).sum(-1)
+        return torch.where(torch.isfinite(tot), tot, torch.full_like(tot, -math.inf))
     okw = ok.flatten().to(dt)
     tot = -0.5 * (torch.matmul(x.flatten(-3), okw) + okw.sum() * LOG_2PI)
     if not bool(torch.isfinite(tot).all()):          # a non-finite entry: unscored ones out
@@ -277,7 +283,8 @@ def scored_outputs(layout: Layout, means, scatters, weight_var, Zs) -> ScoredOut
 def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, grid, Z, V,
                    Zs, truth, noise_grid, scale_grid=(1.0,),
                    outputs: ScoredOutputs | None = None,
-                   density: torch.Tensor | None = None) -> torch.Tensor:
+                   density: torch.Tensor | None = None,
+                   per_demo: bool = False) -> torch.Tensor:
     """:func:`predictive_score` of every candidate, all folds and held-out demos at once.
 
     A candidate covariance is ``Sigma(s, r) = (1 - s) S_k + s blockdiag(S_k) + r
@@ -317,9 +324,11 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
             *observed* entries, ``sum log sum_k w_k p(y* | k)`` (eq. 16, 18), of every
             (noise, candidate) is added (the timing model of
             :func:`~.selection.select_regularization`).
+        per_demo: each held-out demo's sum instead of the total.
 
     Returns:
-        ``(S, G, C)`` sums of held-out log-densities (``-inf`` where not finite).
+        ``(S, G, C)`` sums of held-out log-densities (``-inf`` where not finite);
+        ``(S, G, C, F, B)`` with ``per_demo`` (0 for padding).
     """
     dev, dt = scatters.device, scatters.dtype
     D, N = layout.n_dofs, layout.n_basis
@@ -361,7 +370,7 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
     target = torch.nan_to_num(truth.to(dev)).flatten(-2)                   # (F, B, n*Q)
     ok = ~torch.isnan(truth.to(dev)).flatten(-2)
     corrected = [dataclasses.replace(layout, conditional_scale=float(c)) for c in scale_grid]
-    out = torch.empty(S, G, C, dtype=dt)
+    out = torch.empty(S, G, C, *(target.shape[:2] if per_demo else ()), dtype=dt)
     K = r.shape[-2]
     # candidates in chunks (the largest intermediates are (G, c, F, B, K, n*Q),
     # (S, G, c, F, B, n*Q) and, with many observed entries m, the candidates' H Sigma H^T
@@ -394,7 +403,7 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
         prior_k = var_within + rb[..., 0] * var_reg                     # (c, F, B, K, nQ)
         out[:, :, cs] = mixture_log_density(probs, mean_k, prior_k,
                                             prior_k - grid_reduction(inv, Xt), corrected,
-                                            recording, target, ok).cpu()
+                                            recording, target, ok, per_demo).cpu()
     if uncoupled:
         # s = 1: H Sigma H^T block diagonal over the observed DoFs, the prior kept
         idx = block_index(pos)
@@ -412,7 +421,7 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
         prior_k = var_within + rg.reshape(-1, 1, 1, 1, 1) * var_reg     # (c, F, B, K, nQ)
         out[:, :, cs] = mixture_log_density(mixture_probs(logw, ll), mean_0, prior_k,
                                             prior_k[None], corrected, recording, target,
-                                            ok).cpu()
+                                            ok, per_demo).cpu()
     return out
 
 
