@@ -80,11 +80,14 @@ def test_an_agent_that_keeps_still_in_most_tasks_is_not_named():
 
 
 def test_fit_warns_and_the_lone_component_names_its_demo():
+    """With odd_demos="keep" (see test_odd_recordings for the default, which leaves it
+    out)."""
     demos = tp.sim.handover_realistic(seed=0)
     odd = _with(demos, 7, values=1000 * demos.trajectories[7])
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        tp.InteractionProMP(n_components=4, n_basis=8, random_state=0).fit(odd)
+        tp.InteractionProMP(n_components=4, n_basis=8, random_state=0).fit(odd,
+                                                                              odd_demos="keep")
     texts = [str(w.message) for w in caught]
     assert sum("demo 7 (rec_007.csv): its values are" in t for t in texts) == 1
     lone = [t for t, w in zip(texts, caught) if w.category is tp.DegenerateComponentWarning]

@@ -27,7 +27,8 @@ from ..data.outliers import odd_demos, residual_outliers
 from .partition import component_labels
 
 __all__ = ["LABEL_AGREEMENT", "MIN_EFFECTIVE_DEMOS", "Notes", "adjusted_rand_index",
-           "collect_degenerate", "warn_data", "warn_degenerate", "warn_label_disagreement"]
+           "collect_degenerate", "warn_data", "warn_degenerate", "warn_label_disagreement",
+           "warn_single_demo"]
 
 #: fewer effective demos than this make a component degenerate (no sample covariance)
 MIN_EFFECTIVE_DEMOS = 2.0
@@ -85,6 +86,23 @@ def warn_data(dof_names: list, demos: Demonstrations, sums: torch.Tensor,
         messages = residual_outliers(demos, fitted)
     for message in messages + quaternion_messages(demos):
         warnings.warn(message, UserWarning, stacklevel=user_stacklevel())
+
+
+def warn_single_demo(reg_covar, obs_noise, provisional: float) -> None:
+    """Warn (:class:`~torchpromp.DegenerateComponentWarning`) that one demo cannot choose
+    the data-chosen regularization, and which values the fit uses instead.
+
+    Args:
+        reg_covar: the model's ``reg_covar`` argument.
+        obs_noise: its ``obs_noise`` argument.
+        provisional: the ``reg_covar_`` the fit uses.
+    """
+    warnings.warn(f"one demonstration: the data-chosen regularization "
+                  f"(reg_covar={reg_covar!r}, obs_noise={obs_noise!r}) needs at least 2 "
+                  f"demos; this fit uses reg_covar={provisional:g} (x each DoF's variance) "
+                  f"and, for obs_noise='auto', the demo's own residual variance as the "
+                  f"noise. Record more demos, or give both as numbers",
+                  DegenerateComponentWarning, stacklevel=user_stacklevel())
 
 
 def warn_degenerate(weights: torch.Tensor, demos: Demonstrations, res: EMResult,

@@ -17,7 +17,7 @@ import torch
 from ..core.analytic_shrinkage import SHRINKAGE_METHODS
 from ..core.em import fit_from, initialize
 from ..core.em_result import EMResult, final_log_resp, pooled_result
-from ..core.exceptions import ConvergenceWarning, DegenerateComponentWarning
+from ..core.exceptions import ConvergenceWarning
 from ..core.observation_inputs import as_tensor
 from ..core.phase import duration_log_std
 from ..core.projection import fitted_trajectories, project_trajectories
@@ -30,7 +30,8 @@ from ..core.regularization import (
 )
 from ..core.threads import threads_for
 from ..data.demonstrations import Demonstrations
-from .fit_warnings import warn_data, warn_degenerate, warn_label_disagreement
+from .fit_warnings import warn_data, warn_degenerate, warn_label_disagreement, warn_single_demo
+from .odd_recordings import leave_out_odd
 from .params import check_labels
 from .partition import record_partition
 from .serialization import BUFFERS, check_mixture_parameters
@@ -123,7 +124,7 @@ class FittingMixin:
                                     self.ridge, dtype=self.dtype, device=self.device)
 
     def fit(self, demos, observed=None, dof_names=None, times=None,
-            callback=None, labels=None) -> InteractionProMP:
+            callback=None, labels=None, odd_demos="leave_out") -> InteractionProMP:
         """Fit the mixture (eq. 11-15) to unlabeled demonstrations; returns ``self``.
 
         Args:
@@ -142,6 +143,8 @@ class FittingMixin:
                 (one M-step) instead of k-means, then iterates as usual;
                 ``component_labels_`` names the components from them. Default None:
                 unlabeled, the paper's setting.
+            odd_demos: ``"leave_out"`` (default): a demo in other units (values or clock 30x
+                the others', :mod:`~.odd_recordings`) is named, not fitted; ``"keep"``: fitted.
 
         Raises:
             ValueError, ComponentCollapseError, ...: the model is then left exactly as it
@@ -149,6 +152,8 @@ class FittingMixin:
         """
         demos = self._as_demos(demos, observed, dof_names, times)
         start_labels, start_names = self.check_labels(labels, demos)
+        demos, start_labels = leave_out_odd(demos, start_labels, start_names, odd_demos,
+                                            self.preset_ is None)  # folds: the fit's demos
         d = demos.n_dofs * self.n_basis
         work = sum(int(y.shape[0]) for y in demos.trajectories) * d + \
             len(demos) * self.n_components * d * d
@@ -196,12 +201,7 @@ class FittingMixin:
         self.reg_covar_ = None if self.reg_covar == "auto" or analytic else self.reg_covar
         if single:
             self.reg_covar_ = PROVISIONAL_REG if self.reg_covar_ is None else self.reg_covar_
-            warnings.warn(f"one demonstration: the data-chosen regularization "
-                          f"(reg_covar={self.reg_covar!r}, obs_noise={self.obs_noise!r}) needs "
-                          f"at least 2 demos; this fit uses reg_covar={self.reg_covar_:g} "
-                          f"(x each DoF's variance) and, for obs_noise='auto', the demo's "
-                          f"own residual variance as the noise. Record more demos, or give "
-                          f"both as numbers", DegenerateComponentWarning, stacklevel=3)
+            warn_single_demo(self.reg_covar, self.obs_noise, self.reg_covar_)
         self.coupling_shrinkage_, self.noise_scale_, self.selection_ = None, 1.0, None
         self.shrinkage_, self.variance_scale_, self.pooling_ = None, 1.0, None
         self.timing_reg_scale_, self.timing_noise_scale_ = 1.0, 1.0
