@@ -88,3 +88,26 @@ def test_a_task_whose_every_demo_is_odd_and_a_bad_option_are_refused():
     with pytest.raises(ValueError, match="odd_demos must be one of"):
         model.fit(demos, odd_demos="drop")
     assert "not fitted" in repr(model)
+
+
+def test_some_dofs_in_other_units_are_named_and_kept_a_clock_in_ms_is_left_out():
+    """A few columns 30x off can be an agent that moves in this demo only: named, kept. A
+    duration 1000x the others' (a clock in milliseconds) is the whole recording: left out."""
+    demos = tp.sim.handover_realistic(seed=0)
+    ys = list(demos.trajectories)
+    ys[4] = ys[4].clone()
+    ys[4][:, demos.inferred] *= 1000.0
+    ts = list(demos.times)
+    ts[9] = 1000.0 * ts[9]
+    odd = tp.Demonstrations(ys, ts, dof_names=demos.dof_names, observed=demos.observed)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        sub, _ = leave_out_odd(odd, None, None, "leave_out")
+    texts = [str(w.message) for w in caught]
+    assert len(sub) == len(odd) - 1 and sub.describe(4) == "demo 4 (demo 4 of those given)"
+    assert sub.describe(9) == "demo 9 (demo 10 of those given)"
+    (clock,) = texts
+    assert clock.startswith("demo 9 lasts") and "left out of this fit" in clock
+    _, fit_texts = _fit(odd)
+    kept = [t for t in fit_texts if t.startswith("demo 4 (demo 4 of those given): its values")]
+    assert kept and "left out" not in kept[0]                  # named at fit, and fitted

@@ -157,18 +157,20 @@ def odd_demos(demos, factor: float = ODD_FACTOR) -> list[str]:
         and the likely cause); empty when every demo fits with the others or M <
         :data:`MIN_DEMOS`.
     """
-    return [message for _, message in odd_demo_list(demos, factor)]
+    return [message for _, _, message in odd_demo_list(demos, factor)]
 
 
-def odd_demo_list(demos, factor: float = ODD_FACTOR) -> list[tuple[int, str]]:
-    """:func:`odd_demos` with each message's demo index.
+def odd_demo_list(demos, factor: float = ODD_FACTOR) -> list[tuple[int, bool, str]]:
+    """:func:`odd_demos` with each message's demo index and whether the whole recording is
+    off: every DoF (a file in other units) or its duration (a clock in other units), rather
+    than some DoFs (a column in other units, or an agent that moves in this demo only).
 
     Args:
         demos: :class:`~torchpromp.Demonstrations` (M demos, ``(T_i, D)`` each).
         factor: as :func:`odd_demos`.
 
     Returns:
-        ``[(i, message), ...]``, values before durations (a demo may be named twice).
+        ``[(i, whole, message), ...]``, values before durations (a demo may be named twice).
     """
     M = len(demos)
     if M < MIN_DEMOS:
@@ -193,10 +195,10 @@ def odd_demo_list(demos, factor: float = ODD_FACTOR) -> list[tuple[int, str]]:
         also = (f" (so are demo(s) {', '.join(str(j) for j in co[:6])}"
                 f"{' ...' if len(co) > 6 else ''}: each compared with the demos outside this "
                 "group)" if co else "")
-        out.append((i, (f"{demos.describe(i)}: its values are {_ratio_words(r)} those of the "
-                       f"other demos in {which}{also}{hint}; a recording in other units gets "
-                       "a mixture component of its own. Convert it to the units of the "
-                       "others")))
+        message = (f"{demos.describe(i)}: its values are {_ratio_words(r)} those of the "
+                   f"other demos in {which}{also}{hint}; a recording in other units gets a "
+                   "mixture component of its own. Convert it to the units of the others")
+        out.append((i, len(big) == len(names), message))
     med = rms.median(0).values
     varies = med > 0
     if bool(varies.any()):
@@ -204,10 +206,10 @@ def odd_demo_list(demos, factor: float = ODD_FACTOR) -> list[tuple[int, str]]:
         for i in small.nonzero().flatten().tolist():
             r = float((rms[i, varies] / med[varies]).median())
             hint = " (metres for millimetres?)" if abs(math.log10(r / 1e-3)) < 0.5 else ""
-            out.append((i, (f"{demos.describe(i)}: its values are {_ratio_words(r)} those of "
-                           f"the median demo in every DoF{hint}; a recording in other units "
-                           "gets a mixture component of its own. Convert it to the units of "
-                           "the others")))
+            message = (f"{demos.describe(i)}: its values are {_ratio_words(r)} those of the "
+                       f"median demo in every DoF{hint}; a recording in other units gets a "
+                       "mixture component of its own. Convert it to the units of the others")
+            out.append((i, True, message))
     dur = demos.durations.to(torch.float64)
     med_d = float(dur.median())
     if med_d > 0:
@@ -215,10 +217,10 @@ def odd_demo_list(demos, factor: float = ODD_FACTOR) -> list[tuple[int, str]]:
             r = d / med_d
             if r > factor or r < 1 / factor:
                 hint = " (time in milliseconds?)" if 300 < r < 3000 else ""
-                out.append((i, (f"{demos.describe(i)} lasts {d:.4g} s, {_ratio_words(r)} the "
-                               f"median demo's {med_d:.4g} s{hint}; durations set the phase "
-                               "and the speed prior of phase estimation. Give its times in "
-                               "seconds")))
+                message = (f"{demos.describe(i)} lasts {d:.4g} s, {_ratio_words(r)} the "
+                           f"median demo's {med_d:.4g} s{hint}; durations set the phase and the "
+                           "speed prior of phase estimation. Give its times in seconds")
+                out.append((i, True, message))
     return out
 
 

@@ -8,9 +8,10 @@ user probe (4 hand-over tasks, 31 recordings of two people's 12 + 12 marker DoFs
 in millimetres, ``labels=True``): recognition 1.00 -> 0.25, every component labelled with
 the same task, the robot's error 48 -> 88 mm, with the data-chosen ``reg_covar_`` at the top
 of its grid. :func:`~torchpromp.data.outliers.odd_demos` finds such demos by a factor of
-30 against the others (:data:`~torchpromp.data.outliers.ODD_FACTOR`); they are named in a
-warning and left out, and ``odd_demos="keep"`` fits them anyway (the behaviour before
-2026-12-25).
+30 against the others (:data:`~torchpromp.data.outliers.ODD_FACTOR`); a demo off in every
+DoF, or in its duration, is named in a warning and left out, and ``odd_demos="keep"`` fits
+it anyway (the behaviour before 2026-12-25). A demo off in *some* DoFs is named and kept:
+that is also what an agent looks like that moves in this demo only.
 """
 
 from __future__ import annotations
@@ -44,9 +45,11 @@ def leave_out_odd(demos: Demonstrations, labels, names, option: str, check: bool
             demos that fit kept).
 
     Returns:
-        ``(demos, labels)``: unchanged with ``"keep"`` or when no demo is odd (the fit
-        then names odd demos as before); else the others, whose messages keep the given
-        numbering (``"demo 4 (demo 5 of those given)"`` where the demos have no files).
+        ``(demos, labels)``: unchanged with ``"keep"`` or when no whole recording is odd
+        (the fit then names the odd demos as before, one with *some* DoFs in other units
+        too: that is also what an agent looks like that moves in this demo only); else
+        the others, whose messages keep the given numbering (``"demo 4 (demo 5 of those
+        given)"`` where the demos have no files).
 
     Raises:
         ValueError: ``option`` is not one of :data:`ODD_DEMOS_OPTIONS`, or every demo of a
@@ -54,7 +57,8 @@ def leave_out_odd(demos: Demonstrations, labels, names, option: str, check: bool
     """
     if option not in ODD_DEMOS_OPTIONS:
         raise ValueError(f"odd_demos must be one of {ODD_DEMOS_OPTIONS}, got {option!r}")
-    found = odd_demo_list(demos) if option == "leave_out" and check else []
+    found = [(i, message) for i, whole, message in odd_demo_list(demos) if whole] \
+        if option == "leave_out" and check else []
     if not found:
         return demos, labels
     odd = sorted({i for i, _ in found})
