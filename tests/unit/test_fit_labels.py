@@ -201,6 +201,16 @@ def test_a_labelled_task_that_owns_no_component_is_said():
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         warn_label_disagreement(torch.tensor([0] * 20 + [1] * 20 + [2, 2]), demos, 3)
+    # a mixed partition (index below 0.8) in which "screw" owns no component: both said
+    names = ["plate"] * 10 + ["screw"] * 10 + ["tool"] * 10
+    demos = tp.Demonstrations([rng.normal(size=(12, 2)) for _ in names], observed=[0],
+                              labels=names)
+    mixed = torch.tensor([0] * 6 + [2] * 4 + [0] * 5 + [1] * 5 + [1] * 6 + [2] * 4)
+    assert adjusted_rand_index(mixed, demos.labels) < 0.8
+    with pytest.warns(tp.LabelDisagreementWarning) as said:
+        warn_label_disagreement(mixed, demos, 3)
+    (text,) = [str(w.message) for w in said]
+    assert "adjusted Rand index" in text and "'screw' (10 demos) are the majority of none" in text
 
 
 def test_a_demo_in_another_tasks_component_is_named():

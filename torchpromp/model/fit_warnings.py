@@ -246,6 +246,9 @@ def warn_label_disagreement(owner: torch.Tensor, demos, n_components: int) -> fl
                 "DoFs that tell the tasks apart. fit(demos, labels=True) (train.py: "
                 "use_labels=true) starts EM from the labels; or fit on the DoFs that "
                 "differ between tasks")
+            lost = _unrecognizable(owner, labels, n_components, names)
+            if lost:                       # said with it: the index alone does not name them
+                message += ". Also: " + lost
         else:
             message = _unrecognizable(owner, labels, n_components, names) or \
                 _strays(owner, demos, n_components)
