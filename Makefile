@@ -15,11 +15,13 @@ $(VENV)/.installed: pyproject.toml
 
 env: $(VENV)/.installed
 
+# two workers (pytest-xdist): the suite on both cores of a 2-core machine, one intra-op
+# thread each (small torch ops are much slower with 2 threads on a loaded machine)
 test: env
-	$(PY) -m pytest -q -p no:cacheprovider
+	OMP_NUM_THREADS=1 $(PY) -m pytest -q -p no:cacheprovider -n 2
 
 test-fast: env
-	$(PY) -m pytest -q -m "not slow"
+	OMP_NUM_THREADS=1 $(PY) -m pytest -q -m "not slow" -n 2
 
 run: env
 	$(PY) train.py
