@@ -111,3 +111,18 @@ def test_some_dofs_in_other_units_are_named_and_kept_a_clock_in_ms_is_left_out()
     _, fit_texts = _fit(odd)
     kept = [t for t in fit_texts if t.startswith("demo 4 (demo 4 of those given): its values")]
     assert kept and "left out" not in kept[0]                  # named at fit, and fitted
+
+
+def test_train_py_leaves_it_out_as_fit_does():
+    from torchpromp.pipeline.training import fit as train_fit
+
+    demos = tp.sim.handover_realistic(seed=0)
+    odd = _scaled(demos, 7)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        trained = train_fit(tp.InteractionProMP(n_components=3, n_basis=8, random_state=0), odd,
+                            progress=False, labels=True)
+    assert any("left out of this fit" in str(w.message) for w in caught)
+    direct, _ = _fit(odd, labels=True)
+    torch.testing.assert_close(trained.means_, direct.means_)
+    torch.testing.assert_close(trained.covariances_, direct.covariances_)

@@ -3,12 +3,10 @@
 EM is not gradient descent, so the loop stays ours (:func:`torchpromp.core.em.fit_from`);
 Fabric supplies the device, the processes and their ``all_reduce``, the loggers and the
 seeding. With ``W`` processes each takes a contiguous shard of the demos, projects it to
-weights, and the EM sufficient statistics (counts, first moments, then the *centred*
-scatter about the iteration's final means) are summed across processes, so the fitted
-parameters equal the single-process fit up to floating-point summation order.
-
-The k-means++ initialization runs identically on every process on the all-gathered weight
-vectors (M x D*N numbers, small), so all processes start from the same parameters.
+weights, and the EM sufficient statistics (counts, first moments, then the *centred* scatter
+about the iteration's final means) are summed across processes: the fitted parameters equal
+the single-process fit up to floating-point summation order. The k-means++ initialization
+runs on every process on the all-gathered weights (M x D*N numbers), so all start alike.
 """
 
 from __future__ import annotations
@@ -26,6 +24,7 @@ from torchpromp.core.phase import duration_log_std
 from torchpromp.data.demonstrations import Demonstrations
 from torchpromp.data.validation import check_number
 from torchpromp.model.interaction import InteractionProMP
+from torchpromp.model.odd_recordings import leave_out_odd
 from torchpromp.model.partition import record_partition
 from torchpromp.pipeline.model_selection import LOOCV_MAX_DEMOS, training_loocv
 from torchpromp.pipeline.progress import progress_bar
@@ -79,6 +78,13 @@ def fit(model: InteractionProMP, demos: Demonstrations, fabric=None, log_every: 
     """
     world = fabric.world_size if fabric is not None else 1
     rank = fabric.global_rank if fabric is not None else 0
+    try:
+        lab, names = model.check_labels(labels, demos)
+    except ValueError as exc:
+        raise ValueError(f"use_labels: {exc}" + ("" if "no labels" in str(exc) else f" (the "
+                         f"{len(demos)} training demos: the validation split may hold every "
+                         "demo of a task; lower val_fraction or change seed)")) from None
+    demos, lab = leave_out_odd(demos, lab, names, "leave_out")   # as InteractionProMP.fit
     M = len(demos)
     if M < model.n_components:
         raise ValueError(f"model.n_components={model.n_components}: fewer training demos ({M}, "
@@ -91,12 +97,6 @@ def fit(model: InteractionProMP, demos: Demonstrations, fabric=None, log_every: 
     def reduce(x):
         return fabric.all_reduce(x, reduce_op="sum") if world > 1 else x
 
-    try:
-        lab, names = model.check_labels(labels, demos)
-    except ValueError as exc:
-        raise ValueError(f"use_labels: {exc}" + ("" if "no labels" in str(exc) else f" (the "
-                         f"{M} training demos: the validation split may hold every demo of a "
-                         "task; lower val_fraction or change seed)")) from None
     lo, hi = shard_bounds(M, world, rank)
     shard = demos[list(range(lo, hi))]
     model.dof_names, model.observed = list(demos.dof_names), list(demos.observed)
