@@ -126,3 +126,15 @@ def test_train_py_leaves_it_out_as_fit_does():
     direct, _ = _fit(odd, labels=True)
     torch.testing.assert_close(trained.means_, direct.means_)
     torch.testing.assert_close(trained.covariances_, direct.covariances_)
+
+
+def test_select_n_components_leaves_it_out_of_every_fit():
+    demos = tp.sim.handover_realistic(seed=0)
+    odd = _scaled(demos, 7)
+    keep = [i for i in range(len(demos)) if i != 7]
+    kw = {"n_basis": 8, "reg_covar": 1e-2, "obs_noise": 1e-4}          # fast folds
+    with pytest.warns(UserWarning, match="left out of this fit"):
+        sel = tp.select_n_components(odd, [2, 3], model_kwargs=kw, progress=False)
+    clean = tp.select_n_components(_scaled(demos, 7, factor=1.0)[keep], [2, 3],
+                                   model_kwargs=kw, progress=False)
+    assert sel.scores == clean.scores and sel.n_components == clean.n_components

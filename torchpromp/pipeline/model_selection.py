@@ -37,6 +37,7 @@ from ..core.exceptions import (
 from ..data.demonstrations import Demonstrations
 from ..model.fit_warnings import collect_degenerate
 from ..model.interaction import InteractionProMP
+from ..model.odd_recordings import leave_out_odd
 from ..model.params import check_integer
 from ..model.regularization_choice import repeated_choice
 from .crossval import loocv
@@ -175,6 +176,9 @@ def select_n_components(demos: Demonstrations, candidates=None, method: str = "l
         raise ValueError(f"method must be 'loocv' or 'bic', got {method!r}")
     if not isinstance(demos, Demonstrations):
         raise TypeError(f"demos must be Demonstrations, got {type(demos).__name__}")
+    # a whole recording in other units is left out of every fit, as InteractionProMP.fit
+    # leaves it out (the LOOCV folds are batched EMs over the demos given to them)
+    demos, _ = leave_out_odd(demos, None, None, "leave_out")
     defaulted = candidates is None
     if defaulted:
         candidates = default_candidates(len(demos), method)
