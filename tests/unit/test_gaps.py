@@ -174,3 +174,21 @@ def test_config_checks_data_missing(tmp_path):
     demos = instantiate(ok.data)                        # what torchpromp-train loads
     assert demos.trajectories[0][:, 0].tolist() == [1.0, 1.0]
     assert demos.filled[0].nonzero().tolist() == [[1, 0]]
+
+
+def test_a_gap_over_a_quarter_of_its_demo_is_warned_about_a_shorter_one_is_not():
+    import warnings
+
+    t = torch.linspace(0.0, 2.0, 201, dtype=torch.float64)
+    base = torch.stack([torch.sin(t), torch.cos(t)], 1)
+    short, long = base.clone(), base.clone()
+    short[50:96, 1] = float("nan")                       # 0.47 s of 2 s: 23.5 %
+    long[40:121, 0] = float("nan")                       # 0.82 s: 41 %
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        Demonstrations([base, short], [t, t], missing="interpolate")
+    with pytest.warns(UserWarning, match=r"demo 1, DoF 'dof0': 0\.82 s \(41 % of the demo\) "
+                                         r"from time step 40") as said:
+        Demonstrations([base, long, short], [t, t, t], missing="interpolate",
+                       dof_names=["dof0", "dof1"])
+    assert len(said) == 1 and "demo 2" not in str(said[0].message)

@@ -21,7 +21,7 @@ import torch
 
 from ..core.exceptions import user_stacklevel
 from .csv import number_order, read_csv_dir
-from .gaps import MISSING_MODES, fill_gaps, longest_gap
+from .gaps import MISSING_MODES, fill_gaps, long_gap_message, longest_gap
 from .npz import read_npz, write_npz
 from .outliers import clock_columns
 from .registry import resolve_data_file
@@ -206,6 +206,11 @@ class Demonstrations:
                         n_filled, 100.0 * n_filled / total,
                         sum(bool(m.any()) for m in masks), len(masks), span, self.describe(i),
                         self.dof_names[dof], step)
+            message = long_gap_message([g for g, _ in gaps],
+                                       [float(tm[-1] - tm[0]) for tm in tms], self.describe,
+                                       self.dof_names)
+            if message:
+                warnings.warn(message, UserWarning, stacklevel=user_stacklevel())
         return out
 
     def describe(self, i: int) -> str:

@@ -17,10 +17,16 @@ import torch
 
 from ..core.interpolation import interpolate
 
-__all__ = ["MISSING_MODES", "fill_gaps", "longest_gap"]
+__all__ = ["LONG_GAP_SHARE", "MISSING_MODES", "fill_gaps", "long_gap_message", "longest_gap"]
 
 #: what :class:`~torchpromp.data.Demonstrations` does with NaN samples
 MISSING_MODES = ("error", "interpolate")
+#: a filled gap longer than this share of its demo's duration is warned about: with the
+#: default 20 basis functions such a gap hands five or more weights of that DoF to the
+#: interpolated straight line (a probe: one marker occluded for 40 % of one demo switched
+#: the coupling off, cond./prior 0.91 -> 1.00; its ordinary occlusions, 0.05-0.2 s of 1.5-3
+#: s, stay below it; docs/notes/reliability.md, seventeenth audit)
+LONG_GAP_SHARE = 0.25
 
 
 def fill_gaps(times: torch.Tensor, values: torch.Tensor, where: str = "demo",
@@ -94,3 +100,31 @@ def longest_gap(times: torch.Tensor, mask: torch.Tensor) -> tuple[float, int, in
         if float(spans[i]) > best[0]:
             best = (float(spans[i]), dof, int(starts[i]))
     return best
+
+
+def long_gap_message(gaps: list, durations: list, describe, dof_names,
+                     share: float = LONG_GAP_SHARE) -> str | None:
+    """The warning for demos whose longest filled gap exceeds ``share`` of their duration.
+
+    Args:
+        gaps: per demo, :func:`longest_gap`'s ``(seconds, dof, first step)``.
+        durations: per demo, its duration [s].
+        describe: ``i -> str``, how messages name demo ``i``.
+        dof_names: the DoF names.
+        share: the share of a demo's duration above which a gap is named.
+
+    Returns:
+        the message naming up to 3 such demos (DoF, length, share, first step), or None.
+    """
+    long = [(i, g) for i, (g, d) in enumerate(zip(gaps, durations))
+            if d > 0 and g[0] > share * d]
+    if not long:
+        return None
+    said = "; ".join(f"{describe(i)}, DoF {dof_names[g[1]]!r}: {g[0]:.3g} s "
+                     f"({100 * g[0] / durations[i]:.0f} % of the demo) from time step {g[2]}"
+                     for i, g in long[:3])
+    more = f"; and {len(long) - 3} more demo(s)" if len(long) > 3 else ""
+    return (f"gaps longer than {100 * share:.0f} % of their demo were filled by linear "
+            f"interpolation: {said}{more}. There the DoF's weights follow the straight "
+            "line, not the movement: drop such a demo (or the DoF) if the gap covers a part "
+            "of the movement that matters")
