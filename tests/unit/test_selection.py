@@ -77,14 +77,7 @@ def test_auto_is_deterministic_and_reported():
     assert a.reg_covar_ in (1e-3, 1e-2, 1e-1, 1.0)
     assert a.coupling_shrinkage_ in (0.0, 0.5, 0.9, 1.0)
     best = max(a.selection_.scores.values())
-    reg, s, noise, q, c, pooling = a.selected_values()
-    # (reg, s) are the grid's best; with the pooled prior kept, (noise, c) are the best
-    # of the default band on the folds' pooled covariances (selection.choose_band)
-    assert max(v for k, v in a.selection_.scores.items() if k[:2] == (reg, s)) == best
-    if pooling:
-        assert a.selection_.band_scores[(noise, c)] == max(a.selection_.band_scores.values())
-    else:
-        assert a.selection_.scores[(reg, s, noise, q, c)] == best
+    assert a.selection_.scores[a.selected_values()[:5]] == best       # [5]: pooling_
     # the chosen values survive a save/load round trip
     import pathlib
     import tempfile

@@ -176,14 +176,7 @@ def test_diag_type_selection_equals_the_per_candidate_loop(monkeypatch):
     assert a.keys() == b.keys() and len(a) >= 4 * 7
     for key in a:
         assert a[key] == pytest.approx(b[key], rel=1e-9, abs=1e-9), key
-    va, vb = batched.selected_values(), loop.selected_values()
-    assert (va[:2], va[3], va[5]) == (vb[:2], vb[3], vb[5])
-    # the band's (noise, c) on the pooled covariances needs the batched scoring: without
-    # it the grid's choice stays
-    assert (vb[2], vb[4]) == (grid_choice(b)[2], grid_choice(b)[4])
-    if va[5]:
-        assert batched.selection_.band_scores[(va[2], va[4])] == \
-            max(batched.selection_.band_scores.values())
+    assert batched.selected_values() == loop.selected_values()
 
 
 def test_per_demo_scores_sum_to_the_totals():
@@ -248,54 +241,4 @@ def test_toolbox_selection_unchanged_for_more_components(K):
     from torchpromp.pipeline.experiments.common import toolbox
 
     model = tp.InteractionProMP(n_components=K, random_state=0).fit(toolbox(0, (15, 20, 13)))
-    sel = model.selection_
-    assert grid_choice(sel.scores) == pytest.approx(TOOLBOX_SELECTED[K])
-    reg, s, noise, q, c, pooling = model.selected_values()
-    assert (reg, s, q) == pytest.approx(TOOLBOX_SELECTED[K][:2] + (None,))
-    if pooling:              # the band's noise and scale chosen on the pooled covariances
-        top = max(sel.band_scores.values())
-        assert sel.band_scores[(noise, c)] == top
-    else:
-        assert (noise, c) == (TOOLBOX_SELECTED[K][2], TOOLBOX_SELECTED[K][4])
-
-
-def grid_choice(scores: dict) -> tuple:
-    """The grid's choice from its score table (ties as the selection breaks them)."""
-    top = max(scores.values())
-    tied = [k for k, v in scores.items() if v >= top - 1e-9 * max(1.0, abs(top))]
-    return max(tied, key=lambda k: (k[1], k[0], -(k[3] or 0), -k[4]))
-
-
-def test_map_band_scores_the_most_probable_component_alone():
-    g = torch.Generator().manual_seed(3)
-    G, c, F, B, K, X = 2, 3, 2, 4, 3, 5
-    probs = torch.softmax(torch.randn(G, c, F, B, K, generator=g, dtype=F64), -1)
-    means = torch.randn(G, c, F, B, K, X, generator=g, dtype=F64)
-    prior = 1.0 + torch.rand(c, F, 1, K, X, generator=g, dtype=F64)
-    cond = prior * torch.rand(G, c, F, 1, K, X, generator=g, dtype=F64)
-    lay = tp.InteractionProMP(n_components=1, n_basis=4, reg_covar=1e-2,
-                              obs_noise=1e-3).fit(demos_for_scoring()).layout()
-    corrected = [dataclasses.replace(lay, conditional_scale=s) for s in (1.0, 2.0)]
-    recording = 0.1 * torch.ones(G, 1, 1, 1, X, dtype=F64)
-    target = torch.randn(F, B, X, generator=g, dtype=F64)
-    ok = torch.ones(F, B, X, dtype=torch.bool)
-    hard = torch.nn.functional.one_hot(probs.argmax(-1), K).to(F64)
-    got = mixture_log_density(probs, means, prior, cond, corrected, recording, target, ok,
-                              map_band=True)
-    ref = mixture_log_density(hard, means, prior, cond, corrected, recording, target, ok)
-    soft = mixture_log_density(probs, means, prior, cond, corrected, recording, target, ok)
-    assert torch.equal(got, ref) and not torch.allclose(got, soft)
-
-
-def test_the_band_is_chosen_on_the_pooled_covariances_where_the_prior_is_kept():
-    """handover_realistic seed 0 keeps the pooled prior: (noise, c) are the best of the
-    default band's held-out scores on the pooled folds, (reg, s) the grid's."""
-    demos = tp.sim.handover_realistic(seed=0)
-    model = tp.InteractionProMP(n_components=3, n_basis=8, random_state=0).fit(demos)
-    sel = model.selection_
-    reg, s, noise, _, c, pooling = model.selected_values()
-    assert pooling and set(sel.band_scores) == {(v, k) for v in selection.NOISE_GRID
-                                                for k in selection.SCALE_GRID}
-    assert sel.band_scores[(noise, c)] == max(sel.band_scores.values())
-    assert grid_choice(sel.scores)[:2] == (reg, s)
-    assert model.noise_scale_ == noise and model.variance_scale_ == c
+    assert model.selected_values()[:5] == pytest.approx(TOOLBOX_SELECTED[K])   # + pooling_

@@ -95,10 +95,6 @@ class Selection:
             ``pooling`` asked for, or 0 where the components' own covariances scored
             better at the chosen values (None: not chosen).
         pooling_scores: ``{pooling: mean held-out log-density per entry}`` of the two.
-        band_scores: ``{(noise, scale): held-out log-density}`` of the default band (the
-            most probable component's) on the folds' pooled covariances, from which
-            ``noise`` and ``variance_scale`` are chosen where the pooled prior is kept
-            (:func:`choose_band`; empty otherwise).
     """
 
     reg: float
@@ -113,7 +109,6 @@ class Selection:
     temperature_scores: dict = field(default_factory=dict)
     pooling: float | None = None
     pooling_scores: dict = field(default_factory=dict)
-    band_scores: dict = field(default_factory=dict)
 
 
 def fold_ids(W: torch.Tensor, n_folds: int, generator: torch.Generator,
@@ -285,9 +280,11 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
                             predictive_score(lay, logw[f], means[f], covs[f],
                                              *queries[a][f])
                             for a in PREFIXES for f in range(F))
-        scores.update({(r, s, v, q, scale): float(totals[i, g, c]) / max(n_entries, 1)
-                       for c, (r, s) in enumerate(grid) for i, scale in enumerate(grids["scale"])
-                       for g, v in enumerate(grids["noise"])})
+        for c, (r, s) in enumerate(grid):
+            for i, scale in enumerate(grids["scale"]):
+                for g, v in enumerate(grids["noise"]):
+                    key = (r, s, v, q, scale)
+                    scores[key] = float(totals[i, g, c]) / max(n_entries, 1)
     # ties (scores equal to rounding, e.g. ranks above the fold's demo count): the more
     # shrunk, then the more regularized, then the lower rank, then the smaller scale
     top = max(scores.values())
@@ -298,10 +295,6 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
         sel.pooling, sel.pooling_scores = choose_pooling(
             unit, logw, means, scatter, nk, weight_var, (queries, stacked, n_entries),
             best, pooling)
-        if sel.pooling > 0:
-            sel.noise, sel.variance_scale, sel.band_scores = choose_band(
-                unit, logw, means, pool_covariances(scatter, nk, pooling), weight_var,
-                stacked, best, grids["noise"], grids["scale"])
     if density is not None:
         n_obs = max(sum(int(torch.isfinite(stacked[a][1]).sum()) for a in PREFIXES), 1)
         sel.density_scores = {(r, v): float(density[g, c]) / n_obs
@@ -373,51 +366,6 @@ def choose_pooling(unit: Layout, logw, means, scatter, nk, weight_var, folds: tu
         return (0.0 if bool(torch.isfinite(own).all()) else float(pooling)), scores
     se = float(diff.std(correction=1)) * math.sqrt(diff.numel()) if diff.numel() > 1 else 0.0
     return (0.0 if float(diff.sum()) > se else float(pooling)), scores
-
-
-def choose_band(unit: Layout, logw, means, pooled, weight_var, stacked: dict, best: tuple,
-                noise_grid, scale_grid) -> tuple:
-    """The noise multiple and variance scale of the fitted model's default band, chosen on
-    the folds' *pooled* covariances (the pooled prior kept).
-
-    The grid scores the components' own covariances (5-10 demos each in hundreds of
-    dimensions: short bands), and the noise makes up for them; the fitted model adds that
-    noise to the pooled covariances, wide in those directions (a probe: 97-99 % inside the
-    95 % band). So ``(noise, c)`` are chosen again at the chosen ``(reg, s)`` for the band
-    the model gives: pooled, of the most probable component (``mode="map"``, eq. 20), which
-    must also cover demos whose task is not recognized (scored on the moment-matched
-    mixture instead, ``handover_realistic`` fell to 86-88 %).
-
-    Args:
-        unit: the layout with the unit noise (:func:`noise_layout`).
-        logw: ``(F, K)`` log weights of the folds' components.
-        means: ``(F, K, d)``.
-        pooled: ``(F, K, d, d)`` the folds' pooled covariances before shrinkage and ``reg``.
-        weight_var: ``(d,)`` each weight's DoF variance.
-        stacked: ``{prefix: (Zo, V, Zs, truth)}`` the folds' padded held-out queries.
-        best: the chosen key ``(reg, shrinkage, noise, n_factors, scale)``.
-        noise_grid: the candidate noise multiples.
-        scale_grid: the candidate variance scales.
-
-    Returns:
-        ``(noise, scale, {(noise, scale): score})``; the chosen ``best`` values when the
-        scoring fails numerically.
-    """
-    try:
-        outs = scored_outputs(unit, means, pooled, weight_var, stacked[PREFIXES[0]][2])
-        tot = sum(batched_scores(unit, logw, means, pooled, weight_var, [(best[0], best[1])],
-                                 *stacked[a], noise_grid, scale_grid, outs, map_band=True)
-                  for a in PREFIXES)[..., 0]                                       # (S, G)
-    except torch.linalg.LinAlgError:
-        return best[2], best[4], {}
-    scores = {(v, c): float(tot[i, g]) for i, c in enumerate(scale_grid)
-              for g, v in enumerate(noise_grid)}
-    top = max(scores.values())
-    if not math.isfinite(top):
-        return best[2], best[4], scores
-    # ties: the more noise, then the larger scale (the wider band)
-    return (*max(k for k, val in scores.items()
-                 if val >= top - TIE_TOLERANCE * max(1.0, abs(top))), scores)
 
 
 def candidate_covariances(structured, shrinkage: float, reg: float, weight_var, D: int,
