@@ -35,6 +35,7 @@ import torch
 
 __all__ = [
     "CLOCK_MIN_SAMPLES",
+    "KEPT_ADVICE",
     "LONG_DEMO",
     "MIN_DEMOS",
     "NOISE_SHARE",
@@ -157,10 +158,15 @@ def odd_demos(demos, factor: float = ODD_FACTOR) -> list[str]:
         and the likely cause); empty when every demo fits with the others or M <
         :data:`MIN_DEMOS`.
     """
-    return [message for _, _, message in odd_demo_list(demos, factor)]
+    return [finding + advice for _, _, finding, advice in odd_demo_list(demos, factor)]
 
 
-def odd_demo_list(demos, factor: float = ODD_FACTOR) -> list[tuple[int, bool, str]]:
+#: what :func:`odd_demos` says of a demo in other units that the fit keeps
+KEPT_ADVICE = ("; a recording in other units gets a mixture component of its own. Convert it "
+               "to the units of the others")
+
+
+def odd_demo_list(demos, factor: float = ODD_FACTOR) -> list[tuple[int, bool, str, str]]:
     """:func:`odd_demos` with each message's demo index and whether the whole recording is
     off: every DoF (a file in other units) or its duration (a clock in other units), rather
     than some DoFs (a column in other units, or an agent that moves in this demo only).
@@ -170,7 +176,9 @@ def odd_demo_list(demos, factor: float = ODD_FACTOR) -> list[tuple[int, bool, st
         factor: as :func:`odd_demos`.
 
     Returns:
-        ``[(i, whole, message), ...]``, values before durations (a demo may be named twice).
+        ``[(i, whole, finding, advice), ...]``, values before durations (a demo may be
+        named twice); :func:`odd_demos`' message is ``finding + advice`` (``advice``:
+        :data:`KEPT_ADVICE` for values, empty for a duration, whose finding says it all).
     """
     M = len(demos)
     if M < MIN_DEMOS:
@@ -195,10 +203,9 @@ def odd_demo_list(demos, factor: float = ODD_FACTOR) -> list[tuple[int, bool, st
         also = (f" (so are demo(s) {', '.join(str(j) for j in co[:6])}"
                 f"{' ...' if len(co) > 6 else ''}: each compared with the demos outside this "
                 "group)" if co else "")
-        message = (f"{demos.describe(i)}: its values are {_ratio_words(r)} those of the "
-                   f"other demos in {which}{also}{hint}; a recording in other units gets a "
-                   "mixture component of its own. Convert it to the units of the others")
-        out.append((i, len(big) == len(names), message))
+        out.append((i, len(big) == len(names), (f"{demos.describe(i)}: its values are "
+                    f"{_ratio_words(r)} those of the other demos in {which}{also}{hint}"),
+                    KEPT_ADVICE))
     med = rms.median(0).values
     varies = med > 0
     if bool(varies.any()):
@@ -206,10 +213,8 @@ def odd_demo_list(demos, factor: float = ODD_FACTOR) -> list[tuple[int, bool, st
         for i in small.nonzero().flatten().tolist():
             r = float((rms[i, varies] / med[varies]).median())
             hint = " (metres for millimetres?)" if abs(math.log10(r / 1e-3)) < 0.5 else ""
-            message = (f"{demos.describe(i)}: its values are {_ratio_words(r)} those of the "
-                       f"median demo in every DoF{hint}; a recording in other units gets a "
-                       "mixture component of its own. Convert it to the units of the others")
-            out.append((i, True, message))
+            out.append((i, True, (f"{demos.describe(i)}: its values are {_ratio_words(r)} "
+                        f"those of the median demo in every DoF{hint}"), KEPT_ADVICE))
     dur = demos.durations.to(torch.float64)
     med_d = float(dur.median())
     if med_d > 0:
@@ -220,7 +225,7 @@ def odd_demo_list(demos, factor: float = ODD_FACTOR) -> list[tuple[int, bool, st
                 message = (f"{demos.describe(i)} lasts {d:.4g} s, {_ratio_words(r)} the "
                            f"median demo's {med_d:.4g} s{hint}; durations set the phase and the "
                            "speed prior of phase estimation. Give its times in seconds")
-                out.append((i, True, message))
+                out.append((i, True, message, ""))
     return out
 
 

@@ -29,9 +29,6 @@ __all__ = ["ODD_DEMOS_OPTIONS", "leave_out_odd"]
 #: what ``fit`` does with a demo in other units: leave it out (default) or fit it
 ODD_DEMOS_OPTIONS = ("leave_out", "keep")
 
-#: the advice of :func:`~torchpromp.data.outliers.odd_demos` that a left-out demo replaces
-_KEPT_ADVICE = "; a recording in other units gets a mixture component of its own"
-
 
 def leave_out_odd(demos: Demonstrations, labels, names, option: str, check: bool = True):
     """The demos of a fit without those in other units, and their start labels.
@@ -57,26 +54,26 @@ def leave_out_odd(demos: Demonstrations, labels, names, option: str, check: bool
     """
     if option not in ODD_DEMOS_OPTIONS:
         raise ValueError(f"odd_demos must be one of {ODD_DEMOS_OPTIONS}, got {option!r}")
-    found = [(i, message) for i, whole, message in odd_demo_list(demos) if whole] \
+    found = [(i, finding) for i, whole, finding, _ in odd_demo_list(demos) if whole] \
         if option == "leave_out" and check else []
     if not found:
         return demos, labels
     odd = sorted({i for i, _ in found})
     keep = [i for i in range(len(demos)) if i not in odd]
+    kept = None if labels is None else labels[torch.as_tensor(keep, device=labels.device)]
     if labels is not None:
-        gone = sorted(set(labels.tolist()) - set(labels[keep].tolist()))
+        gone = sorted(set(labels.tolist()) - set(kept.tolist()))
         if gone:
             task = [names[k] if names else k for k in gone]
             raise ValueError(f"fit: every demo of task(s) {task} is in other units than the "
                              f"others ({', '.join(demos.describe(i) for i in odd)}); convert "
                              "them, or give fit(..., odd_demos='keep')")
-    for _, message in found:
-        advice = message.split(_KEPT_ADVICE)[0]
-        warnings.warn(f"{advice}: a recording in other units, left out of this fit (it would "
+    for _, finding in found:
+        warnings.warn(f"{finding}: a recording in other units, left out of this fit (it would "
                       "distort every component). Convert it and fit again, or give "
                       "fit(..., odd_demos='keep') to fit it as it is", UserWarning,
                       stacklevel=user_stacklevel())
     sub = demos[keep]
     if not getattr(demos, "sources", None):
         sub.sources = [f"demo {i} of those given" for i in keep]
-    return sub, None if labels is None else labels[torch.as_tensor(keep, device=labels.device)]
+    return sub, kept
