@@ -119,6 +119,8 @@ def _drop(key):
     (_set("variance_scale_", 0.5), "variance_scale_"),
     (_set("variance_scale_", "large"), "variance_scale_"),
     (_set("noise_scale_", -1.0), "noise_scale_"),
+    (_set("band_noise_scale_", 0.0), "band_noise_scale_"),
+    (_set("band_noise_scale_", True), "band_noise_scale_"),
     (_set("component_labels_", [0]), "component_labels_"),
     (_set("component_labels_", [True, 1]), "component_labels_"),
     (_set("component_labels_", "plate"), "component_labels_"),

@@ -77,7 +77,15 @@ def test_auto_is_deterministic_and_reported():
     assert a.reg_covar_ in (1e-3, 1e-2, 1e-1, 1.0)
     assert a.coupling_shrinkage_ in (0.0, 0.5, 0.9, 1.0)
     best = max(a.selection_.scores.values())
-    assert a.selection_.scores[a.selected_values()[:5]] == best       # [5]: pooling_
+    reg, s, noise, q, c, pooling, band = a.selected_values()
+    assert a.selection_.grid_best[:4] == (reg, s, noise, q)
+    assert a.selection_.scores[a.selection_.grid_best] == best
+    # with the pooled prior kept, the bands' noise and c are the best of the default band
+    # on the folds' pooled covariances (band_choice.choose_band); the observation noise is
+    # the grid's
+    assert pooling and band is not None
+    assert a.selection_.band_scores[(band, c)] == max(a.selection_.band_scores.values())
+    assert torch.allclose(a.residual_var_, band / noise * a.obs_noise_)
     # the chosen values survive a save/load round trip
     import pathlib
     import tempfile

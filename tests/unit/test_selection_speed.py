@@ -111,7 +111,8 @@ def test_toolbox_selection_unchanged(K):
     from torchpromp.pipeline.experiments.common import toolbox
 
     model = tp.InteractionProMP(n_components=K, random_state=0).fit(toolbox(0, (15, 20, 13)))
-    assert model.selected_values()[:5] == pytest.approx(TOOLBOX_SELECTED[K])   # + pooling_
+    # the grid's choice (the bands' noise and c are chosen apart where the prior is pooled)
+    assert model.selection_.grid_best == pytest.approx(TOOLBOX_SELECTED[K])
 
 
 def reference_queries(layout, demos, idx, n_points, prefix):

@@ -55,9 +55,8 @@ PROVISIONAL_REG = 1e-2
 POOLING_DEMOS = 10.0
 #: velocity noise as a fraction of each DoF's velocity variance when obs_noise="auto"
 VELOCITY_NOISE = 1e-3
-#: with reg_covar="ledoit_wolf" / "oas": the diagonal floor (fraction of each DoF's weight
-#: variance) added after the analytic shrinkage, only so that a DoF without variance in a
-#: component keeps a positive definite covariance
+#: reg_covar="ledoit_wolf" / "oas": the diagonal floor (of each DoF's weight variance) after
+#: the shrinkage, so that a DoF without variance in a component stays positive definite
 ANALYTIC_FLOOR = 1e-6
 
 
@@ -66,22 +65,21 @@ class FittingMixin:
 
     #: the chosen multiple of ``residual_var_`` that is the default observation noise
     noise_scale_: float = 1.0
+    #: the bands' multiple of it (:mod:`~torchpromp.model.band_choice`; None: noise_scale_)
+    band_noise_scale_: float | None = None
     #: the chosen correction c of conditioned variances (:meth:`Layout.conditional_var`)
     variance_scale_: float = 1.0
-    #: the timing model's ``reg`` and noise relative to the model's own (chosen by
-    #: :meth:`select_regularization`; 1: phase estimation scores the model itself)
+    #: the timing model's reg and noise relative to the model's own (1: the model's)
     timing_reg_scale_: float = 1.0
     timing_noise_scale_: float = 1.0
-    #: the likelihood temperature of phase estimation's timing posterior (chosen by
-    #: :func:`~torchpromp.model.timing_calibration.calibrate_temperature`; 1: plain)
+    #: phase estimation's likelihood temperature (:mod:`~.timing_calibration`; 1: plain)
     timing_temperature_: float = 1.0
     #: values preset by :meth:`preset_selection` (None: choose per fit)
     preset_ = None
     preset_timing_ = (1.0, 1.0, 1.0)
     #: the rank of a low-rank covariance type used by the last fit (None: not low rank)
     n_factors_ = None
-    #: std of the log demo durations, pooled within the components (the speed and start
-    #: priors of phase estimation); None: unknown
+    #: std of the log demo durations within components (phase estimation); None: unknown
     duration_log_std_ = None
     #: each component's speed prior, centre and spread of log alpha (None: shared prior)
     speed_log_means_ = speed_log_stds_ = None
@@ -202,7 +200,8 @@ class FittingMixin:
         if single:
             self.reg_covar_ = PROVISIONAL_REG if self.reg_covar_ is None else self.reg_covar_
             warn_single_demo(self.reg_covar, self.obs_noise, self.reg_covar_)
-        self.coupling_shrinkage_, self.noise_scale_, self.selection_ = None, 1.0, None
+        self.coupling_shrinkage_, self.noise_scale_, self.band_noise_scale_ = None, 1.0, None
+        self.selection_ = None
         self.shrinkage_, self.variance_scale_, self.pooling_ = None, 1.0, None
         self.timing_reg_scale_, self.timing_noise_scale_ = 1.0, 1.0
         self.timing_temperature_ = 1.0
@@ -366,8 +365,9 @@ class FittingMixin:
                                        noise_scaling)
             regs.obs_noise, regs.velocity_noise = other.obs_noise, other.velocity_noise
         if self.obs_noise == "auto":
+            band = self.band_noise_scale_
             regs.obs_noise = self.noise_scale_ * regs.residual_var
-            regs.residual_var = self.noise_scale_ * regs.residual_var
+            regs.residual_var = (self.noise_scale_ if band is None else band) * regs.residual_var
         return regs
 
     def initial_guess(self):

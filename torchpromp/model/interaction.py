@@ -111,8 +111,9 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
     ``"auto"`` chose more; :meth:`Layout.conditional_var`),
     ``residual_var_`` (D,) the
     noise of a recording about its ProMP trajectory (``trajectory(..., predictive=True)``;
-    under ``obs_noise="auto"`` the demos' residual variance times ``noise_scale_``, i.e.
-    ``obs_noise_``),
+    under ``obs_noise="auto"`` the demos' residual variance times ``band_noise_scale_``,
+    the multiple chosen for the bands on the pooled covariances where the pooled prior is
+    kept, else ``noise_scale_``, i.e. ``obs_noise_``),
     ``selection_`` the score table of the ``"auto"`` choice (or None), ``duration_`` mean
     demo duration in seconds (converts phase to time derivatives), ``speed_log_means_`` /
     ``speed_log_stds_`` (K floats each) and ``duration_log_std_`` each component's speed
@@ -190,6 +191,7 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
         self.coupling_shrinkage_ = None
         self.selection_ = None
         self.noise_scale_ = 1.0
+        self.band_noise_scale_ = None
         self.variance_scale_ = 1.0
         self.timing_reg_scale_ = 1.0
         self.timing_noise_scale_ = 1.0
@@ -261,7 +263,9 @@ class InteractionProMP(FittingMixin, RegularizationMixin, InferenceMixin, nn.Mod
         inf = [names[i] for i in self.inferred]
         status = (f"converged in {self.n_iter_} EM iterations" if self.converged_ else
                   f"NOT converged after {self.n_iter_} EM iterations")
+        band = getattr(self, "band_noise_scale_", None)
         noise = (f"noise {self.noise_scale_:.3g}x the residual variance"
+                 + (f" (bands {band:.3g}x)" if band is not None else "")
                  if self.obs_noise == "auto" else f"obs_noise={self.obs_noise!r}")
         return (f"{head},\n  D={self.n_dofs} DoFs: observed {obs}, inferred {inf},\n"
                 f"  weights {[round(w, 3) for w in self.weights_.tolist()]}, "

@@ -121,9 +121,10 @@ class RegularizationMixin:
 
     def selected_values(self) -> tuple:
         """``(reg_covar_, coupling_shrinkage_, noise scale, n_factors_, variance_scale_,
-        pooling_)`` of the last fit."""
+        pooling_, band_noise_scale_)`` of the last fit."""
         return (self.reg_covar_, self.coupling_shrinkage_, self.noise_scale_, self.n_factors_,
-                self.variance_scale_, getattr(self, "pooling_", None))
+                self.variance_scale_, getattr(self, "pooling_", None),
+                getattr(self, "band_noise_scale_", None))
 
     def timing_scales(self) -> tuple:
         """``(timing_reg_scale_, timing_noise_scale_, timing_temperature_)`` of the last fit:
@@ -145,9 +146,10 @@ class RegularizationMixin:
         demos); None restores the choice per fit.
 
         Args:
-            values: the up to 6 values of :meth:`selected_values` (``(reg_covar_,
-                coupling_shrinkage_, noise scale, n_factors_, variance_scale_, pooling_)``;
-                missing trailing entries are None), or None to choose again in every fit.
+            values: the up to 7 values of :meth:`selected_values` (``(reg_covar_,
+                coupling_shrinkage_, noise scale, n_factors_, variance_scale_, pooling_,
+                band_noise_scale_)``; missing trailing entries are None), or None to choose
+                again in every fit.
             timing: up to 3 numbers of :meth:`timing_scales` (``(timing_reg_scale_,
                 timing_noise_scale_, timing_temperature_)``; missing ones are 1), or None
                 for ``(1, 1, 1)``.
@@ -155,12 +157,12 @@ class RegularizationMixin:
         Returns:
             ``self``.
         """
-        self.preset_ = None if values is None else tuple(values) + (None,) * (6 - len(values))
+        self.preset_ = None if values is None else tuple(values) + (None,) * (7 - len(values))
         timing = (1.0, 1.0) if timing is None else tuple(map(float, timing))
         self.preset_timing_ = timing + (1.0,) * (3 - len(timing))
         if self.preset_ is not None:
             (self.reg_covar_, self.coupling_shrinkage_, self.noise_scale_,
-             self.n_factors_, scale, self.pooling_) = self.preset_
+             self.n_factors_, scale, self.pooling_, self.band_noise_scale_) = self.preset_
             self.variance_scale_ = 1.0 if scale is None else float(scale)
             (self.timing_reg_scale_, self.timing_noise_scale_,
              self.timing_temperature_) = self.preset_timing_
@@ -212,6 +214,7 @@ class RegularizationMixin:
         self.pooling_ = sel.pooling
         self.reg_covar_, self.coupling_shrinkage_ = sel.reg, sel.shrinkage
         self.noise_scale_, self.variance_scale_ = sel.noise, sel.variance_scale
+        self.band_noise_scale_ = sel.band_noise
         if sel.timing_reg is not None:
             self.timing_reg_scale_ = sel.timing_reg / sel.reg
             self.timing_noise_scale_ = sel.timing_noise / sel.noise
@@ -285,12 +288,15 @@ def log_choice(sel, fixed: dict) -> None:
     """
     top = [name for name, key, value, grid in (
         ("reg_covar", "reg", sel.reg, REG_GRID), ("obs_noise", "noise", sel.noise, NOISE_GRID),
-        ("variance_scale", "scale", sel.variance_scale, SCALE_GRID))
+        ("variance_scale", "scale", sel.variance_scale, SCALE_GRID),
+        ("the bands' noise", "noise", getattr(sel, "band_noise", None), NOISE_GRID))
         if key not in fixed and value is not None and value >= max(grid)]
     logger.log(logging.INFO if top and not _REPEATED["depth"] else logging.DEBUG,
                "regularization chosen by held-out likelihood: reg_covar_=%g, "
                "coupling_shrinkage_=%g, noise %g x the demos' residual variance, "
-               "variance_scale_=%g%s%s", sel.reg, sel.shrinkage, sel.noise, sel.variance_scale,
+               "variance_scale_=%g%s%s%s", sel.reg, sel.shrinkage, sel.noise, sel.variance_scale,
+               "" if getattr(sel, "band_noise", None) is None
+               else f", the bands' noise {sel.band_noise:g} x (on the pooled covariances)",
                f" (at the top of its grid: {', '.join(top)})" if top else "",
                "" if getattr(sel, "pooling", None) is None
                else f", pooled prior of {sel.pooling:g} demos")

@@ -33,6 +33,7 @@ import torch
 
 from ..core.cache_keys import version
 from ..core.mixture import coupling_factor, estimate_gaussian_parameters, pool_covariances
+from .band_choice import choose_band
 from .layout import Layout
 from .selection_scoring import (
     batched_scores,
@@ -95,6 +96,13 @@ class Selection:
             ``pooling`` asked for, or 0 where the components' own covariances scored
             better at the chosen values (None: not chosen).
         pooling_scores: ``{pooling: mean held-out log-density per entry}`` of the two.
+        band_noise: the multiple of the residual variance in the fitted model's bands
+            (``residual_var_``), chosen with ``variance_scale`` on the folds' pooled
+            covariances where the pooled prior is kept (:func:`choose_band`); None: the
+            observation noise's ``noise``.
+        band_scores: ``{(band_noise, scale): held-out log-density}`` of that choice.
+        grid_best: the key of ``scores`` the grid chose, ``(reg, shrinkage, noise,
+            n_factors, scale)`` (``variance_scale`` differs where the band was chosen).
     """
 
     reg: float
@@ -109,6 +117,9 @@ class Selection:
     temperature_scores: dict = field(default_factory=dict)
     pooling: float | None = None
     pooling_scores: dict = field(default_factory=dict)
+    band_noise: float | None = None
+    band_scores: dict = field(default_factory=dict)
+    grid_best: tuple | None = None
 
 
 def fold_ids(W: torch.Tensor, n_folds: int, generator: torch.Generator,
@@ -290,11 +301,15 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
     top = max(scores.values())
     tied = [k for k, val in scores.items() if val >= top - TIE_TOLERANCE * max(1.0, abs(top))]
     best = max(tied, key=lambda key: (key[1], key[0], -(key[3] or 0), -key[4]))
-    sel = Selection(best[0], best[1], best[2], scores, best[3], best[4])
+    sel = Selection(best[0], best[1], best[2], scores, best[3], best[4], grid_best=best)
     if pooling > 0 and structures is None and resp.shape[-1] > 1:
         sel.pooling, sel.pooling_scores = choose_pooling(
             unit, logw, means, scatter, nk, weight_var, (queries, stacked, n_entries),
             best, pooling)
+        if sel.pooling > 0 and "noise" not in fixed and "scale" not in fixed:
+            sel.band_noise, sel.variance_scale, sel.band_scores = choose_band(
+                unit, logw, means, pool_covariances(scatter, nk, pooling), weight_var,
+                stacked, best, noise_grid, grids["scale"], TIE_TOLERANCE)
     if density is not None:
         n_obs = max(sum(int(torch.isfinite(stacked[a][1]).sum()) for a in PREFIXES), 1)
         sel.density_scores = {(r, v): float(density[g, c]) / n_obs

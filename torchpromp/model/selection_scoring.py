@@ -171,7 +171,7 @@ def stack_folds(queries: list) -> tuple:
 
 
 def mixture_log_density(probs, means, prior_var, cond_var, corrected, recording, target,
-                        ok, per_demo: bool = False) -> torch.Tensor:
+                        ok, per_demo: bool = False, map_band: bool = False) -> torch.Tensor:
     """Summed log-densities of held-out entries under the moment-matched predictive
     mixtures (eq. 19 plus recording noise), one per variance correction.
 
@@ -188,12 +188,16 @@ def mixture_log_density(probs, means, prior_var, cond_var, corrected, recording,
         target: ``(F, B, X)`` held-out values (0 where not scored).
         ok: ``(F, B, X)`` bool, True where scored.
         per_demo: return each held-out demo's sum instead of the total.
+        map_band: score the most probable component's prediction (eq. 20, the default
+            ``mode="map"`` band) instead of the moment-matched mixture.
 
     Returns:
         ``(S, G, c)`` sums of log-densities (``-inf`` where not finite); ``(S, G, c, F, B)``
         with ``per_demo`` (0 for padding).
     """
     dt = probs.dtype
+    if map_band:                             # the mixture of the MAP component alone
+        probs = torch.nn.functional.one_hot(probs.argmax(-1), probs.shape[-1]).to(dt)
     mean, spread = mixture_moments(probs, means)                       # (G, c, F, B, X)
     var_k = torch.stack([fix.conditional_var(prior_var, cond_var) for fix in corrected])
     if var_k.shape[-3] == 1:                 # common phases: one (B, K) @ (K, X) per fold
@@ -284,7 +288,8 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
                    Zs, truth, noise_grid, scale_grid=(1.0,),
                    outputs: ScoredOutputs | None = None,
                    density: torch.Tensor | None = None,
-                   per_demo: bool = False) -> torch.Tensor:
+                   per_demo: bool = False, map_band: bool = False,
+                   recording_grid=None) -> torch.Tensor:
     """:func:`predictive_score` of every candidate, all folds and held-out demos at once.
 
     A candidate covariance is ``Sigma(s, r) = (1 - s) S_k + s blockdiag(S_k) + r
@@ -318,13 +323,15 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
         noise_grid: the G noise multiples ``v``.
         scale_grid: the S corrections ``c`` of the conditioned variances.
         outputs: optional :func:`scored_outputs` of these arguments (shared by prefixes
-            that score the same phases ``Zs``); computed here when None or for other
-            phases.
+            that score the same phases ``Zs``); computed here when None or other phases.
         density: optional ``(G, C)`` tensor to which the held-out log-density of the
             *observed* entries, ``sum log sum_k w_k p(y* | k)`` (eq. 16, 18), of every
-            (noise, candidate) is added (the timing model of
-            :func:`~.selection.select_regularization`).
+            (noise, candidate) is added (the timing model of the selection).
         per_demo: each held-out demo's sum instead of the total.
+        map_band: score the most probable component's band (eq. 20) instead of the
+            moment-matched mixture (:func:`mixture_log_density`).
+        recording_grid: optional G multiples of ``residual_var`` as the noise of a new
+            recording of the inferred DoFs, one per ``noise_grid`` entry (default: those).
 
     Returns:
         ``(S, G, C)`` sums of held-out log-densities (``-inf`` where not finite);
@@ -364,7 +371,8 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
     mask = obs.mask[..., None, :].expand(r.shape)
     v = noise_scales(noise_grid, scatters)
     G, S, C = v.numel(), len(scale_grid), len(grid)
-    recording = (v[:, None] * layout.residual_var[inf]).repeat(1, n)      # (G, n*Q)
+    rec = v if recording_grid is None else noise_scales(recording_grid, scatters).expand(G)
+    recording = (rec[:, None] * layout.residual_var[inf]).repeat(1, n)    # (G, n*Q)
     recording = recording.reshape(G, 1, 1, 1, -1)
     logw = log_weights[:, None]                                            # (F, 1, K)
     target = torch.nan_to_num(truth.to(dev)).flatten(-2)                   # (F, B, n*Q)
@@ -403,7 +411,7 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
         prior_k = var_within + rb[..., 0] * var_reg                     # (c, F, B, K, nQ)
         out[:, :, cs] = mixture_log_density(probs, mean_k, prior_k,
                                             prior_k - grid_reduction(inv, Xt), corrected,
-                                            recording, target, ok, per_demo).cpu()
+                                            recording, target, ok, per_demo, map_band).cpu()
     if uncoupled:
         # s = 1: H Sigma H^T block diagonal over the observed DoFs, the prior kept
         idx = block_index(pos)
@@ -421,7 +429,7 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
         prior_k = var_within + rg.reshape(-1, 1, 1, 1, 1) * var_reg     # (c, F, B, K, nQ)
         out[:, :, cs] = mixture_log_density(mixture_probs(logw, ll), mean_0, prior_k,
                                             prior_k[None], corrected, recording, target,
-                                            ok, per_demo).cpu()
+                                            ok, per_demo, map_band).cpu()
     return out
 
 

@@ -84,6 +84,7 @@ def model_metadata(model) -> dict:
             "variance_scale_": float(getattr(model, "variance_scale_", 1.0)),
             "pooling_": getattr(model, "pooling_", None),
             "noise_scale_": float(getattr(model, "noise_scale_", 1.0)),
+            "band_noise_scale_": getattr(model, "band_noise_scale_", None),
             "timing_reg_scale_": float(getattr(model, "timing_reg_scale_", 1.0)),
             "timing_noise_scale_": float(getattr(model, "timing_noise_scale_", 1.0)),
             "timing_temperature_": float(getattr(model, "timing_temperature_", 1.0)),
@@ -312,6 +313,11 @@ def restore_metadata(fail, model, meta: dict) -> None:
             pooling, (int, float)) or not (math.isfinite(pooling) and pooling >= 0)):
         fail("pooling_", f"must be null or a finite number >= 0, got {pooling!r}")
     model.pooling_ = None if pooling is None else float(pooling)
+    band = meta.get("band_noise_scale_")             # absent (older files): the noise's
+    if band is not None and (isinstance(band, bool) or not isinstance(
+            band, (int, float)) or not (math.isfinite(band) and band > 0)):
+        fail("band_noise_scale_", f"must be null or a positive finite number, got {band!r}")
+    model.band_noise_scale_ = None if band is None else float(band)
     for name, low in (("variance_scale_", 1.0), ("noise_scale_", 0.0),   # absent: 1
                       ("timing_reg_scale_", 0.0), ("timing_noise_scale_", 0.0),
                       ("timing_temperature_", 0.0)):

@@ -312,8 +312,7 @@ def validation_rms(model: InteractionProMP, val: Demonstrations, fraction: float
 
 
 def choice_summary(model: InteractionProMP) -> str:
-    """The regularization that ``"auto"`` chose for a fit, in one sentence ("" when every
-    value was given).
+    """The regularization that ``"auto"`` chose for a fit, in one sentence ("" if all given).
 
     Args:
         model: fitted :class:`InteractionProMP`.
@@ -321,15 +320,16 @@ def choice_summary(model: InteractionProMP) -> str:
     Returns:
         e.g. ``"regularization ("auto": chosen by held-out likelihood): reg_covar 0.001 (x each
         DoF's weight variance), coupling_shrinkage 0.9, obs_noise 1 x the demos' residual
-        variance, variance scale 2"``, with a note when no coupling was kept.
+        variance, variance scale 2, the bands' noise 5 x"``, noting when no coupling was kept.
     """
     if "auto" not in (model.reg_covar, model.obs_noise) or model.reg_covar_ is None:
         return ""
     text = (f"regularization (\"auto\": chosen by held-out likelihood): reg_covar "
-            f"{model.reg_covar_:g} "
-            f"(x each DoF's weight variance), coupling_shrinkage "
+            f"{model.reg_covar_:g} (x each DoF's weight variance), coupling_shrinkage "
             f"{model.coupling_shrinkage_:g}, obs_noise {model.noise_scale_:g} x the demos' "
-            f"residual variance, variance scale {model.variance_scale_:g}")
+            f"residual variance, variance scale {model.variance_scale_:g}"
+            + ("" if model.band_noise_scale_ is None else
+               f", the bands' noise {model.band_noise_scale_:g} x"))
     if model.coupling_shrinkage_ == 1.0 and model.covariance_type != "diag":
         text += (" -- no coupling between the DoFs held up in the held-out demos, so "
                  "conditioning on the observed DoFs predicts each task's mean for the "
