@@ -182,13 +182,15 @@ def test_values_with_large_offset(make_smooth_demos):
     # the noise the demos show about their fits does not see the offset; the auto multiple
     # of it is chosen on a flat criterion (near-ties between 1-2-5 grid steps may flip
     # with the ridge's offset dependence), so it is checked to be a grid value of both
-    # (residual_var_ and obs_noise_ are noise_scale_ times that raw residual variance)
-    torch.testing.assert_close(big.residual_var_ / big.noise_scale_,
-                               ref.residual_var_ / ref.noise_scale_, rtol=1e-3, atol=0,
+    # (obs_noise_ is noise_scale_ times that raw residual variance, residual_var_ the
+    # bands' multiple of it: band_noise_scale_, or noise_scale_ where None)
+    torch.testing.assert_close(big.obs_noise_ / big.noise_scale_,
+                               ref.obs_noise_ / ref.noise_scale_, rtol=1e-3, atol=0,
                                msg="the residual variance must not depend on the offset")
     for m in (ref, big):
-        assert m.noise_scale_ in NOISE_GRID
-        torch.testing.assert_close(m.obs_noise_, m.residual_var_)
+        band = m.noise_scale_ if m.band_noise_scale_ is None else m.band_noise_scale_
+        assert m.noise_scale_ in NOISE_GRID and band in NOISE_GRID
+        torch.testing.assert_close(m.residual_var_ / band, m.obs_noise_ / m.noise_scale_)
     fixed = {"n_components": 2, "n_basis": 6, "obs_noise": 1e-3}
     ref_n = tp.InteractionProMP(**fixed).fit(make_smooth_demos(M=8), observed=[0])
     big_n = tp.InteractionProMP(**fixed).fit(demos, observed=[0])
