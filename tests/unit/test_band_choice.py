@@ -85,29 +85,32 @@ def test_map_band_scores_the_most_probable_component_alone():
 
 @pytest.fixture(scope="module")
 def handover():
-    demos = tp.sim.handover_realistic(seed=0)
-    test = tp.sim.handover_realistic(seed=0, split="test")
-    model = tp.InteractionProMP(n_components=3, n_basis=8, random_state=0).fit(demos)
+    """two_agent seed 0 (4 tasks, 12 + 12 DoFs), n_basis=8: the bands' noise chosen below
+    the observation noise."""
+    demos = tp.sim.two_agent(seed=0)
+    test = tp.sim.two_agent(seed=0, split="test")
+    model = tp.InteractionProMP(n_components=4, n_basis=8, random_state=0).fit(demos)
     return demos, test, model
 
 
 def test_the_band_is_chosen_on_the_pooled_covariances(handover):
-    """handover_realistic seed 0 keeps the pooled prior: the bands' noise and c are the best
-    of the default band's held-out scores on the pooled folds; reg, s and the observation
-    noise are the grid's."""
+    """The pooled prior is kept: the bands' noise and c are the best of the default band's
+    held-out scores on the pooled folds, among the values up to the grid's (the pooled
+    covariances are the wider ones); reg, s and the observation noise are the grid's."""
     _, _, model = handover
     sel = model.selection_
     reg, s, noise, q, c, pooling, band = model.selected_values()
+    grid_c = sel.grid_best[4]
     assert pooling and set(sel.band_scores) == {(v, k) for v in selection.NOISE_GRID
-                                                for k in selection.SCALE_GRID}
+                                                for k in selection.SCALE_GRID
+                                                if v <= noise and k <= grid_c}
     assert sel.band_scores[(band, c)] == max(sel.band_scores.values())
     assert sel.grid_best[:4] == (reg, s, noise, q)
     assert sel.scores[sel.grid_best] == max(sel.scores.values())
     assert (model.band_noise_scale_, sel.band_noise) == (band, band)
-    # recorded: the most probable component's band (eq. 20) takes 25x the observation
-    # noise here (on the moment-matched mixture, whose spread covers misrecognized demos,
-    # it would take less)
-    assert (band, c) == (50.0, 1.0) and noise == 2.0
+    # recorded: the most probable component's band (eq. 20) takes 2x where the grid
+    # took 5x (scored on the moment-matched mixture instead it takes 1x)
+    assert (band, c, noise, grid_c) == (2.0, 1.0, 5.0, 1.0)
     torch.testing.assert_close(model.residual_var_ * noise, model.obs_noise_ * band)
     assert f"(bands {band:.3g}x)" in repr(model)
 
@@ -115,7 +118,7 @@ def test_the_band_is_chosen_on_the_pooled_covariances(handover):
 def test_the_means_and_recognition_are_the_grids_only_the_band_moves(handover):
     demos, test, model = handover
     values = model.selected_values()
-    same = tp.InteractionProMP(n_components=3, n_basis=8, random_state=0).preset_selection(
+    same = tp.InteractionProMP(n_components=4, n_basis=8, random_state=0).preset_selection(
         values[:6] + (None,)).fit(demos)                    # the bands' noise = obs noise
     assert same.band_noise_scale_ is None
     torch.testing.assert_close(same.obs_noise_, model.obs_noise_, rtol=0, atol=0)
@@ -129,7 +132,7 @@ def test_the_means_and_recognition_are_the_grids_only_the_band_moves(handover):
     ta, tb = a.trajectory(z), b.trajectory(z)
     torch.testing.assert_close(ta.mean, tb.mean, rtol=0, atol=0)
     extra = (model.residual_var_ - same.residual_var_)[model.inferred]
-    assert bool((extra > 0).all())
+    assert bool((extra < 0).all())                     # the pooled band is narrower
     torch.testing.assert_close(ta.var[:, model.inferred] - tb.var[:, model.inferred],
                                extra.expand(z.shape[0], -1), rtol=1e-9, atol=1e-12)
 
@@ -142,10 +145,19 @@ def test_the_bands_noise_survives_saving_and_presets(handover, tmp_path):
     assert back.band_noise_scale_ == model.band_noise_scale_
     assert back.selected_values() == model.selected_values()
     torch.testing.assert_close(back.residual_var_, model.residual_var_, rtol=0, atol=0)
-    fold = tp.InteractionProMP(n_components=3, n_basis=8, random_state=0).preset_selection(
+    fold = tp.InteractionProMP(n_components=4, n_basis=8, random_state=0).preset_selection(
         model.selected_values()).fit(demos)
     assert fold.selected_values() == model.selected_values()
     torch.testing.assert_close(fold.residual_var_, model.residual_var_, rtol=0, atol=0)
+
+
+def test_the_variance_scale_is_lowered_with_the_band():
+    """handover_realistic seed 2: the grid took c = 5, the pooled band 2 (noise 1 both)."""
+    demos = tp.sim.handover_realistic(seed=2)
+    model = tp.InteractionProMP(n_components=3, n_basis=8, random_state=0).fit(demos)
+    assert model.selection_.grid_best[2:] == (1.0, None, 5.0)
+    assert (model.band_noise_scale_, model.variance_scale_) == (1.0, 2.0)
+    assert set(model.selection_.band_scores) == {(1.0, 1.0), (1.0, 2.0), (1.0, 5.0)}
 
 
 def test_one_component_keeps_the_grids_noise_for_its_band():

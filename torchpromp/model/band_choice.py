@@ -21,9 +21,13 @@ def choose_band(unit: Layout, logw, means, pooled, weight_var, stacked: dict, be
     (the means and the recognition unchanged).
 
     The grid scores the components' own covariances (5-10 demos each in hundreds of
-    dimensions: short bands), and its noise makes up for them; the fitted model's pooled
-    covariances are wide in those directions (a probe: 97-99 % inside the 95 % band). The
-    band scored is the default one, the most probable component's (``mode="map"``, eq. 20).
+    dimensions: short bands), and its noise and ``c`` make up for them; the fitted model's
+    pooled covariances are wide in those directions (a probe: 97-99 % inside the 95 %
+    band). So the band may only narrow: the candidates are the grid's values up to those
+    it chose. The band scored is the default one, the most probable component's
+    (``mode="map"``, eq. 20); allowed wider, it grew to cover the demos whose task was
+    not recognized (``handover_realistic``: 2x too wide early), which is what the mixture
+    band (``mode="mixture"``) is for.
     The observation noise stays the grid's: chosen again with the band, it changed which
     task held-out demos were recognized as (docs/notes/quality.md).
 
@@ -36,8 +40,8 @@ def choose_band(unit: Layout, logw, means, pooled, weight_var, stacked: dict, be
         stacked: ``{prefix: (Zo, V, Zs, truth)}`` the folds' padded held-out queries
             (every prefix scores the same phases ``Zs``).
         best: the chosen key ``(reg, shrinkage, noise, n_factors, scale)``.
-        band_grid: the candidate multiples of the residual variance.
-        scale_grid: the candidate variance scales.
+        band_grid: the candidate multiples of the residual variance (up to ``best[2]``).
+        scale_grid: the candidate variance scales (up to ``best[4]``).
         tolerance: relative score difference counted as a tie.
 
     Returns:

@@ -309,7 +309,8 @@ def select_regularization(layout: Layout, demos, W: torch.Tensor, resp: torch.Te
         if sel.pooling > 0 and "noise" not in fixed and "scale" not in fixed:
             sel.band_noise, sel.variance_scale, sel.band_scores = choose_band(
                 unit, logw, means, pool_covariances(scatter, nk, pooling), weight_var,
-                stacked, best, noise_grid, grids["scale"], TIE_TOLERANCE)
+                stacked, best, [v for v in noise_grid if v <= best[2]],
+                [c for c in grids["scale"] if c <= best[4]], TIE_TOLERANCE)
     if density is not None:
         n_obs = max(sum(int(torch.isfinite(stacked[a][1]).sum()) for a in PREFIXES), 1)
         sel.density_scores = {(r, v): float(density[g, c]) / n_obs
