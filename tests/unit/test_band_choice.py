@@ -166,3 +166,15 @@ def test_one_component_keeps_the_grids_noise_for_its_band():
     model = tp.InteractionProMP(n_components=1, n_basis=8, random_state=0).fit(demos)
     assert model.band_noise_scale_ is None and model.selection_.band_scores == {}
     torch.testing.assert_close(model.residual_var_, model.obs_noise_)
+
+
+def test_train_py_fit_keeps_the_bands_noise(handover):
+    """train.py's (sharded) fit presets the full fit's choice, the bands' noise included."""
+    from torchpromp.pipeline.training import choice_summary, fit
+
+    demos, _, model = handover
+    sharded = fit(tp.InteractionProMP(n_components=4, n_basis=8, random_state=0), demos)
+    assert sharded.band_noise_scale_ == model.band_noise_scale_ == 2.0
+    torch.testing.assert_close(sharded.residual_var_, model.residual_var_, rtol=1e-12,
+                               atol=0)
+    assert "the bands' noise 2 x" in choice_summary(sharded)
