@@ -4,13 +4,11 @@ stay the grid's; the scoring with a recording noise apart equals the per-candida
 
 from __future__ import annotations
 
-import dataclasses
-
 import pytest
 import torch
 
 import torchpromp as tp
-from tests.unit.test_selection_speed2 import demos_for_scoring, scoring_problem
+from tests.unit.test_selection_speed2 import mixture_inputs, scoring_problem
 from torchpromp.model import selection
 from torchpromp.model.layout import Layout
 from torchpromp.model.selection import candidate_covariances
@@ -63,18 +61,8 @@ def test_recording_grid_equals_the_per_candidate_loop(K, P, prefix, ragged):
 
 
 def test_map_band_scores_the_most_probable_component_alone():
-    g = torch.Generator().manual_seed(3)
-    G, c, F, B, K, X = 2, 3, 2, 4, 3, 5
-    probs = torch.softmax(torch.randn(G, c, F, B, K, generator=g, dtype=F64), -1)
-    means = torch.randn(G, c, F, B, K, X, generator=g, dtype=F64)
-    prior = 1.0 + torch.rand(c, F, 1, K, X, generator=g, dtype=F64)
-    cond = prior * torch.rand(G, c, F, 1, K, X, generator=g, dtype=F64)
-    lay = tp.InteractionProMP(n_components=1, n_basis=4, reg_covar=1e-2,
-                              obs_noise=1e-3).fit(demos_for_scoring()).layout()
-    corrected = [dataclasses.replace(lay, conditional_scale=s) for s in (1.0, 2.0)]
-    recording = 0.1 * torch.ones(G, 1, 1, 1, X, dtype=F64)
-    target = torch.randn(F, B, X, generator=g, dtype=F64)
-    ok = torch.ones(F, B, X, dtype=torch.bool)
+    probs, means, prior, cond, corrected, recording, target, ok = mixture_inputs(3, 3)
+    K = probs.shape[-1]
     hard = torch.nn.functional.one_hot(probs.argmax(-1), K).to(F64)
     got = mixture_log_density(probs, means, prior, cond, corrected, recording, target, ok,
                               map_band=True)

@@ -120,9 +120,11 @@ def test_shared_scored_outputs_equal_recomputed():
     assert torch.equal(plain, batched_scores(*args, other))
 
 
-def test_unscored_nonfinite_entries_are_left_out():
-    g = torch.Generator().manual_seed(2)
-    G, c, F, B, K, X = 2, 3, 2, 4, 2, 5
+def mixture_inputs(seed: int, K: int) -> tuple:
+    """Random arguments of :func:`mixture_log_density` (G=2, c=3, F=2, B=4, X=5): probs,
+    means, prior, cond, corrected, recording, target, ok."""
+    g = torch.Generator().manual_seed(seed)
+    G, c, F, B, X = 2, 3, 2, 4, 5
     probs = torch.softmax(torch.randn(G, c, F, B, K, generator=g, dtype=F64), -1)
     means = torch.randn(G, c, F, B, K, X, generator=g, dtype=F64)
     prior = 1.0 + torch.rand(c, F, 1, K, X, generator=g, dtype=F64)
@@ -133,6 +135,11 @@ def test_unscored_nonfinite_entries_are_left_out():
     recording = 0.1 * torch.ones(G, 1, 1, 1, X, dtype=F64)
     target = torch.randn(F, B, X, generator=g, dtype=F64)
     ok = torch.ones(F, B, X, dtype=torch.bool)
+    return probs, means, prior, cond, corrected, recording, target, ok
+
+
+def test_unscored_nonfinite_entries_are_left_out():
+    probs, means, prior, cond, corrected, recording, target, ok = mixture_inputs(2, 2)
     ok[1, 2, 3] = False
     ref = mixture_log_density(probs, means, prior, cond, corrected, recording, target, ok)
     bad = means.clone()
