@@ -166,3 +166,24 @@ def test_train_py_fit_keeps_the_bands_noise(handover):
     torch.testing.assert_close(sharded.residual_var_, model.residual_var_, rtol=1e-12,
                                atol=0)
     assert "the bands' noise 2 x" in choice_summary(sharded)
+
+
+def test_a_file_of_before_the_bands_noise_loads_with_its_own_bands(handover, tmp_path):
+    """A model file without ``band_noise_scale_`` (written before it existed) loads with
+    None there and its stored ``residual_var_``: its bands are the ones it was saved with."""
+    import json
+
+    from torchpromp.model.serialization import checksum
+
+    _, _, model = handover
+    path = tmp_path / "m.pt"
+    model.save(path)
+    payload = torch.load(path, weights_only=True)
+    meta = json.loads(payload["metadata"])
+    del meta["band_noise_scale_"]
+    payload["metadata"] = json.dumps(meta)
+    payload["sha256"] = checksum(payload["metadata"], payload["state"])
+    torch.save(payload, path)
+    back = tp.InteractionProMP.load(path)
+    assert back.band_noise_scale_ is None and model.band_noise_scale_ == 2.0
+    torch.testing.assert_close(back.residual_var_, model.residual_var_, rtol=0, atol=0)
