@@ -55,9 +55,13 @@ def test_recording_grid_equals_the_per_candidate_loop(K, P, prefix, ragged):
     same = batched_scores(unit, logw, means, scatter, weight_var, grid, *stack_folds(queries),
                           [obs], scales, recording_grid=[obs])
     assert torch.equal(same, plain)
-    with pytest.raises(RuntimeError):
+    # one observation noise, the recording noises on its grid: the same scores
+    one = batched_scores(unit, logw, means, scatter, weight_var, grid, *stack_folds(queries),
+                         [obs], scales, recording_grid=bands)
+    torch.testing.assert_close(one, got, rtol=1e-12, atol=1e-9)
+    with pytest.raises(ValueError, match="3 recording noises for 2 noises"):
         batched_scores(unit, logw, means, scatter, weight_var, grid, *stack_folds(queries),
-                       [obs], scales, recording_grid=bands)          # one per noise entry
+                       [obs, 2 * obs], scales, recording_grid=bands)
 
 
 def test_map_band_scores_the_most_probable_component_alone():

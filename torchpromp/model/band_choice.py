@@ -51,7 +51,7 @@ def choose_band(unit: Layout, logw, means, pooled, weight_var, stacked: dict, be
     try:
         outs = scored_outputs(unit, means, pooled, weight_var, next(iter(stacked.values()))[2])
         tot = sum(batched_scores(unit, logw, means, pooled, weight_var, [(best[0], best[1])],
-                                 *stacked[a], [best[2]] * len(band_grid), scale_grid, outs,
+                                 *stacked[a], [best[2]], scale_grid, outs,
                                  map_band=True, recording_grid=band_grid)
                   for a in stacked)[..., 0]                                       # (S, G)
     except torch.linalg.LinAlgError:

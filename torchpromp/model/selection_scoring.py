@@ -184,7 +184,7 @@ def mixture_log_density(probs, means, prior_var, cond_var, corrected, recording,
         cond_var: ``(G, c, F, B', K, X)`` (or size-1 ``G``) their conditioned variances
             (eq. 19).
         corrected: the S layouts whose ``conditional_var`` applies each correction.
-        recording: ``(G, 1, 1, 1, X)`` noise of a new recording.
+        recording: ``(G, 1, 1, 1, X)`` noise of a new recording (any G where the rest has 1).
         target: ``(F, B, X)`` held-out values (0 where not scored).
         ok: ``(F, B, X)`` bool, True where scored.
         per_demo: return each held-out demo's sum instead of the total.
@@ -205,7 +205,9 @@ def mixture_log_density(probs, means, prior_var, cond_var, corrected, recording,
         var = torch.matmul(probs, var_k)                              # (S, G, c, F, B, X)
     else:
         var = torch.einsum("...k,...kx->...x", probs, var_k)
-    var = var.add_(spread.add_(recording))
+    # several recording noises with one noise: out of place (var grows a G dimension)
+    var = var.add_(spread.add_(recording)) if recording.shape[0] <= spread.shape[0] else \
+        var + (spread + recording)
     if not (bool((var_k >= 0).all()) and bool((recording >= torch.finfo(dt).tiny).all())):
         var = var.clamp_min_(torch.finfo(dt).tiny)       # else var >= recording already
     x = var.log().addcdiv_((target - mean).pow_(2), var)       # log var + r2 / var
@@ -269,17 +271,14 @@ def scored_outputs(layout: Layout, means, scatters, weight_var, Zs) -> ScoredOut
     Returns:
         :class:`ScoredOutputs`.
     """
-    dev, dt = scatters.device, scatters.dtype
-    D, N = layout.n_dofs, layout.n_basis
-    inf = torch.as_tensor(layout.inferred, dtype=torch.long, device=dev)
-    Zs = Zs.to(dev)
+    dev, dt, D, N = scatters.device, scatters.dtype, layout.n_dofs, layout.n_basis
+    inf, Zs = torch.as_tensor(layout.inferred, dtype=torch.long, device=dev), Zs.to(dev)
     common = bool((Zs == Zs[:1, :1]).all())
     phi_out = layout.basis(Zs[:1, :1] if common else Zs)                  # (F, B, n, N)
     within = scatters[:, None] * coupling_factor(1.0, D, N, dt, dev)      # (F, 1, K, d, d)
     reg = torch.diag_embed(weight_var.to(dt))[None, None, None]          # (1, 1, 1, d, d)
     return ScoredOutputs(
-        Zs, phi_out, within, reg,
-        trajectory_mean(means[:, None], phi_out, inf, D, N).flatten(-2),
+        Zs, phi_out, within, reg, trajectory_mean(means[:, None], phi_out, inf, D, N).flatten(-2),
         trajectory_var(within, None, phi_out, inf, D, N).flatten(-2),
         trajectory_var(reg, None, phi_out, inf, D, N).flatten(-2))
 
@@ -330,8 +329,8 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
         per_demo: each held-out demo's sum instead of the total.
         map_band: score the most probable component's band (eq. 20) instead of the
             moment-matched mixture (:func:`mixture_log_density`).
-        recording_grid: optional G multiples of ``residual_var`` as the noise of a new
-            recording of the inferred DoFs, one per ``noise_grid`` entry (default: those).
+        recording_grid: multiples of ``residual_var``, the noise of a new recording, one per
+            noise (or G of them with one noise; ``G`` is then their number); default: v.
 
     Returns:
         ``(S, G, C)`` sums of held-out log-densities (``-inf`` where not finite);
@@ -371,14 +370,15 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
     mask = obs.mask[..., None, :].expand(r.shape)
     v = noise_scales(noise_grid, scatters)
     G, S, C = v.numel(), len(scale_grid), len(grid)
-    rec = v if recording_grid is None else noise_scales(recording_grid, scatters).expand(G)
-    recording = (rec[:, None] * layout.residual_var[inf]).repeat(1, n)    # (G, n*Q)
-    recording = recording.reshape(G, 1, 1, 1, -1)
+    rec = v if recording_grid is None else noise_scales(recording_grid, scatters)
+    if rec.numel() != G and G != 1:
+        raise ValueError(f"{rec.numel()} recording noises for {G} noises")
+    recording = (rec[:, None] * layout.residual_var[inf]).repeat(1, n)[:, None, None, None]
     logw = log_weights[:, None]                                            # (F, 1, K)
     target = torch.nan_to_num(truth.to(dev)).flatten(-2)                   # (F, B, n*Q)
     ok = ~torch.isnan(truth.to(dev)).flatten(-2)
     corrected = [dataclasses.replace(layout, conditional_scale=float(c)) for c in scale_grid]
-    out = torch.empty(S, G, C, *(target.shape[:2] if per_demo else ()), dtype=dt)
+    out = torch.empty(S, rec.numel(), C, *(target.shape[:2] if per_demo else ()), dtype=dt)
     K = r.shape[-2]
     # candidates in chunks (the largest intermediates are (G, c, F, B, K, n*Q),
     # (S, G, c, F, B, n*Q) and, with many observed entries m, the candidates' H Sigma H^T
