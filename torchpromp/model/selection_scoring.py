@@ -383,7 +383,7 @@ def batched_scores(layout: Layout, log_weights, means, scatters, weight_var, gri
     # candidates in chunks (the largest intermediates are (G, c, F, B, K, n*Q),
     # (S, G, c, F, B, n*Q) and, with many observed entries m, the candidates' H Sigma H^T
     # and its eigenvectors, (c, F, B', K, m, m): 1.1 GB at m = 450, K = 3 unchunked)
-    per_candidate = max(G * r[..., 0, 0].numel() * max(K, S) * n * Q,
+    per_candidate = max(rec.numel() * r[..., 0, 0].numel() * max(K, S) * n * Q,
                         A_within.numel()) * dt.itemsize
     step = max(1, int(SCORE_CHUNK_BYTES // max(per_candidate, 1)))
     coupled = [c for c, (_, s) in enumerate(grid) if 1.0 - s != 0.0]
