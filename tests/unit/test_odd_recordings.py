@@ -3,6 +3,7 @@ it; odd_demos="keep" fits it as before."""
 
 from __future__ import annotations
 
+import math
 import warnings
 
 import pytest
@@ -138,3 +139,31 @@ def test_select_n_components_leaves_it_out_of_every_fit():
     clean = tp.select_n_components(_scaled(demos, 7, factor=1.0)[keep], [2, 3],
                                    model_kwargs=kw, progress=False)
     assert sel.scores == clean.scores and sel.n_components == clean.n_components
+
+
+def test_fit_subsets_and_loocv_leave_it_out_as_fit_does():
+    """A batched subset fit trains on the others only (it equals fit, which leaves the file
+    out); leave-one-out neither trains on it nor predicts it."""
+    from torchpromp.pipeline.evaluation import fit_subsets, loocv
+
+    demos = tp.sim.handover_realistic(seed=0)
+    odd = _scaled(demos, 7)
+    kw = {"n_basis": 8, "random_state": 0}
+    with pytest.warns(UserWarning, match="demo 7 .rec_007.csv.*left out"):
+        fits = fit_subsets(odd, torch.ones(1, len(odd)), 3, kw)
+    assert fits.left_out == (7,) and float(fits.masks[0, 7]) == 0.0
+    model, _ = _fit(odd)
+    torch.testing.assert_close(fits.models[0].means_, model.means_, rtol=1e-9, atol=1e-9)
+    # numeric regularization (no fit on all the demos): fit_subsets warns itself
+    with pytest.warns(UserWarning, match="left out of every subset's fit"):
+        fit_subsets(odd, torch.ones(1, len(odd)), 3, {**kw, "reg_covar": 1e-2,
+                                                      "obs_noise": 1e-3})
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        res = loocv(odd, [3], kw, fraction=0.5, progress=False, warm_start=True)
+        keep = [i for i in range(len(demos)) if i != 7]
+        clean = loocv(demos[keep], [3], kw, fraction=0.5, progress=False, warm_start=True)
+    per = res["rms_per_fold"][0]
+    assert res["n_failed"] == [1] and math.isnan(per[7])
+    # the other folds trained on the same demos as the clean folds
+    assert [per[i] for i in keep] == pytest.approx(clean["rms_per_fold"][0], rel=1e-6)

@@ -24,10 +24,32 @@ from ..core.exceptions import user_stacklevel
 from ..data.demonstrations import Demonstrations
 from ..data.outliers import odd_demo_list
 
-__all__ = ["ODD_DEMOS_OPTIONS", "leave_out_odd"]
+__all__ = ["ODD_DEMOS_OPTIONS", "leave_out_odd", "odd_recordings", "warn_left_out"]
 
 #: what ``fit`` does with a demo in other units: leave it out (default) or fit it
 ODD_DEMOS_OPTIONS = ("leave_out", "keep")
+
+
+def odd_recordings(demos: Demonstrations) -> list:
+    """The whole recordings in other units (every DoF, or the clock, 30x off the others):
+    what ``fit(..., odd_demos="leave_out")`` leaves out.
+
+    Args:
+        demos: the M demonstrations.
+
+    Returns:
+        ``[(index, finding), ...]`` (a demo named by :meth:`Demonstrations.describe`).
+    """
+    return [(i, finding) for i, whole, finding, _ in odd_demo_list(demos) if whole]
+
+
+def warn_left_out(finding: str, where: str = "this fit") -> None:
+    """Warn that the recording of ``finding`` (:func:`odd_recordings`) is left out of
+    ``where``."""
+    warnings.warn(f"{finding}: a recording in other units, left out of {where} (it would "
+                  "distort every component). Convert it and fit again, or give "
+                  "fit(..., odd_demos='keep') to fit it as it is", UserWarning,
+                  stacklevel=user_stacklevel())
 
 
 def leave_out_odd(demos: Demonstrations, labels, names, option: str, check: bool = True):
@@ -54,8 +76,7 @@ def leave_out_odd(demos: Demonstrations, labels, names, option: str, check: bool
     """
     if option not in ODD_DEMOS_OPTIONS:
         raise ValueError(f"odd_demos must be one of {ODD_DEMOS_OPTIONS}, got {option!r}")
-    found = [(i, finding) for i, whole, finding, _ in odd_demo_list(demos) if whole] \
-        if option == "leave_out" and check else []
+    found = odd_recordings(demos) if option == "leave_out" and check else []
     if not found:
         return demos, labels
     odd = sorted({i for i, _ in found})
@@ -69,10 +90,7 @@ def leave_out_odd(demos: Demonstrations, labels, names, option: str, check: bool
                              f"others ({', '.join(demos.describe(i) for i in odd)}); convert "
                              "them, or give fit(..., odd_demos='keep')")
     for _, finding in found:
-        warnings.warn(f"{finding}: a recording in other units, left out of this fit (it would "
-                      "distort every component). Convert it and fit again, or give "
-                      "fit(..., odd_demos='keep') to fit it as it is", UserWarning,
-                      stacklevel=user_stacklevel())
+        warn_left_out(finding)
     sub = demos[keep]
     if not getattr(demos, "sources", None):
         sub.sources = [f"demo {i} of those given" for i in keep]

@@ -32,6 +32,7 @@ from torchpromp.data.demonstrations import Demonstrations
 from torchpromp.data.validation import check_integer
 from torchpromp.model.fit_warnings import collect_degenerate
 from torchpromp.model.interaction import InteractionProMP
+from torchpromp.model.odd_recordings import odd_recordings, warn_left_out
 from torchpromp.model.partition import component_labels, record_partition
 from torchpromp.pipeline.metrics import cartesian_metrics_sets, mean_std, rms
 from torchpromp.pipeline.prediction import observation_indices, per_demo, predict_inferred_each
@@ -57,6 +58,9 @@ class SubsetFits:
             one that chooses ``"auto"`` regularization or is the warm start), collected
             instead of shown as warnings; None without that fit (numeric regularization,
             cold folds).
+        left_out: the demos in other units than the others, left out of every subset as
+            ``fit`` leaves them out (:func:`~torchpromp.model.odd_recordings.
+            odd_recordings`; ``masks`` is 0 there).
     """
 
     models: list
@@ -64,6 +68,7 @@ class SubsetFits:
     masks: torch.Tensor
     errors: list
     degenerate: list | None = None
+    left_out: tuple = ()
 
 
 def _full_data_fit(demos, proto, kw, warm):
@@ -89,7 +94,9 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
                 max_bytes: int = MAX_BYTES, warm_start: bool = False) -> SubsetFits:
     """Fit one :class:`InteractionProMP` per subset of ``demos`` in one batched EM.
 
-    Each row ``b`` of ``masks`` selects a training subset; the result equals, up to
+    Each row ``b`` of ``masks`` selects a training subset (a whole recording in other units
+    than the others is left out of every subset, as ``fit`` leaves it out, with a warning;
+    ``SubsetFits.left_out``); the result equals, up to
     rounding, ``InteractionProMP(n_components, **model_kwargs).fit(demos[subset_b])``:
     the same per-subset regularizers (``reg_covar``/``obs_noise`` scaled by the subset's
     variances), the same k-means++ seeding (a fresh generator seeded with
@@ -127,6 +134,12 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
         masks, torch.Tensor) else masks).to(dtype=proto.dtype, device=proto.device)
     if masks.ndim != 2 or masks.shape[1] != len(demos):
         raise ValueError(f"masks: expected (B, {len(demos)}), got {tuple(masks.shape)}")
+    odd = odd_recordings(demos)          # left out of every subset, as fit leaves them out
+    if odd:
+        masks = masks.clone()
+        masks[:, [i for i, _ in odd]] = 0.0
+        for _, finding in odd if full is None else ():  # else the full fit has warned
+            warn_left_out(finding, "every subset's fit")
     B, M = masks.shape
     K = n_components
     W = proto.project(demos)                                             # (M, d)
@@ -190,7 +203,8 @@ def fit_subsets(demos: Demonstrations, masks, n_components: int, model_kwargs=No
     nan = torch.full((M, K), math.nan, dtype=proto.dtype, device=proto.device)
     log_resp = torch.stack([r if r is not None else nan for r in resps])
     return SubsetFits(models, log_resp, masks, errors,
-                      None if degenerate is None else list(degenerate))
+                      None if degenerate is None else list(degenerate),
+                      tuple(i for i, _ in odd))
 
 
 def _check_loocv_args(demos, n_components_list, mode, samples, fraction, n_obs) -> None:
@@ -257,6 +271,8 @@ def loocv(demos: Demonstrations, n_components_list, model_kwargs=None, fraction:
         ``cartesian_error``/``_std`` (time-averaged eq. 23 [m]), ``cartesian_rms``/``_std``,
         ``final_cartesian_error``/``_std``; with labels: ``recognition_accuracy`` and
         ``correct_prob`` (mean p of the correct task); ``n_failed`` folds per K;
+        ``n_failed`` counts the fold of a recording in other units (left out of every
+        fold's training and not predicted, its metrics NaN);
         ``degenerate``: per K, the :class:`~torchpromp.DegenerateComponentWarning`
         messages of its fit on all the demos (logged at INFO, not shown as warnings: a
         candidate K the caller may not choose), or None where no such fit ran (numeric
@@ -295,6 +311,9 @@ def loocv(demos: Demonstrations, n_components_list, model_kwargs=None, fraction:
             return per, M, [None] * M, None
         for msg in fits.degenerate or []:
             logger.info("LOOCV K=%d: %s", K, msg)
+        for b in fits.left_out:              # a recording in other units is not predicted
+            fits.models[b] = None
+            fits.errors[b] = f"{demos.describe(b)} is in other units: left out"
         ok = [b for b in range(M) if fits.models[b] is not None]
         preds = {}
         if ok:
